@@ -1,0 +1,23 @@
+"""mvee_avoidance: skeleton-based obstacle modelling and MVEE reactive avoidance for a 7-DOF arm.
+
+Layers, one direction only: ``core`` (pure numpy, no ROS) <- ``conversions`` (ROS messages <->
+numpy) <- ``nodes`` (thin rclpy glue). ``sim`` is the pybullet stand-in for the arm and sensor.
+"""
+from pathlib import Path
+
+__version__ = '0.1.0'
+
+
+def default_urdf_path() -> Path:
+    """Path of the default arm's URDF (urdf/mvee_arm.urdf), from a source tree or an install."""
+    here = Path(__file__).resolve().parent
+    candidates = [here.parent / 'urdf' / 'mvee_arm.urdf', here / 'data' / 'mvee_arm.urdf']
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / 'urdf' / 'mvee_arm.urdf')
+    except Exception:  # not installed through colcon/ament: the source tree is enough
+        pass
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise FileNotFoundError('mvee_arm.urdf not found in ' + ', '.join(str(c) for c in candidates))

@@ -1,0 +1,396 @@
+"""ROS 2 messages <-> numpy: the only module that knows both.
+
+Nodes call these functions; the core never sees a message. Every parser raises ValueError with a
+message that says what is wrong, so a node can log it once and carry on.
+
+Topic encodings (also documented in the README):
+
+- ``mvee/obstacles`` (visualization_msgs/MarkerArray): a DELETEALL marker, then per obstacle k
+  the namespaces ``obstacle_<k>/capsule`` (CYLINDER: pose at the capsule's midpoint, z along
+  its axis, scale (2r, 2r, length)), ``obstacle_<k>/cap`` (the two end SPHEREs, display only),
+  ``obstacle_<k>/box`` (CUBE: pose and full extents) and ``obstacle_<k>/velocity`` (ARROW from
+  the obstacle's centroid to centroid + velocity x 1 s), and ``skeleton`` (LINE_LIST).
+- ``mvee/segment_distances`` (sensor_msgs/PointCloud2): one point per robot segment; x, y, z
+  the control point on the segment axis, ox, oy, oz the closest obstacle point, ``clearance``
+  in metres (+inf with no obstacle), ``segment`` the segment index.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointField
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
+
+from mvee_avoidance.core.camera import CameraIntrinsics, decode_depth, encode_depth
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.transforms import matrix_to_quaternion, quaternion_to_matrix
+
+# ---------------------------------------------------------------------------- stamps
+
+
+def stamp_to_seconds(stamp) -> float:
+    """builtin_interfaces/Time -> seconds (float)."""
+    return float(stamp.sec) + 1e-9 * float(stamp.nanosec)
+
+
+def seconds_to_stamp(seconds: float) -> Time:
+    """Seconds (float, >= 0) -> builtin_interfaces/Time."""
+    if not math.isfinite(seconds) or seconds < 0:
+        raise ValueError(f'stamp must be finite and >= 0, got {seconds}')
+    nanoseconds = int(round(seconds * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def header(seconds: float, frame_id: str) -> Header:
+    return Header(stamp=seconds_to_stamp(seconds), frame_id=frame_id)
+
+# ---------------------------------------------------------------------------- images
+
+
+def depth_image_to_array(msg: Image, min_depth: float = 0.0, max_depth: float = math.inf) -> np.ndarray:
+    """sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN = none."""
+    return decode_depth(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview))
+                        else msg.data, msg.width, msg.height, msg.step, msg.encoding,
+                        bool(msg.is_bigendian), min_depth, max_depth)
+
+
+def array_to_depth_image(depth_m, encoding: str, seconds: float, frame_id: str) -> Image:
+    """Depth (height, width) metres (NaN = none) -> sensor_msgs/Image in ``encoding``."""
+    data, step = encode_depth(depth_m, encoding)
+    depth = np.asarray(depth_m)
+    msg = Image(header=header(seconds, frame_id), height=int(depth.shape[0]),
+                width=int(depth.shape[1]), encoding=encoding, is_bigendian=0, step=step)
+    msg.data = data
+    return msg
+
+
+def camera_info_message(intrinsics: CameraIntrinsics, seconds: float, frame_id: str) -> CameraInfo:
+    """CameraIntrinsics -> sensor_msgs/CameraInfo (no distortion, plumb_bob, P = [K | 0])."""
+    k = intrinsics.matrix
+    msg = CameraInfo(header=header(seconds, frame_id), width=intrinsics.width,
+                     height=intrinsics.height, distortion_model='plumb_bob')
+    msg.d = [0.0] * 5
+    msg.k = k.ravel().tolist()
+    msg.r = np.eye(3).ravel().tolist()
+    msg.p = np.hstack([k, np.zeros((3, 1))]).ravel().tolist()
+    return msg
+
+
+def camera_info_to_intrinsics(msg: CameraInfo) -> CameraIntrinsics:
+    """sensor_msgs/CameraInfo -> CameraIntrinsics; an unset (all-zero) K is rejected."""
+    k = np.asarray(msg.k, dtype=np.float64)
+    if k.size != 9 or not np.any(k):
+        raise ValueError('camera_info has no intrinsics (K is empty or all zero)')
+    return CameraIntrinsics.from_matrix(k, msg.width, msg.height)
+
+# ---------------------------------------------------------------------------- joints
+
+
+def joint_state_message(names, positions, velocities=None, seconds: float = 0.0) -> JointState:
+    msg = JointState(header=header(seconds, ''))
+    msg.name = list(names)
+    msg.position = np.asarray(positions, dtype=np.float64).tolist()
+    if velocities is not None:
+        msg.velocity = np.asarray(velocities, dtype=np.float64).tolist()
+    return msg
+
+
+def joint_state_to_arrays(msg: JointState, joint_names) -> tuple[np.ndarray, np.ndarray | None]:
+    """Reorder a JointState into ``joint_names`` order.
+
+    Returns
+    -------
+    positions : numpy.ndarray, shape (n,), radians
+    velocities : numpy.ndarray, shape (n,), rad/s, or None when the message has none
+    """
+    names = list(msg.name)
+    if len(msg.position) != len(names):
+        raise ValueError(f'joint_states has {len(names)} names but {len(msg.position)} positions')
+    index = {name: i for i, name in enumerate(names)}
+    missing = [name for name in joint_names if name not in index]
+    if missing:
+        raise ValueError(f'joint_states lacks joints {missing} (has {names})')
+    order = [index[name] for name in joint_names]
+    positions = np.asarray(msg.position, dtype=np.float64)[order]
+    if not np.all(np.isfinite(positions)):
+        raise ValueError('joint_states has non-finite positions')
+    velocities = None
+    if len(msg.velocity) == len(names):
+        velocities = np.asarray(msg.velocity, dtype=np.float64)[order]
+        if not np.all(np.isfinite(velocities)):
+            velocities = None
+    return positions, velocities
+
+
+def joint_command_message(positions) -> Float64MultiArray:
+    """Joint position command (forward position controller convention)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
+    msg.data = positions.tolist()
+    return msg
+
+
+def joint_command_to_array(msg: Float64MultiArray, n_joints: int) -> np.ndarray:
+    data = np.asarray(msg.data, dtype=np.float64)
+    if data.shape != (n_joints,):
+        raise ValueError(f'joint command has {data.size} values, expected {n_joints}')
+    if not np.all(np.isfinite(data)):
+        raise ValueError(f'joint command has non-finite values: {data.tolist()}')
+    return data
+
+# ---------------------------------------------------------------------------- goal
+
+
+def pose_stamped_to_position(msg) -> np.ndarray:
+    """geometry_msgs/PoseStamped -> goal position (3,) metres; non-finite rejected."""
+    p = msg.pose.position
+    position = np.array([p.x, p.y, p.z], dtype=np.float64)
+    if not np.all(np.isfinite(position)):
+        raise ValueError(f'goal position must be finite, got {position.tolist()}')
+    return position
+
+# ---------------------------------------------------------------------------- obstacles
+
+
+def _pose(position, rotation) -> Pose:
+    q = matrix_to_quaternion(rotation)
+    return Pose(position=Point(x=float(position[0]), y=float(position[1]), z=float(position[2])),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
+
+
+def _axis_rotation(direction) -> np.ndarray:
+    """A rotation whose z column is ``direction`` (unit), any x, y."""
+    z = np.asarray(direction, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+_CAPSULE_COLOUR = (0.1, 0.6, 1.0, 0.6)
+_BOX_COLOUR = (1.0, 0.8, 0.1, 0.25)
+
+
+def _marker(hdr: Header, ns: str, marker_id: int, marker_type: int, colour) -> Marker:
+    m = Marker(header=hdr, ns=ns, id=int(marker_id), type=marker_type, action=Marker.ADD)
+    m.color.r, m.color.g, m.color.b, m.color.a = (float(c) for c in colour)
+    m.pose.orientation.w = 1.0
+    return m
+
+
+def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_id: str,
+                               velocities: dict | None = None, centroids: dict | None = None,
+                               skeleton_lines=None) -> MarkerArray:
+    """Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
+
+    Parameters
+    ----------
+    primitives : PrimitiveSet
+    seconds : float
+        Stamp (the image time), seconds.
+    frame_id : str
+        The world (arm base) frame.
+    velocities, centroids : dict int -> (3,), optional
+        Per obstacle id: velocity (m/s) and centroid (m) for the velocity arrows.
+    skeleton_lines : numpy.ndarray, shape (L, 2, 3), optional
+        3-D skeleton line segments for display.
+    """
+    hdr = header(seconds, frame_id)
+    out = MarkerArray()
+    clear = Marker(header=hdr, action=Marker.DELETEALL)
+    out.markers.append(clear)
+    n_capsules = primitives.capsule_a.shape[0]
+    for i in range(n_capsules):
+        k = int(primitives.obstacle_id[i])
+        a, b, r = primitives.capsule_a[i], primitives.capsule_b[i], float(primitives.capsule_radius[i])
+        axis = b - a
+        length = float(np.linalg.norm(axis))
+        rotation = _axis_rotation(axis / length) if length > 1e-12 else np.eye(3)
+        m = _marker(hdr, f'obstacle_{k}/capsule', i, Marker.CYLINDER, _CAPSULE_COLOUR)
+        m.pose = _pose(0.5 * (a + b), rotation)
+        m.scale = Vector3(x=2 * r, y=2 * r, z=length)
+        out.markers.append(m)
+        for j, end in enumerate((a, b)):
+            cap = _marker(hdr, f'obstacle_{k}/cap', 2 * i + j, Marker.SPHERE, _CAPSULE_COLOUR)
+            cap.pose.position = Point(x=float(end[0]), y=float(end[1]), z=float(end[2]))
+            cap.scale = Vector3(x=2 * r, y=2 * r, z=2 * r)
+            out.markers.append(cap)
+    for j in range(primitives.box_center.shape[0]):
+        k = int(primitives.obstacle_id[n_capsules + j])
+        m = _marker(hdr, f'obstacle_{k}/box', j, Marker.CUBE, _BOX_COLOUR)
+        m.pose = _pose(primitives.box_center[j], primitives.box_rotation[j])
+        h = primitives.box_half_extents[j]
+        m.scale = Vector3(x=2 * float(h[0]), y=2 * float(h[1]), z=2 * float(h[2]))
+        out.markers.append(m)
+    for k, velocity in (velocities or {}).items():
+        if centroids is None or k not in centroids:
+            continue
+        m = _marker(hdr, f'obstacle_{k}/velocity', 0, Marker.ARROW, (1.0, 0.2, 0.2, 1.0))
+        start = np.asarray(centroids[k], dtype=np.float64)
+        end = start + np.asarray(velocity, dtype=np.float64)
+        m.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in (start, end)]
+        m.scale = Vector3(x=0.01, y=0.02, z=0.03)
+        out.markers.append(m)
+    if skeleton_lines is not None and len(skeleton_lines):
+        m = _marker(hdr, 'skeleton', 0, Marker.LINE_LIST, (0.0, 1.0, 0.3, 1.0))
+        m.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                    for p in np.asarray(skeleton_lines, dtype=np.float64).reshape(-1, 3)]
+        m.scale.x = 0.01
+        out.markers.append(m)
+    return out
+
+
+@dataclass(frozen=True)
+class ParsedObstacles:
+    """What ``marker_array_to_primitives`` recovers from an ``mvee/obstacles`` message.
+
+    Attributes
+    ----------
+    primitives : PrimitiveSet
+    velocity : numpy.ndarray, shape (P, 3)
+        Each primitive's velocity (its obstacle's), m/s; zero where none was sent.
+    stamp : float
+        Seconds (the image time); NaN when the message had no markers to stamp it.
+    errors : list of str
+        One line per marker that was malformed and ignored.
+    """
+
+    primitives: PrimitiveSet
+    velocity: np.ndarray
+    stamp: float
+    errors: list
+
+
+def _obstacle_id(ns: str) -> tuple[int, str] | None:
+    if not ns.startswith('obstacle_') or '/' not in ns:
+        return None
+    head, kind = ns.split('/', 1)
+    try:
+        return int(head[len('obstacle_'):]), kind
+    except ValueError:
+        return None
+
+
+def _marker_pose(m: Marker) -> tuple[np.ndarray, np.ndarray]:
+    p, q = m.pose.position, m.pose.orientation
+    position = np.array([p.x, p.y, p.z], dtype=np.float64)
+    if not np.all(np.isfinite(position)):
+        raise ValueError('non-finite position')
+    return position, quaternion_to_matrix([q.x, q.y, q.z, q.w])
+
+
+def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
+    """``mvee/obstacles`` MarkerArray -> primitives; malformed markers are skipped and reported."""
+    capsules, boxes, velocities, errors = [], [], {}, []
+    stamp = math.nan
+    for m in msg.markers:
+        if m.action == Marker.DELETEALL:
+            stamp = stamp_to_seconds(m.header.stamp) if math.isnan(stamp) else stamp
+            continue
+        parsed = _obstacle_id(m.ns)
+        if parsed is None or m.action != Marker.ADD:
+            continue
+        k, kind = parsed
+        stamp = stamp_to_seconds(m.header.stamp) if math.isnan(stamp) else stamp
+        scale = np.array([m.scale.x, m.scale.y, m.scale.z], dtype=np.float64)
+        try:
+            if kind == 'capsule':
+                if m.type != Marker.CYLINDER:
+                    raise ValueError(f'capsule marker must be a CYLINDER, got type {m.type}')
+                if not np.all(np.isfinite(scale)) or np.any(scale < 0) or abs(scale[0] - scale[1]) > 1e-9:
+                    raise ValueError(f'capsule scale must be finite (2r, 2r, length >= 0), got {scale.tolist()}')
+                centre, rotation = _marker_pose(m)
+                half = 0.5 * scale[2] * rotation[:, 2]
+                capsules.append((k, centre - half, centre + half, 0.5 * scale[0]))
+            elif kind == 'box':
+                if m.type != Marker.CUBE:
+                    raise ValueError(f'box marker must be a CUBE, got type {m.type}')
+                if not np.all(np.isfinite(scale)) or np.any(scale < 0):
+                    raise ValueError(f'box scale must be finite and >= 0, got {scale.tolist()}')
+                centre, rotation = _marker_pose(m)
+                boxes.append((k, centre, rotation, 0.5 * scale))
+            elif kind == 'velocity':
+                if m.type != Marker.ARROW or len(m.points) != 2:
+                    raise ValueError('velocity marker must be an ARROW with two points')
+                ends = np.array([[p.x, p.y, p.z] for p in m.points], dtype=np.float64)
+                if not np.all(np.isfinite(ends)):
+                    raise ValueError('non-finite velocity arrow')
+                velocities[k] = ends[1] - ends[0]
+        except ValueError as error:
+            errors.append(f'marker {m.ns}#{m.id} ignored: {error}')
+    ids = [c[0] for c in capsules] + [b[0] for b in boxes]
+    primitives = PrimitiveSet(
+        capsule_a=np.array([c[1] for c in capsules]).reshape(-1, 3),
+        capsule_b=np.array([c[2] for c in capsules]).reshape(-1, 3),
+        capsule_radius=np.array([c[3] for c in capsules], dtype=np.float64).reshape(-1),
+        box_center=np.array([b[1] for b in boxes]).reshape(-1, 3),
+        box_rotation=np.array([b[2] for b in boxes]).reshape(-1, 3, 3),
+        box_half_extents=np.array([b[3] for b in boxes]).reshape(-1, 3),
+        obstacle_id=np.array(ids, dtype=np.int64),
+    )
+    velocity = np.array([velocities.get(k, np.zeros(3)) for k in ids]).reshape(-1, 3)
+    return ParsedObstacles(primitives, velocity, stamp, errors)
+
+# ---------------------------------------------------------------------------- distances
+
+_DISTANCE_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'segment')
+_DISTANCE_DTYPE = np.dtype([(name, '<f4') for name in _DISTANCE_FIELDS])
+
+
+def segment_distances_message(clearance, robot_points, obstacle_points, seconds: float,
+                              frame_id: str) -> PointCloud2:
+    """Per-segment distances -> sensor_msgs/PointCloud2 (one point per robot segment).
+
+    Parameters
+    ----------
+    clearance : array_like, shape (S,)
+        Metres (+inf where no obstacle is known).
+    robot_points, obstacle_points : array_like, shape (S, 3)
+        Closest points, metres, world frame (NaN where no obstacle).
+    """
+    clearance = np.asarray(clearance, dtype=np.float64).reshape(-1)
+    n = clearance.size
+    cloud = np.zeros(n, dtype=_DISTANCE_DTYPE)
+    robot = np.asarray(robot_points, dtype=np.float64).reshape(n, 3)
+    obstacle = np.asarray(obstacle_points, dtype=np.float64).reshape(n, 3)
+    for i, name in enumerate(('x', 'y', 'z')):
+        cloud[name] = robot[:, i]
+        cloud['o' + name] = obstacle[:, i]
+    cloud['clearance'] = clearance
+    cloud['segment'] = np.arange(n)
+    msg = PointCloud2(header=header(seconds, frame_id), height=1, width=n, is_bigendian=False,
+                      point_step=_DISTANCE_DTYPE.itemsize, row_step=_DISTANCE_DTYPE.itemsize * n,
+                      is_dense=False)
+    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                  for i, name in enumerate(_DISTANCE_FIELDS)]
+    msg.data = cloud.tobytes()
+    return msg
+
+
+def segment_distances_to_arrays(msg: PointCloud2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse of ``segment_distances_message``: (clearance (S,), robot (S,3), obstacle (S,3))."""
+    names = [f.name for f in msg.fields]
+    if names != list(_DISTANCE_FIELDS) or msg.point_step != _DISTANCE_DTYPE.itemsize:
+        raise ValueError(f'not a segment_distances cloud (fields {names})')
+    cloud = np.frombuffer(bytes(msg.data), dtype=_DISTANCE_DTYPE, count=msg.width * msg.height)
+    robot = np.column_stack([cloud['x'], cloud['y'], cloud['z']]).astype(np.float64)
+    obstacle = np.column_stack([cloud['ox'], cloud['oy'], cloud['oz']]).astype(np.float64)
+    return cloud['clearance'].astype(np.float64), robot, obstacle
+
+
+def float_array_message(values, labels) -> Float64MultiArray:
+    """A 2-D Float64MultiArray (rows x len(labels)) with the column labels in layout.dim[1]."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1, len(labels))
+    msg = Float64MultiArray()
+    msg.layout.dim = [
+        MultiArrayDimension(label='row', size=values.shape[0], stride=values.size),
+        MultiArrayDimension(label=','.join(labels), size=len(labels), stride=len(labels)),
+    ]
+    msg.data = values.ravel().tolist()
+    return msg

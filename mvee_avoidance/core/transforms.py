@@ -1,0 +1,112 @@
+"""Rigid transforms and the package's one quaternion convention.
+
+Quaternions are (x, y, z, w), as in ROS messages and pybullet. This module is the only place
+that converts between quaternions and rotation matrices; everything else calls it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _as_vector(value, size: int, name: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (size,):
+        raise ValueError(f'{name} must have shape ({size},), got {array.shape}')
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f'{name} must be finite, got {array}')
+    return array
+
+
+def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
+    """Rotation matrix of a unit quaternion.
+
+    Parameters
+    ----------
+    quaternion_xyzw : array_like, shape (4,)
+        (x, y, z, w). Normalised here; a norm far from 1 (outside [0.9, 1.1]) is rejected as a
+        likely swapped or garbled quaternion.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+    """
+    x, y, z, w = _as_vector(quaternion_xyzw, 4, 'quaternion (x, y, z, w)')
+    norm = np.sqrt(x * x + y * y + z * z + w * w)
+    if not 0.9 <= norm <= 1.1:
+        raise ValueError(f'quaternion (x, y, z, w) must be unit length, got norm {norm:.6g}')
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def matrix_to_quaternion(rotation) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0.
+
+    Parameters
+    ----------
+    rotation : array_like, shape (3, 3)
+        A proper rotation (orthonormal, determinant +1, to 1e-6).
+    """
+    matrix = np.asarray(rotation, dtype=np.float64)
+    if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
+        raise ValueError(f'rotation must be a finite (3, 3) matrix, got shape {matrix.shape}')
+    if not np.allclose(matrix.T @ matrix, np.eye(3), atol=1e-6) or np.linalg.det(matrix) < 0:
+        raise ValueError('rotation must be orthonormal with determinant +1')
+    # Shepperd's method: pivot on the largest diagonal combination for numerical stability.
+    trace = np.trace(matrix)
+    candidates = np.array([trace, matrix[0, 0], matrix[1, 1], matrix[2, 2]])
+    pivot = int(np.argmax(candidates))
+    if pivot == 0:
+        s = 2.0 * np.sqrt(1.0 + trace)
+        q = np.array([matrix[2, 1] - matrix[1, 2], matrix[0, 2] - matrix[2, 0],
+                      matrix[1, 0] - matrix[0, 1], 0.25 * s * s]) / s
+    else:
+        i = pivot - 1
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + matrix[i, i] - matrix[j, j] - matrix[k, k])
+        q = np.empty(4)
+        q[i] = 0.25 * s
+        q[j] = (matrix[j, i] + matrix[i, j]) / s
+        q[k] = (matrix[k, i] + matrix[i, k]) / s
+        q[3] = (matrix[k, j] - matrix[j, k]) / s
+    q /= np.linalg.norm(q)
+    return q if q[3] >= 0 else -q
+
+
+def pose_to_matrix(position, quaternion_xyzw) -> np.ndarray:
+    """Homogeneous transform (4, 4) from a position (3,) in metres and a quaternion (x, y, z, w)."""
+    transform = np.eye(4)
+    transform[:3, :3] = quaternion_to_matrix(quaternion_xyzw)
+    transform[:3, 3] = _as_vector(position, 3, 'position')
+    return transform
+
+
+def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Rotation of a camera optical frame (REP 103: x right, y down, z forward) looking at target.
+
+    Parameters
+    ----------
+    eye, target : array_like, shape (3,)
+        Camera position and the point it looks at, metres, world frame.
+    up : array_like, shape (3,)
+        World direction that appears "up" in the image; must not be parallel to the view axis.
+
+    Returns
+    -------
+    numpy.ndarray, shape (3, 3)
+        Columns are the optical frame's x, y, z axes in the world.
+    """
+    eye = _as_vector(eye, 3, 'eye')
+    forward = _as_vector(target, 3, 'target') - eye
+    if np.linalg.norm(forward) < 1e-9:
+        raise ValueError('eye and target coincide')
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, _as_vector(up, 3, 'up'))
+    if np.linalg.norm(right) < 1e-9:
+        raise ValueError('up is parallel to the viewing direction')
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.column_stack([right, down, forward])

@@ -1,0 +1,1 @@
+"""pybullet simulation: world, people, synthetic Kinect. No ROS."""
