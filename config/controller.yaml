@@ -1,0 +1,239 @@
+# Parameters of the reactive controller: the MVEE control law (mvee_avoidance/core/mvee.py),
+# the single-point APF baseline (core/apf.py), speed and separation monitoring (core/safety.py)
+# and the controller node.
+#
+# A schema in the style of generate_parameter_library: every parameter has a type, a default,
+# a unit, a description and validation rules (gt<>, gt_eq<>, lt_eq<>, bounds<> inclusive,
+# one_of<>, fixed_size<>). The node declares its ROS parameters from this file;
+# mvee_avoidance.core.controller_params.ControllerParameters holds the same defaults and rules
+# and validates values (test/test_mvee.py keeps the two identical). Symbols refer to METHOD.md
+# section 7. Units: m, s, rad; forces are virtual newtons (N), torques N m.
+#
+# A ROS 2 parameter file overriding some of them:
+#   controller_node:
+#     ros__parameters:
+#       safety_index: 0.3
+mvee_controller:
+  method:
+    type: string
+    default_value: mvee
+    unit: ""
+    description: "Control law: mvee (every threatened segment pushed away), apf (classic single-point potential field at the tool, the baseline), or attraction_only (no avoidance at all, to show what the avoidance prevents; switch ssm_enabled off too for contact)."
+    validation:
+      one_of<>: [[mvee, apf, attraction_only]]
+  control_rate:
+    type: double
+    default_value: 500.0
+    unit: Hz
+    description: "Rate of the control loop; the step's joint velocity limit is qdot_max * dt with dt = 1 / control_rate."
+    validation:
+      gt<>: [0.0]
+
+  # --- repulsion (MVEE) ---------------------------------------------------------------------
+  safety_index:
+    type: double
+    default_value: 0.25
+    unit: m
+    description: "Safety index rho: influence distance of an obstacle; the repulsion is zero at (effective) clearances >= rho and half its maximum at rho / 2."
+    validation:
+      gt<>: [0.0]
+  repulsion_max:
+    type: double
+    default_value: 60.0
+    unit: N
+    description: "F_max in f(d) = F_max / (1 + exp((2 d / rho - 1) alpha)): the repulsive magnitude at contact. Keep it well above attraction_max so that the repulsion wins near an obstacle (it also caps the APF baseline's repulsion)."
+    validation:
+      gt_eq<>: [0.0]
+  repulsion_steepness:
+    type: double
+    default_value: 6.0
+    unit: "1"
+    description: "alpha in f(d): how sharply the repulsion rises from 0 at rho to F_max at contact."
+    validation:
+      bounds<>: [0.1, 50.0]
+  tangential_gain:
+    type: double
+    default_value: 1.0
+    unit: "1"
+    description: "k_t: tangential part of each control point's force relative to its radial part (F_t = k_t f t); lets the arm slide round an obstacle instead of stalling where attraction and repulsion cancel."
+    validation:
+      gt_eq<>: [0.0]
+  tangential_bias:
+    type: double
+    default_value: 0.05
+    unit: "1"
+    description: "beta: weight of the fixed perpendicular b (n x z, or n x x for a vertical n) blended into the projected goal direction, t = (P g + beta |g| b) / max(|.|, smoothing |g|); breaks exactly symmetric cases. 0 = the fallback only where the projection is exactly zero."
+    validation:
+      bounds<>: [0.0, 1.0]
+  tangential_smoothing:
+    type: double
+    default_value: 0.25
+    unit: "1"
+    description: "The tangential direction is normalised by max(|v|, smoothing |x_g - x_e|) instead of |v|, so it shrinks continuously instead of flipping where the goal direction is parallel to the normal (0 = plain unit vector)."
+    validation:
+      bounds<>: [0.0, 1.0]
+  reaction_damping:
+    type: double
+    default_value: 0.3
+    unit: N s/m
+    description: "D in F_react = F_R - D J_F qdot (the paper's one tuning parameter). The torque iteration stays stable while step_gain * D * |J_F|^2 / dt is well below 1."
+    validation:
+      gt_eq<>: [0.0]
+
+  # --- moving obstacles ---------------------------------------------------------------------
+  prediction_max_age:
+    type: double
+    default_value: 0.1
+    unit: s
+    description: "Each primitive is moved to the control time by its velocity times the age of the obstacle data, at most this age (older data is extrapolated no further)."
+    validation:
+      gt_eq<>: [0.0]
+  approach_horizon:
+    type: double
+    default_value: 0.3
+    unit: s
+    description: "T_h: the repulsion uses d_eff = d - T_h * clip(v, -recede_speed_max, approach_speed_max), v = obstacle velocity along the normal towards the link, so an approaching obstacle pushes harder and from further away, a receding one softer. 0 = ignore obstacle velocities in the repulsion."
+    validation:
+      gt_eq<>: [0.0]
+  approach_speed_max:
+    type: double
+    default_value: 2.0
+    unit: m/s
+    description: "Largest approach speed counted in d_eff (people's hands reach about 2 m/s); bounds the velocity term."
+    validation:
+      gt_eq<>: [0.0]
+  recede_speed_max:
+    type: double
+    default_value: 0.25
+    unit: m/s
+    description: "Largest receding speed counted in d_eff; smaller than approach_speed_max so that a close, receding obstacle still repels."
+    validation:
+      gt_eq<>: [0.0]
+
+  # --- task ---------------------------------------------------------------------------------
+  attraction_gain:
+    type: double
+    default_value: 400.0
+    unit: N/m
+    description: "k_a in the task force F_a = sat(k_a (x_g - x_e), F_a,max) - k_v xdot_e."
+    validation:
+      gt_eq<>: [0.0]
+  attraction_max:
+    type: double
+    default_value: 20.0
+    unit: N
+    description: "F_a,max: saturation of the attraction (reached at attraction_max / attraction_gain from the goal)."
+    validation:
+      gt<>: [0.0]
+  task_damping:
+    type: double
+    default_value: 0.2
+    unit: N s/m
+    description: "k_v: damping of the tool velocity in the task force."
+    validation:
+      gt_eq<>: [0.0]
+  posture_gain:
+    type: double
+    default_value: 2.0
+    unit: N m/rad
+    description: "k_p of the null-space posture term k_p (I - J_e^+ J_e)(posture - q); it also takes the arm out of the singular stretched zero pose, where J_e^T F_a vanishes. 0 = off."
+    validation:
+      gt_eq<>: [0.0]
+  posture:
+    type: double_array
+    default_value: [0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0]
+    unit: rad
+    description: "Preferred joint positions for the posture term (one per joint, inside the joint limits); the default bends the elbow of the default arm."
+    validation:
+      fixed_size<>: [7]
+  posture_damping:
+    type: double
+    default_value: 0.01
+    unit: m
+    description: "lambda of the damped pseudo-inverse J_e^+ = J_e^T (J_e J_e^T + lambda^2 I)^-1 in the posture projector."
+    validation:
+      gt<>: [0.0]
+
+  # --- torque iteration ---------------------------------------------------------------------
+  step_gain:
+    type: double
+    default_value: 0.001
+    unit: rad/(N m)
+    description: "eta in q_(k+1) = q_k + eta tau_k (per control step)."
+    validation:
+      gt<>: [0.0]
+  velocity_limit_scale:
+    type: double
+    default_value: 1.0
+    unit: "1"
+    description: "Fraction of each joint's URDF velocity limit a step may use: |dq_j| <= scale * qdot_max_j * dt (the whole step is scaled, keeping its direction)."
+    validation:
+      gt<>: [0.0]
+      lt_eq<>: [1.0]
+  joint_limit_margin:
+    type: double
+    default_value: 0.01
+    unit: rad
+    description: "Commands stay this far inside each joint's position limits."
+    validation:
+      gt_eq<>: [0.0]
+  goal_tolerance:
+    type: double
+    default_value: 0.01
+    unit: m
+    description: "eps_goal: the goal is reached when |x_e - x_g| <= goal_tolerance and the arm is still; the tangential force also fades out within this distance of the goal."
+    validation:
+      gt<>: [0.0]
+  still_velocity:
+    type: double
+    default_value: 0.05
+    unit: rad/s
+    description: "The arm counts as still when every |qdot_j| <= still_velocity."
+    validation:
+      gt<>: [0.0]
+
+  # --- speed and separation monitoring ------------------------------------------------------
+  ssm_enabled:
+    type: bool
+    default_value: true
+    unit: ""
+    description: "Speed and separation monitoring: scale the goal-directed motion down between ssm_slow_distance and ssm_stop_distance and hold position below ssm_stop_distance."
+  ssm_slow_distance:
+    type: double
+    default_value: 0.15
+    unit: m
+    description: "d_slow: below this minimum clearance the task and posture torques are scaled by (d_min - d_stop) / (d_slow - d_stop)."
+    validation:
+      gt<>: [0.0]
+  ssm_stop_distance:
+    type: double
+    default_value: 0.03
+    unit: m
+    description: "d_stop: protective distance; below it the arm holds position (protective stop). Must be smaller than ssm_slow_distance."
+    validation:
+      gt_eq<>: [0.0]
+  ssm_hysteresis:
+    type: double
+    default_value: 0.02
+    unit: m
+    description: "A protective stop ends only when the minimum clearance exceeds ssm_stop_distance + ssm_hysteresis."
+    validation:
+      gt_eq<>: [0.0]
+
+  # --- APF baseline -------------------------------------------------------------------------
+  apf_repulsion_gain:
+    type: double
+    default_value: 0.1
+    unit: N m^3
+    description: "eta_r of the APF baseline's repulsion at the tool, eta_r (1/d - 1/rho) / d^2 (Khatib's FIRAS), capped at repulsion_max."
+    validation:
+      gt_eq<>: [0.0]
+
+  # --- node ---------------------------------------------------------------------------------
+  input_timeout:
+    type: double
+    default_value: 0.1
+    unit: s
+    description: "The controller node holds position when the joint state or the obstacle stream is older than this, and resumes when fresh data returns."
+    validation:
+      gt<>: [0.0]

@@ -1,0 +1,393 @@
+"""The MVEE reaction motion (METHOD.md section 7): one pure, deterministic control step.
+
+Per step, for the arm at ``q`` and obstacle primitives predicted to the control time:
+
+1. Virtual end-effectors: on every robot segment i, x_i = the point of its axis closest to its
+   nearest primitive, o_i the obstacle point, n_i = unit(x_i - o_i) (from obstacle to robot),
+   d_i the clearance (axis distance minus both radii).
+2. Moving obstacles (**choice**, after Flacco et al. 2012's velocity-dependent repulsion): each
+   primitive is first moved to the control time by its velocity times the age of the obstacle
+   data (at most ``prediction_max_age``). Then the repulsion sees an *effective* distance
+   shortened by what the obstacle would cover towards the link within a time horizon T_h:
+
+       v_i = v_obstacle . n_i                      (> 0 approaching, < 0 receding)
+       d_eff,i = d_i - T_h clip(v_i, -v_recede,max, v_approach,max)
+
+   So an approaching obstacle pushes harder and from further away, a receding one softer, and
+   the push stays bounded (f <= F_max, the effect capped by the two speed limits; a smaller cap
+   for receding keeps a close, slowly receding person repulsive). The robot's own velocity is
+   not counted here: the reaction damping below already acts on it.
+3. Repulsive magnitude f(d) = F_max / (1 + exp((2 d / rho - 1) alpha)) for d < rho, else 0,
+   evaluated at d_eff,i.
+4. F_i = f n_i + k_t f t_i with t_i = v_i / max(|v_i|, sigma |g|), g = x_g - x_e,
+   v_i = (I - n_i n_i^T) g + beta |g| b_i and b_i a fixed perpendicular of n_i (n_i x z, or
+   n_i x x when n_i is vertical). **choice**: with beta = sigma = 0 this is METHOD.md's
+   t_i = unit((I - n_i n_i^T) g) with the fixed perpendicular only where the projection is
+   exactly zero. A small beta (``tangential_bias``) makes the symmetry breaking continuous, and
+   sigma (``tangential_smoothing``) lets t_i shrink instead of flipping from one step to the
+   next where g is (nearly) parallel to n_i (a plain unit vector there makes the arm chatter at
+   the equilibrium between attraction and repulsion). The tangential part fades linearly to
+   zero within ``goal_tolerance`` of the goal, where there is nowhere left to slide to.
+5. Weights per direction l: W_i^l = |F_i^l| / sum_j |F_j^l| (0 where the sum is 0).
+6. VEE Jacobians J_i (3, 7): column k = z_k x (x_i - p_k) up to the segment's link, zero beyond;
+   force Jacobian J_F = sum_i diag(W_i) J_i; resultant F_R = sum_i F_i;
+   F_react = F_R - D J_F qdot while F_R != 0, else 0.
+7. Task force F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot.
+8. tau = s (J_e^T F_a + tau_posture) + J_F^T F_react, with the optional null-space posture
+   term tau_posture = k_p (I - J_e^+ J_e)(q_rest - q) and the speed scale s of the speed and
+   separation monitoring (core/safety.py).
+9. q_next = q + eta tau with the whole step scaled down (keeping its direction) until every
+   |dq_j| <= qdot_max,j * velocity_limit_scale * dt, then clamped inside the joint limits
+   shrunk by ``joint_limit_margin`` (from outside that band it returns at most one velocity-
+   limited step per cycle); q_next = q during a protective stop.
+10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
+
+Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
+the same sign in each direction; two segments pushed in opposite directions (an obstacle on
+either side) partly cancel in F_R, as in the paper's formulation.
+
+The posture term also takes the arm out of the stretched zero pose: there the tool can only move
+along x, so J_e^T F_a is exactly zero for the paper's goal (0, -0.65, 0.45) m.
+
+API: :func:`mvee_step` (validated, pure), or a :class:`MveeController` built once with
+:meth:`MveeController.step` (validated) and :meth:`MveeController.step_unchecked` (the node's
+fast path: float64 arrays of the right shapes assumed). The numba kernels are in
+core/_controller_kernels.py.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from typing import NamedTuple
+
+import numpy as np
+
+from mvee_avoidance.core import _controller_kernels as kernels
+from mvee_avoidance.core import _geometry_kernels
+from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.safety import RUNNING, STOPPED, ControllerState
+
+__all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'mvee_step', 'repulsion_magnitude']
+
+
+class StepDiagnostics(NamedTuple):
+    """What one control step computed (S robot segments, P primitives, 7 joints).
+
+    Forces are virtual newtons, torques N m, distances metres, world frame. A segment with no
+    obstacle has clearance +inf, primitive -1, control and obstacle point at its midpoint and a
+    zero normal. For the APF baseline the per-segment forces, weights and Jacobians are zero
+    and ``resultant_force`` = ``reaction_force`` = the repulsion at the tool.
+    """
+
+    joint_step: np.ndarray          # (7,) q_next - q, rad
+    nearest_primitive: np.ndarray   # (S,) int, index into the PrimitiveSet, -1 none
+    clearance: np.ndarray           # (S,) d_i, m (predicted obstacles)
+    effective_distance: np.ndarray  # (S,) d_eff,i after the approach-speed correction, m
+    approach_speed: np.ndarray      # (S,) v_obstacle . n_i, m/s (> 0 approaching)
+    control_point: np.ndarray       # (S, 3) x_i on the segment axis
+    obstacle_point: np.ndarray      # (S, 3) o_i on the primitive
+    normal: np.ndarray              # (S, 3) n_i, from obstacle to robot
+    repulsion: np.ndarray           # (S,) f(d_eff,i), N
+    radial_force: np.ndarray        # (S, 3) f n_i
+    tangential_force: np.ndarray    # (S, 3) k_t f t_i
+    force: np.ndarray               # (S, 3) F_i
+    weight: np.ndarray              # (S, 3) W_i per x, y, z
+    vee_jacobian: np.ndarray        # (S, 3, 7) J_i
+    force_jacobian: np.ndarray      # (3, 7) J_F
+    resultant_force: np.ndarray     # (3,) F_R
+    reaction_force: np.ndarray      # (3,) F_react
+    task_force: np.ndarray          # (3,) F_a
+    task_torque: np.ndarray         # (7,) J_e^T F_a
+    posture_torque: np.ndarray      # (7,) null-space posture term
+    avoidance_torque: np.ndarray    # (7,) J_F^T F_react
+    torque: np.ndarray              # (7,) tau
+    min_clearance: float            # min_i d_i, m (+inf: no obstacles)
+    speed_scale: float              # s in [0, 1]
+    protective_stop: bool           # the arm holds position
+    goal_distance: float            # |x_e - x_g|, m
+    goal_reached: bool              # goal_distance <= tolerance and the arm still
+    tool_point: np.ndarray          # (3,) x_e
+    pair_clearance: np.ndarray      # (S, P) every segment against every primitive, m
+
+
+def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray:
+    """The repulsive magnitude f(d) = F_max / (1 + exp((2 d / rho - 1) alpha)), 0 for d >= rho.
+
+    Parameters
+    ----------
+    d : array_like
+        Distances, metres.
+    rho, f_max, alpha : float
+        Safety index (m, > 0), maximum force (N, >= 0), steepness (> 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        f(d), same shape as ``d``, newtons.
+    """
+    d = np.asarray(d, dtype=np.float64)
+    if np.isnan(d).any():
+        raise ValueError('d must not be NaN')
+    for name, value, positive in (('rho', rho, True), ('f_max', f_max, False), ('alpha', alpha, True)):
+        if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
+            raise ValueError(f'{name} must be finite and {"> 0" if positive else ">= 0"}, got {value}')
+    flat = np.array([kernels.repulsion_magnitude(float(v), rho, f_max, alpha) for v in d.ravel()])
+    return flat.reshape(d.shape)
+
+
+def _vector(value, name, size):
+    # A writable C-contiguous copy: the kernels are compiled for exactly that array type.
+    try:
+        array = np.array(value, dtype=np.float64, order='C', copy=True)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a numeric array of shape ({size},)') from None
+    if array.shape != (size,):
+        raise ValueError(f'{name} must have shape ({size},), got {array.shape}')
+    if not np.isfinite(array).all():
+        raise ValueError(f'{name} must be finite, got {array}')
+    return array
+
+
+class MveeController:
+    """The MVEE control law for one arm and one parameter set; see the module docstring.
+
+    Parameters
+    ----------
+    model : ArmModel
+        The arm (core/kinematics.py).
+    params : ControllerParameters
+    repulsion : bool
+        False switches every repulsion off (method ``attraction_only``): the same task motion
+        with no avoidance, for showing what the avoidance prevents.
+
+    Raises
+    ------
+    ValueError
+        Not an ArmModel / ControllerParameters, a posture outside the joint limits, or a joint
+        limit margin that leaves no room between the limits.
+    """
+
+    _kernel = staticmethod(kernels.mvee_kernel)
+    _tool_row = False
+
+    def __init__(self, model, params: ControllerParameters, repulsion: bool = True):
+        if not isinstance(params, ControllerParameters):
+            raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
+        for attribute in ('forward', 'skeleton', 'joint_limits', 'segment_link_indices', 'segment_radii'):
+            if not hasattr(model, attribute):
+                raise ValueError(f'model must be an ArmModel (missing {attribute!r}), got {type(model).__name__}')
+        self.model = model
+        self.params = params
+        limits = model.joint_limits
+        self.n_joints = len(limits.lower)
+        lower = np.asarray(limits.lower, dtype=np.float64)
+        upper = np.asarray(limits.upper, dtype=np.float64)
+        margin = params.joint_limit_margin
+        self._q_lo = np.ascontiguousarray(lower + margin)
+        self._q_hi = np.ascontiguousarray(upper - margin)
+        tight = np.flatnonzero(self._q_lo > self._q_hi)
+        if tight.size:
+            raise ValueError(f'joint_limit_margin {margin} rad leaves no range for joint(s) {tight.tolist()}')
+        self._posture = np.array(params.posture, dtype=np.float64)
+        if self._posture.shape != (self.n_joints,):
+            raise ValueError(f'posture must have {self.n_joints} elements, got {self._posture.shape[0]}')
+        outside = np.flatnonzero((self._posture < lower) | (self._posture > upper))
+        if outside.size:
+            raise ValueError(f'posture is outside the joint limits at joint(s) {outside.tolist()}')
+        self._dq_max = np.ascontiguousarray(
+            np.asarray(limits.velocity, dtype=np.float64) * params.velocity_limit_scale * params.control_period)
+        self._seg_link = np.ascontiguousarray(model.segment_link_indices, dtype=np.int64)
+        radius = np.asarray(model.segment_radii, dtype=np.float64)
+        self.n_segments = radius.shape[0]
+        # The APF baseline appends the tool as a sphere of the last segment's radius.
+        self._radius = np.ascontiguousarray(np.append(radius, radius[-1]) if self._tool_row else radius)
+        self._prm = kernels.parameter_vector(params, repulsion_enabled=repulsion)
+        self._max_age = params.prediction_max_age
+        self._zero_velocity = {}
+
+    # ------------------------------------------------------------------ API
+    def step(self, q, qdot, goal, obstacles, obstacle_velocity=None, obstacle_age=0.0,
+             state: ControllerState | None = None):
+        """One validated control step.
+
+        Parameters
+        ----------
+        q, qdot : array_like, shape (7,)
+            Joint positions (rad) and velocities (rad/s), as measured.
+        goal : array_like, shape (3,)
+            Goal of the tool point, metres.
+        obstacles : PrimitiveSet
+            The obstacle primitives, as perceived ``obstacle_age`` seconds ago.
+        obstacle_velocity : array_like, shape (P, 3), optional
+            Velocity of each primitive (capsules first, then boxes), m/s; None = static.
+        obstacle_age : float
+            Age of the obstacle data at the control time, seconds (>= 0).
+        state : ControllerState, optional
+            Returned by the previous step (default: no protective stop).
+
+        Returns
+        -------
+        q_next : numpy.ndarray, shape (7,)
+            The joint position command, rad.
+        diagnostics : StepDiagnostics
+        state_next : ControllerState
+        """
+        q = _vector(q, 'q', self.n_joints)
+        qdot = _vector(qdot, 'qdot', self.n_joints)
+        goal = _vector(goal, 'goal', 3)
+        if not isinstance(obstacles, PrimitiveSet):
+            raise ValueError(f'obstacles must be a PrimitiveSet, got {type(obstacles).__name__}')
+        n_primitives = len(obstacles)
+        if obstacle_velocity is not None:
+            try:
+                obstacle_velocity = np.array(obstacle_velocity, dtype=np.float64, order='C', copy=True)
+            except (TypeError, ValueError):
+                raise ValueError(f'obstacle_velocity must be a numeric array of shape ({n_primitives}, 3)') from None
+            if obstacle_velocity.shape != (n_primitives, 3):
+                raise ValueError(f'obstacle_velocity must have shape ({n_primitives}, 3) (one row per primitive), '
+                                 f'got {obstacle_velocity.shape}')
+            if not np.isfinite(obstacle_velocity).all():
+                raise ValueError('obstacle_velocity must be finite, got NaN or infinity')
+        if not isinstance(obstacle_age, numbers.Real) or isinstance(obstacle_age, bool) \
+                or not math.isfinite(obstacle_age) or obstacle_age < 0.0:
+            raise ValueError(f'obstacle_age must be a finite number of seconds >= 0, got {obstacle_age!r}')
+        if state is None:
+            state = RUNNING
+        elif not isinstance(state, ControllerState):
+            raise ValueError(f'state must be a ControllerState, got {type(state).__name__}')
+        return self.step_unchecked(q, qdot, goal, obstacles, obstacle_velocity, float(obstacle_age), state)
+
+    def step_unchecked(self, q, qdot, goal, obstacles, obstacle_velocity, obstacle_age, state):
+        """:meth:`step` without input checks, for a node's control loop.
+
+        q, qdot (7,) and goal (3,) must be writable C-contiguous float64 arrays (another array
+        type makes numba compile a second specialisation on first use), obstacle_velocity a
+        (P, 3) array of the same kind or None, obstacle_age a float >= 0, state a
+        ControllerState. Nothing is validated; results are as :meth:`step`.
+        """
+        fk = self.model.forward(q)
+        skeleton = self.model.skeleton(fk)
+        # Writable C copies (a few hundred ns each) keep the kernels' argument types fixed,
+        # whatever views the kinematics hands out.
+        joint_pos = np.array(fk.joint_positions)
+        joint_axes = np.array(fk.joint_axes)
+        tool = np.array(fk.tool_point)
+        seg_start = np.array(skeleton.start)
+        seg_end = np.array(skeleton.end)
+        if self._tool_row:
+            rows_start = np.concatenate((seg_start, tool[None]))
+            rows_end = np.concatenate((seg_end, tool[None]))
+        else:
+            rows_start, rows_end = seg_start, seg_end
+        n_rows = rows_start.shape[0]
+        n_primitives = len(obstacles)
+        if obstacle_velocity is None:
+            velocity = self._zero_velocity.get(n_primitives)
+            if velocity is None:
+                velocity = self._zero_velocity.setdefault(n_primitives, np.zeros((n_primitives, 3)))
+        else:
+            velocity = obstacle_velocity
+        # Always through the prediction (a copy when the age is 0), made read-only like a
+        # PrimitiveSet's arrays: the geometry kernel then sees the array types it is compiled
+        # (and cached) for by geometry.warm_up, not a second specialisation.
+        age = min(obstacle_age, self._max_age) if obstacle_velocity is not None else 0.0
+        capsule_a, capsule_b, box_center = kernels.predict_primitives(
+            obstacles.capsule_a, obstacles.capsule_b, obstacles.box_center, velocity, age)
+        capsule_a.flags.writeable = capsule_b.flags.writeable = box_center.flags.writeable = False
+        clearance = np.empty((n_rows, n_primitives))
+        robot_point = np.empty((n_rows, n_primitives, 3))
+        obstacle_point = np.empty((n_rows, n_primitives, 3))
+        normal = np.empty((n_rows, n_primitives, 3))
+        if n_primitives:
+            status = _geometry_kernels.segments_vs_primitives_kernel(
+                rows_start, rows_end, self._radius,
+                capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
+                obstacles.box_half_extents, clearance, robot_point, obstacle_point, normal)
+            if status:
+                raise ValueError(f'robot segments are not finite (geometry status {status})')
+        out = self._kernel(joint_pos, joint_axes, tool, seg_start, seg_end,
+                           self._seg_link, clearance, robot_point, obstacle_point, normal, velocity,
+                           q, qdot, goal, self._q_lo, self._q_hi, self._dq_max, self._posture,
+                           self._prm, state.protective_stop)
+        diagnostics = StepDiagnostics(*out[1:], tool_point=tool, pair_clearance=clearance[:self.n_segments])
+        return out[0], diagnostics, (STOPPED if out[25] else RUNNING)
+
+    def warm_up(self):
+        """Compile (or load from numba's cache) every kernel now, e.g. when a node starts."""
+        primitives = PrimitiveSet(capsule_a=np.zeros((1, 3)) + 5.0, capsule_b=np.ones((1, 3)) + 5.0,
+                                  capsule_radius=np.ones(1) * 0.1)
+        q = np.zeros(self.n_joints)
+        goal = np.asarray(self.model.tool_point(q), dtype=np.float64)
+        self.step(q, q, goal, primitives, np.zeros((1, 3)), 0.01)
+        self.step(q, q, goal, PrimitiveSet.empty())
+
+
+def controller_for(model, params: ControllerParameters):
+    """The controller ``params.method`` names: MVEE, the APF baseline, or attraction only."""
+    if not isinstance(params, ControllerParameters):
+        raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
+    if params.method == 'apf':
+        from mvee_avoidance.core.apf import ApfController
+        return ApfController(model, params)
+    return MveeController(model, params, repulsion=params.method != 'attraction_only')
+
+
+_CACHE_SIZE = 8
+_cache: dict = {}
+
+
+def _cached(cls, model, params):
+    """A controller per (class, model, params), so the pure step functions do not rebuild it.
+
+    Looked up by identity first (no hashing of the parameters in the loop), then by equal
+    parameters, so a caller passing equal but new parameter objects still hits the cache.
+    """
+    key = (cls, id(model), id(params))
+    controller = _cache.get(key)
+    if controller is not None and controller.model is model and controller.params is params:
+        return controller
+    by_value = (cls, id(model), params)
+    controller = _cache.get(by_value)
+    if controller is None or controller.model is not model:
+        if len(_cache) >= _CACHE_SIZE:
+            _cache.clear()
+        controller = cls(model, params)
+        _cache[by_value] = controller
+    if controller.params is params:
+        _cache[key] = controller
+    return controller
+
+
+def mvee_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state, obstacle_age=0.0):
+    """One MVEE control step: pure and deterministic (see the module docstring).
+
+    Parameters
+    ----------
+    model : ArmModel
+    q, qdot : array_like, shape (7,)
+        Measured joint positions (rad) and velocities (rad/s).
+    goal : array_like, shape (3,)
+        Tool goal, metres.
+    obstacles : PrimitiveSet
+    obstacle_velocity : array_like (P, 3) or None
+        Primitive velocities, m/s (None: static).
+    params : ControllerParameters
+    state : ControllerState or None
+        From the previous step (None: no protective stop).
+    obstacle_age : float
+        Age of the obstacle data at the control time, seconds.
+
+    Returns
+    -------
+    q_next : numpy.ndarray (7,), diagnostics : StepDiagnostics, state_next : ControllerState
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, NaN or infinite inputs, a negative age, wrong types.
+    """
+    if not isinstance(params, ControllerParameters):
+        raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
+    return _cached(MveeController, model, params).step(q, qdot, goal, obstacles, obstacle_velocity,
+                                                       obstacle_age, state)

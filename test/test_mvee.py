@@ -1,0 +1,672 @@
+"""The MVEE control law, the APF baseline, speed and separation monitoring and the parameters.
+
+References are independent of the kernels under test: the closed forms of METHOD.md section 7
+written out below in plain numpy on top of the scalar geometry functions and the public
+kinematics (``reference_step``), central finite differences for every Jacobian, and closed-loop
+runs of the pure core (dt = 2 ms) against the scenario each claim is about.
+"""
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.core import geometry
+from mvee_avoidance.core.apf import ApfController, apf_step
+from mvee_avoidance.core.controller_params import ControllerParameters, default_schema_path, load_schema
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.mvee import (MveeController, StepDiagnostics, controller_for, mvee_step,
+                                      repulsion_magnitude)
+from mvee_avoidance.core.safety import RUNNING, STOPPED, ControllerState, speed_separation
+
+PAPER_GOAL = np.array([0.0, -0.65, 0.45])
+
+
+@pytest.fixture(scope='module')
+def model():
+    return ArmModel.from_urdf(default_urdf_path())
+
+
+@pytest.fixture(scope='module')
+def params():
+    return ControllerParameters()
+
+
+def sphere(center, radius):
+    center = np.asarray(center, dtype=float)
+    return PrimitiveSet(capsule_a=center[None], capsule_b=center[None], capsule_radius=np.array([radius]))
+
+
+def random_rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    return q
+
+
+def random_scene(rng, n_capsules=4, n_boxes=3):
+    """Capsules and boxes scattered through the arm's workspace (some touching or inside it)."""
+    centers = rng.uniform([-0.6, -0.8, 0.0], [0.6, 0.6, 1.0], size=(n_capsules + n_boxes, 3))
+    directions = rng.normal(size=(n_capsules, 3))
+    half = rng.uniform(0.0, 0.2, size=(n_capsules, 1)) * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    return PrimitiveSet(
+        capsule_a=centers[:n_capsules] - half, capsule_b=centers[:n_capsules] + half,
+        capsule_radius=rng.uniform(0.02, 0.12, n_capsules), box_center=centers[n_capsules:],
+        box_rotation=np.array([random_rotation(rng) for _ in range(n_boxes)]),
+        box_half_extents=rng.uniform(0.03, 0.15, size=(n_boxes, 3)))
+
+
+# ---------------------------------------------------------------------------------------------
+# the independent reference: METHOD.md section 7 written out directly
+# ---------------------------------------------------------------------------------------------
+
+def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, method='mvee'):
+    """One control step computed the slow, obvious way (dict of the quantities it defines)."""
+    dt = 1.0 / p.control_rate
+    if velocity is None:
+        velocity = np.zeros((len(primitives), 3))
+    shift = velocity * min(age, p.prediction_max_age)
+    nc = primitives.n_capsules
+    skeleton = model.skeleton(q)
+    radius = model.segment_radii
+    tool = model.tool_point(q)
+    rows = [(skeleton.start[i], skeleton.end[i], radius[i]) for i in range(len(radius))]
+    if method == 'apf':
+        rows.append((tool, tool, radius[-1]))
+    table = []                                     # per row: list of (clearance, x, o, n)
+    for start, end, r in rows:
+        entries = []
+        for j in range(nc):
+            signed, x, o, n = geometry.segment_capsule(start, end, primitives.capsule_a[j] + shift[j],
+                                                       primitives.capsule_b[j] + shift[j],
+                                                       primitives.capsule_radius[j], return_normal=True)
+            entries.append((signed - r, x, o, n))
+        for j in range(primitives.n_boxes):
+            signed, x, o, n = geometry.segment_box(start, end, primitives.box_center[j] + shift[nc + j],
+                                                   primitives.box_rotation[j], primitives.box_half_extents[j],
+                                                   return_normal=True)
+            entries.append((signed - r, x, o, n))
+        table.append(entries)
+    n_seg = len(radius)
+    nearest = [int(np.argmin([e[0] for e in table[i]])) if table[i] else -1 for i in range(n_seg)]
+    d = np.array([table[i][nearest[i]][0] if nearest[i] >= 0 else np.inf for i in range(n_seg)])
+    d_min = d.min()
+
+    # speed and separation monitoring
+    if not p.ssm_enabled:
+        scale, stop = 1.0, False
+    else:
+        stop = d_min <= p.ssm_stop_distance + p.ssm_hysteresis if stopped else d_min < p.ssm_stop_distance
+        scale = 0.0 if stop else float(np.clip((d_min - p.ssm_stop_distance)
+                                               / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
+
+    g = goal - tool
+    g_norm = np.linalg.norm(g)
+    f_max = 0.0 if method == 'attraction_only' else p.repulsion_max
+    forces = np.zeros((n_seg, 3))
+    magnitude = np.zeros(n_seg)
+    effective = d.copy()
+    jacobians = np.zeros((n_seg, 3, 7))
+    for i in range(n_seg):
+        if nearest[i] < 0:
+            continue
+        _, x, o, n = table[i][nearest[i]]
+        jacobians[i] = model.point_jacobian(q, int(model.segment_link_indices[i]), x)
+        if method == 'apf':
+            continue
+        v = velocity[nearest[i]] @ n
+        effective[i] = d[i] - p.approach_horizon * np.clip(v, -p.recede_speed_max, p.approach_speed_max)
+        f = f_max / (1 + math.exp((2 * effective[i] / p.safety_index - 1) * p.repulsion_steepness)) \
+            if effective[i] < p.safety_index else 0.0
+        magnitude[i] = f
+        b = np.cross(n, [0.0, 0.0, 1.0])
+        if np.linalg.norm(b) < 1e-3:
+            b = np.cross(n, [1.0, 0.0, 0.0])
+        b /= np.linalg.norm(b)
+        w = g - (g @ n) * n + p.tangential_bias * g_norm * b
+        t = w / max(np.linalg.norm(w), p.tangential_smoothing * g_norm) if np.linalg.norm(w) > 1e-12 else b
+        forces[i] = f * n + p.tangential_gain * f * min(1.0, g_norm / p.goal_tolerance) * t
+    sums = np.abs(forces).sum(axis=0)
+    weights = np.divide(np.abs(forces), sums, out=np.zeros_like(forces), where=sums > 0)
+    force_jacobian = sum(np.diag(weights[i]) @ jacobians[i] for i in range(n_seg))
+    resultant = forces.sum(axis=0)
+    reaction = resultant - p.reaction_damping * force_jacobian @ qdot if np.any(resultant != 0) else np.zeros(3)
+
+    jac_e = model.point_jacobian(q, 7, tool)
+    attraction = p.attraction_gain * g
+    if np.linalg.norm(attraction) > p.attraction_max:
+        attraction *= p.attraction_max / np.linalg.norm(attraction)
+    task_force = attraction - p.task_damping * jac_e @ qdot
+    pinv = jac_e.T @ np.linalg.inv(jac_e @ jac_e.T + p.posture_damping ** 2 * np.eye(3))
+    tau_posture = p.posture_gain * (np.eye(7) - pinv @ jac_e) @ (np.array(p.posture) - q)
+    if method == 'apf':
+        rep = np.zeros(3)
+        tool_entries = table[n_seg]
+        if tool_entries:
+            k = int(np.argmin([e[0] for e in tool_entries]))
+            dt_, _, _, n_t = tool_entries[k]
+            if dt_ < p.safety_index:
+                dc = max(dt_, 1e-3)
+                rep = min(p.apf_repulsion_gain * (1 / dc - 1 / p.safety_index) / dc ** 2, p.repulsion_max) * n_t
+        tau_avoid = jac_e.T @ rep
+        resultant = reaction = rep
+    else:
+        tau_avoid = force_jacobian.T @ reaction
+    tau = scale * (jac_e.T @ task_force + tau_posture) + tau_avoid
+
+    dq_max = model.joint_limits.velocity * p.velocity_limit_scale * dt
+    dq = p.step_gain * tau
+    dq = dq * min(1.0, np.min(dq_max / np.maximum(np.abs(dq), 1e-300)))
+    lo = model.joint_limits.lower + p.joint_limit_margin
+    hi = model.joint_limits.upper - p.joint_limit_margin
+    dq = np.clip(np.clip(q + dq, lo, hi) - q, -dq_max, dq_max)
+    if stop:
+        dq = np.zeros(7)
+    return dict(q_next=q + dq, clearance=d, effective_distance=effective, repulsion=magnitude,
+                force=forces, weight=weights, vee_jacobian=jacobians, force_jacobian=force_jacobian,
+                resultant_force=resultant, reaction_force=reaction, task_force=task_force,
+                posture_torque=tau_posture, torque=tau, speed_scale=scale, protective_stop=stop,
+                goal_distance=g_norm)
+
+
+# ---------------------------------------------------------------------------------------------
+# closed-loop runs of the pure core
+# ---------------------------------------------------------------------------------------------
+
+def run(controller, q0, goal, primitives, steps, check_limits=None, record_every=0):
+    """Integrate q_(k+1) = step(q_k) with qdot = dq / dt; stop when the goal is reached.
+
+    Returns a dict: final q and diagnostics, the step the goal was reached at (None: never),
+    per-segment minimum clearance over the run, the tool path and every ``record_every``-th q.
+    """
+    dt = controller.params.control_period
+    q = np.array(q0, dtype=float)
+    qdot = np.zeros(7)
+    state = RUNNING
+    min_clearance = np.full(controller.n_segments, np.inf)
+    path = []
+    configurations = []
+    reached_at = None
+    for k in range(steps):
+        q_next, diag, state = controller.step_unchecked(q, qdot, goal, primitives, None, 0.0, state)
+        if check_limits is not None:
+            check_limits(q, q_next)
+        min_clearance = np.minimum(min_clearance, diag.clearance)
+        path.append(diag.tool_point)
+        if record_every and k % record_every == 0:
+            configurations.append(q)
+        qdot = (q_next - q) / dt
+        q = q_next
+        if diag.goal_reached:
+            reached_at = k
+            break
+    return dict(q=q, diag=diag, reached_at=reached_at, min_clearance=min_clearance, path=np.array(path),
+                configurations=configurations)
+
+
+# ---------------------------------------------------------------------------------------------
+# parameters
+# ---------------------------------------------------------------------------------------------
+
+def test_yaml_schema_matches_the_parameter_object():
+    schema = load_schema()
+    python = ControllerParameters.schema()
+    assert list(schema) == list(python)
+    for name, entry in schema.items():
+        assert entry['description'].strip(), name
+        assert 'unit' in entry, name
+        assert entry['type'] == python[name]['type'], name
+        assert entry['default_value'] == python[name]['default_value'], name
+        assert (entry.get('validation') or {}) == python[name]['validation'], name
+    assert ControllerParameters.from_yaml(default_schema_path()) == ControllerParameters()
+
+
+def test_parameters_from_a_ros_parameter_file(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('controller_node:\n  ros__parameters:\n    safety_index: 0.4\n    method: apf\n'
+                    '    posture: [0, 0.1, 0, 1, 0, 0, 0]\n')
+    loaded = ControllerParameters.from_yaml(path)
+    assert loaded.safety_index == 0.4 and loaded.method == 'apf'
+    assert loaded.posture == (0.0, 0.1, 0.0, 1.0, 0.0, 0.0, 0.0)
+    assert loaded.repulsion_max == ControllerParameters().repulsion_max
+    assert ControllerParameters.from_dict(loaded.to_dict()) == loaded
+    path.write_text('a:\n  ros__parameters: {safety_index: 0.4}\nb:\n  ros__parameters: {safety_index: 0.5}\n')
+    with pytest.raises(ValueError, match='node_name'):
+        ControllerParameters.from_yaml(path)
+    assert ControllerParameters.from_yaml(path, node_name='b').safety_index == 0.5
+
+
+@pytest.mark.parametrize('name, value', [
+    ('safety_index', 0.0), ('safety_index', -0.1), ('safety_index', float('nan')),
+    ('repulsion_max', -1.0), ('tangential_gain', -0.5), ('reaction_damping', -1.0),
+    ('attraction_gain', -1.0), ('attraction_max', 0.0), ('task_damping', -0.1),
+    ('control_rate', 0.0), ('control_rate', float('inf')), ('step_gain', 0.0),
+    ('repulsion_steepness', 0.0), ('velocity_limit_scale', 1.5), ('velocity_limit_scale', 0.0),
+    ('goal_tolerance', 0.0), ('approach_horizon', -0.1), ('ssm_hysteresis', -0.01),
+    ('input_timeout', 0.0), ('method', 'rrt'), ('posture', [0.0] * 6), ('posture', [0.0] * 6 + [np.nan]),
+    ('safety_index', 'far'), ('safety_index', True), ('ssm_enabled', 1), ('tangential_bias', 2.0),
+])
+def test_bad_parameter_is_named(name, value):
+    with pytest.raises(ValueError, match=name):
+        ControllerParameters.from_dict({name: value})
+
+
+def test_inconsistent_and_unknown_parameters():
+    with pytest.raises(ValueError, match='ssm_stop_distance.*ssm_slow_distance'):
+        ControllerParameters(ssm_stop_distance=0.2, ssm_slow_distance=0.1)
+    with pytest.raises(ValueError, match='unknown controller parameter.*rho'):
+        ControllerParameters.from_dict({'rho': 0.3})
+
+
+def test_controller_rejects_a_posture_outside_the_limits_and_a_huge_margin(model):
+    with pytest.raises(ValueError, match='posture'):
+        MveeController(model, ControllerParameters(posture=(0, 0, 0, 3.0, 0, 0, 0)))
+    with pytest.raises(ValueError, match='joint_limit_margin'):
+        MveeController(model, ControllerParameters(joint_limit_margin=3.0, posture=(0,) * 7))
+
+
+# ---------------------------------------------------------------------------------------------
+# the law, term by term
+# ---------------------------------------------------------------------------------------------
+
+def test_repulsion_magnitude_closed_form():
+    rho, f_max, alpha = 0.25, 60.0, 6.0
+    d = np.linspace(-0.1, 0.4, 501)
+    expected = np.array([f_max / (1 + math.exp((2 * x / rho - 1) * alpha)) if x < rho else 0.0 for x in d])
+    np.testing.assert_allclose(repulsion_magnitude(d, rho, f_max, alpha), expected, rtol=1e-14, atol=0)
+    assert repulsion_magnitude(rho / 2, rho, f_max, alpha) == pytest.approx(f_max / 2, rel=1e-15)
+    assert repulsion_magnitude(rho, rho, f_max, alpha) == 0.0
+    inside = repulsion_magnitude(d[d < rho], rho, f_max, alpha)
+    assert np.all(np.diff(inside) < 0) and inside.max() < f_max
+    with pytest.raises(ValueError, match='rho'):
+        repulsion_magnitude(0.1, 0.0, f_max, alpha)
+    with pytest.raises(ValueError, match='NaN'):
+        repulsion_magnitude(np.nan, rho, f_max, alpha)
+
+
+@pytest.mark.parametrize('method', ['mvee', 'apf', 'attraction_only'])
+def test_step_matches_the_reference(model, method):
+    rng = np.random.default_rng(11)
+    base = ControllerParameters(method=method, ssm_slow_distance=0.4, ssm_stop_distance=0.01)
+    controller = controller_for(model, base)
+    checked = 0
+    for trial in range(30):
+        q = model.random_configuration(rng) * 0.9
+        qdot = rng.normal(scale=0.5, size=7)
+        goal = rng.uniform([-0.5, -0.6, 0.1], [0.5, 0.6, 0.8])
+        primitives = random_scene(rng)
+        velocity = rng.normal(scale=0.8, size=(len(primitives), 3))
+        age = float(rng.uniform(0.0, 0.15))
+        stopped = bool(trial % 3 == 0)
+        q_next, diag, state = controller.step(q, qdot, goal, primitives, velocity, age,
+                                              STOPPED if stopped else RUNNING)
+        ref = reference_step(model, base, q, qdot, goal, primitives, velocity, age, stopped, method)
+        np.testing.assert_allclose(q_next, ref['q_next'], rtol=0, atol=1e-12)
+        for key in ('clearance', 'effective_distance', 'repulsion', 'force', 'weight', 'force_jacobian',
+                    'resultant_force', 'reaction_force', 'task_force', 'posture_torque', 'torque'):
+            np.testing.assert_allclose(getattr(diag, key), ref[key], rtol=1e-9, atol=1e-9, err_msg=key)
+        if method != 'apf':
+            np.testing.assert_allclose(diag.vee_jacobian, ref['vee_jacobian'], rtol=0, atol=1e-12)
+        assert diag.speed_scale == pytest.approx(ref['speed_scale'], abs=1e-12)
+        assert diag.protective_stop == ref['protective_stop'] == state.protective_stop
+        assert diag.goal_distance == pytest.approx(ref['goal_distance'], abs=1e-12)
+        checked += np.count_nonzero(ref['repulsion'])
+    # The scenes do exercise the repulsion (and, for attraction_only, switch it off).
+    assert (checked == 0) if method in ('apf', 'attraction_only') else checked > 20
+
+
+def test_no_obstacles_means_no_forces_and_nothing_undefined(model, params):
+    q = np.array([0.3, 0.5, -0.2, 1.0, 0.1, 0.4, 0.0])
+    q_next, diag, state = mvee_step(model, q, np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), None, params, None)
+    assert np.all(np.isinf(diag.clearance)) and diag.min_clearance == np.inf
+    assert np.all(diag.nearest_primitive == -1)
+    for field in StepDiagnostics._fields:
+        value = np.asarray(getattr(diag, field), dtype=float)
+        assert not np.isnan(value).any(), field
+    assert np.all(diag.force == 0) and np.all(diag.weight == 0) and np.all(diag.reaction_force == 0)
+    assert diag.speed_scale == 1.0 and not diag.protective_stop and state is RUNNING
+    assert np.any(q_next != q)
+
+
+def test_weights_sum_to_one_per_direction(model, params):
+    rng = np.random.default_rng(5)
+    seen = 0
+    for _ in range(40):
+        q = model.random_configuration(rng) * 0.8
+        _, diag, _ = mvee_step(model, q, np.zeros(7), rng.uniform(-0.5, 0.5, 3) + [0, 0, 0.5],
+                               random_scene(rng, 6, 4), None, params, None)
+        active = np.abs(diag.force).sum(axis=0) > 0
+        np.testing.assert_allclose(diag.weight.sum(axis=0)[active], 1.0, rtol=0, atol=1e-14)
+        assert np.all(diag.weight[:, ~active] == 0)
+        assert np.all((diag.weight >= 0) & (diag.weight <= 1))
+        seen += np.count_nonzero(np.count_nonzero(diag.force, axis=0) >= 2)
+    assert seen > 10  # several segments sharing a direction
+
+
+def _body_point_jacobian_fd(model, q, link, point, h=1e-6):
+    """Central differences of a point rigidly attached to ``link``, (3, 7)."""
+    local = np.linalg.solve(model.link_transform(q, link), np.append(point, 1.0))
+    jac = np.empty((3, 7))
+    for k in range(7):
+        step = np.zeros(7)
+        step[k] = h
+        plus = model.link_transform(q + step, link) @ local
+        minus = model.link_transform(q - step, link) @ local
+        jac[:, k] = (plus[:3] - minus[:3]) / (2 * h)
+    return jac
+
+
+def test_every_jacobian_passes_a_finite_difference_check(model, params):
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q = model.random_configuration(rng) * 0.9
+        goal = rng.uniform([-0.4, -0.6, 0.2], [0.4, 0.6, 0.8])
+        _, diag, _ = mvee_step(model, q, np.zeros(7), goal, random_scene(rng, 6, 4), None, params, None)
+        expected_jf = np.zeros((3, 7))
+        for i, link in enumerate(model.segment_link_indices):
+            fd = _body_point_jacobian_fd(model, q, int(link), diag.control_point[i])
+            np.testing.assert_allclose(diag.vee_jacobian[i], fd, rtol=0, atol=1e-8)
+            assert np.all(diag.vee_jacobian[i][:, link:] == 0)   # zero beyond the segment's link
+            expected_jf += np.diag(diag.weight[i]) @ fd
+        # J_F is the derivative of sum_i diag(W_i) x_i(q) with the weights held.
+        np.testing.assert_allclose(diag.force_jacobian, expected_jf, rtol=0, atol=1e-8)
+        # The task Jacobian, through the task force's damping term: F_a(qdot) - F_a(0) = -k_v J_e qdot.
+        qdot = rng.normal(size=7)
+        _, moving, _ = mvee_step(model, q, qdot, goal, PrimitiveSet.empty(), None, params, None)
+        _, still, _ = mvee_step(model, q, np.zeros(7), goal, PrimitiveSet.empty(), None, params, None)
+        fd_tool = _body_point_jacobian_fd(model, q, 7, model.tool_point(q))
+        np.testing.assert_allclose(still.task_force - moving.task_force, params.task_damping * fd_tool @ qdot,
+                                   rtol=0, atol=1e-8)
+
+
+def test_tangential_part_breaks_exact_symmetry(model):
+    """Goal straight behind the obstacle (g parallel to n): the tangential force is still there,
+    perpendicular to n, along the fixed perpendicular n x z."""
+    p = ControllerParameters(tangential_bias=0.0, ssm_enabled=False)
+    q = np.array([0.0, 0.3, 0.0, 0.9, 0.0, 0.3, 0.0])
+    skeleton = model.skeleton(q)
+    x = 0.5 * (skeleton.start[2] + skeleton.end[2])            # middle of the forearm axis
+    axis = skeleton.end[2] - skeleton.start[2]
+    n = np.cross(axis, [0.0, 1.0, 0.0])
+    n /= np.linalg.norm(n)                                     # perpendicular to the forearm, in plane y = 0
+    center = x - (0.1 + 0.05 + model.segment_radii[2]) * n     # sphere 0.1 m below the forearm
+    goal = model.tool_point(q) - 0.6 * n                       # x_g - x_e parallel to the normal
+    _, diag, _ = MveeController(model, p).step(q, np.zeros(7), goal, sphere(center, 0.05))
+    assert diag.nearest_primitive[2] == 0 and diag.clearance[2] == pytest.approx(0.1, abs=1e-9)
+    np.testing.assert_allclose(diag.normal[2], n, atol=1e-9)
+    tangential = diag.tangential_force[2]
+    assert np.linalg.norm(tangential) == pytest.approx(p.tangential_gain * diag.repulsion[2], rel=1e-9)
+    b = np.cross(n, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(tangential / np.linalg.norm(tangential), b / np.linalg.norm(b), atol=1e-9)
+
+
+def test_approaching_obstacle_pushes_harder_than_static_than_receding(model):
+    p = ControllerParameters(ssm_enabled=False)
+    controller = MveeController(model, p)
+    q = np.array([0.2, 0.4, 0.1, 1.0, 0.0, 0.5, 0.0])
+    skeleton = model.skeleton(q)
+    x = 0.5 * (skeleton.start[2] + skeleton.end[2])
+    n = np.cross(skeleton.end[2] - skeleton.start[2], [0.3, 1.0, 0.2])
+    n /= np.linalg.norm(n)
+    results = {}
+    for d0 in (0.12, 0.32):                                    # inside and outside rho = 0.25
+        center = x - (d0 + 0.05 + model.segment_radii[2]) * n
+        primitives = sphere(center, 0.05)
+        for speed in (-3.0, -0.1, 0.0, 0.3, 1.0, 3.0, 30.0):     # along n: > 0 towards the link
+            _, diag, _ = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, speed * n[None], 0.0)
+            assert diag.nearest_primitive[2] == 0
+            assert diag.approach_speed[2] == pytest.approx(speed, rel=1e-9)
+            d_eff = d0 - p.approach_horizon * np.clip(speed, -p.recede_speed_max, p.approach_speed_max)
+            assert diag.effective_distance[2] == pytest.approx(d_eff, abs=1e-9)
+            assert diag.repulsion[2] == pytest.approx(
+                repulsion_magnitude(d_eff, p.safety_index, p.repulsion_max, p.repulsion_steepness), rel=1e-9)
+            results[d0, speed] = diag.repulsion[2]
+    inside = [results[0.12, s] for s in (-3.0, -0.1, 0.0, 0.3, 1.0, 3.0, 30.0)]
+    assert 0 < inside[0] < inside[1] < inside[2] < inside[3] < inside[4] < inside[5]  # receding < static < approaching
+    assert results[0.12, -3.0] == pytest.approx(                           # the receding cap: still repels
+        repulsion_magnitude(0.12 + p.approach_horizon * p.recede_speed_max, p.safety_index,
+                            p.repulsion_max, p.repulsion_steepness), rel=1e-9)
+    assert results[0.12, 30.0] == results[0.12, 3.0] < p.repulsion_max        # bounded: the cap holds
+    assert results[0.32, 0.0] == 0.0 < results[0.32, 1.0]                  # felt from beyond rho
+
+
+def test_obstacles_are_predicted_to_the_control_time(model):
+    rng = np.random.default_rng(3)
+    p = ControllerParameters()
+    controller = MveeController(model, p)
+    q = np.array([0.1, 0.6, 0.0, 1.1, 0.0, 0.3, 0.0])
+    primitives = random_scene(rng, 3, 2)
+    velocity = rng.normal(scale=0.5, size=(5, 3))
+    for age in (0.0, 0.05, 0.5):
+        _, moved, _ = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, velocity, age)
+        shift = velocity * min(age, p.prediction_max_age)
+        shifted = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:3], capsule_b=primitives.capsule_b + shift[:3],
+                               capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[3:],
+                               box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents)
+        reference = geometry.segments_vs_primitives(model.skeleton(q).start, model.skeleton(q).end,
+                                                    model.segment_radii, shifted)
+        np.testing.assert_allclose(moved.pair_clearance, reference.clearance, rtol=0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# speed and separation monitoring
+# ---------------------------------------------------------------------------------------------
+
+def test_speed_separation_hysteresis_sequence():
+    p = ControllerParameters(ssm_slow_distance=0.15, ssm_stop_distance=0.03, ssm_hysteresis=0.02)
+    sequence = [0.30, 0.15, 0.09, 0.031, 0.029, 0.04, 0.049, 0.0501, 0.04, 0.031, 0.02, -0.01, 0.06, np.inf]
+    expected_stop = [False, False, False, False, True, True, True, False, False, False, True, True, False, False]
+    state = RUNNING
+    for d, stop in zip(sequence, expected_stop):
+        scale, state = speed_separation(d, state, p)
+        assert state.protective_stop == stop, d
+        expected = 0.0 if stop else min(max((d - 0.03) / 0.12, 0.0), 1.0)
+        assert scale == pytest.approx(expected, abs=1e-12), d
+    scale, state = speed_separation(0.0, RUNNING, dataclasses.replace(p, ssm_enabled=False))
+    assert scale == 1.0 and state is RUNNING
+    with pytest.raises(ValueError, match='NaN'):
+        speed_separation(np.nan, RUNNING, p)
+
+
+def test_protective_stop_holds_position_with_hysteresis_in_the_step(model):
+    p = ControllerParameters()
+    controller = MveeController(model, p)
+    q = np.array([0.0, 0.4, 0.0, 1.0, 0.0, 0.4, 0.0])
+    tool = model.tool_point(q)
+    out = tool - model.skeleton(q).start[3]
+    out /= np.linalg.norm(out)                      # beyond the tool, along the wrist segment
+    r_tool, r_obstacle = model.segment_radii[3], 0.04
+    state = RUNNING
+    sequence = [0.20, 0.10, 0.05, 0.025, 0.04, 0.049, 0.055, 0.04, 0.02]
+    expected_stop = [False, False, False, True, True, True, False, False, True]
+    for d, stop in zip(sequence, expected_stop):
+        primitives = sphere(tool + (d + r_tool + r_obstacle) * out, r_obstacle)
+        q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, state)
+        assert diag.min_clearance == pytest.approx(d, abs=1e-9)
+        assert diag.protective_stop == stop == state.protective_stop, d
+        if stop:
+            assert np.array_equal(q_next, q) and diag.speed_scale == 0.0
+        else:
+            assert np.any(q_next != q)
+            assert diag.speed_scale == pytest.approx(min(1.0, (d - 0.03) / 0.12), abs=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# closed loop
+# ---------------------------------------------------------------------------------------------
+
+def test_reaches_reachable_goals_from_random_starts(model, params):
+    rng = np.random.default_rng(2024)
+    controller = MveeController(model, params)
+    shoulder = model.joint_positions(np.zeros(7))[1]
+    lower, upper = model.joint_limits.lower, model.joint_limits.upper
+    reached = 0
+    while reached < 8:
+        start = rng.uniform(0.8 * lower, 0.8 * upper)
+        goal = model.tool_point(rng.uniform(0.8 * lower, 0.8 * upper))   # reachable by construction
+        if not (0.3 < np.linalg.norm(goal - shoulder) < 0.7 and goal[2] > 0.15):
+            continue
+        result = run(controller, start, goal, PrimitiveSet.empty(), 6000)
+        assert result['reached_at'] is not None, (start, goal)
+        assert np.linalg.norm(model.tool_point(result['q']) - goal) <= 0.01
+        reached += 1
+
+
+def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
+    """A ball where the elbow passes on the way from the zero pose to the paper's goal, far from
+    the tool's own path: the tool-only APF runs the arm into it, MVEE goes round it."""
+    p = ControllerParameters(ssm_enabled=False)
+    primitives = sphere([0.08, -0.25, 0.46], 0.05)
+    free = run(MveeController(model, p), np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), 4000, record_every=10)
+    # Without avoidance the arm's own path crosses the ball (so it is in the arm's way) ...
+    assert free['reached_at'] is not None
+    along = [geometry.segments_vs_primitives(model.skeleton(q).start, model.skeleton(q).end,
+                                             model.segment_radii, primitives).clearance.min()
+             for q in free['configurations']]
+    assert min(along) < 0
+    # ... but not in the tool's: the tool sphere stays clear of it.
+    tool_clearance = [np.linalg.norm(x - [0.08, -0.25, 0.46]) - 0.05 - model.segment_radii[-1] for x in free['path']]
+    assert min(tool_clearance) > 0.05
+    apf = run(ApfController(model, p), np.zeros(7), PAPER_GOAL, primitives, 4000)
+    assert apf['min_clearance'].min() <= 0.0
+    assert np.argmin(apf['min_clearance']) in (1, 2)           # upper arm / forearm, not the tool
+    mvee = run(MveeController(model, p), np.zeros(7), PAPER_GOAL, primitives, 5000)
+    assert np.all(mvee['min_clearance'] > 0.0)
+    assert mvee['reached_at'] is not None and mvee['diag'].goal_distance <= 0.01
+    # The same with speed and separation monitoring on (the default configuration).
+    guarded = run(MveeController(model, ControllerParameters()), np.zeros(7), PAPER_GOAL, primitives, 6000)
+    assert np.all(guarded['min_clearance'] > 0.0) and guarded['reached_at'] is not None
+
+
+def test_tangential_part_escapes_the_local_minimum_that_stalls_apf(model):
+    """Ball exactly on the straight line from the tool to the goal, everything in the plane
+    y = 0 of a planar arm configuration: attraction and the tool's repulsion are collinear, so
+    the single-point APF stops in front of the ball; MVEE slides round it to the goal."""
+    p = ControllerParameters(ssm_enabled=False)
+    q0 = np.array([0.0, -0.089, 0.0, 0.843, 0.0, -0.721, 0.0])
+    start = model.tool_point(q0)
+    goal = np.array([0.6468, 0.0, 0.39])
+    radius, gap = 0.05, 0.1357
+    direction = (goal - start) / np.linalg.norm(goal - start)
+    center = start + (gap + radius + model.segment_radii[-1]) * direction
+    primitives = sphere(center, radius)
+    assert abs(start[1]) < 1e-12 and abs(center[1]) < 1e-12      # the symmetric construction
+
+    apf = run(ApfController(model, p), q0, goal, primitives, 4000)
+    assert apf['reached_at'] is None
+    assert apf['diag'].goal_distance > 0.3
+    to_goal = np.linalg.norm(apf['path'] - goal, axis=1)
+    assert to_goal[-2000] - to_goal[-1] < 0.02                          # stuck: < 2 cm in its last 4 s
+    assert np.all(np.abs(apf['path'][:, 1]) < 1e-9)                     # never left the plane
+
+    mvee = run(MveeController(model, p), q0, goal, primitives, 4000)
+    assert mvee['reached_at'] is not None and mvee['reached_at'] < 2000
+    assert mvee['diag'].goal_distance <= 0.01
+    assert np.all(mvee['min_clearance'] > 0.0)
+
+
+def test_joint_position_and_velocity_limits_are_never_exceeded(model):
+    rng = np.random.default_rng(99)
+    p = ControllerParameters(ssm_enabled=False, joint_limit_margin=0.02, velocity_limit_scale=0.8)
+    lower, upper = model.joint_limits.lower, model.joint_limits.upper
+    dq_max = model.joint_limits.velocity * p.velocity_limit_scale * p.control_period
+    worst = {'speed': 0.0, 'limit': np.inf}
+
+    def check(q, q_next):
+        speed = np.max(np.abs(q_next - q) / dq_max)
+        assert speed <= 1.0 + 1e-12
+        assert np.all(q_next >= lower) and np.all(q_next <= upper)
+        worst['speed'] = max(worst['speed'], speed)
+        worst['limit'] = min(worst['limit'], np.min(np.minimum(q_next - lower, upper - q_next)))
+
+    for trial in range(8):
+        # Starts near (and one just beyond) the margin band, goals anywhere (some unreachable).
+        start = rng.uniform(lower + 0.005, upper - 0.005)
+        if trial == 0:
+            start[3] = upper[3] - 0.001                                   # inside the margin band
+        goal = rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.4])
+        controller = controller_for(model, dataclasses.replace(p, method=('mvee', 'apf')[trial % 2]))
+        run(controller, start, goal, random_scene(rng, 3, 2), 400, check_limits=check)
+    assert worst['speed'] > 0.99           # the velocity limit was actually reached
+    assert worst['limit'] < 0.021          # and joints were driven to the margin
+
+
+# ---------------------------------------------------------------------------------------------
+# interface: validation, purity, same signature for both laws
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('change, match', [
+    (dict(q=[0.0] * 6), 'q must have shape'),
+    (dict(q=[np.nan] + [0.0] * 6), 'q must be finite'),
+    (dict(qdot=[np.inf] + [0.0] * 6), 'qdot must be finite'),
+    (dict(goal=[0.0, np.nan, 0.0]), 'goal must be finite'),
+    (dict(goal=[0.0, 0.0]), 'goal must have shape'),
+    (dict(obstacles='a ball'), 'obstacles must be a PrimitiveSet'),
+    (dict(obstacle_velocity=np.zeros((2, 3))), r'obstacle_velocity must have shape \(1, 3\)'),
+    (dict(obstacle_velocity=np.array([[np.nan, 0.0, 0.0]])), 'obstacle_velocity must be finite'),
+    (dict(obstacle_age=np.nan), 'obstacle_age'),
+    (dict(obstacle_age=-0.01), 'obstacle_age'),
+    (dict(state='stopped'), 'state must be a ControllerState'),
+    (dict(params={'safety_index': 0.2}), 'params must be ControllerParameters'),
+])
+@pytest.mark.parametrize('step', [mvee_step, apf_step])
+def test_bad_inputs_are_rejected(model, params, step, change, match):
+    arguments = dict(q=np.zeros(7), qdot=np.zeros(7), goal=PAPER_GOAL, obstacles=sphere([0.3, 0.0, 0.5], 0.1),
+                     obstacle_velocity=None, params=params, state=None, obstacle_age=0.0)
+    arguments.update(change)
+    with pytest.raises(ValueError, match=match):
+        step(model, **arguments)
+
+
+def test_state_and_model_type_checks(model):
+    with pytest.raises(ValueError, match='protective_stop'):
+        ControllerState(1)
+    with pytest.raises(ValueError, match='ArmModel'):
+        MveeController(object(), ControllerParameters())
+
+
+@pytest.mark.parametrize('step', [mvee_step, apf_step])
+def test_steps_are_pure_and_deterministic(model, params, step):
+    rng = np.random.default_rng(1)
+    q = model.random_configuration(rng) * 0.5
+    qdot = rng.normal(size=7) * 0.1
+    primitives = random_scene(rng)
+    velocity = rng.normal(size=(len(primitives), 3))
+    inputs = [q.copy(), qdot.copy(), velocity.copy()]
+    first = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING, obstacle_age=0.03)
+    second = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING, obstacle_age=0.03)
+    for before, after in zip(inputs, [q, qdot, velocity]):
+        assert np.array_equal(before, after)                 # inputs untouched
+    assert np.array_equal(first[0], second[0]) and first[2] == second[2]
+    assert type(first[1]) is StepDiagnostics
+    for field in StepDiagnostics._fields:
+        assert np.array_equal(getattr(first[1], field), getattr(second[1], field)), field
+
+
+def test_works_with_another_seven_joint_arm():
+    """KUKA iiwa from pybullet_data (7 skeleton segments): goals reached, an obstacle handled."""
+    import os
+
+    import pybullet_data
+    arm = ArmModel.from_urdf(os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'model.urdf'))
+    controller = MveeController(arm, ControllerParameters())
+    rng = np.random.default_rng(0)
+    lower, upper = arm.joint_limits.lower, arm.joint_limits.upper
+    shoulder = arm.joint_positions(np.zeros(7))[1]
+    reached = 0
+    while reached < 3:
+        start = rng.uniform(0.8 * lower, 0.8 * upper)
+        goal = arm.tool_point(rng.uniform(0.8 * lower, 0.8 * upper))
+        if not (0.35 < np.linalg.norm(goal - shoulder) < 0.8 and goal[2] > 0.2):
+            continue
+        result = run(controller, start, goal, PrimitiveSet.empty(), 6000)
+        assert result['reached_at'] is not None and result['diag'].goal_distance <= 0.01
+        reached += 1
+    q = np.array([0.3, 0.6, 0.0, -1.0, 0.0, 0.5, 0.0])
+    elbow = arm.joint_positions(q)[3]
+    _, diag, _ = controller.step(q, np.zeros(7), arm.tool_point(q), sphere(elbow + [0.0, 0.2, 0.0], 0.05))
+    assert diag.clearance.shape == (arm.n_segments,) == (7,)
+    assert np.count_nonzero(diag.repulsion) >= 1 and np.all(np.isfinite(diag.torque))
