@@ -32,6 +32,7 @@ setup(
     entry_points={
         'console_scripts': [
             'arm_info = mvee_avoidance.tools.arm_info:main',
+            'controller_node = mvee_avoidance.nodes.controller_node:main',
         ],
     },
 )

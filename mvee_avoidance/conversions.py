@@ -394,3 +394,96 @@ def float_array_message(values, labels) -> Float64MultiArray:
     ]
     msg.data = values.ravel().tolist()
     return msg
+
+# ---------------------------------------------------------------------------- controller diagnostics
+
+_CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy', 'wz',
+                   'segment', 'speed_scale', 'protective_stop', 'holding')
+_CONTROL_DTYPE = np.dtype([(name, '<f4') for name in _CONTROL_FIELDS])
+
+
+@dataclass(frozen=True)
+class ControlDiagnostics:
+    """One control step as published on ``mvee/control_points`` (S robot segments).
+
+    Attributes
+    ----------
+    stamp : float
+        Control time, seconds.
+    control_point, obstacle_point : numpy.ndarray, shape (S, 3)
+        x_i on each segment's axis and o_i on the nearest primitive, metres (o_i = x_i when the
+        segment has no obstacle).
+    clearance : numpy.ndarray, shape (S,)
+        Metres, +inf when no obstacle is known.
+    force : numpy.ndarray, shape (S, 3)
+        F_i, the control point's force (radial + tangential), N.
+    weight : numpy.ndarray, shape (S, 3)
+        W_i per direction x, y, z.
+    speed_scale : float
+        Speed-and-separation scale in [0, 1].
+    protective_stop : bool
+    holding : bool
+        The node is holding position (stale input, bad goal, protective stop).
+    """
+
+    stamp: float
+    control_point: np.ndarray
+    obstacle_point: np.ndarray
+    clearance: np.ndarray
+    force: np.ndarray
+    weight: np.ndarray
+    speed_scale: float
+    protective_stop: bool
+    holding: bool
+
+
+def control_diagnostics_message(diagnostics: ControlDiagnostics, frame_id: str) -> PointCloud2:
+    """ControlDiagnostics -> sensor_msgs/PointCloud2, one point per segment (fields above)."""
+    n = diagnostics.clearance.shape[0]
+    cloud = np.zeros(n, dtype=_CONTROL_DTYPE)
+    for i, axis in enumerate('xyz'):
+        cloud[axis] = diagnostics.control_point[:, i]
+        cloud['o' + axis] = diagnostics.obstacle_point[:, i]
+        cloud['f' + axis] = diagnostics.force[:, i]
+        cloud['w' + axis] = diagnostics.weight[:, i]
+    cloud['clearance'] = diagnostics.clearance
+    cloud['segment'] = np.arange(n)
+    cloud['speed_scale'] = diagnostics.speed_scale
+    cloud['protective_stop'] = float(diagnostics.protective_stop)
+    cloud['holding'] = float(diagnostics.holding)
+    msg = PointCloud2(header=header(diagnostics.stamp, frame_id), height=1, width=n,
+                      is_bigendian=False, point_step=_CONTROL_DTYPE.itemsize,
+                      row_step=_CONTROL_DTYPE.itemsize * n, is_dense=False)
+    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                  for i, name in enumerate(_CONTROL_FIELDS)]
+    msg.data = cloud.tobytes()
+    return msg
+
+
+def control_diagnostics_from_message(msg: PointCloud2) -> ControlDiagnostics:
+    """Inverse of :func:`control_diagnostics_message`."""
+    names = [f.name for f in msg.fields]
+    if names != list(_CONTROL_FIELDS) or msg.point_step != _CONTROL_DTYPE.itemsize:
+        raise ValueError(f'not a control_points cloud (fields {names})')
+    cloud = np.frombuffer(bytes(msg.data), dtype=_CONTROL_DTYPE, count=msg.width * msg.height)
+
+    def stack(prefix):
+        return np.column_stack([cloud[prefix + axis] for axis in 'xyz']).astype(np.float64)
+
+    first = cloud[0] if cloud.size else None
+    return ControlDiagnostics(
+        stamp=stamp_to_seconds(msg.header.stamp),
+        control_point=np.column_stack([cloud[a] for a in 'xyz']).astype(np.float64),
+        obstacle_point=stack('o'), clearance=cloud['clearance'].astype(np.float64),
+        force=stack('f'), weight=stack('w'),
+        speed_scale=float(first['speed_scale']) if first is not None else 1.0,
+        protective_stop=bool(first['protective_stop']) if first is not None else False,
+        holding=bool(first['holding']) if first is not None else False)
+
+
+def vector3_stamped(vector, seconds: float, frame_id: str):
+    """(3,) -> geometry_msgs/Vector3Stamped (e.g. the reaction force, N)."""
+    from geometry_msgs.msg import Vector3Stamped
+    v = np.asarray(vector, dtype=np.float64)
+    return Vector3Stamped(header=header(seconds, frame_id),
+                          vector=Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2])))

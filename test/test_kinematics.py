@@ -558,3 +558,18 @@ def test_bad_radii_and_tool_offset_raise(tmp_path):
         ArmModel.from_urdf(default, tool_offset=[0.0, 0.1])
     with pytest.raises(ValueError, match='tool_offset must be finite'):
         ArmModel.from_urdf(default, tool_offset=[0.0, np.nan, 0.1])
+
+
+def test_reach_margin_is_a_necessary_condition_checked_by_sampling():
+    """Every tool point the arm actually reaches has a margin >= 0; points far beyond do not."""
+    model = ArmModel.from_urdf(default_urdf_path())
+    rng = np.random.default_rng(11)
+    margins = [model.reach_margin(model.tool_point(model.random_configuration(rng))) for _ in range(300)]
+    assert min(margins) >= -1e-9
+    # the stretched arm reaches exactly its length from the shoulder (closed form: 0.799 m)
+    assert model.reach_margin([0.0, 0.0, 0.899]) == pytest.approx(0.0, abs=1e-9)
+    assert model.reach_margin([0.0, -0.799, 0.1]) == pytest.approx(0.0, abs=1e-9)
+    assert model.reach_margin([0.0, -0.9, 0.1]) == pytest.approx(-0.101, abs=1e-9)
+    assert model.reach_margin([0.0, -0.65, 0.45]) > 0.05
+    with pytest.raises(ValueError, match='point'):
+        model.reach_margin([0.0, np.nan, 0.0])

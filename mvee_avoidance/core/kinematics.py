@@ -366,6 +366,7 @@ class ArmModel:
                               <= np.arange(N_JOINTS + 1)[:, None]).astype(np.float64)
 
         self.joint_limits = self._limits(spec.movable)
+        self._fixed_reach = None
 
         rigid = spec.rigid_links()
         self._link_lookup = {name: (index, offset) for name, (index, offset) in rigid.items()}
@@ -639,6 +640,27 @@ class ArmModel:
         jac -= moments.T
         jac *= masks[:, None, :]
         return jac
+
+    def reach_margin(self, point) -> float:
+        """How far inside the arm's reach a world point is, metres (negative: out of reach).
+
+        A necessary condition only (joint limits and self-collision can still forbid a point
+        with a positive margin): for every joint whose origin does not move (it lies on the
+        axes of all joints before it), the point must be no farther from that origin than the
+        stretched length of the chain after it. Returns the smallest such slack.
+        """
+        point = _as_vector3(point, 'point')
+        if self._fixed_reach is None:
+            rng = np.random.default_rng(0)
+            samples = np.array([self.joint_positions(self.random_configuration(rng)) for _ in range(8)])
+            fixed = np.all(np.ptp(samples, axis=0) < 1e-9, axis=1)
+            zero = self.forward(np.zeros(N_JOINTS))
+            chain = np.vstack([zero.joint_positions, zero.tool_point[None]])
+            lengths = np.linalg.norm(np.diff(chain, axis=0), axis=1)
+            reach_after = np.cumsum(lengths[::-1])[::-1]  # stretched length from joint k to the tool
+            self._fixed_reach = (zero.joint_positions[fixed].copy(), reach_after[fixed].copy())
+        origins, reach = self._fixed_reach
+        return float(np.min(reach - np.linalg.norm(origins - point, axis=1)))
 
     # ------------------------------------------------------------------ helpers
     def random_configuration(self, rng: np.random.Generator) -> np.ndarray:

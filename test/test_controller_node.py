@@ -1,0 +1,222 @@
+"""controller_node over real rclpy/DDS: commands and their contents, holds, bad goals and markers."""
+import math
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.mvee import controller_for
+from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
+from mvee_avoidance.nodes.controller_node import ControllerNode
+
+JOINTS = [f'joint{i}' for i in range(1, 8)]
+MODEL = ArmModel.from_urdf(default_urdf_path())
+Q0 = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
+OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]], capsule_radius=[0.1])
+
+
+class RecordingLogger:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(('error', text))
+
+    def warning(self, text):
+        self.lines.append(('warning', text))
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+
+class Rig:
+    """The node under test plus a test node that feeds it and records what it publishes."""
+
+    def __init__(self, context, **overrides):
+        params = {'control_rate': 100.0, 'diagnostics_rate': 100.0}
+        params.update(overrides)
+        self.node = ControllerNode(MODEL, context=context,
+                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.log = RecordingLogger()
+        self.node.problems._logger = self.log
+        from rclpy.node import Node
+        self.peer = Node('controller_test_peer', context=context)
+        self.joint_pub = self.peer.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
+        self.obstacle_pub = self.peer.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
+        self.goal_pub = self.peer.create_publisher(PoseStamped, 'goal_pose', LATCHED_QOS)
+        self.commands = []
+        self.controls = []
+        self.peer.create_subscription(Float64MultiArray, 'joint_commands',
+                                      lambda m: self.commands.append((time.monotonic(), np.array(m.data))),
+                                      COMMAND_QOS)
+        self.peer.create_subscription(PointCloud2, 'mvee/control_points',
+                                      lambda m: self.controls.append(conversions.control_diagnostics_from_message(m)),
+                                      STATE_QOS)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.q = Q0.copy()
+        self.feed_joints = True
+        self.feed_obstacles = True
+        self.obstacles = OBSTACLE
+        self.peer.create_timer(0.005, self._feed_joints)
+        self.peer.create_timer(0.03, self._feed_obstacles)
+
+    def _now(self):
+        return self.peer.get_clock().now().nanoseconds * 1e-9
+
+    def _feed_joints(self):
+        if self.feed_joints:
+            self.joint_pub.publish(conversions.joint_state_message(JOINTS, self.q, np.zeros(7), self._now()))
+
+    def _feed_obstacles(self):
+        if self.feed_obstacles:
+            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, self._now(), 'world'))
+
+    def spin_for(self, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.002)
+
+    def spin_until(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not predicate():
+            self.executor.spin_once(timeout_sec=0.002)
+        return predicate()
+
+    def goal(self, xyz, frame='world'):
+        msg = PoseStamped()
+        msg.header.frame_id = frame
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in xyz)
+        msg.pose.orientation.w = 1.0
+        self.goal_pub.publish(msg)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.peer.destroy_node()
+
+
+@pytest.fixture
+def rig(ros_context):
+    rig = Rig(ros_context)
+    yield rig
+    rig.close()
+
+
+def moving(rig):
+    """The latest command differs from the measured joints (the controller is driving)."""
+    return bool(rig.commands) and np.max(np.abs(rig.commands[-1][1] - rig.q)) > 1e-9
+
+
+def test_commands_match_the_core_step_at_the_set_rate(rig):
+    assert rig.spin_until(lambda: moving(rig), 5.0), rig.log.lines
+    # the first driving command is one core step from the measured state (resynchronised)
+    first = next(c for _, c in rig.commands if np.max(np.abs(c - rig.q)) > 1e-9)
+    params = ControllerParameters(control_rate=100.0)
+    expected, diagnostics, _ = controller_for(MODEL, params).step(
+        Q0, np.zeros(7), [0.0, -0.65, 0.45], OBSTACLE, np.zeros((1, 3)), 0.0)
+    np.testing.assert_allclose(first, expected, atol=1e-9)
+    # published diagnostics carry the core's clearances for this configuration
+    assert rig.spin_until(lambda: len(rig.controls) > 0, 2.0)
+    np.testing.assert_allclose(rig.controls[0].clearance, diagnostics.clearance, atol=2e-3)
+    # rate: commands over one second at the set 100 Hz (loose bounds: shared machine)
+    start = len(rig.commands)
+    rig.spin_for(1.0)
+    count = len(rig.commands) - start
+    assert 50 <= count <= 120, count
+    assert all(np.all(np.isfinite(c)) and c.shape == (7,) for _, c in rig.commands)
+
+
+def test_stale_joint_states_hold_within_the_timeout_and_resume(rig):
+    assert rig.spin_until(lambda: moving(rig), 5.0)
+    rig.feed_joints = False
+    stopped = time.monotonic()
+    assert rig.spin_until(lambda: rig.node.holding is not None, 1.0)
+    assert time.monotonic() - stopped <= 0.1 + 0.1  # timeout + a little spin latency
+    # while holding, every command is the last measured position
+    n = len(rig.commands)
+    rig.spin_for(0.2)
+    held = [c for _, c in rig.commands[n:]]
+    assert held and all(np.array_equal(c, rig.q) for c in held)
+    assert any('joint_states older than' in text for _, text in rig.log.lines)
+    rig.feed_joints = True
+    assert rig.spin_until(lambda: rig.node.holding is None and moving(rig), 2.0)
+
+
+def test_stale_obstacles_hold(rig):
+    assert rig.spin_until(lambda: moving(rig), 5.0)
+    rig.feed_obstacles = False
+    assert rig.spin_until(lambda: rig.node.holding is not None, 1.0)
+    assert 'mvee/obstacles older than' in rig.node.holding
+    rig.feed_obstacles = True
+    assert rig.spin_until(lambda: rig.node.holding is None, 2.0)
+
+
+@pytest.mark.parametrize('goal, reason', [((math.nan, 0.0, 0.5), 'must be finite'),
+                                          ((0.0, -2.0, 0.45), 'out of reach'),
+                                          ((0.0, -0.5, 0.5, 'camera'), "frame 'camera'")])
+def test_bad_goals_are_rejected_and_the_arm_holds(rig, goal, reason):
+    assert rig.spin_until(lambda: moving(rig), 5.0)
+    if len(goal) == 4:
+        rig.goal(goal[:3], frame=goal[3])
+    else:
+        rig.goal(goal)
+    assert rig.spin_until(lambda: rig.node.holding == 'no valid goal', 2.0)
+    errors = [text for level, text in rig.log.lines if level == 'error']
+    assert any(reason in text for text in errors), errors
+    n = len(rig.commands)
+    rig.spin_for(0.1)
+    assert all(np.array_equal(c, rig.q) for _, c in rig.commands[n:])
+    rig.goal((0.2, -0.5, 0.5))
+    assert rig.spin_until(lambda: rig.node.holding is None and moving(rig), 2.0)
+
+
+def test_malformed_markers_are_ignored_with_one_log_line(rig):
+    good = OBSTACLE
+    rig.feed_obstacles = False
+    for _ in range(3):
+        msg = conversions.primitives_to_marker_array(
+            PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
+                         capsule_radius=[0.1, 0.1]), rig._now(), 'world')
+        bad = [m for m in msg.markers if m.ns.endswith('/capsule')][1]
+        bad.pose.position.x = float('nan')
+        rig.obstacle_pub.publish(msg)
+        rig.spin_for(0.05)
+    assert len(rig.node._obstacles) == 1
+    np.testing.assert_allclose(rig.node._obstacles.capsule_radius, good.capsule_radius)
+    warnings = [text for level, text in rig.log.lines if 'malformed' in text]
+    assert len(warnings) == 1 and 'non-finite position' in warnings[0]
+    assert rig.node.problems.count('obstacle_markers') == 3
+
+
+def test_joint_states_with_wrong_names_hold(rig):
+    assert rig.spin_until(lambda: moving(rig), 5.0)
+    rig.feed_joints = False
+    wrong = conversions.joint_state_message([f'j{i}' for i in range(7)], Q0)
+    for _ in range(30):
+        rig.joint_pub.publish(wrong)
+        rig.spin_for(0.01)
+    assert rig.node.holding is not None
+    errors = [text for level, text in rig.log.lines if 'lacks joints' in text]
+    assert len(errors) == 1
+
+
+def test_parameter_changes_are_validated(rig):
+    result = rig.node.set_parameters([Parameter('safety_index', value=-1.0)])[0]
+    assert not result.successful and 'safety_index' in result.reason
+    result = rig.node.set_parameters([Parameter('ssm_slow_distance', value=0.01)])[0]
+    assert not result.successful and 'ssm_stop_distance' in result.reason
+    result = rig.node.set_parameters([Parameter('safety_index', value=0.3)])[0]
+    assert result.successful and rig.node.settings.law.safety_index == 0.3
+    assert rig.node._controller.params.safety_index == 0.3
