@@ -33,6 +33,9 @@ setup(
         'console_scripts': [
             'arm_info = mvee_avoidance.tools.arm_info:main',
             'controller_node = mvee_avoidance.nodes.controller_node:main',
+            'perception_node = mvee_avoidance.nodes.perception_node:main',
+            'sim_node = mvee_avoidance.nodes.sim_node:main',
+            'mvee_bringup = mvee_avoidance.bringup:main',
         ],
     },
 )

@@ -219,6 +219,13 @@ mvee_controller:
     description: "A protective stop ends only when the minimum clearance exceeds ssm_stop_distance + ssm_hysteresis."
     validation:
       gt_eq<>: [0.0]
+  ssm_stop_mode:
+    type: string
+    default_value: evade
+    unit: ""
+    description: "What a protective stop does: evade (default) stops all goal-directed motion but still lets the reaction force move the threatened links away, so a person who keeps approaching a stopped arm is not run into by their own motion; hold freezes the arm exactly (q_next = q), the ISO/TS 15066 protective stop of a fixed machine."
+    validation:
+      one_of<>: [[evade, hold]]
 
   # --- APF baseline -------------------------------------------------------------------------
   apf_repulsion_gain:

@@ -163,7 +163,7 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     lo = model.joint_limits.lower + p.joint_limit_margin
     hi = model.joint_limits.upper - p.joint_limit_margin
     dq = np.clip(np.clip(q + dq, lo, hi) - q, -dq_max, dq_max)
-    if stop:
+    if stop and p.ssm_stop_mode == 'hold':
         dq = np.zeros(7)
     return dict(q_next=q + dq, clearance=d, effective_distance=effective, repulsion=magnitude,
                 force=forces, weight=weights, vee_jacobian=jacobians, force_jacobian=force_jacobian,
@@ -471,8 +471,9 @@ def test_speed_separation_hysteresis_sequence():
         speed_separation(np.nan, RUNNING, p)
 
 
-def test_protective_stop_holds_position_with_hysteresis_in_the_step(model):
-    p = ControllerParameters()
+@pytest.mark.parametrize('mode', ['hold', 'evade'])
+def test_protective_stop_with_hysteresis_in_the_step(model, mode):
+    p = ControllerParameters(ssm_stop_mode=mode)
     controller = MveeController(model, p)
     q = np.array([0.0, 0.4, 0.0, 1.0, 0.0, 0.4, 0.0])
     tool = model.tool_point(q)
@@ -487,8 +488,16 @@ def test_protective_stop_holds_position_with_hysteresis_in_the_step(model):
         q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, state)
         assert diag.min_clearance == pytest.approx(d, abs=1e-9)
         assert diag.protective_stop == stop == state.protective_stop, d
-        if stop:
+        if stop and mode == 'hold':
             assert np.array_equal(q_next, q) and diag.speed_scale == 0.0
+        elif stop:
+            # evade: no goal-directed torque at all, only the reaction force's, and it moves
+            # the threatened wrist away from the obstacle
+            assert diag.speed_scale == 0.0
+            np.testing.assert_allclose(diag.torque, diag.avoidance_torque, atol=1e-12)
+            assert np.any(q_next != q)
+            after = controller.step(q_next, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, state)[1]
+            assert after.min_clearance > diag.min_clearance
         else:
             assert np.any(q_next != q)
             assert diag.speed_scale == pytest.approx(min(1.0, (d - 0.03) / 0.12), abs=1e-9)

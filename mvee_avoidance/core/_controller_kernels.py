@@ -15,8 +15,8 @@ RHO, F_MAX, ALPHA, K_T, T_BIAS, DAMPING = 0, 1, 2, 3, 4, 5
 K_A, FA_MAX, K_V, K_P, LAMBDA, ETA = 6, 7, 8, 9, 10, 11
 GOAL_TOL, STILL, HORIZON, V_APPROACH, V_RECEDE = 12, 13, 14, 15, 16
 SSM_ON, D_SLOW, D_STOP, HYSTERESIS, APF_GAIN = 17, 18, 19, 20, 21
-T_SMOOTH = 22
-N_PARAMETERS = 23
+T_SMOOTH, STOP_HOLD = 22, 23
+N_PARAMETERS = 24
 
 # Below this norm a direction (metres, or newtons) counts as zero.
 _TINY = 1e-12
@@ -50,6 +50,7 @@ def parameter_vector(params, repulsion_enabled=True):
     v[D_STOP] = params.ssm_stop_distance
     v[HYSTERESIS] = params.ssm_hysteresis
     v[APF_GAIN] = params.apf_repulsion_gain if repulsion_enabled else 0.0
+    v[STOP_HOLD] = 1.0 if params.ssm_stop_mode == 'hold' else 0.0
     return v
 
 
@@ -262,7 +263,7 @@ def _update(q, tau, q_lo, q_hi, dq_max, eta, stop):
     """q_next = q + eta tau scaled so that every |dq_j| <= dq_max_j, clamped inside [q_lo, q_hi].
 
     The whole step is scaled (not clipped per joint) so that it keeps the torque's direction;
-    q_next = q when stopped.
+    q_next = q when ``stop`` (a protective stop in 'hold' mode).
     """
     n_joints = q.shape[0]
     dq = np.zeros(n_joints)
@@ -377,7 +378,7 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             tau_task[j] += jac_e[k, j] * f_task[k]
             tau_avoid[j] += force_jacobian[k, j] * reaction[k]
         tau[j] = scale * (tau_task[j] + tau_posture[j]) + tau_avoid[j]
-    q_next, dq = _update(q, tau, q_lo, q_hi, dq_max, prm[ETA], stop)
+    q_next, dq = _update(q, tau, q_lo, q_hi, dq_max, prm[ETA], stop and prm[STOP_HOLD] > 0.5)
     reached = goal_distance <= prm[GOAL_TOL] and _is_still(qdot, prm[STILL])
     return (q_next, dq, index, distance, effective, approach, x, o, n, magnitude, f_radial,
             f_tangential, force, weight, vee_jacobian, force_jacobian, resultant, reaction,
@@ -425,7 +426,7 @@ def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             tau_task[j] += jac_e[k, j] * f_task[k]
             tau_avoid[j] += jac_e[k, j] * repulsion[k]
         tau[j] = scale * (tau_task[j] + tau_posture[j]) + tau_avoid[j]
-    q_next, dq = _update(q, tau, q_lo, q_hi, dq_max, prm[ETA], stop)
+    q_next, dq = _update(q, tau, q_lo, q_hi, dq_max, prm[ETA], stop and prm[STOP_HOLD] > 0.5)
     reached = goal_distance <= prm[GOAL_TOL] and _is_still(qdot, prm[STILL])
     zeros_s = np.zeros(n_segments)
     zeros_s3 = np.zeros((n_segments, 3))

@@ -83,6 +83,7 @@ class ControllerParameters:
     ssm_slow_distance: float = _param(0.15, 'double', 'm', {'gt<>': [0.0]})
     ssm_stop_distance: float = _param(0.03, 'double', 'm', {'gt_eq<>': [0.0]})
     ssm_hysteresis: float = _param(0.02, 'double', 'm', {'gt_eq<>': [0.0]})
+    ssm_stop_mode: str = _param('evade', 'string', '', {'one_of<>': [['evade', 'hold']]})
     # --- APF baseline -----------------------------------------------------------------------
     apf_repulsion_gain: float = _param(0.1, 'double', 'N m^3', {'gt_eq<>': [0.0]})
     # --- node -------------------------------------------------------------------------------

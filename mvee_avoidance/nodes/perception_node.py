@@ -1,0 +1,252 @@
+"""perception_node: depth image -> obstacle primitives and per-segment distances.
+
+Subscribes ``camera/depth/image_raw`` (16UC1 mm or 32FC1 m; newest frame only),
+``camera/depth/camera_info`` and ``joint_states`` (for the robot self-filter, using the joint
+state nearest each image's stamp). For every frame it runs the core pipeline
+(core/perception.py: segmentation, Zhang-Suen skeleton, capsules and bounding box, tracking)
+and publishes, stamped with the image time:
+
+- ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in conversions.py; shown as is
+  in RViz);
+- ``mvee/segment_distances`` (sensor_msgs/PointCloud2): every arm segment's clearance to the
+  primitives, for the arm as it was at the image time;
+- ``mvee/debug_image`` (sensor_msgs/Image rgb8: obstacle masks and skeletons), when
+  ``publish_debug_image`` is true.
+
+Frames that cannot be used (no camera info yet, wrong encoding, bad step or size, out of
+order, no joint state near the image time) are dropped with one log line per kind of problem;
+the next good frame is processed. Dropping, not guessing, is the safe choice: without fresh
+obstacles the controller holds the arm.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance.core.camera import CameraExtrinsics
+from mvee_avoidance.core.geometry import segments_vs_primitives
+from mvee_avoidance.core.joint_history import JointHistory
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.perception import PerceptionPipeline
+from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
+from mvee_avoidance.core.segmentation import BackgroundModel
+from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.parameters import TypedParameters
+
+#: Newest frame only: a late frame is worth less than the next one.
+LATEST_IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                              reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def _spec(name, kind, default, unit, low, high, description):
+    return SimpleNamespace(name=name, type=kind, default=default, unit=unit, low=low, high=high,
+                           description=description)
+
+
+NODE_PARAMETERS = (
+    _spec('camera_position', 'double_array', (1.0, 1.9, 0.95), 'm', -100.0, 100.0,
+          'Camera optical frame position in the world frame (x, y, z)'),
+    _spec('camera_orientation', 'double_array', (0.0, 0.0, 0.0, 1.0), '1', -1.0, 1.0,
+          'Camera optical frame orientation in the world frame, quaternion (x, y, z, w)'),
+    _spec('urdf_path', 'string', '', '', None, None, 'Arm URDF for the self-filter; empty = package arm'),
+    _spec('world_frame', 'string', 'world', '', None, None, 'The arm base frame'),
+    _spec('self_filter', 'bool', True, '', None, None, 'Remove the arm from the depth image'),
+    _spec('background_file', 'string', '', '', None, None, 'Background depth .npz to load; empty = learn'),
+    _spec('publish_debug_image', 'bool', False, '', None, None, 'Publish mvee/debug_image'),
+)
+
+
+def _build(values: dict) -> SimpleNamespace:
+    perception_names = {spec.name for spec in parameter_schema()}
+    perception = PerceptionParameters.from_dict({k: v for k, v in values.items() if k in perception_names})
+    node = {k: v for k, v in values.items() if k not in perception_names}
+    position = np.asarray(node['camera_position'], dtype=np.float64)
+    quaternion = np.asarray(node['camera_orientation'], dtype=np.float64)
+    if position.shape != (3,) or quaternion.shape != (4,):
+        raise ValueError("parameters 'camera_position' (3 values) and 'camera_orientation' (4 values, x y z w) "
+                         f'have wrong lengths: {position.size}, {quaternion.size}')
+    extrinsics = CameraExtrinsics.from_pose(position, quaternion)  # validates the quaternion
+    return SimpleNamespace(perception=perception, extrinsics=extrinsics, **node)
+
+
+class PerceptionNode(Node):
+    """The perception pipeline as a ROS 2 node; see the module docstring."""
+
+    def __init__(self, model: ArmModel | None = None, *, node_name: str = 'perception_node', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.problems = ProblemLog(self.get_logger())
+        specs = list(NODE_PARAMETERS) + list(parameter_schema())
+        self._params = TypedParameters(self, specs, _build, on_change=self._on_parameters)
+        s = self._params.value
+        self.model = model or ArmModel.from_urdf(s.urdf_path or default_urdf_path())
+        self.joint_names = list(self.model.joint_names)
+        self._history = JointHistory(s.perception.joint_history_size, len(self.joint_names))
+        self._intrinsics = None
+        self._pipeline = None
+        self._last_stamp = None
+        self.last_result = None          # the latest PerceptionResult (tests, monitoring)
+        self.frames_processed = 0
+        self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
+        self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
+        self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
+        self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
+        self.create_subscription(Image, 'camera/depth/image_raw', self._on_image, LATEST_IMAGE_QOS)
+        self.get_logger().info('perception_node: waiting for camera_info and depth images')
+
+    @property
+    def settings(self):
+        return self._params.value
+
+    def _on_parameters(self, settings):
+        self._pipeline = None   # rebuilt with the new parameters on the next frame
+        self._history = JointHistory(settings.perception.joint_history_size, len(self.joint_names))
+
+    # ------------------------------------------------------------------ inputs
+    def _on_camera_info(self, msg: CameraInfo):
+        try:
+            intrinsics = conversions.camera_info_to_intrinsics(msg)
+        except ValueError as error:
+            self.problems.report('camera_info', f'camera_info rejected: {error}')
+            return
+        self.problems.clear('camera_info', 'camera_info valid again')
+        if intrinsics != self._intrinsics:
+            self._intrinsics = intrinsics
+            self._pipeline = None
+
+    def _on_joint_state(self, msg: JointState):
+        try:
+            q, _ = conversions.joint_state_to_arrays(msg, self.joint_names)
+            self._history.add(conversions.stamp_to_seconds(msg.header.stamp), q)
+        except ValueError as error:
+            if 'out of order' in str(error):
+                self.problems.report('joint_order', f'joint_states: {error}; ignored', warn=True)
+            else:
+                self.problems.report('joint_states', f'joint_states rejected: {error}')
+            return
+        self.problems.clear('joint_states', 'joint_states valid again')
+
+    def _ensure_pipeline(self) -> PerceptionPipeline:
+        if self._pipeline is None:
+            s = self.settings
+            background = None
+            if s.background_file:
+                try:
+                    background = BackgroundModel.load(s.background_file)
+                except (OSError, ValueError) as error:
+                    self.problems.report('background', f'background_file {s.background_file!r} not usable '
+                                         f'({error}); learning one instead')
+            self._pipeline = PerceptionPipeline(self._intrinsics, s.extrinsics, s.perception, background)
+        return self._pipeline
+
+    def relearn_background(self):
+        """Learn the background again from the next frames (keep the scene empty meanwhile)."""
+        if self._pipeline is not None:
+            self._pipeline.relearn_background()
+
+    def _on_image(self, msg: Image):
+        if self._intrinsics is None:
+            self.problems.report('no_camera_info', 'depth image dropped: no camera_info received yet')
+            return
+        self.problems.clear('no_camera_info', 'camera_info received')
+        stamp = conversions.stamp_to_seconds(msg.header.stamp)
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            self.problems.report('image_order', f'depth image dropped: stamp {stamp:.4f} s is not after the '
+                                 f'last processed {self._last_stamp:.4f} s', warn=True)
+            return
+        self.problems.clear('image_order')
+        s = self.settings
+        try:
+            if (msg.width, msg.height) != (self._intrinsics.width, self._intrinsics.height):
+                raise ValueError(f'image is {msg.width}x{msg.height} but camera_info says '
+                                 f'{self._intrinsics.width}x{self._intrinsics.height}')
+            depth = conversions.depth_image_to_array(msg, s.perception.min_depth, s.perception.max_depth)
+        except ValueError as error:
+            self.problems.report('image', f'depth image dropped: {error}')
+            return
+        self.problems.clear('image', 'depth images valid again')
+        skeleton = None
+        if s.self_filter:
+            try:
+                _, q = self._history.nearest(stamp, s.perception.joint_state_tolerance)
+            except ValueError as error:
+                self.problems.report('self_filter', f'depth image dropped: no joint state for the self-filter '
+                                     f'near its stamp ({error})')
+                return
+            self.problems.clear('self_filter', 'joint states for the self-filter available again')
+            skeleton = self.model.skeleton(q)
+        pipeline = self._ensure_pipeline()
+        try:
+            result = pipeline.process(depth, stamp, skeleton)
+        except ValueError as error:
+            self.problems.report('pipeline', f'depth image dropped: perception failed: {error}')
+            return
+        self._last_stamp = stamp
+        self.last_result = result
+        self.frames_processed += 1
+        self._publish(result, skeleton, msg.header.frame_id)
+
+    # ------------------------------------------------------------------ outputs
+    def _publish(self, result, skeleton, camera_frame: str):
+        frame = self.settings.world_frame
+        ids = [int(i) for i in result.obstacle_ids]
+        velocities = {k: v for k, v in zip(ids, result.velocities)}
+        centroids = {k: c for k, c in zip(ids, result.centroids)}
+        self._obstacle_pub.publish(conversions.primitives_to_marker_array(
+            result.primitives, result.stamp, frame, velocities, centroids, result.skeleton_segments))
+        if skeleton is not None:
+            n = len(skeleton.radius)
+            clearance, robot, obstacle = np.full(n, np.inf), 0.5 * (skeleton.start + skeleton.end), None
+            obstacle = robot.copy()
+            if len(result.primitives):
+                found = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, result.primitives)
+                clearance, index = found.minimum()
+                rows = np.arange(n)
+                robot = found.robot_point[rows, index]
+                obstacle = found.obstacle_point[rows, index]
+            self._distance_pub.publish(conversions.segment_distances_message(
+                clearance, robot, obstacle, result.stamp, frame))
+        if self.settings.publish_debug_image:
+            self._debug_pub.publish(self._debug_image(result, camera_frame))
+
+    def _debug_image(self, result, camera_frame: str) -> Image:
+        labels = result.segmentation.obstacle_labels() if hasattr(result.segmentation, 'obstacle_labels') \
+            else (result.segmentation.labels > 0).astype(np.int32)
+        rgb = np.zeros(labels.shape + (3,), dtype=np.uint8)
+        rgb[labels > 0] = (60, 110, 200)
+        rgb[result.skeleton_image()] = (0, 255, 80)
+        msg = Image(header=conversions.header(result.stamp, camera_frame), height=rgb.shape[0],
+                    width=rgb.shape[1], encoding='rgb8', is_bigendian=0, step=rgb.shape[1] * 3)
+        msg.data = rgb.tobytes()
+        return msg
+
+
+def create_node(**kwargs) -> PerceptionNode:
+    return PerceptionNode(**kwargs)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PerceptionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,308 @@
+"""sim_node: the pybullet world (arm, people, synthetic Kinect) as a ROS 2 node.
+
+Publishes ``/clock`` (every physics step; the other nodes run on it with use_sim_time),
+``joint_states``, ``camera/depth/image_raw`` (16UC1 mm or 32FC1 m) with
+``camera/depth/camera_info`` at the camera rate, and, for evaluation only, the ground truth:
+``sim/ground_truth/clearance`` (PointCloud2 as mvee/segment_distances: per arm segment, the
+true clearance to the nearest person) and ``sim/ground_truth/people`` (MarkerArray of the
+people's true capsules). Subscribes ``joint_commands`` (Float64MultiArray of 7 positions;
+wrong length or non-finite values are rejected with one log line and the last good command
+is kept).
+
+Time: ``real_time_factor`` 1 runs in real time, 2 twice as fast, 0 as fast as the machine
+allows; ``lock_step`` advances one ``lock_step_period`` only after a new command arrived (or
+``lock_step_timeout`` wall seconds passed), for deterministic tests.
+"""
+from __future__ import annotations
+
+import math
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from std_msgs.msg import Float64MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from mvee_avoidance import conversions
+from mvee_avoidance.core.camera import CameraIntrinsics
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.nodes.common import COMMAND_QOS, SENSOR_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.parameters import TypedParameters
+from mvee_avoidance.sim.config import load_sim_config
+from mvee_avoidance.sim.ground_truth import true_clearance
+from mvee_avoidance.sim.world import SimWorld
+
+
+def _spec(name, kind, default, unit, low, high, description):
+    return SimpleNamespace(name=name, type=kind, default=default, unit=unit, low=low, high=high,
+                           description=description)
+
+
+PARAMETERS = (
+    _spec('config_file', 'string', '', '', None, None, 'Simulation YAML merged over config/sim.yaml'),
+    _spec('scenario', 'string', '', '', None, None, 'paper | reach | walk | random (comma list: several people); empty = config'),
+    _spec('seed', 'int', -1, '', -1, 2**31 - 1, 'Seed of random motions and camera noise; -1 = config'),
+    _spec('physics_rate', 'double', 0.0, 'Hz', 0.0, 10000.0, 'Physics rate; 0 = config (240 Hz default)'),
+    _spec('real_time_factor', 'double', 1.0, '1', 0.0, 100.0, 'Sim speed: 1 real time, 0 as fast as possible'),
+    _spec('lock_step', 'bool', False, '', None, None, 'Advance only after each new joint command'),
+    _spec('lock_step_period', 'double', 0.01, 's', 1e-4, 1.0, 'Sim time advanced per command in lock-step'),
+    _spec('lock_step_timeout', 'double', 1.0, 's', 0.0, 60.0, 'Wall time after which lock-step advances anyway'),
+    _spec('depth_encoding', 'string', '16UC1', '', None, None, '16UC1 (mm) or 32FC1 (m)'),
+    _spec('joint_state_rate', 'double', 500.0, 'Hz', 1.0, 10000.0, 'joint_states rate (at most the physics rate)'),
+    _spec('publish_ground_truth', 'bool', True, '', None, None, 'Publish sim/ground_truth/* (evaluation only)'),
+    _spec('ground_truth_rate', 'double', 30.0, 'Hz', 0.1, 1000.0, 'Rate of the ground-truth topics'),
+    _spec('world_frame', 'string', 'world', '', None, None, 'The arm base frame'),
+    _spec('duration', 'double', 0.0, 's', 0.0, 1e6, 'Stop advancing at this sim time; 0 = run forever'),
+)
+
+
+def _build(values: dict) -> SimpleNamespace:
+    settings = SimpleNamespace(**values)
+    if settings.depth_encoding not in ('16UC1', '32FC1'):
+        raise ValueError(f"parameter 'depth_encoding' must be 16UC1 or 32FC1, got {settings.depth_encoding!r}")
+    for spec in PARAMETERS:
+        if spec.type == 'double' and not (spec.low <= getattr(settings, spec.name) <= spec.high):
+            raise ValueError(f"parameter '{spec.name}' = {getattr(settings, spec.name)} outside "
+                             f'[{spec.low:g}, {spec.high:g}] {spec.unit}')
+    return settings
+
+
+class SimNode(Node):
+    """The simulator node; see the module docstring.
+
+    Parameters
+    ----------
+    world : SimWorld, optional
+        A ready world (tests); default: built from the parameters.
+    """
+
+    def __init__(self, world: SimWorld | None = None, *, node_name: str = 'sim_node', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.problems = ProblemLog(self.get_logger())
+        self._params = TypedParameters(self, PARAMETERS, _build)
+        s = self._params.value
+        if world is None:
+            overrides = {}
+            if s.scenario:
+                overrides.setdefault('scenario', {})['name'] = [n.strip() for n in s.scenario.split(',')]
+            if s.seed >= 0:
+                overrides.setdefault('scenario', {})['seed'] = int(s.seed)
+            if s.physics_rate > 0:
+                overrides.setdefault('physics', {})['rate_hz'] = float(s.physics_rate)
+            world = SimWorld(load_sim_config(s.config_file or None, overrides))
+        self.world = world
+        self.joint_names = list(world.joint_names)
+        self.model = ArmModel.from_urdf(world.urdf_path)
+        camera = world.cameras[0]
+        k = camera.intrinsics
+        self._intrinsics = CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+        self._camera_period = 1.0 / camera.rate_hz
+        self._next_frame = world.sim_time
+        self._joint_period = max(1.0 / s.joint_state_rate, world.dt)
+        self._next_joint = world.sim_time
+        self._truth_period = 1.0 / s.ground_truth_rate
+        self._next_truth = world.sim_time
+        self._segment_of_link = self._map_links_to_segments()
+
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
+        self._image_pub = self.create_publisher(Image, 'camera/depth/image_raw', SENSOR_QOS)
+        self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
+        self._truth_pub = self.create_publisher(PointCloud2, 'sim/ground_truth/clearance', STATE_QOS)
+        self._people_pub = self.create_publisher(MarkerArray, 'sim/ground_truth/people', STATE_QOS)
+        self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, COMMAND_QOS)
+
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall_start = None
+        self._sim_start = world.sim_time
+        self._commands = 0
+        self._commands_at_last_advance = 0
+        self._last_advance_wall = None
+        self.frames_published = 0
+        self._publish_clock()
+        self._publish_joint_state()
+        self._timer = self.create_timer(0.001, self._advance, clock=self._wall)
+        self._report_timer = self.create_timer(5.0, self._report, clock=self._wall)
+        self._report_mark = (time.monotonic(), world.sim_time)
+        self.get_logger().info(
+            f'sim_node: {world.rate_hz:g} Hz physics, camera {k.width}x{k.height} at {camera.rate_hz:g} Hz, '
+            f'{len(world.people)} people, real_time_factor {s.real_time_factor:g}'
+            f'{", lock-step" if s.lock_step else ""}')
+
+    @property
+    def settings(self):
+        return self._params.value
+
+    def _map_links_to_segments(self) -> dict:
+        """pybullet link index -> skeleton segment index, by link name."""
+        names = {}
+        for segment, index in enumerate(self.model.segment_link_indices):
+            names[self.model.link_names[index]] = segment
+        import pybullet as p
+        mapping = {}
+        for link in self.world.collision_links:
+            name = p.getJointInfo(self.world.arm, link, physicsClientId=self.world.client)[12].decode()
+            if name in names:
+                mapping[link] = names[name]
+        return mapping
+
+    # ------------------------------------------------------------------ commands
+    def _on_command(self, msg: Float64MultiArray):
+        try:
+            q = conversions.joint_command_to_array(msg, len(self.joint_names))
+        except ValueError as error:
+            self.problems.report('command', f'joint_commands rejected: {error}; keeping the last good command')
+            return
+        self.problems.clear('command', 'joint_commands valid again')
+        self.world.command_positions(q)
+        self._commands += 1
+
+    # ------------------------------------------------------------------ stepping
+    def _advance(self):
+        s = self.settings
+        world = self.world
+        now = time.monotonic()
+        if self._wall_start is None:
+            self._wall_start = now
+        if s.duration > 0 and world.sim_time >= s.duration:
+            return
+        if s.lock_step:
+            fresh = self._commands > self._commands_at_last_advance
+            waited = self._last_advance_wall is not None and now - self._last_advance_wall > s.lock_step_timeout
+            if not (fresh or waited or self._last_advance_wall is None):
+                return
+            if waited and not fresh:
+                self.problems.report('lock_step', f'lock-step: no joint command for {s.lock_step_timeout:g} s; '
+                                     'advancing anyway', warn=True)
+            elif fresh:
+                self.problems.clear('lock_step', 'lock-step: commands arriving again')
+            self._commands_at_last_advance = self._commands
+            self._last_advance_wall = now
+            target = world.sim_time + s.lock_step_period
+            budget = math.inf
+        elif s.real_time_factor > 0:
+            target = self._sim_start + s.real_time_factor * (now - self._wall_start)
+            budget = 0.02   # wall seconds per callback, so commands are read in between
+        else:
+            target = math.inf
+            budget = 0.005
+        deadline = now + budget
+        while world.sim_time + 0.5 * world.dt < target and time.monotonic() < deadline:
+            if s.duration > 0 and world.sim_time >= s.duration:
+                break
+            world.step(1)
+            self._publish_clock()
+            t = world.sim_time
+            if t + 1e-9 >= self._next_joint:
+                self._publish_joint_state()
+                self._next_joint += self._joint_period
+            if t + 1e-9 >= self._next_frame:
+                self._publish_frame()
+                self._next_frame += self._camera_period
+            if s.publish_ground_truth and t + 1e-9 >= self._next_truth:
+                self._publish_ground_truth()
+                self._next_truth += self._truth_period
+        if s.real_time_factor > 0 and not s.lock_step and target - world.sim_time > 1.0:
+            # far behind (e.g. paused in a debugger): do not try to catch up in a burst
+            self._sim_start = world.sim_time
+            self._wall_start = time.monotonic()
+
+    def _report(self):
+        wall, sim = time.monotonic(), self.world.sim_time
+        w0, s0 = self._report_mark
+        self._report_mark = (wall, sim)
+        if wall > w0:
+            self.get_logger().info(f'sim time {sim:.1f} s, real-time factor {(sim - s0) / (wall - w0):.2f}, '
+                                   f'{self.frames_published} frames')
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_clock(self):
+        msg = ClockMsg()
+        msg.clock = conversions.seconds_to_stamp(self.world.sim_time)
+        self._clock_pub.publish(msg)
+
+    def _publish_joint_state(self):
+        world = self.world
+        self._joint_pub.publish(conversions.joint_state_message(
+            self.joint_names, world.joint_positions(), world.joint_velocities(), world.sim_time))
+
+    def _publish_frame(self):
+        frame = self.world.render(0)
+        camera = self.world.cameras[0]
+        depth = frame.depth_m
+        encoding = self.settings.depth_encoding
+        image = Image()
+        image.header = conversions.header(frame.stamp, camera.frame_id)
+        image.height, image.width = int(depth.shape[0]), int(depth.shape[1])
+        image.encoding = encoding
+        image.is_bigendian = 0
+        if encoding == '16UC1':
+            image.step = image.width * 2
+            image.data = frame.depth_mm.astype('<u2').tobytes()
+        else:
+            image.step = image.width * 4
+            image.data = depth.astype('<f4').tobytes()
+        self._image_pub.publish(image)
+        self._info_pub.publish(conversions.camera_info_message(self._intrinsics, frame.stamp, camera.frame_id))
+        self.frames_published += 1
+
+    def _publish_ground_truth(self):
+        world = self.world
+        frame = self.settings.world_frame
+        truth = true_clearance(world)
+        n = len(self.model.segment_radii)
+        clearance = np.full(n, np.inf)
+        robot = np.zeros((n, 3))
+        person = np.zeros((n, 3))
+        for row, link in enumerate(truth.link_indices):
+            segment = self._segment_of_link.get(link)
+            if segment is None or truth.distance.shape[1] == 0:
+                continue
+            column = int(np.argmin(truth.distance[row]))
+            if truth.distance[row, column] < clearance[segment]:
+                clearance[segment] = truth.distance[row, column]
+                robot[segment] = truth.arm_points[row, column]
+                person[segment] = truth.person_points[row, column]
+        self._truth_pub.publish(conversions.segment_distances_message(clearance, robot, person, world.sim_time, frame))
+        capsules = [person.capsules_at(world.sim_time) for person in world.people]
+        if capsules:
+            primitives = PrimitiveSet(
+                capsule_a=np.vstack([c.a for c in capsules]), capsule_b=np.vstack([c.b for c in capsules]),
+                capsule_radius=np.concatenate([c.radius for c in capsules]),
+                obstacle_id=np.concatenate([np.full(len(c.radius), k) for k, c in enumerate(capsules)]))
+            self._people_pub.publish(conversions.primitives_to_marker_array(primitives, world.sim_time, frame))
+
+    def destroy_node(self):
+        try:
+            self.world.close()
+        finally:
+            super().destroy_node()
+
+
+def create_node(**kwargs) -> SimNode:
+    return SimNode(**kwargs)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
