@@ -71,7 +71,7 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
     if seed is not None:
         sim['seed'] = int(seed)
     perception = {'use_sim_time': use_sim_time, 'camera_position': list(map(float, position)),
-                  'camera_orientation': list(map(float, quaternion))}
+                  'camera_orientation': list(map(float, quaternion)), 'image_reliability': 'reliable'}
     controller = {'use_sim_time': use_sim_time, 'avoidance_enabled': bool(avoidance)}
     nodes = [NodeLaunch('sim_node', NODE_MODULES['sim_node'], sim),
              NodeLaunch('perception_node', NODE_MODULES['perception_node'], perception),

@@ -1,14 +1,183 @@
-"""The README's demo: for now it shows what exists (the arm model); the full ROS 2 scenario
-(sim_node + perception_node + controller_node) lands with issue "The whole system running".
-"""
-import sys
+"""The README's demo: the paper's scenario (METHOD.md section 8) end to end over ROS 2.
 
-from mvee_avoidance.tools import arm_info
+Starts sim_node, perception_node and controller_node as separate processes (mvee_bringup),
+watches the episode from this process (a live line: sim time, distance to goal, minimum
+clearance), and writes a results folder:
+
+- ``summary.json``: goal reached, time to goal, minimum true and perceived clearance,
+  protective stops, the run's settings and timings;
+- ``figures/``: the paper's Figure 12 (a)-(g) as PNG plots from the recorded diagnostics;
+- ``episode.gif``: the episode re-rendered from the simulator;
+- ``episode.npz``: every recorded stream (analysis.episode.EpisodeRecord);
+- ``logs/``: each node's log; ``bag/`` (with ``--record``): depth, camera info and joint
+  states as a rosbag2 (mcap) for replay.
+
+``--no-avoidance`` runs the same scenario with the avoidance switched off (attraction only, no
+speed and separation monitoring) to show that the person then touches the arm.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+GOAL = (0.0, -0.65, 0.45)
+
+
+def parse_args(args=None):
+    parser = argparse.ArgumentParser(prog='demo', description=__doc__.splitlines()[0])
+    parser.add_argument('--out', help='results folder (default: results/<UTC time>[-no-avoidance])')
+    parser.add_argument('--duration', type=float, default=34.0, help='simulated seconds (default 34)')
+    parser.add_argument('--no-avoidance', action='store_true',
+                        help='switch the avoidance off (attraction only, no speed/separation monitoring)')
+    parser.add_argument('--scenario', default='paper', help='paper | reach | walk | random')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--real-time', action='store_true',
+                        help='run against the wall clock instead of in lock-step (the result then depends on '
+                             'whether this machine keeps up with the camera and control rates)')
+    parser.add_argument('--real-time-factor', type=float, default=1.0,
+                        help='with --real-time: simulation speed (1 = real time)')
+    parser.add_argument('--record', action='store_true', help='record depth, camera info and joint states to bag/')
+    parser.add_argument('--no-animation', action='store_true', help='skip the GIF')
+    parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
+    parser.add_argument('--timeout', type=float, default=170.0, help='wall-clock limit for the episode, s')
+    return parser.parse_args(args)
+
+
+class Progress:
+    """One live line on a terminal, a line every few seconds otherwise."""
+
+    def __init__(self, stream=sys.stdout):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self._last = 0.0
+
+    def show(self, text: str, force: bool = False):
+        now = time.monotonic()
+        if self.tty:
+            if force or now - self._last > 0.2:
+                self.stream.write('\r' + text.ljust(110)[:110])
+                self.stream.flush()
+                self._last = now
+        elif force or now - self._last > 3.0:
+            self.stream.write(text + '\n')
+            self.stream.flush()
+            self._last = now
+
+    def done(self):
+        if self.tty:
+            self.stream.write('\n')
+
+
+def _fmt(value, unit='m'):
+    return '   -   ' if value is None or not math.isfinite(value) else f'{value:6.3f} {unit}'
+
+
+def run(options) -> dict:
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    stamp = datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')
+    out = Path(options.out or Path('results') / (stamp + ('-no-avoidance' if options.no_avoidance else '')))
+    out.mkdir(parents=True, exist_ok=True)
+
+    from mvee_avoidance import bringup
+    from mvee_avoidance.nodes.demo_monitor import DemoMonitor
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    controller = {'goal': list(GOAL)}
+    if options.no_avoidance:
+        controller.update(method='attraction_only', ssm_enabled=False)
+    sim = {'duration': options.duration + 0.5, 'physics_rate': 500.0, 'lock_step': not options.real_time}
+    extra = {'sim_node': sim, 'controller_node': controller}
+    nodes = bringup.system_parameters(options.sim_config, options.scenario, options.seed,
+                                      not options.no_avoidance, options.real_time_factor, extra=extra)
+    print(f'mvee_avoidance demo: scenario {options.scenario!r}, avoidance '
+          f'{"OFF" if options.no_avoidance else "on"}, {options.duration:g} s simulated '
+          f'({"against the wall clock" if options.real_time else "in lock-step"}); results in {out}/')
+    wall_start = time.monotonic()
+    group = bringup.ProcessGroup(nodes, env=bringup.loopback_environment(), log_dir=out / 'logs')
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    monitor = DemoMonitor(GOAL, bag_path=(out / 'bag') if options.record else None, context=context,
+                          parameter_overrides=[])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(monitor)
+    progress = Progress()
+    failure = None
+    try:
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            sim_time = monitor.sim_time
+            progress.show(f'sim {sim_time:5.1f}/{options.duration:g} s | to goal {_fmt(monitor.goal_distance)} | '
+                          f'clearance true {_fmt(monitor.true_clearance)} perceived {_fmt(monitor.perceived_clearance)}'
+                          f' | stops {monitor.stops}')
+            if sim_time >= options.duration:
+                break
+            exited = group.poll()
+            if exited:
+                failure = f'node(s) exited early: {exited}'
+                break
+            if time.monotonic() - wall_start > options.timeout:
+                failure = f'episode did not finish within {options.timeout:g} s wall time'
+                break
+    except KeyboardInterrupt:
+        failure = 'interrupted'
+    finally:
+        progress.done()
+        episode_wall = time.monotonic() - wall_start
+        codes = group.stop()
+        monitor.close()
+        executor.shutdown()
+        monitor.destroy_node()
+        context.try_shutdown()
+    if failure:
+        print(f'demo: {failure}; node logs in {out / "logs"}', file=sys.stderr)
+        for name in codes:
+            tail = (out / 'logs' / f'{name}.log')
+            if tail.exists():
+                print(f'--- {name} (last lines)\n' + '\n'.join(tail.read_text().splitlines()[-5:]), file=sys.stderr)
+
+    record = monitor.record
+    record.save(out / 'episode.npz')
+    summary = record.summary()
+    summary.update(avoidance=not options.no_avoidance, scenario=options.scenario, seed=options.seed,
+                   timing='real time' if options.real_time else 'lock-step',
+                   goal=list(GOAL), episode_wall_time=round(episode_wall, 2),
+                   achieved_real_time_factor=round(monitor.sim_time / max(episode_wall, 1e-9), 3),
+                   contact=bool(summary.get('min_true_clearance') is not None and summary['min_true_clearance'] <= 0.0),
+                   bag=str(out / 'bag') if options.record else None, failure=failure)
+    from mvee_avoidance.analysis.figures import figure12
+    figures = figure12(record, out / 'figures', protective_distance=0.03)
+    summary['figures'] = [str(p.relative_to(out)) for p in figures]
+    if not options.no_animation and len(record.t_joint) > 1:
+        from mvee_avoidance.analysis.animation import render_record
+        from mvee_avoidance.sim.config import load_sim_config
+        overrides = {'scenario': {'name': [options.scenario], 'seed': options.seed}}
+        gif = render_record(record, out / 'episode.gif', config=load_sim_config(options.sim_config, overrides))
+        summary['animation'] = str(gif.relative_to(out))
+    summary['total_wall_time'] = round(time.monotonic() - wall_start, 2)
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2, allow_nan=False))
+    return {'out': out, 'summary': summary, 'failure': failure}
 
 
 def main(args=None) -> int:
-    print('mvee_avoidance demo: the full scenario is not built yet; showing the arm model.')
-    return arm_info.main([] if args is None else args)
+    options = parse_args(args)
+    result = run(options)
+    s = result['summary']
+    print(f"goal reached: {s['goal_reached']} (final distance {_fmt(s.get('final_goal_distance'))}, "
+          f"time to goal {s.get('time_to_goal')} s)")
+    print(f"minimum clearance: true {_fmt(s.get('min_true_clearance'))}, "
+          f"perceived {_fmt(s.get('min_perceived_clearance'))}; contact: {s['contact']}; "
+          f"protective stops: {s['protective_stops']['count']}")
+    print(f"results: {result['out']}/ (summary.json, figures/, episode.gif) in {s['total_wall_time']:.0f} s")
+    return 1 if result['failure'] else 0
 
 
 if __name__ == '__main__':

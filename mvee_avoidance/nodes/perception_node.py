@@ -21,12 +21,14 @@ obstacles the controller holds the arm.
 from __future__ import annotations
 
 import math
+import time
 from types import SimpleNamespace
 
 import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -42,9 +44,6 @@ from mvee_avoidance.core.segmentation import BackgroundModel
 from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog
 from mvee_avoidance.nodes.parameters import TypedParameters
 
-#: Newest frame only: a late frame is worth less than the next one.
-LATEST_IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                              reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def _spec(name, kind, default, unit, low, high, description):
@@ -62,6 +61,9 @@ NODE_PARAMETERS = (
     _spec('self_filter', 'bool', True, '', None, None, 'Remove the arm from the depth image'),
     _spec('background_file', 'string', '', '', None, None, 'Background depth .npz to load; empty = learn'),
     _spec('publish_debug_image', 'bool', False, '', None, None, 'Publish mvee/debug_image'),
+    _spec('image_reliability', 'string', 'best_effort', '', None, None,
+          'QoS of the image subscription: best_effort (matches any camera driver) or reliable (loses '
+          'no frame of a reliable publisher such as sim_node; does not match a best-effort one)'),
 )
 
 
@@ -75,6 +77,8 @@ def _build(values: dict) -> SimpleNamespace:
         raise ValueError("parameters 'camera_position' (3 values) and 'camera_orientation' (4 values, x y z w) "
                          f'have wrong lengths: {position.size}, {quaternion.size}')
     extrinsics = CameraExtrinsics.from_pose(position, quaternion)  # validates the quaternion
+    if node['image_reliability'] not in ('best_effort', 'reliable'):
+        raise ValueError(f"parameter 'image_reliability' must be best_effort or reliable, got {node['image_reliability']!r}")
     return SimpleNamespace(perception=perception, extrinsics=extrinsics, **node)
 
 
@@ -95,17 +99,49 @@ class PerceptionNode(Node):
         self._last_stamp = None
         self.last_result = None          # the latest PerceptionResult (tests, monitoring)
         self.frames_processed = 0
+        self.frames_received = 0
+        self._processing_times = []
         self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
         self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
         self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
-        self.create_subscription(Image, 'camera/depth/image_raw', self._on_image, LATEST_IMAGE_QOS)
+        image_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                               reliability=ReliabilityPolicy.RELIABLE if s.image_reliability == 'reliable'
+                               else ReliabilityPolicy.BEST_EFFORT)
+        events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
+        self.create_subscription(Image, 'camera/depth/image_raw', self._on_image, image_qos,
+                                 event_callbacks=events)
+        self._warm_up()
+        self.create_timer(10.0, self._report)
         self.get_logger().info('perception_node: waiting for camera_info and depth images')
+
+    def _report(self):
+        if self._processing_times:
+            ms = np.asarray(self._processing_times) * 1e3
+            self.get_logger().info(f'{self.frames_processed} of {self.frames_received} frames processed; '
+                                   f'last 10 s: {ms.size} frames, median {np.median(ms):.1f} ms, '
+                                   f'max {ms.max():.1f} ms per frame')
+            self._processing_times = []
 
     @property
     def settings(self):
         return self._params.value
+
+    def _warm_up(self):
+        """Compile (or load from numba's cache) the pipeline's kernels before the first frame."""
+        from mvee_avoidance.core.camera import CameraIntrinsics
+        intrinsics = CameraIntrinsics(60.0, 60.0, 40.0, 30.0, 80, 60)
+        params = self.settings.perception.replace(background_frames=0, min_component_area=10)
+        pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params)
+        depth = np.full((60, 80), np.nan, dtype=np.float32)
+        depth[10:50, 30:45] = 2.0
+        pipeline.process(depth, 0.0, None)
+
+    def _on_incompatible_qos(self, event):
+        self.problems.report('image_qos', 'camera/depth/image_raw: the publisher\'s QoS is incompatible with '
+                             f'image_reliability={self.settings.image_reliability!r} (a best-effort camera '
+                             'needs best_effort); no images will arrive')
 
     def _on_parameters(self, settings):
         self._pipeline = None   # rebuilt with the new parameters on the next frame
@@ -154,6 +190,8 @@ class PerceptionNode(Node):
             self._pipeline.relearn_background()
 
     def _on_image(self, msg: Image):
+        self.frames_received += 1
+        started = time.perf_counter()
         if self._intrinsics is None:
             self.problems.report('no_camera_info', 'depth image dropped: no camera_info received yet')
             return
@@ -194,6 +232,7 @@ class PerceptionNode(Node):
         self.last_result = result
         self.frames_processed += 1
         self._publish(result, skeleton, msg.header.frame_id)
+        self._processing_times.append(time.perf_counter() - started)
 
     # ------------------------------------------------------------------ outputs
     def _publish(self, result, skeleton, camera_frame: str):

@@ -10,8 +10,12 @@ wrong length or non-finite values are rejected with one log line and the last go
 is kept).
 
 Time: ``real_time_factor`` 1 runs in real time, 2 twice as fast, 0 as fast as the machine
-allows; ``lock_step`` advances one ``lock_step_period`` only after a new command arrived (or
-``lock_step_timeout`` wall seconds passed), for deterministic tests.
+allows. ``lock_step`` makes the run independent of how fast the machine is: the simulation
+advances one ``lock_step_period`` (a control period) only after a new joint command arrived,
+and, after publishing a depth frame, it does not pass the next frame's time until perception
+has published obstacles stamped with that frame (``mvee/obstacles``, read for its stamp only).
+Each wait gives up after ``lock_step_timeout`` wall seconds with one log line, so a missing
+node slows the run down but never deadlocks it.
 """
 from __future__ import annotations
 
@@ -33,7 +37,7 @@ from mvee_avoidance import conversions
 from mvee_avoidance.core.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.nodes.common import COMMAND_QOS, SENSOR_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, SENSOR_QOS, STATE_QOS, ProblemLog
 from mvee_avoidance.nodes.parameters import TypedParameters
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance
@@ -51,8 +55,8 @@ PARAMETERS = (
     _spec('seed', 'int', -1, '', -1, 2**31 - 1, 'Seed of random motions and camera noise; -1 = config'),
     _spec('physics_rate', 'double', 0.0, 'Hz', 0.0, 10000.0, 'Physics rate; 0 = config (240 Hz default)'),
     _spec('real_time_factor', 'double', 1.0, '1', 0.0, 100.0, 'Sim speed: 1 real time, 0 as fast as possible'),
-    _spec('lock_step', 'bool', False, '', None, None, 'Advance only after each new joint command'),
-    _spec('lock_step_period', 'double', 0.01, 's', 1e-4, 1.0, 'Sim time advanced per command in lock-step'),
+    _spec('lock_step', 'bool', False, '', None, None, 'Wait for each command and each frame\'s obstacles'),
+    _spec('lock_step_period', 'double', 0.002, 's', 1e-4, 1.0, 'Sim time advanced per command in lock-step'),
     _spec('lock_step_timeout', 'double', 1.0, 's', 0.0, 60.0, 'Wall time after which lock-step advances anyway'),
     _spec('depth_encoding', 'string', '16UC1', '', None, None, '16UC1 (mm) or 32FC1 (m)'),
     _spec('joint_state_rate', 'double', 500.0, 'Hz', 1.0, 10000.0, 'joint_states rate (at most the physics rate)'),
@@ -113,11 +117,15 @@ class SimNode(Node):
 
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
-        self._image_pub = self.create_publisher(Image, 'camera/depth/image_raw', SENSOR_QOS)
+        self._image_pub = self.create_publisher(Image, "camera/depth/image_raw", IMAGE_QOS)
         self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
         self._truth_pub = self.create_publisher(PointCloud2, 'sim/ground_truth/clearance', STATE_QOS)
         self._people_pub = self.create_publisher(MarkerArray, 'sim/ground_truth/people', STATE_QOS)
         self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, COMMAND_QOS)
+        self._last_obstacle_stamp = -math.inf
+        self._frame_waiting = None      # stamp of the last frame, until its obstacles arrive
+        if s.lock_step:
+            self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS)
 
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._wall_start = None
@@ -163,8 +171,44 @@ class SimNode(Node):
         self.problems.clear('command', 'joint_commands valid again')
         self.world.command_positions(q)
         self._commands += 1
+        if self.settings.lock_step:
+            self._advance()   # at once, not at the next timer tick: lock-step runs as fast as its peers
+
+    def _on_obstacles(self, msg: MarkerArray):
+        stamps = [conversions.stamp_to_seconds(m.header.stamp) for m in msg.markers[:1]]
+        if stamps:
+            self._last_obstacle_stamp = max(self._last_obstacle_stamp, stamps[0])
+            self._advance()
 
     # ------------------------------------------------------------------ stepping
+    def _lock_step_target(self, now: float) -> float | None:
+        """How far lock-step may advance now (sim time), or None to wait."""
+        s = self.settings
+        world = self.world
+        waited = self._last_advance_wall is not None and now - self._last_advance_wall > s.lock_step_timeout
+        if self._frame_waiting is not None:
+            if self._last_obstacle_stamp >= self._frame_waiting - 1e-9:
+                self._frame_waiting = None
+                self.problems.clear('lock_step_perception', 'lock-step: obstacles arriving again')
+            elif world.sim_time + 0.5 * world.dt >= self._next_frame:
+                if not waited:
+                    return None
+                self.problems.report('lock_step_perception', f'lock-step: no mvee/obstacles for the frame at '
+                                     f'{self._frame_waiting:.3f} s within {s.lock_step_timeout:g} s; advancing '
+                                     'anyway', warn=True)
+                self._frame_waiting = None
+        fresh = self._commands > self._commands_at_last_advance
+        if not (fresh or waited or self._last_advance_wall is None):
+            return None
+        if waited and not fresh:
+            self.problems.report('lock_step', f'lock-step: no joint command for {s.lock_step_timeout:g} s; '
+                                 'advancing anyway', warn=True)
+        elif fresh:
+            self.problems.clear('lock_step', 'lock-step: commands arriving again')
+        self._commands_at_last_advance = self._commands
+        self._last_advance_wall = now
+        return world.sim_time + s.lock_step_period
+
     def _advance(self):
         s = self.settings
         world = self.world
@@ -174,18 +218,9 @@ class SimNode(Node):
         if s.duration > 0 and world.sim_time >= s.duration:
             return
         if s.lock_step:
-            fresh = self._commands > self._commands_at_last_advance
-            waited = self._last_advance_wall is not None and now - self._last_advance_wall > s.lock_step_timeout
-            if not (fresh or waited or self._last_advance_wall is None):
+            target = self._lock_step_target(now)
+            if target is None:
                 return
-            if waited and not fresh:
-                self.problems.report('lock_step', f'lock-step: no joint command for {s.lock_step_timeout:g} s; '
-                                     'advancing anyway', warn=True)
-            elif fresh:
-                self.problems.clear('lock_step', 'lock-step: commands arriving again')
-            self._commands_at_last_advance = self._commands
-            self._last_advance_wall = now
-            target = world.sim_time + s.lock_step_period
             budget = math.inf
         elif s.real_time_factor > 0:
             target = self._sim_start + s.real_time_factor * (now - self._wall_start)
@@ -206,6 +241,9 @@ class SimNode(Node):
             if t + 1e-9 >= self._next_frame:
                 self._publish_frame()
                 self._next_frame += self._camera_period
+                if s.lock_step:
+                    self._frame_waiting = t
+                    break
             if s.publish_ground_truth and t + 1e-9 >= self._next_truth:
                 self._publish_ground_truth()
                 self._next_truth += self._truth_period

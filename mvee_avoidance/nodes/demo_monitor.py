@@ -1,0 +1,129 @@
+"""demo_monitor: records an episode from the running system (for the demo and full-stack tests).
+
+Subscribes ``joint_states``, ``mvee/control_points`` with ``mvee/reaction_force`` (paired by
+stamp), ``mvee/segment_distances`` and the simulator's ``sim/ground_truth/clearance``, and fills an
+:class:`~mvee_avoidance.analysis.episode.EpisodeRecord`. Optionally writes the depth image,
+camera info and joint states to a rosbag2 (mcap) as they arrive, for replay.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import Vector3Stamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+
+from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance.analysis.episode import EpisodeRecord
+from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
+
+RECORDED_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')
+
+
+class DemoMonitor(Node):
+    """Watches the system and records it.
+
+    Parameters
+    ----------
+    goal : (3,) metres
+    bag_path : path, optional
+        Where to write the bag (must not exist); None: no recording.
+    """
+
+    def __init__(self, goal, bag_path=None, urdf_path=None, *, node_name: str = 'demo_monitor', **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.record = EpisodeRecord(goal, urdf_path=urdf_path or default_urdf_path(), protective_distance=0.03)
+        self.goal = np.asarray(goal, dtype=np.float64)
+        self.sim_time = 0.0
+        self.true_clearance = math.inf
+        self.perceived_clearance = math.inf
+        self.goal_distance = None
+        self.stops = 0
+        self.truth_min = math.inf
+        self._stopped = False
+        self._pending_control = {}
+        self._pending_force = {}
+        self._bag = None
+        if bag_path is not None:
+            from mvee_avoidance.bag_io import BagWriter
+            self._bag = BagWriter(bag_path)
+            self.create_subscription(Image, 'camera/depth/image_raw', self._recorder('camera/depth/image_raw'),
+                                     SENSOR_QOS)
+            self.create_subscription(CameraInfo, 'camera/depth/camera_info',
+                                     self._recorder('camera/depth/camera_info'), SENSOR_QOS)
+        self.create_subscription(ClockMsg, '/clock', self._on_clock, 10)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
+        self.create_subscription(PointCloud2, 'mvee/control_points', self._on_control, STATE_QOS)
+        self.create_subscription(Vector3Stamped, 'mvee/reaction_force', self._on_force, STATE_QOS)
+        self.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self._on_truth, STATE_QOS)
+
+    def _recorder(self, topic):
+        def write(msg):
+            self._bag.write(topic, msg, int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9)))
+        return write
+
+    def _on_clock(self, msg):
+        self.sim_time = max(self.sim_time, conversions.stamp_to_seconds(msg.clock))
+
+    def _on_joint_state(self, msg: JointState):
+        t = conversions.stamp_to_seconds(msg.header.stamp)
+        if self._bag is not None:
+            self._bag.write('joint_states', msg, int(round(t * 1e9)))
+        if len(self.record.t_joint) and t <= self.record.t_joint[-1]:
+            return
+        q = np.asarray(msg.position, dtype=np.float64)
+        if q.shape != (7,) or not np.all(np.isfinite(q)):
+            return
+        self.record.append_joint(t, q)
+        self.goal_distance = float(np.linalg.norm(self.record.model.tool_point(q) - self.goal))
+
+    def _on_control(self, msg: PointCloud2):
+        diagnostics = conversions.control_diagnostics_from_message(msg)
+        self.perceived_clearance = float(np.min(diagnostics.clearance)) if diagnostics.clearance.size else math.inf
+        if diagnostics.protective_stop and not self._stopped:
+            self.stops += 1
+        self._stopped = diagnostics.protective_stop
+        key = round(diagnostics.stamp, 6)
+        force = self._pending_force.pop(key, None)
+        if force is None:
+            self._pending_control[key] = diagnostics
+            self._trim(self._pending_control)
+        else:
+            self._append_control(diagnostics, force)
+
+    def _on_force(self, msg: Vector3Stamped):
+        key = round(conversions.stamp_to_seconds(msg.header.stamp), 6)
+        force = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        diagnostics = self._pending_control.pop(key, None)
+        if diagnostics is None:
+            self._pending_force[key] = force
+            self._trim(self._pending_force)
+        else:
+            self._append_control(diagnostics, force)
+
+    @staticmethod
+    def _trim(pending: dict, keep: int = 50):
+        while len(pending) > keep:
+            pending.pop(next(iter(pending)))
+
+    def _append_control(self, d, force):
+        if len(self.record.t_ctrl) and d.stamp <= self.record.t_ctrl[-1]:
+            return
+        self.record.append_control(d.stamp, d.clearance, d.control_point, d.force, d.weight, force,
+                                   d.protective_stop, d.speed_scale)
+
+    def _on_truth(self, msg: PointCloud2):
+        clearance, _, _ = conversions.segment_distances_to_arrays(msg)
+        t = conversions.stamp_to_seconds(msg.header.stamp)
+        self.true_clearance = float(np.min(clearance)) if clearance.size else math.inf
+        self.truth_min = min(self.truth_min, self.true_clearance)
+        if len(self.record.t_truth) and t <= self.record.t_truth[-1]:
+            return
+        self.record.append_truth(t, clearance)
+
+    def close(self):
+        if self._bag is not None:
+            self._bag.close()
+            self._bag = None
