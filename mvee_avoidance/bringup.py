@@ -72,7 +72,9 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
         sim['seed'] = int(seed)
     perception = {'use_sim_time': use_sim_time, 'camera_position': list(map(float, position)),
                   'camera_orientation': list(map(float, quaternion)), 'image_reliability': 'reliable'}
-    controller = {'use_sim_time': use_sim_time, 'avoidance_enabled': bool(avoidance)}
+    controller = {'use_sim_time': use_sim_time}
+    if not avoidance:   # the same task motion with no avoidance at all: shows what it prevents
+        controller.update(method='attraction_only', ssm_enabled=False)
     nodes = [NodeLaunch('sim_node', NODE_MODULES['sim_node'], sim),
              NodeLaunch('perception_node', NODE_MODULES['perception_node'], perception),
              NodeLaunch('controller_node', NODE_MODULES['controller_node'], controller)]
@@ -184,6 +186,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown()
         for node in built:
             node.destroy_node()
         rclpy.try_shutdown()

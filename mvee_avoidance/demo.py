@@ -92,8 +92,6 @@ def run(options) -> dict:
     from rclpy.executors import SingleThreadedExecutor
 
     controller = {'goal': list(GOAL)}
-    if options.no_avoidance:
-        controller.update(method='attraction_only', ssm_enabled=False)
     sim = {'duration': options.duration + 0.5, 'physics_rate': 500.0, 'lock_step': not options.real_time}
     extra = {'sim_node': sim, 'controller_node': controller}
     nodes = bringup.system_parameters(options.sim_config, options.scenario, options.seed,

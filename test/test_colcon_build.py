@@ -46,6 +46,9 @@ def test_install_layout_matches_ros2_run(colcon_install):
     for name in ('sim.yaml', 'perception.yaml', 'controller.yaml'):
         if (ROOT / 'config' / name).exists():
             assert (share / 'mvee_avoidance' / 'config' / name).is_file()
+    launch_file = share / 'mvee_avoidance' / 'launch' / 'mvee_sim.launch.py'
+    assert launch_file.is_file()
+    compile(launch_file.read_text(), str(launch_file), 'exec')   # no `launch` on PyPI to run it
     cfg = configparser.ConfigParser()
     cfg.read(ROOT / 'setup.cfg')
     assert cfg['install']['install_scripts'] == '$base/lib/mvee_avoidance'
