@@ -1,0 +1,340 @@
+"""The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
+
+    depth (H, W) metres
+      -> segmentation (range, background, depth edges, workspace box, robot self-filter,
+         opening, 8-connected components, A_min)                     core/segmentation
+      -> per obstacle: Zhang-Suen skeleton of its mask               core/thinning
+      -> skeleton graph, spur pruning, branch ends, Douglas-Peucker  core/skeleton
+      -> lift to 3-D with radii (median depth, distance transform)   core/skeleton
+      -> capsules per polyline segment, bounding box                 core/primitives
+      -> ids and velocities across frames                            core/tracking
+
+No ROS here: perception_node wraps :class:`PerceptionPipeline` (and feeds ``robot_segments``
+from the joint state nearest the image stamp, see core/joint_history).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.perception_parameters import PerceptionParameters
+from mvee_avoidance.core.primitives import (BoundingBox, assemble_primitives, bounding_box,
+                                            chain_capsules, drop_contained_capsules)
+from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, ObstacleSegmenter,
+                                              SegmentationResult, extract_component)
+from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
+                                          prune_spurs, skeleton_graph, window_median_depth)
+from mvee_avoidance.core.thinning import zhang_suen
+from mvee_avoidance.core.tracking import ObstacleTracker
+
+__all__ = ['ObstacleModel', 'PerceptionPipeline', 'PerceptionResult', 'PerceptionParameters',
+           'STAGES', 'model_obstacle']
+
+#: Keys of :attr:`PerceptionResult.timings`, in pipeline order (plus 'total').
+STAGES = ('segmentation', 'thinning', 'graph', 'lift', 'primitives', 'tracking')
+
+
+@dataclass
+class ObstacleModel:
+    """The 3-D model of one obstacle, in the world frame.
+
+    Attributes
+    ----------
+    capsule_a, capsule_b : numpy.ndarray, shape (n, 3)
+        Capsule axis endpoints (= the 3-D skeleton polyline segments), metres.
+    capsule_radius : numpy.ndarray, shape (n,)
+        Radii including the safety inflation, metres.
+    skeleton_points : numpy.ndarray, shape (P, 3)
+        Every lifted skeleton pixel's axis point, metres.
+    skeleton_radii : numpy.ndarray, shape (P,)
+        r_s of each, metres (no inflation).
+    skeleton_pixels : numpy.ndarray, shape (P, 2), int
+        (row, col) image pixel of each.
+    box : BoundingBox
+        Inflated by the safety inflation.
+    """
+
+    capsule_a: np.ndarray
+    capsule_b: np.ndarray
+    capsule_radius: np.ndarray
+    skeleton_points: np.ndarray
+    skeleton_radii: np.ndarray
+    skeleton_pixels: np.ndarray
+    box: BoundingBox
+
+
+@dataclass
+class PerceptionResult:
+    """Everything perception found in one frame.
+
+    Attributes
+    ----------
+    stamp : float
+        The image stamp, seconds.
+    primitives : PrimitiveSet
+        Every obstacle's capsules, then (``emit_bounding_boxes``) one box per obstacle;
+        ``obstacle_id`` holds the track ids.
+    obstacle_ids : numpy.ndarray, shape (K,), int64
+        Track id of each obstacle (stable across frames; -1 in an out-of-order frame for an
+        obstacle matching no track).
+    centroids : numpy.ndarray, shape (K, 3)
+        World-frame mean of each obstacle's visible surface points, metres.
+    velocities : numpy.ndarray, shape (K, 3)
+        Filtered centroid velocity, m/s.
+    obstacles : list of ObstacleModel
+        Per obstacle, in the order of ``obstacle_ids``.
+    segmentation : SegmentationResult
+        Pixel classes and component labels (for the debug image).
+    timings : dict
+        Seconds spent per stage (:data:`STAGES`) and 'total'.
+    background_ready : bool
+        False while the background model is learning (then there are no obstacles).
+    tracking_updated : bool
+        False when the frame was out of order (tracks untouched).
+    """
+
+    stamp: float
+    primitives: PrimitiveSet
+    obstacle_ids: np.ndarray
+    centroids: np.ndarray
+    velocities: np.ndarray
+    obstacles: list
+    segmentation: SegmentationResult
+    timings: dict = field(default_factory=dict)
+    background_ready: bool = True
+    tracking_updated: bool = True
+
+    @property
+    def skeleton_segments(self) -> np.ndarray:
+        """3-D skeleton line segments for display, shape (M, 2, 3), metres."""
+        if not self.obstacles:
+            return np.zeros((0, 2, 3))
+        a = np.concatenate([o.capsule_a for o in self.obstacles])
+        b = np.concatenate([o.capsule_b for o in self.obstacles])
+        return np.stack([a, b], axis=1)
+
+    @property
+    def skeleton_segment_ids(self) -> np.ndarray:
+        """Obstacle id of each :attr:`skeleton_segments` row, shape (M,)."""
+        if not self.obstacles:
+            return np.zeros(0, dtype=np.int64)
+        return np.concatenate([np.full(o.capsule_a.shape[0], i, dtype=np.int64)
+                               for i, o in zip(self.obstacle_ids, self.obstacles)])
+
+    @property
+    def capsules(self) -> PrimitiveSet:
+        """The capsules of :attr:`primitives` without the bounding boxes."""
+        p = self.primitives
+        return PrimitiveSet(capsule_a=p.capsule_a, capsule_b=p.capsule_b,
+                            capsule_radius=p.capsule_radius,
+                            obstacle_id=p.obstacle_id[:p.n_capsules])
+
+    def skeleton_image(self) -> np.ndarray:
+        """(H, W) bool image of every obstacle's skeleton pixels (for the debug image)."""
+        image = np.zeros(self.segmentation.labels.shape, dtype=bool)
+        for obstacle in self.obstacles:
+            image[obstacle.skeleton_pixels[:, 0], obstacle.skeleton_pixels[:, 1]] = True
+        return image
+
+
+def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
+                   extrinsics: CameraExtrinsics, params: PerceptionParameters, timings=None):
+    """Skeleton, 3-D lift and primitives of one obstacle (METHOD.md sections 3-4).
+
+    Parameters
+    ----------
+    crop : ComponentCrop
+        The obstacle's masks and depth (:func:`~mvee_avoidance.core.segmentation.extract_component`).
+        ``crop.mask`` is thinned; the half-widths w_s are the distance transform of
+        ``crop.extent`` (**choice**: occluders and the image border must not make the obstacle
+        thinner than it is); d_s comes from ``crop.depth``.
+    intrinsics, extrinsics : CameraIntrinsics, CameraExtrinsics
+    params : PerceptionParameters
+    timings : dict, optional
+        Seconds are added to its 'thinning', 'graph' (distance transform, graph, spurs, branch
+        ends), 'lift' and 'primitives' (simplification, capsules, box) entries.
+
+    Returns
+    -------
+    ObstacleModel or None
+        None when no skeleton pixel has a depth in its window.
+    """
+    mask, depth, origin = crop.mask, crop.depth, crop.origin
+    clock = time.perf_counter
+    t0 = clock()
+    skeleton = zhang_suen(mask)
+    t1 = clock()
+    half_width = cv2.distanceTransform(crop.extent, cv2.DIST_L2, cv2.DIST_MASK_5)
+    graph = prune_spurs(skeleton_graph(skeleton), half_width, params.spur_ratio)
+    if params.extend_branch_ends:
+        graph = extend_branch_ends(graph, mask, half_width)
+    pixels, offsets = graph.chain_pixels, graph.chain_offsets
+    if pixels.shape[0] == 0:
+        # Thinning can erase a tiny blob completely: fall back on its widest pixel.
+        peak = np.unravel_index(int(np.argmax(np.where(mask > 0, half_width, -1.0))), mask.shape)
+        pixels, offsets = np.array([peak]), np.array([0, 1])
+    t2 = clock()
+    rows, cols = pixels[:, 0], pixels[:, 1]
+    surface = window_median_depth(depth, rows, cols, params.depth_window)
+    valid = np.isfinite(surface)
+    if not valid.all():
+        # A skeleton pixel without depth in its window (not expected: skeleton pixels are
+        # mask pixels, which have depth): drop it, its chain continues on both sides.
+        counts = np.add.reduceat(valid.astype(np.int64), offsets[:-1])
+        offsets = np.concatenate([[0], np.cumsum(counts[counts > 0])])
+        pixels, rows, cols, surface = pixels[valid], rows[valid], cols[valid], surface[valid]
+        if pixels.shape[0] == 0:
+            if timings is not None:
+                _add_times(timings, t0, t1, t2, clock(), clock())
+            return None
+    widths = half_width[rows, cols].astype(np.float64)
+    points_camera, radii = lift_skeleton(rows, cols, surface, widths, intrinsics, origin,
+                                         params.radius_model, offsets, params.axis_model)
+    points = extrinsics.to_world(points_camera)
+    t3 = clock()
+    # **choice**: simplify in (row, col, w_s), not (row, col) only. A capsule takes the largest
+    # radius along its segment, so a segment leaving a wide junction (shoulder) along a thin
+    # limb would carry the junction's radius along the whole limb, far outside the silhouette;
+    # with the width as a third coordinate a segment also ends where the width changes by more
+    # than the tolerance.
+    vertices = douglas_peucker(np.column_stack([pixels, widths]), params.douglas_peucker_tolerance,
+                               offsets)
+    capsule_a, capsule_b, capsule_r = chain_capsules(points, radii, offsets, vertices)
+    capsule_r = capsule_r + params.radius_inflation
+    kept = drop_contained_capsules(capsule_a, capsule_b, capsule_r)
+    box = bounding_box(points, radii, inflation=params.radius_inflation)
+    model = ObstacleModel(capsule_a[kept], capsule_b[kept], capsule_r[kept], points, radii,
+                          pixels + np.asarray(origin), box)
+    if timings is not None:
+        _add_times(timings, t0, t1, t2, t3, clock())
+    return model
+
+
+def _add_times(timings, t0, t1, t2, t3, t4):
+    timings['thinning'] = timings.get('thinning', 0.0) + (t1 - t0)
+    timings['graph'] = timings.get('graph', 0.0) + (t2 - t1)
+    timings['lift'] = timings.get('lift', 0.0) + (t3 - t2)
+    timings['primitives'] = timings.get('primitives', 0.0) + (t4 - t3)
+
+
+class PerceptionPipeline:
+    """Depth frames of one camera -> obstacle primitives with ids and velocities.
+
+    Parameters
+    ----------
+    intrinsics : CameraIntrinsics
+    extrinsics : CameraExtrinsics
+        Camera optical frame in the world (robot base) frame.
+    params : PerceptionParameters, optional
+        Default: config/perception.yaml.
+    background : BackgroundModel, optional
+        A loaded background (:meth:`BackgroundModel.load`); default: learned from the first
+        ``params.background_frames`` frames (none when that is 0).
+
+    Notes
+    -----
+    Re-learn the background with :meth:`relearn_background`; save it with
+    ``pipeline.background.save(path)``.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
+                 params: PerceptionParameters | None = None,
+                 background: BackgroundModel | None = None):
+        if not isinstance(intrinsics, CameraIntrinsics):
+            raise ValueError(f'intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}')
+        if not isinstance(extrinsics, CameraExtrinsics):
+            raise ValueError(f'extrinsics must be a CameraExtrinsics, got {type(extrinsics).__name__}')
+        self.params = params if params is not None else PerceptionParameters.defaults()
+        self.intrinsics = intrinsics
+        self.extrinsics = extrinsics
+        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background)
+        self.tracker = ObstacleTracker(self.params.track_gate, self.params.velocity_smoothing,
+                                       self.params.track_max_gap)
+
+    @property
+    def background(self) -> BackgroundModel | None:
+        """The background model (None when running without one)."""
+        return self.segmenter.background
+
+    def relearn_background(self):
+        """Learn the background again from the next ``background_frames`` frames (no obstacles
+        are reported meanwhile). Needs ``background_frames`` > 0 or a loaded model."""
+        if self.segmenter.background is None:
+            if self.params.background_frames <= 0:
+                raise ValueError('cannot relearn the background: background_frames is 0 and no '
+                                 'background model was given')
+            self.segmenter.background = BackgroundModel(self.params.background_frames)
+        self.segmenter.background.relearn()
+
+    def reset_tracks(self):
+        """Forget every obstacle track (e.g. after a jump of the clock)."""
+        self.tracker.reset()
+
+    def process(self, depth_m, stamp: float, robot_segments=None) -> PerceptionResult:
+        """Run the whole pipeline on one frame.
+
+        Parameters
+        ----------
+        depth_m : numpy.ndarray, shape (H, W)
+            Depth in metres, float32 (other float types are converted), NaN = no reading.
+        stamp : float
+            Image time, seconds.
+        robot_segments : optional
+            The arm's capsules at the image time for the self-filter: (start (S, 3),
+            end (S, 3), radius (S,)) in the world frame, or an object with those attributes
+            (kinematics.RobotSkeleton). None: no self-filter.
+
+        Returns
+        -------
+        PerceptionResult
+        """
+        clock = time.perf_counter
+        t_start = clock()
+        depth = np.asarray(depth_m)
+        shape = (self.intrinsics.height, self.intrinsics.width)
+        if depth.shape != shape:
+            raise ValueError(f'depth image is {depth.shape}, the camera gives {shape}')
+        if depth.dtype.kind != 'f':
+            raise ValueError(f'depth image must be float metres, got dtype {depth.dtype}')
+        depth = np.ascontiguousarray(depth, dtype=np.float32)
+        stamp = float(stamp)
+        if not np.isfinite(stamp):
+            raise ValueError(f'stamp must be finite, got {stamp}')
+        timings = {stage: 0.0 for stage in STAGES}
+        segmentation = self.segmenter.segment(depth, robot_segments)
+        timings['segmentation'] = clock() - t_start
+
+        models, centroids = [], []
+        for k in range(segmentation.count):
+            t0 = clock()
+            crop = extract_component(segmentation.labels, segmentation.label_values[k],
+                                     segmentation.boxes[k], depth, self.intrinsics,
+                                     segmentation.codes, self.params.occlusion_margin)
+            timings['segmentation'] += clock() - t0
+            model = model_obstacle(crop, self.intrinsics, self.extrinsics, self.params, timings)
+            if model is not None:
+                models.append(model)
+                centroids.append(crop.centroid_camera)
+
+        t0 = clock()
+        centroids = (self.extrinsics.to_world(np.array(centroids)) if centroids
+                     else np.zeros((0, 3)))
+        update = self.tracker.update(stamp, centroids)
+        timings['tracking'] = clock() - t0
+
+        t0 = clock()
+        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
+                    for i, m in zip(update.ids, models)]
+        boxes = ([(int(i), m.box) for i, m in zip(update.ids, models)]
+                 if self.params.emit_bounding_boxes else [])
+        primitives = assemble_primitives(capsules, boxes)
+        timings['primitives'] += clock() - t0
+        timings['total'] = clock() - t_start
+        return PerceptionResult(stamp, primitives, update.ids, centroids, update.velocities,
+                                models, segmentation, timings, segmentation.background_ready,
+                                update.updated)

@@ -1,0 +1,107 @@
+"""The perception pipeline on real sensor frames of people (shared/data/real_depth, see its
+README): holes, flying pixels, range limits and noise that no simulator reproduces exactly.
+
+No background frame without the people exists, so these run without a background model:
+everything valid inside the range and the workspace box is foreground. The camera frame is
+the world frame here (no extrinsics are given); the workspace box keeps what lies in front of
+the camera within 3.5 m and drops what is more than 0.9 m below its optical axis (the floor).
+"""
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from capsule_scene import distance_to_capsules
+from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_project
+from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
+
+PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5])
+
+
+def shared_dir() -> Path:
+    """The project's shared/ folder (next to the repository), or $MVEE_SHARED_DIR."""
+    override = os.environ.get('MVEE_SHARED_DIR')
+    return Path(override) if override else Path(__file__).resolve().parents[1].parent / 'shared'
+
+
+@pytest.fixture(scope='module')
+def real_depth() -> Path:
+    folder = shared_dir() / 'data' / 'real_depth'
+    if not (folder / 'tue_people').is_dir() or not (folder / 'pcl_five_people').is_dir():
+        pytest.fail(f'the real depth frames are missing: expected {folder}/tue_people and '
+                    f'{folder}/pcl_five_people (set MVEE_SHARED_DIR to the folder holding data/)')
+    return folder
+
+
+def load_depth_mm(path) -> np.ndarray:
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert raw is not None and raw.dtype == np.uint16 and raw.shape == (480, 640), path
+    depth = raw.astype(np.float32) * np.float32(1e-3)
+    depth[raw == 0] = np.nan
+    return depth
+
+
+def coverage(depth, mask, intrinsics, model, tolerance=0.01, with_box=False):
+    """Fraction of the mask's back-projected points inside the obstacle's capsules (and box)."""
+    points = back_project(depth, intrinsics)[mask]
+    capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
+    inside = distance_to_capsules(points, capsules) <= tolerance
+    if with_box:
+        box = model.box
+        inside |= np.all(np.abs((points - box.center) @ box.rotation) <= box.half_extents + tolerance, axis=1)
+    return float(np.mean(inside))
+
+
+def test_tue_frames_find_the_man_in_the_centre(real_depth):
+    info = json.loads((real_depth / 'tue_people' / 'camera_info.json').read_text())
+    intrinsics = CameraIntrinsics.from_matrix(info['K'], info['width'], info['height'])
+    frames = sorted((real_depth / 'tue_people').glob('*_depth_mm.png'))
+    assert len(frames) == 5
+    # The poses are seconds apart: a long track gap keeps the man's track between them.
+    pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(),
+                                  PerceptionParameters.from_dict(dict(PARAMS, track_max_gap=60.0)))
+    man_ids = []
+    for path in frames:
+        hours, minutes, seconds = (int(x) for x in path.name.split('_')[0].split('-')[3:6])
+        depth = load_depth_mm(path)
+        result = pipeline.process(depth, 3600.0 * hours + 60.0 * minutes + seconds)
+        assert len(result.primitives) > 0 and np.all(np.isfinite(result.primitives.capsule_a))
+        man = [i for i, c in enumerate(result.centroids) if 1.6 <= c[2] <= 2.1 and abs(c[0]) < 0.4]
+        assert len(man) == 1, f'{path.name}: one obstacle at the man\'s place, got {result.centroids}'
+        i = man[0]
+        mask = result.segmentation.mask(i)
+        assert mask[200:280, 300:340].mean() > 0.5, 'the man is in the centre of the image'
+        assert result.segmentation.areas[i] > 25000
+        model = result.obstacles[i]
+        assert 1.5 <= np.median(model.skeleton_points[:, 2]) <= 2.3
+        assert coverage(depth, mask, intrinsics, model) >= 0.95
+        man_ids.append(int(result.obstacle_ids[i]))
+    # The sensor is static over the last four frames: the man keeps his track there.
+    assert len(set(man_ids[1:])) == 1
+
+
+def test_pcl_frame_gives_several_people(real_depth):
+    intrinsics = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
+    depth = load_depth_mm(real_depth / 'pcl_five_people' / 'five_people_depth_mm.png')
+    pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(),
+                                  PerceptionParameters.from_dict(PARAMS))
+    result = pipeline.process(depth, 0.0)
+    people = [i for i, (c, area) in enumerate(zip(result.centroids, result.segmentation.areas))
+              if 1.7 <= c[2] <= 2.8 and area > 15000]
+    assert len(people) >= 4, 'five people side by side; the two touching at one depth may merge'
+    xs = np.sort(result.centroids[people, 0])
+    assert np.all(np.diff(xs) > 0.25), 'the people are side by side, not one split in two'
+    covered = []
+    for i in people:
+        model = result.obstacles[i]
+        mask = result.segmentation.mask(i)
+        assert coverage(depth, mask, intrinsics, model, 0.02, with_box=True) >= 0.9
+        covered.append(coverage(depth, mask, intrinsics, model, 0.02))
+        height = model.box.dimensions.max()
+        assert 1.0 <= height <= 2.2, 'a person-sized bounding box'
+    # Seen from behind, a walking person's torso and arm make one wide, flat silhouette, which
+    # round capsules sized by its half-width cover only in part (see the report).
+    assert np.median(covered) >= 0.9 and min(covered) >= 0.8
