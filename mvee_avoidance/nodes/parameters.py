@@ -77,9 +77,9 @@ class TypedParameters:
         except ValueError as error:
             # A bad value given at start-up (params file or -p): say which, fall back to defaults.
             node.get_logger().error(f'invalid parameters ({error}); using the defaults instead')
-            self.value = build({name: overrides[name] for name in overrides})
-            for name in self._names:
-                node.set_parameters([rclpy_parameter(name, getattr(self.value, name, None))])
+            defaults = {spec.name: overrides.get(spec.name, spec.default) for spec in specs}
+            self.value = build(defaults)
+            node.set_parameters([rclpy_parameter(name, defaults[name]) for name in self._names])
         node.add_on_set_parameters_callback(self._validate)
 
     def _read(self, name):

@@ -124,6 +124,7 @@ class SimNode(Node):
         self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, COMMAND_QOS)
         self._last_obstacle_stamp = -math.inf
         self._frame_waiting = None      # stamp of the last frame, until its obstacles arrive
+        self._lock_step_goal = None     # sim time the current lock-step advance runs to
         if s.lock_step:
             self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS)
 
@@ -190,13 +191,18 @@ class SimNode(Node):
             if self._last_obstacle_stamp >= self._frame_waiting - 1e-9:
                 self._frame_waiting = None
                 self.problems.clear('lock_step_perception', 'lock-step: obstacles arriving again')
-            elif world.sim_time + 0.5 * world.dt >= self._next_frame:
+            elif self._next_step_publishes_frame():
                 if not waited:
                     return None
                 self.problems.report('lock_step_perception', f'lock-step: no mvee/obstacles for the frame at '
                                      f'{self._frame_waiting:.3f} s within {s.lock_step_timeout:g} s; advancing '
                                      'anyway', warn=True)
                 self._frame_waiting = None
+        if self._lock_step_goal is not None and world.sim_time + 0.5 * world.dt < self._lock_step_goal:
+            # the last advance stopped short of its period to wait for perception: finish it
+            # (its command was consumed; the controller's next one comes after that period)
+            self._last_advance_wall = now
+            return self._lock_step_goal
         fresh = self._commands > self._commands_at_last_advance
         if not (fresh or waited or self._last_advance_wall is None):
             return None
@@ -207,7 +213,12 @@ class SimNode(Node):
             self.problems.clear('lock_step', 'lock-step: commands arriving again')
         self._commands_at_last_advance = self._commands
         self._last_advance_wall = now
-        return world.sim_time + s.lock_step_period
+        self._lock_step_goal = world.sim_time + s.lock_step_period
+        return self._lock_step_goal
+
+    def _next_step_publishes_frame(self) -> bool:
+        """Whether the next physics step reaches the next camera frame's time."""
+        return self.world.sim_time + self.world.dt + 1e-9 >= self._next_frame
 
     def _advance(self):
         s = self.settings
@@ -232,6 +243,8 @@ class SimNode(Node):
         while world.sim_time + 0.5 * world.dt < target and time.monotonic() < deadline:
             if s.duration > 0 and world.sim_time >= s.duration:
                 break
+            if s.lock_step and self._frame_waiting is not None and self._next_step_publishes_frame():
+                break   # the next frame waits until perception has answered the last one
             world.step(1)
             self._publish_clock()
             t = world.sim_time
@@ -243,7 +256,6 @@ class SimNode(Node):
                 self._next_frame += self._camera_period
                 if s.lock_step:
                     self._frame_waiting = t
-                    break
             if s.publish_ground_truth and t + 1e-9 >= self._next_truth:
                 self._publish_ground_truth()
                 self._next_truth += self._truth_period
