@@ -36,6 +36,9 @@ setup(
             'perception_node = mvee_avoidance.nodes.perception_node:main',
             'sim_node = mvee_avoidance.nodes.sim_node:main',
             'mvee_bringup = mvee_avoidance.bringup:main',
+            'mvee_record = mvee_avoidance.tools.record:main',
+            'mvee_replay = mvee_avoidance.tools.replay:main',
+            'mvee_process_bag = mvee_avoidance.tools.process_bag:main',
         ],
     },
 )

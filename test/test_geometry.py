@@ -875,6 +875,9 @@ def test_one_compiled_kernel_serves_every_input_form():
     start, end = rng.normal(size=(2, 4, 3))
     radius = np.full(4, 0.05)
     want = segments_vs_primitives(start, end, radius, primitives).clearance
+    # other callers in this process (the controller) may have compiled their own specialisation
+    # already; what matters is that none of these input forms adds one
+    compiled = len(_geometry_kernels.segments_vs_primitives_kernel.signatures)
     read_only = start.copy()
     read_only.flags.writeable = False
     strided = np.zeros((4, 6))
@@ -883,7 +886,7 @@ def test_one_compiled_kernel_serves_every_input_form():
                  (start, strided[:, ::2], radius), (start, end, radius.astype(np.float32))):
         got = segments_vs_primitives(*args, primitives).clearance
         np.testing.assert_allclose(got, want, atol=1e-7)
-    assert len(_geometry_kernels.segments_vs_primitives_kernel.signatures) == 1
+    assert len(_geometry_kernels.segments_vs_primitives_kernel.signatures) == compiled
 
 
 def test_kernel_constants_match_reference():

@@ -17,7 +17,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.analysis.episode import EpisodeRecord
-from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
+from mvee_avoidance.nodes.common import STATE_QOS
+from mvee_avoidance.tools.record import RELIABLE_IMAGE_QOS
 
 RECORDED_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')
 
@@ -49,10 +50,11 @@ class DemoMonitor(Node):
         if bag_path is not None:
             from mvee_avoidance.bag_io import BagWriter
             self._bag = BagWriter(bag_path)
+            # reliable, so that no frame of the (reliable) simulator is lost in the recording
             self.create_subscription(Image, 'camera/depth/image_raw', self._recorder('camera/depth/image_raw'),
-                                     SENSOR_QOS)
+                                     RELIABLE_IMAGE_QOS)
             self.create_subscription(CameraInfo, 'camera/depth/camera_info',
-                                     self._recorder('camera/depth/camera_info'), SENSOR_QOS)
+                                     self._recorder('camera/depth/camera_info'), RELIABLE_IMAGE_QOS)
         self.create_subscription(ClockMsg, '/clock', self._on_clock, 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
         self.create_subscription(PointCloud2, 'mvee/control_points', self._on_control, STATE_QOS)

@@ -35,7 +35,6 @@ from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.core.camera import CameraExtrinsics
-from mvee_avoidance.core.geometry import segments_vs_primitives
 from mvee_avoidance.core.joint_history import JointHistory
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
@@ -43,6 +42,7 @@ from mvee_avoidance.core.perception_parameters import PerceptionParameters, para
 from mvee_avoidance.core.segmentation import BackgroundModel
 from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog
 from mvee_avoidance.nodes.parameters import TypedParameters
+from mvee_avoidance.perception_output import depth_from_image, frame_messages
 
 
 
@@ -100,6 +100,8 @@ class PerceptionNode(Node):
         self.last_result = None          # the latest PerceptionResult (tests, monitoring)
         self.frames_processed = 0
         self.frames_received = 0
+        self.frames_superseded = 0      # waited for their joint state and were replaced by a newer frame
+        self._pending = None
         self._processing_times = []
         self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
@@ -119,7 +121,8 @@ class PerceptionNode(Node):
     def _report(self):
         if self._processing_times:
             ms = np.asarray(self._processing_times) * 1e3
-            self.get_logger().info(f'{self.frames_processed} of {self.frames_received} frames processed; '
+            self.get_logger().info(f'{self.frames_processed} of {self.frames_received} frames processed '
+                                   f'({self.frames_superseded} superseded while waiting for joint states); '
                                    f'last 10 s: {ms.size} frames, median {np.median(ms):.1f} ms, '
                                    f'max {ms.max():.1f} ms per frame')
             self._processing_times = []
@@ -170,6 +173,7 @@ class PerceptionNode(Node):
                 self.problems.report('joint_states', f'joint_states rejected: {error}')
             return
         self.problems.clear('joint_states', 'joint_states valid again')
+        self._process_pending()
 
     def _ensure_pipeline(self) -> PerceptionPipeline:
         if self._pipeline is None:
@@ -204,14 +208,37 @@ class PerceptionNode(Node):
         self.problems.clear('image_order')
         s = self.settings
         try:
-            if (msg.width, msg.height) != (self._intrinsics.width, self._intrinsics.height):
-                raise ValueError(f'image is {msg.width}x{msg.height} but camera_info says '
-                                 f'{self._intrinsics.width}x{self._intrinsics.height}')
-            depth = conversions.depth_image_to_array(msg, s.perception.min_depth, s.perception.max_depth)
+            depth = depth_from_image(msg, self._intrinsics, s.perception.min_depth, s.perception.max_depth)
         except ValueError as error:
             self.problems.report('image', f'depth image dropped: {error}')
             return
         self.problems.clear('image', 'depth images valid again')
+        latest = self._history.latest_stamp
+        if s.self_filter and latest is not None and 0.0 < stamp - latest <= s.perception.joint_state_tolerance:
+            # The joint state for this image's time has not been taken yet (joint states come at
+            # the control rate, images at the camera rate, through the same executor; an older
+            # latest one means they stopped, which _process reports): keep the
+            # newest such frame and process it when its joint state arrives (message_filters'
+            # cache), instead of self-filtering with a pose that is already old.
+            if self._pending is not None:
+                self.frames_superseded += 1
+            self._pending = (msg, stamp, depth, started)
+            return
+        self._process(msg, stamp, depth, started)
+
+    def _process_pending(self):
+        if self._pending is None:
+            return
+        latest = self._history.latest_stamp
+        msg, stamp, depth, started = self._pending
+        if latest is not None and latest >= stamp:
+            self._pending = None
+            self._process(msg, stamp, depth, started)
+
+    def _process(self, msg: Image, stamp: float, depth, started: float):
+        s = self.settings
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            return
         skeleton = None
         if s.self_filter:
             try:
@@ -236,24 +263,11 @@ class PerceptionNode(Node):
 
     # ------------------------------------------------------------------ outputs
     def _publish(self, result, skeleton, camera_frame: str):
-        frame = self.settings.world_frame
-        ids = [int(i) for i in result.obstacle_ids]
-        velocities = {k: v for k, v in zip(ids, result.velocities)}
-        centroids = {k: c for k, c in zip(ids, result.centroids)}
-        self._obstacle_pub.publish(conversions.primitives_to_marker_array(
-            result.primitives, result.stamp, frame, velocities, centroids, result.skeleton_segments))
-        if skeleton is not None:
-            n = len(skeleton.radius)
-            clearance, robot, obstacle = np.full(n, np.inf), 0.5 * (skeleton.start + skeleton.end), None
-            obstacle = robot.copy()
-            if len(result.primitives):
-                found = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, result.primitives)
-                clearance, index = found.minimum()
-                rows = np.arange(n)
-                robot = found.robot_point[rows, index]
-                obstacle = found.obstacle_point[rows, index]
-            self._distance_pub.publish(conversions.segment_distances_message(
-                clearance, robot, obstacle, result.stamp, frame))
+        # frame_messages is shared with the offline mvee_process_bag: both give the same output.
+        messages = frame_messages(result, skeleton, self.settings.world_frame)
+        self._obstacle_pub.publish(messages.obstacles)
+        if messages.distances is not None:
+            self._distance_pub.publish(messages.distances)
         if self.settings.publish_debug_image:
             self._debug_pub.publish(self._debug_image(result, camera_frame))
 

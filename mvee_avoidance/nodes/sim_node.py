@@ -118,7 +118,7 @@ class SimNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
         self._image_pub = self.create_publisher(Image, "camera/depth/image_raw", IMAGE_QOS)
-        self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
+        self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', IMAGE_QOS)
         self._truth_pub = self.create_publisher(PointCloud2, 'sim/ground_truth/clearance', STATE_QOS)
         self._people_pub = self.create_publisher(MarkerArray, 'sim/ground_truth/people', STATE_QOS)
         self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, COMMAND_QOS)

@@ -1,0 +1,413 @@
+"""mvee_process_bag: re-process a recorded bag offline, without DDS, as perception_node would.
+
+Usage::
+
+    mvee_process_bag BAG OUT [--camera-position X Y Z] [--camera-orientation X Y Z W]
+                     [--params perception.yaml] [--urdf URDF] [--no-self-filter] [--sim-config SIM]
+
+Reads the depth images, camera info and joint states of BAG in log-time order and feeds them
+to the core :class:`~mvee_avoidance.core.perception.PerceptionPipeline` the way perception_node
+does: the same checks (no camera info yet, size, encoding, out-of-order stamps), the same
+self-filter (the joint state nearest the image stamp among those logged before the image,
+:class:`~mvee_avoidance.core.joint_history.JointHistory`, within ``joint_state_tolerance``) and
+the same output (:func:`mvee_avoidance.perception_output.frame_messages`). OUT is a new bag
+with ``/mvee/obstacles`` (MarkerArray) and ``/mvee/segment_distances`` (PointCloud2) per
+processed frame, logged at the image time; a summary is printed.
+
+Settings: config/perception.yaml, overridden by ``--params`` (a file like it, plain
+``name: value`` pairs, or a ROS 2 parameter file; in the latter the ``perception_node``
+section is used, its camera pose, urdf_path, world_frame and self_filter included), overridden
+by the options. The default camera pose is the simulator's default camera, derived from
+config/sim.yaml exactly as mvee_bringup derives it for perception_node.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance.bag_io import BagWriter, read_bag
+from mvee_avoidance.core.camera import CameraExtrinsics
+from mvee_avoidance.core.joint_history import JointHistory
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.perception import PerceptionPipeline
+from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
+from mvee_avoidance.core.segmentation import BackgroundModel
+from mvee_avoidance.perception_output import depth_from_image, frame_messages
+from mvee_avoidance.tools.replay import bag_contents
+
+IMAGE_TOPIC = 'camera/depth/image_raw'
+INFO_TOPIC = 'camera/depth/camera_info'
+JOINT_TOPIC = 'joint_states'
+OBSTACLES_TOPIC = '/mvee/obstacles'
+DISTANCES_TOPIC = '/mvee/segment_distances'
+#: perception_node parameters that matter offline (the others, e.g. QoS, are ignored).
+NODE_KEYS = ('camera_position', 'camera_orientation', 'urdf_path', 'world_frame', 'self_filter',
+             'background_file')
+IGNORED_KEYS = ('use_sim_time', 'image_reliability', 'publish_debug_image')
+
+
+@dataclass
+class OfflineSettings:
+    """Everything the offline pipeline needs; see :func:`load_settings`."""
+
+    perception: PerceptionParameters
+    extrinsics: CameraExtrinsics
+    camera_position: tuple
+    camera_orientation: tuple
+    model: ArmModel
+    self_filter: bool = True
+    world_frame: str = 'world'
+    background: BackgroundModel | None = None
+
+
+def simulator_camera_pose(sim_config_path=None) -> tuple[list, list]:
+    """(position [x, y, z] m, quaternion [x, y, z, w]) that mvee_bringup gives perception_node."""
+    from mvee_avoidance.bringup import system_parameters
+    perception = next(n for n in system_parameters(sim_config_path) if n.name == 'perception_node')
+    return list(perception.parameters['camera_position']), list(perception.parameters['camera_orientation'])
+
+
+def _read_params_file(path) -> tuple[PerceptionParameters, dict]:
+    """(perception parameters, perception_node-level values) from a YAML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f'parameter file {path} not found')
+    document = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(document, dict):
+        raise ValueError(f'{path}: expected a mapping')
+    known = {spec.name for spec in parameter_schema()} | set(NODE_KEYS) | set(IGNORED_KEYS)
+    values = None
+    if isinstance(document.get('perception_node'), dict):       # a ROS 2 file, perhaps of several nodes
+        values = document['perception_node'].get('ros__parameters') or {}
+    elif len(document) == 1 and isinstance(next(iter(document.values())), dict) \
+            and 'ros__parameters' in next(iter(document.values())):
+        values = next(iter(document.values()))['ros__parameters'] or {}
+    elif set(document) <= known:                                 # plain name: value pairs
+        values = document
+    if values is None:   # a schema like config/perception.yaml (from_yaml names what is wrong otherwise)
+        return PerceptionParameters.from_yaml(path), {}
+    if not isinstance(values, dict):
+        raise ValueError(f'{path}: expected name: value pairs')
+    node = {k: values[k] for k in NODE_KEYS if k in values}
+    rest = {k: v for k, v in values.items() if k not in NODE_KEYS and k not in IGNORED_KEYS}
+    try:
+        return PerceptionParameters.from_dict(rest), node
+    except ValueError as error:
+        raise ValueError(f'{path}: {error}') from None
+
+
+def load_settings(params_path=None, camera_position=None, camera_orientation=None, urdf_path=None,
+                  self_filter=None, sim_config_path=None) -> OfflineSettings:
+    """Offline settings: perception.yaml < ``params_path`` < the explicit arguments.
+
+    Parameters
+    ----------
+    params_path : path, optional
+        See the module docstring.
+    camera_position : (3,) metres, optional
+    camera_orientation : (4,) quaternion (x, y, z, w), optional
+        Default: the simulator's default camera (config/sim.yaml, or ``sim_config_path``).
+    urdf_path : path, optional
+        The arm for the self-filter (default: the package arm).
+    self_filter : bool, optional
+        Default: True (perception_node's default).
+
+    Raises
+    ------
+    ValueError
+        Missing files, unknown or invalid parameters, a bad pose.
+    """
+    perception, node = (PerceptionParameters.defaults(), {}) if params_path is None \
+        else _read_params_file(params_path)
+    default_position, default_orientation = simulator_camera_pose(sim_config_path)
+    position = camera_position if camera_position is not None else node.get('camera_position', default_position)
+    orientation = camera_orientation if camera_orientation is not None \
+        else node.get('camera_orientation', default_orientation)
+    position = np.asarray(position, dtype=np.float64)
+    orientation = np.asarray(orientation, dtype=np.float64)
+    if position.shape != (3,) or orientation.shape != (4,):
+        raise ValueError(f'camera position needs 3 values and orientation 4 (x y z w), got '
+                         f'{position.size} and {orientation.size}')
+    extrinsics = CameraExtrinsics.from_pose(position, orientation)
+    urdf = urdf_path or node.get('urdf_path') or default_urdf_path()
+    if not Path(urdf).is_file():
+        raise ValueError(f'URDF not found: {urdf}')
+    background = None
+    if node.get('background_file'):
+        try:
+            background = BackgroundModel.load(node['background_file'])
+        except (OSError, ValueError) as error:
+            raise ValueError(f"background_file {node['background_file']!r} not usable: {error}") from None
+    return OfflineSettings(
+        perception=perception, extrinsics=extrinsics, camera_position=tuple(position.tolist()),
+        camera_orientation=tuple(orientation.tolist()), model=ArmModel.from_urdf(urdf),
+        self_filter=bool(node.get('self_filter', True) if self_filter is None else self_filter),
+        world_frame=str(node.get('world_frame', 'world')), background=background)
+
+
+class OfflinePerception:
+    """perception_node's input handling without ROS: feed it the bag's messages in log order.
+
+    ``skipped`` counts the dropped inputs by the same problem keys the node logs
+    (``no_camera_info``, ``image_order``, ``image``, ``self_filter``, ``pipeline``,
+    ``camera_info``, ``joint_states``, ``joint_order``); ``problems`` keeps the first message
+    of each.
+    """
+
+    def __init__(self, settings: OfflineSettings):
+        self.settings = settings
+        self.joint_names = list(settings.model.joint_names)
+        self.history = JointHistory(settings.perception.joint_history_size, len(self.joint_names))
+        self.intrinsics = None
+        self.pipeline = None
+        self.last_stamp = None
+        self.frames_received = 0
+        self.frames_processed = 0
+        self.skipped = Counter()
+        self.problems = {}
+
+    def _problem(self, key: str, message: str) -> None:
+        self.skipped[key] += 1
+        self.problems.setdefault(key, message)
+
+    def camera_info(self, msg) -> None:
+        try:
+            intrinsics = conversions.camera_info_to_intrinsics(msg)
+        except ValueError as error:
+            self._problem('camera_info', f'camera_info rejected: {error}')
+            return
+        if intrinsics != self.intrinsics:
+            self.intrinsics = intrinsics
+            self.pipeline = None
+
+    def joint_state(self, msg) -> None:
+        try:
+            q, _ = conversions.joint_state_to_arrays(msg, self.joint_names)
+            self.history.add(conversions.stamp_to_seconds(msg.header.stamp), q)
+        except ValueError as error:
+            key = 'joint_order' if 'out of order' in str(error) else 'joint_states'
+            self._problem(key, f'joint_states: {error}')
+
+    def image(self, msg):
+        """Process one depth image; (PerceptionResult, FrameMessages), or None when dropped."""
+        self.frames_received += 1
+        if self.intrinsics is None:
+            self._problem('no_camera_info', 'depth image dropped: no camera_info before it')
+            return None
+        stamp = conversions.stamp_to_seconds(msg.header.stamp)
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            self._problem('image_order', f'depth image dropped: stamp {stamp:.4f} s is not after the last '
+                          f'processed {self.last_stamp:.4f} s')
+            return None
+        s = self.settings
+        try:
+            depth = depth_from_image(msg, self.intrinsics, s.perception.min_depth, s.perception.max_depth)
+        except ValueError as error:
+            self._problem('image', f'depth image dropped: {error}')
+            return None
+        skeleton = None
+        if s.self_filter:
+            try:
+                _, q = self.history.nearest(stamp, s.perception.joint_state_tolerance)
+            except ValueError as error:
+                self._problem('self_filter', f'depth image dropped: no joint state for the self-filter near '
+                              f'its stamp ({error})')
+                return None
+            skeleton = s.model.skeleton(q)
+        if self.pipeline is None:
+            self.pipeline = PerceptionPipeline(self.intrinsics, s.extrinsics, s.perception, s.background)
+        try:
+            result = self.pipeline.process(depth, stamp, skeleton)
+        except ValueError as error:
+            self._problem('pipeline', f'depth image dropped: perception failed: {error}')
+            return None
+        self.last_stamp = stamp
+        self.frames_processed += 1
+        return result, frame_messages(result, skeleton, s.world_frame)
+
+
+@dataclass
+class ProcessSummary:
+    """What :func:`process_bag` did.
+
+    Attributes
+    ----------
+    frames_read, frames_processed : int
+        Depth images in the bag and those that went through the pipeline.
+    frames_learning : int
+        Processed frames spent learning the background (no obstacles then).
+    skipped : dict
+        Problem key -> count (see :class:`OfflinePerception`).
+    problems : dict
+        Problem key -> its first message.
+    stamps : list of float
+        Image stamp of every processed frame, seconds.
+    obstacles_per_frame, primitives_per_frame : list of int
+        Per processed frame.
+    min_clearance : float
+        Smallest segment clearance over all frames, metres (inf: none measured).
+    min_clearance_stamp : float or None
+        Its image stamp, seconds.
+    min_clearance_segment : int or None
+    written : dict
+        Output topic -> messages written.
+    """
+
+    frames_read: int = 0
+    frames_processed: int = 0
+    frames_learning: int = 0
+    skipped: dict = field(default_factory=dict)
+    problems: dict = field(default_factory=dict)
+    stamps: list = field(default_factory=list)
+    obstacles_per_frame: list = field(default_factory=list)
+    primitives_per_frame: list = field(default_factory=list)
+    min_clearance: float = math.inf
+    min_clearance_stamp: float | None = None
+    min_clearance_segment: int | None = None
+    written: dict = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        """The summary as printed."""
+        skipped = sum(v for k, v in self.skipped.items() if k in _FRAME_KEYS)
+        out = [f'{self.frames_read} depth frames read, {self.frames_processed} processed '
+               f'({self.frames_learning} learning the background), {skipped} skipped']
+        for key, count in sorted(self.skipped.items()):
+            out.append(f'  {key} x{count}: {self.problems[key]}')
+        if self.obstacles_per_frame:
+            obstacles = np.asarray(self.obstacles_per_frame)
+            primitives = np.asarray(self.primitives_per_frame)
+            out.append(f'obstacles per frame: min {obstacles.min()}, median {np.median(obstacles):g}, '
+                       f'max {obstacles.max()}; primitives per frame: median {np.median(primitives):g}, '
+                       f'max {primitives.max()}')
+        if math.isfinite(self.min_clearance):
+            out.append(f'minimum clearance {self.min_clearance:.3f} m (segment {self.min_clearance_segment} '
+                       f'at t = {self.min_clearance_stamp:.3f} s)')
+        else:
+            out.append('minimum clearance: none measured (no obstacle, or no self-filter)')
+        out.append('wrote ' + ', '.join(f'{count} {topic}' for topic, count in self.written.items()))
+        return out
+
+
+_FRAME_KEYS = ('no_camera_info', 'image_order', 'image', 'self_filter', 'pipeline')
+
+
+def _find(contents: dict, topic: str):
+    """The bag's name of ``topic`` (relative or absolute), or None."""
+    for name in contents:
+        if name.lstrip('/') == topic.lstrip('/'):
+            return name
+    return None
+
+
+def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: str = IMAGE_TOPIC,
+                info_topic: str = INFO_TOPIC, joint_topic: str = JOINT_TOPIC) -> ProcessSummary:
+    """Re-process ``bag`` offline and write the obstacles and distances to the new bag ``out``.
+
+    Raises
+    ------
+    ValueError
+        No bag, no depth image topic in it, ``out`` exists, bad settings.
+    """
+    settings = settings if settings is not None else load_settings()
+    contents = bag_contents(bag)
+    names = {'image': _find(contents, image_topic), 'info': _find(contents, info_topic),
+             'joints': _find(contents, joint_topic)}
+    if names['image'] is None:
+        raise ValueError(f'bag {bag} has no {image_topic} topic (it has {sorted(contents)})')
+    if Path(out).exists():
+        raise ValueError(f'output bag {out} already exists; choose a new folder')
+    offline = OfflinePerception(settings)
+    summary = ProcessSummary()
+    if names['info'] is None:
+        offline.problems['no_camera_info'] = f'the bag has no {info_topic}: no frame can be processed'
+    if names['joints'] is None and settings.self_filter:
+        offline.problems['self_filter'] = (f'the bag has no {joint_topic}: the self-filter needs them '
+                                           '(--no-self-filter processes without)')
+    written = Counter()
+    with BagWriter(out) as writer:
+        for message in read_bag(bag, [n for n in names.values() if n is not None]):
+            if message.topic == names['info']:
+                offline.camera_info(message.message)
+            elif message.topic == names['joints']:
+                offline.joint_state(message.message)
+            else:
+                summary.frames_read += 1
+                processed = offline.image(message.message)
+                if processed is None:
+                    continue
+                result, messages = processed
+                stamp_ns = int(round(result.stamp * 1e9))
+                writer.write(OBSTACLES_TOPIC, messages.obstacles, stamp_ns)
+                written[OBSTACLES_TOPIC] += 1
+                if messages.distances is not None:
+                    writer.write(DISTANCES_TOPIC, messages.distances, stamp_ns)
+                    written[DISTANCES_TOPIC] += 1
+                _account(summary, result, messages)
+    summary.frames_processed = offline.frames_processed
+    summary.skipped = dict(offline.skipped)
+    summary.problems = dict(offline.problems)
+    for key in list(summary.problems):
+        summary.skipped.setdefault(key, 0)
+    summary.written = {OBSTACLES_TOPIC: written[OBSTACLES_TOPIC], DISTANCES_TOPIC: written[DISTANCES_TOPIC]}
+    return summary
+
+
+def _account(summary: ProcessSummary, result, messages) -> None:
+    summary.stamps.append(float(result.stamp))
+    if not result.background_ready:
+        summary.frames_learning += 1
+        return
+    summary.obstacles_per_frame.append(int(len(result.obstacle_ids)))
+    summary.primitives_per_frame.append(int(len(result.primitives)))
+    if messages.clearance is not None and messages.clearance.size:
+        segment = int(np.argmin(messages.clearance))
+        if messages.clearance[segment] < summary.min_clearance:
+            summary.min_clearance = float(messages.clearance[segment])
+            summary.min_clearance_stamp = float(result.stamp)
+            summary.min_clearance_segment = segment
+
+
+def parse_args(args=None):
+    parser = argparse.ArgumentParser(prog='mvee_process_bag', description=__doc__.splitlines()[0])
+    parser.add_argument('bag', help='input rosbag2 folder (depth images, camera info, joint states)')
+    parser.add_argument('out', help='output bag folder to create')
+    parser.add_argument('--camera-position', nargs=3, type=float, metavar=('X', 'Y', 'Z'),
+                        help='camera optical frame position in the world, m (default: the simulator camera)')
+    parser.add_argument('--camera-orientation', nargs=4, type=float, metavar=('X', 'Y', 'Z', 'W'),
+                        help='camera optical frame orientation quaternion (default: the simulator camera)')
+    parser.add_argument('--params', help='perception parameters YAML (default: config/perception.yaml)')
+    parser.add_argument('--urdf', help='arm URDF for the self-filter (default: the package arm)')
+    parser.add_argument('--no-self-filter', action='store_true', help='do not remove the arm (no distances)')
+    parser.add_argument('--sim-config', help='simulation YAML whose camera gives the default pose')
+    parser.add_argument('--image-topic', default=IMAGE_TOPIC)
+    parser.add_argument('--info-topic', default=INFO_TOPIC)
+    parser.add_argument('--joint-topic', default=JOINT_TOPIC)
+    return parser.parse_args(args)
+
+
+def main(args=None) -> int:
+    options = parse_args(args)
+    try:
+        settings = load_settings(options.params, options.camera_position, options.camera_orientation,
+                                 options.urdf, False if options.no_self_filter else None, options.sim_config)
+        summary = process_bag(options.bag, options.out, settings, options.image_topic, options.info_topic,
+                              options.joint_topic)
+    except (ValueError, FileNotFoundError) as error:
+        print(f'mvee_process_bag: {error}', file=sys.stderr)
+        return 2
+    print(f'mvee_process_bag: {options.bag} -> {options.out}')
+    for line in summary.lines():
+        print('  ' + line)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

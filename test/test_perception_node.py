@@ -1,0 +1,447 @@
+"""perception_node over real rclpy/DDS: its output equals the core pipeline's, bad input is
+dropped with one log line each, and real sensor frames of people go through it.
+
+A peer node publishes depth images, camera info and joint states and records mvee/obstacles
+and mvee/segment_distances. The reference is an independent core PerceptionPipeline run by the
+test on the same frames with the same parameters and camera pose, and
+geometry.segments_vs_primitives for the arm at the image time.
+
+The simulated frames come from the paper scenario (METHOD.md section 8) at t = 25 s, when the
+person reaches towards the arm; the real ones from shared/data/real_depth (see its README).
+"""
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from visualization_msgs.msg import MarkerArray
+
+from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry import segments_vs_primitives
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
+from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS
+from mvee_avoidance.nodes.perception_node import PerceptionNode
+from mvee_avoidance.sim.config import load_sim_config
+from mvee_avoidance.sim.kinect import LABEL_PERSON
+from mvee_avoidance.sim.world import SimWorld
+
+JOINTS = [f'joint{i}' for i in range(1, 8)]
+MODEL = ArmModel.from_urdf(default_urdf_path())
+START = 25.0                                         # s, the person reaches towards the arm
+Q_ARM = np.array([0.0, 0.6, 0.0, 1.0, 0.0, 0.5, 0.0])   # elbow bent, the arm in view
+Q_WRONG = Q_ARM + np.array([0.8, -0.4, 0.0, -0.6, 0.0, 0.0, 0.0])   # a pose far from Q_ARM
+#: No background model (every valid pixel in the workspace box is foreground), the defaults else.
+NODE_PERCEPTION = {'background_frames': 0}
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def shared_dir() -> Path:
+    """The project's shared/ folder (next to the repository), or $MVEE_SHARED_DIR."""
+    override = os.environ.get('MVEE_SHARED_DIR')
+    return Path(override) if override else Path(__file__).resolve().parents[1].parent / 'shared'
+
+
+def stamp_key(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def key_of(seconds: float) -> int:
+    return stamp_key(conversions.seconds_to_stamp(seconds))
+
+
+# ------------------------------------------------------------------------------ inputs
+
+
+@dataclass
+class Frame:
+    stamp: float
+    depth_mm: np.ndarray     # (H, W) uint16, 0 = no reading
+    depth_m: np.ndarray      # (H, W) float32, NaN = no reading
+    q: np.ndarray            # (7,) the arm at the frame's time
+
+
+@dataclass
+class Scene:
+    intrinsics: CameraIntrinsics
+    position: list
+    quaternion: list         # x, y, z, w
+    frame_id: str
+    frames: list
+
+
+@pytest.fixture(scope='module')
+def scene() -> Scene:
+    """Three consecutive 640x480 Kinect frames (noise on) of the paper scenario from t = 25 s."""
+    with SimWorld(load_sim_config(), start_time=START) as world:
+        world.set_joint_positions(Q_ARM)
+        camera = world.cameras[0]
+        steps = int(round(world.rate_hz / camera.rate_hz))
+        frames = []
+        for _ in range(3):
+            frame = world.render(0)
+            assert np.count_nonzero(frame.labels == LABEL_PERSON) > 5000, 'the person must be in view'
+            frames.append(Frame(frame.stamp, frame.depth_mm.copy(), frame.depth_m.copy(), world.joint_positions()))
+            world.step(steps)
+        k = camera.intrinsics
+        return Scene(CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height),
+                     [float(v) for v in camera.position], [float(v) for v in camera.quaternion],
+                     camera.frame_id, frames)
+
+
+def image_16uc1(depth_mm, seconds, frame_id='camera', padding=0) -> Image:
+    """A 16UC1 Image; ``padding`` extra bytes at the end of every row (step > width * 2)."""
+    height, width = depth_mm.shape
+    rows = np.zeros((height, width * 2 + padding), dtype=np.uint8)
+    rows[:, :width * 2] = np.ascontiguousarray(depth_mm, dtype='<u2').view(np.uint8).reshape(height, width * 2)
+    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width, encoding='16UC1',
+                is_bigendian=0, step=width * 2 + padding)
+    msg.data = rows.tobytes()
+    return msg
+
+
+def image_32fc1(depth_m, seconds, frame_id='camera') -> Image:
+    height, width = depth_m.shape
+    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width, encoding='32FC1',
+                is_bigendian=0, step=width * 4)
+    msg.data = np.ascontiguousarray(depth_m, dtype='<f4').tobytes()
+    return msg
+
+
+def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -> np.ndarray:
+    """What the core gets from a frame sent in ``encoding`` (REP 118), written out independently."""
+    if encoding == '16UC1':
+        depth = frame.depth_mm.astype(np.float32) * np.float32(1e-3)
+        depth[frame.depth_mm == 0] = np.nan
+    else:
+        depth = frame.depth_m.astype(np.float32)
+        depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
+    with np.errstate(invalid='ignore'):
+        depth[(depth < params.min_depth) | (depth > params.max_depth)] = np.nan
+    return depth
+
+
+# ------------------------------------------------------------------------------ the rig
+
+
+class RecordingLogger:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(('error', text))
+
+    def warning(self, text):
+        self.lines.append(('warning', text))
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+    def problems(self):
+        return [text for level, text in self.lines if level in ('error', 'warning')]
+
+
+class Rig:
+    """PerceptionNode plus a peer that feeds it and records its outputs by stamp."""
+
+    def __init__(self, context, image_qos=IMAGE_QOS, **params):
+        self.peer = Node('perception_test_peer', context=context)
+        self.image_pub = self.peer.create_publisher(Image, 'camera/depth/image_raw', image_qos)
+        self.info_pub = self.peer.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
+        self.joint_pub = self.peer.create_publisher(JointState, 'joint_states', STATE_QOS)
+        self.obstacles, self.distances = {}, {}
+        self.peer.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, DEEP)
+        self.peer.create_subscription(PointCloud2, 'mvee/segment_distances', self._on_distances, DEEP)
+        self.node = PerceptionNode(context=context,
+                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.log = RecordingLogger()
+        self.node.problems._logger = self.log
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.peer)
+        self.executor.add_node(self.node)
+        if params.get('image_reliability') != 'reliable' or image_qos.reliability == ReliabilityPolicy.RELIABLE:
+            pubs = [self.image_pub, self.info_pub, self.joint_pub, self.node._obstacle_pub, self.node._distance_pub]
+            assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 10.0), \
+                'the peer and perception_node did not match'
+
+    def _on_obstacles(self, msg):
+        self.obstacles[stamp_key(msg.markers[0].header.stamp)] = msg
+
+    def _on_distances(self, msg):
+        self.distances[stamp_key(msg.header.stamp)] = msg
+
+    def spin_until(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not predicate():
+            self.executor.spin_once(timeout_sec=0.002)
+        return bool(predicate())
+
+    def camera_info(self, intrinsics: CameraIntrinsics, seconds=0.0):
+        self.info_pub.publish(conversions.camera_info_message(intrinsics, seconds, 'camera'))
+        assert self.spin_until(lambda: self.node._intrinsics == intrinsics, 5.0), 'camera_info not taken'
+
+    def joint_states(self, *stamped):
+        """Publish (stamp, q) joint states and wait until the node holds them all."""
+        held = len(self.node._history)
+        for seconds, q in stamped:
+            self.joint_pub.publish(conversions.joint_state_message(JOINTS, q, np.zeros(7), seconds))
+        assert self.spin_until(lambda: len(self.node._history) == held + len(stamped), 5.0)
+
+    def image(self, msg: Image):
+        """Publish an image and spin until the node's callback has run on it."""
+        received = self.node.frames_received
+        self.image_pub.publish(msg)
+        assert self.spin_until(lambda: self.node.frames_received > received, 5.0), 'image not received'
+
+    def processed(self, seconds: float) -> MarkerArray:
+        """The obstacles published for the frame stamped ``seconds`` (waits for them)."""
+        key = key_of(seconds)
+        assert self.spin_until(lambda: key in self.obstacles, 10.0), \
+            f'no mvee/obstacles for {seconds} s; problems: {self.log.problems()}'
+        return self.obstacles[key]
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.peer.destroy_node()
+
+
+@pytest.fixture
+def make_rig(ros_context):
+    rigs = []
+
+    def make(**params):
+        rigs.append(Rig(ros_context, **params))
+        return rigs[-1]
+    yield make
+    for rig in rigs:
+        rig.close()
+
+
+def scene_rig(make_rig, scene, **params):
+    values = dict(NODE_PERCEPTION, camera_position=scene.position, camera_orientation=scene.quaternion,
+                  image_reliability='reliable')
+    values.update(params)
+    return make_rig(**values)
+
+
+# ------------------------------------------------------------------------------ checks
+
+
+def assert_same_obstacles(msg: MarkerArray, result, seconds: float):
+    parsed = conversions.marker_array_to_primitives(msg)
+    assert parsed.errors == []
+    assert key_of(parsed.stamp) == key_of(seconds) and msg.markers[0].header.frame_id == 'world'
+    got, expected = parsed.primitives, result.primitives
+    np.testing.assert_array_equal(got.obstacle_id, expected.obstacle_id)
+    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_half_extents', 'box_rotation'):
+        np.testing.assert_allclose(getattr(got, name), getattr(expected, name), atol=1e-9, err_msg=name)
+    velocity = {int(k): v for k, v in zip(result.obstacle_ids, result.velocities)}
+    np.testing.assert_allclose(parsed.velocity, [velocity[int(k)] for k in expected.obstacle_id], atol=1e-9)
+
+
+def expected_distances(q, primitives):
+    skeleton = MODEL.skeleton(q)
+    found = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, primitives)
+    clearance, index = found.minimum()
+    rows = np.arange(len(clearance))
+    return clearance, found.robot_point[rows, index], found.obstacle_point[rows, index]
+
+
+# ------------------------------------------------------------------------------ tests
+
+
+def test_obstacles_and_distances_equal_the_core_on_simulated_frames(make_rig, scene):
+    rig = scene_rig(make_rig, scene)
+    params = PerceptionParameters.defaults().replace(**NODE_PERCEPTION)
+    extrinsics = CameraExtrinsics.from_pose(scene.position, scene.quaternion)
+    core = PerceptionPipeline(scene.intrinsics, extrinsics, params)
+    rig.camera_info(scene.intrinsics)
+    sent = [('16UC1', 0), ('32FC1', 0), ('16UC1', 64)]    # encoding, row padding (bytes)
+    for frame, (encoding, padding) in zip(scene.frames, sent):
+        t = frame.stamp
+        # the arm elsewhere just before and just after: only the state nearest the stamp is right
+        rig.joint_states((t - 0.015, Q_WRONG), (t + 0.002, frame.q), (t + 0.012, Q_WRONG))
+        msg = (image_16uc1(frame.depth_mm, t, scene.frame_id, padding) if encoding == '16UC1'
+               else image_32fc1(frame.depth_m, t, scene.frame_id))
+        rig.image(msg)
+        obstacles = rig.processed(t)
+        result = core.process(reference_depth(frame, encoding, params), t, MODEL.skeleton(frame.q))
+        assert len(result.obstacle_ids) >= 1 and result.primitives.n_capsules >= 5, 'the person is found'
+        assert_same_obstacles(obstacles, result, t)
+
+        key = key_of(t)
+        assert rig.spin_until(lambda: key in rig.distances, 5.0)
+        clearance, robot, obstacle = conversions.segment_distances_to_arrays(rig.distances[key])
+        want_clearance, want_robot, want_obstacle = expected_distances(frame.q, result.primitives)
+        np.testing.assert_allclose(clearance, want_clearance, atol=1e-6)
+        np.testing.assert_allclose(robot, want_robot, atol=1e-6)
+        np.testing.assert_allclose(obstacle, want_obstacle, atol=1e-6)
+        assert np.all(np.isfinite(clearance)) and clearance.min() < 0.5, 'the person is near the arm'
+        # the check tells the poses apart: the arm as it was just before would be elsewhere
+        assert np.max(np.abs(expected_distances(Q_WRONG, result.primitives)[0] - clearance)) > 0.01
+    assert rig.log.lines == [] and rig.node.frames_processed == 3
+
+
+def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_processed(make_rig, scene):
+    rig = scene_rig(make_rig, scene)
+    good_frame = scene.frames[0]
+    height, width = good_frame.depth_mm.shape
+    good_stamps = []
+
+    def good(seconds):
+        rig.joint_states((seconds, good_frame.q))
+        rig.image(image_16uc1(good_frame.depth_mm, seconds))
+        parsed = conversions.marker_array_to_primitives(rig.processed(seconds))
+        assert len(parsed.primitives) > 0 and np.all(np.isfinite(parsed.primitives.capsule_a))
+        good_stamps.append(key_of(seconds))
+        assert rig.spin_until(lambda: good_stamps[-1] in rig.distances, 5.0)
+
+    def bad(msg, level, text, key, joint_state=True):
+        if joint_state:     # so that the self-filter has its joint state and only `text` is wrong
+            rig.joint_states((conversions.stamp_to_seconds(msg.header.stamp), good_frame.q))
+        before = len(rig.log.lines)
+        rig.image(msg)
+        new = rig.log.lines[before:]
+        assert len(new) == 1 and new[0][0] == level and text in new[0][1], new
+        assert new[0][1].startswith('depth image dropped: ')
+        assert rig.node.problems.active(key)
+        assert stamp_key(msg.header.stamp) not in rig.obstacles
+
+    def cleared(text):
+        level, line = rig.log.lines[-1]
+        assert level == 'info' and text in line, rig.log.lines[-1]
+
+    # no camera_info yet: dropped (twice: still one line)
+    bad(image_16uc1(good_frame.depth_mm, 30.00), 'error', 'no camera_info received yet', 'no_camera_info')
+    rig.joint_states((30.05, good_frame.q))
+    rig.image(image_16uc1(good_frame.depth_mm, 30.05))
+    assert len(rig.log.lines) == 1 and rig.node.problems.count('no_camera_info') == 2
+    rig.camera_info(scene.intrinsics)
+    good(30.1)
+    cleared('camera_info received (after 2 occurrences)')
+
+    # wrong encoding
+    rgb = Image(header=conversions.header(30.2, 'camera'), height=height, width=width, encoding='rgb8',
+                is_bigendian=0, step=width * 3)
+    rgb.data = bytes(height * width * 3)
+    bad(rgb, 'error', "unsupported depth encoding 'rgb8'", 'image')
+    good(30.3)
+    cleared('depth images valid again (after 1 occurrence)')
+
+    # step too short for the width
+    short = image_16uc1(good_frame.depth_mm[:, :-1], 30.4)
+    short.width = width
+    bad(short, 'error', f'step {2 * (width - 1)} is shorter than width*2 = {2 * width} bytes', 'image')
+    good(30.5)
+
+    # size differs from camera_info
+    bad(image_16uc1(good_frame.depth_mm[::2, ::2], 30.6), 'error',
+        f'image is {width // 2}x{height // 2} but camera_info says {width}x{height}', 'image')
+    good(30.7)
+
+    # every pixel NaN (32FC1)
+    bad(image_32fc1(np.full((height, width), np.nan, dtype=np.float32), 30.8), 'error',
+        'no valid depth reading', 'image')
+    good(30.9)
+
+    # empty data
+    empty = image_16uc1(good_frame.depth_mm, 31.0)
+    empty.data = b''
+    bad(empty, 'error', f'data has 0 bytes, expected step*height = {2 * width * height}', 'image')
+    good(31.1)
+
+    # out-of-order stamp (before the last processed frame)
+    bad(image_16uc1(good_frame.depth_mm, 31.05), 'warning', 'stamp 31.0500 s is not after the last processed '
+        '31.1000 s', 'image_order', joint_state=False)
+    good(31.2)
+    cleared('image_order: resolved (after 1 occurrence)')
+
+    # no joint state near the stamp for the self-filter (the latest is 0.8 s older)
+    bad(image_16uc1(good_frame.depth_mm, 32.0), 'error', 'no joint state for the self-filter near its stamp',
+        'self_filter', joint_state=False)
+    good(32.1)
+    cleared('joint states for the self-filter available again')
+
+    assert sorted(rig.obstacles) == sorted(good_stamps) == sorted(rig.distances)
+    assert rig.node.frames_processed == len(good_stamps) == 8
+    errors = rig.log.problems()
+    assert len(errors) == 8, errors          # one line per bad image
+    for msg in rig.distances.values():
+        clearance = conversions.segment_distances_to_arrays(msg)[0]
+        assert np.all(np.isfinite(clearance))
+
+
+def test_an_incompatible_image_qos_is_reported_once(make_rig):
+    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    rig = make_rig(image_qos=best_effort, image_reliability='reliable')
+    assert rig.spin_until(lambda: rig.node.problems.active('image_qos'), 10.0), rig.log.lines
+    rig.spin_until(lambda: False, 0.2)
+    assert len(rig.log.lines) == 1
+    level, text = rig.log.lines[0]
+    assert level == 'error' and 'incompatible' in text and "image_reliability='reliable'" in text
+
+
+# ------------------------------------------------------------------------------ real frames
+
+#: Camera frame = world frame (no extrinsics are known); the box keeps what lies in front of the
+#: camera within 3.5 m and drops what is more than 0.9 m below its optical axis (the floor).
+REAL_PERCEPTION = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
+                       track_max_gap=60.0)
+#: pcl_five_people's intrinsics, from the README (fitted from the organised cloud).
+PCL_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
+
+
+def real_frames():
+    folder = shared_dir() / 'data' / 'real_depth'
+    tue, pcl = folder / 'tue_people', folder / 'pcl_five_people'
+    if not (tue / 'camera_info.json').is_file() or not (pcl / 'five_people_depth_mm.png').is_file():
+        pytest.fail(f'the real depth frames are missing: expected {tue}/*.png with camera_info.json and '
+                    f'{pcl}/five_people_depth_mm.png (set MVEE_SHARED_DIR to the folder holding data/)')
+    info = json.loads((tue / 'camera_info.json').read_text())
+    tue_intrinsics = CameraIntrinsics.from_matrix(info['K'], info['width'], info['height'])
+    frames = [(path, tue_intrinsics) for path in sorted(tue.glob('*_depth_mm.png'))]
+    assert len(frames) == 5, frames
+    return frames + [(pcl / 'five_people_depth_mm.png', PCL_INTRINSICS)]
+
+
+def test_real_depth_frames_of_people_go_through_the_node(make_rig):
+    frames = real_frames()
+    rig = make_rig(camera_position=[0.0, 0.0, 0.0], camera_orientation=[0.0, 0.0, 0.0, 1.0],
+                   self_filter=False, **REAL_PERCEPTION)
+    params = PerceptionParameters.defaults().replace(**REAL_PERCEPTION)
+    core, core_intrinsics = None, None
+    for k, (path, intrinsics) in enumerate(frames):
+        raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert raw is not None and raw.dtype == np.uint16 and raw.shape == (480, 640), path
+        t = 100.0 + k
+        if intrinsics != core_intrinsics:      # a new camera: the node rebuilds its pipeline too
+            rig.camera_info(intrinsics, t)
+            core, core_intrinsics = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params), intrinsics
+        rig.image(image_16uc1(raw, t))
+        obstacles = rig.processed(t)
+        frame = Frame(t, raw, None, None)
+        result = core.process(reference_depth(frame, '16UC1', params), t)
+        assert_same_obstacles(obstacles, result, t)
+        boxes = conversions.marker_array_to_primitives(obstacles).primitives
+        assert np.all(np.isfinite(boxes.capsule_a)) and np.all(np.isfinite(boxes.box_center))
+        assert boxes.box_center.shape[0] == len(result.obstacle_ids) >= 1, path.name
+        if 'tue_people' in str(path):
+            # the man stands 1.6-2.1 m in front of the sensor, in the middle of the image
+            assert any(1.5 <= c[2] <= 2.3 and abs(c[0]) < 0.5 for c in boxes.box_center), boxes.box_center
+        else:
+            extents = 2 * boxes.box_half_extents.max(axis=1)
+            people = np.count_nonzero((extents >= 1.0) & (extents <= 2.2) & (boxes.box_center[:, 2] < 2.9))
+            assert people >= 4, 'five people side by side (two touching at one depth may merge)'
+    assert rig.log.problems() == [] and rig.node.frames_processed == len(frames)
+    assert rig.distances == {}, 'no segment distances without the self-filter (no arm in these scenes)'
