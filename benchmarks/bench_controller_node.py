@@ -1,8 +1,9 @@
 """controller_node's achieved rate and period jitter at 500 Hz, over real DDS (issue "MVEE controller").
 
 The node runs in this process on its own executor (wall clock), with 10 capsule primitives
-near the arm; a feeder in a child process publishes joint states at 500 Hz and obstacles at
-30 Hz and records when each command arrives. Printed:
+near the arm; a feeder in a child process publishes joint states at 500 Hz and obstacles
+(mvee/obstacle_primitives, as perception_node does) at 30 Hz and records when each command
+arrives. The run is discarded unless the node actually controlled (not held) in it. Printed:
 
 - the node's own tick periods (median, p99 of |period - 2 ms|) and its achieved rate;
 - the same for a no-op 500 Hz rclpy timer in this process (the executor's own floor: the
@@ -32,7 +33,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
-from visualization_msgs.msg import MarkerArray
+from sensor_msgs.msg import PointCloud2
 from mvee_avoidance import conversions
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
@@ -44,14 +45,14 @@ primitives = PrimitiveSet(capsule_a=a, capsule_b=a + rng.normal(scale=0.1, size=
 rclpy.init()
 node = rclpy.create_node('bench_feeder')
 joints = node.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
-obstacles = node.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
+obstacles = node.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
 arrivals = []
 node.create_subscription(Float64MultiArray, 'joint_commands', lambda m: arrivals.append(time.perf_counter()), COMMAND_QOS)
 names = [f'joint{i}' for i in range(1, 8)]
 q = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
 node.create_timer(0.002, lambda: joints.publish(conversions.joint_state_message(names, q, np.zeros(7), now())))
-node.create_timer(1 / 30, lambda: obstacles.publish(conversions.primitives_to_marker_array(primitives, now(), 'world')))
+node.create_timer(1 / float(__import__('os').environ.get('BENCH_OBSTACLE_HZ', '30')), lambda: obstacles.publish(conversions.primitives_cloud_message(primitives, np.zeros((10, 3)), now(), 'world')))
 executor = SingleThreadedExecutor()
 executor.add_node(node)
 end = time.perf_counter() + seconds
@@ -88,15 +89,27 @@ def run_noop_timer(seconds, rate):
     return ticks
 
 
-def run_controller(seconds, rate):
-    import rclpy
+def make_executor(kind, context):
     from rclpy.executors import SingleThreadedExecutor
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == 'multi':
+        from rclpy.executors import MultiThreadedExecutor
+        sys.setswitchinterval(2e-4)
+        return MultiThreadedExecutor(num_threads=2, context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def run_controller(seconds, rate, kind='events'):
+    import rclpy
     from rclpy.parameter import Parameter
 
     from mvee_avoidance.nodes.controller_node import ControllerNode
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = ControllerNode(context=context, parameter_overrides=[Parameter('control_rate', value=rate)])
+    node = ControllerNode(context=context, parameter_overrides=[Parameter('control_rate', value=rate),
+                          Parameter('input_timeout', value=float(os.environ.get('BENCH_INPUT_TIMEOUT', '0.1')))])
     ticks = []
     step_times = []
     original = node._on_timer
@@ -109,7 +122,7 @@ def run_controller(seconds, rate):
     node._timer.callback = timed_tick
     feeder = subprocess.Popen([sys.executable, '-c', FEEDER, str(seconds + 2.0)], stdout=subprocess.PIPE,
                               text=True, env=dict(os.environ))
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(kind, context)
     executor.add_node(node)
     end = time.perf_counter() + seconds + 2.0
     while time.perf_counter() < end:
@@ -125,15 +138,21 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rate', type=float, default=500.0)
+    parser.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
+                        help="the node's executor: rclpy's EventsExecutor (what controller_node's main uses) "
+                             'or the SingleThreadedExecutor')
     options = parser.parse_args()
     nominal = 1.0 / options.rate
     noop = period_stats(run_noop_timer(options.seconds, options.rate), nominal)
-    ticks, step_times, arrivals, steps = run_controller(options.seconds, options.rate)
+    ticks, step_times, arrivals, steps = run_controller(options.seconds, options.rate, options.executor)
     # only the steady part: after the feeder is up and the node is controlling
+    if steps < 0.5 * options.rate * options.seconds:
+        raise SystemExit(f'the node controlled in only {steps} ticks (it held position): not a valid measurement')
     ticks = [t for t in ticks if t > ticks[0] + 1.5]
     node = period_stats(ticks, nominal)
     received = period_stats(arrivals[len(arrivals) // 10:], nominal) if len(arrivals) > 10 else None
-    print(f'controller_node at {options.rate:g} Hz for {options.seconds:g} s (2 cores shared)')
+    print(f'controller_node at {options.rate:g} Hz for {options.seconds:g} s, {options.executor} executor '
+          '(2 cores shared with the feeder process)')
     print(f'{"loop":<40}{"rate Hz":>9}{"median ms":>11}{"p99 err ms":>12}{"max err ms":>12}')
     for name, s in [('no-op rclpy timer (baseline)', noop), ('controller_node ticks', node),
                     ('commands received (other process)', received)]:

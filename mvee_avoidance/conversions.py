@@ -28,7 +28,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mvee_avoidance.core.camera import CameraIntrinsics, decode_depth, encode_depth
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.transforms import matrix_to_quaternion, quaternion_to_matrix
+from mvee_avoidance.core.transforms import matrix_to_quaternion, quaternion_to_matrix, quaternions_to_matrices
 
 # ---------------------------------------------------------------------------- stamps
 
@@ -487,3 +487,76 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
     v = np.asarray(vector, dtype=np.float64)
     return Vector3Stamped(header=header(seconds, frame_id),
                           vector=Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2])))
+
+# ---------------------------------------------------------------------------- compact primitives
+
+_PRIMITIVE_FIELDS = ('kind', 'obstacle', 'ax', 'ay', 'az', 'bx', 'by', 'bz', 'radius',
+                     'qx', 'qy', 'qz', 'qw', 'vx', 'vy', 'vz')
+_PRIMITIVE_DTYPE = np.dtype([(name, '<f8') for name in _PRIMITIVE_FIELDS])
+CAPSULE, BOX = 0.0, 1.0
+
+
+def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str) -> PointCloud2:
+    """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
+
+    The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
+    500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs
+    milliseconds to deserialise). Fields: ``kind`` (0 capsule, 1 box), ``obstacle`` (id);
+    capsules: ``ax ay az`` / ``bx by bz`` the axis ends, ``radius``; boxes: ``ax ay az`` the centre,
+    ``bx by bz`` the half extents, ``qx qy qz qw`` the orientation; ``vx vy vz`` the velocity (m/s).
+    """
+    velocity = np.asarray(velocity, dtype=np.float64).reshape(len(primitives), 3)
+    cloud = np.zeros(len(primitives), dtype=_PRIMITIVE_DTYPE)
+    nc = primitives.n_capsules
+    cloud['kind'][nc:] = BOX
+    cloud['obstacle'] = primitives.obstacle_id
+    for i, axis in enumerate('xyz'):
+        cloud['a' + axis][:nc] = primitives.capsule_a[:, i]
+        cloud['b' + axis][:nc] = primitives.capsule_b[:, i]
+        cloud['a' + axis][nc:] = primitives.box_center[:, i]
+        cloud['b' + axis][nc:] = primitives.box_half_extents[:, i]
+        cloud['v' + axis] = velocity[:, i]
+    cloud['radius'][:nc] = primitives.capsule_radius
+    cloud['qw'][:nc] = 1.0
+    for j in range(primitives.n_boxes):
+        q = matrix_to_quaternion(primitives.box_rotation[j])
+        cloud['qx'][nc + j], cloud['qy'][nc + j], cloud['qz'][nc + j], cloud['qw'][nc + j] = q
+    msg = PointCloud2(header=header(seconds, frame_id), height=1, width=len(primitives), is_bigendian=False,
+                      point_step=_PRIMITIVE_DTYPE.itemsize, row_step=_PRIMITIVE_DTYPE.itemsize * len(primitives),
+                      is_dense=True)
+    msg.fields = [PointField(name=name, offset=8 * i, datatype=PointField.FLOAT64, count=1)
+                  for i, name in enumerate(_PRIMITIVE_FIELDS)]
+    msg.data = cloud.tobytes()
+    return msg
+
+
+def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
+    """Inverse of :func:`primitives_cloud_message`; malformed records are skipped and reported."""
+    names = [f.name for f in msg.fields]
+    if names != list(_PRIMITIVE_FIELDS) or msg.point_step != _PRIMITIVE_DTYPE.itemsize:
+        raise ValueError(f'not an obstacle_primitives cloud (fields {names}, point_step {msg.point_step})')
+    count = msg.width * msg.height
+    data = bytes(msg.data)
+    if len(data) != count * _PRIMITIVE_DTYPE.itemsize:
+        raise ValueError(f'obstacle_primitives cloud has {len(data)} bytes for {count} points')
+    cloud = np.frombuffer(data, dtype=_PRIMITIVE_DTYPE, count=count)
+    values = cloud.view('<f8').reshape(count, len(_PRIMITIVE_FIELDS))
+    errors = []
+    finite = np.all(np.isfinite(values), axis=1)
+    capsule = finite & (cloud['kind'] == CAPSULE) & (cloud['radius'] >= 0)
+    quaternion = np.column_stack([cloud['qx'], cloud['qy'], cloud['qz'], cloud['qw']])
+    norm = np.linalg.norm(quaternion, axis=1)
+    box = finite & (cloud['kind'] == BOX) & (np.abs(norm - 1.0) < 1e-3) & \
+        (cloud['bx'] >= 0) & (cloud['by'] >= 0) & (cloud['bz'] >= 0)
+    bad = np.flatnonzero(~(capsule | box))
+    for i in bad:
+        errors.append(f'primitive #{i} ignored: {"non-finite values" if not finite[i] else "bad kind, radius, extents or quaternion"}')
+    a = np.column_stack([cloud['ax'], cloud['ay'], cloud['az']])
+    b = np.column_stack([cloud['bx'], cloud['by'], cloud['bz']])
+    v = np.column_stack([cloud['vx'], cloud['vy'], cloud['vz']])
+    rotation = quaternions_to_matrices(quaternion[box])
+    primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
+                              box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
+                              obstacle_id=np.concatenate([cloud['obstacle'][capsule], cloud['obstacle'][box]]).astype(np.int64))
+    velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))
+    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors)

@@ -79,6 +79,9 @@ class FrameMessages:
     ----------
     obstacles : visualization_msgs.msg.MarkerArray
         ``mvee/obstacles``.
+    primitives : sensor_msgs.msg.PointCloud2
+        ``mvee/obstacle_primitives``: the same primitives and velocities, compact (what the
+        controller reads).
     distances : sensor_msgs.msg.PointCloud2 or None
         ``mvee/segment_distances``; None without the arm's skeleton (self-filter off).
     clearance : numpy.ndarray, shape (S,), or None
@@ -88,6 +91,7 @@ class FrameMessages:
     obstacles: MarkerArray
     distances: PointCloud2 | None
     clearance: np.ndarray | None
+    primitives: PointCloud2 | None = None
 
 
 def frame_messages(result, skeleton, world_frame: str) -> FrameMessages:
@@ -106,8 +110,11 @@ def frame_messages(result, skeleton, world_frame: str) -> FrameMessages:
     centroids = {k: c for k, c in zip(ids, result.centroids)}
     obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp, world_frame,
                                                        velocities, centroids, result.skeleton_segments)
+    per_primitive = np.array([velocities.get(int(k), np.zeros(3)) for k in result.primitives.obstacle_id])
+    compact = conversions.primitives_cloud_message(result.primitives, per_primitive.reshape(-1, 3),
+                                                   result.stamp, world_frame)
     if skeleton is None:
-        return FrameMessages(obstacles, None, None)
+        return FrameMessages(obstacles, None, None, compact)
     clearance, robot, obstacle = segment_clearances(skeleton, result.primitives)
     distances = conversions.segment_distances_message(clearance, robot, obstacle, result.stamp, world_frame)
-    return FrameMessages(obstacles, distances, clearance)
+    return FrameMessages(obstacles, distances, clearance, compact)

@@ -6,7 +6,7 @@ import pytest
 from mvee_avoidance.core.camera import (CameraExtrinsics, CameraIntrinsics, back_project,
                                         back_project_pixels, decode_depth, encode_depth)
 from mvee_avoidance.core.transforms import (look_at_rotation, matrix_to_quaternion,
-                                            quaternion_to_matrix)
+                                            quaternion_to_matrix, quaternions_to_matrices)
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 
@@ -21,6 +21,13 @@ def test_quaternion_to_matrix_matches_pybullet():
     for q in random_quaternions(rng, 100):
         expected = np.array(pybullet.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
         np.testing.assert_allclose(quaternion_to_matrix(q), expected, atol=1e-12)
+
+
+def test_vectorised_quaternions_match_the_scalar_conversion():
+    q = random_quaternions(np.random.default_rng(5), 50)
+    np.testing.assert_allclose(quaternions_to_matrices(q), [quaternion_to_matrix(row) for row in q], atol=1e-14)
+    with pytest.raises(ValueError, match='unit length'):
+        quaternions_to_matrices([[0, 0, 0, 2.0]])
 
 
 def test_matrix_to_quaternion_round_trip():

@@ -53,6 +53,7 @@ class Rig:
         self.peer = Node('controller_test_peer', context=context)
         self.joint_pub = self.peer.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
         self.obstacle_pub = self.peer.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
+        self.cloud_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
         self.goal_pub = self.peer.create_publisher(PoseStamped, 'goal_pose', LATCHED_QOS)
         self.commands = []
         self.controls = []
@@ -80,8 +81,11 @@ class Rig:
             self.joint_pub.publish(conversions.joint_state_message(JOINTS, self.q, np.zeros(7), self._now()))
 
     def _feed_obstacles(self):
-        if self.feed_obstacles:
-            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, self._now(), 'world'))
+        if self.feed_obstacles:   # both encodings: the node reads the one its obstacle_source names
+            now = self._now()
+            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, now, 'world'))
+            self.cloud_pub.publish(conversions.primitives_cloud_message(
+                self.obstacles, np.zeros((len(self.obstacles), 3)), now, 'world'))
 
     def spin_for(self, seconds):
         deadline = time.monotonic() + seconds
@@ -110,6 +114,13 @@ class Rig:
 @pytest.fixture
 def rig(ros_context):
     rig = Rig(ros_context)
+    yield rig
+    rig.close()
+
+
+@pytest.fixture
+def marker_rig(ros_context):
+    rig = Rig(ros_context, obstacle_source='markers')
     yield rig
     rig.close()
 
@@ -158,7 +169,7 @@ def test_stale_obstacles_hold(rig):
     assert rig.spin_until(lambda: moving(rig), 5.0)
     rig.feed_obstacles = False
     assert rig.spin_until(lambda: rig.node.holding is not None, 1.0)
-    assert 'mvee/obstacles older than' in rig.node.holding
+    assert 'mvee/obstacle_primitives older than' in rig.node.holding
     rig.feed_obstacles = True
     assert rig.spin_until(lambda: rig.node.holding is None, 2.0)
 
@@ -182,7 +193,8 @@ def test_bad_goals_are_rejected_and_the_arm_holds(rig, goal, reason):
     assert rig.spin_until(lambda: rig.node.holding is None and moving(rig), 2.0)
 
 
-def test_malformed_markers_are_ignored_with_one_log_line(rig):
+def test_malformed_markers_are_ignored_with_one_log_line(marker_rig):
+    rig = marker_rig
     good = OBSTACLE
     rig.feed_obstacles = False
     for _ in range(3):
@@ -220,3 +232,20 @@ def test_parameter_changes_are_validated(rig):
     result = rig.node.set_parameters([Parameter('safety_index', value=0.3)])[0]
     assert result.successful and rig.node.settings.law.safety_index == 0.3
     assert rig.node._controller.params.safety_index == 0.3
+
+
+def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
+    rig.feed_obstacles = False
+    two = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
+                       capsule_radius=[0.1, 0.1])
+    for _ in range(3):
+        msg = conversions.primitives_cloud_message(two, np.zeros((2, 3)), rig._now(), 'world')
+        data = bytearray(msg.data)
+        data[msg.point_step + 16:msg.point_step + 24] = np.array([np.nan]).tobytes()   # second record's ax
+        msg.data = bytes(data)
+        rig.cloud_pub.publish(msg)
+        rig.spin_for(0.05)
+    assert len(rig.node._obstacles) == 1
+    np.testing.assert_allclose(rig.node._obstacles.capsule_a, [[0.35, -0.2, 0.2]])
+    warnings = [text for level, text in rig.log.lines if 'malformed' in text]
+    assert len(warnings) == 1 and 'non-finite' in warnings[0]

@@ -130,3 +130,30 @@ def test_segment_distances_round_trip():
     np.testing.assert_allclose(c, clearance, rtol=1e-6)
     np.testing.assert_allclose(r, robot, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(o, obstacle, rtol=1e-6, atol=1e-7)
+
+
+def test_compact_primitives_round_trip_and_reject_bad_records():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(3, 3))
+    primitives = PrimitiveSet(capsule_a=a, capsule_b=a + 0.3, capsule_radius=[0.1, 0.2, 0.0],
+                              box_center=rng.normal(size=(2, 3)),
+                              box_rotation=np.array([random_rotation(rng) for _ in range(2)]),
+                              box_half_extents=rng.uniform(0.1, 0.5, size=(2, 3)), obstacle_id=[4, 4, 7, 4, 7])
+    velocity = rng.normal(size=(5, 3))
+    msg = conversions.primitives_cloud_message(primitives, velocity, 2.5, 'world')
+    parsed = conversions.primitives_cloud_to_obstacles(msg)
+    assert parsed.errors == [] and parsed.stamp == pytest.approx(2.5)
+    got = parsed.primitives
+    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_half_extents', 'obstacle_id'):
+        np.testing.assert_array_equal(getattr(got, name), getattr(primitives, name))
+    np.testing.assert_allclose(got.box_rotation, primitives.box_rotation, atol=1e-12)
+    np.testing.assert_array_equal(parsed.velocity, velocity)
+    # a negative radius and a garbled quaternion are dropped with a reason each; the rest is kept
+    cloud = np.frombuffer(bytes(msg.data), dtype='<f8').reshape(5, -1).copy()
+    cloud[1, 8] = -1.0
+    cloud[3, 9:13] = [0, 0, 0, 3.0]
+    msg.data = cloud.tobytes()
+    parsed = conversions.primitives_cloud_to_obstacles(msg)
+    assert len(parsed.errors) == 2 and len(parsed.primitives) == 3
+    with pytest.raises(ValueError, match='not an obstacle_primitives cloud'):
+        conversions.primitives_cloud_to_obstacles(conversions.segment_distances_message([1.0], [[0, 0, 0]], [[1, 1, 1]], 0.0, 'w'))

@@ -83,6 +83,6 @@ def test_controller_holds_while_perception_is_silent(tmp_path):
     # the arm would have moved 0.8 m towards the goal in 4 s; it stayed in its start pose
     assert np.max(np.abs(np.array(positions))) < 1e-3
     log = (tmp_path / 'logs' / 'controller_node.log').read_text()
-    assert 'holding position: no mvee/obstacles yet' in log
-    assert log.count('holding position: no mvee/obstacles yet') == 1, 'the hold must be logged once'
+    assert 'holding position: no mvee/obstacle_primitives yet' in log
+    assert log.count('holding position: no mvee/obstacle_primitives yet') == 1, 'the hold must be logged once'
     assert all(code in (0, -2) for code in codes.values()), codes

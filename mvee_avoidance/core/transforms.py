@@ -42,6 +42,31 @@ def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
     ])
 
 
+def quaternions_to_matrices(quaternions_xyzw) -> np.ndarray:
+    """Rotation matrices of N quaternions at once (the vectorised :func:`quaternion_to_matrix`).
+
+    Parameters
+    ----------
+    quaternions_xyzw : array_like, shape (N, 4)
+        (x, y, z, w) rows, each normalised here; a norm outside [0.9, 1.1] is rejected.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, 3, 3)
+    """
+    q = np.asarray(quaternions_xyzw, dtype=np.float64).reshape(-1, 4)
+    if not np.all(np.isfinite(q)):
+        raise ValueError('quaternions (x, y, z, w) must be finite')
+    norm = np.linalg.norm(q, axis=1)
+    if np.any((norm < 0.9) | (norm > 1.1)):
+        raise ValueError('quaternions (x, y, z, w) must be unit length')
+    x, y, z, w = (q / norm[:, None]).T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1)], axis=1)
+
+
 def matrix_to_quaternion(rotation) -> np.ndarray:
     """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0.
 

@@ -1,7 +1,8 @@
 """controller_node: the MVEE reactive controller at a fixed rate (default 500 Hz).
 
-Subscribes ``joint_states`` (sensor_msgs/JointState), ``mvee/obstacles`` (MarkerArray from
-perception_node) and ``goal_pose`` (geometry_msgs/PoseStamped, world frame). Each tick it
+Subscribes ``joint_states`` (sensor_msgs/JointState), ``mvee/obstacle_primitives`` (the compact
+PointCloud2 from perception_node; ``obstacle_source:=markers`` reads the ``mvee/obstacles``
+MarkerArray instead) and ``goal_pose`` (geometry_msgs/PoseStamped, world frame). Each tick it
 recomputes every segment's distance to the latest primitives (predicted to the control time
 from their velocity) against the current joint state, runs one torque-iteration step of the
 control law (core/mvee.py) and publishes:
@@ -22,12 +23,14 @@ differ by more than ``resync_tolerance``.
 """
 from __future__ import annotations
 
+import gc
 import math
 from types import SimpleNamespace
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
@@ -55,6 +58,9 @@ NODE_PARAMETERS = (
                     high=2000.0, description='Rate of mvee/segment_distances, control_points, reaction_force'),
     SimpleNamespace(name='resync_tolerance', type='double', default=0.05, unit='rad', low=0.0, high=3.0,
                     description='Re-synchronise the command to the measured joints beyond this gap'),
+    SimpleNamespace(name='obstacle_source', type='string', default='primitives', unit='', low=None, high=None,
+                    description='primitives: mvee/obstacle_primitives (compact PointCloud2, cheap at 500 Hz); '
+                                'markers: mvee/obstacles (the MarkerArray, for a perception that only publishes it)'),
 )
 
 _RULE_BOUNDS = {'gt<>': 'low', 'gt_eq<>': 'low', 'lt_eq<>': 'high', 'lt<>': 'high'}
@@ -103,7 +109,10 @@ def _build_settings(values: dict) -> _Settings:
     resync = float(values.get('resync_tolerance', 0.05))
     if not 0.0 <= resync <= 3.0:
         raise ValueError(f"parameter 'resync_tolerance' = {resync} must be in [0, 3] rad")
-    return _Settings(law=law, urdf_path=str(values.get('urdf_path', '')),
+    source = str(values.get('obstacle_source', 'primitives'))
+    if source not in ('primitives', 'markers'):
+        raise ValueError(f"parameter 'obstacle_source' must be primitives or markers, got {source!r}")
+    return _Settings(law=law, urdf_path=str(values.get('urdf_path', '')), obstacle_source=source,
                      world_frame=str(values.get('world_frame', 'world')), goal=goal,
                      diagnostics_rate=diagnostics_rate, resync_tolerance=resync,
                      **{k: getattr(law, k) for k in law_names})
@@ -153,10 +162,27 @@ class ControllerNode(Node):
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
         self._control_pub = self.create_publisher(PointCloud2, 'mvee/control_points', STATE_QOS)
         self._force_pub = self.create_publisher(Vector3Stamped, 'mvee/reaction_force', STATE_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
-        self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, LATCHED_QOS)
-        self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer)
+        # Inputs and the control loop in separate groups: with a multi-threaded executor the loop
+        # never waits behind an obstacle message being parsed (the inputs are swapped in whole).
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._loop_group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS,
+                                 callback_group=self._input_group)
+        self._obstacle_topic = 'mvee/obstacles' if settings.obstacle_source == 'markers' else 'mvee/obstacle_primitives'
+        if settings.obstacle_source == 'markers':
+            self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS,
+                                     callback_group=self._input_group)
+        else:
+            self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_primitives, STATE_QOS,
+                                     callback_group=self._input_group)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, LATCHED_QOS,
+                                 callback_group=self._input_group)
+        self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer,
+                                        callback_group=self._loop_group)
+        # Everything allocated so far (modules, numba, the model) is long-lived: moving it out of
+        # the collector's reach keeps full collections (multi-millisecond pauses) off the loop.
+        gc.collect()
+        gc.freeze()
         self.get_logger().info(
             f'controller_node: {settings.law.method} at {settings.law.control_rate:g} Hz, '
             f'{len(self.model.segment_radii)} segments, goal {np.round(self._goal, 3).tolist() if self._goal is not None else None}')
@@ -167,7 +193,8 @@ class ControllerNode(Node):
         if abs(self._timer.timer_period_ns - 1e9 / settings.law.control_rate) > 1:
             self._timer.cancel()
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer)
+            self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer,
+                                            callback_group=self._loop_group)
 
     @property
     def settings(self):
@@ -199,13 +226,24 @@ class ControllerNode(Node):
         self._joint_stamp = stamp
         self._joint_arrival = self._now()
 
+    def _on_primitives(self, msg: PointCloud2):
+        try:
+            parsed = conversions.primitives_cloud_to_obstacles(msg)
+        except ValueError as error:
+            self.problems.report('obstacle_cloud', f'mvee/obstacle_primitives rejected: {error}')
+            return
+        self.problems.clear('obstacle_cloud', 'mvee/obstacle_primitives valid again')
+        self._take_obstacles(parsed)
+
     def _on_obstacles(self, msg: MarkerArray):
-        parsed = conversions.marker_array_to_primitives(msg)
+        self._take_obstacles(conversions.marker_array_to_primitives(msg))
+
+    def _take_obstacles(self, parsed):
         if parsed.errors:
-            self.problems.report('obstacle_markers', f'mvee/obstacles: {len(parsed.errors)} malformed '
-                                 f'marker(s) ignored, first: {parsed.errors[0]}', warn=True)
+            self.problems.report('obstacle_markers', f'obstacles: {len(parsed.errors)} malformed '
+                                 f'primitive(s) ignored, first: {parsed.errors[0]}', warn=True)
         else:
-            self.problems.clear('obstacle_markers', 'mvee/obstacles well-formed again')
+            self.problems.clear('obstacle_markers', 'obstacles well-formed again')
         stamp = parsed.stamp if math.isfinite(parsed.stamp) else self._now()
         if self._obstacle_stamp is not None and stamp < self._obstacle_stamp:
             self.problems.report('obstacles_order', f'mvee/obstacles out of order (stamp {stamp:.4f} s '
@@ -253,9 +291,9 @@ class ControllerNode(Node):
             return 'no valid goal'
         if self.settings.law.method != 'attraction_only':
             if self._obstacle_arrival is None:
-                return 'no mvee/obstacles yet'
+                return f'no {self._obstacle_topic} yet'
             if now - self._obstacle_arrival > timeout:
-                return f'mvee/obstacles older than {timeout:g} s'
+                return f'{self._obstacle_topic} older than {timeout:g} s'
         return None
 
     def _on_timer(self):

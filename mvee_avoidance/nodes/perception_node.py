@@ -7,7 +7,8 @@ state nearest each image's stamp). For every frame it runs the core pipeline
 and publishes, stamped with the image time:
 
 - ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in conversions.py; shown as is
-  in RViz);
+  in RViz) and the same primitives compact in ``mvee/obstacle_primitives`` (PointCloud2, one
+  float64 record per primitive: what the 500 Hz controller reads);
 - ``mvee/segment_distances`` (sensor_msgs/PointCloud2): every arm segment's clearance to the
   primitives, for the arm as it was at the image time;
 - ``mvee/debug_image`` (sensor_msgs/Image rgb8: obstacle masks and skeletons), when
@@ -105,6 +106,7 @@ class PerceptionNode(Node):
         self._processing_times = []
         self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
+        self._primitives_pub = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
         self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
         self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
@@ -266,6 +268,7 @@ class PerceptionNode(Node):
         # frame_messages is shared with the offline mvee_process_bag: both give the same output.
         messages = frame_messages(result, skeleton, self.settings.world_frame)
         self._obstacle_pub.publish(messages.obstacles)
+        self._primitives_pub.publish(messages.primitives)
         if messages.distances is not None:
             self._distance_pub.publish(messages.distances)
         if self.settings.publish_debug_image:
