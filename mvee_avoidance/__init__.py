@@ -8,16 +8,24 @@ from pathlib import Path
 __version__ = '0.1.0'
 
 
-def default_urdf_path() -> Path:
-    """Path of the default arm's URDF (urdf/mvee_arm.urdf), from a source tree or an install."""
+def package_file(folder: str, name: str) -> Path:
+    """A file of the package's ``urdf/`` or ``config/``, from a source tree or a colcon install.
+
+    The source tree (beside this package) is looked at first, then the ament share directory.
+    """
     here = Path(__file__).resolve().parent
-    candidates = [here.parent / 'urdf' / 'mvee_arm.urdf', here / 'data' / 'mvee_arm.urdf']
+    candidates = [here.parent / folder / name]
     try:
         from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / 'urdf' / 'mvee_arm.urdf')
+        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / folder / name)
     except Exception:  # not installed through colcon/ament: the source tree is enough
         pass
     for path in candidates:
         if path.is_file():
             return path
-    raise FileNotFoundError('mvee_arm.urdf not found in ' + ', '.join(str(c) for c in candidates))
+    raise FileNotFoundError(f'{name} not found in ' + ', '.join(str(c) for c in candidates))
+
+
+def default_urdf_path() -> Path:
+    """Path of the default arm's URDF (urdf/mvee_arm.urdf), from a source tree or an install."""
+    return package_file('urdf', 'mvee_arm.urdf')

@@ -18,25 +18,13 @@ from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_node import ControllerNode
+from ros_test_utils import RecordingLogger
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
 MODEL = ArmModel.from_urdf(default_urdf_path())
 Q0 = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]], capsule_radius=[0.1])
 
-
-class RecordingLogger:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    def info(self, text):
-        self.lines.append(('info', text))
 
 
 class Rig:

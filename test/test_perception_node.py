@@ -35,6 +35,7 @@ from mvee_avoidance.nodes.perception_node import PerceptionNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.kinect import LABEL_PERSON
 from mvee_avoidance.sim.world import SimWorld
+from ros_test_utils import RecordingLogger
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
 MODEL = ArmModel.from_urdf(default_urdf_path())
@@ -133,22 +134,6 @@ def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -
 
 # ------------------------------------------------------------------------------ the rig
 
-
-class RecordingLogger:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    def info(self, text):
-        self.lines.append(('info', text))
-
-    def problems(self):
-        return [text for level, text in self.lines if level in ('error', 'warning')]
 
 
 class Rig:

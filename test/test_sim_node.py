@@ -31,6 +31,7 @@ from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance
 from mvee_avoidance.sim.kinect import LABEL_ROBOT
 from mvee_avoidance.sim.world import SimWorld
+from ros_test_utils import RecordingLogger
 
 RATE = 240.0                     # physics, Hz
 CAMERA_RATE = 30.0               # config/sim.yaml default
@@ -60,22 +61,6 @@ def to_step(seconds: float) -> int:
     assert abs(steps - round(steps)) < 1e-6, f'stamp {seconds!r} s is not on the {RATE:g} Hz grid'
     return int(round(steps))
 
-
-class RecordingLogger:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    def info(self, text):
-        self.lines.append(('info', text))
-
-    def problems(self):
-        return [text for level, text in self.lines if level in ('error', 'warning')]
 
 
 class Rig:

@@ -19,6 +19,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from mvee_avoidance import package_file
+
 __all__ = ['ControllerParameters', 'METHODS', 'default_schema_path', 'load_schema']
 
 METHODS = ('mvee', 'apf', 'attraction_only')
@@ -212,17 +214,7 @@ def _check_rules(name, value, rules):
 
 def default_schema_path() -> Path:
     """Path of config/controller.yaml, from a source tree or a colcon install."""
-    here = Path(__file__).resolve().parent
-    candidates = [here.parent.parent / 'config' / 'controller.yaml']
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / 'config' / 'controller.yaml')
-    except Exception:  # not installed through colcon/ament: the source tree is enough
-        pass
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise FileNotFoundError('controller.yaml not found in ' + ', '.join(str(c) for c in candidates))
+    return package_file('config', 'controller.yaml')
 
 
 def _read_yaml(path):

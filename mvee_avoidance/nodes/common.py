@@ -55,3 +55,20 @@ class ProblemLog:
 
     def count(self, key: str) -> int:
         return self._active.get(key, 0)
+
+
+def run_node(node_class, args=None) -> None:
+    """A node's ``main``: init, build ``node_class()``, spin until Ctrl-C or shutdown, clean up."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

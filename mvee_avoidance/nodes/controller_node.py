@@ -31,7 +31,6 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
@@ -43,7 +42,7 @@ from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.core.safety import RUNNING
-from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.parameters import TypedParameters
 
 #: Node-level parameters (the control law's come from config/controller.yaml).
@@ -374,17 +373,7 @@ def create_node(**kwargs) -> ControllerNode:
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':

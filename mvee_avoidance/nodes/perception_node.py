@@ -27,7 +27,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -41,7 +40,7 @@ from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.segmentation import BackgroundModel
-from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.parameters import TypedParameters
 from mvee_avoidance.perception_output import depth_from_image, frame_messages
 
@@ -291,17 +290,7 @@ def create_node(**kwargs) -> PerceptionNode:
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PerceptionNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PerceptionNode, args)
 
 
 if __name__ == '__main__':

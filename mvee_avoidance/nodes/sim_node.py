@@ -26,7 +26,6 @@ from types import SimpleNamespace
 import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
@@ -37,7 +36,7 @@ from mvee_avoidance import conversions
 from mvee_avoidance.core.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, SENSOR_QOS, STATE_QOS, ProblemLog
+from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, SENSOR_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.parameters import TypedParameters
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance
@@ -341,17 +340,7 @@ def create_node(**kwargs) -> SimNode:
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, args)
 
 
 if __name__ == '__main__':

@@ -15,23 +15,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from mvee_avoidance import package_file
+
 SCENARIO_NAMES = ('paper', 'reach', 'walk', 'random')
 RENDERERS = ('tiny', 'analytic')
 
 
 def default_config_path() -> Path:
     """Path of the packaged config/sim.yaml (source tree or colcon install)."""
-    here = Path(__file__).resolve().parent
-    candidates = [here.parent.parent / 'config' / 'sim.yaml']
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / 'config' / 'sim.yaml')
-    except Exception:  # not installed through colcon/ament: the source tree is enough
-        pass
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise FileNotFoundError('sim.yaml not found in ' + ', '.join(str(c) for c in candidates))
+    return package_file('config', 'sim.yaml')
 
 
 # --------------------------------------------------------------------------------------------

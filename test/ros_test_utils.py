@@ -1,0 +1,21 @@
+"""Shared helpers of the node-level tests (imported by the test modules)."""
+
+
+class RecordingLogger:
+    """Stands in for a node's logger in its ProblemLog: records (level, text) lines."""
+
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text):
+        self.lines.append(('error', text))
+
+    def warning(self, text):
+        self.lines.append(('warning', text))
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+    def problems(self):
+        """The error and warning lines, in order."""
+        return [text for level, text in self.lines if level in ('error', 'warning')]
