@@ -133,6 +133,30 @@ perception:
     unit: m
     range: [0.0, 1.0]
     description: Safety inflation added to every capsule radius and to every half-extent of the bounding boxes.
+  fit_capsule_axes:
+    type: bool
+    default: true
+    unit: '1'
+    range: [0, 1]
+    description: Each capsule's axis is the least-squares line through the lifted skeleton points of its polyline segment (between their extreme projections) instead of the segment between its two vertex points, whose depth may be off (bends, junctions); the radius still covers every skeleton sphere of the segment (see core/primitives.chain_capsules).
+  capsule_radius_spread:
+    type: double
+    default: 0.01
+    unit: m
+    range: [0.0, 1.0]
+    description: A polyline segment whose skeleton radii r_s spread (max - min) by more than the larger of this and capsule_radius_spread_ratio times the smallest is split in two (recursively), since its capsule takes the largest r_s along it (e.g. the wide elbow bend at the end of a forearm). 1.0 effectively switches splitting off (see core/primitives.split_spans_by_radius).
+  capsule_radius_spread_ratio:
+    type: double
+    default: 0.3
+    unit: '1'
+    range: [0.0, 10.0]
+    description: Radius spread tolerated within one capsule in units of its smallest skeleton radius (so thick parts such as the torso are not cut into many short capsules); see capsule_radius_spread.
+  capsule_min_span:
+    type: int
+    default: 8
+    unit: px
+    range: [1, 10000]
+    description: Fewest skeleton pixels (chain steps) on either side of a split made by capsule_radius_spread, so that pixel noise in the half-widths does not cut a limb into tiny capsules.
   emit_bounding_boxes:
     type: bool
     default: true

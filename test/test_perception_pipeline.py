@@ -329,3 +329,4 @@ def test_sim_clearance_is_close_and_never_optimistic(sim_run):
     assert errors.max() <= 0.01, 'perception must not see the person more than 1 cm farther than it is'
     assert np.mean(np.abs(errors)) <= 0.02
     assert within >= 0.85
+    assert np.all(np.abs(errors) <= 0.03), 'issue 4: within 3 cm whenever the true clearance is under 0.5 m'

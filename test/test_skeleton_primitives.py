@@ -10,7 +10,7 @@ from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 from mvee_avoidance.core.primitives import (assemble_primitives, bounding_box, chain_capsules,
-                                            drop_contained_capsules)
+                                            drop_contained_capsules, split_spans_by_radius)
 from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
                                           prune_spurs, skeleton_graph, window_median_depth)
 from mvee_avoidance.core.thinning import zhang_suen
@@ -288,6 +288,76 @@ def test_chain_capsules_cover_every_sphere():
     line = np.column_stack([np.linspace(0, 1, 11), np.zeros(11), np.zeros(11)])
     _, _, r_line = chain_capsules(line, np.linspace(0.1, 0.2, 11), [0, 11], [0, 10])
     assert r_line[0] == pytest.approx(0.2), 'points on the axis: the radius is max r_s'
+
+
+def test_fitted_capsule_axes_cover_every_sphere_and_ignore_displaced_vertices():
+    rng = np.random.default_rng(11)
+    points = np.cumsum(rng.normal(scale=0.02, size=(60, 3)), axis=0)
+    radii = rng.uniform(0.02, 0.08, size=60)
+    offsets, vertices = np.array([0, 25, 26, 60]), np.array([0, 10, 24, 25, 26, 40, 59])
+    a, b, radius = chain_capsules(points, radii, offsets, vertices, fit_axis=True)
+    for k, (lo, hi) in enumerate([(0, 10), (10, 24), (25, 25), (26, 40), (40, 59)]):
+        inside = distance_to_capsules(points[lo:hi + 1], [(a[k], b[k], radius[k])]) + radii[lo:hi + 1]
+        assert np.all(inside <= 1e-9)
+    # A limb whose two small end spheres were lifted 2 cm in front of its axis (tips, bends):
+    # the vertex-to-vertex axis lies 2 cm off the limb and the radius grows by that much; the
+    # fitted one stays on the limb (the least-squares line of the points, checked against
+    # numpy's SVD).
+    t = np.linspace(0.0, 0.3, 31)
+    limb = np.column_stack([t, np.zeros_like(t), np.full_like(t, 2.0)])
+    limb[[0, -1], 2] -= 0.02
+    r = np.full(31, 0.04)
+    r[[0, -1]] = 0.01
+    _, _, r_vertices = chain_capsules(limb, r, [0, 31], [0, 30])
+    fa, fb, r_fitted = chain_capsules(limb, r, [0, 31], [0, 30], fit_axis=True)
+    centre = limb.mean(axis=0)
+    direction = np.linalg.svd(limb - centre)[2][0]
+    for end in (fa[0], fb[0]):
+        offset = end - centre
+        assert np.linalg.norm(offset - (offset @ direction) * direction) < 1e-9
+    expected = np.max(np.linalg.norm(np.cross(limb - centre, direction), axis=1) + r)
+    assert r_fitted[0] == pytest.approx(expected, abs=1e-9)
+    assert r_vertices[0] == pytest.approx(0.06) and r_fitted[0] < 0.04 + 0.003
+
+
+def reference_radius_split(radii, lo, hi, spread, ratio, min_span):
+    """Vertices added to span [lo, hi] by the rule of split_spans_by_radius, brute force."""
+    part = radii[lo:hi + 1]
+    if hi - lo < 2 * min_span or part.max() - part.min() <= max(spread, ratio * part.min()):
+        return []
+    costs = {j: max(np.ptp(radii[lo:j + 1]), np.ptp(radii[j:hi + 1]))
+             for j in range(lo + min_span, hi - min_span + 1)}
+    best = min(costs, key=lambda j: (costs[j], j))
+    return ([best] + reference_radius_split(radii, lo, best, spread, ratio, min_span)
+            + reference_radius_split(radii, best, hi, spread, ratio, min_span))
+
+
+@pytest.mark.parametrize('spread, ratio, min_span', [(0.01, 0.0, 1), (0.01, 0.3, 4), (0.0, 0.2, 8)])
+def test_split_spans_by_radius_matches_brute_force(spread, ratio, min_span):
+    rng = np.random.default_rng(12)
+    # Tapers, steps (an elbow) and pixel noise along three chains.
+    radii = np.concatenate([np.linspace(0.08, 0.03, 40) + rng.normal(0, 0.001, 40),
+                            np.where(np.arange(30) < 6, 0.05, 0.035) + rng.normal(0, 0.001, 30),
+                            0.15 + rng.normal(0, 0.004, 50)])
+    offsets = np.array([0, 40, 70, 120])
+    vertices = np.array([0, 20, 39, 40, 69, 70, 119])
+    result = split_spans_by_radius(radii, offsets, vertices, spread, ratio, min_span)
+    expected = set(vertices.tolist())
+    for lo, hi in zip(vertices[:-1], vertices[1:]):
+        if not any(o <= lo and hi < e for o, e in zip(offsets[:-1], offsets[1:])):
+            continue                               # from one chain into the next
+        expected.update(reference_radius_split(radii, int(lo), int(hi), spread, ratio, min_span))
+    assert result.tolist() == sorted(expected)
+    assert set(vertices.tolist()) < set(result.tolist()), 'the taper and the step are split'
+    for lo, hi in zip(result[:-1], result[1:]):
+        part = radii[lo:hi + 1]
+        if any(o <= lo and hi < e for o, e in zip(offsets[:-1], offsets[1:])):
+            assert np.ptp(part) <= max(spread, ratio * part.min()) or hi - lo < 2 * min_span
+    assert split_spans_by_radius(radii, offsets, vertices, 1.0).tolist() == vertices.tolist()
+    with pytest.raises(ValueError, match='offsets'):
+        split_spans_by_radius(radii, [0, 50], vertices, 0.01)
+    with pytest.raises(ValueError, match='min_span'):
+        split_spans_by_radius(radii, offsets, vertices, 0.01, 0.0, 0)
 
 
 def test_drop_contained_capsules_keeps_the_union():

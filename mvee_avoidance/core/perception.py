@@ -6,7 +6,8 @@
       -> per obstacle: Zhang-Suen skeleton of its mask               core/thinning
       -> skeleton graph, spur pruning, branch ends, Douglas-Peucker  core/skeleton
       -> lift to 3-D with radii (median depth, distance transform)   core/skeleton
-      -> capsules per polyline segment, bounding box                 core/primitives
+      -> capsules per polyline segment (split where the radius spreads,
+         axes fitted to their spans), bounding box                   core/primitives
       -> ids and velocities across frames                            core/tracking
 
 No ROS here: perception_node wraps :class:`PerceptionPipeline` (and feeds ``robot_segments``
@@ -24,7 +25,8 @@ from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.perception_parameters import PerceptionParameters
 from mvee_avoidance.core.primitives import (BoundingBox, assemble_primitives, bounding_box,
-                                            chain_capsules, drop_contained_capsules)
+                                            chain_capsules, drop_contained_capsules,
+                                            split_spans_by_radius)
 from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, ObstacleSegmenter,
                                               SegmentationResult, extract_component)
 from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
@@ -204,7 +206,14 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # than the tolerance.
     vertices = douglas_peucker(np.column_stack([pixels, widths]), params.douglas_peucker_tolerance,
                                offsets)
-    capsule_a, capsule_b, capsule_r = chain_capsules(points, radii, offsets, vertices)
+    # **choice**: a capsule takes the largest radius of its span, which the (row, col, w_s)
+    # tolerance does not bound (a taper, or the wide bend of an elbow at the end of a forearm
+    # span, stays within it); split spans whose metric radii spread too much, and fit each
+    # capsule's axis to its span (METHOD.md section 4 takes the vertices).
+    vertices = split_spans_by_radius(radii, offsets, vertices, params.capsule_radius_spread,
+                                     params.capsule_radius_spread_ratio, params.capsule_min_span)
+    capsule_a, capsule_b, capsule_r = chain_capsules(points, radii, offsets, vertices,
+                                                     fit_axis=params.fit_capsule_axes)
     capsule_r = capsule_r + params.radius_inflation
     kept = drop_contained_capsules(capsule_a, capsule_b, capsule_r)
     box = bounding_box(points, radii, inflation=params.radius_inflation)

@@ -192,6 +192,10 @@ class PerceptionParameters:
     radius_model: str
     axis_model: str
     radius_inflation: float
+    fit_capsule_axes: bool
+    capsule_radius_spread: float
+    capsule_radius_spread_ratio: float
+    capsule_min_span: int
     emit_bounding_boxes: bool
     track_gate: float
     velocity_smoothing: float

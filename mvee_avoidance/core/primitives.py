@@ -5,6 +5,13 @@
   several convex pieces. **choice**: "largest r_s" is taken as the largest dist(s, [A, B]) + r_s,
   which is the same when the 3-D skeleton points lie on the polyline and otherwise keeps every
   skeleton sphere inside its capsule (the polyline is simplified, and depth is noisy).
+  **choice** (``fit_axis``): the axis of a capsule is the least-squares line through its span's
+  sphere centres, between their extreme projections, instead of the segment between the two
+  vertex points: a noisy or displaced vertex (the lifted point at a bend or a junction) would
+  otherwise tilt the axis and the covering radius would grow by the tilt.
+* :func:`split_spans_by_radius` (**choice**): a capsule takes the largest radius of its span, so
+  a span is split while its radii spread more than a tolerance; otherwise the wide bend at an
+  elbow gives the whole forearm, down to the hand, the elbow's radius.
 * Capsules lying wholly inside another capsule of the same obstacle add nothing and are
   dropped (:func:`drop_contained_capsules`, exact), which keeps the controller's work small.
 * Superquadric bounding box (the cuboid limit e1, e2 -> 0 of paper eqs. 3-4): frame from the
@@ -22,14 +29,63 @@ from numba import njit
 from mvee_avoidance.core.geometry import PrimitiveSet
 
 __all__ = ['BoundingBox', 'bounding_box', 'chain_capsules', 'drop_contained_capsules',
-           'assemble_primitives']
+           'split_spans_by_radius', 'assemble_primitives']
 
 # Relative eigenvalue below which a principal direction is not determined by the points.
 _DEGENERATE = 1e-10
+# Power iterations of a fitted capsule axis (from the first-to-last direction, which is close).
+_POWER_ITERATIONS = 20
 
 
 @njit(cache=True)
-def _chain_capsules_kernel(points, radii, offsets, vertex):
+def _fitted_axis(points, first, last, start, end):
+    """Least-squares line through points[first:last + 1], written to ``start`` and ``end`` (3,):
+    its ends at the extreme projections of the points (power iteration on the scatter matrix
+    from the first-to-last direction). Scalar arithmetic: no allocation per point."""
+    n = last - first + 1
+    cx = cy = cz = 0.0
+    for j in range(first, last + 1):
+        cx += points[j, 0]
+        cy += points[j, 1]
+        cz += points[j, 2]
+    cx, cy, cz = cx / n, cy / n, cz / n
+    sxx = sxy = sxz = syy = syz = szz = 0.0
+    for j in range(first, last + 1):
+        ex, ey, ez = points[j, 0] - cx, points[j, 1] - cy, points[j, 2] - cz
+        sxx += ex * ex
+        sxy += ex * ey
+        sxz += ex * ez
+        syy += ey * ey
+        syz += ey * ez
+        szz += ez * ez
+    ux = points[last, 0] - points[first, 0]
+    uy = points[last, 1] - points[first, 1]
+    uz = points[last, 2] - points[first, 2]
+    norm = np.sqrt(ux * ux + uy * uy + uz * uz)
+    if norm == 0.0:
+        start[:] = points[first]
+        end[:] = points[last]
+        return
+    ux, uy, uz = ux / norm, uy / norm, uz / norm
+    for _ in range(_POWER_ITERATIONS):
+        vx = sxx * ux + sxy * uy + sxz * uz
+        vy = sxy * ux + syy * uy + syz * uz
+        vz = sxz * ux + syz * uy + szz * uz
+        nv = np.sqrt(vx * vx + vy * vy + vz * vz)
+        if nv == 0.0:
+            break
+        ux, uy, uz = vx / nv, vy / nv, vz / nv
+    low, high = np.inf, -np.inf
+    for j in range(first, last + 1):
+        t = (points[j, 0] - cx) * ux + (points[j, 1] - cy) * uy + (points[j, 2] - cz) * uz
+        low = min(low, t)
+        high = max(high, t)
+    start[0], start[1], start[2] = cx + low * ux, cy + low * uy, cz + low * uz
+    end[0], end[1], end[2] = cx + high * ux, cy + high * uy, cz + high * uz
+
+
+@njit(cache=True)
+def _chain_capsules_kernel(points, radii, offsets, vertex, fit_axis):
     n_capsules = 0
     for chain in range(offsets.size - 1):
         count = 0
@@ -40,6 +96,8 @@ def _chain_capsules_kernel(points, radii, offsets, vertex):
     a = np.empty((n_capsules, 3))
     b = np.empty((n_capsules, 3))
     radius = np.empty(n_capsules)
+    start = np.empty(3)
+    end = np.empty(3)
     k = 0
     for chain in range(offsets.size - 1):
         lo, hi = offsets[chain], offsets[chain + 1]
@@ -56,29 +114,34 @@ def _chain_capsules_kernel(points, radii, offsets, vertex):
                     k += 1
                 continue
             # capsule [first, i]: cover every sphere (s_j, r_j) of the span
-            dx = points[i, 0] - points[first, 0]
-            dy = points[i, 1] - points[first, 1]
-            dz = points[i, 2] - points[first, 2]
+            if fit_axis:
+                _fitted_axis(points, first, i, start, end)
+            else:
+                start[:] = points[first]
+                end[:] = points[i]
+            dx = end[0] - start[0]
+            dy = end[1] - start[1]
+            dz = end[2] - start[2]
             length2 = dx * dx + dy * dy + dz * dz
             cover = 0.0
             for j in range(first, i + 1):
-                rx = points[j, 0] - points[first, 0]
-                ry = points[j, 1] - points[first, 1]
-                rz = points[j, 2] - points[first, 2]
+                rx = points[j, 0] - start[0]
+                ry = points[j, 1] - start[1]
+                rz = points[j, 2] - start[2]
                 t = 0.0
                 if length2 > 0.0:
                     t = min(max((rx * dx + ry * dy + rz * dz) / length2, 0.0), 1.0)
                 ex, ey, ez = rx - t * dx, ry - t * dy, rz - t * dz
                 cover = max(cover, np.sqrt(ex * ex + ey * ey + ez * ez) + radii[j])
-            a[k] = points[first]
-            b[k] = points[i]
+            a[k] = start
+            b[k] = end
             radius[k] = cover
             k += 1
             first = i
     return a, b, radius
 
 
-def chain_capsules(points, radii, offsets, vertices):
+def chain_capsules(points, radii, offsets, vertices, fit_axis: bool = False):
     """Capsules along simplified skeleton chains: one per polyline segment.
 
     Parameters
@@ -92,12 +155,15 @@ def chain_capsules(points, radii, offsets, vertices):
     vertices : numpy.ndarray of int, shape (M,)
         Indices of the polyline vertices (Douglas-Peucker), including every chain's first and
         last point.
+    fit_axis : bool
+        False: a capsule's axis runs between its two vertex points. True: it is the
+        least-squares line through the points of its span, between their extreme projections.
 
     Returns
     -------
     a, b : numpy.ndarray, shape (C, 3)
-        Capsule axis endpoints: consecutive vertices of a chain (a sphere a = b for a chain
-        with one vertex).
+        Capsule axis endpoints: consecutive vertices of a chain, or the ends of the fitted
+        axis (a sphere a = b for a chain with one vertex).
     radius : numpy.ndarray, shape (C,)
         max over the span's points j (both vertices included) of dist(s_j, [a, b]) + r_j:
         max r_s when the points lie on the axis, and in any case every sphere (s_j, r_j) of
@@ -113,7 +179,114 @@ def chain_capsules(points, radii, offsets, vertices):
     vertex[np.asarray(vertices, dtype=np.int64)] = True
     vertex[offsets[:-1]] = True
     vertex[offsets[1:] - 1] = True
-    return _chain_capsules_kernel(points, radii, offsets, vertex)
+    return _chain_capsules_kernel(points, radii, offsets, vertex, bool(fit_axis))
+
+
+@njit(cache=True)
+def _split_kernel(radii, offsets, vertex, spread, ratio, min_span):
+    keep = vertex.copy()
+    stack = np.empty((radii.size + 1, 2), dtype=np.int64)
+    low = np.empty(radii.size)
+    high = np.empty(radii.size)
+    for chain in range(offsets.size - 1):
+        first = -1
+        for i in range(offsets[chain], offsets[chain + 1]):
+            if not vertex[i]:
+                continue
+            if first < 0:
+                first = i
+                continue
+            top = 0
+            stack[0, 0] = first
+            stack[0, 1] = i
+            while top >= 0:
+                lo, hi = stack[top, 0], stack[top, 1]
+                top -= 1
+                if hi - lo < 2 * min_span:
+                    continue
+                r_min, r_max = np.inf, -np.inf
+                for j in range(lo, hi + 1):
+                    r_min = min(r_min, radii[j])
+                    r_max = max(r_max, radii[j])
+                if r_max - r_min <= max(spread, ratio * r_min):
+                    continue
+                # Split where the larger of the two parts' spreads is smallest: the spread of
+                # the prefix lo..j and of the suffix j..hi from running minima and maxima.
+                suffix_min, suffix_max = np.inf, -np.inf
+                for j in range(hi, lo - 1, -1):
+                    suffix_min = min(suffix_min, radii[j])
+                    suffix_max = max(suffix_max, radii[j])
+                    low[j] = suffix_min
+                    high[j] = suffix_max
+                prefix_min, prefix_max = np.inf, -np.inf
+                best, best_spread = -1, np.inf
+                for j in range(lo, hi - min_span + 1):
+                    prefix_min = min(prefix_min, radii[j])
+                    prefix_max = max(prefix_max, radii[j])
+                    if j - lo < min_span:
+                        continue
+                    worst = max(prefix_max - prefix_min, high[j] - low[j])
+                    if worst < best_spread:
+                        best, best_spread = j, worst
+                if best < 0:
+                    continue
+                keep[best] = True
+                top += 1
+                stack[top, 0] = lo
+                stack[top, 1] = best
+                top += 1
+                stack[top, 0] = best
+                stack[top, 1] = hi
+            first = i
+    return keep
+
+
+def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float = 0.0,
+                          min_span: int = 1) -> np.ndarray:
+    """Add vertices so that the radii within every span between vertices spread little.
+
+    A span [lo, hi] of a chain whose radii spread (max - min) by more than
+    max(``spread``, ``ratio`` x min) is split at the index that makes the larger of the two
+    parts' spreads smallest, recursively, as long as both parts keep ``min_span`` steps.
+
+    Parameters
+    ----------
+    radii : array_like, shape (T,)
+        r_j of the chains' points, chains concatenated, metres.
+    offsets : array_like of int, shape (B + 1,)
+        Chain b is ``[offsets[b], offsets[b + 1])``.
+    vertices : array_like of int, shape (M,)
+        The vertices so far (e.g. Douglas-Peucker's); every chain's first and last point are
+        vertices in any case.
+    spread : float
+        Spread always tolerated, metres, >= 0.
+    ratio : float
+        Spread tolerated in units of the span's smallest radius, >= 0.
+    min_span : int
+        Fewest steps (points - 1) of either part of a split, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (M',), int
+        Increasing indices of the vertices, a superset of ``vertices``.
+    """
+    radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64).reshape(-1)
+    if offsets.size < 2 or offsets[0] != 0 or offsets[-1] != radii.size or np.any(np.diff(offsets) < 1):
+        raise ValueError('split_spans_by_radius: offsets must rise strictly from 0 to len(radii)')
+    if not np.all(np.isfinite(radii)):
+        raise ValueError('split_spans_by_radius: radii must be finite')
+    if not (np.isfinite(spread) and spread >= 0 and np.isfinite(ratio) and ratio >= 0):
+        raise ValueError(f'split_spans_by_radius: spread and ratio must be finite and >= 0, '
+                         f'got {spread}, {ratio}')
+    if int(min_span) < 1:
+        raise ValueError(f'split_spans_by_radius: min_span must be >= 1, got {min_span}')
+    vertex = np.zeros(radii.size, dtype=np.bool_)
+    vertex[np.asarray(vertices, dtype=np.int64)] = True
+    vertex[offsets[:-1]] = True
+    vertex[offsets[1:] - 1] = True
+    return np.flatnonzero(_split_kernel(radii, offsets, vertex, float(spread), float(ratio),
+                                        int(min_span)))
 
 
 def _point_segment_distance(points, a, b):
