@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mvee_avoidance import package_file
+
 __all__ = ['ParameterSpec', 'PerceptionParameters', 'default_config_path', 'parameter_schema']
 
 _TYPES = ('double', 'int', 'bool', 'double_array', 'string')
@@ -24,18 +26,7 @@ _TYPES = ('double', 'int', 'bool', 'double_array', 'string')
 
 def default_config_path() -> Path:
     """Path of the package's config/perception.yaml, from a source tree or a colcon install."""
-    here = Path(__file__).resolve().parent.parent
-    candidates = [here.parent / 'config' / 'perception.yaml', here / 'data' / 'perception.yaml']
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory('mvee_avoidance')) / 'config'
-                          / 'perception.yaml')
-    except Exception:  # not installed through colcon/ament: the source tree is enough
-        pass
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise FileNotFoundError('perception.yaml not found in ' + ', '.join(str(c) for c in candidates))
+    return package_file('config', 'perception.yaml')
 
 
 @dataclass(frozen=True)
