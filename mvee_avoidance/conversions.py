@@ -337,6 +337,36 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
     velocity = np.array([velocities.get(k, np.zeros(3)) for k in ids]).reshape(-1, 3)
     return ParsedObstacles(primitives, velocity, stamp, errors)
 
+
+# ---------------------------------------------------------------------------- record clouds
+
+_POINT_FIELD_TYPES = {np.dtype('<f4'): PointField.FLOAT32, np.dtype('<f8'): PointField.FLOAT64}
+
+
+def _records_cloud(records: np.ndarray, seconds: float, frame_id: str) -> PointCloud2:
+    """A structured array of flat float fields -> an unorganised sensor_msgs/PointCloud2."""
+    dtype = records.dtype
+    msg = PointCloud2(header=header(seconds, frame_id), height=1, width=int(records.size),
+                      is_bigendian=False, point_step=dtype.itemsize,
+                      row_step=dtype.itemsize * int(records.size), is_dense=False)
+    msg.fields = [PointField(name=name, offset=dtype.fields[name][1],
+                             datatype=_POINT_FIELD_TYPES[dtype.fields[name][0]], count=1)
+                  for name in dtype.names]
+    msg.data = records.tobytes()
+    return msg
+
+
+def _cloud_records(msg: PointCloud2, dtype: np.dtype, what: str) -> np.ndarray:
+    """Inverse of :func:`_records_cloud` for the layout ``dtype``; ValueError if it differs."""
+    names = [f.name for f in msg.fields]
+    if names != list(dtype.names) or msg.point_step != dtype.itemsize:
+        raise ValueError(f'not an mvee/{what} cloud (fields {names}, point_step {msg.point_step})')
+    count = msg.width * msg.height
+    data = bytes(msg.data)
+    if len(data) != count * dtype.itemsize:
+        raise ValueError(f'{what} cloud has {len(data)} bytes for {count} points')
+    return np.frombuffer(data, dtype=dtype, count=count)
+
 # ---------------------------------------------------------------------------- distances
 
 _DISTANCE_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'segment')
@@ -364,21 +394,12 @@ def segment_distances_message(clearance, robot_points, obstacle_points, seconds:
         cloud['o' + name] = obstacle[:, i]
     cloud['clearance'] = clearance
     cloud['segment'] = np.arange(n)
-    msg = PointCloud2(header=header(seconds, frame_id), height=1, width=n, is_bigendian=False,
-                      point_step=_DISTANCE_DTYPE.itemsize, row_step=_DISTANCE_DTYPE.itemsize * n,
-                      is_dense=False)
-    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
-                  for i, name in enumerate(_DISTANCE_FIELDS)]
-    msg.data = cloud.tobytes()
-    return msg
+    return _records_cloud(cloud, seconds, frame_id)
 
 
 def segment_distances_to_arrays(msg: PointCloud2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of ``segment_distances_message``: (clearance (S,), robot (S,3), obstacle (S,3))."""
-    names = [f.name for f in msg.fields]
-    if names != list(_DISTANCE_FIELDS) or msg.point_step != _DISTANCE_DTYPE.itemsize:
-        raise ValueError(f'not a segment_distances cloud (fields {names})')
-    cloud = np.frombuffer(bytes(msg.data), dtype=_DISTANCE_DTYPE, count=msg.width * msg.height)
+    cloud = _cloud_records(msg, _DISTANCE_DTYPE, 'segment_distances')
     robot = np.column_stack([cloud['x'], cloud['y'], cloud['z']]).astype(np.float64)
     obstacle = np.column_stack([cloud['ox'], cloud['oy'], cloud['oz']]).astype(np.float64)
     return cloud['clearance'].astype(np.float64), robot, obstacle
@@ -451,21 +472,12 @@ def control_diagnostics_message(diagnostics: ControlDiagnostics, frame_id: str) 
     cloud['speed_scale'] = diagnostics.speed_scale
     cloud['protective_stop'] = float(diagnostics.protective_stop)
     cloud['holding'] = float(diagnostics.holding)
-    msg = PointCloud2(header=header(diagnostics.stamp, frame_id), height=1, width=n,
-                      is_bigendian=False, point_step=_CONTROL_DTYPE.itemsize,
-                      row_step=_CONTROL_DTYPE.itemsize * n, is_dense=False)
-    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
-                  for i, name in enumerate(_CONTROL_FIELDS)]
-    msg.data = cloud.tobytes()
-    return msg
+    return _records_cloud(cloud, diagnostics.stamp, frame_id)
 
 
 def control_diagnostics_from_message(msg: PointCloud2) -> ControlDiagnostics:
     """Inverse of :func:`control_diagnostics_message`."""
-    names = [f.name for f in msg.fields]
-    if names != list(_CONTROL_FIELDS) or msg.point_step != _CONTROL_DTYPE.itemsize:
-        raise ValueError(f'not a control_points cloud (fields {names})')
-    cloud = np.frombuffer(bytes(msg.data), dtype=_CONTROL_DTYPE, count=msg.width * msg.height)
+    cloud = _cloud_records(msg, _CONTROL_DTYPE, 'control_points')
 
     def stack(prefix):
         return np.column_stack([cloud[prefix + axis] for axis in 'xyz']).astype(np.float64)
@@ -521,25 +533,13 @@ def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float,
     for j in range(primitives.n_boxes):
         q = matrix_to_quaternion(primitives.box_rotation[j])
         cloud['qx'][nc + j], cloud['qy'][nc + j], cloud['qz'][nc + j], cloud['qw'][nc + j] = q
-    msg = PointCloud2(header=header(seconds, frame_id), height=1, width=len(primitives), is_bigendian=False,
-                      point_step=_PRIMITIVE_DTYPE.itemsize, row_step=_PRIMITIVE_DTYPE.itemsize * len(primitives),
-                      is_dense=True)
-    msg.fields = [PointField(name=name, offset=8 * i, datatype=PointField.FLOAT64, count=1)
-                  for i, name in enumerate(_PRIMITIVE_FIELDS)]
-    msg.data = cloud.tobytes()
-    return msg
+    return _records_cloud(cloud, seconds, frame_id)
 
 
 def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     """Inverse of :func:`primitives_cloud_message`; malformed records are skipped and reported."""
-    names = [f.name for f in msg.fields]
-    if names != list(_PRIMITIVE_FIELDS) or msg.point_step != _PRIMITIVE_DTYPE.itemsize:
-        raise ValueError(f'not an obstacle_primitives cloud (fields {names}, point_step {msg.point_step})')
-    count = msg.width * msg.height
-    data = bytes(msg.data)
-    if len(data) != count * _PRIMITIVE_DTYPE.itemsize:
-        raise ValueError(f'obstacle_primitives cloud has {len(data)} bytes for {count} points')
-    cloud = np.frombuffer(data, dtype=_PRIMITIVE_DTYPE, count=count)
+    cloud = _cloud_records(msg, _PRIMITIVE_DTYPE, 'obstacle_primitives')
+    count = cloud.size
     values = cloud.view('<f8').reshape(count, len(_PRIMITIVE_FIELDS))
     errors = []
     finite = np.all(np.isfinite(values), axis=1)

@@ -155,5 +155,5 @@ def test_compact_primitives_round_trip_and_reject_bad_records():
     msg.data = cloud.tobytes()
     parsed = conversions.primitives_cloud_to_obstacles(msg)
     assert len(parsed.errors) == 2 and len(parsed.primitives) == 3
-    with pytest.raises(ValueError, match='not an obstacle_primitives cloud'):
+    with pytest.raises(ValueError, match='not an mvee/obstacle_primitives cloud'):
         conversions.primitives_cloud_to_obstacles(conversions.segment_distances_message([1.0], [[0, 0, 0]], [[1, 1, 1]], 0.0, 'w'))
