@@ -80,6 +80,14 @@ mvee_controller:
     validation:
       gt_eq<>: [0.0]
 
+  weight_mobility_reference:
+    type: double
+    default_value: 0.1
+    unit: m/rad
+    description: "Mobility gate of the priority weights: W_i^l is proportional to |F_i^l| min(1, |J_i[l, :]| / this), so a control point on or next to a joint axis (the column on its pedestal, the root of a link), which the joints cannot move along l, does not take the weight from the segments that can move away. 0 = METHOD.md's force-only weights."
+    validation:
+      gt_eq<>: [0.0]
+
   # --- moving obstacles ---------------------------------------------------------------------
   prediction_max_age:
     type: double
@@ -226,6 +234,14 @@ mvee_controller:
     description: "What a protective stop does: evade (default) stops all goal-directed motion but still lets the reaction force move the threatened links away, so a person who keeps approaching a stopped arm is not run into by their own motion; hold freezes the arm exactly (q_next = q), the ISO/TS 15066 protective stop of a fixed machine."
     validation:
       one_of<>: [[evade, hold]]
+
+  ssm_stop_dwell:
+    type: double
+    default_value: 0.5
+    unit: s
+    description: "Minimum length of a protective stop: once started it lasts at least this long, whatever the clearance does meanwhile, so sensor noise around ssm_stop_distance cannot make the arm stop and go in quick succession."
+    validation:
+      gt_eq<>: [0.0]
 
   # --- APF baseline -------------------------------------------------------------------------
   apf_repulsion_gain:

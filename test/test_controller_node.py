@@ -193,8 +193,8 @@ def test_malformed_markers_are_ignored_with_one_log_line(marker_rig):
         bad.pose.position.x = float('nan')
         rig.obstacle_pub.publish(msg)
         rig.spin_for(0.05)
-    assert len(rig.node._obstacles) == 1
-    np.testing.assert_allclose(rig.node._obstacles.capsule_radius, good.capsule_radius)
+    assert len(rig.node.supervisor.obstacles) == 1
+    np.testing.assert_allclose(rig.node.supervisor.obstacles.capsule_radius, good.capsule_radius)
     warnings = [text for level, text in rig.log.lines if 'malformed' in text]
     assert len(warnings) == 1 and 'non-finite position' in warnings[0]
     assert rig.node.problems.count('obstacle_markers') == 3
@@ -219,7 +219,7 @@ def test_parameter_changes_are_validated(rig):
     assert not result.successful and 'ssm_stop_distance' in result.reason
     result = rig.node.set_parameters([Parameter('safety_index', value=0.3)])[0]
     assert result.successful and rig.node.settings.law.safety_index == 0.3
-    assert rig.node._controller.params.safety_index == 0.3
+    assert rig.node.supervisor.controller.params.safety_index == 0.3
 
 
 def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
@@ -233,7 +233,7 @@ def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
         msg.data = bytes(data)
         rig.cloud_pub.publish(msg)
         rig.spin_for(0.05)
-    assert len(rig.node._obstacles) == 1
-    np.testing.assert_allclose(rig.node._obstacles.capsule_a, [[0.35, -0.2, 0.2]])
+    assert len(rig.node.supervisor.obstacles) == 1
+    np.testing.assert_allclose(rig.node.supervisor.obstacles.capsule_a, [[0.35, -0.2, 0.2]])
     warnings = [text for level, text in rig.log.lines if 'malformed' in text]
     assert len(warnings) == 1 and 'non-finite' in warnings[0]

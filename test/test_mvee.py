@@ -63,7 +63,8 @@ def random_scene(rng, n_capsules=4, n_boxes=3):
 # the independent reference: METHOD.md section 7 written out directly
 # ---------------------------------------------------------------------------------------------
 
-def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, method='mvee'):
+def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, method='mvee',
+                   stop_elapsed=0.0):
     """One control step computed the slow, obvious way (dict of the quantities it defines)."""
     dt = 1.0 / p.control_rate
     if velocity is None:
@@ -99,7 +100,10 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     if not p.ssm_enabled:
         scale, stop = 1.0, False
     else:
-        stop = d_min <= p.ssm_stop_distance + p.ssm_hysteresis if stopped else d_min < p.ssm_stop_distance
+        if stopped:
+            stop = stop_elapsed < p.ssm_stop_dwell or d_min <= p.ssm_stop_distance + p.ssm_hysteresis
+        else:
+            stop = d_min < p.ssm_stop_distance
         scale = 0.0 if stop else float(np.clip((d_min - p.ssm_stop_distance)
                                                / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
 
@@ -129,8 +133,15 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         w = g - (g @ n) * n + p.tangential_bias * g_norm * b
         t = w / max(np.linalg.norm(w), p.tangential_smoothing * g_norm) if np.linalg.norm(w) > 1e-12 else b
         forces[i] = f * n + p.tangential_gain * f * min(1.0, g_norm / p.goal_tolerance) * t
-    sums = np.abs(forces).sum(axis=0)
-    weights = np.divide(np.abs(forces), sums, out=np.zeros_like(forces), where=sums > 0)
+    # mobility gate: how fast the joints can move each control point along x, y, z
+    if p.weight_mobility_reference > 0:
+        row_norm = np.linalg.norm(jacobians, axis=2)
+        mobility = np.where(row_norm < 1e-9, 0.0, np.minimum(1.0, row_norm / p.weight_mobility_reference))
+    else:
+        mobility = np.ones((n_seg, 3))
+    gated = np.abs(forces) * mobility
+    sums = gated.sum(axis=0)
+    weights = np.divide(gated, sums, out=np.zeros_like(forces), where=sums > 0)
     force_jacobian = sum(np.diag(weights[i]) @ jacobians[i] for i in range(n_seg))
     resultant = forces.sum(axis=0)
     reaction = resultant - p.reaction_damping * force_jacobian @ qdot if np.any(resultant != 0) else np.zeros(3)
@@ -301,9 +312,11 @@ def test_step_matches_the_reference(model, method):
         velocity = rng.normal(scale=0.8, size=(len(primitives), 3))
         age = float(rng.uniform(0.0, 0.15))
         stopped = bool(trial % 3 == 0)
+        elapsed = float(rng.choice([0.0, 0.3, 0.6])) if stopped else 0.0
         q_next, diag, state = controller.step(q, qdot, goal, primitives, velocity, age,
-                                              STOPPED if stopped else RUNNING)
-        ref = reference_step(model, base, q, qdot, goal, primitives, velocity, age, stopped, method)
+                                              ControllerState(stopped, elapsed))
+        ref = reference_step(model, base, q, qdot, goal, primitives, velocity, age, stopped, method,
+                             elapsed)
         np.testing.assert_allclose(q_next, ref['q_next'], rtol=0, atol=1e-12)
         for key in ('clearance', 'effective_distance', 'repulsion', 'force', 'weight', 'force_jacobian',
                     'resultant_force', 'reaction_force', 'task_force', 'posture_torque', 'torque'):
@@ -338,7 +351,9 @@ def test_weights_sum_to_one_per_direction(model, params):
         q = model.random_configuration(rng) * 0.8
         _, diag, _ = mvee_step(model, q, np.zeros(7), rng.uniform(-0.5, 0.5, 3) + [0, 0, 0.5],
                                random_scene(rng, 6, 4), None, params, None)
-        active = np.abs(diag.force).sum(axis=0) > 0
+        # a direction is active where some segment that the joints can move along it has a force
+        mobility = np.linalg.norm(diag.vee_jacobian, axis=2) >= 1e-9
+        active = (np.abs(diag.force) * mobility).sum(axis=0) > 0
         np.testing.assert_allclose(diag.weight.sum(axis=0)[active], 1.0, rtol=0, atol=1e-14)
         assert np.all(diag.weight[:, ~active] == 0)
         assert np.all((diag.weight >= 0) & (diag.weight <= 1))
@@ -456,7 +471,8 @@ def test_obstacles_are_predicted_to_the_control_time(model):
 # ---------------------------------------------------------------------------------------------
 
 def test_speed_separation_hysteresis_sequence():
-    p = ControllerParameters(ssm_slow_distance=0.15, ssm_stop_distance=0.03, ssm_hysteresis=0.02)
+    p = ControllerParameters(ssm_slow_distance=0.15, ssm_stop_distance=0.03, ssm_hysteresis=0.02,
+                             ssm_stop_dwell=0.0)
     sequence = [0.30, 0.15, 0.09, 0.031, 0.029, 0.04, 0.049, 0.0501, 0.04, 0.031, 0.02, -0.01, 0.06, np.inf]
     expected_stop = [False, False, False, False, True, True, True, False, False, False, True, True, False, False]
     state = RUNNING
@@ -473,7 +489,7 @@ def test_speed_separation_hysteresis_sequence():
 
 @pytest.mark.parametrize('mode', ['hold', 'evade'])
 def test_protective_stop_with_hysteresis_in_the_step(model, mode):
-    p = ControllerParameters(ssm_stop_mode=mode)
+    p = ControllerParameters(ssm_stop_mode=mode, ssm_stop_dwell=0.0)
     controller = MveeController(model, p)
     q = np.array([0.0, 0.4, 0.0, 1.0, 0.0, 0.4, 0.0])
     tool = model.tool_point(q)
@@ -679,3 +695,98 @@ def test_works_with_another_seven_joint_arm():
     _, diag, _ = controller.step(q, np.zeros(7), arm.tool_point(q), sphere(elbow + [0.0, 0.2, 0.0], 0.05))
     assert diag.clearance.shape == (arm.n_segments,) == (7,)
     assert np.count_nonzero(diag.repulsion) >= 1 and np.all(np.isfinite(diag.torque))
+
+
+# ---------------------------------------------------------------------------------------------
+# mechanisms of "safe in scenes it was never tuned on"
+# ---------------------------------------------------------------------------------------------
+
+def _settle(controller, model, goal, steps=3000):
+    q, qdot, state = np.zeros(7), np.zeros(7), RUNNING
+    for _ in range(steps):
+        q_next, _, state = controller.step(q, qdot, goal, PrimitiveSet.empty(), None, 0.0, state)
+        qdot, q = (q_next - q) / controller.params.control_period, q_next
+    return q
+
+
+def _hand_at_pedestal_run(model, params):
+    """A person beside the pedestal (their bounding box overlaps the column) moves a hand in onto
+    the upper arm's axis and leaves it there. Returns (smallest clearance of the moving segments
+    to the hand, smallest |J_F| while the protective stop is on)."""
+    controller = MveeController(model, params)
+    q = _settle(controller, model, PAPER_GOAL)
+    skeleton = model.skeleton(q)
+    target = 0.5 * (skeleton.start[1] + skeleton.end[1])
+    offset = np.array([0.35, 0.0, 0.0])
+    box = dict(box_center=[[0.28, 0.0, 0.3]], box_rotation=[np.eye(3)], box_half_extents=[[0.2, 0.25, 0.9]])
+    qdot, state = np.zeros(7), RUNNING
+    nearest, smallest_jf = np.inf, np.inf
+    dt = params.control_period
+    for k in range(int(1.0 / dt)):
+        t = k * dt
+        hand = target + offset * max(0.0, 1.0 - t / 0.5)
+        hand_capsule = dict(capsule_a=[hand], capsule_b=[hand + [0.1, 0.0, 0.0]], capsule_radius=[0.04])
+        velocity = np.zeros((2, 3))
+        velocity[0] = -offset / 0.5 if t < 0.5 else 0.0
+        q_next, diag, state = controller.step(q, qdot, PAPER_GOAL, PrimitiveSet(**hand_capsule, **box),
+                                              velocity, 0.0, state)
+        qdot, q = (q_next - q) / dt, q_next
+        if diag.protective_stop:
+            smallest_jf = min(smallest_jf, float(np.linalg.norm(diag.force_jacobian)))
+        moving = model.skeleton(q)
+        clearance = geometry.segments_vs_primitives(moving.start[1:], moving.end[1:], moving.radius[1:],
+                                                    PrimitiveSet(**hand_capsule)).clearance
+        nearest = min(nearest, float(clearance.min()))
+    return nearest, smallest_jf
+
+
+def test_a_person_at_the_pedestal_does_not_freeze_the_arm(model):
+    """The box around a person beside the pedestal overlaps the column, whose control point lies
+    on joint 1's axis (J = 0). With METHOD.md's force-only weights (reference 0, what main did)
+    the weight went there, J_F collapsed and the hand reached the upper arm; with the mobility
+    gate the segments that can move take the weight and the arm gets out of the way."""
+    gated, gated_jf = _hand_at_pedestal_run(model, ControllerParameters())
+    paper, paper_jf = _hand_at_pedestal_run(model, ControllerParameters(weight_mobility_reference=0.0))
+    assert paper < 0.005 and paper_jf < 0.1           # the mechanism, reproduced
+    assert gated > 0.015 and gated_jf > 0.3
+
+
+def test_mobility_gate_is_the_jacobian_row_norm_against_the_reference(model):
+    rng = np.random.default_rng(21)
+    params = ControllerParameters(weight_mobility_reference=0.2)
+    controller = MveeController(model, params)
+    for _ in range(20):
+        q = model.random_configuration(rng) * 0.9
+        _, diag, _ = controller.step(q, np.zeros(7), rng.uniform(-0.4, 0.4, 3) + [0, 0, 0.5],
+                                     random_scene(rng, 6, 3), None, 0.0, RUNNING)
+        row_norm = np.linalg.norm(diag.vee_jacobian, axis=2)
+        mobility = np.where(row_norm < 1e-9, 0.0, np.minimum(1.0, row_norm / 0.2))
+        gated = np.abs(diag.force) * mobility
+        total = gated.sum(axis=0)
+        expected = np.divide(gated, total, out=np.zeros_like(gated), where=total > 0)
+        np.testing.assert_allclose(diag.weight, expected, rtol=0, atol=1e-12)
+        assert np.all(diag.weight[0] == 0)             # the column's axis is joint 1's axis
+
+
+def test_protective_stops_last_at_least_their_dwell_under_noise():
+    """Clearance noise around the stop distance (sensor noise on a slow reach) makes the stop
+    chatter without a dwell; with it every stop lasts at least the dwell."""
+    rng = np.random.default_rng(3)
+    dt = 0.002
+    clearance = 0.045 + 0.012 * rng.standard_normal(5000)       # 10 s around d_stop + hysteresis
+    runs = {}
+    for dwell in (0.0, 0.5):
+        p = ControllerParameters(ssm_stop_dwell=dwell)
+        state, lengths, current = RUNNING, [], 0
+        for d in clearance:
+            _, state = speed_separation(float(d), state, p)
+            if state.protective_stop:
+                current += 1
+                assert state.stop_elapsed == pytest.approx(current * dt)
+            elif current:
+                lengths.append(current)
+                current = 0
+        runs[dwell] = lengths
+    assert len(runs[0.0]) > 50 and min(runs[0.0]) < 10           # chatter without a dwell
+    assert runs[0.5] and min(runs[0.5]) >= round(0.5 / dt)
+    assert len(runs[0.5]) < len(runs[0.0]) / 5

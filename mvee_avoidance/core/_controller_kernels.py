@@ -15,11 +15,13 @@ RHO, F_MAX, ALPHA, K_T, T_BIAS, DAMPING = 0, 1, 2, 3, 4, 5
 K_A, FA_MAX, K_V, K_P, LAMBDA, ETA = 6, 7, 8, 9, 10, 11
 GOAL_TOL, STILL, HORIZON, V_APPROACH, V_RECEDE = 12, 13, 14, 15, 16
 SSM_ON, D_SLOW, D_STOP, HYSTERESIS, APF_GAIN = 17, 18, 19, 20, 21
-T_SMOOTH, STOP_HOLD = 22, 23
-N_PARAMETERS = 24
+T_SMOOTH, STOP_HOLD, MOBILITY_REF, STOP_DWELL, DT = 22, 23, 24, 25, 26
+N_PARAMETERS = 27
 
 # Below this norm a direction (metres, or newtons) counts as zero.
 _TINY = 1e-12
+# Below this Jacobian row norm (m/rad) a control point cannot move along that axis.
+_NO_MOBILITY = 1e-9
 # Closest approach used by the APF's 1/d law (metres): keeps it finite on contact.
 APF_MIN_DISTANCE = 1e-3
 
@@ -51,6 +53,9 @@ def parameter_vector(params, repulsion_enabled=True):
     v[HYSTERESIS] = params.ssm_hysteresis
     v[APF_GAIN] = params.apf_repulsion_gain if repulsion_enabled else 0.0
     v[STOP_HOLD] = 1.0 if params.ssm_stop_mode == 'hold' else 0.0
+    v[MOBILITY_REF] = params.weight_mobility_reference
+    v[STOP_DWELL] = params.ssm_stop_dwell
+    v[DT] = params.control_period
     return v
 
 
@@ -68,17 +73,18 @@ def repulsion_magnitude(d, rho, f_max, alpha):
 
 
 @njit(cache=True)
-def speed_separation(min_clearance, stopped, ssm_on, d_slow, d_stop, hysteresis):
+def speed_separation(min_clearance, stopped, elapsed, ssm_on, d_slow, d_stop, hysteresis, dwell):
     """(speed scale in [0, 1], protective stop) from the minimum clearance and the last stop state.
 
     The stop starts when the clearance drops below d_stop and ends only once it exceeds
-    d_stop + hysteresis; in between the previous state holds. Outside a stop the scale ramps
-    linearly from 0 at d_stop to 1 at d_slow.
+    d_stop + hysteresis *and* it has lasted ``dwell`` seconds (``elapsed``: how long the
+    current stop has lasted before this step); in between the previous state holds. Outside a
+    stop the scale ramps linearly from 0 at d_stop to 1 at d_slow.
     """
     if ssm_on == 0.0:
         return 1.0, False
     if stopped:
-        stop = not min_clearance > d_stop + hysteresis
+        stop = elapsed < dwell or not min_clearance > d_stop + hysteresis
     else:
         stop = min_clearance < d_stop
     if stop:
@@ -160,6 +166,31 @@ def predict_primitives(capsule_a, capsule_b, box_center, velocity, age):
         for k in range(3):
             c[j, k] = box_center[j, k] + velocity[n_capsules + j, k] * age
     return a, b, c
+
+
+@njit(cache=True)
+def mobility_gate(vee_jacobian, reference):
+    """(S, 3) factors in [0, 1]: min(1, |J_i[l, :]| / reference) per segment i and direction l.
+
+    |J_i[l, :]| (m/rad) is how fast the joints can move control point i along world axis l; a
+    point on or next to a joint axis (the column on its pedestal, the root of the upper arm)
+    cannot be pushed away there, so its share of the priority weights goes to the segments
+    that can. Row norms below 1e-9 m/rad count as 0. reference = 0 gives factors of 1
+    (METHOD.md's force-only weights).
+    """
+    n_segments, _, n_joints = vee_jacobian.shape
+    gate = np.ones((n_segments, 3))
+    if reference <= 0.0:
+        return gate
+    for i in range(n_segments):
+        for k in range(3):
+            s = 0.0
+            for j in range(n_joints):
+                s += vee_jacobian[i, k, j] * vee_jacobian[i, k, j]
+            norm = math.sqrt(s)
+            # rounding leaves ~1e-16 m/rad on a joint axis: that is no mobility at all
+            gate[i, k] = 0.0 if norm < _NO_MOBILITY else min(1.0, norm / reference)
+    return gate
 
 
 @njit(cache=True)
@@ -299,7 +330,7 @@ def _is_still(qdot, limit):
 @njit(cache=True)
 def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                 clearance, robot_point, obstacle_point, normal, velocity,
-                q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped):
+                q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
     """One MVEE step from the distances of every segment to every primitive (S, P)."""
     n_segments = seg_start.shape[0]
     n_joints = q.shape[0]
@@ -308,8 +339,9 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
     min_clearance = np.inf
     for i in range(n_segments):
         min_clearance = min(min_clearance, distance[i])
-    scale, stop = speed_separation(min_clearance, stopped, prm[SSM_ON], prm[D_SLOW], prm[D_STOP],
-                                   prm[HYSTERESIS])
+    scale, stop = speed_separation(min_clearance, stopped, stop_elapsed, prm[SSM_ON], prm[D_SLOW],
+                                   prm[D_STOP], prm[HYSTERESIS], prm[STOP_DWELL])
+    elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 
     g = np.empty(3)
     for k in range(3):
@@ -341,20 +373,22 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             f_tangential[i, k] = prm[K_T] * f * fade * t[k]
             force[i, k] = f_radial[i, k] + f_tangential[i, k]
 
+    vee_jacobian = np.zeros((n_segments, 3, n_joints))
+    for i in range(n_segments):
+        vee_jacobian[i] = point_jacobian(joint_pos, joint_axes, x[i], seg_link[i])
+    mobility = mobility_gate(vee_jacobian, prm[MOBILITY_REF])
     weight = np.zeros((n_segments, 3))
     for k in range(3):
         total = 0.0
         for i in range(n_segments):
-            total += abs(force[i, k])
+            total += abs(force[i, k]) * mobility[i, k]
         if total > 0.0:
             for i in range(n_segments):
-                weight[i, k] = abs(force[i, k]) / total
+                weight[i, k] = abs(force[i, k]) * mobility[i, k] / total
 
-    vee_jacobian = np.zeros((n_segments, 3, n_joints))
     force_jacobian = np.zeros((3, n_joints))
     resultant = np.zeros(3)
     for i in range(n_segments):
-        vee_jacobian[i] = point_jacobian(joint_pos, joint_axes, x[i], seg_link[i])
         for k in range(3):
             resultant[k] += force[i, k]
             for j in range(n_joints):
@@ -383,13 +417,13 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
     return (q_next, dq, index, distance, effective, approach, x, o, n, magnitude, f_radial,
             f_tangential, force, weight, vee_jacobian, force_jacobian, resultant, reaction,
             f_task, tau_task, tau_posture, tau_avoid, tau, min_clearance, scale, stop,
-            goal_distance, reached)
+            goal_distance, reached, elapsed_next)
 
 
 @njit(cache=True)
 def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                clearance, robot_point, obstacle_point, normal, velocity,
-               q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped):
+               q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
     """One single-point APF step. Row S of the distance arrays is the tool sphere; rows 0..S-1
     are the robot segments (monitoring and speed/separation only)."""
     n_segments = seg_start.shape[0]
@@ -400,8 +434,9 @@ def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
     min_clearance = np.inf
     for i in range(n_segments):
         min_clearance = min(min_clearance, distance[i])
-    scale, stop = speed_separation(min_clearance, stopped, prm[SSM_ON], prm[D_SLOW], prm[D_STOP],
-                                   prm[HYSTERESIS])
+    scale, stop = speed_separation(min_clearance, stopped, stop_elapsed, prm[SSM_ON], prm[D_SLOW],
+                                   prm[D_STOP], prm[HYSTERESIS], prm[STOP_DWELL])
+    elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 
     # Khatib's FIRAS at the tool: eta_r (1/d - 1/rho) / d^2 along the normal, capped at F_max.
     repulsion = np.zeros(3)
@@ -434,4 +469,4 @@ def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             zeros_s3, zeros_s3.copy(), zeros_s3.copy(), zeros_s3.copy(),
             np.zeros((n_segments, 3, n_joints)), np.zeros((3, n_joints)), repulsion,
             repulsion.copy(), f_task, tau_task, tau_posture, tau_avoid, tau, min_clearance,
-            scale, stop, goal_distance, reached)
+            scale, stop, goal_distance, reached, elapsed_next)

@@ -61,6 +61,7 @@ class ControllerParameters:
     tangential_bias: float = _param(0.05, 'double', '1', {'bounds<>': [0.0, 1.0]})
     tangential_smoothing: float = _param(0.25, 'double', '1', {'bounds<>': [0.0, 1.0]})
     reaction_damping: float = _param(0.3, 'double', 'N s/m', {'gt_eq<>': [0.0]})
+    weight_mobility_reference: float = _param(0.1, 'double', 'm/rad', {'gt_eq<>': [0.0]})
     # --- moving obstacles -------------------------------------------------------------------
     prediction_max_age: float = _param(0.1, 'double', 's', {'gt_eq<>': [0.0]})
     approach_horizon: float = _param(0.3, 'double', 's', {'gt_eq<>': [0.0]})
@@ -86,6 +87,7 @@ class ControllerParameters:
     ssm_stop_distance: float = _param(0.03, 'double', 'm', {'gt_eq<>': [0.0]})
     ssm_hysteresis: float = _param(0.02, 'double', 'm', {'gt_eq<>': [0.0]})
     ssm_stop_mode: str = _param('evade', 'string', '', {'one_of<>': [['evade', 'hold']]})
+    ssm_stop_dwell: float = _param(0.5, 'double', 's', {'gt_eq<>': [0.0]})
     # --- APF baseline -----------------------------------------------------------------------
     apf_repulsion_gain: float = _param(0.1, 'double', 'N m^3', {'gt_eq<>': [0.0]})
     # --- node -------------------------------------------------------------------------------

@@ -28,9 +28,15 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    next where g is (nearly) parallel to n_i (a plain unit vector there makes the arm chatter at
    the equilibrium between attraction and repulsion). The tangential part fades linearly to
    zero within ``goal_tolerance`` of the goal, where there is nowhere left to slide to.
-5. Weights per direction l: W_i^l = |F_i^l| / sum_j |F_j^l| (0 where the sum is 0).
-6. VEE Jacobians J_i (3, 7): column k = z_k x (x_i - p_k) up to the segment's link, zero beyond;
-   force Jacobian J_F = sum_i diag(W_i) J_i; resultant F_R = sum_i F_i;
+5. VEE Jacobians J_i (3, 7): column k = z_k x (x_i - p_k) up to the segment's link, zero beyond.
+6. Weights per direction l (**choice**, a mobility gate on METHOD.md's W_i^l = |F_i^l| / sum_j
+   |F_j^l|): W_i^l = |F_i^l| m_i^l / sum_j |F_j^l| m_j^l (0 where the sum is 0) with
+   m_i^l = min(1, |J_i[l, :]| / m_ref). A control point on or next to a joint axis (the column
+   standing on its pedestal has J = 0 on its whole axis) cannot be moved along l; with the
+   force-only weights a person beside the pedestal put almost all the weight there, J_F
+   collapsed and the arm froze while a hand came in. m_ref = ``weight_mobility_reference``;
+   0 gives the force-only weights exactly.
+   Force Jacobian J_F = sum_i diag(W_i) J_i; resultant F_R = sum_i F_i;
    F_react = F_R - D J_F qdot while F_R != 0, else 0.
 7. Task force F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot.
 8. tau = s (J_e^T F_a + tau_posture) + J_F^T F_react, with the optional null-space posture
@@ -66,7 +72,7 @@ from mvee_avoidance.core import _controller_kernels as kernels
 from mvee_avoidance.core import _geometry_kernels
 from mvee_avoidance.core.controller_params import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.safety import RUNNING, STOPPED, ControllerState
+from mvee_avoidance.core.safety import RUNNING, ControllerState
 
 __all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'mvee_step', 'repulsion_magnitude']
 
@@ -109,6 +115,7 @@ class StepDiagnostics(NamedTuple):
     goal_reached: bool              # goal_distance <= tolerance and the arm still
     tool_point: np.ndarray          # (3,) x_e
     pair_clearance: np.ndarray      # (S, P) every segment against every primitive, m
+    stop_elapsed: float = 0.0       # how long the protective stop has lasted after this step, s
 
 
 def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray:
@@ -309,9 +316,11 @@ class MveeController:
         out = self._kernel(joint_pos, joint_axes, tool, seg_start, seg_end,
                            self._seg_link, clearance, robot_point, obstacle_point, normal, velocity,
                            q, qdot, goal, self._q_lo, self._q_hi, self._dq_max, self._posture,
-                           self._prm, state.protective_stop)
-        diagnostics = StepDiagnostics(*out[1:], tool_point=tool, pair_clearance=clearance[:self.n_segments])
-        return out[0], diagnostics, (STOPPED if out[25] else RUNNING)
+                           self._prm, state.protective_stop, state.stop_elapsed)
+        stop, elapsed = out[25], out[28]
+        diagnostics = StepDiagnostics(*out[1:28], tool_point=tool, pair_clearance=clearance[:self.n_segments],
+                                      stop_elapsed=elapsed)
+        return out[0], diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
 
     def warm_up(self):
         """Compile (or load from numba's cache) every kernel now, e.g. when a node starts."""

@@ -4,6 +4,7 @@ Besides the repulsion, the controller slows the arm as the minimum clearance d_m
 robot segment and any obstacle primitive shrinks, and stops it below a protective distance:
 
     protective stop  starts when d_min < d_stop, ends only when d_min > d_stop + hysteresis
+                     and it has lasted at least the dwell time (noise cannot make it chatter)
     speed scale s    = 0 during a stop, else clip((d_min - d_stop) / (d_slow - d_stop), 0, 1)
 
 s multiplies the goal-directed part of the torque (task attraction and posture); the avoidance
@@ -13,8 +14,8 @@ force still moves the threatened links away (a person reaching into a frozen arm
 with it; the arm yields instead), with 'hold' the arm holds its position exactly (q_next = q). d_stop should cover the distance a person can travel
 during the controller's reaction and the arm's stopping time (ISO/TS 15066's S_h + S_r + S_s).
 
-The only state the controller carries between steps is whether a protective stop is active
-(:class:`ControllerState`), passed in and returned explicitly.
+The only state the controller carries between steps is whether a protective stop is active and
+for how long (:class:`ControllerState`), passed in and returned explicitly.
 """
 from __future__ import annotations
 
@@ -35,13 +36,21 @@ class ControllerState:
     ----------
     protective_stop : bool
         True while a protective stop is active.
+    stop_elapsed : float
+        How long the active stop has lasted, seconds (0 when running). A stop ends only once
+        this reaches ``ssm_stop_dwell``.
     """
 
     protective_stop: bool = False
+    stop_elapsed: float = 0.0
 
     def __post_init__(self):
         if not isinstance(self.protective_stop, bool):
             raise ValueError(f'protective_stop must be a bool, got {self.protective_stop!r}')
+        if not (isinstance(self.stop_elapsed, (int, float)) and math.isfinite(self.stop_elapsed)
+                and self.stop_elapsed >= 0.0):
+            raise ValueError(f'stop_elapsed must be a finite number of seconds >= 0, got {self.stop_elapsed!r}')
+        object.__setattr__(self, 'stop_elapsed', float(self.stop_elapsed))
 
 
 RUNNING = ControllerState(False)
@@ -57,7 +66,7 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
         Minimum clearance over all robot segments and obstacle primitives, metres (+inf when
         there are no obstacles; negative when penetrating).
     state : ControllerState
-        The state returned by the previous step.
+        The state returned by the previous step (one control period earlier).
     params : ControllerParameters
 
     Returns
@@ -76,7 +85,11 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
         raise ValueError(f'state must be a ControllerState, got {type(state).__name__}')
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
-    scale, stop = kernels.speed_separation(value, state.protective_stop, 1.0 if params.ssm_enabled else 0.0,
+    scale, stop = kernels.speed_separation(value, state.protective_stop, state.stop_elapsed,
+                                           1.0 if params.ssm_enabled else 0.0,
                                            params.ssm_slow_distance, params.ssm_stop_distance,
-                                           params.ssm_hysteresis)
-    return float(scale), (STOPPED if stop else RUNNING)
+                                           params.ssm_hysteresis, params.ssm_stop_dwell)
+    if not stop:
+        return float(scale), RUNNING
+    elapsed = state.stop_elapsed + params.control_period if state.protective_stop else params.control_period
+    return float(scale), ControllerState(True, elapsed)

@@ -41,7 +41,7 @@ from mvee_avoidance.core.controller_params import ControllerParameters, load_sch
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import controller_for
-from mvee_avoidance.core.safety import RUNNING
+from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.parameters import TypedParameters
 
@@ -136,23 +136,17 @@ class ControllerNode(Node):
         settings = self._params.value
         self.model = model or ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
         self.joint_names = list(self.model.joint_names)
-        self._controller = controller_for(self.model, settings.law)
-        self._controller.warm_up()
-        self._state = RUNNING
-        # latest inputs (None until they arrive)
-        self._q = self._qdot = None
-        self._joint_stamp = None
-        self._joint_arrival = None
-        self._obstacles = PrimitiveSet.empty()
-        self._obstacle_velocity = np.zeros((0, 3))
-        self._obstacle_stamp = None
-        self._obstacle_arrival = None
+        controller = controller_for(self.model, settings.law)
+        controller.warm_up()
+        self._obstacle_topic = ('mvee/obstacles' if settings.obstacle_source == 'markers'
+                                else 'mvee/obstacle_primitives')
+        self.supervisor = CommandSupervisor(controller, settings.law.input_timeout,
+                                            settings.resync_tolerance,
+                                            needs_obstacles=settings.law.method != 'attraction_only',
+                                            obstacle_topic=self._obstacle_topic)
         self._goal = None
         self._set_goal(settings.goal, source="parameter 'goal'")
-        # command state
-        self._q_command = None
-        self._hold_q = None
-        self._hold_reason = None
+        self._reported_hold = None
         self._last_diagnostics_time = -math.inf
         self.last_step = None       # (q_next, StepDiagnostics) of the latest step, for tests
         self.steps = 0
@@ -167,7 +161,6 @@ class ControllerNode(Node):
         self._loop_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS,
                                  callback_group=self._input_group)
-        self._obstacle_topic = 'mvee/obstacles' if settings.obstacle_source == 'markers' else 'mvee/obstacle_primitives'
         if settings.obstacle_source == 'markers':
             self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS,
                                      callback_group=self._input_group)
@@ -188,7 +181,8 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _on_parameters(self, settings):
-        self._controller = controller_for(self.model, settings.law)
+        self.supervisor.set_controller(controller_for(self.model, settings.law), settings.law.input_timeout,
+                                       settings.resync_tolerance, settings.law.method != 'attraction_only')
         if abs(self._timer.timer_period_ns - 1e9 / settings.law.control_rate) > 1:
             self._timer.cancel()
             self.destroy_timer(self._timer)
@@ -210,20 +204,12 @@ class ControllerNode(Node):
             self.problems.report('joint_states', f'joint_states rejected: {error}; holding position')
             return
         stamp = conversions.stamp_to_seconds(msg.header.stamp)
-        if self._joint_stamp is not None and stamp < self._joint_stamp:
+        if self.supervisor.take_joint_state(stamp, q, qdot, self._now()) is Accepted.OUT_OF_ORDER:
             self.problems.report('joint_states_order', f'joint_states out of order (stamp {stamp:.4f} s '
-                                 f'after {self._joint_stamp:.4f} s); ignored', warn=True)
+                                 'is older than the last one); ignored', warn=True)
             return
         self.problems.clear('joint_states', 'joint_states valid again')
         self.problems.clear('joint_states_order')
-        if qdot is None:
-            if self._q is not None and self._joint_stamp is not None and stamp > self._joint_stamp:
-                qdot = (q - self._q) / (stamp - self._joint_stamp)
-            else:
-                qdot = np.zeros_like(q)
-        self._q, self._qdot = q, np.ascontiguousarray(qdot, dtype=np.float64)
-        self._joint_stamp = stamp
-        self._joint_arrival = self._now()
 
     def _on_primitives(self, msg: PointCloud2):
         try:
@@ -243,16 +229,15 @@ class ControllerNode(Node):
                                  f'primitive(s) ignored, first: {parsed.errors[0]}', warn=True)
         else:
             self.problems.clear('obstacle_markers', 'obstacles well-formed again')
-        stamp = parsed.stamp if math.isfinite(parsed.stamp) else self._now()
-        if self._obstacle_stamp is not None and stamp < self._obstacle_stamp:
-            self.problems.report('obstacles_order', f'mvee/obstacles out of order (stamp {stamp:.4f} s '
-                                 f'after {self._obstacle_stamp:.4f} s); ignored', warn=True)
+        now = self._now()
+        stamp = parsed.stamp if math.isfinite(parsed.stamp) else now
+        taken = self.supervisor.take_obstacles(stamp, parsed.primitives, parsed.velocity, now,
+                                               getattr(parsed, 'not_ready', None))
+        if taken is Accepted.OUT_OF_ORDER:
+            self.problems.report('obstacles_order', f'{self._obstacle_topic} out of order (stamp {stamp:.4f} s '
+                                 'is older than the last one); ignored', warn=True)
             return
         self.problems.clear('obstacles_order')
-        self._obstacles = parsed.primitives
-        self._obstacle_velocity = np.array(parsed.velocity, dtype=np.float64, order='C')
-        self._obstacle_stamp = stamp
-        self._obstacle_arrival = self._now()
 
     def _on_goal(self, msg: PoseStamped):
         frame = msg.header.frame_id
@@ -272,77 +257,38 @@ class ControllerNode(Node):
             self._reject_goal(f'{source} {np.round(goal, 3).tolist()} is out of reach by {-margin:.3f} m')
             return
         self._goal = np.array(goal, dtype=np.float64)
+        self.supervisor.set_goal(self._goal)
         self.problems.clear('goal', f'new goal {np.round(self._goal, 3).tolist()} accepted')
         self.get_logger().info(f'goal {np.round(self._goal, 3).tolist()} from {source}')
 
     def _reject_goal(self, message: str):
         self._goal = None
+        self.supervisor.set_goal(None)
         self.problems.report('goal', f'{message}; holding position until a valid goal arrives')
 
     # ------------------------------------------------------------------ control loop
-    def _hold_cause(self, now: float) -> str | None:
-        timeout = self.settings.law.input_timeout
-        if self._q is None:
-            return 'no joint_states yet'
-        if now - self._joint_arrival > timeout:
-            return f'joint_states older than {timeout:g} s'
-        if self._goal is None:
-            return 'no valid goal'
-        if self.settings.law.method != 'attraction_only':
-            if self._obstacle_arrival is None:
-                return f'no {self._obstacle_topic} yet'
-            if now - self._obstacle_arrival > timeout:
-                return f'{self._obstacle_topic} older than {timeout:g} s'
-        return None
-
     def _on_timer(self):
         now = self._now()
-        cause = self._hold_cause(now)
-        if cause is not None:
-            self._hold(cause)
+        tick = self.supervisor.tick(now)
+        if tick.error is not None:
+            self.problems.report('step', f'{tick.error}; holding position')
+        if tick.resumed_from is not None:
+            self.get_logger().info(f'resuming: {tick.resumed_from} no longer holds')
+            self.problems.clear(f'hold:{tick.resumed_from}')
+            self._reported_hold = None
+        if tick.hold_cause is not None and tick.hold_cause != self._reported_hold:
+            self.problems.report(f'hold:{tick.hold_cause}', f'holding position: {tick.hold_cause}', warn=True)
+            if self._reported_hold is not None:
+                self.problems.clear(f'hold:{self._reported_hold}')
+            self._reported_hold = tick.hold_cause
+        if tick.command is not None:
+            self._command_pub.publish(conversions.joint_command_message(tick.command))
+        if tick.diagnostics is None:
+            self.last_step = None
             return
-        if self._hold_reason is not None:
-            self.get_logger().info(f'resuming: {self._hold_reason} no longer holds')
-            self._hold_reason = None
-            self._hold_q = None
-            self._q_command = None
-        q_measured = self._q
-        q_k = self._q_command
-        if q_k is None or np.max(np.abs(q_k - q_measured)) > self.settings.resync_tolerance:
-            q_k = q_measured
-        age = max(0.0, now - self._obstacle_stamp) if self._obstacle_stamp is not None else 0.0
-        velocity = self._obstacle_velocity if len(self._obstacles) else None
-        try:
-            q_next, diagnostics, self._state = self._controller.step_unchecked(
-                np.array(q_k), np.array(self._qdot), np.array(self._goal), self._obstacles,
-                velocity, float(age), self._state)
-        except ValueError as error:
-            self.problems.report('step', f'control step failed: {error}; holding position')
-            self._hold('control step failed')
-            return
-        if not np.all(np.isfinite(q_next)):
-            self.problems.report('nan', 'control step produced a non-finite command; holding position')
-            self._hold('non-finite command')
-            return
-        self._q_command = q_next
-        self._command_pub.publish(conversions.joint_command_message(q_next))
-        self.last_step = (q_next, diagnostics)
+        self.last_step = (tick.command, tick.diagnostics)
         self.steps += 1
-        self._publish_diagnostics(now, diagnostics, holding=False)
-
-    def _hold(self, cause: str):
-        if self._hold_reason != cause:
-            if self._hold_reason is None:
-                self._hold_q = None if self._q is None else self._q.copy()
-            self.problems.report(f'hold:{cause}', f'holding position: {cause}', warn=True)
-            if self._hold_reason is not None:
-                self.problems.clear(f'hold:{self._hold_reason}')
-            self._hold_reason = cause
-        if self._hold_q is None and self._q is not None:
-            self._hold_q = self._q.copy()
-        if self._hold_q is not None:
-            self._command_pub.publish(conversions.joint_command_message(self._hold_q))
-        self.last_step = None
+        self._publish_diagnostics(now, tick.diagnostics, holding=False)
 
     def _publish_diagnostics(self, now: float, diagnostics, holding: bool):
         if now - self._last_diagnostics_time < 1.0 / self.settings.diagnostics_rate - 1e-9:
@@ -365,7 +311,7 @@ class ControllerNode(Node):
     @property
     def holding(self) -> str | None:
         """Why the node is holding position, or None while it controls."""
-        return self._hold_reason
+        return self.supervisor.hold_cause
 
 
 def create_node(**kwargs) -> ControllerNode:
