@@ -143,27 +143,27 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth
                 hi[i] = max(pts[0, i], pts[1, i]) + radius
         if hi[2] <= near or lo[2] >= far:
             continue
-        if lo[2] <= near:  # reaches behind the near plane: scan the whole image
-            u0, u1, v0, v1 = 0, width - 1, 0, height - 1
-        else:
-            umin = np.inf
-            umax = -np.inf
-            vmin = np.inf
-            vmax = -np.inf
-            for corner in range(8):
-                x = hi[0] if corner & 1 else lo[0]
-                y = hi[1] if corner & 2 else lo[1]
-                z = hi[2] if corner & 4 else lo[2]
-                u = fx * x / z + cx
-                v = fy * y / z + cy
-                umin = min(umin, u)
-                umax = max(umax, u)
-                vmin = min(vmin, v)
-                vmax = max(vmax, v)
-            u0 = max(0, int(math.floor(umin)))
-            u1 = min(width - 1, int(math.ceil(umax)))
-            v0 = max(0, int(math.floor(vmin)))
-            v1 = min(height - 1, int(math.ceil(vmax)))
+        # Only hits at depth >= near count, so the part of the box behind the near plane can
+        # be cut off: the clipped box lies in front of the camera and its corners bound its image.
+        lo[2] = max(lo[2], near)
+        umin = np.inf
+        umax = -np.inf
+        vmin = np.inf
+        vmax = -np.inf
+        for corner in range(8):
+            x = hi[0] if corner & 1 else lo[0]
+            y = hi[1] if corner & 2 else lo[1]
+            z = hi[2] if corner & 4 else lo[2]
+            u = fx * x / z + cx
+            v = fy * y / z + cy
+            umin = min(umin, u)
+            umax = max(umax, u)
+            vmin = min(vmin, v)
+            vmax = max(vmax, v)
+        u0 = max(0, int(math.floor(umin)))
+        u1 = min(width - 1, int(math.ceil(umax)))
+        v0 = max(0, int(math.floor(vmin)))
+        v1 = min(height - 1, int(math.ceil(vmax)))
         for v in range(v0, v1 + 1):
             dy = (v - cy) / fy
             for u in range(u0, u1 + 1):

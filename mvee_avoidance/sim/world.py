@@ -172,6 +172,8 @@ class SimWorld:
             people = people_from_config(self.config.scenario, self.config.world.floor_z, seed=self.seed)
         self.people = []
         self._person_bodies = []
+        self._placed_at = None          # sim time the people's pybullet bodies were last placed at
+        self._capsules_cache = (None, None)
         for person in people:
             self.add_person(person)
         self.cameras = [DepthCamera(camera) for camera in self.config.cameras]
@@ -251,7 +253,9 @@ class SimWorld:
         self.people.append(person)
         self._person_bodies.append(bodies)
         self._label_table = None
+        self._capsules_cache = (None, None)
         self._place_person(len(self.people) - 1, self.sim_time)
+        self._placed_at = None
 
     # -- stepping -----------------------------------------------------------------------------
     @property
@@ -269,7 +273,13 @@ class SimWorld:
         return self._step_count
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by n fixed steps, moving the people to the new time."""
+        """Advance the physics by n fixed steps; the people move with the time.
+
+        People are kinematic and take part in no dynamics, so their pybullet bodies are placed
+        only when something looks at them (TinyRenderer, pybullet distance queries,
+        :meth:`person_bodies`), not at every physics step; the analytic renderer and
+        :meth:`people_capsules` use the capsules directly.
+        """
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f'step count must be a positive integer, got {n!r}')
         c = self._client
@@ -277,12 +287,27 @@ class SimWorld:
             self._drive_servos()
             p.stepSimulation(physicsClientId=c)
             self._step_count += 1
-            t = self.sim_time
-            for index in range(len(self.people)):
-                self._place_person(index, t)
+
+    def people_capsules(self) -> list:
+        """Every person's capsules (human.Capsules) at the current sim time (computed once per time)."""
+        t = self.sim_time
+        cached_t, capsules = self._capsules_cache
+        if cached_t != t:
+            capsules = [person.capsules_at(t) for person in self.people]
+            self._capsules_cache = (t, capsules)
+        return capsules
+
+    def place_people(self) -> None:
+        """Put the people's pybullet bodies where the people are now (idempotent per time)."""
+        t = self.sim_time
+        if self._placed_at == t:
+            return
+        for index in range(len(self.people)):
+            self._place_person(index, t)
+        self._placed_at = t
 
     def _place_person(self, index: int, t: float) -> None:
-        capsules = self.people[index].capsules_at(t)
+        capsules = self.people_capsules()[index] if t == self.sim_time else self.people[index].capsules_at(t)
         middle, quaternion = segment_poses(capsules.a, capsules.b)
         c = self._client
         for body, position, orientation in zip(self._person_bodies[index], middle.tolist(), quaternion.tolist()):
@@ -410,7 +435,8 @@ class SimWorld:
         return None if entry is None else entry[0]
 
     def person_bodies(self, index: int) -> list[int]:
-        """Body ids of person `index`'s capsules, PART_NAMES order."""
+        """Body ids of person `index`'s capsules, PART_NAMES order, placed at the current time."""
+        self.place_people()
         return list(self._person_bodies[index])
 
     # -- static scenery -----------------------------------------------------------------------
@@ -478,6 +504,7 @@ class SimWorld:
         stick out of them (the package's arm and the people have identical ones).
         """
         c = self._client
+        self.place_people()
         boxes = [p.getAABB(self.arm, link, physicsClientId=c)
                  for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
         boxes += [p.getAABB(body, -1, physicsClientId=c) for bodies in self._person_bodies for body in bodies]
@@ -501,6 +528,8 @@ class SimWorld:
     def _render_layers(self, camera: DepthCamera):
         """(depth, body ids, labels, person instances) of the scene now, see render_exact."""
         c = self._client
+        if camera.renderer != 'analytic':
+            self.place_people()
         if camera.renderer == 'analytic':
             depth, ids = self._render_analytic(camera)
         elif not camera.static_cache:
@@ -541,9 +570,7 @@ class SimWorld:
     def _render_analytic(self, camera: DepthCamera) -> tuple[np.ndarray, np.ndarray]:
         c = self._client
         rows = []
-        t = self.sim_time
-        for person, bodies in zip(self.people, self._person_bodies):
-            capsules = person.capsules_at(t)
+        for capsules, bodies in zip(self.people_capsules(), self._person_bodies):
             rows.append(raycast.capsule_primitives(capsules.a, capsules.b, capsules.radius, bodies))
         if self._arm_visuals is not None:
             rows.append(raycast.arm_primitives(c, self.arm, self._arm_visuals))

@@ -1,0 +1,322 @@
+"""One episode in one process: simulator, perception and controller in a closed loop, no DDS.
+
+The same pieces as the ROS system, wired directly: ``SimWorld`` (pybullet arm, people, the
+synthetic Kinect with its noise), ``PerceptionPipeline`` (what perception_node runs on every
+frame, self-filtered with the arm at the image time) and the controller behind the same
+``CommandSupervisor`` as controller_node (hold on stale or not-ready input, integrate on the
+previous command). Timing is that of a machine fast enough for the real system:
+
+- physics and control at ``control_rate`` (one physics step per control period, as in the demo);
+- a depth frame every camera period; its obstacles reach the controller ``perception_latency``
+  seconds after the image time (processing + transport; by default one camera period, which is
+  pessimistic for a 30 Hz pipeline that takes ~10 ms);
+- the controller sees the joint state of the current step.
+
+Ground truth, for scoring only, comes from the URDF's own collision geometry (the arm links'
+capsules as pybullet places them) against the people's true capsules, at every control step.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
+from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.mvee import controller_for
+from mvee_avoidance.core.perception import PerceptionPipeline
+from mvee_avoidance.core.perception_parameters import PerceptionParameters
+from mvee_avoidance.core.supervisor import CommandSupervisor
+
+__all__ = ['ClosedLoop', 'EpisodeOutcome', 'LinkContact']
+
+#: A contact point on the arm whose Jacobian norm is below this (m/rad) cannot be moved away
+#: from the person by any joint (the column on its pedestal, the shoulder sphere where joint
+#: axes 1 and 2 meet): at the arm's 1.7 rad/s it moves at most ~3 cm/s.
+IMMOBILE_MOBILITY = 0.02
+#: Below this true clearance (m) the contact point's mobility is evaluated.
+NEAR = 0.05
+#: Minimum true clearances below this (m) are exact; above it they may be up to 5 cm high.
+NEAR_EXACT = 0.10
+#: Far from everyone the ground truth is evaluated every this many control steps (10 ms).
+TRUTH_STRIDE = 5
+
+
+@dataclass
+class LinkContact:
+    """The deepest moment of a contact between an arm link and a person."""
+
+    time: float                  # s
+    link: str                    # URDF link name
+    depth: float                 # most negative true clearance, m
+    mobility: float              # Jacobian norm of the arm's contact point, m/rad
+    movable: bool                # mobility >= IMMOBILE_MOBILITY
+
+
+@dataclass
+class EpisodeOutcome:
+    """What one closed-loop episode measured (times in sim seconds, distances in metres)."""
+
+    duration: float
+    min_true_clearance: float                       # over the episode, every link
+    min_true_clearance_movable: float               # contact points that can move away only
+    min_true_clearance_per_link: dict = field(default_factory=dict)
+    contacts: list = field(default_factory=list)    # LinkContact per (link) contact episode
+    min_perceived_clearance: float = math.inf       # what the controller saw (its own step)
+    frame_true: list = field(default_factory=list)  # per processed frame: true clearance at the image time
+    frame_perceived: list = field(default_factory=list)  # ... and perceived (perception's distances)
+    stops: list = field(default_factory=list)       # protective stop durations, s
+    holds: dict = field(default_factory=dict)       # hold cause -> seconds held
+    time_to_goal: float = math.nan                  # first time the goal was reached (NaN: never)
+    final_goal_distance: float = math.nan
+    frames: int = 0
+    wall_time: float = 0.0
+    perception_ms: list = field(default_factory=list)
+    trace_time: list = field(default_factory=list)  # with run(trace_every=n): sim time of every n-th step
+    trace_q: list = field(default_factory=list)     # ... and the measured joint positions then
+    trace_true: list = field(default_factory=list)  # ... per-link true clearance (last evaluated)
+    trace_seen: list = field(default_factory=list)  # ... the controller's per-segment clearance (NaN: holding)
+    trace_state: list = field(default_factory=list)  # ... 'stop', 'hold: <cause>' or ''
+
+    @property
+    def contact(self) -> bool:
+        """True when a link that can move away touched a person."""
+        return any(c.movable for c in self.contacts)
+
+    def perception_errors(self, near: float = 0.5) -> np.ndarray:
+        """Perceived minus true clearance of the frames with true clearance < ``near`` (m)."""
+        true = np.asarray(self.frame_true, dtype=np.float64)
+        perceived = np.asarray(self.frame_perceived, dtype=np.float64)
+        keep = (true < near) & np.isfinite(perceived)
+        return perceived[keep] - true[keep]
+
+    def to_dict(self) -> dict:
+        errors = self.perception_errors()
+        return {
+            'duration': self.duration,
+            'contact': self.contact,
+            'min_true_clearance': self.min_true_clearance,
+            'min_true_clearance_movable': self.min_true_clearance_movable,
+            'min_true_clearance_per_link': self.min_true_clearance_per_link,
+            'contacts': [c.__dict__ for c in self.contacts],
+            'min_perceived_clearance': self.min_perceived_clearance,
+            'perception_error_near': errors.tolist(),
+            'frames_near': int(errors.size),
+            'stops': self.stops,
+            'holds': self.holds,
+            'time_to_goal': self.time_to_goal,
+            'final_goal_distance': self.final_goal_distance,
+            'frames': self.frames,
+            'wall_time': self.wall_time,
+            'perception_ms_median': float(np.median(self.perception_ms)) if self.perception_ms else math.nan,
+        }
+
+
+def _intrinsics(camera) -> CameraIntrinsics:
+    k = camera.intrinsics
+    return CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+
+
+class ClosedLoop:
+    """Simulator + perception + supervised controller, stepped together (see the module docstring).
+
+    Parameters
+    ----------
+    world : mvee_avoidance.sim.world.SimWorld
+        With its people placed; its physics rate must equal the control rate.
+    goal : array_like, shape (3,)
+        Tool goal, metres.
+    controller_params : ControllerParameters, optional
+    perception_params : PerceptionParameters, optional
+    perception_latency : float
+        Seconds from the image time to when its obstacles reach the controller (>= 0).
+    resync_tolerance : float
+        As controller_node's parameter (rad).
+    model : ArmModel, optional
+        Default: from the world's URDF.
+    """
+
+    def __init__(self, world, goal, controller_params: ControllerParameters | None = None,
+                 perception_params: PerceptionParameters | None = None,
+                 perception_latency: float | None = None, resync_tolerance: float = 0.05,
+                 model: ArmModel | None = None):
+        self.world = world
+        self.params = controller_params or ControllerParameters()
+        if abs(world.rate_hz - self.params.control_rate) > 1e-9:
+            raise ValueError(f'the world steps at {world.rate_hz} Hz, the controller at '
+                             f'{self.params.control_rate} Hz: they must be equal')
+        self.model = model or ArmModel.from_urdf(world.urdf_path)
+        self.goal = np.array(goal, dtype=np.float64)
+        camera = world.cameras[0]
+        self.camera_period = 1.0 / camera.rate_hz
+        self.latency = self.camera_period if perception_latency is None else float(perception_latency)
+        if not (math.isfinite(self.latency) and self.latency >= 0):
+            raise ValueError(f'perception_latency must be >= 0 s, got {perception_latency}')
+        self.pipeline = PerceptionPipeline(_intrinsics(camera),
+                                           CameraExtrinsics.from_pose(camera.position, camera.quaternion),
+                                           perception_params)
+        controller = controller_for(self.model, self.params)
+        self.supervisor = CommandSupervisor(controller, self.params.input_timeout, resync_tolerance,
+                                            needs_obstacles=self.params.method != 'attraction_only')
+        self.supervisor.set_goal(self.goal)
+        self._links = self._link_table()
+
+    def _link_table(self):
+        """(names, pybullet link indices, ArmModel link index) of the capsule links."""
+        import pybullet as p
+        links = sorted(self.world.arm_capsule_links())
+        names = [p.getJointInfo(self.world.arm, link, physicsClientId=self.world.client)[12].decode()
+                 for link in links]
+        model_index = [self.model.link_index(name) for name in names]
+        return names, links, model_index
+
+    def _true_clearance(self):
+        """(L,) per-link clearance to every person and (L, 3) the arm point of each, now."""
+        people = self.world.people_capsules()
+        capsules = self.world.arm_capsule_links()
+        names, links, _ = self._links
+        start = np.array([capsules[link][0] for link in links])
+        end = np.array([capsules[link][1] for link in links])
+        radius = np.array([capsules[link][2] for link in links])
+        if not people:
+            return np.full(len(links), np.inf), 0.5 * (start + end)
+        a = np.concatenate([c.a for c in people])
+        b = np.concatenate([c.b for c in people])
+        r = np.concatenate([c.radius for c in people])
+        found = segments_vs_primitives(start, end, radius, PrimitiveSet(capsule_a=a, capsule_b=b,
+                                                                         capsule_radius=r))
+        clearance, index = found.minimum()
+        rows = np.arange(len(links))
+        return clearance, found.robot_point[rows, index]
+
+    def _mobility(self, q, link_index: int, point) -> float:
+        return float(np.linalg.norm(self.model.point_jacobian(q, link_index, point)))
+
+    def run(self, duration: float, trace_every: int = 0, camera: bool = True) -> EpisodeOutcome:
+        """Run ``duration`` sim seconds from the world's current state.
+
+        ``trace_every`` > 0 records the joint positions every that many steps; ``camera`` False
+        renders and perceives nothing (for a controller that needs no obstacles).
+        """
+        world, supervisor, params = self.world, self.supervisor, self.params
+        wall_start = time.perf_counter()
+        dt = 1.0 / world.rate_hz
+        names, links, model_index = self._links
+        n_steps = int(round(duration / dt))
+        t0 = world.sim_time
+        next_frame = t0
+        queue = deque()
+        outcome = EpisodeOutcome(duration=duration, min_true_clearance=math.inf,
+                                 min_true_clearance_movable=math.inf)
+        per_link = np.full(len(links), np.inf)
+        open_contacts = {}
+        stop_started = None
+        truth_skip = 0
+        last_truth = np.full(len(links), np.inf)
+        for step in range(n_steps):
+            now = world.sim_time
+            q = world.joint_positions()
+            qdot = world.joint_velocities()
+            tracing = trace_every and step % trace_every == 0
+            if tracing:
+                outcome.trace_time.append(now)
+                outcome.trace_q.append(q)
+            if camera and now >= next_frame - 1e-9:
+                next_frame += self.camera_period
+                frame = world.render(0)
+                skeleton = self.model.skeleton(q)
+                started = time.perf_counter()
+                result = self.pipeline.process(frame.depth_m, now, skeleton)
+                outcome.perception_ms.append((time.perf_counter() - started) * 1e3)
+                outcome.frames += 1
+                velocity = np.zeros((len(result.primitives), 3))
+                by_id = {int(k): v for k, v in zip(result.obstacle_ids, result.velocities)}
+                for j, k in enumerate(result.primitives.obstacle_id):
+                    velocity[j] = by_id.get(int(k), np.zeros(3))
+                not_ready = None if result.background_ready else 'learning the background'
+                queue.append((now + self.latency, now, result.primitives, velocity, not_ready))
+                if result.background_ready:
+                    true_now, _ = self._true_clearance()
+                    perceived = np.inf
+                    if len(result.primitives):
+                        perceived = float(segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                                                  result.primitives).clearance.min())
+                    outcome.frame_true.append(float(true_now.min()))
+                    outcome.frame_perceived.append(perceived)
+            while queue and queue[0][0] <= now + 1e-9:
+                _, stamp, primitives, velocity, not_ready = queue.popleft()
+                supervisor.take_obstacles(stamp, primitives, velocity, now, not_ready)
+            supervisor.take_joint_state(now, q, qdot, now)
+            tick = supervisor.tick(now)
+            if tick.command is not None:
+                world.command_positions(tick.command)
+            # bookkeeping: holds, stops, goal
+            cause = tick.hold_cause
+            if cause is not None:
+                outcome.holds[cause] = outcome.holds.get(cause, 0.0) + dt
+            diag = tick.diagnostics
+            stopped = diag is not None and diag.protective_stop
+            if tracing:
+                outcome.trace_true.append(last_truth.copy())
+                outcome.trace_seen.append(np.full(self.model.segment_radii.shape, np.nan) if diag is None
+                                          else np.asarray(diag.clearance, dtype=float).copy())
+                outcome.trace_state.append(f'hold: {cause}' if cause else ('stop' if stopped else ''))
+            if stopped and stop_started is None:
+                stop_started = now
+            elif not stopped and stop_started is not None and diag is not None:
+                outcome.stops.append(now - stop_started)
+                stop_started = None
+            if diag is not None:
+                outcome.min_perceived_clearance = min(outcome.min_perceived_clearance, float(diag.min_clearance))
+                if math.isnan(outcome.time_to_goal) and diag.goal_reached:
+                    outcome.time_to_goal = now - t0
+            world.step()
+            # Ground truth after the step. Far from everyone it is evaluated every TRUTH_STRIDE
+            # steps only: nothing closes 5 cm in that time (a 2 m/s hand against the arm's fastest
+            # point), so no contact and no clearance below NEAR_EXACT is missed.
+            if truth_skip > 0:
+                truth_skip -= 1
+                continue
+            clearance, points = self._true_clearance()
+            last_truth = clearance
+            if clearance.min() > NEAR_EXACT + 0.05:
+                truth_skip = TRUTH_STRIDE - 1
+            per_link = np.minimum(per_link, clearance)
+            q_after = None
+            for i in np.flatnonzero(clearance < NEAR):
+                if q_after is None:
+                    q_after = world.joint_positions()
+                movable = self._mobility(q_after, model_index[i], points[i]) >= IMMOBILE_MOBILITY
+                if movable:
+                    outcome.min_true_clearance_movable = min(outcome.min_true_clearance_movable,
+                                                             float(clearance[i]))
+                if clearance[i] < 0.0:
+                    contact = open_contacts.get(i)
+                    if contact is None:
+                        contact = open_contacts[i] = LinkContact(world.sim_time, names[i], math.inf,
+                                                                 math.inf, True)
+                    if clearance[i] < contact.depth:
+                        contact.time, contact.depth = world.sim_time, float(clearance[i])
+                    contact.mobility = min(contact.mobility,
+                                           self._mobility(q_after, model_index[i], points[i]))
+                    contact.movable = contact.mobility >= IMMOBILE_MOBILITY
+            for i in [i for i in open_contacts if not clearance[i] < 0.0]:
+                outcome.contacts.append(open_contacts.pop(i))
+            far = clearance >= NEAR
+            if far.any():
+                outcome.min_true_clearance_movable = min(outcome.min_true_clearance_movable,
+                                                         float(clearance[far].min()))
+        if stop_started is not None:
+            outcome.stops.append(world.sim_time - stop_started)
+        outcome.contacts.extend(open_contacts.values())
+        outcome.min_true_clearance_per_link = {name: float(v) for name, v in zip(names, per_link)}
+        outcome.min_true_clearance = float(per_link.min()) if per_link.size else math.inf
+        tool = self.model.tool_point(world.joint_positions())
+        outcome.final_goal_distance = float(np.linalg.norm(tool - self.goal))
+        outcome.wall_time = time.perf_counter() - wall_start
+        return outcome
