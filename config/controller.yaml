@@ -118,6 +118,14 @@ mvee_controller:
     validation:
       gt_eq<>: [0.0]
 
+  approach_frames:
+    type: int
+    default_value: 4
+    unit: frames
+    description: "Obstacle frames over which each segment's approach speed (how fast its clearance shrinks through the obstacles' own motion) is fitted by least squares; more frames, less noise, more lag."
+    validation:
+      bounds<>: [2, 30]
+
   # --- task ---------------------------------------------------------------------------------
   attraction_gain:
     type: double
@@ -240,6 +248,14 @@ mvee_controller:
     default_value: 0.5
     unit: s
     description: "Minimum length of a protective stop: once started it lasts at least this long, whatever the clearance does meanwhile, so sensor noise around ssm_stop_distance cannot make the arm stop and go in quick succession."
+    validation:
+      gt_eq<>: [0.0]
+
+  ssm_min_mobility:
+    type: double
+    default_value: 0.02
+    unit: m/rad
+    description: "Speed and separation monitoring looks only at segments whose control point the joints can move at least this fast per rad/s (Jacobian norm): the column turning on its own axis and the shoulder sphere cannot come at anyone, so a person standing at the pedestal does not stop the task (the parts that can move still slow and stop by their own clearance). 0 counts every segment."
     validation:
       gt_eq<>: [0.0]
 

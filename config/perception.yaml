@@ -55,10 +55,40 @@ perception:
     description: delta_bg, a pixel is foreground when its depth is below the background depth minus this.
   self_filter_margin:
     type: double
-    default: 0.05
+    default: 0.015
     unit: m
     range: [0.0, 1.0]
-    description: delta_self, pixels within a robot capsule's radius plus this are the robot and dropped.
+    description: delta_self, readings within a robot capsule's radius plus this are the robot and dropped (covers calibration and kinematic error; the sensor's depth noise is covered along the ray by self_filter_depth_tolerance instead, so a hand next to a link keeps its pixels).
+  self_filter_depth_tolerance:
+    type: double
+    default: 0.03
+    unit: m
+    range: [0.0, 1.0]
+    description: delta_depth, a reading is also the robot when its ray within this of the reading meets a robot capsule (radius r_i), so the arm's own noisy surface is removed while a hand more than this in front of the arm is kept. 0 = the 3-D margin alone.
+  keep_out:
+    type: bool
+    default: true
+    unit: '1'
+    range: [0, 1]
+    description: Inside the arm's reach (a sphere about its shoulder of its reach + thickest link + keep_out_margin, above keep_out_min_z) no reading is background, so whatever was there while the background was learned (a person standing still, an object behind the start pose) is still seen. Needs the arm's model (perception_node has it).
+  keep_out_margin:
+    type: double
+    default: 0.5
+    unit: m
+    range: [0.0, 10.0]
+    description: How far beyond the arm's reach the keep-out zone extends; at least the controller's safety_index plus what an approaching person is felt earlier (approach_horizon x speed).
+  keep_out_min_z:
+    type: double
+    default: 0.03
+    unit: m
+    range: [-100.0, 100.0]
+    description: The keep-out zone starts this high in the arm's base frame (above the mounting plane, so the pedestal or table top the arm stands on stays background).
+  occlusion_fill:
+    type: double
+    default: 0.15
+    unit: m
+    range: [0.0, 2.0]
+    description: Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees. 0 = only what is seen.
   opening_kernel:
     type: int
     default: 3
@@ -163,6 +193,18 @@ perception:
     unit: '1'
     range: [0, 1]
     description: Add each obstacle's superquadric bounding box (cuboid) to the primitive set after its capsules.
+  occlusion_depth:
+    type: double
+    default: 0.5
+    unit: m
+    range: [0.0, 5.0]
+    description: How far behind what the camera sees of an obstacle it may extend unseen; each capsule gets up to 4 capsule rungs extruded away from the camera (core/occlusion.py), so a person whose back faces the camera is taken to occupy the space in front of them where their hands may be. 0 = only what is seen.
+  bounding_box_margin:
+    type: double
+    default: 0.03
+    unit: m
+    range: [0.0, 10.0]
+    description: A bounding box counts no nearer to a robot segment than its obstacle's nearest capsule minus this (it stands for the box intersected with the capsules grown by this), so a whole-person box that overlaps the links a person reaches towards neither hides the hand's approach nor sets the direction of the push; it still adds up to this much margin where the capsules leave gaps.
   # --- tracking (obstacle velocity) ------------------------------------------------------
   track_gate:
     type: double

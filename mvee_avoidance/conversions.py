@@ -186,7 +186,7 @@ def _marker(hdr: Header, ns: str, marker_id: int, marker_type: int, colour) -> M
 
 def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_id: str,
                                velocities: dict | None = None, centroids: dict | None = None,
-                               skeleton_lines=None) -> MarkerArray:
+                               skeleton_lines=None, not_ready: int = 0) -> MarkerArray:
     """Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
 
     Parameters
@@ -200,11 +200,19 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
         Per obstacle id: velocity (m/s) and centroid (m) for the velocity arrows.
     skeleton_lines : numpy.ndarray, shape (L, 2, 3), optional
         3-D skeleton line segments for display.
+    not_ready : int
+        A :data:`NOT_READY_REASONS` code when perception cannot vouch for free space (a
+        ``perception_status`` TEXT_VIEW_FACING marker says why, id = the code); 0 otherwise.
     """
     hdr = header(seconds, frame_id)
     out = MarkerArray()
     clear = Marker(header=hdr, action=Marker.DELETEALL)
     out.markers.append(clear)
+    if not_ready:
+        status = _marker(hdr, _STATUS_NS, int(not_ready), Marker.TEXT_VIEW_FACING, (1.0, 0.6, 0.0, 1.0))
+        status.text = f'perception not ready: {NOT_READY_REASONS.get(int(not_ready), "unknown reason")}'
+        status.scale.z = 0.1
+        out.markers.append(status)
     n_capsules = primitives.capsule_a.shape[0]
     for i in range(n_capsules):
         k = int(primitives.obstacle_id[i])
@@ -227,6 +235,8 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
         m.pose = _pose(primitives.box_center[j], primitives.box_rotation[j])
         h = primitives.box_half_extents[j]
         m.scale = Vector3(x=2 * float(h[0]), y=2 * float(h[1]), z=2 * float(h[2]))
+        if np.isfinite(primitives.box_margin[j]):
+            m.text = f'box_margin={float(primitives.box_margin[j]):.6g}'
         out.markers.append(m)
     for k, velocity in (velocities or {}).items():
         if centroids is None or k not in centroids:
@@ -259,12 +269,22 @@ class ParsedObstacles:
         Seconds (the image time); NaN when the message had no markers to stamp it.
     errors : list of str
         One line per marker that was malformed and ignored.
+    not_ready : str or None
+        Perception's reason for not vouching for free space in this frame (e.g. it is still
+        learning its background): the primitives are then no world model and the controller
+        holds. None for an ordinary frame.
     """
 
     primitives: PrimitiveSet
     velocity: np.ndarray
     stamp: float
     errors: list
+    not_ready: str | None = None
+
+
+#: Why perception cannot vouch for free space, by code (the status record / marker).
+NOT_READY_REASONS = {1: 'learning the background'}
+_STATUS_NS = 'perception_status'
 
 
 def _obstacle_id(ns: str) -> tuple[int, str] | None:
@@ -289,8 +309,13 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
     """``mvee/obstacles`` MarkerArray -> primitives; malformed markers are skipped and reported."""
     capsules, boxes, velocities, errors = [], [], {}, []
     stamp = math.nan
+    not_ready = None
     for m in msg.markers:
         if m.action == Marker.DELETEALL:
+            stamp = stamp_to_seconds(m.header.stamp) if math.isnan(stamp) else stamp
+            continue
+        if m.ns == _STATUS_NS and m.action == Marker.ADD:
+            not_ready = NOT_READY_REASONS.get(int(m.id), f'reason code {m.id}')
             stamp = stamp_to_seconds(m.header.stamp) if math.isnan(stamp) else stamp
             continue
         parsed = _obstacle_id(m.ns)
@@ -314,7 +339,12 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
                 if not np.all(np.isfinite(scale)) or np.any(scale < 0):
                     raise ValueError(f'box scale must be finite and >= 0, got {scale.tolist()}')
                 centre, rotation = _marker_pose(m)
-                boxes.append((k, centre, rotation, 0.5 * scale))
+                margin = math.inf
+                if m.text.startswith('box_margin='):
+                    margin = float(m.text[len('box_margin='):])
+                    if not margin >= 0.0:
+                        raise ValueError(f'box margin must be >= 0, got {m.text!r}')
+                boxes.append((k, centre, rotation, 0.5 * scale, margin))
             elif kind == 'velocity':
                 if m.type != Marker.ARROW or len(m.points) != 2:
                     raise ValueError('velocity marker must be an ARROW with two points')
@@ -333,9 +363,10 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
         box_rotation=np.array([b[2] for b in boxes]).reshape(-1, 3, 3),
         box_half_extents=np.array([b[3] for b in boxes]).reshape(-1, 3),
         obstacle_id=np.array(ids, dtype=np.int64),
+        box_margin=np.array([b[4] for b in boxes], dtype=np.float64).reshape(-1),
     )
     velocity = np.array([velocities.get(k, np.zeros(3)) for k in ids]).reshape(-1, 3)
-    return ParsedObstacles(primitives, velocity, stamp, errors)
+    return ParsedObstacles(primitives, velocity, stamp, errors, not_ready)
 
 
 # ---------------------------------------------------------------------------- record clouds
@@ -505,30 +536,38 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
 _PRIMITIVE_FIELDS = ('kind', 'obstacle', 'ax', 'ay', 'az', 'bx', 'by', 'bz', 'radius',
                      'qx', 'qy', 'qz', 'qw', 'vx', 'vy', 'vz')
 _PRIMITIVE_DTYPE = np.dtype([(name, '<f8') for name in _PRIMITIVE_FIELDS])
-CAPSULE, BOX = 0.0, 1.0
+CAPSULE, BOX, NOT_READY = 0.0, 1.0, 2.0
 
 
-def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str) -> PointCloud2:
+def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str,
+                             not_ready: int = 0) -> PointCloud2:
     """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
 
     The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
     500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs
-    milliseconds to deserialise). Fields: ``kind`` (0 capsule, 1 box), ``obstacle`` (id);
-    capsules: ``ax ay az`` / ``bx by bz`` the axis ends, ``radius``; boxes: ``ax ay az`` the centre,
-    ``bx by bz`` the half extents, ``qx qy qz qw`` the orientation; ``vx vy vz`` the velocity (m/s).
+    milliseconds to deserialise). Fields: ``kind`` (0 capsule, 1 box, 2 status), ``obstacle``
+    (id); capsules: ``ax ay az`` / ``bx by bz`` the axis ends, ``radius``; boxes: ``ax ay az``
+    the centre, ``bx by bz`` the half extents, ``qx qy qz qw`` the orientation, ``radius`` the
+    box margin (-1: none, see geometry.PrimitiveSet); ``vx vy vz`` the velocity (m/s). A
+    ``kind`` 2 record (``obstacle`` = a :data:`NOT_READY_REASONS` code, every other field 0)
+    says that perception cannot vouch for free space in this frame: the controller holds.
     """
     velocity = np.asarray(velocity, dtype=np.float64).reshape(len(primitives), 3)
-    cloud = np.zeros(len(primitives), dtype=_PRIMITIVE_DTYPE)
-    nc = primitives.n_capsules
-    cloud['kind'][nc:] = BOX
-    cloud['obstacle'] = primitives.obstacle_id
+    cloud = np.zeros(len(primitives) + (1 if not_ready else 0), dtype=_PRIMITIVE_DTYPE)
+    if not_ready:
+        cloud['kind'][-1] = NOT_READY
+        cloud['obstacle'][-1] = int(not_ready)
+    nc, n = primitives.n_capsules, len(primitives)
+    cloud['kind'][nc:n] = BOX
+    cloud['obstacle'][:n] = primitives.obstacle_id
     for i, axis in enumerate('xyz'):
         cloud['a' + axis][:nc] = primitives.capsule_a[:, i]
         cloud['b' + axis][:nc] = primitives.capsule_b[:, i]
-        cloud['a' + axis][nc:] = primitives.box_center[:, i]
-        cloud['b' + axis][nc:] = primitives.box_half_extents[:, i]
-        cloud['v' + axis] = velocity[:, i]
+        cloud['a' + axis][nc:n] = primitives.box_center[:, i]
+        cloud['b' + axis][nc:n] = primitives.box_half_extents[:, i]
+        cloud['v' + axis][:n] = velocity[:, i]
     cloud['radius'][:nc] = primitives.capsule_radius
+    cloud['radius'][nc:n] = np.where(np.isfinite(primitives.box_margin), primitives.box_margin, -1.0)
     cloud['qw'][:nc] = 1.0
     for j in range(primitives.n_boxes):
         q = matrix_to_quaternion(primitives.box_rotation[j])
@@ -543,12 +582,17 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     values = cloud.view('<f8').reshape(count, len(_PRIMITIVE_FIELDS))
     errors = []
     finite = np.all(np.isfinite(values), axis=1)
+    status = finite & (cloud['kind'] == NOT_READY)
+    not_ready = None
+    if status.any():
+        code = int(cloud['obstacle'][np.flatnonzero(status)[0]])
+        not_ready = NOT_READY_REASONS.get(code, f'reason code {code}')
     capsule = finite & (cloud['kind'] == CAPSULE) & (cloud['radius'] >= 0)
     quaternion = np.column_stack([cloud['qx'], cloud['qy'], cloud['qz'], cloud['qw']])
     norm = np.linalg.norm(quaternion, axis=1)
     box = finite & (cloud['kind'] == BOX) & (np.abs(norm - 1.0) < 1e-3) & \
         (cloud['bx'] >= 0) & (cloud['by'] >= 0) & (cloud['bz'] >= 0)
-    bad = np.flatnonzero(~(capsule | box))
+    bad = np.flatnonzero(~(capsule | box | status))
     for i in bad:
         errors.append(f'primitive #{i} ignored: {"non-finite values" if not finite[i] else "bad kind, radius, extents or quaternion"}')
     a = np.column_stack([cloud['ax'], cloud['ay'], cloud['az']])
@@ -557,6 +601,7 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     rotation = quaternions_to_matrices(quaternion[box])
     primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
                               box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
-                              obstacle_id=np.concatenate([cloud['obstacle'][capsule], cloud['obstacle'][box]]).astype(np.int64))
+                              obstacle_id=np.concatenate([cloud['obstacle'][capsule], cloud['obstacle'][box]]).astype(np.int64),
+                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf))
     velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))
-    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors)
+    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors, not_ready)

@@ -108,11 +108,14 @@ def frame_messages(result, skeleton, world_frame: str) -> FrameMessages:
     ids = [int(i) for i in result.obstacle_ids]
     velocities = {k: v for k, v in zip(ids, result.velocities)}
     centroids = {k: c for k, c in zip(ids, result.centroids)}
+    # While the background is learned perception says so instead of sending an empty world.
+    not_ready = 0 if result.background_ready else 1
     obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp, world_frame,
-                                                       velocities, centroids, result.skeleton_segments)
+                                                       velocities, centroids, result.skeleton_segments,
+                                                       not_ready)
     per_primitive = np.array([velocities.get(int(k), np.zeros(3)) for k in result.primitives.obstacle_id])
     compact = conversions.primitives_cloud_message(result.primitives, per_primitive.reshape(-1, 3),
-                                                   result.stamp, world_frame)
+                                                   result.stamp, world_frame, not_ready)
     if skeleton is None:
         return FrameMessages(obstacles, None, None, compact)
     clearance, robot, obstacle = segment_clearances(skeleton, result.primitives)

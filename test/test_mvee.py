@@ -94,7 +94,27 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     n_seg = len(radius)
     nearest = [int(np.argmin([e[0] for e in table[i]])) if table[i] else -1 for i in range(n_seg)]
     d = np.array([table[i][nearest[i]][0] if nearest[i] >= 0 else np.inf for i in range(n_seg)])
-    d_min = d.min()
+    # speed and separation monitoring looks at the control points the joints can move
+    jacobians = np.zeros((n_seg, 3, 7))
+    for i in range(n_seg):
+        x = table[i][nearest[i]][1] if nearest[i] >= 0 else 0.5 * (skeleton.start[i] + skeleton.end[i])
+        jacobians[i] = model.point_jacobian(q, int(model.segment_link_indices[i]), x)
+    moving = np.linalg.norm(jacobians, axis=(1, 2)) >= p.ssm_min_mobility
+    effective = d.copy()
+    if method == 'mvee' or method == 'attraction_only':
+        for i in range(n_seg):
+            if nearest[i] >= 0:
+                v = velocity[nearest[i]] @ table[i][nearest[i]][3]
+                effective[i] = d[i] - p.approach_horizon * np.clip(v, -p.recede_speed_max, p.approach_speed_max)
+    guarded = np.minimum(effective, d)
+    monitored = guarded.copy()
+    if method != 'apf':
+        for i in range(n_seg):
+            if nearest[i] >= 0:
+                own = -(jacobians[i] @ qdot) @ table[i][nearest[i]][3]   # robot speed towards it
+                monitored[i] -= p.approach_horizon * max(own, 0.0)
+    d_min = guarded[moving].min() if moving.any() else np.inf
+    d_slowed = monitored[moving].min() if moving.any() else np.inf
 
     # speed and separation monitoring
     if not p.ssm_enabled:
@@ -104,25 +124,20 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
             stop = stop_elapsed < p.ssm_stop_dwell or d_min <= p.ssm_stop_distance + p.ssm_hysteresis
         else:
             stop = d_min < p.ssm_stop_distance
-        scale = 0.0 if stop else float(np.clip((d_min - p.ssm_stop_distance)
-                                               / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
+        ramp = lambda x: float(np.clip((x - p.ssm_stop_distance) / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
+        scale = 0.0 if stop else min(ramp(d_min), ramp(d_slowed))
 
     g = goal - tool
     g_norm = np.linalg.norm(g)
     f_max = 0.0 if method == 'attraction_only' else p.repulsion_max
     forces = np.zeros((n_seg, 3))
     magnitude = np.zeros(n_seg)
-    effective = d.copy()
-    jacobians = np.zeros((n_seg, 3, 7))
     for i in range(n_seg):
         if nearest[i] < 0:
             continue
         _, x, o, n = table[i][nearest[i]]
-        jacobians[i] = model.point_jacobian(q, int(model.segment_link_indices[i]), x)
         if method == 'apf':
             continue
-        v = velocity[nearest[i]] @ n
-        effective[i] = d[i] - p.approach_horizon * np.clip(v, -p.recede_speed_max, p.approach_speed_max)
         f = f_max / (1 + math.exp((2 * effective[i] / p.safety_index - 1) * p.repulsion_steepness)) \
             if effective[i] < p.safety_index else 0.0
         magnitude[i] = f

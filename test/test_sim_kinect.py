@@ -12,8 +12,9 @@ import pytest
 
 from mvee_avoidance.sim.config import NoiseConfig, load_sim_config
 from mvee_avoidance.sim.human import ScriptBuilder, Person
-from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, DepthCamera,
-                                       apply_sensor_model, axial_sigma, pose_from_look_at)
+from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, NORMAL_BANK_SIZE,
+                                       DepthCamera, apply_sensor_model, axial_sigma, normal_bank,
+                                       pose_from_look_at)
 from mvee_avoidance.sim.world import SimWorld
 
 SMALL_CAMERA = {'width': 200, 'height': 150, 'intrinsics': {'fx': 190.0, 'fy': 175.0, 'cx': 97.3, 'cy': 78.6},
@@ -309,6 +310,60 @@ def test_sensor_model_is_seeded_and_switchable():
     np.testing.assert_array_equal(off_m, depth.astype(np.float32))
 
 
+def test_sensor_model_draws_as_documented():
+    """Dropout uniforms for the discontinuity pixels, then the bank offset; the k-th reading
+    takes the bank's normal at offset + k, wrapping around (a bank smaller than the image)."""
+    depth = np.full((40, 60), 3.0)
+    depth[:, :30] = 1.5                       # discontinuity pixels: columns 29 and 30
+    depth[5, 40] = np.inf                     # a hole: its four neighbours are discontinuity pixels too
+    model = noise(edge_dropout=0.5, quantize=False)
+    bank = np.random.default_rng(1).standard_normal(997).astype(np.float32)
+    _, depth_m = apply_sensor_model(depth, model, np.random.default_rng(8), 570.0, 0.5, 4.5, bank=bank)
+    edge = np.zeros(depth.shape, dtype=bool)
+    edge[:, [29, 30]] = True
+    edge[[4, 6, 5, 5], [40, 40, 39, 41]] = True
+    rng = np.random.default_rng(8)
+    dropped = np.zeros(depth.shape, dtype=bool)
+    dropped[edge] = rng.random(edge.sum()) < 0.5      # boolean indexing is row-major
+    offset = rng.integers(bank.size)
+    reading = np.isfinite(depth) & ~dropped
+    expected = np.full(depth.shape, np.nan)
+    normals = bank[(offset + np.arange(reading.sum())) % bank.size].astype(np.float64)
+    z = depth[reading]
+    expected[reading] = z + (0.0012 + 0.0019 * (z - 0.4) * (z - 0.4)) * normals
+    np.testing.assert_array_equal(depth_m, expected.astype(np.float32))
+    assert 0 < dropped.sum() < edge.sum() and reading.sum() > 2 * bank.size
+
+
+def test_normal_bank_noise_is_independent_within_and_between_frames():
+    bank = normal_bank()
+    assert bank is normal_bank() and bank.dtype == np.float32 and bank.size == NORMAL_BANK_SIZE
+    assert not bank.flags.writeable
+    assert abs(float(bank.mean(dtype=np.float64))) < 5.0 / math.sqrt(bank.size)
+    assert abs(float(bank.std(dtype=np.float64)) - 1.0) < 5.0 / math.sqrt(2.0 * bank.size)
+    # frames of a static scene: standardised noise per pixel, uncorrelated with the neighbour
+    # pixel and with the same pixel in the next frames
+    config = small_config(noise={'enabled': True, 'quantize': False, 'edge_dropout': 0.0,
+                                 'projector_baseline': 0.0})
+    with SimWorld(config, people=[]) as world:
+        residuals = []
+        for _ in range(4):
+            world.step()
+            frame = world.render()
+            true = frame.true_depth.astype(np.float64)
+            residuals.append((frame.depth_m - true) / axial_sigma(true, config.cameras[0].noise.axial))
+    residuals = np.array(residuals)
+    valid = np.all(np.isfinite(residuals), axis=0)
+    assert valid.sum() > 10000
+    r = residuals[:, valid]
+    assert np.all(np.abs(r.mean(axis=1)) < 0.05) and np.all(np.abs(r.std(axis=1) - 1.0) < 0.05)
+    beside = valid[:, :-1] & valid[:, 1:]
+    for k in range(4):
+        assert abs(np.corrcoef(residuals[k][:, :-1][beside], residuals[k][:, 1:][beside])[0, 1]) < 0.03
+        for m in range(k):
+            assert abs(np.corrcoef(r[k], r[m])[0, 1]) < 0.03
+
+
 def test_world_frames_are_deterministic_per_seed_and_step():
     config = small_config(noise={'enabled': True})
     with SimWorld(config, people=[], seed=5) as a, SimWorld(config, people=[], seed=5) as b, \
@@ -423,6 +478,51 @@ def test_analytic_ray_casting_matches_sphere_tracing(kind):
         before = camera.position + (points - camera.position) * (1 - 1e-4)
         assert np.all(sdf(kind, row, before) > 0)
         np.testing.assert_array_equal(ids == 9, np.isfinite(depth))
+
+
+def test_primitives_drawn_over_the_static_layer_equal_drawing_them_alone_and_composing():
+    """The renderer's fast path draws the moving primitives straight over a copy of the static
+    layer; the reference renders them alone and composes the two layers here: the nearer
+    surface, ties within TIE_TOLERANCE going to the primitive."""
+    from mvee_avoidance.sim import _raycast_kernels as kernels
+    from mvee_avoidance.sim.raycast import box_primitive, capsule_primitives, render_over_layer, render_primitives
+    camera = DepthCamera(small_config().cameras[0])
+    camera.set_pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])        # optical frame = world frame
+    shape = (150, 200)
+    static_depth = np.full(shape, np.inf)
+    static_depth[:, :120] = 1.0                                    # a wall, body 4
+    static_depth[100:, :] = 2.5                                    # the floor, body 3
+    static_ids = np.where(np.isfinite(static_depth), np.where(static_depth == 1.0, 4, 3), -1).astype(np.int32)
+    labels_lut = np.array([LABEL_NONE] + [LABEL_STATIC] * 7 + [LABEL_ROBOT, LABEL_PERSON, LABEL_PERSON],
+                          dtype=np.uint8)                          # indexed by body id + 1
+    instances_lut = np.array([0] * 9 + [1, 2], dtype=np.int16)
+    rows = np.vstack([
+        capsule_primitives(np.array([[-0.3, -0.2, 1.1], [0.1, 0.0, 0.9]]), np.array([[0.2, 0.3, 0.8], [0.4, 0.1, 1.4]]),
+                           np.array([0.08, 0.12]), [7, 8]),
+        capsule_primitives(np.array([[0.0, 0.2, 2.0]]), np.array([[0.0, 0.2, 2.0]]), np.array([0.3]), [9]),  # a sphere
+        box_primitive([-0.4, -0.35, 1.0 + 0.05 + 1e-5], np.eye(3), [0.05, 0.05, 0.05], 7)[None],   # flush: a tie
+        box_primitive([-0.3, 0.1, 1.0 + 0.05 + 1e-4], np.eye(3), [0.04, 0.04, 0.05], 8)[None],   # 0.1 mm behind
+    ])
+    moving_depth, moving_ids = render_primitives(camera, rows)
+    static_wins = static_depth < moving_depth - kernels.TIE_TOLERANCE
+    depth = np.where(static_wins, static_depth, moving_depth)
+    ids = np.where(static_wins, static_ids, moving_ids)
+    layer = (static_depth, static_ids, static_depth.astype(np.float32), labels_lut[static_ids + 1],
+             instances_lut[static_ids + 1])
+    before = [a.copy() for a in layer]
+    got = render_over_layer(camera, rows, layer, labels_lut, instances_lut)
+    np.testing.assert_array_equal(got[0], depth)
+    np.testing.assert_array_equal(got[1], ids)
+    np.testing.assert_array_equal(got[2], labels_lut[ids + 1])
+    np.testing.assert_array_equal(got[3], instances_lut[ids + 1])
+    np.testing.assert_array_equal(got[4], depth.astype(np.float32))
+    for a, b in zip(layer, before):
+        np.testing.assert_array_equal(a, b)                        # the cached layer is untouched
+    tie = (np.abs(moving_depth - 1.0) < kernels.TIE_TOLERANCE) & (static_ids == 4)
+    behind = (moving_ids == 8) & (static_ids == 4) & (moving_depth > 1.0 + kernels.TIE_TOLERANCE)
+    assert tie.sum() > 20 and np.all(got[1][tie] == 7)             # ties go to the primitive
+    assert behind.sum() > 20 and np.all(got[1][behind] == 4)
+    assert {3, 4, 7, 8, 9} <= set(np.unique(got[1]))
 
 
 def test_analytic_renderer_is_exact_and_agrees_with_tinyrenderer():

@@ -126,6 +126,55 @@ def test_commanded_positions_are_reached_within_the_velocity_limits(path):
             assert np.all(np.abs(world.joint_velocities()) < 1e-2)
 
 
+def servo_reference(command, setpoint, velocity, dt, accel, vmax, lower, upper):
+    """command_positions' servo law written out on arrays: the setpoint (7,) and its velocity (7,)
+    one step later."""
+    error = command - setpoint
+    if math.isinf(accel):
+        step = np.clip(error, -vmax * dt, vmax * dt)
+        return setpoint + step, step / dt
+    wanted = np.sign(error) * np.minimum(vmax, np.sqrt(2.0 * accel * np.abs(error)))   # can still stop
+    new_velocity = np.clip(wanted, velocity - accel * dt, velocity + accel * dt)
+    step = new_velocity * dt
+    arrive = np.abs(error) <= np.maximum(np.abs(step), accel * dt * dt)
+    return (np.clip(np.where(arrive, command, setpoint + step), lower, upper),
+            np.where(arrive, 0.0, new_velocity))
+
+
+@pytest.mark.parametrize('accel', [15.0, None])
+def test_servo_setpoints_follow_the_velocity_and_acceleration_limits(monkeypatch, accel):
+    """The targets handed to pybullet every step are exactly the servo law of command_positions."""
+    from mvee_avoidance.sim import world as world_module
+    sent = {}
+    real = world_module.p.setJointMotorControl2
+
+    def record(body, joint, mode, **kwargs):
+        sent[joint] = (kwargs['targetPosition'], kwargs['targetVelocity'], kwargs['maxVelocity'], kwargs['force'])
+        return real(body, joint, mode, **kwargs)
+
+    config = small_config({'physics': {'rate_hz': 500.0, 'max_joint_acceleration': accel}})
+    rng = np.random.default_rng(5)
+    with SimWorld(config, people=[]) as world:
+        monkeypatch.setattr(world_module.p, 'setJointMotorControl2', record)
+        a = math.inf if accel is None else accel
+        setpoint, velocity = np.zeros(7), np.zeros(7)
+        world.set_joint_positions(setpoint)
+        span = world.upper_limits - world.lower_limits
+        for k in range(900):
+            if k % 150 == 0:     # big moves, small nudges and repeats of the command
+                command = world.command_positions(world.lower_limits + span * rng.uniform(0.1, 0.9, 7) if k % 300 == 0
+                                                  else world.last_command + rng.normal(0.0, 1e-4, 7))
+            world.step()
+            setpoint, velocity = servo_reference(command, setpoint, velocity, world.dt, a, world.velocity_limits,
+                                                 world.lower_limits, world.upper_limits)
+            got = np.array([sent[j] for j in world.joint_indices])
+            np.testing.assert_array_equal(got[:, 0], setpoint)
+            np.testing.assert_array_equal(got[:, 1], velocity)
+            np.testing.assert_array_equal(got[:, 2], np.minimum(world.velocity_limits, 1e6))
+            np.testing.assert_array_equal(got[:, 3], world.effort_limits)
+        assert np.any(velocity == 0.0) and np.ptp(world.joint_positions()) > 0.1
+
+
 def test_commands_are_clamped_into_the_limits_and_validated():
     with SimWorld(small_config(), people=[]) as world:
         wish = np.array([4.0, -3.0, 0.5, 2.5, -0.2, 0.0, 9.0])

@@ -49,13 +49,24 @@ TRUTH_STRIDE = 5
 
 @dataclass
 class LinkContact:
-    """The deepest moment of a contact between an arm link and a person."""
+    """One contact between an arm link and a person: its onset and its deepest moment.
 
-    time: float                  # s
+    Whether the link could have moved away is judged at the onset: the person's part came at
+    the link's contact point at ``person_speed`` (m/s along the contact normal), and the fastest
+    the joints could take that point away along the normal, every joint at its velocity limit
+    in the helpful direction, is ``escape_speed``. A contact counts against the avoidance
+    (``avoidable``) unless the person was faster than that; a point on a joint axis (the column
+    on its pedestal) has an escape speed of zero.
+    """
+
+    time: float                  # s, deepest moment
     link: str                    # URDF link name
     depth: float                 # most negative true clearance, m
-    mobility: float              # Jacobian norm of the arm's contact point, m/rad
-    movable: bool                # mobility >= IMMOBILE_MOBILITY
+    onset: float = 0.0           # s
+    part: str = ''               # the person's body part
+    person_speed: float = 0.0    # m/s towards the link at the onset
+    escape_speed: float = 0.0    # m/s the link's contact point could retreat at most
+    avoidable: bool = True       # escape_speed >= person_speed
 
 
 @dataclass
@@ -71,6 +82,7 @@ class EpisodeOutcome:
     frame_true: list = field(default_factory=list)  # per processed frame: true clearance at the image time
     frame_perceived: list = field(default_factory=list)  # ... and perceived (perception's distances)
     stops: list = field(default_factory=list)       # protective stop durations, s
+    stop_at_end: bool = False                       # the last stop was still on when the episode ended
     holds: dict = field(default_factory=dict)       # hold cause -> seconds held
     time_to_goal: float = math.nan                  # first time the goal was reached (NaN: never)
     final_goal_distance: float = math.nan
@@ -85,8 +97,8 @@ class EpisodeOutcome:
 
     @property
     def contact(self) -> bool:
-        """True when a link that can move away touched a person."""
-        return any(c.movable for c in self.contacts)
+        """True when a person touched a link that could have moved away (see LinkContact)."""
+        return any(c.avoidable for c in self.contacts)
 
     def perception_errors(self, near: float = 0.5) -> np.ndarray:
         """Perceived minus true clearance of the frames with true clearance < ``near`` (m)."""
@@ -108,6 +120,7 @@ class EpisodeOutcome:
             'perception_error_near': errors.tolist(),
             'frames_near': int(errors.size),
             'stops': self.stops,
+            'stop_at_end': self.stop_at_end,
             'holds': self.holds,
             'time_to_goal': self.time_to_goal,
             'final_goal_distance': self.final_goal_distance,
@@ -159,7 +172,7 @@ class ClosedLoop:
             raise ValueError(f'perception_latency must be >= 0 s, got {perception_latency}')
         self.pipeline = PerceptionPipeline(_intrinsics(camera),
                                            CameraExtrinsics.from_pose(camera.position, camera.quaternion),
-                                           perception_params)
+                                           perception_params, arm=self.model)
         controller = controller_for(self.model, self.params)
         self.supervisor = CommandSupervisor(controller, self.params.input_timeout, resync_tolerance,
                                             needs_obstacles=self.params.method != 'attraction_only')
@@ -175,8 +188,12 @@ class ClosedLoop:
         model_index = [self.model.link_index(name) for name in names]
         return names, links, model_index
 
-    def _true_clearance(self):
-        """(L,) per-link clearance to every person and (L, 3) the arm point of each, now."""
+    def _true_clearance(self, detail: bool = False):
+        """(L,) per-link clearance to every person and (L, 3) the arm axis point of each, now.
+
+        ``detail``: also (L, 3) the person surface point, (L, 3) the unit normal from the
+        person to the arm and (L,) the index of the person capsule (people in order, 10 each).
+        """
         people = self.world.people_capsules()
         capsules = self.world.arm_capsule_links()
         names, links, _ = self._links
@@ -184,7 +201,11 @@ class ClosedLoop:
         end = np.array([capsules[link][1] for link in links])
         radius = np.array([capsules[link][2] for link in links])
         if not people:
-            return np.full(len(links), np.inf), 0.5 * (start + end)
+            middle = 0.5 * (start + end)
+            if detail:
+                return (np.full(len(links), np.inf), middle, middle, np.zeros((len(links), 3)),
+                        np.full(len(links), -1))
+            return np.full(len(links), np.inf), middle
         a = np.concatenate([c.a for c in people])
         b = np.concatenate([c.b for c in people])
         r = np.concatenate([c.radius for c in people])
@@ -192,16 +213,52 @@ class ClosedLoop:
                                                                          capsule_radius=r))
         clearance, index = found.minimum()
         rows = np.arange(len(links))
+        if detail:
+            return (clearance, found.robot_point[rows, index], found.obstacle_point[rows, index],
+                    found.normal[rows, index], index)
         return clearance, found.robot_point[rows, index]
+
+    def _contact_onset(self, t: float, i: int, q) -> LinkContact:
+        """Judge a contact of link i starting now (see LinkContact)."""
+        names, _, model_index = self._links
+        _, arm_points, person_points, normals, parts = self._true_clearance(detail=True)
+        part = int(parts[i])
+        person = self.world.people[part // 10]
+        local = part % 10
+        va, vb = person.capsule_velocities_at(t)
+        capsule = person.capsules_at(t)
+        axis = capsule.b[local] - capsule.a[local]
+        length2 = float(axis @ axis)
+        s = 0.0 if length2 < 1e-12 else float(np.clip((person_points[i] - capsule.a[local]) @ axis / length2, 0, 1))
+        velocity = (1.0 - s) * va[local] + s * vb[local]
+        normal = normals[i]
+        jacobian = self.model.point_jacobian(q, model_index[i], arm_points[i])
+        escape = float(np.sum(np.abs(normal @ jacobian) * np.asarray(self.model.joint_limits.velocity)))
+        approach = float(velocity @ normal)
+        return LinkContact(t, names[i], math.inf, onset=t,
+                           part=f'{person.name}/{person.part_names[local]}', person_speed=approach,
+                           escape_speed=escape, avoidable=escape >= approach)
+
+    @property
+    def startup_time(self) -> float:
+        """Sim seconds perception needs before its first world model reaches the controller."""
+        frames = self.pipeline.params.background_frames if self.pipeline.background is not None else 0
+        return frames * self.camera_period + self.latency
 
     def _mobility(self, q, link_index: int, point) -> float:
         return float(np.linalg.norm(self.model.point_jacobian(q, link_index, point)))
 
-    def run(self, duration: float, trace_every: int = 0, camera: bool = True) -> EpisodeOutcome:
+    def run(self, duration: float, trace_every: int = 0, camera: bool = True,
+            oracle: bool = False, hold_until: float = 0.0) -> EpisodeOutcome:
         """Run ``duration`` sim seconds from the world's current state.
 
         ``trace_every`` > 0 records the joint positions every that many steps; ``camera`` False
-        renders and perceives nothing (for a controller that needs no obstacles).
+        renders and perceives nothing (for a controller that needs no obstacles). ``oracle``
+        True hands the controller the people's true capsules and velocities at every step
+        instead of perception's output (a diagnostic: what the control law does with perfect
+        perception and no latency). ``hold_until``: the arm holds until this sim time (the
+        run without perception waits as long as perception's start-up takes, so that every
+        controller starts moving at the same time).
         """
         world, supervisor, params = self.world, self.supervisor, self.params
         wall_start = time.perf_counter()
@@ -248,11 +305,25 @@ class ClosedLoop:
                                                                   result.primitives).clearance.min())
                     outcome.frame_true.append(float(true_now.min()))
                     outcome.frame_perceived.append(perceived)
+            if oracle:
+                capsules = world.people_capsules()
+                if capsules:
+                    velocity = np.concatenate([0.5 * np.add(*person.capsule_velocities_at(now))
+                                               for person in world.people])
+                    truth = PrimitiveSet(capsule_a=np.concatenate([c.a for c in capsules]),
+                                         capsule_b=np.concatenate([c.b for c in capsules]),
+                                         capsule_radius=np.concatenate([c.radius for c in capsules]))
+                else:
+                    velocity, truth = np.zeros((0, 3)), PrimitiveSet.empty()
+                queue.clear()
+                supervisor.take_obstacles(now, truth, velocity, now)
             while queue and queue[0][0] <= now + 1e-9:
                 _, stamp, primitives, velocity, not_ready = queue.popleft()
                 supervisor.take_obstacles(stamp, primitives, velocity, now, not_ready)
             supervisor.take_joint_state(now, q, qdot, now)
             tick = supervisor.tick(now)
+            if now < hold_until:
+                tick = supervisor.hold('waiting for the start')
             if tick.command is not None:
                 world.command_positions(tick.command)
             # bookkeeping: holds, stops, goal
@@ -291,20 +362,15 @@ class ClosedLoop:
             for i in np.flatnonzero(clearance < NEAR):
                 if q_after is None:
                     q_after = world.joint_positions()
-                movable = self._mobility(q_after, model_index[i], points[i]) >= IMMOBILE_MOBILITY
-                if movable:
+                if self._mobility(q_after, model_index[i], points[i]) >= IMMOBILE_MOBILITY:
                     outcome.min_true_clearance_movable = min(outcome.min_true_clearance_movable,
                                                              float(clearance[i]))
                 if clearance[i] < 0.0:
                     contact = open_contacts.get(i)
                     if contact is None:
-                        contact = open_contacts[i] = LinkContact(world.sim_time, names[i], math.inf,
-                                                                 math.inf, True)
+                        contact = open_contacts[i] = self._contact_onset(world.sim_time, int(i), q_after)
                     if clearance[i] < contact.depth:
                         contact.time, contact.depth = world.sim_time, float(clearance[i])
-                    contact.mobility = min(contact.mobility,
-                                           self._mobility(q_after, model_index[i], points[i]))
-                    contact.movable = contact.mobility >= IMMOBILE_MOBILITY
             for i in [i for i in open_contacts if not clearance[i] < 0.0]:
                 outcome.contacts.append(open_contacts.pop(i))
             far = clearance >= NEAR
@@ -313,6 +379,7 @@ class ClosedLoop:
                                                          float(clearance[far].min()))
         if stop_started is not None:
             outcome.stops.append(world.sim_time - stop_started)
+            outcome.stop_at_end = True
         outcome.contacts.extend(open_contacts.values())
         outcome.min_true_clearance_per_link = {name: float(v) for name, v in zip(names, per_link)}
         outcome.min_true_clearance = float(per_link.min()) if per_link.size else math.inf

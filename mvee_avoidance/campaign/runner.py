@@ -6,7 +6,9 @@ Each episode is one scene (campaign/scenes.py) run in one process by the closed 
 - ``mvee``: the package's controller with its defaults;
 - ``apf``: the APF baseline (repulsion at the tool only), same speed and separation monitoring;
 - ``none``: no avoidance (``attraction_only``, no speed and separation monitoring): the arm's
-  nominal motion, which each scene is aimed at, so it shows the scenes are threats.
+  nominal motion, which each scene is aimed at, so it shows the scenes are threats;
+- ``oracle`` (diagnostic, not in the default set): MVEE fed the people's true capsules and
+  velocities at every step, no perception and no latency: what the control law can do.
 
 Episodes are spread over worker processes (``--jobs``). The output folder gets
 ``episodes.json`` (every episode), ``summary.json`` and ``table.md`` (per controller: contacts,
@@ -34,6 +36,7 @@ METHODS = {
     'mvee': {'method': 'mvee'},
     'apf': {'method': 'apf'},
     'none': {'method': 'attraction_only', 'ssm_enabled': False},
+    'oracle': {'method': 'mvee'},     # MVEE fed the true capsules, no latency (diagnostic)
 }
 CONTROL_RATE = 500.0
 
@@ -47,7 +50,10 @@ def _sim_config(noise: bool):
 
 
 def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
-    """The arm's motion from ``start_q`` to ``goal`` with no avoidance, sampled every 10 ms."""
+    """The arm's motion from ``start_q`` to ``goal`` with no avoidance, sampled every 10 ms.
+
+    It starts when perception would be ready, as every controller of an episode does.
+    """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.campaign.scenes import Nominal
     from mvee_avoidance.core.controller_params import ControllerParameters
@@ -56,7 +62,7 @@ def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
     with SimWorld(config, people=[]) as world:
         world.set_joint_positions(start_q)
         loop = ClosedLoop(world, goal, ControllerParameters(**METHODS['none']))
-        outcome = loop.run(duration, trace_every=5, camera=False)
+        outcome = loop.run(duration, trace_every=5, camera=False, hold_until=loop.startup_time)
         skeletons = [loop.model.skeleton(q) for q in outcome.trace_q]
         tools = np.array([loop.model.tool_point(q) for q in outcome.trace_q])
     within = np.flatnonzero(np.linalg.norm(tools - np.asarray(goal), axis=1) <= 0.01)
@@ -88,7 +94,9 @@ def episode(scene, method: str, config=None, perception_params=None, controller_
     with SimWorld(config, people=list(scene.people), seed=scene.seed) as world:
         world.set_joint_positions(scene.start_q)
         loop = ClosedLoop(world, scene.goal, params, perception_params)
-        outcome = loop.run(scene.duration, camera=method != 'none')
+        blind = method in ('none', 'oracle')
+        outcome = loop.run(scene.duration, camera=not blind, oracle=method == 'oracle',
+                           hold_until=loop.startup_time if blind else 0.0)
     result = outcome.to_dict()
     result.update(seed=scene.seed, kind=scene.kind, method=method, present_at_start=scene.present_at_start,
                   description=scene.description, goal=np.asarray(scene.goal).tolist(),
@@ -97,15 +105,17 @@ def episode(scene, method: str, config=None, perception_params=None, controller_
 
 
 def _worker(task):
-    seed, methods, kind, noise = task
+    seed, methods, kind, noise, perception_overrides, controller_overrides = task
     import warnings
     warnings.filterwarnings('ignore')
+    from mvee_avoidance.core.perception_parameters import PerceptionParameters
     config = _sim_config(noise)
+    perception = PerceptionParameters.from_dict(perception_overrides) if perception_overrides else None
     try:
         scene = build_scene(seed, kind, config)
     except RuntimeError as error:
         return [{'seed': seed, 'method': m, 'error': str(error)} for m in methods]
-    return [episode(scene, method, config) for method in methods]
+    return [episode(scene, method, config, perception, controller_overrides) for method in methods]
 
 
 def summarise(episodes: list[dict], near: float = 0.5) -> dict:
@@ -119,13 +129,14 @@ def summarise(episodes: list[dict], near: float = 0.5) -> dict:
         errors = np.concatenate([np.asarray(e['perception_error_near'], dtype=float) for e in runs]) \
             if runs else np.zeros(0)
         stops = [len(e['stops']) for e in runs]
-        stop_lengths = [s for e in runs for s in e['stops']]
+        stop_lengths = [s for e in runs for s in e['stops'][:len(e['stops']) - bool(e.get('stop_at_end'))]]
         reached = [e['time_to_goal'] for e in runs if math.isfinite(e['time_to_goal'])]
         summary[method] = {
             'episodes': len(runs),
             'contacts': int(sum(e['contact'] for e in runs)),
             'contact_seeds': [e['seed'] for e in runs if e['contact']],
-            'immobile_contacts': int(sum(any(not c['movable'] for c in e['contacts']) for e in runs)),
+            'unavoidable_contacts': int(sum(any(not c['avoidable'] for c in e['contacts']) and not e['contact']
+                                            for e in runs)),
             'min_clearance': {'min': float(clearance.min()), 'p5': float(np.percentile(clearance, 5)),
                               'median': float(np.median(clearance))},
             'perception_error': ({'frames': int(errors.size), 'p50': float(np.percentile(errors, 50)),
@@ -143,7 +154,7 @@ def summarise(episodes: list[dict], near: float = 0.5) -> dict:
 
 def table(summary: dict) -> str:
     """The summary as a Markdown table."""
-    header = ('| controller | episodes | contacts (movable links) | contacts at immobile points | '
+    header = ('| controller | episodes | contacts (links that could move away) | other contacts (person faster than the link can retreat) | '
               'min true clearance: min / p5 / median (m) | perceived - true, frames < 0.5 m: p50 / p99 / max (m) | '
               'goal reached | time to goal median (s) | stops per episode: mean / max | shortest stop (s) |')
     lines = [header, '|' + '---|' * 10]
@@ -151,7 +162,7 @@ def table(summary: dict) -> str:
         c, e = s['min_clearance'], s['perception_error']
         err = (f"{e['p50']:+.3f} / {e['p99']:+.3f} / {e['max']:+.3f} ({e['frames']} frames)"
                if e.get('frames') else 'n/a')
-        lines.append(f"| {method} | {s['episodes']} | {s['contacts']} | {s['immobile_contacts']} | "
+        lines.append(f"| {method} | {s['episodes']} | {s['contacts']} | {s['unavoidable_contacts']} | "
                      f"{c['min']:.3f} / {c['p5']:.3f} / {c['median']:.3f} | {err} | "
                      f"{s['goal_reached']}/{s['episodes']} | {s['time_to_goal_median']:.2f} | "
                      f"{s['stops_per_episode_mean']:.2f} / {s['stops_per_episode_max']} | "
@@ -182,9 +193,15 @@ def plot(episodes: list[dict], path: Path) -> None:
 
 
 def run_campaign(episodes: int, first_seed: int = 0, methods=('mvee', 'apf', 'none'), jobs: int | None = None,
-                 kind: str | None = None, noise: bool = True, progress=None) -> list[dict]:
-    """Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode dicts."""
-    tasks = [(seed, tuple(methods), kind, noise) for seed in range(first_seed, first_seed + episodes)]
+                 kind: str | None = None, noise: bool = True, progress=None, perception_overrides=None,
+                 controller_overrides=None) -> list[dict]:
+    """Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode dicts.
+
+    ``perception_overrides`` / ``controller_overrides``: parameter name -> value for every episode
+    (the controller's are applied on top of each method's own settings).
+    """
+    tasks = [(seed, tuple(methods), kind, noise, dict(perception_overrides or {}),
+              dict(controller_overrides or {})) for seed in range(first_seed, first_seed + episodes)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     results = []
     if jobs == 1:
@@ -205,6 +222,18 @@ def run_campaign(episodes: int, first_seed: int = 0, methods=('mvee', 'apf', 'no
     return sorted(results, key=lambda e: (e['seed'], e['method']))
 
 
+def _assignments(items) -> dict:
+    """['name=value', ...] -> {name: YAML-parsed value}."""
+    import yaml
+    values = {}
+    for item in items:
+        name, sep, text = item.partition('=')
+        if not sep or not name.strip():
+            raise ValueError(f'expected NAME=VALUE, got {item!r}')
+        values[name.strip()] = yaml.safe_load(text)
+    return values
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog='mvee_campaign', description=__doc__.split('\n\n')[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -216,7 +245,16 @@ def main(argv=None) -> int:
     parser.add_argument('--jobs', type=int, default=None, help='worker processes (default: one per core)')
     parser.add_argument('--no-noise', action='store_true', help='exact depth (no Kinect noise model)')
     parser.add_argument('--out', default=None, help='output folder (default campaign/<time>)')
+    parser.add_argument('--perception-param', action='append', default=[], metavar='NAME=VALUE',
+                        help='override a perception parameter (YAML value), repeatable')
+    parser.add_argument('--controller-param', action='append', default=[], metavar='NAME=VALUE',
+                        help='override a controller parameter (YAML value), repeatable')
     args = parser.parse_args(argv)
+    try:
+        perception_overrides = _assignments(args.perception_param)
+        controller_overrides = _assignments(args.controller_param)
+    except ValueError as error:
+        parser.error(str(error))
     methods = [m.strip() for m in args.methods.split(',') if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
     if unknown or args.episodes < 1:
@@ -232,7 +270,7 @@ def main(argv=None) -> int:
               f'({time.perf_counter() - started:.0f} s)', flush=True)
 
     results = run_campaign(args.episodes, args.first_seed, methods, args.jobs, args.kind,
-                           not args.no_noise, progress)
+                           not args.no_noise, progress, perception_overrides, controller_overrides)
     summary = summarise(results)
     (out / 'episodes.json').write_text(json.dumps(results, indent=1, default=float))
     (out / 'summary.json').write_text(json.dumps(summary, indent=1, default=float))

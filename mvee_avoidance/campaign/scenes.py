@@ -10,8 +10,8 @@ at the people, so it is exactly what the "no avoidance" run of the same scene do
   the camera included, and stays there for a while;
 - ``pedestal``: the person stands beside the pedestal (their body next to the column) and
   reaches for the upper arm or the elbow;
-- ``sweep``: the person walks straight through where a point of the arm will be, the body
-  passing over it;
+- ``sweep``: the person walks straight across the arm's path just ahead of it, through the
+  point a distal link reaches 0.1-0.35 s later;
 - ``tool``: after the arm arrived, a hand goes onto the tool at the goal and stays;
 - ``multi``: two or three people, each one of the above, at independent times.
 
@@ -251,26 +251,42 @@ class _Planner:
         return person
 
     def sweep(self) -> Person:
+        """A walk across the arm's path just ahead of the arm: the body crosses the point that
+        a distal link reaches a moment later, so without avoidance the arm runs into the
+        person's side; with it the arm slows or waits while they pass."""
         rng, nominal = self.rng, self.nominal
         body = self.body()
-        t_hit = float(rng.uniform(1.5, 6.0))
+        lead = float(rng.uniform(0.1, 0.35))
+        moving_until = nominal.arrival if math.isfinite(nominal.arrival) else 5.0
+        if moving_until - lead < 0.8:
+            raise _Retry('the arm arrives too soon')
+        t_cross = float(rng.uniform(0.8, moving_until - lead))
         segment = int(rng.choice((2, 3)))
-        target = nominal.point(t_hit, segment, float(rng.uniform(0.4, 1.0)))
+        s = float(rng.uniform(0.5, 1.0))
+        target = nominal.point(t_cross + lead, segment, s)
+        if np.linalg.norm(nominal.point(t_cross, segment, s) - target) < 0.05:
+            raise _Retry('the arm is not moving there')
         if not 0.1 <= target[2] <= 0.75:
             raise _Retry('target outside the torso height')
-        heading = float(rng.uniform(-math.pi, math.pi))
+        if float(np.hypot(*target[:2])) < 0.45:
+            raise _Retry('too close to the shoulder')
+        # roughly tangential, so that the line keeps clear of the shoulder
+        heading = float(math.atan2(target[1], target[0]) + rng.choice((-1.0, 1.0)) * math.pi / 2
+                        + rng.uniform(-0.7, 0.7))
         direction = np.array([math.cos(heading), math.sin(heading)])
-        # distance of the walking line from the base axis
         normal = np.array([-direction[1], direction[0]])
-        if abs(float(target[:2] @ normal)) < _PEDESTAL_CLEAR + 0.05:
-            raise _Retry('the walk would cross the pedestal')
-        half = float(rng.uniform(1.0, 1.8))
-        start, end = target[:2] - half * direction, target[:2] + half * direction
-        speed = float(rng.uniform(0.6, 1.5))
+        if abs(float(target[:2] @ normal)) < 0.45:
+            raise _Retry('the walk would pass the shoulder')
+        speed = float(rng.uniform(0.6, 1.4))
+        half = float(rng.uniform(0.8, 1.6))
         duration = 1.875 * 2.0 * half / speed
-        t_walk = t_hit - 0.5 * duration
-        if t_walk < 0.5:
-            raise _Retry('walk starts too early')
+        t_walk = t_cross - 0.5 * duration
+        if t_walk < 0.0:                         # shorter walk: already walking at the start
+            half = speed * t_cross / 1.875
+            duration, t_walk = 2.0 * t_cross, 0.0
+            if half < 0.5:
+                raise _Retry('walk too short')
+        start, end = target[:2] - half * direction, target[:2] + half * direction
         for point in (start, end):
             if float(np.hypot(*point)) > 3.0:
                 raise _Retry('walk too long')
@@ -281,9 +297,9 @@ class _Planner:
         builder.walk_segment(end, t_walk, duration)
         person = Person(builder.build(), body, self.floor_z, name=f'person{len(self.notes) + 1}',
                         color=PERSON_COLORS[(len(self.notes) + 1) % len(PERSON_COLORS)])
-        self._check_quiet(person, t_hit - 1.0)
-        self.notes.append(f'walk ({speed:.1f} m/s) through segment {segment} at t = {t_hit:.2f} s, '
-                          f'heading {math.degrees(heading):.0f} deg')
+        self._check_quiet(person, t_cross - 1.0)
+        self.notes.append(f'walk ({speed:.1f} m/s) across the path of segment {segment} at t = {t_cross:.2f} s, '
+                          f'{lead:.2f} s ahead of the arm, heading {math.degrees(heading):.0f} deg')
         self.end_time = max(getattr(self, 'end_time', 0.0), t_walk + duration)
         return person
 

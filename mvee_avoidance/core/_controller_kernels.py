@@ -15,8 +15,8 @@ RHO, F_MAX, ALPHA, K_T, T_BIAS, DAMPING = 0, 1, 2, 3, 4, 5
 K_A, FA_MAX, K_V, K_P, LAMBDA, ETA = 6, 7, 8, 9, 10, 11
 GOAL_TOL, STILL, HORIZON, V_APPROACH, V_RECEDE = 12, 13, 14, 15, 16
 SSM_ON, D_SLOW, D_STOP, HYSTERESIS, APF_GAIN = 17, 18, 19, 20, 21
-T_SMOOTH, STOP_HOLD, MOBILITY_REF, STOP_DWELL, DT = 22, 23, 24, 25, 26
-N_PARAMETERS = 27
+T_SMOOTH, STOP_HOLD, MOBILITY_REF, STOP_DWELL, DT, SSM_MOBILITY = 22, 23, 24, 25, 26, 27
+N_PARAMETERS = 28
 
 # Below this norm a direction (metres, or newtons) counts as zero.
 _TINY = 1e-12
@@ -56,6 +56,7 @@ def parameter_vector(params, repulsion_enabled=True):
     v[MOBILITY_REF] = params.weight_mobility_reference
     v[STOP_DWELL] = params.ssm_stop_dwell
     v[DT] = params.control_period
+    v[SSM_MOBILITY] = params.ssm_min_mobility
     return v
 
 
@@ -194,6 +195,28 @@ def mobility_gate(vee_jacobian, reference):
 
 
 @njit(cache=True)
+def _moving_clearance(distance, vee_jacobian, min_mobility):
+    """Smallest clearance over the segments whose control point the joints can move.
+
+    A control point whose Jacobian (Frobenius) norm is below ``min_mobility`` (m/rad) cannot
+    approach anything (the column turning on its own axis, the shoulder sphere): speed and
+    separation monitoring, which limits how fast the arm comes at a person, ignores it, so that
+    someone standing at the pedestal does not stop the arm's task. 0 counts every segment.
+    """
+    best = np.inf
+    for i in range(distance.shape[0]):
+        if min_mobility > 0.0:
+            s = 0.0
+            for k in range(vee_jacobian.shape[1]):
+                for j in range(vee_jacobian.shape[2]):
+                    s += vee_jacobian[i, k, j] * vee_jacobian[i, k, j]
+            if math.sqrt(s) < min_mobility:
+                continue
+        best = min(best, distance[i])
+    return best
+
+
+@njit(cache=True)
 def _nearest(clearance, robot_point, obstacle_point, normal, seg_start, seg_end):
     """Per segment: nearest primitive (-1: none), its clearance (inf: none), x_i, o_i, n_i."""
     n_segments, n_primitives = clearance.shape
@@ -329,18 +352,63 @@ def _is_still(qdot, limit):
 
 @njit(cache=True)
 def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
-                clearance, robot_point, obstacle_point, normal, velocity,
+                clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                 q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
-    """One MVEE step from the distances of every segment to every primitive (S, P)."""
+    """One MVEE step from the distances of every segment to every primitive (S, P).
+
+    ``seg_approach`` (S,): how fast each segment's clearance has been shrinking through the
+    obstacles' own motion (m/s, measured by the caller from successive obstacle frames); the
+    approach speed of segment i is the larger of it and its nearest primitive's velocity
+    along n_i, and what it adds is extrapolated over ``age`` (s since the image, capped).
+    """
     n_segments = seg_start.shape[0]
     n_joints = q.shape[0]
     index, distance, x, o, n = _nearest(clearance, robot_point, obstacle_point, normal,
                                         seg_start, seg_end)
+    vee_jacobian = np.zeros((n_segments, 3, n_joints))
+    for i in range(n_segments):
+        vee_jacobian[i] = point_jacobian(joint_pos, joint_axes, x[i], seg_link[i])
     min_clearance = np.inf
     for i in range(n_segments):
         min_clearance = min(min_clearance, distance[i])
-    scale, stop = speed_separation(min_clearance, stopped, stop_elapsed, prm[SSM_ON], prm[D_SLOW],
-                                   prm[D_STOP], prm[HYSTERESIS], prm[STOP_DWELL])
+
+    approach = np.zeros(n_segments)
+    effective = distance.copy()
+    for i in range(n_segments):
+        j = index[i]
+        if j < 0:
+            continue
+        v = velocity[j, 0] * n[i, 0] + velocity[j, 1] * n[i, 1] + velocity[j, 2] * n[i, 2]
+        if seg_approach[i] > v and seg_approach[i] > 0.0:    # a measured approach only ever adds
+            # the primitives were moved by their velocity over the data's age; what the measured
+            # approach adds to that has happened since the image too
+            effective[i] -= (seg_approach[i] - max(v, 0.0)) * age
+            v = seg_approach[i]
+        approach[i] = v
+        effective[i] -= prm[HORIZON] * min(max(v, -prm[V_RECEDE]), prm[V_APPROACH])
+    # Speed and separation monitoring (ISO/TS 15066's protective separation distance counts
+    # the person's speed, and for the speed limit also the robot's own speed towards them,
+    # times the reaction and stopping time, here the approach horizon): the protective stop
+    # on the approach-corrected distance, the speed scale on that minus the robot's approach.
+    guarded = np.minimum(effective, distance)
+    monitored = guarded.copy()
+    for i in range(n_segments):
+        if index[i] < 0:
+            continue
+        own = 0.0
+        for k in range(3):
+            xdot = 0.0
+            for j in range(n_joints):
+                xdot += vee_jacobian[i, k, j] * qdot[j]
+            own -= xdot * n[i, k]
+        if own > 0.0:
+            monitored[i] -= prm[HORIZON] * own
+    scale, stop = speed_separation(_moving_clearance(guarded, vee_jacobian, prm[SSM_MOBILITY]), stopped,
+                                   stop_elapsed, prm[SSM_ON], prm[D_SLOW], prm[D_STOP], prm[HYSTERESIS],
+                                   prm[STOP_DWELL])
+    if not stop and prm[SSM_ON] != 0.0:
+        slowed = _moving_clearance(monitored, vee_jacobian, prm[SSM_MOBILITY])
+        scale = min(scale, min(max((slowed - prm[D_STOP]) / (prm[D_SLOW] - prm[D_STOP]), 0.0), 1.0))
     elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 
     g = np.empty(3)
@@ -350,8 +418,6 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
     # The tangential part fades out inside the goal tolerance: at the goal there is nowhere to slide.
     fade = min(1.0, g_norm / prm[GOAL_TOL])
 
-    approach = np.zeros(n_segments)
-    effective = distance.copy()
     magnitude = np.zeros(n_segments)
     f_radial = np.zeros((n_segments, 3))
     f_tangential = np.zeros((n_segments, 3))
@@ -360,9 +426,6 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
         j = index[i]
         if j < 0:
             continue
-        v = velocity[j, 0] * n[i, 0] + velocity[j, 1] * n[i, 1] + velocity[j, 2] * n[i, 2]
-        approach[i] = v
-        effective[i] = distance[i] - prm[HORIZON] * min(max(v, -prm[V_RECEDE]), prm[V_APPROACH])
         f = repulsion_magnitude(effective[i], prm[RHO], prm[F_MAX], prm[ALPHA])
         magnitude[i] = f
         if f == 0.0:
@@ -373,9 +436,6 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             f_tangential[i, k] = prm[K_T] * f * fade * t[k]
             force[i, k] = f_radial[i, k] + f_tangential[i, k]
 
-    vee_jacobian = np.zeros((n_segments, 3, n_joints))
-    for i in range(n_segments):
-        vee_jacobian[i] = point_jacobian(joint_pos, joint_axes, x[i], seg_link[i])
     mobility = mobility_gate(vee_jacobian, prm[MOBILITY_REF])
     weight = np.zeros((n_segments, 3))
     for k in range(3):
@@ -422,7 +482,7 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
 
 @njit(cache=True)
 def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
-               clearance, robot_point, obstacle_point, normal, velocity,
+               clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
     """One single-point APF step. Row S of the distance arrays is the tool sphere; rows 0..S-1
     are the robot segments (monitoring and speed/separation only)."""
@@ -431,10 +491,14 @@ def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
     index, distance, x, o, n = _nearest(clearance[:n_segments], robot_point[:n_segments],
                                         obstacle_point[:n_segments], normal[:n_segments],
                                         seg_start, seg_end)
+    vee_jacobian = np.zeros((n_segments, 3, n_joints))
+    for i in range(n_segments):
+        vee_jacobian[i] = point_jacobian(joint_pos, joint_axes, x[i], seg_link[i])
     min_clearance = np.inf
     for i in range(n_segments):
         min_clearance = min(min_clearance, distance[i])
-    scale, stop = speed_separation(min_clearance, stopped, stop_elapsed, prm[SSM_ON], prm[D_SLOW],
+    ssm_clearance = _moving_clearance(distance, vee_jacobian, prm[SSM_MOBILITY])
+    scale, stop = speed_separation(ssm_clearance, stopped, stop_elapsed, prm[SSM_ON], prm[D_SLOW],
                                    prm[D_STOP], prm[HYSTERESIS], prm[STOP_DWELL])
     elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 

@@ -8,6 +8,8 @@ only numba's own import.
 """
 import math
 
+import numpy as np
+
 from numba import njit
 
 # numba freezes globals into the cached machine code and only re-compiles when *this* file
@@ -343,3 +345,29 @@ def segments_vs_primitives_kernel(seg_start, seg_end, seg_radius, capsule_a, cap
             _store(obstacle_point, i, column, _axpy(c, 1.0, _rotate(y, box_rotation, j)))
             _store(normal, i, column, _rotate(n, box_rotation, j))
     return 0
+
+
+@njit(cache=True)
+def cap_boxes_kernel(obstacle_id, n_capsules, box_margin, clearance, robot_point, obstacle_point,
+                     normal):
+    """Raise every box column to (its obstacle's nearest capsule - margin), taking that capsule's
+    witness points and normal where the bound applies; see geometry.segments_vs_primitives."""
+    n_segments, n_primitives = clearance.shape
+    for j in range(n_capsules, n_primitives):
+        margin = box_margin[j - n_capsules]
+        if not margin < np.inf:
+            continue
+        for i in range(n_segments):
+            best = -1
+            for c in range(n_capsules):
+                if obstacle_id[c] == obstacle_id[j] and (best < 0 or clearance[i, c] < clearance[i, best]):
+                    best = c
+            if best < 0:
+                continue
+            lower = clearance[i, best] - margin
+            if clearance[i, j] < lower:
+                clearance[i, j] = lower
+                for k in range(3):
+                    robot_point[i, j, k] = robot_point[i, best, k]
+                    normal[i, j, k] = normal[i, best, k]
+                    obstacle_point[i, j, k] = obstacle_point[i, best, k] + margin * normal[i, best, k]

@@ -67,6 +67,7 @@ class ControllerParameters:
     approach_horizon: float = _param(0.3, 'double', 's', {'gt_eq<>': [0.0]})
     approach_speed_max: float = _param(2.0, 'double', 'm/s', {'gt_eq<>': [0.0]})
     recede_speed_max: float = _param(0.25, 'double', 'm/s', {'gt_eq<>': [0.0]})
+    approach_frames: int = _param(4, 'int', 'frames', {'bounds<>': [2, 30]})
     # --- task -------------------------------------------------------------------------------
     attraction_gain: float = _param(400.0, 'double', 'N/m', {'gt_eq<>': [0.0]})
     attraction_max: float = _param(20.0, 'double', 'N', {'gt<>': [0.0]})
@@ -88,6 +89,7 @@ class ControllerParameters:
     ssm_hysteresis: float = _param(0.02, 'double', 'm', {'gt_eq<>': [0.0]})
     ssm_stop_mode: str = _param('evade', 'string', '', {'one_of<>': [['evade', 'hold']]})
     ssm_stop_dwell: float = _param(0.5, 'double', 's', {'gt_eq<>': [0.0]})
+    ssm_min_mobility: float = _param(0.02, 'double', 'm/rad', {'gt_eq<>': [0.0]})
     # --- APF baseline -----------------------------------------------------------------------
     apf_repulsion_gain: float = _param(0.1, 'double', 'N m^3', {'gt_eq<>': [0.0]})
     # --- node -------------------------------------------------------------------------------
@@ -171,6 +173,11 @@ def _coerce(name, value, type_):
         if not math.isfinite(value):
             raise ValueError(f'controller parameter {name} must be finite, got {value}')
         return value
+    if type_ == 'int':
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            if not (_is_number(value) and float(value).is_integer()):
+                raise ValueError(f'controller parameter {name} must be an integer, got {value!r}')
+        return int(value)
     if type_ == 'bool':
         if not isinstance(value, bool):
             raise ValueError(f'controller parameter {name} must be true or false, got {value!r}')

@@ -653,6 +653,9 @@ class PrimitiveSet:
     obstacle_id : numpy.ndarray of int64, shape (Nc + Nb,)
         Which obstacle each primitive belongs to (capsules first, then boxes). Default: one
         obstacle per primitive (0, 1, 2, ...).
+    box_margin : numpy.ndarray, shape (Nb,)
+        How much nearer than its own obstacle's capsules a box may count, metres (>= 0, +inf
+        by default: the box as it is). See :func:`segments_vs_primitives`.
     """
 
     capsule_a: np.ndarray = None
@@ -662,6 +665,7 @@ class PrimitiveSet:
     box_rotation: np.ndarray = None
     box_half_extents: np.ndarray = None
     obstacle_id: np.ndarray = None
+    box_margin: np.ndarray = None
 
     def __post_init__(self):
         def field(name, shape, default_shape):
@@ -683,6 +687,12 @@ class PrimitiveSet:
         half_extents = field('box_half_extents', (n_boxes, 3), (0, 3))
         if np.any(half_extents < 0.0):
             raise ValueError('box_half_extents must be >= 0')
+        margin = np.full(n_boxes, np.inf) if self.box_margin is None else np.array(
+            self.box_margin, dtype=np.float64).reshape(-1)
+        if margin.shape != (n_boxes,) or np.any(np.isnan(margin)) or np.any(margin < 0.0):
+            raise ValueError(f'box_margin must be {n_boxes} values >= 0 (inf allowed), got {self.box_margin!r}')
+        margin.flags.writeable = False
+        object.__setattr__(self, 'box_margin', margin)
         n_primitives = n_capsules + n_boxes
         ids = np.arange(n_primitives) if self.obstacle_id is None else np.asarray(
             self.obstacle_id)
@@ -795,8 +805,14 @@ def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: Primitive
     """Clearance, witness points and normal for every robot segment against every primitive.
 
     Pair (i, j) equals :func:`segment_capsule` / :func:`segment_box` (with ``return_normal``)
-    of robot segment i against primitive j, with segment i's radius subtracted. Computed by a
-    numba kernel; the first call in a fresh environment compiles it (a few seconds; later
+    of robot segment i against primitive j, with segment i's radius subtracted, except that a
+    box with a finite ``box_margin`` m counts no nearer than its own obstacle's nearest capsule
+    minus m (**choice**): the box then stands for box-intersected-with-(capsules grown by m),
+    whose distance is at least the larger of the two, and where that bound is the capsules'
+    the witness points and normal are the capsule's. A whole-person box overlaps every link the
+    person reaches towards long before the hand arrives; taken as it is, it would be the
+    nearest primitive of those links, hide the hand's approach and give them the direction of
+    a box face. Computed by a numba kernel; the first call in a fresh environment compiles it (a few seconds; later
     processes load it from numba's on-disk cache in a fraction of a second), see
     :func:`warm_up`.
 
@@ -834,7 +850,15 @@ def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: Primitive
         clearance, robot_point, obstacle_point, normal)
     if status:
         raise ValueError(_KERNEL_INPUT_ERRORS[status])
+    cap_boxes(primitives, clearance, robot_point, obstacle_point, normal)
     return Clearances(clearance, robot_point, obstacle_point, normal, primitives.obstacle_id)
+
+
+def cap_boxes(primitives: PrimitiveSet, clearance, robot_point, obstacle_point, normal) -> None:
+    """Apply the boxes' ``box_margin`` to the pair results (S, P), (S, P, 3), in place."""
+    if primitives.n_boxes and primitives.n_capsules and np.isfinite(primitives.box_margin).any():
+        _kernels().cap_boxes_kernel(primitives.obstacle_id, primitives.n_capsules, primitives.box_margin,
+                                    clearance, robot_point, obstacle_point, normal)
 
 
 def warm_up() -> None:

@@ -17,6 +17,7 @@ import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -123,6 +124,55 @@ def _translation(xyz):
 
 def _as_transform(origin):
     return np.eye(4) if origin is None else np.array(origin, dtype=np.float64).reshape(4, 4)
+
+
+class BaseCapsules(NamedTuple):
+    """Capsules (B of them) bounding the collision shapes of the fixed links, base frame, metres."""
+
+    start: np.ndarray       # (B, 3)
+    end: np.ndarray         # (B, 3)
+    radius: np.ndarray      # (B,)
+    skipped: tuple          # names of fixed links whose collision meshes are not bounded
+
+
+def _fixed_capsules(spec, rigid) -> BaseCapsules:
+    """A capsule around every sphere, cylinder and box of the links rigid in link 0.
+
+    A cylinder (radius r, length L) is bounded by the capsule on its axis of length L and
+    radius r; a box by the capsule along its longest edge with the half-diagonal of the other
+    two as radius; a sphere is a capsule of zero length. Meshes are not read (their link is
+    listed in ``skipped``).
+    """
+    start, end, radius, skipped = [], [], [], []
+    for name, (index, offset) in rigid.items():
+        if index != 0:
+            continue
+        for collision in spec.links_by_name[name].collisions or ():
+            frame = offset @ (np.eye(4) if collision.origin is None else np.asarray(collision.origin, float))
+            geometry = collision.geometry
+            if geometry.sphere is not None:
+                a = b = np.zeros(3)
+                r = float(geometry.sphere.radius)
+            elif geometry.cylinder is not None:
+                half = 0.5 * float(geometry.cylinder.length)
+                a, b = np.array([0.0, 0.0, -half]), np.array([0.0, 0.0, half])
+                r = float(geometry.cylinder.radius)
+            elif geometry.box is not None:
+                half_size = 0.5 * np.asarray(geometry.box.size, dtype=float)
+                axis = int(np.argmax(half_size))
+                a, b = np.zeros(3), np.zeros(3)
+                a[axis], b[axis] = -half_size[axis], half_size[axis]
+                r = float(np.linalg.norm(np.delete(half_size, axis)))
+            else:
+                skipped.append(name)
+                continue
+            start.append(frame[:3, :3] @ a + frame[:3, 3])
+            end.append(frame[:3, :3] @ b + frame[:3, 3])
+            radius.append(r)
+    shape = (len(radius), 3)
+    return BaseCapsules(_readonly(np.array(start, dtype=float).reshape(shape)),
+                        _readonly(np.array(end, dtype=float).reshape(shape)),
+                        _readonly(np.array(radius, dtype=float)), tuple(sorted(set(skipped))))
 
 
 class _ChainSpec:
@@ -307,6 +357,10 @@ class ArmModel:
         Capsule radius of each skeleton segment, metres.
     segment_link_indices : ndarray of int, shape (S,)
         Link index each skeleton segment is rigid in.
+    base_capsules : BaseCapsules
+        Capsules bounding the collision geometry of the links that never move (the base and
+        what is fixed to it), base frame: what the perception self-filter removes besides the
+        skeleton.
     """
 
     def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None):
@@ -371,6 +425,7 @@ class ArmModel:
         rigid = spec.rigid_links()
         self._link_lookup = {name: (index, offset) for name, (index, offset) in rigid.items()}
         self.chain_link_names = tuple(rigid)
+        self.base_capsules = _fixed_capsules(spec, rigid)
 
         self._build_skeleton(before_joint, spec, rigid, default_radius, radii)
 
@@ -640,6 +695,17 @@ class ArmModel:
         jac -= moments.T
         jac *= masks[:, None, :]
         return jac
+
+    def reach_sphere(self) -> tuple[np.ndarray, float]:
+        """The smallest sphere about a fixed joint origin that holds every skeleton axis point.
+
+        Returns (center (3,), radius): the fixed origin and the stretched chain length after it,
+        metres (add the largest segment radius for the capsule surfaces).
+        """
+        self.reach_margin(np.zeros(3))           # computes the fixed origins once
+        origins, reach = self._fixed_reach
+        k = int(np.argmin(reach))
+        return origins[k].copy(), float(reach[k])
 
     def reach_margin(self, point) -> float:
         """How far inside the arm's reach a world point is, metres (negative: out of reach).

@@ -71,7 +71,7 @@ import numpy as np
 from mvee_avoidance.core import _controller_kernels as kernels
 from mvee_avoidance.core import _geometry_kernels
 from mvee_avoidance.core.controller_params import ControllerParameters
-from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.geometry import PrimitiveSet, cap_boxes
 from mvee_avoidance.core.safety import RUNNING, ControllerState
 
 __all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'mvee_step', 'repulsion_magnitude']
@@ -212,10 +212,11 @@ class MveeController:
         self._prm = kernels.parameter_vector(params, repulsion_enabled=repulsion)
         self._max_age = params.prediction_max_age
         self._zero_velocity = {}
+        self._zero_approach = np.zeros(self.n_segments)
 
     # ------------------------------------------------------------------ API
     def step(self, q, qdot, goal, obstacles, obstacle_velocity=None, obstacle_age=0.0,
-             state: ControllerState | None = None):
+             state: ControllerState | None = None, segment_approach=None):
         """One validated control step.
 
         Parameters
@@ -232,6 +233,11 @@ class MveeController:
             Age of the obstacle data at the control time, seconds (>= 0).
         state : ControllerState, optional
             Returned by the previous step (default: no protective stop).
+        segment_approach : array_like, shape (S,), optional
+            How fast each robot segment's clearance shrinks through the obstacles' own motion,
+            m/s (measured from successive obstacle frames, see core/supervisor.py); the approach
+            speed of segment i is the larger of this and its nearest primitive's velocity along
+            n_i. None: zeros.
 
         Returns
         -------
@@ -263,15 +269,20 @@ class MveeController:
             state = RUNNING
         elif not isinstance(state, ControllerState):
             raise ValueError(f'state must be a ControllerState, got {type(state).__name__}')
-        return self.step_unchecked(q, qdot, goal, obstacles, obstacle_velocity, float(obstacle_age), state)
+        if segment_approach is not None:
+            segment_approach = _vector(segment_approach, 'segment_approach', self.n_segments)
+        return self.step_unchecked(q, qdot, goal, obstacles, obstacle_velocity, float(obstacle_age), state,
+                                   segment_approach)
 
-    def step_unchecked(self, q, qdot, goal, obstacles, obstacle_velocity, obstacle_age, state):
+    def step_unchecked(self, q, qdot, goal, obstacles, obstacle_velocity, obstacle_age, state,
+                       segment_approach=None):
         """:meth:`step` without input checks, for a node's control loop.
 
         q, qdot (7,) and goal (3,) must be writable C-contiguous float64 arrays (another array
         type makes numba compile a second specialisation on first use), obstacle_velocity a
         (P, 3) array of the same kind or None, obstacle_age a float >= 0, state a
-        ControllerState. Nothing is validated; results are as :meth:`step`.
+        ControllerState, segment_approach None or an (S,) float64 array. Nothing is validated;
+        results are as :meth:`step`.
         """
         fk = self.model.forward(q)
         skeleton = self.model.skeleton(fk)
@@ -313,8 +324,12 @@ class MveeController:
                 obstacles.box_half_extents, clearance, robot_point, obstacle_point, normal)
             if status:
                 raise ValueError(f'robot segments are not finite (geometry status {status})')
+            cap_boxes(obstacles, clearance, robot_point, obstacle_point, normal)
+        if segment_approach is None:
+            segment_approach = self._zero_approach
         out = self._kernel(joint_pos, joint_axes, tool, seg_start, seg_end,
                            self._seg_link, clearance, robot_point, obstacle_point, normal, velocity,
+                           segment_approach, age,
                            q, qdot, goal, self._q_lo, self._q_hi, self._dq_max, self._posture,
                            self._prm, state.protective_stop, state.stop_elapsed)
         stop, elapsed = out[25], out[28]

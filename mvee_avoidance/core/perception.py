@@ -9,12 +9,14 @@
       -> capsules per polyline segment (split where the radius spreads,
          axes fitted to their spans), bounding box                   core/primitives
       -> ids and velocities across frames                            core/tracking
+      -> occlusion shadows: what each obstacle may hide behind itself  core/occlusion
 
 No ROS here: perception_node wraps :class:`PerceptionPipeline` (and feeds ``robot_segments``
 from the joint state nearest the image stamp, see core/joint_history).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -23,12 +25,14 @@ import numpy as np
 
 from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception_parameters import PerceptionParameters
 from mvee_avoidance.core.primitives import (BoundingBox, assemble_primitives, bounding_box,
                                             chain_capsules, drop_contained_capsules,
                                             split_spans_by_radius)
-from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, ObstacleSegmenter,
-                                              SegmentationResult, extract_component)
+from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
+                                              ObstacleSegmenter, SegmentationResult, as_robot_segments,
+                                              extract_component)
 from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
                                           prune_spurs, skeleton_graph, window_median_depth)
 from mvee_avoidance.core.thinning import zhang_suen
@@ -79,8 +83,8 @@ class PerceptionResult:
     stamp : float
         The image stamp, seconds.
     primitives : PrimitiveSet
-        Every obstacle's capsules, then (``emit_bounding_boxes``) one box per obstacle;
-        ``obstacle_id`` holds the track ids.
+        Every obstacle's capsules and the rungs of its occlusion shadow (core/occlusion.py),
+        then (``emit_bounding_boxes``) one box per obstacle; ``obstacle_id`` holds the track ids.
     obstacle_ids : numpy.ndarray, shape (K,), int64
         Track id of each obstacle (stable across frames; -1 in an out-of-order frame for an
         obstacle matching no track).
@@ -95,9 +99,15 @@ class PerceptionResult:
     timings : dict
         Seconds spent per stage (:data:`STAGES`) and 'total'.
     background_ready : bool
-        False while the background model is learning (then there are no obstacles).
+        False while the background model is learning (then there are no obstacles, and the
+        result must not be taken for free space).
     tracking_updated : bool
         False when the frame was out of order (tracks untouched).
+    notes : list of str
+        Warnings found with this frame (e.g. the workspace was not empty while the background
+        was learned); each is reported once.
+    hidden_pixels : int
+        Pixels added to obstacles where the robot may hide them (occlusion fill).
     """
 
     stamp: float
@@ -110,6 +120,8 @@ class PerceptionResult:
     timings: dict = field(default_factory=dict)
     background_ready: bool = True
     tracking_updated: bool = True
+    notes: list = field(default_factory=list)
+    hidden_pixels: int = 0
 
     @property
     def skeleton_segments(self) -> np.ndarray:
@@ -244,6 +256,11 @@ class PerceptionPipeline:
     background : BackgroundModel, optional
         A loaded background (:meth:`BackgroundModel.load`); default: learned from the first
         ``params.background_frames`` frames (none when that is 0).
+    arm : kinematics.ArmModel, optional
+        The arm the self-filter removes: its fixed parts (``base_capsules``) are removed from
+        every frame and, with ``params.keep_out``, its reach sphere is the keep-out zone
+        (:class:`~mvee_avoidance.core.segmentation.KeepOutZone`). None: neither (a camera with
+        no arm in view).
 
     Notes
     -----
@@ -253,7 +270,7 @@ class PerceptionPipeline:
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
                  params: PerceptionParameters | None = None,
-                 background: BackgroundModel | None = None):
+                 background: BackgroundModel | None = None, arm=None):
         if not isinstance(intrinsics, CameraIntrinsics):
             raise ValueError(f'intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}')
         if not isinstance(extrinsics, CameraExtrinsics):
@@ -261,7 +278,13 @@ class PerceptionPipeline:
         self.params = params if params is not None else PerceptionParameters.defaults()
         self.intrinsics = intrinsics
         self.extrinsics = extrinsics
-        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background)
+        keep_out = fixed = None
+        if arm is not None:
+            fixed = (arm.base_capsules.start, arm.base_capsules.end, arm.base_capsules.radius)
+            if self.params.keep_out:
+                keep_out = KeepOutZone.around_arm(arm, self.params.keep_out_margin, self.params.keep_out_min_z)
+        self.keep_out = keep_out
+        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background, keep_out, fixed)
         self.tracker = ObstacleTracker(self.params.track_gate, self.params.velocity_smoothing,
                                        self.params.track_max_gap)
 
@@ -316,14 +339,20 @@ class PerceptionPipeline:
             raise ValueError(f'stamp must be finite, got {stamp}')
         timings = {stage: 0.0 for stage in STAGES}
         segmentation = self.segmenter.segment(depth, robot_segments)
+        notes, self.segmenter.notes = self.segmenter.notes, []
         timings['segmentation'] = clock() - t_start
+        radii = as_robot_segments(robot_segments)[2]
+        thickness = 2.0 * float(radii.max()) if radii.size else 0.0
 
         models, centroids = [], []
+        hidden = 0
         for k in range(segmentation.count):
             t0 = clock()
             crop = extract_component(segmentation.labels, segmentation.label_values[k],
                                      segmentation.boxes[k], depth, self.intrinsics,
-                                     segmentation.codes, self.params.occlusion_margin)
+                                     segmentation.codes, self.params.occlusion_margin,
+                                     self.params.occlusion_fill if radii.size else 0.0, thickness)
+            hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
             model = model_obstacle(crop, self.intrinsics, self.extrinsics, self.params, timings)
             if model is not None:
@@ -337,13 +366,27 @@ class PerceptionPipeline:
         timings['tracking'] = clock() - t0
 
         t0 = clock()
-        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
-                    for i, m in zip(update.ids, models)]
+        capsules = []
+        center = np.asarray(self.extrinsics.translation, dtype=np.float64).reshape(3)
+        samples, sample_radius = robot_samples(*as_robot_segments(robot_segments))
+        for i, m in zip(update.ids, models):
+            # what the obstacle may hide behind itself (core/occlusion.py) joins its capsules;
+            # the shadow of a capsule hiding part of the arm reaches past it
+            depth = np.full(m.capsule_radius.shape, self.params.occlusion_depth)
+            if self.params.occlusion_depth > 0.0 and samples.shape[0]:
+                depth = np.maximum(depth, robot_occlusion_depth(m.capsule_a, m.capsule_b, m.capsule_radius,
+                                                                center, samples, sample_radius))
+            sa, sb, sr, _ = shadow_capsules(m.capsule_a, m.capsule_b, m.capsule_radius, center, depth)
+            capsules.append((int(i), np.concatenate([m.capsule_a, sa]), np.concatenate([m.capsule_b, sb]),
+                             np.concatenate([m.capsule_radius, sr])))
         boxes = ([(int(i), m.box) for i, m in zip(update.ids, models)]
                  if self.params.emit_bounding_boxes else [])
         primitives = assemble_primitives(capsules, boxes)
+        if primitives.n_boxes:
+            primitives = dataclasses.replace(
+                primitives, box_margin=np.full(primitives.n_boxes, self.params.bounding_box_margin))
         timings['primitives'] += clock() - t0
         timings['total'] = clock() - t_start
         return PerceptionResult(stamp, primitives, update.ids, centroids, update.velocities,
                                 models, segmentation, timings, segmentation.background_ready,
-                                update.updated)
+                                update.updated, notes, hidden)

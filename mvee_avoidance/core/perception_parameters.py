@@ -171,6 +171,11 @@ class PerceptionParameters:
     background_frames: int
     background_margin: float
     self_filter_margin: float
+    self_filter_depth_tolerance: float
+    keep_out: bool
+    keep_out_margin: float
+    keep_out_min_z: float
+    occlusion_fill: float
     opening_kernel: int
     min_component_area: int
     max_obstacles: int
@@ -187,7 +192,9 @@ class PerceptionParameters:
     capsule_radius_spread: float
     capsule_radius_spread_ratio: float
     capsule_min_span: int
+    occlusion_depth: float
     emit_bounding_boxes: bool
+    bounding_box_margin: float
     track_gate: float
     velocity_smoothing: float
     track_max_gap: float

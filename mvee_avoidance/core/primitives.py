@@ -28,8 +28,8 @@ from numba import njit
 
 from mvee_avoidance.core.geometry import PrimitiveSet
 
-__all__ = ['BoundingBox', 'bounding_box', 'chain_capsules', 'drop_contained_capsules',
-           'split_spans_by_radius', 'assemble_primitives']
+__all__ = ['BoundingBox', 'MERGE_MAX_EXCESS', 'assemble_primitives', 'bounding_box', 'capsule_spans',
+           'chain_capsules', 'drop_contained_capsules', 'merge_capsules', 'split_spans_by_radius']
 
 # Relative eigenvalue below which a principal direction is not determined by the points.
 _DEGENERATE = 1e-10
@@ -289,6 +289,112 @@ def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float 
                                         int(min_span)))
 
 
+def capsule_spans(offsets, vertices) -> np.ndarray:
+    """The span of skeleton points behind each capsule of :func:`chain_capsules`.
+
+    Parameters
+    ----------
+    offsets : array_like of int, shape (B + 1,)
+        Chain b is ``[offsets[b], offsets[b + 1])``.
+    vertices : array_like of int, shape (M,)
+        The polyline vertices (every chain's first and last point are vertices in any case).
+
+    Returns
+    -------
+    numpy.ndarray, shape (C, 2), int
+        (first, last) point index of every capsule, in :func:`chain_capsules`'s order:
+        consecutive vertices of a chain, (v, v) for a chain with one vertex.
+    """
+    offsets = np.asarray(offsets, dtype=np.int64).reshape(-1)
+    total = int(offsets[-1])
+    vertex = np.zeros(total, dtype=np.bool_)
+    vertex[np.asarray(vertices, dtype=np.int64)] = True
+    vertex[offsets[:-1]] = True
+    vertex[offsets[1:] - 1] = True
+    index = np.flatnonzero(vertex)
+    chain = np.searchsorted(offsets, index, side='right') - 1
+    same = chain[1:] == chain[:-1]
+    pairs = np.column_stack([index[:-1][same], index[1:][same]])
+    single = np.flatnonzero(np.bincount(chain, minlength=offsets.size - 1) == 1)
+    if single.size == 0:
+        return pairs
+    singles = np.repeat(offsets[single][:, None], 2, axis=1)
+    # Chain order: each chain's spans, chains in turn (sort by first point; ties cannot occur
+    # between a single-vertex chain and another chain's span).
+    spans = np.concatenate([pairs, singles])
+    return spans[np.argsort(spans[:, 0], kind='stable')]
+
+
+# --- small scalar geometry shared by the kernels below ------------------------------------------
+
+@njit(cache=True, inline='always')
+def _point_segment(px, py, pz, ax, ay, az, bx, by, bz):
+    """Distance of point p to segment [a, b]."""
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    rx, ry, rz = px - ax, py - ay, pz - az
+    length2 = dx * dx + dy * dy + dz * dz
+    t = 0.0
+    if length2 > 0.0:
+        t = min(max((rx * dx + ry * dy + rz * dz) / length2, 0.0), 1.0)
+    ex, ey, ez = rx - t * dx, ry - t * dy, rz - t * dz
+    return np.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+@njit(cache=True)
+def _segment_segment(a1, b1, a2, b2):
+    """Distance between segments [a1, b1] and [a2, b2] (3-vectors): Ericson's closest points,
+    with the best of the four endpoint-to-segment distances for (nearly) parallel segments."""
+    d1x, d1y, d1z = b1[0] - a1[0], b1[1] - a1[1], b1[2] - a1[2]
+    d2x, d2y, d2z = b2[0] - a2[0], b2[1] - a2[1], b2[2] - a2[2]
+    rx, ry, rz = a1[0] - a2[0], a1[1] - a2[1], a1[2] - a2[2]
+    aa = d1x * d1x + d1y * d1y + d1z * d1z
+    ee = d2x * d2x + d2y * d2y + d2z * d2z
+    bb = d1x * d2x + d1y * d2y + d1z * d2z
+    if aa <= 1e-24 or ee <= 1e-24 or aa * ee - bb * bb <= 1e-14 * aa * ee:
+        return min(min(_point_segment(a1[0], a1[1], a1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2]),
+                       _point_segment(b1[0], b1[1], b1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2])),
+                   min(_point_segment(a2[0], a2[1], a2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2]),
+                       _point_segment(b2[0], b2[1], b2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2])))
+    c = d1x * rx + d1y * ry + d1z * rz
+    f = d2x * rx + d2y * ry + d2z * rz
+    s = min(max((bb * f - c * ee) / (aa * ee - bb * bb), 0.0), 1.0)
+    t = (bb * s + f) / ee
+    if t < 0.0:
+        t = 0.0
+        s = min(max(-c / aa, 0.0), 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = min(max((bb - c) / aa, 0.0), 1.0)
+    ex = rx + s * d1x - t * d2x
+    ey = ry + s * d1y - t * d2y
+    ez = rz + s * d1z - t * d2z
+    return np.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+# --- capsules inside other capsules --------------------------------------------------------------
+
+def _containers_reference(a, b, radius, tolerance=1e-9):
+    """Plain-numpy reference of :func:`_containers_kernel` (the original implementation)."""
+    n = radius.size
+    container = np.full(n, -1, dtype=np.int64)
+    if n <= 1:
+        return container
+    length = np.linalg.norm(b - a, axis=1)
+    volume = np.pi * radius ** 2 * length + 4.0 / 3.0 * np.pi * radius ** 3
+    order = np.argsort(-volume, kind='stable')
+    inside_a = _point_segment_distance(a, a, b) + radius[:, None] <= radius[None, :] + tolerance
+    inside_b = _point_segment_distance(b, a, b) + radius[:, None] <= radius[None, :] + tolerance
+    contained = inside_a & inside_b          # [i, j]: capsule i inside capsule j
+    kept = []
+    for i in order:
+        inside = [j for j in kept if contained[i, j]]
+        if inside:
+            container[i] = inside[0]
+        else:
+            kept.append(i)
+    return container
+
+
 def _point_segment_distance(points, a, b):
     """Distance of points (N, 3) to every segment [a_j, b_j] (M, 3): shape (N, M)."""
     axis = b - a
@@ -297,6 +403,47 @@ def _point_segment_distance(points, a, b):
     t = np.einsum('nmk,mk->nm', rel, axis) / np.where(length2 > 0, length2, 1.0)
     t = np.clip(np.where(length2 > 0, t, 0.0), 0.0, 1.0)
     return np.linalg.norm(rel - t[..., None] * axis[None], axis=2)
+
+
+@njit(cache=True)
+def _containers_kernel(a, b, radius, order, tolerance):
+    """container[i]: the first capsule kept before i (in ``order``) that holds capsule i, or -1."""
+    n = radius.size
+    container = np.full(n, -1, dtype=np.int64)
+    kept = np.empty(n, dtype=np.int64)
+    n_kept = 0
+    for k in range(n):
+        i = order[k]
+        for m in range(n_kept):
+            j = kept[m]
+            limit = radius[j] + tolerance - radius[i]
+            if (_point_segment(a[i, 0], a[i, 1], a[i, 2], a[j, 0], a[j, 1], a[j, 2], b[j, 0], b[j, 1], b[j, 2]) <= limit
+                    and _point_segment(b[i, 0], b[i, 1], b[i, 2], a[j, 0], a[j, 1], a[j, 2],
+                                       b[j, 0], b[j, 1], b[j, 2]) <= limit):
+                container[i] = j
+                break
+        if container[i] < 0:
+            kept[n_kept] = i
+            n_kept += 1
+    return container
+
+
+def _capsule_arrays(a, b, radius):
+    a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3)
+    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3)
+    radius = np.ascontiguousarray(radius, dtype=np.float64).reshape(-1)
+    if not (a.shape == b.shape and radius.shape == (a.shape[0],)):
+        raise ValueError(f'capsules: a {a.shape}, b {b.shape} and radius {radius.shape} do not match')
+    return a, b, radius
+
+
+def _containers(a, b, radius, tolerance):
+    n = radius.size
+    if n <= 1:
+        return np.full(n, -1, dtype=np.int64)
+    length = np.sqrt(np.einsum('ij,ij->i', b - a, b - a))
+    volume = np.pi * radius ** 2 * length + 4.0 / 3.0 * np.pi * radius ** 3
+    return _containers_kernel(a, b, radius, np.argsort(-volume, kind='stable'), float(tolerance))
 
 
 def drop_contained_capsules(a, b, radius, tolerance: float = 1e-9):
@@ -322,25 +469,632 @@ def drop_contained_capsules(a, b, radius, tolerance: float = 1e-9):
         Increasing indices of the kept capsules; the union of the kept capsules is the union
         of all of them.
     """
-    a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
-    b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
-    radius = np.asarray(radius, dtype=np.float64).reshape(-1)
+    a, b, radius = _capsule_arrays(a, b, radius)
+    return np.flatnonzero(_containers(a, b, radius, tolerance) < 0)
+
+
+# --- merging ---------------------------------------------------------------------------------
+
+#: Default largest excess of a merged capsule over the capsules it replaces (see merge_capsules).
+MERGE_MAX_EXCESS = 0.02
+#: Power iterations for the least-squares axis of a merge candidate.
+_MERGE_ITERATIONS = 30
+
+
+@njit(cache=True)
+def _group_line(moments, g, h, ga, gb, start, u):
+    """Least-squares line (a point into ``start``, unit direction into ``u``) through the sphere
+    centres of groups g and h, from their moments (count, sums and sums of products of the
+    centres relative to a common origin, see :func:`_sphere_moments`): power iteration from the
+    longer of the two group axes."""
+    n = moments[g, 0] + moments[h, 0]
+    c = np.empty(3)
+    for k in range(3):
+        c[k] = (moments[g, 1 + k] + moments[h, 1 + k]) / n
+    sxx = moments[g, 4] + moments[h, 4] - n * c[0] * c[0]
+    sxy = moments[g, 5] + moments[h, 5] - n * c[0] * c[1]
+    sxz = moments[g, 6] + moments[h, 6] - n * c[0] * c[2]
+    syy = moments[g, 7] + moments[h, 7] - n * c[1] * c[1]
+    syz = moments[g, 8] + moments[h, 8] - n * c[1] * c[2]
+    szz = moments[g, 9] + moments[h, 9] - n * c[2] * c[2]
+    for k in range(3):
+        start[k] = c[k] + moments[0, 10 + k]
+    ux, uy, uz = 1.0, 0.0, 0.0
+    best = -1.0
+    for group in (g, h):
+        dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+        length = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if length > best and length > 0.0:
+            best = length
+            ux, uy, uz = dx / length, dy / length, dz / length
+    for _ in range(_MERGE_ITERATIONS):
+        vx = sxx * ux + sxy * uy + sxz * uz
+        vy = sxy * ux + syy * uy + syz * uz
+        vz = sxz * ux + syz * uy + szz * uz
+        norm = np.sqrt(vx * vx + vy * vy + vz * vz)
+        if norm == 0.0:
+            break
+        vx, vy, vz = vx / norm, vy / norm, vz / norm
+        change = abs(vx - ux) + abs(vy - uy) + abs(vz - uz)
+        ux, uy, uz = vx, vy, vz
+        if change < 1e-13:
+            break
+    u[0], u[1], u[2] = ux, uy, uz
+
+
+@njit(cache=True)
+def _sphere_moments(points, spans, container):
+    """Per group (row): count, sum (3) and sum of outer products (xx, xy, xz, yy, yz, zz) of
+    its sphere centres relative to points[0], and (row 0 only, columns 10-12) that origin."""
+    n = spans.shape[0]
+    moments = np.zeros((max(n, 1), 13))
+    for k in range(3):
+        moments[0, 10 + k] = points[0, k] if points.shape[0] else 0.0
+    for i in range(n):
+        g = i if container[i] < 0 else container[i]
+        for j in range(spans[i, 0], spans[i, 1] + 1):
+            x = points[j, 0] - moments[0, 10]
+            y = points[j, 1] - moments[0, 11]
+            z = points[j, 2] - moments[0, 12]
+            moments[g, 0] += 1.0
+            moments[g, 1] += x
+            moments[g, 2] += y
+            moments[g, 3] += z
+            moments[g, 4] += x * x
+            moments[g, 5] += x * y
+            moments[g, 6] += x * z
+            moments[g, 7] += y * y
+            moments[g, 8] += y * z
+            moments[g, 9] += z * z
+    return moments
+
+
+@njit(cache=True)
+def _cover_on_line(points, radii, spans, head, follow, g, h, p0, u, out):
+    """The shortest capsule on the line p0 + t u covering every sphere of groups g and h:
+    out = (ax, ay, az, bx, by, bz, R)."""
+    ux, uy, uz = u[0], u[1], u[2]
+    big = 0.0
+    for group in (g, h):
+        i = head[group]
+        while i >= 0:
+            for j in range(spans[i, 0], spans[i, 1] + 1):
+                rx, ry, rz = points[j, 0] - p0[0], points[j, 1] - p0[1], points[j, 2] - p0[2]
+                t = rx * ux + ry * uy + rz * uz
+                ex, ey, ez = rx - t * ux, ry - t * uy, rz - t * uz
+                big = max(big, np.sqrt(ex * ex + ey * ey + ez * ez) + radii[j])
+            i = follow[i]
+    # The axis need only reach, for every sphere j, within sqrt((R - r_j)^2 - perp_j^2) of
+    # its projection t_j: [lo, hi] meets every such interval.
+    lo, hi = np.inf, -np.inf
+    for group in (g, h):
+        i = head[group]
+        while i >= 0:
+            for j in range(spans[i, 0], spans[i, 1] + 1):
+                rx, ry, rz = points[j, 0] - p0[0], points[j, 1] - p0[1], points[j, 2] - p0[2]
+                t = rx * ux + ry * uy + rz * uz
+                ex, ey, ez = rx - t * ux, ry - t * uy, rz - t * uz
+                slack = (big - radii[j]) ** 2 - (ex * ex + ey * ey + ez * ez)
+                s = np.sqrt(slack) if slack > 0.0 else 0.0
+                lo = min(lo, t + s)
+                hi = max(hi, t - s)
+            i = follow[i]
+    if lo > hi:
+        lo = hi = 0.5 * (lo + hi)
+    out[0], out[1], out[2] = p0[0] + lo * ux, p0[1] + lo * uy, p0[2] + lo * uz
+    out[3], out[4], out[5] = p0[0] + hi * ux, p0[1] + hi * uy, p0[2] + hi * uz
+    out[6] = big
+
+
+@njit(cache=True)
+def _excess_bound(cap, a, b, r, middle, reach_of, originals, limit, step, relevant, previous):
+    """Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
+    to the union of the capsules ``originals``; any value > ``limit`` once it exceeds it.
+
+    ``middle`` and ``reach_of`` are the capsules' midpoints and half-lengths + radii.
+    Every point p of the capsule is within R of its nearest axis point x, so dist(p, C_i) <=
+    f_i(x) = R + dist(x, S_i) - r_i. Each f_i is convex along the axis, so on the axis piece
+    between two samples it is at most the larger of its two sample values: the bound is the
+    largest over the pieces of min_i max(f_i(x_k), f_i(x_k+1)), exact for any sample spacing.
+    """
+    ax, ay, az, bx, by, bz, big = cap[0], cap[1], cap[2], cap[3], cap[4], cap[5], cap[6]
+    dx, dy, dz = bx - ax, by - ay, bz - az
+    length = np.sqrt(dx * dx + dy * dy + dz * dz)
+    mx, my, mz = 0.5 * (ax + bx), 0.5 * (ay + by), 0.5 * (az + bz)
+    # Only capsules that can bring f_i below the limit somewhere on the axis matter: f_i >=
+    # R + |m - m_i| - L / 2 - L_i / 2 - r_i (midpoints m, lengths L).
+    n = 0
+    for k in range(originals.size):
+        i = originals[k]
+        reach = limit - big + 0.5 * length + reach_of[i]
+        if reach < 0.0:
+            continue
+        cx, cy, cz = middle[i, 0] - mx, middle[i, 1] - my, middle[i, 2] - mz
+        if cx * cx + cy * cy + cz * cz <= reach * reach:
+            relevant[n] = i
+            n += 1
+    if n == 0:
+        return np.inf
+    pieces = max(int(np.ceil(length / step)), 1) if length > 0.0 else 0
+    worst = -np.inf
+    for k in range(pieces + 1):
+        f = k / pieces if pieces > 0 else 0.0
+        x, y, z = ax + f * dx, ay + f * dy, az + f * dz
+        piece = np.inf
+        for m in range(n):
+            i = relevant[m]
+            value = big + _point_segment(x, y, z, a[i, 0], a[i, 1], a[i, 2], b[i, 0], b[i, 1], b[i, 2]) - r[i]
+            if k == 0:
+                piece = min(piece, value)
+            else:
+                piece = min(piece, max(value, previous[m]))
+            previous[m] = value
+        if k > 0 or pieces == 0:
+            worst = max(worst, piece)
+            if worst > limit:
+                return worst
+    return worst
+
+
+@njit(cache=True)
+def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r, middle,
+                     reach_of, originals, limit, step, best_cap, cap, start, u, relevant, previous):
+    """Cost (excess bound) of the best capsule covering groups g and h, written to best_cap;
+    inf when none is within ``limit``. Tried axes: the least-squares line of their spheres,
+    and the axis of either group's capsule."""
+    best = np.inf
+    for line in range(3):
+        if line == 0:
+            _group_line(moments, g, h, ga, gb, start, u)
+        else:
+            group = g if line == 1 else h
+            dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+            length = np.sqrt(dx * dx + dy * dy + dz * dz)
+            if length <= 0.0:
+                continue
+            start[0], start[1], start[2] = ga[group, 0], ga[group, 1], ga[group, 2]
+            u[0], u[1], u[2] = dx / length, dy / length, dz / length
+        _cover_on_line(points, radii, spans, head, follow, g, h, start, u, cap)
+        cost = _excess_bound(cap, a, b, r, middle, reach_of, originals, min(limit, best), step, relevant, previous)
+        if cost < best and cost <= limit:
+            best = cost
+            best_cap[:] = cap
+    return best
+
+
+@njit(cache=True)
+def _merge_kernel(points, radii, spans, a, b, r, container, linked, limit, step):
+    n = r.size
+    head = np.full(n, -1, dtype=np.int64)
+    follow = np.full(n, -1, dtype=np.int64)      # member lists, increasing original index
+    for i in range(n - 1, -1, -1):
+        g = i if container[i] < 0 else container[i]
+        follow[i] = head[g]
+        head[g] = i
+    alive = container < 0
+    originals = np.flatnonzero(alive)
+    ga, gb, gr = a.copy(), b.copy(), r.copy()
+    moments = _sphere_moments(points, spans, container)
+    linked = linked.copy()
+    for i in range(n):                       # a capsule's links pass to its container
+        if container[i] >= 0:
+            for k in range(n):
+                if linked[i, k]:
+                    linked[container[i], k] = linked[k, container[i]] = True
+    middle = 0.5 * (a + b)
+    reach_of = np.empty(n)
+    for i in range(n):
+        reach_of[i] = 0.5 * np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2
+                                    + (b[i, 2] - a[i, 2]) ** 2) + r[i]
+    cost = np.full((n, n), np.inf)
+    cap, best_cap = np.empty(7), np.empty(7)
+    start, u = np.empty(3), np.empty(3)
+    relevant, previous = np.empty(n, dtype=np.int64), np.empty(n)
+    for x in range(originals.size):
+        g = originals[x]
+        for y in range(x + 1, originals.size):
+            h = originals[y]
+            if linked[g, h] and _segment_segment(ga[g], gb[g], ga[h], gb[h]) <= gr[g] + gr[h]:
+                c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r,
+                                     middle, reach_of, originals, limit, step, best_cap, cap, start, u,
+                                     relevant, previous)
+                cost[g, h] = cost[h, g] = c
+    row_cost = np.full(n, np.inf)
+    row_partner = np.full(n, -1, dtype=np.int64)
+    for g in originals:
+        for h in originals:
+            if h != g and cost[g, h] < row_cost[g]:
+                row_cost[g], row_partner[g] = cost[g, h], h
+    while True:
+        g = -1
+        for k in originals:
+            if alive[k] and row_cost[k] <= limit and (g < 0 or row_cost[k] < row_cost[g]):
+                g = k
+        if g < 0:
+            break
+        h = row_partner[g]
+        keep, gone = min(g, h), max(g, h)
+        _merge_candidate(points, radii, spans, head, follow, moments, keep, gone, ga, gb, a, b, r,
+                         middle, reach_of, originals, limit, step, best_cap, cap, start, u, relevant, previous)
+        ga[keep, 0], ga[keep, 1], ga[keep, 2] = best_cap[0], best_cap[1], best_cap[2]
+        gb[keep, 0], gb[keep, 1], gb[keep, 2] = best_cap[3], best_cap[4], best_cap[5]
+        gr[keep] = best_cap[6]
+        moments[keep, :10] += moments[gone, :10]
+        for k in range(n):
+            if linked[gone, k]:
+                linked[keep, k] = linked[k, keep] = True
+        # Splice the member lists, keeping increasing order.
+        p, q, tail = head[keep], head[gone], -1
+        while p >= 0 or q >= 0:
+            if q < 0 or (p >= 0 and p < q):
+                nxt, p = p, follow[p]
+            else:
+                nxt, q = q, follow[q]
+            if tail < 0:
+                head[keep] = nxt
+            else:
+                follow[tail] = nxt
+            tail = nxt
+        follow[tail] = -1
+        head[gone] = -1
+        alive[gone] = False
+        for k in originals:
+            cost[gone, k] = cost[k, gone] = np.inf
+        for k in originals:
+            if not alive[k] or k == keep:
+                continue
+            c = np.inf
+            if linked[keep, k] and _segment_segment(ga[keep], gb[keep], ga[k], gb[k]) <= gr[keep] + gr[k]:
+                lo, hi = min(keep, k), max(keep, k)
+                c = _merge_candidate(points, radii, spans, head, follow, moments, lo, hi, ga, gb, a, b, r,
+                                     middle, reach_of, originals, limit, step, best_cap, cap, start, u,
+                                     relevant, previous)
+            cost[keep, k] = cost[k, keep] = c
+        for k in originals:
+            if not alive[k]:
+                row_cost[k], row_partner[k] = np.inf, -1
+                continue
+            if k == keep or row_partner[k] == keep or row_partner[k] == gone:
+                row_cost[k], row_partner[k] = np.inf, -1
+                for m in originals:
+                    if m != k and cost[k, m] < row_cost[k]:
+                        row_cost[k], row_partner[k] = cost[k, m], m
+            elif cost[k, keep] < row_cost[k] or (cost[k, keep] == row_cost[k] and keep < row_partner[k]):
+                row_cost[k], row_partner[k] = cost[k, keep], keep
+    roots = np.flatnonzero(alive)
+    index = np.full(n, -1, dtype=np.int64)
+    for m in range(roots.size):
+        i = head[roots[m]]
+        while i >= 0:
+            index[i] = m
+            i = follow[i]
+    return ga[roots], gb[roots], gr[roots], index
+
+
+@njit(cache=True, inline='always')
+def _protrusion(points, radii, j, p, q):
+    """How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
+    linearly from one to the other, inside their convex hull), measured at the projection of
+    s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q)."""
+    dx, dy, dz = points[q, 0] - points[p, 0], points[q, 1] - points[p, 1], points[q, 2] - points[p, 2]
+    rx, ry, rz = points[j, 0] - points[p, 0], points[j, 1] - points[p, 1], points[j, 2] - points[p, 2]
+    length2 = dx * dx + dy * dy + dz * dz
+    t = 0.0
+    if length2 > 0.0:
+        t = min(max((rx * dx + ry * dy + rz * dz) / length2, 0.0), 1.0)
+    ex, ey, ez = rx - t * dx, ry - t * dy, rz - t * dz
+    return np.sqrt(ex * ex + ey * ey + ez * ez) + radii[j] - ((1.0 - t) * radii[p] + t * radii[q])
+
+
+@njit(cache=True)
+def _sphere_summary_kernel(points, radii, spans, tolerance):
+    """Few spheres per span whose convex hull holds all of the span's spheres (see
+    :func:`sphere_summary`): Douglas-Peucker on the protrusion from the sweep between the
+    kept ends, then each kept sphere grown by the largest protrusion left next to it."""
+    n_spans = spans.shape[0]
+    keep = np.zeros(points.shape[0], dtype=np.bool_)
+    grow = np.zeros(points.shape[0])
+    stack = np.empty((points.shape[0] + 1, 2), dtype=np.int64)
+    out_points = np.empty((points.shape[0] + n_spans, 3))
+    out_radii = np.empty(points.shape[0] + n_spans)
+    out_spans = np.empty((n_spans, 2), dtype=np.int64)
+    count = 0
+    for s in range(n_spans):
+        lo, hi = spans[s, 0], spans[s, 1]
+        for j in range(lo, hi + 1):
+            keep[j] = False
+            grow[j] = 0.0
+        keep[lo] = keep[hi] = True
+        top = 0
+        stack[0, 0], stack[0, 1] = lo, hi
+        while top >= 0:
+            first, last = stack[top, 0], stack[top, 1]
+            top -= 1
+            best, worst = -1, 0.0
+            for j in range(first + 1, last):
+                e = _protrusion(points, radii, j, first, last)
+                if e > worst:
+                    best, worst = j, e
+            if best >= 0 and worst > tolerance:
+                keep[best] = True
+                top += 1
+                stack[top, 0], stack[top, 1] = first, best
+                top += 1
+                stack[top, 0], stack[top, 1] = best, last
+            elif best >= 0:
+                grow[first] = max(grow[first], worst)
+                grow[last] = max(grow[last], worst)
+        out_spans[s, 0] = count
+        for j in range(lo, hi + 1):
+            if keep[j]:
+                out_points[count] = points[j]
+                out_radii[count] = radii[j] + grow[j]
+                count += 1
+        out_spans[s, 1] = count - 1
+    return out_points[:count].copy(), out_radii[:count].copy(), out_spans
+
+
+def sphere_summary(points, radii, spans, tolerance: float):
+    """Replace each span's spheres by a few whose convex hull holds them all.
+
+    Sphere j between two kept spheres p and q is dropped when it sticks out of their sweep
+    (the ball moving linearly from (s_p, r_p) to (s_q, r_q), which lies in their convex hull)
+    by at most ``tolerance``; the kept spheres are grown by the largest such protrusion next
+    to them, so the hull of the grown spheres holds the dropped ones exactly. Any convex set
+    (a capsule) holding the summary therefore holds every sphere, and is fatter than needed
+    by at most ``tolerance``.
+
+    Parameters
+    ----------
+    points : numpy.ndarray, shape (P, 3)
+    radii : numpy.ndarray, shape (P,)
+    spans : numpy.ndarray of int, shape (N, 2)
+        (first, last) sphere index of each span, first <= last.
+    tolerance : float
+        metres, >= 0.
+
+    Returns
+    -------
+    points, radii : numpy.ndarray, shapes (Q, 3) and (Q,)
+        The kept spheres (grown), spans in turn.
+    spans : numpy.ndarray of int, shape (N, 2)
+        (first, last) index of each span's kept spheres.
+    """
+    return _sphere_summary_kernel(np.ascontiguousarray(points, dtype=np.float64),
+                                  np.ascontiguousarray(radii, dtype=np.float64),
+                                  np.ascontiguousarray(spans, dtype=np.int64), float(tolerance))
+
+
+def _merge_arrays(points, radii, spans, a, b, radius, max_excess, step, links):
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+    spans = np.ascontiguousarray(spans, dtype=np.int64).reshape(-1, 2)
+    a, b, radius = _capsule_arrays(a, b, radius)
     n = radius.size
-    if n <= 1:
-        return np.arange(n)
-    length = np.linalg.norm(b - a, axis=1)
-    volume = np.pi * radius ** 2 * length + 4.0 / 3.0 * np.pi * radius ** 3
-    order = np.argsort(-volume, kind='stable')
-    inside_a = _point_segment_distance(a, a, b) + radius[:, None] <= radius[None, :] + tolerance
-    inside_b = _point_segment_distance(b, a, b) + radius[:, None] <= radius[None, :] + tolerance
-    contained = inside_a & inside_b          # [i, j]: capsule i inside capsule j
-    inside = contained.tolist()
-    kept = []
-    for i in order.tolist():
-        row = inside[i]
-        if not any(row[j] for j in kept):
-            kept.append(i)
-    return np.array(sorted(kept), dtype=np.int64)
+    if radii.shape[0] != points.shape[0] or spans.shape[0] != n:
+        raise ValueError(f'merge_capsules: {points.shape[0]} points, {radii.shape[0]} radii, '
+                         f'{spans.shape[0]} spans, {n} capsules')
+    if spans.size and (spans.min() < 0 or spans.max() >= points.shape[0] or np.any(spans[:, 1] < spans[:, 0])):
+        raise ValueError('merge_capsules: spans must be (first, last) point indices, first <= last')
+    if not (np.isfinite(max_excess) and max_excess >= 0):
+        raise ValueError(f'merge_capsules: max_excess must be finite and >= 0, got {max_excess}')
+    step = 0.25 * max_excess if step is None else float(step)
+    if not (np.isfinite(step) and step > 0):
+        step = 1e-3
+    linked = np.ones((n, n), dtype=np.bool_)
+    if links is not None:
+        links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
+        if links.size and (links.min() < 0 or links.max() >= n):
+            raise ValueError(f'merge_capsules: links must index the {n} capsules')
+        linked[:] = False
+        linked[links[:, 0], links[:, 1]] = linked[links[:, 1], links[:, 0]] = True
+    return points, radii, spans, a, b, radius, float(max_excess), step, linked
+
+
+#: Protrusion tolerated when the spheres of a span are summarised for merging (sphere_summary).
+MERGE_SUMMARY_TOLERANCE = 0.002
+
+
+def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE_MAX_EXCESS,
+                   step=None, links=None, tolerance: float = 1e-9,
+                   summary_tolerance: float = MERGE_SUMMARY_TOLERANCE):
+    """Merge the capsules of one obstacle into fewer, keeping every skeleton sphere covered.
+
+    Capsule i stands for the skeleton spheres (s_j, r_j), j in ``spans[i]``, and contains them.
+    First every capsule lying inside another is absorbed by it (as in
+    :func:`drop_contained_capsules`). Then, greedily, the pair of linked, touching capsules
+    whose merge costs least is merged, until no merge costs at most ``max_excess``:
+
+    * the merged capsule holds every sphere of both (radius max_j dist(s_j, axis) + r_j, the
+      axis as short as that radius allows), on the best of three axes: the least-squares line
+      of the spheres' centres, and either capsule's own axis. The spheres enter through
+      :func:`sphere_summary` (``summary_tolerance``), which holds them all and makes a merged
+      capsule at most that much fatter than needed;
+    * its cost is an upper bound on how far any of its points lies from the union of the
+      input capsules (:func:`_excess_bound`).
+
+    So the union of the merged capsules holds every sphere, and lies within ``max_excess`` of
+    the union of the input capsules: a clearance measured against the merged capsules is at
+    most ``max_excess`` smaller than against the input ones. It can be larger (the merged
+    capsule need not hold the parts of the input capsules that cover no sphere), but never
+    beyond a sphere. **choice**; see docs/method_choices.md for the measured effect.
+
+    Parameters
+    ----------
+    points : array_like, shape (P, 3)
+        Skeleton sphere centres s_j, metres.
+    radii : array_like, shape (P,)
+        r_j, metres.
+    spans : array_like of int, shape (N, 2)
+        (first, last) sphere index of each capsule (:func:`capsule_spans`).
+    a, b : array_like, shape (N, 3)
+        Capsule axis endpoints, metres; capsule i must contain its spheres.
+    radius : array_like, shape (N,)
+        metres.
+    max_excess : float
+        Largest allowed excess, metres, >= 0 (0: only contained capsules are absorbed).
+    step : float, optional
+        Axis sample spacing of the excess bound, metres (default max_excess / 4): smaller is
+        tighter and slower; the bound holds for any.
+    links : array_like of int, shape (L, 2), optional
+        Pairs of capsules that may be merged (e.g. neighbours along the skeleton); two groups
+        are linked when any of their capsules are. Default: every pair.
+    tolerance : float
+        Slack of the containment test, metres.
+    summary_tolerance : float
+        :func:`sphere_summary`'s tolerance, metres.
+
+    Returns
+    -------
+    a, b : numpy.ndarray, shape (M, 3)
+    radius : numpy.ndarray, shape (M,)
+        The merged capsules, ordered by their lowest input capsule.
+    group : numpy.ndarray of int, shape (N,)
+        The merged capsule that covers input capsule i's spheres.
+    """
+    points, radii, spans, a, b, radius, max_excess, step, linked = _merge_arrays(
+        points, radii, spans, a, b, radius, max_excess, step, links)
+    if radius.size == 0:
+        return a.copy(), b.copy(), radius.copy(), np.zeros(0, dtype=np.int64)
+    points, radii, spans = _sphere_summary_kernel(points, radii, spans, float(summary_tolerance))
+    container = _containers(a, b, radius, tolerance)
+    return _merge_kernel(points, radii, spans, a, b, radius, container, linked, max_excess, step)
+
+
+def _sphere_summary_reference(points, radii, spans, tolerance):
+    """Plain-numpy reference of :func:`sphere_summary`."""
+    def protrusion(j, p, q):
+        d = points[q] - points[p]
+        t = 0.0 if d @ d == 0 else min(max((points[j] - points[p]) @ d / (d @ d), 0.0), 1.0)
+        return np.linalg.norm(points[j] - points[p] - t * d) + radii[j] - ((1 - t) * radii[p] + t * radii[q])
+
+    out_points, out_radii, out_spans = [], [], []
+    for lo, hi in spans:
+        kept, grow = {lo, hi}, {}
+
+        def split(first, last):
+            if last - first < 2:
+                return
+            e = [protrusion(j, first, last) for j in range(first + 1, last)]
+            best = int(np.argmax(e))
+            if e[best] > tolerance:
+                kept.add(first + 1 + best)
+                split(first, first + 1 + best)
+                split(first + 1 + best, last)
+            elif e[best] > 0:
+                grow[first] = max(grow.get(first, 0.0), e[best])
+                grow[last] = max(grow.get(last, 0.0), e[best])
+        split(lo, hi)
+        out_spans.append((len(out_points), len(out_points) + len(kept) - 1))
+        for j in sorted(kept):
+            out_points.append(points[j])
+            out_radii.append(radii[j] + grow.get(j, 0.0))
+    return np.array(out_points).reshape(-1, 3), np.array(out_radii), np.array(out_spans).reshape(-1, 2)
+
+
+def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MERGE_MAX_EXCESS,
+                              step=None, links=None, tolerance=1e-9,
+                              summary_tolerance=MERGE_SUMMARY_TOLERANCE):
+    """Plain-numpy reference of :func:`merge_capsules` (same rule, same order of merges): every
+    pair re-evaluated at every step, the cheapest merged."""
+    points, radii, spans, a, b, radius, max_excess, step, linked = _merge_arrays(
+        points, radii, spans, a, b, radius, max_excess, step, links)
+    n = radius.size
+    if n == 0:
+        return a.copy(), b.copy(), radius.copy(), np.zeros(0, dtype=np.int64)
+    points, radii, spans = _sphere_summary_reference(points, radii, spans, summary_tolerance)
+    container = _containers_reference(a, b, radius, tolerance)
+    originals = np.flatnonzero(container < 0)
+    members = {int(g): sorted(int(i) for i in np.flatnonzero((container == g) | (np.arange(n) == g)))
+               for g in originals}
+    capsule = {int(g): (a[g].copy(), b[g].copy(), float(radius[g])) for g in originals}
+
+    def spheres(group_ids):
+        index = np.concatenate([np.arange(spans[i, 0], spans[i, 1] + 1)
+                                for g in group_ids for i in members[g]])
+        return points[index], radii[index]
+
+    def line_of_spheres(g, h, centres):
+        centre = centres.mean(axis=0)
+        scatter = (centres - centre).T @ (centres - centre)
+        u = np.array([1.0, 0.0, 0.0])
+        best = -1.0
+        for group in (g, h):
+            axis = capsule[group][1] - capsule[group][0]
+            length = np.linalg.norm(axis)
+            if length > best and length > 0.0:
+                best, u = length, axis / length
+        for _ in range(_MERGE_ITERATIONS):
+            v = scatter @ u
+            if np.linalg.norm(v) == 0.0:
+                break
+            v = v / np.linalg.norm(v)
+            change = np.abs(v - u).sum()
+            u = v
+            if change < 1e-13:
+                break
+        return centre, u
+
+    def cover(p0, u, centres, r):
+        t = (centres - p0) @ u
+        perp = np.linalg.norm(centres - p0 - np.outer(t, u), axis=1)
+        big = np.max(perp + r)
+        s = np.sqrt(np.maximum((big - r) ** 2 - perp ** 2, 0.0))
+        lo, hi = np.min(t + s), np.max(t - s)
+        if lo > hi:
+            lo = hi = 0.5 * (lo + hi)
+        return p0 + lo * u, p0 + hi * u, big
+
+    def excess(ma, mb, big):
+        length = np.linalg.norm(mb - ma)
+        pieces = max(int(np.ceil(length / step)), 1) if length > 0 else 0
+        samples = ma + np.outer(np.arange(pieces + 1) / max(pieces, 1), mb - ma)
+        f = big + _point_segment_distance(samples, a[originals], b[originals]) - radius[originals]
+        if pieces == 0:
+            return f[0].min()
+        return np.max(np.min(np.maximum(f[:-1], f[1:]), axis=1))
+
+    def candidate(g, h):
+        centres, r = spheres([g, h])
+        lines = [line_of_spheres(g, h, centres)]
+        for group in (g, h):
+            axis = capsule[group][1] - capsule[group][0]
+            if np.linalg.norm(axis) > 0:
+                lines.append((capsule[group][0], axis / np.linalg.norm(axis)))
+        best = (np.inf, None)
+        for p0, u in lines:
+            merged = cover(p0, u, centres, r)
+            cost = excess(*merged)
+            if cost < best[0] and cost <= max_excess:
+                best = (cost, merged)
+        return best
+
+    while True:
+        alive = sorted(capsule)
+        best = (np.inf, None, None, None)
+        for x, g in enumerate(alive):
+            for h in alive[x + 1:]:
+                (ga, gb, gr), (ha, hb, hr) = capsule[g], capsule[h]
+                if not linked[np.ix_(members[g], members[h])].any():
+                    continue
+                if _segment_segment(ga, gb, ha, hb) > gr + hr:
+                    continue
+                cost, merged = candidate(g, h)
+                if cost < best[0]:
+                    best = (cost, g, h, merged)
+        if best[1] is None:
+            break
+        _, g, h, merged = best
+        members[g] = sorted(members[g] + members.pop(h))
+        del capsule[h]
+        capsule[g] = merged
+    roots = sorted(capsule)
+    group = np.full(n, -1, dtype=np.int64)
+    for m, g in enumerate(roots):
+        group[members[g]] = m
+    return (np.array([capsule[g][0] for g in roots]).reshape(-1, 3),
+            np.array([capsule[g][1] for g in roots]).reshape(-1, 3),
+            np.array([capsule[g][2] for g in roots]), group)
 
 
 @dataclass(frozen=True)
@@ -374,9 +1128,117 @@ class BoundingBox:
         return self.center + (signs * self.half_extents) @ self.rotation.T
 
 
-def _principal_frame(points) -> np.ndarray:
-    """Right-handed frame (columns) of the principal axes of ``points`` (N, 3), major first.
+@njit(cache=True)
+def _symmetric_eigen3(matrix):
+    """Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3x3 matrix by
+    cyclic Jacobi rotations (numpy.linalg.eigh is a LAPACK call costing tens of microseconds)."""
+    m = matrix.copy()
+    v = np.eye(3)
+    scale = m[0, 0] * m[0, 0] + m[1, 1] * m[1, 1] + m[2, 2] * m[2, 2]
+    for _ in range(50):
+        off = m[0, 1] * m[0, 1] + m[0, 2] * m[0, 2] + m[1, 2] * m[1, 2]
+        if off == 0.0 or off <= 1e-32 * scale:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if m[p, q] == 0.0:
+                continue
+            theta = (m[q, q] - m[p, p]) / (2.0 * m[p, q])
+            t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+            if theta < 0.0:
+                t = -t
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            apq = m[p, q]
+            m[p, p] -= t * apq
+            m[q, q] += t * apq
+            m[p, q] = m[q, p] = 0.0
+            for k in range(3):
+                if k != p and k != q:
+                    akp, akq = m[k, p], m[k, q]
+                    m[k, p] = m[p, k] = c * akp - s * akq
+                    m[k, q] = m[q, k] = s * akp + c * akq
+            for k in range(3):
+                vkp, vkq = v[k, p], v[k, q]
+                v[k, p] = c * vkp - s * vkq
+                v[k, q] = s * vkp + c * vkq
+    values = np.array([m[0, 0], m[1, 1], m[2, 2]])
+    order = np.argsort(-values)
+    return values[order], v[:, order]
 
+
+@njit(cache=True)
+def _largest_component_positive(v):
+    k = 0
+    for i in range(1, 3):
+        if abs(v[i]) > abs(v[k]):
+            k = i
+    return v if v[k] > 0 else -v
+
+
+@njit(cache=True)
+def _principal_frame_kernel(points):
+    """:func:`_principal_frame` with the Jacobi eigen-decomposition."""
+    n = points.shape[0]
+    if n < 2:
+        return np.eye(3)
+    mean = np.zeros(3)
+    for j in range(n):
+        for k in range(3):
+            mean[k] += points[j, k]
+    mean /= n
+    covariance = np.zeros((3, 3))
+    for j in range(n):
+        for k in range(3):
+            for m in range(3):
+                covariance[k, m] += (points[j, k] - mean[k]) * (points[j, m] - mean[m])
+    covariance /= n
+    values, vectors = _symmetric_eigen3(covariance)
+    scale = max(values[0], 0.0)
+    if scale <= 0.0 or not np.all(np.isfinite(vectors)):
+        return np.eye(3)
+    first = vectors[:, 0].copy()
+    if values[1] <= _DEGENERATE * scale:
+        k = 0
+        for i in range(1, 3):
+            if abs(first[i]) < abs(first[k]):
+                k = i
+        second = -first[k] * first
+        second[k] += 1.0
+        second /= np.sqrt(second[0] ** 2 + second[1] ** 2 + second[2] ** 2)
+    else:
+        second = vectors[:, 1].copy()
+    first = _largest_component_positive(first)
+    second = _largest_component_positive(second)
+    frame = np.empty((3, 3))
+    frame[:, 0] = first
+    frame[:, 1] = second
+    frame[0, 2] = first[1] * second[2] - first[2] * second[1]
+    frame[1, 2] = first[2] * second[0] - first[0] * second[2]
+    frame[2, 2] = first[0] * second[1] - first[1] * second[0]
+    return frame
+
+
+@njit(cache=True)
+def _box_extremes(points, radii, rotation):
+    """(centre (3,), half-extents (3,)) of the spheres in the frame ``rotation`` (columns)."""
+    low = np.full(3, np.inf)
+    high = np.full(3, -np.inf)
+    for j in range(points.shape[0]):
+        for k in range(3):
+            t = points[j, 0] * rotation[0, k] + points[j, 1] * rotation[1, k] + points[j, 2] * rotation[2, k]
+            low[k] = min(low[k], t - radii[j])
+            high[k] = max(high[k], t + radii[j])
+    middle = 0.5 * (low + high)
+    center = np.empty(3)
+    for k in range(3):
+        center[k] = rotation[k, 0] * middle[0] + rotation[k, 1] * middle[1] + rotation[k, 2] * middle[2]
+    return center, 0.5 * (high - low)
+
+
+def _principal_frame(points) -> np.ndarray:
+    """Plain-numpy reference of :func:`_principal_frame_kernel`.
+
+    Right-handed frame (columns) of the principal axes of ``points`` (N, 3), major first.
     Signs are fixed (each axis's largest world component is positive, the third axis then
     completes a right-handed frame) so the box does not flip between similar frames. Axes the
     points do not determine (a point, collinear points) fall back to world axes.
@@ -406,6 +1268,19 @@ def _principal_frame(points) -> np.ndarray:
     return np.column_stack([first, second, third])
 
 
+def _box_arrays(points, radii, frame):
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+    if points.shape[0] == 0 or radii.shape != (points.shape[0],):
+        raise ValueError(f'bounding_box needs points (N, 3) with N >= 1 and radii (N,), got '
+                         f'{points.shape} and {radii.shape}')
+    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(radii))) or np.any(radii < 0):
+        raise ValueError('bounding_box points and radii must be finite, radii >= 0')
+    if frame not in ('principal', 'world'):
+        raise ValueError(f"frame must be 'principal' or 'world', got {frame!r}")
+    return points, radii
+
+
 def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal') -> BoundingBox:
     """Oriented bounding box of spheres (s_j, r_j) (METHOD.md section 4).
 
@@ -425,15 +1300,15 @@ def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal'
     BoundingBox
         The smallest box with those axes containing every sphere, grown by ``inflation``.
     """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    radii = np.asarray(radii, dtype=np.float64).reshape(-1)
-    if points.shape[0] == 0 or radii.shape != (points.shape[0],):
-        raise ValueError(f'bounding_box needs points (N, 3) with N >= 1 and radii (N,), got '
-                         f'{points.shape} and {radii.shape}')
-    if not (np.all(np.isfinite(points)) and np.all(np.isfinite(radii))) or np.any(radii < 0):
-        raise ValueError('bounding_box points and radii must be finite, radii >= 0')
-    if frame not in ('principal', 'world'):
-        raise ValueError(f"frame must be 'principal' or 'world', got {frame!r}")
+    points, radii = _box_arrays(points, radii, frame)
+    rotation = _principal_frame_kernel(points) if frame == 'principal' else np.eye(3)
+    center, half = _box_extremes(points, radii, rotation)
+    return BoundingBox(center, rotation, half + float(inflation))
+
+
+def _bounding_box_reference(points, radii, inflation=0.0, frame='principal') -> BoundingBox:
+    """Plain-numpy reference of :func:`bounding_box` (numpy's eigh)."""
+    points, radii = _box_arrays(points, radii, frame)
     rotation = _principal_frame(points) if frame == 'principal' else np.eye(3)
     local = points @ rotation
     low = (local - radii[:, None]).min(axis=0)

@@ -8,7 +8,20 @@ survive the tests before it:
    background model at all, counts as foreground);
 3. not just behind a depth edge (a much nearer 8-neighbour; **choice**, see below);
 4. Pw inside the world-frame workspace box;
-5. not the robot: Pw farther than r_i + delta_self from every robot segment i.
+5. not the robot (**choice**, a depth test on top of METHOD.md's 3-D margin): Pw farther than
+   r_i + delta_self from every robot segment i, *and* the reading not within the robot's own
+   surface along its ray: the pixel is robot when the stretch of the ray within
+   +/- delta_depth of the reading meets the capsule of radius r_i. So a hand a few centimetres
+   in front of a link (the camera sees it, not the link) is kept, where a 3-D margin large
+   enough to cover the sensor's depth noise (5 cm) stripped it; delta_self stays small
+   (calibration and kinematic error, 1.5 cm).
+
+Inside the **keep-out zone** (the arm's reach sphere plus a margin, above its mounting plane;
+see :class:`KeepOutZone`) no reading is ever background: anything the arm can touch that is not
+the arm is an obstacle, whether it was there while the background was learned or not (**choice**:
+a person standing still in view during learning, or an object behind where the arm stood, would
+otherwise be background for good). Outside the zone nothing the controller does depends on the
+obstacles, and the background model only keeps them out of the work.
 
 Then a morphological opening (cv2), 8-connected components (cv2.connectedComponents, with
 areas and boxes from one numba pass, which is quicker than cv2.connectedComponentsWithStats)
@@ -25,9 +38,18 @@ silhouette (its half-width feeds the radii), and removes the flying pixels real 
 between the two. ``depth_edge_threshold = 0`` switches it off.
 
 Background model: :class:`BackgroundModel` learns B as the per-pixel median of the first N
-frames (or loads it from an .npz written by :meth:`BackgroundModel.save`); call
-:meth:`BackgroundModel.relearn` to learn it again from the next N frames (e.g. after the scene
-changed or the camera moved).
+frames with the robot's pixels masked out (what the arm hides at start-up is filled in from
+its surroundings, not learned as the arm), or loads it from an .npz written by
+:meth:`BackgroundModel.save`; call :meth:`BackgroundModel.relearn` to learn it again from the
+next N frames (e.g. after the scene changed or the camera moved). While it learns, the
+segmentation reports ``background_ready`` False and no obstacles: perception then tells the
+controller that it cannot vouch for free space, and the controller holds.
+
+Occlusion (**choice**, after Flacco et al.'s depth-space view): where the arm is nearer to the
+camera than an obstacle right next to it in the image, the obstacle may continue behind the
+arm. :func:`extract_component` extends the obstacle's mask into the robot pixels (and the
+missing readings around them) next to it, up to ``occlusion_fill`` metres, at the depth it
+has next to the arm brought forward by the distance from it (never in front of the arm).
 """
 from __future__ import annotations
 
@@ -40,7 +62,7 @@ from numba import njit
 
 from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 
-__all__ = ['BackgroundModel', 'ComponentCrop', 'ObstacleSegmenter', 'SegmentationResult',
+__all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter', 'SegmentationResult',
            'as_robot_segments',
            'classify_pixels', 'extract_component', 'label_components',
            'PIXEL_NO_READING', 'PIXEL_DEPTH_EDGE', 'PIXEL_BACKGROUND', 'PIXEL_OUTSIDE_WORKSPACE',
@@ -91,11 +113,143 @@ def as_robot_segments(robot_segments):
     return start, end, radius
 
 
+@dataclass(frozen=True)
+class KeepOutZone:
+    """Where no reading is background: a sphere above a plane, world frame.
+
+    Attributes
+    ----------
+    center : tuple of 3 float
+        Sphere centre, metres (the arm's shoulder: the fixed joint origin it reaches around).
+    radius : float
+        Sphere radius, metres (the arm's reach + its thickest link + a margin).
+    min_z : float
+        Points below this height (the arm's mounting plane: pedestal, table top, floor) are
+        outside the zone, metres.
+    """
+
+    center: tuple
+    radius: float
+    min_z: float
+
+    def __post_init__(self):
+        center = tuple(float(v) for v in np.asarray(self.center, dtype=np.float64).reshape(3))
+        if not (np.all(np.isfinite(center)) and np.isfinite(self.radius) and self.radius > 0
+                and np.isfinite(self.min_z)):
+            raise ValueError(f'keep-out zone needs a finite centre, radius > 0 and min_z, got '
+                             f'{center}, {self.radius}, {self.min_z}')
+        object.__setattr__(self, 'center', center)
+        object.__setattr__(self, 'radius', float(self.radius))
+        object.__setattr__(self, 'min_z', float(self.min_z))
+
+    @classmethod
+    def around_arm(cls, model, margin: float, min_z: float) -> 'KeepOutZone':
+        """The zone of an ArmModel: its reach sphere grown by its thickest link and ``margin`` (m)."""
+        center, reach = model.reach_sphere()
+        return cls(tuple(center), reach + float(np.max(model.segment_radii)) + float(margin), float(min_z))
+
+    def contains(self, points) -> np.ndarray:
+        """(N,) bool for world points (N, 3)."""
+        p = np.atleast_2d(np.asarray(points, dtype=np.float64))
+        inside = np.sum((p - np.asarray(self.center)) ** 2, axis=1) <= self.radius ** 2
+        return inside & (p[:, 2] >= self.min_z)
+
+    def depth_intervals(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics):
+        """Per pixel, the depths whose back-projection lies in the zone: (lo, hi), (H, W) float32.
+
+        Along pixel (u, v)'s ray P(d) = t + d R (x, y, 1) the zone is one interval of d (a
+        sphere and a half-space are convex); lo > hi where the ray misses it.
+        """
+        rays = intrinsics.rays.reshape(-1, 3) @ np.asarray(extrinsics.rotation).T      # d = 1 steps, world
+        origin = np.asarray(extrinsics.translation, dtype=np.float64).reshape(3) - np.asarray(self.center)
+        a = np.einsum('ij,ij->i', rays, rays)
+        b = 2.0 * rays @ origin
+        c = float(origin @ origin) - self.radius ** 2
+        disc = b * b - 4.0 * a * c
+        root = np.sqrt(np.maximum(disc, 0.0))
+        lo = np.where(disc >= 0, (-b - root) / (2.0 * a), np.inf)
+        hi = np.where(disc >= 0, (-b + root) / (2.0 * a), -np.inf)
+        # z(d) = t_z + d r_z >= min_z
+        t_z, r_z = float(extrinsics.translation[2]), rays[:, 2]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            bound = (self.min_z - t_z) / r_z
+        lo = np.where(r_z > 1e-12, np.maximum(lo, bound), lo)
+        hi = np.where(r_z < -1e-12, np.minimum(hi, bound), hi)
+        flat = np.abs(r_z) <= 1e-12
+        missed = flat & (t_z < self.min_z)
+        lo = np.where(missed, np.inf, np.maximum(lo, 0.0))
+        hi = np.where(missed, -np.inf, hi)
+        shape = (intrinsics.height, intrinsics.width)
+        return lo.astype(np.float32).reshape(shape), hi.astype(np.float32).reshape(shape)
+
+
+@njit(cache=True)
+def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2z, e):
+    """Squared distance between segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 > 0)."""
+    d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
+    rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    f = d2x * rx + d2y * ry + d2z * rz
+    if a <= 1e-18:
+        t = min(max(f / e, 0.0), 1.0)
+        s = 0.0
+    else:
+        c = d1x * rx + d1y * ry + d1z * rz
+        b = d1x * d2x + d1y * d2y + d1z * d2z
+        den = a * e - b * b
+        s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-18 * a * e else 0.0
+        t = (b * s + f) / e
+        if t < 0.0:
+            t = 0.0
+            s = min(max(-c / a, 0.0), 1.0)
+        elif t > 1.0:
+            t = 1.0
+            s = min(max((b - c) / a, 0.0), 1.0)
+    x = rx + s * d1x - t * d2x
+    y = ry + s * d1y - t * d2y
+    z = rz + s * d1z - t * d2z
+    return x * x + y * y + z * z
+
+
+@njit(cache=True)
+def _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_len2, seg_reach2,
+              seg_radius2):
+    """Whether a reading at world point P (ray step R(x, y, 1) = (rx, ry, rz)) is the robot."""
+    for i in range(seg_start.shape[0]):
+        ex = px - seg_start[i, 0]
+        ey = py - seg_start[i, 1]
+        ez = pz - seg_start[i, 2]
+        t = (ex * seg_axis[i, 0] + ey * seg_axis[i, 1] + ez * seg_axis[i, 2]) * seg_inv_len2[i]
+        t = min(max(t, 0.0), 1.0)
+        fx_ = ex - t * seg_axis[i, 0]
+        fy_ = ey - t * seg_axis[i, 1]
+        fz_ = ez - t * seg_axis[i, 2]
+        if fx_ * fx_ + fy_ * fy_ + fz_ * fz_ <= seg_reach2[i]:
+            return True
+        if depth_tol > 0.0:
+            # the reading's stretch of ray [P - tol R(x,y,1), P + tol R(x,y,1)] against the axis
+            if seg_inv_len2[i] > 0.0:
+                d2 = _segment_distance2(px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
+                                        px + depth_tol * rx, py + depth_tol * ry, pz + depth_tol * rz,
+                                        seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
+                                        seg_axis[i, 0], seg_axis[i, 1], seg_axis[i, 2],
+                                        1.0 / seg_inv_len2[i])
+            else:
+                d2 = _segment_distance2(seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
+                                        seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
+                                        px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
+                                        2.0 * depth_tol * rx, 2.0 * depth_tol * ry, 2.0 * depth_tol * rz,
+                                        4.0 * depth_tol * depth_tol * (rx * rx + ry * ry + rz * rz))
+            if d2 <= seg_radius2[i]:
+                return True
+    return False
+
+
 @njit(cache=True)
 def _classify_kernel(depth, background, use_background, background_margin, min_depth, max_depth,
                      edge_threshold, fx, fy, cx, cy, rotation, translation, box_min, box_max,
-                     seg_start, seg_axis, seg_inv_len2, seg_reach2, reach_min, reach_max,
-                     codes, mask):
+                     seg_start, seg_axis, seg_inv_len2, seg_reach2, seg_radius2, depth_tol,
+                     reach_min, reach_max, zone_lo, zone_hi, use_zone, codes, mask):
     h, w = depth.shape
     n_segments = seg_start.shape[0]
     for v in range(h):
@@ -106,7 +260,8 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
             if not (d >= min_depth and d <= max_depth):    # NaN fails both
                 codes[v, u] = 0
                 continue
-            if use_background:
+            in_zone = use_zone and zone_lo[v, u] <= d <= zone_hi[v, u]
+            if use_background and not in_zone:
                 b = background[v, u]
                 if b == b and d >= b - background_margin:  # b == b: b has a reading
                     codes[v, u] = 2
@@ -122,31 +277,21 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                         | (depth[vp, um] < nearer) | (depth[vp, u] < nearer) | (depth[vp, up] < nearer)):
                     codes[v, u] = 1
                     continue
-            xc = (u - cx) / fx * d
-            yc = ray_y * d
-            px = rotation[0, 0] * xc + rotation[0, 1] * yc + rotation[0, 2] * d + translation[0]
-            py = rotation[1, 0] * xc + rotation[1, 1] * yc + rotation[1, 2] * d + translation[1]
-            pz = rotation[2, 0] * xc + rotation[2, 1] * yc + rotation[2, 2] * d + translation[2]
+            ray_x = (u - cx) / fx
+            rx = rotation[0, 0] * ray_x + rotation[0, 1] * ray_y + rotation[0, 2]
+            ry = rotation[1, 0] * ray_x + rotation[1, 1] * ray_y + rotation[1, 2]
+            rz = rotation[2, 0] * ray_x + rotation[2, 1] * ray_y + rotation[2, 2]
+            px = rx * d + translation[0]
+            py = ry * d + translation[1]
+            pz = rz * d + translation[2]
             if (px < box_min[0] or px > box_max[0] or py < box_min[1] or py > box_max[1]
                     or pz < box_min[2] or pz > box_max[2]):
                 codes[v, u] = 3
                 continue
-            robot = False
             if (n_segments > 0 and reach_min[0] <= px <= reach_max[0] and reach_min[1] <= py <= reach_max[1]
-                    and reach_min[2] <= pz <= reach_max[2]):
-                for i in range(n_segments):
-                    rx = px - seg_start[i, 0]
-                    ry = py - seg_start[i, 1]
-                    rz = pz - seg_start[i, 2]
-                    t = (rx * seg_axis[i, 0] + ry * seg_axis[i, 1] + rz * seg_axis[i, 2]) * seg_inv_len2[i]
-                    t = min(max(t, 0.0), 1.0)
-                    ex = rx - t * seg_axis[i, 0]
-                    ey = ry - t * seg_axis[i, 1]
-                    ez = rz - t * seg_axis[i, 2]
-                    if ex * ex + ey * ey + ez * ez <= seg_reach2[i]:
-                        robot = True
-                        break
-            if robot:
+                    and reach_min[2] <= pz <= reach_max[2]
+                    and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_len2,
+                                  seg_reach2, seg_radius2)):
                 codes[v, u] = 4
                 continue
             codes[v, u] = 5
@@ -156,7 +301,8 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
 def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
                     min_depth: float, max_depth: float, workspace_min, workspace_max,
                     background=None, background_margin: float = 0.05, robot_segments=None,
-                    self_filter_margin: float = 0.05, depth_edge_threshold: float = 0.0):
+                    self_filter_margin: float = 0.05, depth_edge_threshold: float = 0.0,
+                    self_filter_depth_tolerance: float = 0.0, keep_out=None):
     """Classify every pixel of a depth image (the per-pixel tests of METHOD.md section 2).
 
     Parameters
@@ -177,9 +323,15 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     robot_segments : optional
         See :func:`as_robot_segments`.
     self_filter_margin : float
-        delta_self, metres.
+        delta_self, metres: readings within r_i + delta_self of segment i are the robot.
     depth_edge_threshold : float
         Relative depth jump behind which pixels are dropped; 0 = off.
+    self_filter_depth_tolerance : float
+        delta_depth, metres: a reading is also the robot when the ray within +/- delta_depth of
+        it meets segment i's capsule of radius r_i (0: the 3-D margin alone, METHOD.md's test).
+    keep_out : KeepOutZone or (lo, hi) arrays, optional
+        Readings inside the zone are never background (:meth:`KeepOutZone.depth_intervals`
+        gives the per-pixel depth intervals; pass them to avoid recomputing them every frame).
 
     Returns
     -------
@@ -198,6 +350,18 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
         background_image = np.ascontiguousarray(background, dtype=np.float32)
         if background_image.shape != shape:
             raise ValueError(f'background is {background_image.shape}, depth image is {shape}')
+    if keep_out is None:
+        zone_lo = zone_hi = np.zeros((1, 1), dtype=np.float32)
+    else:
+        zone_lo, zone_hi = keep_out.depth_intervals(intrinsics, extrinsics) \
+            if isinstance(keep_out, KeepOutZone) else keep_out
+        zone_lo = np.ascontiguousarray(zone_lo, dtype=np.float32)
+        zone_hi = np.ascontiguousarray(zone_hi, dtype=np.float32)
+        if zone_lo.shape != shape or zone_hi.shape != shape:
+            raise ValueError(f'keep-out intervals are {zone_lo.shape}, depth image is {shape}')
+    tolerance = float(self_filter_depth_tolerance)
+    if not (np.isfinite(tolerance) and tolerance >= 0):
+        raise ValueError(f'self_filter_depth_tolerance must be >= 0 m, got {self_filter_depth_tolerance}')
     box_min = np.asarray(workspace_min, dtype=np.float64).reshape(3)
     box_max = np.asarray(workspace_max, dtype=np.float64).reshape(3)
     start, end, radius = as_robot_segments(robot_segments)
@@ -206,8 +370,9 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     inv_length2 = np.where(length2 > 0, 1.0 / np.where(length2 > 0, length2, 1.0), 0.0)
     reach = radius + float(self_filter_margin)
     if start.shape[0]:
-        reach_min = np.minimum(start, end).min(axis=0) - reach.max()
-        reach_max = np.maximum(start, end).max(axis=0) + reach.max()
+        grow = max(reach.max(), radius.max() + 1.5 * tolerance)
+        reach_min = np.minimum(start, end).min(axis=0) - grow
+        reach_max = np.maximum(start, end).max(axis=0) + grow
     else:
         reach_min = reach_max = np.zeros(3)
     codes = np.empty(shape, dtype=np.uint8)
@@ -217,7 +382,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
                      float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
                      np.ascontiguousarray(extrinsics.rotation, dtype=np.float64),
                      np.ascontiguousarray(extrinsics.translation, dtype=np.float64).reshape(3),
-                     box_min, box_max, start, axis, inv_length2, reach * reach, reach_min, reach_max,
+                     box_min, box_max, start, axis, inv_length2, reach * reach, radius * radius,
+                     tolerance, reach_min, reach_max, zone_lo, zone_hi, keep_out is not None,
                      codes, mask)
     return codes, mask
 
@@ -297,7 +463,7 @@ def _component_stats(labels, count):
 
 @njit(cache=True)
 def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask, crop_depth,
-                    occluder, edge_depth, mask_depth):
+                    occluder, edge_depth, mask_depth, robot_depth, missing):
     height, width = labels.shape
     crop_h, crop_w = mask.shape
     sums = np.zeros(5)
@@ -307,6 +473,7 @@ def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask
             u = left + c
             k = labels[v, u]
             d = depth[v, u]
+            code = codes[v, u]
             if k == label:
                 mask[r, c] = 1
                 crop_depth[r, c] = d
@@ -315,12 +482,76 @@ def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask
                 sums[1] += (v - cy) / fy * d
                 sums[2] += d
                 sums[3] += 1.0
-            elif codes[v, u] == 1:
+            elif code == 1:
                 edge_depth[r, c] = d
-            elif k > 0 or codes[v, u] == 4:
+            elif k > 0 or code == 4:
                 occluder[r, c] = d
                 sums[4] += 1.0
+                if code == 4:
+                    robot_depth[r, c] = d
+            elif code == 0:
+                missing[r, c] = 1
     return sums
+
+
+@njit(cache=True)
+def _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing_near_robot, fx,
+                    fill_distance, robot_thickness, gap, fill_depth):
+    """Grow the obstacle mask into what hides it (see :func:`extract_component`).
+
+    A breadth-first walk (8-neighbours, chessboard steps) from the mask through robot pixels
+    nearer than the obstacle by more than ``gap``, depth-edge pixels and missing readings next
+    to the robot, at most ``fill_distance`` metres (at the source pixel's depth) from the mask.
+    Writes the assumed depth of every reached pixel into ``fill_depth``; returns the number.
+    """
+    h, w = mask.shape
+    steps = np.full((h, w), -1, np.int32)
+    source = np.zeros((h, w), np.float32)
+    queue_r = np.empty(h * w, np.int32)
+    queue_c = np.empty(h * w, np.int32)
+    tail = 0
+    for r in range(h):
+        for c in range(w):
+            if mask[r, c]:
+                steps[r, c] = 0
+                source[r, c] = crop_depth[r, c]
+                queue_r[tail] = r
+                queue_c[tail] = c
+                tail += 1
+    head = 0
+    filled = 0
+    while head < tail:
+        r, c = queue_r[head], queue_c[head]
+        head += 1
+        k = steps[r, c] + 1
+        ds = source[r, c]
+        if not ds == ds or k * ds / fx > fill_distance:
+            continue
+        for dr in range(-1, 2):
+            for dc in range(-1, 2):
+                rr, cc = r + dr, c + dc
+                if rr < 0 or rr >= h or cc < 0 or cc >= w or steps[rr, cc] >= 0:
+                    continue
+                forward = ds - k * ds / fx
+                robot = robot_depth[rr, cc]
+                if robot == robot:
+                    if not robot < ds - gap:       # the arm is not in front: it hides nothing here
+                        continue
+                    value = max(robot + robot_thickness, forward)
+                elif edge_depth[rr, cc] == edge_depth[rr, cc]:
+                    value = edge_depth[rr, cc]
+                elif missing_near_robot[rr, cc]:
+                    value = forward
+                else:
+                    continue
+                steps[rr, cc] = k
+                source[rr, cc] = ds
+                fill_depth[rr, cc] = value
+                queue_r[tail] = rr
+                queue_c[tail] = cc
+                tail += 1
+                filled += 1
+    return filled
 
 
 
@@ -335,7 +566,8 @@ class ComponentCrop:
     Attributes
     ----------
     mask : numpy.ndarray, shape (h, w), uint8
-        1 on M_k, 0 elsewhere (the margin is 0): what is thinned.
+        1 on M_k and on what the robot may hide of it (``occlusion_fill``), 0 elsewhere: what
+        is thinned.
     extent : numpy.ndarray, shape (h, w), uint8
         M_k plus the depth-edge pixels next to it and what may hide part of it: robot pixels
         and other obstacles' pixels nearer than the farthest M_k pixel within the margin;
@@ -343,11 +575,13 @@ class ComponentCrop:
         distance transform gives the half-widths w_s, so that occluders (the arm passing in
         front of a person) and the image border do not make the obstacle thinner than it is.
     depth : numpy.ndarray, shape (h, w), float32
-        Depth on M_k, NaN elsewhere, metres.
+        Depth on the mask (measured on M_k, assumed where hidden), NaN elsewhere, metres.
     centroid_camera : numpy.ndarray, shape (3,)
         Mean camera-frame position of M_k's back-projected pixels, metres.
     origin : tuple of int
         Image (row, col) of crop pixel (0, 0).
+    hidden_pixels : int
+        Pixels added to the mask where the robot may hide the obstacle (``occlusion_fill``).
     """
 
     mask: np.ndarray
@@ -355,10 +589,12 @@ class ComponentCrop:
     depth: np.ndarray
     centroid_camera: np.ndarray
     origin: tuple
+    hidden_pixels: int = 0
 
 
 def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrinsics,
-                      codes=None, margin: int = 24) -> ComponentCrop:
+                      codes=None, margin: int = 24, occlusion_fill: float = 0.0,
+                      robot_thickness: float = 0.14) -> ComponentCrop:
     """One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
 
     Parameters
@@ -372,10 +608,19 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         Depth, metres, NaN = no reading.
     intrinsics : CameraIntrinsics
     codes : numpy.ndarray, shape (H, W), uint8, optional
-        The PIXEL_* classes; without them ``extent`` is ``mask``.
+        The PIXEL_* classes; without them ``extent`` is ``mask`` and nothing is filled.
     margin : int
         Margin of the crop around the bounding box, pixels (>= 1). Occluders count for the
         width up to this far from M_k, so it bounds how much width an occlusion can restore.
+    occlusion_fill : float
+        How far (m) the obstacle is assumed to continue behind the robot where the robot hides
+        it (0: not at all). The crop grows to hold it. Robot pixels nearer than the obstacle
+        beside them, the depth-edge pixels between, and missing readings next to the robot
+        (its projector shadow) join the mask, at the depth the obstacle has beside the arm
+        brought forward by the distance from it (a limb may bend towards the arm behind it
+        at up to 45 degrees), but never in front of the robot's back (front + thickness).
+    robot_thickness : float
+        What the arm measures along a ray, metres (twice its thickest link's radius).
 
     Returns
     -------
@@ -383,16 +628,23 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     """
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
+    if occlusion_fill > 0.0 and codes is not None:
+        window = depth_m[y0:y0 + h, x0:x0 + w][labels[y0:y0 + h, x0:x0 + w] == label]
+        nearest = float(np.nanmin(window)) if window.size and np.isfinite(window).any() else 1.0
+        m = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     mask = np.zeros((crop_h, crop_w), dtype=np.uint8)
     crop_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
     occluder = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
     edge_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
+    robot_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
+    missing = np.zeros((crop_h, crop_w), dtype=np.uint8)
     mask_depth = np.zeros((crop_h, crop_w), dtype=np.float32)
     codes_image = codes if codes is not None else np.zeros(labels.shape, dtype=np.uint8)
     sums = _extract_kernel(labels, codes_image, depth_m, int(label), top, left,
                            float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
-                           float(intrinsics.cy), mask, crop_depth, occluder, edge_depth, mask_depth)
+                           float(intrinsics.cy), mask, crop_depth, occluder, edge_depth, mask_depth,
+                           robot_depth, missing)
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
@@ -401,6 +653,18 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         farthest = cv2.dilate(mask_depth, np.ones((2 * m + 1,) * 2, np.uint8))
         with np.errstate(invalid='ignore'):
             extent |= (occluder < farthest).astype(np.uint8)   # NaN: not an occluder
+    filled = 0
+    if occlusion_fill > 0.0 and np.isfinite(robot_depth).any():
+        near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
+        fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
+        filled = _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing & near_robot,
+                                 float(intrinsics.fx), float(occlusion_fill), float(robot_thickness),
+                                 0.02, fill_depth)
+        if filled:
+            hidden = np.isfinite(fill_depth)
+            mask = mask | hidden.astype(np.uint8)
+            crop_depth = np.where(hidden, fill_depth, crop_depth)
+            extent |= hidden.astype(np.uint8)
     # Where the crop leaves the image, M_k continues out of view: replicate the image's border
     # row or column there (and the distance transform counts beyond its array as inside).
     height, width = labels.shape
@@ -410,14 +674,18 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     extent[last_row + 1:] = extent[last_row]
     extent[:, :first_col] = extent[:, first_col:first_col + 1]
     extent[:, last_col + 1:] = extent[:, last_col:last_col + 1]
-    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left))
+    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), filled)
 
 
 class BackgroundModel:
     """Per-pixel background depth B: the median of the first ``n_frames`` frames, or loaded.
 
-    Pixels without a reading in every learning frame have no background (NaN) and always count
-    as foreground. :meth:`relearn` forgets B and learns it again from the next frames.
+    Readings the caller marks as the robot (``exclude``) are left out of the median; a pixel
+    whose every reading was the robot (what the arm hides where it stands while the model
+    learns) gets B from its surroundings (``cv2.inpaint``), so the arm's start-up silhouette is
+    not learned as part of the scene. Pixels without any reading have no background (NaN) and
+    always count as foreground. :meth:`relearn` forgets B and learns it again from the next
+    frames.
 
     Parameters
     ----------
@@ -430,7 +698,9 @@ class BackgroundModel:
             raise ValueError(f'background n_frames must be >= 1, got {n_frames}')
         self.n_frames = int(n_frames)
         self._frames = []
+        self._seen = None
         self._depth = None
+        self.hidden_pixels = 0
 
     @property
     def ready(self) -> bool:
@@ -447,8 +717,11 @@ class BackgroundModel:
         """Frames collected so far by the current learning run."""
         return self.n_frames if self.ready and not self._frames else len(self._frames)
 
-    def add(self, depth_m) -> bool:
-        """Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready."""
+    def add(self, depth_m, exclude=None) -> bool:
+        """Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready.
+
+        ``exclude``: (H, W) bool, readings that are not scene (the robot) and must not be learned.
+        """
         if self.ready:
             return True
         depth = np.array(depth_m, dtype=np.float32)
@@ -458,6 +731,13 @@ class BackgroundModel:
             raise ValueError(f'depth image is {depth.shape}, earlier background frames were '
                              f'{self._frames[0].shape}')
         depth[~(depth > 0) | ~np.isfinite(depth)] = np.nan
+        seen = np.isfinite(depth)
+        self._seen = seen if self._seen is None else (self._seen | seen)
+        if exclude is not None:
+            exclude = np.asarray(exclude, dtype=bool)
+            if exclude.shape != depth.shape:
+                raise ValueError(f'exclude mask is {exclude.shape}, depth image is {depth.shape}')
+            depth[exclude] = np.nan
         self._frames.append(depth)
         if len(self._frames) >= self.n_frames:
             stack = np.stack(self._frames)
@@ -465,13 +745,23 @@ class BackgroundModel:
                 import warnings
                 with warnings.catch_warnings():
                     warnings.simplefilter('ignore', RuntimeWarning)   # all-NaN pixels -> NaN
-                    self._depth = np.nanmedian(stack, axis=0).astype(np.float32)
+                    median = np.nanmedian(stack, axis=0).astype(np.float32)
+            hidden = self._seen & ~np.isfinite(median)
+            self.hidden_pixels = int(np.count_nonzero(hidden))
+            if self.hidden_pixels and np.isfinite(median).any():
+                unknown = ~np.isfinite(median)
+                filled = cv2.inpaint(np.where(unknown, 0.0, median).astype(np.float32),
+                                     unknown.astype(np.uint8), 5, cv2.INPAINT_TELEA)
+                median = np.where(hidden, filled, median).astype(np.float32)
+            self._depth = median
             self._frames = []
+            self._seen = None
         return self.ready
 
     def relearn(self):
         """Forget B and learn it again from the next ``n_frames`` frames."""
         self._frames = []
+        self._seen = None
         self._depth = None
 
     reset = relearn
@@ -483,6 +773,7 @@ class BackgroundModel:
             raise ValueError(f'background must be 2-D, got shape {depth.shape}')
         depth[~(depth > 0) | ~np.isfinite(depth)] = np.nan
         self._frames = []
+        self._seen = None
         self._depth = depth
 
     def save(self, path):
@@ -565,15 +856,26 @@ class ObstacleSegmenter:
     intrinsics, extrinsics : CameraIntrinsics, CameraExtrinsics
     params : PerceptionParameters
         Uses min_depth, max_depth, workspace_min/max, background_frames, background_margin,
-        self_filter_margin, opening_kernel, min_component_area, max_obstacles,
-        depth_edge_threshold.
+        self_filter_margin, self_filter_depth_tolerance, opening_kernel, min_component_area,
+        max_obstacles, depth_edge_threshold.
     background : BackgroundModel, optional
         A model to use (e.g. :meth:`BackgroundModel.load`); default: a new one learning from
         the first ``background_frames`` frames, or none when that is 0.
+    keep_out : KeepOutZone, optional
+        Where nothing is background (see the module docstring); None: no zone.
+    fixed_robot : (start (B, 3), end (B, 3), radius (B,)), optional
+        Capsules of robot parts that never move (kinematics.ArmModel.base_capsules), removed
+        with the moving segments by the self-filter.
+
+    Attributes
+    ----------
+    notes : list of str
+        Things worth a warning found while learning the background (taken by the caller).
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics, params,
-                 background: BackgroundModel | None = None):
+                 background: BackgroundModel | None = None, keep_out: KeepOutZone | None = None,
+                 fixed_robot=None):
         self.intrinsics = intrinsics
         self.extrinsics = extrinsics
         self.params = params
@@ -584,23 +886,58 @@ class ObstacleSegmenter:
             if background.depth.shape != shape:
                 raise ValueError(f'background is {background.depth.shape}, camera images are {shape}')
         self.background = background
+        self.keep_out = keep_out
+        self._zone = None if keep_out is None else keep_out.depth_intervals(intrinsics, extrinsics)
+        self._fixed = as_robot_segments(fixed_robot)
+        self.notes = []
+
+    def _robot(self, robot_segments):
+        start, end, radius = as_robot_segments(robot_segments)
+        if not self._fixed[2].size:
+            return start, end, radius
+        return (np.concatenate([start, self._fixed[0]]), np.concatenate([end, self._fixed[1]]),
+                np.concatenate([radius, self._fixed[2]]))
 
     def segment(self, depth_m, robot_segments=None) -> SegmentationResult:
-        """Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`."""
+        """Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`.
+
+        ``robot_segments``: the arm's capsules at the image time (None: no self-filter of the
+        moving arm; its fixed parts are still removed).
+        """
         p = self.params
-        background = None
-        if self.background is not None:
-            if not self.background.ready:
-                self.background.add(depth_m)
-            if self.background.ready:
-                background = self.background.depth
-        learning = self.background is not None and background is None
+        learning = self.background is not None and not self.background.ready
+        background = None if self.background is None or learning else self.background.depth
+        robot = self._robot(robot_segments)
         codes, mask = classify_pixels(depth_m, self.intrinsics, self.extrinsics, p.min_depth,
                                       p.max_depth, p.workspace_min, p.workspace_max, background,
-                                      p.background_margin, robot_segments, p.self_filter_margin,
-                                      p.depth_edge_threshold)
+                                      p.background_margin, robot, p.self_filter_margin,
+                                      p.depth_edge_threshold, p.self_filter_depth_tolerance,
+                                      self._zone)
         if learning:
             mask[:] = 0
+            if self.background.add(depth_m, exclude=codes == PIXEL_ROBOT):
+                self._after_learning()
         labels, label_values, boxes, areas = label_components(
             mask, p.opening_kernel, p.min_component_area, p.max_obstacles)
         return SegmentationResult(codes, labels, label_values, boxes, areas, not learning)
+
+    def _after_learning(self):
+        """Note what the new background holds inside the keep-out zone (it is not used there)."""
+        depth = self.background.depth
+        if self.background.hidden_pixels:
+            self.notes.append(f'background learned; {self.background.hidden_pixels} pixels hidden by the arm '
+                              'throughout were filled in from their surroundings')
+        if self._zone is None:
+            return
+        lo, hi = self._zone
+        with np.errstate(invalid='ignore'):
+            occupied = (depth >= lo) & (depth <= hi)
+        count = int(np.count_nonzero(occupied))
+        if count >= self.params.min_component_area:
+            rows, cols = np.nonzero(occupied)
+            self.notes.append(
+                f'{count} pixels seen while learning the background lie within the arm\'s reach '
+                f'(image rows {rows.min()}-{rows.max()}, columns {cols.min()}-{cols.max()}): a person '
+                'or an object in the workspace. They are not background: whatever is there is treated '
+                'as an obstacle. Clear the workspace and relearn the background (or load one) if it '
+                'is fixed scenery the arm may approach.')

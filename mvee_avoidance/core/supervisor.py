@@ -13,6 +13,14 @@ node, the in-process campaign (mvee_avoidance.campaign) and the tests run the sa
   step, and whenever the two differ by more than ``resync_tolerance``. The obstacles are
   predicted to the tick by their age (now - image stamp).
 - A step that fails or gives a non-finite command holds instead.
+- **Approach speeds** (**choice**): at every new obstacle frame the clearance of each robot
+  segment, for the arm where it is now, is measured against the last ``approach_frames``
+  frames' primitives; minus the least-squares slope of those clearances over their image
+  stamps is how fast the obstacles' own motion closes on that segment, handed to the control
+  law. A reaching hand moves at up to 2 m/s while the person's centroid, which the tracker's
+  velocity follows, hardly moves; the clearance's own rate sees the hand, whatever capsules
+  perception cut it into, and the fit over several frames keeps the frame-to-frame noise of
+  the perceived clearance (1-3 cm) from reading as a metre per second.
 
 Times are seconds on one clock (the node's: sim time with use_sim_time). Inputs are trusted to
 be of the right shapes (the node converts and checks messages first).
@@ -21,14 +29,21 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from mvee_avoidance.core.geometry import PrimitiveSet
+from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
 from mvee_avoidance.core.safety import RUNNING
 
-__all__ = ['Accepted', 'CommandSupervisor', 'Tick']
+__all__ = ['APPROACH_LIMIT', 'Accepted', 'CommandSupervisor', 'Tick']
+
+#: Measured approach speeds are clipped to this (m/s); an obstacle appearing next to a segment
+#: counts as approaching at it.
+APPROACH_LIMIT = 3.0
+#: Clearances above this (m) count as this in the approach estimate (nothing seen = far away).
+APPEAR_DISTANCE = 1.5
 
 
 class Accepted(enum.Enum):
@@ -102,6 +117,9 @@ class CommandSupervisor:
         self._q_command = None
         self._hold_q = None
         self._hold_cause = None
+        n_segments = getattr(getattr(controller, 'model', None), 'n_segments', 0)
+        self._approach = np.zeros(n_segments)
+        self._history = deque()
 
     # ------------------------------------------------------------------ inputs
     def set_controller(self, controller, input_timeout: float | None = None,
@@ -140,6 +158,7 @@ class CommandSupervisor:
         """
         if self._obstacle_stamp is not None and stamp < self._obstacle_stamp:
             return Accepted.OUT_OF_ORDER
+        self._update_approach(primitives, stamp, not_ready is None)
         self._obstacles = primitives
         self._velocity = (np.array(velocity, dtype=np.float64, order='C') if len(primitives)
                           else None)
@@ -147,6 +166,38 @@ class CommandSupervisor:
         self._obstacle_arrival = float(now)
         self._not_ready = not_ready
         return Accepted.TAKEN
+
+    def _update_approach(self, primitives, stamp: float, usable: bool):
+        model = getattr(self.controller, 'model', None)
+        if model is None or self._q is None or not usable or not self.needs_obstacles:
+            self._approach[:] = 0.0
+            self._history.clear()
+            return
+        if self._history and not stamp > self._history[-1][0]:
+            return
+        self._history.append((float(stamp), primitives))
+        frames = self.controller.params.approach_frames
+        while len(self._history) > frames:
+            self._history.popleft()
+        if len(self._history) < 2:
+            self._approach[:] = 0.0
+            return
+        # Every kept frame against the arm as it is now, so that only the obstacles' motion counts.
+        skeleton = model.skeleton(self._q)
+        times = np.array([t for t, _ in self._history])
+        clearance = np.array([segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                                     p).minimum()[0] if len(p)
+                              else np.full(model.n_segments, np.inf) for _, p in self._history])
+        # capped so that an obstacle appearing out of nothing reads as a fast approach, not inf
+        clearance = np.minimum(clearance, APPEAR_DISTANCE)
+        centred = times - times.mean()
+        slope = centred @ (clearance - clearance.mean(axis=0)) / float(centred @ centred)
+        self._approach = np.clip(-slope, -APPROACH_LIMIT, APPROACH_LIMIT)
+
+    @property
+    def segment_approach(self) -> np.ndarray:
+        """(S,) filtered speed at which the obstacles close on each segment, m/s (> 0 approaching)."""
+        return self._approach.copy()
 
     def set_goal(self, goal):
         """The tool goal (3,) m, or None (no valid goal: hold)."""
@@ -208,7 +259,7 @@ class CommandSupervisor:
         try:
             q_next, diagnostics, state = self.controller.step_unchecked(
                 np.array(q_k), np.array(self._qdot), np.array(self._goal), obstacles,
-                velocity, float(age), self.state)
+                velocity, float(age), self.state, np.maximum(self._approach, 0.0))
         except ValueError as error:
             tick = self._hold('control step failed')
             return Tick(tick.command, None, tick.hold_cause, resumed, f'control step failed: {error}')
@@ -219,6 +270,10 @@ class CommandSupervisor:
         self.state = state
         self._q_command = q_next
         return Tick(q_next, diagnostics, None, resumed)
+
+    def hold(self, cause: str) -> Tick:
+        """Hold this tick for a reason of the caller's (the command is the held position)."""
+        return self._hold(cause)
 
     def _hold(self, cause: str) -> Tick:
         if self._hold_cause is None:

@@ -1,9 +1,10 @@
-"""numba kernel of the analytic depth renderer (mvee_avoidance.sim.raycast).
+"""numba kernels of the analytic depth renderer (mvee_avoidance.sim.raycast) and of compositing.
 
 For every primitive, the pixels of its projected bounding box are intersected with it
 analytically: ray p(t) = t (x, y, 1) in the camera optical frame, x = (u - cx) / fx,
-y = (v - cy) / fy, so the ray parameter t is the optical depth itself. Compiled on first use
-and cached on disk.
+y = (v - cy) / fy, so the ray parameter t is the optical depth itself. The primitives can be
+drawn straight over a copy of the static layer with compose's tie rule, which gives the same
+images as drawing them alone and composing. Compiled on first use and cached on disk.
 """
 import math
 
@@ -33,7 +34,11 @@ def _sphere(dx, dy, dd, cx, cy, cz, r):
 
 @njit(cache=True)
 def _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped_cylinder):
-    """Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r."""
+    """Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r.
+
+    The reference form of the intersection; `_draw_capsule` evaluates the same expressions with
+    the per-primitive terms hoisted out of the pixel loop and calls this one for its rare cases.
+    """
     bax, bay, baz = bx - ax, by - ay, bz - az
     oax, oay, oaz = -ax, -ay, -az
     baba = bax * bax + bay * bay + baz * baz
@@ -74,45 +79,184 @@ def _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped_cylinder):
     return _sphere(dx, dy, dd, bx, by, bz, r)
 
 
+@njit(cache=True, inline='always')
+def _wins(t, current, is_static):
+    """Whether hit t replaces the surface at depth `current` (a static layer's when is_static)."""
+    return not static_nearer(current, t) if is_static else t < current
+
+
+@njit(cache=True, inline='always')
+def static_nearer(static_depth, moving_depth):
+    """Whether a static surface beats a moving one (compose, raycast): nearer by more than TIE_TOLERANCE.
+
+    Surfaces within TIE_TOLERANCE of each other count as coplanar and go to the moving layer:
+    the arm's base plate is flush with the pedestal top, and the two layers' depths differ in
+    the last float32 bits.
+    """
+    return static_depth < moving_depth - TIE_TOLERANCE
+
+
 @njit(cache=True)
-def _box(dx, dy, cx, cy, cz, rot, hx, hy, hz):
-    """Nearest t > 0 where ray t d enters the box (centre c, axes = columns of rot, half h)."""
-    t_near, t_far = -np.inf, np.inf
+def _draw_sphere(window, dxs, cy, fy, cx_, cy_, cz_, r, near, far, hit, out):
+    """Sphere centre c, radius r over the window's pixels (same arithmetic as _sphere)."""
+    v0, v1, u0, u1 = window
+    body, label, instance = hit
+    depth, ids, static, depth32, labels, instances = out
+    labelled = depth32.size > 0
+    c = cx_ * cx_ + cy_ * cy_ + cz_ * cz_ - r * r
+    for v in range(v0, v1 + 1):
+        dy = (v - cy) / fy
+        for u in range(u0, u1 + 1):
+            dx = dxs[u]
+            dd = dx * dx + dy * dy + 1.0
+            b = dx * cx_ + dy * cy_ + cz_
+            h = b * b - dd * c
+            if h < 0.0:
+                continue
+            t = (b - math.sqrt(h)) / dd
+            # the writes stay inline: behind a helper taking the arrays this loop runs 3x slower
+            if near <= t <= far and _wins(t, depth[v, u], static[v, u]):
+                depth[v, u] = t
+                ids[v, u] = body
+                static[v, u] = False
+                if labelled:
+                    depth32[v, u] = t
+                    labels[v, u] = label
+                    instances[v, u] = instance
+
+
+@njit(cache=True)
+def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, far, hit, out):
+    """_capsule over the window's pixels, the same arithmetic with its per-primitive terms hoisted."""
+    v0, v1, u0, u1 = window
+    body, label, instance = hit
+    depth, ids, static, depth32, labels, instances = out
+    labelled = depth32.size > 0
+    bax, bay, baz = bx - ax, by - ay, bz - az
+    oax, oay, oaz = -ax, -ay, -az
+    baba = bax * bax + bay * bay + baz * baz
+    baoa = bax * oax + bay * oay + baz * oaz
+    oaoa = oax * oax + oay * oay + oaz * oaz
+    k0 = baba * oaoa - baoa * baoa - r * r * baba
+    degenerate = baba < 1e-18
+    for v in range(v0, v1 + 1):
+        dy = (v - cy) / fy
+        for u in range(u0, u1 + 1):
+            dx = dxs[u]
+            dd = dx * dx + dy * dy + 1.0
+            if degenerate:
+                t = _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped)
+            else:
+                bard = bax * dx + bay * dy + baz
+                rdoa = dx * oax + dy * oay + oaz
+                k2 = baba * dd - bard * bard
+                k1 = baba * rdoa - baoa * bard
+                if k2 <= 1e-12 * baba * dd:
+                    t = _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped)
+                else:
+                    h = k1 * k1 - k2 * k0
+                    if h < 0.0:
+                        continue
+                    sq = math.sqrt(h)
+                    t = (-k1 - sq) / k2
+                    y = baoa + t * bard
+                    if 0.0 < y < baba:
+                        pass
+                    elif capped:
+                        if abs(bard) < 1e-300:
+                            continue
+                        t = ((0.0 if y <= 0.0 else baba) - baoa) / bard
+                        if not abs(k1 + k2 * t) < sq:
+                            continue
+                    elif y <= 0.0:
+                        t = _sphere(dx, dy, dd, ax, ay, az, r)
+                    else:
+                        t = _sphere(dx, dy, dd, bx, by, bz, r)
+            if near <= t <= far and _wins(t, depth[v, u], static[v, u]):  # as in _draw_sphere
+                depth[v, u] = t
+                ids[v, u] = body
+                static[v, u] = False
+                if labelled:
+                    depth32[v, u] = t
+                    labels[v, u] = label
+                    instances[v, u] = instance
+
+
+@njit(cache=True)
+def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hit, out):
+    """Box (centre c, axes = columns of rot, half extents h) over the window's pixels: nearest
+    t > 0 where the ray enters it."""
+    v0, v1, u0, u1 = window
+    body, label, instance = hit
+    depth, ids, static, depth32, labels, instances = out
+    labelled = depth32.size > 0
     half = (hx, hy, hz)
+    origin = np.empty(3)
     for i in range(3):
         # ray origin and direction in the box frame: o = R^T (0 - c), dir = R^T d
-        o = -(rot[0, i] * cx + rot[1, i] * cy + rot[2, i] * cz)
-        direction = rot[0, i] * dx + rot[1, i] * dy + rot[2, i]
-        if abs(direction) < 1e-300:
-            if abs(o) > half[i]:
-                return np.inf
-            continue
-        t1 = (-half[i] - o) / direction
-        t2 = (half[i] - o) / direction
-        if t1 > t2:
-            t1, t2 = t2, t1
-        t_near = max(t_near, t1)
-        t_far = min(t_far, t2)
-        if t_near > t_far:
-            return np.inf
-    return t_near if t_near > 0.0 else np.inf
+        origin[i] = -(rot[0, i] * cx_ + rot[1, i] * cy_ + rot[2, i] * cz_)
+    for v in range(v0, v1 + 1):
+        dy = (v - cy) / fy
+        for u in range(u0, u1 + 1):
+            dx = dxs[u]
+            t_near, t_far = -np.inf, np.inf
+            for i in range(3):
+                o = origin[i]
+                direction = rot[0, i] * dx + rot[1, i] * dy + rot[2, i]
+                if abs(direction) < 1e-300:
+                    if abs(o) > half[i]:
+                        t_near = np.inf
+                        break
+                    continue
+                t1 = (-half[i] - o) / direction
+                t2 = (half[i] - o) / direction
+                if t1 > t2:
+                    t1, t2 = t2, t1
+                t_near = max(t_near, t1)
+                t_far = min(t_far, t2)
+                if t_near > t_far:
+                    t_near = np.inf
+                    break
+            if not t_near > 0.0:
+                continue
+            t = t_near
+            if near <= t <= far and _wins(t, depth[v, u], static[v, u]):  # as in _draw_sphere
+                depth[v, u] = t
+                ids[v, u] = body
+                static[v, u] = False
+                if labelled:
+                    depth32[v, u] = t
+                    labels[v, u] = label
+                    instances[v, u] = instance
 
 
 @njit(cache=True)
-def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth, ids):
-    """Draw every primitive row of `prims` (N, ROW), world frame, into depth (H, W) and ids (H, W).
+def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut, instances_lut, out):
+    """Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
 
-    depth holds the nearest optical z found so far (inf = nothing) and is updated in place;
-    ids receives the primitive's body id where it is nearest. Hits outside [near, far] are
+    out = (depth, ids, static, depth32, labels, instances), each (H, W): depth (float64) holds
+    the nearest optical z found so far (inf = nothing) and is updated in place; ids (int32)
+    receives the primitive's body id where it is nearest; static (bool) marks the pixels whose
+    depth and id are still a static layer's (see compose): a primitive's hit replaces those
+    unless static_nearer, and clears the mark. Where a primitive is nearest, depth32 (float32)
+    gets its depth and labels / instances the body's entries of labels_lut / instances_lut
+    (indexed by id + 1); pass those three empty to skip them. Hits outside [near, far] are
     ignored.
     """
+    depth = out[0]
     height, width = depth.shape
     rot = np.empty((3, 3))
+    pts = np.empty((2, 3))
+    lo = np.empty(3)
+    hi = np.empty(3)
+    extent = np.empty(3)
+    dxs = np.empty(width)
+    for u in range(width):
+        dxs[u] = (u - cx) / fx
     for k in range(prims.shape[0]):
         kind = int(prims[k, 0])
         body = int(prims[k, 1])
         # endpoints / centre into the camera frame: Pc = R^T (Pw - t)
-        pts = np.empty((2, 3))
         for e in range(2):
             wx = prims[k, 2 + 3 * e] - translation_wc[0]
             wy = prims[k, 3 + 3 * e] - translation_wc[1]
@@ -126,18 +270,13 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth
                     rot[i, j] = 0.0
                     for m in range(3):
                         rot[i, j] += rotation_wc[m, i] * prims[k, 9 + 3 * m + j]
-            extent = np.empty(3)
             for i in range(3):
                 extent[i] = (abs(rot[i, 0]) * prims[k, 18] + abs(rot[i, 1]) * prims[k, 19]
                              + abs(rot[i, 2]) * prims[k, 20])
-            lo = np.empty(3)
-            hi = np.empty(3)
             for i in range(3):
                 lo[i] = pts[0, i] - extent[i]
                 hi[i] = pts[0, i] + extent[i]
         else:
-            lo = np.empty(3)
-            hi = np.empty(3)
             for i in range(3):
                 lo[i] = min(pts[0, i], pts[1, i]) - radius
                 hi[i] = max(pts[0, i], pts[1, i]) + radius
@@ -160,42 +299,30 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth
             umax = max(umax, u)
             vmin = min(vmin, v)
             vmax = max(vmax, v)
-        u0 = max(0, int(math.floor(umin)))
-        u1 = min(width - 1, int(math.ceil(umax)))
-        v0 = max(0, int(math.floor(vmin)))
-        v1 = min(height - 1, int(math.ceil(vmax)))
-        for v in range(v0, v1 + 1):
-            dy = (v - cy) / fy
-            for u in range(u0, u1 + 1):
-                dx = (u - cx) / fx
-                dd = dx * dx + dy * dy + 1.0
-                if kind == SPHERE:
-                    t = _sphere(dx, dy, dd, pts[0, 0], pts[0, 1], pts[0, 2], radius)
-                elif kind == CAPSULE or kind == CYLINDER:
-                    t = _capsule(dx, dy, dd, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1],
-                                 pts[1, 2], radius, kind == CYLINDER)
-                else:
-                    t = _box(dx, dy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18], prims[k, 19],
-                             prims[k, 20])
-                if near <= t <= far and t < depth[v, u]:
-                    depth[v, u] = t
-                    ids[v, u] = body
+        window = (max(0, int(math.floor(vmin))), min(height - 1, int(math.ceil(vmax))),
+                  max(0, int(math.floor(umin))), min(width - 1, int(math.ceil(umax))))
+        if window[0] > window[1] or window[2] > window[3]:
+            continue
+        hit = (body, int(labels_lut[body + 1]), int(instances_lut[body + 1])) if labels_lut.size else (body, 0, 0)
+        if kind == SPHERE:
+            _draw_sphere(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], radius, near, far, hit, out)
+        elif kind == CAPSULE or kind == CYLINDER:
+            _draw_capsule(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1],
+                          pts[1, 2], radius, kind == CYLINDER, near, far, hit, out)
+        else:
+            _draw_box(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18], prims[k, 19],
+                      prims[k, 20], near, far, hit, out)
 
 
 @njit(cache=True)
 def compose(static_depth, static_ids, depth, ids, labels_lut, instances_lut,
             out_depth, out_ids, out_labels, out_instances):
-    """Per pixel: the nearer of the static layer and the moving layer, its body id, the body's
-    label and person instance (lookup tables indexed by id + 1).
-
-    Surfaces within TIE_TOLERANCE of each other count as coplanar and go to the moving layer:
-    the arm's base plate is flush with the pedestal top, and the two layers' depths differ in
-    the last float32 bits.
-    """
+    """Per pixel: the nearer of the static layer and the moving layer (static_nearer), its body
+    id, the body's label and person instance (lookup tables indexed by id + 1)."""
     height, width = depth.shape
     for v in range(height):
         for u in range(width):
-            if static_depth[v, u] < depth[v, u] - TIE_TOLERANCE:
+            if static_nearer(static_depth[v, u], depth[v, u]):
                 d, body = static_depth[v, u], static_ids[v, u]
             else:
                 d, body = depth[v, u], ids[v, u]

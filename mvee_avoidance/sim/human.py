@@ -104,6 +104,12 @@ class BodyDimensions:
         return self.thigh_length + self.shank_length
 
 
+def _norm(v) -> float:
+    """Euclidean norm of a 3-tuple, as numpy.linalg.norm computes it (sqrt of numpy's dot)."""
+    v = np.array(v)
+    return math.sqrt(v.dot(v))
+
+
 class Capsules(NamedTuple):
     """World capsules: axis endpoints a, b (N, 3) and radius (N,), metres."""
 
@@ -420,38 +426,48 @@ class Person:
                 return reach.weight(t), reach.target
         return 0.0, None
 
-    def _arm_points(self, side: float, shoulder: np.ndarray, swing: float, weight: float,
-                    target_body) -> tuple[np.ndarray, np.ndarray]:
-        """Elbow and palm positions (body frame) by two-link IK with the elbow back-out-down."""
+    def _arm_points(self, side: float, shoulder: tuple, swing: float, weight: float, target_body) -> tuple:
+        """Elbow and palm positions (body frame, 3-tuples) by two-link IK with the elbow back-out-down.
+
+        On Python floats (numpy's per-call overhead dominates on 3-vectors); the dot products
+        stay numpy's, so the results are those of the same formulas on arrays, bit for bit.
+        """
         body = self.body
         l1, l2 = body.upper_arm_length, body.forearm_length
         scale = body.arm_length / 0.64
-        rest = np.array([0.10 * scale, side * 0.03 * scale, -0.61 * scale])
+        rest_x, rest_y, rest_z = 0.10 * scale, side * 0.03 * scale, -0.61 * scale
         c, s = math.cos(swing), math.sin(swing)
-        rest = np.array([c * rest[0] - s * rest[2], rest[1], s * rest[0] + c * rest[2]])
-        hand = shoulder + rest
+        rest_x, rest_z = c * rest_x - s * rest_z, s * rest_x + c * rest_z
+        sx, sy, sz = shoulder
+        hand = (sx + rest_x, sy + rest_y, sz + rest_z)
         if weight > 0.0:
-            hand = (1.0 - weight) * hand + weight * target_body
-        reach = hand - shoulder
-        distance = float(np.linalg.norm(reach))
+            keep = 1.0 - weight
+            hand = (keep * hand[0] + weight * target_body[0], keep * hand[1] + weight * target_body[1],
+                    keep * hand[2] + weight * target_body[2])
+        reach = (hand[0] - sx, hand[1] - sy, hand[2] - sz)
+        distance = _norm(reach)
         limit_high = (l1 + l2) * (1.0 - 1e-6)
         limit_low = abs(l1 - l2) + 1e-6
         if distance > limit_high or distance < limit_low:
             clamped = min(max(distance, limit_low), limit_high)
-            reach = reach * (clamped / max(distance, 1e-12))
-            hand = shoulder + reach
+            factor = clamped / max(distance, 1e-12)
+            reach = (reach[0] * factor, reach[1] * factor, reach[2] * factor)
+            hand = (sx + reach[0], sy + reach[1], sz + reach[2])
             distance = clamped
-        axis = reach / distance
-        pole = np.array([-0.6, side * 0.5, -1.0])
-        perpendicular = pole - (pole @ axis) * axis
-        norm = float(np.linalg.norm(perpendicular))
+        ax, ay, az = reach[0] / distance, reach[1] / distance, reach[2] / distance
+        pole = (-0.6, side * 0.5, -1.0)
+        along = float(np.dot(pole, (ax, ay, az)))
+        perpendicular = (pole[0] - along * ax, pole[1] - along * ay, pole[2] - along * az)
+        norm = _norm(perpendicular)
         if norm < 1e-9:  # reach along the pole: any perpendicular works
-            perpendicular = np.cross(axis, [0.0, 1.0, 0.0])
-            norm = float(np.linalg.norm(perpendicular))
-        perpendicular /= norm
+            perpendicular = tuple(np.cross((ax, ay, az), (0.0, 1.0, 0.0)).tolist())
+            norm = _norm(perpendicular)
+        px, py, pz = perpendicular[0] / norm, perpendicular[1] / norm, perpendicular[2] / norm
         cos_a = (l1 * l1 + distance * distance - l2 * l2) / (2.0 * l1 * distance)
         cos_a = min(1.0, max(-1.0, cos_a))
-        elbow = shoulder + l1 * (cos_a * axis + math.sqrt(1.0 - cos_a * cos_a) * perpendicular)
+        sin_a = math.sqrt(1.0 - cos_a * cos_a)
+        elbow = (sx + l1 * (cos_a * ax + sin_a * px), sy + l1 * (cos_a * ay + sin_a * py),
+                 sz + l1 * (cos_a * az + sin_a * pz))
         return elbow, hand
 
     def capsules_at(self, t: float) -> Capsules:
@@ -470,36 +486,29 @@ class Person:
         swing_arm = -0.6 * swing_leg  # arms swing opposite to the leg on their side
 
         cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
-        a = np.empty((10, 3))
-        b = np.empty((10, 3))
-        a[0] = (0.0, 0.0, body.torso_bottom)
-        b[0] = (0.0, 0.0, body.torso_top)
-        a[1] = (0.0, 0.0, body.head_bottom)
-        b[1] = (0.0, 0.0, body.head_top)
+        a = [(0.0, 0.0, body.torso_bottom), (0.0, 0.0, body.head_bottom)] + [None] * 8
+        b = [(0.0, 0.0, body.torso_top), (0.0, 0.0, body.head_top)] + [None] * 8
         for index, (arm, side, leg_sign) in enumerate((('left', 1.0, 1.0), ('right', -1.0, -1.0))):
-            shoulder = np.array([0.0, side * body.shoulder_half_width, body.shoulder_height])
+            shoulder = (0.0, side * body.shoulder_half_width, body.shoulder_height)
             weight, target = self._reach_state(arm, t)
             target_body = None
             if target is not None:
                 dx, dy = target[0] - x, target[1] - y
-                target_body = np.array([cos_yaw * dx + sin_yaw * dy, -sin_yaw * dx + cos_yaw * dy,
-                                        target[2] - self.floor_z])
+                target_body = (cos_yaw * dx + sin_yaw * dy, -sin_yaw * dx + cos_yaw * dy, target[2] - self.floor_z)
             elbow, hand = self._arm_points(side, shoulder, leg_sign * swing_arm, weight, target_body)
-            a[2 + 2 * index] = shoulder
-            b[2 + 2 * index] = elbow
-            a[3 + 2 * index] = elbow
-            b[3 + 2 * index] = hand
+            a[2 + 2 * index], b[2 + 2 * index] = shoulder, elbow
+            a[3 + 2 * index], b[3 + 2 * index] = elbow, hand
             theta = leg_sign * swing_leg
-            direction = np.array([math.sin(theta), 0.0, -math.cos(theta)])
-            hip = np.array([0.0, side * body.hip_half_width, body.hip_height])
-            knee = hip + body.thigh_length * direction
-            a[6 + 2 * index] = hip
-            b[6 + 2 * index] = knee
+            leg_x, leg_z = math.sin(theta), -math.cos(theta)      # the leg's direction (x, 0, z)
+            thigh, shank = body.thigh_length, body.shank_length
+            hip = (0.0, side * body.hip_half_width, body.hip_height)
+            knee = (hip[0] + thigh * leg_x, hip[1], hip[2] + thigh * leg_z)
+            a[6 + 2 * index], b[6 + 2 * index] = hip, knee
             a[7 + 2 * index] = knee
-            b[7 + 2 * index] = knee + body.shank_length * direction
+            b[7 + 2 * index] = (knee[0] + shank * leg_x, knee[1], knee[2] + shank * leg_z)
         rotation = np.array([[cos_yaw, -sin_yaw, 0.0], [sin_yaw, cos_yaw, 0.0], [0.0, 0.0, 1.0]])
         offset = np.array([x, y, self.floor_z])
-        return Capsules(a @ rotation.T + offset, b @ rotation.T + offset, self._radii.copy())
+        return Capsules(np.array(a) @ rotation.T + offset, np.array(b) @ rotation.T + offset, self._radii.copy())
 
     def capsule_velocities_at(self, t: float, h: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
         """Velocities of the capsule endpoints (10, 3) each, m/s, by central differences (step h)."""

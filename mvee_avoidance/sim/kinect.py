@@ -26,6 +26,9 @@ Sensor model (`apply_sensor_model`), each part switchable:
 * mixed pixels at depth discontinuities go missing with a probability;
 * readings outside [min_range, max_range] are missing; 1 mm quantisation (16UC1 in mm, 0 = no
   reading; 32FC1 in m, NaN = no reading).
+
+The normals of the axial noise come from a fixed bank of pre-drawn standard normals
+(`normal_bank`), read at an offset drawn per frame; see apply_sensor_model.
 """
 from __future__ import annotations
 
@@ -135,8 +138,30 @@ def axial_sigma(z, axial) -> np.ndarray:
     return a + b * (z - z0) ** 2
 
 
+#: Standard normals in the shared bank the axial noise is read from (float32, 16 MB).
+NORMAL_BANK_SIZE = 1 << 22
+_NORMAL_BANK_SEED = 20120312
+_normal_bank = None
+
+
+def normal_bank() -> np.ndarray:
+    """The process-wide bank of NORMAL_BANK_SIZE standard normals (float32, read-only).
+
+    Drawn once, on first use, from a fixed seed, so every process holds the same bank; each
+    frame reads a window of it at an offset drawn from that frame's generator
+    (apply_sensor_model).
+    """
+    global _normal_bank
+    if _normal_bank is None:
+        bank = np.random.default_rng(_NORMAL_BANK_SEED).standard_normal(NORMAL_BANK_SIZE, dtype=np.float32)
+        bank.flags.writeable = False
+        _normal_bank = bank
+    return _normal_bank
+
+
 def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator, fx: float,
-                       min_range: float, max_range: float) -> tuple[np.ndarray, np.ndarray]:
+                       min_range: float, max_range: float, bank: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Turn exact depth into what the sensor reports.
 
     In order: projector shadows (no reading where a nearer surface blocks the IR projector,
@@ -147,6 +172,13 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
     probability `noise.edge_dropout`; Gaussian axial noise with sigma(z) = a + b (z - z0)^2;
     readings outside [min_range, max_range] go missing; 1 mm quantisation.
 
+    The axial noise of a frame is a window of a fixed bank of independent standard normals,
+    read from an offset drawn per frame instead of drawing ~300k normals (3.5 ms at 640x480):
+    independent from pixel to pixel, and a pixel's values in two frames come from the same
+    bank entry with probability about 1 / bank size. Two frames' windows may overlap, so a
+    frame can repeat part of another's noise shifted to other pixels, which no per-pixel or
+    neighbourhood statistic sees.
+
     Parameters
     ----------
     true_depth : array_like, shape (H, W)
@@ -155,12 +187,16 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
         With ``noise.enabled`` false the depth is only limited to the range (and rounded to
         millimetres in the 16UC1 output; the 32FC1 output stays exact).
     rng : numpy.random.Generator
-        Source of the noise (draws: one uniform per discontinuity pixel, then one normal per
-        remaining surface pixel, in row-major order).
+        Source of the randomness (draws: when there is dropout, one uniform ``rng.random()``
+        per unshadowed discontinuity pixel, row-major; then, when there is axial noise, one
+        offset ``rng.integers(bank.size)``: the k-th surface pixel neither shadowed nor
+        dropped, row-major, gets the standard normal ``bank[(offset + k) % bank.size]``).
     fx : float
         Horizontal focal length (pixels), for the projector shadow.
     min_range, max_range : float
         Valid reading range, metres.
+    bank : numpy.ndarray, shape (N,), float32, optional
+        Standard normals the axial noise is read from (default: :func:`normal_bank`).
 
     Returns
     -------
@@ -174,22 +210,24 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
         raise ValueError(f'true_depth must be a 2-D image, got shape {z.shape}')
     state = np.empty(z.shape, dtype=np.uint8)
     enabled = noise.enabled
-    _kernels.classify(z, float(fx), float(noise.projector_baseline) if enabled else 0.0,
-                      float(noise.edge_jump[0]), float(noise.edge_jump[1]), int(noise.edge_width_px),
-                      bool(enabled and noise.edge_dropout > 0.0), state)
-    if enabled and noise.edge_dropout > 0.0:
-        edges = np.flatnonzero(state == _kernels.EDGE)
-        state.flat[edges[rng.random(edges.size) < noise.edge_dropout]] = _kernels.NO_SURFACE
+    dropout = bool(enabled and noise.edge_dropout > 0.0)
+    edges = _kernels.classify(z, float(fx), float(noise.projector_baseline) if enabled else 0.0,
+                              float(noise.edge_jump[0]), float(noise.edge_jump[1]), int(noise.edge_width_px),
+                              dropout, state)
+    uniforms = rng.random(edges) if dropout else np.empty(0)
     a, b, z0 = noise.axial
+    offset = 0
     if enabled and (a > 0.0 or b > 0.0):
-        count = int(np.count_nonzero((state == _kernels.SURFACE) | (state == _kernels.EDGE)))
-        normals = rng.standard_normal(count, dtype=np.float32)
+        normals = normal_bank() if bank is None else np.ascontiguousarray(bank, dtype=np.float32)
+        if normals.ndim != 1 or normals.size == 0:
+            raise ValueError(f'the normal bank must be a non-empty 1-D array, got shape {normals.shape}')
+        offset = int(rng.integers(normals.size))
     else:
         normals = np.empty(0, dtype=np.float32)
     depth_mm = np.empty(z.shape, dtype=np.uint16)
     depth_m = np.empty(z.shape, dtype=np.float32)
-    _kernels.finalize(z, state, normals, float(a), float(b), float(z0), float(min_range), float(max_range),
-                      bool(enabled and noise.quantize), depth_mm, depth_m)
+    _kernels.finalize(z, state, uniforms, float(noise.edge_dropout), normals, offset, float(a), float(b), float(z0),
+                      float(min_range), float(max_range), bool(enabled and noise.quantize), depth_mm, depth_m)
     return depth_mm, depth_m
 
 

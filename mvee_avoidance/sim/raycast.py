@@ -105,6 +105,20 @@ def box_primitive(center, rotation, half_extents, body: int) -> np.ndarray:
     return row
 
 
+_NO_LABELS = (np.zeros(0, dtype=np.uint8), np.zeros(0, dtype=np.int16))
+
+
+def _cast(camera, prims: np.ndarray, luts, out) -> None:
+    intrinsics = camera.intrinsics
+    prims = np.ascontiguousarray(prims, dtype=np.float64)
+    if prims.ndim != 2 or prims.shape[1] != ROW:
+        raise ValueError(f'primitives must have shape (N, {ROW}), got {prims.shape}')
+    if len(prims):
+        _kernels.raycast(prims, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
+                         np.ascontiguousarray(camera.rotation), np.ascontiguousarray(camera.position),
+                         camera.near, camera.far, *luts, out)
+
+
 def render_primitives(camera, prims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of primitive rows, exact.
 
@@ -113,14 +127,33 @@ def render_primitives(camera, prims: np.ndarray) -> tuple[np.ndarray, np.ndarray
     camera : mvee_avoidance.sim.kinect.DepthCamera
     prims : numpy.ndarray, shape (N, ROW)
     """
-    intrinsics = camera.intrinsics
-    depth = np.full((intrinsics.height, intrinsics.width), np.inf)
-    ids = np.full((intrinsics.height, intrinsics.width), -1, dtype=np.int32)
-    prims = np.ascontiguousarray(prims, dtype=np.float64)
-    if prims.ndim != 2 or prims.shape[1] != ROW:
-        raise ValueError(f'primitives must have shape (N, {ROW}), got {prims.shape}')
-    if len(prims):
-        _kernels.raycast(prims, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
-                         np.ascontiguousarray(camera.rotation), np.ascontiguousarray(camera.position),
-                         camera.near, camera.far, depth, ids)
+    shape = (camera.intrinsics.height, camera.intrinsics.width)
+    depth = np.full(shape, np.inf)
+    ids = np.full(shape, -1, dtype=np.int32)
+    empty = (np.zeros((0, 0), dtype=np.float32), np.zeros((0, 0), dtype=np.uint8), np.zeros((0, 0), dtype=np.int16))
+    _cast(camera, prims, _NO_LABELS, (depth, ids, np.zeros(shape, dtype=np.bool_), *empty))
     return depth, ids
+
+
+def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray, instances_lut: np.ndarray):
+    """Primitive rows drawn over a static layer: what render_primitives and then compose give.
+
+    Parameters
+    ----------
+    camera : mvee_avoidance.sim.kinect.DepthCamera
+    prims : numpy.ndarray, shape (N, ROW)
+    layer : tuple of numpy.ndarray, each (H, W)
+        The static scenery alone: depth (float64, m, inf = nothing), body ids (int32, -1 =
+        none), depth as float32, labels (uint8) and person instances (int16); not modified.
+    labels_lut, instances_lut : numpy.ndarray
+        Label (uint8) and person instance (int16) of body id b at index b + 1.
+
+    Returns
+    -------
+    depth, ids, labels, instances, depth32 : numpy.ndarray, each (H, W), new arrays
+        The nearer surface per pixel (compose's tie rule), as in `layer`.
+    """
+    depth, ids, depth32, labels, instances = (a.copy() for a in layer)
+    static = np.ones(depth.shape, dtype=np.bool_)
+    _cast(camera, prims, (labels_lut, instances_lut), (depth, ids, static, depth32, labels, instances))
+    return depth, ids, labels, instances, depth32

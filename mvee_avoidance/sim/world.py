@@ -10,7 +10,8 @@ ground-truth distance queries see them.
 
 Determinism: pybullet in DIRECT mode is deterministic for a given sequence of calls, people are
 pure functions of time, and camera noise is drawn from a generator seeded by
-(seed, camera index, step count); the same seed and commands give bit-identical results.
+(seed, camera index, step count) (the edge dropouts and an offset into a fixed bank of normals,
+kinect.apply_sensor_model); the same seed and commands give bit-identical results.
 """
 from __future__ import annotations
 
@@ -178,6 +179,7 @@ class SimWorld:
             self.add_person(person)
         self.cameras = [DepthCamera(camera) for camera in self.config.cameras]
         self._static_layers = {}
+        self._labelled_layers = {}      # id(camera): (static depth, label tables, labelled layer)
         self._static_version = 0
 
     def _read_joints(self) -> None:
@@ -207,6 +209,8 @@ class SimWorld:
         self._efforts_list = effort.tolist()
         # pybullet wants a finite maxVelocity; 1e6 rad/s stands for "no limit in the URDF"
         self._velocity_limits_list = np.minimum(self.velocity_limits, 1e6).tolist()
+        self._servo_limits = list(zip(self.velocity_limits.tolist(), self.lower_limits.tolist(),
+                                      self.upper_limits.tolist()))
         # Link indices (pybullet) of every moving link that has collision geometry.
         self.collision_links = [index for index in range(p.getNumJoints(self.arm, physicsClientId=c))
                                 if p.getCollisionShapeData(self.arm, index, physicsClientId=c)]
@@ -351,8 +355,8 @@ class SimWorld:
             raise ValueError(f'joint positions {q} outside the limits [{self.lower_limits}, {self.upper_limits}]')
         for index, value in zip(self.joint_indices, q):
             p.resetJointState(self.arm, index, float(value), 0.0, physicsClientId=self._client)
-        self._setpoint = q.copy()
-        self._setpoint_velocity = np.zeros(7)
+        self._setpoint = q.tolist()           # servo state, Python floats (see _drive_servos)
+        self._setpoint_velocity = [0.0] * 7
         self.command_positions(q)
         self._drive_servos()
 
@@ -371,34 +375,41 @@ class SimWorld:
 
     def _drive_servos(self) -> None:
         """Advance the setpoints one step toward the command and hand them to pybullet."""
+        # Per joint on Python floats: for 7 values that is faster than numpy, with the same arithmetic.
         dt = self.dt
         accel = self.config.physics.max_joint_acceleration
-        error = self._command - self._setpoint
-        if math.isinf(accel):
-            step = np.clip(error, -self.velocity_limits * dt, self.velocity_limits * dt)
-            self._setpoint = self._setpoint + step
-            self._setpoint_velocity = step / dt
-        else:
-            # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a |e|
-            reachable = np.sqrt(2.0 * accel * np.abs(error))
-            wanted = np.sign(error) * np.minimum(self.velocity_limits, reachable)
-            velocity = np.clip(wanted, self._setpoint_velocity - accel * dt, self._setpoint_velocity + accel * dt)
-            step = velocity * dt
-            arrive = np.abs(error) <= np.maximum(np.abs(step), accel * dt * dt)
-            self._setpoint = np.clip(np.where(arrive, self._command, self._setpoint + step),
-                                     self.lower_limits, self.upper_limits)
-            self._setpoint_velocity = np.where(arrive, 0.0, velocity)
+        dv = accel * dt
+        settle = accel * dt * dt
         physics = self.config.physics
         c = self._client
-        for index, target, target_velocity, effort, limit in zip(
-                self.joint_indices, self._setpoint.tolist(), self._setpoint_velocity.tolist(),
-                self._efforts_list, self._velocity_limits_list):
+        targets, velocities = [], []
+        for index, command, setpoint, previous, (vmax, lower, upper), effort, limit in zip(
+                self.joint_indices, self._command.tolist(), self._setpoint, self._setpoint_velocity,
+                self._servo_limits, self._efforts_list, self._velocity_limits_list):
+            error = command - setpoint
+            if math.isinf(accel):
+                step = min(max(error, -vmax * dt), vmax * dt)
+                target, velocity = setpoint + step, step / dt
+            else:
+                # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a |e|
+                reachable = math.sqrt(2.0 * accel * abs(error))
+                wanted = (1.0 if error > 0.0 else -1.0 if error < 0.0 else 0.0) * min(vmax, reachable)
+                velocity = min(max(wanted, previous - dv), previous + dv)
+                step = velocity * dt
+                if abs(error) <= max(abs(step), settle):    # arrive: stop exactly on the command
+                    target, velocity = command, 0.0
+                else:
+                    target = setpoint + step
+                target = min(max(target, lower), upper)
+            targets.append(target)
+            velocities.append(velocity)
             # per joint, for pybullet's maxVelocity clamp (the array call has none): without it
             # the servo overshoots the velocity limit by a few per cent when catching up
             p.setJointMotorControl2(self.arm, index, p.POSITION_CONTROL, targetPosition=target,
-                                    targetVelocity=target_velocity, force=effort, maxVelocity=limit,
+                                    targetVelocity=velocity, force=effort, maxVelocity=limit,
                                     positionGain=physics.position_gain, velocityGain=physics.velocity_gain,
                                     physicsClientId=c)
+        self._setpoint, self._setpoint_velocity = targets, velocities
 
     @property
     def last_command(self) -> np.ndarray:
@@ -414,9 +425,11 @@ class SimWorld:
         """{link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as capsules."""
         c = self._client
         result = {}
-        for link, (_, a_local, b_local, radius) in self._proxies.items():
-            position, orientation = p.getLinkState(self.arm, link, computeForwardKinematics=True,
-                                                   physicsClientId=c)[:2]
+        if not self._proxies:
+            return result
+        states = p.getLinkStates(self.arm, list(self._proxies), computeForwardKinematics=True, physicsClientId=c)
+        for (link, (_, a_local, b_local, radius)), state in zip(self._proxies.items(), states):
+            position, orientation = state[:2]
             rotation = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
             result[link] = (rotation @ a_local + position, rotation @ b_local + position, radius)
         return result
@@ -497,6 +510,17 @@ class SimWorld:
             self._static_layers[key] = layer
         return layer
 
+    def _labelled_static_layer(self, camera: DepthCamera) -> tuple:
+        """The static layer as (depth, ids, float32 depth, labels, instances), cached with it."""
+        depth, ids = self._static_layer(camera)
+        luts = self._labels()
+        cached = self._labelled_layers.get(id(camera))
+        if cached is None or cached[0] is not depth or cached[1] is not luts:
+            labels_lut, instances_lut = luts
+            cached = (depth, luts, (depth, ids, depth.astype(np.float32), labels_lut[ids + 1], instances_lut[ids + 1]))
+            self._labelled_layers[id(camera)] = cached
+        return cached[2]
+
     def _dynamic_boxes(self, margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
         """World AABBs (N, 3) min / max of everything that moves: arm links and people.
 
@@ -526,8 +550,13 @@ class SimWorld:
         return self._render_layers(camera)[:2]
 
     def _render_layers(self, camera: DepthCamera):
-        """(depth, body ids, labels, person instances) of the scene now, see render_exact."""
+        """(depth, body ids, labels, person instances, float32 depth or None) now, see render_exact."""
         c = self._client
+        if camera.renderer == 'analytic' and camera.static_cache and self._arm_visuals is not None:
+            # the primitives straight over a copy of the static layer: no full-image moving layer
+            labels_lut, instances_lut = self._labels()
+            return raycast.render_over_layer(camera, self._moving_primitives(camera),
+                                             self._labelled_static_layer(camera), labels_lut, instances_lut)
         if camera.renderer != 'analytic':
             self.place_people()
         if camera.renderer == 'analytic':
@@ -538,9 +567,9 @@ class SimWorld:
             window = camera.pixel_window(*self._dynamic_boxes())
             depth, ids = self._tiny_pass(camera, self.static_bodies, window)
         if camera.static_cache:
-            return self._compose(camera, depth, ids)
+            return (*self._compose(camera, depth, ids), None)
         labels_lut, instances_lut = self._labels()
-        return depth, ids, labels_lut[ids + 1], instances_lut[ids + 1]
+        return depth, ids, labels_lut[ids + 1], instances_lut[ids + 1], None
 
     def _compose(self, camera: DepthCamera, depth: np.ndarray, ids: np.ndarray):
         """Nearer of the static layer and (depth, ids) per pixel, with labels and instances."""
@@ -567,7 +596,9 @@ class SimWorld:
             for body, color in zip(hidden, colors):
                 p.changeVisualShape(body, -1, rgbaColor=list(color[0]), physicsClientId=c)
 
-    def _render_analytic(self, camera: DepthCamera) -> tuple[np.ndarray, np.ndarray]:
+    def _moving_primitives(self, camera: DepthCamera) -> np.ndarray:
+        """Primitive rows (N, raycast.ROW) the analytic renderer draws: the people, the arm when
+        its visuals are primitives, and the static boxes when the camera has no static layer."""
         c = self._client
         rows = []
         for capsules, bodies in zip(self.people_capsules(), self._person_bodies):
@@ -580,7 +611,11 @@ class SimWorld:
                 dims = p.getVisualShapeData(body, physicsClientId=c)[0][3]
                 rows.append(raycast.box_primitive(position, raycast._rotation(orientation),
                                                   0.5 * np.asarray(dims), body)[None])
-        depth, ids = raycast.render_primitives(camera, np.vstack(rows) if rows else np.zeros((0, raycast.ROW)))
+        return np.vstack(rows) if rows else np.zeros((0, raycast.ROW))
+
+    def _render_analytic(self, camera: DepthCamera) -> tuple[np.ndarray, np.ndarray]:
+        c = self._client
+        depth, ids = raycast.render_primitives(camera, self._moving_primitives(camera))
         if self._arm_visuals is None:  # mesh visuals: TinyRenderer draws the arm alone, culled
             arm_boxes = [p.getAABB(self.arm, link, physicsClientId=c)
                          for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
@@ -596,13 +631,13 @@ class SimWorld:
         """Render one depth frame of `camera` (index or object) at the current sim time."""
         index = camera if isinstance(camera, (int, np.integer)) else self.cameras.index(camera)
         camera = self.cameras[index]
-        depth, ids, labels, instances = self._render_layers(camera)
+        depth, ids, labels, instances, depth32 = self._render_layers(camera)
         rng = np.random.default_rng([self.seed, int(index), self._step_count])
         depth_mm, depth_m = apply_sensor_model(depth, camera.noise, rng, camera.intrinsics.fx,
                                                camera.min_range, camera.max_range)
         return DepthFrame(stamp=self.sim_time, camera=camera.name, depth_mm=depth_mm, depth_m=depth_m,
-                          true_depth=depth.astype(np.float32), labels=labels, body_ids=ids,
-                          instances=instances)
+                          true_depth=depth.astype(np.float32) if depth32 is None else depth32, labels=labels,
+                          body_ids=ids, instances=instances)
 
     # -- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
