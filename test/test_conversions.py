@@ -157,3 +157,26 @@ def test_compact_primitives_round_trip_and_reject_bad_records():
     assert len(parsed.errors) == 2 and len(parsed.primitives) == 3
     with pytest.raises(ValueError, match='not an mvee/obstacle_primitives cloud'):
         conversions.primitives_cloud_to_obstacles(conversions.segment_distances_message([1.0], [[0, 0, 0]], [[1, 1, 1]], 0.0, 'w'))
+
+
+def test_not_ready_and_box_margin_survive_both_obstacle_encodings():
+    """Perception's "not ready" status and each box's margin reach the controller through the
+    compact cloud and through the MarkerArray alike; an ordinary frame carries neither."""
+    primitives = PrimitiveSet(capsule_a=[[0.1, 0.2, 0.3]], capsule_b=[[0.1, 0.2, 0.6]], capsule_radius=[0.05],
+                              box_center=[[0.0, 0.5, 0.5]], box_rotation=[np.eye(3)],
+                              box_half_extents=[[0.2, 0.1, 0.4]], obstacle_id=[3, 3], box_margin=[0.03])
+    velocity = np.zeros((2, 3))
+    for not_ready in (0, 1):
+        cloud = conversions.primitives_cloud_to_obstacles(
+            conversions.primitives_cloud_message(primitives, velocity, 2.5, 'base_link', not_ready))
+        markers = conversions.marker_array_to_primitives(
+            conversions.primitives_to_marker_array(primitives, 2.5, 'base_link', not_ready=not_ready))
+        for parsed in (cloud, markers):
+            assert parsed.errors == []
+            assert parsed.not_ready == ('learning the background' if not_ready else None)
+            assert len(parsed.primitives) == 2 and parsed.stamp == 2.5
+            np.testing.assert_allclose(parsed.primitives.box_margin, [0.03])
+    uncapped = PrimitiveSet(box_center=[[0.0, 0.0, 0.0]], box_rotation=[np.eye(3)], box_half_extents=[[0.1] * 3])
+    parsed = conversions.primitives_cloud_to_obstacles(
+        conversions.primitives_cloud_message(uncapped, np.zeros((1, 3)), 1.0, 'base_link'))
+    assert np.isinf(parsed.primitives.box_margin).all()

@@ -8,7 +8,7 @@ from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_
 from mvee_avoidance.core.perception_parameters import PerceptionParameters
 from mvee_avoidance.core.segmentation import (
     PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE, PIXEL_OBSTACLE, PIXEL_OUTSIDE_WORKSPACE,
-    PIXEL_ROBOT, BackgroundModel, ObstacleSegmenter, classify_pixels, extract_component,
+    PIXEL_ROBOT, BackgroundModel, KeepOutZone, ObstacleSegmenter, classify_pixels, extract_component,
     label_components)
 from mvee_avoidance.core.transforms import look_at_rotation
 
@@ -17,8 +17,11 @@ SMALL = CameraIntrinsics(fx=80.0, fy=82.0, cx=31.5, cy=23.0, width=64, height=48
 
 
 def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min, box_max,
-                    background, margin, segments, self_margin, edge):
-    """Per-pixel classification written out directly from METHOD.md section 2 (slow loops)."""
+                    background, margin, segments, self_margin, edge, depth_tolerance=0.0, zone=None):
+    """Per-pixel classification written out directly from METHOD.md section 2 (slow loops),
+    with the package's two additions: the robot test along the ray (the reading's stretch
+    +/- depth_tolerance, sampled every 0.5 mm, against the capsules) and the keep-out zone
+    (centre, radius, min_z) inside which nothing is background."""
     h, w = depth.shape
     codes = np.zeros((h, w), np.uint8)
     for v in range(h):
@@ -26,7 +29,12 @@ def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min
             d = float(depth[v, u])
             if not (min_depth <= d <= max_depth):
                 continue
-            if background is not None and np.isfinite(background[v, u]) and d >= background[v, u] - margin:
+            ray = extrinsics.rotation @ np.array([(u - intrinsics.cx) / intrinsics.fx,
+                                                  (v - intrinsics.cy) / intrinsics.fy, 1.0])
+            here = ray * d + extrinsics.translation
+            in_zone = zone is not None and np.linalg.norm(here - zone[0]) <= zone[1] and here[2] >= zone[2]
+            if (background is not None and not in_zone and np.isfinite(background[v, u])
+                    and d >= background[v, u] - margin):
                 codes[v, u] = PIXEL_BACKGROUND
                 continue
             neighbours = [float(depth[vv, uu]) for vv in range(max(v - 1, 0), min(v + 2, h))
@@ -42,6 +50,11 @@ def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min
             if segments and distance_to_capsules(pw, [(a, b, r + self_margin) for a, b, r in segments])[0] <= 0:
                 codes[v, u] = PIXEL_ROBOT
                 continue
+            if segments and depth_tolerance > 0:
+                stretch = here + np.outer(np.arange(-depth_tolerance, depth_tolerance + 1e-9, 5e-4), ray)
+                if distance_to_capsules(stretch, segments).min() <= 0:
+                    codes[v, u] = PIXEL_ROBOT
+                    continue
             codes[v, u] = PIXEL_OBSTACLE
     return codes
 
@@ -72,6 +85,35 @@ def test_classify_pixels_matches_reference():
         np.testing.assert_array_equal(codes, expected)
         np.testing.assert_array_equal(mask, np.where(expected == PIXEL_OBSTACLE, 255, 0))
         assert len(np.unique(codes)) >= 4, 'the random scene must exercise several classes'
+
+
+def test_classify_pixels_with_depth_tolerance_and_keep_out_zone_matches_reference():
+    rng = np.random.default_rng(4)
+    eye = np.array([2.0, 0.5, 1.5])
+    extrinsics = CameraExtrinsics(look_at_rotation(eye, [0.0, 0.0, 0.5]), eye)
+    zone = KeepOutZone((0.2, 0.0, 0.4), 1.0, 0.1)
+    robot_changed = 0
+    for trial in range(3):
+        robot = [((0.0, 0.0, 0.1), (0.1, -0.2, 0.6), 0.08), ((0.1, -0.2, 0.6), (0.5, 0.1, 0.7), 0.06)]
+        depth, _ = render_capsules(SMALL, extrinsics, robot, background=np.nan)
+        depth = np.where(np.isfinite(depth), depth + rng.normal(scale=0.02, size=depth.shape), depth)
+        clutter = rng.uniform(0.8, 4.0, size=depth.shape)
+        depth = np.where(np.isfinite(depth) | (rng.random(depth.shape) < 0.3), depth, clutter).astype(np.float32)
+        background = np.full(depth.shape, 3.0, dtype=np.float32)   # everything nearer is foreground
+        background[rng.random(depth.shape) < 0.5] = 0.5           # ... or background, but for the zone
+        start, end, radius = (np.array([c[i] for c in robot], float) for i in range(3))
+        tolerance = [0.0, 0.02, 0.05][trial]
+        codes, _ = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3], background,
+                                   0.05, (start, end, radius), 0.01, 0.0, tolerance, zone)
+        expected = reference_codes(depth, SMALL, extrinsics, 0.5, 4.5, np.array([-3, -3, -1]),
+                                   np.array([3, 3, 3]), background, 0.05, list(zip(start, end, radius)),
+                                   0.01, 0.0, tolerance, (np.array(zone.center), zone.radius, zone.min_z))
+        np.testing.assert_array_equal(codes, expected)
+        plain = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3], background,
+                                0.05, (start, end, radius), 0.01, 0.0)[0]
+        robot_changed += np.count_nonzero((codes == PIXEL_ROBOT) != (plain == PIXEL_ROBOT))
+        assert np.count_nonzero((codes == PIXEL_OBSTACLE) & (plain == PIXEL_BACKGROUND)) > 0  # the zone
+    assert robot_changed > 0, 'the depth tolerance must matter in these scenes'
 
 
 def test_classify_pixels_rejects_bad_input():

@@ -81,10 +81,11 @@ class EpisodeOutcome:
     min_perceived_clearance: float = math.inf       # what the controller saw (its own step)
     frame_true: list = field(default_factory=list)  # per processed frame: true clearance at the image time
     frame_perceived: list = field(default_factory=list)  # ... and perceived (perception's distances)
+    frame_in_view: list = field(default_factory=list)    # ... and whether the person point nearest the arm is in the image
     stops: list = field(default_factory=list)       # protective stop durations, s
     stop_at_end: bool = False                       # the last stop was still on when the episode ended
     holds: dict = field(default_factory=dict)       # hold cause -> seconds held
-    time_to_goal: float = math.nan                  # first time the goal was reached (NaN: never)
+    time_to_goal: float = math.nan                  # when the tool entered the goal tolerance for good (NaN: not at the end)
     final_goal_distance: float = math.nan
     frames: int = 0
     wall_time: float = 0.0
@@ -101,11 +102,19 @@ class EpisodeOutcome:
         return any(c.avoidable for c in self.contacts)
 
     def perception_errors(self, near: float = 0.5) -> np.ndarray:
-        """Perceived minus true clearance of the frames with true clearance < ``near`` (m)."""
+        """Perceived minus true clearance of the frames with true clearance < ``near`` (m) whose
+        nearest person point is inside the camera's image (what lies outside it cannot be seen;
+        those frames are counted by :meth:`frames_out_of_view`)."""
         true = np.asarray(self.frame_true, dtype=np.float64)
         perceived = np.asarray(self.frame_perceived, dtype=np.float64)
-        keep = (true < near) & np.isfinite(perceived)
+        in_view = np.asarray(self.frame_in_view, dtype=bool)
+        keep = (true < near) & in_view
         return perceived[keep] - true[keep]
+
+    def frames_out_of_view(self, near: float = 0.5) -> int:
+        """Frames with true clearance < ``near`` whose nearest person point is outside the image."""
+        true = np.asarray(self.frame_true, dtype=np.float64)
+        return int(np.count_nonzero((true < near) & ~np.asarray(self.frame_in_view, dtype=bool)))
 
     def to_dict(self) -> dict:
         errors = self.perception_errors()
@@ -119,6 +128,7 @@ class EpisodeOutcome:
             'min_perceived_clearance': self.min_perceived_clearance,
             'perception_error_near': errors.tolist(),
             'frames_near': int(errors.size),
+            'frames_near_out_of_view': self.frames_out_of_view(),
             'stops': self.stops,
             'stop_at_end': self.stop_at_end,
             'holds': self.holds,
@@ -239,6 +249,15 @@ class ClosedLoop:
                            part=f'{person.name}/{person.part_names[local]}', person_speed=approach,
                            escape_speed=escape, avoidable=escape >= approach)
 
+    def _in_image(self, point) -> bool:
+        camera = self.world.cameras[0]
+        local = (np.asarray(point) - camera.position) @ camera.rotation
+        if local[2] <= 0.0:
+            return False
+        k = camera.intrinsics
+        u, v = k.fx * local[0] / local[2] + k.cx, k.fy * local[1] / local[2] + k.cy
+        return bool(0.0 <= u < k.width and 0.0 <= v < k.height)
+
     @property
     def startup_time(self) -> float:
         """Sim seconds perception needs before its first world model reaches the controller."""
@@ -275,10 +294,15 @@ class ClosedLoop:
         stop_started = None
         truth_skip = 0
         last_truth = np.full(len(links), np.inf)
+        tolerance = params.goal_tolerance
+        entered = math.nan
         for step in range(n_steps):
             now = world.sim_time
             q = world.joint_positions()
             qdot = world.joint_velocities()
+            if step % 10 == 0:
+                at_goal = np.linalg.norm(self.model.tool_point(q) - self.goal) <= tolerance
+                entered = (entered if not math.isnan(entered) else now - t0) if at_goal else math.nan
             tracing = trace_every and step % trace_every == 0
             if tracing:
                 outcome.trace_time.append(now)
@@ -298,7 +322,9 @@ class ClosedLoop:
                 not_ready = None if result.background_ready else 'learning the background'
                 queue.append((now + self.latency, now, result.primitives, velocity, not_ready))
                 if result.background_ready:
-                    true_now, _ = self._true_clearance()
+                    true_now, _, person_point, _, _ = self._true_clearance(detail=True)
+                    nearest = person_point[int(np.argmin(true_now))] if np.isfinite(true_now).any() else None
+                    outcome.frame_in_view.append(nearest is not None and self._in_image(nearest))
                     perceived = np.inf
                     if len(result.primitives):
                         perceived = float(segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
@@ -344,8 +370,6 @@ class ClosedLoop:
                 stop_started = None
             if diag is not None:
                 outcome.min_perceived_clearance = min(outcome.min_perceived_clearance, float(diag.min_clearance))
-                if math.isnan(outcome.time_to_goal) and diag.goal_reached:
-                    outcome.time_to_goal = now - t0
             world.step()
             # Ground truth after the step. Far from everyone it is evaluated every TRUTH_STRIDE
             # steps only: nothing closes 5 cm in that time (a 2 m/s hand against the arm's fastest
@@ -385,5 +409,6 @@ class ClosedLoop:
         outcome.min_true_clearance = float(per_link.min()) if per_link.size else math.inf
         tool = self.model.tool_point(world.joint_positions())
         outcome.final_goal_distance = float(np.linalg.norm(tool - self.goal))
+        outcome.time_to_goal = entered if outcome.final_goal_distance <= tolerance else math.nan
         outcome.wall_time = time.perf_counter() - wall_start
         return outcome

@@ -139,6 +139,7 @@ def summarise(episodes: list[dict], near: float = 0.5) -> dict:
                                             for e in runs)),
             'min_clearance': {'min': float(clearance.min()), 'p5': float(np.percentile(clearance, 5)),
                               'median': float(np.median(clearance))},
+            'frames_near_out_of_view': int(sum(e.get('frames_near_out_of_view', 0) for e in runs)),
             'perception_error': ({'frames': int(errors.size), 'p50': float(np.percentile(errors, 50)),
                                   'p99': float(np.percentile(errors, 99)), 'max': float(errors.max()),
                                   'min': float(errors.min())} if errors.size else {'frames': 0}),

@@ -15,7 +15,8 @@ at the people, so it is exactly what the "no avoidance" run of the same scene do
 - ``tool``: after the arm arrived, a hand goes onto the tool at the goal and stays;
 - ``multi``: two or three people, each one of the above, at independent times.
 
-Hands move at up to 2 m/s (minimum-jerk reaches whose peak speed is drawn in [0.8, 2.0] m/s),
+Reaching people leave the shared space afterwards and every scene runs on for
+``AFTER_PEOPLE`` seconds, so it also shows whether the arm gets to its goal. Hands move at up to 2 m/s (minimum-jerk reaches whose peak speed is drawn in [0.8, 2.0] m/s),
 walks at up to 1.6 m/s. In a fraction of the scenes the people are already in the camera's view
 at start-up, while perception learns its background. Targets are where the camera sees them:
 the target point and the reaching person's shoulder project into the image. People never stand
@@ -38,6 +39,8 @@ KINDS = ('reach', 'pedestal', 'sweep', 'tool', 'multi')
 _KIND_WEIGHTS = (0.40, 0.15, 0.15, 0.15, 0.15)
 #: Torso axis keeps at least this far from the arm's base axis (m): pedestal corner + torso.
 _PEDESTAL_CLEAR = 0.36
+#: Scenes go on this long after the last person has left (s): time for the arm to finish its task.
+AFTER_PEOPLE = 2.5
 
 
 @dataclass
@@ -240,6 +243,9 @@ class _Planner:
         builder.hold_until(t_start)
         builder.reach(arm, target, t_start, t_hit, t_hit + hold, t_hit + hold + back)
         builder.hold_until(t_hit + hold + back)
+        # then they leave the shared space, so that the episode shows whether the arm goes on
+        outward = np.asarray(stand) / max(float(np.hypot(*stand)), 1e-9)
+        builder.walk_to(outward * 1.7, float(rng.uniform(1.0, 1.4)))
         person = Person(builder.build(), body, self.floor_z, name=f'person{len(self.notes) + 1}',
                         color=PERSON_COLORS[(len(self.notes) + 1) % len(PERSON_COLORS)])
         # beside the pedestal the body is close to the column and the shoulder by design
@@ -247,7 +253,7 @@ class _Planner:
         what = 'tool at the goal' if at_tool else f'segment {segment} at {s:.2f}'
         self.notes.append(f"{'pedestal ' if pedestal else ''}reach ({arm} hand, {speed:.1f} m/s) for "
                           f'{what} at t = {t_hit:.2f} s from azimuth {math.degrees(azimuth):.0f} deg')
-        self.end_time = max(getattr(self, 'end_time', 0.0), t_hit + hold + back + 0.5)
+        self.end_time = max(getattr(self, 'end_time', 0.0), builder.time)
         return person
 
     def sweep(self) -> Person:
@@ -320,7 +326,7 @@ class _Retry(Exception):
 
 
 def make_scene(seed: int, model, nominal_for, camera, floor_z: float, kind: str | None = None,
-               max_duration: float = 10.0) -> Scene:
+               max_duration: float = 12.0) -> Scene:
     """The scene of ``seed`` (see the module docstring).
 
     Parameters
@@ -355,6 +361,6 @@ def make_scene(seed: int, model, nominal_for, camera, floor_z: float, kind: str 
                 people = [planner.person(part) for part in parts]
             except _Retry:
                 continue
-            duration = min(max_duration, max(planner.end_time, 4.0))
+            duration = min(max_duration, planner.end_time + AFTER_PEOPLE)
             return Scene(int(seed), kind, start, goal, duration, people, present, planner.notes)
     raise RuntimeError(f'scene {seed}: no valid placement of {parts}')

@@ -45,7 +45,14 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
 9. q_next = q + eta tau with the whole step scaled down (keeping its direction) until every
    |dq_j| <= qdot_max,j * velocity_limit_scale * dt, then clamped inside the joint limits
    shrunk by ``joint_limit_margin`` (from outside that band it returns at most one velocity-
-   limited step per cycle); q_next = q during a protective stop.
+   limited step per cycle); q_next = q during a protective stop in 'hold' mode.
+   **Guarded evasion** (**choice**): during a protective stop in 'evade' mode the step is taken
+   only if it brings no segment nearer to an obstacle once that segment is within
+   ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times
+   and then the arm holds. Deep inside perceived obstacles (a crowd, the occlusion shadow of
+   a person in front of the camera) the normals disagree and the push alone can take one
+   link into a person while freeing another; the guard keeps the evasion from ever trading
+   one threat for another.
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
 
 Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
@@ -73,6 +80,11 @@ from mvee_avoidance.core import _geometry_kernels
 from mvee_avoidance.core.controller_params import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet, cap_boxes
 from mvee_avoidance.core.safety import RUNNING, ControllerState
+
+#: An evasion step may bring a guarded segment this much nearer (m), for rounding only.
+_GUARD_SLACK = 1e-4
+#: How often an evasion step that would bring a segment nearer is halved before the arm holds.
+_GUARD_HALVINGS = 3
 
 __all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'mvee_step', 'repulsion_magnitude']
 
@@ -333,9 +345,34 @@ class MveeController:
                            q, qdot, goal, self._q_lo, self._q_hi, self._dq_max, self._posture,
                            self._prm, state.protective_stop, state.stop_elapsed)
         stop, elapsed = out[25], out[28]
-        diagnostics = StepDiagnostics(*out[1:28], tool_point=tool, pair_clearance=clearance[:self.n_segments],
-                                      stop_elapsed=elapsed)
-        return out[0], diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
+        q_next = out[0]
+        if stop and n_primitives and self.params.ssm_stop_mode == 'evade':
+            q_next = self._guarded(q, q_next, out[3][:self.n_segments], capsule_a, capsule_b, box_center,
+                                   obstacles)
+        diagnostics = StepDiagnostics(q_next - q, *out[2:28], tool_point=tool,
+                                      pair_clearance=clearance[:self.n_segments], stop_elapsed=elapsed)
+        return q_next, diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
+
+    def _guarded(self, q, q_next, clearance, capsule_a, capsule_b, box_center, obstacles):
+        """The evasion step of a protective stop, shortened until it brings no segment nearer to
+        an obstacle inside the guard band (see the module docstring); q when none qualifies."""
+        band = self.params.ssm_slow_distance
+        limit = np.minimum(clearance, band) - _GUARD_SLACK
+        step = q_next - q
+        for _ in range(_GUARD_HALVINGS + 1):
+            candidate = q + step
+            skeleton = self.model.skeleton(candidate)
+            found = np.empty((self.n_segments, len(obstacles)))
+            scratch = np.empty((self.n_segments, len(obstacles), 3))
+            _geometry_kernels.segments_vs_primitives_kernel(
+                np.array(skeleton.start), np.array(skeleton.end), self._radius[:self.n_segments],
+                capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
+                obstacles.box_half_extents, found, scratch, scratch.copy(), scratch.copy())
+            cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
+            if np.all(found.min(axis=1) >= limit):
+                return candidate
+            step = 0.5 * step
+        return q.copy()
 
     def warm_up(self):
         """Compile (or load from numba's cache) every kernel now, e.g. when a node starts."""

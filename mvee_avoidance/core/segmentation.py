@@ -914,9 +914,16 @@ class ObstacleSegmenter:
                                       p.depth_edge_threshold, p.self_filter_depth_tolerance,
                                       self._zone)
         if learning:
-            mask[:] = 0
             if self.background.add(depth_m, exclude=codes == PIXEL_ROBOT):
                 self._after_learning()
+                learning = False       # this frame completed it: segment it against the new background
+                codes, mask = classify_pixels(depth_m, self.intrinsics, self.extrinsics, p.min_depth,
+                                              p.max_depth, p.workspace_min, p.workspace_max,
+                                              self.background.depth, p.background_margin, robot,
+                                              p.self_filter_margin, p.depth_edge_threshold,
+                                              p.self_filter_depth_tolerance, self._zone)
+            else:
+                mask[:] = 0
         labels, label_values, boxes, areas = label_components(
             mask, p.opening_kernel, p.min_component_area, p.max_obstacles)
         return SegmentationResult(codes, labels, label_values, boxes, areas, not learning)

@@ -186,7 +186,9 @@ class PerceptionNode(Node):
                 except (OSError, ValueError) as error:
                     self.problems.report('background', f'background_file {s.background_file!r} not usable '
                                          f'({error}); learning one instead')
-            self._pipeline = PerceptionPipeline(self._intrinsics, s.extrinsics, s.perception, background)
+            # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in view)
+            self._pipeline = PerceptionPipeline(self._intrinsics, s.extrinsics, s.perception, background,
+                                                arm=self.model if s.self_filter else None)
         return self._pipeline
 
     def relearn_background(self):
@@ -259,6 +261,8 @@ class PerceptionNode(Node):
         self._last_stamp = stamp
         self.last_result = result
         self.frames_processed += 1
+        for note in result.notes:
+            self.get_logger().warn(note)
         self._publish(result, skeleton, msg.header.frame_id)
         self._processing_times.append(time.perf_counter() - started)
 

@@ -223,7 +223,8 @@ class OfflinePerception:
                 return None
             skeleton = s.model.skeleton(q)
         if self.pipeline is None:
-            self.pipeline = PerceptionPipeline(self.intrinsics, s.extrinsics, s.perception, s.background)
+            self.pipeline = PerceptionPipeline(self.intrinsics, s.extrinsics, s.perception, s.background,
+                                               arm=s.model if s.self_filter else None)
         try:
             result = self.pipeline.process(depth, stamp, skeleton)
         except ValueError as error:
