@@ -39,6 +39,7 @@ setup(
             'mvee_record = mvee_avoidance.tools.record:main',
             'mvee_replay = mvee_avoidance.tools.replay:main',
             'mvee_process_bag = mvee_avoidance.tools.process_bag:main',
+            'mvee_campaign = mvee_avoidance.campaign.runner:main',
         ],
     },
 )

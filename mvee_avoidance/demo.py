@@ -47,7 +47,9 @@ def parse_args(args=None):
     parser.add_argument('--record', action='store_true', help='record depth, camera info and joint states to bag/')
     parser.add_argument('--no-animation', action='store_true', help='skip the GIF')
     parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
-    parser.add_argument('--timeout', type=float, default=170.0, help='wall-clock limit for the episode, s')
+    parser.add_argument('--stall-timeout', type=float, default=60.0,
+                        help='give up when simulated time has not advanced for this many wall seconds '
+                             '(default 60); a slow machine only makes the run longer')
     return parser.parse_args(args)
 
 
@@ -109,10 +111,13 @@ def run(options) -> dict:
     executor.add_node(monitor)
     progress = Progress()
     failure = None
+    last_progress, last_sim_time = time.monotonic(), -math.inf
     try:
         while True:
             executor.spin_once(timeout_sec=0.05)
             sim_time = monitor.sim_time
+            if sim_time > last_sim_time:
+                last_progress, last_sim_time = time.monotonic(), sim_time
             progress.show(f'sim {sim_time:5.1f}/{options.duration:g} s | to goal {_fmt(monitor.goal_distance)} | '
                           f'clearance true {_fmt(monitor.true_clearance)} perceived {_fmt(monitor.perceived_clearance)}'
                           f' | stops {monitor.stops}')
@@ -122,8 +127,9 @@ def run(options) -> dict:
             if exited:
                 failure = f'node(s) exited early: {exited}'
                 break
-            if time.monotonic() - wall_start > options.timeout:
-                failure = f'episode did not finish within {options.timeout:g} s wall time'
+            if time.monotonic() - last_progress > options.stall_timeout:
+                failure = (f'the simulation stopped advancing (at {sim_time:.2f} s simulated, nothing for '
+                           f'{options.stall_timeout:g} s wall time)')
                 break
     except KeyboardInterrupt:
         failure = 'interrupted'
@@ -174,6 +180,8 @@ def main(args=None) -> int:
     print(f"minimum clearance: true {_fmt(s.get('min_true_clearance'))}, "
           f"perceived {_fmt(s.get('min_perceived_clearance'))}; contact: {s['contact']}; "
           f"protective stops: {s['protective_stops']['count']}")
+    print(f"real-time factor achieved: {s['achieved_real_time_factor']:.3f} "
+          f"({s['episode_wall_time']:.0f} s wall for {options.duration:g} s simulated, {s['timing']})")
     print(f"results: {result['out']}/ (summary.json, figures/, episode.gif) in {s['total_wall_time']:.0f} s")
     return 1 if result['failure'] else 0
 
