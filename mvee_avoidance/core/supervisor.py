@@ -69,6 +69,8 @@ class Tick:
         The hold cause that ended at this tick (for a log line), else None.
     error : str or None
         A control step that failed this tick (the arm holds), else None.
+    obstacle_stamp : float or None
+        Image stamp of the obstacle frame the step used (None while holding, or without one).
     """
 
     command: np.ndarray | None
@@ -76,6 +78,7 @@ class Tick:
     hold_cause: str | None
     resumed_from: str | None = None
     error: str | None = None
+    obstacle_stamp: float | None = None
 
 
 class CommandSupervisor:
@@ -208,6 +211,11 @@ class CommandSupervisor:
         return None if self._goal is None else self._goal.copy()
 
     @property
+    def obstacle_arrival(self) -> float | None:
+        """When the obstacle frame in use arrived (the caller's clock), or None."""
+        return self._obstacle_arrival
+
+    @property
     def obstacles(self) -> PrimitiveSet:
         """The primitives last taken."""
         return self._obstacles
@@ -269,7 +277,7 @@ class CommandSupervisor:
                         'control step produced a non-finite command')
         self.state = state
         self._q_command = q_next
-        return Tick(q_next, diagnostics, None, resumed)
+        return Tick(q_next, diagnostics, None, resumed, obstacle_stamp=self._obstacle_stamp)
 
     def hold(self, cause: str) -> Tick:
         """Hold this tick for a reason of the caller's (the command is the held position)."""

@@ -11,7 +11,12 @@ control law (core/mvee.py) and publishes:
 - ``mvee/segment_distances`` (sensor_msgs/PointCloud2, see conversions.py);
 - ``mvee/control_points`` (PointCloud2: control point, obstacle point, clearance, force F_i,
   weights W_i per segment, speed scale, protective stop, holding) and
-  ``mvee/reaction_force`` (geometry_msgs/Vector3Stamped), at ``diagnostics_rate``.
+  ``mvee/reaction_force`` (geometry_msgs/Vector3Stamped), at ``diagnostics_rate``;
+- ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): ticks, steps, protective stops and
+  the seconds held for each cause so far;
+- ``mvee/latency`` (std_msgs/Float64MultiArray, labels image_stamp, obstacles_received,
+  first_command): one record per obstacle frame, when the first command computed from it is
+  sent: the end-to-end latency is first_command - image_stamp.
 
 It holds position (commands the last measured joint positions) while the joint state or the
 obstacle stream is older than ``input_timeout``, while there is no valid goal, and in a
@@ -29,6 +34,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
@@ -61,6 +67,9 @@ NODE_PARAMETERS = (
                     description='primitives: mvee/obstacle_primitives (compact PointCloud2, cheap at 500 Hz); '
                                 'markers: mvee/obstacles (the MarkerArray, for a perception that only publishes it)'),
 )
+
+#: The three times of an ``mvee/latency`` record, seconds on the node's clock.
+LATENCY_LABELS = ('image_stamp', 'obstacles_received', 'first_command')
 
 _RULE_BOUNDS = {'gt<>': 'low', 'gt_eq<>': 'low', 'lt_eq<>': 'high', 'lt<>': 'high'}
 
@@ -152,6 +161,14 @@ class ControllerNode(Node):
         self.steps = 0
 
         self._command_pub = self.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
+        self._latency_pub = self.create_publisher(Float64MultiArray, 'mvee/latency', STATE_QOS)
+        self._latency_stamp = None
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
+        self.ticks = 0
+        self.hold_ticks = {}            # hold cause -> control ticks spent holding for it
+        self.protective_stops = 0
+        self._stopped = False
+        self._status_timer_period = 1.0
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
         self._control_pub = self.create_publisher(PointCloud2, 'mvee/control_points', STATE_QOS)
         self._force_pub = self.create_publisher(Vector3Stamped, 'mvee/reaction_force', STATE_QOS)
@@ -171,6 +188,7 @@ class ControllerNode(Node):
                                  callback_group=self._input_group)
         self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer,
                                         callback_group=self._loop_group)
+        self.create_timer(self._status_timer_period, self._publish_status, callback_group=self._input_group)
         # Everything allocated so far (modules, numba, the model) is long-lived: moving it out of
         # the collector's reach keeps full collections (multi-millisecond pauses) off the loop.
         gc.collect()
@@ -270,6 +288,12 @@ class ControllerNode(Node):
     def _on_timer(self):
         now = self._now()
         tick = self.supervisor.tick(now)
+        self.ticks += 1
+        if tick.hold_cause is not None:
+            self.hold_ticks[tick.hold_cause] = self.hold_ticks.get(tick.hold_cause, 0) + 1
+        stopped = tick.diagnostics is not None and bool(tick.diagnostics.protective_stop)
+        self.protective_stops += stopped and not self._stopped
+        self._stopped = stopped
         if tick.error is not None:
             self.problems.report('step', f'{tick.error}; holding position')
         if tick.resumed_from is not None:
@@ -288,6 +312,12 @@ class ControllerNode(Node):
             return
         self.last_step = (tick.command, tick.diagnostics)
         self.steps += 1
+        if tick.obstacle_stamp is not None and tick.obstacle_stamp != self._latency_stamp:
+            # the first command computed from this obstacle frame: end-to-end latency record
+            self._latency_stamp = tick.obstacle_stamp
+            self._latency_pub.publish(conversions.float_array_message(
+                [tick.obstacle_stamp, self.supervisor.obstacle_arrival, now],
+                LATENCY_LABELS))
         self._publish_diagnostics(now, tick.diagnostics, holding=False)
 
     def _publish_diagnostics(self, now: float, diagnostics, holding: bool):
@@ -307,6 +337,23 @@ class ControllerNode(Node):
             speed_scale=float(diagnostics.speed_scale), protective_stop=bool(diagnostics.protective_stop),
             holding=holding), frame))
         self._force_pub.publish(conversions.vector3_stamped(diagnostics.reaction_force, now, frame))
+
+    def status(self) -> DiagnosticStatus:
+        """The control loop's counters as a diagnostic_msgs/DiagnosticStatus (also on /diagnostics at 1 Hz)."""
+        cause = self.supervisor.hold_cause
+        period = 1.0 / self.settings.law.control_rate
+        values = [('ticks', self.ticks), ('steps', self.steps), ('protective_stops', self.protective_stops),
+                  ('holding', cause or '')]
+        values += [(f'held_s:{c}', round(n * period, 4)) for c, n in sorted(self.hold_ticks.items())]
+        return DiagnosticStatus(level=DiagnosticStatus.WARN if cause else DiagnosticStatus.OK,
+                                name=f'{self.get_name()}: control loop', hardware_id='mvee_avoidance',
+                                message=f'holding: {cause}' if cause else 'controlling',
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values])
+
+    def _publish_status(self):
+        message = DiagnosticArray(status=[self.status()])
+        message.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(message)
 
     @property
     def holding(self) -> str | None:
