@@ -1,32 +1,58 @@
-"""Per-frame cost of the perception pipeline on 640x480 simulated frames, one core.
+"""Per-frame cost of the perception pipeline, one core: real 640x480 sensor frames and simulator
+frames, against the pipeline of commit 5b0cd51 run in the same process.
 
-Frames come from the simulator (paper scenario, one person; or three people: paper, walk and
-reach), with the arm moving so that the self-filter works, and the background learned from
-the scene without people. Frames are rendered first; only PerceptionPipeline.process is timed.
-Prints the median and p99 of every stage and of the total, and, as a baseline in the same
-process, the pixel classification done the plain numpy way (full-frame back-projection, then
-the tests) against the fused kernel on the same frames.
+Baseline: the package as of commit 5b0cd51 (``git archive 5b0cd51 mvee_avoidance config urdf``,
+extracted into a temporary folder with every ``mvee_avoidance`` import rewritten to
+``mvee_baseline``, so that both import side by side). Both pipelines get the same frames,
+interleaved frame by frame so that the load of the shared machine hits both alike.
 
-Targets (issue "Perception"): total <= 10 ms median and <= 20 ms p99 per frame on one core.
+* Real frames: shared/data/real_depth (README there): the five tue_people frames and the
+  pcl_five_people frame, loaded and configured as in test/test_perception_real_depth.py (no
+  background model, camera frame = world frame), processed ``--passes`` times over.
+* Simulator frames: the paper scenario from 22 s (the person approaching and reaching for
+  the arm), physics at 500 Hz, one frame every 1/30 s with the arm moving towards its goal
+  posture, ``world.render(0).depth_m``; the background is learned from the same scene without
+  people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (the
+  baseline has no ``arm`` argument).
 
-Usage: .venv/bin/python benchmarks/bench_perception.py [--frames 150]
+Printed per stage (core/perception.STAGES): median and p99 per frame, new and baseline, and
+their ratio. The 'primitives' stage of process() also holds what process() does after the
+obstacles are modelled (it is not all model_obstacle's); the model_obstacle rows time
+only model_obstacle (thinning, graph, lift, primitives) on identical crops, the two versions
+interleaved, the fastest of three runs per crop. Capsules: per obstacle, the largest
+obstacle of each frame (the person).
+
+Targets (issue "Real time on real sensor data"): <= 8 ms median and <= 16 ms p99 per frame on
+one core.
+
+Usage: .venv/bin/python benchmarks/bench_perception.py [--passes 40] [--frames 150]
 """
 import argparse
+import json
 import os
+import re
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-import cv2
-import numpy as np
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_project
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.core.segmentation import as_robot_segments, classify_pixels
-from mvee_avoidance.sim.config import load_sim_config
-from mvee_avoidance.sim.world import SimWorld
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
-TARGET_MEDIAN, TARGET_P99 = 10e-3, 20e-3
+import mvee_avoidance.core.perception as perception  # noqa: E402
+from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
+from mvee_avoidance.core.kinematics import ArmModel  # noqa: E402
+from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
+
+BASELINE_COMMIT = '5b0cd51'
+TARGET_MEDIAN, TARGET_P99 = 8e-3, 16e-3
+REPO = Path(__file__).resolve().parents[1]
+REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
+                   track_max_gap=60.0)
 Q_GOAL = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.6, 0.0])
 
 
@@ -38,111 +64,228 @@ def one_core():
     return cpu
 
 
-def render_frames(scenarios, n_frames, start_time):
-    """Background frames of the empty scene and n_frames of the scenario, with arm skeletons."""
-    config = load_sim_config(overrides={'scenario': {'name': scenarios}})
-    model = ArmModel.from_urdf(default_urdf_path())
+def import_baseline(commit=BASELINE_COMMIT):
+    """The package at ``commit`` as ``mvee_baseline`` (extracted once into the temp folder;
+    its numba cache lives there too)."""
+    root = Path(tempfile.gettempdir()) / f'mvee_baseline_{commit}'
+    package = root / 'mvee_baseline'
+    if not (root / 'complete').is_file():
+        root.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(['git', '-C', str(REPO), 'archive', commit, 'mvee_avoidance', 'config', 'urdf'],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(['tar', '-x', '-C', str(root)], input=archive, check=True)
+        (root / 'mvee_avoidance').rename(package)
+        for path in package.rglob('*.py'):
+            text = path.read_text(encoding='utf-8')
+            path.write_text(re.sub(r'\bmvee_avoidance\b', 'mvee_baseline', text), encoding='utf-8')
+        (root / 'complete').write_text(commit)
+    sys.path.insert(0, str(root))
+    import mvee_baseline.core.camera as camera
+    import mvee_baseline.core.perception as base_perception
+    return base_perception, camera
+
+
+# --- frames -------------------------------------------------------------------------------------
+
+def shared_dir() -> Path:
+    override = os.environ.get('MVEE_SHARED_DIR')
+    return Path(override) if override else REPO.parent / 'shared'
+
+
+def load_depth_mm(path) -> np.ndarray:
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    depth = raw.astype(np.float32) * np.float32(1e-3)
+    depth[raw == 0] = np.nan
+    return depth
+
+
+def real_frames():
+    """[(name, intrinsics (fx, fy, cx, cy, w, h), depth)] of the real frames."""
+    folder = shared_dir() / 'data' / 'real_depth'
+    info = json.loads((folder / 'tue_people' / 'camera_info.json').read_text())
+    k = np.asarray(info['K'], dtype=np.float64).reshape(3, 3)
+    tue = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], info['width'], info['height'])
+    frames = [('tue', tue, load_depth_mm(p)) for p in sorted((folder / 'tue_people').glob('*_depth_mm.png'))]
+    frames.append(('pcl', (525.0, 525.0, 319.5, 239.5, 640, 480),
+                   load_depth_mm(folder / 'pcl_five_people' / 'five_people_depth_mm.png')))
+    return frames
+
+
+def sim_frames(n_frames):
+    """Background frames, (intrinsics, camera pose), and [(depth, stamp, arm skeleton)]."""
+    from mvee_avoidance.sim.config import load_sim_config
+    from mvee_avoidance.sim.world import SimWorld
+    config = load_sim_config(None, {'physics': {'rate_hz': 500.0}})
+    steps = int(round(config.physics.rate_hz / 30.0))
     empty = SimWorld(config, people=[])
     background = []
-    for _ in range(10):
-        empty.step(8)
-        background.append(empty.render().depth_m)
-    camera = empty.cameras[0]
-    intrinsics = CameraIntrinsics.from_matrix(camera.K, camera.intrinsics.width, camera.intrinsics.height)
-    extrinsics = CameraExtrinsics.from_pose(camera.position, camera.quaternion)
+    for _ in range(PerceptionParameters.defaults().background_frames):
+        empty.step(steps)
+        background.append(empty.render(0).depth_m)
     empty.close()
-    world = SimWorld(config, start_time=start_time)
+    world = SimWorld(config, start_time=22.0)
+    model = ArmModel.from_urdf(world.urdf_path)
+    camera = world.cameras[0]
+    k = camera.intrinsics
     frames = []
-    for k in range(n_frames):
-        world.set_joint_positions(Q_GOAL * min(1.0, k / n_frames))
-        world.step(8)
-        frame = world.render()
-        frames.append((frame.depth_m, frame.stamp, model.skeleton(world.joint_positions()),
-                       int(np.count_nonzero(frame.instances))))
+    for _ in range(n_frames):
+        world.set_joint_positions(Q_GOAL * min(1.0, (world.sim_time - 22.0) / 7.5))
+        world.step(steps)
+        skeleton = model.skeleton(world.joint_positions())
+        frames.append((world.render(0).depth_m, world.sim_time,
+                       (skeleton.start, skeleton.end, skeleton.radius)))
+    pose = (np.asarray(camera.position), np.asarray(camera.quaternion))
     world.close()
-    return intrinsics, extrinsics, background, frames
+    return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames
 
 
-def numpy_classification(depth, intrinsics, extrinsics, params, background, robot):
-    """Baseline: back-project every pixel (float64), then the same tests with numpy."""
-    points = back_project(depth, intrinsics, extrinsics)
-    valid = (depth >= params.min_depth) & (depth <= params.max_depth)
-    foreground = valid & ~(np.isfinite(background) & (depth >= background - params.background_margin))
-    lo, hi = np.array(params.workspace_min), np.array(params.workspace_max)
-    inside = foreground & np.all((points >= lo) & (points <= hi), axis=2)
-    start, end, radius = as_robot_segments(robot)
-    candidates = points[inside]
-    keep = np.ones(len(candidates), dtype=bool)
-    for a, b, r in zip(start, end, radius):
-        axis = b - a
-        t = np.clip((candidates - a) @ axis / (axis @ axis), 0.0, 1.0)
-        near = np.linalg.norm(candidates - a - t[:, None] * axis, axis=1) <= r + params.self_filter_margin
-        keep &= ~near
-    mask = np.zeros(depth.shape, dtype=bool)
-    mask[inside] = keep
-    return mask
+# --- timing ---------------------------------------------------------------------------------------
+
+class Recorder:
+    """Wraps a module's model_obstacle to keep every crop it models, per frame."""
+
+    def __init__(self, module):
+        self.module, self.inner, self.crops = module, module.model_obstacle, []
+
+    def __enter__(self):
+        def recording(crop, intrinsics, extrinsics, params, timings=None):
+            self.crops[-1].append((crop, intrinsics, extrinsics, params))
+            return self.inner(crop, intrinsics, extrinsics, params, timings)
+        self.module.model_obstacle = recording
+        return self
+
+    def new_frame(self):
+        self.crops.append([])
+
+    def __exit__(self, *exc):
+        self.module.model_obstacle = self.inner
 
 
-def percentile_row(name, values):
-    values = np.asarray(values) * 1e3
-    return f'  {name:<13} median {np.median(values):7.3f} ms   p99 {np.percentile(values, 99):7.3f} ms'
+def run_interleaved(new, base, frames):
+    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first;
+    per frame (timings, wall seconds, largest obstacle's capsules) for each."""
+    out = {'new': [], 'base': []}
+    with Recorder(perception) as recorder:
+        for k, (depth, stamp, robot) in enumerate(frames):
+            recorder.new_frame()
+            order = (('new', new), ('base', base)) if k % 2 == 0 else (('base', base), ('new', new))
+            for name, pipeline in order:
+                t0 = time.perf_counter()
+                result = pipeline.process(depth, stamp, robot)
+                wall = time.perf_counter() - t0
+                capsules = max([m.capsule_a.shape[0] for m in result.obstacles], default=0)
+                out[name].append((result.timings, wall, capsules))
+    return out, recorder
 
 
-def run(label, scenarios, n_frames, start_time):
-    intrinsics, extrinsics, background, frames = render_frames(scenarios, n_frames, start_time)
-    params = PerceptionParameters.defaults()
-    pipeline = PerceptionPipeline(intrinsics, extrinsics, params)
-    for depth in background:
-        pipeline.process(depth, 0.0)
-    for depth, stamp, skeleton, _ in frames[:5]:           # warm-up (numba cache load)
-        pipeline.process(depth, stamp - 1000.0, skeleton)
-    pipeline.reset_tracks()
-    timings, wall, obstacles, capsules = [], [], [], []
-    for depth, stamp, skeleton, _ in frames:
-        t0 = time.perf_counter()
-        result = pipeline.process(depth, stamp, skeleton)
-        wall.append(time.perf_counter() - t0)
-        timings.append(result.timings)
-        obstacles.append(len(result.obstacles))
-        capsules.append(result.primitives.n_capsules)
-    person_px = np.median([f[3] for f in frames])
-    print(f'{label}: {len(frames)} frames 640x480, median {person_px:.0f} person pixels, '
-          f'median {np.median(obstacles):.0f} obstacles, {np.median(capsules):.0f} capsules '
-          f'(max {max(capsules)})')
+def model_obstacle_times(new_fn, base_fn, crops_per_frame, reps=3):
+    """Per frame, per version: summed fastest-of-``reps`` model_obstacle seconds per stage."""
+    stages = ('thinning', 'graph', 'lift', 'primitives')
+    result = {'new': [], 'base': []}
+    for crops in crops_per_frame:
+        sums = {'new': dict.fromkeys(stages, 0.0), 'base': dict.fromkeys(stages, 0.0)}
+        for crop, intrinsics, extrinsics, params in crops:
+            for name, fn in (('new', new_fn), ('base', base_fn)):
+                best = None
+                for _ in range(reps):
+                    timings = {}
+                    fn(crop, intrinsics, extrinsics, params, timings)
+                    if best is None or sum(timings.values()) < sum(best.values()):
+                        best = timings
+                for stage in stages:
+                    sums[name][stage] += best.get(stage, 0.0)
+        for name in sums:
+            result[name].append(sums[name])
+    return result
+
+
+def stats(values):
+    values = np.asarray(values, dtype=np.float64) * 1e3
+    return np.median(values), np.percentile(values, 99)
+
+
+def report(label, runs, mo):
+    new, base = runs['new'], runs['base']
+    print(f'\n{label}: {len(new)} frames')
+    print(f'  {"stage":<22}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}{"ratio":>8}   (ms)')
+
+    def row(name, a, b):
+        (am, ap), (bm, bp) = stats(a), stats(b)
+        print(f'  {name:<22}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{am / bm if bm > 0 else np.nan:8.2f}')
+
     for stage in STAGES:
-        print(percentile_row(stage, [t[stage] for t in timings]))
-    print(percentile_row('total', [t['total'] for t in timings]))
-    print(percentile_row('process()', wall))
-    median, p99 = np.median(wall), np.percentile(wall, 99)
-    print(f'  targets: median <= 10 ms: {"met" if median <= TARGET_MEDIAN else "MISSED"} '
-          f'({median / TARGET_MEDIAN:.2f} of it); p99 <= 20 ms: '
-          f'{"met" if p99 <= TARGET_P99 else "MISSED"} ({p99 / TARGET_P99:.2f} of it)')
-    # Baseline: the pixel tests the plain numpy way vs the fused kernel, same frames.
-    bg = pipeline.background.depth
-    fused, plain = [], []
-    for depth, _, skeleton, _ in frames[:40]:
-        t0 = time.perf_counter()
-        classify_pixels(depth, intrinsics, extrinsics, params.min_depth, params.max_depth,
-                        params.workspace_min, params.workspace_max, bg, params.background_margin,
-                        skeleton, params.self_filter_margin, params.depth_edge_threshold)
-        t1 = time.perf_counter()
-        numpy_classification(depth, intrinsics, extrinsics, params, bg, skeleton)
-        t2 = time.perf_counter()
-        fused.append(t1 - t0)
-        plain.append(t2 - t1)
-    print(f'  pixel tests: fused kernel median {np.median(fused) * 1e3:.3f} ms, numpy baseline '
-          f'{np.median(plain) * 1e3:.3f} ms (without depth edges): {np.median(plain) / np.median(fused):.1f}x')
-    return median, p99
+        row(stage, [t[0][stage] for t in new], [t[0][stage] for t in base])
+    row('total (timings)', [t[0]['total'] for t in new], [t[0]['total'] for t in base])
+    row('process() wall', [t[1] for t in new], [t[1] for t in base])
+    for stage in ('thinning', 'graph', 'lift', 'primitives'):
+        row(f'model_obstacle {stage}', [t[stage] for t in mo['new']], [t[stage] for t in mo['base']])
+    row('model_obstacle sum', [sum(t.values()) for t in mo['new']], [sum(t.values()) for t in mo['base']])
+    counts_new, counts_base = [t[2] for t in new], [t[2] for t in base]
+    print(f'  capsules of the largest obstacle: new median {np.median(counts_new):.0f} (max {max(counts_new)}), '
+          f'baseline median {np.median(counts_base):.0f} (max {max(counts_base)})')
+    median, p99 = stats([t[1] for t in new])
+    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} ({median:.2f} ms); '
+          f'p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} ({p99:.2f} ms)')
+
+
+def bench_real(base_perception, base_camera, passes):
+    frames = real_frames()
+    new_pipes, base_pipes = {}, {}
+    for name, k, _ in frames:
+        if name in new_pipes:
+            continue
+        new_pipes[name] = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), CameraExtrinsics.identity(),
+                                             PerceptionParameters.from_dict(REAL_PARAMS))
+        base_pipes[name] = base_perception.PerceptionPipeline(
+            base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), base_camera.CameraExtrinsics.identity(),
+            base_perception.PerceptionParameters.from_dict(REAL_PARAMS))
+
+    class Switch:
+        """One pipeline per camera (the two real sources have different intrinsics)."""
+
+        def __init__(self, pipes):
+            self.pipes = pipes
+
+        def process(self, depth, stamp, name):
+            return self.pipes[name].process(depth, stamp)
+
+    sequence = [(depth, 1000.0 * p + 10.0 * i, name) for p in range(passes)
+                for i, (name, _, depth) in enumerate(frames)]
+    warm = [(depth, -1000.0 + i, name) for i, (name, _, depth) in enumerate(frames)]
+    run_interleaved(Switch(new_pipes), Switch(base_pipes), warm)
+    runs, recorder = run_interleaved(Switch(new_pipes), Switch(base_pipes), sequence)
+    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle, recorder.crops[:len(frames) * 5])
+    report(f'real frames (5 tue_people + 1 pcl_five_people, {passes} passes)', runs, mo)
+
+
+def bench_sim(base_perception, base_camera, n_frames):
+    background, k, (position, quaternion), model, frames = sim_frames(n_frames + 5)
+    new = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+                             CameraExtrinsics.from_pose(position, quaternion), None, arm=model)
+    base = base_perception.PerceptionPipeline(base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+                                              base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    for i, depth in enumerate(background):
+        new.process(depth, 0.01 * i)
+        base.process(depth, 0.01 * i)
+    run_interleaved(new, base, [(d, s - 100.0, r) for d, s, r in frames[:5]])   # warm-up
+    new.reset_tracks()
+    base.reset_tracks()
+    runs, recorder = run_interleaved(new, base, frames[5:])
+    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle, recorder.crops)
+    report('simulator frames (paper scenario from 22 s, the person near the arm)', runs, mo)
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--frames', type=int, default=150)
+    parser.add_argument('--passes', type=int, default=40, help='passes over the 6 real frames')
+    parser.add_argument('--frames', type=int, default=150, help='simulator frames')
     args = parser.parse_args()
     cpu = one_core()
-    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1, numba single-threaded')
-    run('one person (paper scenario from 22 s)', ['paper'], args.frames, 22.0)
-    run('three people (paper, walk, reach from 22 s)', ['paper', 'walk', 'reach'], args.frames, 22.0)
+    base_perception, base_camera = import_baseline()
+    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {BASELINE_COMMIT} '
+          f'as mvee_baseline')
+    bench_real(base_perception, base_camera, args.passes)
+    bench_sim(base_perception, base_camera, args.frames)
 
 
 if __name__ == '__main__':

@@ -55,6 +55,13 @@ def coverage(depth, mask, intrinsics, model, tolerance=0.01, with_box=False):
     return float(np.mean(inside))
 
 
+def sphere_overhang(model):
+    """How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
+    each inside one of them), brute force."""
+    capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
+    return float(np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
+
+
 def test_tue_frames_find_the_man_in_the_centre(real_depth):
     info = json.loads((real_depth / 'tue_people' / 'camera_info.json').read_text())
     intrinsics = CameraIntrinsics.from_matrix(info['K'], info['width'], info['height'])
@@ -78,6 +85,8 @@ def test_tue_frames_find_the_man_in_the_centre(real_depth):
         model = result.obstacles[i]
         assert 1.5 <= np.median(model.skeleton_points[:, 2]) <= 2.3
         assert coverage(depth, mask, intrinsics, model) >= 0.95
+        assert sphere_overhang(model) <= 1e-9, 'every lifted skeleton sphere inside a capsule'
+        assert model.capsule_a.shape[0] <= 30, 'a person is a few tens of capsules at most'
         man_ids.append(int(result.obstacle_ids[i]))
     # The sensor is static over the last four frames: the man keeps his track there.
     assert len(set(man_ids[1:])) == 1
@@ -95,8 +104,11 @@ def test_pcl_frame_gives_several_people(real_depth):
     xs = np.sort(result.centroids[people, 0])
     assert np.all(np.diff(xs) > 0.25), 'the people are side by side, not one split in two'
     covered = []
+    assert all(sphere_overhang(model) <= 1e-9 for model in result.obstacles)
     for i in people:
         model = result.obstacles[i]
+        # a few tens of capsules per person (one obstacle, over 0.8 m wide, is two people)
+        assert model.capsule_a.shape[0] <= 30 * (1 if model.box.dimensions[1:].max() < 0.8 else 2)
         mask = result.segmentation.mask(i)
         assert coverage(depth, mask, intrinsics, model, 0.02, with_box=True) >= 0.9
         covered.append(coverage(depth, mask, intrinsics, model, 0.02))

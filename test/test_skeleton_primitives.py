@@ -1,18 +1,23 @@
 """core/skeleton and core/primitives: graph, spurs, branch ends, Douglas-Peucker, 3-D lift,
-capsules and the bounding box, each against an independent reference."""
+capsules, their merging and the bounding box, each against an independent reference (the
+plain-numpy reference kept beside every numba kernel, brute force, closed forms)."""
 import cv2
 import numpy as np
 import pytest
 from scipy import ndimage
 
 from capsule_scene import distance_to_capsules, render_capsules
+from mvee_avoidance.core import primitives, skeleton
 from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.core.primitives import (assemble_primitives, bounding_box, chain_capsules,
-                                            drop_contained_capsules, split_spans_by_radius)
-from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
-                                          prune_spurs, skeleton_graph, window_median_depth)
+from mvee_avoidance.core.primitives import (assemble_primitives, bounding_box, capsule_links,
+                                            capsule_spans, chain_capsules, drop_contained_capsules,
+                                            merge_capsules, skeleton_capsules, sphere_summary,
+                                            split_spans_by_radius)
+from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_pixels,
+                                          lift_skeleton, prune_spurs, skeleton_chains, skeleton_graph,
+                                          window_median_depth)
 from mvee_avoidance.core.thinning import zhang_suen
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -428,3 +433,274 @@ def test_assemble_primitives_orders_capsules_then_boxes():
     assert primitives.n_capsules == 3 and primitives.n_boxes == 2
     assert primitives.obstacle_id.tolist() == [7, 7, 3, 7, 3]
     assert len(assemble_primitives([], [])) == 0
+
+
+# --- numba kernels against their plain references ---------------------------------------------
+
+def random_blobs(seed, count):
+    rng = np.random.default_rng(seed)
+    return [(ndimage.gaussian_filter(rng.random((120, 160)), rng.uniform(2, 8))
+             > rng.uniform(0.48, 0.55)).astype(np.uint8) for _ in range(count)]
+
+
+def reference_graph(image):
+    """skeleton_graph from the tracing kernel and the plain-Python join of branches."""
+    h, w = image.shape
+    padded = np.zeros((h + 2, w + 2), np.uint8)
+    padded[1:-1, 1:-1] = image != 0
+    _, kind, chain, offsets, nodes = skeleton._trace_kernel(padded)
+    rows, cols = np.divmod(chain, w + 2)
+    graph = skeleton.SkeletonGraph(kind.astype(np.int64), np.column_stack([rows - 1, cols - 1]), offsets,
+                                   nodes.astype(np.int64).reshape(-1, 2))
+    a, z = graph.branch_nodes.T
+    artefact = ((a >= 0) & (a == z) & (np.diff(offsets) - 2 < skeleton._MIN_LOOP_INTERIOR)
+                & (graph.node_kind[np.maximum(a, 0)] == skeleton.NODE_JUNCTION))
+    return skeleton._rebuild_reference(graph, ~artefact)
+
+
+def assert_same_graph(got, expected):
+    for name in ('node_kind', 'chain_pixels', 'chain_offsets', 'branch_nodes'):
+        assert np.array_equal(getattr(got, name), getattr(expected, name)), name
+
+
+def test_graph_kernels_are_bit_identical_to_their_references():
+    rng = np.random.default_rng(21)
+    for mask in random_blobs(20, 25) + [shape(n).astype(np.uint8) for n in ('bar', 'T', 'X', 'ring')]:
+        thin = zhang_suen(mask)
+        graph = skeleton_graph(thin)
+        assert_same_graph(graph, reference_graph(thin))
+        for _ in range(3):                        # joins after arbitrary removals
+            keep = rng.random(graph.branch_nodes.shape[0]) < 0.7
+            assert_same_graph(skeleton._rebuild(graph, keep), skeleton._rebuild_reference(graph, keep))
+        width = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+        for ratio in (0.0, 0.5, 1.0, 3.0):
+            pruned = prune_spurs(graph, width, ratio)
+            assert_same_graph(pruned, skeleton._prune_spurs_reference(graph, width, ratio))
+            extended = extend_branch_ends(pruned, mask, width)
+            assert_same_graph(extended, skeleton._extend_branch_ends_reference(pruned, mask, width))
+            assert_same_graph(skeleton_chains(thin, mask, width, ratio, True), extended)
+            assert_same_graph(skeleton_chains(thin, mask, width, ratio, False), pruned)
+
+
+def test_lift_pixels_matches_median_and_lift_skeleton():
+    depth, hit = render_capsules(KINECT, CameraExtrinsics.identity(), [((-0.3, -0.2, 1.8), (0.3, 0.3, 2.2), 0.09)])
+    crop = (slice(100, 400), slice(150, 500))
+    mask = (hit[crop] >= 0).astype(np.uint8)
+    crop_depth = np.where(mask > 0, depth[crop], np.nan).astype(np.float32)
+    width = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+    pixels = skeleton_chains(zhang_suen(mask), mask, width, 1.0).chain_pixels
+    extrinsics = CameraExtrinsics.from_pose([0.5, -1.0, 1.2], [0.2, -0.3, 0.1, 0.93])
+    for model in ('silhouette', 'paper'):
+        surface, widths, points, radii = lift_pixels(crop_depth, pixels, width, KINECT, (100, 150), 2,
+                                                     model, extrinsics)
+        expected_surface = window_median_depth(crop_depth, pixels[:, 0], pixels[:, 1], 2)
+        assert np.array_equal(surface, expected_surface) and np.all(np.isfinite(surface))
+        assert np.array_equal(widths, width[pixels[:, 0], pixels[:, 1]].astype(np.float64))
+        camera, expected_radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths, KINECT,
+                                               (100, 150), model, axis_model='depth')
+        assert np.array_equal(radii, expected_radii)
+        np.testing.assert_allclose(points, extrinsics.to_world(camera), rtol=0, atol=1e-12)
+
+
+def test_containment_kernel_and_bounding_box_kernel_match_their_references():
+    rng = np.random.default_rng(22)
+    for _ in range(20):
+        a = rng.normal(scale=0.2, size=(15, 3))
+        b = a + rng.normal(scale=0.1, size=(15, 3))
+        b[:3] = a[:3]                                   # some spheres
+        radius = rng.uniform(0.02, 0.2, 15)
+        assert np.array_equal(primitives._containers(a, b, radius, 1e-9),
+                              primitives._containers_reference(a, b, radius))
+        points = (rng.normal(size=(40, 3)) * [1.0, 0.4, 0.1]) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        radii = rng.uniform(0.0, 0.1, 40)
+        got, expected = bounding_box(points, radii, 0.01), primitives._bounding_box_reference(points, radii, 0.01)
+        for name in ('center', 'rotation', 'half_extents'):
+            np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=0, atol=1e-9)
+
+
+def test_symmetric_eigen3_against_numpy():
+    rng = np.random.default_rng(23)
+    for _ in range(50):
+        m = rng.normal(size=(3, 3))
+        m = m @ m.T
+        values, vectors = primitives._symmetric_eigen3(m)
+        np.testing.assert_allclose(values, np.linalg.eigvalsh(m)[::-1], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(m @ vectors, vectors * values, atol=1e-9)
+        np.testing.assert_allclose(vectors.T @ vectors, np.eye(3), atol=1e-12)
+
+
+def random_chains(rng, n_chains=4):
+    """Noisy limbs: points (T, 3), tapering radii (T,), chain offsets and polyline vertices."""
+    points, radii, offsets = [], [], [0]
+    for _ in range(n_chains):
+        n = int(rng.integers(10, 60))
+        start, direction = rng.normal(scale=0.2, size=3), rng.normal(size=3)
+        t = np.linspace(0.0, rng.uniform(0.2, 0.5), n)
+        points.append(start + np.outer(t, direction / np.linalg.norm(direction))
+                      + np.cumsum(rng.normal(scale=0.003, size=(n, 3)), axis=0))
+        radii.append(np.clip(rng.uniform(0.03, 0.1) + np.cumsum(rng.normal(scale=0.002, size=n)), 0.005, None))
+        offsets.append(offsets[-1] + n)
+    offsets = np.array(offsets)
+    total = offsets[-1]
+    vertices = np.unique(np.concatenate([offsets[:-1], offsets[1:] - 1, rng.choice(total, 12)]))
+    return np.concatenate(points), np.concatenate(radii), offsets, vertices
+
+
+def test_capsule_spans_and_links_against_brute_force():
+    rng = np.random.default_rng(24)
+    for _ in range(10):
+        points, radii, offsets, vertices = random_chains(rng, 5)
+        offsets = np.concatenate([offsets[:-1], [offsets[-1] - 1, offsets[-1]]])   # a 1-point chain
+        spans = capsule_spans(offsets, vertices)
+        expected = []
+        for lo, hi in zip(offsets[:-1], offsets[1:]):
+            v = sorted({lo, hi - 1} | {int(x) for x in vertices if lo <= x < hi})
+            expected += list(zip(v[:-1], v[1:])) if len(v) > 1 else [(v[0], v[0])]
+        assert spans.tolist() == [list(e) for e in expected]
+        assert chain_capsules(points, radii, offsets, vertices)[2].size == len(spans)
+        nodes = rng.integers(-1, 4, size=(offsets.size - 1, 2))
+        nodes[nodes[:, 0] < 0, 1] = -1                                    # rings
+        for given in (None, nodes):
+            links = {tuple(x) for x in capsule_links(spans, offsets, given).tolist()}
+            assert links == {tuple(x) for x in primitives._capsule_links_reference(spans, offsets, given).tolist()}
+            chain = np.searchsorted(offsets, spans[:, 0], side='right') - 1
+            for i, j in links:
+                assert i < j
+                if chain[i] != chain[j]:
+                    assert given is not None
+                    ends_i = {given[chain[i], 0] if i == np.flatnonzero(chain == chain[i])[0] else -2,
+                              given[chain[i], 1] if i == np.flatnonzero(chain == chain[i])[-1] else -2}
+                    ends_j = {given[chain[j], 0] if j == np.flatnonzero(chain == chain[j])[0] else -2,
+                              given[chain[j], 1] if j == np.flatnonzero(chain == chain[j])[-1] else -2}
+                    assert (ends_i & ends_j) - {-1, -2}, 'capsules of two chains linked only at a shared node'
+
+
+def test_sphere_summary_is_held_by_any_capsule_holding_it():
+    rng = np.random.default_rng(25)
+    for _ in range(10):
+        points, radii, offsets, vertices = random_chains(rng)
+        spans = capsule_spans(offsets, vertices)
+        got = sphere_summary(points, radii, spans, 0.002)
+        expected = primitives._sphere_summary_reference(points, radii, spans, 0.002)
+        assert np.array_equal(got[2], expected[2])
+        np.testing.assert_allclose(got[0], expected[0], atol=0)
+        np.testing.assert_allclose(got[1], expected[1], atol=1e-15)
+        q_points, q_radii, q_spans = got
+        assert q_points.shape[0] < points.shape[0]
+        # The shortest capsule holding a span's summary on a random line holds all its spheres.
+        for (lo, hi), (qlo, qhi) in zip(spans, q_spans):
+            for _ in range(3):
+                u = rng.normal(size=3)
+                u /= np.linalg.norm(u)
+                p0 = q_points[qlo]
+                t = (q_points[qlo:qhi + 1] - p0) @ u
+                perp = np.linalg.norm(q_points[qlo:qhi + 1] - p0 - np.outer(t, u), axis=1)
+                big = np.max(perp + q_radii[qlo:qhi + 1])
+                # conservative axis: the whole projection range of the summary
+                capsule = [(p0 + t.min() * u, p0 + t.max() * u, big)]
+                inside = distance_to_capsules(points[lo:hi + 1], capsule) + radii[lo:hi + 1]
+                assert np.all(inside <= 1e-9)
+
+
+# --- capsule merging -----------------------------------------------------------------------------
+
+def sample_in_capsule(rng, a, b, radius, count):
+    """Points uniformly in a capsule (rejection sampling in its bounding box)."""
+    low, high = np.minimum(a, b) - radius, np.maximum(a, b) + radius
+    found = []
+    while sum(len(f) for f in found) < count:
+        candidates = rng.uniform(low, high, size=(4 * count, 3))
+        found.append(candidates[distance_to_capsules(candidates, [(a, b, radius)]) <= 0])
+    return np.concatenate(found)[:count]
+
+
+@pytest.mark.parametrize('excess, ratio, linked', [(0.0, 0.0, False), (0.01, 0.0, True), (0.02, 0.25, True),
+                                                   (0.03, 0.0, False)])
+def test_merge_capsules_matches_its_reference(excess, ratio, linked):
+    rng = np.random.default_rng(26)
+    for _ in range(6):
+        points, radii, offsets, vertices = random_chains(rng)
+        a, b, radius = chain_capsules(points, radii, offsets, vertices, fit_axis=True)
+        spans = capsule_spans(offsets, vertices)
+        links = capsule_links(spans, offsets) if linked else None
+        got = merge_capsules(points, radii, spans, a, b, radius, excess, ratio, links=links)
+        expected = primitives._merge_capsules_reference(points, radii, spans, a, b, radius, excess, ratio,
+                                                        links=links)
+        assert np.array_equal(got[3], expected[3]), 'the same merges'
+        for g, e in zip(got[:3], expected[:3]):
+            np.testing.assert_allclose(g, e, rtol=0, atol=1e-9)
+
+
+def test_merged_capsules_cover_every_sphere_and_stay_within_their_allowance():
+    rng = np.random.default_rng(27)
+    for trial in range(4):
+        points, radii, offsets, vertices = random_chains(rng, 5)
+        a, b, radius = chain_capsules(points, radii, offsets, vertices, fit_axis=True)
+        spans = capsule_spans(offsets, vertices)
+        excess, ratio = 0.02, 0.25
+        ma, mb, mr, group = merge_capsules(points, radii, spans, a, b, radius, excess, ratio)
+        assert mr.size < radius.size, 'something merged'
+        inputs = list(zip(a, b, radius))
+        for i, (lo, hi) in enumerate(spans):          # every sphere inside its merged capsule
+            k = group[i]
+            inside = distance_to_capsules(points[lo:hi + 1], [(ma[k], mb[k], mr[k])]) + radii[lo:hi + 1]
+            assert np.all(inside <= 1e-9)
+        for k in range(mr.size):                       # no point farther out than the allowance
+            samples = sample_in_capsule(rng, ma[k], mb[k], mr[k], 3000)
+            outside = distance_to_capsules(samples, inputs)
+            assert outside.max() <= max(excess, ratio * mr[k]) + 1e-9
+        # skeleton_capsules is the whole chain of steps in one call
+        one = skeleton_capsules(points, radii, offsets, np.full((offsets.size - 1, 2), -1), vertices,
+                                0.01, 0.3, 4, True, excess, ratio)
+        split = split_spans_by_radius(radii, offsets, vertices, 0.01, 0.3, 4)
+        sa, sb, sr = chain_capsules(points, radii, offsets, split, fit_axis=True)
+        sspans = capsule_spans(offsets, split)
+        expected = merge_capsules(points, radii, sspans, sa, sb, sr, excess, ratio,
+                                  links=capsule_links(sspans, offsets, np.full((offsets.size - 1, 2), -1)))
+        for g, e in zip(one, expected[:3]):
+            np.testing.assert_allclose(g, e, rtol=0, atol=1e-12)
+
+
+def limb(start, end, radius, count=40):
+    """Spheres along a straight limb with linearly varying radius, and the chain's data."""
+    t = np.linspace(0.0, 1.0, count)[:, None]
+    points = (1 - t) * np.asarray(start, float) + t * np.asarray(end, float)
+    radii = np.interp(t[:, 0], [0, 1], np.broadcast_to(radius, 2))
+    return points, radii
+
+
+def test_merge_closed_forms():
+    # A straight limb of one radius cut into four capsules: one capsule, end to end.
+    points, radii = limb((0, 0, 2), (0.6, 0, 2), 0.05)
+    offsets, vertices = np.array([0, 40]), np.array([0, 10, 20, 30, 39])
+    a, b, radius = chain_capsules(points, radii, offsets, vertices)
+    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b, radius, 0.005, 0.0)
+    assert mr.size == 1 and group.tolist() == [0, 0, 0, 0]
+    assert mr[0] == pytest.approx(0.05, abs=1e-12)
+    assert sorted([ma[0][0], mb[0][0]]) == pytest.approx([0.0, 0.6], abs=1e-9)
+    # A forearm (4 cm) on the end of an elbow (8 cm): merged, the forearm would be 4 cm too fat.
+    fore, fore_r = limb((0.3, 0, 2), (0.6, 0, 2), 0.04, 30)
+    elbow, elbow_r = limb((0.0, 0, 2), (0.3, 0, 2), 0.08, 30)
+    points, radii = np.concatenate([elbow, fore]), np.concatenate([elbow_r, fore_r])
+    offsets, vertices = np.array([0, 60]), np.array([0, 29, 30, 59])
+    a, b, radius = chain_capsules(points, radii, offsets, vertices)
+    spans = capsule_spans(offsets, vertices)
+    _, _, mr, group = merge_capsules(points, radii, spans, a, b, radius, 0.02, 0.0)
+    assert group.tolist() == [0, 0, 1] and mr.tolist() == pytest.approx([0.08, 0.04]), \
+        'the step between them joins the elbow, the forearm keeps its radius'
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.05, 0.0)[2].tolist() == pytest.approx([0.08])
+    # A capsule inside another is absorbed even when nothing may grow.
+    points, radii = np.array([[0, 0, 2.0], [0.5, 0, 2.0], [0.2, 0.01, 2.0], [0.3, 0.01, 2.0]]), np.array([0.1, 0.1, 0.02, 0.02])
+    offsets, vertices = np.array([0, 2, 4]), np.array([0, 1, 2, 3])
+    a, b, radius = chain_capsules(points, radii, offsets, vertices)
+    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b, radius, 0.0, 0.0)
+    assert mr.size == 1 and group.tolist() == [0, 0] and mr[0] == pytest.approx(0.1)
+    # Unlinked capsules never merge.
+    points, radii = limb((0, 0, 2), (0.6, 0, 2), 0.05)
+    offsets, vertices = np.array([0, 20, 40]), np.array([0, 19, 20, 39])
+    a, b, radius = chain_capsules(points, radii, offsets, vertices)
+    spans = capsule_spans(offsets, vertices)
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0, links=np.zeros((0, 2)))[2].size == 2
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0, links=[[0, 1]])[2].size == 1
+    with pytest.raises(ValueError, match='excess_ratio'):
+        merge_capsules(points, radii, spans, a, b, radius, 0.01, 1.0)

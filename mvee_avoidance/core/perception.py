@@ -27,14 +27,12 @@ from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception_parameters import PerceptionParameters
-from mvee_avoidance.core.primitives import (BoundingBox, assemble_primitives, bounding_box,
-                                            chain_capsules, drop_contained_capsules,
-                                            split_spans_by_radius)
+from mvee_avoidance.core.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
+                                            assemble_primitives, bounding_box, skeleton_capsules)
 from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
                                               ObstacleSegmenter, SegmentationResult, as_robot_segments,
                                               extract_component)
-from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_skeleton,
-                                          prune_spurs, skeleton_graph, window_median_depth)
+from mvee_avoidance.core.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
 from mvee_avoidance.core.thinning import zhang_suen
 from mvee_avoidance.core.tracking import ObstacleTracker
 
@@ -142,11 +140,14 @@ class PerceptionResult:
 
     @property
     def capsules(self) -> PrimitiveSet:
-        """The capsules of :attr:`primitives` without the bounding boxes."""
-        p = self.primitives
-        return PrimitiveSet(capsule_a=p.capsule_a, capsule_b=p.capsule_b,
-                            capsule_radius=p.capsule_radius,
-                            obstacle_id=p.obstacle_id[:p.n_capsules])
+        """The obstacles' own capsules: :attr:`primitives` without the occlusion-shadow rungs and
+        the bounding boxes (what perception sees, not what it assumes hidden)."""
+        if not self.obstacles:
+            return PrimitiveSet.empty()
+        return PrimitiveSet(capsule_a=np.concatenate([o.capsule_a for o in self.obstacles]),
+                            capsule_b=np.concatenate([o.capsule_b for o in self.obstacles]),
+                            capsule_radius=np.concatenate([o.capsule_radius for o in self.obstacles]),
+                            obstacle_id=self.skeleton_segment_ids)
 
     def skeleton_image(self) -> np.ndarray:
         """(H, W) bool image of every obstacle's skeleton pixels (for the debug image)."""
@@ -171,7 +172,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     params : PerceptionParameters
     timings : dict, optional
         Seconds are added to its 'thinning', 'graph' (distance transform, graph, spurs, branch
-        ends), 'lift' and 'primitives' (simplification, capsules, box) entries.
+        ends), 'lift' and 'primitives' (simplification, capsules, merging, box) entries.
 
     Returns
     -------
@@ -184,32 +185,32 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     skeleton = zhang_suen(mask)
     t1 = clock()
     half_width = cv2.distanceTransform(crop.extent, cv2.DIST_L2, cv2.DIST_MASK_5)
-    graph = prune_spurs(skeleton_graph(skeleton), half_width, params.spur_ratio)
-    if params.extend_branch_ends:
-        graph = extend_branch_ends(graph, mask, half_width)
-    pixels, offsets = graph.chain_pixels, graph.chain_offsets
+    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio, params.extend_branch_ends)
+    pixels, offsets, nodes = graph.chain_pixels, graph.chain_offsets, graph.branch_nodes
     if pixels.shape[0] == 0:
         # Thinning can erase a tiny blob completely: fall back on its widest pixel.
         peak = np.unravel_index(int(np.argmax(np.where(mask > 0, half_width, -1.0))), mask.shape)
-        pixels, offsets = np.array([peak]), np.array([0, 1])
+        pixels, offsets, nodes = np.array([peak]), np.array([0, 1]), np.full((1, 2), -1)
     t2 = clock()
-    rows, cols = pixels[:, 0], pixels[:, 1]
-    surface = window_median_depth(depth, rows, cols, params.depth_window)
+    surface, widths, points, radii = lift_pixels(depth, pixels, half_width, intrinsics, origin,
+                                                 params.depth_window, params.radius_model, extrinsics)
     valid = np.isfinite(surface)
     if not valid.all():
         # A skeleton pixel without depth in its window (not expected: skeleton pixels are
         # mask pixels, which have depth): drop it, its chain continues on both sides.
         counts = np.add.reduceat(valid.astype(np.int64), offsets[:-1])
         offsets = np.concatenate([[0], np.cumsum(counts[counts > 0])])
-        pixels, rows, cols, surface = pixels[valid], rows[valid], cols[valid], surface[valid]
+        nodes = nodes[counts > 0]
+        pixels, surface, widths, points, radii = (pixels[valid], surface[valid], widths[valid],
+                                                  points[valid], radii[valid])
         if pixels.shape[0] == 0:
             if timings is not None:
                 _add_times(timings, t0, t1, t2, clock(), clock())
             return None
-    widths = half_width[rows, cols].astype(np.float64)
-    points_camera, radii = lift_skeleton(rows, cols, surface, widths, intrinsics, origin,
-                                         params.radius_model, offsets, params.axis_model)
-    points = extrinsics.to_world(points_camera)
+    if params.axis_model != 'depth':
+        points_camera, radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths, intrinsics,
+                                             origin, params.radius_model, offsets, params.axis_model)
+        points = extrinsics.to_world(points_camera)
     t3 = clock()
     # **choice**: simplify in (row, col, w_s), not (row, col) only. A capsule takes the largest
     # radius along its segment, so a segment leaving a wide junction (shoulder) along a thin
@@ -220,16 +221,18 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
                                offsets)
     # **choice**: a capsule takes the largest radius of its span, which the (row, col, w_s)
     # tolerance does not bound (a taper, or the wide bend of an elbow at the end of a forearm
-    # span, stays within it); split spans whose metric radii spread too much, and fit each
-    # capsule's axis to its span (METHOD.md section 4 takes the vertices).
-    vertices = split_spans_by_radius(radii, offsets, vertices, params.capsule_radius_spread,
-                                     params.capsule_radius_spread_ratio, params.capsule_min_span)
-    capsule_a, capsule_b, capsule_r = chain_capsules(points, radii, offsets, vertices,
-                                                     fit_axis=params.fit_capsule_axes)
-    capsule_r = capsule_r + params.radius_inflation
-    kept = drop_contained_capsules(capsule_a, capsule_b, capsule_r)
+    # span, stays within it): split spans whose metric radii spread too much, and fit each
+    # capsule's axis to its span (METHOD.md section 4 takes the vertices). Then merge
+    # neighbouring capsules while every lifted sphere stays inside a capsule and each merged
+    # capsule (radius R) stays within max(MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO R) of the ones it
+    # replaces, absorbing contained capsules on the way (**choice**: a person is a few tens of
+    # capsules instead of up to a hundred); see core/primitives.merge_capsules.
+    capsule_a, capsule_b, capsule_r = skeleton_capsules(
+        points, radii, offsets, nodes, vertices, params.capsule_radius_spread,
+        params.capsule_radius_spread_ratio, params.capsule_min_span, params.fit_capsule_axes,
+        MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO)
     box = bounding_box(points, radii, inflation=params.radius_inflation)
-    model = ObstacleModel(capsule_a[kept], capsule_b[kept], capsule_r[kept], points, radii,
+    model = ObstacleModel(capsule_a, capsule_b, capsule_r + params.radius_inflation, points, radii,
                           pixels + np.asarray(origin), box)
     if timings is not None:
         _add_times(timings, t0, t1, t2, t3, clock())

@@ -13,11 +13,22 @@
   a span is split while its radii spread more than a tolerance; otherwise the wide bend at an
   elbow gives the whole forearm, down to the hand, the elbow's radius.
 * Capsules lying wholly inside another capsule of the same obstacle add nothing and are
-  dropped (:func:`drop_contained_capsules`, exact), which keeps the controller's work small.
+  dropped (:func:`drop_contained_capsules`, exact).
+* :func:`merge_capsules` (**choice**): neighbouring capsules are merged while every skeleton
+  sphere stays inside a capsule and every merged capsule stays within max(2 cm, 0.25 R) of the
+  capsules it replaces (a proven bound), so a person is a few tens of capsules; contained
+  capsules are absorbed on the way. :func:`skeleton_capsules` runs splitting, capsules and
+  merging in one kernel call.
 * Superquadric bounding box (the cuboid limit e1, e2 -> 0 of paper eqs. 3-4): frame from the
   principal axes of the skeleton points (**choice**), world-aligned for degenerate sets;
   half-extents (a, b, c) and centre from the extremes of s_j +/- r_j along those axes;
   dimension vector D = (2a, 2b, 2c); eight vertices c + R (+/-a, +/-b, +/-c).
+
+The loops run in numba kernels; each keeps a plain-numpy reference beside it
+(``_containers_reference``, ``_merge_capsules_reference``, ``_sphere_summary_reference``,
+``_capsule_links_reference``, ``_bounding_box_reference``) that the tests compare it with.
+numba's disk cache only notices changes to the file a kernel is in, so the kernels here call
+no kernel of another module.
 """
 from __future__ import annotations
 
@@ -28,8 +39,10 @@ from numba import njit
 
 from mvee_avoidance.core.geometry import PrimitiveSet
 
-__all__ = ['BoundingBox', 'MERGE_MAX_EXCESS', 'assemble_primitives', 'bounding_box', 'capsule_spans',
-           'chain_capsules', 'drop_contained_capsules', 'merge_capsules', 'split_spans_by_radius']
+__all__ = ['BoundingBox', 'MERGE_EXCESS_RATIO', 'MERGE_MAX_EXCESS', 'MERGE_SUMMARY_TOLERANCE',
+           'assemble_primitives', 'bounding_box', 'capsule_links', 'capsule_spans', 'chain_capsules',
+           'drop_contained_capsules', 'merge_capsules', 'skeleton_capsules', 'sphere_summary',
+           'split_spans_by_radius']
 
 # Relative eigenvalue below which a principal direction is not determined by the points.
 _DEGENERATE = 1e-10
@@ -325,6 +338,100 @@ def capsule_spans(offsets, vertices) -> np.ndarray:
     return spans[np.argsort(spans[:, 0], kind='stable')]
 
 
+@njit(cache=True)
+def _capsule_links_kernel(spans, offsets, nodes):
+    n_chains = offsets.size - 1
+    first = np.full(n_chains, -1, dtype=np.int64)
+    last = np.full(n_chains, -1, dtype=np.int64)
+    chain = 0
+    for i in range(spans.shape[0]):
+        while spans[i, 0] >= offsets[chain + 1]:
+            chain += 1
+        if first[chain] < 0:
+            first[chain] = i
+        last[chain] = i
+    ends = np.empty(2 * n_chains, dtype=np.int64)
+    at = np.empty(2 * n_chains, dtype=np.int64)
+    n_ends = 0
+    for c in range(n_chains):
+        if first[c] < 0 or nodes.shape[0] == 0:
+            continue
+        for e in range(2):
+            if nodes[c, e] >= 0:
+                ends[n_ends] = first[c] if e == 0 else last[c]
+                at[n_ends] = nodes[c, e]
+                n_ends += 1
+    links = np.empty((spans.shape[0] + n_chains + n_ends * n_ends, 2), dtype=np.int64)
+    n = 0
+    for c in range(n_chains):
+        for i in range(first[c], last[c]):
+            if first[c] >= 0:
+                links[n, 0], links[n, 1] = i, i + 1
+                n += 1
+        if first[c] >= 0 and nodes.shape[0] and nodes[c, 0] < 0 and last[c] > first[c]:
+            links[n, 0], links[n, 1] = first[c], last[c]
+            n += 1
+    for x in range(n_ends):
+        for y in range(x + 1, n_ends):
+            if at[x] == at[y] and ends[x] != ends[y]:
+                links[n, 0], links[n, 1] = min(ends[x], ends[y]), max(ends[x], ends[y])
+                n += 1
+    return links[:n].copy()
+
+
+def capsule_links(spans, offsets, branch_nodes=None) -> np.ndarray:
+    """Pairs of capsules that are neighbours along the skeleton.
+
+    Parameters
+    ----------
+    spans : array_like of int, shape (C, 2)
+        :func:`capsule_spans`.
+    offsets : array_like of int, shape (B + 1,)
+        The chains.
+    branch_nodes : array_like of int, shape (B, 2), optional
+        Node id at each chain's start and end, -1 for a ring
+        (:attr:`~mvee_avoidance.core.skeleton.SkeletonGraph.branch_nodes`); without it, only
+        consecutive capsules of a chain are neighbours.
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (L, 2)
+        (i, j), i < j, possibly repeated: consecutive capsules of a chain, the two end
+        capsules of a ring, and every two capsules ending at the same node.
+    """
+    nodes = (np.zeros((0, 2), dtype=np.int64) if branch_nodes is None
+             else np.ascontiguousarray(branch_nodes, dtype=np.int64).reshape(-1, 2))
+    return _capsule_links_kernel(np.ascontiguousarray(spans, dtype=np.int64).reshape(-1, 2),
+                                 np.ascontiguousarray(offsets, dtype=np.int64).reshape(-1), nodes)
+
+
+def _capsule_links_reference(spans, offsets, branch_nodes=None) -> np.ndarray:
+    """Plain-numpy reference of :func:`capsule_links` (unique pairs, sorted)."""
+    spans = np.asarray(spans, dtype=np.int64).reshape(-1, 2)
+    offsets = np.asarray(offsets, dtype=np.int64).reshape(-1)
+    chain = np.searchsorted(offsets, spans[:, 0], side='right') - 1
+    index = np.arange(spans.shape[0])
+    same = chain[1:] == chain[:-1]
+    links = [np.column_stack([index[:-1][same], index[1:][same]])]
+    if branch_nodes is not None and spans.shape[0]:
+        nodes = np.asarray(branch_nodes, dtype=np.int64).reshape(-1, 2)
+        first = np.full(offsets.size - 1, -1)
+        last = np.full(offsets.size - 1, -1)
+        first[chain[::-1]] = index[::-1]
+        last[chain] = index
+        has = first >= 0
+        ring = has & (nodes[:, 0] < 0) & (last > first)
+        links.append(np.column_stack([first[ring], last[ring]]))
+        end_capsule = np.concatenate([first[has], last[has]])
+        end_node = np.concatenate([nodes[has, 0], nodes[has, 1]])
+        valid = end_node >= 0
+        end_capsule, end_node = end_capsule[valid], end_node[valid]
+        i, j = np.nonzero((end_node[:, None] == end_node[None, :])
+                          & (end_capsule[:, None] < end_capsule[None, :]))
+        links.append(np.column_stack([end_capsule[i], end_capsule[j]]))
+    return np.unique(np.concatenate(links), axis=0).reshape(-1, 2)
+
+
 # --- small scalar geometry shared by the kernels below ------------------------------------------
 
 @njit(cache=True, inline='always')
@@ -336,6 +443,17 @@ def _point_segment(px, py, pz, ax, ay, az, bx, by, bz):
     t = 0.0
     if length2 > 0.0:
         t = min(max((rx * dx + ry * dy + rz * dz) / length2, 0.0), 1.0)
+    ex, ey, ez = rx - t * dx, ry - t * dy, rz - t * dz
+    return np.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+@njit(cache=True, inline='always')
+def _point_axis(px, py, pz, a, axis, inverse, i):
+    """Distance of point p to segment i, [a_i, a_i + axis_i] (``inverse`` = 1 / |axis_i|^2,
+    0 for a point)."""
+    rx, ry, rz = px - a[i, 0], py - a[i, 1], pz - a[i, 2]
+    dx, dy, dz = axis[i, 0], axis[i, 1], axis[i, 2]
+    t = min(max((rx * dx + ry * dy + rz * dz) * inverse[i], 0.0), 1.0)
     ex, ey, ez = rx - t * dx, ry - t * dy, rz - t * dz
     return np.sqrt(ex * ex + ey * ey + ez * ez)
 
@@ -477,8 +595,9 @@ def drop_contained_capsules(a, b, radius, tolerance: float = 1e-9):
 
 #: Default largest excess of a merged capsule over the capsules it replaces (see merge_capsules).
 MERGE_MAX_EXCESS = 0.02
-#: Power iterations for the least-squares axis of a merge candidate.
-_MERGE_ITERATIONS = 30
+#: Power iterations for the least-squares axis of a merge candidate (from the longer group
+#: axis, which is near; where they do not converge the direction is ill-defined anyway).
+_MERGE_ITERATIONS = 8
 
 
 @njit(cache=True)
@@ -488,17 +607,16 @@ def _group_line(moments, g, h, ga, gb, start, u):
     centres relative to a common origin, see :func:`_sphere_moments`): power iteration from the
     longer of the two group axes."""
     n = moments[g, 0] + moments[h, 0]
-    c = np.empty(3)
-    for k in range(3):
-        c[k] = (moments[g, 1 + k] + moments[h, 1 + k]) / n
-    sxx = moments[g, 4] + moments[h, 4] - n * c[0] * c[0]
-    sxy = moments[g, 5] + moments[h, 5] - n * c[0] * c[1]
-    sxz = moments[g, 6] + moments[h, 6] - n * c[0] * c[2]
-    syy = moments[g, 7] + moments[h, 7] - n * c[1] * c[1]
-    syz = moments[g, 8] + moments[h, 8] - n * c[1] * c[2]
-    szz = moments[g, 9] + moments[h, 9] - n * c[2] * c[2]
-    for k in range(3):
-        start[k] = c[k] + moments[0, 10 + k]
+    cx = (moments[g, 1] + moments[h, 1]) / n
+    cy = (moments[g, 2] + moments[h, 2]) / n
+    cz = (moments[g, 3] + moments[h, 3]) / n
+    sxx = moments[g, 4] + moments[h, 4] - n * cx * cx
+    sxy = moments[g, 5] + moments[h, 5] - n * cx * cy
+    sxz = moments[g, 6] + moments[h, 6] - n * cx * cz
+    syy = moments[g, 7] + moments[h, 7] - n * cy * cy
+    syz = moments[g, 8] + moments[h, 8] - n * cy * cz
+    szz = moments[g, 9] + moments[h, 9] - n * cz * cz
+    start[0], start[1], start[2] = cx + moments[0, 10], cy + moments[0, 11], cz + moments[0, 12]
     ux, uy, uz = 1.0, 0.0, 0.0
     best = -1.0
     for group in (g, h):
@@ -550,49 +668,109 @@ def _sphere_moments(points, spans, container):
 
 
 @njit(cache=True)
-def _cover_on_line(points, radii, spans, head, follow, g, h, p0, u, out):
-    """The shortest capsule on the line p0 + t u covering every sphere of groups g and h:
-    out = (ax, ay, az, bx, by, bz, R)."""
+def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
+    """Copy the spheres of groups g and h into ``centres`` (Q, 3) and ``sizes`` (Q,), the end
+    spheres of every span first (they decide most covers early); their count."""
+    n = 0
+    for interior in range(2):
+        for group in (g, h):
+            i = head[group]
+            while i >= 0:
+                lo, hi = spans[i, 0], spans[i, 1]
+                if interior:
+                    lo, hi = lo + 1, hi - 1
+                for j in range(lo, hi + 1):
+                    if interior == 0 and lo < j < hi:
+                        continue
+                    centres[n, 0], centres[n, 1], centres[n, 2] = points[j, 0], points[j, 1], points[j, 2]
+                    sizes[n] = radii[j]
+                    n += 1
+                i = follow[i]
+    return n
+
+
+@njit(cache=True)
+def _cover_on_line(centres, sizes, n, p0, u, along, across, out, hopeless):
+    """The shortest capsule on the line p0 + t u covering the spheres (centres[:n], sizes[:n]):
+    out = (ax, ay, az, bx, by, bz, R); ``along`` and ``across`` are work space (Q,). False
+    (out unset) as soon as R exceeds ``hopeless``."""
     ux, uy, uz = u[0], u[1], u[2]
     big = 0.0
-    for group in (g, h):
-        i = head[group]
-        while i >= 0:
-            for j in range(spans[i, 0], spans[i, 1] + 1):
-                rx, ry, rz = points[j, 0] - p0[0], points[j, 1] - p0[1], points[j, 2] - p0[2]
-                t = rx * ux + ry * uy + rz * uz
-                ex, ey, ez = rx - t * ux, ry - t * uy, rz - t * uz
-                big = max(big, np.sqrt(ex * ex + ey * ey + ez * ez) + radii[j])
-            i = follow[i]
-    # The axis need only reach, for every sphere j, within sqrt((R - r_j)^2 - perp_j^2) of
-    # its projection t_j: [lo, hi] meets every such interval.
+    for j in range(n):
+        rx, ry, rz = centres[j, 0] - p0[0], centres[j, 1] - p0[1], centres[j, 2] - p0[2]
+        t = rx * ux + ry * uy + rz * uz
+        ex, ey, ez = rx - t * ux, ry - t * uy, rz - t * uz
+        along[j] = t
+        across[j] = ex * ex + ey * ey + ez * ez
+        big = max(big, np.sqrt(across[j]) + sizes[j])
+        if big > hopeless:
+            return False
+    # The axis need only reach, for every sphere j, within s_j = sqrt((R - r_j)^2 - perp_j^2)
+    # of its projection t_j: [lo, hi] meets every such interval.
     lo, hi = np.inf, -np.inf
-    for group in (g, h):
-        i = head[group]
-        while i >= 0:
-            for j in range(spans[i, 0], spans[i, 1] + 1):
-                rx, ry, rz = points[j, 0] - p0[0], points[j, 1] - p0[1], points[j, 2] - p0[2]
-                t = rx * ux + ry * uy + rz * uz
-                ex, ey, ez = rx - t * ux, ry - t * uy, rz - t * uz
-                slack = (big - radii[j]) ** 2 - (ex * ex + ey * ey + ez * ez)
-                s = np.sqrt(slack) if slack > 0.0 else 0.0
-                lo = min(lo, t + s)
-                hi = max(hi, t - s)
-            i = follow[i]
+    for j in range(n):
+        slack = (big - sizes[j]) ** 2 - across[j]
+        s = np.sqrt(slack) if slack > 0.0 else 0.0
+        lo = min(lo, along[j] + s)
+        hi = max(hi, along[j] - s)
     if lo > hi:
         lo = hi = 0.5 * (lo + hi)
     out[0], out[1], out[2] = p0[0] + lo * ux, p0[1] + lo * uy, p0[2] + lo * uz
     out[3], out[4], out[5] = p0[0] + hi * ux, p0[1] + hi * uy, p0[2] + hi * uz
     out[6] = big
+    return True
+
+
+@njit(cache=True, inline='always')
+def _allowed(radius, absolute, ratio):
+    """The excess allowed to a merged capsule of this radius: max(absolute, ratio R)."""
+    return max(absolute, ratio * radius)
+
+
+@njit(cache=True, inline='always')
+def _largest_feasible(fattest, absolute, ratio):
+    """The largest radius R of a merged capsule whose excess, at least R - ``fattest``
+    (:func:`_fattest_cover`), can be within max(absolute, ratio R); ratio < 1."""
+    return max(fattest + absolute, fattest / (1.0 - ratio))
 
 
 @njit(cache=True)
-def _excess_bound(cap, a, b, r, middle, reach_of, originals, limit, step, relevant, previous):
-    """Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
-    to the union of the capsules ``originals``; any value > ``limit`` once it exceeds it.
+def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
+    """The capsules that can matter to any capsule covering the spheres centres[:n] (into
+    ``near``; their count): every axis point x of such a capsule (radius R) lies within
+    2 rho + R of the centre c of the spheres' bounding ball (radius rho), so f_i(x) <= limit
+    needs |c - m_i| - L_i / 2 - r_i <= 2 rho + limit."""
+    x0 = x1 = centres[0, 0]
+    y0 = y1 = centres[0, 1]
+    z0 = z1 = centres[0, 2]
+    for j in range(1, n):
+        x0, x1 = min(x0, centres[j, 0]), max(x1, centres[j, 0])
+        y0, y1 = min(y0, centres[j, 1]), max(y1, centres[j, 1])
+        z0, z1 = min(z0, centres[j, 2]), max(z1, centres[j, 2])
+    cx, cy, cz = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (z0 + z1)
+    rho = 0.0
+    for j in range(n):
+        rho = max(rho, (centres[j, 0] - cx) ** 2 + (centres[j, 1] - cy) ** 2 + (centres[j, 2] - cz) ** 2)
+    rho = np.sqrt(rho)
+    count = 0
+    for k in range(originals.size):
+        i = originals[k]
+        reach = 2.0 * rho + limit + reach_of[i]
+        if (middle[i, 0] - cx) ** 2 + (middle[i, 1] - cy) ** 2 + (middle[i, 2] - cz) ** 2 <= reach * reach:
+            near[count] = i
+            count += 1
+    return count
 
-    ``middle`` and ``reach_of`` are the capsules' midpoints and half-lengths + radii.
-    Every point p of the capsule is within R of its nearest axis point x, so dist(p, C_i) <=
+
+@njit(cache=True)
+def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limit, step, relevant,
+                  previous):
+    """Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
+    to the union of the capsules ``near[:n_near]`` (all that can matter,
+    :func:`_near_capsules`); any value > ``limit`` once it exceeds it.
+
+    ``axis``, ``inverse``, ``middle`` and ``reach_of`` are the capsules' b - a, 1 / |b - a|^2,
+    midpoints and half-lengths + radii. Every point p of the capsule is within R of its nearest axis point x, so dist(p, C_i) <=
     f_i(x) = R + dist(x, S_i) - r_i. Each f_i is convex along the axis, so on the axis piece
     between two samples it is at most the larger of its two sample values: the bound is the
     largest over the pieces of min_i max(f_i(x_k), f_i(x_k+1)), exact for any sample spacing.
@@ -604,8 +782,8 @@ def _excess_bound(cap, a, b, r, middle, reach_of, originals, limit, step, releva
     # Only capsules that can bring f_i below the limit somewhere on the axis matter: f_i >=
     # R + |m - m_i| - L / 2 - L_i / 2 - r_i (midpoints m, lengths L).
     n = 0
-    for k in range(originals.size):
-        i = originals[k]
+    for k in range(n_near):
+        i = near[k]
         reach = limit - big + 0.5 * length + reach_of[i]
         if reach < 0.0:
             continue
@@ -623,7 +801,7 @@ def _excess_bound(cap, a, b, r, middle, reach_of, originals, limit, step, releva
         piece = np.inf
         for m in range(n):
             i = relevant[m]
-            value = big + _point_segment(x, y, z, a[i, 0], a[i, 1], a[i, 2], b[i, 0], b[i, 1], b[i, 2]) - r[i]
+            value = big + _point_axis(x, y, z, a, axis, inverse, i) - r[i]
             if k == 0:
                 piece = min(piece, value)
             else:
@@ -638,32 +816,90 @@ def _excess_bound(cap, a, b, r, middle, reach_of, originals, limit, step, releva
 
 @njit(cache=True)
 def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r, middle,
-                     reach_of, originals, limit, step, best_cap, cap, start, u, relevant, previous):
-    """Cost (excess bound) of the best capsule covering groups g and h, written to best_cap;
-    inf when none is within ``limit``. Tried axes: the least-squares line of their spheres,
-    and the axis of either group's capsule."""
+                     reach_of, originals, absolute, ratio, step, best_cap, work, fattest):
+    """Cost (excess bound) of a capsule covering groups g and h, written to best_cap; inf when
+    none is within its allowance (:func:`_allowed`). Tried axes, up to the first within it:
+    the axis of the group with more spheres, the least-squares line of their spheres, the
+    other group's axis. ``work`` holds the work space; ``fattest`` is the smaller of the two
+    groups' :func:`_fattest_cover` (a radius beyond :func:`_largest_feasible` is hopeless)."""
+    centres, sizes, along, across, cap, start, u, relevant, previous, near, axis, inverse = work
+    n = _gather(points, radii, spans, head, follow, g, h, centres, sizes)
+    biggest = _largest_feasible(fattest, absolute, ratio)
+    n_near = _near_capsules(centres, n, middle, reach_of, originals, _allowed(biggest, absolute, ratio), near)
     best = np.inf
+    big_first = moments[h, 0] > moments[g, 0]
     for line in range(3):
-        if line == 0:
+        if best < np.inf:
+            break
+        if line == 1:
             _group_line(moments, g, h, ga, gb, start, u)
         else:
-            group = g if line == 1 else h
+            group = (h if big_first else g) if line == 0 else (g if big_first else h)
             dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
             length = np.sqrt(dx * dx + dy * dy + dz * dz)
             if length <= 0.0:
                 continue
             start[0], start[1], start[2] = ga[group, 0], ga[group, 1], ga[group, 2]
             u[0], u[1], u[2] = dx / length, dy / length, dz / length
-        _cover_on_line(points, radii, spans, head, follow, g, h, start, u, cap)
-        cost = _excess_bound(cap, a, b, r, middle, reach_of, originals, min(limit, best), step, relevant, previous)
-        if cost < best and cost <= limit:
+        if not _cover_on_line(centres, sizes, n, start, u, along, across, cap, biggest):
+            continue
+        allowed = _allowed(cap[6], absolute, ratio)
+        cost = _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, allowed,
+                             step, relevant, previous)
+        if cost <= allowed:
             best = cost
             best_cap[:] = cap
     return best
 
 
 @njit(cache=True)
-def _merge_kernel(points, radii, spans, a, b, r, container, linked, limit, step):
+def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
+    """Per capsule k: the largest radius of a capsule i that may lie within limit + r_i + r_k
+    of it (|m_k - m_i| - L_k / 2 - L_i / 2 <= limit + r_i + r_k); ``limit`` bounds every
+    allowance.
+
+    A merged capsule of radius R holding a sphere j of capsule k has an axis point x within
+    R - r_j of s_j; a capsule i with f_i(x) <= limit there is that close to capsule k, so
+    the excess bound is at least R - fattest[k]: a merge whose spheres' largest radius
+    exceeds :func:`_largest_feasible` of min_k fattest[k] is hopeless, whatever its axis."""
+    n = r.size
+    fattest = np.zeros(n)
+    for k in range(n):
+        for m in range(originals.size):
+            i = originals[m]
+            reach = limit + r[i] + r[k] + (reach_of[i] - r[i]) + (reach_of[k] - r[k])
+            dx, dy, dz = middle[i, 0] - middle[k, 0], middle[i, 1] - middle[k, 1], middle[i, 2] - middle[k, 2]
+            if r[i] > fattest[k] and dx * dx + dy * dy + dz * dz <= reach * reach:
+                fattest[k] = r[i]
+    return fattest
+
+
+@njit(cache=True)
+def _add_edges(g, alive, linked, ga, gb, gr, points, radii, spans, head, follow, moments, a, b, r,
+               middle, reach_of, originals, absolute, ratio, step, work, edge_g, edge_h, edge_cost,
+               edge_cap, n_edges, largest, fattest):
+    """Append every affordable merge of group g with a linked, touching group; new count.
+    ``largest`` and ``fattest`` per group: the largest sphere radius and the smallest
+    :func:`_fattest_cover` of its capsules."""
+    for k in originals:
+        if not alive[k] or k == g or not linked[g, k]:
+            continue
+        if max(largest[g], largest[k]) > _largest_feasible(min(fattest[g], fattest[k]), absolute, ratio):
+            continue
+        if _segment_segment(ga[g], gb[g], ga[k], gb[k]) > gr[g] + gr[k]:
+            continue
+        lo, hi = min(g, k), max(g, k)
+        c = _merge_candidate(points, radii, spans, head, follow, moments, lo, hi, ga, gb, a, b, r,
+                             middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges], work,
+                             min(fattest[g], fattest[k]))
+        if c < np.inf:
+            edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = lo, hi, c
+            n_edges += 1
+    return n_edges
+
+
+@njit(cache=True)
+def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ratio, step):
     n = r.size
     head = np.full(n, -1, dtype=np.int64)
     follow = np.full(n, -1, dtype=np.int64)      # member lists, increasing original index
@@ -681,45 +917,72 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, limit, step)
             for k in range(n):
                 if linked[i, k]:
                     linked[container[i], k] = linked[k, container[i]] = True
+    n_links = 0
+    for x in range(originals.size):
+        for y in range(x + 1, originals.size):
+            n_links += linked[originals[x], originals[y]]
     middle = 0.5 * (a + b)
     reach_of = np.empty(n)
     for i in range(n):
         reach_of[i] = 0.5 * np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2
                                     + (b[i, 2] - a[i, 2]) ** 2) + r[i]
-    cost = np.full((n, n), np.inf)
-    cap, best_cap = np.empty(7), np.empty(7)
-    start, u = np.empty(3), np.empty(3)
-    relevant, previous = np.empty(n, dtype=np.int64), np.empty(n)
+    q = points.shape[0]
+    axis = b - a
+    inverse = np.zeros(n)
+    for i in range(n):
+        length2 = axis[i, 0] ** 2 + axis[i, 1] ** 2 + axis[i, 2] ** 2
+        if length2 > 0.0:
+            inverse[i] = 1.0 / length2
+    work = (np.empty((q, 3)), np.empty(q), np.empty(q), np.empty(q), np.empty(7), np.empty(3),
+            np.empty(3), np.empty(n, dtype=np.int64), np.empty(n), np.empty(n, dtype=np.int64),
+            axis, inverse)
+    # The affordable merges between alive groups: linked pairs of alive groups
+    # are never more than the linked pairs of capsules at the start.
+    edge_g = np.empty(n_links + 1, dtype=np.int64)
+    edge_h = np.empty(n_links + 1, dtype=np.int64)
+    edge_cost = np.empty(n_links + 1)
+    edge_cap = np.empty((n_links + 1, 7))
+    # Per group: its spheres' largest radius, and its capsules' smallest _fattest_cover.
+    widest = 0.0
+    for i in originals:
+        widest = max(widest, r[i])
+    fattest = _fattest_cover(a, b, r, middle, reach_of, originals,
+                             _allowed(_largest_feasible(widest, absolute, ratio), absolute, ratio))
+    largest = np.zeros(n)
+    for i in range(n):
+        g = i if container[i] < 0 else container[i]
+        if container[i] >= 0:
+            fattest[g] = min(fattest[g], fattest[i])
+        for j in range(spans[i, 0], spans[i, 1] + 1):
+            largest[g] = max(largest[g], radii[j])
+    n_edges = 0
     for x in range(originals.size):
         g = originals[x]
         for y in range(x + 1, originals.size):
             h = originals[y]
-            if linked[g, h] and _segment_segment(ga[g], gb[g], ga[h], gb[h]) <= gr[g] + gr[h]:
+            if not linked[g, h] or max(largest[g], largest[h]) > _largest_feasible(
+                    min(fattest[g], fattest[h]), absolute, ratio):
+                continue
+            if _segment_segment(ga[g], gb[g], ga[h], gb[h]) <= gr[g] + gr[h]:
                 c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r,
-                                     middle, reach_of, originals, limit, step, best_cap, cap, start, u,
-                                     relevant, previous)
-                cost[g, h] = cost[h, g] = c
-    row_cost = np.full(n, np.inf)
-    row_partner = np.full(n, -1, dtype=np.int64)
-    for g in originals:
-        for h in originals:
-            if h != g and cost[g, h] < row_cost[g]:
-                row_cost[g], row_partner[g] = cost[g, h], h
-    while True:
-        g = -1
-        for k in originals:
-            if alive[k] and row_cost[k] <= limit and (g < 0 or row_cost[k] < row_cost[g]):
-                g = k
-        if g < 0:
-            break
-        h = row_partner[g]
-        keep, gone = min(g, h), max(g, h)
-        _merge_candidate(points, radii, spans, head, follow, moments, keep, gone, ga, gb, a, b, r,
-                         middle, reach_of, originals, limit, step, best_cap, cap, start, u, relevant, previous)
-        ga[keep, 0], ga[keep, 1], ga[keep, 2] = best_cap[0], best_cap[1], best_cap[2]
-        gb[keep, 0], gb[keep, 1], gb[keep, 2] = best_cap[3], best_cap[4], best_cap[5]
-        gr[keep] = best_cap[6]
+                                     middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges],
+                                     work, min(fattest[g], fattest[h]))
+                if c < np.inf:
+                    edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = g, h, c
+                    n_edges += 1
+    while n_edges > 0:
+        best = 0                             # cheapest, then lowest (g, h)
+        for e in range(1, n_edges):
+            if (edge_cost[e] < edge_cost[best] or (edge_cost[e] == edge_cost[best] and (
+                    edge_g[e] < edge_g[best] or (edge_g[e] == edge_g[best] and edge_h[e] < edge_h[best])))):
+                best = e
+        keep, gone = edge_g[best], edge_h[best]
+        ga[keep] = edge_cap[best, 0:3]
+        gb[keep] = edge_cap[best, 3:6]
+        gr[keep] = edge_cap[best, 6]
         moments[keep, :10] += moments[gone, :10]
+        largest[keep] = max(largest[keep], largest[gone])
+        fattest[keep] = min(fattest[keep], fattest[gone])
         for k in range(n):
             if linked[gone, k]:
                 linked[keep, k] = linked[k, keep] = True
@@ -738,29 +1001,15 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, limit, step)
         follow[tail] = -1
         head[gone] = -1
         alive[gone] = False
-        for k in originals:
-            cost[gone, k] = cost[k, gone] = np.inf
-        for k in originals:
-            if not alive[k] or k == keep:
-                continue
-            c = np.inf
-            if linked[keep, k] and _segment_segment(ga[keep], gb[keep], ga[k], gb[k]) <= gr[keep] + gr[k]:
-                lo, hi = min(keep, k), max(keep, k)
-                c = _merge_candidate(points, radii, spans, head, follow, moments, lo, hi, ga, gb, a, b, r,
-                                     middle, reach_of, originals, limit, step, best_cap, cap, start, u,
-                                     relevant, previous)
-            cost[keep, k] = cost[k, keep] = c
-        for k in originals:
-            if not alive[k]:
-                row_cost[k], row_partner[k] = np.inf, -1
-                continue
-            if k == keep or row_partner[k] == keep or row_partner[k] == gone:
-                row_cost[k], row_partner[k] = np.inf, -1
-                for m in originals:
-                    if m != k and cost[k, m] < row_cost[k]:
-                        row_cost[k], row_partner[k] = cost[k, m], m
-            elif cost[k, keep] < row_cost[k] or (cost[k, keep] == row_cost[k] and keep < row_partner[k]):
-                row_cost[k], row_partner[k] = cost[k, keep], keep
+        m = 0
+        for e in range(n_edges):             # drop the merges of the two groups ...
+            if edge_g[e] != keep and edge_h[e] != keep and edge_g[e] != gone and edge_h[e] != gone:
+                edge_g[m], edge_h[m], edge_cost[m] = edge_g[e], edge_h[e], edge_cost[e]
+                edge_cap[m] = edge_cap[e]
+                m += 1
+        n_edges = _add_edges(keep, alive, linked, ga, gb, gr, points, radii, spans, head, follow,
+                             moments, a, b, r, middle, reach_of, originals, absolute, ratio, step, work,
+                             edge_g, edge_h, edge_cost, edge_cap, m, largest, fattest)   # ... and price the new group's
     roots = np.flatnonzero(alive)
     index = np.full(n, -1, dtype=np.int64)
     for m in range(roots.size):
@@ -865,7 +1114,18 @@ def sphere_summary(points, radii, spans, tolerance: float):
                                   np.ascontiguousarray(spans, dtype=np.int64), float(tolerance))
 
 
-def _merge_arrays(points, radii, spans, a, b, radius, max_excess, step, links):
+def _merge_limits(max_excess, excess_ratio, step):
+    if not (np.isfinite(max_excess) and max_excess >= 0):
+        raise ValueError(f'merge_capsules: max_excess must be finite and >= 0, got {max_excess}')
+    if not (np.isfinite(excess_ratio) and 0 <= excess_ratio < 1):
+        raise ValueError(f'merge_capsules: excess_ratio must be in [0, 1), got {excess_ratio}')
+    step = 0.5 * max_excess if step is None else float(step)
+    if not (np.isfinite(step) and step > 0):
+        step = 1e-3
+    return float(max_excess), float(excess_ratio), step
+
+
+def _merge_arrays(points, radii, spans, a, b, radius, max_excess, excess_ratio, step, links):
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
     spans = np.ascontiguousarray(spans, dtype=np.int64).reshape(-1, 2)
@@ -876,11 +1136,7 @@ def _merge_arrays(points, radii, spans, a, b, radius, max_excess, step, links):
                          f'{spans.shape[0]} spans, {n} capsules')
     if spans.size and (spans.min() < 0 or spans.max() >= points.shape[0] or np.any(spans[:, 1] < spans[:, 0])):
         raise ValueError('merge_capsules: spans must be (first, last) point indices, first <= last')
-    if not (np.isfinite(max_excess) and max_excess >= 0):
-        raise ValueError(f'merge_capsules: max_excess must be finite and >= 0, got {max_excess}')
-    step = 0.25 * max_excess if step is None else float(step)
-    if not (np.isfinite(step) and step > 0):
-        step = 1e-3
+    max_excess, excess_ratio, step = _merge_limits(max_excess, excess_ratio, step)
     linked = np.ones((n, n), dtype=np.bool_)
     if links is not None:
         links = np.asarray(links, dtype=np.int64).reshape(-1, 2)
@@ -888,34 +1144,39 @@ def _merge_arrays(points, radii, spans, a, b, radius, max_excess, step, links):
             raise ValueError(f'merge_capsules: links must index the {n} capsules')
         linked[:] = False
         linked[links[:, 0], links[:, 1]] = linked[links[:, 1], links[:, 0]] = True
-    return points, radii, spans, a, b, radius, float(max_excess), step, linked
+    return points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked
 
 
+#: Part of a merged capsule's radius allowed as excess beyond MERGE_MAX_EXCESS (see merge_capsules).
+MERGE_EXCESS_RATIO = 0.25
 #: Protrusion tolerated when the spheres of a span are summarised for merging (sphere_summary).
 MERGE_SUMMARY_TOLERANCE = 0.002
 
 
 def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE_MAX_EXCESS,
-                   step=None, links=None, tolerance: float = 1e-9,
-                   summary_tolerance: float = MERGE_SUMMARY_TOLERANCE):
+                   excess_ratio: float = MERGE_EXCESS_RATIO, step=None, links=None,
+                   tolerance: float = 1e-9, summary_tolerance: float = MERGE_SUMMARY_TOLERANCE):
     """Merge the capsules of one obstacle into fewer, keeping every skeleton sphere covered.
 
     Capsule i stands for the skeleton spheres (s_j, r_j), j in ``spans[i]``, and contains them.
     First every capsule lying inside another is absorbed by it (as in
     :func:`drop_contained_capsules`). Then, greedily, the pair of linked, touching capsules
-    whose merge costs least is merged, until no merge costs at most ``max_excess``:
+    whose merge costs least is merged, as long as a merge costs at most the allowance
+    max(``max_excess``, ``excess_ratio`` x R) of the merged capsule (radius R):
 
     * the merged capsule holds every sphere of both (radius max_j dist(s_j, axis) + r_j, the
-      axis as short as that radius allows), on the best of three axes: the least-squares line
-      of the spheres' centres, and either capsule's own axis. The spheres enter through
+      axis as short as that radius allows), on the first affordable of three axes: the axis
+      of the capsule with more spheres, the least-squares line of all their centres, the
+      other capsule's axis. The spheres enter through
       :func:`sphere_summary` (``summary_tolerance``), which holds them all and makes a merged
       capsule at most that much fatter than needed;
     * its cost is an upper bound on how far any of its points lies from the union of the
       input capsules (:func:`_excess_bound`).
 
-    So the union of the merged capsules holds every sphere, and lies within ``max_excess`` of
-    the union of the input capsules: a clearance measured against the merged capsules is at
-    most ``max_excess`` smaller than against the input ones. It can be larger (the merged
+    So the union of the merged capsules holds every sphere, and every merged capsule lies
+    within its allowance of the union of the input capsules: a clearance measured against the
+    merged capsules is at most max(``max_excess``, ``excess_ratio`` R) smaller than against the
+    input ones, R the radius of the merged capsule nearest. It can be larger (the merged
     capsule need not hold the parts of the input capsules that cover no sphere), but never
     beyond a sphere. **choice**; see docs/method_choices.md for the measured effect.
 
@@ -932,9 +1193,13 @@ def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE
     radius : array_like, shape (N,)
         metres.
     max_excess : float
-        Largest allowed excess, metres, >= 0 (0: only contained capsules are absorbed).
+        Excess always allowed, metres, >= 0 (0 with ``excess_ratio`` 0: only contained
+        capsules are absorbed).
+    excess_ratio : float
+        Excess allowed in units of the merged capsule's radius, in [0, 1) (fat parts such as a
+        torso, already over-estimated by round capsules, merge more).
     step : float, optional
-        Axis sample spacing of the excess bound, metres (default max_excess / 4): smaller is
+        Axis sample spacing of the excess bound, metres (default max_excess / 2): smaller is
         tighter and slower; the bound holds for any.
     links : array_like of int, shape (L, 2), optional
         Pairs of capsules that may be merged (e.g. neighbours along the skeleton); two groups
@@ -952,13 +1217,111 @@ def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE
     group : numpy.ndarray of int, shape (N,)
         The merged capsule that covers input capsule i's spheres.
     """
-    points, radii, spans, a, b, radius, max_excess, step, linked = _merge_arrays(
-        points, radii, spans, a, b, radius, max_excess, step, links)
+    points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked = _merge_arrays(
+        points, radii, spans, a, b, radius, max_excess, excess_ratio, step, links)
     if radius.size == 0:
         return a.copy(), b.copy(), radius.copy(), np.zeros(0, dtype=np.int64)
     points, radii, spans = _sphere_summary_kernel(points, radii, spans, float(summary_tolerance))
     container = _containers(a, b, radius, tolerance)
-    return _merge_kernel(points, radii, spans, a, b, radius, container, linked, max_excess, step)
+    return _merge_kernel(points, radii, spans, a, b, radius, container, linked, max_excess,
+                         excess_ratio, step)
+
+
+@njit(cache=True)
+def _spans_kernel(offsets, vertex):
+    """:func:`capsule_spans` from the vertex mask."""
+    count = 0
+    for chain in range(offsets.size - 1):
+        k = 0
+        for i in range(offsets[chain], offsets[chain + 1]):
+            k += vertex[i]
+        count += max(k - 1, 1)
+    spans = np.empty((count, 2), dtype=np.int64)
+    m = 0
+    for chain in range(offsets.size - 1):
+        first = -1
+        for i in range(offsets[chain], offsets[chain + 1]):
+            if not vertex[i]:
+                continue
+            if first >= 0:
+                spans[m, 0], spans[m, 1] = first, i
+                m += 1
+            elif i == offsets[chain + 1] - 1:
+                spans[m, 0], spans[m, 1] = i, i
+                m += 1
+            first = i
+    return spans
+
+
+@njit(cache=True)
+def _capsules_kernel(points, radii, offsets, nodes, vertex, spread, ratio, min_span, fit_axis,
+                     absolute, excess_ratio, step, summary_tolerance, tolerance):
+    vertex = _split_kernel(radii, offsets, vertex, spread, ratio, min_span)
+    a, b, r = _chain_capsules_kernel(points, radii, offsets, vertex, fit_axis)
+    n = r.size
+    spans = _spans_kernel(offsets, vertex)
+    links = _capsule_links_kernel(spans, offsets, nodes)
+    linked = np.zeros((n, n), dtype=np.bool_)
+    for k in range(links.shape[0]):
+        linked[links[k, 0], links[k, 1]] = linked[links[k, 1], links[k, 0]] = True
+    volume = np.empty(n)
+    for i in range(n):
+        length = np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2 + (b[i, 2] - a[i, 2]) ** 2)
+        volume[i] = -(np.pi * r[i] ** 2 * length + 4.0 / 3.0 * np.pi * r[i] ** 3)
+    container = _containers_kernel(a, b, r, np.argsort(volume, kind='mergesort'), tolerance)
+    q_points, q_radii, q_spans = _sphere_summary_kernel(points, radii, spans, summary_tolerance)
+    return _merge_kernel(q_points, q_radii, q_spans, a, b, r, container, linked, absolute,
+                         excess_ratio, step)
+
+
+def skeleton_capsules(points, radii, offsets, branch_nodes, vertices, spread: float, ratio: float,
+                      min_span: int, fit_axis: bool, max_excess: float = MERGE_MAX_EXCESS,
+                      excess_ratio: float = MERGE_EXCESS_RATIO, step=None,
+                      summary_tolerance: float = MERGE_SUMMARY_TOLERANCE, tolerance: float = 1e-9):
+    """The capsules of one obstacle's lifted skeleton, in one kernel call.
+
+    The same as :func:`split_spans_by_radius`, :func:`chain_capsules`, :func:`capsule_spans`,
+    :func:`capsule_links` and :func:`merge_capsules` in turn (see those).
+
+    Parameters
+    ----------
+    points : numpy.ndarray, shape (T, 3)
+        Lifted skeleton points, chains concatenated, metres.
+    radii : numpy.ndarray, shape (T,)
+        r_s, metres.
+    offsets : numpy.ndarray of int, shape (B + 1,)
+        The chains.
+    branch_nodes : numpy.ndarray of int, shape (B, 2)
+        Node at each chain's start and end (-1: ring).
+    vertices : numpy.ndarray of int, shape (M,)
+        Polyline vertices (e.g. Douglas-Peucker's).
+    spread, ratio, min_span
+        :func:`split_spans_by_radius`'s.
+    fit_axis : bool
+        :func:`chain_capsules`'s.
+    max_excess, excess_ratio, step, summary_tolerance, tolerance
+        :func:`merge_capsules`'s.
+
+    Returns
+    -------
+    a, b : numpy.ndarray, shape (M, 3)
+    radius : numpy.ndarray, shape (M,)
+        metres.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64).reshape(-1)
+    vertex = np.zeros(radii.size, dtype=np.bool_)
+    vertex[np.asarray(vertices, dtype=np.int64)] = True
+    vertex[offsets[:-1]] = True
+    vertex[offsets[1:] - 1] = True
+    max_excess, excess_ratio, step = _merge_limits(max_excess, excess_ratio, step)
+    a, b, r, _ = _capsules_kernel(points, radii, offsets,
+                                  np.ascontiguousarray(branch_nodes, dtype=np.int64).reshape(-1, 2),
+                                  vertex, float(spread), float(ratio), int(min_span), bool(fit_axis),
+                                  max_excess, excess_ratio, step, float(summary_tolerance),
+                                  float(tolerance))
+    return a, b, r
 
 
 def _sphere_summary_reference(points, radii, spans, tolerance):
@@ -993,12 +1356,12 @@ def _sphere_summary_reference(points, radii, spans, tolerance):
 
 
 def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MERGE_MAX_EXCESS,
-                              step=None, links=None, tolerance=1e-9,
-                              summary_tolerance=MERGE_SUMMARY_TOLERANCE):
+                              excess_ratio=MERGE_EXCESS_RATIO, step=None, links=None,
+                              tolerance=1e-9, summary_tolerance=MERGE_SUMMARY_TOLERANCE):
     """Plain-numpy reference of :func:`merge_capsules` (same rule, same order of merges): every
     pair re-evaluated at every step, the cheapest merged."""
-    points, radii, spans, a, b, radius, max_excess, step, linked = _merge_arrays(
-        points, radii, spans, a, b, radius, max_excess, step, links)
+    points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked = _merge_arrays(
+        points, radii, spans, a, b, radius, max_excess, excess_ratio, step, links)
     n = radius.size
     if n == 0:
         return a.copy(), b.copy(), radius.copy(), np.zeros(0, dtype=np.int64)
@@ -1054,20 +1417,23 @@ def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MER
             return f[0].min()
         return np.max(np.min(np.maximum(f[:-1], f[1:]), axis=1))
 
+    def axis_line(group):
+        axis = capsule[group][1] - capsule[group][0]
+        length = np.linalg.norm(axis)
+        return (capsule[group][0], axis / length) if length > 0 else None
+
     def candidate(g, h):
         centres, r = spheres([g, h])
-        lines = [line_of_spheres(g, h, centres)]
-        for group in (g, h):
-            axis = capsule[group][1] - capsule[group][0]
-            if np.linalg.norm(axis) > 0:
-                lines.append((capsule[group][0], axis / np.linalg.norm(axis)))
-        best = (np.inf, None)
-        for p0, u in lines:
-            merged = cover(p0, u, centres, r)
+        first, other = (h, g) if len(spheres([h])[1]) > len(spheres([g])[1]) else (g, h)
+        for line in (lambda: axis_line(first), lambda: line_of_spheres(g, h, centres),
+                     lambda: axis_line(other)):
+            if line() is None:
+                continue
+            merged = cover(*line(), centres, r)
             cost = excess(*merged)
-            if cost < best[0] and cost <= max_excess:
-                best = (cost, merged)
-        return best
+            if cost <= max(max_excess, excess_ratio * merged[2]):
+                return cost, merged
+        return np.inf, None
 
     while True:
         alive = sorted(capsule)
@@ -1281,6 +1647,19 @@ def _box_arrays(points, radii, frame):
     return points, radii
 
 
+@njit(cache=True)
+def _bounding_box_kernel(points, radii, principal):
+    """(valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
+    radii >= 0)."""
+    for j in range(points.shape[0]):
+        if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1]) and np.isfinite(points[j, 2])
+                and np.isfinite(radii[j]) and radii[j] >= 0):
+            return False, np.zeros(3), np.eye(3), np.zeros(3)
+    rotation = _principal_frame_kernel(points) if principal else np.eye(3)
+    center, half = _box_extremes(points, radii, rotation)
+    return True, center, rotation, half
+
+
 def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal') -> BoundingBox:
     """Oriented bounding box of spheres (s_j, r_j) (METHOD.md section 4).
 
@@ -1300,9 +1679,16 @@ def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal'
     BoundingBox
         The smallest box with those axes containing every sphere, grown by ``inflation``.
     """
-    points, radii = _box_arrays(points, radii, frame)
-    rotation = _principal_frame_kernel(points) if frame == 'principal' else np.eye(3)
-    center, half = _box_extremes(points, radii, rotation)
+    points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
+    if points.shape[0] == 0 or radii.shape != (points.shape[0],):
+        raise ValueError(f'bounding_box needs points (N, 3) with N >= 1 and radii (N,), got '
+                         f'{points.shape} and {radii.shape}')
+    if frame not in ('principal', 'world'):
+        raise ValueError(f"frame must be 'principal' or 'world', got {frame!r}")
+    valid, center, rotation, half = _bounding_box_kernel(points, radii, frame == 'principal')
+    if not valid:
+        raise ValueError('bounding_box points and radii must be finite, radii >= 0')
     return BoundingBox(center, rotation, half + float(inflation))
 
 

@@ -7,6 +7,7 @@
   and joins the two branches left at a junction that lost its third one.
 * :func:`extend_branch_ends`: continues branches from their free ends to the end sphere of
   the limb (thinning stops short of the tips).
+* :func:`skeleton_chains`: the three above in one kernel call (what the pipeline runs).
 * :func:`douglas_peucker`: simplifies a branch to a polyline, tolerance in pixels; the pipeline
   runs it on (row, col, w_s), so that a polyline segment also ends where the width changes.
 * :func:`window_median_depth` (d_s = median depth of M_k in a window around s) and
@@ -14,19 +15,26 @@
   silhouette relation (default) or the paper's w_s d_s / f, and the axis point s
   back-projected at depth d_s + r_s (the camera sees the surface; the axis lies behind it),
   optionally r_s / sin(beta) behind the surface along the ray for a limb at angle beta to
-  the line of sight.
+  the line of sight. :func:`lift_pixels` does the median, the half-widths, the lift and the
+  world transform in one kernel call (METHOD.md's axis model).
 
 Pixel coordinates are (row, col) integer pairs inside the image they were found in.
+
+The loops run in numba kernels; the plain references kept beside them (``_rebuild_reference``,
+``_prune_spurs_reference``, ``_extend_branch_ends_reference``) give bit-identical graphs in the
+tests.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends', 'douglas_peucker',
-           'window_median_depth', 'lift_skeleton', 'NODE_ISOLATED', 'NODE_ENDPOINT', 'NODE_JUNCTION']
+__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends', 'skeleton_chains', 'douglas_peucker',
+           'window_median_depth', 'lift_skeleton', 'lift_pixels', 'NODE_ISOLATED', 'NODE_ENDPOINT',
+           'NODE_JUNCTION']
 
 NODE_ISOLATED = 0   # a skeleton pixel without neighbours
 NODE_ENDPOINT = 1
@@ -34,18 +42,54 @@ NODE_JUNCTION = 3
 
 
 @njit(cache=True)
+def _nonzero_indices(flat):
+    """np.flatnonzero of a contiguous uint8 array, skipping zero 8-byte words (a skeleton
+    is a few hundred pixels of a crop's tens of thousands)."""
+    n = flat.size
+    n8 = n - n % 8
+    words = flat[:n8].view(np.uint64)
+    count = 0
+    for k in range(words.size):
+        if words[k] != 0:
+            for i in range(8 * k, 8 * k + 8):
+                count += flat[i] != 0
+    for i in range(n8, n):
+        count += flat[i] != 0
+    out = np.empty(count, dtype=np.int64)
+    m = 0
+    for k in range(words.size):
+        if words[k] != 0:
+            for i in range(8 * k, 8 * k + 8):
+                if flat[i] != 0:
+                    out[m] = i
+                    m += 1
+    for i in range(n8, n):
+        if flat[i] != 0:
+            out[m] = i
+            m += 1
+    return out
+
+
+@njit(cache=True)
 def _trace_kernel(img):
     """Graph of the non-zero pixels of a uint8 image whose outer ring is 0.
 
     Returns (node_of, node_kind, chain_pixels, chain_offsets, branch_nodes): node_of[i] is the
-    node id of flat pixel i (-1 for chain-interior pixels); chains are flat pixel indices.
+    node id of flat pixel i (-1 for chain-interior pixels, undefined off the skeleton); chains
+    are flat pixel indices. The per-pixel arrays are only ever read at skeleton pixels, so only
+    those are initialised (a skeleton is a few hundred of a crop's tens of thousands).
     """
     h, w = img.shape
     flat = img.ravel()
     n = h * w
     offsets = np.array([-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1])
-    pixels = np.flatnonzero(flat)
-    degree = np.zeros(n, dtype=np.int8)
+    pixels = _nonzero_indices(flat)
+    degree = np.empty(n, dtype=np.int8)
+    node_of = np.empty(n, dtype=np.int32)
+    visited = np.empty(n, dtype=np.bool_)
+    for i in pixels:
+        node_of[i] = -1
+        visited[i] = False
     for i in pixels:
         count = 0
         for o in offsets:
@@ -53,7 +97,6 @@ def _trace_kernel(img):
                 count += 1
         degree[i] = count
 
-    node_of = np.full(n, -1, dtype=np.int32)
     node_kind = np.empty(pixels.size + 1, dtype=np.int8)
     n_nodes = 0
     stack = np.empty(pixels.size + 1, dtype=np.int64)
@@ -85,7 +128,6 @@ def _trace_kernel(img):
     branch_nodes = np.empty((pixels.size + 1, 2), dtype=np.int32)
     n_branches = 0
     length = 0
-    visited = np.zeros(n, dtype=np.bool_)
     for i in pixels:
         a = node_of[i]
         if a < 0:
@@ -254,14 +296,93 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     padded = np.zeros((h + 2, w + 2), dtype=np.uint8)
     padded[1:-1, 1:-1] = image != 0
     _, node_kind, chain, offsets, branch_nodes = _trace_kernel(padded)
-    rows, cols = np.divmod(chain, w + 2)
-    graph = SkeletonGraph(node_kind.astype(np.int64), np.column_stack([rows - 1, cols - 1]),
-                          offsets, branch_nodes.astype(np.int64).reshape(-1, 2))
-    a, z = graph.branch_nodes.T
-    interior = np.diff(offsets) - 2
-    artefact = (a >= 0) & (a == z) & (interior < _MIN_LOOP_INTERIOR)
-    artefact &= graph.node_kind[np.maximum(a, 0)] == NODE_JUNCTION
-    return _rebuild(graph, ~artefact)
+    node_kind = node_kind.astype(np.int64)
+    branch_nodes = branch_nodes.astype(np.int64).reshape(-1, 2)
+    pixels = np.empty((chain.size, 2), dtype=np.int64)
+    pixels[:, 0], pixels[:, 1] = np.divmod(chain, w + 2)
+    pixels -= 1
+    changed, pixels2, offsets2, nodes2 = _rebuild_kernel(node_kind, branch_nodes, offsets, pixels,
+                                                         _artefact_free(node_kind, branch_nodes, offsets))
+    if not changed:
+        return SkeletonGraph(node_kind, pixels, offsets, branch_nodes)
+    return SkeletonGraph(node_kind, pixels2, offsets2, nodes2)
+
+
+@njit(cache=True)
+def _artefact_free(node_kind, branch_nodes, offsets):
+    """Keep mask of the branches that are not tiny loops at a junction (``_MIN_LOOP_INTERIOR``)."""
+    n = branch_nodes.shape[0]
+    keep = np.ones(n, dtype=np.bool_)
+    for b in range(n):
+        a, z = branch_nodes[b, 0], branch_nodes[b, 1]
+        if (a >= 0 and a == z and offsets[b + 1] - offsets[b] - 2 < _MIN_LOOP_INTERIOR
+                and node_kind[a] == NODE_JUNCTION):
+            keep[b] = False
+    return keep
+
+
+@njit(cache=True)
+def _node_degree_kernel(node_kind, branch_nodes):
+    """:meth:`SkeletonGraph.node_degree`."""
+    degree = np.zeros(node_kind.size, dtype=np.int64)
+    for b in range(branch_nodes.shape[0]):
+        a, z = branch_nodes[b, 0], branch_nodes[b, 1]
+        if a < 0 or (a == z and node_kind[a] == NODE_ISOLATED):
+            continue
+        degree[a] += 1
+        degree[z] += 1
+    return degree
+
+
+@njit(cache=True)
+def _spur_keep(node_kind, branch_nodes, offsets, pixels, half_width, ratio):
+    """Keep mask of :func:`prune_spurs` and whether anything was a spur candidate.
+
+    ``ratio`` has ``half_width``'s dtype: the threshold is computed in it, as numpy does.
+    Branch lengths are differences of the running length along all chains, as
+    :meth:`SkeletonGraph.branch_lengths` computes them.
+    """
+    n = branch_nodes.shape[0]
+    keep = np.ones(n, dtype=np.bool_)
+    degree = _node_degree_kernel(node_kind, branch_nodes)
+    cumulative = np.zeros(max(pixels.shape[0], 1))
+    for k in range(1, pixels.shape[0]):
+        cumulative[k] = cumulative[k - 1] + math.hypot(pixels[k, 0] - pixels[k - 1, 0],
+                                                       pixels[k, 1] - pixels[k - 1, 1])
+    junction = np.full(n, -1, dtype=np.int64)
+    length = np.zeros(n)
+    any_candidate = False
+    for b in range(n):
+        a, z = branch_nodes[b, 0], branch_nodes[b, 1]
+        if a < 0 or a == z:
+            continue
+        at_end = degree[a] == 1 and degree[z] >= 3
+        at_start = degree[z] == 1 and degree[a] >= 3
+        if not (at_end or at_start):
+            continue
+        any_candidate = True
+        length[b] = cumulative[offsets[b + 1] - 1] - cumulative[offsets[b]]
+        p = offsets[b + 1] - 1 if at_end else offsets[b]
+        if length[b] < ratio * half_width[pixels[p, 0], pixels[p, 1]]:
+            keep[b] = False
+            junction[b] = z if at_end else a
+    # A junction keeps at least two branches: its longest spurs (first on ties) if need be.
+    spurs_at = np.zeros(node_kind.size, dtype=np.int64)
+    for b in range(n):
+        if junction[b] >= 0:
+            spurs_at[junction[b]] += 1
+    for node in range(node_kind.size):
+        wanted = 2 - (degree[node] - spurs_at[node])
+        while spurs_at[node] > 0 and wanted > 0:
+            best = -1
+            for b in range(n):
+                if junction[b] == node and not keep[b] and (best < 0 or length[b] > length[best]):
+                    best = b
+            if best < 0:
+                break
+            keep[best] = True
+            wanted -= 1
+    return keep, any_candidate
 
 
 def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph:
@@ -284,6 +405,20 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
     SkeletonGraph
         Same nodes (pruned endpoints keep their id but touch no branch).
     """
+    if ratio <= 0 or graph.branch_nodes.shape[0] == 0:
+        return graph
+    half_width = np.asarray(half_width)
+    if half_width.dtype not in (np.float32, np.float64):
+        half_width = half_width.astype(np.float64)
+    keep, any_candidate = _spur_keep(graph.node_kind, graph.branch_nodes, graph.chain_offsets,
+                                     graph.chain_pixels, half_width, half_width.dtype.type(ratio))
+    if not any_candidate:
+        return graph
+    return _rebuild(graph, keep)
+
+
+def _prune_spurs_reference(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph:
+    """Plain-numpy reference of :func:`prune_spurs`."""
     n_branches = graph.branch_nodes.shape[0]
     if ratio <= 0 or n_branches == 0:
         return graph
@@ -309,14 +444,176 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
         if others < 2:
             longest = spurs[np.argsort(-lengths[spurs], kind='stable')[:2 - others]]
             keep[longest] = True
-    return _rebuild(graph, keep)
+    return _rebuild_reference(graph, keep)
 
 
 def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
-    """The graph of the kept branches, joined through every junction left with two branch ends.
+    """The graph of the kept branches, joined through every junction left with two branch ends
+    (:func:`_rebuild_kernel`; the same graph object when nothing changes)."""
+    changed, pixels, offsets, nodes = _rebuild_kernel(graph.node_kind, graph.branch_nodes,
+                                                      graph.chain_offsets, graph.chain_pixels,
+                                                      np.asarray(keep, dtype=np.bool_))
+    if not changed:
+        return graph
+    return SkeletonGraph(graph.node_kind, pixels, offsets, nodes)
 
-    Joins are planned on the small branch list (paths of (branch, reversed) steps, plain
-    Python: a few dozen branches) and the pixel chains assembled once at the end.
+
+@njit(cache=True)
+def _other_branch(first, second, branch):
+    return second if first == branch else first
+
+
+@njit(cache=True)
+def _emit_chain(steps_branch, steps_reverse, n_steps, closed, offsets, pixels, out, length, write):
+    """Append the pixels of one path of branches to ``out`` from index ``length`` (only count
+    them when not ``write``): each branch in its direction, consecutive branches bridged by the
+    straight line between their end pixels (:func:`_bridge_reference`), a closed path closed."""
+    tail_r = tail_c = 0
+    for k in range(n_steps):
+        branch, reverse = steps_branch[k], steps_reverse[k]
+        lo, hi = offsets[branch], offsets[branch + 1] - 1
+        first, last, step = (hi, lo, -1) if reverse else (lo, hi, 1)
+        skip = 0
+        if k > 0:
+            dr, dc = pixels[first, 0] - tail_r, pixels[first, 1] - tail_c
+            steps = max(abs(dr), abs(dc))
+            if steps == 0:
+                skip = 1
+            for m in range(1, steps):
+                if write:
+                    f = m / steps
+                    out[length, 0] = np.int64(np.rint(tail_r + f * dr))
+                    out[length, 1] = np.int64(np.rint(tail_c + f * dc))
+                length += 1
+        for i in range(first + skip * step, last + step, step):
+            if write:
+                out[length, 0], out[length, 1] = pixels[i, 0], pixels[i, 1]
+            length += 1
+        tail_r, tail_c = pixels[last, 0], pixels[last, 1]
+    if closed and n_steps > 1:
+        branch = steps_branch[0]
+        start = offsets[branch + 1] - 1 if steps_reverse[0] else offsets[branch]
+        dr, dc = pixels[start, 0] - tail_r, pixels[start, 1] - tail_c
+        steps = max(abs(dr), abs(dc))
+        for m in range(1, steps + 1):
+            if write:
+                if m == steps:
+                    out[length, 0], out[length, 1] = pixels[start, 0], pixels[start, 1]
+                else:
+                    f = m / steps
+                    out[length, 0] = np.int64(np.rint(tail_r + f * dr))
+                    out[length, 1] = np.int64(np.rint(tail_c + f * dc))
+            length += 1
+    return length
+
+
+@njit(cache=True)
+def _rebuild_kernel(node_kind, branch_nodes, offsets, pixels, keep):
+    """(changed, chain pixels, offsets, branch nodes) of the kept branches joined through
+    every junction left with exactly two branch ends; the same plan as
+    :func:`_rebuild_reference`, in one pass over the branch list and one over the pixels."""
+    n_nodes = node_kind.size
+    n_branches = branch_nodes.shape[0]
+    count = np.zeros(n_nodes, dtype=np.int64)
+    first_at = np.full(n_nodes, -1, dtype=np.int64)
+    second_at = np.full(n_nodes, -1, dtype=np.int64)
+    n_kept = 0
+    for b in range(n_branches):
+        if not keep[b]:
+            continue
+        n_kept += 1
+        if branch_nodes[b, 0] < 0:
+            continue
+        for e in range(2):
+            node = branch_nodes[b, e]
+            if count[node] == 0:
+                first_at[node] = b
+            elif count[node] == 1:
+                second_at[node] = b
+            count[node] += 1
+    through = np.zeros(n_nodes, dtype=np.bool_)
+    any_through = False
+    for node in range(n_nodes):
+        if count[node] == 2 and node_kind[node] == NODE_JUNCTION:
+            through[node] = True
+            any_through = True
+    empty = np.zeros((0, 2), dtype=np.int64)
+    if not any_through and n_kept == n_branches:
+        return False, empty, offsets, branch_nodes
+
+    # Plan the paths: (branch, reversed) steps in a buffer growing both ways from its middle.
+    used = np.zeros(n_branches, dtype=np.bool_)
+    buffer_branch = np.empty(2 * n_branches + 1, dtype=np.int64)
+    buffer_reverse = np.empty(2 * n_branches + 1, dtype=np.bool_)
+    path_steps = np.empty(n_branches, dtype=np.int64)
+    path_offsets = np.zeros(n_branches + 1, dtype=np.int64)
+    steps_branch = np.empty(n_branches, dtype=np.int64)
+    steps_reverse = np.empty(n_branches, dtype=np.bool_)
+    path_nodes = np.empty((n_branches, 2), dtype=np.int64)
+    path_closed = np.zeros(n_branches, dtype=np.bool_)
+    n_paths = 0
+    for b in range(n_branches):
+        if not keep[b] or used[b]:
+            continue
+        used[b] = True
+        left = right = n_branches
+        buffer_branch[right], buffer_reverse[right] = b, False
+        right += 1
+        start, end = branch_nodes[b, 0], branch_nodes[b, 1]
+        closed = False
+        while start >= 0 and through[end]:
+            nxt = _other_branch(first_at[end], second_at[end], buffer_branch[right - 1])
+            if nxt == buffer_branch[left]:
+                closed = True
+                break
+            if used[nxt]:
+                break
+            used[nxt] = True
+            reverse = branch_nodes[nxt, 0] != end
+            buffer_branch[right], buffer_reverse[right] = nxt, reverse
+            right += 1
+            end = branch_nodes[nxt, 0] if reverse else branch_nodes[nxt, 1]
+        while not closed and start >= 0 and through[start]:
+            prv = _other_branch(first_at[start], second_at[start], buffer_branch[left])
+            if used[prv]:
+                break
+            used[prv] = True
+            reverse = branch_nodes[prv, 1] != start
+            left -= 1
+            buffer_branch[left], buffer_reverse[left] = prv, reverse
+            start = branch_nodes[prv, 1] if reverse else branch_nodes[prv, 0]
+        if closed:
+            start = end = -1
+        m = path_offsets[n_paths]
+        for k in range(left, right):
+            steps_branch[m], steps_reverse[m] = buffer_branch[k], buffer_reverse[k]
+            m += 1
+        path_offsets[n_paths + 1] = m
+        path_steps[n_paths] = right - left
+        path_nodes[n_paths, 0], path_nodes[n_paths, 1] = start, end
+        path_closed[n_paths] = start < 0
+        n_paths += 1
+
+    # Assemble: count, then write.
+    chain_offsets = np.zeros(n_paths + 1, dtype=np.int64)
+    for p in range(n_paths):
+        lo = path_offsets[p]
+        chain_offsets[p + 1] = _emit_chain(steps_branch[lo:], steps_reverse[lo:], path_steps[p],
+                                           path_closed[p], offsets, pixels, empty,
+                                           chain_offsets[p], False)
+    out = np.empty((chain_offsets[n_paths], 2), dtype=np.int64)
+    for p in range(n_paths):
+        lo = path_offsets[p]
+        _emit_chain(steps_branch[lo:], steps_reverse[lo:], path_steps[p], path_closed[p],
+                    offsets, pixels, out, chain_offsets[p], True)
+    return True, out, chain_offsets, path_nodes[:n_paths].copy()
+
+
+def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
+    """Plain-Python reference of :func:`_rebuild_kernel`.
+
+    Joins are planned on the small branch list (paths of (branch, reversed) steps) and the
+    pixel chains assembled once at the end.
     """
     kept = np.flatnonzero(keep).tolist()
     ends = graph.branch_nodes.tolist()
@@ -381,13 +678,13 @@ def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
             if reverse:
                 part = part[::-1]
             if tail is not None:
-                parts.extend(_bridge(tail, head, part))
+                parts.extend(_bridge_reference(tail, head, part))
             else:
                 parts.append(part)
             tail = last
         if start < 0 and len(steps) > 1:          # a ring of branches: close it
             first = firsts[steps[0][0]] if not steps[0][1] else lasts[steps[0][0]]
-            parts.extend(_bridge(tail, first, np.array([first], dtype=pixels.dtype)))
+            parts.extend(_bridge_reference(tail, first, np.array([first], dtype=pixels.dtype)))
         chain = np.concatenate(parts) if len(parts) > 1 else parts[0]
         pieces.append(chain)
         offsets.append(offsets[-1] + len(chain))
@@ -397,7 +694,7 @@ def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
                          np.array(nodes, dtype=np.int64).reshape(-1, 2))
 
 
-def _bridge(last, head, part):
+def _bridge_reference(last, head, part):
     """The arrays that continue a chain ending at pixel ``last`` (row, col) with ``part``
     (whose first pixel is ``head``): two pixels of one junction cluster need not touch, so
     the straight line between them is put in between; a repeated pixel is dropped."""
@@ -457,6 +754,46 @@ def _end_extension(mask, half_width, pixels, end, inner):
     return out[:count]
 
 
+@njit(cache=True)
+def _extend_kernel(mask, half_width, node_kind, branch_nodes, offsets, pixels):
+    """(changed, chain pixels, offsets) of :func:`extend_branch_ends`."""
+    degree = _node_degree_kernel(node_kind, branch_nodes)
+    n = branch_nodes.shape[0]
+    free_start = np.zeros(n, dtype=np.bool_)
+    free_end = np.zeros(n, dtype=np.bool_)
+    n_free = 0
+    for b in range(n):
+        a, z = branch_nodes[b, 0], branch_nodes[b, 1]
+        free_start[b] = a >= 0 and degree[a] == 1
+        free_end[b] = z >= 0 and degree[z] == 1
+        n_free += free_start[b] + free_end[b]
+    if n_free == 0:
+        return False, pixels, offsets
+    h, w = mask.shape
+    out = np.empty((pixels.shape[0] + n_free * (h + w), 2), dtype=np.int64)
+    new_offsets = np.zeros(n + 1, dtype=np.int64)
+    length = 0
+    for b in range(n):
+        lo, hi = offsets[b], offsets[b + 1] - 1
+        extend = hi > lo and (free_start[b] or free_end[b])
+        back = min(_END_LOOKBACK, hi - lo)
+        if extend and free_start[b]:
+            part = _end_extension(mask, half_width, pixels, lo, lo + back)
+            for k in range(part.shape[0] - 1, -1, -1):
+                out[length, 0], out[length, 1] = part[k, 0], part[k, 1]
+                length += 1
+        for i in range(lo, hi + 1):
+            out[length, 0], out[length, 1] = pixels[i, 0], pixels[i, 1]
+            length += 1
+        if extend and free_end[b]:
+            part = _end_extension(mask, half_width, pixels, hi, hi - back)
+            for k in range(part.shape[0]):
+                out[length, 0], out[length, 1] = part[k, 0], part[k, 1]
+                length += 1
+        new_offsets[b + 1] = length
+    return True, out[:length].copy(), new_offsets
+
+
 def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
     """Continue every branch beyond its free endpoints to where the limb's end sphere belongs.
 
@@ -486,6 +823,20 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
         return graph
     mask = np.ascontiguousarray(mask, dtype=np.uint8)
     half_width = np.ascontiguousarray(half_width, dtype=np.float32)
+    changed, pixels, offsets = _extend_kernel(mask, half_width, graph.node_kind, graph.branch_nodes,
+                                              graph.chain_offsets,
+                                              np.ascontiguousarray(graph.chain_pixels, dtype=np.int64))
+    if not changed:
+        return graph
+    return SkeletonGraph(graph.node_kind, pixels, offsets, graph.branch_nodes)
+
+
+def _extend_branch_ends_reference(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
+    """Plain-numpy reference of :func:`extend_branch_ends` (per-branch loop)."""
+    if graph.branch_nodes.shape[0] == 0:
+        return graph
+    mask = np.ascontiguousarray(mask, dtype=np.uint8)
+    half_width = np.ascontiguousarray(half_width, dtype=np.float32)
     degree = graph.node_degree()
     a, z = graph.branch_nodes.T
     free_start = (a >= 0) & (degree[np.maximum(a, 0)] == 1)
@@ -511,6 +862,82 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
         offsets.append(offsets[-1] + len(chain))
     return SkeletonGraph(graph.node_kind, np.concatenate(pieces), np.array(offsets, dtype=np.int64),
                          graph.branch_nodes)
+
+
+@njit(cache=True)
+def _padded(image):
+    """uint8 copy of ``image != 0`` with a ring of zeros around it."""
+    h, w = image.shape
+    padded = np.zeros((h + 2, w + 2), dtype=np.uint8)
+    for r in range(h):
+        for c in range(w):
+            if image[r, c] != 0:
+                padded[r + 1, c + 1] = 1
+    return padded
+
+
+@njit(cache=True)
+def _chains_kernel(image, mask, half_width, ratio, extend):
+    """:func:`skeleton_chains` in one call: (node_kind, chain pixels, offsets, branch nodes)."""
+    w = image.shape[1] + 2
+    _, node_kind8, chain, offsets, nodes32 = _trace_kernel(_padded(image))
+    node_kind = node_kind8.astype(np.int64)
+    nodes = nodes32.astype(np.int64)
+    pixels = np.empty((chain.size, 2), dtype=np.int64)
+    for k in range(chain.size):
+        pixels[k, 0] = chain[k] // w - 1
+        pixels[k, 1] = chain[k] % w - 1
+    changed, p2, o2, n2 = _rebuild_kernel(node_kind, nodes, offsets, pixels,
+                                          _artefact_free(node_kind, nodes, offsets))
+    if changed:
+        pixels, offsets, nodes = p2, o2, n2
+    if ratio > 0 and nodes.shape[0] > 0:
+        keep, any_candidate = _spur_keep(node_kind, nodes, offsets, pixels, half_width, ratio)
+        if any_candidate:
+            changed, p2, o2, n2 = _rebuild_kernel(node_kind, nodes, offsets, pixels, keep)
+            if changed:
+                pixels, offsets, nodes = p2, o2, n2
+    if extend and nodes.shape[0] > 0:
+        changed, p2, o2 = _extend_kernel(mask, half_width, node_kind, nodes, offsets, pixels)
+        if changed:
+            pixels, offsets = p2, o2
+    return node_kind, pixels, offsets, nodes
+
+
+def skeleton_chains(skeleton, mask, half_width, spur_ratio: float, extend: bool = True) -> SkeletonGraph:
+    """The skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
+
+    The same graph as ``extend_branch_ends(prune_spurs(skeleton_graph(skeleton), half_width,
+    spur_ratio), mask, half_width)`` (without the last step when ``extend`` is False).
+
+    Parameters
+    ----------
+    skeleton : numpy.ndarray, shape (H, W)
+        Non-zero = skeleton pixel.
+    mask : numpy.ndarray, shape (H, W)
+        The mask it came from.
+    half_width : numpy.ndarray, shape (H, W), float32
+        The distance transform that sizes spurs and branch ends, pixels.
+    spur_ratio : float
+        :func:`prune_spurs`'s ratio.
+    extend : bool
+        Extend the free branch ends (:func:`extend_branch_ends`).
+
+    Returns
+    -------
+    SkeletonGraph
+    """
+    image = np.asarray(skeleton)
+    if image.ndim != 2 or np.shape(mask) != image.shape or np.shape(half_width) != image.shape:
+        raise ValueError(f'skeleton_chains: skeleton {image.shape}, mask {np.shape(mask)} and '
+                         f'half_width {np.shape(half_width)} must be the same 2-D shape')
+    if image.dtype == np.bool_:
+        image = image.view(np.uint8)
+    half_width = np.ascontiguousarray(half_width, dtype=np.float32)
+    node_kind, pixels, offsets, nodes = _chains_kernel(
+        image, np.ascontiguousarray(mask, dtype=np.uint8), half_width,
+        np.float32(spur_ratio), bool(extend))
+    return SkeletonGraph(node_kind, pixels, offsets, nodes)
 
 
 @njit(cache=True)
@@ -647,6 +1074,81 @@ def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
     return _window_median_kernel(np.ascontiguousarray(depth, dtype=np.float32),
                                  np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64),
                                  int(window))
+
+
+@njit(cache=True)
+def _lift_depth_kernel(depth, pixels, half_width, half, focal, fx, fy, cx, cy, row0, col0, paper,
+                       rotation, translation):
+    """d_s, w_s, world axis points and r_s of every pixel (:func:`lift_pixels`)."""
+    n = pixels.shape[0]
+    rows = np.empty(n, dtype=np.int64)
+    cols = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        rows[k], cols[k] = pixels[k, 0], pixels[k, 1]
+    surface = _window_median_kernel(depth, rows, cols, half)
+    widths = np.empty(n)
+    radii = np.empty(n)
+    points = np.empty((n, 3))
+    for k in range(n):
+        widths[k] = half_width[rows[k], cols[k]]
+        tau = widths[k] / focal
+        d = surface[k]
+        radii[k] = tau * d if paper else d * tau / (np.sqrt(1.0 + tau * tau) - tau)
+        scale = d + radii[k]
+        x = (cols[k] + col0 - cx) / fx * scale
+        y = (rows[k] + row0 - cy) / fy * scale
+        for m in range(3):
+            points[k, m] = rotation[m, 0] * x + rotation[m, 1] * y + rotation[m, 2] * scale + translation[m]
+    return surface, widths, points, radii
+
+
+def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
+                radius_model: str = 'silhouette', extrinsics=None):
+    """d_s, w_s, r_s and the 3-D axis point of every skeleton pixel, in one kernel call.
+
+    The same numbers as :func:`window_median_depth`, the half-width lookup and
+    :func:`lift_skeleton` with ``axis_model='depth'`` (then ``extrinsics.to_world``), up to
+    rounding of the last bit in the world transform.
+
+    Parameters
+    ----------
+    depth : numpy.ndarray, shape (h, w)
+        Depth on M_k, NaN elsewhere, metres.
+    pixels : numpy.ndarray of int, shape (N, 2)
+        (row, col) in the crop.
+    half_width : numpy.ndarray, shape (h, w)
+        w_s at every crop pixel, pixels.
+    intrinsics : CameraIntrinsics
+    origin : (int, int)
+        Image (row, col) of crop pixel (0, 0).
+    window : int
+        Half-size of the median window, pixels.
+    radius_model : {'silhouette', 'paper'}
+    extrinsics : CameraExtrinsics, optional
+        The points are returned in its world frame (default: the camera frame).
+
+    Returns
+    -------
+    surface : numpy.ndarray, shape (N,)
+        d_s, metres (NaN where the window holds no depth; the other outputs are then NaN).
+    widths : numpy.ndarray, shape (N,)
+        w_s, pixels.
+    points : numpy.ndarray, shape (N, 3)
+        Axis points, metres.
+    radii : numpy.ndarray, shape (N,)
+        r_s, metres.
+    """
+    if radius_model not in ('silhouette', 'paper'):
+        raise ValueError(f"radius_model must be 'silhouette' or 'paper', got {radius_model!r}")
+    rotation = np.eye(3) if extrinsics is None else np.asarray(extrinsics.rotation, dtype=np.float64)
+    translation = np.zeros(3) if extrinsics is None else np.asarray(extrinsics.translation, dtype=np.float64)
+    return _lift_depth_kernel(np.ascontiguousarray(depth, dtype=np.float32),
+                              np.ascontiguousarray(pixels, dtype=np.int64).reshape(-1, 2),
+                              np.ascontiguousarray(half_width), int(window),
+                              0.5 * (intrinsics.fx + intrinsics.fy), float(intrinsics.fx),
+                              float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+                              int(origin[0]), int(origin[1]), radius_model == 'paper',
+                              np.ascontiguousarray(rotation), np.ascontiguousarray(translation).reshape(3))
 
 
 #: Chain pixels on each side used for the local direction of a limb (axis_model 'oblique').
