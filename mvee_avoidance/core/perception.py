@@ -369,25 +369,38 @@ class PerceptionPipeline:
         timings['tracking'] = clock() - t0
 
         t0 = clock()
-        capsules = []
         center = np.asarray(self.extrinsics.translation, dtype=np.float64).reshape(3)
-        samples, sample_radius = robot_samples(*as_robot_segments(robot_segments))
-        for i, m in zip(update.ids, models):
-            # what the obstacle may hide behind itself (core/occlusion.py) joins its capsules;
+        shadow_ids = None
+        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius) for i, m in zip(update.ids, models)]
+        if models and self.params.occlusion_depth > 0.0:
+            # what the obstacles may hide behind themselves (core/occlusion.py), all in one call;
             # the shadow of a capsule hiding part of the arm reaches past it
-            depth = np.full(m.capsule_radius.shape, self.params.occlusion_depth)
-            if self.params.occlusion_depth > 0.0 and samples.shape[0]:
-                depth = np.maximum(depth, robot_occlusion_depth(m.capsule_a, m.capsule_b, m.capsule_radius,
-                                                                center, samples, sample_radius))
-            sa, sb, sr, _ = shadow_capsules(m.capsule_a, m.capsule_b, m.capsule_radius, center, depth)
-            capsules.append((int(i), np.concatenate([m.capsule_a, sa]), np.concatenate([m.capsule_b, sb]),
-                             np.concatenate([m.capsule_radius, sr])))
+            own_a = np.concatenate([c[1] for c in capsules])
+            own_b = np.concatenate([c[2] for c in capsules])
+            own_r = np.concatenate([c[3] for c in capsules])
+            owner = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
+            depth = np.full(own_r.shape, self.params.occlusion_depth)
+            samples, sample_radius = robot_samples(*as_robot_segments(robot_segments))
+            if samples.shape[0]:
+                depth = np.maximum(depth, robot_occlusion_depth(own_a, own_b, own_r, center, samples,
+                                                                sample_radius))
+            sa, sb, sr, source = shadow_capsules(own_a, own_b, own_r, center, depth)
+            if sr.size:
+                capsules.append((-1, sa, sb, sr))      # the rungs' ids are their capsules', below
+                shadow_ids = owner[source]
         boxes = ([(int(i), m.box) for i, m in zip(update.ids, models)]
                  if self.params.emit_bounding_boxes else [])
         primitives = assemble_primitives(capsules, boxes)
+        changes = {}
         if primitives.n_boxes:
-            primitives = dataclasses.replace(
-                primitives, box_margin=np.full(primitives.n_boxes, self.params.bounding_box_margin))
+            changes['box_margin'] = np.full(primitives.n_boxes, self.params.bounding_box_margin)
+        if shadow_ids is not None:
+            ids = primitives.obstacle_id.copy()
+            end = primitives.n_capsules
+            ids[end - shadow_ids.size:end] = shadow_ids
+            changes['obstacle_id'] = ids
+        if changes:
+            primitives = dataclasses.replace(primitives, **changes)
         timings['primitives'] += clock() - t0
         timings['total'] = clock() - t_start
         return PerceptionResult(stamp, primitives, update.ids, centroids, update.velocities,

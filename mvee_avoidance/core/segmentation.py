@@ -463,7 +463,7 @@ def _component_stats(labels, count):
 
 @njit(cache=True)
 def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask, crop_depth,
-                    occluder, edge_depth, mask_depth, robot_depth, missing):
+                    occluder, edge_depth, robot_depth, missing):
     height, width = labels.shape
     crop_h, crop_w = mask.shape
     sums = np.zeros(5)
@@ -477,7 +477,6 @@ def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask
             if k == label:
                 mask[r, c] = 1
                 crop_depth[r, c] = d
-                mask_depth[r, c] = d
                 sums[0] += (u - cx) / fx * d
                 sums[1] += (v - cy) / fy * d
                 sums[2] += d
@@ -570,7 +569,7 @@ class ComponentCrop:
         is thinned.
     extent : numpy.ndarray, shape (h, w), uint8
         M_k plus the depth-edge pixels next to it and what may hide part of it: robot pixels
-        and other obstacles' pixels nearer than the farthest M_k pixel within the margin;
+        and other obstacles' pixels within the crop nearer than M_k's farthest pixel;
         beyond the image border it repeats the border pixels. Its
         distance transform gives the half-widths w_s, so that occluders (the arm passing in
         front of a person) and the image border do not make the obstacle thinner than it is.
@@ -639,20 +638,21 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     edge_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
     robot_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
     missing = np.zeros((crop_h, crop_w), dtype=np.uint8)
-    mask_depth = np.zeros((crop_h, crop_w), dtype=np.float32)
     codes_image = codes if codes is not None else np.zeros(labels.shape, dtype=np.uint8)
     sums = _extract_kernel(labels, codes_image, depth_m, int(label), top, left,
                            float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
-                           float(intrinsics.cy), mask, crop_depth, occluder, edge_depth, mask_depth,
+                           float(intrinsics.cy), mask, crop_depth, occluder, edge_depth,
                            robot_depth, missing)
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
     extent = mask | np.isfinite(edge_depth).astype(np.uint8)
     if sums[4] > 0:
-        farthest = cv2.dilate(mask_depth, np.ones((2 * m + 1,) * 2, np.uint8))
+        # occluders: anything nearer than the obstacle's farthest pixel (one depth for the whole
+        # crop; a per-pixel farthest within the margin cost a 49 x 49 dilation per obstacle and
+        # only ever counted fewer occluders, so the widths here are at least as large)
         with np.errstate(invalid='ignore'):
-            extent |= (occluder < farthest).astype(np.uint8)   # NaN: not an occluder
+            extent |= (occluder < np.nanmax(crop_depth)).astype(np.uint8)   # NaN: not an occluder
     filled = 0
     if occlusion_fill > 0.0 and np.isfinite(robot_depth).any():
         near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
