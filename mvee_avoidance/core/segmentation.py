@@ -462,14 +462,29 @@ def _component_stats(labels, count):
 
 
 @njit(cache=True)
-def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask, crop_depth,
-                    occluder, edge_depth, robot_depth, missing):
+def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy):
+    """One obstacle's crop (see extract_component), in two passes over it.
+
+    Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
+    depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
+    border rows and columns repeated where the crop leaves the image), robot depth, edge depth
+    (float32, NaN elsewhere), missing (uint8) and the sums (x, y, z, count) of the mask's
+    camera-frame points.
+    """
     height, width = labels.shape
-    crop_h, crop_w = mask.shape
-    sums = np.zeros(5)
-    for r in range(max(0, -top), min(crop_h, height - top)):
+    mask = np.zeros((crop_h, crop_w), np.uint8)
+    crop_depth = np.full((crop_h, crop_w), np.nan, np.float32)
+    occluder = np.full((crop_h, crop_w), np.nan, np.float32)
+    edge_depth = np.full((crop_h, crop_w), np.nan, np.float32)
+    robot_depth = np.full((crop_h, crop_w), np.nan, np.float32)
+    missing = np.zeros((crop_h, crop_w), np.uint8)
+    sums = np.zeros(4)
+    farthest = -np.inf
+    r0, r1 = max(0, -top), min(crop_h, height - top)
+    c0, c1 = max(0, -left), min(crop_w, width - left)
+    for r in range(r0, r1):
         v = top + r
-        for c in range(max(0, -left), min(crop_w, width - left)):
+        for c in range(c0, c1):
             u = left + c
             k = labels[v, u]
             d = depth[v, u]
@@ -477,6 +492,8 @@ def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask
             if k == label:
                 mask[r, c] = 1
                 crop_depth[r, c] = d
+                if d > farthest:
+                    farthest = d
                 sums[0] += (u - cx) / fx * d
                 sums[1] += (v - cy) / fy * d
                 sums[2] += d
@@ -485,12 +502,36 @@ def _extract_kernel(labels, codes, depth, label, top, left, fx, fy, cx, cy, mask
                 edge_depth[r, c] = d
             elif k > 0 or code == 4:
                 occluder[r, c] = d
-                sums[4] += 1.0
                 if code == 4:
                     robot_depth[r, c] = d
             elif code == 0:
                 missing[r, c] = 1
-    return sums
+    extent = np.zeros((crop_h, crop_w), np.uint8)
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            # occluders: anything nearer than the obstacle's farthest reading (NaN compares False)
+            if mask[r, c] or edge_depth[r, c] == edge_depth[r, c] or occluder[r, c] < farthest:
+                extent[r, c] = 1
+    # where the crop leaves the image the obstacle continues out of view: repeat the border
+    if r1 > r0 and c1 > c0:
+        for r in range(crop_h):
+            rr = min(max(r, r0), r1 - 1)
+            for c in range(crop_w):
+                if r0 <= r < r1 and c0 <= c < c1:
+                    continue
+                extent[r, c] = extent[rr, min(max(c, c0), c1 - 1)]
+    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums
+
+
+@njit(cache=True)
+def _nearest_reading(labels, depth, label, x0, y0, w, h):
+    """Smallest depth of the obstacle's readings within its bounding box (inf: none)."""
+    best = np.inf
+    for v in range(y0, y0 + h):
+        for u in range(x0, x0 + w):
+            if labels[v, u] == label and depth[v, u] < best:
+                best = depth[v, u]
+    return best
 
 
 @njit(cache=True)
@@ -591,6 +632,10 @@ class ComponentCrop:
     hidden_pixels: int = 0
 
 
+#: Stand-in codes (every pixel an obstacle candidate) per image shape, for crops without codes.
+_NO_CODES = {}
+
+
 def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrinsics,
                       codes=None, margin: int = 24, occlusion_fill: float = 0.0,
                       robot_thickness: float = 0.14) -> ComponentCrop:
@@ -628,31 +673,19 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
     if occlusion_fill > 0.0 and codes is not None:
-        window = depth_m[y0:y0 + h, x0:x0 + w][labels[y0:y0 + h, x0:x0 + w] == label]
-        nearest = float(np.nanmin(window)) if window.size and np.isfinite(window).any() else 1.0
+        nearest = float(_nearest_reading(labels, depth_m, int(label), x0, y0, w, h))
+        nearest = nearest if np.isfinite(nearest) else 1.0
         m = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
-    mask = np.zeros((crop_h, crop_w), dtype=np.uint8)
-    crop_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-    occluder = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-    edge_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-    robot_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-    missing = np.zeros((crop_h, crop_w), dtype=np.uint8)
-    codes_image = codes if codes is not None else np.zeros(labels.shape, dtype=np.uint8)
-    sums = _extract_kernel(labels, codes_image, depth_m, int(label), top, left,
-                           float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
-                           float(intrinsics.cy), mask, crop_depth, occluder, edge_depth,
-                           robot_depth, missing)
+    codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
+    if codes_image is None:
+        codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
+    mask, crop_depth, extent, robot_depth, edge_depth, missing, sums = _crop_kernel(
+        labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
+        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy))
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
-    extent = mask | np.isfinite(edge_depth).astype(np.uint8)
-    if sums[4] > 0:
-        # occluders: anything nearer than the obstacle's farthest pixel (one depth for the whole
-        # crop; a per-pixel farthest within the margin cost a 49 x 49 dilation per obstacle and
-        # only ever counted fewer occluders, so the widths here are at least as large)
-        with np.errstate(invalid='ignore'):
-            extent |= (occluder < np.nanmax(crop_depth)).astype(np.uint8)   # NaN: not an occluder
     filled = 0
     if occlusion_fill > 0.0 and np.isfinite(robot_depth).any():
         near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
@@ -665,15 +698,6 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
             mask = mask | hidden.astype(np.uint8)
             crop_depth = np.where(hidden, fill_depth, crop_depth)
             extent |= hidden.astype(np.uint8)
-    # Where the crop leaves the image, M_k continues out of view: replicate the image's border
-    # row or column there (and the distance transform counts beyond its array as inside).
-    height, width = labels.shape
-    first_row, last_row = max(0, -top), min(crop_h, height - top) - 1
-    first_col, last_col = max(0, -left), min(crop_w, width - left) - 1
-    extent[:first_row] = extent[first_row]
-    extent[last_row + 1:] = extent[last_row]
-    extent[:, :first_col] = extent[:, first_col:first_col + 1]
-    extent[:, last_col + 1:] = extent[:, last_col:last_col + 1]
     return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), filled)
 
 
