@@ -174,6 +174,7 @@ def _axis_rotation(direction) -> np.ndarray:
 
 
 _CAPSULE_COLOUR = (0.1, 0.6, 1.0, 0.6)
+_HIDDEN_COLOUR = (0.6, 0.6, 0.6, 0.25)   # occlusion-shadow capsules: assumed, not seen
 _BOX_COLOUR = (1.0, 0.8, 0.1, 0.25)
 
 
@@ -220,12 +221,15 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
         axis = b - a
         length = float(np.linalg.norm(axis))
         rotation = _axis_rotation(axis / length) if length > 1e-12 else np.eye(3)
-        m = _marker(hdr, f'obstacle_{k}/capsule', i, Marker.CYLINDER, _CAPSULE_COLOUR)
+        hidden = bool(primitives.capsule_assumed[i])
+        kind = 'hidden' if hidden else 'capsule'
+        m = _marker(hdr, f'obstacle_{k}/{kind}', i, Marker.CYLINDER, _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
         m.pose = _pose(0.5 * (a + b), rotation)
         m.scale = Vector3(x=2 * r, y=2 * r, z=length)
         out.markers.append(m)
         for j, end in enumerate((a, b)):
-            cap = _marker(hdr, f'obstacle_{k}/cap', 2 * i + j, Marker.SPHERE, _CAPSULE_COLOUR)
+            cap = _marker(hdr, f'obstacle_{k}/{"hidden_cap" if hidden else "cap"}', 2 * i + j, Marker.SPHERE,
+                          _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
             cap.pose.position = Point(x=float(end[0]), y=float(end[1]), z=float(end[2]))
             cap.scale = Vector3(x=2 * r, y=2 * r, z=2 * r)
             out.markers.append(cap)
@@ -325,14 +329,14 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
         stamp = stamp_to_seconds(m.header.stamp) if math.isnan(stamp) else stamp
         scale = np.array([m.scale.x, m.scale.y, m.scale.z], dtype=np.float64)
         try:
-            if kind == 'capsule':
+            if kind in ('capsule', 'hidden'):
                 if m.type != Marker.CYLINDER:
                     raise ValueError(f'capsule marker must be a CYLINDER, got type {m.type}')
                 if not np.all(np.isfinite(scale)) or np.any(scale < 0) or abs(scale[0] - scale[1]) > 1e-9:
                     raise ValueError(f'capsule scale must be finite (2r, 2r, length >= 0), got {scale.tolist()}')
                 centre, rotation = _marker_pose(m)
                 half = 0.5 * scale[2] * rotation[:, 2]
-                capsules.append((k, centre - half, centre + half, 0.5 * scale[0]))
+                capsules.append((k, centre - half, centre + half, 0.5 * scale[0], kind == 'hidden'))
             elif kind == 'box':
                 if m.type != Marker.CUBE:
                     raise ValueError(f'box marker must be a CUBE, got type {m.type}')
@@ -364,6 +368,7 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
         box_half_extents=np.array([b[3] for b in boxes]).reshape(-1, 3),
         obstacle_id=np.array(ids, dtype=np.int64),
         box_margin=np.array([b[4] for b in boxes], dtype=np.float64).reshape(-1),
+        capsule_assumed=np.array([c[4] for c in capsules], dtype=bool).reshape(-1),
     )
     velocity = np.array([velocities.get(k, np.zeros(3)) for k in ids]).reshape(-1, 3)
     return ParsedObstacles(primitives, velocity, stamp, errors, not_ready)
@@ -536,7 +541,7 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
 _PRIMITIVE_FIELDS = ('kind', 'obstacle', 'ax', 'ay', 'az', 'bx', 'by', 'bz', 'radius',
                      'qx', 'qy', 'qz', 'qw', 'vx', 'vy', 'vz')
 _PRIMITIVE_DTYPE = np.dtype([(name, '<f8') for name in _PRIMITIVE_FIELDS])
-CAPSULE, BOX, NOT_READY = 0.0, 1.0, 2.0
+CAPSULE, BOX, NOT_READY, HIDDEN_CAPSULE = 0.0, 1.0, 2.0, 3.0
 
 
 def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str,
@@ -545,7 +550,8 @@ def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float,
 
     The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
     500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs
-    milliseconds to deserialise). Fields: ``kind`` (0 capsule, 1 box, 2 status), ``obstacle``
+    milliseconds to deserialise). Fields: ``kind`` (0 capsule, 1 box, 2 status, 3 capsule of an
+    occlusion shadow: assumed, not seen), ``obstacle``
     (id); capsules: ``ax ay az`` / ``bx by bz`` the axis ends, ``radius``; boxes: ``ax ay az``
     the centre, ``bx by bz`` the half extents, ``qx qy qz qw`` the orientation, ``radius`` the
     box margin (-1: none, see geometry.PrimitiveSet); ``vx vy vz`` the velocity (m/s). A
@@ -558,6 +564,7 @@ def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float,
         cloud['kind'][-1] = NOT_READY
         cloud['obstacle'][-1] = int(not_ready)
     nc, n = primitives.n_capsules, len(primitives)
+    cloud['kind'][:nc] = np.where(primitives.capsule_assumed, HIDDEN_CAPSULE, CAPSULE)
     cloud['kind'][nc:n] = BOX
     cloud['obstacle'][:n] = primitives.obstacle_id
     for i, axis in enumerate('xyz'):
@@ -587,7 +594,7 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     if status.any():
         code = int(cloud['obstacle'][np.flatnonzero(status)[0]])
         not_ready = NOT_READY_REASONS.get(code, f'reason code {code}')
-    capsule = finite & (cloud['kind'] == CAPSULE) & (cloud['radius'] >= 0)
+    capsule = finite & ((cloud['kind'] == CAPSULE) | (cloud['kind'] == HIDDEN_CAPSULE)) & (cloud['radius'] >= 0)
     quaternion = np.column_stack([cloud['qx'], cloud['qy'], cloud['qz'], cloud['qw']])
     norm = np.linalg.norm(quaternion, axis=1)
     box = finite & (cloud['kind'] == BOX) & (np.abs(norm - 1.0) < 1e-3) & \
@@ -602,6 +609,7 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
                               box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
                               obstacle_id=np.concatenate([cloud['obstacle'][capsule], cloud['obstacle'][box]]).astype(np.int64),
-                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf))
+                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf),
+                              capsule_assumed=cloud['kind'][capsule] == HIDDEN_CAPSULE)
     velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))
     return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors, not_ready)

@@ -156,7 +156,8 @@ def run(options) -> dict:
                    goal=list(GOAL), episode_wall_time=round(episode_wall, 2),
                    achieved_real_time_factor=round(monitor.sim_time / max(episode_wall, 1e-9), 3),
                    contact=bool(summary.get('min_true_clearance') is not None and summary['min_true_clearance'] <= 0.0),
-                   bag=str(out / 'bag') if options.record else None, failure=failure)
+                   bag=str(out / 'bag') if options.record else None, failure=failure,
+                   timing_measured=monitor.timing())
     from mvee_avoidance.analysis.figures import figure12
     figures = figure12(record, out / 'figures', protective_distance=0.03)
     summary['figures'] = [str(p.relative_to(out)) for p in figures]
@@ -180,6 +181,12 @@ def main(args=None) -> int:
     print(f"minimum clearance: true {_fmt(s.get('min_true_clearance'))}, "
           f"perceived {_fmt(s.get('min_perceived_clearance'))}; contact: {s['contact']}; "
           f"protective stops: {s['protective_stops']['count']}")
+    t = s['timing_measured']
+    latency = t['latency_image_to_first_command'] or {}
+    print(f"camera frames {t['camera_frames']}, perception outputs {t['perception_outputs']} "
+          f"({t['frames_processed_fraction']}); latency image -> first command median "
+          f"{latency.get('median_ms')} ms, p99 {latency.get('p99_ms')} ms; controller held "
+          f"{ {k: round(v, 3) for k, v in t['controller_hold_seconds'].items()} }")
     print(f"real-time factor achieved: {s['achieved_real_time_factor']:.3f} "
           f"({s['episode_wall_time']:.0f} s wall for {options.duration:g} s simulated, {s['timing']})")
     print(f"results: {result['out']}/ (summary.json, figures/, episode.gif) in {s['total_wall_time']:.0f} s")

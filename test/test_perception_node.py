@@ -8,6 +8,8 @@ geometry.segments_vs_primitives for the arm at the image time.
 
 The simulated frames come from the paper scenario (METHOD.md section 8) at t = 25 s, when the
 person reaches towards the arm; the real ones from shared/data/real_depth (see its README).
+The frame-drop policy (the newest frame is worked on; every other frame counted as superseded,
+lost or dropped, in the statistics line and on /diagnostics) is checked frame by frame.
 """
 import json
 import os
@@ -18,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -30,7 +33,7 @@ from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS
+from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS, FrameStats
 from mvee_avoidance.nodes.perception_node import PerceptionNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.kinect import LABEL_PERSON
@@ -196,9 +199,12 @@ class Rig:
         return self.obstacles[key]
 
     def close(self):
+        if self.executor is None:
+            return
         self.executor.shutdown()
         self.node.destroy_node()
         self.peer.destroy_node()
+        self.executor = None
 
 
 @pytest.fixture
@@ -307,14 +313,23 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
         level, line = rig.log.lines[-1]
         assert level == 'info' and text in line, rig.log.lines[-1]
 
-    # no camera_info yet: dropped (twice: still one line)
-    bad(image_16uc1(good_frame.depth_mm, 30.00), 'error', 'no camera_info received yet', 'no_camera_info')
-    rig.joint_states((30.05, good_frame.q))
-    rig.image(image_16uc1(good_frame.depth_mm, 30.05))
+    # no camera_info yet: the newest frame waits for it (a camera's first image can come just
+    # before its camera_info); a newer frame drops the waiting one (one line), and again (still
+    # one line); the camera_info then releases the newest
+    for seconds in (29.95, 30.00, 30.05):
+        rig.joint_states((seconds, good_frame.q))
+        rig.image(image_16uc1(good_frame.depth_mm, seconds))
+        assert rig.node.stats.pending == 1 and key_of(seconds) not in rig.obstacles
     assert len(rig.log.lines) == 1 and rig.node.problems.count('no_camera_info') == 2
+    level, line = rig.log.lines[0]
+    assert level == 'error' and line == 'depth image dropped: no camera_info received yet'
+    assert rig.node.stats.dropped == {'no_camera_info': 2}
     rig.camera_info(scene.intrinsics)
-    good(30.1)
+    assert len(conversions.marker_array_to_primitives(rig.processed(30.05)).primitives) > 0
+    good_stamps.append(key_of(30.05))
     cleared('camera_info received (after 2 occurrences)')
+    assert rig.node.stats.pending == 0
+    good(30.1)
 
     # wrong encoding
     rgb = Image(header=conversions.header(30.2, 'camera'), height=height, width=width, encoding='rgb8',
@@ -358,10 +373,16 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     good(32.1)
     cleared('joint states for the self-filter available again')
 
+    assert rig.spin_until(lambda: len(rig.distances) == len(good_stamps), 5.0)
     assert sorted(rig.obstacles) == sorted(good_stamps) == sorted(rig.distances)
-    assert rig.node.frames_processed == len(good_stamps) == 8
+    assert rig.node.frames_processed == len(good_stamps) == 9
     errors = rig.log.problems()
-    assert len(errors) == 8, errors          # one line per bad image
+    assert len(errors) == 8, errors          # one line per kind of bad image
+    # every frame counted once: 9 processed, 9 dropped with their reason (none lost, none superseded)
+    stats = rig.node.stats
+    assert stats.dropped == {'no_camera_info': 2, 'image': 5, 'image_order': 1, 'self_filter': 1}
+    assert stats.received == stats.processed + stats.dropped_total == 18
+    assert stats.superseded == 0 and stats.pending == 0
     for msg in rig.distances.values():
         clearance = conversions.segment_distances_to_arrays(msg)[0]
         assert np.all(np.isfinite(clearance))
@@ -375,6 +396,114 @@ def test_an_incompatible_image_qos_is_reported_once(make_rig):
     assert len(rig.log.lines) == 1
     level, text = rig.log.lines[0]
     assert level == 'error' and 'incompatible' in text and "image_reliability='reliable'" in text
+
+
+# ------------------------------------------------------------------------------ frame-drop policy
+
+class LineRecorder:
+    """Stands in for the node's logger: keeps (level, text), for the statistics lines."""
+
+    def __init__(self):
+        self.lines = []
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+    def warning(self, text):
+        self.lines.append(('warning', text))
+
+    warn = warning
+
+    def error(self, text):
+        self.lines.append(('error', text))
+
+
+def test_frame_stats_counts_lost_frames_from_the_stamps():
+    period = 1 / 30
+    stats = FrameStats()
+    assert stats.camera_period() is None and stats.lost == 0
+    # frames 0-9 with 2, 3 and 7 missing: the period comes from the one-frame steps
+    for k in (0, 1, 4, 5, 6, 8, 9):
+        stats.receive(100.0 + k * period + (0.002 if k == 5 else 0.0))   # some jitter
+    assert stats.camera_period() == pytest.approx(period, abs=0.0025)
+    assert stats.lost == 3 and stats.sent == 10 and stats.received == 7
+    # a late frame fills its gap; a duplicate stamp does not count twice
+    stats.receive(100.0 + 7 * period)
+    stats.receive(100.0 + 9 * period)
+    assert stats.lost == 2 and stats.received == 9
+    # a pause (a stopped camera, a bag started again) starts a new run instead of counting frames
+    for k in range(3):
+        stats.receive(200.0 + k * period)
+    stats.receive(100.0 + 20 * period)       # back by more than the pause: a new run again
+    assert stats.lost == 2 and stats.sent == 15
+    # what became of the frames received
+    stats.process()
+    stats.supersede(3)
+    stats.drop('image')
+    stats.drop('image')
+    stats.pending = 1
+    assert stats.dropped_total == 2 and stats.not_processed == 2 + 3 + 2 + 1
+    line = stats.summary()
+    assert line.startswith('1 of 15 frames processed; 2 lost (gaps in the stamps at a 33.') and \
+        line.endswith('3 superseded by a newer frame, 2 dropped (image 2), 1 waiting')
+    values = stats.values()
+    assert values['frames lost'] == 2 and values['dropped: image'] == 2 and values['frames waiting'] == 1
+    # a known camera rate is used as it is
+    known = FrameStats(period=0.1)
+    for t in (0.0, 0.3):
+        known.receive(t)
+    assert known.camera_period() == 0.1 and known.lost == 2
+
+
+def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, scene):
+    """Frames that queued up while the node was busy: only the newest is worked on, the others
+    are superseded; frames that never arrived are lost (gaps in the stamps); the statistics
+    line comes after a quiet spell and at shutdown, and /diagnostics carries the same counts."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE)
+    rig = scene_rig(make_rig, scene, image_qos=deep)
+    log = LineRecorder()
+    rig.node.get_logger = lambda: log
+    statuses = []
+    rig.peer.create_subscription(DiagnosticArray, '/diagnostics', lambda m: statuses.extend(
+        st for st in m.status if st.name == 'perception_node: depth frames'), DEEP)
+    rig.camera_info(scene.intrinsics)
+    frame = scene.frames[0]
+    period = 1 / 30
+    stamps = [50.0 + k * period for k in range(5)]
+    rig.joint_states(*[(t, frame.q) for t in stamps])
+    for t in stamps:           # the node does not spin meanwhile: they queue up
+        rig.image_pub.publish(image_16uc1(frame.depth_mm, t, scene.frame_id))
+    assert rig.image_pub.wait_for_all_acked(Duration(seconds=30))     # all five are in its queue
+    rig.processed(stamps[-1])
+    assert rig.node.stats.received == 5 and rig.node.stats.processed == 1 and rig.node.stats.superseded == 4
+    assert sorted(rig.obstacles) == [key_of(stamps[-1])]
+    # two frames never sent (lost on the way, as far as the node can tell), then two more
+    for k in (7, 8):
+        t = 50.0 + k * period
+        rig.joint_states((t, frame.q))
+        rig.image(image_16uc1(frame.depth_mm, t, scene.frame_id))
+        rig.processed(t)
+    stats = rig.node.stats
+    assert (stats.processed, stats.superseded, stats.lost, stats.sent) == (3, 4, 2, 9)
+    # after a quiet spell: one statistics line and a WARN status with the counts
+    expected = f'3 of 9 frames processed; 2 lost (gaps in the stamps at a 33.3 ms camera period), ' \
+               f'4 superseded by a newer frame, 0 dropped'
+    assert rig.spin_until(lambda: any(text.startswith(expected) for _, text in log.lines), 30.0), log.lines
+    assert rig.spin_until(lambda: statuses and dict((kv.key, kv.value) for kv in statuses[-1].values)
+                          .get('frames processed') == '3', 30.0)
+    values = {kv.key: kv.value for kv in statuses[-1].values}
+    assert values['frames sent (received + lost)'] == '9' and values['frames lost'] == '2'
+    assert values['frames superseded'] == '4' and values['frames dropped'] == '0'
+    assert values['last frame stamp (s)'] == f'{50.0 + 8 * period:.6f}'
+    assert statuses[-1].hardware_id == scene.frame_id
+    assert any(st.level == DiagnosticStatus.WARN and 'not processed' in st.message for st in statuses)
+    # nothing new: no second line; at shutdown the totals once more
+    lines = len(log.lines)
+    rig.spin_until(lambda: False, 2.5)
+    assert len(log.lines) == lines
+    rig.close()
+    assert log.lines[-1] == ('info', 'at shutdown: ' + expected)
 
 
 # ------------------------------------------------------------------------------ real frames

@@ -2,7 +2,10 @@
 
 Node-level tests run the recorder / player with real rclpy and DDS in one executor with a test
 node; the offline processor is checked against PerceptionPipeline run directly on the same
-simulated frames, and against geometry.segments_vs_primitives for the distances.
+simulated frames, and against geometry.segments_vs_primitives for the distances. A 30 Hz
+640x480 bag written with rosbags' own writer is replayed into a live perception_node: with the
+player's flow control every frame is processed; at a pace the node cannot keep up with, what
+it did not process equals what it counted (statistics line and /diagnostics).
 """
 import subprocess
 import sys
@@ -151,6 +154,34 @@ def sim_recording():
     return _simulate(move_arm=True)
 
 
+def _simulate_stream(n_frames: int, start_time: float = 23.0) -> SimRecording:
+    """A camera stream as recorded live: 640x480 frames at the camera's 30 Hz, joint states at
+    every physics step (240 Hz), the paper's person walking in, the arm moving."""
+    from mvee_avoidance.sim.config import load_sim_config
+    from mvee_avoidance.sim.world import SimWorld
+    with SimWorld(load_sim_config(), start_time=start_time) as world:
+        world.command_positions([0.6, 0.5, 0.0, -0.9, 0.3, 0.6, 0.0])
+        camera = world.cameras[0]
+        k = camera.intrinsics
+        steps = int(round(world.rate_hz / camera.rate_hz))
+        joints, frames = [], []
+        for i in range(n_frames * steps):
+            world.step(1)
+            joints.append((world.sim_time, world.joint_positions(), world.joint_velocities()))
+            if (i + 1) % steps == 0:
+                frames.append((world.sim_time, world.render(0).depth_mm.copy()))
+        return SimRecording(CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height),
+                            CameraExtrinsics.from_pose(np.asarray(camera.position), np.asarray(camera.quaternion)),
+                            frames, joints, list(world.joint_names), camera.frame_id)
+
+
+@pytest.fixture(scope='module')
+def stream_bag(tmp_path_factory):
+    """60 frames (2 s) of a 30 Hz 640x480 stream, written with rosbags' own writer."""
+    rec = _simulate_stream(60)
+    return rec, _write_with_rosbags(tmp_path_factory.mktemp('stream') / 'bag', rec)
+
+
 def _write_sim_bag(path, rec: SimRecording):
     with BagWriter(path) as writer:
         for topic, stamp, payload in rec.records():
@@ -216,19 +247,29 @@ def _process(bag, out, **settings):
 def _brute_clearance(skeleton, primitives, samples=801):
     """Per robot segment: min over primitives of the surface distance, by sampling the robot
     axis densely and measuring each sample exactly to every capsule axis and box (no kernel).
-    Penetrations come out as <= 0 (not their depth)."""
+    A box with a finite ``box_margin`` m counts no nearer than its obstacle's nearest capsule
+    minus m (geometry.segments_vs_primitives). Penetrations come out as <= 0 (not their depth)."""
     out = np.full(len(skeleton.radius), np.inf)
     s = np.linspace(0.0, 1.0, samples)[:, None]
+    n_capsules = primitives.capsule_a.shape[0]
+    margins = getattr(primitives, 'box_margin', None)
+    margins = np.full(primitives.box_center.shape[0], np.inf) if margins is None else np.asarray(margins)
     for i, (a, b, r) in enumerate(zip(skeleton.start, skeleton.end, skeleton.radius)):
         points = a + s * (b - a)
-        for ca, cb, cr in zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius):
+        capsule = np.full(n_capsules, np.inf)
+        for k, (ca, cb, cr) in enumerate(zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius)):
             axis = cb - ca
             u = np.clip(((points - ca) @ axis) / max(axis @ axis, 1e-300), 0.0, 1.0)[:, None]
-            out[i] = min(out[i], np.min(np.linalg.norm(points - (ca + u * axis), axis=1)) - cr - r)
-        for c, rot, h in zip(primitives.box_center, primitives.box_rotation, primitives.box_half_extents):
+            capsule[k] = np.min(np.linalg.norm(points - (ca + u * axis), axis=1)) - cr - r
+            out[i] = min(out[i], capsule[k])
+        for j, (c, rot, h) in enumerate(zip(primitives.box_center, primitives.box_rotation,
+                                             primitives.box_half_extents)):
             local = (points - c) @ rot
-            outside = np.linalg.norm(local - np.clip(local, -h, h), axis=1)
-            out[i] = min(out[i], np.min(outside) - r)
+            box = np.min(np.linalg.norm(local - np.clip(local, -h, h), axis=1)) - r
+            own = capsule[primitives.obstacle_id[:n_capsules] == primitives.obstacle_id[n_capsules + j]]
+            if np.isfinite(margins[j]) and own.size:
+                box = max(box, own.min() - margins[j])
+            out[i] = min(out[i], box)
     return out
 
 
@@ -286,15 +327,17 @@ def test_recorder_writes_every_message_with_header_stamps(ros_context, spin, tmp
 
 def test_record_command_line_records_until_its_duration(ros_context, spin, tmp_path):
     bag = tmp_path / 'cli_bag'
+    # --duration counts from the recorder's start; discovery alone can take a few seconds on a
+    # loaded machine (a missed first announcement is repeated seconds later), so it is generous
     process = subprocess.Popen([sys.executable, '-m', 'mvee_avoidance.tools.record', '-o', str(bag),
-                                '--topics', JOINTS, '--duration', '3'],
+                                '--topics', JOINTS, '--duration', '10'],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     source = Node('cli_source', context=ros_context)
     publisher = source.create_publisher(JointState, JOINTS, STATE_QOS)
     executor = _executor(ros_context, source)
     sent = []
     try:
-        deadline = time.monotonic() + 25.0
+        deadline = time.monotonic() + 60.0
         while process.poll() is None and time.monotonic() < deadline:
             if publisher.get_subscription_count():
                 msg = conversions.joint_state_message(JOINT_NAMES, np.full(7, 0.01 * len(sent)),
@@ -452,8 +495,8 @@ def test_processing_a_bag_twice_gives_identical_output(sim_bag, processed, tmp_p
             np.testing.assert_array_equal(x, y)
 
 
-def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, processed, tmp_path):
-    rec = sim_recording
+def _write_with_rosbags(path, rec: SimRecording):
+    """The recording written with rosbags' own writer and serialiser (not the package's BagWriter)."""
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     Img, Info, Joint = T['sensor_msgs/msg/Image'], T['sensor_msgs/msg/CameraInfo'], T['sensor_msgs/msg/JointState']
@@ -465,7 +508,7 @@ def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, proce
         return Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=rec.frame_id)
 
     k = rec.intrinsics.matrix
-    with Writer(tmp_path / 'rosbags', version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         connections = {topic: writer.add_connection('/' + topic, cls.__msgtype__, typestore=store)
                        for topic, cls in ((IMAGE, Img), (INFO, Info), (JOINTS, Joint))}
         for topic, stamp, payload in rec.records():
@@ -481,7 +524,11 @@ def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, proce
                 msg = Img(header=header(stamp), height=payload.shape[0], width=payload.shape[1], encoding='16UC1',
                           is_bigendian=0, step=payload.shape[1] * 2, data=payload.astype('<u2').view(np.uint8).ravel())
             writer.write(connections[topic], int(round(stamp * 1e9)), store.serialize_cdr(msg, msg.__msgtype__))
-    summary, outputs = _process(tmp_path / 'rosbags', tmp_path / 'out')
+    return path
+
+
+def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, processed, tmp_path):
+    summary, outputs = _process(_write_with_rosbags(tmp_path / 'rosbags', sim_recording), tmp_path / 'out')
     assert summary.frames_processed == processed[0].frames_processed == 17
     assert list(outputs) == list(processed[1])
     for a, b in zip(processed[1].values(), outputs.values()):
@@ -516,9 +563,9 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
     rec = _simulate(move_arm=False)
     bag = _write_sim_bag(tmp_path / 'bag', rec)
     # The arm holds still, so any joint state poses it alike: with a wide tolerance the live
-    # self-filter does not depend on how many joint states the executor has taken before an
-    # image (rclpy takes one message per ready subscription in turn, so after a slow frame the
-    # node can see an image before the joint states published just ahead of it).
+    # self-filter does not depend on which joint states have arrived before an image (they
+    # come on another topic; the node takes all that are waiting with each image, but one
+    # published just ahead of an image can still be on its way).
     (tmp_path / 'params.yaml').write_text('joint_state_tolerance: 1.0\n')
     offline = _process(bag, tmp_path / 'offline', params_path=tmp_path / 'params.yaml')[1]
     position, orientation = pb.simulator_camera_pose()
@@ -529,11 +576,11 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
     sink = Sink({'mvee/obstacles': MarkerArray, 'mvee/segment_distances': PointCloud2}, ros_context)
     executor = _executor(ros_context, perception, player, sink)
     try:
-        spin(executor, lambda: all(p.get_subscription_count() >= 1 for p in player.pubs.values())
-             and sink.count_publishers('mvee/obstacles') >= 1, 10.0)
+        assert spin(executor, lambda: all(p.get_subscription_count() >= 1 for p in player.pubs.values())
+                    and sink.count_publishers('mvee/obstacles') >= 1, 30.0), 'no discovery'
         assert spin(executor, lambda: player.done and len(sink.received['mvee/obstacles']) == len(rec.frames),
-                    30.0), f'perception processed {perception.frames_processed} of {len(rec.frames)} frames'
-        assert spin(executor, lambda: len(sink.received['mvee/segment_distances']) == len(rec.frames), 5.0)
+                    120.0), f'perception: {perception.statistics_line()}; replay: {player.flow_line()}'
+        assert spin(executor, lambda: len(sink.received['mvee/segment_distances']) == len(rec.frames), 30.0)
     finally:
         for node in (perception, player, sink):
             node.destroy_node()
@@ -544,6 +591,153 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
         _assert_same_primitives(parsed.primitives, off.primitives, atol=0.0)
         np.testing.assert_array_equal(conversions.segment_distances_to_arrays(cloud)[0], clearance)
     assert sum(len(p.primitives) > 0 for p in live) == 7
+
+
+class LineRecorder:
+    """Stands in for a node's logger: keeps (level, text), for the statistics lines."""
+
+    def __init__(self):
+        self.lines = []
+
+    def info(self, text):
+        self.lines.append(('info', text))
+
+    def warning(self, text):
+        self.lines.append(('warning', text))
+
+    warn = warning
+
+    def error(self, text):
+        self.lines.append(('error', text))
+
+
+def _replay_live(ros_context, spin, bag, n_frames, **player_options):
+    """Replay ``bag`` into a live perception_node as the README says (use_sim_time, /clock, the
+    simulator's camera, every other parameter at its default), in one executor with a sink of
+    its outputs and of /diagnostics; returns (output stamps, stats, diagnostics values, final
+    statistics line, player); the output stamps are in nanoseconds."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from mvee_avoidance.nodes.perception_node import PerceptionNode
+    position, orientation = pb.simulator_camera_pose()
+    perception = PerceptionNode(context=ros_context, parameter_overrides=[
+        Parameter('use_sim_time', value=True), Parameter('camera_position', value=position),
+        Parameter('camera_orientation', value=orientation)])
+    log = LineRecorder()
+    perception.get_logger = lambda: log
+    player = BagPlayer(bag, publish_clock=True, wait_for_subscribers=1, context=ros_context, **player_options)
+    sink = Sink({'mvee/obstacle_primitives': PointCloud2, '/diagnostics': DiagnosticArray}, ros_context)
+    executor = _executor(ros_context, perception, player, sink)
+    stats = perception.stats
+    outputs = lambda: {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
+                       for m in sink.received['mvee/obstacle_primitives']}
+
+    def diagnostics():
+        for msg in reversed(sink.received['/diagnostics']):
+            for status in msg.status:
+                if status.name == 'perception_node: depth frames':
+                    return {kv.key: kv.value for kv in status.values}
+        return {}
+    try:
+        assert spin(executor, lambda: player.done, 180.0), f'{player.published} of {player.total} published'
+        # settled: every frame the node took is accounted for, its outputs and a status are in
+        assert spin(executor, lambda: stats.pending == 0 and len(outputs()) == stats.processed
+                    and diagnostics().get('frames received') == str(stats.received)
+                    and diagnostics().get('frames processed') == str(stats.processed), 60.0), \
+            f'{perception.statistics_line()}; {len(outputs())} outputs; {diagnostics()}'
+        values = diagnostics()
+        perception.destroy_node()
+        final = [text for level, text in log.lines if text.startswith('at shutdown: ')]
+    finally:
+        for node in (player, sink):
+            node.destroy_node()
+        executor.shutdown()
+    return outputs(), stats, values, final, player
+
+
+def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ros_context, spin, stream_bag):
+    """The README's command on a 30 Hz 640x480 bag written by rosbags itself: every frame is
+    processed (>= 99 %), the player holding a frame while perception is still at the last one,
+    and the node's log line and /diagnostics say so."""
+    rec, bag = stream_bag
+    n = len(rec.frames)
+    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=1.0, output_timeout=30.0)
+    stamps = {int(round(t * 1e9)) for t, _ in rec.frames}
+    assert len(outputs) >= 0.99 * n and outputs <= stamps, f'{len(outputs)} of {n}'
+    assert player.images_published == n and player.output_timeouts == 0
+    # what was not processed is exactly what the node counted as not processed
+    assert n - len(outputs) == stats.not_processed == stats.lost + stats.superseded + stats.dropped_total
+    assert stats.sent == stats.received == n and stats.processed == len(outputs)
+    assert values['frames sent (received + lost)'] == str(n)
+    assert values['frames processed'] == str(len(outputs))
+    assert values['camera period (ms)'] == '33.33'
+    assert len(final) == 1 and final[0].startswith(f'at shutdown: {len(outputs)} of {n} frames processed; ')
+
+
+def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_by_frame(ros_context, spin,
+                                                                                           stream_bag):
+    """At 4x the recorded speed without flow control (120 frames/s, the player, perception and
+    the sink sharing one thread) perception skips frames; every frame it did not process is in
+    its counts: superseded by a newer one, lost before it arrived (gaps in the stamps) or
+    dropped for a reason, and the log line and /diagnostics give the same numbers."""
+    rec, bag = stream_bag
+    n = len(rec.frames)
+    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=4.0, output_topic=None)
+    assert player.images_published == n and player.holds == 0
+    assert len(outputs) < n, 'perception kept up with 120 frames/s: make this test harder'
+    assert stats.sent == n, f'{stats.summary()}'       # every frame seen or counted as lost
+    assert n - len(outputs) == stats.not_processed == stats.lost + stats.superseded + stats.dropped_total
+    assert stats.received == stats.processed + stats.superseded + stats.dropped_total
+    assert values['frames processed'] == str(len(outputs))
+    assert values['frames lost'] == str(stats.lost) and values['frames superseded'] == str(stats.superseded)
+    assert values['frames dropped'] == str(stats.dropped_total)
+    assert len(final) == 1 and final[0].startswith(f'at shutdown: {len(outputs)} of {n} frames processed; '
+                                                   f'{stats.lost} lost ')
+    assert f'{stats.superseded} superseded by a newer frame, {stats.dropped_total} dropped' in final[0]
+
+
+class Responder(Node):
+    """Stands in for perception: records the images it gets, publishes an 'output' stamped like
+    an image when told to."""
+
+    def __init__(self, context):
+        super().__init__('responder', context=context)
+        self.images = []
+        self.create_subscription(Image, IMAGE, lambda m: self.images.append(m.header.stamp), DEEP_RELIABLE)
+        self.output = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
+
+    def answer(self, stamp):
+        self.output.publish(PointCloud2(header=conversions.header(conversions.stamp_to_seconds(stamp), 'world')))
+
+
+@pytest.mark.parametrize('rate', [0.0, 1.0])
+def test_replay_publishes_the_next_image_after_the_output_of_the_last(ros_context, spin, tmp_path, rate):
+    records = _small_frames(n=4, dt=0.05)
+    bag = _write_bag(tmp_path / 'bag', records)
+    player = BagPlayer(bag, rate=rate, wait_for_subscribers=1, output_timeout=0.5, context=ros_context)
+    responder = Responder(ros_context)
+    sink = Sink({INFO: CameraInfo, JOINTS: JointState}, ros_context)
+    executor = _executor(ros_context, player, responder, sink)
+    try:
+        assert spin(executor, lambda: player.image_topics and player._output_sub.get_publisher_count() == 1, 30.0)
+        assert spin(executor, lambda: len(responder.images) == 1, 30.0)
+        # no output yet: the second image is held, the messages before it are not
+        spin(executor, lambda: False, 0.3)
+        assert len(responder.images) == 1 and player.images_published == 1
+        assert len(sink.received[JOINTS]) == 2 and len(sink.received[INFO]) == 2
+        responder.answer(responder.images[0])
+        assert spin(executor, lambda: len(responder.images) == 2, 30.0)
+        responder.answer(responder.images[1])
+        assert spin(executor, lambda: len(responder.images) == 3, 30.0)
+        # no answer: the fourth image goes out after the timeout
+        assert spin(executor, lambda: player.done and len(responder.images) == 4
+                    and len(sink.received[JOINTS]) == 4, 30.0)
+    finally:
+        for node in (player, responder, sink):
+            node.destroy_node()
+        executor.shutdown()
+    assert player.holds >= 2 and player.output_timeouts == 1 and player.outputs_received == 2
+    assert len(responder.images) == 4 and len(sink.received[JOINTS]) == 4
+    assert 'held' in player.flow_line() and '1 timeouts' in player.flow_line()
 
 
 # ----------------------------------------------------------------------------- (f) bad input

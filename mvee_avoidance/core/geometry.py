@@ -656,6 +656,10 @@ class PrimitiveSet:
     box_margin : numpy.ndarray, shape (Nb,)
         How much nearer than its own obstacle's capsules a box may count, metres (>= 0, +inf
         by default: the box as it is). See :func:`segments_vs_primitives`.
+    capsule_assumed : numpy.ndarray of bool, shape (Nc,)
+        True for capsules perception assumes rather than sees (the occlusion shadows of
+        core/occlusion.py); they count as obstacles like any other, but their motion is not a
+        measurement of anything's (core/supervisor.py). Default: all False.
     """
 
     capsule_a: np.ndarray = None
@@ -666,6 +670,7 @@ class PrimitiveSet:
     box_half_extents: np.ndarray = None
     obstacle_id: np.ndarray = None
     box_margin: np.ndarray = None
+    capsule_assumed: np.ndarray = None
 
     def __post_init__(self):
         def field(name, shape, default_shape):
@@ -693,6 +698,12 @@ class PrimitiveSet:
             raise ValueError(f'box_margin must be {n_boxes} values >= 0 (inf allowed), got {self.box_margin!r}')
         margin.flags.writeable = False
         object.__setattr__(self, 'box_margin', margin)
+        assumed = np.zeros(n_capsules, dtype=bool) if self.capsule_assumed is None else np.array(
+            self.capsule_assumed, dtype=bool).reshape(-1)
+        if assumed.shape != (n_capsules,):
+            raise ValueError(f'capsule_assumed must have {n_capsules} flags, got {np.shape(self.capsule_assumed)}')
+        assumed.flags.writeable = False
+        object.__setattr__(self, 'capsule_assumed', assumed)
         n_primitives = n_capsules + n_boxes
         ids = np.arange(n_primitives) if self.obstacle_id is None else np.asarray(
             self.obstacle_id)
@@ -722,6 +733,13 @@ class PrimitiveSet:
 
     def __len__(self) -> int:
         return self.n_capsules + self.n_boxes
+
+    def seen_capsules(self) -> 'PrimitiveSet':
+        """The capsules perception saw: no boxes, no assumed (shadow) capsules."""
+        keep = ~self.capsule_assumed
+        return PrimitiveSet(capsule_a=self.capsule_a[keep], capsule_b=self.capsule_b[keep],
+                            capsule_radius=self.capsule_radius[keep],
+                            obstacle_id=self.obstacle_id[:self.n_capsules][keep])
 
 
 @dataclass(frozen=True, eq=False)

@@ -399,6 +399,9 @@ class PerceptionPipeline:
             end = primitives.n_capsules
             ids[end - shadow_ids.size:end] = shadow_ids
             changes['obstacle_id'] = ids
+            assumed = np.zeros(end, dtype=bool)
+            assumed[end - shadow_ids.size:] = True
+            changes['capsule_assumed'] = assumed
         if changes:
             primitives = dataclasses.replace(primitives, **changes)
         timings['primitives'] += clock() - t0

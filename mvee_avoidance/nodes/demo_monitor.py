@@ -3,7 +3,10 @@
 Subscribes ``joint_states``, ``mvee/control_points`` with ``mvee/reaction_force`` (paired by
 stamp), ``mvee/segment_distances`` and the simulator's ``sim/ground_truth/clearance``, and fills an
 :class:`~mvee_avoidance.analysis.episode.EpisodeRecord`. Optionally writes the depth image,
-camera info and joint states to a rosbag2 (mcap) as they arrive, for replay.
+camera info and joint states to a rosbag2 (mcap) as they arrive, for replay. It also keeps the
+run's timing: camera frames (counted by their camera_info) against perception's outputs, the
+controller's ``mvee/latency`` records and its ``/diagnostics`` hold counters
+(:meth:`DemoMonitor.timing`).
 """
 from __future__ import annotations
 
@@ -12,12 +15,14 @@ import math
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
+from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+from std_msgs.msg import Float64MultiArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.analysis.episode import EpisodeRecord
-from mvee_avoidance.nodes.common import STATE_QOS
+from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools.record import RELIABLE_IMAGE_QOS
 
 RECORDED_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')
@@ -60,6 +65,49 @@ class DemoMonitor(Node):
         self.create_subscription(PointCloud2, 'mvee/control_points', self._on_control, STATE_QOS)
         self.create_subscription(Vector3Stamped, 'mvee/reaction_force', self._on_force, STATE_QOS)
         self.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self._on_truth, STATE_QOS)
+        self.camera_frames = 0
+        self.perception_outputs = 0
+        self.latency = []                 # (image stamp, obstacles received, first command), s
+        self.controller_status = {}
+        self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
+        self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles, STATE_QOS)
+        self.create_subscription(Float64MultiArray, 'mvee/latency', self._on_latency, STATE_QOS)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, STATE_QOS)
+
+    def _on_camera_info(self, msg):
+        self.camera_frames += 1
+
+    def _on_obstacles(self, msg):
+        self.perception_outputs += 1
+
+    def _on_latency(self, msg: Float64MultiArray):
+        if len(msg.data) == 3:
+            self.latency.append(tuple(float(v) for v in msg.data))
+
+    def _on_diagnostics(self, msg: DiagnosticArray):
+        for status in msg.status:
+            if status.name.endswith('control loop'):
+                self.controller_status = {kv.key: kv.value for kv in status.values}
+
+    def timing(self) -> dict:
+        """Frames, perception outputs, end-to-end latency percentiles (ms) and the controller's
+        hold seconds per cause, JSON-ready."""
+        latency = np.array(self.latency).reshape(-1, 3)
+        end_to_end = (latency[:, 2] - latency[:, 0]) * 1e3
+        perception = (latency[:, 1] - latency[:, 0]) * 1e3
+
+        def stats(values):
+            return ({'median_ms': round(float(np.median(values)), 2),
+                     'p99_ms': round(float(np.percentile(values, 99)), 2), 'samples': int(values.size)}
+                    if values.size else None)
+        holds = {key[len('held_s:'):]: float(value) for key, value in self.controller_status.items()
+                 if key.startswith('held_s:')}
+        return {'camera_frames': self.camera_frames, 'perception_outputs': self.perception_outputs,
+                'frames_processed_fraction': (round(self.perception_outputs / self.camera_frames, 4)
+                                              if self.camera_frames else None),
+                'latency_image_to_first_command': stats(end_to_end),
+                'latency_image_to_obstacles_received': stats(perception),
+                'controller_hold_seconds': holds}
 
     def _recorder(self, topic):
         def write(msg):

@@ -15,9 +15,27 @@ and publishes, stamped with the image time:
   ``publish_debug_image`` is true.
 
 Frames that cannot be used (no camera info yet, wrong encoding, bad step or size, out of
-order, no joint state near the image time) are dropped with one log line per kind of problem;
+order, no joint state near the image time) are dropped with one log line per kind of problem
+(a frame that comes before the first camera_info waits for it, and is dropped when a newer
+frame comes first);
 the next good frame is processed. Dropping, not guessing, is the safe choice: without fresh
 obstacles the controller holds the arm.
+
+Frame-drop policy: perception always works on the newest frame. The image subscription keeps
+up to ``IMAGE_INTAKE_DEPTH`` (10) frames; when a frame's callback runs, every frame already
+waiting behind it is taken too and only the newest is worked on, the others are counted as
+*superseded* (a frame also supersedes an older one still waiting for its joint state). The
+joint states waiting are taken at the same time, so the newest frame finds its pose. Frames
+that never reach the node (lost by the middleware, overwritten in a full queue) are counted
+from gaps in the stamps against the camera period (``camera_rate``, or estimated from the
+stamps). Every frame thus ends up counted exactly once: processed, superseded, dropped (with
+its reason), lost, or still waiting (``nodes.common.FrameStats``).
+
+The counts go into a statistics line (every 10 s while frames come, after 2 s without frames,
+and at shutdown, so a short bag gets one too) and into ``/diagnostics``
+(diagnostic_msgs/DiagnosticArray, once a second and at shutdown; one status named
+``<node name>: depth frames``: OK when every frame of the last second was processed, WARN when
+some were not or none came for 5 s, ERROR when frames came and none was processed).
 """
 from __future__ import annotations
 
@@ -27,9 +45,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
@@ -40,7 +59,8 @@ from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.segmentation import BackgroundModel
-from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS, ProblemLog, run_node
+from mvee_avoidance.nodes.common import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, FrameStats, ProblemLog,
+                                         image_intake_qos, run_node, take_waiting)
 from mvee_avoidance.nodes.parameters import TypedParameters
 from mvee_avoidance.perception_output import depth_from_image, frame_messages
 
@@ -64,7 +84,17 @@ NODE_PARAMETERS = (
     _spec('image_reliability', 'string', 'best_effort', '', None, None,
           'QoS of the image subscription: best_effort (matches any camera driver) or reliable (loses '
           'no frame of a reliable publisher such as sim_node; does not match a best-effort one)'),
+    _spec('camera_rate', 'double', 0.0, 'Hz', 0.0, 1000.0,
+          'The camera frame rate, to count frames lost before they reached the node (gaps in the '
+          'image stamps); 0 = estimate it from the stamps'),
 )
+
+#: Statistics line: at most this often while frames come (s, steady clock) ...
+REPORT_PERIOD = 10.0
+#: ... and once this long after the last frame (s), so a short bag or a stopped camera gets one.
+QUIET_PERIOD = 2.0
+#: No frame for this long (s) after frames came: the diagnostics status turns WARN.
+NO_FRAMES_WARNING = 5.0
 
 
 def _build(values: dict) -> SimpleNamespace:
@@ -98,35 +128,105 @@ class PerceptionNode(Node):
         self._pipeline = None
         self._last_stamp = None
         self.last_result = None          # the latest PerceptionResult (tests, monitoring)
-        self.frames_processed = 0
-        self.frames_received = 0
-        self.frames_superseded = 0      # waited for their joint state and were replaced by a newer frame
-        self._pending = None
+        self.stats = FrameStats(1.0 / s.camera_rate if s.camera_rate > 0 else None)
+        self._pending = None            # (msg, stamp, depth, started) waiting for its joint state
+        self._waiting_for_info = None   # (msg, started): came before any camera_info
         self._processing_times = []
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_frame_wall = None    # steady seconds of the last frame taken
+        self._last_line_wall = time.monotonic()
+        self._line_mark = (0, 0)        # (received, processed) at the last statistics line
+        self._status_mark = None        # FrameStats counters at the last diagnostics status
+        self._hardware_id = ''
         self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
         self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
         self._primitives_pub = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
         self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
-        image_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                               reliability=ReliabilityPolicy.RELIABLE if s.image_reliability == 'reliable'
-                               else ReliabilityPolicy.BEST_EFFORT)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states', self._on_joint_state,
+                                                   STATE_INTAKE_QOS)
         events = SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos)
-        self.create_subscription(Image, 'camera/depth/image_raw', self._on_image, image_qos,
-                                 event_callbacks=events)
+        self._image_sub = self.create_subscription(Image, 'camera/depth/image_raw', self._on_image,
+                                                   image_intake_qos(s.image_reliability == 'reliable'),
+                                                   event_callbacks=events)
         self._warm_up()
-        self.create_timer(10.0, self._report)
+        # steady clock: with use_sim_time the ROS clock stops with the bag, the reports must not
+        self.create_timer(1.0, self._report, clock=self._steady)
         self.get_logger().info('perception_node: waiting for camera_info and depth images')
 
-    def _report(self):
+    # ------------------------------------------------------------------ statistics
+    @property
+    def frames_received(self) -> int:
+        return self.stats.received
+
+    @property
+    def frames_processed(self) -> int:
+        return self.stats.processed
+
+    @property
+    def frames_superseded(self) -> int:
+        return self.stats.superseded
+
+    def statistics_line(self) -> str:
+        """The counts since the start and the processing times since the last line."""
+        line = self.stats.summary()
         if self._processing_times:
             ms = np.asarray(self._processing_times) * 1e3
-            self.get_logger().info(f'{self.frames_processed} of {self.frames_received} frames processed '
-                                   f'({self.frames_superseded} superseded while waiting for joint states); '
-                                   f'last 10 s: {ms.size} frames, median {np.median(ms):.1f} ms, '
-                                   f'max {ms.max():.1f} ms per frame')
+            line += (f'; last {time.monotonic() - self._last_line_wall:.1f} s: {ms.size} frames processed, '
+                     f'median {np.median(ms):.1f} ms, max {ms.max():.1f} ms per frame')
+        return line
+
+    def _report(self, final: bool = False):
+        """Once a second: the diagnostics; the statistics line when due (see the docstring)."""
+        now = time.monotonic()
+        mark = (self.stats.received, self.stats.processed)
+        news = mark != self._line_mark
+        quiet = self._last_frame_wall is None or now - self._last_frame_wall >= QUIET_PERIOD
+        if final or (news and (quiet or now - self._last_line_wall >= REPORT_PERIOD)):
+            self.get_logger().info(('at shutdown: ' if final else '') + self.statistics_line())
             self._processing_times = []
+            self._last_line_wall = now
+            self._line_mark = mark
+        self._publish_diagnostics(now)
+
+    def diagnostic_status(self, now: float | None = None) -> DiagnosticStatus:
+        """The ``/diagnostics`` status of the frame stream (counts since the start)."""
+        now = time.monotonic() if now is None else now
+        stats = self.stats
+        counters = (stats.received, stats.processed, stats.not_processed)
+        before = self._status_mark or (0, 0, 0)
+        received, processed, missed = (a - b for a, b in zip(counters, before))
+        self._status_mark = counters
+        if received and not processed:
+            level, message = DiagnosticStatus.ERROR, f'{received} frames received since the last status, none processed'
+        elif self._last_frame_wall is None:
+            level, message = DiagnosticStatus.WARN, 'no depth frame received yet'
+        elif now - self._last_frame_wall >= NO_FRAMES_WARNING:
+            level, message = DiagnosticStatus.WARN, f'no depth frame for {now - self._last_frame_wall:.0f} s'
+        elif missed:
+            level, message = DiagnosticStatus.WARN, f'{missed} frames not processed since the last status'
+        else:
+            level, message = DiagnosticStatus.OK, 'every frame processed'
+        values = stats.values()
+        values['last frame stamp (s)'] = '' if stats.last_stamp is None else f'{stats.last_stamp:.6f}'
+        if self._processing_times:
+            values['processing median (ms)'] = f'{np.median(self._processing_times) * 1e3:.1f}'
+        return DiagnosticStatus(level=level, name=f'{self.get_name()}: depth frames', message=message,
+                                hardware_id=self._hardware_id,
+                                values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+
+    def _publish_diagnostics(self, now: float) -> None:
+        msg = DiagnosticArray(status=[self.diagnostic_status(now)])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diagnostics_pub.publish(msg)
+        except Exception:   # the context is already shut down (destroy_node after Ctrl-C)
+            pass
+
+    def destroy_node(self):
+        self._report(final=True)
+        return super().destroy_node()
 
     @property
     def settings(self):
@@ -150,6 +250,7 @@ class PerceptionNode(Node):
     def _on_parameters(self, settings):
         self._pipeline = None   # rebuilt with the new parameters on the next frame
         self._history = JointHistory(settings.perception.joint_history_size, len(self.joint_names))
+        self.stats.period = 1.0 / settings.camera_rate if settings.camera_rate > 0 else None
 
     # ------------------------------------------------------------------ inputs
     def _on_camera_info(self, msg: CameraInfo):
@@ -162,8 +263,23 @@ class PerceptionNode(Node):
         if intrinsics != self._intrinsics:
             self._intrinsics = intrinsics
             self._pipeline = None
+        if self._waiting_for_info is not None:     # the frame that came before its camera_info
+            frame, started = self._waiting_for_info
+            self._waiting_for_info = None
+            self._count_pending()
+            self._handle(frame, started)
 
     def _on_joint_state(self, msg: JointState):
+        self._add_joint_state(msg)
+        self._take_joint_states()
+        self._process_pending()
+
+    def _take_joint_states(self):
+        """Every joint state already waiting (the executor hands over one per wait)."""
+        for msg in take_waiting(self._joint_sub):
+            self._add_joint_state(msg)
+
+    def _add_joint_state(self, msg: JointState):
         try:
             q, _ = conversions.joint_state_to_arrays(msg, self.joint_names)
             self._history.add(conversions.stamp_to_seconds(msg.header.stamp), q)
@@ -174,7 +290,6 @@ class PerceptionNode(Node):
                 self.problems.report('joint_states', f'joint_states rejected: {error}')
             return
         self.problems.clear('joint_states', 'joint_states valid again')
-        self._process_pending()
 
     def _ensure_pipeline(self) -> PerceptionPipeline:
         if self._pipeline is None:
@@ -196,36 +311,65 @@ class PerceptionNode(Node):
         if self._pipeline is not None:
             self._pipeline.relearn_background()
 
+    def _drop(self, key: str, message: str, warn: bool = False):
+        """A frame not processed for a reason: counted, and logged once per kind of problem."""
+        self.stats.drop(key)
+        self.problems.report(key, message, warn=warn)
+
     def _on_image(self, msg: Image):
-        self.frames_received += 1
         started = time.perf_counter()
+        # The newest frame: everything that waited behind this one is taken now, the rest
+        # superseded (see the module docstring), and so are the joint states that came with them.
+        frames = [msg] + take_waiting(self._image_sub)
+        for frame in frames:
+            self.stats.receive(conversions.stamp_to_seconds(frame.header.stamp))
+        self.stats.supersede(len(frames) - 1)
+        msg = frames[-1]
+        self._last_frame_wall = time.monotonic()
+        self._hardware_id = msg.header.frame_id
+        self._take_joint_states()
         if self._intrinsics is None:
-            self.problems.report('no_camera_info', 'depth image dropped: no camera_info received yet')
+            # A camera's first image can come just before its camera_info: the newest frame
+            # waits for it, an older one waiting is dropped.
+            if self._waiting_for_info is not None:
+                self._drop('no_camera_info', 'depth image dropped: no camera_info received yet')
+            self._waiting_for_info = (msg, started)
+            self._count_pending()
             return
+        self._handle(msg, started)
+
+    def _count_pending(self):
+        self.stats.pending = int(self._pending is not None) + int(self._waiting_for_info is not None)
+
+    def _handle(self, msg: Image, started: float):
+        """Check the newest frame, then process it now or once its joint state is there."""
         self.problems.clear('no_camera_info', 'camera_info received')
         stamp = conversions.stamp_to_seconds(msg.header.stamp)
         if self._last_stamp is not None and stamp <= self._last_stamp:
-            self.problems.report('image_order', f'depth image dropped: stamp {stamp:.4f} s is not after the '
-                                 f'last processed {self._last_stamp:.4f} s', warn=True)
+            self._drop('image_order', f'depth image dropped: stamp {stamp:.4f} s is not after the '
+                       f'last processed {self._last_stamp:.4f} s', warn=True)
             return
         self.problems.clear('image_order')
         s = self.settings
         try:
             depth = depth_from_image(msg, self._intrinsics, s.perception.min_depth, s.perception.max_depth)
         except ValueError as error:
-            self.problems.report('image', f'depth image dropped: {error}')
+            self._drop('image', f'depth image dropped: {error}')
             return
         self.problems.clear('image', 'depth images valid again')
+        if self._pending is not None:       # an older frame still waiting for its joint state
+            self._pending = None
+            self._count_pending()
+            self.stats.supersede()
         latest = self._history.latest_stamp
         if s.self_filter and latest is not None and 0.0 < stamp - latest <= s.perception.joint_state_tolerance:
-            # The joint state for this image's time has not been taken yet (joint states come at
-            # the control rate, images at the camera rate, through the same executor; an older
-            # latest one means they stopped, which _process reports): keep the
-            # newest such frame and process it when its joint state arrives (message_filters'
-            # cache), instead of self-filtering with a pose that is already old.
-            if self._pending is not None:
-                self.frames_superseded += 1
+            # The joint state for this image's time has not arrived yet (joint states come at
+            # the control rate, images at the camera rate, on separate topics; an older latest
+            # one means they stopped, which _process reports): keep the newest such frame and
+            # process it when its joint state arrives (message_filters' cache), instead of
+            # self-filtering with a pose that is already old.
             self._pending = (msg, stamp, depth, started)
+            self._count_pending()
             return
         self._process(msg, stamp, depth, started)
 
@@ -236,19 +380,18 @@ class PerceptionNode(Node):
         msg, stamp, depth, started = self._pending
         if latest is not None and latest >= stamp:
             self._pending = None
+            self._count_pending()
             self._process(msg, stamp, depth, started)
 
     def _process(self, msg: Image, stamp: float, depth, started: float):
         s = self.settings
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            return
         skeleton = None
         if s.self_filter:
             try:
                 _, q = self._history.nearest(stamp, s.perception.joint_state_tolerance)
             except ValueError as error:
-                self.problems.report('self_filter', f'depth image dropped: no joint state for the self-filter '
-                                     f'near its stamp ({error})')
+                self._drop('self_filter', f'depth image dropped: no joint state for the self-filter '
+                           f'near its stamp ({error})')
                 return
             self.problems.clear('self_filter', 'joint states for the self-filter available again')
             skeleton = self.model.skeleton(q)
@@ -256,11 +399,11 @@ class PerceptionNode(Node):
         try:
             result = pipeline.process(depth, stamp, skeleton)
         except ValueError as error:
-            self.problems.report('pipeline', f'depth image dropped: perception failed: {error}')
+            self._drop('pipeline', f'depth image dropped: perception failed: {error}')
             return
         self._last_stamp = stamp
         self.last_result = result
-        self.frames_processed += 1
+        self.stats.process()
         for note in result.notes:
             self.get_logger().warn(note)
         self._publish(result, skeleton, msg.header.frame_id)
