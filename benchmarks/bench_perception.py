@@ -6,7 +6,7 @@ extracted into a temporary folder with every ``mvee_avoidance`` import rewritten
 ``mvee_baseline``, so that both import side by side). Both pipelines get the same frames,
 interleaved frame by frame so that the load of the shared machine hits both alike.
 
-* Real frames: shared/data/real_depth (README there): the five tue_people frames and the
+* Real frames: test/data/real_depth (README there): the five tue_people frames and the
   pcl_five_people frame, loaded and configured as in test/test_perception_real_depth.py (no
   background model, camera frame = world frame), processed ``--passes`` times over.
 * Simulator frames: the paper scenario from 22 s (the person approaching and reaching for
@@ -87,9 +87,8 @@ def import_baseline(commit=BASELINE_COMMIT):
 
 # --- frames -------------------------------------------------------------------------------------
 
-def shared_dir() -> Path:
-    override = os.environ.get('MVEE_SHARED_DIR')
-    return Path(override) if override else REPO.parent / 'shared'
+#: Real sensor frames of people kept with the tests (README and licences there).
+REAL_DEPTH = REPO / 'test' / 'data' / 'real_depth'
 
 
 def load_depth_mm(path) -> np.ndarray:
@@ -101,7 +100,7 @@ def load_depth_mm(path) -> np.ndarray:
 
 def real_frames():
     """[(name, intrinsics (fx, fy, cx, cy, w, h), depth)] of the real frames."""
-    folder = shared_dir() / 'data' / 'real_depth'
+    folder = REAL_DEPTH
     info = json.loads((folder / 'tue_people' / 'camera_info.json').read_text())
     k = np.asarray(info['K'], dtype=np.float64).reshape(3, 3)
     tue = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], info['width'], info['height'])

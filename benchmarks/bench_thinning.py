@@ -12,7 +12,7 @@ Masks (all 640x480):
 - three people: three such silhouettes at scales 0.6-1.1 (different distances), some
   overlapping;
 - the skimage horse, inverted and resized to 640x480;
-- every real depth frame in shared/data/real_depth, thresholded to 0 < depth < 2500 mm.
+- every real depth frame in test/data/real_depth, thresholded to 0 < depth < 2500 mm.
 
 For each group it prints the median and p99 of one call (over all calls on all masks of the
 group), ours and OpenCV's (single-threaded, as on one core, and with OpenCV's default thread
@@ -122,21 +122,14 @@ def horse_mask():
     return cv2.resize(horse, (WIDTH, HEIGHT), interpolation=cv2.INTER_NEAREST)
 
 
-def shared_dir():
-    """shared/ beside the repository, else $MVEE_SHARED_DIR."""
-    here = REPO / '..' / 'shared'
-    if (here / 'data' / 'real_depth').is_dir():
-        return here
-    env = os.environ.get('MVEE_SHARED_DIR')
-    if env and (Path(env) / 'data' / 'real_depth').is_dir():
-        return Path(env)
-    sys.exit(f'bench_thinning: no data/real_depth under {here.resolve()} or $MVEE_SHARED_DIR')
+#: Real sensor frames of people kept with the tests (README and licences there).
+REAL_DEPTH = REPO / 'test' / 'data' / 'real_depth'
 
 
 def depth_masks():
     """(name, mask) for every real depth frame, thresholded to the foreground range."""
     out = []
-    for path in sorted((shared_dir() / 'data' / 'real_depth').glob('*/*.png')):
+    for path in sorted(REAL_DEPTH.glob('*/*.png')):
         depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if depth is None or depth.shape != (HEIGHT, WIDTH):
             sys.exit(f'bench_thinning: cannot read a 640x480 depth image from {path}')

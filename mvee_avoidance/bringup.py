@@ -118,6 +118,15 @@ class ProcessGroup:
             alive = [p for p in self.processes.values() if p.poll() is None]
             if not alive:
                 break
+            if sig == signal.SIGKILL:
+                # ask for every thread's stack in the node's log first (nodes.common.run_node
+                # registers it), so a node that ignored SIGINT and SIGTERM shows where it hung
+                for p in alive:
+                    try:
+                        os.kill(p.pid, signal.SIGUSR1)
+                    except ProcessLookupError:
+                        pass
+                time.sleep(0.5)
             for p in alive:
                 try:
                     os.killpg(p.pid, sig)

@@ -85,4 +85,5 @@ def test_controller_holds_while_perception_is_silent(tmp_path):
     log = (tmp_path / 'logs' / 'controller_node.log').read_text()
     assert 'holding position: no mvee/obstacle_primitives yet' in log
     assert log.count('holding position: no mvee/obstacle_primitives yet') == 1, 'the hold must be logged once'
-    assert all(code in (0, -2) for code in codes.values()), codes
+    assert all(code in (0, -2) for code in codes.values()), (codes, {
+        name: group.log_tail(name, 40) for name, code in codes.items() if code not in (0, -2)})

@@ -7,7 +7,7 @@ test on the same frames with the same parameters and camera pose, and
 geometry.segments_vs_primitives for the arm at the image time.
 
 The simulated frames come from the paper scenario (METHOD.md section 8) at t = 25 s, when the
-person reaches towards the arm; the real ones from shared/data/real_depth (see its README).
+person reaches towards the arm; the real ones from test/data/real_depth (see its README).
 The frame-drop policy (the newest frame is worked on; every other frame counted as superseded,
 lost or dropped, in the statistics line and on /diagnostics) is checked frame by frame.
 """
@@ -50,10 +50,8 @@ NODE_PERCEPTION = {'background_frames': 0}
 DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def shared_dir() -> Path:
-    """The project's shared/ folder (next to the repository), or $MVEE_SHARED_DIR."""
-    override = os.environ.get('MVEE_SHARED_DIR')
-    return Path(override) if override else Path(__file__).resolve().parents[1].parent / 'shared'
+#: Real sensor frames of people kept with the tests (README and licences there).
+REAL_DEPTH = Path(__file__).resolve().parent / 'data' / 'real_depth'
 
 
 def stamp_key(stamp) -> int:
@@ -517,11 +515,11 @@ PCL_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=
 
 
 def real_frames():
-    folder = shared_dir() / 'data' / 'real_depth'
+    folder = REAL_DEPTH
     tue, pcl = folder / 'tue_people', folder / 'pcl_five_people'
     if not (tue / 'camera_info.json').is_file() or not (pcl / 'five_people_depth_mm.png').is_file():
         pytest.fail(f'the real depth frames are missing: expected {tue}/*.png with camera_info.json and '
-                    f'{pcl}/five_people_depth_mm.png (set MVEE_SHARED_DIR to the folder holding data/)')
+                    f'{pcl}/five_people_depth_mm.png')
     info = json.loads((tue / 'camera_info.json').read_text())
     tue_intrinsics = CameraIntrinsics.from_matrix(info['K'], info['width'], info['height'])
     frames = [(path, tue_intrinsics) for path in sorted(tue.glob('*_depth_mm.png'))]

@@ -1,4 +1,4 @@
-"""The perception pipeline on real sensor frames of people (shared/data/real_depth, see its
+"""The perception pipeline on real sensor frames of people (test/data/real_depth, see its
 README): holes, flying pixels, range limits and noise that no simulator reproduces exactly.
 
 No background frame without the people exists, so these run without a background model:
@@ -7,7 +7,6 @@ the world frame here (no extrinsics are given); the workspace box keeps what lie
 the camera within 3.5 m and drops what is more than 0.9 m below its optical axis (the floor).
 """
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -21,18 +20,16 @@ from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipel
 PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5])
 
 
-def shared_dir() -> Path:
-    """The project's shared/ folder (next to the repository), or $MVEE_SHARED_DIR."""
-    override = os.environ.get('MVEE_SHARED_DIR')
-    return Path(override) if override else Path(__file__).resolve().parents[1].parent / 'shared'
+#: Real sensor frames of people kept with the tests (README and licences there).
+REAL_DEPTH = Path(__file__).resolve().parent / 'data' / 'real_depth'
 
 
 @pytest.fixture(scope='module')
 def real_depth() -> Path:
-    folder = shared_dir() / 'data' / 'real_depth'
+    folder = REAL_DEPTH
     if not (folder / 'tue_people').is_dir() or not (folder / 'pcl_five_people').is_dir():
         pytest.fail(f'the real depth frames are missing: expected {folder}/tue_people and '
-                    f'{folder}/pcl_five_people (set MVEE_SHARED_DIR to the folder holding data/)')
+                    f'{folder}/pcl_five_people')
     return folder
 
 

@@ -9,7 +9,6 @@ OpenCV contrib's ximgproc.thinning is not in the test environment (its package c
 opencv-python-headless); the comparison with it is in benchmarks/bench_thinning.py.
 """
 import itertools
-import os
 from pathlib import Path
 
 import cv2
@@ -204,29 +203,19 @@ def test_thresholded_photo(image, invert):
     check_against_reference(~mask if invert else mask)
 
 
-def shared_dir():
-    """shared/ next to the repository, else $MVEE_SHARED_DIR; None when neither has the data."""
-    candidates = [Path(__file__).parents[1] / '..' / 'shared']
-    if os.environ.get('MVEE_SHARED_DIR'):
-        candidates.append(Path(os.environ['MVEE_SHARED_DIR']))
-    for candidate in candidates:
-        if (candidate / 'data' / 'real_depth').is_dir():
-            return candidate
-    return None
+#: Real sensor frames of people kept with the tests (README and licences there).
+REAL_DEPTH = Path(__file__).resolve().parent / 'data' / 'real_depth'
 
 
 def real_depth_frames():
-    root = shared_dir()
-    return [] if root is None else sorted((root / 'data' / 'real_depth').glob('*/*.png'))
+    return sorted(REAL_DEPTH.glob('*/*.png'))
 
 
 @pytest.mark.parametrize('path', real_depth_frames() or [None],
                          ids=lambda p: 'missing' if p is None else f'{p.parent.name}/{p.stem}')
 def test_real_depth_frames(path):
     if path is None:
-        pytest.fail('real depth frames not found: expected data/real_depth/*/*.png under '
-                    f'{(Path(__file__).parents[1] / ".." / "shared").resolve()} '
-                    'or under $MVEE_SHARED_DIR')
+        pytest.fail(f'real depth frames not found: expected {REAL_DEPTH}/*/*.png')
     depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     assert depth is not None and depth.dtype == np.uint16 and depth.ndim == 2, path
     mask = (depth > DEPTH_FOREGROUND_MM[0]) & (depth < DEPTH_FOREGROUND_MM[1])

@@ -257,10 +257,20 @@ class FrameStats:
         return out
 
 
+#: Seconds a node's clean-up after spinning may take before it is reported and cut short.
+SHUTDOWN_GRACE_S = 8.0
+
+
 def run_node(node_class, args=None) -> None:
     """A node's ``main``: init, build ``node_class()``, spin until Ctrl-C or shutdown, clean up."""
+    import faulthandler
+    import signal
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    # SIGUSR1 prints every thread's stack (bringup sends it before SIGKILL); a shutdown that
+    # has not finished after SHUTDOWN_GRACE_S prints them and exits instead of hanging
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     node = None
     try:
@@ -269,6 +279,8 @@ def run_node(node_class, args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        faulthandler.dump_traceback_later(SHUTDOWN_GRACE_S, exit=True)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
