@@ -192,15 +192,15 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     if stop and p.ssm_stop_mode == 'hold':
         dq = np.zeros(7)
     elif stop and len(primitives):
-        # guarded evasion: the smallest clearance may not get smaller
+        # guarded evasion: no segment within the slow band may come nearer
         moved = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:nc], capsule_b=primitives.capsule_b + shift[:nc],
                              capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[nc:],
                              box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
                              obstacle_id=primitives.obstacle_id, box_margin=primitives.box_margin)
-        worst = d.min()
+        limit = np.minimum(d, p.ssm_slow_distance) - 1e-4
         for _ in range(4):
             after = model.skeleton(q + dq)
-            if geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).clearance.min() >= worst - 1e-4:
+            if np.all(geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).minimum()[0] >= limit):
                 break
             dq = 0.5 * dq
         else:

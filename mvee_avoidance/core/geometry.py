@@ -658,8 +658,8 @@ class PrimitiveSet:
         by default: the box as it is). See :func:`segments_vs_primitives`.
     capsule_assumed : numpy.ndarray of bool, shape (Nc,)
         True for capsules perception assumes rather than sees (the occlusion shadows of
-        core/occlusion.py); they count as obstacles like any other, but their motion is not a
-        measurement of anything's (core/supervisor.py). Default: all False.
+        core/occlusion.py); they count as obstacles like any other, and the messages mark them
+        (conversions: hidden capsules). Default: all False.
     """
 
     capsule_a: np.ndarray = None
@@ -733,13 +733,6 @@ class PrimitiveSet:
 
     def __len__(self) -> int:
         return self.n_capsules + self.n_boxes
-
-    def seen_capsules(self) -> 'PrimitiveSet':
-        """The capsules perception saw: no boxes, no assumed (shadow) capsules."""
-        keep = ~self.capsule_assumed
-        return PrimitiveSet(capsule_a=self.capsule_a[keep], capsule_b=self.capsule_b[keep],
-                            capsule_radius=self.capsule_radius[keep],
-                            obstacle_id=self.obstacle_id[:self.n_capsules][keep])
 
 
 @dataclass(frozen=True, eq=False)

@@ -47,13 +47,12 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    shrunk by ``joint_limit_margin`` (from outside that band it returns at most one velocity-
    limited step per cycle); q_next = q during a protective stop in 'hold' mode.
    **Guarded evasion** (**choice**): during a protective stop in 'evade' mode the step is taken
-   only if the arm's smallest clearance (over every segment and primitive) is no smaller
-   after it; otherwise it is halved up to three times and then the arm holds. Deep inside
-   perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
-   normals disagree and the push alone can take one link into a person while freeing
-   another; the guard keeps the evasion from making the worst clearance worse, and leaves
-   it free to trade a small loss elsewhere for a gain there (a guard on every segment froze
-   the arm inside envelopes while a hand came in).
+   only if it brings no segment nearer to an obstacle once that segment is within
+   ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times
+   and then the arm holds. Deep inside perceived obstacles (a crowd, the occlusion shadow of
+   a person in front of the camera) the normals disagree and the push alone can take one
+   link into a person while freeing another; the guard keeps the evasion from ever trading
+   one threat for another.
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
 
 Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
@@ -355,9 +354,10 @@ class MveeController:
         return q_next, diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
 
     def _guarded(self, q, q_next, clearance, capsule_a, capsule_b, box_center, obstacles):
-        """The evasion step of a protective stop, shortened until the arm's smallest clearance is
-        no smaller after it (see the module docstring); q when none qualifies."""
-        worst = float(np.min(clearance)) if clearance.size else np.inf
+        """The evasion step of a protective stop, shortened until it brings no segment nearer to
+        an obstacle inside the guard band (see the module docstring); q when none qualifies."""
+        band = self.params.ssm_slow_distance
+        limit = np.minimum(clearance, band) - _GUARD_SLACK
         step = q_next - q
         for _ in range(_GUARD_HALVINGS + 1):
             candidate = q + step
@@ -369,7 +369,7 @@ class MveeController:
                 capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
                 obstacles.box_half_extents, found, scratch, scratch.copy(), scratch.copy())
             cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
-            if found.min() >= worst - _GUARD_SLACK:
+            if np.all(found.min(axis=1) >= limit):
                 return candidate
             step = 0.5 * step
         return q.copy()

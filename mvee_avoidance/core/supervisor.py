@@ -17,8 +17,7 @@ node, the in-process campaign (mvee_avoidance.campaign) and the tests run the sa
   segment, for the arm where it is now, is measured against the last ``approach_frames``
   frames' primitives; minus the least-squares slope of those clearances over their image
   stamps is how fast the obstacles' own motion closes on that segment, handed to the control
-  law. Only the capsules perception saw count: a bounding box or an occlusion shadow is an
-  envelope that stands still while the hand inside it comes at the arm. A reaching hand moves at up to 2 m/s while the person's centroid, which the tracker's
+  law. A reaching hand moves at up to 2 m/s while the person's centroid, which the tracker's
   velocity follows, hardly moves; the clearance's own rate sees the hand, whatever capsules
   perception cut it into, and the fit over several frames keeps the frame-to-frame noise of
   the perceived clearance (1-3 cm) from reading as a metre per second.
@@ -179,9 +178,7 @@ class CommandSupervisor:
             return
         if self._history and not stamp > self._history[-1][0]:
             return
-        # what perception saw: boxes and occlusion shadows are envelopes that stand still while
-        # a hand moves inside them
-        self._history.append((float(stamp), primitives.seen_capsules()))
+        self._history.append((float(stamp), primitives))
         frames = self.controller.params.approach_frames
         while len(self._history) > frames:
             self._history.popleft()
