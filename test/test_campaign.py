@@ -61,6 +61,6 @@ def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it(con
         assert mvee['perception_error']['max'] <= 0.05
 
 
-def test_methods_are_the_documented_three_and_the_oracle():
-    assert set(METHODS) == {'mvee', 'apf', 'none', 'oracle'}
+def test_methods_are_the_documented_three_and_the_oracles():
+    assert set(METHODS) == {'mvee', 'apf', 'none', 'oracle', 'oracle_camera'}
     assert METHODS['none'] == {'method': 'attraction_only', 'ssm_enabled': False}

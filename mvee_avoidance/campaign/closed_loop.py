@@ -268,14 +268,16 @@ class ClosedLoop:
         return float(np.linalg.norm(self.model.point_jacobian(q, link_index, point)))
 
     def run(self, duration: float, trace_every: int = 0, camera: bool = True,
-            oracle: bool = False, hold_until: float = 0.0) -> EpisodeOutcome:
+            oracle: bool | str = False, hold_until: float = 0.0) -> EpisodeOutcome:
         """Run ``duration`` sim seconds from the world's current state.
 
         ``trace_every`` > 0 records the joint positions every that many steps; ``camera`` False
         renders and perceives nothing (for a controller that needs no obstacles). ``oracle``
         True hands the controller the people's true capsules and velocities at every step
         instead of perception's output (a diagnostic: what the control law does with perfect
-        perception and no latency). ``hold_until``: the arm holds until this sim time (the
+        perception and no latency); ``oracle='camera'`` hands them over as the camera would,
+        sampled at its frame rate and delivered after perception's latency (with ``camera``
+        False): what separates the latency from the perceived geometry. ``hold_until``: the arm holds until this sim time (the
         run without perception waits as long as perception's start-up takes, so that every
         controller starts moving at the same time).
         """
@@ -331,7 +333,12 @@ class ClosedLoop:
                                                                   result.primitives).clearance.min())
                     outcome.frame_true.append(float(true_now.min()))
                     outcome.frame_perceived.append(perceived)
-            if oracle:
+            if oracle == 'camera' and now >= next_frame - 1e-9:
+                next_frame += self.camera_period
+                oracle_due = True
+            else:
+                oracle_due = oracle is True
+            if oracle_due:
                 capsules = world.people_capsules()
                 if capsules:
                     velocity = np.concatenate([0.5 * np.add(*person.capsule_velocities_at(now))
@@ -341,8 +348,11 @@ class ClosedLoop:
                                          capsule_radius=np.concatenate([c.radius for c in capsules]))
                 else:
                     velocity, truth = np.zeros((0, 3)), PrimitiveSet.empty()
-                queue.clear()
-                supervisor.take_obstacles(now, truth, velocity, now)
+                if oracle == 'camera':
+                    queue.append((now + self.latency, now, truth, velocity, None))
+                else:
+                    queue.clear()
+                    supervisor.take_obstacles(now, truth, velocity, now)
             while queue and queue[0][0] <= now + 1e-9:
                 _, stamp, primitives, velocity, not_ready = queue.popleft()
                 supervisor.take_obstacles(stamp, primitives, velocity, now, not_ready)

@@ -8,7 +8,10 @@ Each episode is one scene (campaign/scenes.py) run in one process by the closed 
 - ``none``: no avoidance (``attraction_only``, no speed and separation monitoring): the arm's
   nominal motion, which each scene is aimed at, so it shows the scenes are threats;
 - ``oracle`` (diagnostic, not in the default set): MVEE fed the people's true capsules and
-  velocities at every step, no perception and no latency: what the control law can do.
+  velocities at every step, no perception and no latency: what the control law can do;
+- ``oracle_camera`` (diagnostic): the same truth sampled at the camera's frame rate and
+  delivered after perception's latency: when it avoids a contact that ``mvee`` has, the
+  perceived geometry (not the timing) made it.
 
 Episodes are spread over worker processes (``--jobs``). The output folder gets
 ``episodes.json`` (every episode), ``summary.json`` and ``table.md`` (per controller: contacts,
@@ -37,6 +40,7 @@ METHODS = {
     'apf': {'method': 'apf'},
     'none': {'method': 'attraction_only', 'ssm_enabled': False},
     'oracle': {'method': 'mvee'},     # MVEE fed the true capsules, no latency (diagnostic)
+    'oracle_camera': {'method': 'mvee'},   # ... at the camera's rate and latency (diagnostic)
 }
 CONTROL_RATE = 500.0
 
@@ -94,8 +98,9 @@ def episode(scene, method: str, config=None, perception_params=None, controller_
     with SimWorld(config, people=list(scene.people), seed=scene.seed) as world:
         world.set_joint_positions(scene.start_q)
         loop = ClosedLoop(world, scene.goal, params, perception_params)
-        blind = method in ('none', 'oracle')
-        outcome = loop.run(scene.duration, camera=not blind, oracle=method == 'oracle',
+        blind = method in ('none', 'oracle', 'oracle_camera')
+        oracle = {'oracle': True, 'oracle_camera': 'camera'}.get(method, False)
+        outcome = loop.run(scene.duration, camera=not blind, oracle=oracle,
                            hold_until=loop.startup_time if blind else 0.0)
     result = outcome.to_dict()
     result.update(seed=scene.seed, kind=scene.kind, method=method, present_at_start=scene.present_at_start,
