@@ -13,6 +13,8 @@ class RecordingLogger:
     def warning(self, text):
         self.lines.append(('warning', text))
 
+    warn = warning
+
     def info(self, text):
         self.lines.append(('info', text))
 

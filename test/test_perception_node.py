@@ -398,24 +398,6 @@ def test_an_incompatible_image_qos_is_reported_once(make_rig):
 
 # ------------------------------------------------------------------------------ frame-drop policy
 
-class LineRecorder:
-    """Stands in for the node's logger: keeps (level, text), for the statistics lines."""
-
-    def __init__(self):
-        self.lines = []
-
-    def info(self, text):
-        self.lines.append(('info', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    warn = warning
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-
 def test_frame_stats_counts_lost_frames_from_the_stamps():
     period = 1 / 30
     stats = FrameStats()
@@ -460,7 +442,7 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE)
     rig = scene_rig(make_rig, scene, image_qos=deep)
-    log = LineRecorder()
+    log = RecordingLogger()
     rig.node.get_logger = lambda: log
     statuses = []
     rig.peer.create_subscription(DiagnosticArray, '/diagnostics', lambda m: statuses.extend(

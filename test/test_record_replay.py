@@ -36,6 +36,7 @@ from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools import process_bag as pb
 from mvee_avoidance.tools.record import DEFAULT_TOPICS, Recorder
 from mvee_avoidance.tools.replay import BagPlayer
+from ros_test_utils import RecordingLogger
 
 IMAGE, INFO, JOINTS = 'camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states'
 DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -593,24 +594,6 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
     assert sum(len(p.primitives) > 0 for p in live) == 7
 
 
-class LineRecorder:
-    """Stands in for a node's logger: keeps (level, text), for the statistics lines."""
-
-    def __init__(self):
-        self.lines = []
-
-    def info(self, text):
-        self.lines.append(('info', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    warn = warning
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-
 def _replay_live(ros_context, spin, bag, n_frames, **player_options):
     """Replay ``bag`` into a live perception_node as the README says (use_sim_time, /clock, the
     simulator's camera, every other parameter at its default), in one executor with a sink of
@@ -622,7 +605,7 @@ def _replay_live(ros_context, spin, bag, n_frames, **player_options):
     perception = PerceptionNode(context=ros_context, parameter_overrides=[
         Parameter('use_sim_time', value=True), Parameter('camera_position', value=position),
         Parameter('camera_orientation', value=orientation)])
-    log = LineRecorder()
+    log = RecordingLogger()
     perception.get_logger = lambda: log
     player = BagPlayer(bag, publish_clock=True, wait_for_subscribers=1, context=ros_context, **player_options)
     sink = Sink({'mvee/obstacle_primitives': PointCloud2, '/diagnostics': DiagnosticArray}, ros_context)
