@@ -277,10 +277,12 @@ class ClosedLoop:
         instead of perception's output (a diagnostic: what the control law does with perfect
         perception and no latency); ``oracle='camera'`` hands them over as the camera would,
         sampled at its frame rate and delivered after perception's latency (with ``camera``
-        False): what separates the latency from the perceived geometry. ``hold_until``: the arm holds until this sim time (the
-        run without perception waits as long as perception's start-up takes, so that every
-        controller starts moving at the same time).
+        False): what separates the latency from the perceived geometry. ``hold_until``: the
+        arm holds until this sim time (the run without perception waits as long as
+        perception's start-up takes, so that every controller starts moving at the same time).
         """
+        if oracle not in (False, True, 'camera') or (oracle == 'camera' and camera):
+            raise ValueError(f"oracle must be False, True or 'camera' (with camera=False), got {oracle!r}")
         world, supervisor, params = self.world, self.supervisor, self.params
         wall_start = time.perf_counter()
         dt = 1.0 / world.rate_hz
