@@ -198,14 +198,33 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                              box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
                              obstacle_id=primitives.obstacle_id, box_margin=primitives.box_margin)
         limit = np.minimum(d, p.ssm_slow_distance) - 1e-4
-        for _ in range(4):
-            after = model.skeleton(q + dq)
-            if np.all(geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).minimum()[0] >= limit):
+
+        def passes(step):
+            after = model.skeleton(np.clip(q + step, lo, hi))
+            return np.all(geometry.segments_vs_primitives(after.start, after.end, after.radius,
+                                                          moved).minimum()[0] >= limit)
+
+        # the push, then (MVEE) the step that separates every movable segment in the band alike
+        candidates = [dq]
+        if method != 'apf':
+            rates = np.array([table[i][nearest[i]][3] @ jacobians[i] if nearest[i] >= 0 else np.zeros(7)
+                              for i in range(n_seg)])
+            rows = (d < p.ssm_slow_distance) & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
+            if rows.any():
+                g_rows = rates[rows]
+                escape = g_rows.T @ np.linalg.solve(g_rows @ g_rows.T + 1e-3 * np.eye(rows.sum()),
+                                                    np.ones(rows.sum()))
+                candidates.append(escape / np.max(np.abs(escape) / dq_max))
+        evasion = 'hold'
+        for name, candidate in zip(('push', 'escape'), candidates):
+            chosen = next((h for h in (candidate * 0.5 ** k for k in range(4)) if passes(h)), None)
+            if chosen is not None:
+                dq, evasion = np.clip(q + chosen, lo, hi) - q, name
                 break
-            dq = 0.5 * dq
         else:
             dq = np.zeros(7)
-    return dict(q_next=q + dq, clearance=d, effective_distance=effective, repulsion=magnitude,
+    return dict(q_next=q + dq, evasion=evasion if stop and len(primitives) and p.ssm_stop_mode != 'hold' else None,
+                clearance=d, effective_distance=effective, repulsion=magnitude,
                 force=forces, weight=weights, vee_jacobian=jacobians, force_jacobian=force_jacobian,
                 resultant_force=resultant, reaction_force=reaction, task_force=task_force,
                 posture_torque=tau_posture, torque=tau, speed_scale=scale, protective_stop=stop,
@@ -819,3 +838,35 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
     assert len(runs[0.0]) > 50 and min(runs[0.0]) < 10           # chatter without a dwell
     assert runs[0.5] and min(runs[0.5]) >= round(0.5 / dt)
     assert len(runs[0.5]) < len(runs[0.0]) / 5
+
+
+
+def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
+    """Mechanism: inside a crowd or an occlusion shadow every halving of the weighted push
+    brought some guarded segment nearer, so the arm held while a hand came in (campaign seed
+    37). Then the escape step must move the arm, no guarded segment nearer and every movable
+    segment in the band farther (brute-force distances of core/geometry)."""
+    p = ControllerParameters(ssm_stop_dwell=10.0)
+    controller = MveeController(model, p)
+    rng = np.random.default_rng(5)
+    escaped = 0
+    for _ in range(300):
+        q = model.random_configuration(rng) * 0.9
+        primitives = random_scene(rng, n_capsules=6, n_boxes=1)
+        ref = reference_step(model, p, q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, True)
+        if ref['evasion'] != 'escape':
+            continue
+        q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0,
+                                              ControllerState(True, 0.0))
+        np.testing.assert_allclose(q_next, ref['q_next'], rtol=0, atol=1e-12)
+        assert state.protective_stop and np.any(q_next != q)
+        before, after = model.skeleton(q), model.skeleton(q_next)
+        d0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, primitives).minimum()[0]
+        d1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, primitives).minimum()[0]
+        band = d0 < p.ssm_slow_distance
+        assert np.all(d1[band] >= d0[band] - 1e-4)
+        rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
+        movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
+        assert np.all(d1[movable] > d0[movable] - 1e-4) and np.any(d1[movable] > d0[movable])
+        escaped += 1
+    assert escaped >= 10, escaped

@@ -48,8 +48,10 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    limited step per cycle); q_next = q during a protective stop in 'hold' mode.
    **Guarded evasion** (**choice**): during a protective stop in 'evade' mode the step is taken
    only if it brings no segment nearer to an obstacle once that segment is within
-   ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times
-   and then the arm holds. Deep inside perceived obstacles (a crowd, the occlusion shadow of
+   ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times.
+   When no halving qualifies, the escape step (the joint step that moves every movable
+   segment in the band away from its nearest obstacle by the same amount to first order, at
+   the joint speed limits) is tried the same way, and only then does the arm hold. Deep inside perceived obstacles (a crowd, the occlusion shadow of
    a person in front of the camera) the normals disagree and the push alone can take one
    link into a person while freeing another; the guard keeps the evasion from ever trading
    one threat for another.
@@ -348,31 +350,63 @@ class MveeController:
         q_next = out[0]
         if stop and n_primitives and self.params.ssm_stop_mode == 'evade':
             q_next = self._guarded(q, q_next, out[3][:self.n_segments], capsule_a, capsule_b, box_center,
-                                   obstacles)
+                                   obstacles, out[8][:self.n_segments], out[14][:self.n_segments])
         diagnostics = StepDiagnostics(q_next - q, *out[2:28], tool_point=tool,
                                       pair_clearance=clearance[:self.n_segments], stop_elapsed=elapsed)
         return q_next, diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
 
-    def _guarded(self, q, q_next, clearance, capsule_a, capsule_b, box_center, obstacles):
+    def _guarded(self, q, q_next, clearance, capsule_a, capsule_b, box_center, obstacles,
+                 normal, jacobian):
         """The evasion step of a protective stop, shortened until it brings no segment nearer to
-        an obstacle inside the guard band (see the module docstring); q when none qualifies."""
+        an obstacle inside the guard band (see the module docstring); when no shortening of the
+        push qualifies, the escape step (:meth:`_escape_step`) and its shortenings are tried;
+        q when none qualifies."""
         band = self.params.ssm_slow_distance
         limit = np.minimum(clearance, band) - _GUARD_SLACK
-        step = q_next - q
-        for _ in range(_GUARD_HALVINGS + 1):
-            candidate = q + step
-            skeleton = self.model.skeleton(candidate)
-            found = np.empty((self.n_segments, len(obstacles)))
-            scratch = np.empty((self.n_segments, len(obstacles), 3))
-            _geometry_kernels.segments_vs_primitives_kernel(
-                np.array(skeleton.start), np.array(skeleton.end), self._radius[:self.n_segments],
-                capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
-                obstacles.box_half_extents, found, scratch, scratch.copy(), scratch.copy())
-            cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
-            if np.all(found.min(axis=1) >= limit):
-                return candidate
-            step = 0.5 * step
+        for step in (q_next - q, self._escape_step(clearance, normal, jacobian)):
+            if step is None:
+                continue
+            for _ in range(_GUARD_HALVINGS + 1):
+                candidate = np.clip(q + step, self._q_lo, self._q_hi)
+                if np.all(self._segment_clearance(candidate, capsule_a, capsule_b, box_center,
+                                                  obstacles) >= limit):
+                    return candidate
+                step = 0.5 * step
         return q.copy()
+
+    def _segment_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
+        """(S,) each robot segment's clearance to the (predicted) obstacles at ``q``, metres."""
+        skeleton = self.model.skeleton(q)
+        found = np.empty((self.n_segments, len(obstacles)))
+        scratch = np.empty((self.n_segments, len(obstacles), 3))
+        _geometry_kernels.segments_vs_primitives_kernel(
+            np.array(skeleton.start), np.array(skeleton.end), self._radius[:self.n_segments],
+            capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
+            obstacles.box_half_extents, found, scratch, scratch.copy(), scratch.copy())
+        cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
+        return found.min(axis=1)
+
+    def _escape_step(self, clearance, normal, jacobian):
+        """(7,) a joint step that moves every movable segment inside the guard band away from its
+        nearest obstacle at once, or None when no segment qualifies (**choice**).
+
+        Row i of G is n_i^T J_i (the rate of segment i's clearance per joint, m/rad); the step
+        solves G dq = 1 for the segments inside ``ssm_slow_distance`` whose row is at least
+        ``ssm_min_mobility`` m/rad (damped least squares), scaled to the joint speed limits.
+        To first order it separates every threatened segment by the same amount, where the
+        weighted push can free one link by taking another deeper (normals that disagree
+        inside a crowd or an occlusion shadow).
+        """
+        gradient = np.einsum('si,sij->sj', normal, jacobian)
+        rows = (clearance < self.params.ssm_slow_distance) & (
+            np.linalg.norm(gradient, axis=1) >= self.params.ssm_min_mobility)
+        if not rows.any():
+            return None
+        g = gradient[rows]
+        damping = 1e-3
+        step = g.T @ np.linalg.solve(g @ g.T + damping * np.eye(g.shape[0]), np.ones(g.shape[0]))
+        scale = np.max(np.abs(step) / self._dq_max)
+        return step / scale if scale > 0.0 else None
 
     def warm_up(self):
         """Compile (or load from numba's cache) every kernel now, e.g. when a node starts."""
