@@ -1,12 +1,15 @@
 # Parameters of the reactive controller: the MVEE control law (mvee_avoidance/core/mvee.py),
 # the single-point APF baseline (core/apf.py), speed and separation monitoring (core/safety.py)
-# and the controller node.
+# (namespace `mvee_controller`) and controller_node's own parameters (namespace `controller_node`).
 #
-# A schema in the style of generate_parameter_library: every parameter has a type, a default,
-# a unit, a description and validation rules (gt<>, gt_eq<>, lt_eq<>, bounds<> inclusive,
-# one_of<>, fixed_size<>). The node declares its ROS parameters from this file;
+# The schema vocabulary of generate_parameter_library, shared by every config/*.yaml schema
+# (controller.yaml, perception.yaml, sim_node.yaml) and read by one loader and rule engine,
+# mvee_avoidance.core.parameter_schema: every parameter has a type, a default_value, a unit, a
+# description and validation rules (gt<>, gt_eq<>, lt_eq<>, bounds<> inclusive, one_of<>,
+# fixed_size<>, element_bounds<>). controller_node declares its ROS parameters from this file
+# (descriptions, units and ranges in `ros2 param describe`, `controller_node --help`);
 # mvee_avoidance.core.controller_params.ControllerParameters holds the same defaults and rules
-# and validates values (test/test_mvee.py keeps the two identical). Symbols refer to METHOD.md
+# for the control law (test/test_mvee.py keeps the two identical). Symbols refer to METHOD.md
 # section 7. Units: m, s, rad; forces are virtual newtons (N), torques N m.
 #
 # A ROS 2 parameter file overriding some of them:
@@ -276,3 +279,44 @@ mvee_controller:
     description: "The controller node holds position when the joint state or the obstacle stream is older than this, and resumes when fresh data returns."
     validation:
       gt<>: [0.0]
+
+controller_node:
+  urdf_path:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "URDF of the arm; empty = the package arm (urdf/mvee_arm.urdf)."
+  world_frame:
+    type: string
+    default_value: world
+    unit: ""
+    description: "The arm base frame; goals must be given in it and the outputs are stamped with it."
+  goal:
+    type: double_array
+    default_value: [0.0, -0.65, 0.45]
+    unit: m
+    description: "Initial goal of the tool point (x, y, z) in the arm base frame; goal_pose replaces it."
+    validation:
+      fixed_size<>: [3]
+      element_bounds<>: [-10.0, 10.0]
+  diagnostics_rate:
+    type: double
+    default_value: 100.0
+    unit: Hz
+    description: "Rate of mvee/segment_distances, mvee/control_points and mvee/reaction_force."
+    validation:
+      bounds<>: [1.0, 2000.0]
+  resync_tolerance:
+    type: double
+    default_value: 0.05
+    unit: rad
+    description: "The command is re-synchronised to the measured joints when the two differ by more than this."
+    validation:
+      bounds<>: [0.0, 3.0]
+  obstacle_source:
+    type: string
+    default_value: primitives
+    unit: ""
+    description: "primitives: read mvee/obstacle_primitives (compact PointCloud2, cheap at 500 Hz); markers: read mvee/obstacles (the MarkerArray, for a perception that only publishes it)."
+    validation:
+      one_of<>: [[primitives, markers]]

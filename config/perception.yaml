@@ -1,239 +1,336 @@
-# Perception parameters (METHOD.md sections 1-4): every threshold of the depth -> primitives
-# pipeline, with its default, unit, meaning and valid range.
+# Parameters of perception (METHOD.md sections 1-4: every threshold of the depth -> primitives
+# pipeline) and of perception_node.
 #
-# Format (one entry per parameter, in the spirit of generate_parameter_library):
+# The schema vocabulary of generate_parameter_library, shared by every config/*.yaml schema
+# (controller.yaml, perception.yaml, sim_node.yaml) and read by one loader and rule engine,
+# mvee_avoidance.core.parameter_schema:
 #   name:
-#     type: double | int | bool | double_array | string
-#     default: the value used when nothing overrides it
-#     unit: m, s, px, 1 (dimensionless) or frames
-#     range: [low, high], inclusive; for arrays it bounds every element (not for strings)
-#     choices: the allowed values (string only)
-#     length: number of elements (double_array only)
+#     type: double | int | bool | string | double_array
+#     default_value: the value used when nothing overrides it
+#     unit: m, s, px, Hz, frames, or "1" (dimensionless)
 #     description: what it does
-# Loaded by mvee_avoidance.core.perception_parameters.PerceptionParameters.from_yaml(); a file
-# holding plain `name: value` pairs (optionally under `<node>: ros__parameters:`) overrides
-# these defaults instead.
+#     validation: rules that must all hold, e.g. bounds<>: [lo, hi] (inclusive), gt<>: [v],
+#       gt_eq<>: [v], lt_eq<>: [v], one_of<>: [[a, b]], fixed_size<>: [n], element_bounds<>: [lo, hi]
+# The `perception` namespace is the pipeline (mvee_avoidance.core.perception_parameters
+# .PerceptionParameters); `perception_node` holds the node's own parameters. perception_node
+# declares both as ROS parameters (descriptions, units and ranges in `ros2 param describe`,
+# `perception_node --help`). A ROS 2 parameter file overriding some of them:
+#   perception_node:
+#     ros__parameters:
+#       self_filter: false
+#       radius_inflation: 0.02
+perception_node:
+  camera_position:
+    type: double_array
+    default_value: [1.0, 1.9, 0.95]
+    unit: m
+    description: "Camera optical frame position in the world frame (x, y, z)."
+    validation:
+      fixed_size<>: [3]
+      element_bounds<>: [-100.0, 100.0]
+  camera_orientation:
+    type: double_array
+    default_value: [0.0, 0.0, 0.0, 1.0]
+    unit: "1"
+    description: "Camera optical frame orientation in the world frame, unit quaternion (x, y, z, w)."
+    validation:
+      fixed_size<>: [4]
+      element_bounds<>: [-1.0, 1.0]
+  urdf_path:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "Arm URDF for the self-filter; empty = the package arm (urdf/mvee_arm.urdf)."
+  world_frame:
+    type: string
+    default_value: world
+    unit: ""
+    description: "The arm base frame; the outputs are stamped with it."
+  self_filter:
+    type: bool
+    default_value: true
+    unit: ""
+    description: "Remove the arm from the depth image (needs joint_states); false with no robot in view."
+  background_file:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "Background depth .npz to load; empty = learn it from the first background_frames frames."
+  publish_debug_image:
+    type: bool
+    default_value: false
+    unit: ""
+    description: "Publish mvee/debug_image (obstacle masks and skeletons, rgb8)."
+  image_reliability:
+    type: string
+    default_value: best_effort
+    unit: ""
+    description: "QoS of the image subscription: best_effort (matches any camera driver) or reliable (loses no frame of a reliable publisher such as sim_node; does not match a best-effort one)."
+    validation:
+      one_of<>: [[best_effort, reliable]]
+  camera_rate:
+    type: double
+    default_value: 0.0
+    unit: Hz
+    description: "The camera frame rate, to count frames lost before they reached the node (gaps in the image stamps); 0 = estimate it from the stamps."
+    validation:
+      bounds<>: [0.0, 1000.0]
+  startup_wait_timeout:
+    type: double
+    default_value: 10.0
+    unit: s
+    description: "Depth images wait for the first camera_info and, with the self-filter, the first joint state (an ordinary start-up race, counted as dropped frames); a warning is logged when one has not come this long after the first image."
+    validation:
+      gt<>: [0.0]
 perception:
   # --- segmentation (METHOD.md section 2) -----------------------------------------------
   min_depth:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: m
-    range: [0.0, 20.0]
-    description: Readings nearer than this are no reading (sensor minimum range).
+    description: "Readings nearer than this are no reading (sensor minimum range)."
+    validation:
+      bounds<>: [0.0, 20.0]
   max_depth:
     type: double
-    default: 4.5
+    default_value: 4.5
     unit: m
-    range: [0.01, 20.0]
-    description: Readings farther than this are no reading (sensor maximum range). Must exceed min_depth.
+    description: "Readings farther than this are no reading (sensor maximum range). Must exceed min_depth."
+    validation:
+      bounds<>: [0.01, 20.0]
   workspace_min:
     type: double_array
-    length: 3
-    default: [-2.0, -2.0, -0.7]
+    default_value: [-2.0, -2.0, -0.7]
     unit: m
-    range: [-100.0, 100.0]
-    description: Lower corner (x, y, z) of the world-frame workspace box (the arm's base frame); points outside it are ignored. z just above the floor keeps the floor out; the default fits the simulated world (floor at z = -0.75 m, the arm's base at 0).
+    description: "Lower corner (x, y, z) of the world-frame workspace box (the arm's base frame); points outside it are ignored. z just above the floor keeps the floor out; the default fits the simulated world (floor at z = -0.75 m, the arm's base at 0)."
+    validation:
+      fixed_size<>: [3]
+      element_bounds<>: [-100.0, 100.0]
   workspace_max:
     type: double_array
-    length: 3
-    default: [2.0, 2.0, 2.2]
+    default_value: [2.0, 2.0, 2.2]
     unit: m
-    range: [-100.0, 100.0]
-    description: Upper corner (x, y, z) of the world-frame workspace box; every element must exceed workspace_min's.
+    description: "Upper corner (x, y, z) of the world-frame workspace box; every element must exceed workspace_min's."
+    validation:
+      fixed_size<>: [3]
+      element_bounds<>: [-100.0, 100.0]
   background_frames:
     type: int
-    default: 10
+    default_value: 10
     unit: frames
-    range: [0, 1000]
-    description: Frames whose per-pixel median becomes the background depth. 0 = no background model (every valid pixel in the workspace box is foreground) unless one is loaded from a file.
+    description: "Frames whose per-pixel median becomes the background depth. 0 = no background model (every valid pixel in the workspace box is foreground) unless one is loaded from a file."
+    validation:
+      bounds<>: [0, 1000]
   background_margin:
     type: double
-    default: 0.05
+    default_value: 0.05
     unit: m
-    range: [0.0, 2.0]
-    description: delta_bg, a pixel is foreground when its depth is below the background depth minus this.
+    description: "delta_bg, a pixel is foreground when its depth is below the background depth minus this."
+    validation:
+      bounds<>: [0.0, 2.0]
   self_filter_margin:
     type: double
-    default: 0.015
+    default_value: 0.015
     unit: m
-    range: [0.0, 1.0]
-    description: delta_self, readings within a robot capsule's radius plus this are the robot and dropped (covers calibration and kinematic error; the sensor's depth noise is covered along the ray by self_filter_depth_tolerance instead, so a hand next to a link keeps its pixels).
+    description: "delta_self, readings within a robot capsule's radius plus this are the robot and dropped (covers calibration and kinematic error; the sensor's depth noise is covered along the ray by self_filter_depth_tolerance instead, so a hand next to a link keeps its pixels)."
+    validation:
+      bounds<>: [0.0, 1.0]
   self_filter_depth_tolerance:
     type: double
-    default: 0.03
+    default_value: 0.03
     unit: m
-    range: [0.0, 1.0]
-    description: delta_depth, a reading is also the robot when its ray within this of the reading meets a robot capsule (radius r_i), so the arm's own noisy surface is removed while a hand more than this in front of the arm is kept. 0 = the 3-D margin alone.
+    description: "delta_depth, a reading is also the robot when its ray within this of the reading meets a robot capsule (radius r_i), so the arm's own noisy surface is removed while a hand more than this in front of the arm is kept. 0 = the 3-D margin alone."
+    validation:
+      bounds<>: [0.0, 1.0]
   keep_out:
     type: bool
-    default: true
+    default_value: true
     unit: '1'
-    range: [0, 1]
-    description: Inside the arm's reach (a sphere about its shoulder of its reach + thickest link + keep_out_margin, above keep_out_min_z) no reading is background, so whatever was there while the background was learned (a person standing still, an object behind the start pose) is still seen. Needs the arm's model (perception_node has it).
+    description: "Inside the arm's reach (a sphere about its shoulder of its reach + thickest link + keep_out_margin, above keep_out_min_z) no reading is background, so whatever was there while the background was learned (a person standing still, an object behind the start pose) is still seen. Needs the arm's model (perception_node has it)."
   keep_out_margin:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: m
-    range: [0.0, 10.0]
-    description: How far beyond the arm's reach the keep-out zone extends; at least the controller's safety_index plus what an approaching person is felt earlier (approach_horizon x speed).
+    description: "How far beyond the arm's reach the keep-out zone extends; at least the controller's safety_index plus what an approaching person is felt earlier (approach_horizon x speed)."
+    validation:
+      bounds<>: [0.0, 10.0]
   keep_out_min_z:
     type: double
-    default: 0.03
+    default_value: 0.03
     unit: m
-    range: [-100.0, 100.0]
-    description: The keep-out zone starts this high in the arm's base frame (above the mounting plane, so the pedestal or table top the arm stands on stays background).
+    description: "The keep-out zone starts this high in the arm's base frame (above the mounting plane, so the pedestal or table top the arm stands on stays background)."
+    validation:
+      bounds<>: [-100.0, 100.0]
   occlusion_fill:
     type: double
-    default: 0.15
+    default_value: 0.15
     unit: m
-    range: [0.0, 2.0]
-    description: Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees. 0 = only what is seen.
+    description: "Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees. 0 = only what is seen."
+    validation:
+      bounds<>: [0.0, 2.0]
   opening_kernel:
     type: int
-    default: 3
+    default_value: 3
     unit: px
-    range: [0, 31]
-    description: Side of the square structuring element of the morphological opening; 0 or 1 switches the opening off.
+    description: "Side of the square structuring element of the morphological opening; 0 or 1 switches the opening off."
+    validation:
+      bounds<>: [0, 31]
   min_component_area:
     type: int
-    default: 200
+    default_value: 200
     unit: px
-    range: [1, 10000000]
-    description: A_min, connected components with fewer pixels are dropped as noise.
+    description: "A_min, connected components with fewer pixels are dropped as noise."
+    validation:
+      bounds<>: [1, 10000000]
   max_obstacles:
     type: int
-    default: 10
+    default_value: 10
     unit: '1'
-    range: [1, 1000]
-    description: Only the largest this many components become obstacles.
+    description: "Only the largest this many components become obstacles."
+    validation:
+      bounds<>: [1, 1000]
   depth_edge_threshold:
     type: double
-    default: 0.03
+    default_value: 0.03
     unit: '1'
-    range: [0.0, 10.0]
-    description: A pixel with an 8-neighbour nearer by more than this fraction of its own depth lies just behind a depth edge and is dropped, so that objects at different depths which touch in the image become separate components, and flying pixels between them go. The nearer side keeps its full silhouette. 0 switches it off.
+    description: "A pixel with an 8-neighbour nearer by more than this fraction of its own depth lies just behind a depth edge and is dropped, so that objects at different depths which touch in the image become separate components, and flying pixels between them go. The nearer side keeps its full silhouette. 0 switches it off."
+    validation:
+      bounds<>: [0.0, 10.0]
   occlusion_margin:
     type: int
-    default: 24
+    default_value: 24
     unit: px
-    range: [1, 200]
-    description: Margin around each obstacle's bounding box within which robot pixels and other obstacles nearer than it count as possibly hiding part of it, so that an occluder (the arm passing in front of a person) does not make it thinner; bounds the width such an occlusion can restore.
+    description: "Margin around each obstacle's bounding box within which robot pixels and other obstacles nearer than it count as possibly hiding part of it, so that an occluder (the arm passing in front of a person) does not make it thinner; bounds the width such an occlusion can restore."
+    validation:
+      bounds<>: [1, 200]
   # --- skeleton (METHOD.md sections 3-4) ------------------------------------------------
   douglas_peucker_tolerance:
     type: double
-    default: 3.0
+    default_value: 3.0
     unit: px
-    range: [0.0, 1000.0]
-    description: Tolerance of the Douglas-Peucker simplification of each skeleton branch, applied to (row, col, half-width) so that a polyline segment also ends where the width changes by more than this.
+    description: "Tolerance of the Douglas-Peucker simplification of each skeleton branch, applied to (row, col, half-width) so that a polyline segment also ends where the width changes by more than this."
+    validation:
+      bounds<>: [0.0, 1000.0]
   spur_ratio:
     type: double
-    default: 1.0
+    default_value: 1.0
     unit: '1'
-    range: [0.0, 100.0]
-    description: A branch from a junction to an endpoint shorter than this times the mask's half-width at the junction is a boundary artefact and pruned (one pass). 0 keeps every branch.
+    description: "A branch from a junction to an endpoint shorter than this times the mask's half-width at the junction is a boundary artefact and pruned (one pass). 0 keeps every branch."
+    validation:
+      bounds<>: [0.0, 100.0]
   extend_branch_ends:
     type: bool
-    default: true
+    default_value: true
     unit: '1'
-    range: [0, 1]
-    description: Continue each branch from its free end to where the limb's end sphere lies (thinning stops short of the tips of hands, feet and head); see core/skeleton.extend_branch_ends.
+    description: "Continue each branch from its free end to where the limb's end sphere lies (thinning stops short of the tips of hands, feet and head); see core/skeleton.extend_branch_ends."
   depth_window:
     type: int
-    default: 2
+    default_value: 2
     unit: px
-    range: [0, 20]
-    description: Half-size of the window around a skeleton pixel whose median mask depth is d_s (window side 2*depth_window + 1).
+    description: "Half-size of the window around a skeleton pixel whose median mask depth is d_s (window side 2*depth_window + 1)."
+    validation:
+      bounds<>: [0, 20]
   radius_model:
     type: string
-    default: silhouette
+    default_value: silhouette
     unit: '1'
-    choices: [silhouette, paper]
-    description: How r_s follows from the half-width w_s and depth d_s. paper = w_s d_s / f (METHOD.md section 4); silhouette = the exact tangent-cone relation for a round limb, d_s tau / (sqrt(1 + tau^2) - tau) with tau = w_s / f, about (1 + tau) times larger (see core/skeleton.lift_skeleton).
+    description: "How r_s follows from the half-width w_s and depth d_s. paper = w_s d_s / f (METHOD.md section 4); silhouette = the exact tangent-cone relation for a round limb, d_s tau / (sqrt(1 + tau^2) - tau) with tau = w_s / f, about (1 + tau) times larger (see core/skeleton.lift_skeleton)."
+    validation:
+      one_of<>: [[silhouette, paper]]
   axis_model:
     type: string
-    default: depth
+    default_value: depth
     unit: '1'
-    choices: [oblique, depth]
-    description: Where the axis point of skeleton pixel s goes. depth = s back-projected at depth d_s + r_s (METHOD.md section 4); oblique = the surface point moved r_s / sin(beta) along the ray, beta the angle between the ray and the limb (from the chain's surface points), which is where the ray meets the axis of a round limb seen at an angle (see core/skeleton.lift_skeleton).
+    description: "Where the axis point of skeleton pixel s goes. depth = s back-projected at depth d_s + r_s (METHOD.md section 4); oblique = the surface point moved r_s / sin(beta) along the ray, beta the angle between the ray and the limb (from the chain's surface points), which is where the ray meets the axis of a round limb seen at an angle (see core/skeleton.lift_skeleton)."
+    validation:
+      one_of<>: [[oblique, depth]]
   # --- primitives (METHOD.md section 4) -------------------------------------------------
   radius_inflation:
     type: double
-    default: 0.0
+    default_value: 0.0
     unit: m
-    range: [0.0, 1.0]
-    description: Safety inflation added to every capsule radius and to every half-extent of the bounding boxes.
+    description: "Safety inflation added to every capsule radius and to every half-extent of the bounding boxes."
+    validation:
+      bounds<>: [0.0, 1.0]
   fit_capsule_axes:
     type: bool
-    default: true
+    default_value: true
     unit: '1'
-    range: [0, 1]
-    description: Each capsule's axis is the least-squares line through the lifted skeleton points of its polyline segment (between their extreme projections) instead of the segment between its two vertex points, whose depth may be off (bends, junctions); the radius still covers every skeleton sphere of the segment (see core/primitives.chain_capsules).
+    description: "Each capsule's axis is the least-squares line through the lifted skeleton points of its polyline segment (between their extreme projections) instead of the segment between its two vertex points, whose depth may be off (bends, junctions); the radius still covers every skeleton sphere of the segment (see core/primitives.chain_capsules)."
   capsule_radius_spread:
     type: double
-    default: 0.01
+    default_value: 0.01
     unit: m
-    range: [0.0, 1.0]
-    description: A polyline segment whose skeleton radii r_s spread (max - min) by more than the larger of this and capsule_radius_spread_ratio times the smallest is split in two (recursively), since its capsule takes the largest r_s along it (e.g. the wide elbow bend at the end of a forearm). 1.0 effectively switches splitting off (see core/primitives.split_spans_by_radius).
+    description: "A polyline segment whose skeleton radii r_s spread (max - min) by more than the larger of this and capsule_radius_spread_ratio times the smallest is split in two (recursively), since its capsule takes the largest r_s along it (e.g. the wide elbow bend at the end of a forearm). 1.0 effectively switches splitting off (see core/primitives.split_spans_by_radius)."
+    validation:
+      bounds<>: [0.0, 1.0]
   capsule_radius_spread_ratio:
     type: double
-    default: 0.3
+    default_value: 0.3
     unit: '1'
-    range: [0.0, 10.0]
-    description: Radius spread tolerated within one capsule in units of its smallest skeleton radius (so thick parts such as the torso are not cut into many short capsules); see capsule_radius_spread.
+    description: "Radius spread tolerated within one capsule in units of its smallest skeleton radius (so thick parts such as the torso are not cut into many short capsules); see capsule_radius_spread."
+    validation:
+      bounds<>: [0.0, 10.0]
   capsule_min_span:
     type: int
-    default: 8
+    default_value: 8
     unit: px
-    range: [1, 10000]
-    description: Fewest skeleton pixels (chain steps) on either side of a split made by capsule_radius_spread, so that pixel noise in the half-widths does not cut a limb into tiny capsules.
+    description: "Fewest skeleton pixels (chain steps) on either side of a split made by capsule_radius_spread, so that pixel noise in the half-widths does not cut a limb into tiny capsules."
+    validation:
+      bounds<>: [1, 10000]
   emit_bounding_boxes:
     type: bool
-    default: true
+    default_value: true
     unit: '1'
-    range: [0, 1]
-    description: Add each obstacle's superquadric bounding box (cuboid) to the primitive set after its capsules.
+    description: "Add each obstacle's superquadric bounding box (cuboid) to the primitive set after its capsules."
   occlusion_depth:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: m
-    range: [0.0, 5.0]
-    description: How far behind what the camera sees of an obstacle it may extend unseen; each capsule gets up to 4 capsule rungs extruded away from the camera (core/occlusion.py), so a person whose back faces the camera is taken to occupy the space in front of them where their hands may be. 0 = only what is seen.
+    description: "How far behind what the camera sees of an obstacle it may extend unseen; each capsule gets up to 4 capsule rungs extruded away from the camera (core/occlusion.py), so a person whose back faces the camera is taken to occupy the space in front of them where their hands may be. 0 = only what is seen."
+    validation:
+      bounds<>: [0.0, 5.0]
   bounding_box_margin:
     type: double
-    default: 0.03
+    default_value: 0.03
     unit: m
-    range: [0.0, 10.0]
-    description: A bounding box counts no nearer to a robot segment than its obstacle's nearest capsule minus this (it stands for the box intersected with the capsules grown by this), so a whole-person box that overlaps the links a person reaches towards neither hides the hand's approach nor sets the direction of the push; it still adds up to this much margin where the capsules leave gaps.
+    description: "A bounding box counts no nearer to a robot segment than its obstacle's nearest capsule minus this (it stands for the box intersected with the capsules grown by this), so a whole-person box that overlaps the links a person reaches towards neither hides the hand's approach nor sets the direction of the push; it still adds up to this much margin where the capsules leave gaps."
+    validation:
+      bounds<>: [0.0, 10.0]
   # --- tracking (obstacle velocity) ------------------------------------------------------
   track_gate:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: m
-    range: [0.0, 100.0]
-    description: An obstacle is the same as one of the previous frame when their 3-D centroids are closer than this.
+    description: "An obstacle is the same as one of the previous frame when their 3-D centroids are closer than this."
+    validation:
+      bounds<>: [0.0, 100.0]
   velocity_smoothing:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: '1'
-    range: [0.0, 1.0]
-    description: Weight of the newest finite difference in the exponentially filtered velocity (1 = raw finite difference).
+    description: "Weight of the newest finite difference in the exponentially filtered velocity (1 = raw finite difference)."
+    validation:
+      bounds<>: [0.0, 1.0]
   track_max_gap:
     type: double
-    default: 0.5
+    default_value: 0.5
     unit: s
-    range: [0.0, 3600.0]
-    description: A track unseen for longer than this is dropped, so an obstacle seen again after such a gap is a new track (new id) whose velocity restarts at zero.
+    description: "A track unseen for longer than this is dropped, so an obstacle seen again after such a gap is a new track (new id) whose velocity restarts at zero."
+    validation:
+      bounds<>: [0.0, 3600.0]
   # --- joint state for the self-filter -------------------------------------------------
   joint_history_size:
     type: int
-    default: 200
+    default_value: 200
     unit: '1'
-    range: [1, 100000]
-    description: Joint states kept to find the one nearest an image stamp.
+    description: "Joint states kept to find the one nearest an image stamp."
+    validation:
+      bounds<>: [1, 100000]
   joint_state_tolerance:
     type: double
-    default: 0.05
+    default_value: 0.05
     unit: s
-    range: [0.0, 60.0]
-    description: The joint state nearest the image stamp must be at most this far from it, else the frame is not self-filtered with it (stale).
+    description: "The joint state nearest the image stamp must be at most this far from it, else the frame is not self-filtered with it (stale)."
+    validation:
+      bounds<>: [0.0, 60.0]

@@ -32,23 +32,29 @@ def test_parameter_file_lists_every_parameter_with_unit_range_and_description():
     assert set(entries) == set(defaults)
     for name, entry in entries.items():
         assert entry['unit'] and len(entry['description']) > 20, name
-        assert ('choices' in entry) if entry['type'] == 'string' else ('range' in entry), name
-        expected = entry['default']
+        rules = entry.get('validation') or {}
+        if entry['type'] == 'string':
+            assert 'one_of<>' in rules, name
+        elif entry['type'] in ('double', 'int'):
+            assert 'bounds<>' in rules, name
+        elif entry['type'] == 'double_array':
+            assert 'fixed_size<>' in rules and 'element_bounds<>' in rules, name
+        expected = entry['default_value']
         assert defaults[name] == (list(map(float, expected)) if isinstance(expected, list) else expected)
     assert [spec.name for spec in parameter_schema()] == list(entries)
 
 
 @pytest.mark.parametrize('name, value, message', [
-    ('min_depth', -1.0, "'min_depth'.*outside its range"),
+    ('min_depth', -1.0, r"'min_depth' = -1.0 violates bounds<>: \[0.0, 20.0\]"),
     ('max_depth', math.nan, "'max_depth'"),
-    ('opening_kernel', 2.5, "'opening_kernel' must be an integer"),
-    ('min_component_area', 0, "'min_component_area'.*range"),
-    ('emit_bounding_boxes', 1, "'emit_bounding_boxes' must be a bool"),
-    ('workspace_min', [0.0, 0.0], "'workspace_min' must be a list of 3"),
-    ('workspace_max', [1.0, 1.0, 1e9], "'workspace_max'.*outside its range"),
-    ('radius_model', 'round', "'radius_model' must be one of"),
+    ('opening_kernel', 2.5, "'opening_kernel' = 2.5 violates type: int"),
+    ('min_component_area', 0, "'min_component_area' = 0 violates bounds<>"),
+    ('emit_bounding_boxes', 1, "'emit_bounding_boxes' = 1 violates type: bool"),
+    ('workspace_min', [0.0, 0.0], r"'workspace_min' = \[0.0, 0.0\] violates fixed_size<>: \[3\]"),
+    ('workspace_max', [1.0, 1.0, 1e9], "'workspace_max'.*violates element_bounds<>"),
+    ('radius_model', 'round', r"'radius_model' = 'round' violates one_of<>: \[\[silhouette, paper\]\]"),
     ('velocity_smoothing', 1.5, "'velocity_smoothing'"),
-    ('background_margin', 'a', "'background_margin' must be a number"),
+    ('background_margin', 'a', "'background_margin' = 'a' violates type: double"),
     ('no_such_parameter', 1, 'unknown perception parameter'),
 ])
 def test_bad_parameter_raises_naming_it(name, value, message):

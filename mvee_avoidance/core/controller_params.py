@@ -1,7 +1,8 @@
 """Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
 
-One typed, immutable object, :class:`ControllerParameters`, validated on construction: a bad
-value raises ``ValueError`` naming the parameter. Every field carries its type, unit and
+One typed, immutable object, :class:`ControllerParameters`, validated on construction by the
+shared rule engine (core/parameter_schema.py): a bad value raises ``ValueError`` naming the
+parameter, the value and the rule. Every field carries its type, unit and
 validation rule as metadata, in the vocabulary of generate_parameter_library
 (``gt<>``, ``gt_eq<>``, ``lt_eq<>``, ``bounds<>``, ``one_of<>``, ``fixed_size<>``).
 ``config/controller.yaml`` is the same schema with a description for each parameter (the node
@@ -13,13 +14,12 @@ unit follows from its equation in METHOD.md section 7.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mvee_avoidance import package_file
+from mvee_avoidance.core.parameter_schema import check_value
 
 __all__ = ['ControllerParameters', 'METHODS', 'default_schema_path', 'load_schema']
 
@@ -97,8 +97,8 @@ class ControllerParameters:
 
     def __post_init__(self):
         for spec in dataclasses.fields(self):
-            value = _coerce(spec.name, getattr(self, spec.name), spec.metadata['type'])
-            _check_rules(spec.name, value, spec.metadata['validation'])
+            value = check_value(spec.name, getattr(self, spec.name), spec.metadata['type'],
+                                spec.metadata['validation'])
             object.__setattr__(self, spec.name, value)
         if self.ssm_stop_distance >= self.ssm_slow_distance:
             raise ValueError(f'ssm_stop_distance ({self.ssm_stop_distance} m) must be smaller than '
@@ -155,66 +155,6 @@ class ControllerParameters:
                                  'unit': spec.metadata['unit'],
                                  'validation': spec.metadata['validation']}
         return result
-
-
-# ---------------------------------------------------------------------------------------------
-# type coercion and rules
-# ---------------------------------------------------------------------------------------------
-
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def _coerce(name, value, type_):
-    if type_ == 'double':
-        if not _is_number(value):
-            raise ValueError(f'controller parameter {name} must be a number, got {value!r}')
-        value = float(value)
-        if not math.isfinite(value):
-            raise ValueError(f'controller parameter {name} must be finite, got {value}')
-        return value
-    if type_ == 'int':
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-            if not (_is_number(value) and float(value).is_integer()):
-                raise ValueError(f'controller parameter {name} must be an integer, got {value!r}')
-        return int(value)
-    if type_ == 'bool':
-        if not isinstance(value, bool):
-            raise ValueError(f'controller parameter {name} must be true or false, got {value!r}')
-        return value
-    if type_ == 'string':
-        if not isinstance(value, str):
-            raise ValueError(f'controller parameter {name} must be a string, got {value!r}')
-        return value
-    if type_ == 'double_array':
-        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) and not hasattr(value, 'tolist'):
-            raise ValueError(f'controller parameter {name} must be a list of numbers, got {value!r}')
-        items = list(value.tolist() if hasattr(value, 'tolist') else value)
-        if not all(_is_number(item) for item in items):
-            raise ValueError(f'controller parameter {name} must be a list of numbers, got {value!r}')
-        items = tuple(float(item) for item in items)
-        if not all(math.isfinite(item) for item in items):
-            raise ValueError(f'controller parameter {name} must be finite, got {items}')
-        return items
-    raise ValueError(f'controller parameter {name} has unknown schema type {type_!r}')  # pragma: no cover
-
-
-def _check_rules(name, value, rules):
-    for rule, arguments in rules.items():
-        if rule == 'gt<>' and not value > arguments[0]:
-            raise ValueError(f'controller parameter {name} must be > {arguments[0]}, got {value}')
-        if rule == 'gt_eq<>' and not value >= arguments[0]:
-            raise ValueError(f'controller parameter {name} must be >= {arguments[0]}, got {value}')
-        if rule == 'lt_eq<>' and not value <= arguments[0]:
-            raise ValueError(f'controller parameter {name} must be <= {arguments[0]}, got {value}')
-        if rule == 'bounds<>' and not arguments[0] <= value <= arguments[1]:
-            raise ValueError(f'controller parameter {name} must be in [{arguments[0]}, {arguments[1]}], '
-                             f'got {value}')
-        if rule == 'one_of<>' and value not in arguments[0]:
-            raise ValueError(f'controller parameter {name} must be one of {arguments[0]}, got {value!r}')
-        if rule == 'fixed_size<>' and len(value) != arguments[0]:
-            raise ValueError(f'controller parameter {name} must have {arguments[0]} elements, '
-                             f'got {len(value)}')
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,27 +1,22 @@
 """The perception parameters: a typed, validated object read from config/perception.yaml.
 
-config/perception.yaml is the single place where every perception threshold has its default,
-unit, description and valid range. :class:`PerceptionParameters` holds one validated set of
+config/perception.yaml (its ``perception`` namespace) is the single place where every perception
+threshold has its default, unit, description and validation rules, in the vocabulary of
+core/parameter_schema.py (whose rule engine checks every value). :class:`PerceptionParameters` holds one validated set of
 values; :func:`parameter_schema` exposes the schema so that a ROS node can declare every
 parameter with its description and range.
 """
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 
-import numpy as np
-
 from mvee_avoidance import package_file
+from mvee_avoidance.core.parameter_schema import ParameterSpec, load_schema
 
 __all__ = ['ParameterSpec', 'PerceptionParameters', 'default_config_path', 'parameter_schema']
-
-_TYPES = ('double', 'int', 'bool', 'double_array', 'string')
 
 
 def default_config_path() -> Path:
@@ -29,101 +24,7 @@ def default_config_path() -> Path:
     return package_file('config', 'perception.yaml')
 
 
-@dataclass(frozen=True)
-class ParameterSpec:
-    """One parameter of the schema.
-
-    Attributes
-    ----------
-    name : str
-    type : str
-        'double', 'int', 'bool', 'double_array' or 'string'.
-    default : float, int, bool, tuple of float or str
-    unit : str
-    low, high : float
-        Inclusive bounds (of every element for arrays; unused for strings).
-    description : str
-    length : int or None
-        Number of elements of a 'double_array'.
-    choices : tuple of str or None
-        The allowed values of a 'string'.
-    """
-
-    name: str
-    type: str
-    default: object
-    unit: str
-    low: float
-    high: float
-    description: str
-    length: int | None = None
-    choices: tuple | None = None
-
-    def validate(self, value):
-        """Return ``value`` converted to this parameter's type, or raise ValueError naming it."""
-        name = self.name
-        if self.type == 'string':
-            if not isinstance(value, str) or value not in self.choices:
-                raise ValueError(f'parameter {name!r} must be one of {list(self.choices)}, got {value!r}')
-            return value
-        if self.type == 'bool':
-            if isinstance(value, (bool, np.bool_)):
-                return bool(value)
-            raise ValueError(f'parameter {name!r} must be a bool, got {value!r}')
-        if self.type == 'int':
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-                if isinstance(value, numbers.Real) and float(value).is_integer():
-                    value = int(value)
-                else:
-                    raise ValueError(f'parameter {name!r} must be an integer, got {value!r}')
-            value = int(value)
-            if not self.low <= value <= self.high:
-                raise ValueError(f'parameter {name!r} = {value} is outside its range '
-                                 f'[{self.low:g}, {self.high:g}] {self.unit}')
-            return value
-        if self.type == 'double':
-            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-                raise ValueError(f'parameter {name!r} must be a number, got {value!r}')
-            value = float(value)
-            if not math.isfinite(value) or not self.low <= value <= self.high:
-                raise ValueError(f'parameter {name!r} = {value} is outside its range '
-                                 f'[{self.low:g}, {self.high:g}] {self.unit}')
-            return value
-        # double_array
-        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
-            raise ValueError(f'parameter {name!r} must be a list of {self.length} numbers, got {value!r}')
-        items = list(value)
-        if len(items) != self.length or any(isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real)
-                                            for v in items):
-            raise ValueError(f'parameter {name!r} must be a list of {self.length} numbers, got {value!r}')
-        items = tuple(float(v) for v in items)
-        if not all(math.isfinite(v) and self.low <= v <= self.high for v in items):
-            raise ValueError(f'parameter {name!r} = {list(items)} has an element outside its range '
-                             f'[{self.low:g}, {self.high:g}] {self.unit}')
-        return items
-
-
-def _spec_from_entry(name, entry) -> ParameterSpec:
-    kind = entry.get('type')
-    if kind not in _TYPES:
-        raise ValueError(f'schema entry {name!r} has unknown type {kind!r}; expected one of {_TYPES}')
-    for key in ('default', 'unit', 'description', 'choices' if kind == 'string' else 'range'):
-        if key not in entry:
-            raise ValueError(f'schema entry {name!r} lacks {key!r}')
-    if kind == 'string':
-        choices = tuple(str(c) for c in entry['choices'])
-        spec = ParameterSpec(name, kind, None, str(entry['unit']), math.nan, math.nan,
-                             str(entry['description']).strip(), None, choices)
-        return dataclasses.replace(spec, default=spec.validate(entry['default']))
-    bounds = entry['range']
-    if len(bounds) != 2 or not bounds[0] <= bounds[1]:
-        raise ValueError(f'schema entry {name!r} needs range [low, high] with low <= high, got {bounds}')
-    length = entry.get('length')
-    if kind == 'double_array' and (not isinstance(length, int) or length < 1):
-        raise ValueError(f'schema entry {name!r} (double_array) needs a positive integer length')
-    spec = ParameterSpec(name, kind, None, str(entry['unit']), float(bounds[0]), float(bounds[1]),
-                         str(entry['description']).strip(), length)
-    return dataclasses.replace(spec, default=spec.validate(entry['default']))
+SCHEMA_NAMESPACE = 'perception'
 
 
 def _read_yaml(path):
@@ -135,25 +36,16 @@ def _read_yaml(path):
     return document
 
 
-def _schema_entries(document, path):
-    if len(document) == 1:
-        (only,) = document.values()
-        if isinstance(only, Mapping) and all(isinstance(v, Mapping) and 'default' in v
-                                             for v in only.values()):
-            return only
-    raise ValueError(f'{path}: not a parameter schema (expected one top-level key holding '
-                     'entries with type/default/unit/range/description)')
-
-
-@lru_cache(maxsize=8)
-def _load_schema(path: str) -> tuple[ParameterSpec, ...]:
-    entries = _schema_entries(_read_yaml(path), path)
-    return tuple(_spec_from_entry(name, entry) for name, entry in entries.items())
+def _is_schema(document) -> bool:
+    entries = document.get(SCHEMA_NAMESPACE)
+    return isinstance(entries, Mapping) and bool(entries) and all(
+        isinstance(v, Mapping) and 'default_value' in v for v in entries.values())
 
 
 def parameter_schema(path=None) -> tuple[ParameterSpec, ...]:
-    """Every perception parameter's spec, in file order (default: config/perception.yaml)."""
-    return _load_schema(str(Path(path) if path is not None else default_config_path()))
+    """Every perception parameter's spec, in file order (default: config/perception.yaml's
+    ``perception`` namespace; see core/parameter_schema.py for the vocabulary)."""
+    return load_schema(Path(path) if path is not None else default_config_path(), SCHEMA_NAMESPACE)
 
 
 @dataclass(frozen=True)
@@ -245,9 +137,7 @@ class PerceptionParameters:
         ``<node name>: ros__parameters: {...}`` (a ROS 2 parameter file)."""
         path = str(path)
         document = _read_yaml(path)
-        try:
-            _schema_entries(document, path)
-        except ValueError:
+        if not _is_schema(document):
             values = document
             if len(document) == 1:
                 (only,) = document.values()
