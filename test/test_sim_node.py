@@ -26,6 +26,7 @@ from mvee_avoidance import conversions
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
+from mvee_avoidance.nodes.parameters import InvalidParameters
 from mvee_avoidance.nodes.sim_node import SimNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance
@@ -396,7 +397,7 @@ def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_
 def test_parameter_changes_are_validated_and_take_effect(make_rig):
     rig = make_rig(real_time_factor=1.0, publish_ground_truth=False)
     result = rig.node.set_parameters([Parameter('depth_encoding', value='rgb8')])[0]
-    assert not result.successful and "'depth_encoding' must be 16UC1 or 32FC1" in result.reason
+    assert not result.successful and "'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]]" in result.reason
     assert rig.node.settings.depth_encoding == '16UC1'
     result = rig.node.set_parameters([Parameter('real_time_factor', value=-1.0)])[0]
     assert not result.successful and rig.node.settings.real_time_factor == 1.0
@@ -407,13 +408,10 @@ def test_parameter_changes_are_validated_and_take_effect(make_rig):
     assert rig.images[-1][1].encoding == '32FC1' and rig.images[-1][1].step == WIDTH * 4
 
 
-def test_a_bad_depth_encoding_at_start_up_is_reported_and_the_default_used(ros_context, sim_config_file, capfd):
-    node = SimNode(context=ros_context, parameter_overrides=[
-        Parameter('config_file', value=sim_config_file), Parameter('depth_encoding', value='rgb8')])
-    try:
-        err = capfd.readouterr().err
-        assert "invalid parameters (parameter 'depth_encoding' must be 16UC1 or 32FC1, got 'rgb8')" in err
-        assert node.settings.depth_encoding == '16UC1'
-        assert node.get_parameter('depth_encoding').value == '16UC1'
-    finally:
-        node.destroy_node()
+def test_a_bad_depth_encoding_at_start_up_stops_the_node_naming_value_and_rule(ros_context, sim_config_file):
+    """No fall-back to the defaults: the node refuses to start (run_node turns this into exit code 2)."""
+    with pytest.raises(InvalidParameters) as raised:
+        SimNode(context=ros_context, parameter_overrides=[
+            Parameter('config_file', value=sim_config_file), Parameter('depth_encoding', value='rgb8')])
+    assert str(raised.value) == ("parameter 'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]] "
+                                 "(must be one of ['16UC1', '32FC1'])")

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -43,61 +44,37 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
-from mvee_avoidance.core.controller_params import ControllerParameters, load_schema
+from mvee_avoidance.core.controller_params import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog, run_node
-from mvee_avoidance.nodes.parameters import TypedParameters
-
-#: Node-level parameters (the control law's come from config/controller.yaml).
-NODE_PARAMETERS = (
-    SimpleNamespace(name='urdf_path', type='string', default='', unit='', low=None, high=None,
-                    description='URDF of the arm; empty = the package arm (urdf/mvee_arm.urdf)'),
-    SimpleNamespace(name='world_frame', type='string', default='world', unit='', low=None, high=None,
-                    description='The arm base frame; goals must be given in it'),
-    SimpleNamespace(name='goal', type='double_array', default=(0.0, -0.65, 0.45), unit='m', low=-10.0,
-                    high=10.0, description='Initial goal of the tool point (x, y, z); goal_pose replaces it'),
-    SimpleNamespace(name='diagnostics_rate', type='double', default=100.0, unit='Hz', low=1.0,
-                    high=2000.0, description='Rate of mvee/segment_distances, control_points, reaction_force'),
-    SimpleNamespace(name='resync_tolerance', type='double', default=0.05, unit='rad', low=0.0, high=3.0,
-                    description='Re-synchronise the command to the measured joints beyond this gap'),
-    SimpleNamespace(name='obstacle_source', type='string', default='primitives', unit='', low=None, high=None,
-                    description='primitives: mvee/obstacle_primitives (compact PointCloud2, cheap at 500 Hz); '
-                                'markers: mvee/obstacles (the MarkerArray, for a perception that only publishes it)'),
-)
+from mvee_avoidance.nodes.interface import NodeInterface, Topic
+from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
 
 #: The three times of an ``mvee/latency`` record, seconds on the node's clock.
 LATENCY_LABELS = ('image_stamp', 'obstacles_received', 'first_command')
 
-_RULE_BOUNDS = {'gt<>': 'low', 'gt_eq<>': 'low', 'lt_eq<>': 'high', 'lt<>': 'high'}
-
-
-def controller_parameter_specs() -> list:
-    """config/controller.yaml's entries as specs for TypedParameters (ranges from the rules)."""
-    specs = []
-    for name, entry in load_schema().items():
-        low, high = None, None
-        for rule, args in (entry.get('validation') or {}).items():
-            if rule == 'bounds<>':
-                low, high = float(args[0]), float(args[1])
-            elif rule in _RULE_BOUNDS and entry['type'] in ('double', 'int'):
-                if _RULE_BOUNDS[rule] == 'low':
-                    low = float(args[0])
-                else:
-                    high = float(args[0])
-        if low is not None or high is not None:
-            low = -math.inf if low is None else low
-            high = math.inf if high is None else high
-            if math.isinf(low) or math.isinf(high):
-                low, high = None, None   # ROS ranges need both ends; the build validates anyway
-        default = entry['default_value']
-        specs.append(SimpleNamespace(name=name, type=entry['type'],
-                                     default=tuple(default) if isinstance(default, list) else default,
-                                     unit=entry.get('unit', ''), low=low, high=high,
-                                     description=str(entry.get('description', '')).strip()))
-    return specs
+INTERFACE = NodeInterface(
+    name='controller_node',
+    summary=__doc__.split('\n\n')[0],
+    topics=(
+        Topic('in', 'joint_states', 'sensor_msgs/JointState', STATE_QOS, 'matched by joint name'),
+        Topic('in', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS,
+              'obstacle_source:=primitives (default)'),
+        Topic('in', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS, 'obstacle_source:=markers'),
+        Topic('in', 'goal_pose', 'geometry_msgs/PoseStamped', LATCHED_QOS, 'tool-point goal in world_frame'),
+        Topic('out', 'joint_commands', 'std_msgs/Float64MultiArray', COMMAND_QOS,
+              'joint positions, URDF joint order (a forward_position_controller\'s commands topic)'),
+        Topic('out', 'mvee/segment_distances', 'sensor_msgs/PointCloud2', STATE_QOS, 'at diagnostics_rate'),
+        Topic('out', 'mvee/control_points', 'sensor_msgs/PointCloud2', STATE_QOS, 'at diagnostics_rate'),
+        Topic('out', 'mvee/reaction_force', 'geometry_msgs/Vector3Stamped', STATE_QOS, 'at diagnostics_rate'),
+        Topic('out', 'mvee/latency', 'std_msgs/Float64MultiArray', STATE_QOS, 'one record per obstacle frame'),
+        Topic('out', '/diagnostics', 'diagnostic_msgs/DiagnosticArray', STATE_QOS, '1 Hz'),
+    ),
+    schema=(('controller.yaml', 'controller_node'), ('controller.yaml', 'mvee_controller')),
+)
 
 
 class _Settings(SimpleNamespace):
@@ -105,29 +82,19 @@ class _Settings(SimpleNamespace):
 
 
 def _build_settings(values: dict) -> _Settings:
+    """Every value is valid on its own (the schema's rules); this checks the law's relations."""
     law_names = set(ControllerParameters.names())
-    law = ControllerParameters.from_dict({k: (tuple(v) if isinstance(v, list) else v)
-                                          for k, v in values.items() if k in law_names})
-    goal = np.asarray(values.get('goal', NODE_PARAMETERS[2].default), dtype=np.float64)
-    if goal.shape != (3,) or not np.all(np.isfinite(goal)):
-        raise ValueError(f"parameter 'goal' must be 3 finite numbers, got {values.get('goal')!r}")
-    diagnostics_rate = float(values.get('diagnostics_rate', 100.0))
-    if not 1.0 <= diagnostics_rate <= 2000.0:
-        raise ValueError(f"parameter 'diagnostics_rate' = {diagnostics_rate} must be in [1, 2000] Hz")
-    resync = float(values.get('resync_tolerance', 0.05))
-    if not 0.0 <= resync <= 3.0:
-        raise ValueError(f"parameter 'resync_tolerance' = {resync} must be in [0, 3] rad")
-    source = str(values.get('obstacle_source', 'primitives'))
-    if source not in ('primitives', 'markers'):
-        raise ValueError(f"parameter 'obstacle_source' must be primitives or markers, got {source!r}")
-    return _Settings(law=law, urdf_path=str(values.get('urdf_path', '')), obstacle_source=source,
-                     world_frame=str(values.get('world_frame', 'world')), goal=goal,
-                     diagnostics_rate=diagnostics_rate, resync_tolerance=resync,
-                     **{k: getattr(law, k) for k in law_names})
+    law = ControllerParameters.from_dict({k: v for k, v in values.items() if k in law_names})
+    node = {k: v for k, v in values.items() if k not in law_names}
+    node['goal'] = np.asarray(node['goal'], dtype=np.float64)
+    return _Settings(law=law, **node, **{k: getattr(law, k) for k in law_names})
 
 
 class ControllerNode(Node):
     """The MVEE controller as a ROS 2 node; see the module docstring.
+
+    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up
+    parameter is invalid.
 
     Parameters
     ----------
@@ -137,13 +104,17 @@ class ControllerNode(Node):
         Passed to rclpy's Node (tests build the node in their own context).
     """
 
+    INTERFACE = INTERFACE
+
     def __init__(self, model: ArmModel | None = None, *, node_name: str = 'controller_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
-        specs = list(NODE_PARAMETERS) + controller_parameter_specs()
-        self._params = TypedParameters(self, specs, _build_settings, on_change=self._on_parameters)
+        self._params = TypedParameters(self, INTERFACE.specs(), _build_settings, on_change=self._on_parameters)
         settings = self._params.value
-        self.model = model or ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
+        if model is None:
+            with parameter_guard('urdf_path', settings.urdf_path, 'a readable URDF of a 7-joint serial arm'):
+                model = ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
+        self.model = model
         self.joint_names = list(self.model.joint_names)
         controller = controller_for(self.model, settings.law)
         controller.warm_up()
@@ -365,9 +336,9 @@ def create_node(**kwargs) -> ControllerNode:
     return ControllerNode(**kwargs)
 
 
-def main(args=None):
-    run_node(ControllerNode, args)
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

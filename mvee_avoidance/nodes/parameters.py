@@ -1,44 +1,100 @@
-"""Declare a node's ROS parameters from a YAML schema and keep a typed, validated copy.
+"""Declare a node's ROS parameters from its YAML schema and keep a typed, validated copy.
 
-Each config/*.yaml schema entry (type, default, unit, range, description) becomes a declared
-parameter with a ParameterDescriptor (description with unit, range) so ``ros2 param describe``
-tells users what it means. Values are read once into the subsystem's typed parameters object;
-later changes go through a set-parameters callback that rebuilds (and so validates) it, and
-rejects the change with the validation message when it is invalid.
+Every node's parameters are :class:`~mvee_avoidance.core.parameter_schema.ParameterSpec`
+objects read from config/*.yaml (one vocabulary, one rule engine). :class:`TypedParameters`
+
+- checks every value given at start-up (``-p name:=value``, ``--params-file``, constructor
+  overrides) against its spec *before* declaring it, then builds the node's typed settings
+  object (which checks the relations between values); the first invalid value raises
+  :class:`InvalidParameters`, whose one-line message names the parameter, the value and the
+  rule. ``run_node`` prints that line and exits with code 2: a node never runs on a partial
+  fall-back to its defaults;
+- declares each parameter with a ParameterDescriptor carrying its description (with unit), its
+  rules (``additional_constraints``) and its numeric range, so ``ros2 param describe`` says
+  what it means;
+- warns once per unknown name given to the node, naming the closest known one;
+- validates later changes (``ros2 param set``) in a set-parameters callback and rejects an
+  invalid one with the rule's message.
 """
 from __future__ import annotations
 
+import sys
+from contextlib import contextmanager
 from typing import Callable
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.node import Node
 
+from mvee_avoidance.core.parameter_schema import ParameterError, closest_name, load_schema, numeric_range
+
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
     'int': ParameterType.PARAMETER_INTEGER,
     'bool': ParameterType.PARAMETER_BOOL,
-    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
     'string': ParameterType.PARAMETER_STRING,
+    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+    'int_array': ParameterType.PARAMETER_INTEGER_ARRAY,
+    'string_array': ParameterType.PARAMETER_STRING_ARRAY,
 }
+_INT64 = 2**63 - 1
+
+#: Exit code of a node started with an invalid parameter.
+EXIT_INVALID_PARAMETERS = 2
 
 
-def _descriptor(spec) -> ParameterDescriptor:
-    unit = f' [{spec.unit}]' if getattr(spec, 'unit', '') not in ('', '1') else ''
-    descriptor = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.type],
-                                     description=f'{spec.description}{unit}')
-    low, high = getattr(spec, 'low', None), getattr(spec, 'high', None)
-    if spec.type == 'double' and low is not None:
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low),
-                                                              to_value=float(high), step=0.0)]
-    elif spec.type == 'int' and low is not None:
-        descriptor.integer_range = [IntegerRange(from_value=int(max(low, -2**63)),
-                                                 to_value=int(min(high, 2**63 - 1)), step=1)]
-    return descriptor
+class InvalidParameters(Exception):
+    """A node's start-up parameters are invalid; ``str()`` is one line naming parameter, value, rule."""
+
+
+def schema_specs(*sources) -> list:
+    """The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml', 'controller_node')``."""
+    from mvee_avoidance import package_file
+    specs = []
+    for file_name, namespace in sources:
+        specs.extend(load_schema(package_file('config', file_name), namespace))
+    return specs
+
+
+def descriptor(spec) -> ParameterDescriptor:
+    """The ROS ParameterDescriptor of ``spec``: description [unit], rules, numeric range."""
+    unit = f' [{spec.unit_text}]' if spec.unit_text else ''
+    result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.type],
+                                 description=f'{spec.description}{unit}',
+                                 additional_constraints=spec.rules_text(), read_only=spec.read_only)
+    bounds = numeric_range(spec)
+    if bounds is not None and spec.type == 'double':
+        low = max(bounds[0], -sys.float_info.max)
+        high = min(bounds[1], sys.float_info.max)
+        result.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    elif bounds is not None and spec.type == 'int':
+        low = -_INT64 if bounds[0] == -float('inf') else int(max(bounds[0], -_INT64))
+        high = _INT64 if bounds[1] == float('inf') else int(min(bounds[1], _INT64))
+        result.integer_range = [IntegerRange(from_value=low, to_value=high, step=1)]
+    return result
 
 
 def _to_ros(value):
     return list(value) if isinstance(value, tuple) else value
+
+
+def _from_ros(value):
+    return tuple(value) if isinstance(value, list) or type(value).__name__ == 'array' else value
+
+
+@contextmanager
+def parameter_guard(name: str, value, rule: str):
+    """Turn a ValueError or OSError raised while *using* a parameter's value into a ParameterError.
+
+    For values only their consumer can check (a URDF path, a config file): ``with
+    parameter_guard('urdf_path', path, 'a readable 7-DOF URDF'): ArmModel.from_urdf(path)``.
+    """
+    try:
+        yield
+    except ParameterError:
+        raise
+    except (ValueError, OSError) as error:
+        raise InvalidParameters(str(ParameterError(name, value, rule, ' '.join(str(error).split())))) from None
 
 
 class TypedParameters:
@@ -47,52 +103,67 @@ class TypedParameters:
     Parameters
     ----------
     node : rclpy.node.Node
-    specs : sequence of schema specs
-        Objects with name, type, default, unit, low, high, description.
+    specs : sequence of ParameterSpec
     build : callable
-        name -> value dict to the typed parameters object; raises ValueError when invalid.
-    overrides : dict, optional
-        Defaults that replace the schema's (e.g. from the constructor), still overridable by
-        ``--ros-args -p``.
+        name -> value dict (every value already valid on its own) to the typed settings
+        object; raises ValueError when values do not fit together.
     on_change : callable, optional
         Called with the new typed object after an accepted change.
+
+    Raises
+    ------
+    InvalidParameters
+        A value given at start-up breaks its rule, or the values do not fit together.
     """
 
-    def __init__(self, node: Node, specs, build: Callable, overrides: dict | None = None,
-                 on_change: Callable | None = None):
+    def __init__(self, node: Node, specs, build: Callable, on_change: Callable | None = None):
         self._node = node
         self._build = build
         self._on_change = on_change
-        self._names = [spec.name for spec in specs]
-        overrides = dict(overrides or {})
-        unknown = sorted(set(overrides) - set(self._names))
-        if unknown:
-            raise ValueError(f'unknown parameter(s) {unknown}')
+        self._specs = {spec.name: spec for spec in specs}
+        overrides = dict(getattr(node, '_parameter_overrides', {}) or {})
+        values = {}
         for spec in specs:
-            default = overrides.get(spec.name, spec.default)
-            node.declare_parameter(spec.name, _to_ros(default), _descriptor(spec))
-        values = {name: self._read(name) for name in self._names}
+            value = spec.default
+            if spec.name in overrides:
+                try:
+                    value = spec.validate(_from_ros(overrides[spec.name].value))
+                except ParameterError as error:
+                    raise InvalidParameters(str(error)) from None
+            values[spec.name] = value
         try:
-            self.value = build(values)
+            self.value = build(dict(values))
+        except ParameterError as error:
+            raise InvalidParameters(str(error)) from None
         except ValueError as error:
-            # A bad value given at start-up (params file or -p): say which, fall back to defaults.
-            node.get_logger().error(f'invalid parameters ({error}); using the defaults instead')
-            defaults = {spec.name: overrides.get(spec.name, spec.default) for spec in specs}
-            self.value = build(defaults)
-            node.set_parameters([rclpy_parameter(name, defaults[name]) for name in self._names])
+            raise InvalidParameters(f'invalid parameters: {" ".join(str(error).split())}') from None
+        for spec in specs:
+            node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec), ignore_override=True)
+        self._warn_unknown(overrides)
         node.add_on_set_parameters_callback(self._validate)
 
+    def _warn_unknown(self, overrides) -> None:
+        known = list(self._specs) + ['use_sim_time']
+        for name in overrides:
+            if name in self._specs or name.startswith('qos_overrides.') or self._node.has_parameter(name):
+                continue
+            near = closest_name(name, known)
+            hint = f"did you mean '{near}'?" if near else f'see {self._node.get_name()} --help'
+            self._node.get_logger().warning(f"unknown parameter '{name}' ignored; {hint}")
+
     def _read(self, name):
-        value = self._node.get_parameter(name).value
-        return tuple(value) if isinstance(value, (list,)) or type(value).__name__ == 'array' else value
+        return _from_ros(self._node.get_parameter(name).value)
 
     def _validate(self, parameters) -> SetParametersResult:
-        values = {name: self._read(name) for name in self._names}
+        values = {name: self._read(name) for name in self._specs}
         for parameter in parameters:
-            if parameter.name in values:
-                value = parameter.value
-                values[parameter.name] = tuple(value) if not isinstance(value, (str, bool, int, float)) \
-                    and value is not None else value
+            spec = self._specs.get(parameter.name)
+            if spec is None:
+                continue
+            try:
+                values[parameter.name] = spec.validate(_from_ros(parameter.value))
+            except ParameterError as error:
+                return SetParametersResult(successful=False, reason=str(error))
         try:
             typed = self._build(values)
         except ValueError as error:
@@ -101,8 +172,3 @@ class TypedParameters:
         if self._on_change is not None:
             self._on_change(typed)
         return SetParametersResult(successful=True)
-
-
-def rclpy_parameter(name, value):
-    from rclpy.parameter import Parameter
-    return Parameter(name, value=_to_ros(value))

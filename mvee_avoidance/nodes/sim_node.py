@@ -20,6 +20,7 @@ node slows the run down but never deadlocks it.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from types import SimpleNamespace
 
@@ -27,6 +28,7 @@ import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
@@ -37,48 +39,45 @@ from mvee_avoidance.core.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, SENSOR_QOS, STATE_QOS, ProblemLog, run_node
-from mvee_avoidance.nodes.parameters import TypedParameters
+from mvee_avoidance.nodes.interface import NodeInterface, Topic
+from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.sim.config import load_sim_config
-from mvee_avoidance.sim.ground_truth import true_clearance
-from mvee_avoidance.sim.world import SimWorld
+# pybullet (imported by sim.world and sim.ground_truth) prints a line when imported: those are
+# imported once the parameters are valid, so --help and a parameter error print only their own text.
 
 
-def _spec(name, kind, default, unit, low, high, description):
-    return SimpleNamespace(name=name, type=kind, default=default, unit=unit, low=low, high=high,
-                           description=description)
+#: /clock: reliable, keep last 10 (what rclpy's time source subscribes with).
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
-
-PARAMETERS = (
-    _spec('config_file', 'string', '', '', None, None, 'Simulation YAML merged over config/sim.yaml'),
-    _spec('scenario', 'string', '', '', None, None, 'paper | reach | walk | random (comma list: several people); empty = config'),
-    _spec('seed', 'int', -1, '', -1, 2**31 - 1, 'Seed of random motions and camera noise; -1 = config'),
-    _spec('physics_rate', 'double', 0.0, 'Hz', 0.0, 10000.0, 'Physics rate; 0 = config (240 Hz default)'),
-    _spec('real_time_factor', 'double', 1.0, '1', 0.0, 100.0, 'Sim speed: 1 real time, 0 as fast as possible'),
-    _spec('lock_step', 'bool', False, '', None, None, 'Wait for each command and each frame\'s obstacles'),
-    _spec('lock_step_period', 'double', 0.002, 's', 1e-4, 1.0, 'Sim time advanced per command in lock-step'),
-    _spec('lock_step_timeout', 'double', 1.0, 's', 0.0, 60.0, 'Wall time after which lock-step advances anyway'),
-    _spec('depth_encoding', 'string', '16UC1', '', None, None, '16UC1 (mm) or 32FC1 (m)'),
-    _spec('joint_state_rate', 'double', 500.0, 'Hz', 1.0, 10000.0, 'joint_states rate (at most the physics rate)'),
-    _spec('publish_ground_truth', 'bool', True, '', None, None, 'Publish sim/ground_truth/* (evaluation only)'),
-    _spec('ground_truth_rate', 'double', 30.0, 'Hz', 0.1, 1000.0, 'Rate of the ground-truth topics'),
-    _spec('world_frame', 'string', 'world', '', None, None, 'The arm base frame'),
-    _spec('duration', 'double', 0.0, 's', 0.0, 1e6, 'Stop advancing at this sim time; 0 = run forever'),
+INTERFACE = NodeInterface(
+    name='sim_node',
+    summary=__doc__.split('\n\n')[0],
+    topics=(
+        Topic('in', 'joint_commands', 'std_msgs/Float64MultiArray', COMMAND_QOS, '7 positions, URDF joint order'),
+        Topic('in', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS, 'lock_step only: its stamp'),
+        Topic('out', '/clock', 'rosgraph_msgs/Clock', CLOCK_QOS, 'every physics step'),
+        Topic('out', 'joint_states', 'sensor_msgs/JointState', STATE_QOS, 'at joint_state_rate'),
+        Topic('out', 'camera/depth/image_raw', 'sensor_msgs/Image', IMAGE_QOS, 'depth_encoding, camera rate'),
+        Topic('out', 'camera/depth/camera_info', 'sensor_msgs/CameraInfo', IMAGE_QOS, 'with every image'),
+        Topic('out', 'sim/ground_truth/clearance', 'sensor_msgs/PointCloud2', STATE_QOS,
+              'true clearance per arm segment (evaluation only)'),
+        Topic('out', 'sim/ground_truth/people', 'visualization_msgs/MarkerArray', STATE_QOS,
+              "the people's true capsules (evaluation only)"),
+    ),
+    schema=(('sim_node.yaml', 'sim_node'),),
 )
 
 
 def _build(values: dict) -> SimpleNamespace:
-    settings = SimpleNamespace(**values)
-    if settings.depth_encoding not in ('16UC1', '32FC1'):
-        raise ValueError(f"parameter 'depth_encoding' must be 16UC1 or 32FC1, got {settings.depth_encoding!r}")
-    for spec in PARAMETERS:
-        if spec.type == 'double' and not (spec.low <= getattr(settings, spec.name) <= spec.high):
-            raise ValueError(f"parameter '{spec.name}' = {getattr(settings, spec.name)} outside "
-                             f'[{spec.low:g}, {spec.high:g}] {spec.unit}')
-    return settings
+    """Every value is valid on its own (config/sim_node.yaml's rules)."""
+    return SimpleNamespace(**values)
 
 
 class SimNode(Node):
     """The simulator node; see the module docstring.
+
+    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up
+    parameter is invalid.
 
     Parameters
     ----------
@@ -86,10 +85,12 @@ class SimNode(Node):
         A ready world (tests); default: built from the parameters.
     """
 
-    def __init__(self, world: SimWorld | None = None, *, node_name: str = 'sim_node', **kwargs):
+    INTERFACE = INTERFACE
+
+    def __init__(self, world: 'SimWorld | None' = None, *, node_name: str = 'sim_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
-        self._params = TypedParameters(self, PARAMETERS, _build)
+        self._params = TypedParameters(self, INTERFACE.specs(), _build)
         s = self._params.value
         if world is None:
             overrides = {}
@@ -99,7 +100,10 @@ class SimNode(Node):
                 overrides.setdefault('scenario', {})['seed'] = int(s.seed)
             if s.physics_rate > 0:
                 overrides.setdefault('physics', {})['rate_hz'] = float(s.physics_rate)
-            world = SimWorld(load_sim_config(s.config_file or None, overrides))
+            with parameter_guard('config_file', s.config_file, 'a valid simulation YAML (config/sim.yaml keys)'):
+                config = load_sim_config(s.config_file or None, overrides)
+            from mvee_avoidance.sim.world import SimWorld
+            world = SimWorld(config)
         self.world = world
         self.joint_names = list(world.joint_names)
         self.model = ArmModel.from_urdf(world.urdf_path)
@@ -114,7 +118,7 @@ class SimNode(Node):
         self._next_truth = world.sim_time
         self._segment_of_link = self._map_links_to_segments()
 
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
         self._image_pub = self.create_publisher(Image, "camera/depth/image_raw", IMAGE_QOS)
         self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', IMAGE_QOS)
@@ -305,6 +309,7 @@ class SimNode(Node):
     def _publish_ground_truth(self):
         world = self.world
         frame = self.settings.world_frame
+        from mvee_avoidance.sim.ground_truth import true_clearance
         truth = true_clearance(world)
         n = len(self.model.segment_radii)
         clearance = np.full(n, np.inf)
@@ -339,9 +344,9 @@ def create_node(**kwargs) -> SimNode:
     return SimNode(**kwargs)
 
 
-def main(args=None):
-    run_node(SimNode, args)
+def main(args=None) -> int:
+    return run_node(SimNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

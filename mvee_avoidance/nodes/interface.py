@@ -1,0 +1,103 @@
+"""What a node offers a user: its topics (direction, type, QoS) and its parameter schema.
+
+Each node module defines one :class:`NodeInterface` (``INTERFACE``) next to the code that
+creates the publishers and subscriptions, with the same QoS profiles. ``--help``
+(:func:`help_text`) and the README's parameter tables (``nodes/reference.py``) are generated
+from it, so what a user reads is what the node does.
+"""
+from __future__ import annotations
+
+import textwrap
+from dataclasses import dataclass, field
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from mvee_avoidance.nodes.parameters import schema_specs
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of a node.
+
+    Attributes
+    ----------
+    direction : str
+        'in' (subscribed) or 'out' (published).
+    name : str
+        As the node uses it (relative names are remappable: ``-r joint_states:=/arm/joint_states``).
+    type : str
+        e.g. 'sensor_msgs/Image'.
+    qos : rclpy.qos.QoSProfile
+    note : str
+        When it is used, what it carries (short).
+    """
+
+    direction: str
+    name: str
+    type: str
+    qos: QoSProfile
+    note: str = ''
+
+
+@dataclass(frozen=True)
+class NodeInterface:
+    """A node's name, what it does, its topics and its schema sources ((file, namespace) pairs)."""
+
+    name: str
+    summary: str
+    topics: tuple
+    schema: tuple = field(default_factory=tuple)
+
+    def specs(self) -> list:
+        """Every parameter's ParameterSpec, in schema order."""
+        return schema_specs(*self.schema)
+
+
+def qos_text(profile: QoSProfile) -> str:
+    """'reliable, volatile, keep last 10': a QoS profile in words."""
+    reliability = {ReliabilityPolicy.RELIABLE: 'reliable',
+                   ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(profile.reliability, 'system default')
+    durability = {DurabilityPolicy.VOLATILE: 'volatile',
+                  DurabilityPolicy.TRANSIENT_LOCAL: 'transient local'}.get(profile.durability, 'volatile')
+    history = (f'keep last {profile.depth}' if profile.history == HistoryPolicy.KEEP_LAST
+               else 'keep all' if profile.history == HistoryPolicy.KEEP_ALL else f'depth {profile.depth}')
+    return f'{reliability}, {durability}, {history}'
+
+
+def value_text(value) -> str:
+    """A parameter value as a user writes it (``""`` for an empty string, lists in brackets)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (tuple, list)):
+        return '[' + ', '.join(value_text(v) for v in value) + ']'
+    if isinstance(value, str):
+        return value if value else '""'
+    return repr(value)
+
+
+def wants_help(args=None) -> bool:
+    """Whether the command line (``sys.argv`` when None) asks for --help before any --ros-args."""
+    import sys
+    argv = list(sys.argv[1:] if args is None else args)
+    if '--ros-args' in argv:
+        argv = argv[:argv.index('--ros-args')]
+    return '-h' in argv or '--help' in argv
+
+
+def help_text(interface: NodeInterface, width: int = 100) -> str:
+    """The node's ``--help``: what it does, usage, topics with types and QoS, every parameter."""
+    name = interface.name
+    lines = [textwrap.fill(' '.join(interface.summary.split()), width), '',
+             f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] [--params-file FILE]]', '',
+             'topics (relative names are remappable with -r):']
+    for topic in interface.topics:
+        lines.append(f'  {topic.direction:<4} {topic.name:<30} {topic.type:<32} {qos_text(topic.qos)}')
+        if topic.note:
+            lines.append(textwrap.fill(topic.note, width, initial_indent=' ' * 7, subsequent_indent=' ' * 7))
+    lines += ['', f'parameters (-p NAME:=VALUE, or a params file "{name}: ros__parameters: {{NAME: VALUE}}"):']
+    for spec in interface.specs():
+        unit = f' {spec.unit_text}' if spec.unit_text else ''
+        rules = f'; {spec.rules_text()}' if spec.validation else ''
+        lines.append(f'  {spec.name} ({spec.type}, default {value_text(spec.default)}{unit}{rules})')
+        lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6, subsequent_indent=' ' * 6))
+    return '\n'.join(lines)
