@@ -311,21 +311,19 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
         level, line = rig.log.lines[-1]
         assert level == 'info' and text in line, rig.log.lines[-1]
 
-    # no camera_info yet: the newest frame waits for it (a camera's first image can come just
-    # before its camera_info); a newer frame drops the waiting one (one line), and again (still
-    # one line); the camera_info then releases the newest
+    # no camera_info yet: the newest frame waits for it (a camera's first images can come
+    # before its camera_info: an ordinary start-up race, no log line); a newer frame drops the
+    # waiting one (counted), and again; the camera_info then releases the newest
     for seconds in (29.95, 30.00, 30.05):
         rig.joint_states((seconds, good_frame.q))
         rig.image(image_16uc1(good_frame.depth_mm, seconds))
         assert rig.node.stats.pending == 1 and key_of(seconds) not in rig.obstacles
-    assert len(rig.log.lines) == 1 and rig.node.problems.count('no_camera_info') == 2
-    level, line = rig.log.lines[0]
-    assert level == 'error' and line == 'depth image dropped: no camera_info received yet'
+    assert rig.log.lines == []
     assert rig.node.stats.dropped == {'no_camera_info': 2}
     rig.camera_info(scene.intrinsics)
     assert len(conversions.marker_array_to_primitives(rig.processed(30.05)).primitives) > 0
     good_stamps.append(key_of(30.05))
-    cleared('camera_info received (after 2 occurrences)')
+    assert rig.log.lines == []
     assert rig.node.stats.pending == 0
     good(30.1)
 
@@ -375,7 +373,7 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     assert sorted(rig.obstacles) == sorted(good_stamps) == sorted(rig.distances)
     assert rig.node.frames_processed == len(good_stamps) == 9
     errors = rig.log.problems()
-    assert len(errors) == 8, errors          # one line per kind of bad image
+    assert len(errors) == 7, errors          # one line per kind of bad image (the start-up race logs none)
     # every frame counted once: 9 processed, 9 dropped with their reason (none lost, none superseded)
     stats = rig.node.stats
     assert stats.dropped == {'no_camera_info': 2, 'image': 5, 'image_order': 1, 'self_filter': 1}
@@ -539,3 +537,32 @@ def test_real_depth_frames_of_people_go_through_the_node(make_rig):
             assert people >= 4, 'five people side by side (two touching at one depth may merge)'
     assert rig.log.problems() == [] and rig.node.frames_processed == len(frames)
     assert rig.distances == {}, 'no segment distances without the self-filter (no arm in these scenes)'
+
+
+# ------------------------------------------------------------------------------ start-up races
+
+@pytest.mark.parametrize('self_filter, missing', [(False, 'camera_info'), (True, 'joint_states')])
+def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_once(make_rig, self_filter, missing):
+    """Images before the first camera_info / joint state are an ordinary start-up race: no log
+    line, the frames counted; only when the input is still missing after startup_wait_timeout
+    one warning says what is missing."""
+    rig = make_rig(self_filter=self_filter, startup_wait_timeout=0.01, background_frames=0)
+    intrinsics = CameraIntrinsics(60.0, 60.0, 39.5, 29.5, 80, 60)
+    if missing == 'joint_states':
+        rig.camera_info(intrinsics)
+    depth = np.full((60, 80), 2000, dtype=np.uint16)
+    rig.image(image_16uc1(depth, 1.0))
+    rig.image(image_16uc1(depth, 1.1))
+    text = 'no camera_info on camera/depth/camera_info' if missing == 'camera_info' else 'no joint_states'
+    warned = lambda: [line for level, line in rig.log.lines if text in line]  # noqa: E731
+    assert rig.spin_until(lambda: warned(), 15.0), rig.log.lines
+    rig.image(image_16uc1(depth, 1.2))
+    rig.spin_until(lambda: False, 2.5)          # two more report ticks: still one warning
+    assert len(warned()) == 1 and rig.log.lines[0][0] == 'warning', rig.log.lines
+    assert [line for level, line in rig.log.lines if level == 'error'] == []
+    if missing == 'camera_info':
+        assert rig.node.stats.dropped == {'no_camera_info': 2}
+        rig.camera_info(intrinsics)             # releases the newest frame
+        assert rig.spin_until(lambda: rig.node.frames_processed == 1, 10.0)
+    else:
+        assert rig.node.stats.dropped == {'self_filter': 3}

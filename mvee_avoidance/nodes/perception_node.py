@@ -40,6 +40,7 @@ some were not or none came for 5 s, ERROR when frames came and none was processe
 from __future__ import annotations
 
 import math
+import sys
 import time
 from types import SimpleNamespace
 
@@ -57,36 +58,36 @@ from mvee_avoidance.core.camera import CameraExtrinsics
 from mvee_avoidance.core.joint_history import JointHistory
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
+from mvee_avoidance.core.parameter_schema import ParameterError
 from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.segmentation import BackgroundModel
 from mvee_avoidance.nodes.common import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, FrameStats, ProblemLog,
                                          image_intake_qos, run_node, take_waiting)
-from mvee_avoidance.nodes.parameters import TypedParameters
+from mvee_avoidance.nodes.interface import NodeInterface, Topic
+from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.perception_output import depth_from_image, frame_messages
 
 
 
-def _spec(name, kind, default, unit, low, high, description):
-    return SimpleNamespace(name=name, type=kind, default=default, unit=unit, low=low, high=high,
-                           description=description)
-
-
-NODE_PARAMETERS = (
-    _spec('camera_position', 'double_array', (1.0, 1.9, 0.95), 'm', -100.0, 100.0,
-          'Camera optical frame position in the world frame (x, y, z)'),
-    _spec('camera_orientation', 'double_array', (0.0, 0.0, 0.0, 1.0), '1', -1.0, 1.0,
-          'Camera optical frame orientation in the world frame, quaternion (x, y, z, w)'),
-    _spec('urdf_path', 'string', '', '', None, None, 'Arm URDF for the self-filter; empty = package arm'),
-    _spec('world_frame', 'string', 'world', '', None, None, 'The arm base frame'),
-    _spec('self_filter', 'bool', True, '', None, None, 'Remove the arm from the depth image'),
-    _spec('background_file', 'string', '', '', None, None, 'Background depth .npz to load; empty = learn'),
-    _spec('publish_debug_image', 'bool', False, '', None, None, 'Publish mvee/debug_image'),
-    _spec('image_reliability', 'string', 'best_effort', '', None, None,
-          'QoS of the image subscription: best_effort (matches any camera driver) or reliable (loses '
-          'no frame of a reliable publisher such as sim_node; does not match a best-effort one)'),
-    _spec('camera_rate', 'double', 0.0, 'Hz', 0.0, 1000.0,
-          'The camera frame rate, to count frames lost before they reached the node (gaps in the '
-          'image stamps); 0 = estimate it from the stamps'),
+INTERFACE = NodeInterface(
+    name='perception_node',
+    summary=__doc__.split('\n\n')[0],
+    topics=(
+        Topic('in', 'camera/depth/image_raw', 'sensor_msgs/Image', image_intake_qos(False),
+              '16UC1 (mm) or 32FC1 (m); reliable with image_reliability:=reliable; newest frame only'),
+        Topic('in', 'camera/depth/camera_info', 'sensor_msgs/CameraInfo', SENSOR_QOS, 'K and the image size'),
+        Topic('in', 'joint_states', 'sensor_msgs/JointState', STATE_INTAKE_QOS,
+              'for the self-filter (the state nearest each image stamp)'),
+        Topic('out', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS,
+              'capsules, boxes, velocities, skeleton; stamped with the image time'),
+        Topic('out', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS,
+              'the same primitives, one record each (what controller_node reads)'),
+        Topic('out', 'mvee/segment_distances', 'sensor_msgs/PointCloud2', STATE_QOS,
+              'per arm segment at the image time (needs self_filter)'),
+        Topic('out', 'mvee/debug_image', 'sensor_msgs/Image', SENSOR_QOS, 'rgb8, publish_debug_image:=true'),
+        Topic('out', '/diagnostics', 'diagnostic_msgs/DiagnosticArray', STATE_QOS, 'frame counts, 1 Hz'),
+    ),
+    schema=(('perception.yaml', 'perception_node'), ('perception.yaml', 'perception')),
 )
 
 #: Statistics line: at most this often while frames come (s, steady clock) ...
@@ -98,30 +99,35 @@ NO_FRAMES_WARNING = 5.0
 
 
 def _build(values: dict) -> SimpleNamespace:
+    """Every value is valid on its own (the schema's rules); this checks how they fit together."""
     perception_names = {spec.name for spec in parameter_schema()}
     perception = PerceptionParameters.from_dict({k: v for k, v in values.items() if k in perception_names})
     node = {k: v for k, v in values.items() if k not in perception_names}
-    position = np.asarray(node['camera_position'], dtype=np.float64)
-    quaternion = np.asarray(node['camera_orientation'], dtype=np.float64)
-    if position.shape != (3,) or quaternion.shape != (4,):
-        raise ValueError("parameters 'camera_position' (3 values) and 'camera_orientation' (4 values, x y z w) "
-                         f'have wrong lengths: {position.size}, {quaternion.size}')
-    extrinsics = CameraExtrinsics.from_pose(position, quaternion)  # validates the quaternion
-    if node['image_reliability'] not in ('best_effort', 'reliable'):
-        raise ValueError(f"parameter 'image_reliability' must be best_effort or reliable, got {node['image_reliability']!r}")
+    try:
+        extrinsics = CameraExtrinsics.from_pose(node['camera_position'], node['camera_orientation'])
+    except ValueError as error:
+        raise ParameterError('camera_orientation', node['camera_orientation'], 'norm 1', str(error)) from None
     return SimpleNamespace(perception=perception, extrinsics=extrinsics, **node)
 
 
 class PerceptionNode(Node):
-    """The perception pipeline as a ROS 2 node; see the module docstring."""
+    """The perception pipeline as a ROS 2 node; see the module docstring.
+
+    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up
+    parameter is invalid.
+    """
+
+    INTERFACE = INTERFACE
 
     def __init__(self, model: ArmModel | None = None, *, node_name: str = 'perception_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
-        specs = list(NODE_PARAMETERS) + list(parameter_schema())
-        self._params = TypedParameters(self, specs, _build, on_change=self._on_parameters)
+        self._params = TypedParameters(self, INTERFACE.specs(), _build, on_change=self._on_parameters)
         s = self._params.value
-        self.model = model or ArmModel.from_urdf(s.urdf_path or default_urdf_path())
+        if model is None:
+            with parameter_guard('urdf_path', s.urdf_path, 'a readable URDF of a 7-joint serial arm'):
+                model = ArmModel.from_urdf(s.urdf_path or default_urdf_path())
+        self.model = model
         self.joint_names = list(self.model.joint_names)
         self._history = JointHistory(s.perception.joint_history_size, len(self.joint_names))
         self._intrinsics = None
@@ -131,6 +137,7 @@ class PerceptionNode(Node):
         self.stats = FrameStats(1.0 / s.camera_rate if s.camera_rate > 0 else None)
         self._pending = None            # (msg, stamp, depth, started) waiting for its joint state
         self._waiting_for_info = None   # (msg, started): came before any camera_info
+        self._first_image_wall = None   # steady seconds of the first depth image
         self._processing_times = []
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_frame_wall = None    # steady seconds of the last frame taken
@@ -180,6 +187,16 @@ class PerceptionNode(Node):
     def _report(self, final: bool = False):
         """Once a second: the diagnostics; the statistics line when due (see the docstring)."""
         now = time.monotonic()
+        waited = None if self._first_image_wall is None else now - self._first_image_wall
+        if waited is not None and waited >= self.settings.startup_wait_timeout:
+            if self._intrinsics is None:
+                self.problems.report('no_camera_info', f'no camera_info on camera/depth/camera_info {waited:.0f} s '
+                                     'after the first depth image; the frames wait for it (does the camera '
+                                     'driver publish it? is the topic remapped like the image?)', warn=True)
+            elif self.settings.self_filter and self._history.latest_stamp is None:
+                self.problems.report('no_joint_state', f'no joint_states {waited:.0f} s after the first depth '
+                                     'image; the self-filter needs them (remap joint_states, or '
+                                     'self_filter:=false with no robot in view)', warn=True)
         mark = (self.stats.received, self.stats.processed)
         news = mark != self._line_mark
         quiet = self._last_frame_wall is None or now - self._last_frame_wall >= QUIET_PERIOD
@@ -326,13 +343,16 @@ class PerceptionNode(Node):
         self.stats.supersede(len(frames) - 1)
         msg = frames[-1]
         self._last_frame_wall = time.monotonic()
+        if self._first_image_wall is None:
+            self._first_image_wall = self._last_frame_wall
         self._hardware_id = msg.header.frame_id
         self._take_joint_states()
         if self._intrinsics is None:
-            # A camera's first image can come just before its camera_info: the newest frame
-            # waits for it, an older one waiting is dropped.
+            # A camera's first images can come before its camera_info (an ordinary start-up
+            # race, not an error): the newest frame waits for it, an older one waiting is
+            # counted as dropped; _report warns once if none has come after startup_wait_timeout.
             if self._waiting_for_info is not None:
-                self._drop('no_camera_info', 'depth image dropped: no camera_info received yet')
+                self.stats.drop('no_camera_info')
             self._waiting_for_info = (msg, started)
             self._count_pending()
             return
@@ -387,6 +407,12 @@ class PerceptionNode(Node):
         s = self.settings
         skeleton = None
         if s.self_filter:
+            if self._history.latest_stamp is None:
+                # no joint state yet: an ordinary start-up race (the camera came up first), not
+                # an error; counted, and _report warns if it lasts startup_wait_timeout
+                self.stats.drop('self_filter')
+                return
+            self.problems.clear('no_joint_state', 'joint_states received')
             try:
                 _, q = self._history.nearest(stamp, s.perception.joint_state_tolerance)
             except ValueError as error:
@@ -436,9 +462,9 @@ def create_node(**kwargs) -> PerceptionNode:
     return PerceptionNode(**kwargs)
 
 
-def main(args=None):
-    run_node(PerceptionNode, args)
+def main(args=None) -> int:
+    return run_node(PerceptionNode, args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
