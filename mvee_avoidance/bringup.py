@@ -7,7 +7,9 @@ Two ways, for two needs:
 - ``single``: all nodes in this process on one executor (DESIGN.md convention 5); handy for a
   debugger, and what the in-process tests use.
 
-``mvee_bringup`` (console script) runs either until Ctrl-C. The parameters of each node come
+``mvee_bringup`` (console script) runs either until Ctrl-C or SIGTERM, which stop every node
+(exit code 0). In ``processes`` mode each node's output goes to ``<log folder>/<node>.log``
+(kept; the folder is printed at start) and to the console with the node's name in front. The parameters of each node come
 from config/ (the nodes read their own schemas) plus what :func:`system_parameters` derives
 from the simulation config so that the nodes agree (camera pose, frames, sim time).
 """
@@ -18,7 +20,7 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,29 +93,82 @@ def write_params_file(nodes: list[NodeLaunch], folder: Path) -> Path:
     return path
 
 
-class ProcessGroup:
-    """The nodes as child processes; ``stop()`` sends SIGINT, then SIGTERM, then SIGKILL."""
+def default_log_dir() -> Path:
+    """A new folder for one bringup's logs: ``$ROS_LOG_DIR`` (else ``$ROS_HOME/log``, else
+    ``~/.ros/log``) / ``mvee_bringup_<YYYY-mm-dd-HH-MM-SS>_<pid>``, as ROS 2 names its log folders."""
+    base = os.environ.get('ROS_LOG_DIR') or (Path(os.environ['ROS_HOME']) / 'log' if os.environ.get('ROS_HOME')
+                                             else Path.home() / '.ros' / 'log')
+    return Path(base) / f'mvee_bringup_{time.strftime("%Y-%m-%d-%H-%M-%S")}_{os.getpid()}'
 
-    def __init__(self, nodes: list[NodeLaunch], env: dict | None = None, log_dir: Path | None = None):
-        self._tmp = tempfile.TemporaryDirectory(prefix='mvee_bringup_')
-        params = write_params_file(nodes, Path(self._tmp.name))
-        self.log_dir = Path(log_dir) if log_dir else Path(self._tmp.name)
+
+def _die_with_parent():
+    """In a child before exec: SIGTERM it when bringup dies (even by SIGKILL); Linux only."""
+    if _LIBC is not None:
+        _LIBC.prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+
+
+try:
+    import ctypes
+    _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith('linux') else None
+except OSError:   # pragma: no cover
+    _LIBC = None
+
+
+class ProcessGroup:
+    """The nodes as child processes, their output in ``log_dir/<node>.log`` (kept).
+
+    Parameters
+    ----------
+    nodes : list of NodeLaunch
+    env : dict, optional
+        The children's environment (default: :func:`loopback_environment`).
+    log_dir : path, optional
+        Folder for the logs and the parameters file (created; default :func:`default_log_dir`).
+    echo : bool
+        Also print every line of every node on this process's stdout, prefixed ``[<node>] ``.
+
+    ``stop()`` sends SIGINT, then SIGTERM, then SIGKILL, each after a timeout; the children also
+    get SIGTERM when this process dies.
+    """
+
+    def __init__(self, nodes: list[NodeLaunch], env: dict | None = None, log_dir: Path | None = None,
+                 echo: bool = False):
+        self.log_dir = Path(log_dir) if log_dir else default_log_dir()
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.params_file = write_params_file(nodes, self.log_dir)
         self.processes: dict[str, subprocess.Popen] = {}
-        self._logs = []
+        self._echo = echo
+        self._print_lock = threading.Lock()
+        self._readers = []
         for node in nodes:
-            log = open(self.log_dir / f'{node.name}.log', 'w')
-            self._logs.append(log)
-            command = [sys.executable, '-u', '-m', node.module, '--ros-args', '--params-file', str(params)]
-            self.processes[node.name] = subprocess.Popen(
-                command, env=env or loopback_environment(), stdout=log, stderr=subprocess.STDOUT,
-                start_new_session=True)
+            command = [sys.executable, '-u', '-m', node.module, '--ros-args', '--params-file', str(self.params_file)]
+            process = subprocess.Popen(
+                command, env=env or loopback_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent)
+            self.processes[node.name] = process
+            reader = threading.Thread(target=self._copy_output, args=(node.name, process), daemon=True,
+                                      name=f'log {node.name}')
+            reader.start()
+            self._readers.append(reader)
+
+    def _copy_output(self, name: str, process: subprocess.Popen) -> None:
+        """Every line of one child to its log file (and, with echo, to stdout with its name)."""
+        with open(self.log_dir / f'{name}.log', 'w', encoding='utf-8') as log:
+            for raw in process.stdout:
+                line = raw.decode('utf-8', errors='replace').rstrip('\n')
+                log.write(line + '\n')
+                log.flush()
+                if self._echo:
+                    with self._print_lock:
+                        print(f'[{name}] {line}', flush=True)
+        process.stdout.close()
 
     def poll(self) -> dict:
         """{name: exit code} of the nodes that have exited."""
         return {name: p.returncode for name, p in self.processes.items() if p.poll() is not None}
 
     def stop(self, timeout_s: float = 10.0) -> dict:
+        """Stop every node (SIGINT, then SIGTERM, then SIGKILL) and return {name: exit code}."""
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             alive = [p for p in self.processes.values() if p.poll() is None]
             if not alive:
@@ -135,11 +190,9 @@ class ProcessGroup:
             deadline = time.monotonic() + timeout_s
             while time.monotonic() < deadline and any(p.poll() is None for p in alive):
                 time.sleep(0.05)
-        for log in self._logs:
-            log.close()
-        codes = {name: p.returncode for name, p in self.processes.items()}
-        self._tmp.cleanup()
-        return codes
+        for reader in self._readers:
+            reader.join(timeout=5.0)
+        return {name: p.returncode for name, p in self.processes.items()}
 
     def log_tail(self, name: str, lines: int = 20) -> str:
         path = self.log_dir / f'{name}.log'
@@ -159,47 +212,98 @@ def build_nodes_in_process(nodes: list[NodeLaunch], context=None) -> list:
     return built
 
 
-def main(args=None) -> int:
-    parser = argparse.ArgumentParser(prog='mvee_bringup', description=__doc__.splitlines()[0])
-    parser.add_argument('--mode', choices=('processes', 'single'), default='processes')
-    parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
-    parser.add_argument('--scenario', help='paper | reach | walk | random')
-    parser.add_argument('--seed', type=int)
-    parser.add_argument('--no-avoidance', action='store_true', help='task force only (shows contact)')
-    parser.add_argument('--real-time-factor', type=float, default=1.0,
-                        help='sim speed: 1 = real time, 2 = twice as fast, 0 = as fast as possible')
-    options = parser.parse_args(args)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    nodes = system_parameters(options.sim_config, options.scenario, options.seed,
-                              not options.no_avoidance, options.real_time_factor)
-    if options.mode == 'processes':
-        group = ProcessGroup(nodes)
-        print(f'mvee_bringup: started {", ".join(group.processes)}; logs in {group.log_dir}; Ctrl-C stops')
-        try:
-            while not group.poll():
-                time.sleep(0.2)
-            print(f'mvee_bringup: a node exited: {group.poll()}', file=sys.stderr)
-        except KeyboardInterrupt:
-            pass
-        codes = group.stop()
-        return 0 if all(code in (0, -signal.SIGINT) for code in codes.values()) else 1
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _run_processes(nodes: list[NodeLaunch], log_dir) -> int:
+    group = ProcessGroup(nodes, log_dir=log_dir, echo=True)
+    pids = ', '.join(f'{name} (pid {p.pid})' for name, p in group.processes.items())
+    print(f'mvee_bringup: started {pids}; logs in {group.log_dir}; Ctrl-C or SIGTERM stops', flush=True)
+    exited = {}
+    try:
+        while not exited:
+            time.sleep(0.2)
+            exited = group.poll()
+    except KeyboardInterrupt:
+        pass
+    # the stop escalates by itself (SIGINT, SIGTERM, SIGKILL): further requests are not needed
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if exited:
+        print(f'mvee_bringup: {", ".join(f"{n} exited with code {c}" for n, c in exited.items())}; '
+              'stopping the others', file=sys.stderr, flush=True)
+    codes = group.stop()
+    failed = {name: code for name, code in codes.items() if code != 0}
+    if failed:
+        print(f'mvee_bringup: exit codes {failed}; logs in {group.log_dir}', file=sys.stderr, flush=True)
+        return 1
+    print(f'mvee_bringup: every node stopped; logs in {group.log_dir}', flush=True)
+    return 0
+
+
+def _run_single(nodes: list[NodeLaunch]) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-    rclpy.init()
-    built = build_nodes_in_process(nodes)
-    executor = MultiThreadedExecutor()
-    for node in built:
-        executor.add_node(node)
+    from rclpy.signals import SignalHandlerOptions
+
+    from mvee_avoidance.nodes.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
+    stop = []
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    built = []
+    executor = None
+    code = 0
     try:
-        executor.spin()
+        built = build_nodes_in_process(nodes)
+        executor = MultiThreadedExecutor()
+        for node in built:
+            executor.add_node(node)
+        handler = lambda signum, frame: stop.append(signum)  # noqa: E731 (ends the loop below)
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except InvalidParameters as error:
+        print(f'mvee_bringup: {error}', file=sys.stderr, flush=True)
+        code = EXIT_INVALID_PARAMETERS
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if executor is not None:
+            executor.shutdown()
         for node in built:
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
+
+
+def main(args=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='mvee_bringup', formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=__doc__.split('\n\n')[0] + '\n\n' + __doc__.split('\n\n', 1)[1].strip(),
+        epilog='nodes and their topics and parameters: sim_node --help, perception_node --help, '
+               'controller_node --help')
+    parser.add_argument('--mode', choices=('processes', 'single'), default='processes',
+                        help='processes (default): one process per node; single: all in this process')
+    parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
+    parser.add_argument('--scenario', help='paper | reach | walk | random')
+    parser.add_argument('--seed', type=int, help='seed of the people\'s motions and the camera noise')
+    parser.add_argument('--no-avoidance', action='store_true', help='task force only (shows contact)')
+    parser.add_argument('--real-time-factor', type=float, default=1.0,
+                        help='sim speed: 1 = real time (default), 2 = twice as fast, 0 = as fast as possible')
+    parser.add_argument('--log-dir', help='folder for the node logs and the parameters file (kept; default '
+                        '$ROS_LOG_DIR or ~/.ros/log /mvee_bringup_<time>_<pid>)')
+    options = parser.parse_args(args)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    signal.signal(signal.SIGTERM, _raise_interrupt)   # SIGTERM stops like Ctrl-C
+    nodes = system_parameters(options.sim_config, options.scenario, options.seed,
+                              not options.no_avoidance, options.real_time_factor)
+    if options.mode == 'processes':
+        return _run_processes(nodes, options.log_dir)
+    return _run_single(nodes)
 
 
 if __name__ == '__main__':
