@@ -377,7 +377,12 @@ def _account(summary: ProcessSummary, result, messages) -> None:
 
 
 def parse_args(args=None):
-    parser = argparse.ArgumentParser(prog='mvee_process_bag', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog='mvee_process_bag', description=__doc__.splitlines()[0],
+        epilog=f'reads (bag): --image-topic (sensor_msgs/Image), --info-topic (sensor_msgs/CameraInfo), '
+               f'--joint-topic (sensor_msgs/JointState); writes (new bag): {OBSTACLES_TOPIC} '
+               f'(visualization_msgs/MarkerArray), {DISTANCES_TOPIC} (sensor_msgs/PointCloud2). No DDS. '
+               'The perception parameters, their defaults, units and ranges: perception_node --help.')
     parser.add_argument('bag', help='input rosbag2 folder (depth images, camera info, joint states)')
     parser.add_argument('out', help='output bag folder to create')
     parser.add_argument('--camera-position', nargs=3, type=float, metavar=('X', 'Y', 'Z'),
@@ -388,9 +393,9 @@ def parse_args(args=None):
     parser.add_argument('--urdf', help='arm URDF for the self-filter (default: the package arm)')
     parser.add_argument('--no-self-filter', action='store_true', help='do not remove the arm (no distances)')
     parser.add_argument('--sim-config', help='simulation YAML whose camera gives the default pose')
-    parser.add_argument('--image-topic', default=IMAGE_TOPIC)
-    parser.add_argument('--info-topic', default=INFO_TOPIC)
-    parser.add_argument('--joint-topic', default=JOINT_TOPIC)
+    parser.add_argument('--image-topic', default=IMAGE_TOPIC, help='depth images in the bag (default %(default)s)')
+    parser.add_argument('--info-topic', default=INFO_TOPIC, help='camera info in the bag (default %(default)s)')
+    parser.add_argument('--joint-topic', default=JOINT_TOPIC, help='joint states in the bag (default %(default)s)')
     return parser.parse_args(args)
 
 

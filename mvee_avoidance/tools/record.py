@@ -36,6 +36,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from mvee_avoidance.bag_io import BagWriter, message_class
 from mvee_avoidance.nodes.common import SENSOR_QOS
+from mvee_avoidance.nodes.interface import qos_text
 
 DEFAULT_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')
 #: Types of the default topics, so they are subscribed before any publisher exists.
@@ -167,7 +168,12 @@ class Recorder(Node):
 
 
 def parse_args(args=None):
-    parser = argparse.ArgumentParser(prog='mvee_record', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog='mvee_record', description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='topics (in): each of --topics, with its type as discovered; QoS: images\n'
+               f'  {qos_text(SENSOR_QOS)} ({qos_text(RELIABLE_IMAGE_QOS)} with --reliable-images), others\n'
+               f'  {qos_text(RECORD_STATE_QOS)} ({qos_text(RECORD_BEST_EFFORT_QOS)} when every publisher is '
+               'best effort)')
     parser.add_argument('-o', '--output', help='bag folder to create (default: rosbag2_<date-time>)')
     parser.add_argument('--topics', nargs='+', default=list(DEFAULT_TOPICS), metavar='TOPIC',
                         help='topics to record (default: %(default)s)')

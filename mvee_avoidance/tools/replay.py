@@ -59,6 +59,7 @@ from sensor_msgs.msg import Image
 
 from mvee_avoidance.bag_io import message_class, read_bag
 from mvee_avoidance.nodes.common import IMAGE_QOS, STATE_QOS
+from mvee_avoidance.nodes.interface import qos_text
 
 #: STATE_QOS (reliable, volatile) with a deeper history: a reliable writer can only resend
 #: what it still holds, and joint states come at up to 1000 Hz when replayed fast.
@@ -472,7 +473,12 @@ class BagPlayer(Node):
 
 
 def parse_args(args=None):
-    parser = argparse.ArgumentParser(prog='mvee_replay', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog='mvee_replay', description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='topics (out): every topic of the bag (or --topics) with its recorded type; QoS: images\n'
+               f'  {qos_text(IMAGE_QOS)}, others {qos_text(REPLAY_STATE_QOS)}; /clock with --clock.\n'
+               'topics (in): --output-topic (sensor_msgs/PointCloud2, default mvee/obstacle_primitives), '
+               'only its stamp')
     parser.add_argument('bag', help='rosbag2 folder (mcap or sqlite3)')
     parser.add_argument('--rate', type=float, default=1.0,
                         help='speed factor: 1 = as recorded, 2 = twice as fast, 0 = as fast as possible')
