@@ -6,7 +6,8 @@
 # (controller.yaml, perception.yaml, sim_node.yaml) and read by one loader and rule engine,
 # mvee_avoidance.core.parameter_schema: every parameter has a type, a default_value, a unit, a
 # description and validation rules (gt<>, gt_eq<>, lt_eq<>, bounds<> inclusive, one_of<>,
-# fixed_size<>, element_bounds<>). controller_node declares its ROS parameters from this file
+# fixed_size<>, element_bounds<>) and, for what is only read at start-up, read_only: true.
+# controller_node declares its ROS parameters from this file
 # (descriptions, units and ranges in `ros2 param describe`, `controller_node --help`);
 # mvee_avoidance.core.controller_params.ControllerParameters holds the same defaults and rules
 # for the control law (test/test_mvee.py keeps the two identical). Symbols refer to METHOD.md
@@ -286,6 +287,7 @@ controller_node:
     default_value: ""
     unit: ""
     description: "URDF of the arm; empty = the package arm (urdf/mvee_arm.urdf)."
+    read_only: true
   world_frame:
     type: string
     default_value: world
@@ -296,6 +298,7 @@ controller_node:
     default_value: [0.0, -0.65, 0.45]
     unit: m
     description: "Initial goal of the tool point (x, y, z) in the arm base frame; goal_pose replaces it."
+    read_only: true
     validation:
       fixed_size<>: [3]
       element_bounds<>: [-10.0, 10.0]
@@ -318,5 +321,6 @@ controller_node:
     default_value: primitives
     unit: ""
     description: "primitives: read mvee/obstacle_primitives (compact PointCloud2, cheap at 500 Hz); markers: read mvee/obstacles (the MarkerArray, for a perception that only publishes it)."
+    read_only: true
     validation:
       one_of<>: [[primitives, markers]]

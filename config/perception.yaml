@@ -11,6 +11,7 @@
 #     description: what it does
 #     validation: rules that must all hold, e.g. bounds<>: [lo, hi] (inclusive), gt<>: [v],
 #       gt_eq<>: [v], lt_eq<>: [v], one_of<>: [[a, b]], fixed_size<>: [n], element_bounds<>: [lo, hi]
+#     read_only: true, for what is only read at start-up (optional)
 # The `perception` namespace is the pipeline (mvee_avoidance.core.perception_parameters
 # .PerceptionParameters); `perception_node` holds the node's own parameters. perception_node
 # declares both as ROS parameters (descriptions, units and ranges in `ros2 param describe`,
@@ -41,6 +42,7 @@ perception_node:
     default_value: ""
     unit: ""
     description: "Arm URDF for the self-filter; empty = the package arm (urdf/mvee_arm.urdf)."
+    read_only: true
   world_frame:
     type: string
     default_value: world
@@ -66,6 +68,7 @@ perception_node:
     default_value: best_effort
     unit: ""
     description: "QoS of the image subscription: best_effort (matches any camera driver) or reliable (loses no frame of a reliable publisher such as sim_node; does not match a best-effort one)."
+    read_only: true
     validation:
       one_of<>: [[best_effort, reliable]]
   camera_rate:

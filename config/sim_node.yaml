@@ -4,7 +4,8 @@
 #
 # The schema vocabulary of generate_parameter_library, shared by every config/*.yaml schema
 # (controller.yaml, perception.yaml, sim_node.yaml) and read by one loader and rule engine,
-# mvee_avoidance.core.parameter_schema (type, default_value, unit, description, validation).
+# mvee_avoidance.core.parameter_schema (type, default_value, unit, description, validation;
+# read_only: true for what is only read at start-up).
 # A ROS 2 parameter file overriding some of them:
 #   sim_node:
 #     ros__parameters:
@@ -16,16 +17,19 @@ sim_node:
     default_value: ""
     unit: ""
     description: "Simulation YAML merged over config/sim.yaml (only the keys that differ); empty = config/sim.yaml alone."
+    read_only: true
   scenario:
     type: string
     default_value: ""
     unit: ""
     description: "paper | reach | walk | random, or a comma list of them (one person each); empty = the config's."
+    read_only: true
   seed:
     type: int
     default_value: -1
     unit: ""
     description: "Seed of the random motions and of the camera noise; -1 = the config's."
+    read_only: true
     validation:
       bounds<>: [-1, 2147483647]
   physics_rate:
@@ -33,6 +37,7 @@ sim_node:
     default_value: 0.0
     unit: Hz
     description: "Physics step rate; 0 = the config's (240 Hz by default)."
+    read_only: true
     validation:
       bounds<>: [0.0, 10000.0]
   real_time_factor:
@@ -47,6 +52,7 @@ sim_node:
     default_value: false
     unit: ""
     description: "Advance only after each joint command, and past a camera frame only once perception's obstacles for it arrived: the outcome does not depend on the machine's speed."
+    read_only: true
   lock_step_period:
     type: double
     default_value: 0.002
@@ -73,6 +79,7 @@ sim_node:
     default_value: 500.0
     unit: Hz
     description: "Rate of joint_states (at most the physics rate)."
+    read_only: true
     validation:
       bounds<>: [1.0, 10000.0]
   publish_ground_truth:
@@ -85,6 +92,7 @@ sim_node:
     default_value: 30.0
     unit: Hz
     description: "Rate of the ground-truth topics."
+    read_only: true
     validation:
       bounds<>: [0.1, 1000.0]
   world_frame:

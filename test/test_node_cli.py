@@ -178,9 +178,13 @@ def test_descriptors_carry_description_unit_rules_and_range(ros_context):
         assert (frames.from_value, frames.to_value) == (2, 30)
         assert node.get_parameter('repulsion_max').value == 80.0 and node.settings.law.repulsion_max == 80.0
         # a change at run time is validated as at start-up and rejected with the rule
-        result = node.set_parameters([Parameter('obstacle_source', value='lidar')])[0]
-        assert not result.successful and "'obstacle_source' = 'lidar' violates one_of<>" in result.reason
-        assert node.settings.obstacle_source == 'primitives'
+        result = node.set_parameters([Parameter('method', value='rrt')])[0]
+        assert not result.successful and "'method' = 'rrt' violates one_of<>: [[mvee, apf, attraction_only]]" \
+            in result.reason
+        assert node.settings.law.method == 'mvee'
+        # what is read only at start-up is read-only
+        assert node.describe_parameter('obstacle_source').read_only
+        assert not node.set_parameters([Parameter('obstacle_source', value='markers')])[0].successful
     finally:
         node.destroy_node()
 

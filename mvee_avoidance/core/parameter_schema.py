@@ -11,6 +11,7 @@ generate_parameter_library, plus a ``unit``::
         description: "what it does"
         validation:        # optional; every rule must hold
           bounds<>: [0.0, 1.0]
+        read_only: true    # optional: set at start-up only (ros2 param set is refused)
 
 Rules (generate_parameter_library's names and argument lists): ``bounds<>: [lo, hi]``
 (inclusive), ``gt<>: [v]``, ``gt_eq<>: [v]``, ``lt<>: [v]``, ``lt_eq<>: [v]``,

@@ -98,6 +98,7 @@ def help_text(interface: NodeInterface, width: int = 100) -> str:
     for spec in interface.specs():
         unit = f' {spec.unit_text}' if spec.unit_text else ''
         rules = f'; {spec.rules_text()}' if spec.validation else ''
-        lines.append(f'  {spec.name} ({spec.type}, default {value_text(spec.default)}{unit}{rules})')
+        fixed = '; read-only' if spec.read_only else ''
+        lines.append(f'  {spec.name} ({spec.type}, default {value_text(spec.default)}{unit}{rules}{fixed})')
         lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6, subsequent_indent=' ' * 6))
     return '\n'.join(lines)

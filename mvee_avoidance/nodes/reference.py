@@ -38,6 +38,8 @@ def parameter_table(specs) -> str:
     rows = ['| parameter | type | default | unit | valid values | description |', '|---|---|---|---|---|---|']
     for spec in specs:
         rules = f'`{_cell(spec.rules_text())}`' if spec.validation else ''
+        if spec.read_only:
+            rules = f'{rules}, read-only' if rules else 'read-only'
         rows.append(f'| `{spec.name}` | {spec.type} | `{_cell(value_text(spec.default))}` | '
                     f'{_cell(spec.unit_text)} | {rules} | {_cell(spec.description)} |')
     return '\n'.join(rows)
