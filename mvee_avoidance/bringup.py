@@ -9,9 +9,10 @@ Two ways, for two needs:
 
 ``mvee_bringup`` (console script) runs either until Ctrl-C or SIGTERM, which stop every node
 (exit code 0). In ``processes`` mode each node's output goes to ``<log folder>/<node>.log``
-(kept; the folder is printed at start) and to the console with the node's name in front. The parameters of each node come
-from config/ (the nodes read their own schemas) plus what :func:`system_parameters` derives
-from the simulation config so that the nodes agree (camera pose, frames, sim time).
+(kept; the folder is printed at start) and to the console with the node's name in front.
+The parameters of each node come from config/ (the nodes read their own schemas) plus what
+:func:`system_parameters` derives from the simulation config so that the nodes agree (camera
+pose, frames, sim time).
 """
 from __future__ import annotations
 
@@ -273,6 +274,12 @@ def _run_single(nodes: list[NodeLaunch]) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if executor is not None:
+            # the callbacks still running in the pool finish before their nodes are destroyed
+            # (Executor.shutdown does not wait for them in this rclpy); else they fail on a
+            # destroyed entity ("exception was never retrieved")
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and any(not f.done() for f in list(getattr(executor, '_futures', []))):
+                time.sleep(0.01)
             executor.shutdown()
         for node in built:
             node.destroy_node()

@@ -374,3 +374,20 @@ def test_bringup_stops_every_node_on_a_signal_exits_0_and_logs_no_error(sig, unt
         log = (logs / f'{name}.log').read_text().splitlines()
         assert log and log == [line[len(name) + 3:] for line in lines if line.startswith(f'[{name}] ')]
     assert (logs / 'mvee_params.yaml').is_file()
+
+
+def test_bringup_in_one_process_stops_on_sigterm_without_error():
+    """--mode single: the three nodes on one multi-threaded executor; callbacks still running
+    when the stop comes must finish before their nodes are destroyed."""
+    bringup = Running([BIN / 'mvee_bringup', '--mode', 'single', '--sim-config', FAST_SIM])
+    try:
+        assert bringup.wait_for(lambda lines: any(re.search(r'\[perception_node\]: [1-9][0-9]* of [0-9]+ frames '
+                                                            r'processed', line) for line in lines), 240.0), \
+            bringup.lines[-30:]
+        bringup.process.send_signal(signal.SIGTERM)
+        code = bringup.finish()
+    finally:
+        bringup.kill()
+    assert code == 0, bringup.lines[-30:]
+    assert any('at shutdown:' in line for line in bringup.lines)     # perception's last line, at the stop
+    assert problems(bringup.lines) == [], problems(bringup.lines)

@@ -2,9 +2,9 @@
 
 config/perception.yaml (its ``perception`` namespace) is the single place where every perception
 threshold has its default, unit, description and validation rules, in the vocabulary of
-core/parameter_schema.py (whose rule engine checks every value). :class:`PerceptionParameters` holds one validated set of
-values; :func:`parameter_schema` exposes the schema so that a ROS node can declare every
-parameter with its description and range.
+core/parameter_schema.py (whose rule engine checks every value). :class:`PerceptionParameters`
+holds one validated set of values; :func:`parameter_schema` exposes the schema so that a ROS
+node can declare every parameter with its description and range.
 """
 from __future__ import annotations
 
