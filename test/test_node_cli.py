@@ -182,6 +182,10 @@ def test_descriptors_carry_description_unit_rules_and_range(ros_context):
         assert not result.successful and "'method' = 'rrt' violates one_of<>: [[mvee, apf, attraction_only]]" \
             in result.reason
         assert node.settings.law.method == 'mvee'
+        # a value the rules allow but this arm does not (the controller refuses it): rejected, still running
+        result = node.set_parameters([Parameter('posture', value=[0.0, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0])])[0]
+        assert not result.successful and 'posture is outside the joint limits' in result.reason
+        assert node.settings.law.posture == (0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0)
         # what is read only at start-up is read-only
         assert node.describe_parameter('obstacle_source').read_only
         assert not node.set_parameters([Parameter('obstacle_source', value='markers')])[0].successful
@@ -266,6 +270,9 @@ def test_help_exits_0_without_starting_ros_and_lists_every_parameter(executable,
 BAD_VALUES = [
     ('controller_node', ['-p', 'safety_index:=-1.0', '-p', 'repulsion_max:=80.0'],
      "controller_node: parameter 'safety_index' = -1.0 violates gt<>: [0.0] (must be > 0.0)"),
+    ('controller_node', ['-p', 'joint_limit_margin:=3.0'],
+     "controller_node: parameters 'posture' = [0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0], 'joint_limit_margin' = 3.0 "
+     "violate this arm's joint limits (joint_limit_margin 3.0 rad leaves no range for joint(s) [0, 1, 2, 3, 4, 5])"),
     ('perception_node', ['--params-file', '{params}'],
      "perception_node: parameter 'radius_inflation' = -0.1 violates bounds<>: [0.0, 1.0] (must be in [0.0, 1.0])"),
     ('sim_node', ['-p', 'depth_encoding:=rgb8'],
@@ -274,7 +281,7 @@ BAD_VALUES = [
 ]
 
 
-@pytest.mark.parametrize('executable, arguments, line', BAD_VALUES, ids=[b[0] for b in BAD_VALUES])
+@pytest.mark.parametrize('executable, arguments, line', BAD_VALUES, ids=[f'{b[0]}-{k}' for k, b in enumerate(BAD_VALUES)])
 def test_an_invalid_value_exits_2_with_one_line_naming_parameter_value_and_rule(executable, arguments, line,
                                                                                  tmp_path):
     params = tmp_path / 'params.yaml'     # the usual layout, several nodes in one file

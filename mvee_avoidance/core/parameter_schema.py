@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ['ParameterError', 'ParameterSpec', 'TYPES', 'RULES', 'check_value', 'closest_name',
-           'load_schema', 'load_namespaces', 'numeric_range', 'rule_text']
+           'load_schema', 'load_namespaces', 'numeric_range', 'rule_text', 'show_value']
 
 TYPES = ('double', 'int', 'bool', 'string', 'double_array', 'int_array', 'string_array')
 
@@ -61,11 +61,12 @@ class ParameterError(ValueError):
 
     def __init__(self, name: str, value, rule: str, meaning: str = ''):
         self.name, self.value, self.rule = name, value, rule
-        text = f'parameter {name!r} = {_show(value)} violates {rule}'
+        text = f'parameter {name!r} = {show_value(value)} violates {rule}'
         super().__init__(text + (f' ({meaning})' if meaning else ''))
 
 
-def _show(value) -> str:
+def show_value(value) -> str:
+    """A value on one line as messages show it (tuples as lists)."""
     if isinstance(value, tuple):
         value = list(value)
     return ' '.join(repr(value).split())

@@ -112,11 +112,13 @@ class ControllerNode(Node):
         self._params = TypedParameters(self, INTERFACE.specs(), _build_settings, on_change=self._on_parameters)
         settings = self._params.value
         if model is None:
-            with parameter_guard('urdf_path', settings.urdf_path, 'a readable URDF of a 7-joint serial arm'):
+            with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=settings.urdf_path):
                 model = ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
         self.model = model
         self.joint_names = list(self.model.joint_names)
-        controller = controller_for(self.model, settings.law)
+        with parameter_guard("this arm's joint limits", posture=settings.law.posture,
+                             joint_limit_margin=settings.law.joint_limit_margin):
+            controller = controller_for(self.model, settings.law)
         controller.warm_up()
         self._obstacle_topic = ('mvee/obstacles' if settings.obstacle_source == 'markers'
                                 else 'mvee/obstacle_primitives')

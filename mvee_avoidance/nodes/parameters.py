@@ -26,7 +26,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.node import Node
 
-from mvee_avoidance.core.parameter_schema import ParameterError, closest_name, load_schema, numeric_range
+from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema, numeric_range,
+                                                  show_value)
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -83,18 +84,25 @@ def _from_ros(value):
 
 
 @contextmanager
-def parameter_guard(name: str, value, rule: str):
-    """Turn a ValueError or OSError raised while *using* a parameter's value into a ParameterError.
+def parameter_guard(rule: str, **values):
+    """Turn a ValueError or OSError raised while *using* parameter values into InvalidParameters.
 
-    For values only their consumer can check (a URDF path, a config file): ``with
-    parameter_guard('urdf_path', path, 'a readable 7-DOF URDF'): ArmModel.from_urdf(path)``.
+    For what only the values' consumer can check (a URDF path, a config file, a posture
+    inside this arm's joint limits): ``with parameter_guard('a readable URDF',
+    urdf_path=path): ArmModel.from_urdf(path)`` raises ``InvalidParameters("parameter
+    'urdf_path' = '/x.urdf' violates a readable URDF (URDF file not found: '/x.urdf')")``.
     """
     try:
         yield
-    except ParameterError:
-        raise
+    except ParameterError as error:
+        raise InvalidParameters(str(error)) from None
     except (ValueError, OSError) as error:
-        raise InvalidParameters(str(ParameterError(name, value, rule, ' '.join(str(error).split())))) from None
+        reason = ' '.join(str(error).split())
+        if len(values) == 1:
+            ((name, value),) = values.items()
+            raise InvalidParameters(str(ParameterError(name, value, rule, reason))) from None
+        shown = ', '.join(f'{name!r} = {show_value(value)}' for name, value in values.items())
+        raise InvalidParameters(f'parameters {shown} violate {rule} ({reason})') from None
 
 
 class TypedParameters:
@@ -166,9 +174,9 @@ class TypedParameters:
                 return SetParametersResult(successful=False, reason=str(error))
         try:
             typed = self._build(values)
+            if self._on_change is not None:      # e.g. a new controller for the new law: may refuse it
+                self._on_change(typed)
         except ValueError as error:
-            return SetParametersResult(successful=False, reason=str(error))
+            return SetParametersResult(successful=False, reason=' '.join(str(error).split()))
         self.value = typed
-        if self._on_change is not None:
-            self._on_change(typed)
         return SetParametersResult(successful=True)

@@ -125,7 +125,7 @@ class PerceptionNode(Node):
         self._params = TypedParameters(self, INTERFACE.specs(), _build, on_change=self._on_parameters)
         s = self._params.value
         if model is None:
-            with parameter_guard('urdf_path', s.urdf_path, 'a readable URDF of a 7-joint serial arm'):
+            with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=s.urdf_path):
                 model = ArmModel.from_urdf(s.urdf_path or default_urdf_path())
         self.model = model
         self.joint_names = list(self.model.joint_names)

@@ -100,7 +100,7 @@ class SimNode(Node):
                 overrides.setdefault('scenario', {})['seed'] = int(s.seed)
             if s.physics_rate > 0:
                 overrides.setdefault('physics', {})['rate_hz'] = float(s.physics_rate)
-            with parameter_guard('config_file', s.config_file, 'a valid simulation YAML (config/sim.yaml keys)'):
+            with parameter_guard('a valid simulation YAML (config/sim.yaml keys)', config_file=s.config_file):
                 config = load_sim_config(s.config_file or None, overrides)
             from mvee_avoidance.sim.world import SimWorld
             world = SimWorld(config)
