@@ -306,7 +306,10 @@ def run_node(node_class, args=None) -> int:
     from mvee_avoidance.nodes.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
     interface = getattr(node_class, 'INTERFACE', None)
     if interface is not None and wants_help(args):
-        print(help_text(interface))
+        try:
+            print(help_text(interface), flush=True)
+        except BrokenPipeError:          # `--help | head`: the reader has all it wanted
+            sys.stdout = None
         return 0
 
     import rclpy
