@@ -306,6 +306,8 @@ def main(args=None) -> int:
     options = parser.parse_args(args)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     signal.signal(signal.SIGTERM, _raise_interrupt)   # SIGTERM stops like Ctrl-C
+    import faulthandler
+    faulthandler.register(signal.SIGUSR1, all_threads=True)   # where a stop hangs, on request
     nodes = system_parameters(options.sim_config, options.scenario, options.seed,
                               not options.no_avoidance, options.real_time_factor)
     if options.mode == 'processes':

@@ -74,8 +74,13 @@ class Running:
         try:
             code = self.process.wait(timeout_s)
         except subprocess.TimeoutExpired:
+            # every thread's stack (mvee_bringup and the nodes register faulthandler on SIGUSR1)
+            self.process.send_signal(signal.SIGUSR1)
+            time.sleep(2.0)
             self.process.kill()
-            raise
+            self._reader.join(10.0)
+            raise AssertionError(f'still running {timeout_s} s after the signal; last lines:\n'
+                                 + '\n'.join(self.lines[-80:])) from None
         self._reader.join(10.0)
         return code
 
