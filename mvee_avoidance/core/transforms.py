@@ -135,3 +135,75 @@ def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     right /= np.linalg.norm(right)
     down = np.cross(forward, right)
     return np.column_stack([right, down, forward])
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation of fixed-axis roll (about x), then pitch (about y), then yaw (about z), radians.
+
+    R = Rz(yaw) Ry(pitch) Rx(roll): the convention of URDF ``rpy``, tf2's ``setRPY`` and
+    ``static_transform_publisher``'s ``--roll --pitch --yaw``.
+    """
+    roll, pitch, yaw = _as_vector([roll, pitch, yaw], 3, 'roll, pitch, yaw')
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def matrix_to_rpy(rotation) -> np.ndarray:
+    """(roll, pitch, yaw) radians of a rotation, the inverse of :func:`rpy_to_matrix`.
+
+    Pitch is in [-pi/2, pi/2]; at pitch = +-pi/2 (gimbal lock) roll is taken as 0.
+    """
+    matrix = np.asarray(rotation, dtype=np.float64)
+    if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
+        raise ValueError(f'rotation must be a finite (3, 3) matrix, got shape {matrix.shape}')
+    pitch = np.arcsin(np.clip(-matrix[2, 0], -1.0, 1.0))
+    if abs(matrix[2, 0]) < 1.0 - 1e-12:
+        roll = np.arctan2(matrix[2, 1], matrix[2, 2])
+        yaw = np.arctan2(matrix[1, 0], matrix[0, 0])
+    else:
+        roll = 0.0
+        yaw = np.arctan2(-matrix[0, 1], matrix[1, 1])
+    return np.array([roll, pitch, yaw])
+
+
+#: How far from 1 a quaternion's norm given by a user may be (values rounded to 3 decimals
+#: stay inside it; a swapped or garbled quaternion does not).
+QUATERNION_NORM_TOLERANCE = 0.01
+
+
+def unit_quaternion(quaternion_xyzw, tolerance: float = QUATERNION_NORM_TOLERANCE) -> np.ndarray:
+    """``quaternion_xyzw`` (x, y, z, w) normalised; ValueError when its norm is not 1 +- ``tolerance``."""
+    q = _as_vector(quaternion_xyzw, 4, 'quaternion (x, y, z, w)')
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > tolerance:
+        raise ValueError(f'quaternion (x, y, z, w) must be unit length to {tolerance:g}, got norm {norm:.6g}')
+    return q / norm
+
+
+def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+    """(position (3,), unit quaternion (x, y, z, w)) from a pose written in one of the usual forms.
+
+    Parameters
+    ----------
+    values : sequence of 7 or 6 numbers
+        7: x y z qx qy qz qw (``static_transform_publisher``'s order); 6: x y z roll pitch yaw
+        (radians, fixed axes, see :func:`rpy_to_matrix`).
+    tolerance : float
+        See :func:`unit_quaternion`.
+
+    Raises
+    ------
+    ValueError
+        Another number of values, non-finite values, a quaternion that is not unit length.
+    """
+    array = np.asarray(values, dtype=np.float64).reshape(-1)
+    if array.size == 7:
+        return _as_vector(array[:3], 3, 'position'), unit_quaternion(array[3:], tolerance)
+    if array.size == 6:
+        return (_as_vector(array[:3], 3, 'position'),
+                matrix_to_quaternion(rpy_to_matrix(*_as_vector(array[3:], 3, 'roll, pitch, yaw'))))
+    raise ValueError(f'a pose is 7 values (x y z qx qy qz qw) or 6 (x y z roll pitch yaw), got {array.size}')

@@ -330,10 +330,11 @@ def _parse_camera(s: _Section) -> CameraConfig:
         raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip {[near, far]}')
     pose = s.section('pose')
     if 'eye' in pose.data:
-        from mvee_avoidance.sim.kinect import pose_from_look_at
+        from mvee_avoidance.core.transforms import look_at_rotation, matrix_to_quaternion
         try:
-            position, quaternion = pose_from_look_at(pose.vector('eye', 3), pose.vector('target', 3),
-                                                     pose.vector('up', 3))
+            position = pose.vector('eye', 3)
+            quaternion = matrix_to_quaternion(look_at_rotation(position, pose.vector('target', 3),
+                                                               pose.vector('up', 3)))
         except ValueError as error:
             raise ValueError(f'sim config: {where}.pose: {error}') from None
     else:
@@ -403,6 +404,22 @@ def parse_sim_config(data: dict) -> SimConfig:
     )
     top.finish()
     return config
+
+
+def default_camera() -> CameraConfig:
+    """The simulator's default camera (config/sim.yaml ``cameras[0]``), parsed and validated.
+
+    The one source of the default camera pose: sim_node renders from it, mvee_bringup gives
+    it to perception_node, and perception_node's own defaults (``camera_position``,
+    ``camera_orientation``, ``camera_frame``) are taken from it. Reads only that section (no
+    pybullet, no scenario), so a standalone perception_node can afford it.
+    """
+    with open(default_config_path(), encoding='utf-8') as stream:
+        data = yaml.safe_load(stream)
+    cameras = data.get('cameras') if isinstance(data, dict) else None
+    if not isinstance(cameras, list) or not cameras or not isinstance(cameras[0], dict):
+        raise ValueError(f'sim config: {default_config_path()} has no cameras[0]')
+    return _parse_camera(_Section(cameras[0], 'cameras[0]'))
 
 
 def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
