@@ -32,6 +32,7 @@ setup(
     entry_points={
         'console_scripts': [
             'arm_info = mvee_avoidance.tools.arm_info:main',
+            'mvee_camera_pose = mvee_avoidance.tools.camera_pose:main',
             'controller_node = mvee_avoidance.nodes.controller_node:main',
             'perception_node = mvee_avoidance.nodes.perception_node:main',
             'sim_node = mvee_avoidance.nodes.sim_node:main',
