@@ -290,9 +290,9 @@ controller_node:
     read_only: true
   world_frame:
     type: string
-    default_value: world
+    default_value: base_link
     unit: ""
-    description: "The arm base frame; goals must be given in it and the outputs are stamped with it."
+    description: "The robot base frame (REP 105 base_link): goals must be given in it, obstacles are expected in it (others get one warning and are used as they are) and the outputs are stamped with it."
   goal:
     type: double_array
     default_value: [0.0, -0.65, 0.45]

@@ -21,22 +21,42 @@
 #       self_filter: false
 #       radius_inflation: 0.02
 perception_node:
+  # The camera pose (the transform world_frame -> camera_frame, the camera's *optical* frame,
+  # REP 103: x right, y down, z forward). Its defaults are not written here: they are the
+  # simulator's default camera (config/sim.yaml cameras[0]; the empty lists below stand for it),
+  # filled in by perception_node, its --help and the README table. Give either camera_pose or
+  # camera_position + camera_orientation. With a full ROS install a static transform on
+  # /tf_static would be the usual source; this package does not read /tf_static (tf2_ros is not
+  # a dependency): give the same numbers here (see the README, "Use it with your robot").
+  camera_pose:
+    type: double_array
+    default_value: []
+    unit: m, rad
+    description: "Camera pose as a static transform world_frame -> camera_frame: 7 values x y z qx qy qz qw (static_transform_publisher's order) or 6 values x y z roll pitch yaw (radians, fixed axes as in URDF rpy); empty = camera_position and camera_orientation. When given it replaces them."
+    validation:
+      size_lt<>: [8]
+      element_bounds<>: [-100.0, 100.0]
   camera_position:
     type: double_array
-    default_value: [1.0, 1.9, 0.95]
+    default_value: []
     unit: m
-    description: "Camera optical frame position in the world frame (x, y, z)."
+    description: "Camera optical frame position in world_frame (x, y, z); default the simulator's camera (config/sim.yaml cameras[0]). Ignored when camera_pose is given."
     validation:
-      fixed_size<>: [3]
+      size_lt<>: [4]
       element_bounds<>: [-100.0, 100.0]
   camera_orientation:
     type: double_array
-    default_value: [0.0, 0.0, 0.0, 1.0]
+    default_value: []
     unit: "1"
-    description: "Camera optical frame orientation in the world frame, unit quaternion (x, y, z, w)."
+    description: "Camera optical frame orientation in world_frame, unit quaternion (x, y, z, w; norm 1 within 0.01, then normalised); default the simulator's camera. Ignored when camera_pose is given."
     validation:
-      fixed_size<>: [4]
+      size_lt<>: [5]
       element_bounds<>: [-1.0, 1.0]
+  camera_frame:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "The camera's optical frame id (child of the camera pose); depth images in another frame get one warning and are processed with this pose. Empty in the file = the simulator camera's frame_id (config/sim.yaml cameras[0])."
   urdf_path:
     type: string
     default_value: ""
@@ -45,9 +65,9 @@ perception_node:
     read_only: true
   world_frame:
     type: string
-    default_value: world
+    default_value: base_link
     unit: ""
-    description: "The arm base frame; the outputs are stamped with it."
+    description: "The robot base frame (REP 105 base_link; the parent of the camera pose): every output is in it and stamped with it."
   self_filter:
     type: bool
     default_value: true

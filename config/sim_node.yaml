@@ -97,9 +97,9 @@ sim_node:
       bounds<>: [0.1, 1000.0]
   world_frame:
     type: string
-    default_value: world
+    default_value: base_link
     unit: ""
-    description: "The arm base frame; joint-space and ground-truth outputs are stamped with it."
+    description: "The robot base frame (REP 105 base_link, the arm's base link in the simulated world); the ground-truth outputs are in it and stamped with it."
   duration:
     type: double
     default_value: 0.0

@@ -74,7 +74,8 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
     if seed is not None:
         sim['seed'] = int(seed)
     perception = {'use_sim_time': use_sim_time, 'camera_position': list(map(float, position)),
-                  'camera_orientation': list(map(float, quaternion)), 'image_reliability': 'reliable'}
+                  'camera_orientation': list(map(float, quaternion)), 'camera_frame': camera.frame_id,
+                  'image_reliability': 'reliable'}
     controller = {'use_sim_time': use_sim_time}
     if not avoidance:   # the same task motion with no avoidance at all: shows what it prevents
         controller.update(method='attraction_only', ssm_enabled=False)

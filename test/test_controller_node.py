@@ -58,6 +58,7 @@ class Rig:
         self.feed_joints = True
         self.feed_obstacles = True
         self.obstacles = OBSTACLE
+        self.obstacle_frame = 'base_link'
         self.peer.create_timer(0.005, self._feed_joints)
         self.peer.create_timer(0.03, self._feed_obstacles)
 
@@ -71,9 +72,10 @@ class Rig:
     def _feed_obstacles(self):
         if self.feed_obstacles:   # both encodings: the node reads the one its obstacle_source names
             now = self._now()
-            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, now, 'world'))
+            frame = self.obstacle_frame
+            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, now, frame))
             self.cloud_pub.publish(conversions.primitives_cloud_message(
-                self.obstacles, np.zeros((len(self.obstacles), 3)), now, 'world'))
+                self.obstacles, np.zeros((len(self.obstacles), 3)), now, frame))
 
     def spin_for(self, seconds):
         deadline = time.monotonic() + seconds
@@ -86,7 +88,7 @@ class Rig:
             self.executor.spin_once(timeout_sec=0.002)
         return predicate()
 
-    def goal(self, xyz, frame='world'):
+    def goal(self, xyz, frame='base_link'):
         msg = PoseStamped()
         msg.header.frame_id = frame
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in xyz)
@@ -181,6 +183,28 @@ def test_bad_goals_are_rejected_and_the_arm_holds(rig, goal, reason):
     assert rig.spin_until(lambda: rig.node.holding is None and moving(rig), 2.0)
 
 
+@pytest.mark.parametrize('source', ['primitives', 'markers'])
+def test_outputs_are_in_base_link_and_obstacles_from_another_frame_get_one_warning(ros_context, source):
+    rig = Rig(ros_context, obstacle_source=source)
+    try:
+        frames = []
+        rig.peer.create_subscription(PointCloud2, 'mvee/control_points', lambda m: frames.append(m.header.frame_id),
+                                     STATE_QOS)
+        assert rig.spin_until(lambda: moving(rig) and frames, 5.0), rig.log.lines
+        in_frame = lambda: [text for level, text in rig.log.lines if "in frame '" in text]  # noqa: E731
+        assert set(frames) == {'base_link'} and in_frame() == []
+        rig.obstacle_frame = 'camera_depth_optical_frame'
+        assert rig.spin_until(lambda: rig.node.problems.count('obstacle_frame') >= 3, 5.0), rig.log.lines
+        warnings = [text for level, text in rig.log.lines if level == 'warning' and text in in_frame()]
+        assert len(warnings) == 1 and "frame 'camera_depth_optical_frame', expected world_frame 'base_link'" \
+            in warnings[0], rig.log.lines
+        assert len(rig.node.supervisor.obstacles) == 1, 'used all the same'
+        rig.obstacle_frame = 'base_link'
+        assert rig.spin_until(lambda: not rig.node.problems.active('obstacle_frame'), 5.0)
+    finally:
+        rig.close()
+
+
 def test_malformed_markers_are_ignored_with_one_log_line(marker_rig):
     rig = marker_rig
     good = OBSTACLE
@@ -188,7 +212,7 @@ def test_malformed_markers_are_ignored_with_one_log_line(marker_rig):
     for _ in range(3):
         msg = conversions.primitives_to_marker_array(
             PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
-                         capsule_radius=[0.1, 0.1]), rig._now(), 'world')
+                         capsule_radius=[0.1, 0.1]), rig._now(), 'base_link')
         bad = [m for m in msg.markers if m.ns.endswith('/capsule')][1]
         bad.pose.position.x = float('nan')
         rig.obstacle_pub.publish(msg)
@@ -227,7 +251,7 @@ def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
     two = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
                        capsule_radius=[0.1, 0.1])
     for _ in range(3):
-        msg = conversions.primitives_cloud_message(two, np.zeros((2, 3)), rig._now(), 'world')
+        msg = conversions.primitives_cloud_message(two, np.zeros((2, 3)), rig._now(), 'base_link')
         data = bytearray(msg.data)
         data[msg.point_step + 16:msg.point_step + 24] = np.array([np.nan]).tobytes()   # second record's ax
         msg.data = bytes(data)

@@ -275,6 +275,9 @@ BAD_VALUES = [
      "violate this arm's joint limits (joint_limit_margin 3.0 rad leaves no range for joint(s) [0, 1, 2, 3, 4, 5])"),
     ('perception_node', ['--params-file', '{params}'],
      "perception_node: parameter 'radius_inflation' = -0.1 violates bounds<>: [0.0, 1.0] (must be in [0.0, 1.0])"),
+    ('perception_node', ['-p', 'camera_pose:=[1.6,1.2,1.1,0.5,0.5,0.5,0.9]'],
+     "perception_node: parameter 'camera_pose' = [1.6, 1.2, 1.1, 0.5, 0.5, 0.5, 0.9] violates unit quaternion "
+     "(norm 1 +- 0.01) (quaternion (x, y, z, w) must be unit length to 0.01, got norm 1.249)"),
     ('sim_node', ['-p', 'depth_encoding:=rgb8'],
      "sim_node: parameter 'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]] "
      "(must be one of ['16UC1', '32FC1'])"),

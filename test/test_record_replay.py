@@ -689,7 +689,7 @@ class Responder(Node):
         self.output = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
 
     def answer(self, stamp):
-        self.output.publish(PointCloud2(header=conversions.header(conversions.stamp_to_seconds(stamp), 'world')))
+        self.output.publish(PointCloud2(header=conversions.header(conversions.stamp_to_seconds(stamp), 'base_link')))
 
 
 @pytest.mark.parametrize('rate', [0.0, 1.0])

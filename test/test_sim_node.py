@@ -326,7 +326,7 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     assert rig.sim_step == 7 and rig.image_steps() == [1] and rig.log.problems() == []
     # obstacles for frame 1 (an empty obstacle set: a DELETEALL marker stamped with the frame)
     frame_1 = conversions.stamp_to_seconds(rig.images[0][1].header.stamp)
-    rig.obstacle_pub.publish(conversions.primitives_to_marker_array(PrimitiveSet(), frame_1, 'world'))
+    rig.obstacle_pub.publish(conversions.primitives_to_marker_array(PrimitiveSet(), frame_1, 'base_link'))
     assert rig.spin_until(lambda: rig.sim_step == 3 * period, 5.0), rig.sim_step   # the period finishes
     assert rig.image_steps() == [1, 8]
     assert command_and_wait(4 * period) and command_and_wait(5 * period)
@@ -361,7 +361,7 @@ def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_
         assert len(replay.people) == 1
         people = {to_step(conversions.stamp_to_seconds(m.markers[0].header.stamp)): m for m in rig.people}
         for msg in rig.truth[:4]:
-            assert msg.header.frame_id == 'world'
+            assert msg.header.frame_id == 'base_link'
             step = to_step(conversions.stamp_to_seconds(msg.header.stamp))
             clearance, robot, person = conversions.segment_distances_to_arrays(msg)
             advance_to(replay, step)

@@ -202,7 +202,19 @@ class ControllerNode(Node):
         self.problems.clear('joint_states', 'joint_states valid again')
         self.problems.clear('joint_states_order')
 
+    def _check_frame(self, frame_id: str):
+        """Obstacles from another frame than world_frame: one warning; they are used as they are."""
+        expected = self.settings.world_frame
+        if frame_id and frame_id != expected:
+            self.problems.report('obstacle_frame', f"{self._obstacle_topic} in frame '{frame_id}', expected "
+                                 f"world_frame '{expected}'; used as if in '{expected}' (no transform is "
+                                 f"applied): set world_frame:={frame_id} on both nodes or fix the publisher",
+                                 warn=True)
+        else:
+            self.problems.clear('obstacle_frame', f"{self._obstacle_topic} in frame '{expected}' again")
+
     def _on_primitives(self, msg: PointCloud2):
+        self._check_frame(msg.header.frame_id)
         try:
             parsed = conversions.primitives_cloud_to_obstacles(msg)
         except ValueError as error:
@@ -212,6 +224,8 @@ class ControllerNode(Node):
         self._take_obstacles(parsed)
 
     def _on_obstacles(self, msg: MarkerArray):
+        if msg.markers:
+            self._check_frame(msg.markers[0].header.frame_id)
         self._take_obstacles(conversions.marker_array_to_primitives(msg))
 
     def _take_obstacles(self, parsed):

@@ -8,7 +8,7 @@ from it, so what a user reads is what the node does.
 from __future__ import annotations
 
 import textwrap
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -41,16 +41,30 @@ class Topic:
 
 @dataclass(frozen=True)
 class NodeInterface:
-    """A node's name, what it does, its topics and its schema sources ((file, namespace) pairs)."""
+    """A node's name, what it does, its topics and its schema sources ((file, namespace) pairs).
+
+    ``defaults``, when given, is a callable returning {parameter name: default} for defaults
+    that have another source than the schema file (perception_node's camera pose: the
+    simulator's camera, config/sim.yaml); each is checked against its spec's rules.
+    """
 
     name: str
     summary: str
     topics: tuple
     schema: tuple = field(default_factory=tuple)
+    defaults: object = None
 
     def specs(self) -> list:
-        """Every parameter's ParameterSpec, in schema order."""
-        return schema_specs(*self.schema)
+        """Every parameter's ParameterSpec, in schema order (with the ``defaults`` applied)."""
+        specs = schema_specs(*self.schema)
+        if self.defaults is None:
+            return specs
+        derived = self.defaults()
+        unknown = set(derived) - {spec.name for spec in specs}
+        if unknown:
+            raise ValueError(f'{self.name}: derived defaults for unknown parameters {sorted(unknown)}')
+        return [replace(spec, default=spec.validate(derived[spec.name])) if spec.name in derived else spec
+                for spec in specs]
 
 
 def qos_text(profile: QoSProfile) -> str:

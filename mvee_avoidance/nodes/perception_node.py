@@ -14,6 +14,13 @@ and publishes, stamped with the image time:
 - ``mvee/debug_image`` (sensor_msgs/Image rgb8: obstacle masks and skeletons), when
   ``publish_debug_image`` is true.
 
+Frames (REP 105): every output is in ``world_frame`` (default ``base_link``, the robot base)
+and stamped with it; the camera pose is the static transform ``world_frame`` -> ``camera_frame``
+(the optical frame), given as ``camera_pose`` (x y z qx qy qz qw, or x y z roll pitch yaw) or
+``camera_position`` + ``camera_orientation``, by default the simulator's camera (config/sim.yaml
+``cameras[0]``). A depth image stamped in another frame than ``camera_frame`` gets one warning
+and is processed with the configured pose. /tf_static is not read (tf2_ros is not a dependency).
+
 Frames that cannot be used (no camera info yet, wrong encoding, bad step or size, out of
 order, no joint state near the image time) are dropped with one log line per kind of problem
 (a frame that comes before the first camera_info waits for it, and is dropped when a newer
@@ -88,7 +95,22 @@ INTERFACE = NodeInterface(
         Topic('out', '/diagnostics', 'diagnostic_msgs/DiagnosticArray', STATE_QOS, 'frame counts, 1 Hz'),
     ),
     schema=(('perception.yaml', 'perception_node'), ('perception.yaml', 'perception')),
+    defaults=lambda: simulator_camera_defaults(),
 )
+
+
+def simulator_camera_defaults() -> dict:
+    """The camera defaults taken from the simulator's default camera (config/sim.yaml cameras[0]).
+
+    One source for both: a standalone perception_node beside sim_node sees the scene where
+    the simulator renders it. Returns ``camera_position``, ``camera_orientation`` (x, y, z, w)
+    and ``camera_frame``.
+    """
+    from mvee_avoidance.sim.config import default_camera
+    camera = default_camera()
+    return {'camera_position': tuple(round(v, 6) for v in camera.position),
+            'camera_orientation': tuple(round(v, 6) for v in camera.quaternion),
+            'camera_frame': camera.frame_id}
 
 #: Statistics line: at most this often while frames come (s, steady clock) ...
 REPORT_PERIOD = 10.0
@@ -103,11 +125,55 @@ def _build(values: dict) -> SimpleNamespace:
     perception_names = {spec.name for spec in parameter_schema()}
     perception = PerceptionParameters.from_dict({k: v for k, v in values.items() if k in perception_names})
     node = {k: v for k, v in values.items() if k not in perception_names}
-    try:
-        extrinsics = CameraExtrinsics.from_pose(node['camera_position'], node['camera_orientation'])
-    except ValueError as error:
-        raise ParameterError('camera_orientation', node['camera_orientation'], 'norm 1', str(error)) from None
+    position, orientation = camera_pose_values(node)
+    extrinsics = CameraExtrinsics.from_pose(position, orientation)
+    if not node['camera_frame']:
+        node['camera_frame'] = simulator_camera_defaults()['camera_frame']
+    node['camera_position'], node['camera_orientation'] = tuple(position.tolist()), tuple(orientation.tolist())
     return SimpleNamespace(perception=perception, extrinsics=extrinsics, **node)
+
+
+def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(position, unit quaternion (x, y, z, w)) of the camera from the node's parameter values.
+
+    ``camera_pose`` (7 values x y z qx qy qz qw, or 6 x y z roll pitch yaw) when not empty,
+    else ``camera_position`` and ``camera_orientation`` (each empty = the simulator's camera).
+
+    Raises
+    ------
+    ParameterError
+        A wrong number of values or a quaternion whose norm is not 1 within
+        :data:`~mvee_avoidance.core.transforms.QUATERNION_NORM_TOLERANCE`.
+    """
+    from mvee_avoidance.core.transforms import QUATERNION_NORM_TOLERANCE, pose_from_values, unit_quaternion
+    tolerance = QUATERNION_NORM_TOLERANCE
+    pose = node.get('camera_pose') or ()
+    if pose:
+        if len(pose) not in (6, 7):
+            raise ParameterError('camera_pose', pose, 'size 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)',
+                                 f'has {len(pose)} elements')
+        try:
+            return pose_from_values(pose, tolerance)
+        except ValueError as error:
+            raise ParameterError('camera_pose', pose, f'unit quaternion (norm 1 +- {tolerance:g})',
+                                 str(error)) from None
+    defaults = None
+    position, orientation = node['camera_position'], node['camera_orientation']
+    if not position or not orientation:
+        defaults = simulator_camera_defaults()
+    position = position or defaults['camera_position']
+    orientation = orientation or defaults['camera_orientation']
+    if len(position) != 3:
+        raise ParameterError('camera_position', position, 'fixed_size<>: [3]', f'has {len(position)} elements')
+    if len(orientation) != 4:
+        raise ParameterError('camera_orientation', orientation, 'fixed_size<>: [4]',
+                             f'has {len(orientation)} elements')
+    try:
+        orientation = unit_quaternion(orientation, tolerance)
+    except ValueError as error:
+        raise ParameterError('camera_orientation', orientation, f'unit quaternion (norm 1 +- {tolerance:g})',
+                             str(error)) from None
+    return np.asarray(position, dtype=np.float64), orientation
 
 
 class PerceptionNode(Node):
@@ -346,6 +412,7 @@ class PerceptionNode(Node):
         if self._first_image_wall is None:
             self._first_image_wall = self._last_frame_wall
         self._hardware_id = msg.header.frame_id
+        self._check_frame(msg.header.frame_id)
         self._take_joint_states()
         if self._intrinsics is None:
             # A camera's first images can come before its camera_info (an ordinary start-up
@@ -357,6 +424,18 @@ class PerceptionNode(Node):
             self._count_pending()
             return
         self._handle(msg, started)
+
+    def _check_frame(self, frame_id: str):
+        """An image from another frame than camera_frame: one warning; it is processed all the same,
+        with the configured camera pose (the pose, not the frame id, places the points)."""
+        expected = self.settings.camera_frame
+        if frame_id and frame_id != expected:
+            self.problems.report('camera_frame', f"depth images in frame '{frame_id}', expected camera_frame "
+                                 f"'{expected}'; processed with the configured camera pose ({expected} in "
+                                 f"{self.settings.world_frame}): check camera_pose or set camera_frame:={frame_id}",
+                                 warn=True)
+        else:
+            self.problems.clear('camera_frame', f"depth images in frame '{expected}' again")
 
     def _count_pending(self):
         self.stats.pending = int(self._pending is not None) + int(self._waiting_for_info is not None)

@@ -49,7 +49,7 @@ JOINT_TOPIC = 'joint_states'
 OBSTACLES_TOPIC = '/mvee/obstacles'
 DISTANCES_TOPIC = '/mvee/segment_distances'
 #: perception_node parameters that matter offline (the others, e.g. QoS, are ignored).
-NODE_KEYS = ('camera_position', 'camera_orientation', 'urdf_path', 'world_frame', 'self_filter',
+NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path', 'world_frame', 'self_filter',
              'background_file')
 IGNORED_KEYS = ('use_sim_time', 'image_reliability', 'publish_debug_image')
 
@@ -64,7 +64,7 @@ class OfflineSettings:
     camera_orientation: tuple
     model: ArmModel
     self_filter: bool = True
-    world_frame: str = 'world'
+    world_frame: str = 'base_link'
     background: BackgroundModel | None = None
 
 
@@ -128,6 +128,10 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
     perception, node = (PerceptionParameters.defaults(), {}) if params_path is None \
         else _read_params_file(params_path)
     default_position, default_orientation = simulator_camera_pose(sim_config_path)
+    if node.get('camera_pose'):       # perception_node's camera_pose replaces position and orientation
+        from mvee_avoidance.core.transforms import pose_from_values
+        pose_position, pose_orientation = pose_from_values(node['camera_pose'])
+        node['camera_position'], node['camera_orientation'] = pose_position.tolist(), pose_orientation.tolist()
     position = camera_position if camera_position is not None else node.get('camera_position', default_position)
     orientation = camera_orientation if camera_orientation is not None \
         else node.get('camera_orientation', default_orientation)
@@ -150,7 +154,7 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
         perception=perception, extrinsics=extrinsics, camera_position=tuple(position.tolist()),
         camera_orientation=tuple(orientation.tolist()), model=ArmModel.from_urdf(urdf),
         self_filter=bool(node.get('self_filter', True) if self_filter is None else self_filter),
-        world_frame=str(node.get('world_frame', 'world')), background=background)
+        world_frame=str(node.get('world_frame', 'base_link')), background=background)
 
 
 class OfflinePerception:
