@@ -552,8 +552,7 @@ def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_on
     intrinsics = CameraIntrinsics(60.0, 60.0, 39.5, 29.5, 80, 60)
     if missing == 'joint_states':
         rig.camera_info(intrinsics)
-    # an object in the middle of the view (the frame's contents do not matter here; note that an
-    # obstacle filling the whole image makes core/skeleton's lift divide by zero: to be fixed)
+    # an object in the middle of the view (the frame's contents do not matter here)
     depth = np.zeros((60, 80), dtype=np.uint16)
     depth[15:45, 25:55] = 2000
     rig.image(image_16uc1(depth, 1.0))

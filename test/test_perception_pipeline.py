@@ -367,3 +367,27 @@ def test_sim_capsules_hold_every_lifted_sphere_and_are_few(sim_run):
           f'overhang {max(r["sphere_out"] for r in sim_run):.2e} m')
     assert all(r['sphere_out'] <= 1e-9 for r in sim_run), 'every lifted sphere inside a capsule'
     assert max(counts) <= 30, 'issue "Real time": one person is a few tens of capsules at most'
+
+
+@pytest.mark.parametrize('shape', [(60, 80), (480, 640)])
+def test_an_obstacle_filling_the_whole_view_gives_finite_primitives_that_cover_it(shape):
+    """A wall (or a person right in front of the lens) with no pixel beside it: the half-width
+    has nothing to measure against (the distance transform returns FLT_MAX), which made the lift
+    divide by zero. The capsules must stay finite and lie on the middle of what is seen."""
+    height, width = shape
+    intrinsics = CameraIntrinsics(fx=width * 0.82, fy=width * 0.82, cx=(width - 1) / 2,
+                                  cy=(height - 1) / 2, width=width, height=height)
+    depth = np.full(shape, 2.0, dtype=np.float32)
+    result = PerceptionPipeline(intrinsics, IDENTITY, synthetic_params()).process(depth, 1.0)
+    primitives = result.primitives
+    assert len(result.obstacles) == 1 and primitives.n_capsules >= 1
+    for array in (primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius):
+        assert np.all(np.isfinite(array))
+    assert primitives.capsule_radius.max() < 100.0
+    surface = back_project(depth, intrinsics)[height // 4:3 * height // 4, width // 4:3 * width // 4]
+    surface = surface.reshape(-1, 3)
+    caps = list(zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius))
+    # round capsules for a flat wall: within 2 cm of it, and as near as it is
+    assert np.all(distance_to_capsules(surface, caps) <= 0.02)
+    in_front = surface * (1.9 / 2.0)
+    assert np.all(distance_to_capsules(in_front, caps) <= 0.1 + 0.02)

@@ -185,6 +185,9 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     skeleton = zhang_suen(mask)
     t1 = clock()
     half_width = cv2.distanceTransform(crop.extent, cv2.DIST_L2, cv2.DIST_MASK_5)
+    # An extent without a single pixel outside it (an obstacle filling the view: the border is
+    # repeated) has no distance to anything (FLT_MAX): bound it by the crop, what can be seen.
+    np.minimum(half_width, np.float32(np.hypot(*half_width.shape)), out=half_width)
     graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio, params.extend_branch_ends)
     pixels, offsets, nodes = graph.chain_pixels, graph.chain_offsets, graph.branch_nodes
     if pixels.shape[0] == 0:

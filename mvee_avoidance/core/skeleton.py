@@ -1093,7 +1093,7 @@ def _lift_depth_kernel(depth, pixels, half_width, half, focal, fx, fy, cx, cy, r
         widths[k] = half_width[rows[k], cols[k]]
         tau = widths[k] / focal
         d = surface[k]
-        radii[k] = tau * d if paper else d * tau / (np.sqrt(1.0 + tau * tau) - tau)
+        radii[k] = tau * d if paper else d * tau * (np.sqrt(1.0 + tau * tau) + tau)
         scale = d + radii[k]
         x = (cols[k] + col0 - cx) / fx * scale
         y = (rows[k] + row0 - cy) / fy * scale
@@ -1215,7 +1215,7 @@ def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0,
     if radius_model == 'paper':
         radii = tau * d_s
     elif radius_model == 'silhouette':
-        radii = d_s * tau / (np.sqrt(1.0 + tau * tau) - tau)
+        radii = d_s * tau * (np.sqrt(1.0 + tau * tau) + tau)
     else:
         raise ValueError(f"radius_model must be 'silhouette' or 'paper', got {radius_model!r}")
     if axis_model not in ('oblique', 'depth'):
