@@ -306,7 +306,10 @@ def main(args=None) -> int:
                         '$ROS_LOG_DIR or ~/.ros/log /mvee_bringup_<time>_<pid>)')
     options = parser.parse_args(args)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    signal.signal(signal.SIGTERM, _raise_interrupt)   # SIGTERM stops like Ctrl-C
+    # SIGTERM stops like Ctrl-C; SIGINT explicitly too: Python leaves SIGINT ignored when it
+    # starts ignored, as in anything started with & from a script (`mvee_bringup & ... kill -INT`)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, _raise_interrupt)
     import faulthandler
     faulthandler.register(signal.SIGUSR1, all_threads=True)   # where a stop hangs, on request
     nodes = system_parameters(options.sim_config, options.scenario, options.seed,

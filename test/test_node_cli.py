@@ -47,9 +47,12 @@ def child_env() -> dict:
 class Running:
     """A child process whose merged stdout/stderr lines are collected by a thread."""
 
-    def __init__(self, command):
+    def __init__(self, command, sigint_ignored: bool = False):
+        # sigint_ignored: start it as `command &` in a script does (SIGINT inherited as ignored)
+        ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
         self.process = subprocess.Popen([str(c) for c in command], env=child_env(), stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
+                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                                        preexec_fn=ignore)
         self.lines = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -356,7 +359,9 @@ def _alive(pid: int) -> bool:
 ], ids=['SIGTERM-while-running', 'SIGINT-right-after-start'])
 def test_bringup_stops_every_node_on_a_signal_exits_0_and_logs_no_error(sig, until, tmp_path):
     logs = tmp_path / 'logs'
-    bringup = Running([BIN / 'mvee_bringup', '--sim-config', FAST_SIM, '--log-dir', logs])
+    # SIGINT also when it was started with SIGINT ignored (from a script, in the background)
+    bringup = Running([BIN / 'mvee_bringup', '--sim-config', FAST_SIM, '--log-dir', logs],
+                      sigint_ignored=sig == signal.SIGINT)
     node_names = ('sim_node', 'perception_node', 'controller_node')
     ready = {
         'started': lambda lines: all(any(line.startswith(f'[{n}] ') for line in lines) for n in node_names)
