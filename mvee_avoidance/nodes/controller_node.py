@@ -205,13 +205,11 @@ class ControllerNode(Node):
     def _check_frame(self, frame_id: str):
         """Obstacles from another frame than world_frame: one warning; they are used as they are."""
         expected = self.settings.world_frame
-        if frame_id and frame_id != expected:
-            self.problems.report('obstacle_frame', f"{self._obstacle_topic} in frame '{frame_id}', expected "
-                                 f"world_frame '{expected}'; used as if in '{expected}' (no transform is "
-                                 f"applied): set world_frame:={frame_id} on both nodes or fix the publisher",
-                                 warn=True)
-        else:
-            self.problems.clear('obstacle_frame', f"{self._obstacle_topic} in frame '{expected}' again")
+        self.problems.check_frame(
+            'obstacle_frame', frame_id, expected,
+            f"{self._obstacle_topic} in frame '{frame_id}', expected world_frame '{expected}'; used as if "
+            f"in '{expected}' (no transform is applied): set world_frame:={frame_id} on both nodes or fix "
+            f"the publisher", f"{self._obstacle_topic} in frame '{expected}' again")
 
     def _on_primitives(self, msg: PointCloud2):
         self._check_frame(msg.header.frame_id)

@@ -429,13 +429,11 @@ class PerceptionNode(Node):
         """An image from another frame than camera_frame: one warning; it is processed all the same,
         with the configured camera pose (the pose, not the frame id, places the points)."""
         expected = self.settings.camera_frame
-        if frame_id and frame_id != expected:
-            self.problems.report('camera_frame', f"depth images in frame '{frame_id}', expected camera_frame "
-                                 f"'{expected}'; processed with the configured camera pose ({expected} in "
-                                 f"{self.settings.world_frame}): check camera_pose or set camera_frame:={frame_id}",
-                                 warn=True)
-        else:
-            self.problems.clear('camera_frame', f"depth images in frame '{expected}' again")
+        self.problems.check_frame(
+            'camera_frame', frame_id, expected,
+            f"depth images in frame '{frame_id}', expected camera_frame '{expected}'; processed with the "
+            f"configured camera pose ({expected} in {self.settings.world_frame}): check camera_pose or set "
+            f"camera_frame:={frame_id}", f"depth images in frame '{expected}' again")
 
     def _count_pending(self):
         self.stats.pending = int(self._pending is not None) + int(self._waiting_for_info is not None)
