@@ -3,7 +3,9 @@
 Usage::
 
     mvee_process_bag BAG OUT [--camera-position X Y Z] [--camera-orientation X Y Z W]
-                     [--params perception.yaml] [--urdf URDF] [--no-self-filter] [--sim-config SIM]
+                     [--params perception.yaml] [--urdf URDF] [--sim-config SIM]
+                     [--joint-positions Q1 ... Q7 | --no-robot]
+                     [--image-topic T] [--info-topic T] [--joint-topic T]
 
 Reads the depth images, camera info and joint states of BAG in log-time order and feeds them
 to the core :class:`~mvee_avoidance.core.perception.PerceptionPipeline` the way perception_node
@@ -12,13 +14,23 @@ self-filter (the joint state nearest the image stamp among those logged before t
 :class:`~mvee_avoidance.core.joint_history.JointHistory`, within ``joint_state_tolerance``) and
 the same output (:func:`mvee_avoidance.perception_output.frame_messages`). OUT is a new bag
 with ``/mvee/obstacles`` (MarkerArray) and ``/mvee/segment_distances`` (PointCloud2) per
-processed frame, logged at the image time; a summary is printed.
+processed frame, logged at the image time; a summary says how many frames were read, processed
+and skipped, and why.
+
+The arm's pose, three ways: from the bag's joint states (default); fixed, ``--joint-positions``
+(rad, URDF chain order: the self-filter and the distances use that pose, the bag needs no joint
+states); or no robot in view, ``--no-robot`` (perception_node's ``self_filter:=false``: no
+self-filter, no distances, every frame with a camera info is processed).
 
 Settings: config/perception.yaml, overridden by ``--params`` (a file like it, plain
 ``name: value`` pairs, or a ROS 2 parameter file; in the latter the ``perception_node``
 section is used, its camera pose, urdf_path, world_frame and self_filter included), overridden
 by the options. The default camera pose is the simulator's default camera, derived from
 config/sim.yaml exactly as mvee_bringup derives it for perception_node.
+
+Bad arguments (missing or unreadable bag, a topic of the wrong type, wrong number of values,
+non-finite values, a pose outside the joint limits) end the tool with one line and exit code 2;
+a bad frame is a counted skip.
 """
 from __future__ import annotations
 
@@ -52,11 +64,19 @@ DISTANCES_TOPIC = '/mvee/segment_distances'
 NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path', 'world_frame', 'self_filter',
              'background_file')
 IGNORED_KEYS = ('use_sim_time', 'image_reliability', 'publish_debug_image')
+#: The message type each input topic must have.
+TOPIC_TYPES = {'image': 'sensor_msgs/msg/Image', 'info': 'sensor_msgs/msg/CameraInfo',
+               'joints': 'sensor_msgs/msg/JointState'}
 
 
 @dataclass
 class OfflineSettings:
-    """Everything the offline pipeline needs; see :func:`load_settings`."""
+    """Everything the offline pipeline needs; see :func:`load_settings`.
+
+    ``self_filter`` False means no robot in view (no self-filter, no distances);
+    ``joint_positions`` (shape (7,), rad, URDF chain order), when given, is the arm's fixed
+    pose for the self-filter and the distances instead of the bag's joint states.
+    """
 
     perception: PerceptionParameters
     extrinsics: CameraExtrinsics
@@ -66,6 +86,41 @@ class OfflineSettings:
     self_filter: bool = True
     world_frame: str = 'base_link'
     background: BackgroundModel | None = None
+    joint_positions: np.ndarray | None = None
+
+    def arm_text(self, joint_topic: str = JOINT_TOPIC) -> str:
+        """Where the arm's pose comes from, in words (the summary's first line)."""
+        if not self.self_filter:
+            return 'no robot in view: self-filter off, no distances'
+        if self.joint_positions is not None:
+            return (f'arm fixed at {np.round(self.joint_positions, 4).tolist()} rad (--joint-positions): '
+                    'self-filter and distances at that pose')
+        return (f'arm pose from {joint_topic} (the state nearest each image stamp, within '
+                f'{self.perception.joint_state_tolerance:g} s)')
+
+
+def check_joint_positions(model: ArmModel, values) -> np.ndarray:
+    """A fixed arm pose checked against the arm: (n,) float64 rad, URDF chain order.
+
+    Raises
+    ------
+    ValueError
+        Not one value per joint, a non-finite value, or a value outside its joint's limits.
+    """
+    names = list(model.joint_names)
+    q = np.asarray(values, dtype=np.float64).reshape(-1)
+    if q.size != len(names):
+        raise ValueError(f'joint positions: {len(names)} values needed, one per joint of {model.name} '
+                         f'({" ".join(names)}), got {q.size}')
+    if not np.isfinite(q).all():
+        raise ValueError(f'joint positions must be finite, got {q.tolist()}')
+    lower, upper = model.joint_limits.lower, model.joint_limits.upper
+    outside = [k for k in range(q.size) if not lower[k] <= q[k] <= upper[k]]
+    if outside:
+        k = outside[0]
+        raise ValueError(f'joint positions: {names[k]} = {q[k]:g} rad is outside its limits '
+                         f'[{lower[k]:g}, {upper[k]:g}]')
+    return q
 
 
 def simulator_camera_pose(sim_config_path=None) -> tuple[list, list]:
@@ -105,7 +160,7 @@ def _read_params_file(path) -> tuple[PerceptionParameters, dict]:
 
 
 def load_settings(params_path=None, camera_position=None, camera_orientation=None, urdf_path=None,
-                  self_filter=None, sim_config_path=None) -> OfflineSettings:
+                  self_filter=None, sim_config_path=None, joint_positions=None) -> OfflineSettings:
     """Offline settings: perception.yaml < ``params_path`` < the explicit arguments.
 
     Parameters
@@ -118,12 +173,16 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
     urdf_path : path, optional
         The arm for the self-filter (default: the package arm).
     self_filter : bool, optional
-        Default: True (perception_node's default).
+        False: no robot in view (no self-filter, no distances). Default: the params file's
+        ``self_filter``, else True (perception_node's default).
+    joint_positions : (7,) rad, optional
+        A fixed arm pose (URDF chain order) used instead of joint states; needs the self-filter.
 
     Raises
     ------
     ValueError
-        Missing files, unknown or invalid parameters, a bad pose.
+        Missing files, unknown or invalid parameters, a bad camera or arm pose, a fixed arm
+        pose with no robot in view.
     """
     perception, node = (PerceptionParameters.defaults(), {}) if params_path is None \
         else _read_params_file(params_path)
@@ -140,6 +199,9 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
     if position.shape != (3,) or orientation.shape != (4,):
         raise ValueError(f'camera position needs 3 values and orientation 4 (x y z w), got '
                          f'{position.size} and {orientation.size}')
+    if not (np.isfinite(position).all() and np.isfinite(orientation).all()):
+        raise ValueError(f'camera pose must be finite, got position {position.tolist()} and orientation '
+                         f'{orientation.tolist()}')
     extrinsics = CameraExtrinsics.from_pose(position, orientation)
     urdf = urdf_path or node.get('urdf_path') or default_urdf_path()
     if not Path(urdf).is_file():
@@ -150,11 +212,18 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
             background = BackgroundModel.load(node['background_file'])
         except (OSError, ValueError) as error:
             raise ValueError(f"background_file {node['background_file']!r} not usable: {error}") from None
+    model = ArmModel.from_urdf(urdf)
+    robot = bool(node.get('self_filter', True) if self_filter is None else self_filter)
+    if joint_positions is not None:
+        if not robot:
+            raise ValueError('a fixed arm pose (--joint-positions) and no robot in view (--no-robot, '
+                             'or self_filter: false) exclude each other')
+        joint_positions = check_joint_positions(model, joint_positions)
     return OfflineSettings(
         perception=perception, extrinsics=extrinsics, camera_position=tuple(position.tolist()),
-        camera_orientation=tuple(orientation.tolist()), model=ArmModel.from_urdf(urdf),
-        self_filter=bool(node.get('self_filter', True) if self_filter is None else self_filter),
-        world_frame=str(node.get('world_frame', 'base_link')), background=background)
+        camera_orientation=tuple(orientation.tolist()), model=model, self_filter=robot,
+        world_frame=str(node.get('world_frame', 'base_link')), background=background,
+        joint_positions=joint_positions)
 
 
 class OfflinePerception:
@@ -163,13 +232,17 @@ class OfflinePerception:
     ``skipped`` counts the dropped inputs by the same problem keys the node logs
     (``no_camera_info``, ``image_order``, ``image``, ``self_filter``, ``pipeline``,
     ``camera_info``, ``joint_states``, ``joint_order``); ``problems`` keeps the first message
-    of each.
+    of each, ``causes`` counts the distinct causes of a bad image (size, encoding, no reading).
+    With ``settings.joint_positions`` the arm is at that pose in every frame and joint states
+    are not read.
     """
 
     def __init__(self, settings: OfflineSettings):
         self.settings = settings
         self.joint_names = list(settings.model.joint_names)
         self.history = JointHistory(settings.perception.joint_history_size, len(self.joint_names))
+        self.fixed_skeleton = (settings.model.skeleton(settings.joint_positions)
+                               if settings.joint_positions is not None and settings.self_filter else None)
         self.intrinsics = None
         self.pipeline = None
         self.last_stamp = None
@@ -177,10 +250,13 @@ class OfflinePerception:
         self.frames_processed = 0
         self.skipped = Counter()
         self.problems = {}
+        self.causes = {}
 
-    def _problem(self, key: str, message: str) -> None:
+    def _problem(self, key: str, message: str, cause: str | None = None) -> None:
         self.skipped[key] += 1
         self.problems.setdefault(key, message)
+        if cause is not None:
+            self.causes.setdefault(key, Counter())[cause] += 1
 
     def camera_info(self, msg) -> None:
         try:
@@ -215,10 +291,10 @@ class OfflinePerception:
         try:
             depth = depth_from_image(msg, self.intrinsics, s.perception.min_depth, s.perception.max_depth)
         except ValueError as error:
-            self._problem('image', f'depth image dropped: {error}')
+            self._problem('image', f'depth image dropped: {error}', cause=str(error))
             return None
-        skeleton = None
-        if s.self_filter:
+        skeleton = self.fixed_skeleton
+        if s.self_filter and skeleton is None:
             try:
                 _, q = self.history.nearest(stamp, s.perception.joint_state_tolerance)
             except ValueError as error:
@@ -245,18 +321,28 @@ class ProcessSummary:
 
     Attributes
     ----------
+    arm : str
+        Where the arm's pose came from (:meth:`OfflineSettings.arm_text`).
+    robot : bool
+        False: no robot in view (no self-filter, no distances).
     frames_read, frames_processed : int
-        Depth images in the bag and those that went through the pipeline.
+        Depth images in the bag and those that went through the pipeline; every other frame
+        read is counted once in ``skipped`` under one of ``FRAME_REASONS``.
     frames_learning : int
         Processed frames spent learning the background (no obstacles then).
     skipped : dict
-        Problem key -> count (see :class:`OfflinePerception`).
+        Problem key -> count (see :class:`OfflinePerception`); the keys of ``FRAME_REASONS``
+        count frames, the others rejected camera infos or joint states.
     problems : dict
         Problem key -> its first message.
+    causes : dict
+        Problem key -> {cause: count}, for keys with several kinds of cause (a bad image).
+    joint_states_unused : int
+        Joint states in the bag not read (a fixed pose, or no robot in view).
     stamps : list of float
         Image stamp of every processed frame, seconds.
     obstacles_per_frame, primitives_per_frame : list of int
-        Per processed frame.
+        Per processed frame after the background was learned.
     min_clearance : float
         Smallest segment clearance over all frames, metres (inf: none measured).
     min_clearance_stamp : float or None
@@ -266,11 +352,15 @@ class ProcessSummary:
         Output topic -> messages written.
     """
 
+    arm: str = ''
+    robot: bool = True
     frames_read: int = 0
     frames_processed: int = 0
     frames_learning: int = 0
     skipped: dict = field(default_factory=dict)
     problems: dict = field(default_factory=dict)
+    causes: dict = field(default_factory=dict)
+    joint_states_unused: int = 0
     stamps: list = field(default_factory=list)
     obstacles_per_frame: list = field(default_factory=list)
     primitives_per_frame: list = field(default_factory=list)
@@ -279,29 +369,56 @@ class ProcessSummary:
     min_clearance_segment: int | None = None
     written: dict = field(default_factory=dict)
 
+    @property
+    def frames_skipped(self) -> int:
+        return sum(v for k, v in self.skipped.items() if k in FRAME_REASONS)
+
     def lines(self) -> list[str]:
         """The summary as printed."""
-        skipped = sum(v for k, v in self.skipped.items() if k in _FRAME_KEYS)
-        out = [f'{self.frames_read} depth frames read, {self.frames_processed} processed '
-               f'({self.frames_learning} learning the background), {skipped} skipped']
-        for key, count in sorted(self.skipped.items()):
-            out.append(f'  {key} x{count}: {self.problems[key]}')
+        out = [self.arm] if self.arm else []
+        out.append(f'{self.frames_read} depth frames read, {self.frames_processed} processed '
+                   f'({self.frames_learning} learning the background), {self.frames_skipped} skipped')
+        for reasons, kind in ((FRAME_REASONS, 'frames skipped'), (INPUT_REASONS, 'messages ignored')):
+            for key in (k for k in reasons if k in self.skipped):
+                out.append(f'  {key} x{self.skipped[key]} ({kind}: {reasons[key]}): {self.problems[key]}')
+                causes = self.causes.get(key, {})
+                if len(causes) > 1:
+                    out += [f'    {count} x {cause}' for cause, count in sorted(causes.items(), key=lambda c: -c[1])]
+        if self.joint_states_unused:
+            why = 'no robot in view' if not self.robot else 'the arm pose is fixed'
+            out.append(f'  {self.joint_states_unused} joint states in the bag not used ({why})')
         if self.obstacles_per_frame:
             obstacles = np.asarray(self.obstacles_per_frame)
             primitives = np.asarray(self.primitives_per_frame)
             out.append(f'obstacles per frame: min {obstacles.min()}, median {np.median(obstacles):g}, '
-                       f'max {obstacles.max()}; primitives per frame: median {np.median(primitives):g}, '
-                       f'max {primitives.max()}')
-        if math.isfinite(self.min_clearance):
+                       f'max {obstacles.max()} ({int(np.count_nonzero(obstacles))} of {obstacles.size} frames '
+                       f'after the background with obstacles); primitives per frame: median '
+                       f'{np.median(primitives):g}, max {primitives.max()}')
+        if not self.robot:
+            out.append('distances: none (no robot in view)')
+        elif math.isfinite(self.min_clearance):
             out.append(f'minimum clearance {self.min_clearance:.3f} m (segment {self.min_clearance_segment} '
                        f'at t = {self.min_clearance_stamp:.3f} s)')
         else:
-            out.append('minimum clearance: none measured (no obstacle, or no self-filter)')
+            out.append('minimum clearance: none measured (no obstacle seen)')
         out.append('wrote ' + ', '.join(f'{count} {topic}' for topic, count in self.written.items()))
         return out
 
 
-_FRAME_KEYS = ('no_camera_info', 'image_order', 'image', 'self_filter', 'pipeline')
+#: Why a depth frame was not processed: problem key -> reason (one count per frame).
+FRAME_REASONS = {
+    'no_camera_info': 'no camera info yet',
+    'image': 'bad image: size, encoding or no valid reading',
+    'image_order': 'stamp not after the last processed frame',
+    'self_filter': 'no joint state near the image stamp',
+    'pipeline': 'perception failed',
+}
+#: Other inputs that were rejected: problem key -> reason.
+INPUT_REASONS = {
+    'camera_info': 'camera info rejected',
+    'joint_states': 'joint state rejected',
+    'joint_order': 'joint state out of order',
+}
 
 
 def _find(contents: dict, topic: str):
@@ -312,33 +429,77 @@ def _find(contents: dict, topic: str):
     return None
 
 
-def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: str = IMAGE_TOPIC,
-                info_topic: str = INFO_TOPIC, joint_topic: str = JOINT_TOPIC) -> ProcessSummary:
-    """Re-process ``bag`` offline and write the obstacles and distances to the new bag ``out``.
+def _input_topics(bag, contents: dict, topics: dict) -> dict:
+    """{'image' | 'info' | 'joints': the bag's topic name or None}, each type checked.
 
     Raises
     ------
     ValueError
-        No bag, no depth image topic in it, ``out`` exists, bad settings.
+        No image topic, or a topic of another type than ``TOPIC_TYPES`` says.
+    """
+    names = {}
+    for kind, topic in topics.items():
+        names[kind] = _find(contents, topic)
+        expected = TOPIC_TYPES[kind]
+        of_type = sorted(t for t, (type_name, _) in contents.items() if type_name == expected)
+        option = {'image': '--image-topic', 'info': '--info-topic', 'joints': '--joint-topic'}[kind]
+        if names[kind] is None and kind == 'image':
+            raise ValueError(f'bag {bag} has no {topic} topic (its {expected} topics: {of_type or "none"}; '
+                             f'{option} names another)')
+        if names[kind] is not None and contents[names[kind]][0] != expected:
+            raise ValueError(f'bag topic {names[kind]} is {contents[names[kind]][0]}, not {expected} '
+                             f'(its {expected} topics: {of_type or "none"}; {option} names another)')
+    return names
+
+
+def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: str = IMAGE_TOPIC,
+                info_topic: str = INFO_TOPIC, joint_topic: str = JOINT_TOPIC) -> ProcessSummary:
+    """Re-process ``bag`` offline and write the obstacles and distances to the new bag ``out``.
+
+    Parameters
+    ----------
+    bag, out : path
+        The rosbag2 folder to read and the new one to write.
+    settings : OfflineSettings, optional
+        Default: :func:`load_settings` ().
+    image_topic, info_topic, joint_topic : str
+        The input topics in the bag (relative or absolute names).
+
+    Raises
+    ------
+    ValueError
+        No bag, no depth image topic in it, an input topic of the wrong type, ``out`` exists,
+        the bag cannot be read to its end.
     """
     settings = settings if settings is not None else load_settings()
     contents = bag_contents(bag)
-    names = {'image': _find(contents, image_topic), 'info': _find(contents, info_topic),
-             'joints': _find(contents, joint_topic)}
-    if names['image'] is None:
-        raise ValueError(f'bag {bag} has no {image_topic} topic (it has {sorted(contents)})')
+    names = _input_topics(bag, contents, {'image': image_topic, 'info': info_topic, 'joints': joint_topic})
     if Path(out).exists():
         raise ValueError(f'output bag {out} already exists; choose a new folder')
     offline = OfflinePerception(settings)
-    summary = ProcessSummary()
+    summary = ProcessSummary(arm=settings.arm_text(names['joints'] or joint_topic), robot=settings.self_filter)
     if names['info'] is None:
         offline.problems['no_camera_info'] = f'the bag has no {info_topic}: no frame can be processed'
-    if names['joints'] is None and settings.self_filter:
-        offline.problems['self_filter'] = (f'the bag has no {joint_topic}: the self-filter needs them '
-                                           '(--no-self-filter processes without)')
+    pose_from_bag = settings.self_filter and settings.joint_positions is None
+    if names['joints'] is not None and not pose_from_bag:
+        summary.joint_states_unused = contents[names['joints']][1]
+        names['joints'] = None
+    elif names['joints'] is None and pose_from_bag:
+        offline.problems['self_filter'] = (f'the bag has no {joint_topic}: the self-filter needs the arm pose '
+                                           '(--joint-positions gives a fixed one, --no-robot processes without)')
     written = Counter()
+    read = 0
     with BagWriter(out) as writer:
-        for message in read_bag(bag, [n for n in names.values() if n is not None]):
+        messages = read_bag(bag, [n for n in names.values() if n is not None])
+        while True:
+            try:
+                message = next(messages)
+            except StopIteration:
+                break
+            except Exception as error:   # rosbags and the deserialiser raise their own kinds
+                raise ValueError(f'bag {bag}: reading failed after {read} messages ({type(error).__name__}: '
+                                 f'{error}); {out} holds what was processed before') from None
+            read += 1
             if message.topic == names['info']:
                 offline.camera_info(message.message)
             elif message.topic == names['joints']:
@@ -348,20 +509,23 @@ def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: 
                 processed = offline.image(message.message)
                 if processed is None:
                     continue
-                result, messages = processed
+                result, frame = processed
                 stamp_ns = int(round(result.stamp * 1e9))
-                writer.write(OBSTACLES_TOPIC, messages.obstacles, stamp_ns)
+                writer.write(OBSTACLES_TOPIC, frame.obstacles, stamp_ns)
                 written[OBSTACLES_TOPIC] += 1
-                if messages.distances is not None:
-                    writer.write(DISTANCES_TOPIC, messages.distances, stamp_ns)
+                if frame.distances is not None:
+                    writer.write(DISTANCES_TOPIC, frame.distances, stamp_ns)
                     written[DISTANCES_TOPIC] += 1
-                _account(summary, result, messages)
+                _account(summary, result, frame)
     summary.frames_processed = offline.frames_processed
     summary.skipped = dict(offline.skipped)
     summary.problems = dict(offline.problems)
+    summary.causes = {k: dict(v) for k, v in offline.causes.items()}
     for key in list(summary.problems):
         summary.skipped.setdefault(key, 0)
-    summary.written = {OBSTACLES_TOPIC: written[OBSTACLES_TOPIC], DISTANCES_TOPIC: written[DISTANCES_TOPIC]}
+    summary.written = {OBSTACLES_TOPIC: written[OBSTACLES_TOPIC]}
+    if settings.self_filter:
+        summary.written[DISTANCES_TOPIC] = written[DISTANCES_TOPIC]
     return summary
 
 
@@ -380,22 +544,48 @@ def _account(summary: ProcessSummary, result, messages) -> None:
             summary.min_clearance_segment = segment
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line (and exit code 2, as argparse's)."""
+
+    def error(self, message):
+        self.exit(2, f'{self.prog}: {message} (see --help)\n')
+
+
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f'{text!r} is not a finite number')
+    return value
+
+
 def parse_args(args=None):
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog='mvee_process_bag', description=__doc__.splitlines()[0],
         epilog=f'reads (bag): --image-topic (sensor_msgs/Image), --info-topic (sensor_msgs/CameraInfo), '
-               f'--joint-topic (sensor_msgs/JointState); writes (new bag): {OBSTACLES_TOPIC} '
-               f'(visualization_msgs/MarkerArray), {DISTANCES_TOPIC} (sensor_msgs/PointCloud2). No DDS. '
-               'The perception parameters, their defaults, units and ranges: perception_node --help.')
+               f'--joint-topic (sensor_msgs/JointState, not read with --joint-positions or --no-robot); '
+               f'writes (new bag): {OBSTACLES_TOPIC} (visualization_msgs/MarkerArray), {DISTANCES_TOPIC} '
+               '(sensor_msgs/PointCloud2, not with --no-robot). No DDS. The summary counts the frames read, '
+               'processed (and learning the background) and skipped, with the reason of each skip. '
+               'Exit code 0 when processed, 2 on bad arguments or an unreadable bag. The perception '
+               'parameters, their defaults, units and ranges: perception_node --help.')
     parser.add_argument('bag', help='input rosbag2 folder (depth images, camera info, joint states)')
     parser.add_argument('out', help='output bag folder to create')
-    parser.add_argument('--camera-position', nargs=3, type=float, metavar=('X', 'Y', 'Z'),
+    parser.add_argument('--camera-position', nargs=3, type=_finite, metavar=('X', 'Y', 'Z'),
                         help='camera optical frame position in the world, m (default: the simulator camera)')
-    parser.add_argument('--camera-orientation', nargs=4, type=float, metavar=('X', 'Y', 'Z', 'W'),
+    parser.add_argument('--camera-orientation', nargs=4, type=_finite, metavar=('X', 'Y', 'Z', 'W'),
                         help='camera optical frame orientation quaternion (default: the simulator camera)')
     parser.add_argument('--params', help='perception parameters YAML (default: config/perception.yaml)')
-    parser.add_argument('--urdf', help='arm URDF for the self-filter (default: the package arm)')
-    parser.add_argument('--no-self-filter', action='store_true', help='do not remove the arm (no distances)')
+    parser.add_argument('--urdf', help='arm URDF for the self-filter and the distances (default: the package arm)')
+    arm = parser.add_mutually_exclusive_group()
+    arm.add_argument('--joint-positions', nargs='+', type=_finite, metavar='Q',
+                     help='a fixed arm pose, one value per joint in URDF chain order (arm_info prints it), rad: '
+                          'the self-filter and the distances use it, the bag needs no joint states')
+    arm.add_argument('--no-robot', action='store_true',
+                     help='no robot in view: self-filter off, no distances, joint states not read')
+    arm.add_argument('--no-self-filter', action='store_true', help='the same as --no-robot')
     parser.add_argument('--sim-config', help='simulation YAML whose camera gives the default pose')
     parser.add_argument('--image-topic', default=IMAGE_TOPIC, help='depth images in the bag (default %(default)s)')
     parser.add_argument('--info-topic', default=INFO_TOPIC, help='camera info in the bag (default %(default)s)')
@@ -405,14 +595,19 @@ def parse_args(args=None):
 
 def main(args=None) -> int:
     options = parse_args(args)
+    no_robot = options.no_robot or options.no_self_filter
     try:
         settings = load_settings(options.params, options.camera_position, options.camera_orientation,
-                                 options.urdf, False if options.no_self_filter else None, options.sim_config)
+                                 options.urdf, False if no_robot else None, options.sim_config,
+                                 options.joint_positions)
         summary = process_bag(options.bag, options.out, settings, options.image_topic, options.info_topic,
                               options.joint_topic)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, OSError) as error:
         print(f'mvee_process_bag: {error}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f'mvee_process_bag: interrupted; {options.out} holds what was processed before', file=sys.stderr)
+        return 130
     print(f'mvee_process_bag: {options.bag} -> {options.out}')
     for line in summary.lines():
         print('  ' + line)
