@@ -324,3 +324,23 @@ controller_node:
     read_only: true
     validation:
       one_of<>: [[primitives, markers]]
+  trajectory_topic:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "Also send every command as trajectory_msgs/JointTrajectory on this topic, for a joint_trajectory_controller (e.g. /joint_trajectory_controller/joint_trajectory): one point, positions = the joint_commands positions, time_from_start = one control period, joint_names = the URDF chain's, header.stamp as trajectory_stamp says. Empty = off."
+    read_only: true
+  trajectory_stamp:
+    type: string
+    default_value: now
+    unit: ""
+    description: "header.stamp of the JointTrajectory: now (the control time on the node's clock) or zero (start on arrival). A joint_trajectory_controller drops a trajectory whose stamp + time_from_start has passed when it arrives (a delay above one control period, or another clock); zero avoids that."
+    read_only: true
+    validation:
+      one_of<>: [[now, zero]]
+  forward_command_topic:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "Also send every command as std_msgs/Float64MultiArray (the joint_commands message itself) on this topic, for ros2_control's forward_position_controller (e.g. /forward_position_controller/commands). Empty = off."
+    read_only: true

@@ -20,10 +20,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointField
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from mvee_avoidance.core.camera import CameraIntrinsics, decode_depth, encode_depth
@@ -134,6 +135,32 @@ def joint_command_message(positions) -> Float64MultiArray:
     msg.layout.dim = [MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
     msg.data = positions.tolist()
     return msg
+
+
+def joint_trajectory_message(joint_names, positions, time_from_start: float, stamp: float) -> JointTrajectory:
+    """A joint position command as a one-point trajectory_msgs/JointTrajectory.
+
+    Parameters
+    ----------
+    joint_names : sequence of str
+        One per position, in the same order.
+    positions : array_like, shape (n,)
+        Radians.
+    time_from_start : float
+        When the point is to be reached, seconds after ``stamp`` (> 0).
+    stamp : float
+        header.stamp, seconds; 0 = "start on arrival" for a joint_trajectory_controller.
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1)
+    if len(joint_names) != positions.size:
+        raise ValueError(f'{len(joint_names)} joint names for {positions.size} positions')
+    nanoseconds = int(round(time_from_start * 1e9))
+    if not nanoseconds > 0:
+        raise ValueError(f'time_from_start must be > 0, got {time_from_start}')
+    point = JointTrajectoryPoint(positions=positions.tolist(),
+                                 time_from_start=Duration(sec=nanoseconds // 1_000_000_000,
+                                                          nanosec=nanoseconds % 1_000_000_000))
+    return JointTrajectory(header=header(stamp, ''), joint_names=list(joint_names), points=[point])
 
 
 def joint_command_to_array(msg: Float64MultiArray, n_joints: int) -> np.ndarray:

@@ -7,8 +7,10 @@ import pytest
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
@@ -18,6 +20,7 @@ from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_node import ControllerNode
+from mvee_avoidance.nodes.parameters import InvalidParameters
 from ros_test_utils import RecordingLogger
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
@@ -261,3 +264,116 @@ def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
     np.testing.assert_allclose(rig.node.supervisor.obstacles.capsule_a, [[0.35, -0.2, 0.2]])
     warnings = [text for level, text in rig.log.lines if 'malformed' in text]
     assert len(warnings) == 1 and 'non-finite' in warnings[0]
+
+
+# ----------------------------------------------------------------------------- ros2_control outputs
+
+TRAJECTORY_TOPIC = '/joint_trajectory_controller/joint_trajectory'
+FORWARD_TOPIC = '/forward_position_controller/commands'
+#: Deep enough that no message of a burst is overwritten before the test node takes it.
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Ros2ControlRig(Rig):
+    """A Rig that also records the JointTrajectory and forward-controller topics; with
+    ``follow`` the measured joints follow every command (a perfect servo), so that the arm
+    travels and every command differs from the one before."""
+
+    def __init__(self, context, follow=False, **overrides):
+        super().__init__(context, **overrides)
+        self.follow = follow
+        self.trajectories, self.forwards, self.deep_commands = [], [], []
+        self.peer.create_subscription(JointTrajectory, TRAJECTORY_TOPIC, self.trajectories.append, DEEP)
+        self.peer.create_subscription(Float64MultiArray, FORWARD_TOPIC,
+                                      lambda m: self.forwards.append(np.array(m.data)), DEEP)
+        self.peer.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, DEEP)
+
+    def _on_command(self, msg):
+        self.deep_commands.append(np.array(msg.data))
+        if self.follow:
+            self.q = self.deep_commands[-1].copy()
+
+    def published_topics(self) -> dict:
+        return dict(self.node.get_publisher_names_and_types_by_node(self.node.get_name(),
+                                                                    self.node.get_namespace()))
+
+
+@pytest.mark.parametrize('stamp', ['now', 'zero'])
+def test_trajectory_and_forward_outputs_carry_exactly_the_joint_commands_positions(ros_context, stamp):
+    rig = Ros2ControlRig(ros_context, follow=True, trajectory_topic=TRAJECTORY_TOPIC,
+                         forward_command_topic=FORWARD_TOPIC, trajectory_stamp=stamp)
+    distinct = lambda: len({tuple(t.points[0].positions) for t in rig.trajectories})  # noqa: E731
+    try:
+        assert rig.spin_until(lambda: distinct() >= 30 and len(rig.forwards) >= 30, 30.0), rig.log.lines
+        rig.node._timer.cancel()     # no more commands: take in what is still on its way
+        assert rig.spin_until(lambda: len(rig.trajectories) == len(rig.forwards) == len(rig.deep_commands), 10.0)
+        topics = rig.published_topics()
+        assert topics[TRAJECTORY_TOPIC] == ['trajectory_msgs/msg/JointTrajectory']
+        assert topics[FORWARD_TOPIC] == ['std_msgs/msg/Float64MultiArray']
+        positions = [np.array(t.points[0].positions) for t in rig.trajectories]
+        # the same commands in the same order on all three topics, bit for bit (the arm travels:
+        # they differ from one another)
+        for trajectory, forward, command in zip(positions, rig.forwards, rig.deep_commands):
+            assert np.array_equal(trajectory, command) and np.array_equal(forward, command)
+        for trajectory in rig.trajectories:
+            assert trajectory.joint_names == list(MODEL.joint_names) and len(trajectory.points) == 1
+            point = trajectory.points[0]
+            assert (point.time_from_start.sec, point.time_from_start.nanosec) == (0, 10_000_000)  # 1 / 100 Hz
+            assert len(point.velocities) == 0 and len(point.accelerations) == 0
+        stamps = [conversions.stamp_to_seconds(t.header.stamp) for t in rig.trajectories]
+        if stamp == 'zero':
+            assert set(stamps) == {0.0}
+        else:
+            assert min(stamps) > 0.0 and stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    finally:
+        rig.close()
+
+
+def test_ros2_control_outputs_are_off_by_default(ros_context):
+    rig = Ros2ControlRig(ros_context)
+    try:
+        assert rig.spin_until(lambda: moving(rig) and '/joint_commands' in rig.published_topics()
+                              and len(rig.deep_commands) >= 30, 20.0), rig.log.lines
+        topics = rig.published_topics()
+        assert not any('trajectory_msgs/msg/JointTrajectory' in types for types in topics.values()), topics
+        assert sorted(t for t, types in topics.items() if 'std_msgs/msg/Float64MultiArray' in types) == \
+            ['/joint_commands', '/mvee/latency']
+        assert rig.trajectories == [] and rig.forwards == []
+        assert (rig.node.settings.trajectory_topic, rig.node.settings.forward_command_topic) == ('', '')
+    finally:
+        rig.close()
+
+
+def test_a_non_finite_step_sends_the_held_position_on_every_command_topic(ros_context):
+    rig = Ros2ControlRig(ros_context, trajectory_topic=TRAJECTORY_TOPIC, forward_command_topic=FORWARD_TOPIC)
+    try:
+        assert rig.spin_until(lambda: moving(rig), 10.0), rig.log.lines
+        step = rig.node.supervisor.controller.step_unchecked
+
+        def broken(*args, **kwargs):
+            q_next, diagnostics, state = step(*args, **kwargs)
+            return np.full_like(q_next, np.nan), diagnostics, state
+        rig.node.supervisor.controller.step_unchecked = broken
+        n = (len(rig.deep_commands), len(rig.trajectories), len(rig.forwards))
+        assert rig.spin_until(lambda: rig.node.holding == 'non-finite command' and len(rig.trajectories) > n[1] + 10
+                              and len(rig.forwards) > n[2] + 10 and len(rig.deep_commands) > n[0] + 10, 10.0)
+        held = rig.q      # the measured position when the hold began (the rig's joints stand still)
+        after = (rig.deep_commands[n[0]:], [np.array(t.points[0].positions) for t in rig.trajectories[n[1]:]],
+                 rig.forwards[n[2]:])
+        for stream in after:
+            assert all(np.all(np.isfinite(c)) for c in stream)
+            assert np.array_equal(stream[-1], held) and np.array_equal(stream[-10], held)
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('trajectory_topic', 'joint trajectory', 'must not contain characters other than alphanumerics'),
+    ('forward_command_topic', 'joint_commands', 'it resolves to /joint_commands, where joint_commands already goes'),
+    ('trajectory_stamp', 'later', "violates one_of<>: [[now, zero]]"),
+])
+def test_a_bad_ros2_control_topic_parameter_stops_the_node_with_one_line(ros_context, name, value, reason):
+    with pytest.raises(InvalidParameters) as raised:
+        ControllerNode(MODEL, context=ros_context, parameter_overrides=[Parameter(name, value=value)])
+    assert f"parameter '{name}' = '{value}'" in str(raised.value) and reason in str(raised.value)
+    assert '\n' not in str(raised.value)

@@ -7,7 +7,10 @@ recomputes every segment's distance to the latest primitives (predicted to the c
 from their velocity) against the current joint state, runs one torque-iteration step of the
 control law (core/mvee.py) and publishes:
 
-- ``joint_commands`` (std_msgs/Float64MultiArray): joint positions, URDF joint order;
+- ``joint_commands`` (std_msgs/Float64MultiArray): joint positions, URDF joint order; the same
+  positions, when their topics are set, as trajectory_msgs/JointTrajectory on
+  ``trajectory_topic`` (a joint_trajectory_controller) and as Float64MultiArray on
+  ``forward_command_topic`` (ros2_control's forward_position_controller);
 - ``mvee/segment_distances`` (sensor_msgs/PointCloud2, see conversions.py);
 - ``mvee/control_points`` (PointCloud2: control point, obstacle point, clearance, force F_i,
   weights W_i per segment, speed scale, protective stop, holding) and
@@ -41,6 +44,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
@@ -67,6 +71,12 @@ INTERFACE = NodeInterface(
         Topic('in', 'goal_pose', 'geometry_msgs/PoseStamped', LATCHED_QOS, 'tool-point goal in world_frame'),
         Topic('out', 'joint_commands', 'std_msgs/Float64MultiArray', COMMAND_QOS,
               'joint positions, URDF joint order (a forward_position_controller\'s commands topic)'),
+        Topic('out', '<trajectory_topic>', 'trajectory_msgs/JointTrajectory', COMMAND_QOS,
+              'when trajectory_topic is set: the same positions as one point at one control period, '
+              'for a joint_trajectory_controller'),
+        Topic('out', '<forward_command_topic>', 'std_msgs/Float64MultiArray', COMMAND_QOS,
+              'when forward_command_topic is set: the joint_commands message, for a '
+              'forward_position_controller (e.g. /forward_position_controller/commands)'),
         Topic('out', 'mvee/segment_distances', 'sensor_msgs/PointCloud2', STATE_QOS, 'at diagnostics_rate'),
         Topic('out', 'mvee/control_points', 'sensor_msgs/PointCloud2', STATE_QOS, 'at diagnostics_rate'),
         Topic('out', 'mvee/reaction_force', 'geometry_msgs/Vector3Stamped', STATE_QOS, 'at diagnostics_rate'),
@@ -134,6 +144,8 @@ class ControllerNode(Node):
         self.steps = 0
 
         self._command_pub = self.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
+        self._trajectory_pub = self._optional_command_publisher(JointTrajectory, 'trajectory_topic')
+        self._forward_pub = self._optional_command_publisher(Float64MultiArray, 'forward_command_topic')
         self._latency_pub = self.create_publisher(Float64MultiArray, 'mvee/latency', STATE_QOS)
         self._latency_stamp = None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
@@ -169,6 +181,21 @@ class ControllerNode(Node):
         self.get_logger().info(
             f'controller_node: {settings.law.method} at {settings.law.control_rate:g} Hz, '
             f'{len(self.model.segment_radii)} segments, goal {np.round(self._goal, 3).tolist() if self._goal is not None else None}')
+
+    def _optional_command_publisher(self, msg_type, parameter: str):
+        """A publisher on the topic the parameter names, None when it is empty (off)."""
+        topic = getattr(self.settings, parameter)
+        if not topic:
+            return None
+        with parameter_guard('a valid topic name other than joint_commands', **{parameter: topic}):
+            try:
+                resolved = self.resolve_topic_name(topic)
+            except Exception as error:  # rclpy's name validation raises its own exception types
+                raise ValueError(str(error)) from None
+            if resolved == self.resolve_topic_name('joint_commands'):
+                raise ValueError(f'it resolves to {resolved}, where joint_commands already goes (remap '
+                                 'joint_commands instead)')
+        return self.create_publisher(msg_type, topic, COMMAND_QOS)
 
     # ------------------------------------------------------------------ parameters
     def _on_parameters(self, settings):
@@ -290,8 +317,8 @@ class ControllerNode(Node):
             if self._reported_hold is not None:
                 self.problems.clear(f'hold:{self._reported_hold}')
             self._reported_hold = tick.hold_cause
-        if tick.command is not None:
-            self._command_pub.publish(conversions.joint_command_message(tick.command))
+        if tick.command is not None:    # finite: the supervisor holds instead of a non-finite step
+            self._publish_command(tick.command, now)
         if tick.diagnostics is None:
             self.last_step = None
             return
@@ -304,6 +331,18 @@ class ControllerNode(Node):
                 [tick.obstacle_stamp, self.supervisor.obstacle_arrival, now],
                 LATENCY_LABELS))
         self._publish_diagnostics(now, tick.diagnostics, holding=False)
+
+    def _publish_command(self, command, now: float):
+        """One command, (7,) rad, on joint_commands and the ros2_control topics that are set."""
+        message = conversions.joint_command_message(command)
+        self._command_pub.publish(message)
+        if self._forward_pub is not None:
+            self._forward_pub.publish(message)
+        if self._trajectory_pub is not None:
+            settings = self.settings
+            stamp = now if settings.trajectory_stamp == 'now' else 0.0
+            self._trajectory_pub.publish(conversions.joint_trajectory_message(
+                self.joint_names, command, 1.0 / settings.law.control_rate, stamp))
 
     def _publish_diagnostics(self, now: float, diagnostics, holding: bool):
         if now - self._last_diagnostics_time < 1.0 / self.settings.diagnostics_rate - 1e-9:
