@@ -332,9 +332,9 @@ controller_node:
     read_only: true
   trajectory_stamp:
     type: string
-    default_value: now
+    default_value: zero
     unit: ""
-    description: "header.stamp of the JointTrajectory: now (the control time on the node's clock) or zero (start on arrival). A joint_trajectory_controller drops a trajectory whose stamp + time_from_start has passed when it arrives (a delay above one control period, or another clock); zero avoids that."
+    description: "header.stamp of the JointTrajectory: zero (start on arrival, the default) or now (the control time on the node's clock). A joint_trajectory_controller drops a trajectory whose stamp + time_from_start has passed when it arrives (a delay above one control period, or another clock); zero avoids that."
     read_only: true
     validation:
       one_of<>: [[now, zero]]
