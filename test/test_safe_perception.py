@@ -155,6 +155,48 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     assert uncovered(results[0.15]) <= 0.02 < uncovered(results[0.0])
 
 
+def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
+    """A forearm seen beside and behind a link, its end touching the link's silhouette in the
+    image: what the arm may hide of it (occlusion fill) used to be thinned with what is seen,
+    so the forearm's capsule ran across the link's silhouette at the depth behind it, took the
+    link's width for its own and swallowed the link (perceived clearance -0.1 m for a true
+    +5 cm, normals pointing anywhere). Seen and hidden parts are modelled apart: the seen
+    capsules give the true clearance and direction, the hidden ones (marked assumed) still
+    stand behind the link."""
+    center = np.array([0.0, 0.0, 0.6])
+    link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
+    view = (EYE - center) / np.linalg.norm(EYE - center)          # from the link to the camera
+    beside = np.cross(view, [0.0, 0.0, 1.0])
+    beside /= np.linalg.norm(beside)
+    end = center - 0.12 * view + 0.10 * beside                   # 12 cm behind, 10 cm aside
+    forearm = (tuple(end), tuple(end + 0.3 * beside), 0.045)
+    depth, hit = render_capsules(KINECT, CAMERA, [link, forearm], background=WALL)
+    local = CAMERA.to_camera(end - 0.045 * beside)                # the forearm's end in the image
+    u = int(round(KINECT.fx * local[0] / local[2] + KINECT.cx))
+    v = int(round(KINECT.fy * local[1] / local[2] + KINECT.cy))
+    assert (hit[v, u - 3:u + 4] == 0).any(), 'the forearm must touch the link in the image'
+    axis = np.linspace(link[0], link[1], 2001)
+    true = distance_to_capsules(axis, [forearm]).min() - link[2]   # brute force, +5 cm
+    pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=0.15, occlusion_depth=0.0,
+                                                         emit_bounding_boxes=False))
+    result = pipeline.process(depth, 0.0, (np.array([link[0]]), np.array([link[1]]), np.array([link[2]])))
+    primitives = result.primitives
+    assumed = primitives.capsule_assumed
+    assumed = np.zeros(primitives.n_capsules, bool) if assumed is None else assumed
+    seen = PrimitiveSet(capsule_a=primitives.capsule_a[~assumed], capsule_b=primitives.capsule_b[~assumed],
+                        capsule_radius=primitives.capsule_radius[~assumed])
+    found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]], seen)
+    clearance, index = found.minimum()
+    inflation = pipeline.params.radius_inflation
+    assert true - inflation - 0.02 <= clearance[0] <= true + 0.02
+    true_normal = -beside * 0.10 + view * 0.12                    # from the forearm's end to the link
+    true_normal /= np.linalg.norm(true_normal)
+    assert found.normal[0, index[0]] @ true_normal > 0.9
+    assert result.hidden_pixels > 0 and assumed.any()
+    hidden_ends = np.concatenate([primitives.capsule_a[assumed], primitives.capsule_b[assumed]])
+    assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))   # behind the link
+
+
 def test_shadow_rungs_cover_the_space_behind_a_capsule():
     rng = np.random.default_rng(3)
     a, b, r = np.array([1.0, 0.0, 0.4]), np.array([1.0, 0.0, 0.8]), 0.15

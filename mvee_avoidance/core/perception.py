@@ -81,8 +81,10 @@ class PerceptionResult:
     stamp : float
         The image stamp, seconds.
     primitives : PrimitiveSet
-        Every obstacle's capsules and the rungs of its occlusion shadow (core/occlusion.py),
-        then (``emit_bounding_boxes``) one box per obstacle; ``obstacle_id`` holds the track ids.
+        Every obstacle's capsules, then the capsules of what the arm may hide of each
+        (``occlusion_fill``) and the rungs of their occlusion shadows (core/occlusion.py), both
+        marked ``capsule_assumed``, then (``emit_bounding_boxes``) one box per obstacle;
+        ``obstacle_id`` holds the track ids.
     obstacle_ids : numpy.ndarray, shape (K,), int64
         Track id of each obstacle (stable across frames; -1 in an out-of-order frame for an
         obstacle matching no track).
@@ -350,7 +352,7 @@ class PerceptionPipeline:
         radii = as_robot_segments(robot_segments)[2]
         thickness = 2.0 * float(radii.max()) if radii.size else 0.0
 
-        models, centroids = [], []
+        models, hidden_models, centroids = [], [], []
         hidden = 0
         for k in range(segmentation.count):
             t0 = clock()
@@ -360,10 +362,14 @@ class PerceptionPipeline:
                                      self.params.occlusion_fill if radii.size else 0.0, thickness)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
-            model = model_obstacle(crop, self.intrinsics, self.extrinsics, self.params, timings)
+            # what is seen and what the arm may hide of it, modelled apart (core/segmentation.py)
+            model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params, timings)
             if model is not None:
                 models.append(model)
                 centroids.append(crop.centroid_camera)
+                part = crop.hidden_part()
+                hidden_models.append(None if part is None else model_obstacle(
+                    part, self.intrinsics, self.extrinsics, self.params, timings))
 
         t0 = clock()
         centroids = (self.extrinsics.to_world(np.array(centroids)) if centroids
@@ -375,6 +381,9 @@ class PerceptionPipeline:
         center = np.asarray(self.extrinsics.translation, dtype=np.float64).reshape(3)
         shadow_ids = None
         capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius) for i, m in zip(update.ids, models)]
+        n_seen = sum(len(c[3]) for c in capsules)
+        capsules += [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
+                     for i, m in zip(update.ids, hidden_models) if m is not None]
         if models and self.params.occlusion_depth > 0.0:
             # what the obstacles may hide behind themselves (core/occlusion.py), all in one call;
             # the shadow of a capsule hiding part of the arm reaches past it
@@ -391,6 +400,7 @@ class PerceptionPipeline:
             if sr.size:
                 capsules.append((-1, sa, sb, sr))      # the rungs' ids are their capsules', below
                 shadow_ids = owner[source]
+        n_capsules = sum(len(c[3]) for c in capsules)
         boxes = ([(int(i), m.box) for i, m in zip(update.ids, models)]
                  if self.params.emit_bounding_boxes else [])
         primitives = assemble_primitives(capsules, boxes)
@@ -399,11 +409,11 @@ class PerceptionPipeline:
             changes['box_margin'] = np.full(primitives.n_boxes, self.params.bounding_box_margin)
         if shadow_ids is not None:
             ids = primitives.obstacle_id.copy()
-            end = primitives.n_capsules
-            ids[end - shadow_ids.size:end] = shadow_ids
+            ids[n_capsules - shadow_ids.size:n_capsules] = shadow_ids
             changes['obstacle_id'] = ids
-            assumed = np.zeros(end, dtype=bool)
-            assumed[end - shadow_ids.size:] = True
+        if n_capsules > n_seen:                        # the hidden parts and the shadow rungs
+            assumed = np.zeros(n_capsules, dtype=bool)
+            assumed[n_seen:] = True
             changes['capsule_assumed'] = assumed
         if changes:
             primitives = dataclasses.replace(primitives, **changes)

@@ -47,9 +47,14 @@ controller that it cannot vouch for free space, and the controller holds.
 
 Occlusion (**choice**, after Flacco et al.'s depth-space view): where the arm is nearer to the
 camera than an obstacle right next to it in the image, the obstacle may continue behind the
-arm. :func:`extract_component` extends the obstacle's mask into the robot pixels (and the
-missing readings around them) next to it, up to ``occlusion_fill`` metres, at the depth it
-has next to the arm brought forward by the distance from it (never in front of the arm).
+arm. :func:`extract_component` marks the robot pixels (and the missing readings around them)
+next to the obstacle, up to ``occlusion_fill`` metres from it, as its *hidden* part, at the
+depth it has next to the arm brought forward by the distance from it (never in front of the
+arm's back). **choice**: the hidden part is modelled apart from what is seen (its own
+capsules, marked assumed, core/perception.py). Thinned together, the skeleton of a forearm
+seen beside the arm ran across the arm's silhouette at the depth behind it and took the arm's
+width for its own: a capsule swallowing the arm whose normals pointed anywhere, and in the
+campaign the arm evaded into the real forearm (seeds 10, 39, 54 of mvee_campaign).
 """
 from __future__ import annotations
 
@@ -606,8 +611,7 @@ class ComponentCrop:
     Attributes
     ----------
     mask : numpy.ndarray, shape (h, w), uint8
-        1 on M_k and on what the robot may hide of it (``occlusion_fill``), 0 elsewhere: what
-        is thinned.
+        1 on M_k, 0 elsewhere: what is thinned.
     extent : numpy.ndarray, shape (h, w), uint8
         M_k plus the depth-edge pixels next to it and what may hide part of it: robot pixels
         and other obstacles' pixels within the crop nearer than M_k's farthest pixel;
@@ -615,13 +619,16 @@ class ComponentCrop:
         distance transform gives the half-widths w_s, so that occluders (the arm passing in
         front of a person) and the image border do not make the obstacle thinner than it is.
     depth : numpy.ndarray, shape (h, w), float32
-        Depth on the mask (measured on M_k, assumed where hidden), NaN elsewhere, metres.
+        Depth on the mask and on the hidden part (measured on M_k, assumed where hidden), NaN
+        elsewhere, metres.
     centroid_camera : numpy.ndarray, shape (3,)
         Mean camera-frame position of M_k's back-projected pixels, metres.
     origin : tuple of int
         Image (row, col) of crop pixel (0, 0).
     hidden_pixels : int
-        Pixels added to the mask where the robot may hide the obstacle (``occlusion_fill``).
+        Pixels where the robot may hide the obstacle (``occlusion_fill``).
+    hidden : numpy.ndarray, shape (h, w), uint8, optional
+        1 on those pixels (None when there are none).
     """
 
     mask: np.ndarray
@@ -630,6 +637,22 @@ class ComponentCrop:
     centroid_camera: np.ndarray
     origin: tuple
     hidden_pixels: int = 0
+    hidden: np.ndarray | None = None
+
+    def visible(self) -> 'ComponentCrop':
+        """The crop of what is seen: depth on M_k only, no hidden part."""
+        if self.hidden is None:
+            return self
+        depth = np.where(self.hidden > 0, np.float32(np.nan), self.depth)
+        return ComponentCrop(self.mask, self.extent, depth, self.centroid_camera, self.origin)
+
+    def hidden_part(self) -> 'ComponentCrop | None':
+        """The hidden part as a crop of its own (mask = extent = the hidden pixels, their
+        assumed depth), None when nothing is hidden."""
+        if self.hidden is None:
+            return None
+        depth = np.where(self.hidden > 0, self.depth, np.float32(np.nan))
+        return ComponentCrop(self.hidden, self.hidden, depth, self.centroid_camera, self.origin)
 
 
 #: Stand-in codes (every pixel an obstacle candidate) per image shape, for crops without codes.
@@ -660,7 +683,7 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         How far (m) the obstacle is assumed to continue behind the robot where the robot hides
         it (0: not at all). The crop grows to hold it. Robot pixels nearer than the obstacle
         beside them, the depth-edge pixels between, and missing readings next to the robot
-        (its projector shadow) join the mask, at the depth the obstacle has beside the arm
+        (its projector shadow) become its hidden part (``ComponentCrop.hidden``), at the depth the obstacle has beside the arm
         brought forward by the distance from it (a limb may bend towards the arm behind it
         at up to 45 degrees), but never in front of the robot's back (front + thickness).
     robot_thickness : float
@@ -686,7 +709,6 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
-    filled = 0
     if occlusion_fill > 0.0 and np.isfinite(robot_depth).any():
         near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
         fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
@@ -695,10 +717,10 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
                                  0.02, fill_depth)
         if filled:
             hidden = np.isfinite(fill_depth)
-            mask = mask | hidden.astype(np.uint8)
             crop_depth = np.where(hidden, fill_depth, crop_depth)
-            extent |= hidden.astype(np.uint8)
-    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), filled)
+            return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), filled,
+                                 hidden.astype(np.uint8))
+    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left))
 
 
 class BackgroundModel:
