@@ -339,6 +339,9 @@ class MveeController:
             if status:
                 raise ValueError(f'robot segments are not finite (geometry status {status})')
             cap_boxes(obstacles, clearance, robot_point, obstacle_point, normal)
+            if obstacles.capsule_assumed.any():
+                measured_directions(clearance[:self.n_segments], normal[:self.n_segments],
+                                    obstacles.capsule_assumed)
         if segment_approach is None:
             segment_approach = self._zero_approach
         out = self._kernel(joint_pos, joint_axes, tool, seg_start, seg_end,
@@ -416,6 +419,40 @@ class MveeController:
         goal = np.asarray(self.model.tool_point(q), dtype=np.float64)
         self.step(q, q, goal, primitives, np.zeros((1, 3)), 0.01)
         self.step(q, q, goal, PrimitiveSet.empty())
+
+
+def measured_directions(clearance, normal, assumed) -> None:
+    """Measured before assumed (**choice**): where a segment's nearest primitive is an assumed
+    capsule (what an obstacle may hide behind itself or the arm may hide of it), its normal is
+    replaced, in place, by the normal of the segment's nearest seen primitive; the clearance
+    stays the assumed one.
+
+    Inside an occlusion shadow the nearest rung says only that the arm may be close to a
+    person, not on which side they are: its normal points anywhere. The seen surface nearest
+    to the segment does say where the person is.
+
+    Parameters
+    ----------
+    clearance : numpy.ndarray, shape (S, P)
+        Every segment against every primitive, metres.
+    normal : numpy.ndarray, shape (S, P, 3)
+        Unit normals from each primitive to each segment; rows changed in place.
+    assumed : numpy.ndarray of bool, shape (Nc,)
+        Per capsule (the first Nc primitives); boxes count as seen.
+    """
+    n_primitives = clearance.shape[1]
+    flags = np.zeros(n_primitives, dtype=bool)
+    flags[:assumed.size] = assumed
+    if flags.all():
+        return
+    rows = np.arange(clearance.shape[0])
+    nearest = np.argmin(clearance, axis=1)
+    inside = flags[nearest]
+    if not inside.any():
+        return
+    seen = np.argmin(np.where(flags, np.inf, clearance), axis=1)
+    rows = rows[inside]
+    normal[rows, nearest[inside]] = normal[rows, seen[inside]]
 
 
 def controller_for(model, params: ControllerParameters):
