@@ -93,6 +93,14 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         table.append(entries)
     n_seg = len(radius)
     nearest = [int(np.argmin([e[0] for e in table[i]])) if table[i] else -1 for i in range(n_seg)]
+    # measured before assumed: nearest an assumed capsule, the direction is the nearest seen one's
+    assumed = [bool(primitives.capsule_assumed[j]) if j < nc else False for j in range(len(primitives))]
+    for i in range(n_seg):
+        seen = [j for j in range(len(primitives)) if not assumed[j]]
+        if nearest[i] >= 0 and assumed[nearest[i]] and seen:
+            k = min(seen, key=lambda j: table[i][j][0])
+            c, x, o, _ = table[i][nearest[i]]
+            table[i][nearest[i]] = (c, x, o, table[i][k][3])
     d = np.array([table[i][nearest[i]][0] if nearest[i] >= 0 else np.inf for i in range(n_seg)])
     # speed and separation monitoring looks at the control points the joints can move
     jacobians = np.zeros((n_seg, 3, 7))
@@ -357,6 +365,8 @@ def test_step_matches_the_reference(model, method):
         qdot = rng.normal(scale=0.5, size=7)
         goal = rng.uniform([-0.5, -0.6, 0.1], [0.5, 0.6, 0.8])
         primitives = random_scene(rng)
+        if trial % 2:                    # some capsules assumed (hidden parts, shadow rungs)
+            primitives = dataclasses.replace(primitives, capsule_assumed=rng.random(primitives.n_capsules) < 0.5)
         velocity = rng.normal(scale=0.8, size=(len(primitives), 3))
         age = float(rng.uniform(0.0, 0.15))
         stopped = bool(trial % 3 == 0)
@@ -839,6 +849,44 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
     assert runs[0.5] and min(runs[0.5]) >= round(0.5 / dt)
     assert len(runs[0.5]) < len(runs[0.0]) / 5
 
+
+
+def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(model):
+    """A segment inside an assumed capsule (what a person may hide behind themselves, or the
+    arm may hide of them) whose axis lies on the far side from the person seen beside it: the
+    assumed capsule's normal points at the person. The direction comes from the nearest seen
+    primitive, so the push takes the segment away from the person; the clearance stays the
+    assumed one. Brute force: the seen capsule's distance before and after the step."""
+    params = ControllerParameters(ssm_enabled=False)
+    controller = controller_for(model, params)
+    rng = np.random.default_rng(21)
+    checked = 0
+    for _ in range(20):
+        q = model.random_configuration(rng) * 0.8
+        skeleton = model.skeleton(q)
+        i = int(rng.integers(2, len(model.segment_radii)))
+        a, b, r = skeleton.start[i], skeleton.end[i], model.segment_radii[i]
+        axis = (b - a) / np.linalg.norm(b - a)
+        side = np.cross(axis, rng.normal(size=3))
+        side /= np.linalg.norm(side)
+        middle = 0.5 * (a + b)
+        person = middle + side * (r + 0.10 + 0.03)              # seen, 10 cm beside the segment
+        hidden = middle - side * 0.04                           # assumed, swallowing the segment
+        primitives = PrimitiveSet(capsule_a=[person, hidden - 0.1 * axis], capsule_b=[person, hidden + 0.1 * axis],
+                                  capsule_radius=[0.03, 0.12], capsule_assumed=[False, True])
+        found = geometry.segments_vs_primitives(skeleton.start, skeleton.end, model.segment_radii, primitives)
+        if found.clearance[i, 1] >= found.clearance[i, 0] or np.linalg.norm(
+                model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
+            continue                                            # the segment can move
+        goal = np.asarray(model.tool_point(q), dtype=np.float64)        # no task force
+        q_next, diag, _ = controller.step(q, np.zeros(7), goal, primitives)
+        assert diag.nearest_primitive[i] == 1 and diag.clearance[i] == pytest.approx(found.clearance[i, 1], abs=1e-9)
+        after = model.skeleton(q_next)
+        before_seen = geometry.segment_capsule(a, b, person, person, 0.03)[0]
+        after_seen = geometry.segment_capsule(after.start[i], after.end[i], person, person, 0.03)[0]
+        assert after_seen > before_seen
+        checked += 1
+    assert checked >= 8
 
 
 def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):

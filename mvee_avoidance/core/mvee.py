@@ -4,7 +4,10 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
 
 1. Virtual end-effectors: on every robot segment i, x_i = the point of its axis closest to its
    nearest primitive, o_i the obstacle point, n_i = unit(x_i - o_i) (from obstacle to robot),
-   d_i the clearance (axis distance minus both radii).
+   d_i the clearance (axis distance minus both radii). **choice** (measured before assumed,
+   :func:`measured_directions`): where the nearest primitive is an assumed capsule (an
+   occlusion-shadow rung, or what the arm may hide of a person), n_i is the normal of the
+   nearest *seen* primitive instead; d_i stays the assumed one.
 2. Moving obstacles (**choice**, after Flacco et al. 2012's velocity-dependent repulsion): each
    primitive is first moved to the control time by its velocity times the age of the obstacle
    data (at most ``prediction_max_age``). Then the repulsion sees an *effective* distance
@@ -88,7 +91,8 @@ _GUARD_SLACK = 1e-4
 #: How often an evasion step that would bring a segment nearer is halved before the arm holds.
 _GUARD_HALVINGS = 3
 
-__all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'mvee_step', 'repulsion_magnitude']
+__all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'measured_directions', 'mvee_step',
+           'repulsion_magnitude']
 
 
 class StepDiagnostics(NamedTuple):
