@@ -188,7 +188,7 @@ perception:
     type: double
     default_value: 0.15
     unit: m
-    description: "Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees. 0 = only what is seen."
+    description: "Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees; that hidden part gets capsules of its own, marked assumed (the controller takes distances from them, directions from what is seen). 0 = only what is seen."
     validation:
       bounds<>: [0.0, 2.0]
   opening_kernel:
