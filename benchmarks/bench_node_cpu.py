@@ -15,7 +15,9 @@ the runs, with the ratio this tree / baseline:
   real time only when ``total`` is below 2 (and no single process is above 1). This is much
   less sensitive to the machine's load than wall-clock figures.
 - **Real-time factor**: over the same window (``rtf``) and the demo's own (``rtf_demo``, from
-  the start of the nodes); the 1-minute load average at the start of each run.
+  the start of the nodes); the fraction of camera frames perception processed and the minimum
+  true clearance (m) from the demo's summary.json; the 1-minute load average at the start of
+  each run.
 
 Each tree first runs one short untimed demo (numba's cache lives in the tree: a fresh worktree
 compiles its kernels once). Every run uses its own ROS_DOMAIN_ID, DDS on loopback.
@@ -111,7 +113,8 @@ def run_demo(tree: Path, mode: str, duration: float, domain: int, out: Path) -> 
     sampler.join()
     window = [p for p in progress if p[1] >= 1.0]
     if code != 0 or len(window) < 2:
-        raise RuntimeError(f'demo from {tree} ({mode}) failed (exit {code}):\n' + ''.join(lines[-15:]))
+        why = f'exit {code}' if code else 'fewer than 2 progress lines past 1 s simulated: --duration too short?'
+        raise RuntimeError(f'demo from {tree} ({mode}) failed ({why}):\n' + ''.join(lines[-15:]))
     (w0, s0), (w1, s1) = window[0], window[-1]
 
     def cpu_at(wall, name):
@@ -120,6 +123,12 @@ def run_demo(tree: Path, mode: str, duration: float, domain: int, out: Path) -> 
     result = {name: (cpu_at(w1, name) - cpu_at(w0, name)) / (s1 - s0) for name in NODES}
     result['total'] = sum(result[name] for name in NODES)
     result.update(rtf=(s1 - s0) / (w1 - w0), rtf_demo=rtf_demo, load=load, sim_window=s1 - s0)
+    try:
+        summary = json.loads((out / 'summary.json').read_text())
+        result.update(frames=summary['timing_measured']['frames_processed_fraction'],
+                      clearance=summary.get('min_true_clearance'))
+    except (OSError, KeyError, ValueError):
+        pass
     return result
 
 
@@ -169,7 +178,8 @@ def main(argv=None) -> int:
                     runs[(name, mode)].append(r)
                     print(f'run {k + 1} {mode:8s} {name:8s} load {r["load"]:4.1f}  CPU s / sim s: '
                           + ' '.join(f'{n} {r[n]:.3f}' for n in NODES + ('total',))
-                          + f'  rtf {r["rtf"]:.3f} (demo {r["rtf_demo"]})', flush=True)
+                          + f'  rtf {r["rtf"]:.3f} (demo {r["rtf_demo"]}); frames processed '
+                          f'{r.get("frames")}, min true clearance {r.get("clearance")}', flush=True)
     finally:
         if temporary is not None:
             subprocess.run(['git', '-C', str(ROOT), 'worktree', 'remove', '--force', str(temporary)],
@@ -180,10 +190,10 @@ def main(argv=None) -> int:
     for mode in modes:
         this, base = runs[('this', mode)], runs[('baseline', mode)]
         print(f'{mode}:')
-        for key in NODES + ('total', 'rtf', 'rtf_demo', 'load'):
+        for key in NODES + ('total', 'rtf', 'rtf_demo', 'frames', 'clearance', 'load'):
             a, b = median(this, key), median(base, key)
             table[f'{mode}/{key}'] = {'this': a, 'baseline': b}
-            print(f'  {key:16s} {a:7.3f} / {b:7.3f}' + (f' = {a / b:5.2f}x' if b and key != 'load' else ''))
+            print(f'  {key:16s} {a:7.3f} / {b:7.3f}' + (f' = {a / b:5.2f}x' if b and key in NODES + ('total', 'rtf', 'rtf_demo') else ''))
     if options.json:
         options.json.write_text(json.dumps({'runs': {f'{t}/{m}': v for (t, m), v in runs.items()},
                                             'medians': table}, indent=2))
