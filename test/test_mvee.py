@@ -93,11 +93,12 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         table.append(entries)
     n_seg = len(radius)
     nearest = [int(np.argmin([e[0] for e in table[i]])) if table[i] else -1 for i in range(n_seg)]
-    # measured before assumed: nearest an assumed capsule, the direction is the nearest seen one's
-    assumed = [bool(primitives.capsule_assumed[j]) if j < nc else False for j in range(len(primitives))]
+    # measured before assumed: nearest an assumed capsule or a box, the direction is the
+    # nearest seen capsule's
+    unmeasured = [bool(primitives.capsule_assumed[j]) if j < nc else True for j in range(len(primitives))]
     for i in range(n_seg):
-        seen = [j for j in range(len(primitives)) if not assumed[j]]
-        if nearest[i] >= 0 and assumed[nearest[i]] and seen:
+        seen = [j for j in range(len(primitives)) if not unmeasured[j]]
+        if nearest[i] >= 0 and unmeasured[nearest[i]] and seen:
             k = min(seen, key=lambda j: table[i][j][0])
             c, x, o, _ = table[i][nearest[i]]
             table[i][nearest[i]] = (c, x, o, table[i][k][3])
@@ -851,12 +852,14 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
 
 
 
-def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(model):
+@pytest.mark.parametrize('envelope', ['assumed capsule', 'box'])
+def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(model, envelope):
     """A segment inside an assumed capsule (what a person may hide behind themselves, or the
-    arm may hide of them) whose axis lies on the far side from the person seen beside it: the
-    assumed capsule's normal points at the person. The direction comes from the nearest seen
-    primitive, so the push takes the segment away from the person; the clearance stays the
-    assumed one. Brute force: the seen capsule's distance before and after the step."""
+    arm may hide of them) or inside a bounding box, whose axis lies on the far side from the
+    person seen beside it: the envelope's normal points at the person (the box's nearest face
+    is the person's side). The direction comes from the nearest seen capsule, so the push takes
+    the segment away from the person; the clearance stays the envelope's. Brute force: the seen
+    capsule's distance before and after the step."""
     params = ControllerParameters(ssm_enabled=False)
     controller = controller_for(model, params)
     rng = np.random.default_rng(21)
@@ -871,13 +874,24 @@ def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(mo
         side /= np.linalg.norm(side)
         middle = 0.5 * (a + b)
         person = middle + side * (r + 0.10 + 0.03)              # seen, 10 cm beside the segment
-        hidden = middle - side * 0.04                           # assumed, swallowing the segment
-        primitives = PrimitiveSet(capsule_a=[person, hidden - 0.1 * axis], capsule_b=[person, hidden + 0.1 * axis],
-                                  capsule_radius=[0.03, 0.12], capsule_assumed=[False, True])
+        hidden = middle - side * 0.04                           # swallowing the segment
+        if envelope == 'box':
+            # the box's face on the person's side is 6 cm from the axis, its others >= 16 cm
+            length = np.linalg.norm(b - a)
+            third = np.cross(axis, side)
+            primitives = PrimitiveSet(capsule_a=[person], capsule_b=[person], capsule_radius=[0.03],
+                                      box_center=[middle - side * 0.10],
+                                      box_rotation=[np.column_stack([axis, side, third])],
+                                      box_half_extents=[[0.5 * length + 0.2, 0.16, 0.2]])
+        else:
+            primitives = PrimitiveSet(capsule_a=[person, hidden - 0.1 * axis],
+                                      capsule_b=[person, hidden + 0.1 * axis],
+                                      capsule_radius=[0.03, 0.12], capsule_assumed=[False, True])
         found = geometry.segments_vs_primitives(skeleton.start, skeleton.end, model.segment_radii, primitives)
         if found.clearance[i, 1] >= found.clearance[i, 0] or np.linalg.norm(
                 model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
             continue                                            # the segment can move
+        assert found.normal[i, 1] @ side > 0.9                  # the envelope pushes towards the person
         goal = np.asarray(model.tool_point(q), dtype=np.float64)        # no task force
         q_next, diag, _ = controller.step(q, np.zeros(7), goal, primitives)
         assert diag.nearest_primitive[i] == 1 and diag.clearance[i] == pytest.approx(found.clearance[i, 1], abs=1e-9)
@@ -915,6 +929,11 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         assert np.all(d1[band] >= d0[band] - 1e-4)
         rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
         movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
-        assert np.all(d1[movable] > d0[movable] - 1e-4) and np.any(d1[movable] > d0[movable])
+        # away from what is seen: the directions are the seen capsules' (measured before assumed)
+        seen = PrimitiveSet(capsule_a=primitives.capsule_a, capsule_b=primitives.capsule_b,
+                            capsule_radius=primitives.capsule_radius)
+        s0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, seen).minimum()[0]
+        s1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, seen).minimum()[0]
+        assert np.all(s1[movable] > s0[movable] - 1e-4) and np.any(s1[movable] > s0[movable])
         escaped += 1
     assert escaped >= 10, escaped

@@ -6,8 +6,8 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    nearest primitive, o_i the obstacle point, n_i = unit(x_i - o_i) (from obstacle to robot),
    d_i the clearance (axis distance minus both radii). **choice** (measured before assumed,
    :func:`measured_directions`): where the nearest primitive is an assumed capsule (an
-   occlusion-shadow rung, or what the arm may hide of a person), n_i is the normal of the
-   nearest *seen* primitive instead; d_i stays the assumed one.
+   occlusion-shadow rung, or what the arm may hide of a person) or a bounding box, n_i is the
+   normal of the nearest *seen* capsule instead; d_i stays the assumed or enclosing one.
 2. Moving obstacles (**choice**, after Flacco et al. 2012's velocity-dependent repulsion): each
    primitive is first moved to the control time by its velocity times the age of the obstacle
    data (at most ``prediction_max_age``). Then the repulsion sees an *effective* distance
@@ -343,7 +343,7 @@ class MveeController:
             if status:
                 raise ValueError(f'robot segments are not finite (geometry status {status})')
             cap_boxes(obstacles, clearance, robot_point, obstacle_point, normal)
-            if obstacles.capsule_assumed.any():
+            if obstacles.n_boxes or obstacles.capsule_assumed.any():
                 measured_directions(clearance[:self.n_segments], normal[:self.n_segments],
                                     obstacles.capsule_assumed)
         if segment_approach is None:
@@ -427,36 +427,37 @@ class MveeController:
 
 def measured_directions(clearance, normal, assumed) -> None:
     """Measured before assumed (**choice**): where a segment's nearest primitive is an assumed
-    capsule (what an obstacle may hide behind itself or the arm may hide of it), its normal is
-    replaced, in place, by the normal of the segment's nearest seen primitive; the clearance
-    stays the assumed one.
+    capsule (what an obstacle may hide behind itself or the arm may hide of it) or a bounding
+    box (an envelope), its normal is replaced, in place, by the normal of the segment's nearest
+    seen capsule; the clearance stays the assumed or enclosing one.
 
     Inside an occlusion shadow the nearest rung says only that the arm may be close to a
-    person, not on which side they are: its normal points anywhere. The seen surface nearest
-    to the segment does say where the person is.
+    person, not on which side they are: its normal points anywhere. A box says the same of the
+    space it encloses; capped by its obstacle's nearest capsule it also carries that capsule's
+    normal, an assumed one too where that capsule is. The seen surface nearest to the segment
+    does say where the person is. With no seen capsule at all nothing changes.
 
     Parameters
     ----------
     clearance : numpy.ndarray, shape (S, P)
-        Every segment against every primitive, metres.
+        Every segment against every primitive (capsules first, then boxes), metres.
     normal : numpy.ndarray, shape (S, P, 3)
         Unit normals from each primitive to each segment; rows changed in place.
     assumed : numpy.ndarray of bool, shape (Nc,)
-        Per capsule (the first Nc primitives); boxes count as seen.
+        Per capsule (the first Nc primitives); every primitive after them is a box.
     """
     n_primitives = clearance.shape[1]
-    flags = np.zeros(n_primitives, dtype=bool)
-    flags[:assumed.size] = assumed
-    if flags.all():
+    unmeasured = np.ones(n_primitives, dtype=bool)
+    unmeasured[:assumed.size] = assumed
+    if unmeasured.all():
         return
-    rows = np.arange(clearance.shape[0])
     nearest = np.argmin(clearance, axis=1)
-    inside = flags[nearest]
+    inside = unmeasured[nearest]
     if not inside.any():
         return
-    seen = np.argmin(np.where(flags, np.inf, clearance), axis=1)
-    rows = rows[inside]
-    normal[rows, nearest[inside]] = normal[rows, seen[inside]]
+    seen = np.argmin(np.where(unmeasured, np.inf, clearance), axis=1)
+    rows = np.flatnonzero(inside)
+    normal[rows, nearest[rows]] = normal[rows, seen[rows]]
 
 
 def controller_for(model, params: ControllerParameters):
