@@ -32,7 +32,7 @@ perception_node:
     type: double_array
     default_value: []
     unit: m, rad
-    description: "Camera pose as a static transform world_frame -> camera_frame: 7 values x y z qx qy qz qw (static_transform_publisher's order) or 6 values x y z roll pitch yaw (radians, fixed axes as in URDF rpy); empty = camera_position and camera_orientation. When given it replaces them."
+    description: "Camera pose as a static transform world_frame -> camera_frame: 7 values x y z qx qy qz qw (static_transform_publisher's order) or 6 values x y z roll pitch yaw (radians, fixed axes as in URDF rpy); empty = camera_position and camera_orientation; not together with them."
     validation:
       size_lt<>: [8]
       element_bounds<>: [-100.0, 100.0]
@@ -40,7 +40,7 @@ perception_node:
     type: double_array
     default_value: []
     unit: m
-    description: "Camera optical frame position in world_frame (x, y, z); default the simulator's camera (config/sim.yaml cameras[0]). Ignored when camera_pose is given."
+    description: "Camera optical frame position in world_frame (x, y, z); default the simulator's camera (config/sim.yaml cameras[0]). Not together with camera_pose."
     validation:
       size_lt<>: [4]
       element_bounds<>: [-100.0, 100.0]
@@ -48,7 +48,7 @@ perception_node:
     type: double_array
     default_value: []
     unit: "1"
-    description: "Camera optical frame orientation in world_frame, unit quaternion (x, y, z, w; norm 1 within 0.01, then normalised); default the simulator's camera. Ignored when camera_pose is given."
+    description: "Camera optical frame orientation in world_frame, unit quaternion (x, y, z, w; norm 1 within 0.01, then normalised); default the simulator's camera. Not together with camera_pose."
     validation:
       size_lt<>: [5]
       element_bounds<>: [-1.0, 1.0]

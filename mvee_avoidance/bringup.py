@@ -83,7 +83,11 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
              NodeLaunch('perception_node', NODE_MODULES['perception_node'], perception),
              NodeLaunch('controller_node', NODE_MODULES['controller_node'], controller)]
     for node in nodes:
-        node.parameters.update((extra or {}).get(node.name, {}))
+        given = (extra or {}).get(node.name, {})
+        if given.get('camera_pose'):      # one pose form only (perception_node refuses both)
+            node.parameters.pop('camera_position', None)
+            node.parameters.pop('camera_orientation', None)
+        node.parameters.update(given)
     return nodes
 
 

@@ -617,6 +617,9 @@ def test_camera_pose_as_a_static_transform_or_with_roll_pitch_yaw(make_rig):
     ({'camera_orientation': [0.0, 0.0, 0.0, 0.95]}, "parameter 'camera_orientation' = [0.0, 0.0, 0.0, 0.95] "
                                                     "violates unit quaternion (norm 1 +- 0.01)"),
     ({'camera_position': [1.0, 2.0]}, "parameter 'camera_position' = [1.0, 2.0] violates fixed_size<>: [3]"),
+    ({'camera_pose': [1.0, 2.0, 1.0, 0.0, 0.0, 0.0], 'camera_position': [1.0, 2.0, 1.5]},
+     "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.0, 0.0, 0.0] violates not together with camera_position or "
+     "camera_orientation (camera_position given too)"),
 ])
 def test_a_camera_pose_that_is_not_a_pose_is_refused_at_start_up(ros_context, params, text):
     from mvee_avoidance.nodes.parameters import InvalidParameters
@@ -637,3 +640,26 @@ def test_images_from_another_frame_get_one_warning_and_are_processed(make_rig, s
     rig.image(image_16uc1(scene.frames[2].depth_mm, scene.frames[2].stamp, scene.frame_id))
     rig.processed(scene.frames[2].stamp)
     assert rig.log.lines[-1][0] == 'info' and CAMERA_FRAME in rig.log.lines[-1][1], rig.log.lines
+
+
+def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, scene):
+    """Not only ValueError: any exception out of the pipeline (a kernel's IndexError on input
+    nobody foresaw) drops that one frame with one error naming it; the next frame is processed."""
+    rig = scene_rig(make_rig, scene, self_filter=False)
+    rig.camera_info(scene.intrinsics)
+    rig.image(image_16uc1(scene.frames[0].depth_mm, scene.frames[0].stamp, scene.frame_id))
+    rig.processed(scene.frames[0].stamp)
+    pipeline = rig.node._ensure_pipeline()
+    real = pipeline.process
+
+    def broken(*args, **kwargs):
+        raise IndexError('index 640 is out of bounds for axis 1 with size 640')
+    pipeline.process = broken
+    rig.image(image_16uc1(scene.frames[1].depth_mm, scene.frames[1].stamp, scene.frame_id))
+    assert rig.spin_until(lambda: rig.node.stats.dropped.get('pipeline') == 1, 5.0)
+    errors = [line for level, line in rig.log.lines if level == 'error']
+    assert len(errors) == 1 and 'IndexError: index 640' in errors[0], rig.log.lines
+    pipeline.process = real
+    rig.image(image_16uc1(scene.frames[2].depth_mm, scene.frames[2].stamp, scene.frame_id))
+    rig.processed(scene.frames[2].stamp)
+    assert rig.node.frames_processed == 2

@@ -137,7 +137,8 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
     """(position, unit quaternion (x, y, z, w)) of the camera from the node's parameter values.
 
     ``camera_pose`` (7 values x y z qx qy qz qw, or 6 x y z roll pitch yaw) when not empty,
-    else ``camera_position`` and ``camera_orientation`` (each empty = the simulator's camera).
+    else ``camera_position`` and ``camera_orientation`` (each empty = the simulator's camera);
+    ``camera_pose`` together with either of the others set (to other than its default) is refused.
 
     Raises
     ------
@@ -149,6 +150,13 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
     tolerance = QUATERNION_NORM_TOLERANCE
     pose = node.get('camera_pose') or ()
     if pose:
+        defaults = simulator_camera_defaults()
+        others = [name for name in ('camera_position', 'camera_orientation')
+                  if node.get(name) and (len(node[name]) != len(defaults[name])
+                                         or not np.allclose(node[name], defaults[name], rtol=0.0, atol=1e-9))]
+        if others:      # two poses given: which one is meant cannot be guessed
+            raise ParameterError('camera_pose', pose, 'not together with camera_position or camera_orientation',
+                                 f'{" and ".join(others)} given too')
         if len(pose) not in (6, 7):
             raise ParameterError('camera_pose', pose, 'size 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)',
                                  f'has {len(pose)} elements')
@@ -503,6 +511,9 @@ class PerceptionNode(Node):
             result = pipeline.process(depth, stamp, skeleton)
         except ValueError as error:
             self._drop('pipeline', f'depth image dropped: perception failed: {error}')
+            return
+        except Exception as error:      # a fault in the pipeline itself: one frame lost, never the node
+            self._drop('pipeline', f'depth image dropped: perception failed: {type(error).__name__}: {error}')
             return
         self._last_stamp = stamp
         self.last_result = result
