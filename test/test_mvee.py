@@ -206,12 +206,17 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                              capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[nc:],
                              box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
                              obstacle_id=primitives.obstacle_id, box_margin=primitives.box_margin)
-        limit = np.minimum(d, p.ssm_slow_distance) - 1e-4
+        # a segment nearest an assumed capsule or a box is guarded against the seen capsules only
+        seen = [j for j in range(len(primitives)) if not unmeasured[j]]
+        columns = [seen if nearest[i] >= 0 and unmeasured[nearest[i]] and seen else list(range(len(primitives)))
+                   for i in range(n_seg)]
+        current = np.array([min(table[i][j][0] for j in columns[i]) for i in range(n_seg)])
+        limit = np.minimum(current, p.ssm_slow_distance) - 1e-4
 
         def passes(step):
             after = model.skeleton(np.clip(q + step, lo, hi))
-            return np.all(geometry.segments_vs_primitives(after.start, after.end, after.radius,
-                                                          moved).minimum()[0] >= limit)
+            pair = geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).clearance
+            return all(pair[i, columns[i]].min() >= limit[i] for i in range(n_seg))
 
         # the push, then (MVEE) the step that separates every movable segment in the band alike
         candidates = [dq]
@@ -901,6 +906,49 @@ def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(mo
         assert after_seen > before_seen
         checked += 1
     assert checked >= 8
+
+
+def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
+    """Mechanism (campaign seed 80): a person at the pedestal, the arm inside their occlusion
+    shadow (assumed capsules) with the person seen beside it. The direction away from the
+    seen person goes deeper into the shadow, so a guard measured against the shadow rejected
+    every step and the arm held for five seconds until a hidden arm came in. The guard now
+    measures such a segment against what is seen: the stopped arm moves, and no segment in the
+    band comes nearer to the seen person (brute force, core/geometry)."""
+    p = ControllerParameters(ssm_stop_dwell=10.0)
+    controller = MveeController(model, p)
+    rng = np.random.default_rng(23)
+    moved = tried = 0
+    for _ in range(40):
+        q = model.random_configuration(rng) * 0.8
+        skeleton = model.skeleton(q)
+        i = int(rng.integers(2, len(model.segment_radii)))
+        a, b, r = skeleton.start[i], skeleton.end[i], model.segment_radii[i]
+        axis = (b - a) / np.linalg.norm(b - a)
+        side = np.cross(axis, rng.normal(size=3))
+        side /= np.linalg.norm(side)
+        middle = 0.5 * (a + b)
+        if np.linalg.norm(model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
+            continue
+        person = middle + side * (r + 0.06 + 0.03)              # seen, 6 cm beside the segment
+        shadow = middle - side * 0.05                           # its axis beyond the segment
+        primitives = PrimitiveSet(capsule_a=[person, shadow - 0.3 * axis], capsule_b=[person, shadow + 0.3 * axis],
+                                  capsule_radius=[0.03, 0.15], capsule_assumed=[False, True])
+        seen = PrimitiveSet(capsule_a=[person], capsule_b=[person], capsule_radius=[0.03])
+        goal = np.asarray(model.tool_point(q), dtype=np.float64)
+        q_next, diag, state = controller.step(q, np.zeros(7), goal, primitives, None, 0.0, ControllerState(True, 0.0))
+        assert state.protective_stop
+        if diag.nearest_primitive[i] != 1:
+            continue
+        before = geometry.segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, seen).minimum()[0]
+        after_skeleton = model.skeleton(q_next)
+        after = geometry.segments_vs_primitives(after_skeleton.start, after_skeleton.end, after_skeleton.radius,
+                                                seen).minimum()[0]
+        band = before < p.ssm_slow_distance
+        assert np.all(after[band] >= before[band] - 1e-4)
+        tried += 1
+        moved += bool(np.any(q_next != q) and after[i] > before[i])
+    assert tried >= 20 and moved == tried, (moved, tried)      # (before: 10 of 40 moved)
 
 
 def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):

@@ -54,10 +54,12 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times.
    When no halving qualifies, the escape step (the joint step that moves every movable
    segment in the band away from its nearest obstacle by the same amount to first order, at
-   the joint speed limits) is tried the same way, and only then does the arm hold. Deep inside perceived obstacles (a crowd, the occlusion shadow of
-   a person in front of the camera) the normals disagree and the push alone can take one
-   link into a person while freeing another; the guard keeps the evasion from ever trading
-   one threat for another.
+   the joint speed limits) is tried the same way, and only then does the arm hold. Deep inside
+   perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
+   normals disagree and the push alone can take one link into a person while freeing another;
+   the guard keeps the evasion from ever trading one threat for another. A segment whose
+   nearest primitive is assumed or a box is guarded against the seen capsules, where its
+   direction comes from (:func:`guarded_columns`).
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
 
 Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
@@ -91,7 +93,7 @@ _GUARD_SLACK = 1e-4
 #: How often an evasion step that would bring a segment nearer is halved before the arm holds.
 _GUARD_HALVINGS = 3
 
-__all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'measured_directions', 'mvee_step',
+__all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'guarded_columns', 'measured_directions', 'mvee_step',
            'repulsion_magnitude']
 
 
@@ -356,33 +358,44 @@ class MveeController:
         stop, elapsed = out[25], out[28]
         q_next = out[0]
         if stop and n_primitives and self.params.ssm_stop_mode == 'evade':
-            q_next = self._guarded(q, q_next, out[3][:self.n_segments], capsule_a, capsule_b, box_center,
-                                   obstacles, out[8][:self.n_segments], out[14][:self.n_segments])
+            q_next = self._guarded(q, q_next, out[3][:self.n_segments], clearance[:self.n_segments],
+                                   capsule_a, capsule_b, box_center, obstacles, out[8][:self.n_segments],
+                                   out[14][:self.n_segments])
         diagnostics = StepDiagnostics(q_next - q, *out[2:28], tool_point=tool,
                                       pair_clearance=clearance[:self.n_segments], stop_elapsed=elapsed)
         return q_next, diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
 
-    def _guarded(self, q, q_next, clearance, capsule_a, capsule_b, box_center, obstacles,
+    def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center, obstacles,
                  normal, jacobian):
         """The evasion step of a protective stop, shortened until it brings no segment nearer to
         an obstacle inside the guard band (see the module docstring); when no shortening of the
         push qualifies, the escape step (:meth:`_escape_step`) and its shortenings are tried;
-        q when none qualifies."""
+        q when none qualifies.
+
+        A segment whose nearest primitive is an assumed capsule or a box takes its direction
+        from the seen capsules (:func:`measured_directions`), and so is guarded against them:
+        the step must not bring it nearer to what is seen. Deep inside an occlusion shadow any
+        motion changes the distance to some rung, so guarding it against the rungs held the
+        arm for seconds while a person stood at it (campaign seed 80).
+        """
         band = self.params.ssm_slow_distance
-        limit = np.minimum(clearance, band) - _GUARD_SLACK
+        counted = guarded_columns(pair_clearance, obstacles.capsule_assumed)
+        current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
+        limit = np.minimum(current, band) - _GUARD_SLACK
         for step in (q_next - q, self._escape_step(clearance, normal, jacobian)):
             if step is None:
                 continue
             for _ in range(_GUARD_HALVINGS + 1):
                 candidate = np.clip(q + step, self._q_lo, self._q_hi)
-                if np.all(self._segment_clearance(candidate, capsule_a, capsule_b, box_center,
-                                                  obstacles) >= limit):
+                found = self._pair_clearance(candidate, capsule_a, capsule_b, box_center, obstacles)
+                reached = np.where(counted, found, np.inf).min(axis=1) if counted is not None else found.min(axis=1)
+                if np.all(reached >= limit):
                     return candidate
                 step = 0.5 * step
         return q.copy()
 
-    def _segment_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
-        """(S,) each robot segment's clearance to the (predicted) obstacles at ``q``, metres."""
+    def _pair_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
+        """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``, metres."""
         skeleton = self.model.skeleton(q)
         found = np.empty((self.n_segments, len(obstacles)))
         scratch = np.empty((self.n_segments, len(obstacles), 3))
@@ -391,7 +404,7 @@ class MveeController:
             capsule_a, capsule_b, obstacles.capsule_radius, box_center, obstacles.box_rotation,
             obstacles.box_half_extents, found, scratch, scratch.copy(), scratch.copy())
         cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
-        return found.min(axis=1)
+        return found
 
     def _escape_step(self, clearance, normal, jacobian):
         """(7,) a joint step that moves every movable segment inside the guard band away from its
@@ -458,6 +471,32 @@ def measured_directions(clearance, normal, assumed) -> None:
     seen = np.argmin(np.where(unmeasured, np.inf, clearance), axis=1)
     rows = np.flatnonzero(inside)
     normal[rows, nearest[rows]] = normal[rows, seen[rows]]
+
+
+def guarded_columns(clearance, assumed):
+    """(S, P) bool: the primitives the protective stop's guard measures each segment against,
+    or None for all of them. A segment whose nearest primitive is an assumed capsule or a box is
+    guarded against the seen capsules only (its direction comes from them, see
+    :func:`measured_directions`); every other segment against every primitive.
+
+    Parameters
+    ----------
+    clearance : numpy.ndarray, shape (S, P)
+        Every segment against every primitive (capsules first, then boxes), metres.
+    assumed : numpy.ndarray of bool, shape (Nc,)
+        Per capsule; every primitive after them is a box.
+    """
+    n_primitives = clearance.shape[1]
+    unmeasured = np.ones(n_primitives, dtype=bool)
+    unmeasured[:assumed.size] = assumed
+    if unmeasured.all() or not n_primitives:
+        return None
+    inside = unmeasured[np.argmin(clearance, axis=1)]
+    if not inside.any():
+        return None
+    counted = np.ones(clearance.shape, dtype=bool)
+    counted[inside] = ~unmeasured
+    return counted
 
 
 def controller_for(model, params: ControllerParameters):
