@@ -5,6 +5,7 @@ reproduces what the package did before (the old parameters, or the mechanism swi
 checks the new behaviour against an independent reference: brute-force distances to the true
 capsules, or the scene's geometry in closed form.
 """
+import cv2
 import numpy as np
 import pytest
 
@@ -195,6 +196,42 @@ def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
     assert result.hidden_pixels > 0 and assumed.any()
     hidden_ends = np.concatenate([primitives.capsule_a[assumed], primitives.capsule_b[assumed]])
     assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))   # behind the link
+
+
+def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
+    """A forearm stub behind a link, touching the link's silhouette in the image, the rest of
+    the person out of view: fewer visible pixels than the area filter's A_min. Speckle is
+    dropped, but what touches the arm's silhouette is what the self-filter or the arm cut from
+    a hand or forearm (campaign seed 97: 177 pixels of a forearm 0.2 m from the arm dropped,
+    and the arm moved towards it). It is kept and modelled: its seen capsule gives the true
+    clearance (brute force). The same stub 20 cm aside, alone in the image, is dropped."""
+    center = np.array([0.0, 0.0, 0.6])
+    link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
+    view = (EYE - center) / np.linalg.norm(EYE - center)
+    beside = np.cross(view, [0.0, 0.0, 1.0])
+    beside /= np.linalg.norm(beside)
+    robot = (np.array([link[0]]), np.array([link[1]]), np.array([link[2]]))
+    found = {}
+    for gap in (0.06, 0.20):
+        end = center - 0.10 * view + gap * beside                # behind the link and aside
+        stub = (tuple(end), tuple(end + 0.04 * beside), 0.03)
+        depth, hit = render_capsules(KINECT, CAMERA, [link, stub], background=WALL)
+        near_link = cv2.dilate((hit == 0).astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
+        pipeline = PerceptionPipeline(KINECT, CAMERA, params(
+            min_component_area=400, occlusion_depth=0.0, emit_bounding_boxes=False,
+            workspace_min=[-0.6, -0.6, -0.7], workspace_max=[0.6, 0.6, 2.5]))      # the wall outside
+        assert 100 < np.count_nonzero(hit == 1) < pipeline.params.min_component_area
+        result = pipeline.process(depth, 0.0, robot)
+        seen = ~result.primitives.capsule_assumed
+        primitives = PrimitiveSet(capsule_a=result.primitives.capsule_a[seen], capsule_b=result.primitives.capsule_b[seen],
+                                  capsule_radius=result.primitives.capsule_radius[seen])
+        true = distance_to_capsules(np.linspace(link[0], link[1], 2001), [stub]).min() - link[2]
+        perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) else np.inf
+        found[gap] = (bool(near_link[hit == 1].any()), true, perceived)
+    touching, true, perceived = found[0.06]
+    assert touching and true - pipeline.params.radius_inflation - 0.02 <= perceived <= true + 0.02, found
+    touching, _, perceived = found[0.20]
+    assert not touching and perceived == np.inf, found
 
 
 def test_shadow_rungs_cover_the_space_behind_a_capsule():

@@ -393,8 +393,21 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     return codes, mask
 
 
-def label_components(mask, opening_kernel: int, min_area: int, max_components: int):
+#: "Touches the arm's silhouette": within 3 pixels of it, across the 1-pixel band just behind
+#: a depth edge (what lies behind the arm's outline is coded PIXEL_DEPTH_EDGE), a missing mixed
+#: pixel and what the opening takes off a component's outline.
+_NEAR_ARM = np.ones((7, 7), dtype=np.uint8)
+
+
+def label_components(mask, opening_kernel: int, min_area: int, max_components: int, arm=None):
     """Opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
+
+    **choice**: a component that touches the arm's silhouette (``arm``, within 3 pixels) is
+    kept whatever its area. The area filter is for speckle; next to the arm a small component is what is left
+    of a hand or forearm whose rest the self-filter (or the arm in front of it) cut away: in
+    campaign seed 97 the 177 visible pixels of a forearm 0.2 m from the arm, one side of the
+    arm's silhouette, were dropped and the arm moved towards it seeing +0.45 m. (Flying pixels
+    at the arm's own edges lie behind it and go as depth-edge pixels first.)
 
     Parameters
     ----------
@@ -406,6 +419,8 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
         A_min, pixels.
     max_components : int
         Keep only this many of the largest components.
+    arm : numpy.ndarray of bool, shape (H, W), optional
+        The arm's silhouette (``PIXEL_ROBOT``); components within 3 pixels of it are kept at any area.
 
     Returns
     -------
@@ -428,7 +443,12 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     count, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     stats = _component_stats(labels, count)
     areas = stats[1:, 4]
-    keep = np.flatnonzero(areas >= min_area)
+    large = areas >= min_area
+    if arm is not None and count > 1 and not large.all():
+        touching = np.unique(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0])
+        touching = touching[touching > 0]
+        large[touching - 1] = True
+    keep = np.flatnonzero(large)
     if keep.size > max_components:
         keep = np.sort(keep[np.argsort(-areas[keep], kind='stable')[:max_components]])
     boxes = stats[keep + 1, :4].copy()
@@ -971,7 +991,7 @@ class ObstacleSegmenter:
             else:
                 mask[:] = 0
         labels, label_values, boxes, areas = label_components(
-            mask, p.opening_kernel, p.min_component_area, p.max_obstacles)
+            mask, p.opening_kernel, p.min_component_area, p.max_obstacles, arm=codes == PIXEL_ROBOT)
         return SegmentationResult(codes, labels, label_values, boxes, areas, not learning)
 
     def _after_learning(self):
