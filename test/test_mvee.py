@@ -206,9 +206,11 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                              capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[nc:],
                              box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
                              obstacle_id=primitives.obstacle_id, box_margin=primitives.box_margin)
-        # a segment nearest an assumed capsule or a box is guarded against the seen capsules only
+        # a segment nearest an assumed capsule or a box, with a seen capsule inside the band,
+        # is guarded against the seen capsules only
         seen = [j for j in range(len(primitives)) if not unmeasured[j]]
-        columns = [seen if nearest[i] >= 0 and unmeasured[nearest[i]] and seen else list(range(len(primitives)))
+        columns = [seen if nearest[i] >= 0 and unmeasured[nearest[i]] and seen
+                   and min(table[i][j][0] for j in seen) < p.ssm_slow_distance else list(range(len(primitives)))
                    for i in range(n_seg)]
         current = np.array([min(table[i][j][0] for j in columns[i]) for i in range(n_seg)])
         limit = np.minimum(current, p.ssm_slow_distance) - 1e-4
@@ -973,15 +975,19 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         before, after = model.skeleton(q), model.skeleton(q_next)
         d0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, primitives).minimum()[0]
         d1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, primitives).minimum()[0]
-        band = d0 < p.ssm_slow_distance
-        assert np.all(d1[band] >= d0[band] - 1e-4)
-        rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
-        movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
-        # away from what is seen: the directions are the seen capsules' (measured before assumed)
+        # the seen capsules (the scene's box is an envelope: measured before assumed)
         seen = PrimitiveSet(capsule_a=primitives.capsule_a, capsule_b=primitives.capsule_b,
                             capsule_radius=primitives.capsule_radius)
         s0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, seen).minimum()[0]
         s1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, seen).minimum()[0]
+        band = d0 < p.ssm_slow_distance
+        # nearest the box with a seen capsule in the band: guarded against what is seen
+        by_seen = band & (d0 < s0) & (s0 < p.ssm_slow_distance)
+        assert np.all(d1[band & ~by_seen] >= d0[band & ~by_seen] - 1e-4)
+        assert np.all(s1[by_seen] >= s0[by_seen] - 1e-4)
+        rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
+        movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
+        # away from what is seen: the directions are the seen capsules'
         assert np.all(s1[movable] > s0[movable] - 1e-4) and np.any(s1[movable] > s0[movable])
         escaped += 1
     assert escaped >= 10, escaped

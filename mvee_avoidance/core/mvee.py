@@ -58,8 +58,8 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
    normals disagree and the push alone can take one link into a person while freeing another;
    the guard keeps the evasion from ever trading one threat for another. A segment whose
-   nearest primitive is assumed or a box is guarded against the seen capsules, where its
-   direction comes from (:func:`guarded_columns`).
+   nearest primitive is assumed or a box, with a seen capsule inside the band, is guarded
+   against the seen capsules, where its direction comes from (:func:`guarded_columns`).
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
 
 Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
@@ -372,14 +372,11 @@ class MveeController:
         push qualifies, the escape step (:meth:`_escape_step`) and its shortenings are tried;
         q when none qualifies.
 
-        A segment whose nearest primitive is an assumed capsule or a box takes its direction
-        from the seen capsules (:func:`measured_directions`), and so is guarded against them:
-        the step must not bring it nearer to what is seen. Deep inside an occlusion shadow any
-        motion changes the distance to some rung, so guarding it against the rungs held the
-        arm for seconds while a person stood at it (campaign seed 80).
+        A segment whose nearest primitive is an assumed capsule or a box, with a seen capsule
+        inside the band, is guarded against the seen capsules only (:func:`guarded_columns`).
         """
         band = self.params.ssm_slow_distance
-        counted = guarded_columns(pair_clearance, obstacles.capsule_assumed)
+        counted = guarded_columns(pair_clearance, obstacles.capsule_assumed, band)
         current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
         limit = np.minimum(current, band) - _GUARD_SLACK
         for step in (q_next - q, self._escape_step(clearance, normal, jacobian)):
@@ -473,11 +470,18 @@ def measured_directions(clearance, normal, assumed) -> None:
     normal[rows, nearest[rows]] = normal[rows, seen[rows]]
 
 
-def guarded_columns(clearance, assumed):
+def guarded_columns(clearance, assumed, band):
     """(S, P) bool: the primitives the protective stop's guard measures each segment against,
-    or None for all of them. A segment whose nearest primitive is an assumed capsule or a box is
-    guarded against the seen capsules only (its direction comes from them, see
-    :func:`measured_directions`); every other segment against every primitive.
+    or None for all of them (**choice**).
+
+    A segment whose nearest primitive is an assumed capsule or a box while a seen capsule lies
+    within ``band`` of it is guarded against the seen capsules only: its direction comes from
+    them (:func:`measured_directions`), and inside a person's shadow any motion takes it
+    deeper into some rung, so a guard against the rungs freezes it beside the person it sees.
+    Where nothing seen is within the band the assumed geometry is the only threat there is,
+    and every primitive counts: the arm does not move deeper into what may hide a person on
+    the strength of a seen surface far away. Every other segment is guarded against every
+    primitive.
 
     Parameters
     ----------
@@ -485,13 +489,16 @@ def guarded_columns(clearance, assumed):
         Every segment against every primitive (capsules first, then boxes), metres.
     assumed : numpy.ndarray of bool, shape (Nc,)
         Per capsule; every primitive after them is a box.
+    band : float
+        The guard band (``ssm_slow_distance``), metres.
     """
     n_primitives = clearance.shape[1]
     unmeasured = np.ones(n_primitives, dtype=bool)
     unmeasured[:assumed.size] = assumed
     if unmeasured.all() or not n_primitives:
         return None
-    inside = unmeasured[np.argmin(clearance, axis=1)]
+    seen_near = np.where(unmeasured, np.inf, clearance).min(axis=1) < band
+    inside = unmeasured[np.argmin(clearance, axis=1)] & seen_near
     if not inside.any():
         return None
     counted = np.ones(clearance.shape, dtype=bool)
