@@ -243,6 +243,9 @@ def _run_processes(nodes: list[NodeLaunch], log_dir) -> int:
     failed = {name: code for name, code in codes.items() if code != 0}
     if failed:
         print(f'mvee_bringup: exit codes {failed}; logs in {group.log_dir}', file=sys.stderr, flush=True)
+        for name in failed:      # where each one ended, on the console too (a CI log keeps nothing else)
+            for line in group.log_tail(name, 15).splitlines():
+                print(f'mvee_bringup: {name} log: {line}', file=sys.stderr, flush=True)
         return 1
     print(f'mvee_bringup: every node stopped; logs in {group.log_dir}', flush=True)
     return 0

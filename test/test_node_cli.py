@@ -336,6 +336,32 @@ def test_a_params_file_applies_and_an_unknown_name_gets_one_warning_naming_the_c
     assert problems(node.lines) == [], node.lines
 
 
+def test_a_node_asked_to_stop_again_while_it_exits_still_exits_0():
+    """A supervisor that escalates (mvee_bringup: SIGTERM to a node still alive 10 s after
+    SIGINT, which a loaded machine can reach) must not turn a clean stop into death by the
+    default SIGTERM action: after the first stop request every further SIGINT or SIGTERM is
+    ignored to the end. SIGTERM every 5 ms from the SIGINT on, until the process is gone."""
+    node = Running([BIN / 'perception_node', '--ros-args', '-p', 'self_filter:=false'])
+    try:
+        assert node.wait_for(lambda lines: any('waiting for camera_info' in line for line in lines), 120.0), \
+            node.lines
+        node.process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 30.0
+        sent = 0
+        while node.process.poll() is None and time.monotonic() < deadline:
+            try:
+                node.process.send_signal(signal.SIGTERM)
+                sent += 1
+            except ProcessLookupError:
+                break
+            time.sleep(0.005)
+        code = node.finish()
+    finally:
+        node.kill()
+    assert sent > 0 and code == 0, (sent, code, node.lines[-20:])
+    assert problems(node.lines) == [], node.lines
+
+
 # ------------------------------------------------------------------------------ mvee_bringup
 
 def _pids(lines) -> dict:

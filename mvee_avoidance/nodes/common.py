@@ -293,9 +293,15 @@ class _StopRequest:
             raise KeyboardInterrupt
 
     def restore(self):
+        """The handlers from before; after a stop request SIGINT and SIGTERM are ignored instead.
+
+        The process is then on its way out: a supervisor that escalates (mvee_bringup sends
+        SIGTERM when a node is still alive 10 s after SIGINT, e.g. on a loaded machine) must not
+        turn a clean stop into death by the default SIGTERM action while the interpreter exits.
+        """
         import signal
         for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if self.requested else handler)
 
 
 def run_node(node_class, args=None) -> int:
