@@ -368,10 +368,12 @@ def test_skeleton_matches_brute_force_and_is_rigid_in_its_links(arm, kuka, rando
                 for now, before in ((skeleton.start[s], skeleton0.start[s]), (skeleton.end[s], skeleton0.end[s])):
                     np.testing.assert_allclose((relative @ np.append(now, 1))[:3],
                                                (inverse0[s] @ np.append(before, 1))[:3], atol=1e-12)
-    # kuka: distinct joints, the tool point (link 7 origin) on joint 7, mesh collision -> default radius.
+    # kuka: distinct joints, the tool point (link 7 origin) on joint 7, mesh collision -> radii
+    # fitted to the meshes (checked against the meshes in test_capsule_fit.py).
     skeleton = kuka.skeleton(np.zeros(7))
     assert kuka.n_segments == 7
-    np.testing.assert_array_equal(skeleton.radius, np.full(7, 0.05))
+    assert kuka.radius_sources == ('mesh',) * 7
+    np.testing.assert_array_equal(skeleton.radius, kuka.segment_radii)
     np.testing.assert_allclose(skeleton.end[-1], skeleton.start[-1], atol=1e-12)
     # random chains: radii from their collision spheres/cylinders (0.03 + 0.01 k for link k).
     for path in random_chain_paths:
@@ -380,8 +382,11 @@ def test_skeleton_matches_brute_force_and_is_rigid_in_its_links(arm, kuka, rando
 
 
 def test_radius_options(arm):
-    kuka = ArmModel.from_urdf(KUKA_PATH, default_radius=0.08)
+    # the iiwa's links are meshes only: fitted radii (test_capsule_fit.py), or without fitting
+    # the default radius
+    kuka = ArmModel.from_urdf(KUKA_PATH, default_radius=0.08, fit_meshes=False)
     np.testing.assert_array_equal(kuka.segment_radii, np.full(7, 0.08))
+    assert ArmModel.from_urdf(KUKA_PATH, default_radius=0.08).radius_sources == ('mesh',) * 7
     override = ArmModel.from_urdf(default_urdf_path(), radii=[0.1, 0.09, 0.08, 0.07])
     np.testing.assert_array_equal(override.skeleton(np.zeros(7)).radius, [0.1, 0.09, 0.08, 0.07])
     by_link = ArmModel.from_urdf(default_urdf_path(), radii={'link4': 0.2, 7: 0.3})
@@ -415,6 +420,10 @@ def test_urdf_loads_without_mesh_files(tmp_path):
     reference = ArmModel.from_urdf(KUKA_PATH)
     q = np.linspace(-1, 1, 7)
     np.testing.assert_array_equal(model.forward(q).link_transforms, reference.forward(q).link_transforms)
+    # the meshes it names are missing: default radii, the files listed, the base skipped
+    np.testing.assert_array_equal(model.segment_radii, np.full(7, 0.05))
+    assert model.radius_sources == ('default',) * 7 and model.base_capsules.skipped == ('lbr_iiwa_link_0',)
+    assert model.unread_meshes == tuple(sorted(f'meshes/link_{k}.stl' for k in range(8)))
 
 
 # --------------------------------------------------------------------------- bad input

@@ -1,5 +1,8 @@
 """Kinematics of a 7-DOF serial arm loaded from a URDF: forward kinematics, skeleton, Jacobians.
 
+Collision meshes are read (trimesh) only to size the capsules of links that have no sphere or
+cylinder collision elements (core/capsule_fit.py); visual geometry is never read.
+
 The world frame is the base link's frame; lengths in metres, angles in radians.
 
 Link index convention: index ``k`` in 0..7 is the chain link moved by joints 1..k (0 = the base,
@@ -21,6 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mvee_avoidance.core.capsule_fit import fit_capsule, segment_radius
+
 N_JOINTS = 7
 _MOVABLE_TYPES = ('revolute', 'continuous')
 # Joint origins closer than this are one skeleton point (metres).
@@ -28,7 +33,7 @@ _COINCIDENT_TOL = 1e-9
 # Collision radii of one link that differ by more than this are inconsistent (metres).
 _RADIUS_TOL = 1e-9
 
-__all__ = ['ArmModel', 'ForwardKinematics', 'JointLimits', 'RobotSkeleton', 'N_JOINTS']
+__all__ = ['ArmModel', 'ForwardKinematics', 'JointLimits', 'RobotSkeleton', 'N_JOINTS', 'with_segment_radii']
 
 
 def _readonly(array):
@@ -135,13 +140,14 @@ class BaseCapsules(NamedTuple):
     skipped: tuple          # names of fixed links whose collision meshes are not bounded
 
 
-def _fixed_capsules(spec, rigid) -> BaseCapsules:
-    """A capsule around every sphere, cylinder and box of the links rigid in link 0.
+def _fixed_capsules(spec, rigid, meshes) -> BaseCapsules:
+    """A capsule around every sphere, cylinder, box and mesh of the links rigid in link 0.
 
     A cylinder (radius r, length L) is bounded by the capsule on its axis of length L and
     radius r; a box by the capsule along its longest edge with the half-diagonal of the other
-    two as radius; a sphere is a capsule of zero length. Meshes are not read (their link is
-    listed in ``skipped``).
+    two as radius; a sphere is a capsule of zero length; a mesh by the capsule
+    :func:`~mvee_avoidance.core.capsule_fit.fit_capsule` fits to its vertices. A mesh that is
+    not read (``meshes`` is None, or its file is missing) lists its link in ``skipped``.
     """
     start, end, radius, skipped = [], [], [], []
     for name, (index, offset) in rigid.items():
@@ -150,6 +156,16 @@ def _fixed_capsules(spec, rigid) -> BaseCapsules:
         for collision in spec.links_by_name[name].collisions or ():
             frame = offset @ (np.eye(4) if collision.origin is None else np.asarray(collision.origin, float))
             geometry = collision.geometry
+            if geometry.mesh is not None:
+                vertices = None if meshes is None else meshes.vertices(geometry.mesh)
+                if vertices is None:
+                    skipped.append(name)
+                    continue
+                a, b, r = fit_capsule(vertices @ frame[:3, :3].T + frame[:3, 3])
+                start.append(a)
+                end.append(b)
+                radius.append(r)
+                continue
             if geometry.sphere is not None:
                 a = b = np.zeros(3)
                 r = float(geometry.sphere.radius)
@@ -293,6 +309,40 @@ class _ChainSpec:
         return result
 
 
+class _MeshReader:
+    """Vertices of a URDF's collision meshes (read with trimesh, once per file and scale).
+
+    ``vertices(mesh)`` returns the (N, 3) vertices in the mesh element's frame (its scale
+    applied), or None when the file cannot be found or read (``unread`` lists those files).
+    """
+
+    def __init__(self, urdf_dir: Path):
+        self.urdf_dir = urdf_dir
+        self.unread: list[str] = []
+        self._cache = {}
+
+    def vertices(self, mesh):
+        scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, float), (3,))
+        key = (mesh.filename, tuple(scale))
+        if key not in self._cache:
+            self._cache[key] = self._read(mesh.filename, scale)
+        return self._cache[key]
+
+    def _read(self, filename, scale):
+        import trimesh
+        import yourdfpy
+        path = Path(yourdfpy.filename_handler_magic(filename, dir=str(self.urdf_dir)))
+        try:
+            loaded = trimesh.load(str(path), force='mesh') if path.is_file() else None
+            vertices = None if loaded is None else np.asarray(loaded.vertices, dtype=np.float64)
+        except Exception:   # an unreadable file is reported like a missing one
+            vertices = None
+        if vertices is None or vertices.ndim != 2 or len(vertices) == 0 or not np.isfinite(vertices).all():
+            self.unread.append(str(filename))
+            return None
+        return vertices * scale
+
+
 def _load_urdf(path):
     try:
         import yourdfpy
@@ -357,14 +407,21 @@ class ArmModel:
         Capsule radius of each skeleton segment, metres.
     segment_link_indices : ndarray of int, shape (S,)
         Link index each skeleton segment is rigid in.
+    radius_sources : tuple of str, length S
+        Where each segment radius comes from: 'override' (``radii``), 'primitives' (sphere /
+        cylinder collision elements), 'mesh' (fitted to the collision meshes' vertices) or
+        'default' (``default_radius``).
+    unread_meshes : tuple of str
+        Collision mesh files named by the URDF that could not be found or read.
     base_capsules : BaseCapsules
         Capsules bounding the collision geometry of the links that never move (the base and
         what is fixed to it), base frame: what the perception self-filter removes besides the
         skeleton.
     """
 
-    def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None):
+    def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None, fit_meshes=True):
         self.name = spec.robot_name
+        self._construction = (spec, default_radius, fit_meshes)
         self.base_link = spec.base_link
         self.tip_link = spec.tip_link
         self.joint_names = tuple(joint.name for joint in spec.movable)
@@ -425,15 +482,18 @@ class ArmModel:
         rigid = spec.rigid_links()
         self._link_lookup = {name: (index, offset) for name, (index, offset) in rigid.items()}
         self.chain_link_names = tuple(rigid)
-        self.base_capsules = _fixed_capsules(spec, rigid)
+        urdf_dir = getattr(spec, 'urdf_dir', None)
+        meshes = _MeshReader(urdf_dir) if fit_meshes and urdf_dir is not None else None
+        self.base_capsules = _fixed_capsules(spec, rigid, meshes)
 
-        self._build_skeleton(before_joint, spec, rigid, default_radius, radii)
+        self._build_skeleton(before_joint, spec, rigid, default_radius, radii, meshes)
+        self.unread_meshes = () if meshes is None else tuple(sorted(set(meshes.unread)))
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_urdf(cls, path, base_link=None, tip_link=None, default_radius=0.05, radii=None,
-                  tool_offset=None) -> 'ArmModel':
-        """Load the 7-joint serial chain of a URDF (no mesh files are read).
+                  tool_offset=None, fit_meshes=True) -> 'ArmModel':
+        """Load the 7-joint serial chain of a URDF (mesh files only for collision meshes).
 
         Parameters
         ----------
@@ -444,13 +504,18 @@ class ArmModel:
             revolute/continuous joints (fixed joints before, between and after are folded into
             constant transforms; fixed links after the last joint are followed while unambiguous).
         default_radius : float
-            Capsule radius (metres) of skeleton segments whose link has no sphere/cylinder
-            collision geometry (e.g. mesh-only URDFs).
+            Capsule radius (metres) of skeleton segments whose links have no sphere, cylinder
+            or readable mesh collision geometry.
         radii : sequence of float (S,) or mapping, optional
-            Override segment radii (metres): one per segment, or a mapping from a segment's link
-            (name or index) to its radius.
+            Override segment radii (metres): one per segment (0 or None = keep the URDF's), or
+            a mapping from a segment's link (name or index) to its radius.
         tool_offset : array_like, shape (3,), optional
             Tool point in the tip link frame, metres (default: the tip link origin).
+        fit_meshes : bool
+            Size a segment whose links have only mesh collision geometry to enclose every
+            vertex of those meshes (the segment's axis stays between its joint origins), and
+            bound mesh links of the base with fitted capsules. False: such segments get
+            ``default_radius`` and base meshes are skipped, as without the mesh files.
 
         Raises
         ------
@@ -460,7 +525,15 @@ class ArmModel:
         """
         robot = _load_urdf(path)
         spec = _ChainSpec(robot, base_link, tip_link)
-        return cls(spec, default_radius=default_radius, radii=radii, tool_offset=tool_offset)
+        spec.urdf_dir = Path(path).resolve().parent
+        return cls(spec, default_radius=default_radius, radii=radii, tool_offset=tool_offset,
+                   fit_meshes=fit_meshes)
+
+    def with_radii(self, radii) -> 'ArmModel':
+        """The same arm with segment radii overridden (``radii`` as in :meth:`from_urdf`)."""
+        spec, default_radius, fit_meshes = self._construction
+        return ArmModel(spec, default_radius=default_radius, radii=radii, tool_offset=self.tool_offset,
+                        fit_meshes=fit_meshes)
 
     @staticmethod
     def _limits(movable):
@@ -481,7 +554,7 @@ class ArmModel:
                     effort[k] = float(limit.effort)
         return JointLimits(*(_readonly(a) for a in (lower, upper, velocity, effort)))
 
-    def _build_skeleton(self, before_joint, spec, rigid, default_radius, radii):
+    def _build_skeleton(self, before_joint, spec, rigid, default_radius, radii, meshes):
         # p_{k+1} - p_k = R_k t_{k+1}: the distance between consecutive joint origins is
         # configuration independent, so coincident groups are fixed at load time.
         gaps = np.linalg.norm(before_joint[1:, :3, 3], axis=1)
@@ -496,12 +569,15 @@ class ArmModel:
 
         overrides = self._radius_overrides(radii)
         segment_radii = np.empty(self.n_segments)
+        sources = []
+        zero = None
         for s, index in enumerate(link_index):
             if s in overrides:
                 segment_radii[s] = overrides[s]
+                sources.append('override')
                 continue
-            found = []
-            for name, (link_idx, _) in rigid.items():
+            found, mesh_points = [], []
+            for name, (link_idx, offset) in rigid.items():
                 if link_idx != index:
                     continue
                 for collision in spec.links_by_name[name].collisions or ():
@@ -509,15 +585,33 @@ class ArmModel:
                     for shape in (geometry.sphere, geometry.cylinder):
                         if shape is not None:
                             found.append((name, float(shape.radius)))
+                    if geometry.mesh is not None and meshes is not None:
+                        vertices = meshes.vertices(geometry.mesh)
+                        if vertices is not None:
+                            frame = offset @ _as_transform(collision.origin)
+                            mesh_points.append(vertices @ frame[:3, :3].T + frame[:3, 3])
+            if not found and mesh_points:
+                # the segment's ends in its link's frame (constant: the segment is rigid in it)
+                zero = self.forward(np.zeros(N_JOINTS)) if zero is None else zero
+                ends = np.vstack([zero.joint_positions[self._group_starts], zero.tool_point[None]])[s:s + 2]
+                link = zero.link_transforms[index]
+                local = (ends - link[:3, 3]) @ link[:3, :3]
+                segment_radii[s] = _positive_radius(segment_radius(np.vstack(mesh_points), *local),
+                                                    f'mesh-fitted radius of skeleton segment {s}')
+                sources.append('mesh')
+                continue
             if not found:
                 segment_radii[s] = default_radius
+                sources.append('default')
                 continue
             values = np.array([r for _, r in found])
             if values.max() - values.min() > _RADIUS_TOL:
                 raise ValueError(f'inconsistent capsule radii for skeleton segment {s} (link index {index}): '
                                  f'{found}; pass radii= to choose')
             segment_radii[s] = _positive_radius(values[0], f'collision radius of {found[0][0]!r}')
+            sources.append('primitives')
         self.segment_radii = _readonly(segment_radii)
+        self.radius_sources = tuple(sources)
 
     def _radius_overrides(self, radii):
         if radii is None:
@@ -533,11 +627,11 @@ class ArmModel:
                 for s in segments:
                     overrides[int(s)] = _positive_radius(value, f'radii[{key!r}]')
             return overrides
-        values = np.asarray(radii, dtype=np.float64)
-        if values.shape != (self.n_segments,):
+        if np.shape(radii) != (self.n_segments,):
             raise ValueError(f'radii must have shape ({self.n_segments},) (one per skeleton segment), '
-                             f'got {values.shape}')
-        return {s: _positive_radius(v, f'radii[{s}]') for s, v in enumerate(values)}
+                             f'got {np.shape(radii)}')
+        # None and 0 keep the URDF's radius (0 because a ROS double array cannot hold None)
+        return {s: _positive_radius(v, f'radii[{s}]') for s, v in enumerate(radii) if v is not None and v != 0}
 
     # ------------------------------------------------------------------ inputs
     def link_index(self, link) -> int:
@@ -738,3 +832,14 @@ class ArmModel:
     def __repr__(self):
         return (f'ArmModel({self.name!r}, {self.base_link!r} -> {self.tip_link!r}, '
                 f'{self.n_segments} segments, radii {np.round(self.segment_radii, 4).tolist()})')
+
+
+def with_segment_radii(model: ArmModel, radii) -> ArmModel:
+    """``model`` with the segment radii (S,) metres overridden where non-zero; empty = ``model``.
+
+    The form of the nodes' ``segment_radii`` parameter: one value per skeleton segment, 0 keeps
+    the URDF's radius. Raises ValueError on a wrong count or a negative or non-finite value.
+    """
+    if radii is None or len(radii) == 0:
+        return model
+    return model.with_radii(list(radii))

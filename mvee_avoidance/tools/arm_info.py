@@ -39,8 +39,16 @@ def main(args=None) -> int:
     print(f'skeleton: {len(skeleton.radius)} capsule segments')
     for i in range(len(skeleton.radius)):
         a, b = skeleton.start[i], skeleton.end[i]
-        print(f'  segment {i}: link {skeleton.link_index[i]}  radius {skeleton.radius[i]:.3f} m  '
+        print(f'  segment {i}: link {skeleton.link_index[i]}  radius {skeleton.radius[i]:.3f} m '
+              f'({model.radius_sources[i]})  '
               f'[{a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f}] -> [{b[0]:.3f}, {b[1]:.3f}, {b[2]:.3f}]')
+    base = model.base_capsules
+    for a, b, r in zip(base.start, base.end, base.radius):
+        print(f'  base capsule: radius {r:.3f} m  [{a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f}] -> '
+              f'[{b[0]:.3f}, {b[1]:.3f}, {b[2]:.3f}]')
+    if model.unread_meshes:
+        print(f'collision meshes not read (their segments get the default radius): '
+              f'{", ".join(model.unread_meshes)}')
     return 0
 
 
