@@ -63,6 +63,14 @@ perception_node:
     unit: ""
     description: "Arm URDF for the self-filter; empty = the package arm (urdf/mvee_arm.urdf)."
     read_only: true
+  segment_radii:
+    type: double_array
+    default_value: []
+    unit: m
+    description: "Capsule radius of each arm skeleton segment for the self-filter and the distances (arm_info lists them), overriding the URDF's: one value per segment, 0 = keep the URDF's (its cylinder/sphere collision radius, or the radius that encloses its collision meshes). Empty = all from the URDF. Give the same values to perception_node and controller_node."
+    validation:
+      element_bounds<>: [0.0, 1.0]
+    read_only: true
   world_frame:
     type: string
     default_value: base_link

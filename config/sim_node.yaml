@@ -18,6 +18,12 @@ sim_node:
     unit: ""
     description: "Simulation YAML merged over config/sim.yaml (only the keys that differ); empty = config/sim.yaml alone."
     read_only: true
+  urdf_path:
+    type: string
+    default_value: ""
+    unit: ""
+    description: "URDF of the simulated 7-DOF arm, overriding the config's world.urdf; empty = the config's (the package arm by default)."
+    read_only: true
   scenario:
     type: string
     default_value: ""

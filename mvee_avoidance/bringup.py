@@ -56,11 +56,13 @@ def loopback_environment(domain_id: int | None = None) -> dict:
 def system_parameters(sim_config_path: str | None = None, scenario: str | None = None,
                       seed: int | None = None, avoidance: bool = True,
                       real_time_factor: float = 1.0, use_sim_time: bool = True,
-                      extra: dict | None = None) -> list[NodeLaunch]:
+                      extra: dict | None = None, urdf_path: str | None = None) -> list[NodeLaunch]:
     """The three nodes with the parameters that must agree between them.
 
     The camera pose perception needs is the one the simulator renders from, so it is read
-    from the same simulation config here rather than duplicated in two files.
+    from the same simulation config here rather than duplicated in two files. ``urdf_path``
+    (a 7-DOF arm's URDF; None = the sim config's, the package arm by default) goes to every
+    node as its ``urdf_path``, made absolute since the nodes may run in another folder.
     """
     from mvee_avoidance.sim.config import load_sim_config
     config = load_sim_config(sim_config_path)
@@ -77,6 +79,12 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
                   'camera_orientation': list(map(float, quaternion)), 'camera_frame': camera.frame_id,
                   'image_reliability': 'reliable'}
     controller = {'use_sim_time': use_sim_time}
+    if urdf_path:
+        urdf = str(Path(urdf_path).expanduser().resolve())
+        for parameters in (sim, perception, controller):
+            parameters['urdf_path'] = urdf
+    elif config.world.urdf:     # the sim config's arm is the one perception and control must model
+        perception['urdf_path'] = controller['urdf_path'] = str(Path(config.world.urdf).expanduser().resolve())
     if not avoidance:   # the same task motion with no avoidance at all: shows what it prevents
         controller.update(method='attraction_only', ssm_enabled=False)
     nodes = [NodeLaunch('sim_node', NODE_MODULES['sim_node'], sim),
@@ -301,6 +309,8 @@ def main(args=None) -> int:
     parser.add_argument('--mode', choices=('processes', 'single'), default='processes',
                         help='processes (default): one process per node; single: all in this process')
     parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
+    parser.add_argument('--urdf', metavar='PATH', help='URDF of a 7-DOF arm for all three nodes (their urdf_path; '
+                        'default: the package arm)')
     parser.add_argument('--scenario', help='paper | reach | walk | random')
     parser.add_argument('--seed', type=int, help='seed of the people\'s motions and the camera noise')
     parser.add_argument('--no-avoidance', action='store_true', help='task force only (shows contact)')
@@ -309,6 +319,8 @@ def main(args=None) -> int:
     parser.add_argument('--log-dir', help='folder for the node logs and the parameters file (kept; default '
                         '$ROS_LOG_DIR or ~/.ros/log /mvee_bringup_<time>_<pid>)')
     options = parser.parse_args(args)
+    if options.urdf and not Path(options.urdf).expanduser().is_file():
+        parser.error(f'--urdf: file not found: {options.urdf}')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     # SIGTERM stops like Ctrl-C; SIGINT explicitly too: Python leaves SIGINT ignored when it
     # starts ignored, as in anything started with & from a script (`mvee_bringup & ... kill -INT`)
@@ -317,7 +329,7 @@ def main(args=None) -> int:
     import faulthandler
     faulthandler.register(signal.SIGUSR1, all_threads=True)   # where a stop hangs, on request
     nodes = system_parameters(options.sim_config, options.scenario, options.seed,
-                              not options.no_avoidance, options.real_time_factor)
+                              not options.no_avoidance, options.real_time_factor, urdf_path=options.urdf)
     if options.mode == 'processes':
         return _run_processes(nodes, options.log_dir)
     return _run_single(nodes)

@@ -14,6 +14,11 @@ clearance), and writes a results folder:
 
 ``--no-avoidance`` runs the same scenario with the avoidance switched off (attraction only, no
 speed and separation monitoring) to show that the person then touches the arm.
+
+``--urdf PATH`` runs another 7-DOF arm (all three nodes get it as ``urdf_path``). The goal is
+then chosen in that arm's workspace and the paper person reaches for that arm's elbow
+(demo_scene.py; ``--goal X Y Z`` chooses the goal); the simulation settings used are written to
+``sim_config.yaml`` in the results folder. Without either option the run is the paper's.
 """
 from __future__ import annotations
 
@@ -27,8 +32,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-GOAL = (0.0, -0.65, 0.45)
+from mvee_avoidance.demo_scene import PAPER_GOAL as GOAL
 
 
 def parse_args(args=None):
@@ -47,10 +53,47 @@ def parse_args(args=None):
     parser.add_argument('--record', action='store_true', help='record depth, camera info and joint states to bag/')
     parser.add_argument('--no-animation', action='store_true', help='skip the GIF')
     parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
+    parser.add_argument('--urdf', metavar='PATH', help='URDF of another 7-DOF arm (default: the package arm); '
+                        'the goal and the person are then placed for it')
+    parser.add_argument('--goal', type=float, nargs=3, metavar=('X', 'Y', 'Z'),
+                        help='tool goal in the arm base frame, m (default: the paper\'s (0, -0.65, 0.45) when '
+                             'the arm reaches it, else one in its workspace)')
     parser.add_argument('--stall-timeout', type=float, default=60.0,
                         help='give up when simulated time has not advanced for this many wall seconds '
                              '(default 60); a slow machine only makes the run longer')
-    return parser.parse_args(args)
+    options = parser.parse_args(args)
+    if options.urdf and not Path(options.urdf).expanduser().is_file():
+        parser.error(f'--urdf: file not found: {options.urdf}')
+    return options
+
+
+def _merged(base: dict, over: dict) -> dict:
+    result = dict(base)
+    for key, value in over.items():
+        result[key] = _merged(result[key], value) if isinstance(value, dict) and isinstance(result.get(key), dict) \
+            else value
+    return result
+
+
+def place_task(options, out: Path) -> tuple[tuple, str | None]:
+    """(goal, sim config path) of the run: the paper's as given, or placed for --urdf / --goal.
+
+    With either option the goal comes from demo_scene.demo_goal (or --goal) and, for the paper
+    scenario, the person's reach target from the arm's goal posture; those keys are merged
+    over --sim-config into ``out/sim_config.yaml``, which sim_node and the animation read.
+    """
+    if not options.urdf and options.goal is None:
+        return GOAL, options.sim_config
+    from mvee_avoidance import default_urdf_path
+    from mvee_avoidance import demo_scene
+    from mvee_avoidance.core.kinematics import ArmModel
+    model = ArmModel.from_urdf(options.urdf or default_urdf_path())
+    goal = demo_scene.demo_goal(model) if options.goal is None else np.asarray(options.goal, dtype=float)
+    user = yaml.safe_load(Path(options.sim_config).read_text()) if options.sim_config else {}
+    overrides = demo_scene.paper_scene_overrides(model, goal) if options.scenario == 'paper' else {}
+    path = out / 'sim_config.yaml'
+    path.write_text(yaml.safe_dump(_merged(user or {}, overrides), sort_keys=False))
+    return tuple(round(float(v), 4) for v in goal), str(path)
 
 
 class Progress:
@@ -93,20 +136,25 @@ def run(options) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    controller = {'goal': list(GOAL)}
+    goal, sim_config = place_task(options, out)
+    urdf = str(Path(options.urdf).expanduser().resolve()) if options.urdf else None
+    controller = {'goal': list(goal)}
     sim = {'duration': options.duration + 0.5, 'physics_rate': 500.0, 'lock_step': not options.real_time}
     extra = {'sim_node': sim, 'controller_node': controller}
-    nodes = bringup.system_parameters(options.sim_config, options.scenario, options.seed,
-                                      not options.no_avoidance, options.real_time_factor, extra=extra)
+    nodes = bringup.system_parameters(sim_config, options.scenario, options.seed,
+                                      not options.no_avoidance, options.real_time_factor, extra=extra,
+                                      urdf_path=urdf)
     print(f'mvee_avoidance demo: scenario {options.scenario!r}, avoidance '
           f'{"OFF" if options.no_avoidance else "on"}, {options.duration:g} s simulated '
           f'({"against the wall clock" if options.real_time else "in lock-step"}); results in {out}/')
+    if urdf or options.goal is not None:
+        print(f'arm {urdf or "the package arm"}, goal {list(goal)} m, sim settings {sim_config}')
     wall_start = time.monotonic()
     group = bringup.ProcessGroup(nodes, env=bringup.loopback_environment(), log_dir=out / 'logs')
     context = rclpy.Context()
     rclpy.init(context=context)
-    monitor = DemoMonitor(GOAL, bag_path=(out / 'bag') if options.record else None, context=context,
-                          parameter_overrides=[])
+    monitor = DemoMonitor(goal, bag_path=(out / 'bag') if options.record else None, urdf_path=urdf,
+                          context=context, parameter_overrides=[])
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(monitor)
     progress = Progress()
@@ -153,7 +201,7 @@ def run(options) -> dict:
     summary = record.summary()
     summary.update(avoidance=not options.no_avoidance, scenario=options.scenario, seed=options.seed,
                    timing='real time' if options.real_time else 'lock-step',
-                   goal=list(GOAL), episode_wall_time=round(episode_wall, 2),
+                   goal=list(goal), urdf=urdf, episode_wall_time=round(episode_wall, 2),
                    achieved_real_time_factor=round(monitor.sim_time / max(episode_wall, 1e-9), 3),
                    contact=bool(summary.get('min_true_clearance') is not None and summary['min_true_clearance'] <= 0.0),
                    bag=str(out / 'bag') if options.record else None, failure=failure,
@@ -165,7 +213,7 @@ def run(options) -> dict:
         from mvee_avoidance.analysis.animation import render_record
         from mvee_avoidance.sim.config import load_sim_config
         overrides = {'scenario': {'name': [options.scenario], 'seed': options.seed}}
-        gif = render_record(record, out / 'episode.gif', config=load_sim_config(options.sim_config, overrides))
+        gif = render_record(record, out / 'episode.gif', config=load_sim_config(sim_config, overrides))
         summary['animation'] = str(gif.relative_to(out))
     summary['total_wall_time'] = round(time.monotonic() - wall_start, 2)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, allow_nan=False))

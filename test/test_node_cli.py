@@ -286,6 +286,12 @@ BAD_VALUES = [
     ('perception_node', ['-p', 'camera_pose:=[1.6,1.2,1.1,0.5,0.5,0.5,0.9]'],
      "perception_node: parameter 'camera_pose' = [1.6, 1.2, 1.1, 0.5, 0.5, 0.5, 0.9] violates unit quaternion "
      "(norm 1 +- 0.01) (quaternion (x, y, z, w) must be unit length to 0.01, got norm 1.249)"),
+    ('controller_node', ['-p', 'segment_radii:=[0.1,0.1]'],
+     "controller_node: parameter 'segment_radii' = [0.1, 0.1] violates one radius per skeleton segment of this arm "
+     "(0 = the URDF's) (radii must have shape (4,) (one per skeleton segment), got (2,))"),
+    ('sim_node', ['-p', 'urdf_path:=/nonexistent/arm.urdf'],
+     "sim_node: parameter 'urdf_path' = '/nonexistent/arm.urdf' violates a readable URDF of a 7-joint serial arm "
+     "(URDF not found: /nonexistent/arm.urdf)"),
     ('sim_node', ['-p', 'depth_encoding:=rgb8'],
      "sim_node: parameter 'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]] "
      "(must be one of ['16UC1', '32FC1'])"),

@@ -50,7 +50,7 @@ from visualization_msgs.msg import MarkerArray
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.core.controller_params import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog, run_node
@@ -124,6 +124,9 @@ class ControllerNode(Node):
         if model is None:
             with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=settings.urdf_path):
                 model = ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
+            with parameter_guard('one radius per skeleton segment of this arm (0 = the URDF\'s)',
+                                 segment_radii=settings.segment_radii):
+                model = with_segment_radii(model, settings.segment_radii)
         self.model = model
         self.joint_names = list(self.model.joint_names)
         with parameter_guard("this arm's joint limits", posture=settings.law.posture,

@@ -63,7 +63,7 @@ from visualization_msgs.msg import MarkerArray
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.core.camera import CameraExtrinsics
 from mvee_avoidance.core.joint_history import JointHistory
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.parameter_schema import ParameterError
 from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
@@ -201,6 +201,9 @@ class PerceptionNode(Node):
         if model is None:
             with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=s.urdf_path):
                 model = ArmModel.from_urdf(s.urdf_path or default_urdf_path())
+            with parameter_guard('one radius per skeleton segment of this arm (0 = the URDF\'s)',
+                                 segment_radii=s.segment_radii):
+                model = with_segment_radii(model, s.segment_radii)
         self.model = model
         self.joint_names = list(self.model.joint_names)
         self._history = JointHistory(s.perception.joint_history_size, len(self.joint_names))

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -98,12 +99,22 @@ class SimNode(Node):
                 overrides.setdefault('scenario', {})['name'] = [n.strip() for n in s.scenario.split(',')]
             if s.seed >= 0:
                 overrides.setdefault('scenario', {})['seed'] = int(s.seed)
+            if s.urdf_path:
+                overrides.setdefault('world', {})['urdf'] = s.urdf_path
             if s.physics_rate > 0:
                 overrides.setdefault('physics', {})['rate_hz'] = float(s.physics_rate)
             with parameter_guard('a valid simulation YAML (config/sim.yaml keys)', config_file=s.config_file):
                 config = load_sim_config(s.config_file or None, overrides)
+            if s.urdf_path:
+                with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=s.urdf_path):
+                    if not Path(s.urdf_path).is_file():     # before pybullet prints its banner
+                        raise ValueError(f'URDF not found: {s.urdf_path}')
             from mvee_avoidance.sim.world import SimWorld
-            world = SimWorld(config)
+            if s.urdf_path:
+                with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=s.urdf_path):
+                    world = SimWorld(config)
+            else:
+                world = SimWorld(config)
         self.world = world
         self.joint_names = list(world.joint_names)
         self.model = ArmModel.from_urdf(world.urdf_path)
