@@ -136,7 +136,10 @@ def run(options) -> dict:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    goal, sim_config = place_task(options, out)
+    try:
+        goal, sim_config = place_task(options, out)
+    except ValueError as error:     # a goal this arm cannot reach: one line, no traceback
+        raise SystemExit(f'demo: {error}') from None
     urdf = str(Path(options.urdf).expanduser().resolve()) if options.urdf else None
     controller = {'goal': list(goal)}
     sim = {'duration': options.duration + 0.5, 'physics_rate': 500.0, 'lock_step': not options.real_time}

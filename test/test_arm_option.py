@@ -99,3 +99,9 @@ def test_demo_rejects_a_missing_urdf(capsys):
     with pytest.raises(SystemExit):
         demo.parse_args(['--urdf', '/nonexistent/arm.urdf'])
     assert 'file not found' in capsys.readouterr().err
+
+
+def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
+    options = demo.parse_args(['--goal', '0', '-3', '0.4', '--out', str(tmp_path / 'run')])
+    with pytest.raises(SystemExit, match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
+        demo.run(options)
