@@ -4,8 +4,9 @@ publishes live.
 
 - :func:`depth_from_image`: a depth Image checked against the camera's size and decoded;
 - :func:`frame_messages`: a :class:`~mvee_avoidance.core.perception.PerceptionResult` (and the
-  arm's skeleton at the image time) -> the ``mvee/obstacles`` MarkerArray and the
-  ``mvee/segment_distances`` PointCloud2, both stamped with the image time.
+  arm's skeleton at the image time) -> the ``mvee/obstacles`` MarkerArray (optional: building its
+  dozens of markers costs more than the rest together), the compact ``mvee/obstacle_primitives``
+  and the ``mvee/segment_distances`` PointCloud2, all stamped with the image time.
 """
 from __future__ import annotations
 
@@ -77,8 +78,8 @@ class FrameMessages:
 
     Attributes
     ----------
-    obstacles : visualization_msgs.msg.MarkerArray
-        ``mvee/obstacles``.
+    obstacles : visualization_msgs.msg.MarkerArray or None
+        ``mvee/obstacles``; None when it was not asked for (``markers=False``).
     primitives : sensor_msgs.msg.PointCloud2
         ``mvee/obstacle_primitives``: the same primitives and velocities, compact (what the
         controller reads).
@@ -88,13 +89,13 @@ class FrameMessages:
         The clearances in ``distances``, metres (float64, before the float32 encoding).
     """
 
-    obstacles: MarkerArray
+    obstacles: MarkerArray | None
     distances: PointCloud2 | None
     clearance: np.ndarray | None
     primitives: PointCloud2 | None = None
 
 
-def frame_messages(result, skeleton, world_frame: str) -> FrameMessages:
+def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> FrameMessages:
     """The messages of one processed frame, stamped with the image time ``result.stamp``.
 
     Parameters
@@ -103,16 +104,21 @@ def frame_messages(result, skeleton, world_frame: str) -> FrameMessages:
     skeleton : kinematics.RobotSkeleton or None
         The arm at the image time (what the self-filter used); None: no distances.
     world_frame : str
-        frame_id of both messages (the arm base frame).
+        frame_id of the messages (the arm base frame).
+    markers : bool
+        Build the ``mvee/obstacles`` MarkerArray (False: ``obstacles`` is None; perception_node
+        skips it while nobody subscribes to that topic).
     """
     ids = [int(i) for i in result.obstacle_ids]
     velocities = {k: v for k, v in zip(ids, result.velocities)}
     centroids = {k: c for k, c in zip(ids, result.centroids)}
     # While the background is learned perception says so instead of sending an empty world.
     not_ready = 0 if result.background_ready else 1
-    obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp, world_frame,
-                                                       velocities, centroids, result.skeleton_segments,
-                                                       not_ready)
+    obstacles = None
+    if markers:
+        obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp, world_frame,
+                                                           velocities, centroids, result.skeleton_segments,
+                                                           not_ready)
     per_primitive = np.array([velocities.get(int(k), np.zeros(3)) for k in result.primitives.obstacle_id])
     compact = conversions.primitives_cloud_message(result.primitives, per_primitive.reshape(-1, 3),
                                                    result.stamp, world_frame, not_ready)

@@ -82,7 +82,7 @@ class Rig:
         self.peer.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self.truth.append, DEEP_RELIABLE)
         self.peer.create_subscription(MarkerArray, 'sim/ground_truth/people', self.people.append, DEEP_RELIABLE)
         self.command_pub = self.peer.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
-        self.obstacle_pub = self.peer.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
+        self.obstacle_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.peer)
         values = {'config_file': config_file}
@@ -324,9 +324,10 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     assert command_and_wait(7), rig.sim_step
     rig.spin_for(quiet)
     assert rig.sim_step == 7 and rig.image_steps() == [1] and rig.log.problems() == []
-    # obstacles for frame 1 (an empty obstacle set: a DELETEALL marker stamped with the frame)
+    # obstacles for frame 1 (an empty obstacle set, stamped with the frame)
     frame_1 = conversions.stamp_to_seconds(rig.images[0][1].header.stamp)
-    rig.obstacle_pub.publish(conversions.primitives_to_marker_array(PrimitiveSet(), frame_1, 'base_link'))
+    rig.obstacle_pub.publish(conversions.primitives_cloud_message(PrimitiveSet(), np.zeros((0, 3)), frame_1,
+                                                                  'base_link'))
     assert rig.spin_until(lambda: rig.sim_step == 3 * period, 5.0), rig.sim_step   # the period finishes
     assert rig.image_steps() == [1, 8]
     assert command_and_wait(4 * period) and command_and_wait(5 * period)
@@ -337,7 +338,7 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     resumed = next(wall for wall, t in rig.clock if to_step(t) == 6 * period)
     assert resumed - commanded >= timeout
     assert rig.image_steps() == [1, 8, 16]
-    assert len(rig.log.problems()) == 1 and 'no mvee/obstacles for the frame at 0.033 s' in rig.log.problems()[0]
+    assert len(rig.log.problems()) == 1 and 'no mvee/obstacle_primitives for the frame at 0.033 s' in rig.log.problems()[0]
     # no command at all: the run advances one period after the timeout, with one warning
     assert rig.spin_until(lambda: rig.sim_step == 7 * period, timeout + 5.0), rig.sim_step
     resumed = next(wall for wall, t in rig.clock if to_step(t) == 7 * period)

@@ -7,8 +7,10 @@ state nearest each image's stamp). For every frame it runs the core pipeline
 and publishes, stamped with the image time:
 
 - ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in conversions.py; shown as is
-  in RViz) and the same primitives compact in ``mvee/obstacle_primitives`` (PointCloud2, one
-  float64 record per primitive: what the 500 Hz controller reads);
+  in RViz; built and published only while the topic has a subscriber, e.g. RViz: its markers
+  are the node's largest CPU cost after the pipeline) and the same primitives compact in
+  ``mvee/obstacle_primitives`` (PointCloud2, one float64 record per primitive: what the 500 Hz
+  controller and the lock-step simulator read, published for every frame);
 - ``mvee/segment_distances`` (sensor_msgs/PointCloud2): every arm segment's clearance to the
   primitives, for the arm as it was at the image time;
 - ``mvee/debug_image`` (sensor_msgs/Image rgb8: obstacle masks and skeletons), when
@@ -86,7 +88,7 @@ INTERFACE = NodeInterface(
         Topic('in', 'joint_states', 'sensor_msgs/JointState', STATE_INTAKE_QOS,
               'for the self-filter (the state nearest each image stamp)'),
         Topic('out', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS,
-              'capsules, boxes, velocities, skeleton; stamped with the image time'),
+              'capsules, boxes, velocities, skeleton; stamped with the image time; only while subscribed'),
         Topic('out', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS,
               'the same primitives, one record each (what controller_node reads)'),
         Topic('out', 'mvee/segment_distances', 'sensor_msgs/PointCloud2', STATE_QOS,
@@ -529,8 +531,12 @@ class PerceptionNode(Node):
     # ------------------------------------------------------------------ outputs
     def _publish(self, result, skeleton, camera_frame: str):
         # frame_messages is shared with the offline mvee_process_bag: both give the same output.
-        messages = frame_messages(result, skeleton, self.settings.world_frame)
-        self._obstacle_pub.publish(messages.obstacles)
+        # The MarkerArray (for RViz; no node of the package reads it) is built only while someone
+        # subscribes: its ~200 markers per frame cost more CPU than the rest of the node's glue.
+        markers = self._obstacle_pub.get_subscription_count() > 0
+        messages = frame_messages(result, skeleton, self.settings.world_frame, markers=markers)
+        if messages.obstacles is not None:
+            self._obstacle_pub.publish(messages.obstacles)
         self._primitives_pub.publish(messages.primitives)
         if messages.distances is not None:
             self._distance_pub.publish(messages.distances)

@@ -13,9 +13,22 @@ Time: ``real_time_factor`` 1 runs in real time, 2 twice as fast, 0 as fast as th
 allows. ``lock_step`` makes the run independent of how fast the machine is: the simulation
 advances one ``lock_step_period`` (a control period) only after a new joint command arrived,
 and, after publishing a depth frame, it does not pass the next frame's time until perception
-has published obstacles stamped with that frame (``mvee/obstacles``, read for its stamp only).
-Each wait gives up after ``lock_step_timeout`` wall seconds with one log line, so a missing
-node slows the run down but never deadlocks it.
+has published obstacles stamped with that frame (``mvee/obstacle_primitives``, the compact
+PointCloud2 perception publishes for every frame, read for its stamp only; the MarkerArray
+``mvee/obstacles`` carries the same stamp but takes milliseconds to deserialise, and perception
+builds it only while someone subscribes). Each wait gives up after ``lock_step_timeout`` wall
+seconds with one log line, so a missing node slows the run down but never deadlocks it.
+
+Scheduling: in lock-step the run is driven by the callbacks (a command, perception's answer);
+the wall timer only starts it and notices ``lock_step_timeout`` (every
+``min(LOCK_STEP_POLL_S, lock_step_timeout / 10)``, at least 1 ms). Free-running it ticks once
+per physics step of wall time (``1 / (physics rate x real_time_factor)``, at least 1 ms; every
+1 ms with ``real_time_factor`` 0) and steps as many physics steps as the wall clock asks for, so
+/clock and joint_states still go out at every physics step. (A 1 ms timer whatever the mode
+woke the process ~126,000 times for 17,000 commands in a lock-step demo, at ~0.3 ms of rclpy
+executor overhead each.)
+
+``sim/ground_truth/people`` (a MarkerArray) is built only while it has a subscriber.
 """
 from __future__ import annotations
 
@@ -47,6 +60,11 @@ from mvee_avoidance.sim.config import load_sim_config
 # imported once the parameters are valid, so --help and a parameter error print only their own text.
 
 
+#: Longest period of the lock-step wall timer (s): how late the start and a lock_step_timeout may be seen.
+LOCK_STEP_POLL_S = 0.02
+#: Shortest period of the stepping timer (s).
+MIN_TIMER_PERIOD_S = 0.001
+
 #: /clock: reliable, keep last 10 (what rclpy's time source subscribes with).
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -55,7 +73,7 @@ INTERFACE = NodeInterface(
     summary=__doc__.split('\n\n')[0],
     topics=(
         Topic('in', 'joint_commands', 'std_msgs/Float64MultiArray', COMMAND_QOS, '7 positions, URDF joint order'),
-        Topic('in', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS, 'lock_step only: its stamp'),
+        Topic('in', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS, 'lock_step only: its stamp'),
         Topic('out', '/clock', 'rosgraph_msgs/Clock', CLOCK_QOS, 'every physics step'),
         Topic('out', 'joint_states', 'sensor_msgs/JointState', STATE_QOS, 'at joint_state_rate'),
         Topic('out', 'camera/depth/image_raw', 'sensor_msgs/Image', IMAGE_QOS, 'depth_encoding, camera rate'),
@@ -63,7 +81,7 @@ INTERFACE = NodeInterface(
         Topic('out', 'sim/ground_truth/clearance', 'sensor_msgs/PointCloud2', STATE_QOS,
               'true clearance per arm segment (evaluation only)'),
         Topic('out', 'sim/ground_truth/people', 'visualization_msgs/MarkerArray', STATE_QOS,
-              "the people's true capsules (evaluation only)"),
+              "the people's true capsules (evaluation only; only while subscribed)"),
     ),
     schema=(('sim_node.yaml', 'sim_node'),),
 )
@@ -91,7 +109,7 @@ class SimNode(Node):
     def __init__(self, world: 'SimWorld | None' = None, *, node_name: str = 'sim_node', **kwargs):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
-        self._params = TypedParameters(self, INTERFACE.specs(), _build)
+        self._params = TypedParameters(self, INTERFACE.specs(), _build, on_change=self._on_parameters)
         s = self._params.value
         if world is None:
             overrides = {}
@@ -140,7 +158,7 @@ class SimNode(Node):
         self._frame_waiting = None      # stamp of the last frame, until its obstacles arrive
         self._lock_step_goal = None     # sim time the current lock-step advance runs to
         if s.lock_step:
-            self.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, STATE_QOS)
+            self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles, STATE_QOS)
 
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._wall_start = None
@@ -151,7 +169,7 @@ class SimNode(Node):
         self.frames_published = 0
         self._publish_clock()
         self._publish_joint_state()
-        self._timer = self.create_timer(0.001, self._advance, clock=self._wall)
+        self._timer = self.create_timer(self.timer_period(), self._advance, clock=self._wall)
         self._report_timer = self.create_timer(5.0, self._report, clock=self._wall)
         self._report_mark = (time.monotonic(), world.sim_time)
         self.get_logger().info(
@@ -162,6 +180,23 @@ class SimNode(Node):
     @property
     def settings(self):
         return self._params.value
+
+    def timer_period(self, settings=None) -> float:
+        """Wall seconds between the stepping timer's ticks (see the module docstring)."""
+        s = settings or self.settings
+        if s.lock_step:
+            return max(MIN_TIMER_PERIOD_S, min(LOCK_STEP_POLL_S, s.lock_step_timeout / 10.0))
+        if s.real_time_factor > 0:
+            return max(MIN_TIMER_PERIOD_S, self.world.dt / s.real_time_factor)
+        return MIN_TIMER_PERIOD_S
+
+    def _on_parameters(self, settings):
+        """real_time_factor and lock_step_timeout may change at run time: so does the timer's period."""
+        timer = getattr(self, '_timer', None)
+        if timer is not None:
+            period_ns = int(round(self.timer_period(settings) * 1e9))
+            if period_ns != timer.timer_period_ns:
+                timer.timer_period_ns = period_ns
 
     def _map_links_to_segments(self) -> dict:
         """pybullet link index -> skeleton segment index, by link name."""
@@ -189,11 +224,9 @@ class SimNode(Node):
         if self.settings.lock_step:
             self._advance()   # at once, not at the next timer tick: lock-step runs as fast as its peers
 
-    def _on_obstacles(self, msg: MarkerArray):
-        stamps = [conversions.stamp_to_seconds(m.header.stamp) for m in msg.markers[:1]]
-        if stamps:
-            self._last_obstacle_stamp = max(self._last_obstacle_stamp, stamps[0])
-            self._advance()
+    def _on_obstacles(self, msg: PointCloud2):
+        self._last_obstacle_stamp = max(self._last_obstacle_stamp, conversions.stamp_to_seconds(msg.header.stamp))
+        self._advance()
 
     # ------------------------------------------------------------------ stepping
     def _lock_step_target(self, now: float) -> float | None:
@@ -208,7 +241,7 @@ class SimNode(Node):
             elif self._next_step_publishes_frame():
                 if not waited:
                     return None
-                self.problems.report('lock_step_perception', f'lock-step: no mvee/obstacles for the frame at '
+                self.problems.report('lock_step_perception', f'lock-step: no mvee/obstacle_primitives for the frame at '
                                      f'{self._frame_waiting:.3f} s within {s.lock_step_timeout:g} s; advancing '
                                      'anyway', warn=True)
                 self._frame_waiting = None
@@ -336,6 +369,8 @@ class SimNode(Node):
                 robot[segment] = truth.arm_points[row, column]
                 person[segment] = truth.person_points[row, column]
         self._truth_pub.publish(conversions.segment_distances_message(clearance, robot, person, world.sim_time, frame))
+        if self._people_pub.get_subscription_count() == 0:
+            return      # a MarkerArray for RViz or a recorder only: not built for nobody
         capsules = [person.capsules_at(world.sim_time) for person in world.people]
         if capsules:
             primitives = PrimitiveSet(
