@@ -267,9 +267,7 @@ class FrameStats:
 
 #: Seconds a node's clean-up after spinning may take before it is reported and cut short.
 SHUTDOWN_GRACE_S = 8.0
-#: Longest wait of the spin loop (s): how soon a stop request (SIGINT, SIGTERM) is seen. A
-#: steady-clock timer of this period wakes the loop; ``spin_once(timeout_sec=...)`` would build
-#: (and throw away) an rclpy Timer for every wake-up instead, thousands a second in sim_node.
+#: Longest wait of the spin loop (s): how soon a stop request (SIGINT, SIGTERM) is seen.
 SPIN_STEP_S = 0.1
 
 
@@ -306,10 +304,6 @@ class _StopRequest:
             signal.signal(sig, signal.SIG_IGN if self.requested else handler)
 
 
-def _wake_up():
-    """The spin loop's wake-up timer: nothing to do but return to the loop's stop check."""
-
-
 def run_node(node_class, args=None) -> int:
     """A node's ``main``: init, build ``node_class()``, spin until SIGINT, SIGTERM or shutdown, clean up.
 
@@ -333,7 +327,6 @@ def run_node(node_class, args=None) -> int:
         return 0
 
     import rclpy
-    from rclpy.clock import Clock, ClockType
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
     # SIGUSR1 prints every thread's stack (bringup sends it before SIGKILL); a shutdown that
@@ -346,12 +339,11 @@ def run_node(node_class, args=None) -> int:
     code = 0
     try:
         node = node_class()
-        node.create_timer(SPIN_STEP_S, _wake_up, clock=Clock(clock_type=ClockType.STEADY_TIME))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         stop.spinning = True
         while not stop.requested and rclpy.ok():
-            executor.spin_once()
+            executor.spin_once(timeout_sec=SPIN_STEP_S)
     except InvalidParameters as error:
         name = interface.name if interface is not None else node_class.__name__
         print(f'{name}: {error}', file=sys.stderr, flush=True)
