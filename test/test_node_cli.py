@@ -364,7 +364,7 @@ def test_a_node_asked_to_stop_again_while_it_exits_still_exits_0():
         code = node.finish()
     finally:
         node.kill()
-    assert sent > 0 and code == 0, (sent, code, node.lines[-20:])
+    assert sent > 0 and code == 0, (sent, code, "\n".join(node.lines[-30:]))
     assert problems(node.lines) == [], node.lines
 
 

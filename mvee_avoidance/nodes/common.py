@@ -273,7 +273,8 @@ SPIN_STEP_S = 0.1
 
 class _StopRequest:
     """SIGINT and SIGTERM handlers: a stop while the node starts interrupts its construction
-    (KeyboardInterrupt), a stop while it spins ends the spin loop at its next step.
+    (KeyboardInterrupt), a stop while it spins ends the spin loop at its next step; any
+    further request is ignored (see :meth:`restore`).
 
     rclpy's own handlers shut the ROS context down inside the signal, so everything a node
     does afterwards (its last statistics line, a timer callback still running) fails on an
@@ -288,6 +289,10 @@ class _StopRequest:
         self._previous = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _handle(self, signum, frame):
+        if self.requested:
+            # already stopping: a supervisor's escalation must not cut the clean-up short or
+            # raise where nothing catches it (SHUTDOWN_GRACE_S still bounds a clean-up that hangs)
+            return
         self.requested = True
         if not self.spinning:
             raise KeyboardInterrupt
@@ -359,7 +364,7 @@ def run_node(node_class, args=None) -> int:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-        except KeyboardInterrupt:     # a second stop request during the clean-up: cut it short
+        except KeyboardInterrupt:     # the first stop request came during the clean-up (after an error)
             pass
         faulthandler.cancel_dump_traceback_later()
         stop.restore()
