@@ -859,6 +859,19 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
 
 
 
+def random_segment_and_side(model, rng):
+    """A random pose (0.8 of the joint ranges), one of its segments i >= 2, the segment's (start,
+    end, radius), unit axis, a random unit direction perpendicular to it, and its middle."""
+    q = model.random_configuration(rng) * 0.8
+    skeleton = model.skeleton(q)
+    i = int(rng.integers(2, len(model.segment_radii)))
+    a, b, r = skeleton.start[i], skeleton.end[i], model.segment_radii[i]
+    axis = (b - a) / np.linalg.norm(b - a)
+    side = np.cross(axis, rng.normal(size=3))
+    side /= np.linalg.norm(side)
+    return q, skeleton, i, (a, b, r), axis, side, 0.5 * (a + b)
+
+
 @pytest.mark.parametrize('envelope', ['assumed capsule', 'box'])
 def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(model, envelope):
     """A segment inside an assumed capsule (what a person may hide behind themselves, or the
@@ -872,14 +885,7 @@ def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(mo
     rng = np.random.default_rng(21)
     checked = 0
     for _ in range(20):
-        q = model.random_configuration(rng) * 0.8
-        skeleton = model.skeleton(q)
-        i = int(rng.integers(2, len(model.segment_radii)))
-        a, b, r = skeleton.start[i], skeleton.end[i], model.segment_radii[i]
-        axis = (b - a) / np.linalg.norm(b - a)
-        side = np.cross(axis, rng.normal(size=3))
-        side /= np.linalg.norm(side)
-        middle = 0.5 * (a + b)
+        q, skeleton, i, (a, b, r), axis, side, middle = random_segment_and_side(model, rng)
         person = middle + side * (r + 0.10 + 0.03)              # seen, 10 cm beside the segment
         hidden = middle - side * 0.04                           # swallowing the segment
         if envelope == 'box':
@@ -922,14 +928,7 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
     rng = np.random.default_rng(23)
     moved = tried = 0
     for _ in range(40):
-        q = model.random_configuration(rng) * 0.8
-        skeleton = model.skeleton(q)
-        i = int(rng.integers(2, len(model.segment_radii)))
-        a, b, r = skeleton.start[i], skeleton.end[i], model.segment_radii[i]
-        axis = (b - a) / np.linalg.norm(b - a)
-        side = np.cross(axis, rng.normal(size=3))
-        side /= np.linalg.norm(side)
-        middle = 0.5 * (a + b)
+        q, skeleton, i, (a, b, r), axis, side, middle = random_segment_and_side(model, rng)
         if np.linalg.norm(model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
             continue
         person = middle + side * (r + 0.06 + 0.03)              # seen, 6 cm beside the segment

@@ -435,6 +435,14 @@ class MveeController:
         self.step(q, q, goal, PrimitiveSet.empty())
 
 
+def _unmeasured(n_primitives: int, assumed) -> np.ndarray:
+    """(P,) bool: True for the assumed capsules and for every box (the primitives after the Nc
+    capsules): what says a person may be there, not where their surface is."""
+    flags = np.ones(n_primitives, dtype=bool)
+    flags[:assumed.size] = assumed
+    return flags
+
+
 def measured_directions(clearance, normal, assumed) -> None:
     """Measured before assumed (**choice**): where a segment's nearest primitive is an assumed
     capsule (what an obstacle may hide behind itself or the arm may hide of it) or a bounding
@@ -457,8 +465,7 @@ def measured_directions(clearance, normal, assumed) -> None:
         Per capsule (the first Nc primitives); every primitive after them is a box.
     """
     n_primitives = clearance.shape[1]
-    unmeasured = np.ones(n_primitives, dtype=bool)
-    unmeasured[:assumed.size] = assumed
+    unmeasured = _unmeasured(n_primitives, assumed)
     if unmeasured.all():
         return
     nearest = np.argmin(clearance, axis=1)
@@ -493,8 +500,7 @@ def guarded_columns(clearance, assumed, band):
         The guard band (``ssm_slow_distance``), metres.
     """
     n_primitives = clearance.shape[1]
-    unmeasured = np.ones(n_primitives, dtype=bool)
-    unmeasured[:assumed.size] = assumed
+    unmeasured = _unmeasured(n_primitives, assumed)
     if unmeasured.all() or not n_primitives:
         return None
     seen_near = np.where(unmeasured, np.inf, clearance).min(axis=1) < band
