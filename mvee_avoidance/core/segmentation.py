@@ -445,9 +445,9 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     areas = stats[1:, 4]
     large = areas >= min_area
     if arm is not None and count > 1 and not large.all():
-        touching = np.unique(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0])
-        touching = touching[touching > 0]
-        large[touching - 1] = True
+        # counted, not np.unique'd: a few tenths of a millisecond less per frame
+        near = np.bincount(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0], minlength=count)
+        large |= near[1:] > 0
     keep = np.flatnonzero(large)
     if keep.size > max_components:
         keep = np.sort(keep[np.argsort(-areas[keep], kind='stable')[:max_components]])
