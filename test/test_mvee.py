@@ -215,13 +215,16 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         current = np.array([min(table[i][j][0] for j in columns[i]) for i in range(n_seg)])
         limit = np.minimum(current, p.ssm_slow_distance) - 1e-4
 
-        def passes(step):
+        def reached(step):
+            """Each segment's clearance after the step, or None when the guard refuses it."""
             after = model.skeleton(np.clip(q + step, lo, hi))
             pair = geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).clearance
-            return all(pair[i, columns[i]].min() >= limit[i] for i in range(n_seg))
+            found = np.array([pair[i, columns[i]].min() for i in range(n_seg)])
+            return found if np.all(found >= limit) else None
 
         # the push, then (MVEE) the step that separates every movable segment in the band alike
-        candidates = [dq]
+        # and each such segment's fastest retreat (every joint at its limit)
+        candidates = [('push', dq)]
         if method != 'apf':
             rates = np.array([table[i][nearest[i]][3] @ jacobians[i] if nearest[i] >= 0 else np.zeros(7)
                               for i in range(n_seg)])
@@ -230,15 +233,23 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                 g_rows = rates[rows]
                 escape = g_rows.T @ np.linalg.solve(g_rows @ g_rows.T + 1e-3 * np.eye(rows.sum()),
                                                     np.ones(rows.sum()))
-                candidates.append(escape / np.max(np.abs(escape) / dq_max))
-        evasion = 'hold'
-        for name, candidate in zip(('push', 'escape'), candidates):
-            chosen = next((h for h in (candidate * 0.5 ** k for k in range(4)) if passes(h)), None)
-            if chosen is not None:
-                dq, evasion = np.clip(q + chosen, lo, hi) - q, name
+                candidates.append(('escape', escape / np.max(np.abs(escape) / dq_max)))
+                candidates += [('retreat', np.where(np.abs(g) > 1e-6, np.sign(g), 0.0) * dq_max) for g in g_rows]
+        band = current < p.ssm_slow_distance
+        evasion, dq = 'hold', np.zeros(7)
+        for halving in range(4):
+            scored = []
+            for name, candidate in candidates:
+                found = reached(candidate * 0.5 ** halving)
+                if found is not None:
+                    scored.append(((found - current)[band].min() if band.any() else 0.0, name, candidate * 0.5 ** halving))
+            if scored:
+                best = scored[0]
+                for item in scored[1:]:                  # a later one must gain more than rounding
+                    if item[0] > best[0] + 1e-9:
+                        best = item
+                dq, evasion = np.clip(q + best[2], lo, hi) - q, best[1]
                 break
-        else:
-            dq = np.zeros(7)
     return dict(q_next=q + dq, evasion=evasion if stop and len(primitives) and p.ssm_stop_mode != 'hold' else None,
                 clearance=d, effective_distance=effective, repulsion=magnitude,
                 force=forces, weight=weights, vee_jacobian=jacobians, force_jacobian=force_jacobian,
@@ -965,7 +976,7 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         q = model.random_configuration(rng) * 0.9
         primitives = random_scene(rng, n_capsules=6, n_boxes=1)
         ref = reference_step(model, p, q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, True)
-        if ref['evasion'] != 'escape':
+        if ref['evasion'] not in ('escape', 'retreat'):
             continue
         q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0,
                                               ControllerState(True, 0.0))
@@ -990,3 +1001,56 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         assert np.all(s1[movable] > s0[movable] - 1e-4) and np.any(s1[movable] > s0[movable])
         escaped += 1
     assert escaped >= 10, escaped
+
+
+def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
+    """Mechanism (campaign seeds 137, 231, 255, ...): in a protective stop the weighted push
+    took a link away at a third of what its joints allow (0.3 of 0.85 m/s) while a person
+    walked into it at 0.64 m/s. A forearm-sized capsule (0.3 m, radius 5 cm) lying across a
+    random side of a segment comes at it at 80 % of that point's escape speed (every joint at
+    its limit in the helpful direction: the closed form the campaign judges contacts by) and
+    must never touch the arm (true clearance from core/geometry's brute force, the capsule where
+    it really is). Before the fastest retreats one of these 25 touched (1 cm deep); at 95 % of
+    the escape speed 3 of 20 touched, up to 10 cm deep, and none with them."""
+    p = ControllerParameters()
+    controller = MveeController(model, p)
+    dt = p.control_period
+    rng = np.random.default_rng(21)
+    radius, half_length = 0.05, 0.15
+    trials, worst = 0, []
+    while trials < 25:
+        q = model.random_configuration(rng) * 0.5
+        skeleton = model.skeleton(q)
+        i = int(rng.integers(1, len(skeleton.radius)))
+        axis = skeleton.end[i] - skeleton.start[i]
+        side = np.cross(axis, rng.normal(size=3))
+        side /= np.linalg.norm(side)
+        point = skeleton.start[i] + rng.uniform(0.3, 1.0) * axis
+        jacobian = model.point_jacobian(q, int(model.segment_link_indices[i]), point)
+        escape = float(np.sum(np.abs(side @ jacobian) * model.joint_limits.velocity))
+        if escape < 0.3:                               # near the base: too slow to be a fair test
+            continue
+        along = np.cross(side, rng.normal(size=3))
+        along /= np.linalg.norm(along)
+        centre = point + side * (skeleton.radius[i] + radius + 0.20)
+        velocity = -0.8 * escape * side
+
+        def capsule(t):
+            c = centre + velocity * t
+            return PrimitiveSet(capsule_a=(c - half_length * along)[None], capsule_b=(c + half_length * along)[None],
+                                capsule_radius=np.array([radius]))
+
+        def clearance(q, t):
+            s = model.skeleton(q)
+            return geometry.segments_vs_primitives(s.start, s.end, s.radius, capsule(t)).minimum()[0].min()
+
+        if clearance(q, 0.0) < 0.15:
+            continue                                   # another segment already nearer
+        trials += 1
+        qdot, state, lowest = np.zeros(7), RUNNING, math.inf
+        for k in range(int(0.3 / np.linalg.norm(velocity) / dt)):     # until it would be 10 cm deep
+            q_next, _, state = controller.step(q, qdot, PAPER_GOAL, capsule(k * dt), velocity[None], 0.0, state)
+            qdot, q = (q_next - q) / dt, q_next
+            lowest = min(lowest, clearance(q, (k + 1) * dt))
+        worst.append(lowest)
+    assert min(worst) > 0.0, np.round(worst, 3)

@@ -49,14 +49,17 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    |dq_j| <= qdot_max,j * velocity_limit_scale * dt, then clamped inside the joint limits
    shrunk by ``joint_limit_margin`` (from outside that band it returns at most one velocity-
    limited step per cycle); q_next = q during a protective stop in 'hold' mode.
-   **Guarded evasion** (**choice**): during a protective stop in 'evade' mode the step is taken
-   only if it brings no segment nearer to an obstacle once that segment is within
-   ``ssm_slow_distance`` (and none into that band); otherwise it is halved up to three times.
-   When no halving qualifies, the escape step (the joint step that moves every movable
-   segment in the band away from its nearest obstacle by the same amount to first order, at
-   the joint speed limits) is tried the same way, and only then does the arm hold. Deep inside
-   perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
-   normals disagree and the push alone can take one link into a person while freeing another;
+   **Guarded evasion** (**choice**): during a protective stop in 'evade' mode the arm takes,
+   of a few candidate steps (the push above; the escape step, which moves every movable segment
+   in the band away from its nearest obstacle by the same amount to first order; and for each
+   such segment its fastest retreat, every joint at its speed limit) the one whose smallest
+   gain in clearance over the segments within ``ssm_slow_distance`` is largest, among those
+   that bring no segment in the band nearer to an obstacle (and none into the band); when none
+   qualifies all are halved,
+   up to three times, and only then does the arm hold. The push alone retreated at a fraction
+   of the joints' speed while a person walked in faster; and deep inside perceived obstacles (a
+   crowd, the occlusion shadow of a person in front of the camera) the normals disagree and the
+   push can take one link into a person while freeing another:
    the guard keeps the evasion from ever trading one threat for another. A segment whose
    nearest primitive is assumed or a box, with a seen capsule inside the band, is guarded
    against the seen capsules, where its direction comes from (:func:`guarded_columns`).
@@ -92,6 +95,12 @@ from mvee_avoidance.core.safety import RUNNING, ControllerState
 _GUARD_SLACK = 1e-4
 #: How often an evasion step that would bring a segment nearer is halved before the arm holds.
 _GUARD_HALVINGS = 3
+#: A later evasion candidate replaces an earlier one only when it gains this much more (m), so
+#: that rounding never decides between equals.
+_GAIN_RESOLUTION = 1e-9
+#: A joint that moves a segment's clearance less than this (m/rad) stays still in its fastest
+#: retreat: it would not help, and rounding would pick its direction.
+_IDLE_RATE = 1e-6
 
 __all__ = ['MveeController', 'StepDiagnostics', 'controller_for', 'guarded_columns', 'measured_directions', 'mvee_step',
            'repulsion_magnitude']
@@ -367,10 +376,11 @@ class MveeController:
 
     def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center, obstacles,
                  normal, jacobian):
-        """The evasion step of a protective stop, shortened until it brings no segment nearer to
-        an obstacle inside the guard band (see the module docstring); when no shortening of the
-        push qualifies, the escape step (:meth:`_escape_step`) and its shortenings are tried;
-        q when none qualifies.
+        """The evasion step of a protective stop (see the module docstring): of the candidate
+        steps (:meth:`_evasion_candidates`), among those that bring no segment nearer to an
+        obstacle inside the guard band, the one whose smallest gain in clearance over the
+        segments in the band is largest; when none qualifies, the same with every candidate halved (up to three times); q when
+        none ever qualifies.
 
         A segment whose nearest primitive is an assumed capsule or a box, with a seen capsule
         inside the band, is guarded against the seen capsules only (:func:`guarded_columns`).
@@ -379,17 +389,47 @@ class MveeController:
         counted = guarded_columns(pair_clearance, obstacles.capsule_assumed, band)
         current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
         limit = np.minimum(current, band) - _GUARD_SLACK
-        for step in (q_next - q, self._escape_step(clearance, normal, jacobian)):
-            if step is None:
-                continue
-            for _ in range(_GUARD_HALVINGS + 1):
+        in_band = current < band
+        steps = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
+        for _ in range(_GUARD_HALVINGS + 1):
+            best, best_gain = None, -np.inf
+            for step in steps:
                 candidate = np.clip(q + step, self._q_lo, self._q_hi)
                 found = self._pair_clearance(candidate, capsule_a, capsule_b, box_center, obstacles)
                 reached = np.where(counted, found, np.inf).min(axis=1) if counted is not None else found.min(axis=1)
-                if np.all(reached >= limit):
-                    return candidate
-                step = 0.5 * step
+                if not np.all(reached >= limit):
+                    continue
+                gain = float((reached - current)[in_band].min()) if in_band.any() else 0.0
+                if gain > best_gain + _GAIN_RESOLUTION:
+                    best, best_gain = candidate, gain
+            if best is not None:
+                return best
+            steps = [0.5 * step for step in steps]
         return q.copy()
+
+    def _evasion_candidates(self, push, clearance, normal, jacobian):
+        """The joint steps a protective stop chooses its evasion from (**choice**), (7,) each:
+
+        - ``push``, the step of the control law (the weighted reaction force);
+        - the escape step (:meth:`_escape_step`), which separates every threatened segment by
+          the same amount to first order;
+        - for each threatened segment (inside ``ssm_slow_distance``, at least
+          ``ssm_min_mobility`` m/rad of clearance per radian), its fastest retreat: every joint
+          at its speed limit in the direction that increases that segment's clearance.
+
+        The push alone took a link away at a third of what the joints allow (0.3 of 0.85 m/s)
+        while a person walked into it at 0.64 m/s; the fastest retreats are what lets the arm
+        outrun anyone slower than its joints, the others keep the gentler step where it is as
+        good.
+        """
+        gradient = np.einsum('si,sij->sj', normal, jacobian)
+        threatened = gradient[(clearance < self.params.ssm_slow_distance) & (
+            np.linalg.norm(gradient, axis=1) >= self.params.ssm_min_mobility)]
+        if not len(threatened):
+            return [push]
+        escape = self._escape_step(threatened)
+        retreats = [np.where(np.abs(g) > _IDLE_RATE, np.sign(g), 0.0) * self._dq_max for g in threatened]
+        return [push] + ([escape] if escape is not None else []) + retreats
 
     def _pair_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
         """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``, metres."""
@@ -403,25 +443,19 @@ class MveeController:
         cap_boxes(obstacles, found, scratch, scratch.copy(), scratch.copy())
         return found
 
-    def _escape_step(self, clearance, normal, jacobian):
-        """(7,) a joint step that moves every movable segment inside the guard band away from its
-        nearest obstacle at once, or None when no segment qualifies (**choice**).
+    def _escape_step(self, gradient):
+        """(7,) the joint step that moves every threatened segment away from its nearest obstacle
+        by the same amount to first order, at the joint speed limits, or None (**choice**).
 
-        Row i of G is n_i^T J_i (the rate of segment i's clearance per joint, m/rad); the step
-        solves G dq = 1 for the segments inside ``ssm_slow_distance`` whose row is at least
-        ``ssm_min_mobility`` m/rad (damped least squares), scaled to the joint speed limits.
-        To first order it separates every threatened segment by the same amount, where the
-        weighted push can free one link by taking another deeper (normals that disagree
-        inside a crowd or an occlusion shadow).
+        ``gradient`` (K, 7) holds the threatened segments' rows n_i^T J_i (the rate of segment
+        i's clearance per joint, m/rad); the step solves G dq = 1 (damped least squares) and is
+        scaled to the joint speed limits. Where the weighted push can free one link by taking
+        another deeper (normals that disagree inside a crowd or an occlusion shadow), this
+        separates them all.
         """
-        gradient = np.einsum('si,sij->sj', normal, jacobian)
-        rows = (clearance < self.params.ssm_slow_distance) & (
-            np.linalg.norm(gradient, axis=1) >= self.params.ssm_min_mobility)
-        if not rows.any():
-            return None
-        g = gradient[rows]
         damping = 1e-3
-        step = g.T @ np.linalg.solve(g @ g.T + damping * np.eye(g.shape[0]), np.ones(g.shape[0]))
+        step = gradient.T @ np.linalg.solve(gradient @ gradient.T + damping * np.eye(gradient.shape[0]),
+                                            np.ones(gradient.shape[0]))
         scale = np.max(np.abs(step) / self._dq_max)
         return step / scale if scale > 0.0 else None
 
