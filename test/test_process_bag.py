@@ -175,6 +175,36 @@ def test_a_bag_without_joint_states_with_a_fixed_pose_gives_the_distances_from_t
     assert summary_min(printed) < 0.12
 
 
+def test_the_camera_pose_in_either_form_places_the_obstacles_as_position_and_orientation_do(
+        arm_frames, params_file, tmp_path, capsys):
+    """--camera-pose x y z qx qy qz qw and x y z roll pitch yaw (perception_node's camera_pose)
+    give the obstacles --camera-position/--camera-orientation give; a camera 0.3 m aside is used too."""
+    from mvee_avoidance.core.transforms import matrix_to_rpy, quaternion_to_matrix
+    bag = _write_bag(tmp_path / 'bag', arm_frames)
+    position, orientation = pb.simulator_camera_pose()
+    rpy = matrix_to_rpy(quaternion_to_matrix(orientation)).tolist()
+    shifted = [position[0] + 0.3, *position[1:]]
+    ways = {'apart': ['--camera-position', *map(str, position), '--camera-orientation', *map(str, orientation)],
+            'seven': ['--camera-pose', *map(str, position), *map(str, orientation)],
+            'six': ['--camera-pose', *map(str, position), *map(str, rpy)],
+            'shifted': ['--camera-pose', *map(str, shifted), *map(str, orientation)]}
+    capsules = {}
+    for name, arguments in ways.items():
+        out = tmp_path / name
+        assert pb.main([str(bag), str(out), '--params', str(params_file), '--joint-positions', *map(str, Q_FIXED),
+                        *arguments]) == 0
+        obstacles = _outputs(out)['/mvee/obstacles']
+        capsules[name] = [conversions.marker_array_to_primitives(obstacles[k]).primitives.capsule_a
+                          for k in sorted(obstacles)]
+    capsys.readouterr()
+    assert sum(len(c) for c in capsules['apart']) > 0
+    for name in ('seven', 'six'):
+        for mine, theirs in zip(capsules[name], capsules['apart'], strict=True):
+            np.testing.assert_allclose(mine, theirs, atol=1e-6, rtol=0)
+    # 0.3 m aside, the self-filter's arm misses the arm in the image: the arm becomes obstacles
+    assert sum(map(len, capsules['shifted'])) > sum(map(len, capsules['apart']))
+
+
 def summary_min(printed):
     line = next(line for line in printed.splitlines() if 'minimum clearance' in line)
     return float(line.split('minimum clearance ')[1].split(' m')[0])
@@ -268,6 +298,11 @@ BAD_ARGUMENTS = [
      'argument --no-robot: not allowed with argument --joint-positions (see --help)'),
     (['--camera-position', '1', 'inf', '1'], "argument --camera-position: 'inf' is not a finite number"),
     (['--camera-orientation', '0', '0', '0', '0'], 'quaternion'),
+    (['--camera-pose', '1', '2', '3', '0', '0'], '--camera-pose: '),
+    (['--camera-pose', '1', '2', '3', '0', '0', '0', '2'], 'quaternion'),
+    (['--camera-pose', *['0'] * 6, '--camera-position', '1', '1', '1'],
+     'argument --camera-position: not allowed with argument --camera-pose'),
+    (['--camera-pose', *['0'] * 6, '--camera-orientation', '0', '0', '0', '1'], '--camera-pose replaces'),
     (['--image-topic', INFO], f'bag topic {INFO} is sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image'),
     (['--image-topic', 'camera/color/image_raw'],
      f"has no camera/color/image_raw topic (its sensor_msgs/msg/Image topics: ['{IMAGE}']"),

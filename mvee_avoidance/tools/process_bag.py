@@ -2,7 +2,8 @@
 
 Usage::
 
-    mvee_process_bag BAG OUT [--camera-position X Y Z] [--camera-orientation X Y Z W]
+    mvee_process_bag BAG OUT [--camera-pose X Y Z QX QY QZ QW | --camera-pose X Y Z R P Y |
+                              --camera-position X Y Z] [--camera-orientation X Y Z W]
                      [--params perception.yaml] [--urdf URDF] [--sim-config SIM]
                      [--joint-positions Q1 ... Q7 | --no-robot]
                      [--image-topic T] [--info-topic T] [--joint-topic T]
@@ -52,6 +53,7 @@ from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.segmentation import BackgroundModel
+from mvee_avoidance.core.transforms import pose_from_values
 from mvee_avoidance.perception_output import depth_from_image, frame_messages
 from mvee_avoidance.tools.replay import bag_contents
 
@@ -188,7 +190,6 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
         else _read_params_file(params_path)
     default_position, default_orientation = simulator_camera_pose(sim_config_path)
     if node.get('camera_pose'):       # perception_node's camera_pose replaces position and orientation
-        from mvee_avoidance.core.transforms import pose_from_values
         pose_position, pose_orientation = pose_from_values(node['camera_pose'])
         node['camera_position'], node['camera_orientation'] = pose_position.tolist(), pose_orientation.tolist()
     position = camera_position if camera_position is not None else node.get('camera_position', default_position)
@@ -573,7 +574,12 @@ def parse_args(args=None):
                'parameters, their defaults, units and ranges: perception_node --help.')
     parser.add_argument('bag', help='input rosbag2 folder (depth images, camera info, joint states)')
     parser.add_argument('out', help='output bag folder to create')
-    parser.add_argument('--camera-position', nargs=3, type=_finite, metavar=('X', 'Y', 'Z'),
+    camera = parser.add_mutually_exclusive_group()
+    camera.add_argument('--camera-pose', nargs='+', type=_finite, metavar='V',
+                        help='camera optical frame pose in the world, as perception_node\'s camera_pose: '
+                             'x y z qx qy qz qw (static_transform_publisher order) or x y z roll pitch yaw '
+                             '(m, rad; mvee_camera_pose prints it for a camera looking at a point)')
+    camera.add_argument('--camera-position', nargs=3, type=_finite, metavar=('X', 'Y', 'Z'),
                         help='camera optical frame position in the world, m (default: the simulator camera)')
     parser.add_argument('--camera-orientation', nargs=4, type=_finite, metavar=('X', 'Y', 'Z', 'W'),
                         help='camera optical frame orientation quaternion (default: the simulator camera)')
@@ -596,6 +602,17 @@ def parse_args(args=None):
 def main(args=None) -> int:
     options = parse_args(args)
     no_robot = options.no_robot or options.no_self_filter
+    if options.camera_pose is not None:
+        if options.camera_orientation is not None:
+            print('mvee_process_bag: --camera-pose replaces --camera-position and --camera-orientation; '
+                  'give one or the other', file=sys.stderr)
+            return 2
+        try:
+            position, orientation = pose_from_values(options.camera_pose)
+        except ValueError as error:
+            print(f'mvee_process_bag: --camera-pose: {error}', file=sys.stderr)
+            return 2
+        options.camera_position, options.camera_orientation = position.tolist(), orientation.tolist()
     try:
         settings = load_settings(options.params, options.camera_position, options.camera_orientation,
                                  options.urdf, False if no_robot else None, options.sim_config,
