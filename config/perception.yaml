@@ -25,9 +25,16 @@ perception_node:
   # REP 103: x right, y down, z forward). Its defaults are not written here: they are the
   # simulator's default camera (config/sim.yaml cameras[0]; the empty lists below stand for it),
   # filled in by perception_node, its --help and the README table. Give either camera_pose or
-  # camera_position + camera_orientation. With a full ROS install a static transform on
-  # /tf_static would be the usual source; this package does not read /tf_static (tf2_ros is not
-  # a dependency): give the same numbers here (see the README, "Use it with your robot").
+  # camera_position + camera_orientation. With a full ROS install (tf2_ros importable) the pose
+  # comes from tf instead (camera_pose_source, below; see the README, "Use it with your robot").
+  camera_pose_source:
+    type: string
+    default_value: auto
+    unit: ""
+    description: "Where the camera pose comes from: 'tf' = the transform world_frame -> camera_frame from tf2_ros (/tf_static, e.g. static_transform_publisher or robot_state_publisher; frames are dropped until it is there; refused where tf2_ros is not importable); 'parameters' = camera_pose or camera_position + camera_orientation (default the simulator's camera); 'auto' = 'tf' where tf2_ros is importable (a full ROS 2 install), else 'parameters' (this package's pip install)."
+    validation:
+      one_of<>: [[auto, tf, parameters]]
+    read_only: true
   camera_pose:
     type: double_array
     default_value: []

@@ -663,3 +663,92 @@ def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, sce
     rig.image(image_16uc1(scene.frames[2].depth_mm, scene.frames[2].stamp, scene.frame_id))
     rig.processed(scene.frames[2].stamp)
     assert rig.node.frames_processed == 2
+
+
+# ------------------------------------------------------------------------------ camera pose from tf
+
+class FakeTf2Ros:
+    """What perception_node uses of tf2_ros (Buffer, TransformListener, the lookup exceptions),
+    for the code path of a full ROS install; tf2_ros itself is not on PyPI."""
+
+    class LookupException(Exception):
+        pass
+
+    class ConnectivityException(Exception):
+        pass
+
+    class ExtrapolationException(Exception):
+        pass
+
+    def __init__(self):
+        self.transforms = {}                 # (parent, child) -> TransformStamped
+        self.lookups = 0
+        fake = self
+
+        class Buffer:
+            def lookup_transform(self, target, source, time):
+                fake.lookups += 1
+                if (target, source) not in fake.transforms:
+                    raise FakeTf2Ros.LookupException(f'"{target}" -> "{source}" not there')
+                return fake.transforms[(target, source)]
+
+        class TransformListener:
+            def __init__(self, buffer, node):
+                fake.listener_node = node
+
+        self.Buffer, self.TransformListener = Buffer, TransformListener
+
+    def publish_static(self, parent, child, position, quaternion):
+        from geometry_msgs.msg import TransformStamped
+        msg = TransformStamped()
+        msg.header.frame_id, msg.child_frame_id = parent, child
+        t, r = msg.transform.translation, msg.transform.rotation
+        t.x, t.y, t.z = map(float, position)
+        r.x, r.y, r.z, r.w = map(float, quaternion)
+        self.transforms[(parent, child)] = msg
+
+
+def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, scene, monkeypatch):
+    """camera_pose_source auto with tf2_ros there: frames wait (dropped, one line) until tf has
+    world_frame -> camera_frame, then the obstacles equal those of the same pose given as
+    camera_pose (and not those of the pose in the parameters, which is elsewhere)."""
+    fake = FakeTf2Ros()
+    monkeypatch.setattr('mvee_avoidance.nodes.camera_tf.tf2_ros_module', lambda: fake)
+    monkeypatch.setattr('mvee_avoidance.nodes.perception_node.tf2_ros_module', lambda: fake)
+    elsewhere = [scene.position[0] + 0.5, *scene.position[1:]]
+    tf_rig = make_rig(**NODE_PERCEPTION, self_filter=False, image_reliability='reliable',
+                      camera_pose=[*elsewhere, *scene.quaternion])
+    assert tf_rig.node._camera_source.uses_tf
+    tf_rig.camera_info(scene.intrinsics)
+    first, second = scene.frames[0], scene.frames[1]
+    tf_rig.image(image_16uc1(first.depth_mm, first.stamp, scene.frame_id))
+    assert tf_rig.spin_until(lambda: tf_rig.node.stats.dropped.get('camera_pose') == 1, 5.0)
+    dropped = [line for level, line in tf_rig.log.lines if 'no transform base_link -> ' + CAMERA_FRAME in line]
+    assert len(dropped) == 1, tf_rig.log.lines
+    fake.publish_static('base_link', CAMERA_FRAME, scene.position, scene.quaternion)
+    tf_rig.image(image_16uc1(second.depth_mm, second.stamp, scene.frame_id))
+    from_tf = conversions.marker_array_to_primitives(tf_rig.processed(second.stamp)).primitives
+    np.testing.assert_allclose(tf_rig.node._ensure_pipeline().extrinsics.translation, scene.position, atol=1e-9)
+
+    monkeypatch.setattr('mvee_avoidance.nodes.perception_node.tf2_ros_module', lambda: None)
+    for pose, same in ((scene.position, True), (elsewhere, False)):
+        rig = make_rig(**NODE_PERCEPTION, self_filter=False, image_reliability='reliable',
+                       camera_pose=[*pose, *scene.quaternion])
+        assert not rig.node._camera_source.uses_tf
+        rig.camera_info(scene.intrinsics)
+        rig.image(image_16uc1(second.depth_mm, second.stamp, scene.frame_id))
+        given = conversions.marker_array_to_primitives(rig.processed(second.stamp)).primitives
+        assert len(given) > 0
+        if same:
+            np.testing.assert_allclose(from_tf.capsule_a, given.capsule_a, atol=1e-9)
+        else:
+            assert len(given) != len(from_tf) or np.abs(given.capsule_a - from_tf.capsule_a).max() > 0.1
+        rig.close()
+
+
+def test_camera_pose_source_tf_without_tf2_ros_is_refused_at_start_up(ros_context):
+    from mvee_avoidance.nodes.parameters import InvalidParameters
+    with pytest.raises(InvalidParameters) as raised:
+        PerceptionNode(context=ros_context, parameter_overrides=[Parameter('camera_pose_source', value='tf')])
+    text = str(raised.value)
+    assert text.startswith("parameter 'camera_pose_source' = 'tf' violates") and 'tf2_ros' in text and '\n' not in text

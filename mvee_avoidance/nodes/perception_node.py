@@ -20,8 +20,9 @@ Frames (REP 105): every output is in ``world_frame`` (default ``base_link``, the
 and stamped with it; the camera pose is the static transform ``world_frame`` -> ``camera_frame``
 (the optical frame), given as ``camera_pose`` (x y z qx qy qz qw, or x y z roll pitch yaw) or
 ``camera_position`` + ``camera_orientation``, by default the simulator's camera (config/sim.yaml
-``cameras[0]``). A depth image stamped in another frame than ``camera_frame`` gets one warning
-and is processed with the configured pose. /tf_static is not read (tf2_ros is not a dependency).
+``cameras[0]``), or taken from tf where tf2_ros is importable (``camera_pose_source``,
+nodes/camera_tf.py: a full ROS 2 install; tf2_ros is not on PyPI). A depth image stamped in
+another frame than ``camera_frame`` gets one warning and is processed with the configured pose.
 
 Frames that cannot be used (no camera info yet, wrong encoding, bad step or size, out of
 order, no joint state near the image time) are dropped with one log line per kind of problem
@@ -72,6 +73,7 @@ from mvee_avoidance.core.perception_parameters import PerceptionParameters, para
 from mvee_avoidance.core.segmentation import BackgroundModel
 from mvee_avoidance.nodes.common import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, FrameStats, ProblemLog,
                                          image_intake_qos, run_node, take_waiting)
+from mvee_avoidance.nodes.camera_tf import CameraPoseSource, tf2_ros_module
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
 from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.perception_output import depth_from_image, frame_messages
@@ -209,6 +211,9 @@ class PerceptionNode(Node):
         self.model = model
         self.joint_names = list(self.model.joint_names)
         self._history = JointHistory(s.perception.joint_history_size, len(self.joint_names))
+        with parameter_guard('a camera pose source available here', camera_pose_source=s.camera_pose_source):
+            self._camera_source = CameraPoseSource(self, s.camera_pose_source, tf2_ros_module())
+        self._tf_extrinsics = None      # CameraExtrinsics from tf, when the pose comes from there
         self._intrinsics = None
         self._pipeline = None
         self._last_stamp = None
@@ -239,7 +244,8 @@ class PerceptionNode(Node):
         self._warm_up()
         # steady clock: with use_sim_time the ROS clock stops with the bag, the reports must not
         self.create_timer(1.0, self._report, clock=self._steady)
-        self.get_logger().info('perception_node: waiting for camera_info and depth images')
+        self.get_logger().info(f'perception_node: waiting for camera_info and depth images; camera pose from '
+                               f'{self._camera_source.description}')
 
     # ------------------------------------------------------------------ statistics
     @property
@@ -321,6 +327,8 @@ class PerceptionNode(Node):
             pass
 
     def destroy_node(self):
+        if getattr(self, '_camera_source', None) is not None:
+            self._camera_source.close()
         self._report(final=True)
         return super().destroy_node()
 
@@ -398,7 +406,8 @@ class PerceptionNode(Node):
                     self.problems.report('background', f'background_file {s.background_file!r} not usable '
                                          f'({error}); learning one instead')
             # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in view)
-            self._pipeline = PerceptionPipeline(self._intrinsics, s.extrinsics, s.perception, background,
+            extrinsics = self._tf_extrinsics if self._camera_source.uses_tf else s.extrinsics
+            self._pipeline = PerceptionPipeline(self._intrinsics, extrinsics, s.perception, background,
                                                 arm=self.model if s.self_filter else None)
         return self._pipeline
 
@@ -511,6 +520,11 @@ class PerceptionNode(Node):
                 return
             self.problems.clear('self_filter', 'joint states for the self-filter available again')
             skeleton = self.model.skeleton(q)
+        if self._camera_source.uses_tf and not self._take_tf_pose():
+            self._drop('camera_pose', f'depth image dropped: no transform {s.world_frame} -> {s.camera_frame} '
+                       'on tf yet (camera_pose_source: tf); publish it, e.g. with static_transform_publisher '
+                       '(mvee_camera_pose prints the numbers), or set camera_pose_source:=parameters')
+            return
         pipeline = self._ensure_pipeline()
         try:
             result = pipeline.process(depth, stamp, skeleton)
@@ -529,6 +543,23 @@ class PerceptionNode(Node):
         self._processing_times.append(time.perf_counter() - started)
 
     # ------------------------------------------------------------------ outputs
+    def _take_tf_pose(self) -> bool:
+        """The camera pose from tf: False while there is none; a new one rebuilds the pipeline."""
+        s = self.settings
+        pose = self._camera_source.pose(s.world_frame, s.camera_frame, time.monotonic())
+        if pose is None:
+            return False
+        extrinsics = CameraExtrinsics.from_pose(*pose)
+        old = self._tf_extrinsics
+        if old is None or not (np.allclose(old.translation, extrinsics.translation, atol=1e-6, rtol=0)
+                               and np.allclose(old.rotation, extrinsics.rotation, atol=1e-9, rtol=0)):
+            self._tf_extrinsics = extrinsics
+            self._pipeline = None           # rebuilt with the new extrinsics (relearns the background)
+            self.get_logger().info(f'camera pose from tf: {s.camera_frame} in {s.world_frame} at '
+                                   f'{np.round(pose[0], 4).tolist()} m, quaternion {np.round(pose[1], 5).tolist()}')
+        self.problems.clear('camera_pose', 'camera pose on tf found')
+        return True
+
     def _publish(self, result, skeleton, camera_frame: str):
         # frame_messages is shared with the offline mvee_process_bag: both give the same output.
         # The MarkerArray (for RViz; no node of the package reads it) is built only while someone
