@@ -25,6 +25,7 @@ from typing import Callable
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema, numeric_range,
                                                   show_value)
@@ -105,6 +106,21 @@ def parameter_guard(rule: str, **values):
         raise InvalidParameters(f'parameters {shown} violate {rule} ({reason})') from None
 
 
+def _given_values(node: Node, names) -> dict:
+    """name -> the value given at start-up (command line, parameter file or the node's
+    ``parameter_overrides``), for the names that were given, read through rclpy's public API:
+    a dynamically typed declaration without a default takes the given value (or none), it is
+    read, and undeclared again for the typed declaration that follows."""
+    given = {}
+    for name in names:
+        node.declare_parameter(name, descriptor=ParameterDescriptor(dynamic_typing=True))
+        parameter = node.get_parameter(name)
+        if parameter.type_ != Parameter.Type.NOT_SET:
+            given[name] = parameter.value
+        node.undeclare_parameter(name)
+    return given
+
+
 class TypedParameters:
     """Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
 
@@ -129,13 +145,13 @@ class TypedParameters:
         self._build = build
         self._on_change = on_change
         self._specs = {spec.name: spec for spec in specs}
-        overrides = dict(getattr(node, '_parameter_overrides', {}) or {})
+        given = _given_values(node, [spec.name for spec in specs])
         values = {}
         for spec in specs:
             value = spec.default
-            if spec.name in overrides:
+            if spec.name in given:
                 try:
-                    value = spec.validate(_from_ros(overrides[spec.name].value))
+                    value = spec.validate(_from_ros(given[spec.name]))
                 except ParameterError as error:
                     raise InvalidParameters(str(error)) from None
             values[spec.name] = value
@@ -147,7 +163,9 @@ class TypedParameters:
             raise InvalidParameters(f'invalid parameters: {" ".join(str(error).split())}') from None
         for spec in specs:
             node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec), ignore_override=True)
-        self._warn_unknown(overrides)
+        # rclpy has no public list of the names given at start-up; where this one keeps it, a
+        # misspelled name gets its warning (the values themselves came through the public API)
+        self._warn_unknown(dict(getattr(node, '_parameter_overrides', None) or {}))
         node.add_on_set_parameters_callback(self._validate)
 
     def _warn_unknown(self, overrides) -> None:
