@@ -145,9 +145,10 @@ def test_commands_match_the_core_step_at_the_set_rate(rig):
 def test_stale_joint_states_hold_within_the_timeout_and_resume(rig):
     assert rig.spin_until(lambda: moving(rig), 5.0)
     rig.feed_joints = False
-    stopped = time.monotonic()
     assert rig.spin_until(lambda: rig.node.holding is not None, 1.0)
-    assert time.monotonic() - stopped <= 0.1 + 0.1  # timeout + a little spin latency
+    # how soon is core/supervisor.py's, tested on its own clock (test_supervisor.py); a
+    # wall-clock bound here failed on a loaded machine
+    assert rig.node.holding.startswith('joint_states older than 0.1 s'), rig.node.holding
     # while holding, every command is the last measured position
     n = len(rig.commands)
     rig.spin_for(0.2)
