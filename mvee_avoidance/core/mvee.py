@@ -55,12 +55,11 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    such segment its fastest retreat, every joint at its speed limit) the one whose smallest
    gain in clearance over the segments within ``ssm_slow_distance`` is largest, among those
    that bring no segment in the band nearer to an obstacle (and none into the band); when none
-   qualifies all are halved,
-   up to three times, and only then does the arm hold. The push alone retreated at a fraction
-   of the joints' speed while a person walked in faster; and deep inside perceived obstacles (a
-   crowd, the occlusion shadow of a person in front of the camera) the normals disagree and the
-   push can take one link into a person while freeing another:
-   the guard keeps the evasion from ever trading one threat for another. A segment whose
+   qualifies all are halved, up to three times, and only then does the arm hold. The push alone
+   retreated at a fraction of the joints' speed while a person walked in faster; and deep inside
+   perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
+   normals disagree and the push can take one link into a person while freeing another: the
+   guard keeps the evasion from ever trading one threat for another. A segment whose
    nearest primitive is assumed or a box, with a seen capsule inside the band, is guarded
    against the seen capsules, where its direction comes from (:func:`guarded_columns`).
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
@@ -379,8 +378,8 @@ class MveeController:
         """The evasion step of a protective stop (see the module docstring): of the candidate
         steps (:meth:`_evasion_candidates`), among those that bring no segment nearer to an
         obstacle inside the guard band, the one whose smallest gain in clearance over the
-        segments in the band is largest; when none qualifies, the same with every candidate halved (up to three times); q when
-        none ever qualifies.
+        segments in the band is largest; when none qualifies, the same with every candidate
+        halved (up to three times); q when none ever qualifies.
 
         A segment whose nearest primitive is an assumed capsule or a box, with a seen capsule
         inside the band, is guarded against the seen capsules only (:func:`guarded_columns`).
