@@ -225,17 +225,19 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         # the push, then (MVEE) the step that separates every movable segment in the band alike
         # and each such segment's fastest retreat (every joint at its limit)
         candidates = [('push', dq)]
+        movable = np.zeros(n_seg, bool)            # the APF has no per-segment rates
         if method != 'apf':
             rates = np.array([table[i][nearest[i]][3] @ jacobians[i] if nearest[i] >= 0 else np.zeros(7)
                               for i in range(n_seg)])
-            rows = (d < p.ssm_slow_distance) & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
+            movable = np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility
+            rows = (d < p.ssm_slow_distance) & movable
             if rows.any():
                 g_rows = rates[rows]
                 escape = g_rows.T @ np.linalg.solve(g_rows @ g_rows.T + 1e-3 * np.eye(rows.sum()),
                                                     np.ones(rows.sum()))
                 candidates.append(('escape', escape / np.max(np.abs(escape) / dq_max)))
                 candidates += [('retreat', np.where(np.abs(g) > 1e-6, np.sign(g), 0.0) * dq_max) for g in g_rows]
-        band = current < p.ssm_slow_distance
+        band = (current < p.ssm_slow_distance) & movable     # scored: in the band and movable
         evasion, dq = 'hold', np.zeros(7)
         for halving in range(4):
             scored = []
@@ -821,10 +823,13 @@ def test_a_person_at_the_pedestal_does_not_freeze_the_arm(model):
     """The box around a person beside the pedestal overlaps the column, whose control point lies
     on joint 1's axis (J = 0). With METHOD.md's force-only weights (reference 0, what main did)
     the weight went there, J_F collapsed and the hand reached the upper arm; with the mobility
-    gate the segments that can move take the weight and the arm gets out of the way."""
+    gate the segments that can move take the weight and the arm gets out of the way. (With the
+    force-only weights the stopped arm now gets out too, 1.7 cm, by a fastest retreat instead
+    of the collapsed push: the column, which no step moves, no longer decides the choice.)"""
     gated, gated_jf = _hand_at_pedestal_run(model, ControllerParameters())
     paper, paper_jf = _hand_at_pedestal_run(model, ControllerParameters(weight_mobility_reference=0.0))
-    assert paper < 0.005 and paper_jf < 0.1           # the mechanism, reproduced
+    assert paper_jf < 0.1                             # the mechanism, reproduced
+    assert paper > 0.01                               # 9707367: < 0.005, the push chosen
     assert gated > 0.015 and gated_jf > 0.3
 
 
@@ -997,8 +1002,11 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         assert np.all(s1[by_seen] >= s0[by_seen] - 1e-4)
         rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
         movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
-        # away from what is seen: the directions are the seen capsules'
-        assert np.all(s1[movable] > s0[movable] - 1e-4) and np.any(s1[movable] > s0[movable])
+        # away from what is seen where something seen is near (the directions are the seen
+        # capsules'); a segment only inside the box may lose a little to a capsule far off
+        near_seen = movable & (s0 < p.ssm_slow_distance)
+        assert np.all(s1[near_seen] > s0[near_seen] - 1e-4)
+        assert np.any(s1[movable] > s0[movable]) or np.any(d1[movable] > d0[movable])
         escaped += 1
     assert escaped >= 10, escaped
 

@@ -53,13 +53,13 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    of a few candidate steps (the push above; the escape step, which moves every movable segment
    in the band away from its nearest obstacle by the same amount to first order; and for each
    such segment its fastest retreat, every joint at its speed limit) the one whose smallest
-   gain in clearance over the segments within ``ssm_slow_distance`` is largest, among those
-   that bring no segment in the band nearer to an obstacle (and none into the band); when none
-   qualifies all are halved, up to three times, and only then does the arm hold. The push alone
-   retreated at a fraction of the joints' speed while a person walked in faster; and deep inside
-   perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera) the
-   normals disagree and the push can take one link into a person while freeing another: the
-   guard keeps the evasion from ever trading one threat for another. A segment whose
+   gain in clearance over the movable segments within ``ssm_slow_distance`` is largest, among
+   those that bring no segment in the band nearer to an obstacle (and none into the band); when
+   none qualifies all are halved, up to three times, and only then does the arm hold. The push
+   alone retreated at a fraction of the joints' speed while a person walked in faster; and deep
+   inside perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera)
+   the normals disagree and the push can take one link into a person while freeing another:
+   the guard keeps the evasion from ever trading one threat for another. A segment whose
    nearest primitive is assumed or a box, with a seen capsule inside the band, is guarded
    against the seen capsules, where its direction comes from (:func:`guarded_columns`).
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
@@ -378,7 +378,7 @@ class MveeController:
         """The evasion step of a protective stop (see the module docstring): of the candidate
         steps (:meth:`_evasion_candidates`), among those that bring no segment nearer to an
         obstacle inside the guard band, the one whose smallest gain in clearance over the
-        segments in the band is largest; when none qualifies, the same with every candidate
+        movable segments in the band is largest; when none qualifies, the same with every candidate
         halved (up to three times); q when none ever qualifies.
 
         A segment whose nearest primitive is an assumed capsule or a box, with a seen capsule
@@ -388,8 +388,10 @@ class MveeController:
         counted = guarded_columns(pair_clearance, obstacles.capsule_assumed, band)
         current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
         limit = np.minimum(current, band) - _GUARD_SLACK
-        in_band = current < band
-        steps = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
+        steps, movable = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
+        # scored on the segments in the band that the joints can move: a column turning on its
+        # own axis gains nothing from any step and would make every candidate score the same
+        scored = (current < band) & movable
         for _ in range(_GUARD_HALVINGS + 1):
             best, best_gain = None, -np.inf
             for step in steps:
@@ -398,7 +400,7 @@ class MveeController:
                 reached = np.where(counted, found, np.inf).min(axis=1) if counted is not None else found.min(axis=1)
                 if not np.all(reached >= limit):
                     continue
-                gain = float((reached - current)[in_band].min()) if in_band.any() else 0.0
+                gain = float((reached - current)[scored].min()) if scored.any() else 0.0
                 if gain > best_gain + _GAIN_RESOLUTION:
                     best, best_gain = candidate, gain
             if best is not None:
@@ -407,7 +409,9 @@ class MveeController:
         return q.copy()
 
     def _evasion_candidates(self, push, clearance, normal, jacobian):
-        """The joint steps a protective stop chooses its evasion from (**choice**), (7,) each:
+        """The joint steps a protective stop chooses its evasion from (**choice**), (7,) each,
+        and which segments the joints can move at all ((S,) bool: at least ``ssm_min_mobility``
+        m/rad of clearance per radian):
 
         - ``push``, the step of the control law (the weighted reaction force);
         - the escape step (:meth:`_escape_step`), which separates every threatened segment by
@@ -422,13 +426,13 @@ class MveeController:
         good.
         """
         gradient = np.einsum('si,sij->sj', normal, jacobian)
-        threatened = gradient[(clearance < self.params.ssm_slow_distance) & (
-            np.linalg.norm(gradient, axis=1) >= self.params.ssm_min_mobility)]
+        movable = np.linalg.norm(gradient, axis=1) >= self.params.ssm_min_mobility
+        threatened = gradient[(clearance < self.params.ssm_slow_distance) & movable]
         if not len(threatened):
-            return [push]
+            return [push], movable
         escape = self._escape_step(threatened)
         retreats = [np.where(np.abs(g) > _IDLE_RATE, np.sign(g), 0.0) * self._dq_max for g in threatened]
-        return [push] + ([escape] if escape is not None else []) + retreats
+        return [push] + ([escape] if escape is not None else []) + retreats, movable
 
     def _pair_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
         """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``, metres."""
