@@ -261,7 +261,7 @@ def _run_processes(nodes: list[NodeLaunch], log_dir) -> int:
 
 def _run_single(nodes: list[NodeLaunch]) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from mvee_avoidance.nodes.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
@@ -273,7 +273,9 @@ def _run_single(nodes: list[NodeLaunch]) -> int:
     code = 0
     try:
         built = build_nodes_in_process(nodes)
-        executor = MultiThreadedExecutor()
+        # single-threaded, as each node's own process spins: a callback runs inside spin_once,
+        # so none is still running when the loop below ends and the nodes are destroyed
+        executor = SingleThreadedExecutor()
         for node in built:
             executor.add_node(node)
         handler = lambda signum, frame: stop.append(signum)  # noqa: E731 (ends the loop below)
@@ -290,12 +292,6 @@ def _run_single(nodes: list[NodeLaunch]) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if executor is not None:
-            # the callbacks still running in the pool finish before their nodes are destroyed
-            # (Executor.shutdown does not wait for them in this rclpy); else they fail on a
-            # destroyed entity ("exception was never retrieved")
-            deadline = time.monotonic() + 10.0
-            while time.monotonic() < deadline and any(not f.done() for f in list(getattr(executor, '_futures', []))):
-                time.sleep(0.01)
             executor.shutdown()
         for node in built:
             node.destroy_node()

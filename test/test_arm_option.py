@@ -1,7 +1,9 @@
-"""--urdf on mvee_bringup and the demo: one URDF for all three nodes, the task placed for that arm.
+"""--urdf on mvee_bringup and the demo: one URDF for all three nodes, the task placed for that arm,
+and the KUKA iiwa doing that task closed loop.
 
-No ROS is started: the launch descriptions and the demo's placement are checked. References:
-the URDF's own joint origins (link lengths) and the package arm's configured paper scenario.
+No ROS is started: the launch descriptions and the demo's placement are checked, and the iiwa's
+episode runs in one process (campaign/closed_loop.py). References: the URDF's own joint origins
+(link lengths), the package arm's configured paper scenario, pybullet's closest points.
 """
 from __future__ import annotations
 
@@ -105,3 +107,66 @@ def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
     options = demo.parse_args(['--goal', '0', '-3', '0.4', '--out', str(tmp_path / 'run')])
     with pytest.raises(SystemExit, match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
         demo.run(options)
+
+
+def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(tmp_path):
+    """The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
+    run closed loop in one process: the simulator's camera (320x240, noise on), perception and
+    the controller as the nodes run them, without DDS (test_full_stack.py runs the package arm
+    over DDS). Judged by the simulator's own truth: pybullet's closest points between the
+    person's capsules and the iiwa's collision meshes, which neither perception nor the
+    controller reads. Without avoidance the same person's forearm goes 8.8 cm into the iiwa's
+    link 4 (measured with the 'none' method, camera off)."""
+    from mvee_avoidance.campaign.closed_loop import ClosedLoop
+    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.sim.world import SimWorld
+    fast_sim = Path(__file__).resolve().parent / 'data' / 'sim_fast.yaml'
+    options = demo.parse_args(['--urdf', KUKA_PATH, '--sim-config', str(fast_sim)])
+    goal, sim_config = demo.place_task(options, tmp_path)
+    params = ControllerParameters()
+    config = load_sim_config(sim_config, {'physics': {'rate_hz': params.control_rate}})
+    with SimWorld(config, urdf_path=KUKA_PATH) as world:
+        loop = ClosedLoop(world, goal, params)
+        assert loop.model.n_segments == ArmModel.from_urdf(KUKA_PATH).n_segments
+        outcome = loop.run(options.duration)
+    print({'time_to_goal': outcome.time_to_goal, 'min_true_clearance': outcome.min_true_clearance,
+           'min_perceived_clearance': outcome.min_perceived_clearance, 'stops': len(outcome.stops),
+           'frames': outcome.frames, 'wall_time': outcome.wall_time})
+    assert np.isfinite(outcome.time_to_goal) and outcome.final_goal_distance <= params.goal_tolerance
+    # the person came close (the scenario is a threat to this arm too) and never touched it
+    assert not outcome.contacts and 0.0 < outcome.min_true_clearance < 0.3
+    assert outcome.min_perceived_clearance < params.safety_index
+
+
+def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_apply():
+    """The closed loop's truth for arms whose links are not capsules (pybullet's closest points
+    on the links' shapes, ClosedLoop._true_clearance_of_shapes) against its exact capsule
+    distances, on the package arm, whose links are capsules (pybullet measures them through
+    exact capsule bodies): per link the same clearance, person point, normal, and arm point
+    (pybullet's on the surface, the capsule path's on the axis one radius behind it)."""
+    from mvee_avoidance.campaign.closed_loop import ClosedLoop
+    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.sim.world import SimWorld
+    model = ArmModel.from_urdf(default_urdf_path())
+    q_goal = demo_scene.goal_posture(model, demo_scene.PAPER_GOAL)
+    config = load_sim_config(None, {'physics': {'rate_hz': 500.0}})
+    nearest = np.inf
+    with SimWorld(config, start_time=27.0) as world:
+        world.set_joint_positions(q_goal)
+        loop = ClosedLoop(world, demo_scene.PAPER_GOAL, ControllerParameters())
+        assert loop._exact_capsules
+        capsules = world.arm_capsule_links()
+        radius = np.array([capsules[link][2] for link in loop._links[1]])
+        for _ in range(8):
+            world.step(100)
+            clearance, axis_point, person_point, normal, part = loop._true_clearance(detail=True)
+            c2, surface_point, p2, n2, part2 = loop._true_clearance_of_shapes(detail=True)
+            np.testing.assert_allclose(c2, clearance, atol=1e-5)
+            near = clearance < 0.5          # unique closest points (far away several parts tie)
+            assert near.any()
+            np.testing.assert_array_equal(part2[near], part[near])
+            np.testing.assert_allclose(p2[near], person_point[near], atol=1e-4)
+            np.testing.assert_allclose(n2[near], normal[near], atol=1e-3)
+            np.testing.assert_allclose(surface_point[near], (axis_point - radius[:, None] * normal)[near], atol=1e-4)
+            nearest = min(nearest, clearance.min())
+    assert nearest < 0.2                    # the person's hand came near the arm

@@ -429,8 +429,8 @@ def test_bringup_stops_every_node_on_a_signal_exits_0_and_logs_no_error(sig, unt
 
 
 def test_bringup_in_one_process_stops_on_sigterm_without_error():
-    """--mode single: the three nodes on one multi-threaded executor; callbacks still running
-    when the stop comes must finish before their nodes are destroyed."""
+    """--mode single: the three nodes on one executor in one process; no callback may still be
+    running when their nodes are destroyed (no "exception was never retrieved", no traceback)."""
     bringup = Running([BIN / 'mvee_bringup', '--mode', 'single', '--sim-config', FAST_SIM])
     try:
         assert bringup.wait_for(lambda lines: any(re.search(r'\[perception_node\]: [1-9][0-9]* of [0-9]+ frames '

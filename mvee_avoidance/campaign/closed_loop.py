@@ -32,6 +32,7 @@ from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception_parameters import PerceptionParameters
 from mvee_avoidance.core.supervisor import CommandSupervisor
+from mvee_avoidance.sim import ground_truth
 
 __all__ = ['ClosedLoop', 'EpisodeOutcome', 'LinkContact']
 
@@ -190,20 +191,31 @@ class ClosedLoop:
         self._links = self._link_table()
 
     def _link_table(self):
-        """(names, pybullet link indices, ArmModel link index) of the capsule links."""
+        """(names, pybullet link indices, ArmModel link index) of the links the truth measures.
+
+        Every link with collision geometry. Where each of them is one capsule (the package arm)
+        the truth is the exact capsule distance, computed here; otherwise (mesh or box links,
+        e.g. the KUKA iiwa) pybullet's closest points on the links' own shapes
+        (sim/ground_truth.py), which cost a few hundred pybullet queries per evaluation.
+        """
         import pybullet as p
-        links = sorted(self.world.arm_capsule_links())
+        capsules = self.world.arm_capsule_links()
+        self._exact_capsules = set(capsules) == set(self.world.collision_links)
+        links = sorted(capsules) if self._exact_capsules else list(self.world.collision_links)
         names = [p.getJointInfo(self.world.arm, link, physicsClientId=self.world.client)[12].decode()
                  for link in links]
         model_index = [self.model.link_index(name) for name in names]
         return names, links, model_index
 
     def _true_clearance(self, detail: bool = False):
-        """(L,) per-link clearance to every person and (L, 3) the arm axis point of each, now.
+        """(L,) per-link clearance to every person and (L, 3) the arm point of each, now (on the
+        capsule's axis, or on the link's surface for the other shapes).
 
         ``detail``: also (L, 3) the person surface point, (L, 3) the unit normal from the
         person to the arm and (L,) the index of the person capsule (people in order, 10 each).
         """
+        if not self._exact_capsules:
+            return self._true_clearance_of_shapes(detail)
         people = self.world.people_capsules()
         capsules = self.world.arm_capsule_links()
         names, links, _ = self._links
@@ -227,6 +239,29 @@ class ClosedLoop:
             return (clearance, found.robot_point[rows, index], found.obstacle_point[rows, index],
                     found.normal[rows, index], index)
         return clearance, found.robot_point[rows, index]
+
+    def _true_clearance_of_shapes(self, detail: bool):
+        """:meth:`_true_clearance` from pybullet's closest points (links that are not capsules)."""
+        truth = ground_truth.true_clearance(self.world)
+        rows = np.arange(len(truth.link_indices))
+        if not truth.distance.shape[1]:
+            origins = np.array([state[4] for state in self._link_states()])
+            if detail:
+                return (np.full(len(rows), np.inf), origins, origins, np.zeros((len(rows), 3)),
+                        np.full(len(rows), -1))
+            return np.full(len(rows), np.inf), origins
+        index = np.argmin(truth.distance, axis=1)
+        clearance = truth.distance[rows, index]
+        arm_points = truth.arm_points[rows, index]
+        if detail:
+            return (clearance, arm_points, truth.person_points[rows, index], truth.normals[rows, index], index)
+        return clearance, arm_points
+
+    def _link_states(self):
+        import pybullet as p
+        _, links, _ = self._links
+        return p.getLinkStates(self.world.arm, links, computeForwardKinematics=True,
+                               physicsClientId=self.world.client)
 
     def _contact_onset(self, t: float, i: int, q) -> LinkContact:
         """Judge a contact of link i starting now (see LinkContact)."""

@@ -35,6 +35,8 @@ class Clearance:
         Signed clearance, metres (inf when farther than the query's max_distance).
     arm_points, person_points : numpy.ndarray, shape (L, P, 3)
         The closest points on the link and on the part (NaN where distance is inf).
+    normals : numpy.ndarray, shape (L, P, 3)
+        Unit contact normal on the part, pointing towards the link (NaN where distance is inf).
     """
 
     stamp: float
@@ -45,6 +47,7 @@ class Clearance:
     distance: np.ndarray
     arm_points: np.ndarray
     person_points: np.ndarray
+    normals: np.ndarray
 
     @property
     def minimum(self) -> float:
@@ -92,6 +95,7 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
     distance = np.full((len(links), len(columns)), np.inf)
     arm_points = np.full((len(links), len(columns), 3), np.nan)
     person_points = np.full((len(links), len(columns), 3), np.nan)
+    normals = np.full((len(links), len(columns), 3), np.nan)
     for row, link in enumerate(links):
         proxy = world.proxy_body(link)
         body_a, link_a = (proxy, -1) if proxy is not None else (world.arm, link)
@@ -104,7 +108,8 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
             distance[row, column] = best[8]
             arm_points[row, column] = best[5]
             person_points[row, column] = best[6]
+            normals[row, column] = best[7]
     return Clearance(stamp=world.sim_time, link_indices=tuple(links), link_names=names,
                      person_index=np.array([c[0] for c in columns], dtype=int),
                      part_names=tuple(c[1] for c in columns), distance=distance,
-                     arm_points=arm_points, person_points=person_points)
+                     arm_points=arm_points, person_points=person_points, normals=normals)
