@@ -201,7 +201,9 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     if stop and p.ssm_stop_mode == 'hold':
         dq = np.zeros(7)
     elif stop and len(primitives):
-        # guarded evasion: no segment within the slow band may come nearer
+        # guarded evasion: no threatened segment (movable, inside the release distance) may come
+        # nearer, no other one nearer than that distance; with none threatened, no segment in the
+        # slow band may come nearer
         moved = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:nc], capsule_b=primitives.capsule_b + shift[:nc],
                              capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[nc:],
                              box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
@@ -213,7 +215,6 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                    and min(table[i][j][0] for j in seen) < p.ssm_slow_distance else list(range(len(primitives)))
                    for i in range(n_seg)]
         current = np.array([min(table[i][j][0] for j in columns[i]) for i in range(n_seg)])
-        limit = np.minimum(current, p.ssm_slow_distance) - 1e-4
 
         def reached(step):
             """Each segment's clearance after the step, or None when the guard refuses it."""
@@ -237,7 +238,12 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                                                     np.ones(rows.sum()))
                 candidates.append(('escape', escape / np.max(np.abs(escape) / dq_max)))
                 candidates += [('retreat', np.where(np.abs(g) > 1e-6, np.sign(g), 0.0) * dq_max) for g in g_rows]
-        band = (current < p.ssm_slow_distance) & movable     # scored: in the band and movable
+        release = p.ssm_stop_distance + p.ssm_hysteresis
+        band = (current < release) & movable                  # scored: the threatened segments
+        reserve = release
+        if not band.any():
+            band, reserve = (current < p.ssm_slow_distance) & movable, p.ssm_slow_distance
+        limit = np.minimum(current, reserve) - 1e-4
         evasion, dq = 'hold', np.zeros(7)
         for halving in range(4):
             scored = []
@@ -937,12 +943,13 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
     shadow (assumed capsules) with the person seen beside it. The direction away from the
     seen person goes deeper into the shadow, so a guard measured against the shadow rejected
     every step and the arm held for five seconds until a hidden arm came in. The guard now
-    measures such a segment against what is seen: the stopped arm moves, and no segment in the
-    band comes nearer to the seen person (brute force, core/geometry)."""
+    measures such a segment against what is seen: the stopped arm moves, and no segment comes
+    nearer to the seen person than the stop's release distance, none inside it nearer at all
+    (brute force, core/geometry)."""
     p = ControllerParameters(ssm_stop_dwell=10.0)
     controller = MveeController(model, p)
     rng = np.random.default_rng(23)
-    moved = tried = 0
+    moved = away = tried = 0
     for _ in range(40):
         q, skeleton, i, (a, b, r), axis, side, middle = random_segment_and_side(model, rng)
         if np.linalg.norm(model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
@@ -961,11 +968,18 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
         after_skeleton = model.skeleton(q_next)
         after = geometry.segments_vs_primitives(after_skeleton.start, after_skeleton.end, after_skeleton.radius,
                                                 seen).minimum()[0]
+        # no segment comes nearer to the seen person than the stop's release distance, and none
+        # inside it nearer at all
+        release = p.ssm_stop_distance + p.ssm_hysteresis
         band = before < p.ssm_slow_distance
-        assert np.all(after[band] >= before[band] - 1e-4)
+        assert np.all(after[band] >= np.minimum(before[band], release) - 1e-4)
         tried += 1
-        moved += bool(np.any(q_next != q) and after[i] > before[i])
-    assert tried >= 20 and moved == tried, (moved, tried)      # (before: 10 of 40 moved)
+        moved += bool(np.any(q_next != q))
+        away += bool(after[i] > before[i])
+    # every stopped arm moves (before the seen-only guard: 10 of 40 moved, and away); the segment
+    # beside the person moves away from them where the stop is about it, and may otherwise give
+    # up some of its 6 cm while the segments deeper in the shadow get out (38 of 40 move away)
+    assert tried >= 20 and moved == tried and away >= tried // 2, (moved, away, tried)
 
 
 def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
@@ -996,16 +1010,19 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         s0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, seen).minimum()[0]
         s1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, seen).minimum()[0]
         band = d0 < p.ssm_slow_distance
-        # nearest the box with a seen capsule in the band: guarded against what is seen
+        # nearest the box with a seen capsule in the band: guarded against what is seen; none
+        # nearer than the stop's release distance, and none inside it nearer at all
+        release = p.ssm_stop_distance + p.ssm_hysteresis
         by_seen = band & (d0 < s0) & (s0 < p.ssm_slow_distance)
-        assert np.all(d1[band & ~by_seen] >= d0[band & ~by_seen] - 1e-4)
-        assert np.all(s1[by_seen] >= s0[by_seen] - 1e-4)
+        assert np.all(d1[band & ~by_seen] >= np.minimum(d0, release)[band & ~by_seen] - 1e-4)
+        assert np.all(s1[by_seen] >= np.minimum(s0, release)[by_seen] - 1e-4)
         rates = np.einsum('si,sij->sj', diag.normal, diag.vee_jacobian)
         movable = band & (np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility)
         # away from what is seen where something seen is near (the directions are the seen
         # capsules'); a segment only inside the box may lose a little to a capsule far off
         near_seen = movable & (s0 < p.ssm_slow_distance)
-        assert np.all(s1[near_seen] > s0[near_seen] - 1e-4)
+        threatened = np.where(by_seen, s0, d0) < release
+        assert np.all(s1[near_seen & threatened] > s0[near_seen & threatened] - 1e-4)
         assert np.any(s1[movable] > s0[movable]) or np.any(d1[movable] > d0[movable])
         escaped += 1
     assert escaped >= 10, escaped
@@ -1062,3 +1079,4 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
             lowest = min(lowest, clearance(q, (k + 1) * dt))
         worst.append(lowest)
     assert min(worst) > 0.0, np.round(worst, 3)
+

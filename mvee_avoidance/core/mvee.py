@@ -53,15 +53,21 @@ Per step, for the arm at ``q`` and obstacle primitives predicted to the control 
    of a few candidate steps (the push above; the escape step, which moves every movable segment
    in the band away from its nearest obstacle by the same amount to first order; and for each
    such segment its fastest retreat, every joint at its speed limit) the one whose smallest
-   gain in clearance over the movable segments within ``ssm_slow_distance`` is largest, among
-   those that bring no segment in the band nearer to an obstacle (and none into the band); when
-   none qualifies all are halved, up to three times, and only then does the arm hold. The push
+   gain in clearance over the *threatened* segments is largest, among those that bring no
+   threatened segment nearer to an obstacle and no other segment nearer than the release
+   distance ``ssm_stop_distance + ssm_hysteresis``; when none qualifies all are halved, up to
+   three times, and only then does the arm hold. Threatened: the movable segments inside the
+   release distance, the ones the stop is about (with none movable there, every movable
+   segment in ``ssm_slow_distance``, and then no segment may come nearer within it). The push
    alone retreated at a fraction of the joints' speed while a person walked in faster; and deep
    inside perceived obstacles (a crowd, the occlusion shadow of a person in front of the camera)
    the normals disagree and the push can take one link into a person while freeing another:
-   the guard keeps the evasion from ever trading one threat for another. A segment whose
-   nearest primitive is assumed or a box, with a seen capsule inside the band, is guarded
-   against the seen capsules, where its direction comes from (:func:`guarded_columns`).
+   the guard keeps the evasion from trading one threat for another. A segment 6-11 cm from an
+   obstacle is no threat yet: guarding it as one (every segment in the band, before) held the
+   retreat of link 2 from a hand to 0-0.2 m/s where its joints allowed 0.35 (campaign seed
+   174). A segment whose nearest primitive is assumed or a box, with a seen capsule inside the
+   band, is guarded against the seen capsules, where its direction comes from
+   (:func:`guarded_columns`).
 10. Goal reached when |x_e - x_g| <= goal_tolerance and every |qdot_j| <= still_velocity.
 
 Note that J_F^T F_react equals sum_i J_i^T F_i only while the forces on different segments have
@@ -376,10 +382,13 @@ class MveeController:
     def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center, obstacles,
                  normal, jacobian):
         """The evasion step of a protective stop (see the module docstring): of the candidate
-        steps (:meth:`_evasion_candidates`), among those that bring no segment nearer to an
-        obstacle inside the guard band, the one whose smallest gain in clearance over the
-        movable segments in the band is largest; when none qualifies, the same with every candidate
-        halved (up to three times); q when none ever qualifies.
+        steps (:meth:`_evasion_candidates`), among those that bring no threatened segment nearer
+        to an obstacle and no other segment nearer than the release distance, the one whose
+        smallest gain in clearance over the threatened segments is largest; when none
+        qualifies, the same with every candidate halved (up to three times); q when none ever
+        qualifies. Threatened: the movable segments inside the release distance
+        (``ssm_stop_distance + ssm_hysteresis``); with none there, the movable segments inside
+        ``ssm_slow_distance``, and the guard band is ``ssm_slow_distance``.
 
         A segment whose nearest primitive is an assumed capsule or a box, with a seen capsule
         inside the band, is guarded against the seen capsules only (:func:`guarded_columns`).
@@ -387,11 +396,18 @@ class MveeController:
         band = self.params.ssm_slow_distance
         counted = guarded_columns(pair_clearance, obstacles.capsule_assumed, band)
         current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
-        limit = np.minimum(current, band) - _GUARD_SLACK
         steps, movable = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
-        # scored on the segments in the band that the joints can move: a column turning on its
-        # own axis gains nothing from any step and would make every candidate score the same
-        scored = (current < band) & movable
+        # guarded and scored: the movable segments the stop is about (inside its release
+        # distance); every other segment may come nearer down to that distance, no further.
+        # With none movable there, as before the stop: every segment in the band
+        release = self.params.ssm_stop_distance + self.params.ssm_hysteresis
+        scored = (current < release) & movable
+        reserve = release if scored.any() else band
+        if not scored.any():
+            # scored on the segments in the band that the joints can move: a column turning on
+            # its own axis gains nothing from any step and would make every candidate score the same
+            scored = (current < band) & movable
+        limit = np.minimum(current, reserve) - _GUARD_SLACK
         for _ in range(_GUARD_HALVINGS + 1):
             best, best_gain = None, -np.inf
             for step in steps:
