@@ -13,7 +13,9 @@ previous command). Timing is that of a machine fast enough for the real system:
 - the controller sees the joint state of the current step.
 
 Ground truth, for scoring only, comes from the URDF's own collision geometry (the arm links'
-capsules as pybullet places them) against the people's true capsules, at every control step.
+capsules as pybullet places them; links of other shapes, such as the KUKA iiwa's meshes, through
+pybullet's closest points) against the people's true capsules, at every control step (every
+few steps while everyone is far from the arm).
 """
 from __future__ import annotations
 
