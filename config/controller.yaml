@@ -236,7 +236,7 @@ mvee_controller:
     type: double
     default_value: 0.02
     unit: m
-    description: "A protective stop ends only when the minimum clearance exceeds ssm_stop_distance + ssm_hysteresis."
+    description: "A protective stop ends only when the minimum clearance exceeds ssm_stop_distance + ssm_hysteresis (the release distance). While it lasts, in evade mode, the links inside the release distance are the threatened ones: none may come nearer to an obstacle, the others not nearer than the release distance."
     validation:
       gt_eq<>: [0.0]
   ssm_stop_mode:
