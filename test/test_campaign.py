@@ -62,15 +62,15 @@ def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it(con
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize('seed', [174, 264])
-def test_a_segment_that_is_no_threat_yet_does_not_hold_back_a_threatened_ones_retreat(config, seed):
+def test_a_segment_that_is_no_threat_yet_does_not_hold_back_a_threatened_ones_retreat(config):
     """Mechanism (docs/method_choices.md, "Guarded evasion"): in a protective stop every segment
     in the 15 cm band was guarded, so a segment 6-11 cm from an assumed capsule (174: a person at
     the pedestal) or within the band of a second person (264) vetoed the retreat of the link a
     hand was coming at, and link 2 (174, 6 mm) and links 4 and 7 (264, 15 and 10 mm) were
     touched by a hand slower than they can retreat. Only the segments inside the stop's release
-    distance are guarded now; the others may give up clearance down to it."""
-    result = episode(build_scene(seed, None, config), 'mvee', config)
+    distance are guarded now; the others may give up clearance down to it. Seed 174 here (264
+    fails before and passes now too; the full campaign is a script)."""
+    result = episode(build_scene(174, None, config), 'mvee', config)
     assert not result['contact'], result['contacts']
 
 
