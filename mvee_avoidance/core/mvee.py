@@ -399,14 +399,15 @@ class MveeController:
         steps, movable = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
         # guarded and scored: the movable segments the stop is about (inside its release
         # distance); every other segment may come nearer down to that distance, no further.
-        # With none movable there, as before the stop: every segment in the band
+        # With no movable segment there: every movable segment in the band scored, none in the
+        # band nearer. Movable only: a column turning on its own axis gains nothing from any
+        # step and would make every candidate score the same
         release = self.params.ssm_stop_distance + self.params.ssm_hysteresis
-        scored = (current < release) & movable
-        reserve = release if scored.any() else band
-        if not scored.any():
-            # scored on the segments in the band that the joints can move: a column turning on
-            # its own axis gains nothing from any step and would make every candidate score the same
-            scored = (current < band) & movable
+        threatened = (current < release) & movable
+        if threatened.any():
+            scored, reserve = threatened, release
+        else:
+            scored, reserve = (current < band) & movable, band
         limit = np.minimum(current, reserve) - _GUARD_SLACK
         for _ in range(_GUARD_HALVINGS + 1):
             best, best_gain = None, -np.inf
