@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from mvee_avoidance.campaign.runner import METHODS, _sim_config, build_scene, episode, summarise, table
+from mvee_avoidance.campaign.runner import METHODS, _sim_config, build_scene, episode, run_campaign, summarise, table
 from mvee_avoidance.campaign.scenes import KINDS
 
 SEEDS = range(10)
@@ -45,11 +45,10 @@ def test_nobody_stands_in_the_pedestal_or_touches_the_arm_before_their_threat(sc
 
 
 @pytest.mark.integration
-def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it(config, scenes):
-    results = []
-    for scene in scenes:
-        results.append(episode(scene, 'none', config))
-        results.append(episode(scene, 'mvee', config))
+def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it():
+    # through the runner mvee_campaign uses, one worker per core (noise on, as the campaign)
+    results = run_campaign(len(SEEDS), SEEDS.start, methods=('none', 'mvee'))
+    assert len(results) == 2 * len(SEEDS) and not [e for e in results if 'error' in e]
     summary = summarise(results)
     print(table(summary))
     none, mvee = summary['none'], summary['mvee']

@@ -243,12 +243,11 @@ def test_shadow_rungs_cover_the_space_behind_a_capsule():
         # a point behind the capsule: on a line of sight through it, 0-0.5 m past its surface
         target = a + rng.uniform(0, 1) * (b - a) + rng.normal(scale=0.05, size=3)
         direction = (target - EYE) / np.linalg.norm(target - EYE)
-        exit_depth = None
-        for t in np.linspace(0, 6, 6001):
-            if distance_to_capsules(EYE + t * direction, [(a, b, r)])[0] <= 0:
-                exit_depth = t
-        if exit_depth is None:
+        depths = np.linspace(0, 6, 6001)
+        inside = distance_to_capsules(EYE + depths[:, None] * direction, [(a, b, r)]) <= 0
+        if not inside.any():
             continue
+        exit_depth = depths[np.flatnonzero(inside)[-1]]
         point = EYE + (exit_depth + rng.uniform(0.0, 0.45)) * direction
         assert distance_to_capsules(point, union)[0] <= 1e-9
 
