@@ -487,22 +487,23 @@ def _component_stats(labels, count):
 
 
 @njit(cache=True)
-def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy):
+def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy, want_fill):
     """One obstacle's crop (see extract_component), in two passes over it.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
     border rows and columns repeated where the crop leaves the image), robot depth, edge depth
     (float32, NaN elsewhere), missing (uint8) and the sums (x, y, z, count) of the mask's
-    camera-frame points.
+    camera-frame points. Without ``want_fill`` the robot depth, edge depth and missing arrays,
+    which only the occlusion fill reads, are empty (0, 0).
     """
     height, width = labels.shape
     mask = np.zeros((crop_h, crop_w), np.uint8)
     crop_depth = np.full((crop_h, crop_w), np.nan, np.float32)
-    occluder = np.full((crop_h, crop_w), np.nan, np.float32)
-    edge_depth = np.full((crop_h, crop_w), np.nan, np.float32)
-    robot_depth = np.full((crop_h, crop_w), np.nan, np.float32)
-    missing = np.zeros((crop_h, crop_w), np.uint8)
+    fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
+    edge_depth = np.full(fill_shape, np.nan, np.float32)
+    robot_depth = np.full(fill_shape, np.nan, np.float32)
+    missing = np.zeros(fill_shape, np.uint8)
     sums = np.zeros(4)
     farthest = -np.inf
     r0, r1 = max(0, -top), min(crop_h, height - top)
@@ -511,10 +512,8 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
         v = top + r
         for c in range(c0, c1):
             u = left + c
-            k = labels[v, u]
-            d = depth[v, u]
-            code = codes[v, u]
-            if k == label:
+            if labels[v, u] == label:
+                d = depth[v, u]
                 mask[r, c] = 1
                 crop_depth[r, c] = d
                 if d > farthest:
@@ -523,19 +522,31 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
                 sums[1] += (v - cy) / fy * d
                 sums[2] += d
                 sums[3] += 1.0
-            elif code == 1:
-                edge_depth[r, c] = d
-            elif k > 0 or code == 4:
-                occluder[r, c] = d
-                if code == 4:
-                    robot_depth[r, c] = d
-            elif code == 0:
-                missing[r, c] = 1
+            elif want_fill:
+                code = codes[v, u]
+                if code == 1:
+                    edge_depth[r, c] = depth[v, u]
+                elif code == 4:
+                    robot_depth[r, c] = depth[v, u]
+                elif code == 0 and labels[v, u] == 0:
+                    missing[r, c] = 1
     extent = np.zeros((crop_h, crop_w), np.uint8)
     for r in range(r0, r1):
+        v = top + r
         for c in range(c0, c1):
-            # occluders: anything nearer than the obstacle's farthest reading (NaN compares False)
-            if mask[r, c] or edge_depth[r, c] == edge_depth[r, c] or occluder[r, c] < farthest:
+            u = left + c
+            k = labels[v, u]
+            if k == label:
+                extent[r, c] = 1
+                continue
+            # depth-edge pixels, and occluders: anything nearer than the obstacle's farthest
+            # reading (NaN compares False)
+            d = depth[v, u]
+            code = codes[v, u]
+            if code == 1:
+                if d == d:
+                    extent[r, c] = 1
+            elif (k > 0 or code == 4) and d < farthest:
                 extent[r, c] = 1
     # where the crop leaves the image the obstacle continues out of view: repeat the border
     if r1 > r0 and c1 > c0:
@@ -718,18 +729,25 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     if occlusion_fill > 0.0 and codes is not None:
         nearest = float(_nearest_reading(labels, depth_m, int(label), x0, y0, w, h))
         nearest = nearest if np.isfinite(nearest) else 1.0
-        m = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
+        fill_margin = int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2
+        # the crop grows only where the robot is within reach: without robot pixels there is
+        # nothing to fill, and a larger crop is only cost (and more occluders for the width
+        # than occlusion_margin allows)
+        window = codes[max(y0 - fill_margin, 0):y0 + h + fill_margin, max(x0 - fill_margin, 0):x0 + w + fill_margin]
+        if fill_margin > m and (window == PIXEL_ROBOT).any():
+            m = fill_margin
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
         codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
+    want_fill = occlusion_fill > 0.0 and codes is not None
     mask, crop_depth, extent, robot_depth, edge_depth, missing, sums = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
-        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy))
+        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
-    if occlusion_fill > 0.0 and np.isfinite(robot_depth).any():
+    if want_fill and np.isfinite(robot_depth).any():
         near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
         fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
         filled = _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing & near_robot,
