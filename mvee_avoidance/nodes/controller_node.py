@@ -117,6 +117,8 @@ class ControllerNode(Node):
     INTERFACE = INTERFACE
 
     def __init__(self, model: ArmModel | None = None, *, node_name: str = 'controller_node', **kwargs):
+        # every name given at start-up declared, so that TypedParameters sees misspelled ones
+        kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
         self._params = TypedParameters(self, INTERFACE.specs(), _build_settings, on_change=self._on_parameters)

@@ -121,6 +121,10 @@ def _given_values(node: Node, names) -> dict:
     return given
 
 
+# what rclpy declares on every node itself
+_RCLPY_OWN = frozenset({'use_sim_time', 'start_type_description_service'})
+
+
 class TypedParameters:
     """Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
 
@@ -145,7 +149,15 @@ class TypedParameters:
         self._build = build
         self._on_change = on_change
         self._specs = {spec.name: spec for spec in specs}
-        given = _given_values(node, [spec.name for spec in specs])
+        # A node built with automatically_declare_parameters_from_overrides (ours are) has
+        # every name given at start-up declared already: what was given, misspelled names too,
+        # is public then. Other nodes: each spec's given value through a declaration of its own.
+        started_with = [name for name in node.list_parameters([], 0).names if name not in _RCLPY_OWN]
+        given = {name: node.get_parameter(name).value for name in started_with if name in self._specs}
+        for name in started_with:
+            if name in self._specs:
+                node.undeclare_parameter(name)
+        given.update(_given_values(node, [name for name in self._specs if name not in given]))
         values = {}
         for spec in specs:
             value = spec.default
@@ -163,19 +175,20 @@ class TypedParameters:
             raise InvalidParameters(f'invalid parameters: {" ".join(str(error).split())}') from None
         for spec in specs:
             node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec), ignore_override=True)
-        # rclpy has no public list of the names given at start-up; where this one keeps it, a
-        # misspelled name gets its warning (the values themselves came through the public API)
-        self._warn_unknown(dict(getattr(node, '_parameter_overrides', None) or {}))
+        self._warn_unknown([name for name in started_with if name not in self._specs])
         node.add_on_set_parameters_callback(self._validate)
 
-    def _warn_unknown(self, overrides) -> None:
-        known = list(self._specs) + ['use_sim_time']
-        for name in overrides:
-            if name in self._specs or name.startswith('qos_overrides.') or self._node.has_parameter(name):
+    def _warn_unknown(self, names) -> None:
+        """One warning per name given at start-up that no spec has, naming the closest known
+        one; the name is undeclared again (qos_overrides.* are rclpy's own and stay)."""
+        known = list(self._specs) + sorted(_RCLPY_OWN)
+        for name in names:
+            if name.startswith('qos_overrides.'):
                 continue
             near = closest_name(name, known)
             hint = f"did you mean '{near}'?" if near else f'see {self._node.get_name()} --help'
             self._node.get_logger().warning(f"unknown parameter '{name}' ignored; {hint}")
+            self._node.undeclare_parameter(name)
 
     def _read(self, name):
         return _from_ros(self._node.get_parameter(name).value)

@@ -107,6 +107,8 @@ class SimNode(Node):
     INTERFACE = INTERFACE
 
     def __init__(self, world: 'SimWorld | None' = None, *, node_name: str = 'sim_node', **kwargs):
+        # every name given at start-up declared, so that TypedParameters sees misspelled ones
+        kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(self.get_logger())
         self._params = TypedParameters(self, INTERFACE.specs(), _build, on_change=self._on_parameters)
