@@ -163,9 +163,14 @@ def run(options) -> dict:
     progress = Progress()
     failure = None
     last_progress, last_sim_time = time.monotonic(), -math.inf
+    next_check = 0.0
     try:
         while True:
             executor.spin_once(timeout_sec=0.05)
+            # a callback per message (joint states at 500 Hz): the rest ten times a second
+            if time.monotonic() < next_check:
+                continue
+            next_check = time.monotonic() + 0.1
             sim_time = monitor.sim_time
             if sim_time > last_sim_time:
                 last_progress, last_sim_time = time.monotonic(), sim_time

@@ -16,7 +16,6 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
@@ -45,7 +44,7 @@ class DemoMonitor(Node):
         self.sim_time = 0.0
         self.true_clearance = math.inf
         self.perceived_clearance = math.inf
-        self.goal_distance = None
+        self._last_q = None
         self.stops = 0
         self.truth_min = math.inf
         self._stopped = False
@@ -60,7 +59,8 @@ class DemoMonitor(Node):
                                      RELIABLE_IMAGE_QOS)
             self.create_subscription(CameraInfo, 'camera/depth/camera_info',
                                      self._recorder('camera/depth/camera_info'), RELIABLE_IMAGE_QOS)
-        self.create_subscription(ClockMsg, '/clock', self._on_clock, 10)
+        # joint_states come at the physics rate (500 Hz): their stamps are the simulated time
+        # (no /clock subscription besides), and their callback does no kinematics
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
         self.create_subscription(PointCloud2, 'mvee/control_points', self._on_control, STATE_QOS)
         self.create_subscription(Vector3Stamped, 'mvee/reaction_force', self._on_force, STATE_QOS)
@@ -114,11 +114,16 @@ class DemoMonitor(Node):
             self._bag.write(topic, msg, int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9)))
         return write
 
-    def _on_clock(self, msg):
-        self.sim_time = max(self.sim_time, conversions.stamp_to_seconds(msg.clock))
+    @property
+    def goal_distance(self):
+        """Distance of the tool from the goal at the latest joint state, m (None before one)."""
+        if self._last_q is None:
+            return None
+        return float(np.linalg.norm(self.record.model.tool_point(self._last_q) - self.goal))
 
     def _on_joint_state(self, msg: JointState):
         t = conversions.stamp_to_seconds(msg.header.stamp)
+        self.sim_time = max(self.sim_time, t)
         if self._bag is not None:
             self._bag.write('joint_states', msg, int(round(t * 1e9)))
         if len(self.record.t_joint) and t <= self.record.t_joint[-1]:
@@ -127,7 +132,7 @@ class DemoMonitor(Node):
         if q.shape != (7,) or not np.all(np.isfinite(q)):
             return
         self.record.append_joint(t, q)
-        self.goal_distance = float(np.linalg.norm(self.record.model.tool_point(q) - self.goal))
+        self._last_q = q
 
     def _on_control(self, msg: PointCloud2):
         diagnostics = conversions.control_diagnostics_from_message(msg)
