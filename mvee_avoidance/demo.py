@@ -125,6 +125,21 @@ def _fmt(value, unit='m'):
     return '   -   ' if value is None or not math.isfinite(value) else f'{value:6.3f} {unit}'
 
 
+def _monitor_executor(context):
+    """The monitor's executor: rclpy's EventsExecutor where this rclpy has it (Jazzy's
+    rclpy.experimental), else a SingleThreadedExecutor. The monitor takes every joint state,
+    diagnostics sample and frame the nodes publish (over a thousand messages a second); the
+    SingleThreadedExecutor rebuilds its wait set for each, which took half a core of the two
+    this demo shares with the three nodes, 15 % with the EventsExecutor (free-running,
+    measured with the nodes beside it)."""
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    return EventsExecutor(context=context)
+
+
 def run(options) -> dict:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     stamp = datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')
@@ -134,7 +149,6 @@ def run(options) -> dict:
     from mvee_avoidance import bringup
     from mvee_avoidance.nodes.demo_monitor import DemoMonitor
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     try:
         goal, sim_config = place_task(options, out)
@@ -158,7 +172,7 @@ def run(options) -> dict:
     rclpy.init(context=context)
     monitor = DemoMonitor(goal, bag_path=(out / 'bag') if options.record else None, urdf_path=urdf,
                           context=context, parameter_overrides=[])
-    executor = SingleThreadedExecutor(context=context)
+    executor = _monitor_executor(context)
     executor.add_node(monitor)
     progress = Progress()
     failure = None
