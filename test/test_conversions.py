@@ -5,17 +5,12 @@ from sensor_msgs.msg import CameraInfo, JointState
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
+from random_geometry import random_rotation
 from mvee_avoidance import conversions
 from mvee_avoidance.core.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
-
-
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q *= np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
 
 
 def test_stamps_round_trip_and_reject_negative():

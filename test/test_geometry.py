@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import pytest
 
+from random_geometry import random_rotation
 from mvee_avoidance.core import geometry
 from mvee_avoidance.core.geometry import (
     Clearances, PrimitiveSet, cuboid_inside_outside, cylinder_inside_outside, point_box,
@@ -26,14 +27,6 @@ ROUNDING = 1e-12   # metres: float64 rounding on coordinates of order 1 m
 # --------------------------------------------------------------------------------------------
 # samplers and independent references
 # --------------------------------------------------------------------------------------------
-
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0.0:
-        q[:, 0] = -q[:, 0]
-    return q
-
 
 def segment_samples(p, q, n):
     """n evenly spaced points of [p, q] and their covering radius."""

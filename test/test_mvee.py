@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from random_geometry import random_rotation
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core import geometry
 from mvee_avoidance.core.apf import ApfController, apf_step
@@ -37,14 +38,6 @@ def params():
 def sphere(center, radius):
     center = np.asarray(center, dtype=float)
     return PrimitiveSet(capsule_a=center[None], capsule_b=center[None], capsule_radius=np.array([radius]))
-
-
-def random_rotation(rng):
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def random_scene(rng, n_capsules=4, n_boxes=3):
