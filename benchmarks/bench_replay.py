@@ -38,7 +38,6 @@ ROOT = Path(__file__).resolve().parents[1]
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
 
-import numpy as np  # noqa: E402
 
 
 def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:

@@ -109,6 +109,7 @@ def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
         demo.run(options)
 
 
+@pytest.mark.integration
 def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(tmp_path):
     """The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
     run closed loop in one process: the simulator's camera (320x240, noise on), perception and

@@ -7,7 +7,6 @@ clearance comes from the simulator's ground truth (pybullet getClosestPoints), w
 under test reads.
 """
 import json
-import os
 import time
 from pathlib import Path
 
@@ -20,6 +19,8 @@ from mvee_avoidance import bringup, conversions, demo
 from mvee_avoidance.nodes.common import STATE_QOS
 
 FAST_SIM = Path(__file__).resolve().parent / 'data' / 'sim_fast.yaml'
+
+pytestmark = pytest.mark.integration
 
 
 def run_demo(tmp_path, *extra):

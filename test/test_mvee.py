@@ -20,7 +20,7 @@ from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
 from mvee_avoidance.core.mvee import (MveeController, StepDiagnostics, controller_for, mvee_step,
                                       repulsion_magnitude)
-from mvee_avoidance.core.safety import RUNNING, STOPPED, ControllerState, speed_separation
+from mvee_avoidance.core.safety import RUNNING, ControllerState, speed_separation
 
 PAPER_GOAL = np.array([0.0, -0.65, 0.45])
 

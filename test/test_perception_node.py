@@ -12,7 +12,6 @@ The frame-drop policy (the newest frame is worked on; every other frame counted 
 lost or dropped, in the statistics line and on /diagnostics) is checked frame by frame.
 """
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -467,8 +466,8 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
     stats = rig.node.stats
     assert (stats.processed, stats.superseded, stats.lost, stats.sent) == (3, 4, 2, 9)
     # after a quiet spell: one statistics line and a WARN status with the counts
-    expected = f'3 of 9 frames processed; 2 lost (gaps in the stamps at a 33.3 ms camera period), ' \
-               f'4 superseded by a newer frame, 0 dropped'
+    expected = '3 of 9 frames processed; 2 lost (gaps in the stamps at a 33.3 ms camera period), ' \
+               '4 superseded by a newer frame, 0 dropped'
     assert rig.spin_until(lambda: any(text.startswith(expected) for _, text in log.lines), 30.0), log.lines
     assert rig.spin_until(lambda: statuses and dict((kv.key, kv.value) for kv in statuses[-1].values)
                           .get('frames processed') == '3', 30.0)

@@ -24,8 +24,6 @@ the camera sees it.
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ['robot_occlusion_depth', 'robot_samples', 'shadow_capsules']

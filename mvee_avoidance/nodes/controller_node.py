@@ -37,7 +37,6 @@ import sys
 from types import SimpleNamespace
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
@@ -49,7 +48,6 @@ from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.core.controller_params import ControllerParameters
-from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
 from mvee_avoidance.core.mvee import controller_for
 from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor

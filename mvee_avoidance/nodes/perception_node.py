@@ -49,13 +49,11 @@ some were not or none came for 5 s, ERROR when frames came and none was processe
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 from types import SimpleNamespace
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node

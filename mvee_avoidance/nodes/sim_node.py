@@ -37,9 +37,9 @@ import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -52,10 +52,14 @@ from mvee_avoidance import conversions
 from mvee_avoidance.core.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, SENSOR_QOS, STATE_QOS, ProblemLog, run_node
+from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
 from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.sim.config import load_sim_config
+
+if TYPE_CHECKING:      # imported where the world is built (pybullet: not for --help)
+    from mvee_avoidance.sim.world import SimWorld
+
 # pybullet (imported by sim.world and sim.ground_truth) prints a line when imported: those are
 # imported once the parameters are valid, so --help and a parameter error print only their own text.
 
@@ -106,7 +110,7 @@ class SimNode(Node):
 
     INTERFACE = INTERFACE
 
-    def __init__(self, world: 'SimWorld | None' = None, *, node_name: str = 'sim_node', **kwargs):
+    def __init__(self, world: SimWorld | None = None, *, node_name: str = 'sim_node', **kwargs):
         # every name given at start-up declared, so that TypedParameters sees misspelled ones
         kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
