@@ -229,7 +229,7 @@ def run(options) -> dict:
                    bag=str(out / 'bag') if options.record else None, failure=failure,
                    timing_measured=monitor.timing())
     from mvee_avoidance.analysis.figures import figure12
-    figures = figure12(record, out / 'figures', protective_distance=0.03)
+    figures = figure12(record, out / 'figures', protective_distance=record.protective_distance)
     summary['figures'] = [str(p.relative_to(out)) for p in figures]
     if not options.no_animation and len(record.t_joint) > 1:
         from mvee_avoidance.analysis.animation import render_record

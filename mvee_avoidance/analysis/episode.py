@@ -29,8 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: The goal counts as reached within this distance of the tool point (METHOD.md section 7), m.
-GOAL_TOLERANCE = 0.01
+from mvee_avoidance.core.controller_params import ControllerParameters
+
+#: The goal counts as reached within this distance of the tool point (METHOD.md section 7), m:
+#: the controller's default goal_tolerance.
+GOAL_TOLERANCE = ControllerParameters().goal_tolerance
 #: Version of the .npz layout written by :meth:`EpisodeRecord.save`.
 FORMAT_VERSION = 1
 _INITIAL_CAPACITY = 256

@@ -21,6 +21,7 @@ from std_msgs.msg import Float64MultiArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.analysis.episode import EpisodeRecord
+from mvee_avoidance.core.controller_params import ControllerParameters
 from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools.record import RELIABLE_IMAGE_QOS
 
@@ -39,7 +40,9 @@ class DemoMonitor(Node):
 
     def __init__(self, goal, bag_path=None, urdf_path=None, *, node_name: str = 'demo_monitor', **kwargs):
         super().__init__(node_name, **kwargs)
-        self.record = EpisodeRecord(goal, urdf_path=urdf_path or default_urdf_path(), protective_distance=0.03)
+        # the protective distance the figures mark: the controller's default ssm_stop_distance
+        self.record = EpisodeRecord(goal, urdf_path=urdf_path or default_urdf_path(),
+                                    protective_distance=ControllerParameters().ssm_stop_distance)
         self.goal = np.asarray(goal, dtype=np.float64)
         self.sim_time = 0.0
         self.true_clearance = math.inf
