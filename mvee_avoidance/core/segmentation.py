@@ -726,21 +726,21 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     """
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
+    want_fill = False
     if occlusion_fill > 0.0 and codes is not None:
         nearest = float(_nearest_reading(labels, depth_m, int(label), x0, y0, w, h))
         nearest = nearest if np.isfinite(nearest) else 1.0
-        fill_margin = int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2
-        # the crop grows only where the robot is within reach: without robot pixels there is
-        # nothing to fill, and a larger crop is only cost (and more occluders for the width
-        # than occlusion_margin allows)
-        window = codes[max(y0 - fill_margin, 0):y0 + h + fill_margin, max(x0 - fill_margin, 0):x0 + w + fill_margin]
-        if fill_margin > m and (window == PIXEL_ROBOT).any():
-            m = fill_margin
+        reach = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
+        # the crop grows to the fill distance, and the fill's arrays are made, only where the
+        # robot is within it: without robot pixels there is nothing to fill, and a larger crop
+        # is only cost (and more occluders for the width than occlusion_margin allows)
+        window = codes[max(y0 - reach, 0):y0 + h + reach, max(x0 - reach, 0):x0 + w + reach]
+        if (window == PIXEL_ROBOT).any():
+            m, want_fill = reach, True
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
         codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
-    want_fill = occlusion_fill > 0.0 and codes is not None
     mask, crop_depth, extent, robot_depth, edge_depth, missing, sums = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
         float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
