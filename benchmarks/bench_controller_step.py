@@ -23,13 +23,14 @@ import time
 import numpy as np
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core import _controller_kernels as kernels
-from mvee_avoidance.core import _geometry_kernels, geometry
-from mvee_avoidance.core.apf import ApfController
-from mvee_avoidance.core.controller_params import ControllerParameters
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.mvee import MveeController, mvee_step
-from mvee_avoidance.core.safety import RUNNING
+from mvee_avoidance.core.control import _mvee_kernels as kernels
+from mvee_avoidance.core.geometry import _distance_kernels as _geometry_kernels
+from mvee_avoidance.core.geometry import distance as geometry
+from mvee_avoidance.core.control.apf import ApfController
+from mvee_avoidance.core.control.parameters import ControllerParameters
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.control.mvee import MveeController, mvee_step
+from mvee_avoidance.core.control.safety import RUNNING
 
 TARGET_US = 100.0
 

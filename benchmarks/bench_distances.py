@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from mvee_avoidance.core import geometry
+from mvee_avoidance.core.geometry import distance as geometry
 
 TARGET_US = 50.0
 

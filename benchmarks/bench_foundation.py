@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core import geometry
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry import distance as geometry
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 
 
 def timings_us(function, repeats: int) -> np.ndarray:

@@ -15,7 +15,7 @@ interleaved frame by frame so that the load of the shared machine hits both alik
   people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (the
   baseline has no ``arm`` argument).
 
-Printed per stage (core/perception.STAGES): median and p99 per frame, new and baseline, and
+Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline, and
 their ratio. The 'primitives' stage of process() also holds what process() does after the
 obstacles are modelled (it is not all model_obstacle's); the model_obstacle rows time
 only model_obstacle (thinning, graph, lift, primitives) on identical crops, the two versions
@@ -44,8 +44,8 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 import mvee_avoidance.core.perception as perception  # noqa: E402
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
-from mvee_avoidance.core.kinematics import ArmModel  # noqa: E402
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
+from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
 
 BASELINE_COMMIT = '5b0cd51'

@@ -45,7 +45,7 @@ def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:
     from sensor_msgs.msg import Image
     from mvee_avoidance import conversions
     from mvee_avoidance.bag_io import BagWriter
-    from mvee_avoidance.core.camera import CameraIntrinsics
+    from mvee_avoidance.core.geometry.camera import CameraIntrinsics
     from mvee_avoidance.sim.config import load_sim_config
     from mvee_avoidance.sim.world import SimWorld
     config = load_sim_config(overrides={'physics': {'rate_hz': 480.0}})

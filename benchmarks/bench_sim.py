@@ -38,7 +38,7 @@ from numba import njit  # noqa: E402
 from mvee_avoidance.sim import world as world_module  # noqa: E402
 from mvee_avoidance.sim._raycast_kernels import BOX, CAPSULE, CYLINDER, SPHERE, _capsule, _sphere, compose  # noqa: E402
 from mvee_avoidance.sim.config import load_sim_config  # noqa: E402
-from mvee_avoidance.sim.human import people_from_config  # noqa: E402
+from mvee_avoidance.sim.people import people_from_config  # noqa: E402
 from mvee_avoidance.sim.kinect import apply_sensor_model  # noqa: E402
 from mvee_avoidance.sim.world import SimWorld  # noqa: E402
 

@@ -35,7 +35,7 @@ try:
 except ImportError:                       # pragma: no cover - both venvs have some cv2
     sys.exit('bench_thinning: no cv2 in this environment')
 
-from mvee_avoidance.core.thinning import zhang_suen
+from mvee_avoidance.core.perception.thinning import zhang_suen
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 640, 480
@@ -167,7 +167,7 @@ def random_small_agreement(count, seed):
 def compile_times():
     """(import s, first call s) in fresh processes: with an empty numba cache, then cached."""
     code = ('import time; t0 = time.perf_counter();'
-            'from mvee_avoidance.core.thinning import zhang_suen; import numpy as np;'
+            'from mvee_avoidance.core.perception.thinning import zhang_suen; import numpy as np;'
             't1 = time.perf_counter(); zhang_suen(np.ones((5, 5), bool));'
             't2 = time.perf_counter(); print(t1 - t0, t2 - t1)')
     results = []

@@ -1,5 +1,5 @@
-# Parameters of the reactive controller: the MVEE control law (mvee_avoidance/core/mvee.py),
-# the single-point APF baseline (core/apf.py), speed and separation monitoring (core/safety.py)
+# Parameters of the reactive controller: the MVEE control law (mvee_avoidance/core/control/mvee.py),
+# the single-point APF baseline (core/control/apf.py), speed and separation monitoring (core/control/safety.py)
 # (namespace `mvee_controller`) and controller_node's own parameters (namespace `controller_node`).
 #
 # The schema vocabulary of generate_parameter_library, shared by every config/*.yaml schema
@@ -9,7 +9,7 @@
 # fixed_size<>, element_bounds<>) and, for what is only read at start-up, read_only: true.
 # controller_node declares its ROS parameters from this file
 # (descriptions, units and ranges in `ros2 param describe`, `controller_node --help`);
-# mvee_avoidance.core.controller_params.ControllerParameters holds the same defaults and rules
+# mvee_avoidance.core.control.parameters.ControllerParameters holds the same defaults and rules
 # for the control law (test/test_mvee.py keeps the two identical). Symbols refer to METHOD.md
 # section 7. Units: m, s, rad; forces are virtual newtons (N), torques N m.
 #

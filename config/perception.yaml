@@ -12,7 +12,7 @@
 #     validation: rules that must all hold, e.g. bounds<>: [lo, hi] (inclusive), gt<>: [v],
 #       gt_eq<>: [v], lt_eq<>: [v], one_of<>: [[a, b]], fixed_size<>: [n], element_bounds<>: [lo, hi]
 #     read_only: true, for what is only read at start-up (optional)
-# The `perception` namespace is the pipeline (mvee_avoidance.core.perception_parameters
+# The `perception` namespace is the pipeline (mvee_avoidance.core.perception.parameters
 # .PerceptionParameters); `perception_node` holds the node's own parameters. perception_node
 # declares both as ROS parameters (descriptions, units and ranges in `ros2 param describe`,
 # `perception_node --help`). A ROS 2 parameter file overriding some of them:
@@ -260,7 +260,7 @@ perception:
     type: bool
     default_value: true
     unit: '1'
-    description: "Continue each branch from its free end to where the limb's end sphere lies (thinning stops short of the tips of hands, feet and head); see core/skeleton.extend_branch_ends."
+    description: "Continue each branch from its free end to where the limb's end sphere lies (thinning stops short of the tips of hands, feet and head); see core/perception/skeleton.extend_branch_ends."
   depth_window:
     type: int
     default_value: 2
@@ -272,14 +272,14 @@ perception:
     type: string
     default_value: silhouette
     unit: '1'
-    description: "How r_s follows from the half-width w_s and depth d_s. paper = w_s d_s / f (METHOD.md section 4); silhouette = the exact tangent-cone relation for a round limb, d_s tau / (sqrt(1 + tau^2) - tau) with tau = w_s / f, about (1 + tau) times larger (see core/skeleton.lift_skeleton)."
+    description: "How r_s follows from the half-width w_s and depth d_s. paper = w_s d_s / f (METHOD.md section 4); silhouette = the exact tangent-cone relation for a round limb, d_s tau / (sqrt(1 + tau^2) - tau) with tau = w_s / f, about (1 + tau) times larger (see core/perception/skeleton.lift_skeleton)."
     validation:
       one_of<>: [[silhouette, paper]]
   axis_model:
     type: string
     default_value: depth
     unit: '1'
-    description: "Where the axis point of skeleton pixel s goes. depth = s back-projected at depth d_s + r_s (METHOD.md section 4); oblique = the surface point moved r_s / sin(beta) along the ray, beta the angle between the ray and the limb (from the chain's surface points), which is where the ray meets the axis of a round limb seen at an angle (see core/skeleton.lift_skeleton)."
+    description: "Where the axis point of skeleton pixel s goes. depth = s back-projected at depth d_s + r_s (METHOD.md section 4); oblique = the surface point moved r_s / sin(beta) along the ray, beta the angle between the ray and the limb (from the chain's surface points), which is where the ray meets the axis of a round limb seen at an angle (see core/perception/skeleton.lift_skeleton)."
     validation:
       one_of<>: [[oblique, depth]]
   # --- primitives (METHOD.md section 4) -------------------------------------------------
@@ -294,12 +294,12 @@ perception:
     type: bool
     default_value: true
     unit: '1'
-    description: "Each capsule's axis is the least-squares line through the lifted skeleton points of its polyline segment (between their extreme projections) instead of the segment between its two vertex points, whose depth may be off (bends, junctions); the radius still covers every skeleton sphere of the segment (see core/primitives.chain_capsules)."
+    description: "Each capsule's axis is the least-squares line through the lifted skeleton points of its polyline segment (between their extreme projections) instead of the segment between its two vertex points, whose depth may be off (bends, junctions); the radius still covers every skeleton sphere of the segment (see core/perception/primitives.chain_capsules)."
   capsule_radius_spread:
     type: double
     default_value: 0.01
     unit: m
-    description: "A polyline segment whose skeleton radii r_s spread (max - min) by more than the larger of this and capsule_radius_spread_ratio times the smallest is split in two (recursively), since its capsule takes the largest r_s along it (e.g. the wide elbow bend at the end of a forearm). 1.0 effectively switches splitting off (see core/primitives.split_spans_by_radius)."
+    description: "A polyline segment whose skeleton radii r_s spread (max - min) by more than the larger of this and capsule_radius_spread_ratio times the smallest is split in two (recursively), since its capsule takes the largest r_s along it (e.g. the wide elbow bend at the end of a forearm). 1.0 effectively switches splitting off (see core/perception/primitives.split_spans_by_radius)."
     validation:
       bounds<>: [0.0, 1.0]
   capsule_radius_spread_ratio:
@@ -325,7 +325,7 @@ perception:
     type: double
     default_value: 0.5
     unit: m
-    description: "How far behind what the camera sees of an obstacle it may extend unseen; each capsule gets up to 4 capsule rungs extruded away from the camera (core/occlusion.py), so a person whose back faces the camera is taken to occupy the space in front of them where their hands may be. 0 = only what is seen."
+    description: "How far behind what the camera sees of an obstacle it may extend unseen; each capsule gets up to 4 capsule rungs extruded away from the camera (core/perception/occlusion.py), so a person whose back faces the camera is taken to occupy the space in front of them where their hands may be. 0 = only what is seen."
     validation:
       bounds<>: [0.0, 5.0]
   bounding_box_margin:

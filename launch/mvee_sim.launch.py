@@ -17,7 +17,7 @@ def _nodes(context):
     avoidance = LaunchConfiguration('avoidance').perform(context).lower() not in ('false', '0', 'no')
     scenario = LaunchConfiguration('scenario').perform(context) or None
     lock_step = LaunchConfiguration('lock_step').perform(context).lower() in ('true', '1', 'yes')
-    extra = {'sim_node': {'lock_step': lock_step, 'physics_rate': 500.0}}
+    extra = {'sim_node': {'lock_step': lock_step}}
     nodes = system_parameters(scenario=scenario, avoidance=avoidance, extra=extra)
     return [Node(package='mvee_avoidance', executable=n.name, name=n.name, output='screen',
                  parameters=[n.parameters]) for n in nodes]

@@ -59,16 +59,25 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
                       extra: dict | None = None, urdf_path: str | None = None) -> list[NodeLaunch]:
     """The three nodes with the parameters that must agree between them.
 
+    The simulator's physics rate is the controller's ``control_rate`` (one physics step per
+    control tick), whatever the sim config says.
+
     The camera pose perception needs is the one the simulator renders from, so it is read
     from the same simulation config here rather than duplicated in two files. ``urdf_path``
     (a 7-DOF arm's URDF; None = the sim config's, the package arm by default) goes to every
     node as its ``urdf_path``, made absolute since the nodes may run in another folder.
     """
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.config import load_sim_config
     config = load_sim_config(sim_config_path)
     camera = config.cameras[0]
+    # one physics step per control tick (the lock-step simulator steps once per command): the
+    # physics rate follows the controller's control_rate, its one home
+    control_rate = (extra or {}).get('controller_node', {}).get('control_rate',
+                                                               ControllerParameters().control_rate)
     position, quaternion = camera.position, camera.quaternion
-    sim = {'use_sim_time': False, 'real_time_factor': float(real_time_factor)}
+    sim = {'use_sim_time': False, 'real_time_factor': float(real_time_factor),
+           'physics_rate': float(control_rate)}
     if sim_config_path:
         sim['config_file'] = str(sim_config_path)
     if scenario:

@@ -27,9 +27,9 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from mvee_avoidance.core.camera import CameraIntrinsics, decode_depth, encode_depth
+from mvee_avoidance.core.geometry.camera import CameraIntrinsics, decode_depth, encode_depth
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.transforms import matrix_to_quaternion, quaternion_to_matrix, quaternions_to_matrices
+from mvee_avoidance.core.geometry.transforms import matrix_to_quaternion, quaternion_to_matrix, quaternions_to_matrices
 
 # ---------------------------------------------------------------------------- stamps
 

@@ -86,7 +86,7 @@ def place_task(options, out: Path) -> tuple[tuple, str | None]:
         return GOAL, options.sim_config
     from mvee_avoidance import default_urdf_path
     from mvee_avoidance import demo_scene
-    from mvee_avoidance.core.kinematics import ArmModel
+    from mvee_avoidance.core.geometry.kinematics import ArmModel
     model = ArmModel.from_urdf(options.urdf or default_urdf_path())
     goal = demo_scene.demo_goal(model) if options.goal is None else np.asarray(options.goal, dtype=float)
     user = yaml.safe_load(Path(options.sim_config).read_text()) if options.sim_config else {}
@@ -156,7 +156,7 @@ def run(options) -> dict:
         raise SystemExit(f'demo: {error}') from None
     urdf = str(Path(options.urdf).expanduser().resolve()) if options.urdf else None
     controller = {'goal': list(goal)}
-    sim = {'duration': options.duration + 0.5, 'physics_rate': 500.0, 'lock_step': not options.real_time}
+    sim = {'duration': options.duration + 0.5, 'lock_step': not options.real_time}
     extra = {'sim_node': sim, 'controller_node': controller}
     nodes = bringup.system_parameters(sim_config, options.scenario, options.seed,
                                       not options.no_avoidance, options.real_time_factor, extra=extra,

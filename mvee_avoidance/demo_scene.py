@@ -55,10 +55,10 @@ def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndar
     arm is still. Raises ValueError when it does not get there within ``max_seconds`` of
     simulated control (the goal is out of this arm's workspace or its joint limits).
     """
-    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.core.geometry import PrimitiveSet
-    from mvee_avoidance.core.mvee import controller_for
-    from mvee_avoidance.core.safety import RUNNING
+    from mvee_avoidance.core.control import controller_for
+    from mvee_avoidance.core.control.safety import RUNNING
     params = ControllerParameters() if params is None else params
     controller = controller_for(model, params)
     goal = np.asarray(goal, dtype=np.float64)

@@ -17,7 +17,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions
-from mvee_avoidance.core.camera import CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 
 __all__ = ['FrameMessages', 'depth_from_image', 'frame_messages', 'segment_clearances']

@@ -10,7 +10,7 @@ from mvee_avoidance import default_urdf_path
 from mvee_avoidance.analysis.animation import CAPTION_HEIGHT, View, frame_times, render_episode, render_record
 from mvee_avoidance.analysis.episode import EpisodeRecord
 from mvee_avoidance.analysis.figures import PANELS, figure12
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 
 GOAL = np.array([0.0, -0.65, 0.45])
 

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 from mvee_avoidance import bringup, default_urdf_path, demo, demo_scene
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.sim.config import load_sim_config
 
 KUKA_PATH = os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'model.urdf')
@@ -119,7 +119,7 @@ def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(t
     controller reads. Without avoidance the same person's forearm goes 8.8 cm into the iiwa's
     link 4 (measured with the 'none' method, camera off)."""
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
-    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
     fast_sim = Path(__file__).resolve().parent / 'data' / 'sim_fast.yaml'
     options = demo.parse_args(['--urdf', KUKA_PATH, '--sim-config', str(fast_sim)])
@@ -146,7 +146,7 @@ def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_appl
     exact capsule bodies): per link the same clearance, person point, normal, and arm point
     (pybullet's on the surface, the capsule path's on the axis one radius behind it)."""
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
-    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
     model = ArmModel.from_urdf(default_urdf_path())
     q_goal = demo_scene.goal_posture(model, demo_scene.PAPER_GOAL)

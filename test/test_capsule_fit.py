@@ -1,4 +1,4 @@
-"""Capsules fitted to point sets and to a URDF's collision meshes (core/capsule_fit.py, kinematics).
+"""Capsules fitted to point sets and to a URDF's collision meshes (core/geometry/capsule_fit.py, kinematics).
 
 References: brute force (every pair and triple of points for the enclosing circle, dense samples
 along the axis for point-capsule distances), trimesh's own enclosing-cylinder optimiser and convex
@@ -16,9 +16,9 @@ import pytest
 import trimesh
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.capsule_fit import (capsule_volume, fit_capsule, point_segment_distances, segment_radius,
+from mvee_avoidance.core.geometry.capsule_fit import (capsule_volume, fit_capsule, point_segment_distances, segment_radius,
                                              smallest_enclosing_circle)
-from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
+from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
 
 KUKA_PATH = os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'model.urdf')
 MESHES = os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'meshes')

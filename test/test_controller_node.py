@@ -14,10 +14,10 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
-from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.mvee import controller_for
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_node import ControllerNode
 from mvee_avoidance.nodes.parameters import InvalidParameters
@@ -146,7 +146,7 @@ def test_stale_joint_states_hold_within_the_timeout_and_resume(rig):
     assert rig.spin_until(lambda: moving(rig), 5.0)
     rig.feed_joints = False
     assert rig.spin_until(lambda: rig.node.holding is not None, 1.0)
-    # how soon is core/supervisor.py's, tested on its own clock (test_supervisor.py); a
+    # how soon is core/control/supervisor.py's, tested on its own clock (test_supervisor.py); a
     # wall-clock bound here failed on a loaded machine
     assert rig.node.holding.startswith('joint_states older than 0.1 s'), rig.node.holding
     # while holding, every command is the last measured position

@@ -7,7 +7,7 @@ from visualization_msgs.msg import Marker
 
 from random_geometry import random_rotation
 from mvee_avoidance import conversions
-from mvee_avoidance.core.camera import CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]

@@ -1,4 +1,4 @@
-"""Tests of core/geometry: every distance against dense brute-force sampling and closed forms.
+"""Tests of core/geometry/distance: every distance against dense brute-force sampling and closed forms.
 
 Sampling references and their tolerances: if a shape is sampled so that every point of it is
 within ``cover`` of a sample (the covering radius, computed from the grid spacing below), the
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from random_geometry import random_rotation
-from mvee_avoidance.core import geometry
+from mvee_avoidance.core.geometry import distance as geometry
 from mvee_avoidance.core.geometry import (
     Clearances, PrimitiveSet, cuboid_inside_outside, cylinder_inside_outside, point_box,
     point_capsule, point_cylinder, segment_box, segment_capsule, segment_segment,
@@ -862,7 +862,7 @@ def test_primitive_set_is_frozen_and_read_only():
 def test_one_compiled_kernel_serves_every_input_form():
     """Lists, read-only, strided and float32 segment arrays all reach the kernel as the one
     array type it was compiled for (no second JIT compile inside a control loop)."""
-    from mvee_avoidance.core import _geometry_kernels
+    from mvee_avoidance.core.geometry import _distance_kernels as _geometry_kernels
     rng = np.random.default_rng(27)
     primitives = random_primitive_set(rng, 3, 3)
     start, end = rng.normal(size=(2, 4, 3))
@@ -883,7 +883,7 @@ def test_one_compiled_kernel_serves_every_input_form():
 
 
 def test_kernel_constants_match_reference():
-    from mvee_avoidance.core import _geometry_kernels
+    from mvee_avoidance.core.geometry import _distance_kernels as _geometry_kernels
     assert _geometry_kernels.TINY_LENGTH == geometry.TINY_LENGTH
     assert _geometry_kernels.PARALLEL_SIN_SQUARED == geometry.PARALLEL_SIN_SQUARED
     assert _geometry_kernels.TIE_TOLERANCE == geometry.TIE_TOLERANCE

@@ -1,4 +1,4 @@
-"""core/kinematics against pybullet's own forward kinematics and Jacobians, finite differences,
+"""core/geometry/kinematics against pybullet's own forward kinematics and Jacobians, finite differences,
 brute-force skeleton construction and the default arm's stated geometry."""
 import contextlib
 import dataclasses
@@ -12,7 +12,7 @@ import pybullet_data
 import pytest
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.kinematics import ArmModel, ForwardKinematics, RobotSkeleton
+from mvee_avoidance.core.geometry.kinematics import ArmModel, ForwardKinematics, RobotSkeleton
 
 N_CONFIGS = 200
 # pybullet parses URDF numbers in single precision (~1e-8 m here) and carries ~1e-7 of rounding.

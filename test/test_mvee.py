@@ -13,14 +13,15 @@ import pytest
 
 from random_geometry import random_rotation
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core import geometry
-from mvee_avoidance.core.apf import ApfController, apf_step
-from mvee_avoidance.core.controller_params import ControllerParameters, default_schema_path, load_schema
+from mvee_avoidance.core.geometry import distance as geometry
+from mvee_avoidance.core.control.apf import ApfController, apf_step
+from mvee_avoidance.core.control.parameters import ControllerParameters, default_schema_path, load_schema
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.mvee import (MveeController, StepDiagnostics, controller_for, mvee_step,
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.control import controller_for
+from mvee_avoidance.core.control.mvee import (MveeController, StepDiagnostics, mvee_step,
                                       repulsion_magnitude)
-from mvee_avoidance.core.safety import RUNNING, ControllerState, speed_separation
+from mvee_avoidance.core.control.safety import RUNNING, ControllerState, speed_separation
 
 PAPER_GOAL = np.array([0.0, -0.65, 0.45])
 
@@ -938,7 +939,7 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
     every step and the arm held for five seconds until a hidden arm came in. The guard now
     measures such a segment against what is seen: the stopped arm moves, and no segment comes
     nearer to the seen person than the stop's release distance, none inside it nearer at all
-    (brute force, core/geometry)."""
+    (brute force, core/geometry/distance)."""
     p = ControllerParameters(ssm_stop_dwell=10.0)
     controller = MveeController(model, p)
     rng = np.random.default_rng(23)
@@ -979,7 +980,7 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
     """Mechanism: inside a crowd or an occlusion shadow every halving of the weighted push
     brought some guarded segment nearer, so the arm held while a hand came in (campaign seed
     37). Then the escape step must move the arm, no guarded segment nearer and every movable
-    segment in the band farther (brute-force distances of core/geometry)."""
+    segment in the band farther (brute-force distances of core/geometry/distance)."""
     p = ControllerParameters(ssm_stop_dwell=10.0)
     controller = MveeController(model, p)
     rng = np.random.default_rng(5)
@@ -1027,7 +1028,7 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
     walked into it at 0.64 m/s. A forearm-sized capsule (0.3 m, radius 5 cm) lying across a
     random side of a segment comes at it at 80 % of that point's escape speed (every joint at
     its limit in the helpful direction: the closed form the campaign judges contacts by) and
-    must never touch the arm (true clearance from core/geometry's brute force, the capsule where
+    must never touch the arm (true clearance from core/geometry/distance's brute force, the capsule where
     it really is). Before the fastest retreats one of these 25 touched (1 cm deep); at 95 % of
     the escape speed 3 of 20 touched, up to 10 cm deep, and none with them."""
     p = ControllerParameters()
@@ -1073,3 +1074,22 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
         worst.append(lowest)
     assert min(worst) > 0.0, np.round(worst, 3)
 
+
+
+def test_the_kernel_outputs_are_named_in_the_order_the_diagnostics_take_them():
+    from mvee_avoidance.core.control._mvee_kernels import KernelOutput
+    assert KernelOutput._fields[2:28] == StepDiagnostics._fields[1:27]
+    assert StepDiagnostics._fields[0] == KernelOutput._fields[1] == 'joint_step'
+    # and a real step's diagnostics carry the kernel's values under those names
+    model = ArmModel.from_urdf(default_urdf_path())
+    params = ControllerParameters()
+    controller = MveeController(model, params)
+    q = np.array([0.1, 0.4, 0.0, -0.8, 0.0, 0.6, 0.0])
+    obstacles = PrimitiveSet(capsule_a=[[0.3, 0.0, 0.3]], capsule_b=[[0.3, 0.0, 0.9]], capsule_radius=[0.05])
+    goal = model.tool_point(q) + [0.05, 0.0, 0.0]
+    _, diagnostics, _ = controller.step(q, np.zeros(7), goal, obstacles)
+    skeleton = model.skeleton(q)
+    clearance = geometry.segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                                obstacles).clearance[:, 0]
+    assert np.allclose(diagnostics.clearance, clearance)
+    assert diagnostics.min_clearance == pytest.approx(clearance.min())

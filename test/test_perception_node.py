@@ -28,9 +28,9 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS, FrameStats
 from mvee_avoidance.nodes.perception_node import PerceptionNode
@@ -594,7 +594,7 @@ def test_a_standalone_node_defaults_to_the_simulators_camera(make_rig):
 
 
 def test_camera_pose_as_a_static_transform_or_with_roll_pitch_yaw(make_rig):
-    from mvee_avoidance.core.transforms import matrix_to_rpy
+    from mvee_avoidance.core.geometry.transforms import matrix_to_rpy
     position, quaternion = [0.4, -1.2, 0.9], np.array([0.1, -0.7, 0.6, 0.2])
     quaternion /= np.linalg.norm(quaternion)
     want = CameraExtrinsics.from_pose(position, quaternion)

@@ -1,4 +1,4 @@
-"""core/perception (the pipeline), core/tracking, core/joint_history, the parameters, and the
+"""core/perception/pipeline (the pipeline), core/perception/tracking, core/perception/joint_history, the parameters, and the
 accuracy of the whole chain against the simulator's ground truth."""
 import math
 
@@ -7,11 +7,11 @@ import pytest
 import yaml
 
 from capsule_scene import distance_to_capsules, render_capsules
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_project
-from mvee_avoidance.core.joint_history import JointHistory
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
+from mvee_avoidance.core.perception.joint_history import JointHistory
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.core.perception_parameters import default_config_path, parameter_schema
-from mvee_avoidance.core.tracking import ObstacleTracker
+from mvee_avoidance.core.perception.parameters import default_config_path, parameter_schema
+from mvee_avoidance.core.perception.tracking import ObstacleTracker
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 IDENTITY = CameraExtrinsics.identity()
@@ -261,8 +261,8 @@ def sim_run():
     towards its goal posture; per frame the perception result next to the ground truth."""
     from mvee_avoidance import default_urdf_path
     from mvee_avoidance.core.geometry import segments_vs_primitives
-    from mvee_avoidance.core.kinematics import ArmModel
-    from mvee_avoidance.core.segmentation import (PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE,
+    from mvee_avoidance.core.geometry.kinematics import ArmModel
+    from mvee_avoidance.core.perception.segmentation import (PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE,
                                                   PIXEL_NO_READING, PIXEL_OUTSIDE_WORKSPACE,
                                                   PIXEL_ROBOT)
     from mvee_avoidance.sim.ground_truth import true_clearance
@@ -342,7 +342,7 @@ def clearance_errors(sim_run, occluded=False):
 
 
 def test_sim_clearance_is_never_optimistic_where_the_arm_hides_the_person(sim_run):
-    """Where the arm hides part of the person, what is behind it is filled in (core/segmentation):
+    """Where the arm hides part of the person, what is behind it is filled in (core/perception/segmentation):
     conservative by construction, never optimistic."""
     errors = clearance_errors(sim_run, occluded=True)
     assert errors.size >= 20

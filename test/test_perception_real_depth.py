@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from capsule_scene import distance_to_capsules
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_project
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 
 PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5])

@@ -18,10 +18,10 @@ from sensor_msgs.msg import Image
 from capsule_scene import render_capsules
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.bag_io import BagWriter, read_bag
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.tools import process_bag as pb
 
 IMAGE, INFO, JOINTS = 'camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states'
@@ -179,7 +179,7 @@ def test_the_camera_pose_in_either_form_places_the_obstacles_as_position_and_ori
         arm_frames, params_file, tmp_path, capsys):
     """--camera-pose x y z qx qy qz qw and x y z roll pitch yaw (perception_node's camera_pose)
     give the obstacles --camera-position/--camera-orientation give; a camera 0.3 m aside is used too."""
-    from mvee_avoidance.core.transforms import matrix_to_rpy, quaternion_to_matrix
+    from mvee_avoidance.core.geometry.transforms import matrix_to_rpy, quaternion_to_matrix
     bag = _write_bag(tmp_path / 'bag', arm_frames)
     position, orientation = pb.simulator_camera_pose()
     rpy = matrix_to_rpy(quaternion_to_matrix(orientation)).tolist()

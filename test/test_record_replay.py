@@ -27,11 +27,11 @@ from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.bag_io import BagWriter, bag_topics, read_bag
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools import process_bag as pb
 from mvee_avoidance.tools.record import DEFAULT_TOPICS, Recorder
@@ -111,7 +111,7 @@ class SimRecording:
 
 def _simulate(move_arm: bool) -> SimRecording:
     from mvee_avoidance.sim.config import load_sim_config
-    from mvee_avoidance.sim.human import people_from_config
+    from mvee_avoidance.sim.people import people_from_config
     from mvee_avoidance.sim.world import SimWorld
     config = load_sim_config()
     # Background frames of the empty scene first (perception learns its background from the

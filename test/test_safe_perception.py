@@ -11,15 +11,15 @@ import pytest
 
 from capsule_scene import distance_to_capsules, render_capsules
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet, segment_box, segment_capsule, segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception import PerceptionPipeline
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
-from mvee_avoidance.core.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone, ObstacleSegmenter,
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
+from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone, ObstacleSegmenter,
                                               classify_pixels)
-from mvee_avoidance.core.transforms import look_at_rotation
+from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 EYE = np.array([2.2, 1.0, 1.2])
@@ -61,7 +61,7 @@ def test_a_hand_next_to_a_link_keeps_its_pixels():
 
 
 def back_project_pixels(depth, mask):
-    from mvee_avoidance.core.camera import back_project
+    from mvee_avoidance.core.geometry.camera import back_project
     return back_project(depth, KINECT, CAMERA)[mask]
 
 

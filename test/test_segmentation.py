@@ -1,16 +1,16 @@
-"""core/segmentation: per-pixel tests, background model, self-filter, components."""
+"""core/perception/segmentation: per-pixel tests, background model, self-filter, components."""
 import cv2
 import numpy as np
 import pytest
 
 from capsule_scene import distance_to_capsules, render_capsules
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics, back_project
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
-from mvee_avoidance.core.segmentation import (
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
+from mvee_avoidance.core.perception.segmentation import (
     PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE, PIXEL_OBSTACLE, PIXEL_OUTSIDE_WORKSPACE,
     PIXEL_ROBOT, BackgroundModel, KeepOutZone, ObstacleSegmenter, classify_pixels, extract_component,
     label_components)
-from mvee_avoidance.core.transforms import look_at_rotation
+from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 SMALL = CameraIntrinsics(fx=80.0, fy=82.0, cx=31.5, cy=23.0, width=64, height=48)

@@ -11,7 +11,7 @@ import pybullet as p
 import pytest
 
 from mvee_avoidance.sim.config import NoiseConfig, load_sim_config
-from mvee_avoidance.sim.human import ScriptBuilder, Person
+from mvee_avoidance.sim.people import ScriptBuilder, Person
 from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, NORMAL_BANK_SIZE,
                                        DepthCamera, apply_sensor_model, axial_sigma, normal_bank,
                                        pose_from_look_at)

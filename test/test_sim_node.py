@@ -24,7 +24,7 @@ from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
 from mvee_avoidance.nodes.parameters import InvalidParameters
 from mvee_avoidance.nodes.sim_node import SimNode

@@ -15,7 +15,7 @@ import pytest
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_capsules, true_clearance
-from mvee_avoidance.sim.human import PART_NAMES, Person, ScriptBuilder, people_from_config
+from mvee_avoidance.sim.people import PART_NAMES, Person, ScriptBuilder, people_from_config
 from mvee_avoidance.sim.world import SimWorld
 
 KUKA = pybullet_data.getDataPath() + '/kuka_iiwa/model.urdf'

@@ -1,4 +1,4 @@
-"""core/skeleton and core/primitives: graph, spurs, branch ends, Douglas-Peucker, 3-D lift,
+"""core/perception/skeleton and core/perception/primitives: graph, spurs, branch ends, Douglas-Peucker, 3-D lift,
 capsules, their merging and the bounding box, each against an independent reference (the
 plain-numpy reference kept beside every numba kernel, brute force, closed forms)."""
 import cv2
@@ -7,18 +7,18 @@ import pytest
 from scipy import ndimage
 
 from capsule_scene import distance_to_capsules, render_capsules
-from mvee_avoidance.core import primitives, skeleton
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.perception import primitives, skeleton
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.core.primitives import (assemble_primitives, bounding_box, capsule_links,
+from mvee_avoidance.core.perception.primitives import (assemble_primitives, bounding_box, capsule_links,
                                             capsule_spans, chain_capsules, drop_contained_capsules,
                                             merge_capsules, skeleton_capsules, sphere_summary,
                                             split_spans_by_radius)
-from mvee_avoidance.core.skeleton import (douglas_peucker, extend_branch_ends, lift_pixels,
+from mvee_avoidance.core.perception.skeleton import (douglas_peucker, extend_branch_ends, lift_pixels,
                                           lift_skeleton, prune_spurs, skeleton_chains, skeleton_graph,
                                           window_median_depth)
-from mvee_avoidance.core.thinning import zhang_suen
+from mvee_avoidance.core.perception.thinning import zhang_suen
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 EIGHT = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]

@@ -1,13 +1,13 @@
-"""core/supervisor: hold or step, perception's "not ready", measured approach speeds."""
+"""core/control/supervisor: hold or step, perception's "not ready", measured approach speeds."""
 import numpy as np
 import pytest
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.mvee import controller_for
-from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.control import controller_for
+from mvee_avoidance.core.control.supervisor import Accepted, CommandSupervisor
 
 GOAL = np.array([0.0, -0.65, 0.45])
 Q0 = np.array([0.2, 0.4, 0.0, 0.8, 0.0, 0.3, 0.0])

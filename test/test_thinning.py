@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from skimage import data, filters, measure
 
-from mvee_avoidance.core.thinning import zhang_suen
+from mvee_avoidance.core.perception.thinning import zhang_suen
 
 DEPTH_FOREGROUND_MM = (0, 2500)       # foreground of a real depth frame: 0 < depth < 2500 mm
 

@@ -212,7 +212,7 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
     with SimWorld(config, urdf_path=urdf_path, people=people) as world:
         model = None
         if goal is not None:
-            from mvee_avoidance.core.kinematics import ArmModel
+            from mvee_avoidance.core.geometry.kinematics import ArmModel
             model = ArmModel.from_urdf(world.urdf_path)
             marker = p.createVisualShape(p.GEOM_SPHERE, radius=0.025, rgbaColor=list(_GOAL_COLOR),
                                          physicsClientId=world.client)

@@ -5,7 +5,7 @@ topics behind them arrive at different rates (all stamps in simulated seconds):
 
 * joint stream (joint_states): ``t_joint`` (T,), ``q`` (T, 7); the tool point (T, 3) and the
   distance to the goal (T,) are computed by the record itself from ``q`` with
-  :class:`mvee_avoidance.core.kinematics.ArmModel` (lazily, so appending stays cheap);
+  :class:`mvee_avoidance.core.geometry.kinematics.ArmModel` (lazily, so appending stays cheap);
 * controller stream (the controller's diagnostics), per robot segment S: perceived clearance
   (T2, S) (+inf where no obstacle is seen), control points x_i (T2, S, 3), control point
   forces F_i (T2, S, 3) N, priority weights W_i (T2, S, 3), the reaction force F_react (T2, 3) N,
@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.control.parameters import ControllerParameters
+from mvee_avoidance.core.validation import finite_array
 
 #: The goal counts as reached within this distance of the tool point (METHOD.md section 7), m:
 #: the controller's default goal_tolerance.
@@ -127,17 +128,6 @@ class _Stream:
         self._size = size
 
 
-def _vector(value, shape: tuple, name: str, allow_inf: bool = False) -> np.ndarray:
-    """float64 array of `shape`; NaN always rejected, +inf only when allow_inf."""
-    array = np.asarray(value, dtype=np.float64)
-    if array.shape != shape:
-        raise ValueError(f'{name} must have shape {shape}, got {array.shape}')
-    if allow_inf:
-        if np.isnan(array).any() or (array == -np.inf).any():
-            raise ValueError(f'{name} must not hold NaN or -inf (use +inf for "no obstacle"), got {array}')
-    elif not np.isfinite(array).all():
-        raise ValueError(f'{name} must be finite, got {array}')
-    return array
 
 
 def _json_number(value):
@@ -185,7 +175,7 @@ class EpisodeRecord:
     def __init__(self, goal, urdf_path=None, n_segments: int | None = None,
                  goal_tolerance: float = GOAL_TOLERANCE, protective_distance: float | None = None,
                  start_time: float | None = None, model=None, metadata: dict | None = None):
-        self.goal = _vector(goal, (3,), 'goal').copy()
+        self.goal = finite_array(goal, 'goal', (3,)).copy()
         self.goal.flags.writeable = False
         self.urdf_path = None if urdf_path is None else str(urdf_path)
         self._model = model
@@ -230,14 +220,14 @@ class EpisodeRecord:
         """The ArmModel used for tool points (loaded from urdf_path on first use)."""
         if self._model is None:
             from mvee_avoidance import default_urdf_path
-            from mvee_avoidance.core.kinematics import ArmModel
+            from mvee_avoidance.core.geometry.kinematics import ArmModel
             self._model = ArmModel.from_urdf(self.urdf_path or default_urdf_path())
         return self._model
 
     def append_joint(self, t: float, q) -> None:
         """Append one joint state: stamp t (s) and positions q (7,) rad, URDF joint order."""
         t = self._joint.check_stamp(t)
-        q = _vector(q, (7,), 'q')
+        q = finite_array(q, 'q', (7,))
         self._joint.append({'t': t, 'q': q})
 
     def append_control(self, t: float, clearance, control_points, forces, weights, reaction_force,
@@ -265,13 +255,13 @@ class EpisodeRecord:
         """
         t = self._control.check_stamp(t)
         s = self.n_segments
-        clearance = _vector(clearance, (s,), 'clearance', allow_inf=True)
-        control_points = _vector(control_points, (s, 3), 'control_points')
-        forces = _vector(forces, (s, 3), 'forces')
-        weights = _vector(weights, (s, 3), 'weights')
+        clearance = finite_array(clearance, 'clearance', (s,), allow_inf=True)
+        control_points = finite_array(control_points, 'control_points', (s, 3))
+        forces = finite_array(forces, 'forces', (s, 3))
+        weights = finite_array(weights, 'weights', (s, 3))
         if (weights < -1e-9).any() or (weights > 1.0 + 1e-9).any():
             raise ValueError(f'weights must lie in [0, 1], got {weights}')
-        reaction_force = _vector(reaction_force, (3,), 'reaction_force')
+        reaction_force = finite_array(reaction_force, 'reaction_force', (3,))
         if not isinstance(protective_stop, (bool, np.bool_)) and protective_stop not in (0, 1):
             raise ValueError(f'protective_stop must be a bool, got {protective_stop!r}')
         if isinstance(speed_scale, bool) or not isinstance(speed_scale, (int, float, np.integer, np.floating)) \
@@ -284,7 +274,7 @@ class EpisodeRecord:
     def append_truth(self, t: float, true_clearance) -> None:
         """Append one ground-truth sample: stamp t (s), true clearance (S,) m (+inf: nobody near)."""
         t = self._truth.check_stamp(t)
-        true_clearance = _vector(true_clearance, (self.n_segments,), 'true_clearance', allow_inf=True)
+        true_clearance = finite_array(true_clearance, 'true_clearance', (self.n_segments,), allow_inf=True)
         self._truth.append({'t': t, 'true_clearance': true_clearance})
 
     def mark_event(self, name: str, t: float) -> None:

@@ -26,14 +26,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
-from mvee_avoidance.core.kinematics import ArmModel
-from mvee_avoidance.core.mvee import controller_for
+from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.core.perception import PerceptionPipeline
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
-from mvee_avoidance.core.supervisor import CommandSupervisor
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
+from mvee_avoidance.core.control.supervisor import CommandSupervisor
 from mvee_avoidance.sim import ground_truth
 
 __all__ = ['ClosedLoop', 'EpisodeOutcome', 'LinkContact']

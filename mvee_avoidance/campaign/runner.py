@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mvee_avoidance.core.control.parameters import ControllerParameters
+
 __all__ = ['METHODS', 'episode', 'main', 'nominal_motion', 'run_campaign', 'summarise']
 
 #: Controller label -> ControllerParameters overrides.
@@ -42,7 +44,8 @@ METHODS = {
     'oracle': {'method': 'mvee'},     # MVEE fed the true capsules, no latency (diagnostic)
     'oracle_camera': {'method': 'mvee'},   # ... at the camera's rate and latency (diagnostic)
 }
-CONTROL_RATE = 500.0
+#: The physics rate: one physics step per control tick, at the controller's default rate.
+CONTROL_RATE = ControllerParameters().control_rate
 
 
 def _sim_config(noise: bool):
@@ -60,7 +63,7 @@ def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
     """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.campaign.scenes import Nominal
-    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
     config = config or _sim_config(noise=False)
     with SimWorld(config, people=[]) as world:
@@ -79,7 +82,7 @@ def build_scene(seed: int, kind: str | None = None, config=None, model=None):
     """The scene of ``seed`` for the package arm and the configured camera."""
     from mvee_avoidance import default_urdf_path
     from mvee_avoidance.campaign.scenes import make_scene
-    from mvee_avoidance.core.kinematics import ArmModel
+    from mvee_avoidance.core.geometry.kinematics import ArmModel
     from mvee_avoidance.sim.kinect import DepthCamera
     config = config or _sim_config(noise=True)
     model = model or ArmModel.from_urdf(config.world.urdf or default_urdf_path())
@@ -91,7 +94,7 @@ def build_scene(seed: int, kind: str | None = None, config=None, model=None):
 def episode(scene, method: str, config=None, perception_params=None, controller_overrides=None) -> dict:
     """Run one scene with one controller; the episode's outcome as a dict."""
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
-    from mvee_avoidance.core.controller_params import ControllerParameters
+    from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
     config = config or _sim_config(noise=True)
     params = ControllerParameters(**{**METHODS[method], **(controller_overrides or {})})
@@ -113,7 +116,7 @@ def _worker(task):
     seed, methods, kind, noise, perception_overrides, controller_overrides = task
     import warnings
     warnings.filterwarnings('ignore')
-    from mvee_avoidance.core.perception_parameters import PerceptionParameters
+    from mvee_avoidance.core.perception.parameters import PerceptionParameters
     config = _sim_config(noise)
     perception = PerceptionParameters.from_dict(perception_overrides) if perception_overrides else None
     try:

@@ -1,7 +1,7 @@
 """Seeded adversarial scenes: people who would touch the arm if it did not avoid them.
 
 A scene is a pure function of its seed: start pose, goal, and one to three scripted people
-(sim/human.py). Every person is aimed at the arm's *nominal* motion, the motion it makes with no
+(sim/people/). Every person is aimed at the arm's *nominal* motion, the motion it makes with no
 avoidance at all (the ``attraction_only`` controller in the same simulator, which does not look
 at the people, so it is exactly what the "no avoidance" run of the same scene does):
 
@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mvee_avoidance.sim.human import BodyDimensions, Person, PERSON_COLORS, ScriptBuilder, \
+from mvee_avoidance.sim.people import BodyDimensions, Person, PERSON_COLORS, ScriptBuilder, \
     stand_point_for_reach
 
 __all__ = ['KINDS', 'Nominal', 'Scene', 'make_scene', 'random_goal', 'random_start']

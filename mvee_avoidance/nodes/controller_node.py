@@ -5,7 +5,7 @@ PointCloud2 from perception_node; ``obstacle_source:=markers`` reads the ``mvee/
 MarkerArray instead) and ``goal_pose`` (geometry_msgs/PoseStamped, world frame). Each tick it
 recomputes every segment's distance to the latest primitives (predicted to the control time
 from their velocity) against the current joint state, runs one torque-iteration step of the
-control law (core/mvee.py) and publishes:
+control law (core/control/mvee.py) and publishes:
 
 - ``joint_commands`` (std_msgs/Float64MultiArray): joint positions, URDF joint order; the same
   positions, when their topics are set, as trajectory_msgs/JointTrajectory on
@@ -47,10 +47,10 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
-from mvee_avoidance.core.controller_params import ControllerParameters
-from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
-from mvee_avoidance.core.mvee import controller_for
-from mvee_avoidance.core.supervisor import Accepted, CommandSupervisor
+from mvee_avoidance.core.control.parameters import ControllerParameters
+from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
+from mvee_avoidance.core.control import controller_for
+from mvee_avoidance.core.control.supervisor import Accepted, CommandSupervisor
 from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
 from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard

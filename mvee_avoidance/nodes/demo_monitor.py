@@ -21,7 +21,7 @@ from std_msgs.msg import Float64MultiArray
 
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.analysis.episode import EpisodeRecord
-from mvee_avoidance.core.controller_params import ControllerParameters
+from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools.record import RELIABLE_IMAGE_QOS
 

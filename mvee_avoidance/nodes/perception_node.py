@@ -3,7 +3,7 @@
 Subscribes ``camera/depth/image_raw`` (16UC1 mm or 32FC1 m; newest frame only),
 ``camera/depth/camera_info`` and ``joint_states`` (for the robot self-filter, using the joint
 state nearest each image's stamp). For every frame it runs the core pipeline
-(core/perception.py: segmentation, Zhang-Suen skeleton, capsules and bounding box, tracking)
+(core/perception/pipeline.py: segmentation, Zhang-Suen skeleton, capsules and bounding box, tracking)
 and publishes, stamped with the image time:
 
 - ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in conversions.py; shown as is
@@ -62,13 +62,13 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions, default_urdf_path
-from mvee_avoidance.core.camera import CameraExtrinsics
-from mvee_avoidance.core.joint_history import JointHistory
-from mvee_avoidance.core.kinematics import ArmModel, with_segment_radii
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics
+from mvee_avoidance.core.perception.joint_history import JointHistory
+from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.parameter_schema import ParameterError
-from mvee_avoidance.core.perception_parameters import PerceptionParameters, parameter_schema
-from mvee_avoidance.core.segmentation import BackgroundModel
+from mvee_avoidance.core.perception.parameters import PerceptionParameters, parameter_schema
+from mvee_avoidance.core.perception.segmentation import BackgroundModel
 from mvee_avoidance.nodes.common import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, FrameStats, ProblemLog,
                                          image_intake_qos, run_node, take_waiting)
 from mvee_avoidance.nodes.camera_tf import CameraPoseSource, tf2_ros_module
@@ -146,9 +146,9 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
     ------
     ParameterError
         A wrong number of values or a quaternion whose norm is not 1 within
-        :data:`~mvee_avoidance.core.transforms.QUATERNION_NORM_TOLERANCE`.
+        :data:`~mvee_avoidance.core.geometry.transforms.QUATERNION_NORM_TOLERANCE`.
     """
-    from mvee_avoidance.core.transforms import QUATERNION_NORM_TOLERANCE, pose_from_values, unit_quaternion
+    from mvee_avoidance.core.geometry.transforms import QUATERNION_NORM_TOLERANCE, pose_from_values, unit_quaternion
     tolerance = QUATERNION_NORM_TOLERANCE
     pose = node.get('camera_pose') or ()
     if pose:
@@ -338,7 +338,7 @@ class PerceptionNode(Node):
 
     def _warm_up(self):
         """Compile (or load from numba's cache) the pipeline's kernels before the first frame."""
-        from mvee_avoidance.core.camera import CameraIntrinsics
+        from mvee_avoidance.core.geometry.camera import CameraIntrinsics
         intrinsics = CameraIntrinsics(60.0, 60.0, 40.0, 30.0, 80, 60)
         params = self.settings.perception.replace(background_frames=0, min_component_area=10)
         pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params)

@@ -49,9 +49,9 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance import conversions
-from mvee_avoidance.core.camera import CameraIntrinsics
+from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, STATE_QOS, ProblemLog, run_node
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
 from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard

@@ -12,10 +12,11 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from mvee_avoidance import package_file
+from mvee_avoidance.sim.config_reader import ConfigSection
+from mvee_avoidance.sim.people import validate_scenario_parameters
 
 SCENARIO_NAMES = ('paper', 'reach', 'walk', 'random')
 RENDERERS = ('tiny', 'analytic')
@@ -108,7 +109,7 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class ScenarioConfig:
-    """Which people move how. Each sub-dict is validated by mvee_avoidance.sim.human."""
+    """Which people move how. Each sub-dict is validated by mvee_avoidance.sim.people.scenarios."""
 
     names: tuple
     seed: int
@@ -128,82 +129,6 @@ class SimConfig:
     world: WorldConfig
     cameras: tuple
     scenario: ScenarioConfig
-
-
-# --------------------------------------------------------------------------------------------
-# Validation helpers
-# --------------------------------------------------------------------------------------------
-
-class _Section:
-    """Reads typed values out of one mapping, naming the key in every error."""
-
-    def __init__(self, data, where: str):
-        if not isinstance(data, dict):
-            raise ValueError(f'sim config: {where} must be a mapping, got {type(data).__name__}')
-        self.data = data
-        self.where = where
-        self.used = set()
-
-    def _name(self, key: str) -> str:
-        return f'{self.where}.{key}' if self.where else key
-
-    def raw(self, key: str):
-        if key not in self.data:
-            raise ValueError(f'sim config: {self._name(key)} is missing')
-        self.used.add(key)
-        return self.data[key]
-
-    def number(self, key: str, low=-math.inf, high=math.inf, low_open=False) -> float:
-        value = self.raw(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f'sim config: {self._name(key)} must be a finite number, got {value!r}')
-        if value < low or value > high or (low_open and value == low):
-            bound = '(' if low_open else '['
-            raise ValueError(f'sim config: {self._name(key)} must be in {bound}{low}, {high}], got {value!r}')
-        return float(value)
-
-    def integer(self, key: str, low: int, high: int) -> int:
-        value = self.raw(key)
-        if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-            raise ValueError(f'sim config: {self._name(key)} must be an integer in [{low}, {high}], got {value!r}')
-        return int(value)
-
-    def boolean(self, key: str) -> bool:
-        value = self.raw(key)
-        if not isinstance(value, bool):
-            raise ValueError(f'sim config: {self._name(key)} must be true or false, got {value!r}')
-        return value
-
-    def text(self, key: str, choices=None) -> str:
-        value = self.raw(key)
-        if not isinstance(value, str) or not value:
-            raise ValueError(f'sim config: {self._name(key)} must be a non-empty string, got {value!r}')
-        if choices is not None and value not in choices:
-            raise ValueError(f'sim config: {self._name(key)} must be one of {list(choices)}, got {value!r}')
-        return value
-
-    def vector(self, key: str, size: int, low=-math.inf, high=math.inf, value=None) -> tuple:
-        value = self.raw(key) if value is None else value
-        return _vector(value, size, self._name(key), low, high)
-
-    def section(self, key: str) -> '_Section':
-        return _Section(self.raw(key), self._name(key))
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise ValueError(f'sim config: unknown key(s) {unknown} in {self.where or "the top level"}')
-
-
-def _vector(value, size: int, name: str, low=-math.inf, high=math.inf) -> tuple:
-    if not isinstance(value, (list, tuple)) or len(value) != size:
-        raise ValueError(f'sim config: {name} must be a list of {size} numbers, got {value!r}')
-    for item in value:
-        if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
-            raise ValueError(f'sim config: {name} must hold finite numbers, got {value!r}')
-        if not low <= item <= high:
-            raise ValueError(f'sim config: {name} values must be in [{low}, {high}], got {value!r}')
-    return tuple(float(v) for v in value)
 
 
 #: Mappings an override replaces instead of merging into.
@@ -242,7 +167,7 @@ def _merge_cameras(base_cameras: list, cameras: list) -> list:
 # Section parsers
 # --------------------------------------------------------------------------------------------
 
-def _parse_physics(s: _Section) -> PhysicsConfig:
+def _parse_physics(s: ConfigSection) -> PhysicsConfig:
     config = PhysicsConfig(
         rate_hz=s.number('rate_hz', 10.0, 10000.0),
         gravity=s.vector('gravity', 3, -100.0, 100.0),
@@ -256,7 +181,7 @@ def _parse_physics(s: _Section) -> PhysicsConfig:
     return config
 
 
-def _parse_world(s: _Section) -> WorldConfig:
+def _parse_world(s: ConfigSection) -> WorldConfig:
     urdf = s.raw('urdf')
     if urdf is not None and (not isinstance(urdf, str) or not urdf):
         raise ValueError(f'sim config: world.urdf must be null or a path, got {urdf!r}')
@@ -272,7 +197,7 @@ def _parse_world(s: _Section) -> WorldConfig:
     if not isinstance(raw_boxes, list):
         raise ValueError(f'sim config: world.static_boxes must be a list, got {raw_boxes!r}')
     for index, raw in enumerate(raw_boxes):
-        box = _Section(raw, f'world.static_boxes[{index}]')
+        box = ConfigSection(raw, f'world.static_boxes[{index}]')
         boxes.append(StaticBox(box.vector('center', 3), box.vector('half_extents', 3, 1e-4, 100.0),
                                box.vector('rpy', 3, -10.0, 10.0)))
         box.finish()
@@ -289,7 +214,7 @@ def _parse_world(s: _Section) -> WorldConfig:
     return config
 
 
-def _parse_noise(s: _Section) -> NoiseConfig:
+def _parse_noise(s: ConfigSection) -> NoiseConfig:
     config = NoiseConfig(
         enabled=s.boolean('enabled'),
         axial=s.vector('axial', 3, 0.0, 10.0),
@@ -305,7 +230,7 @@ def _parse_noise(s: _Section) -> NoiseConfig:
     return config
 
 
-def _parse_camera(s: _Section) -> CameraConfig:
+def _parse_camera(s: ConfigSection) -> CameraConfig:
     width = s.integer('width', 1, 8192)
     height = s.integer('height', 1, 8192)
     fov = s.vector('fov_deg', 2, 1.0, 170.0)
@@ -330,7 +255,7 @@ def _parse_camera(s: _Section) -> CameraConfig:
         raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip {[near, far]}')
     pose = s.section('pose')
     if 'eye' in pose.data:
-        from mvee_avoidance.core.transforms import look_at_rotation, matrix_to_quaternion
+        from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion
         try:
             position = pose.vector('eye', 3)
             quaternion = matrix_to_quaternion(look_at_rotation(position, pose.vector('target', 3),
@@ -360,7 +285,7 @@ def _parse_camera(s: _Section) -> CameraConfig:
     return config
 
 
-def _parse_scenario(s: _Section) -> ScenarioConfig:
+def _parse_scenario(s: ConfigSection) -> ScenarioConfig:
     names = s.raw('name')
     names = [names] if isinstance(names, str) else names
     if not isinstance(names, list) or not names or any(n not in SCENARIO_NAMES for n in names):
@@ -381,18 +306,17 @@ def _parse_scenario(s: _Section) -> ScenarioConfig:
     )
     s.finish()
     # Validate the motion parameters now, so a bad value fails at load time, not mid-run.
-    from mvee_avoidance.sim.human import validate_scenario_parameters
     validate_scenario_parameters(config)
     return config
 
 
 def parse_sim_config(data: dict) -> SimConfig:
     """Validate a complete settings mapping (all keys present) into a SimConfig."""
-    top = _Section(data, '')
+    top = ConfigSection(data, '')
     cameras_raw = top.raw('cameras')
     if not isinstance(cameras_raw, list) or not cameras_raw:
         raise ValueError('sim config: cameras must be a non-empty list')
-    cameras = tuple(_parse_camera(_Section(c, f'cameras[{i}]')) for i, c in enumerate(cameras_raw))
+    cameras = tuple(_parse_camera(ConfigSection(c, f'cameras[{i}]')) for i, c in enumerate(cameras_raw))
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):
         raise ValueError(f'sim config: camera names must be unique, got {names}')
@@ -419,7 +343,7 @@ def default_camera() -> CameraConfig:
     cameras = data.get('cameras') if isinstance(data, dict) else None
     if not isinstance(cameras, list) or not cameras or not isinstance(cameras[0], dict):
         raise ValueError(f'sim config: {default_config_path()} has no cameras[0]')
-    return _parse_camera(_Section(cameras[0], 'cameras[0]'))
+    return _parse_camera(ConfigSection(cameras[0], 'cameras[0]'))
 
 
 def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
@@ -450,13 +374,3 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
             raise ValueError('sim config: overrides must be a dict')
         data = _deep_merge(data, overrides)
     return parse_sim_config(data)
-
-
-def as_float_array(value, shape: tuple, name: str) -> np.ndarray:
-    """float64 copy of `value` with the given shape and finite values, else ValueError."""
-    array = np.array(value, dtype=np.float64)
-    if array.shape != shape:
-        raise ValueError(f'{name} must have shape {shape}, got {array.shape}')
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f'{name} must be finite, got {array}')
-    return array

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from mvee_avoidance.sim.human import PART_NAMES, Capsules
+from mvee_avoidance.sim.people import PART_NAMES, Capsules
 
 
 @dataclass(frozen=True)

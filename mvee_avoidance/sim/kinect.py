@@ -38,9 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from mvee_avoidance.core.transforms import look_at_rotation, matrix_to_quaternion, quaternion_to_matrix
+from mvee_avoidance.core.geometry.camera import CameraIntrinsics
+from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, quaternion_to_matrix
 from mvee_avoidance.sim import _sensor_kernels as _kernels
-from mvee_avoidance.sim.config import CameraConfig, NoiseConfig, as_float_array
+from mvee_avoidance.core.validation import finite_array
+from mvee_avoidance.sim.config import CameraConfig, NoiseConfig
 
 #: Per-pixel ground-truth labels.
 LABEL_NONE = 0
@@ -62,40 +64,7 @@ def pose_from_look_at(eye, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.n
     return np.asarray(eye, dtype=np.float64).copy(), matrix_to_quaternion(rotation)
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics: image size (pixels), focal lengths and principal point (pixels)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    @property
-    def K(self) -> np.ndarray:
-        """(3, 3) camera matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def camera_info(self, frame_id: str = '') -> dict:
-        """The fields of a sensor_msgs/CameraInfo for this (distortion-free) camera."""
-        return {
-            'frame_id': frame_id, 'width': self.width, 'height': self.height,
-            'distortion_model': 'plumb_bob', 'd': [0.0] * 5,
-            'k': [self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0],
-            'r': [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            'p': [self.fx, 0.0, self.cx, 0.0, 0.0, self.fy, self.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        }
-
-    @property
-    def fov_deg(self) -> tuple[float, float]:
-        """Horizontal and vertical field of view (degrees) for a centred principal point."""
-        return (math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx))),
-                math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))))
-
-
-def opengl_projection(intrinsics: Intrinsics, near: float, far: float) -> np.ndarray:
+def opengl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> np.ndarray:
     """(4, 4) OpenGL projection that makes TinyRenderer's pixel (u, v) sample ray K^-1 (u, v, 1).
 
     Derivation: in the OpenGL eye frame (x right, y up, looking down -z) a point at depth z has
@@ -278,7 +247,8 @@ class DepthCamera:
         self.config = config
         self.name = config.name
         self.frame_id = config.frame_id
-        self.intrinsics = Intrinsics(config.width, config.height, config.fx, config.fy, config.cx, config.cy)
+        self.intrinsics = CameraIntrinsics(fx=config.fx, fy=config.fy, cx=config.cx, cy=config.cy,
+                                           width=config.width, height=config.height)
         self.near, self.far = config.near_clip, config.far_clip
         self.min_range, self.max_range = config.min_range, config.max_range
         self.rate_hz = config.rate_hz
@@ -293,8 +263,8 @@ class DepthCamera:
     # -- pose -------------------------------------------------------------------------------
     def set_pose(self, position, quaternion) -> None:
         """Move the optical frame: position (3,) m and quaternion (x, y, z, w) in the world."""
-        self.position = as_float_array(position, (3,), 'camera position')
-        self.quaternion = as_float_array(quaternion, (4,), 'camera quaternion (x, y, z, w)')
+        self.position = finite_array(position, 'camera position', (3,), copy=True)
+        self.quaternion = finite_array(quaternion, 'camera quaternion (x, y, z, w)', (4,), copy=True)
         self.rotation = quaternion_to_matrix(self.quaternion)
         self._view = opengl_view(self.rotation, self.position)
         self._view_list = self._view.T.reshape(-1).tolist()
@@ -358,8 +328,8 @@ class DepthCamera:
             if not (0 <= u0 and 0 <= v0 and width > 0 and height > 0 and u0 + width <= full_w
                     and v0 + height <= full_h):
                 raise ValueError(f'render window {window} must lie inside the {full_w}x{full_h} image')
-            sub = Intrinsics(width, height, self.intrinsics.fx, self.intrinsics.fy,
-                             self.intrinsics.cx - u0, self.intrinsics.cy - v0)
+            sub = CameraIntrinsics(fx=self.intrinsics.fx, fy=self.intrinsics.fy, cx=self.intrinsics.cx - u0,
+                                   cy=self.intrinsics.cy - v0, width=width, height=height)
             projection = opengl_projection(sub, self.near, self.far).T.reshape(-1).tolist()
         _, _, _, buffer, segmentation = p.getCameraImage(
             width, height, viewMatrix=self._view_list, projectionMatrix=projection,

@@ -24,8 +24,9 @@ import pybullet as p
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.sim import raycast
 from mvee_avoidance.sim._raycast_kernels import compose as _compose
-from mvee_avoidance.sim.config import SimConfig, as_float_array, load_sim_config
-from mvee_avoidance.sim.human import Person, people_from_config
+from mvee_avoidance.core.validation import finite_array
+from mvee_avoidance.sim.config import SimConfig, load_sim_config
+from mvee_avoidance.sim.people import Person, people_from_config
 from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, DepthCamera,
                                        DepthFrame, apply_sensor_model)
 
@@ -455,11 +456,11 @@ class SimWorld:
     # -- static scenery -----------------------------------------------------------------------
     def add_static_box(self, center, half_extents, rpy=(0.0, 0.0, 0.0), color=BOX_COLOR) -> int:
         """Add a static box (collides with the arm, labelled static). Returns its body id."""
-        center = as_float_array(center, (3,), 'box center')
-        half = as_float_array(half_extents, (3,), 'box half_extents')
+        center = finite_array(center, 'box center', (3,), copy=True)
+        half = finite_array(half_extents, 'box half_extents', (3,), copy=True)
         if np.any(half <= 0):
             raise ValueError(f'box half_extents must be > 0, got {half}')
-        body = _create_box(self._client, center, half, as_float_array(rpy, (3,), 'box rpy'), color)
+        body = _create_box(self._client, center, half, finite_array(rpy, 'box rpy', (3,), copy=True), color)
         self.static_bodies.append(body)
         self._extra_boxes.append((center, half, np.asarray(rpy, dtype=np.float64), color))
         self._static_version += 1

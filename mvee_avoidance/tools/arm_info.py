@@ -10,7 +10,7 @@ import sys
 import numpy as np
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.kinematics import ArmModel
+from mvee_avoidance.core.geometry.kinematics import ArmModel
 
 
 def main(args=None) -> int:

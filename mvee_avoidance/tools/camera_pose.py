@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from mvee_avoidance.core.transforms import look_at_rotation, matrix_to_quaternion, matrix_to_rpy
+from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, matrix_to_rpy
 
 
 def look_at_pose(position, look_at, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

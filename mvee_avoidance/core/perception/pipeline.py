@@ -2,17 +2,17 @@
 
     depth (H, W) metres
       -> segmentation (range, background, depth edges, workspace box, robot self-filter,
-         opening, 8-connected components, A_min)                     core/segmentation
-      -> per obstacle: Zhang-Suen skeleton of its mask               core/thinning
-      -> skeleton graph, spur pruning, branch ends, Douglas-Peucker  core/skeleton
-      -> lift to 3-D with radii (median depth, distance transform)   core/skeleton
+         opening, 8-connected components, A_min)                     core/perception/segmentation
+      -> per obstacle: Zhang-Suen skeleton of its mask               core/perception/thinning
+      -> skeleton graph, spur pruning, branch ends, Douglas-Peucker  core/perception/skeleton
+      -> lift to 3-D with radii (median depth, distance transform)   core/perception/skeleton
       -> capsules per polyline segment (split where the radius spreads,
-         axes fitted to their spans), bounding box                   core/primitives
-      -> ids and velocities across frames                            core/tracking
-      -> occlusion shadows: what each obstacle may hide behind itself  core/occlusion
+         axes fitted to their spans), bounding box                   core/perception/primitives
+      -> ids and velocities across frames                            core/perception/tracking
+      -> occlusion shadows: what each obstacle may hide behind itself  core/perception/occlusion
 
 No ROS here: perception_node wraps :class:`PerceptionPipeline` (and feeds ``robot_segments``
-from the joint state nearest the image stamp, see core/joint_history).
+from the joint state nearest the image stamp, see core/perception/joint_history).
 """
 from __future__ import annotations
 
@@ -23,18 +23,18 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from mvee_avoidance.core.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
-from mvee_avoidance.core.perception_parameters import PerceptionParameters
-from mvee_avoidance.core.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
+from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
+from mvee_avoidance.core.geometry.distance import PrimitiveSet
+from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.perception.parameters import PerceptionParameters
+from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
                                             assemble_primitives, bounding_box, skeleton_capsules)
-from mvee_avoidance.core.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
+from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
                                               ObstacleSegmenter, SegmentationResult, as_robot_segments,
                                               extract_component)
-from mvee_avoidance.core.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
-from mvee_avoidance.core.thinning import zhang_suen
-from mvee_avoidance.core.tracking import ObstacleTracker
+from mvee_avoidance.core.perception.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
+from mvee_avoidance.core.perception.thinning import zhang_suen
+from mvee_avoidance.core.perception.tracking import ObstacleTracker
 
 __all__ = ['ObstacleModel', 'PerceptionPipeline', 'PerceptionResult', 'PerceptionParameters',
            'STAGES', 'model_obstacle']
@@ -82,7 +82,7 @@ class PerceptionResult:
         The image stamp, seconds.
     primitives : PrimitiveSet
         Every obstacle's capsules, then the capsules of what the arm may hide of each
-        (``occlusion_fill``) and the rungs of their occlusion shadows (core/occlusion.py), both
+        (``occlusion_fill``) and the rungs of their occlusion shadows (core/perception/occlusion.py), both
         marked ``capsule_assumed``, then (``emit_bounding_boxes``) one box per obstacle;
         ``obstacle_id`` holds the track ids.
     obstacle_ids : numpy.ndarray, shape (K,), int64
@@ -166,7 +166,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     Parameters
     ----------
     crop : ComponentCrop
-        The obstacle's masks and depth (:func:`~mvee_avoidance.core.segmentation.extract_component`).
+        The obstacle's masks and depth (:func:`~mvee_avoidance.core.perception.segmentation.extract_component`).
         ``crop.mask`` is thinned; the half-widths w_s are the distance transform of
         ``crop.extent`` (**choice**: occluders and the image border must not make the obstacle
         thinner than it is); d_s comes from ``crop.depth``.
@@ -231,7 +231,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # neighbouring capsules while every lifted sphere stays inside a capsule and each merged
     # capsule (radius R) stays within max(MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO R) of the ones it
     # replaces, absorbing contained capsules on the way (**choice**: a person is a few tens of
-    # capsules instead of up to a hundred); see core/primitives.merge_capsules.
+    # capsules instead of up to a hundred); see core/perception/primitives.merge_capsules.
     capsule_a, capsule_b, capsule_r = skeleton_capsules(
         points, radii, offsets, nodes, vertices, params.capsule_radius_spread,
         params.capsule_radius_spread_ratio, params.capsule_min_span, params.fit_capsule_axes,
@@ -267,7 +267,7 @@ class PerceptionPipeline:
     arm : kinematics.ArmModel, optional
         The arm the self-filter removes: its fixed parts (``base_capsules``) are removed from
         every frame and, with ``params.keep_out``, its reach sphere is the keep-out zone
-        (:class:`~mvee_avoidance.core.segmentation.KeepOutZone`). None: neither (a camera with
+        (:class:`~mvee_avoidance.core.perception.segmentation.KeepOutZone`). None: neither (a camera with
         no arm in view).
 
     Notes
@@ -362,7 +362,7 @@ class PerceptionPipeline:
                                      self.params.occlusion_fill if radii.size else 0.0, thickness)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
-            # what is seen and what the arm may hide of it, modelled apart (core/segmentation.py)
+            # what is seen and what the arm may hide of it, modelled apart (core/perception/segmentation.py)
             model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params, timings)
             if model is not None:
                 models.append(model)
@@ -385,7 +385,7 @@ class PerceptionPipeline:
         capsules += [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
                      for i, m in zip(update.ids, hidden_models) if m is not None]
         if models and self.params.occlusion_depth > 0.0:
-            # what the obstacles may hide behind themselves (core/occlusion.py), all in one call;
+            # what the obstacles may hide behind themselves (core/perception/occlusion.py), all in one call;
             # the shadow of a capsule hiding part of the arm reaches past it
             own_a = np.concatenate([c[1] for c in capsules])
             own_b = np.concatenate([c[2] for c in capsules])

@@ -6,7 +6,7 @@ Two layers live here:
   segment, cuboid, cylinder, capsule), which validate their input and are the reference;
 - the batched query :func:`segments_vs_primitives` (every robot segment against every
   primitive of a :class:`PrimitiveSet`), the controller's hot path. Its numba kernel lives in
-  :mod:`mvee_avoidance.core._geometry_kernels`, which is imported (and JIT-compiled, or loaded
+  :mod:`mvee_avoidance.core.geometry._distance_kernels`, which is imported (and JIT-compiled, or loaded
   from numba's on-disk cache) on the first batched call, not when this module is imported.
 
 Conventions: float64 arrays, metres. A ``rotation`` is a proper rotation matrix (orthonormal to
@@ -23,6 +23,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from mvee_avoidance.core.validation import finite_array, nonnegative, positive, shape_text
+
+__all__ = ['TINY_LENGTH', 'PARALLEL_SIN_SQUARED', 'TIE_TOLERANCE', 'ROTATION_TOLERANCE',
+           'segment_segment', 'point_box', 'segment_box', 'point_capsule', 'segment_capsule',
+           'point_cylinder', 'superquadric_inside_outside', 'cuboid_inside_outside',
+           'cylinder_inside_outside', 'PrimitiveSet', 'Clearances', 'segments_vs_primitives',
+           'cap_boxes', 'warm_up']
 
 # Below this length (metres) a segment counts as a point and a distance as zero (where a
 # direction has to be derived from it). Far below any size the perception or the arm produce.
@@ -46,38 +53,12 @@ _UP = np.array([0.0, 0.0, 1.0])
 # input validation
 # --------------------------------------------------------------------------------------------
 
-def _as_float_array(value, name: str, shape: tuple) -> np.ndarray:
-    """``value`` as a finite float64 array of ``shape`` (None = any size on that axis)."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{name} must be a numeric array of shape {_shape_text(shape)}') from exc
-    if array.ndim != len(shape) or any(
-            want is not None and got != want for got, want in zip(array.shape, shape)):
-        raise ValueError(f'{name} must have shape {_shape_text(shape)}, got {array.shape}')
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f'{name} must be finite, got NaN or infinity')
-    return array
 
 
-def _shape_text(shape: tuple) -> str:
-    names = iter('NMK')
-    return '(' + ', '.join(next(names) if n is None else str(n) for n in shape) + (
-        ',)' if len(shape) == 1 else ')')
 
 
-def _as_nonnegative(value, name: str) -> float:
-    scalar = _as_float_array(value, name, ())
-    if scalar < 0.0:
-        raise ValueError(f'{name} must be >= 0, got {float(scalar)}')
-    return float(scalar)
 
 
-def _as_positive(value, name: str) -> float:
-    scalar = _as_float_array(value, name, ())
-    if scalar <= 0.0:
-        raise ValueError(f'{name} must be > 0, got {float(scalar)}')
-    return float(scalar)
 
 
 def _check_rotations(rotations: np.ndarray, name: str) -> None:
@@ -95,13 +76,13 @@ def _check_rotations(rotations: np.ndarray, name: str) -> None:
 
 
 def _as_rotation(value, name: str = 'rotation') -> np.ndarray:
-    rotation = _as_float_array(value, name, (3, 3))
+    rotation = finite_array(value, name, (3, 3))
     _check_rotations(rotation, name)
     return rotation
 
 
 def _as_half_extents(value, name: str = 'half_extents') -> np.ndarray:
-    half_extents = _as_float_array(value, name, (3,))
+    half_extents = finite_array(value, name, (3,))
     if np.any(half_extents < 0.0):
         raise ValueError(f'{name} must be >= 0, got {half_extents}')
     return half_extents
@@ -201,10 +182,10 @@ def segment_segment(p1, q1, p2, q2):
     c1, c2 : numpy.ndarray, shape (3,)
         The closest points on segment 1 and segment 2; ``|c1 - c2| == distance``.
     """
-    p1 = _as_float_array(p1, 'p1', (3,))
-    q1 = _as_float_array(q1, 'q1', (3,))
-    p2 = _as_float_array(p2, 'p2', (3,))
-    q2 = _as_float_array(q2, 'q2', (3,))
+    p1 = finite_array(p1, 'p1', (3,))
+    q1 = finite_array(q1, 'q1', (3,))
+    p2 = finite_array(p2, 'p2', (3,))
+    q2 = finite_array(q2, 'q2', (3,))
     return _segment_segment(p1, q1, p2, q2)
 
 
@@ -273,8 +254,8 @@ def point_box(p, center, rotation, half_extents, return_normal: bool = False):
         Only if ``return_normal``: unit vector from the box to the point outside
         (``(p - closest) / distance``), the nearest face's outward normal inside.
     """
-    p = _as_float_array(p, 'p', (3,))
-    center = _as_float_array(center, 'center', (3,))
+    p = finite_array(p, 'p', (3,))
+    center = finite_array(center, 'center', (3,))
     rotation = _as_rotation(rotation)
     half_extents = _as_half_extents(half_extents)
     signed, closest, normal = _point_box_local(rotation.T @ (p - center), half_extents)
@@ -384,9 +365,9 @@ def segment_box(p, q, center, rotation, half_extents, return_normal: bool = Fals
         Only if ``return_normal``: ``(c_segment - c_box) / distance`` when separated, the
         outward normal of the face at ``c_box`` when touching or overlapping.
     """
-    p = _as_float_array(p, 'p', (3,))
-    q = _as_float_array(q, 'q', (3,))
-    center = _as_float_array(center, 'center', (3,))
+    p = finite_array(p, 'p', (3,))
+    q = finite_array(q, 'q', (3,))
+    center = finite_array(center, 'center', (3,))
     rotation = _as_rotation(rotation)
     half_extents = _as_half_extents(half_extents)
     signed, x, y, normal = _segment_box_local(
@@ -443,10 +424,10 @@ def point_capsule(p, a, b, radius):
         Unit outward surface normal there (from the axis towards p; when p is on the axis a
         fixed perpendicular to the axis, or +z for a sphere's center).
     """
-    p = _as_float_array(p, 'p', (3,))
-    a = _as_float_array(a, 'a', (3,))
-    b = _as_float_array(b, 'b', (3,))
-    radius = _as_nonnegative(radius, 'radius')
+    p = finite_array(p, 'p', (3,))
+    a = finite_array(a, 'a', (3,))
+    b = finite_array(b, 'b', (3,))
+    radius = nonnegative(radius, 'radius')
     axis = b - a
     on_axis = a + _point_segment_parameter(p, a, axis) * axis
     normal = _capsule_direction(p - on_axis, None, axis)
@@ -479,11 +460,11 @@ def segment_capsule(p, q, a, b, radius, return_normal: bool = False):
         from the capsule to ``c_segment``; when ``c_segment`` lies on the axis, perpendicular to
         both segment and axis (or another fixed perpendicular if they are parallel).
     """
-    p = _as_float_array(p, 'p', (3,))
-    q = _as_float_array(q, 'q', (3,))
-    a = _as_float_array(a, 'a', (3,))
-    b = _as_float_array(b, 'b', (3,))
-    radius = _as_nonnegative(radius, 'radius')
+    p = finite_array(p, 'p', (3,))
+    q = finite_array(q, 'q', (3,))
+    a = finite_array(a, 'a', (3,))
+    b = finite_array(b, 'b', (3,))
+    radius = nonnegative(radius, 'radius')
     distance, on_segment, on_axis = _segment_segment(p, q, a, b)
     normal = _capsule_direction(on_segment - on_axis, q - p, b - a)
     result = (distance - radius, on_segment, on_axis + radius * normal)
@@ -518,11 +499,11 @@ def point_cylinder(p, center, rotation, radius, half_length):
         Unit vector from the cylinder to p outside; the outward normal of the nearest side or
         cap inside (on the axis, the side direction ``rotation[:, 0]``).
     """
-    p = _as_float_array(p, 'p', (3,))
-    center = _as_float_array(center, 'center', (3,))
+    p = finite_array(p, 'p', (3,))
+    center = finite_array(center, 'center', (3,))
     rotation = _as_rotation(rotation)
-    radius = _as_nonnegative(radius, 'radius')
-    half_length = _as_nonnegative(half_length, 'half_length')
+    radius = nonnegative(radius, 'radius')
+    half_length = nonnegative(half_length, 'half_length')
     local = rotation.T @ (p - center)
     rho = float(np.hypot(local[0], local[1]))
     radial = local[:2] / rho if rho > TINY_LENGTH else np.array([1.0, 0.0])
@@ -552,10 +533,10 @@ def point_cylinder(p, center, rotation, radius, half_length):
 # --------------------------------------------------------------------------------------------
 
 def _local_ratios(points, center, rotation, abc):
-    points = _as_float_array(points, 'points', (None, 3))
-    center = _as_float_array(center, 'center', (3,))
+    points = finite_array(points, 'points', (None, 3))
+    center = finite_array(center, 'center', (3,))
     rotation = _as_rotation(rotation)
-    abc = _as_float_array(abc, 'abc', (3,))
+    abc = finite_array(abc, 'abc', (3,))
     if np.any(abc <= 0.0):
         raise ValueError(f'abc (half-axes a, b, c) must be > 0, got {abc}')
     return np.abs((points - center) @ rotation) / abc
@@ -588,8 +569,8 @@ def superquadric_inside_outside(points, center, rotation, abc, e1, e2):
         F at each point (dimensionless, >= 0; may be inf far outside).
     """
     ratios = _local_ratios(points, center, rotation, abc)
-    e1 = _as_positive(e1, 'e1')
-    e2 = _as_positive(e2, 'e2')
+    e1 = positive(e1, 'e1')
+    e2 = positive(e2, 'e2')
     u, v, w = ratios.T
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
         # (u^(2/e2) + v^(2/e2))^(e2/e1) = s^(2/e1) ((u/s)^(2/e2) + (v/s)^(2/e2))^(e2/e1), s = max
@@ -626,7 +607,7 @@ def cylinder_inside_outside(points, center, rotation, abc):
 # --------------------------------------------------------------------------------------------
 
 def _frozen_array(value, name, shape, dtype=np.float64) -> np.ndarray:
-    array = np.array(_as_float_array(value, name, shape), dtype=dtype, order='C')
+    array = np.array(finite_array(value, name, shape), dtype=dtype, order='C')
     array.flags.writeable = False
     return array
 
@@ -658,7 +639,7 @@ class PrimitiveSet:
         by default: the box as it is). See :func:`segments_vs_primitives`.
     capsule_assumed : numpy.ndarray of bool, shape (Nc,)
         True for capsules perception assumes rather than sees (the occlusion shadows of
-        core/occlusion.py); they count as obstacles like any other, and the messages mark them
+        core/perception/occlusion.py); they count as obstacles like any other, and the messages mark them
         (conversions: hidden capsules). Default: all False.
     """
 
@@ -790,7 +771,7 @@ _KERNEL_INPUT_ERRORS = {
 
 
 def _as_float64(value, name: str, shape: tuple) -> np.ndarray:
-    """Like _as_float_array but without the finiteness pass, and always a writeable
+    """Like validation.finite_array but without the finiteness pass, and always a writeable
     C-contiguous float64 array: the one array type the kernel is compiled for (a read-only or
     strided array would make numba compile a second specialisation in the control loop)."""
     if not (type(value) is np.ndarray and value.dtype == np.float64
@@ -799,17 +780,17 @@ def _as_float64(value, name: str, shape: tuple) -> np.ndarray:
             value = np.array(value, dtype=np.float64, order='C')
         except (TypeError, ValueError) as exc:
             raise ValueError(f'{name} must be a numeric array of shape '
-                             f'{_shape_text(shape)}') from exc
+                             f'{shape_text(shape)}') from exc
     if value.ndim != len(shape) or any(
             want is not None and got != want for got, want in zip(value.shape, shape)):
-        raise ValueError(f'{name} must have shape {_shape_text(shape)}, got {value.shape}')
+        raise ValueError(f'{name} must have shape {shape_text(shape)}, got {value.shape}')
     return value
 
 
 def _kernels():
     # Imported on first use so that importing this module needs neither numba nor a compile.
-    from mvee_avoidance.core import _geometry_kernels
-    return _geometry_kernels
+    from mvee_avoidance.core.geometry import _distance_kernels
+    return _distance_kernels
 
 
 def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: PrimitiveSet) -> Clearances:
