@@ -7,7 +7,7 @@ import pytest
 from scipy import ndimage
 
 from capsule_scene import distance_to_capsules, render_capsules
-from mvee_avoidance.core.perception import primitives, skeleton
+from mvee_avoidance.core.perception import _primitives_kernels, _skeleton_kernels, primitives, skeleton
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
@@ -453,7 +453,7 @@ def reference_graph(image):
     graph = skeleton.SkeletonGraph(kind.astype(np.int64), np.column_stack([rows - 1, cols - 1]), offsets,
                                    nodes.astype(np.int64).reshape(-1, 2))
     a, z = graph.branch_nodes.T
-    artefact = ((a >= 0) & (a == z) & (np.diff(offsets) - 2 < skeleton._MIN_LOOP_INTERIOR)
+    artefact = ((a >= 0) & (a == z) & (np.diff(offsets) - 2 < _skeleton_kernels._MIN_LOOP_INTERIOR)
                 & (graph.node_kind[np.maximum(a, 0)] == skeleton.NODE_JUNCTION))
     return skeleton._rebuild_reference(graph, ~artefact)
 
@@ -523,7 +523,7 @@ def test_symmetric_eigen3_against_numpy():
     for _ in range(50):
         m = rng.normal(size=(3, 3))
         m = m @ m.T
-        values, vectors = primitives._symmetric_eigen3(m)
+        values, vectors = _primitives_kernels._symmetric_eigen3(m)
         np.testing.assert_allclose(values, np.linalg.eigvalsh(m)[::-1], rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(m @ vectors, vectors * values, atol=1e-9)
         np.testing.assert_allclose(vectors.T @ vectors, np.eye(3), atol=1e-12)

@@ -40,7 +40,7 @@ import pybullet as p
 
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, quaternion_to_matrix
-from mvee_avoidance.sim import _sensor_kernels as _kernels
+from mvee_avoidance.sim import _kinect_kernels as _kernels
 from mvee_avoidance.core.validation import finite_array
 from mvee_avoidance.sim.config import CameraConfig, NoiseConfig
 
