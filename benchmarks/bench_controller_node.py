@@ -34,9 +34,9 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Float64MultiArray
 from sensor_msgs.msg import PointCloud2
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import COMMAND_QOS, STATE_QOS
 seconds = float(sys.argv[1])
 rng = np.random.default_rng(0)
 a = rng.uniform([0.3, -0.6, 0.0], [0.7, 0.2, 0.9], size=(10, 3))

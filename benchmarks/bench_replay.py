@@ -43,7 +43,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
 def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:
     """A simulated recording like ``mvee_record`` of sim_node would write (see the docstring)."""
     from sensor_msgs.msg import Image
-    from mvee_avoidance import conversions
+    from mvee_avoidance.ros import conversions
     from mvee_avoidance.bag_io import BagWriter
     from mvee_avoidance.core.geometry.camera import CameraIntrinsics
     from mvee_avoidance.sim.config import load_sim_config
@@ -176,7 +176,7 @@ def main(argv=None):
     parser.add_argument('--perception-script', help='run this script instead of perception_node (probes)')
     parser.add_argument('--no-profile', action='store_true', help='run without the Fast DDS profile')
     options = parser.parse_args(argv)
-    if options.no_profile:   # set and empty: nodes.common then leaves Fast DDS at its defaults
+    if options.no_profile:   # set and empty: ros.qos then leaves Fast DDS at its defaults
         for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
             os.environ[key] = ''
     else:

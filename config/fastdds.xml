@@ -13,7 +13,7 @@
   larger segment 98 of 98 images and every joint state, run after run. UDP-only transport lost
   images whatever the socket buffers (208 KB to 16 MB), so the socket sizes are left alone.
 
-  Used by every node and tool of the package: importing mvee_avoidance.nodes.common points
+  Used by every node and tool of the package: importing mvee_avoidance.ros.qos points
   FASTRTPS_DEFAULT_PROFILES_FILE (Fast DDS 2.x) and FASTDDS_DEFAULT_PROFILES_FILE (3.x) here
   unless either is already set; scripts/demo and scripts/test export them too. To use your own
   profile, set FASTRTPS_DEFAULT_PROFILES_FILE; to use none, set it to an empty string.

@@ -197,7 +197,7 @@ class ProcessGroup:
             if not alive:
                 break
             if sig == signal.SIGKILL:
-                # ask for every thread's stack in the node's log first (nodes.common.run_node
+                # ask for every thread's stack in the node's log first (nodes.run.run_node
                 # registers it), so a node that ignored SIGINT and SIGTERM shows where it hung
                 for p in alive:
                     try:
@@ -273,7 +273,7 @@ def _run_single(nodes: list[NodeLaunch]) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from mvee_avoidance.nodes.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
+    from mvee_avoidance.ros.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
     stop = []
     signal.signal(signal.SIGTERM, _raise_interrupt)
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

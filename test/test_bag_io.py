@@ -5,7 +5,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Image, JointState
 
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.bag_io import BagWriter, bag_topics, message_class, read_bag
 
 

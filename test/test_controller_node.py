@@ -13,14 +13,15 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
-from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_node import ControllerNode
-from mvee_avoidance.nodes.parameters import InvalidParameters
+from mvee_avoidance.ros.parameters import InvalidParameters
 from ros_test_utils import RecordingLogger
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]

@@ -7,18 +7,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.control.supervisor import Accepted, Tick
-from mvee_avoidance.nodes.common import ProblemLog
+from mvee_avoidance.nodes.problems import ProblemLog
 from mvee_avoidance.nodes.controller_interface import SCHEMA
 from mvee_avoidance.nodes.controller_intake import ControllerIntake
 from mvee_avoidance.nodes.controller_outputs import (LATENCY_LABELS, CommandOutputs, StepOutputs,
                                                      checked_command_topic, loop_status, step_messages)
 from mvee_avoidance.nodes.controller_settings import build_settings
 from mvee_avoidance.nodes.controller_status import HoldLog, LatencyRecords, LoopCounters, RateGate
-from mvee_avoidance.nodes.parameters import InvalidParameters, schema_specs
+from mvee_avoidance.ros.parameters import InvalidParameters, schema_specs
 from ros_test_utils import RecordingLogger
 
 

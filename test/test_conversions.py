@@ -6,7 +6,7 @@ from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import Marker
 
 from random_geometry import random_rotation
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 

@@ -15,8 +15,9 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from mvee_avoidance import bringup, conversions, demo
-from mvee_avoidance.nodes.common import STATE_QOS
+from mvee_avoidance import bringup, demo
+from mvee_avoidance.ros import conversions
+from mvee_avoidance.ros.qos import STATE_QOS
 
 FAST_SIM = Path(__file__).resolve().parent / 'data' / 'sim_fast.yaml'
 

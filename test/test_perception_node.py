@@ -27,12 +27,14 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS, FrameStats
+from mvee_avoidance.nodes.frame_stats import FrameStats
+from mvee_avoidance.ros.qos import IMAGE_QOS, SENSOR_QOS, STATE_QOS
 from mvee_avoidance.nodes.perception_node import PerceptionNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.kinect import LABEL_PERSON
@@ -621,7 +623,7 @@ def test_camera_pose_as_a_static_transform_or_with_roll_pitch_yaw(make_rig):
      "camera_orientation (camera_position given too)"),
 ])
 def test_a_camera_pose_that_is_not_a_pose_is_refused_at_start_up(ros_context, params, text):
-    from mvee_avoidance.nodes.parameters import InvalidParameters
+    from mvee_avoidance.ros.parameters import InvalidParameters
     with pytest.raises(InvalidParameters) as raised:
         PerceptionNode(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     assert str(raised.value).startswith(text) and '\n' not in str(raised.value), str(raised.value)
@@ -746,7 +748,7 @@ def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, sce
 
 
 def test_camera_pose_source_tf_without_tf2_ros_is_refused_at_start_up(ros_context):
-    from mvee_avoidance.nodes.parameters import InvalidParameters
+    from mvee_avoidance.ros.parameters import InvalidParameters
     with pytest.raises(InvalidParameters) as raised:
         PerceptionNode(context=ros_context, parameter_overrides=[Parameter('camera_pose_source', value='tf')])
     text = str(raised.value)

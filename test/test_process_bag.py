@@ -16,7 +16,8 @@ import pytest
 from sensor_msgs.msg import Image
 
 from capsule_scene import render_capsules
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.bag_io import BagWriter, read_bag
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry.kinematics import ArmModel

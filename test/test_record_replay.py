@@ -25,14 +25,15 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.bag_io import BagWriter, bag_topics, read_bag
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.nodes.common import IMAGE_QOS, SENSOR_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import IMAGE_QOS, SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools import process_bag as pb
 from mvee_avoidance.tools.record import DEFAULT_TOPICS, Recorder
 from mvee_avoidance.tools.replay import BagPlayer

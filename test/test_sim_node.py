@@ -22,11 +22,11 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
 from mvee_avoidance.core.geometry.kinematics import ArmModel
-from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
-from mvee_avoidance.nodes.parameters import InvalidParameters
+from mvee_avoidance.ros.qos import COMMAND_QOS, STATE_QOS
+from mvee_avoidance.ros.parameters import InvalidParameters
 from mvee_avoidance.nodes.sim_node import SimNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance

@@ -2,7 +2,7 @@
 refuse it, and log each kind of problem once while it lasts (a ProblemLog) and once when it
 clears.
 
-ROS-free: the node converts the messages (conversions.py) and passes in what came out (arrays,
+ROS-free: the node converts the messages (ros/conversions.py) and passes in what came out (arrays,
 ParsedObstacles, a conversion's ValueError text); the supervisor, the problem log, the logger,
 the arm model (for the goal's reach) and the clock are given to the constructor.
 

@@ -2,7 +2,7 @@
 nodes/interface.py); the node's module docstring says what it does with them."""
 from __future__ import annotations
 
-from mvee_avoidance.nodes.common import COMMAND_QOS, LATCHED_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.interface import Topic
 
 TOPICS = (

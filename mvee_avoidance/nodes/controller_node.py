@@ -32,18 +32,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.core.control.supervisor import CommandSupervisor
-from mvee_avoidance.nodes.common import LATCHED_QOS, STATE_QOS, ProblemLog, run_node
+from mvee_avoidance.nodes.problems import ProblemLog
+from mvee_avoidance.nodes.run import run_node
+from mvee_avoidance.ros.qos import LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_interface import SCHEMA, TOPICS
 from mvee_avoidance.nodes.controller_intake import ControllerIntake
 from mvee_avoidance.nodes.controller_outputs import LATENCY_LABELS, CommandOutputs, StepOutputs, loop_status
 from mvee_avoidance.nodes.controller_settings import arm_model, build_settings, start_controller
 from mvee_avoidance.nodes.controller_status import HoldLog, LoopCounters
 from mvee_avoidance.nodes.interface import NodeInterface
-from mvee_avoidance.nodes.parameters import TypedParameters
+from mvee_avoidance.ros.parameters import TypedParameters
 
 __all__ = ['INTERFACE', 'LATENCY_LABELS', 'ControllerNode', 'create_node', 'main']
 
@@ -53,7 +55,7 @@ INTERFACE = NodeInterface(name='controller_node', summary=__doc__.split('\n\n')[
 class ControllerNode(Node):
     """The MVEE controller as a ROS 2 node; see the module docstring.
 
-    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up parameter
+    Raises :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter
     is invalid. ``model`` (ArmModel): the arm, default loaded from ``urdf_path``; ``context``,
     ``parameter_overrides``, ...: rclpy's Node's (tests build the node in their own context).
     """

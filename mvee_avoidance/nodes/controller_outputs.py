@@ -7,7 +7,7 @@ the control step (core.control.mvee's StepDiagnostics) and the loop's counters.
   as a trajectory_msgs/JointTrajectory on ``trajectory_topic`` (one point at one control period,
   stamped now or zero by ``trajectory_stamp``; a joint_trajectory_controller).
 - Per step, at ``diagnostics_rate``, in ``world_frame``: ``mvee/segment_distances``
-  (sensor_msgs/PointCloud2, see conversions.py), ``mvee/control_points`` (PointCloud2: control
+  (sensor_msgs/PointCloud2, see ros/conversions.py), ``mvee/control_points`` (PointCloud2: control
   point, obstacle point, clearance, force F_i, weights W_i per segment, speed scale, protective
   stop, holding; a segment without an obstacle in range has its obstacle point at its control
   point) and ``mvee/reaction_force`` (geometry_msgs/Vector3Stamped).
@@ -26,10 +26,10 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from mvee_avoidance import conversions
-from mvee_avoidance.nodes.common import COMMAND_QOS, STATE_QOS
+from mvee_avoidance.ros import conversions
+from mvee_avoidance.ros.qos import COMMAND_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_status import LatencyRecords, RateGate
-from mvee_avoidance.nodes.parameters import parameter_guard
+from mvee_avoidance.ros.parameters import parameter_guard
 
 #: The three times of an ``mvee/latency`` record, seconds on the node's clock.
 LATENCY_LABELS = ('image_stamp', 'obstacles_received', 'first_command')

@@ -3,7 +3,7 @@
 :func:`build_settings`: the control law's parameters (ControllerParameters, checked for how they
 fit together) plus the node's own (frames, topics, rates, the start-up goal); the values come
 already valid one by one (config/controller.yaml's rules, checked by
-nodes/parameters.TypedParameters). :func:`arm_model` and :func:`start_controller` turn what only
+ros/parameters.TypedParameters). :func:`arm_model` and :func:`start_controller` turn what only
 the arm can judge (a URDF path, radii, a posture within its limits) into InvalidParameters.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
 from mvee_avoidance.core.control import controller_for
-from mvee_avoidance.nodes.parameters import parameter_guard
+from mvee_avoidance.ros.parameters import parameter_guard
 
 
 class ControllerSettings(SimpleNamespace):

@@ -19,10 +19,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.analysis.episode import EpisodeRecord
 from mvee_avoidance.core.control.parameters import ControllerParameters
-from mvee_avoidance.nodes.common import SENSOR_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools.record import RELIABLE_IMAGE_QOS
 
 RECORDED_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from mvee_avoidance.nodes.parameters import schema_specs
+from mvee_avoidance.ros.parameters import schema_specs
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ state nearest each image's stamp). For every frame it runs the core pipeline
 (core/perception/pipeline.py: segmentation, Zhang-Suen skeleton, capsules and bounding box, tracking)
 and publishes, stamped with the image time:
 
-- ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in conversions.py; shown as is
+- ``mvee/obstacles`` (visualization_msgs/MarkerArray; encoding in ros/conversions.py; shown as is
   in RViz; built and published only while the topic has a subscriber, e.g. RViz: its markers
   are the node's largest CPU cost after the pipeline) and the same primitives compact in
   ``mvee/obstacle_primitives`` (PointCloud2, one float64 record per primitive: what the 500 Hz
@@ -39,7 +39,7 @@ joint states waiting are taken at the same time, so the newest frame finds its p
 that never reach the node (lost by the middleware, overwritten in a full queue) are counted
 from gaps in the stamps against the camera period (``camera_rate``, or estimated from the
 stamps). Every frame thus ends up counted exactly once: processed, superseded, dropped (with
-its reason), lost, or still waiting (``nodes.common.FrameStats``).
+its reason), lost, or still waiting (``nodes.frame_stats.FrameStats``).
 
 The counts go into a statistics line (every 10 s while frames come, after 2 s without frames,
 and at shutdown, so a short bag gets one too) and into ``/diagnostics``
@@ -61,7 +61,8 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics
 from mvee_avoidance.core.perception.joint_history import JointHistory
 from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
@@ -69,12 +70,14 @@ from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.parameter_schema import ParameterError
 from mvee_avoidance.core.perception.parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.perception.segmentation import BackgroundModel
-from mvee_avoidance.nodes.common import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, FrameStats, ProblemLog,
-                                         image_intake_qos, run_node, take_waiting)
+from mvee_avoidance.nodes.frame_stats import FrameStats
+from mvee_avoidance.nodes.problems import ProblemLog
+from mvee_avoidance.nodes.run import run_node
+from mvee_avoidance.ros.qos import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, image_intake_qos, take_waiting)
 from mvee_avoidance.nodes.camera_tf import CameraPoseSource, tf2_ros_module
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
-from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
-from mvee_avoidance.perception_output import depth_from_image, frame_messages
+from mvee_avoidance.ros.parameters import TypedParameters, parameter_guard
+from mvee_avoidance.ros.perception_output import depth_from_image, frame_messages
 
 
 
@@ -189,7 +192,7 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
 class PerceptionNode(Node):
     """The perception pipeline as a ROS 2 node; see the module docstring.
 
-    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up
+    Raises :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up
     parameter is invalid.
     """
 

@@ -48,13 +48,15 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import conversions
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.geometry.kinematics import ArmModel
-from mvee_avoidance.nodes.common import COMMAND_QOS, IMAGE_QOS, STATE_QOS, ProblemLog, run_node
+from mvee_avoidance.nodes.problems import ProblemLog
+from mvee_avoidance.nodes.run import run_node
+from mvee_avoidance.ros.qos import COMMAND_QOS, IMAGE_QOS, STATE_QOS
 from mvee_avoidance.nodes.interface import NodeInterface, Topic
-from mvee_avoidance.nodes.parameters import TypedParameters, parameter_guard
+from mvee_avoidance.ros.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.sim.config import load_sim_config
 
 if TYPE_CHECKING:      # imported where the world is built (pybullet: not for --help)
@@ -99,7 +101,7 @@ def _build(values: dict) -> SimpleNamespace:
 class SimNode(Node):
     """The simulator node; see the module docstring.
 
-    Raises :class:`~mvee_avoidance.nodes.parameters.InvalidParameters` when a start-up
+    Raises :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up
     parameter is invalid.
 
     Parameters

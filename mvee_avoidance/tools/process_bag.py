@@ -13,7 +13,7 @@ to the core :class:`~mvee_avoidance.core.perception.PerceptionPipeline` the way 
 does: the same checks (no camera info yet, size, encoding, out-of-order stamps), the same
 self-filter (the joint state nearest the image stamp among those logged before the image,
 :class:`~mvee_avoidance.core.perception.joint_history.JointHistory`, within ``joint_state_tolerance``) and
-the same output (:func:`mvee_avoidance.perception_output.frame_messages`). OUT is a new bag
+the same output (:func:`mvee_avoidance.ros.perception_output.frame_messages`). OUT is a new bag
 with ``/mvee/obstacles`` (MarkerArray) and ``/mvee/segment_distances`` (PointCloud2) per
 processed frame, logged at the image time; a summary says how many frames were read, processed
 and skipped, and why.
@@ -45,7 +45,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from mvee_avoidance import conversions, default_urdf_path
+from mvee_avoidance import default_urdf_path
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.bag_io import BagWriter, read_bag
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics
 from mvee_avoidance.core.perception.joint_history import JointHistory
@@ -54,7 +55,7 @@ from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters, parameter_schema
 from mvee_avoidance.core.perception.segmentation import BackgroundModel
 from mvee_avoidance.core.geometry.transforms import pose_from_values
-from mvee_avoidance.perception_output import depth_from_image, frame_messages
+from mvee_avoidance.ros.perception_output import depth_from_image, frame_messages
 from mvee_avoidance.tools.replay import bag_contents
 
 IMAGE_TOPIC = 'camera/depth/image_raw'

@@ -35,7 +35,7 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from mvee_avoidance.bag_io import BagWriter, message_class
-from mvee_avoidance.nodes.common import SENSOR_QOS
+from mvee_avoidance.ros.qos import SENSOR_QOS
 from mvee_avoidance.nodes.interface import qos_text
 
 DEFAULT_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states')

@@ -58,7 +58,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Image
 
 from mvee_avoidance.bag_io import message_class, read_bag
-from mvee_avoidance.nodes.common import IMAGE_QOS, STATE_QOS
+from mvee_avoidance.ros.qos import IMAGE_QOS, STATE_QOS
 from mvee_avoidance.nodes.interface import qos_text
 
 #: STATE_QOS (reliable, volatile) with a deeper history: a reliable writer can only resend
