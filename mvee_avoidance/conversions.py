@@ -70,6 +70,40 @@ def array_to_depth_image(depth_m, encoding: str, seconds: float, frame_id: str) 
     return msg
 
 
+#: The depth encodings a camera may publish already encoded: their little-endian pixel types.
+_DEPTH_PIXEL_TYPES = {'16UC1': np.dtype('<u2'), '32FC1': np.dtype('<f4')}
+
+
+def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) -> Image:
+    """Depth already in the encoding's units -> sensor_msgs/Image, every pixel written as it is.
+
+    For a camera that quantises itself (the simulated Kinect's ``depth_mm`` and ``depth_m``),
+    so nothing is rounded twice; :func:`array_to_depth_image` encodes from metres instead.
+
+    Parameters
+    ----------
+    pixels : array_like, shape (height, width)
+        16UC1: millimetres (0 = no reading), cast to little-endian uint16; 32FC1: metres
+        (NaN = no reading), cast to little-endian float32.
+    encoding : str
+        '16UC1' or '32FC1'.
+    seconds : float
+        header.stamp, seconds.
+    frame_id : str
+    """
+    dtype = _DEPTH_PIXEL_TYPES.get(encoding)
+    if dtype is None:
+        raise ValueError(f'unsupported depth encoding {encoding!r} (one of {sorted(_DEPTH_PIXEL_TYPES)})')
+    pixels = np.asarray(pixels)
+    if pixels.ndim != 2:
+        raise ValueError(f'depth image must be 2-D, got shape {pixels.shape}')
+    height, width = int(pixels.shape[0]), int(pixels.shape[1])
+    msg = Image(header=header(seconds, frame_id), height=height, width=width, encoding=encoding,
+                is_bigendian=0, step=width * dtype.itemsize)
+    msg.data = np.ascontiguousarray(pixels, dtype=dtype).tobytes()    # no copy before tobytes' own
+    return msg
+
+
 def camera_info_message(intrinsics: CameraIntrinsics, seconds: float, frame_id: str) -> CameraInfo:
     """CameraIntrinsics -> sensor_msgs/CameraInfo (no distortion, plumb_bob, P = [K | 0])."""
     k = intrinsics.matrix

@@ -34,6 +34,51 @@ def test_depth_image_round_trip(encoding):
     assert np.isnan(back[3, 4])
 
 
+def sim_node_image_before(pixels, encoding, seconds, frame_id):
+    """The Image sim_node built by hand before encoded_depth_image (the reference)."""
+    from sensor_msgs.msg import Image
+    image = Image()
+    image.header = conversions.header(seconds, frame_id)
+    image.height, image.width = int(pixels.shape[0]), int(pixels.shape[1])
+    image.encoding = encoding
+    image.is_bigendian = 0
+    if encoding == '16UC1':
+        image.step = image.width * 2
+        image.data = pixels.astype('<u2').tobytes()
+    else:
+        image.step = image.width * 4
+        image.data = pixels.astype('<f4').tobytes()
+    return image
+
+
+@pytest.mark.parametrize('encoding', ['16UC1', '32FC1'])
+def test_encoded_depth_image_writes_the_pixels_as_they_are(encoding):
+    rng = np.random.default_rng(1)
+    depth_mm = rng.integers(0, 6000, size=(30, 40)).astype(np.uint16)     # 0 = no reading
+    depth_m = np.where(depth_mm > 0, rng.uniform(0.4, 6.0, depth_mm.shape), np.nan).astype(np.float32)
+    pixels = depth_mm if encoding == '16UC1' else depth_m
+    # as they are, not C-contiguous, and in another type (float64 metres; big-endian millimetres)
+    other = pixels.astype(np.float64) if encoding == '32FC1' else pixels.astype('>u2')
+    for given in (pixels, pixels[:, ::-1], other):
+        msg = conversions.encoded_depth_image(given, encoding, 12.345, 'camera_depth_optical_frame')
+        assert msg == sim_node_image_before(np.asarray(given), encoding, 12.345, 'camera_depth_optical_frame')
+    msg = conversions.encoded_depth_image(pixels, encoding, 12.345, 'cam')
+    assert (msg.width, msg.height, msg.step, msg.is_bigendian) == (40, 30, 40 * (2 if encoding == '16UC1' else 4), 0)
+    assert msg.header.stamp.sec == 12 and msg.header.stamp.nanosec == 345_000_000
+    dtype = '<u2' if encoding == '16UC1' else '<f4'
+    np.testing.assert_array_equal(np.frombuffer(bytes(msg.data), dtype=dtype).reshape(30, 40), pixels)
+    decoded = conversions.depth_image_to_array(msg)
+    expected = np.where(depth_mm > 0, depth_mm * np.float32(1e-3), np.nan) if encoding == '16UC1' else depth_m
+    np.testing.assert_array_equal(decoded, expected)
+
+
+def test_encoded_depth_image_rejects_other_encodings_and_shapes():
+    with pytest.raises(ValueError, match="unsupported depth encoding 'mono8'"):
+        conversions.encoded_depth_image(np.zeros((2, 2), np.uint16), 'mono8', 0.0, 'cam')
+    with pytest.raises(ValueError, match='2-D'):
+        conversions.encoded_depth_image(np.zeros(4, np.uint16), '16UC1', 0.0, 'cam')
+
+
 def test_camera_info_round_trip_and_empty_k():
     intrinsics = CameraIntrinsics(525.0, 526.0, 319.5, 239.5, 640, 480)
     msg = conversions.camera_info_message(intrinsics, 1.0, 'cam')

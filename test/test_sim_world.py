@@ -13,8 +13,9 @@ import pybullet_data
 import pytest
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.sim.config import load_sim_config
-from mvee_avoidance.sim.ground_truth import true_capsules, true_clearance
+from mvee_avoidance.sim.config import load_sim_config, node_overrides
+from mvee_avoidance.sim.ground_truth import (Clearance, clearance_per_segment, people_primitives, true_capsules,
+                                             true_clearance)
 from mvee_avoidance.sim.human import PART_NAMES, Person, ScriptBuilder, people_from_config
 from mvee_avoidance.sim.world import SimWorld
 
@@ -413,3 +414,55 @@ def test_clearance_for_a_mesh_arm_and_people_capsules_now():
         assert true_clearance(empty).minimum == math.inf
         with pytest.raises(ValueError, match='max_distance'):
             true_clearance(empty, max_distance=0.0)
+
+
+def test_clearance_per_segment_takes_each_segments_nearest_pair_and_ignores_other_links():
+    """A hand-made Clearance: 3 measured links (one not a segment's), 2 person parts."""
+    inf = math.inf
+    distance = np.array([[0.30, 0.10],      # link2: nearest part 1
+                         [0.05, 0.50],      # link_hand (no segment): ignored
+                         [inf, 0.70]])      # link7: part 1
+    arm = np.arange(3 * 2 * 3, dtype=float).reshape(3, 2, 3)
+    person = -arm
+    truth = Clearance(stamp=1.0, link_indices=(2, 5, 7), link_names=('link2', 'link_hand', 'link7'),
+                      person_index=np.array([0, 1]), part_names=('head', 'torso'), distance=distance,
+                      arm_points=arm, person_points=person, normals=np.full((3, 2, 3), np.nan))
+    clearance, robot, closest = clearance_per_segment(truth, ['link1', 'link2', 'link4', 'link7'])
+    np.testing.assert_array_equal(clearance, [inf, 0.10, inf, 0.70])
+    np.testing.assert_array_equal(robot, [[0, 0, 0], arm[0, 1], [0, 0, 0], arm[2, 1]])
+    np.testing.assert_array_equal(closest, [[0, 0, 0], person[0, 1], [0, 0, 0], person[2, 1]])
+    # two measured links on one segment: the nearer one wins; no people: all inf
+    both, _, _ = clearance_per_segment(truth, ['link2', 'link7', 'link2'])
+    np.testing.assert_array_equal(both, [inf, 0.70, 0.10])     # a repeated name: its last segment
+    empty = Clearance(1.0, (2,), ('link2',), np.zeros(0, int), (), np.zeros((1, 0)), np.zeros((1, 0, 3)),
+                      np.zeros((1, 0, 3)), np.zeros((1, 0, 3)))
+    clearance, robot, closest = clearance_per_segment(empty, ['link2'])
+    assert clearance.tolist() == [inf] and robot.tolist() == closest.tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_people_primitives_stack_every_persons_capsules_with_their_index():
+    config = small_config({'scenario': {'name': ['walk', 'reach']}})
+    with SimWorld(config) as world:
+        world.step(30)
+        primitives = people_primitives(world)
+        capsules = true_capsules(world)
+        assert len(capsules) == 2
+        np.testing.assert_array_equal(primitives.capsule_a, np.vstack([c.a for c in capsules]))
+        np.testing.assert_array_equal(primitives.capsule_b, np.vstack([c.b for c in capsules]))
+        np.testing.assert_array_equal(primitives.capsule_radius, np.concatenate([c.radius for c in capsules]))
+        np.testing.assert_array_equal(primitives.obstacle_id,
+                                      [0] * len(capsules[0].radius) + [1] * len(capsules[1].radius))
+        later = people_primitives(world, world.sim_time + 1.0)
+        np.testing.assert_array_equal(later.capsule_a[:10], world.people[0].capsules_at(world.sim_time + 1.0).a)
+    with SimWorld(config, people=[]) as empty:
+        assert people_primitives(empty) is None
+
+
+def test_node_overrides_leave_unset_values_to_the_config():
+    assert node_overrides() == {} and node_overrides('', -1, '', 0.0) == {}
+    assert node_overrides('walk, reach', 7, '/arm.urdf', 500) == {
+        'scenario': {'name': ['walk', 'reach'], 'seed': 7}, 'world': {'urdf': '/arm.urdf'},
+        'physics': {'rate_hz': 500.0}}
+    assert node_overrides(seed=0) == {'scenario': {'seed': 0}}
+    config = load_sim_config(overrides=node_overrides('walk', 3, '', 480.0))
+    assert config.scenario.names == ('walk',) and config.scenario.seed == 3 and config.physics.rate_hz == 480.0

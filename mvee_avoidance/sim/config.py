@@ -452,6 +452,32 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
     return parse_sim_config(data)
 
 
+def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_rate: float = 0.0) -> dict:
+    """sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
+
+    Parameters
+    ----------
+    scenario : str
+        A scenario name or a comma list of them (one person each); '' = unset.
+    seed : int
+        Seed of the scenario and the camera noise; -1 = unset.
+    urdf : str
+        Path of the arm's URDF; '' = unset.
+    physics_rate : float
+        Physics step rate, Hz; 0 = unset.
+    """
+    overrides = {}
+    if scenario:
+        overrides.setdefault('scenario', {})['name'] = [name.strip() for name in scenario.split(',')]
+    if seed >= 0:
+        overrides.setdefault('scenario', {})['seed'] = int(seed)
+    if urdf:
+        overrides.setdefault('world', {})['urdf'] = urdf
+    if physics_rate > 0:
+        overrides.setdefault('physics', {})['rate_hz'] = float(physics_rate)
+    return overrides
+
+
 def as_float_array(value, shape: tuple, name: str) -> np.ndarray:
     """float64 copy of `value` with the given shape and finite values, else ValueError."""
     array = np.array(value, dtype=np.float64)

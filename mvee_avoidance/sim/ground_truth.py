@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.sim.human import PART_NAMES, Capsules
 
 
@@ -113,3 +114,51 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
                      person_index=np.array([c[0] for c in columns], dtype=int),
                      part_names=tuple(c[1] for c in columns), distance=distance,
                      arm_points=arm_points, person_points=person_points, normals=normals)
+
+
+def clearance_per_segment(truth: Clearance, segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The true clearance of each arm skeleton segment (mvee/segment_distances' contents).
+
+    Parameters
+    ----------
+    truth : Clearance
+    segment_links : sequence of str, length S
+        The link each skeleton segment belongs to (ArmModel: ``link_names[segment_link_indices]``);
+        measured links not among them are ignored.
+
+    Returns
+    -------
+    clearance : numpy.ndarray, shape (S,)
+        Smallest clearance of the segment's link to any person part, metres (inf with none).
+    robot_points, person_points : numpy.ndarray, shape (S, 3)
+        The closest points of that pair, metres (zeros where the clearance is inf).
+    """
+    segment_of = {name: segment for segment, name in enumerate(segment_links)}
+    n = len(segment_links)
+    clearance = np.full(n, np.inf)
+    robot = np.zeros((n, 3))
+    person = np.zeros((n, 3))
+    if truth.distance.shape[1] == 0:
+        return clearance, robot, person
+    for row, name in enumerate(truth.link_names):
+        segment = segment_of.get(name)
+        if segment is None:
+            continue
+        column = int(np.argmin(truth.distance[row]))
+        if truth.distance[row, column] < clearance[segment]:
+            clearance[segment] = truth.distance[row, column]
+            robot[segment] = truth.arm_points[row, column]
+            person[segment] = truth.person_points[row, column]
+    return clearance, robot, person
+
+
+def people_primitives(world, t: float | None = None) -> PrimitiveSet | None:
+    """Every person's capsules at time t (default: now) as one PrimitiveSet, obstacle_id = the
+    person's index; None with no people."""
+    capsules = true_capsules(world, t)
+    if not capsules:
+        return None
+    return PrimitiveSet(
+        capsule_a=np.vstack([c.a for c in capsules]), capsule_b=np.vstack([c.b for c in capsules]),
+        capsule_radius=np.concatenate([c.radius for c in capsules]),
+        obstacle_id=np.concatenate([np.full(len(c.radius), k) for k, c in enumerate(capsules)]))
