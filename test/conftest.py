@@ -37,6 +37,13 @@ def spin_until(executor, predicate, timeout_s: float, step_s: float = 0.005) -> 
     return bool(predicate())
 
 
+@pytest.fixture(scope='session')
+def arm_model():
+    """The package's default ArmModel, parsed once per test session."""
+    from mvee_avoidance.testing import default_arm_model
+    return default_arm_model()
+
+
 @pytest.fixture
 def spin():
     return spin_until

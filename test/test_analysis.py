@@ -10,14 +10,14 @@ from mvee_avoidance import default_urdf_path
 from mvee_avoidance.analysis.animation import CAPTION_HEIGHT, View, frame_times, render_episode, render_record
 from mvee_avoidance.analysis.episode import EpisodeRecord
 from mvee_avoidance.analysis.figures import PANELS, figure12
-from mvee_avoidance.core.geometry.kinematics import ArmModel
+from mvee_avoidance.testing import default_arm_model
 
 GOAL = np.array([0.0, -0.65, 0.45])
 
 
 @pytest.fixture(scope='module')
 def model():
-    return ArmModel.from_urdf(default_urdf_path())
+    return default_arm_model()
 
 
 def random_record(rng, model, n_joint=700, n_ctrl=300, n_truth=120):

@@ -5,7 +5,6 @@ import time
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2
@@ -13,36 +12,32 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import default_urdf_path
 from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS
 from mvee_avoidance.nodes.controller_node import ControllerNode
 from mvee_avoidance.ros.parameters import InvalidParameters
-from ros_test_utils import RecordingLogger
+from mvee_avoidance.testing import default_arm_model
+from node_rig import NodeRig
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
-MODEL = ArmModel.from_urdf(default_urdf_path())
+MODEL = default_arm_model()   # built once per test session
 Q0 = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]], capsule_radius=[0.1])
 
 
 
-class Rig:
+class Rig(NodeRig):
     """The node under test plus a test node that feeds it and records what it publishes."""
 
     def __init__(self, context, **overrides):
+        super().__init__(context, 'controller_test_peer')
         params = {'control_rate': 100.0, 'diagnostics_rate': 100.0}
         params.update(overrides)
-        self.node = ControllerNode(MODEL, context=context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.log = RecordingLogger()
-        self.node.problems._logger = self.log
-        from rclpy.node import Node
-        self.peer = Node('controller_test_peer', context=context)
+        node = ControllerNode(MODEL, context=context, problem_logger=self.log,
+                              parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
         self.joint_pub = self.peer.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
         self.obstacle_pub = self.peer.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
         self.cloud_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
@@ -55,9 +50,7 @@ class Rig:
         self.peer.create_subscription(PointCloud2, 'mvee/control_points',
                                       lambda m: self.controls.append(conversions.control_diagnostics_from_message(m)),
                                       STATE_QOS)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.peer)
+        self.attach(node)
         self.q = Q0.copy()
         self.feed_joints = True
         self.feed_obstacles = True
@@ -81,28 +74,12 @@ class Rig:
             self.cloud_pub.publish(conversions.primitives_cloud_message(
                 self.obstacles, np.zeros((len(self.obstacles), 3)), now, frame))
 
-    def spin_for(self, seconds):
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.002)
-
-    def spin_until(self, predicate, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not predicate():
-            self.executor.spin_once(timeout_sec=0.002)
-        return predicate()
-
     def goal(self, xyz, frame='base_link'):
         msg = PoseStamped()
         msg.header.frame_id = frame
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in xyz)
         msg.pose.orientation.w = 1.0
         self.goal_pub.publish(msg)
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.peer.destroy_node()
 
 
 @pytest.fixture

@@ -19,7 +19,7 @@ from mvee_avoidance.nodes.controller_outputs import (LATENCY_LABELS, CommandOutp
 from mvee_avoidance.nodes.controller_settings import build_settings
 from mvee_avoidance.nodes.controller_status import HoldLog, LatencyRecords, LoopCounters, RateGate
 from mvee_avoidance.ros.parameters import InvalidParameters, schema_specs
-from ros_test_utils import RecordingLogger
+from mvee_avoidance.testing.recording import RecordingLogger
 
 
 def stepped(stop=False, stamp=None):

@@ -14,7 +14,7 @@ import sys
 import numpy as np
 import pytest
 
-from random_geometry import random_rotation
+from mvee_avoidance.testing.geometry import random_rotation
 from mvee_avoidance.core.geometry import distance as geometry
 from mvee_avoidance.core.geometry import (
     Clearances, PrimitiveSet, cuboid_inside_outside, cylinder_inside_outside, point_box,

@@ -26,7 +26,9 @@ MOVED = {
     'controller_params': 'control.parameters', 'safety': 'control.safety',
     'supervisor': 'control.supervisor',
 }
-ALIASES = {f'{PACKAGE}.core.{old}' for old, new in MOVED.items() if old != new} | {f'{PACKAGE}.sim.human'}
+ALIASES = {f'{PACKAGE}.core.{old}' for old, new in MOVED.items() if old != new} | {
+    f'{PACKAGE}.{old}' for old in ('sim.human', 'conversions', 'perception_output', 'nodes.parameters',
+                                   'nodes.common')}
 #: Top-level packages that make a module a ROS module.
 ROS_PACKAGES = {'rclpy', 'rosidl_runtime_py', 'builtin_interfaces', 'std_msgs', 'sensor_msgs',
                 'geometry_msgs', 'visualization_msgs', 'diagnostic_msgs', 'trajectory_msgs',
@@ -186,3 +188,21 @@ def test_the_old_people_module_gives_every_name_of_the_new_package():
     assert people.__all__
     for name in people.__all__:
         assert getattr(old, name) is getattr(people, name), name
+
+
+@pytest.mark.parametrize('old, new', [('conversions', 'ros.conversions'),
+                                      ('perception_output', 'ros.perception_output'),
+                                      ('nodes.parameters', 'ros.parameters')])
+def test_the_moved_ros_modules_are_their_old_paths(old, new):
+    assert importlib.import_module(f'{PACKAGE}.{old}') is importlib.import_module(f'{PACKAGE}.{new}')
+
+
+def test_nodes_common_still_gives_every_name_it_gave():
+    import mvee_avoidance.nodes.common as common
+    from mvee_avoidance.nodes import frame_stats, problems, run
+    from mvee_avoidance.ros import qos
+    assert common.ProblemLog is problems.ProblemLog and common.FrameStats is frame_stats.FrameStats
+    assert common.run_node is run.run_node and common.take_waiting is qos.take_waiting
+    for name in ('SENSOR_QOS', 'STATE_QOS', 'COMMAND_QOS', 'IMAGE_QOS', 'LATCHED_QOS', 'STATE_INTAKE_QOS',
+                 'image_intake_qos', 'use_package_dds_profile', 'SHUTDOWN_GRACE_S'):
+        assert hasattr(common, name), name

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from random_geometry import random_rotation
+from mvee_avoidance.testing.geometry import random_rotation
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.geometry import distance as geometry
 from mvee_avoidance.core.control.apf import ApfController, apf_step
@@ -22,13 +22,14 @@ from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.core.control.mvee import (MveeController, StepDiagnostics, mvee_step,
                                       repulsion_magnitude)
 from mvee_avoidance.core.control.safety import RUNNING, ControllerState, speed_separation
+from mvee_avoidance.testing import default_arm_model
 
 PAPER_GOAL = np.array([0.0, -0.65, 0.45])
 
 
 @pytest.fixture(scope='module')
 def model():
-    return ArmModel.from_urdf(default_urdf_path())
+    return default_arm_model()
 
 
 @pytest.fixture(scope='module')

@@ -27,11 +27,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance import default_urdf_path
 from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
-from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 from mvee_avoidance.nodes.frame_stats import FrameStats
 from mvee_avoidance.ros.qos import IMAGE_QOS, SENSOR_QOS, STATE_QOS
@@ -39,10 +37,11 @@ from mvee_avoidance.nodes.perception_node import PerceptionNode
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.kinect import LABEL_PERSON
 from mvee_avoidance.sim.world import SimWorld
-from ros_test_utils import RecordingLogger
+from mvee_avoidance.testing.recording import RecordingLogger
+from mvee_avoidance.testing import default_arm_model
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
-MODEL = ArmModel.from_urdf(default_urdf_path())
+MODEL = default_arm_model()   # built once per test session
 START = 25.0                                         # s, the person reaches towards the arm
 Q_ARM = np.array([0.0, 0.6, 0.0, 1.0, 0.0, 0.5, 0.0])   # elbow bent, the arm in view
 Q_WRONG = Q_ARM + np.array([0.8, -0.4, 0.0, -0.6, 0.0, 0.0, 0.0])   # a pose far from Q_ARM

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from capsule_scene import distance_to_capsules, render_capsules
+from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
 from mvee_avoidance.core.perception.joint_history import JointHistory
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from capsule_scene import distance_to_capsules
+from mvee_avoidance.testing.scenes import distance_to_capsules
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 

@@ -2,7 +2,7 @@
 (``--joint-positions``) on a bag without joint states, no robot in view (``--no-robot``), the
 summary's account of every frame, and bad arguments -> one line and exit code 2.
 
-The scenes are exact ray casts of capsules (capsule_scene.py): the arm's own capsules at a known
+The scenes are exact ray casts of capsules (mvee_avoidance/testing/scenes.py): the arm's own capsules at a known
 pose plus a person. The distances written are checked against dense brute-force sampling from
 the arm at that pose, the primitives against PerceptionPipeline run directly on the same
 frames. No DDS.
@@ -15,18 +15,17 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import Image
 
-from capsule_scene import render_capsules
-from mvee_avoidance import default_urdf_path
+from mvee_avoidance.testing.scenes import render_capsules
 from mvee_avoidance.ros import conversions
 from mvee_avoidance.bag_io import BagWriter, read_bag
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.tools import process_bag as pb
+from mvee_avoidance.testing import default_arm_model
 
 IMAGE, INFO, JOINTS = 'camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states'
-MODEL = ArmModel.from_urdf(default_urdf_path())
+MODEL = default_arm_model()   # built once per test session
 #: The arm reaching towards the person: clearances from about 0.06 to 0.64 m, all far from the
 #: zero pose's (> 0.64 m), so distances computed at any other pose do not match.
 Q_FIXED = np.array([-0.8, 0.6, 0.0, 0.7, 0.3, 0.6, 0.0])

@@ -37,7 +37,7 @@ from mvee_avoidance.ros.qos import IMAGE_QOS, SENSOR_QOS, STATE_QOS
 from mvee_avoidance.tools import process_bag as pb
 from mvee_avoidance.tools.record import DEFAULT_TOPICS, Recorder
 from mvee_avoidance.tools.replay import BagPlayer
-from ros_test_utils import RecordingLogger
+from mvee_avoidance.testing.recording import RecordingLogger
 
 IMAGE, INFO, JOINTS = 'camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states'
 DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)

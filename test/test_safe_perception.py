@@ -1,6 +1,6 @@
 """The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
 
-Every test builds an exact scene with the analytic capsule renderer (test/capsule_scene.py),
+Every test builds an exact scene with the analytic capsule renderer (mvee_avoidance/testing/scenes.py),
 reproduces what the package did before (the old parameters, or the mechanism switched off) and
 checks the new behaviour against an independent reference: brute-force distances to the true
 capsules, or the scene's geometry in closed form.
@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from capsule_scene import distance_to_capsules, render_capsules
+from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import PrimitiveSet, segment_box, segment_capsule, segments_vs_primitives

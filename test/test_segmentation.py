@@ -3,7 +3,7 @@ import cv2
 import numpy as np
 import pytest
 
-from capsule_scene import distance_to_capsules, render_capsules
+from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.core.perception.segmentation import (

@@ -13,8 +13,6 @@ import time
 import numpy as np
 import pytest
 import yaml
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -32,7 +30,7 @@ from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.ground_truth import true_clearance
 from mvee_avoidance.sim.kinect import LABEL_ROBOT
 from mvee_avoidance.sim.world import SimWorld
-from ros_test_utils import RecordingLogger
+from node_rig import NodeRig
 
 RATE = 240.0                     # physics, Hz
 CAMERA_RATE = 30.0               # config/sim.yaml default
@@ -64,7 +62,7 @@ def to_step(seconds: float) -> int:
 
 
 
-class Rig:
+class Rig(NodeRig):
     """SimNode plus a peer that publishes commands / obstacles and records every output topic.
 
     The peer subscribes first and the node is spun only once every subscription matched, so the
@@ -72,7 +70,7 @@ class Rig:
     """
 
     def __init__(self, context, config_file, **params):
-        self.peer = Node('sim_test_peer', context=context)
+        super().__init__(context, 'sim_test_peer')
         self.clock, self.joints, self.images, self.infos = [], [], [], []
         self.truth, self.people = [], []
         self.peer.create_subscription(Clock, '/clock', self._on_clock, DEEP_RELIABLE)
@@ -83,13 +81,10 @@ class Rig:
         self.peer.create_subscription(MarkerArray, 'sim/ground_truth/people', self.people.append, DEEP_RELIABLE)
         self.command_pub = self.peer.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
         self.obstacle_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.peer)
         values = {'config_file': config_file}
         values.update(params)
-        self.node = SimNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-        self.log = RecordingLogger()
-        self.node.problems._logger = self.log
+        self.node = SimNode(context=context, problem_logger=self.log,
+                            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
         publishers = [self.node._clock_pub, self.node._joint_pub, self.node._image_pub, self.node._info_pub]
         if self.node.settings.publish_ground_truth:
             publishers += [self.node._truth_pub, self.node._people_pub]
@@ -98,7 +93,7 @@ class Rig:
         assert self.spin_until(ready, 10.0), 'the peer and sim_node did not match'
         if self.node.settings.lock_step:
             assert self.spin_until(lambda: self.obstacle_pub.get_subscription_count() >= 1, 10.0)
-        self.executor.add_node(self.node)
+        self.attach(self.node)
 
     def _on_clock(self, msg):
         self.clock.append((time.monotonic(), conversions.stamp_to_seconds(msg.clock)))
@@ -117,24 +112,9 @@ class Rig:
     def command(self, positions):
         self.command_pub.publish(conversions.joint_command_message(positions))
 
-    def spin_until(self, predicate, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not predicate():
-            self.executor.spin_once(timeout_sec=0.002)
-        return bool(predicate())
-
-    def spin_for(self, seconds):
-        """Keep spinning (the node's timers and callbacks run) for a steady-clock interval."""
-        self.spin_until(lambda: False, seconds)
-
     def latest_joints(self):
         msg = self.joints[-1]
         return conversions.joint_state_to_arrays(msg, JOINTS)
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.peer.destroy_node()
 
 
 @pytest.fixture

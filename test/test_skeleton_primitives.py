@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from capsule_scene import distance_to_capsules, render_capsules
+from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance.core.perception import _primitives_kernels, _skeleton_kernels, primitives, skeleton
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside

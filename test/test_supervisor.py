@@ -2,12 +2,11 @@
 import numpy as np
 import pytest
 
-from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.control.parameters import ControllerParameters
 from mvee_avoidance.core.geometry import PrimitiveSet, segments_vs_primitives
-from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.core.control.supervisor import Accepted, CommandSupervisor
+from mvee_avoidance.testing import default_arm_model
 
 GOAL = np.array([0.0, -0.65, 0.45])
 Q0 = np.array([0.2, 0.4, 0.0, 0.8, 0.0, 0.3, 0.0])
@@ -15,7 +14,7 @@ Q0 = np.array([0.2, 0.4, 0.0, 0.8, 0.0, 0.3, 0.0])
 
 @pytest.fixture(scope='module')
 def model():
-    return ArmModel.from_urdf(default_urdf_path())
+    return default_arm_model()
 
 
 def supervisor(model, **params):

@@ -32,20 +32,19 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
 
-from mvee_avoidance.ros import conversions
-from mvee_avoidance.core.geometry.kinematics import ArmModel
-from mvee_avoidance.core.control import controller_for
-from mvee_avoidance.core.control.supervisor import CommandSupervisor
-from mvee_avoidance.nodes.problems import ProblemLog
-from mvee_avoidance.nodes.run import run_node
-from mvee_avoidance.ros.qos import LATCHED_QOS, STATE_QOS
+from mvee_avoidance.core.control import CommandSupervisor, controller_for
+from mvee_avoidance.core.geometry import ArmModel
 from mvee_avoidance.nodes.controller_interface import SCHEMA, TOPICS
 from mvee_avoidance.nodes.controller_intake import ControllerIntake
 from mvee_avoidance.nodes.controller_outputs import LATENCY_LABELS, CommandOutputs, StepOutputs, loop_status
 from mvee_avoidance.nodes.controller_settings import arm_model, build_settings, start_controller
 from mvee_avoidance.nodes.controller_status import HoldLog, LoopCounters
 from mvee_avoidance.nodes.interface import NodeInterface
+from mvee_avoidance.nodes.problems import ProblemLog
+from mvee_avoidance.nodes.run import run_node
+from mvee_avoidance.ros import conversions
 from mvee_avoidance.ros.parameters import TypedParameters
+from mvee_avoidance.ros.qos import LATCHED_QOS, STATE_QOS
 
 __all__ = ['INTERFACE', 'LATENCY_LABELS', 'ControllerNode', 'create_node', 'main']
 
@@ -56,17 +55,19 @@ class ControllerNode(Node):
     """The MVEE controller as a ROS 2 node; see the module docstring.
 
     Raises :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter
-    is invalid. ``model`` (ArmModel): the arm, default loaded from ``urdf_path``; ``context``,
+    is invalid. ``model`` (ArmModel): the arm, default loaded from ``urdf_path``;
+    ``problem_logger``: where problems are logged (default: the node's logger); ``context``,
     ``parameter_overrides``, ...: rclpy's Node's (tests build the node in their own context).
     """
 
     INTERFACE = INTERFACE
 
-    def __init__(self, model: ArmModel | None = None, *, node_name: str = 'controller_node', **kwargs):
+    def __init__(self, model: ArmModel | None = None, *, node_name: str = 'controller_node',
+                 problem_logger=None, **kwargs):
         # every name given at start-up declared, so that TypedParameters sees misspelled ones
         kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
-        self.problems = ProblemLog(self.get_logger())
+        self.problems = ProblemLog(problem_logger or self.get_logger())
         self._params = TypedParameters(self, INTERFACE.specs(), build_settings, on_change=self._on_parameters)
         settings = self._params.value
         self.model = arm_model(settings) if model is None else model

@@ -62,7 +62,7 @@ def run_node(node_class, args=None) -> int:
     import sys
 
     from mvee_avoidance.nodes.interface import help_text, wants_help
-    from mvee_avoidance.nodes.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
+    from mvee_avoidance.ros.parameters import EXIT_INVALID_PARAMETERS, InvalidParameters
     interface = getattr(node_class, 'INTERFACE', None)
     if interface is not None and wants_help(args):
         try:

@@ -374,3 +374,29 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
             raise ValueError('sim config: overrides must be a dict')
         data = _deep_merge(data, overrides)
     return parse_sim_config(data)
+
+
+def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_rate: float = 0.0) -> dict:
+    """sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
+
+    Parameters
+    ----------
+    scenario : str
+        A scenario name or a comma list of them (one person each); '' = unset.
+    seed : int
+        Seed of the scenario and the camera noise; -1 = unset.
+    urdf : str
+        Path of the arm's URDF; '' = unset.
+    physics_rate : float
+        Physics step rate, Hz; 0 = unset.
+    """
+    overrides = {}
+    if scenario:
+        overrides.setdefault('scenario', {})['name'] = [name.strip() for name in scenario.split(',')]
+    if seed >= 0:
+        overrides.setdefault('scenario', {})['seed'] = int(seed)
+    if urdf:
+        overrides.setdefault('world', {})['urdf'] = urdf
+    if physics_rate > 0:
+        overrides.setdefault('physics', {})['rate_hz'] = float(physics_rate)
+    return overrides

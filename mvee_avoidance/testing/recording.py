@@ -1,4 +1,6 @@
-"""Shared helpers of the node-level tests (imported by the test modules)."""
+"""A logger that records what a node would log, for tests of the log-once behaviour."""
+
+__all__ = ['RecordingLogger']
 
 
 class RecordingLogger:

@@ -1,10 +1,12 @@
-"""Test helper: analytic depth images of capsules (exact ray casting in numpy).
+"""Analytic depth images of capsules (exact ray casting in numpy), for tests of perception.
 
 Independent of the package's perception code: each pixel's ray is intersected in closed form
 with every capsule (infinite cylinder clipped to the segment, plus the two end spheres), so the
 tests can compare what perception recovers against the exact scene.
 """
 import numpy as np
+
+__all__ = ['render_capsules', 'distance_to_capsules']
 
 
 def _ray_sphere(rays, center, radius):

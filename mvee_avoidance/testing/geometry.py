@@ -1,5 +1,7 @@
-"""Random geometry shared by the tests."""
+"""Random geometry for tests: rotations drawn uniformly."""
 import numpy as np
+
+__all__ = ['random_rotation']
 
 
 def random_rotation(rng) -> np.ndarray:
