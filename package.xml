@@ -35,7 +35,7 @@
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>pyflakes3</test_depend>
+  <test_depend>python3-flake8</test_depend>
   <test_depend>python3-skimage</test_depend>
 
   <export>

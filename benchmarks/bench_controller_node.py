@@ -47,12 +47,15 @@ node = rclpy.create_node('bench_feeder')
 joints = node.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
 obstacles = node.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
 arrivals = []
-node.create_subscription(Float64MultiArray, 'joint_commands', lambda m: arrivals.append(time.perf_counter()), COMMAND_QOS)
+node.create_subscription(Float64MultiArray, 'joint_commands',
+                         lambda m: arrivals.append(time.perf_counter()), COMMAND_QOS)
 names = [f'joint{i}' for i in range(1, 8)]
 q = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
 node.create_timer(0.002, lambda: joints.publish(conversions.joint_state_message(names, q, np.zeros(7), now())))
-node.create_timer(1 / float(__import__('os').environ.get('BENCH_OBSTACLE_HZ', '30')), lambda: obstacles.publish(conversions.primitives_cloud_message(primitives, np.zeros((10, 3)), now(), 'world')))
+node.create_timer(1 / float(__import__('os').environ.get('BENCH_OBSTACLE_HZ', '30')),
+                  lambda: obstacles.publish(conversions.primitives_cloud_message(
+                      primitives, np.zeros((10, 3)), now(), 'world')))
 executor = SingleThreadedExecutor()
 executor.add_node(node)
 end = time.perf_counter() + seconds

@@ -193,7 +193,8 @@ def main(argv=None) -> int:
         for key in NODES + ('total', 'rtf', 'rtf_demo', 'frames', 'clearance', 'load'):
             a, b = median(this, key), median(base, key)
             table[f'{mode}/{key}'] = {'this': a, 'baseline': b}
-            print(f'  {key:16s} {a:7.3f} / {b:7.3f}' + (f' = {a / b:5.2f}x' if b and key in NODES + ('total', 'rtf', 'rtf_demo') else ''))
+            ratio = f' = {a / b:5.2f}x' if b and key in NODES + ('total', 'rtf', 'rtf_demo') else ''
+            print(f'  {key:16s} {a:7.3f} / {b:7.3f}' + ratio)
     if options.json:
         options.json.write_text(json.dumps({'runs': {f'{t}/{m}': v for (t, m), v in runs.items()},
                                             'medians': table}, indent=2))

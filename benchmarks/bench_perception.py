@@ -233,7 +233,8 @@ def bench_real(base_perception, base_camera, passes):
     for name, k, _ in frames:
         if name in new_pipes:
             continue
-        new_pipes[name] = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), CameraExtrinsics.identity(),
+        new_pipes[name] = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+                                             CameraExtrinsics.identity(),
                                              PerceptionParameters.from_dict(REAL_PARAMS))
         base_pipes[name] = base_perception.PerceptionPipeline(
             base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), base_camera.CameraExtrinsics.identity(),

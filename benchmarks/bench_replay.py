@@ -39,7 +39,6 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
 
 
-
 def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:
     """A simulated recording like ``mvee_record`` of sim_node would write (see the docstring)."""
     from sensor_msgs.msg import Image

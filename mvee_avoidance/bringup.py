@@ -74,7 +74,7 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
     # one physics step per control tick (the lock-step simulator steps once per command): the
     # physics rate follows the controller's control_rate, its one home
     control_rate = (extra or {}).get('controller_node', {}).get('control_rate',
-                                                               ControllerParameters().control_rate)
+                                                                ControllerParameters().control_rate)
     position, quaternion = camera.position, camera.quaternion
     sim = {'use_sim_time': False, 'real_time_factor': float(real_time_factor),
            'physics_rate': float(control_rate)}

@@ -4,9 +4,9 @@ import pybullet
 import pytest
 
 from mvee_avoidance.core.geometry.camera import (CameraExtrinsics, CameraIntrinsics, back_project,
-                                        back_project_pixels, decode_depth, encode_depth)
+                                                 back_project_pixels, decode_depth, encode_depth)
 from mvee_avoidance.core.geometry.transforms import (look_at_rotation, matrix_to_quaternion,
-                                            quaternion_to_matrix, quaternions_to_matrices)
+                                                     quaternion_to_matrix, quaternions_to_matrices)
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 

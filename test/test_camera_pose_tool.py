@@ -7,7 +7,7 @@ import yaml
 from mvee_avoidance import package_file
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics
 from mvee_avoidance.core.geometry.transforms import (matrix_to_quaternion, matrix_to_rpy, pose_from_values,
-                                            quaternion_to_matrix, rpy_to_matrix)
+                                                     quaternion_to_matrix, rpy_to_matrix)
 from mvee_avoidance.sim.config import default_camera, load_sim_config
 from mvee_avoidance.tools import camera_pose
 

@@ -53,7 +53,8 @@ def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it():
     print(table(summary))
     none, mvee = summary['none'], summary['mvee']
     assert none['contacts'] >= 6, 'the scenes must be threats'
-    assert mvee['contacts'] == 0, [(e['seed'], e['contacts']) for e in results if e['method'] == 'mvee' and e['contact']]
+    assert mvee['contacts'] == 0, [(e['seed'], e['contacts']) for e in results
+                                   if e['method'] == 'mvee' and e['contact']]
     stops = [s for e in results if e['method'] == 'mvee' for s in e['stops'][:len(e['stops']) - e['stop_at_end']]]
     assert not stops or min(stops) >= 0.5 - 1e-9                       # no stop shorter than its dwell
     if mvee['perception_error'].get('frames'):

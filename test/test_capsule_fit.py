@@ -16,8 +16,8 @@ import pytest
 import trimesh
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.geometry.capsule_fit import (capsule_volume, fit_capsule, point_segment_distances, segment_radius,
-                                             smallest_enclosing_circle)
+from mvee_avoidance.core.geometry.capsule_fit import (capsule_volume, fit_capsule, point_segment_distances,
+                                                      segment_radius, smallest_enclosing_circle)
 from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
 
 KUKA_PATH = os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'model.urdf')

@@ -28,7 +28,6 @@ Q0 = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]], capsule_radius=[0.1])
 
 
-
 class Rig(NodeRig):
     """The node under test plus a test node that feeds it and records what it publishes."""
 

@@ -196,7 +196,8 @@ def test_compact_primitives_round_trip_and_reject_bad_records():
     parsed = conversions.primitives_cloud_to_obstacles(msg)
     assert len(parsed.errors) == 2 and len(parsed.primitives) == 3
     with pytest.raises(ValueError, match='not an mvee/obstacle_primitives cloud'):
-        conversions.primitives_cloud_to_obstacles(conversions.segment_distances_message([1.0], [[0, 0, 0]], [[1, 1, 1]], 0.0, 'w'))
+        conversions.primitives_cloud_to_obstacles(
+            conversions.segment_distances_message([1.0], [[0, 0, 0]], [[1, 1, 1]], 0.0, 'w'))
 
 
 def test_not_ready_and_box_margin_survive_both_obstacle_encodings():

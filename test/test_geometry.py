@@ -187,14 +187,14 @@ def test_segment_segment_analytic_cases(p1, q1, p2, q2, want_distance, want_c1, 
 
 
 @pytest.mark.parametrize('p2, q2', [((0.5, 1, 0), (2, 1, 0)), ((2, 1, 0), (0.5, 1, 0)),
-                                     ((0.2, 1, 0), (0.7, 1, 0))])
+                                    ((0.2, 1, 0), (0.7, 1, 0))])
 def test_segment_segment_parallel_overlapping_returns_a_valid_closest_pair(p2, q2):
     p1, q1 = np.zeros(3), np.array([1.0, 0, 0])
     distance, c1, c2 = segment_segment(p1, q1, p2, q2)
     assert distance == pytest.approx(1.0, abs=ROUNDING)
     np.testing.assert_allclose(c1 - c2, [0, -1, 0], atol=ROUNDING)   # straight across
     assert on_segment(c1, p1, q1, ROUNDING) and on_segment(c2, np.array(p2, float),
-                                                          np.array(q2, float), ROUNDING)
+                                                           np.array(q2, float), ROUNDING)
 
 
 def test_segment_segment_collinear_overlapping_is_zero_inside_both():
@@ -315,7 +315,7 @@ def test_segment_box_matches_dense_sampling_on_random_cases():
             np.testing.assert_allclose(c_box + signed * normal, c_seg, atol=1e-9)
         else:
             assert box_sdf(c_seg, center, rotation, half)[0] == pytest.approx(signed,
-                                                                             abs=ROUNDING)
+                                                                              abs=ROUNDING)
             np.testing.assert_allclose(c_seg - signed * normal, c_box, atol=1e-9)
     assert 5 <= n_overlapping <= 19          # both kinds of case were exercised
 
@@ -737,7 +737,7 @@ def scalar_reference(seg_start, seg_end, seg_radius, primitives):
                          [(20, 4, 6, 4), (21, 7, 10, 0), (22, 3, 0, 9), (23, 1, 1, 1),
                           (24, 6, 12, 12)])
 def test_batched_query_equals_scalar_functions_pair_by_pair(seed, n_segments, n_capsules,
-                                                           n_boxes):
+                                                            n_boxes):
     rng = np.random.default_rng(seed)
     primitives = random_primitive_set(rng, n_capsules, n_boxes)
     seg_start = rng.uniform(-0.6, 0.6, size=(n_segments, 3))
@@ -902,34 +902,34 @@ def test_importing_geometry_does_not_import_numba():
 EYE = np.eye(3)
 SHEARED = np.array([[1.0, 0.1, 0], [0, 1, 0], [0, 0, 1]])
 REFLECTION = np.diag([1.0, 1.0, -1.0])
-O, X, Z, ONES = (0, 0, 0), (1, 0, 0), (0, 0, 1), (1, 1, 1)
+ORIGIN, X, Z, ONES = (0, 0, 0), (1, 0, 0), (0, 0, 1), (1, 1, 1)
 NAN, INF = np.nan, np.inf
 POINTS = np.zeros((2, 3))
 
 
 @pytest.mark.parametrize('call, message', [
     (lambda: segment_segment((0, 0), X, Z, ONES), r'p1 must have shape \(3,\)'),
-    (lambda: segment_segment(O, (1, 0, NAN), Z, ONES), 'q1 must be finite'),
-    (lambda: segment_segment(O, X, 'abc', ONES), 'p2 must be a numeric'),
-    (lambda: point_box(O, O, SHEARED, ONES), 'rotation must be orthonormal'),
-    (lambda: point_box(O, O, REFLECTION, ONES), 'proper rotation'),
-    (lambda: point_box(O, O, np.eye(2), ONES), r'rotation must have shape \(3, 3\)'),
-    (lambda: point_box(O, O, EYE, (1, -1, 1)), 'half_extents must be >= 0'),
-    (lambda: point_box((0, 0, INF), O, EYE, ONES), 'p must be finite'),
-    (lambda: segment_box(O, (1, 1), O, EYE, ONES), 'q must have shape'),
-    (lambda: segment_box(O, ONES, O, SHEARED, ONES), 'orthonormal'),
-    (lambda: point_capsule(O, O, Z, -0.1), 'radius must be >= 0'),
-    (lambda: point_capsule(O, O, Z, NAN), 'radius must be finite'),
-    (lambda: point_capsule(O, O, Z, [0.1, 0.2]), 'radius must have shape'),
-    (lambda: segment_capsule(O, X, O, (0, NAN, 1), 0.1), 'b must be finite'),
-    (lambda: point_cylinder(O, O, SHEARED, 0.1, 1.0), 'orthonormal'),
-    (lambda: point_cylinder(O, O, EYE, 0.1, -1.0), 'half_length must be >= 0'),
-    (lambda: superquadric_inside_outside(np.zeros(3), O, EYE, ONES, 1, 1),
+    (lambda: segment_segment(ORIGIN, (1, 0, NAN), Z, ONES), 'q1 must be finite'),
+    (lambda: segment_segment(ORIGIN, X, 'abc', ONES), 'p2 must be a numeric'),
+    (lambda: point_box(ORIGIN, ORIGIN, SHEARED, ONES), 'rotation must be orthonormal'),
+    (lambda: point_box(ORIGIN, ORIGIN, REFLECTION, ONES), 'proper rotation'),
+    (lambda: point_box(ORIGIN, ORIGIN, np.eye(2), ONES), r'rotation must have shape \(3, 3\)'),
+    (lambda: point_box(ORIGIN, ORIGIN, EYE, (1, -1, 1)), 'half_extents must be >= 0'),
+    (lambda: point_box((0, 0, INF), ORIGIN, EYE, ONES), 'p must be finite'),
+    (lambda: segment_box(ORIGIN, (1, 1), ORIGIN, EYE, ONES), 'q must have shape'),
+    (lambda: segment_box(ORIGIN, ONES, ORIGIN, SHEARED, ONES), 'orthonormal'),
+    (lambda: point_capsule(ORIGIN, ORIGIN, Z, -0.1), 'radius must be >= 0'),
+    (lambda: point_capsule(ORIGIN, ORIGIN, Z, NAN), 'radius must be finite'),
+    (lambda: point_capsule(ORIGIN, ORIGIN, Z, [0.1, 0.2]), 'radius must have shape'),
+    (lambda: segment_capsule(ORIGIN, X, ORIGIN, (0, NAN, 1), 0.1), 'b must be finite'),
+    (lambda: point_cylinder(ORIGIN, ORIGIN, SHEARED, 0.1, 1.0), 'orthonormal'),
+    (lambda: point_cylinder(ORIGIN, ORIGIN, EYE, 0.1, -1.0), 'half_length must be >= 0'),
+    (lambda: superquadric_inside_outside(np.zeros(3), ORIGIN, EYE, ONES, 1, 1),
      r'points must have shape \(N, 3\)'),
-    (lambda: superquadric_inside_outside(POINTS, O, EYE, ONES, 0, 1), 'e1 must be > 0'),
-    (lambda: superquadric_inside_outside(POINTS, O, EYE, ONES, 1, NAN), 'e2 must be finite'),
-    (lambda: cuboid_inside_outside(POINTS, O, EYE, (1, 0, 1)), 'abc .* must be > 0'),
-    (lambda: cylinder_inside_outside(POINTS, O, SHEARED, ONES), 'orthonormal'),
+    (lambda: superquadric_inside_outside(POINTS, ORIGIN, EYE, ONES, 0, 1), 'e1 must be > 0'),
+    (lambda: superquadric_inside_outside(POINTS, ORIGIN, EYE, ONES, 1, NAN), 'e2 must be finite'),
+    (lambda: cuboid_inside_outside(POINTS, ORIGIN, EYE, (1, 0, 1)), 'abc .* must be > 0'),
+    (lambda: cylinder_inside_outside(POINTS, ORIGIN, SHEARED, ONES), 'orthonormal'),
 ])
 def test_scalar_functions_reject_bad_input(call, message):
     with pytest.raises(ValueError, match=message):

@@ -80,7 +80,8 @@ def pybullet_arm(path):
 def _origin(rng, zero_translation=False):
     xyz = np.zeros(3) if zero_translation else rng.uniform(-0.15, 0.15, 3)
     rpy = rng.uniform(-np.pi, np.pi, 3)
-    return f'<origin xyz="{float(xyz[0])!r} {float(xyz[1])!r} {float(xyz[2])!r}" rpy="{float(rpy[0])!r} {float(rpy[1])!r} {float(rpy[2])!r}"/>'
+    return (f'<origin xyz="{float(xyz[0])!r} {float(xyz[1])!r} {float(xyz[2])!r}" '
+            f'rpy="{float(rpy[0])!r} {float(rpy[1])!r} {float(rpy[2])!r}"/>')
 
 
 def _link(name, radius=None):
@@ -88,7 +89,8 @@ def _link(name, radius=None):
                 '<inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>')
     collision = '' if radius is None else (
         f'<collision><geometry><sphere radius="{radius}"/></geometry></collision>'
-        f'<collision><origin xyz="0 0 0.05"/><geometry><cylinder radius="{radius}" length="0.1"/></geometry></collision>')
+        f'<collision><origin xyz="0 0 0.05"/><geometry><cylinder radius="{radius}" length="0.1"/>'
+        f'</geometry></collision>')
     return f'<link name="{name}">{inertial}{collision}</link>'
 
 
@@ -114,7 +116,8 @@ def random_chain_urdf(rng):
         axis /= np.linalg.norm(axis)
         kind = 'continuous' if k == continuous else 'revolute'
         limit = ('<limit effort="10" velocity="2"/>' if kind == 'continuous'
-                 else f'<limit lower="{float(-rng.uniform(1, 3))!r}" upper="{float(rng.uniform(1, 3))!r}" effort="10" velocity="2"/>')
+                 else f'<limit lower="{float(-rng.uniform(1, 3))!r}" upper="{float(rng.uniform(1, 3))!r}" '
+                      f'effort="10" velocity="2"/>')
         links.append(_link(f'link{k}', radius=0.03 + 0.01 * k))
         joints.append(f'<joint name="j{k}" type="{kind}"><parent link="{parent}"/><child link="link{k}"/>'
                       f'{_origin(rng, zero_translation=rng.random() < 0.3)}'

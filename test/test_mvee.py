@@ -20,7 +20,7 @@ from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
 from mvee_avoidance.core.control.mvee import (MveeController, StepDiagnostics, mvee_step,
-                                      repulsion_magnitude)
+                                              repulsion_magnitude)
 from mvee_avoidance.core.control.safety import RUNNING, ControllerState, speed_separation
 from mvee_avoidance.testing import default_arm_model
 
@@ -128,7 +128,9 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
             stop = stop_elapsed < p.ssm_stop_dwell or d_min <= p.ssm_stop_distance + p.ssm_hysteresis
         else:
             stop = d_min < p.ssm_stop_distance
-        ramp = lambda x: float(np.clip((x - p.ssm_stop_distance) / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
+
+        def ramp(x):
+            return float(np.clip((x - p.ssm_stop_distance) / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
         scale = 0.0 if stop else min(ramp(d_min), ramp(d_slowed))
 
     g = goal - tool
@@ -245,7 +247,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
             for name, candidate in candidates:
                 found = reached(candidate * 0.5 ** halving)
                 if found is not None:
-                    scored.append(((found - current)[band].min() if band.any() else 0.0, name, candidate * 0.5 ** halving))
+                    gain = (found - current)[band].min() if band.any() else 0.0
+                    scored.append((gain, name, candidate * 0.5 ** halving))
             if scored:
                 best = scored[0]
                 for item in scored[1:]:                  # a later one must gain more than rounding
@@ -875,7 +878,6 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
     assert len(runs[0.5]) < len(runs[0.0]) / 5
 
 
-
 def random_segment_and_side(model, rng):
     """A random pose (0.8 of the joint ranges), one of its segments i >= 2, the segment's (start,
     end, radius), unit axis, a random unit direction perpendicular to it, and its middle."""
@@ -1074,7 +1076,6 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
             lowest = min(lowest, clearance(q, (k + 1) * dt))
         worst.append(lowest)
     assert min(worst) > 0.0, np.round(worst, 3)
-
 
 
 def test_the_kernel_outputs_are_named_in_the_order_the_diagnostics_take_them():

@@ -217,7 +217,7 @@ def test_the_readme_parameter_tables_are_the_generated_ones():
     steps = [robot.index(f'**{k}. ') for k in range(1, 5)]
     assert steps == sorted(steps)
     assert [robot[i:].split('**')[1] for i in steps] == ['1. The URDF.', '2. The camera pose.', '3. The topics.',
-                                                        '4. The command interface.']
+                                                         '4. The command interface.']
 
 
 # ------------------------------------------------------------------------------ --help
@@ -298,9 +298,10 @@ BAD_VALUES = [
 ]
 
 
-@pytest.mark.parametrize('executable, arguments, line', BAD_VALUES, ids=[f'{b[0]}-{k}' for k, b in enumerate(BAD_VALUES)])
+@pytest.mark.parametrize('executable, arguments, line', BAD_VALUES,
+                         ids=[f'{b[0]}-{k}' for k, b in enumerate(BAD_VALUES)])
 def test_an_invalid_value_exits_2_with_one_line_naming_parameter_value_and_rule(executable, arguments, line,
-                                                                                 tmp_path):
+                                                                                tmp_path):
     params = tmp_path / 'params.yaml'     # the usual layout, several nodes in one file
     params.write_text('controller_node:\n  ros__parameters:\n    safety_index: 0.3\n'
                       'perception_node:\n  ros__parameters:\n    self_filter: false\n    radius_inflation: -0.1\n')
@@ -419,7 +420,7 @@ def test_bringup_stops_every_node_on_a_signal_exits_0_and_logs_no_error(sig, unt
     assert f'mvee_bringup: every node stopped; logs in {logs}' in lines
     # every line is bringup's own or a node's, prefixed with its name (pybullet's banner aside)
     stray = [line for line in lines if not re.match(r'\[(sim|perception|controller)_node\] |mvee_bringup: '
-                                                      r'|pybullet build time', line)]
+                                                    r'|pybullet build time', line)]
     assert stray == [], stray
     assert problems(lines) == [], problems(lines)
     for name in node_names:           # the logs are kept, one per node, the same lines

@@ -138,7 +138,6 @@ def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -
 # ------------------------------------------------------------------------------ the rig
 
 
-
 class Rig:
     """PerceptionNode plus a peer that feeds it and records its outputs by stamp."""
 

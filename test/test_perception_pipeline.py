@@ -1,5 +1,5 @@
-"""core/perception/pipeline (the pipeline), core/perception/tracking, core/perception/joint_history, the parameters, and the
-accuracy of the whole chain against the simulator's ground truth."""
+"""core/perception/pipeline (the pipeline), core/perception/tracking, core/perception/joint_history,
+the parameters, and the accuracy of the whole chain against the simulator's ground truth."""
 import math
 
 import numpy as np
@@ -263,8 +263,8 @@ def sim_run():
     from mvee_avoidance.core.geometry import segments_vs_primitives
     from mvee_avoidance.core.geometry.kinematics import ArmModel
     from mvee_avoidance.core.perception.segmentation import (PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE,
-                                                  PIXEL_NO_READING, PIXEL_OUTSIDE_WORKSPACE,
-                                                  PIXEL_ROBOT)
+                                                             PIXEL_NO_READING, PIXEL_OUTSIDE_WORKSPACE,
+                                                             PIXEL_ROBOT)
     from mvee_avoidance.sim.ground_truth import true_clearance
     from mvee_avoidance.sim.kinect import LABEL_PERSON, LABEL_ROBOT
     from mvee_avoidance.sim.world import SimWorld

@@ -259,7 +259,7 @@ def test_no_robot_processes_every_frame_and_reports_no_distances(params_file, tm
 # ----------------------------------------------------------------------------- bad input
 
 def test_bad_frames_are_counted_skips_by_cause_and_every_frame_is_accounted_for(arm_frames, params_file,
-                                                                               tmp_path):
+                                                                                tmp_path):
     stamp, mm = arm_frames[0]
     unset = conversions.camera_info_message(INTRINSICS, 2.4, FRAME)
     unset.k = [0.0] * 9

@@ -265,7 +265,7 @@ def _brute_clearance(skeleton, primitives, samples=801):
             capsule[k] = np.min(np.linalg.norm(points - (ca + u * axis), axis=1)) - cr - r
             out[i] = min(out[i], capsule[k])
         for j, (c, rot, h) in enumerate(zip(primitives.box_center, primitives.box_rotation,
-                                             primitives.box_half_extents)):
+                                            primitives.box_half_extents)):
             local = (points - c) @ rot
             box = np.min(np.linalg.norm(local - np.clip(local, -h, h), axis=1)) - r
             own = capsule[primitives.obstacle_id[:n_capsules] == primitives.obstacle_id[n_capsules + j]]
@@ -378,7 +378,8 @@ def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_co
     last = records[-1][2]
     try:
         assert spin(executor, lambda: player.done and len(sink.order) == len(records)
-                    and clocks and clocks[-1] == last, 20.0), f'{player.published} published, {len(sink.order)} received'
+                    and clocks and clocks[-1] == last, 20.0), \
+            f'{player.published} published, {len(sink.order)} received'
         assert spin(executor, lambda: follower.get_clock().now().nanoseconds == last, 5.0)
     finally:
         for node in (player, sink, follower):
@@ -550,7 +551,7 @@ def test_command_line_with_a_ros_params_file_and_a_camera_pose(sim_recording, si
     printed = capsys.readouterr().out
     assert '17 depth frames read, 17 processed (0 learning the background), 0 skipped' in printed
     direct = _direct(sim_recording, PerceptionParameters.defaults().replace(background_frames=0,
-                                                                           min_component_area=150))
+                                                                            min_component_area=150))
     outputs = _outputs(out)
     for (parsed, *_), (result, _) in zip(outputs.values(), direct):
         _assert_same_primitives(parsed.primitives, result.primitives)
@@ -658,7 +659,7 @@ def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ro
 
 
 def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_by_frame(ros_context, spin,
-                                                                                           stream_bag):
+                                                                                        stream_bag):
     """At 4x the recorded speed without flow control (120 frames/s, the player, perception and
     the sink sharing one thread) perception skips frames; every frame it did not process is in
     its counts: superseded by a newer one, lost before it arrived (gaps in the stamps) or

@@ -18,7 +18,7 @@ from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robo
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone, ObstacleSegmenter,
-                                              classify_pixels)
+                                                         classify_pixels)
 from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -148,6 +148,7 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
                                                              emit_bounding_boxes=False))
         results[fill] = pipeline.process(depth, 0.0, arm_segments)
     behind = hidden[distance_to_capsules(hidden, [arm]) > 0.0]
+
     def uncovered(result):
         p = result.primitives
         caps = list(zip(p.capsule_a, p.capsule_b, p.capsule_radius))
@@ -223,7 +224,8 @@ def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
         assert 100 < np.count_nonzero(hit == 1) < pipeline.params.min_component_area
         result = pipeline.process(depth, 0.0, robot)
         seen = ~result.primitives.capsule_assumed
-        primitives = PrimitiveSet(capsule_a=result.primitives.capsule_a[seen], capsule_b=result.primitives.capsule_b[seen],
+        primitives = PrimitiveSet(capsule_a=result.primitives.capsule_a[seen],
+                                  capsule_b=result.primitives.capsule_b[seen],
                                   capsule_radius=result.primitives.capsule_radius[seen])
         true = distance_to_capsules(np.linspace(link[0], link[1], 2001), [stub]).min() - link[2]
         perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) else np.inf

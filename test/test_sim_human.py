@@ -11,8 +11,8 @@ import pytest
 
 from mvee_avoidance.sim.config import load_sim_config
 from mvee_avoidance.sim.people import (MAX_POINT_SPEED, MAX_WALK_SPEED, PART_NAMES, BodyDimensions, Person,
-                                      ScriptBuilder, parse_paper, parse_reach, people_from_config,
-                                      stand_point_for_reach, with_time_shift)
+                                       ScriptBuilder, parse_paper, parse_reach, people_from_config,
+                                       stand_point_for_reach, with_time_shift)
 from mvee_avoidance.sim.world import SimWorld
 
 CONFIG = load_sim_config(overrides={'cameras': [{'width': 64, 'height': 48}]})

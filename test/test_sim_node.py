@@ -61,7 +61,6 @@ def to_step(seconds: float) -> int:
     return int(round(steps))
 
 
-
 class Rig(NodeRig):
     """SimNode plus a peer that publishes commands / obstacles and records every output topic.
 
@@ -318,7 +317,8 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     resumed = next(wall for wall, t in rig.clock if to_step(t) == 6 * period)
     assert resumed - commanded >= timeout
     assert rig.image_steps() == [1, 8, 16]
-    assert len(rig.log.problems()) == 1 and 'no mvee/obstacle_primitives for the frame at 0.033 s' in rig.log.problems()[0]
+    problems = rig.log.problems()
+    assert len(problems) == 1 and 'no mvee/obstacle_primitives for the frame at 0.033 s' in problems[0]
     # no command at all: the run advances one period after the timeout, with one warning
     assert rig.spin_until(lambda: rig.sim_step == 7 * period, timeout + 5.0), rig.sim_step
     resumed = next(wall for wall, t in rig.clock if to_step(t) == 7 * period)

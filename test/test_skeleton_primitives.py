@@ -12,12 +12,12 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
 from mvee_avoidance.core.perception.primitives import (assemble_primitives, bounding_box, capsule_links,
-                                            capsule_spans, chain_capsules, drop_contained_capsules,
-                                            merge_capsules, skeleton_capsules, sphere_summary,
-                                            split_spans_by_radius)
+                                                       capsule_spans, chain_capsules, drop_contained_capsules,
+                                                       merge_capsules, skeleton_capsules, sphere_summary,
+                                                       split_spans_by_radius)
 from mvee_avoidance.core.perception.skeleton import (douglas_peucker, extend_branch_ends, lift_pixels,
-                                          lift_skeleton, prune_spurs, skeleton_chains, skeleton_graph,
-                                          window_median_depth)
+                                                     lift_skeleton, prune_spurs, skeleton_chains, skeleton_graph,
+                                                     window_median_depth)
 from mvee_avoidance.core.perception.thinning import zhang_suen
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -690,7 +690,8 @@ def test_merge_closed_forms():
         'the step between them joins the elbow, the forearm keeps its radius'
     assert merge_capsules(points, radii, spans, a, b, radius, 0.05, 0.0)[2].tolist() == pytest.approx([0.08])
     # A capsule inside another is absorbed even when nothing may grow.
-    points, radii = np.array([[0, 0, 2.0], [0.5, 0, 2.0], [0.2, 0.01, 2.0], [0.3, 0.01, 2.0]]), np.array([0.1, 0.1, 0.02, 0.02])
+    points = np.array([[0, 0, 2.0], [0.5, 0, 2.0], [0.2, 0.01, 2.0], [0.3, 0.01, 2.0]])
+    radii = np.array([0.1, 0.1, 0.02, 0.02])
     offsets, vertices = np.array([0, 2, 4]), np.array([0, 1, 2, 3])
     a, b, radius = chain_capsules(points, radii, offsets, vertices)
     ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b, radius, 0.0, 0.0)

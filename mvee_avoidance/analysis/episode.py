@@ -128,8 +128,6 @@ class _Stream:
         self._size = size
 
 
-
-
 def _json_number(value):
     """A float for JSON, None where it is not finite (JSON has no inf or NaN)."""
     if value is None:

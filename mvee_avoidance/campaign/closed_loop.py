@@ -84,11 +84,13 @@ class EpisodeOutcome:
     min_perceived_clearance: float = math.inf       # what the controller saw (its own step)
     frame_true: list = field(default_factory=list)  # per processed frame: true clearance at the image time
     frame_perceived: list = field(default_factory=list)  # ... and perceived (perception's distances)
-    frame_in_view: list = field(default_factory=list)    # ... and whether the person point nearest the arm is in the image
+    # ... and whether the person point nearest the arm is in the image
+    frame_in_view: list = field(default_factory=list)
     stops: list = field(default_factory=list)       # protective stop durations, s
     stop_at_end: bool = False                       # the last stop was still on when the episode ended
     holds: dict = field(default_factory=dict)       # hold cause -> seconds held
-    time_to_goal: float = math.nan                  # when the tool entered the goal tolerance for good (NaN: not at the end)
+    # when the tool entered the goal tolerance for good (NaN: not at the end)
+    time_to_goal: float = math.nan
     final_goal_distance: float = math.nan
     frames: int = 0
     wall_time: float = 0.0
@@ -234,7 +236,7 @@ class ClosedLoop:
         b = np.concatenate([c.b for c in people])
         r = np.concatenate([c.radius for c in people])
         found = segments_vs_primitives(start, end, radius, PrimitiveSet(capsule_a=a, capsule_b=b,
-                                                                         capsule_radius=r))
+                                                                        capsule_radius=r))
         clearance, index = found.minimum()
         rows = np.arange(len(links))
         if detail:
@@ -369,7 +371,7 @@ class ClosedLoop:
                     perceived = np.inf
                     if len(result.primitives):
                         perceived = float(segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
-                                                                  result.primitives).clearance.min())
+                                                                 result.primitives).clearance.min())
                     outcome.frame_true.append(float(true_now.min()))
                     outcome.frame_perceived.append(perceived)
             if oracle == 'camera' and now >= next_frame - 1e-9:

@@ -163,7 +163,8 @@ def summarise(episodes: list[dict], near: float = 0.5) -> dict:
 
 def table(summary: dict) -> str:
     """The summary as a Markdown table."""
-    header = ('| controller | episodes | contacts (links that could move away) | other contacts (person faster than the link can retreat) | '
+    header = ('| controller | episodes | contacts (links that could move away) | '
+              'other contacts (person faster than the link can retreat) | '
               'min true clearance: min / p5 / median (m) | perceived - true, frames < 0.5 m: p50 / p99 / max (m) | '
               'goal reached | time to goal median (s) | stops per episode: mean / max | shortest stop (s) |')
     lines = [header, '|' + '---|' * 10]

@@ -16,7 +16,8 @@ at the people, so it is exactly what the "no avoidance" run of the same scene do
 - ``multi``: two or three people, each one of the above, at independent times.
 
 Reaching people leave the shared space afterwards and every scene runs on for
-``AFTER_PEOPLE`` seconds, so it also shows whether the arm gets to its goal. Hands move at up to 2 m/s (minimum-jerk reaches whose peak speed is drawn in [0.8, 2.0] m/s),
+``AFTER_PEOPLE`` seconds, so it also shows whether the arm gets to its goal. Hands move at up
+to 2 m/s (minimum-jerk reaches whose peak speed is drawn in [0.8, 2.0] m/s),
 walks at up to 1.6 m/s. In a fraction of the scenes the people are already in the camera's view
 at start-up, while perception learns its background. Targets are where the camera sees them:
 the target point and the reaching person's shoulder project into the image. People never stand

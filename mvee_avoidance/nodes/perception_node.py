@@ -80,7 +80,6 @@ from mvee_avoidance.ros.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.ros.perception_output import depth_from_image, frame_messages
 
 
-
 INTERFACE = NodeInterface(
     name='perception_node',
     summary=__doc__.split('\n\n')[0],
@@ -116,6 +115,7 @@ def simulator_camera_defaults() -> dict:
     return {'camera_position': tuple(round(v, 6) for v in camera.position),
             'camera_orientation': tuple(round(v, 6) for v in camera.quaternion),
             'camera_frame': camera.frame_id}
+
 
 #: Statistics line: at most this often while frames come (s, steady clock) ...
 REPORT_PERIOD = 10.0

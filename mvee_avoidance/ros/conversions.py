@@ -466,6 +466,7 @@ def _cloud_records(msg: PointCloud2, dtype: np.dtype, what: str) -> np.ndarray:
 
 # ---------------------------------------------------------------------------- distances
 
+
 _DISTANCE_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'segment')
 _DISTANCE_DTYPE = np.dtype([(name, '<f4') for name in _DISTANCE_FIELDS])
 
@@ -514,6 +515,7 @@ def float_array_message(values, labels) -> Float64MultiArray:
     return msg
 
 # ---------------------------------------------------------------------------- controller diagnostics
+
 
 _CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy', 'wz',
                    'segment', 'speed_scale', 'protective_stop', 'holding')
@@ -599,6 +601,7 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
 
 # ---------------------------------------------------------------------------- compact primitives
 
+
 _PRIMITIVE_FIELDS = ('kind', 'obstacle', 'ax', 'ay', 'az', 'bx', 'by', 'bz', 'radius',
                      'qx', 'qy', 'qz', 'qw', 'vx', 'vy', 'vz')
 _PRIMITIVE_DTYPE = np.dtype([(name, '<f8') for name in _PRIMITIVE_FIELDS])
@@ -662,14 +665,16 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
         (cloud['bx'] >= 0) & (cloud['by'] >= 0) & (cloud['bz'] >= 0)
     bad = np.flatnonzero(~(capsule | box | status))
     for i in bad:
-        errors.append(f'primitive #{i} ignored: {"non-finite values" if not finite[i] else "bad kind, radius, extents or quaternion"}')
+        why = 'non-finite values' if not finite[i] else 'bad kind, radius, extents or quaternion'
+        errors.append(f'primitive #{i} ignored: {why}')
     a = np.column_stack([cloud['ax'], cloud['ay'], cloud['az']])
     b = np.column_stack([cloud['bx'], cloud['by'], cloud['bz']])
     v = np.column_stack([cloud['vx'], cloud['vy'], cloud['vz']])
     rotation = quaternions_to_matrices(quaternion[box])
     primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
                               box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
-                              obstacle_id=np.concatenate([cloud['obstacle'][capsule], cloud['obstacle'][box]]).astype(np.int64),
+                              obstacle_id=np.concatenate([cloud['obstacle'][capsule],
+                                                          cloud['obstacle'][box]]).astype(np.int64),
                               box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf),
                               capsule_assumed=cloud['kind'][capsule] == HIDDEN_CAPSULE)
     velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))

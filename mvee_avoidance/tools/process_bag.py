@@ -64,8 +64,8 @@ JOINT_TOPIC = 'joint_states'
 OBSTACLES_TOPIC = '/mvee/obstacles'
 DISTANCES_TOPIC = '/mvee/segment_distances'
 #: perception_node parameters that matter offline (the others, e.g. QoS, are ignored).
-NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path', 'world_frame', 'self_filter',
-             'background_file')
+NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path', 'world_frame',
+             'self_filter', 'background_file')
 IGNORED_KEYS = ('use_sim_time', 'image_reliability', 'publish_debug_image')
 #: The message type each input topic must have.
 TOPIC_TYPES = {'image': 'sensor_msgs/msg/Image', 'info': 'sensor_msgs/msg/CameraInfo',

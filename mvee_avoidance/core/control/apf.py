@@ -39,4 +39,4 @@ def apf_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state, 
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
     return cached_controller(ApfController, model, params).step(q, qdot, goal, obstacles, obstacle_velocity,
-                                                      obstacle_age, state)
+                                                                obstacle_age, state)

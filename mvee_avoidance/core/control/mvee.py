@@ -179,8 +179,6 @@ def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray
     return flat.reshape(d.shape)
 
 
-
-
 class MveeController:
     """The MVEE control law for one arm and one parameter set; see the module docstring.
 
@@ -355,11 +353,10 @@ class MveeController:
                                     obstacles.capsule_assumed)
         if segment_approach is None:
             segment_approach = self._zero_approach
-        out = kernels.KernelOutput._make(self._kernel(joint_pos, joint_axes, tool, seg_start, seg_end,
-                           self._seg_link, clearance, robot_point, obstacle_point, normal, velocity,
-                           segment_approach, age,
-                           q, qdot, goal, self._q_lo, self._q_hi, self._dq_max, self._posture,
-                           self._prm, state.protective_stop, state.stop_elapsed))
+        out = kernels.KernelOutput._make(self._kernel(
+            joint_pos, joint_axes, tool, seg_start, seg_end, self._seg_link, clearance, robot_point,
+            obstacle_point, normal, velocity, segment_approach, age, q, qdot, goal, self._q_lo, self._q_hi,
+            self._dq_max, self._posture, self._prm, state.protective_stop, state.stop_elapsed))
         stop, elapsed = out.protective_stop, out.stop_elapsed
         q_next = out.q_next
         if stop and n_primitives and self.params.ssm_stop_mode == 'evade':
@@ -589,4 +586,4 @@ def mvee_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state,
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
     return cached_controller(MveeController, model, params).step(q, qdot, goal, obstacles, obstacle_velocity,
-                                                       obstacle_age, state)
+                                                                 obstacle_age, state)

@@ -11,7 +11,8 @@ s multiplies the goal-directed part of the torque (task attraction and posture);
 part is not scaled, since it moves the threatened links away from the obstacle. During a stop
 no goal-directed motion is made: with ``ssm_stop_mode`` 'evade' (default) only the reaction
 force still moves the threatened links away (a person reaching into a frozen arm would collide
-with it; the arm yields instead), with 'hold' the arm holds its position exactly (q_next = q). d_stop should cover the distance a person can travel
+with it; the arm yields instead), with 'hold' the arm holds its position exactly (q_next = q).
+d_stop should cover the distance a person can travel
 during the controller's reaction and the arm's stopping time (ISO/TS 15066's S_h + S_r + S_s).
 
 The only state the controller carries between steps is whether a protective stop is active and

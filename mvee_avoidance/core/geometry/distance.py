@@ -54,13 +54,6 @@ _UP = np.array([0.0, 0.0, 1.0])
 # --------------------------------------------------------------------------------------------
 
 
-
-
-
-
-
-
-
 def _check_rotations(rotations: np.ndarray, name: str) -> None:
     """Raise unless every (3, 3) matrix in ``rotations`` (..., 3, 3) is a proper rotation."""
     if rotations.size == 0:

@@ -360,8 +360,6 @@ def _load_urdf(path):
     return urdf.robot
 
 
-
-
 def _positive_radius(value, name):
     try:
         radius = float(value)
@@ -616,8 +614,9 @@ class ArmModel:
                 index = self.link_index(key)
                 segments = np.flatnonzero(self.segment_link_indices == index)
                 if segments.size == 0:
+                    links = [self.link_names[i] for i in self.segment_link_indices]
                     raise ValueError(f'radii key {key!r} (link index {index}) is not the link of any skeleton '
-                                     f'segment; segment links: {[self.link_names[i] for i in self.segment_link_indices]}')
+                                     f'segment; segment links: {links}')
                 for s in segments:
                     overrides[int(s)] = _positive_radius(value, f'radii[{key!r}]')
             return overrides

@@ -13,8 +13,6 @@ __all__ = ['quaternion_to_matrix', 'quaternions_to_matrices', 'matrix_to_quatern
            'QUATERNION_NORM_TOLERANCE', 'unit_quaternion', 'pose_from_values']
 
 
-
-
 def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
     """Rotation matrix of a unit quaternion.
 

@@ -474,7 +474,8 @@ def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limi
     :func:`_near_capsules`); any value > ``limit`` once it exceeds it.
 
     ``axis``, ``inverse``, ``middle`` and ``reach_of`` are the capsules' b - a, 1 / |b - a|^2,
-    midpoints and half-lengths + radii. Every point p of the capsule is within R of its nearest axis point x, so dist(p, C_i) <=
+    midpoints and half-lengths + radii. Every point p of the capsule is within R of its nearest
+    axis point x, so dist(p, C_i) <=
     f_i(x) = R + dist(x, S_i) - r_i. Each f_i is convex along the axis, so on the axis piece
     between two samples it is at most the larger of its two sample values: the bound is the
     largest over the pieces of min_i max(f_i(x_k), f_i(x_k+1)), exact for any sample spacing.

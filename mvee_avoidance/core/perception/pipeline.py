@@ -28,10 +28,10 @@ from mvee_avoidance.core.geometry.distance import PrimitiveSet
 from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
-                                            assemble_primitives, bounding_box, skeleton_capsules)
+                                                       assemble_primitives, bounding_box, skeleton_capsules)
 from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
-                                              ObstacleSegmenter, SegmentationResult, as_robot_segments,
-                                              extract_component)
+                                                         ObstacleSegmenter, SegmentationResult, as_robot_segments,
+                                                         extract_component)
 from mvee_avoidance.core.perception.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
 from mvee_avoidance.core.perception.thinning import zhang_suen
 from mvee_avoidance.core.perception.tracking import ObstacleTracker

@@ -425,7 +425,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         How far (m) the obstacle is assumed to continue behind the robot where the robot hides
         it (0: not at all). The crop grows to hold it. Robot pixels nearer than the obstacle
         beside them, the depth-edge pixels between, and missing readings next to the robot
-        (its projector shadow) become its hidden part (``ComponentCrop.hidden``), at the depth the obstacle has beside the arm
+        (its projector shadow) become its hidden part (``ComponentCrop.hidden``), at the depth the
+        obstacle has beside the arm
         brought forward by the distance from it (a limb may bend towards the arm behind it
         at up to 45 degrees), but never in front of the robot's back (front + thickness).
     robot_thickness : float

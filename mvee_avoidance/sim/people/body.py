@@ -18,8 +18,6 @@ __all__ = ['PART_NAMES', 'ARMS', 'MAX_WALK_SPEED', 'MAX_POINT_SPEED', 'PERSON_CO
            'wrap_angle']
 
 
-
-
 PART_NAMES = ('torso', 'head', 'upper_arm_left', 'forearm_left', 'upper_arm_right', 'forearm_right',
               'thigh_left', 'shank_left', 'thigh_right', 'shank_right')
 ARMS = ('left', 'right')

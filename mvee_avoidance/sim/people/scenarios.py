@@ -1,5 +1,6 @@
 """Scenarios, from the ``scenario`` section of the sim config (:func:`people_from_config`):
-``paper`` (METHOD.md section 8: enters the shared space at about 10 s, reaches toward the arm's elbow, hand closest at about 28 s, gone by 30 s),
+``paper`` (METHOD.md section 8: enters the shared space at about 10 s, reaches toward the
+arm's elbow, hand closest at about 28 s, gone by 30 s),
 ``reach`` (repeated reaches into the workspace), ``walk`` (a walk across it) and ``random``
 (seeded random walks and reaches for benchmark campaigns).
 """
