@@ -563,6 +563,15 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
     return Vector3Stamped(header=header(seconds, frame_id),
                           vector=Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2])))
 
+
+def diagnostic_status(name: str, level: str, message: str, hardware_id: str = '', values=None):
+    """-> diagnostic_msgs/DiagnosticStatus; ``level`` by name ('OK', 'WARN', 'ERROR', 'STALE'),
+    ``values`` a dict whose items become KeyValues (each value shown with ``str``), in order."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    return DiagnosticStatus(level=getattr(DiagnosticStatus, level), name=name, message=message,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key=k, value=str(v)) for k, v in (values or {}).items()])
+
 # ---------------------------------------------------------------------------- compact primitives
 
 _PRIMITIVE_FIELDS = ('kind', 'obstacle', 'ax', 'ay', 'az', 'bx', 'by', 'bz', 'radius',

@@ -6,7 +6,10 @@ publishes live.
 - :func:`frame_messages`: a :class:`~mvee_avoidance.core.perception.PerceptionResult` (and the
   arm's skeleton at the image time) -> the ``mvee/obstacles`` MarkerArray (optional: building its
   dozens of markers costs more than the rest together), the compact ``mvee/obstacle_primitives``
-  and the ``mvee/segment_distances`` PointCloud2, all stamped with the image time.
+  and the ``mvee/segment_distances`` PointCloud2, all stamped with the image time;
+- :func:`debug_image`: the ``mvee/debug_image`` of a processed frame (perception_node only);
+- :class:`MessageReader`: what perception_node's ROS-free input handling
+  (nodes/perception_input.py) reads from its messages.
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ from mvee_avoidance import conversions
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 
-__all__ = ['FrameMessages', 'depth_from_image', 'frame_messages', 'segment_clearances']
+__all__ = ['FrameMessages', 'MessageReader', 'debug_image', 'depth_from_image', 'frame_messages', 'segment_clearances']
 
 
 def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float, max_depth: float) -> np.ndarray:
@@ -127,3 +130,43 @@ def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> 
     clearance, robot, obstacle = segment_clearances(skeleton, result.primitives)
     distances = conversions.segment_distances_message(clearance, robot, obstacle, result.stamp, world_frame)
     return FrameMessages(obstacles, distances, clearance, compact)
+
+
+def debug_image(result, camera_frame: str) -> Image:
+    """``mvee/debug_image`` of one processed frame: rgb8 (H, W), obstacle pixels blue, skeleton
+    pixels green, stamped with the image time in ``camera_frame``."""
+    labels = result.segmentation.obstacle_labels() if hasattr(result.segmentation, 'obstacle_labels') \
+        else (result.segmentation.labels > 0).astype(np.int32)
+    rgb = np.zeros(labels.shape + (3,), dtype=np.uint8)
+    rgb[labels > 0] = (60, 110, 200)
+    rgb[result.skeleton_image()] = (0, 255, 80)
+    msg = Image(header=conversions.header(result.stamp, camera_frame), height=rgb.shape[0],
+                width=rgb.shape[1], encoding='rgb8', is_bigendian=0, step=rgb.shape[1] * 3)
+    msg.data = rgb.tobytes()
+    return msg
+
+
+class MessageReader:
+    """What perception reads from its ROS messages (nodes.perception_input.PerceptionInput's
+    reader); each raises ValueError on a message it cannot use."""
+
+    @staticmethod
+    def stamp(msg) -> float:
+        """header.stamp, seconds."""
+        return conversions.stamp_to_seconds(msg.header.stamp)
+
+    @staticmethod
+    def frame_id(msg) -> str:
+        return msg.header.frame_id
+
+    @staticmethod
+    def intrinsics(msg) -> CameraIntrinsics:
+        """sensor_msgs/CameraInfo -> CameraIntrinsics."""
+        return conversions.camera_info_to_intrinsics(msg)
+
+    @staticmethod
+    def joint_positions(msg, names) -> np.ndarray:
+        """sensor_msgs/JointState -> positions (len(names),) radians, in the order of ``names``."""
+        return conversions.joint_state_to_arrays(msg, names)[0]
+
+    depth = staticmethod(depth_from_image)

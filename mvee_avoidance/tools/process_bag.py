@@ -48,7 +48,7 @@ import yaml
 from mvee_avoidance import conversions, default_urdf_path
 from mvee_avoidance.bag_io import BagWriter, read_bag
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics
-from mvee_avoidance.core.perception.joint_history import JointHistory
+from mvee_avoidance.core.perception.joint_history import JointHistory, JointStateOutOfOrder
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters, parameter_schema
@@ -273,9 +273,10 @@ class OfflinePerception:
         try:
             q, _ = conversions.joint_state_to_arrays(msg, self.joint_names)
             self.history.add(conversions.stamp_to_seconds(msg.header.stamp), q)
+        except JointStateOutOfOrder as error:
+            self._problem('joint_order', f'joint_states: {error}')
         except ValueError as error:
-            key = 'joint_order' if 'out of order' in str(error) else 'joint_states'
-            self._problem(key, f'joint_states: {error}')
+            self._problem('joint_states', f'joint_states: {error}')
 
     def image(self, msg):
         """Process one depth image; (PerceptionResult, FrameMessages), or None when dropped."""

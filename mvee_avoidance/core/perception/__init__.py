@@ -12,6 +12,7 @@ Modules:
 - ``occlusion``: What an obstacle may hide behind itself: capsules standing for its occlusion shadow.
 - ``tracking``: Obstacle identities and velocities across frames (for the controller's prediction).
 - ``joint_history``: A short history of joint states, to self-filter an image with the arm's pose at its stamp.
+- ``frame_sync``: Which depth frame to work on, and when: the newest one, with the joint state nearest its stamp.
 
 Every public name of these modules is importable from this package.
 """
@@ -45,9 +46,11 @@ from mvee_avoidance.core.perception.primitives import (BoundingBox, MERGE_EXCESS
 from mvee_avoidance.core.perception.occlusion import (robot_occlusion_depth, robot_samples,
                                                       shadow_capsules)
 from mvee_avoidance.core.perception.tracking import (ObstacleTracker, TrackUpdate)
-from mvee_avoidance.core.perception.joint_history import JointHistory
+from mvee_avoidance.core.perception.joint_history import JointHistory, JointStateOutOfOrder
+from mvee_avoidance.core.perception.frame_sync import FrameSync
 
-__all__ = ['BackgroundModel', 'BoundingBox', 'ComponentCrop', 'JointHistory', 'KeepOutZone',
+__all__ = ['BackgroundModel', 'BoundingBox', 'ComponentCrop', 'FrameSync', 'JointHistory',
+           'JointStateOutOfOrder', 'KeepOutZone',
            'MERGE_EXCESS_RATIO', 'MERGE_MAX_EXCESS', 'MERGE_SUMMARY_TOLERANCE', 'NODE_ENDPOINT',
            'NODE_ISOLATED', 'NODE_JUNCTION', 'ObstacleModel', 'ObstacleSegmenter',
            'ObstacleTracker', 'PIXEL_BACKGROUND', 'PIXEL_DEPTH_EDGE', 'PIXEL_NO_READING',

@@ -9,7 +9,11 @@ import math
 
 import numpy as np
 
-__all__ = ['JointHistory']
+__all__ = ['JointHistory', 'JointStateOutOfOrder']
+
+
+class JointStateOutOfOrder(ValueError):
+    """A joint state stamped at or before the latest one held (repeated or out of order)."""
 
 
 class JointHistory:
@@ -60,8 +64,10 @@ class JointHistory:
 
         Raises
         ------
+        JointStateOutOfOrder
+            Out-of-order or repeated stamp (a ValueError).
         ValueError
-            Out-of-order or repeated stamp, non-finite values, wrong length.
+            Non-finite values, wrong length.
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):
@@ -78,8 +84,8 @@ class JointHistory:
             raise ValueError('joint state positions contain NaN or inf')
         latest = self.latest_stamp
         if latest is not None and stamp <= latest:
-            raise ValueError(f'joint state stamp {stamp:.9f} s is out of order (not after the '
-                             f'latest, {latest:.9f} s)')
+            raise JointStateOutOfOrder(f'joint state stamp {stamp:.9f} s is out of order (not after the '
+                                       f'latest, {latest:.9f} s)')
         if self._count < self.capacity:
             index = (self._start + self._count) % self.capacity
             self._count += 1
