@@ -37,7 +37,11 @@ class NodeRig:
         self.spin_until(lambda: False, seconds)
 
     def close(self) -> None:
+        """Stop spinning and destroy both nodes (again: nothing)."""
+        if self.executor is None:
+            return
         self.executor.shutdown()
         if self.node is not None:
             self.node.destroy_node()
         self.peer.destroy_node()
+        self.executor = None

@@ -12,7 +12,6 @@ The frame-drop policy (the newest frame is worked on; every other frame counted 
 lost or dropped, in the statistics line and on /diagnostics) is checked frame by frame.
 """
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,8 +19,6 @@ import cv2
 import numpy as np
 import pytest
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
@@ -39,6 +36,7 @@ from mvee_avoidance.sim.kinect import LABEL_PERSON
 from mvee_avoidance.sim.world import SimWorld
 from mvee_avoidance.testing.recording import RecordingLogger
 from mvee_avoidance.testing import default_arm_model
+from node_rig import NodeRig
 
 JOINTS = [f'joint{i}' for i in range(1, 8)]
 MODEL = default_arm_model()   # built once per test session
@@ -138,24 +136,19 @@ def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -
 # ------------------------------------------------------------------------------ the rig
 
 
-class Rig:
+class Rig(NodeRig):
     """PerceptionNode plus a peer that feeds it and records its outputs by stamp."""
 
     def __init__(self, context, image_qos=IMAGE_QOS, **params):
-        self.peer = Node('perception_test_peer', context=context)
+        super().__init__(context, 'perception_test_peer')
         self.image_pub = self.peer.create_publisher(Image, 'camera/depth/image_raw', image_qos)
         self.info_pub = self.peer.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
         self.joint_pub = self.peer.create_publisher(JointState, 'joint_states', STATE_QOS)
         self.obstacles, self.distances = {}, {}
         self.peer.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, DEEP)
         self.peer.create_subscription(PointCloud2, 'mvee/segment_distances', self._on_distances, DEEP)
-        self.node = PerceptionNode(context=context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.log = RecordingLogger()
-        self.node.problems._logger = self.log
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.peer)
-        self.executor.add_node(self.node)
+        self.attach(PerceptionNode(context=context, problem_logger=self.log,
+                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
         if params.get('image_reliability') != 'reliable' or image_qos.reliability == ReliabilityPolicy.RELIABLE:
             pubs = [self.image_pub, self.info_pub, self.joint_pub, self.node._obstacle_pub, self.node._distance_pub]
             assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 10.0), \
@@ -166,12 +159,6 @@ class Rig:
 
     def _on_distances(self, msg):
         self.distances[stamp_key(msg.header.stamp)] = msg
-
-    def spin_until(self, predicate, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not predicate():
-            self.executor.spin_once(timeout_sec=0.002)
-        return bool(predicate())
 
     def camera_info(self, intrinsics: CameraIntrinsics, seconds=0.0):
         self.info_pub.publish(conversions.camera_info_message(intrinsics, seconds, CAMERA_FRAME))
@@ -196,14 +183,6 @@ class Rig:
         assert self.spin_until(lambda: key in self.obstacles, 10.0), \
             f'no mvee/obstacles for {seconds} s; problems: {self.log.problems()}'
         return self.obstacles[key]
-
-    def close(self):
-        if self.executor is None:
-            return
-        self.executor.shutdown()
-        self.node.destroy_node()
-        self.peer.destroy_node()
-        self.executor = None
 
 
 @pytest.fixture
@@ -648,7 +627,7 @@ def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, sce
     rig.camera_info(scene.intrinsics)
     rig.image(image_16uc1(scene.frames[0].depth_mm, scene.frames[0].stamp, scene.frame_id))
     rig.processed(scene.frames[0].stamp)
-    pipeline = rig.node._ensure_pipeline()
+    pipeline = rig.node._input.pipeline()
     real = pipeline.process
 
     def broken(*args, **kwargs):
@@ -727,7 +706,7 @@ def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, sce
     fake.publish_static('base_link', CAMERA_FRAME, scene.position, scene.quaternion)
     tf_rig.image(image_16uc1(second.depth_mm, second.stamp, scene.frame_id))
     from_tf = conversions.marker_array_to_primitives(tf_rig.processed(second.stamp)).primitives
-    np.testing.assert_allclose(tf_rig.node._ensure_pipeline().extrinsics.translation, scene.position, atol=1e-9)
+    np.testing.assert_allclose(tf_rig.node._input.pipeline().extrinsics.translation, scene.position, atol=1e-9)
 
     monkeypatch.setattr('mvee_avoidance.nodes.perception_node.tf2_ros_module', lambda: None)
     for pose, same in ((scene.position, True), (elsewhere, False)):
