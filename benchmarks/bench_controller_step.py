@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from mvee_avoidance import default_urdf_path
+from mvee_avoidance.demo_scene import PAPER_GOAL
 from mvee_avoidance.core.control import _mvee_kernels as kernels
 from mvee_avoidance.core.geometry import _distance_kernels as _geometry_kernels
 from mvee_avoidance.core.geometry import distance as geometry
@@ -49,7 +50,7 @@ def scene(model, seed=0):
     rng = np.random.default_rng(seed)
     q = np.array([-0.9, 0.5, -0.6, 1.0, 0.1, 0.3, 0.0])
     qdot = rng.normal(scale=0.3, size=7)
-    goal = np.array([0.0, -0.65, 0.45])
+    goal = np.array(PAPER_GOAL)
     skeleton = model.skeleton(q)
     while True:
         anchors = skeleton.points[rng.integers(1, len(skeleton.points), size=10)]

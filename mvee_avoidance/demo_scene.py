@@ -18,7 +18,19 @@ from __future__ import annotations
 
 import numpy as np
 
-PAPER_GOAL = (0.0, -0.65, 0.45)
+from mvee_avoidance import package_file
+from mvee_avoidance.core.parameter_schema import load_schema
+
+
+def _controller_goal() -> tuple:
+    # the goal's one home: controller_node's ``goal`` parameter (config/controller.yaml)
+    spec = next(s for s in load_schema(package_file('config', 'controller.yaml'), 'controller_node')
+                if s.name == 'goal')
+    return tuple(float(v) for v in spec.default)
+
+
+#: The paper's tool goal (0, -0.65, 0.45) m, as controller_node's ``goal`` default gives it.
+PAPER_GOAL = _controller_goal()
 # The package arm's goal margin: (0.799 - 0.738) / 0.799 of its reach (docs/method_choices.md).
 GOAL_REACH_FRACTION = 0.92
 # A preferred goal is kept when at least this fraction of the reach lies beyond it.

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mvee_avoidance.testing.geometry import random_rotation
-from mvee_avoidance import default_urdf_path
+from mvee_avoidance import default_urdf_path, demo_scene
 from mvee_avoidance.core.geometry import distance as geometry
 from mvee_avoidance.core.control.apf import ApfController, apf_step
 from mvee_avoidance.core.control.parameters import ControllerParameters, default_schema_path, load_schema
@@ -24,7 +24,7 @@ from mvee_avoidance.core.control.mvee import (MveeController, StepDiagnostics, m
 from mvee_avoidance.core.control.safety import RUNNING, ControllerState, speed_separation
 from mvee_avoidance.testing import default_arm_model
 
-PAPER_GOAL = np.array([0.0, -0.65, 0.45])
+PAPER_GOAL = np.array(demo_scene.PAPER_GOAL)
 
 
 @pytest.fixture(scope='module')

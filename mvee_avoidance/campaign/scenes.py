@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mvee_avoidance.demo_scene import PAPER_GOAL
 from mvee_avoidance.sim.people import BodyDimensions, Person, PERSON_COLORS, ScriptBuilder, \
     stand_point_for_reach
 
@@ -124,7 +125,7 @@ def random_goal(model, rng, start_tool) -> np.ndarray:
         if 0.3 <= radial <= 0.75 and 0.15 <= goal[2] <= 0.8 and np.linalg.norm(goal - start_tool) >= 0.3 \
                 and model.reach_margin(goal) > 0.03:
             return goal
-    return np.array([0.0, -0.65, 0.45])
+    return np.array(PAPER_GOAL)
 
 
 def _in_view(camera, points) -> bool:
