@@ -198,10 +198,12 @@ def main():
             primitives.box_half_extents, *outputs)
 
     distances()
+    # the kernel's arguments as step_unchecked passes them (segment approach speeds zero, the
+    # obstacle age, no protective stop running)
     kernel_args = (np.array(fk.joint_positions), np.array(fk.joint_axes), np.array(fk.tool_point), seg_start,
-                   seg_end, np.asarray(model.segment_link_indices, dtype=np.int64), *outputs, velocity, q, qdot,
-                   goal, controller._q_lo, controller._q_hi, controller._dq_max, controller._posture,
-                   controller._prm, False)
+                   seg_end, np.asarray(model.segment_link_indices, dtype=np.int64), *outputs, velocity,
+                   np.zeros(len(model.segment_link_indices)), float(age), q, qdot, goal, controller._q_lo,
+                   controller._q_hi, controller._dq_max, controller._posture, controller._prm, False, 0.0)
 
     variants = [
         ('mvee_step (pure function, validated)',

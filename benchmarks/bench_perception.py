@@ -43,7 +43,7 @@ os.environ.setdefault('OMP_NUM_THREADS', '1')
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-import mvee_avoidance.core.perception as perception  # noqa: E402
+from mvee_avoidance.core.perception import pipeline as perception  # noqa: E402
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
