@@ -3,7 +3,7 @@
 No ROS here (the node builds the DiagnosticStatus from :class:`FrameStatus` with
 ``conversions.diagnostic_status``); times are seconds of a steady clock, passed in as ``now``.
 
-The counts (``nodes.common.FrameStats``: processed, superseded, dropped by reason, lost,
+The counts (``nodes.frame_stats.FrameStats``: processed, superseded, dropped by reason, lost,
 waiting) go into a statistics line, at most every :data:`REPORT_PERIOD` while frames come,
 :data:`QUIET_PERIOD` after the last frame (so a short bag or a stopped camera gets one) and at
 shutdown, each with the processing times since the line before; and into ``/diagnostics``

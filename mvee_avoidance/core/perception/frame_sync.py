@@ -8,7 +8,7 @@ are seconds, joint positions arrays.
 Frame-drop policy: perception always works on the newest frame.
 
 - Frames taken together (the node takes every frame waiting behind the one its callback got;
-  its intake queue keeps up to ``nodes.common.IMAGE_INTAKE_DEPTH``, 10) are all *received*;
+  its intake queue keeps up to ``ros.qos.IMAGE_INTAKE_DEPTH``, 10) are all *received*;
   only the newest is worked on, the others are *superseded* (:meth:`FrameSync.receive`). The
   joint states waiting are taken at the same time, so that the newest frame finds its pose.
 - A frame that comes before the first camera_info (an ordinary start-up race) waits for it; a
@@ -27,7 +27,7 @@ Frame-drop policy: perception always works on the newest frame.
 
 Frames that never reach the node (lost by the middleware, overwritten in a full queue) are
 counted as *lost* by the counter, from gaps in the stamps against the camera period
-(``camera_rate``, or estimated from the stamps; ``nodes.common.FrameStats``). Every frame thus
+(``camera_rate``, or estimated from the stamps; ``nodes.frame_stats.FrameStats``). Every frame thus
 ends up counted exactly once: processed, superseded, dropped (with its reason), lost, or still
 waiting (``pending``). While the background is learned the pipeline's result says it is not
 ready (``background_ready``), which the published messages carry; that is no reason to hold a
@@ -53,7 +53,7 @@ class FrameSync:
         The joint states received (:meth:`add_joint_state` adds to it).
     stats : FrameStats-like
         What became of every frame: ``receive(stamp)``, ``supersede(count)``, ``drop(reason)``,
-        ``process()`` and an int attribute ``pending`` (``nodes.common.FrameStats``).
+        ``process()`` and an int attribute ``pending`` (``nodes.frame_stats.FrameStats``).
     self_filter : bool
         Frames need the arm's joint state at their stamp.
     tolerance : float
