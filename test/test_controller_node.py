@@ -111,11 +111,15 @@ def test_commands_match_the_core_step_at_the_set_rate(rig):
     # published diagnostics carry the core's clearances for this configuration
     assert rig.spin_until(lambda: len(rig.controls) > 0, 2.0)
     np.testing.assert_allclose(rig.controls[0].clearance, diagnostics.clearance, atol=2e-3)
-    # rate: commands over one second at the set 100 Hz (loose bounds: shared machine)
-    start = len(rig.commands)
-    rig.spin_for(1.0)
-    count = len(rig.commands) - start
-    assert 50 <= count <= 120, count
+    # one command per control tick, the node's timer at the set 100 Hz. The rate reached is
+    # benchmarks/bench_controller_node.py's figure, not a test's: counted over a second of
+    # wall time this failed on a loaded machine (33 commands); here the waits are for events
+    assert rig.node._timer.timer_period_ns == 10_000_000
+    ticks, start = rig.node.counters.ticks, len(rig.commands)
+    assert rig.spin_until(lambda: rig.node.counters.ticks >= ticks + 20, 30.0)
+    published = rig.node.counters.ticks - ticks
+    assert rig.spin_until(lambda: len(rig.commands) - start >= published, 10.0), (len(rig.commands) - start, published)
+    assert len(rig.commands) - start <= rig.node.counters.ticks - ticks
     assert all(np.all(np.isfinite(c)) and c.shape == (7,) for _, c in rig.commands)
 
 
