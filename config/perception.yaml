@@ -206,6 +206,11 @@ perception:
     description: "Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees; that hidden part gets capsules of its own, marked assumed (the controller takes distances from them, directions from what is seen). 0 = only what is seen."
     validation:
       bounds<>: [0.0, 2.0]
+  occlusion_fill_obstacles:
+    type: bool
+    default_value: false
+    unit: '1'
+    description: "Fill behind other obstacles too: where an obstacle nearer to the camera hides part of one beside it (a hand reaching behind another person), the hidden part is filled in as behind the arm (never in front of the nearer obstacle's seen surface). Off by default: in crowded scenes it multiplies the filled pixels and the perception time (docs/method_choices.md)."
   opening_kernel:
     type: int
     default_value: 3

@@ -157,6 +157,45 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     assert uncovered(results[0.15]) <= 0.02 < uncovered(results[0.0])
 
 
+def test_what_another_person_hides_of_a_forearm_is_filled_in():
+    """A forearm reaching behind a person who stands between it and the camera, 1 m behind
+    them (beyond their own occlusion shadow): only the arm counted as an occluder, so the
+    hidden part of the forearm was left out and a link next to its hidden hand was perceived
+    17 cm clear for a true 6 mm (campaign seed 160, a hand behind another person). With
+    ``occlusion_fill_obstacles`` another obstacle nearer than the forearm beside it hides it as
+    the arm does: the hidden part is filled in up to ``occlusion_fill`` from what is seen, and
+    the link's perceived clearance is not larger than the true one (brute force); the nearer
+    person's own model is unchanged."""
+    center = np.array([0.0, 0.0, 0.6])
+    view = (EYE - center) / np.linalg.norm(EYE - center)
+    beside = np.cross(view, [0.0, 0.0, 1.0])
+    beside /= np.linalg.norm(beside)
+    torso = ((0.0, 0.0, 0.2), (0.0, 0.0, 1.0), 0.16)
+    behind = center - 1.0 * view
+    forearm = (tuple(behind + 0.5 * beside), tuple(behind + 0.1 * beside), 0.045)
+    link = (behind - 0.05 * view - [0.0, 0.0, 0.15], behind - 0.05 * view + [0.0, 0.0, 0.15], 0.06)
+    depth, hit = render_capsules(KINECT, CAMERA, [torso, forearm], background=10.0)
+    hand = CAMERA.to_camera(np.asarray(forearm[1]))
+    u = int(round(KINECT.fx * hand[0] / hand[2] + KINECT.cx))
+    v = int(round(KINECT.fy * hand[1] / hand[2] + KINECT.cy))
+    assert hit[v, u] == 0 and (hit == 1).any(), 'the torso must hide the hand, not the whole forearm'
+    true = distance_to_capsules(np.linspace(link[0], link[1], 301), [forearm]).min() - link[2]
+    far_arm = (np.array([[-3.0, -3.0, 0.0]]), np.array([[-3.0, -3.0, 0.3]]), np.array([0.06]))  # out of view
+    perceived, torso_capsules = {}, {}
+    for behind_obstacles in (False, True):
+        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=0.45, emit_bounding_boxes=False,
+                                                             occlusion_fill_obstacles=behind_obstacles))
+        result = pipeline.process(depth, 0.0, far_arm)
+        found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]], result.primitives)
+        perceived[behind_obstacles] = float(found.clearance.min())
+        own = result.capsules
+        nearest = np.argmin(np.linalg.norm(own.capsule_a - center, axis=1))
+        torso_capsules[behind_obstacles] = np.sort(own.capsule_radius[own.obstacle_id == own.obstacle_id[nearest]])
+    assert perceived[False] > true + 0.1        # the hidden hand left out: optimistic
+    assert perceived[True] <= true + 0.02
+    np.testing.assert_allclose(torso_capsules[True], torso_capsules[False])
+
+
 def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
     """A forearm seen beside and behind a link, its end touching the link's silhouette in the
     image: what the arm may hide of it (occlusion fill) used to be thinned with what is seen,

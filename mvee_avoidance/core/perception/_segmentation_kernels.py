@@ -163,8 +163,9 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
     border rows and columns repeated where the crop leaves the image), robot depth, edge depth
     (float32, NaN elsewhere), missing (uint8) and the sums (x, y, z, count) of the mask's
-    camera-frame points. Without ``want_fill`` the robot depth, edge depth and missing arrays,
-    which only the occlusion fill reads, are empty (0, 0).
+    camera-frame points, and the other obstacles' depth (float32, NaN elsewhere). Without
+    ``want_fill`` the robot depth, edge depth, missing and other-obstacle arrays, which only the
+    occlusion fill reads, are empty (0, 0).
     """
     height, width = labels.shape
     mask = np.zeros((crop_h, crop_w), np.uint8)
@@ -172,6 +173,7 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
     fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
     edge_depth = np.full(fill_shape, np.nan, np.float32)
     robot_depth = np.full(fill_shape, np.nan, np.float32)
+    other_depth = np.full(fill_shape, np.nan, np.float32)
     missing = np.zeros(fill_shape, np.uint8)
     sums = np.zeros(4)
     farthest = -np.inf
@@ -197,7 +199,9 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
                     edge_depth[r, c] = depth[v, u]
                 elif code == 4:
                     robot_depth[r, c] = depth[v, u]
-                elif code == 0 and labels[v, u] == 0:
+                elif labels[v, u] > 0:
+                    other_depth[r, c] = depth[v, u]
+                elif code == 0:
                     missing[r, c] = 1
     extent = np.zeros((crop_h, crop_w), np.uint8)
     for r in range(r0, r1):
@@ -225,7 +229,7 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
                 if r0 <= r < r1 and c0 <= c < c1:
                     continue
                 extent[r, c] = extent[rr, min(max(c, c0), c1 - 1)]
-    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums
+    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth
 
 
 @njit(cache=True)
@@ -240,14 +244,18 @@ def _nearest_reading(labels, depth, label, x0, y0, w, h):
 
 
 @njit(cache=True)
-def _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing_near_robot, fx,
+def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth, missing_near_occluder, fx,
                     fill_distance, robot_thickness, gap, fill_depth):
     """Grow the obstacle mask into what hides it (see :func:`extract_component`).
 
     A breadth-first walk (8-neighbours, chessboard steps) from the mask through robot pixels
-    nearer than the obstacle by more than ``gap``, depth-edge pixels and missing readings next
-    to the robot, at most ``fill_distance`` metres (at the source pixel's depth) from the mask.
-    Writes the assumed depth of every reached pixel into ``fill_depth``; returns the number.
+    and other obstacles' pixels nearer than the obstacle by more than ``gap``, depth-edge
+    pixels and missing readings next to those occluders, at most ``fill_distance`` metres (at
+    the source pixel's depth) from the mask. The assumed depth of a reached pixel D metres
+    from the mask is the source pixel's depth brought forward by D (a limb bending towards the
+    camera at up to 45 degrees), but never in front of the robot's back (front +
+    ``robot_thickness``) or of the other obstacle's seen surface. Writes it into
+    ``fill_depth``; returns the number of pixels reached.
     """
     h, w = mask.shape
     steps = np.full((h, w), -1, np.int32)
@@ -270,22 +278,28 @@ def _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing_near_robo
         head += 1
         k = steps[r, c] + 1
         ds = source[r, c]
-        if not ds == ds or k * ds / fx > fill_distance:
+        aside = k * ds / fx
+        if not ds == ds or aside > fill_distance:
             continue
+        forward = ds - aside
         for dr in range(-1, 2):
             for dc in range(-1, 2):
                 rr, cc = r + dr, c + dc
                 if rr < 0 or rr >= h or cc < 0 or cc >= w or steps[rr, cc] >= 0:
                     continue
-                forward = ds - k * ds / fx
                 robot = robot_depth[rr, cc]
+                other = other_depth[rr, cc]
                 if robot == robot:
                     if not robot < ds - gap:       # the arm is not in front: it hides nothing here
                         continue
                     value = max(robot + robot_thickness, forward)
+                elif other == other:
+                    if not other < ds - gap:       # nor does an obstacle that is not in front
+                        continue
+                    value = max(other, forward)
                 elif edge_depth[rr, cc] == edge_depth[rr, cc]:
                     value = edge_depth[rr, cc]
-                elif missing_near_robot[rr, cc]:
+                elif missing_near_occluder[rr, cc]:
                     value = forward
                 else:
                     continue

@@ -68,6 +68,7 @@ class PerceptionParameters:
     keep_out_margin: float
     keep_out_min_z: float
     occlusion_fill: float
+    occlusion_fill_obstacles: bool
     opening_kernel: int
     min_component_area: int
     max_obstacles: int

@@ -359,7 +359,8 @@ class PerceptionPipeline:
             crop = extract_component(segmentation.labels, segmentation.label_values[k],
                                      segmentation.boxes[k], depth, self.intrinsics,
                                      segmentation.codes, self.params.occlusion_margin,
-                                     self.params.occlusion_fill if radii.size else 0.0, thickness)
+                                     self.params.occlusion_fill if radii.size else 0.0, thickness,
+                                     self.params.occlusion_fill_obstacles)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
             # what is seen and what the arm may hide of it, modelled apart (core/perception/segmentation.py)

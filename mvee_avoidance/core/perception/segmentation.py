@@ -45,13 +45,17 @@ next N frames (e.g. after the scene changed or the camera moved). While it learn
 segmentation reports ``background_ready`` False and no obstacles: perception then tells the
 controller that it cannot vouch for free space, and the controller holds.
 
-Occlusion (**choice**, after Flacco et al.'s depth-space view): where the arm is nearer to the
-camera than an obstacle right next to it in the image, the obstacle may continue behind the
-arm. :func:`extract_component` marks the robot pixels (and the missing readings around them)
-next to the obstacle, up to ``occlusion_fill`` metres from it, as its *hidden* part, at the
-depth it has next to the arm brought forward by the distance from it (never in front of the
-arm's back). **choice**: the hidden part is modelled apart from what is seen (its own
-capsules, marked assumed, core/perception/pipeline.py). Thinned together, the skeleton of a forearm
+Occlusion (**choice**, after Flacco et al.'s depth-space view): where the arm, or another
+obstacle, is nearer to the camera than an obstacle right next to it in the image, the obstacle
+may continue behind it. :func:`extract_component` marks the occluder's pixels (and the missing
+readings around them) next to the obstacle, up to ``occlusion_fill`` metres from it, as its
+*hidden* part, at the depth it has next to the occluder brought forward by the distance from
+it (a limb bending towards the camera at up to 45 degrees), never in front of the arm's back or
+of the other obstacle's seen surface. Other obstacles count as occluders with
+``occlusion_fill_obstacles`` only (off by default: it multiplies the filled pixels in a
+crowd). **choice**: the hidden part is
+modelled apart from what is seen (its own capsules, marked assumed,
+core/perception/pipeline.py). Thinned together, the skeleton of a forearm
 seen beside the arm ran across the arm's silhouette at the depth behind it and took the arm's
 width for its own: a capsule swallowing the arm whose normals pointed anywhere, and in the
 campaign the arm evaded into the real forearm (seeds 10, 39, 54 of mvee_campaign).
@@ -368,7 +372,7 @@ class ComponentCrop:
     origin : tuple of int
         Image (row, col) of crop pixel (0, 0).
     hidden_pixels : int
-        Pixels where the robot may hide the obstacle (``occlusion_fill``).
+        Pixels where the robot or a nearer obstacle may hide the obstacle (``occlusion_fill``).
     hidden : numpy.ndarray, shape (h, w), uint8, optional
         1 on those pixels (None when there are none).
     """
@@ -403,7 +407,7 @@ _NO_CODES = {}
 
 def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrinsics,
                       codes=None, margin: int = 24, occlusion_fill: float = 0.0,
-                      robot_thickness: float = 0.14) -> ComponentCrop:
+                      robot_thickness: float = 0.14, fill_behind_obstacles: bool = False) -> ComponentCrop:
     """One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
 
     Parameters
@@ -422,15 +426,18 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         Margin of the crop around the bounding box, pixels (>= 1). Occluders count for the
         width up to this far from M_k, so it bounds how much width an occlusion can restore.
     occlusion_fill : float
-        How far (m) the obstacle is assumed to continue behind the robot where the robot hides
-        it (0: not at all). The crop grows to hold it. Robot pixels nearer than the obstacle
-        beside them, the depth-edge pixels between, and missing readings next to the robot
-        (its projector shadow) become its hidden part (``ComponentCrop.hidden``), at the depth the
-        obstacle has beside the arm
-        brought forward by the distance from it (a limb may bend towards the arm behind it
-        at up to 45 degrees), but never in front of the robot's back (front + thickness).
+        How far (m) the obstacle is assumed to continue behind what hides it (0: not at all).
+        The crop grows to hold it. Robot pixels (and with ``fill_behind_obstacles`` other
+        obstacles' pixels) nearer than the obstacle beside them, the depth-edge pixels between,
+        and missing readings next to those occluders (their projector shadow) become its hidden
+        part (``ComponentCrop.hidden``), at the obstacle's depth beside them brought forward by
+        the distance from it (a limb may bend towards the camera at up to 45 degrees), but
+        never in front of the robot's back (front + thickness) or the other obstacle's seen
+        surface.
     robot_thickness : float
         What the arm measures along a ray, metres (twice its thickest link's radius).
+    fill_behind_obstacles : bool
+        Other obstacles nearer than this one hide it too (False: only the robot does).
 
     Returns
     -------
@@ -444,25 +451,34 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         nearest = nearest if np.isfinite(nearest) else 1.0
         reach = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
         # the crop grows to the fill distance, and the fill's arrays are made, only where the
-        # robot is within it: without robot pixels there is nothing to fill, and a larger crop
-        # is only cost (and more occluders for the width than occlusion_margin allows)
-        window = codes[max(y0 - reach, 0):y0 + h + reach, max(x0 - reach, 0):x0 + w + reach]
-        if (window == PIXEL_ROBOT).any():
+        # robot or another obstacle is within it: without them nothing can hide it, and a larger
+        # crop is only cost (and more occluders for the width than occlusion_margin allows)
+        rows = slice(max(y0 - reach, 0), y0 + h + reach)
+        cols = slice(max(x0 - reach, 0), x0 + w + reach)
+        others = labels[rows, cols]
+        hidden_by_others = fill_behind_obstacles and ((others > 0) & (others != label)).any()
+        if hidden_by_others or (codes[rows, cols] == PIXEL_ROBOT).any():
             m, want_fill = reach, True
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
         codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
-    mask, crop_depth, extent, robot_depth, edge_depth, missing, sums = _crop_kernel(
+    mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
         float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
-    if want_fill and np.isfinite(robot_depth).any():
-        near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
+    if want_fill and not fill_behind_obstacles:
+        other_depth[:] = np.nan
+    if want_fill:
+        # what may hide the obstacle: the arm, and other obstacles nearer than its farthest reading
+        farthest = np.nanmax(crop_depth) if mask.any() else -np.inf
+        occluders = np.isfinite(robot_depth) | (other_depth < farthest)
+    if want_fill and occluders.any():
+        near = cv2.dilate(occluders.astype(np.uint8), np.ones((7, 7), np.uint8))
         fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-        filled = _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing & near_robot,
+        filled = _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth, missing & near,
                                  float(intrinsics.fx), float(occlusion_fill), float(robot_thickness),
                                  0.02, fill_depth)
         if filled:
