@@ -1,7 +1,9 @@
 """Per-frame cost of the perception pipeline, one core: real 640x480 sensor frames and simulator
-frames, against the pipeline of commit 5b0cd51 run in the same process.
+frames, against the pipeline of a baseline commit run in the same process.
 
-Baseline: the package as of commit 5b0cd51 (``git archive 5b0cd51 mvee_avoidance config urdf``,
+Baseline: the package as of commit c836b88 by default (``--baseline COMMIT``; before the
+"fastperc" work; 5b0cd51 was the baseline of the earlier rows of docs/benchmarks.md):
+``git archive COMMIT mvee_avoidance config urdf``,
 extracted into a temporary folder with every ``mvee_avoidance`` import rewritten to
 ``mvee_baseline``, so that both import side by side). Both pipelines get the same frames,
 interleaved frame by frame so that the load of the shared machine hits both alike.
@@ -12,8 +14,8 @@ interleaved frame by frame so that the load of the shared machine hits both alik
 * Simulator frames: the paper scenario from 22 s (the person approaching and reaching for
   the arm), physics at 500 Hz, one frame every 1/30 s with the arm moving towards its goal
   posture, ``world.render(0).depth_m``; the background is learned from the same scene without
-  people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (the
-  baseline has no ``arm`` argument).
+  people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (a
+  baseline without the ``arm`` argument, such as 5b0cd51, is built without it).
 
 Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline, and
 their ratio. The 'primitives' stage of process() also holds what process() does after the
@@ -26,6 +28,7 @@ Targets (issue "Real time on real sensor data"): <= 8 ms median and <= 16 ms p99
 one core.
 
 Usage: .venv/bin/python benchmarks/bench_perception.py [--passes 40] [--frames 150]
+[--baseline c836b88]
 """
 import argparse
 import json
@@ -48,7 +51,7 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
 
-BASELINE_COMMIT = '5b0cd51'
+BASELINE_COMMIT = 'c836b88'
 TARGET_MEDIAN, TARGET_P99 = 8e-3, 16e-3
 REPO = Path(__file__).resolve().parents[1]
 REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
@@ -80,8 +83,11 @@ def import_baseline(commit=BASELINE_COMMIT):
             path.write_text(re.sub(r'\bmvee_avoidance\b', 'mvee_baseline', text), encoding='utf-8')
         (root / 'complete').write_text(commit)
     sys.path.insert(0, str(root))
-    import mvee_baseline.core.camera as camera
     import mvee_baseline.core.perception as base_perception
+    try:
+        import mvee_baseline.core.geometry.camera as camera
+    except ImportError:                                   # before the restructuring (5b0cd51)
+        import mvee_baseline.core.camera as camera
     return base_perception, camera
 
 
@@ -135,7 +141,7 @@ def sim_frames(n_frames):
                        (skeleton.start, skeleton.end, skeleton.radius)))
     pose = (np.asarray(camera.position), np.asarray(camera.quaternion))
     world.close()
-    return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames
+    return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames, world.urdf_path
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -259,11 +265,16 @@ def bench_real(base_perception, base_camera, passes):
 
 
 def bench_sim(base_perception, base_camera, n_frames):
-    background, k, (position, quaternion), model, frames = sim_frames(n_frames + 5)
+    background, k, (position, quaternion), model, frames, urdf_path = sim_frames(n_frames + 5)
     new = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
                              CameraExtrinsics.from_pose(position, quaternion), None, arm=model)
-    base = base_perception.PerceptionPipeline(base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
-                                              base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    base_args = (base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+                 base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    try:
+        base_model = _baseline_arm(urdf_path)
+        base = base_perception.PerceptionPipeline(*base_args, None, arm=base_model)
+    except (TypeError, ImportError):                      # a baseline without the arm argument
+        base = base_perception.PerceptionPipeline(*base_args)
     for i, depth in enumerate(background):
         new.process(depth, 0.01 * i)
         base.process(depth, 0.01 * i)
@@ -275,15 +286,23 @@ def bench_sim(base_perception, base_camera, n_frames):
     report('simulator frames (paper scenario from 22 s, the person near the arm)', runs, mo)
 
 
+def _baseline_arm(urdf_path):
+    """The baseline's own ArmModel of the URDF (its classes, not the new ones)."""
+    import importlib
+    kinematics = importlib.import_module('mvee_baseline.core.geometry.kinematics')
+    return kinematics.ArmModel.from_urdf(urdf_path)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--passes', type=int, default=40, help='passes over the 6 real frames')
     parser.add_argument('--frames', type=int, default=150, help='simulator frames')
+    parser.add_argument('--baseline', default=BASELINE_COMMIT, help='baseline commit')
     args = parser.parse_args()
     cpu = one_core()
-    base_perception, base_camera = import_baseline()
-    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {BASELINE_COMMIT} '
-          f'as mvee_baseline')
+    base_perception, base_camera = import_baseline(args.baseline)
+    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {args.baseline} '
+          f'as mvee_baseline; load average {os.getloadavg()[0]:.2f} at the start')
     bench_real(base_perception, base_camera, args.passes)
     bench_sim(base_perception, base_camera, args.frames)
 

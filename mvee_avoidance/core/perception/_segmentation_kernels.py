@@ -72,56 +72,120 @@ def _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_le
 
 
 @njit(cache=True)
+def _row_min3(row, out):
+    """out[u] = min(row[u - 1], row[u], row[u + 1]) (indices clamped), NaN counted as +inf."""
+    w = row.shape[0]
+    inf = np.float32(np.inf)
+    for u in range(w):              # branch-free selects: vectorised by LLVM
+        x = row[u]
+        out[u] = x if x == x else inf
+    if w == 1:
+        return
+    left = out[0]
+    for u in range(w - 1):
+        here = out[u]
+        right = out[u + 1]
+        out[u] = min(min(left, here), right)
+        left = here
+    out[w - 1] = min(left, out[w - 1])
+
+
+@njit(cache=True)
 def _classify_kernel(depth, background, use_background, background_margin, min_depth, max_depth,
                      edge_threshold, fx, fy, cx, cy, rotation, translation, box_min, box_max,
                      seg_start, seg_axis, seg_inv_len2, seg_reach2, seg_radius2, depth_tol,
                      reach_min, reach_max, zone_lo, zone_hi, use_zone, codes, mask):
+    """Per-pixel classes (classify_pixels), one pass over the image.
+
+    The depth-edge test (some 8-neighbour nearer than d (1 - edge_threshold), border indices
+    clamped, NaN never nearer) is the 3x3 minimum of the depth (NaN as +inf) against that
+    bound: the pixel itself is never nearer than itself, so including it changes nothing. The
+    minimum is separable: a horizontal minimum per row (three rows kept in a ring) and the
+    vertical minimum of three of them, computed as the rows are reached.
+    """
     h, w = depth.shape
     n_segments = seg_start.shape[0]
+    use_edges = edge_threshold > 0.0
+    keep = 1.0 - edge_threshold
+    # scalars, not array reads in the loops (the stores to codes could alias the arrays)
+    x_min, y_min, z_min = box_min[0], box_min[1], box_min[2]
+    x_max, y_max, z_max = box_max[0], box_max[1], box_max[2]
+    ray_table = np.empty(w)
+    for u in range(w):
+        ray_table[u] = (u - cx) / fx
+    world_x, world_y, world_z = np.empty(w), np.empty(w), np.empty(w)
+    ring = np.empty((3, w), dtype=np.float32)
+    column_min = np.empty(w, dtype=np.float32)
+    if use_edges:
+        _row_min3(depth[0], ring[0])
     for v in range(h):
+        if use_edges:
+            vm, vp = max(v - 1, 0), min(v + 1, h - 1)
+            if vp != v:
+                _row_min3(depth[vp], ring[vp % 3])
+            above, here, below = ring[vm % 3], ring[v % 3], ring[vp % 3]
+            for u in range(w):
+                column_min[u] = min(min(above[u], here[u]), below[u])
         ray_y = (v - cy) / fy
+        # the ray R (ray_x, ray_y, 1) of pixel (u, v) in the world, summed in the same order
+        # as rotation @ (ray_x, ray_y, 1) term by term (the same bits)
+        row_x, row_y, row_z = rotation[0, 1] * ray_y, rotation[1, 1] * ray_y, rotation[2, 1] * ray_y
+        r00, r10, r20 = rotation[0, 0], rotation[1, 0], rotation[2, 0]
+        r02, r12, r22 = rotation[0, 2], rotation[1, 2], rotation[2, 2]
+        t0, t1, t2 = translation[0], translation[1], translation[2]
+        depth_row = depth[v]
+        code_row = codes[v]
+        mask_row = mask[v]
+        background_row = background[v] if use_background else background[0]
+        lo_row = zone_lo[v] if use_zone else zone_lo[0]
+        hi_row = zone_hi[v] if use_zone else zone_hi[0]
+        # The world points of the row first (pure arithmetic, vectorised), then every test
+        # but the robot's, branch-free (selects, no jumps: the classes change from pixel to
+        # pixel at holes and edges, where branches would be mispredicted).
         for u in range(w):
-            d = depth[v, u]
-            mask[v, u] = 0
-            if not (d >= min_depth and d <= max_depth):    # NaN fails both
-                codes[v, u] = 0
-                continue
-            in_zone = use_zone and zone_lo[v, u] <= d <= zone_hi[v, u]
-            if use_background and not in_zone:
-                b = background[v, u]
-                if b == b and d >= b - background_margin:  # b == b: b has a reading
-                    codes[v, u] = 2
+            d = np.float64(depth_row[u])
+            ray_x = ray_table[u]
+            world_x[u] = (r00 * ray_x + row_x + r02) * d + t0
+            world_y[u] = (r10 * ray_x + row_y + r12) * d + t1
+            world_z[u] = (r20 * ray_x + row_z + r22) * d + t2
+        for u in range(w):
+            d = depth_row[u]
+            valid = (d >= min_depth) & (d <= max_depth)        # NaN fails both
+            behind = False
+            if use_background:
+                b = background_row[u]
+                behind = (b == b) & (d >= b - background_margin)   # b == b: b has a reading
+                if use_zone:
+                    behind &= ~((lo_row[u] <= d) & (d <= hi_row[u]))
+            edge = use_edges & (column_min[u] < d * keep)
+            px, py, pz = world_x[u], world_y[u], world_z[u]
+            outside = ((px < x_min) | (px > x_max) | (py < y_min) | (py > y_max) | (pz < z_min)
+                       | (pz > z_max))
+            code = np.uint8(5)
+            code = np.uint8(3) if outside else code
+            code = np.uint8(1) if edge else code
+            code = np.uint8(2) if behind else code
+            code = np.uint8(0) if not valid else code
+            code_row[u] = code
+        if n_segments > 0:
+            for u in range(w):
+                if code_row[u] != 5:
                     continue
-            if edge_threshold > 0.0:
-                # Clamped neighbour indices: at the border the pixel itself stands in, and it is
-                # never nearer than itself. NaN neighbours compare False.
-                nearer = d * (1.0 - edge_threshold)
-                vm, vp = max(v - 1, 0), min(v + 1, h - 1)
-                um, up = max(u - 1, 0), min(u + 1, w - 1)
-                if ((depth[vm, um] < nearer) | (depth[vm, u] < nearer) | (depth[vm, up] < nearer)
-                        | (depth[v, um] < nearer) | (depth[v, up] < nearer)
-                        | (depth[vp, um] < nearer) | (depth[vp, u] < nearer) | (depth[vp, up] < nearer)):
-                    codes[v, u] = 1
-                    continue
-            ray_x = (u - cx) / fx
-            rx = rotation[0, 0] * ray_x + rotation[0, 1] * ray_y + rotation[0, 2]
-            ry = rotation[1, 0] * ray_x + rotation[1, 1] * ray_y + rotation[1, 2]
-            rz = rotation[2, 0] * ray_x + rotation[2, 1] * ray_y + rotation[2, 2]
-            px = rx * d + translation[0]
-            py = ry * d + translation[1]
-            pz = rz * d + translation[2]
-            if (px < box_min[0] or px > box_max[0] or py < box_min[1] or py > box_max[1]
-                    or pz < box_min[2] or pz > box_max[2]):
-                codes[v, u] = 3
-                continue
-            if (n_segments > 0 and reach_min[0] <= px <= reach_max[0] and reach_min[1] <= py <= reach_max[1]
-                    and reach_min[2] <= pz <= reach_max[2]
-                    and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_len2,
-                                  seg_reach2, seg_radius2)):
-                codes[v, u] = 4
-                continue
-            codes[v, u] = 5
-            mask[v, u] = 255
+                d = depth_row[u]
+                ray_x = ray_table[u]
+                rx = r00 * ray_x + row_x + r02
+                ry = r10 * ray_x + row_y + r12
+                rz = r20 * ray_x + row_z + r22
+                px = rx * d + t0
+                py = ry * d + t1
+                pz = rz * d + t2
+                if (reach_min[0] <= px <= reach_max[0] and reach_min[1] <= py <= reach_max[1]
+                        and reach_min[2] <= pz <= reach_max[2]
+                        and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis,
+                                      seg_inv_len2, seg_reach2, seg_radius2)):
+                    code_row[u] = 4
+        for u in range(w):
+            mask_row[u] = np.uint8(255) if code_row[u] == 5 else np.uint8(0)
 
 
 @njit(cache=True)
@@ -157,7 +221,7 @@ def _component_stats(labels, count):
 
 @njit(cache=True)
 def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy, want_fill):
-    """One obstacle's crop (see extract_component), in two passes over it.
+    """One obstacle's crop (see extract_component), in one pass over it.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
@@ -165,9 +229,14 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
     (float32, NaN elsewhere), missing (uint8) and the sums (x, y, z, count) of the mask's
     camera-frame points. Without ``want_fill`` the robot depth, edge depth and missing arrays,
     which only the occlusion fill reads, are empty (0, 0).
+
+    The occluder test needs the mask's farthest reading, known only at the end of the pass:
+    the candidates (other obstacles' pixels and robot pixels) are listed during the pass and
+    decided after it. ``_crop_reference`` in segmentation.py is the plain-numpy reference.
     """
     height, width = labels.shape
     mask = np.zeros((crop_h, crop_w), np.uint8)
+    extent = np.zeros((crop_h, crop_w), np.uint8)
     crop_depth = np.full((crop_h, crop_w), np.nan, np.float32)
     fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
     edge_depth = np.full(fill_shape, np.nan, np.float32)
@@ -177,54 +246,72 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
     farthest = -np.inf
     r0, r1 = max(0, -top), min(crop_h, height - top)
     c0, c1 = max(0, -left), min(crop_w, width - left)
+    candidates = np.empty(max((r1 - r0) * (c1 - c0), 0), np.int64)
+    candidate_depth = np.empty(candidates.size, np.float32)
+    n_candidates = 0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    count = 0
     for r in range(r0, r1):
         v = top + r
+        ray_y = (v - cy) / fy
+        label_row = labels[v]
+        code_row = codes[v]
+        depth_row = depth[v]
         for c in range(c0, c1):
             u = left + c
-            if labels[v, u] == label:
-                d = depth[v, u]
+            k = label_row[u]
+            if k == label:
+                d = depth_row[u]
                 mask[r, c] = 1
+                extent[r, c] = 1
                 crop_depth[r, c] = d
                 if d > farthest:
                     farthest = d
-                sums[0] += (u - cx) / fx * d
-                sums[1] += (v - cy) / fy * d
-                sums[2] += d
-                sums[3] += 1.0
-            elif want_fill:
-                code = codes[v, u]
-                if code == 1:
-                    edge_depth[r, c] = depth[v, u]
-                elif code == 4:
-                    robot_depth[r, c] = depth[v, u]
-                elif code == 0 and labels[v, u] == 0:
-                    missing[r, c] = 1
-    extent = np.zeros((crop_h, crop_w), np.uint8)
-    for r in range(r0, r1):
-        v = top + r
-        for c in range(c0, c1):
-            u = left + c
-            k = labels[v, u]
-            if k == label:
-                extent[r, c] = 1
+                sx += (u - cx) / fx * d
+                sy += ray_y * d
+                sz += d
+                count += 1
                 continue
-            # depth-edge pixels, and occluders: anything nearer than the obstacle's farthest
-            # reading (NaN compares False)
-            d = depth[v, u]
-            code = codes[v, u]
+            code = code_row[u]
             if code == 1:
+                d = depth_row[u]
                 if d == d:
                     extent[r, c] = 1
-            elif (k > 0 or code == 4) and d < farthest:
-                extent[r, c] = 1
+                if want_fill:
+                    edge_depth[r, c] = d
+            elif k > 0 or code == 4:
+                # an occluder when nearer than the mask's farthest reading: decided below
+                d = depth_row[u]
+                candidates[n_candidates] = r * crop_w + c
+                candidate_depth[n_candidates] = d
+                n_candidates += 1
+                if want_fill and code == 4:
+                    robot_depth[r, c] = d
+            elif want_fill and code == 0 and k == 0:
+                missing[r, c] = 1
+    # occluders: anything nearer than the obstacle's farthest reading (NaN compares False)
+    for i in range(n_candidates):
+        if candidate_depth[i] < farthest:
+            extent[candidates[i] // crop_w, candidates[i] % crop_w] = 1
+    sums[0] = sx
+    sums[1] = sy
+    sums[2] = sz
+    sums[3] = count
     # where the crop leaves the image the obstacle continues out of view: repeat the border
     if r1 > r0 and c1 > c0:
+        # (reads only the inside, which it does not write: any order will do)
         for r in range(crop_h):
             rr = min(max(r, r0), r1 - 1)
-            for c in range(crop_w):
-                if r0 <= r < r1 and c0 <= c < c1:
-                    continue
-                extent[r, c] = extent[rr, min(max(c, c0), c1 - 1)]
+            if r0 <= r < r1:
+                for c in range(c0):
+                    extent[r, c] = extent[r, c0]
+                for c in range(c1, crop_w):
+                    extent[r, c] = extent[r, c1 - 1]
+            else:
+                for c in range(crop_w):
+                    extent[r, c] = extent[rr, min(max(c, c0), c1 - 1)]
     return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums
 
 

@@ -16,7 +16,6 @@ from the joint state nearest the image stamp, see core/perception/joint_history)
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -27,12 +26,16 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.geometry.distance import PrimitiveSet
 from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
-                                                       assemble_primitives, bounding_box, skeleton_capsules)
+from mvee_avoidance.core.perception._primitives_kernels import _bounding_box_kernel, _capsules_kernel
+from mvee_avoidance.core.perception._skeleton_kernels import (_chains_kernel, _douglas_peucker_kernel,
+                                                              _lift_depth_kernel)
+from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS,
+                                                       MERGE_SUMMARY_TOLERANCE, BoundingBox,
+                                                       _merge_limits, assemble_primitives)
 from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
                                                          ObstacleSegmenter, SegmentationResult, as_robot_segments,
                                                          extract_component)
-from mvee_avoidance.core.perception.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
+from mvee_avoidance.core.perception.skeleton import lift_skeleton
 from mvee_avoidance.core.perception.thinning import zhang_suen
 from mvee_avoidance.core.perception.tracking import ObstacleTracker
 
@@ -186,19 +189,31 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     t0 = clock()
     skeleton = zhang_suen(mask)
     t1 = clock()
+    mask = np.ascontiguousarray(mask, dtype=np.uint8)
     half_width = cv2.distanceTransform(crop.extent, cv2.DIST_L2, cv2.DIST_MASK_5)
     # An extent without a single pixel outside it (an obstacle filling the view: the border is
     # repeated) has no distance to anything (FLT_MAX): bound it by the crop, what can be seen.
-    np.minimum(half_width, np.float32(np.hypot(*half_width.shape)), out=half_width)
-    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio, params.extend_branch_ends)
-    pixels, offsets, nodes = graph.chain_pixels, graph.chain_offsets, graph.branch_nodes
+    # (Tested first: the maximum is a read-only pass, np.minimum with a scalar is 9x slower.)
+    bound = np.float32(np.hypot(*half_width.shape))
+    if half_width.max() > bound:
+        np.minimum(half_width, bound, out=half_width)
+    # The kernels of skeleton_chains, lift_pixels, douglas_peucker, skeleton_capsules and
+    # bounding_box, called directly (the same numbers: their wrappers' checks and conversions
+    # hold by construction here, and they cost a third of the stages on small obstacles).
+    _, pixels, offsets, nodes = _chains_kernel(skeleton.view(np.uint8), mask, half_width,
+                                               np.float32(params.spur_ratio),
+                                               bool(params.extend_branch_ends))
     if pixels.shape[0] == 0:
         # Thinning can erase a tiny blob completely: fall back on its widest pixel.
         peak = np.unravel_index(int(np.argmax(np.where(mask > 0, half_width, -1.0))), mask.shape)
         pixels, offsets, nodes = np.array([peak]), np.array([0, 1]), np.full((1, 2), -1)
     t2 = clock()
-    surface, widths, points, radii = lift_pixels(depth, pixels, half_width, intrinsics, origin,
-                                                 params.depth_window, params.radius_model, extrinsics)
+    rotation, translation = _frame_arrays(extrinsics)
+    surface, widths, points, radii = _lift_depth_kernel(
+        np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(pixels, dtype=np.int64),
+        half_width, int(params.depth_window), 0.5 * (intrinsics.fx + intrinsics.fy),
+        float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+        int(origin[0]), int(origin[1]), params.radius_model == 'paper', rotation, translation)
     valid = np.isfinite(surface)
     if not valid.all():
         # A skeleton pixel without depth in its window (not expected: skeleton pixels are
@@ -222,8 +237,13 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # limb would carry the junction's radius along the whole limb, far outside the silhouette;
     # with the width as a third coordinate a segment also ends where the width changes by more
     # than the tolerance.
-    vertices = douglas_peucker(np.column_stack([pixels, widths]), params.douglas_peucker_tolerance,
-                               offsets)
+    offsets = np.ascontiguousarray(offsets, dtype=np.int64)
+    simplify = np.empty((pixels.shape[0], 3))
+    simplify[:, :2] = pixels
+    simplify[:, 2] = widths
+    vertex = _douglas_peucker_kernel(simplify, offsets, float(params.douglas_peucker_tolerance))
+    vertex[offsets[:-1]] = True                 # (it keeps them anyway)
+    vertex[offsets[1:] - 1] = True
     # **choice**: a capsule takes the largest radius of its span, which the (row, col, w_s)
     # tolerance does not bound (a taper, or the wide bend of an elbow at the end of a forearm
     # span, stays within it): split spans whose metric radii spread too much, and fit each
@@ -232,16 +252,32 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # capsule (radius R) stays within max(MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO R) of the ones it
     # replaces, absorbing contained capsules on the way (**choice**: a person is a few tens of
     # capsules instead of up to a hundred); see core/perception/primitives.merge_capsules.
-    capsule_a, capsule_b, capsule_r = skeleton_capsules(
-        points, radii, offsets, nodes, vertices, params.capsule_radius_spread,
-        params.capsule_radius_spread_ratio, params.capsule_min_span, params.fit_capsule_axes,
-        MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO)
-    box = bounding_box(points, radii, inflation=params.radius_inflation)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    radii = np.ascontiguousarray(radii, dtype=np.float64)
+    capsule_a, capsule_b, capsule_r, _ = _capsules_kernel(
+        points, radii, offsets, np.ascontiguousarray(nodes, dtype=np.int64).reshape(-1, 2), vertex,
+        float(params.capsule_radius_spread), float(params.capsule_radius_spread_ratio),
+        int(params.capsule_min_span), bool(params.fit_capsule_axes), *_MERGE_LIMITS,
+        MERGE_SUMMARY_TOLERANCE, 1e-9)
+    ok, center, box_rotation, half = _bounding_box_kernel(points, radii, True)
+    if not ok:
+        raise ValueError('bounding_box points and radii must be finite, radii >= 0')
+    box = BoundingBox(center, box_rotation, half + float(params.radius_inflation))
     model = ObstacleModel(capsule_a, capsule_b, capsule_r + params.radius_inflation, points, radii,
                           pixels + np.asarray(origin), box)
     if timings is not None:
         _add_times(timings, t0, t1, t2, t3, clock())
     return model
+
+
+#: merge_capsules' limits as skeleton_capsules passes them (primitives._merge_limits).
+_MERGE_LIMITS = _merge_limits(MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO, None)
+
+
+def _frame_arrays(extrinsics: CameraExtrinsics):
+    """The extrinsics' rotation (3, 3) and translation (3,) as C-contiguous float64."""
+    return (np.ascontiguousarray(extrinsics.rotation, dtype=np.float64),
+            np.ascontiguousarray(extrinsics.translation, dtype=np.float64).reshape(3))
 
 
 def _add_times(timings, t0, t1, t2, t3, t4):
@@ -403,20 +439,17 @@ class PerceptionPipeline:
         n_capsules = sum(len(c[3]) for c in capsules)
         boxes = ([(int(i), m.box) for i, m in zip(update.ids, models)]
                  if self.params.emit_bounding_boxes else [])
-        primitives = assemble_primitives(capsules, boxes)
-        changes = {}
-        if primitives.n_boxes:
-            changes['box_margin'] = np.full(primitives.n_boxes, self.params.bounding_box_margin)
+        # the extra fields at once (a PrimitiveSet validates and copies on construction)
+        capsule_ids = None
         if shadow_ids is not None:
-            ids = primitives.obstacle_id.copy()
-            ids[n_capsules - shadow_ids.size:n_capsules] = shadow_ids
-            changes['obstacle_id'] = ids
+            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
+            capsule_ids[n_capsules - shadow_ids.size:n_capsules] = shadow_ids
+        box_margin = np.full(len(boxes), self.params.bounding_box_margin) if boxes else None
+        assumed = None
         if n_capsules > n_seen:                        # the hidden parts and the shadow rungs
             assumed = np.zeros(n_capsules, dtype=bool)
             assumed[n_seen:] = True
-            changes['capsule_assumed'] = assumed
-        if changes:
-            primitives = dataclasses.replace(primitives, **changes)
+        primitives = assemble_primitives(capsules, boxes, capsule_ids, box_margin, assumed)
         timings['primitives'] += clock() - t0
         timings['total'] = clock() - t_start
         return PerceptionResult(stamp, primitives, update.ids, centroids, update.velocities,

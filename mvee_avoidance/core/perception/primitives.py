@@ -772,13 +772,18 @@ def _bounding_box_reference(points, radii, inflation=0.0, frame='principal') -> 
     return BoundingBox(center, rotation, 0.5 * (high - low) + float(inflation))
 
 
-def assemble_primitives(capsules, boxes) -> PrimitiveSet:
+def assemble_primitives(capsules, boxes, capsule_ids=None, box_margin=None,
+                        capsule_assumed=None) -> PrimitiveSet:
     """One PrimitiveSet for all obstacles: every capsule first, then every box.
 
     Parameters
     ----------
     capsules : list of (obstacle_id, a (n, 3), b (n, 3), radius (n,))
     boxes : list of (obstacle_id, BoundingBox)
+    capsule_ids : array_like of int, shape (Nc,), optional
+        The capsules' obstacle ids, instead of each group's ``obstacle_id``.
+    box_margin, capsule_assumed : array_like, optional
+        Passed on to :class:`~mvee_avoidance.core.geometry.distance.PrimitiveSet`.
 
     Returns
     -------
@@ -789,11 +794,13 @@ def assemble_primitives(capsules, boxes) -> PrimitiveSet:
         a = np.concatenate([c[1] for c in capsules])
         b = np.concatenate([c[2] for c in capsules])
         radius = np.concatenate([c[3] for c in capsules])
-        capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
+        if capsule_ids is None:
+            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
     else:
         a = b = np.zeros((0, 3))
         radius = np.zeros(0)
-        capsule_ids = np.zeros(0, dtype=np.int64)
+        if capsule_ids is None:
+            capsule_ids = np.zeros(0, dtype=np.int64)
     if boxes:
         center = np.array([box.center for _, box in boxes])
         rotation = np.array([box.rotation for _, box in boxes])
@@ -804,4 +811,5 @@ def assemble_primitives(capsules, boxes) -> PrimitiveSet:
         box_ids = np.zeros(0, dtype=np.int64)
     return PrimitiveSet(capsule_a=a, capsule_b=b, capsule_radius=radius, box_center=center,
                         box_rotation=rotation, box_half_extents=half,
-                        obstacle_id=np.concatenate([capsule_ids, box_ids]))
+                        obstacle_id=np.concatenate([np.asarray(capsule_ids, dtype=np.int64), box_ids]),
+                        box_margin=box_margin, capsule_assumed=capsule_assumed)

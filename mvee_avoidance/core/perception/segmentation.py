@@ -281,6 +281,74 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     return codes, mask
 
 
+def _classify_reference(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
+                        min_depth, max_depth, workspace_min, workspace_max, background=None,
+                        background_margin=0.05, robot_segments=None, self_filter_margin=0.05,
+                        depth_edge_threshold=0.0, self_filter_depth_tolerance=0.0, keep_out=None):
+    """Plain-numpy reference of :func:`classify_pixels` (its arguments; ``keep_out`` as (lo, hi)).
+
+    Each test on the whole image in turn, as the module docstring lists them: the depth edge
+    by the eight shifted neighbour images (edge-replicated), the robot by the batched
+    segment-capsule distances of core/geometry (the reading as a point against r_i +
+    delta_self, its stretch of ray against r_i), the first test that fires setting the class.
+    """
+    from mvee_avoidance.core.geometry.distance import PrimitiveSet, segments_vs_primitives
+    depth = np.asarray(depth_m, dtype=np.float32)
+    h, w = depth.shape
+    codes = np.full((h, w), PIXEL_OBSTACLE, dtype=np.uint8)
+    decided = np.zeros((h, w), dtype=bool)
+
+    def assign(where, code):
+        where = where & ~decided
+        codes[where] = code
+        decided[where] = True
+
+    with np.errstate(invalid='ignore'):
+        assign(~((depth >= min_depth) & (depth <= max_depth)), PIXEL_NO_READING)
+        if background is not None:
+            b = np.asarray(background, dtype=np.float32)
+            behind = np.isfinite(b) & (depth >= b - background_margin)
+            if keep_out is not None:
+                lo, hi = keep_out
+                behind &= ~((lo <= depth) & (depth <= hi))
+            assign(behind, PIXEL_BACKGROUND)
+        if depth_edge_threshold > 0.0:
+            padded = np.pad(depth, 1, mode='edge')
+            nearer = depth * (1.0 - depth_edge_threshold)
+            edge = np.zeros((h, w), dtype=bool)
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    if dr or dc:
+                        edge |= padded[1 + dr:1 + dr + h, 1 + dc:1 + dc + w] < nearer
+            assign(edge, PIXEL_DEPTH_EDGE)
+    rows, cols = np.mgrid[0:h, 0:w]
+    rays_camera = np.stack([(cols - intrinsics.cx) / intrinsics.fx,
+                            (rows - intrinsics.cy) / intrinsics.fy, np.ones((h, w))], axis=-1)
+    rotation = np.asarray(extrinsics.rotation, dtype=np.float64)
+    rays = rays_camera @ rotation.T
+    points = rays * depth[..., None] + np.asarray(extrinsics.translation, dtype=np.float64).reshape(3)
+    with np.errstate(invalid='ignore'):
+        inside = np.all((points >= np.asarray(workspace_min)) & (points <= np.asarray(workspace_max)),
+                        axis=-1)
+    assign(~inside, PIXEL_OUTSIDE_WORKSPACE)
+    start, end, radius = as_robot_segments(robot_segments)
+    todo = ~decided
+    if start.shape[0] and todo.any():
+        p, ray = points[todo], rays[todo]
+        zero = np.zeros(p.shape[0])
+        grown = PrimitiveSet(capsule_a=start, capsule_b=end, capsule_radius=radius + self_filter_margin)
+        robot = (segments_vs_primitives(p, p, zero, grown).clearance <= 0.0).any(axis=1)
+        tolerance = float(self_filter_depth_tolerance)
+        if tolerance > 0.0:
+            own = PrimitiveSet(capsule_a=start, capsule_b=end, capsule_radius=radius)
+            robot |= (segments_vs_primitives(p - tolerance * ray, p + tolerance * ray, zero, own)
+                      .clearance <= 0.0).any(axis=1)
+        where = np.zeros((h, w), dtype=bool)
+        where[todo] = robot
+        assign(where, PIXEL_ROBOT)
+    return codes, np.where(codes == PIXEL_OBSTACLE, 255, 0).astype(np.uint8)
+
+
 #: "Touches the arm's silhouette": within 3 pixels of it, across the 1-pixel band just behind
 #: a depth edge (what lies behind the arm's outline is coded PIXEL_DEPTH_EDGE), a missing mixed
 #: pixel and what the opening takes off a component's outline.
@@ -395,6 +463,48 @@ class ComponentCrop:
             return None
         depth = np.where(self.hidden > 0, self.depth, np.float32(np.nan))
         return ComponentCrop(self.hidden, self.hidden, depth, self.centroid_camera, self.origin)
+
+
+def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
+                    want_fill):
+    """Plain-numpy reference of :func:`_crop_kernel` (the same outputs; the sums up to rounding).
+
+    The crop's inside is the part within the image; the extent is M_k, the depth-edge pixels
+    with a reading and the other obstacles' and the robot's pixels nearer than M_k's farthest
+    reading, repeated outwards where the crop leaves the image.
+    """
+    height, width = labels.shape
+    r0, r1 = max(0, -top), min(crop_h, height - top)
+    c0, c1 = max(0, -left), min(crop_w, width - left)
+    window = (slice(top + r0, top + r1), slice(left + c0, left + c1))
+    inside = (slice(r0, r1), slice(c0, c1))
+    lab, code, d = labels[window], codes[window], depth[window]
+    own = lab == label
+    farthest = d[own].max() if own.any() else -np.inf
+    with np.errstate(invalid='ignore'):
+        occluder = ~own & (code != 1) & ((lab > 0) | (code == 4)) & (d < farthest)
+    mask = np.zeros((crop_h, crop_w), np.uint8)
+    mask[inside] = own
+    crop_depth = np.full((crop_h, crop_w), np.nan, np.float32)
+    crop_depth[inside] = np.where(own, d, np.float32(np.nan))
+    extent = np.zeros((crop_h, crop_w), np.uint8)
+    if r1 > r0 and c1 > c0:
+        core = own | (~own & (code == 1) & np.isfinite(d)) | occluder
+        extent = np.pad(core.astype(np.uint8), ((r0, crop_h - r1), (c0, crop_w - c1)), mode='edge')
+    fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
+    edge_depth = np.full(fill_shape, np.nan, np.float32)
+    robot_depth = np.full(fill_shape, np.nan, np.float32)
+    missing = np.zeros(fill_shape, np.uint8)
+    if want_fill:
+        edge_depth[inside] = np.where(~own & (code == 1), d, np.float32(np.nan))
+        robot_depth[inside] = np.where(~own & (code == 4), d, np.float32(np.nan))
+        missing[inside] = ~own & (code == 0) & (lab == 0)
+    rows, cols = np.nonzero(own)
+    z = d[own].astype(np.float64)
+    x = (cols + left + c0 - cx) / fx * z
+    y = (rows + top + r0 - cy) / fy * z
+    sums = np.array([x.sum(), y.sum(), z.sum(), float(z.size)])
+    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums
 
 
 #: Stand-in codes (every pixel an obstacle candidate) per image shape, for crops without codes.
@@ -720,8 +830,10 @@ class ObstacleSegmenter:
                                               p.self_filter_depth_tolerance, self._zone)
             else:
                 mask[:] = 0
+        # without robot segments no pixel is PIXEL_ROBOT: no arm image to make and dilate
         labels, label_values, boxes, areas = label_components(
-            mask, p.opening_kernel, p.min_component_area, p.max_obstacles, arm=codes == PIXEL_ROBOT)
+            mask, p.opening_kernel, p.min_component_area, p.max_obstacles,
+            arm=codes == PIXEL_ROBOT if robot[2].size else None)
         return SegmentationResult(codes, labels, label_values, boxes, areas, not learning)
 
     def _after_learning(self):
