@@ -181,3 +181,25 @@ def test_model_obstacle_matches_the_stage_functions(inflation):
                 assert fast.shape == reference.shape and np.array_equal(fast, reference)
             n += 1
     assert n >= 30
+
+
+@pytest.mark.parametrize('seed', range(4))
+def test_small_components_near_the_arm_match_a_dilation(seed):
+    """label_components keeps a small component within 3 pixels of the arm: its box-by-box test
+    against the plain one, ``cv2.dilate`` of the arm image with a 7x7 square."""
+    rng = np.random.default_rng(seed)
+    h, w = 90, 120
+    mask = (cv2.GaussianBlur(rng.random((h, w)), (0, 0), 1.2) > 0.55).astype(np.uint8) * 255
+    arm = np.zeros((h, w), dtype=bool)
+    arm[rng.integers(0, h - 10):, rng.integers(0, w - 10):][:8, :30] = True
+    arm[:3, :5] = True                                         # at the image border
+    mask[arm] = 0
+    labels, values, _, areas = segmentation.label_components(mask, 0, 40, 10000, arm=arm)
+    count = int(labels.max()) + 1
+    all_areas = np.bincount(labels.ravel(), minlength=count)[1:]
+    near = np.bincount(labels[cv2.dilate(arm.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0],
+                       minlength=count)[1:] > 0
+    expected = np.flatnonzero((all_areas >= 40) | near) + 1
+    assert np.array_equal(values, expected)
+    assert np.array_equal(areas, all_areas[expected - 1])
+    assert np.any(near & (all_areas < 40)) or seed > 0

@@ -38,37 +38,55 @@ def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2
 
 
 @njit(cache=True)
-def _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_len2, seg_reach2,
-              seg_radius2):
-    """Whether a reading at world point P (ray step R(x, y, 1) = (rx, ry, rz)) is the robot."""
+def _robot_hits(points, rays, n, depth_tol, seg_start, seg_axis, seg_inv_len2, seg_reach2,
+                seg_radius2, hit, near):
+    """Which readings are the robot: hit[m] for world points[:, m], m < n (False on entry).
+
+    rays[:, m] is the reading's ray step R (x, y, 1). A reading is the robot when it lies
+    within the reach sqrt(seg_reach2[i]) of segment i, or when its stretch of ray
+    [P - depth_tol R, P + depth_tol R] comes within r_i = sqrt(seg_radius2[i]) of it. That
+    stretch is within depth_tol |R| of P, so the segment-segment distance is only computed
+    where P is within r_i + depth_tol |R| of the segment (1 um to spare for rounding: the
+    same result). Segment by segment over all the points (the point-segment distances
+    vectorise); a reading hit by one segment is the robot whatever the others say.
+    """
     for i in range(seg_start.shape[0]):
-        ex = px - seg_start[i, 0]
-        ey = py - seg_start[i, 1]
-        ez = pz - seg_start[i, 2]
-        t = (ex * seg_axis[i, 0] + ey * seg_axis[i, 1] + ez * seg_axis[i, 2]) * seg_inv_len2[i]
-        t = min(max(t, 0.0), 1.0)
-        fx_ = ex - t * seg_axis[i, 0]
-        fy_ = ey - t * seg_axis[i, 1]
-        fz_ = ez - t * seg_axis[i, 2]
-        if fx_ * fx_ + fy_ * fy_ + fz_ * fz_ <= seg_reach2[i]:
-            return True
-        if depth_tol > 0.0:
-            # the reading's stretch of ray [P - tol R(x,y,1), P + tol R(x,y,1)] against the axis
-            if seg_inv_len2[i] > 0.0:
+        sx, sy, sz = seg_start[i, 0], seg_start[i, 1], seg_start[i, 2]
+        ax, ay, az = seg_axis[i, 0], seg_axis[i, 1], seg_axis[i, 2]
+        inverse, reach2, radius = seg_inv_len2[i], seg_reach2[i], np.sqrt(seg_radius2[i])
+        any_near = False
+        for m in range(n):
+            ex = points[0, m] - sx
+            ey = points[1, m] - sy
+            ez = points[2, m] - sz
+            t = (ex * ax + ey * ay + ez * az) * inverse
+            t = min(max(t, 0.0), 1.0)
+            fx_ = ex - t * ax
+            fy_ = ey - t * ay
+            fz_ = ez - t * az
+            point2 = fx_ * fx_ + fy_ * fy_ + fz_ * fz_
+            hit[m] |= point2 <= reach2
+            rx, ry, rz = rays[0, m], rays[1, m], rays[2, m]
+            bound = radius + depth_tol * np.sqrt(rx * rx + ry * ry + rz * rz) + 1e-6
+            near[m] = (depth_tol > 0.0) & (point2 <= bound * bound) & ~hit[m]
+            any_near |= near[m]
+        if not any_near:
+            continue
+        for m in range(n):
+            if not near[m]:
+                continue
+            px, py, pz = points[0, m], points[1, m], points[2, m]
+            rx, ry, rz = rays[0, m], rays[1, m], rays[2, m]
+            if inverse > 0.0:
                 d2 = _segment_distance2(px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
                                         px + depth_tol * rx, py + depth_tol * ry, pz + depth_tol * rz,
-                                        seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
-                                        seg_axis[i, 0], seg_axis[i, 1], seg_axis[i, 2],
-                                        1.0 / seg_inv_len2[i])
+                                        sx, sy, sz, ax, ay, az, 1.0 / inverse)
             else:
-                d2 = _segment_distance2(seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
-                                        seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
+                d2 = _segment_distance2(sx, sy, sz, sx, sy, sz,
                                         px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
                                         2.0 * depth_tol * rx, 2.0 * depth_tol * ry, 2.0 * depth_tol * rz,
                                         4.0 * depth_tol * depth_tol * (rx * rx + ry * ry + rz * rz))
-            if d2 <= seg_radius2[i]:
-                return True
-    return False
+            hit[m] |= d2 <= seg_radius2[i]
 
 
 @njit(cache=True)
@@ -114,6 +132,11 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
     for u in range(w):
         ray_table[u] = (u - cx) / fx
     world_x, world_y, world_z = np.empty(w), np.empty(w), np.empty(w)
+    cand_u = np.empty(w, dtype=np.int64)
+    cand_p = np.empty((3, w))
+    cand_r = np.empty((3, w))
+    cand_hit = np.empty(w, dtype=np.bool_)
+    cand_near = np.empty(w, dtype=np.bool_)
     ring = np.empty((3, w), dtype=np.float32)
     column_min = np.empty(w, dtype=np.float32)
     if use_edges:
@@ -168,6 +191,10 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
             code = np.uint8(0) if not valid else code
             code_row[u] = code
         if n_segments > 0:
+            # The row's candidates (obstacle so far, inside the robot's reach box), then the
+            # robot test segment by segment over all of them (vectorised), the ray-stretch
+            # test only where the point is near enough for it to matter (see _robot_hits).
+            n = 0
             for u in range(w):
                 if code_row[u] != 5:
                     continue
@@ -180,10 +207,18 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                 py = ry * d + t1
                 pz = rz * d + t2
                 if (reach_min[0] <= px <= reach_max[0] and reach_min[1] <= py <= reach_max[1]
-                        and reach_min[2] <= pz <= reach_max[2]
-                        and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis,
-                                      seg_inv_len2, seg_reach2, seg_radius2)):
-                    code_row[u] = 4
+                        and reach_min[2] <= pz <= reach_max[2]):
+                    cand_u[n] = u
+                    cand_p[0, n], cand_p[1, n], cand_p[2, n] = px, py, pz
+                    cand_r[0, n], cand_r[1, n], cand_r[2, n] = rx, ry, rz
+                    cand_hit[n] = False
+                    n += 1
+            if n > 0:
+                _robot_hits(cand_p, cand_r, n, depth_tol, seg_start, seg_axis, seg_inv_len2,
+                            seg_reach2, seg_radius2, cand_hit, cand_near)
+                for m in range(n):
+                    if cand_hit[m]:
+                        code_row[cand_u[m]] = 4
         for u in range(w):
             mask_row[u] = np.uint8(255) if code_row[u] == 5 else np.uint8(0)
 
@@ -217,6 +252,46 @@ def _component_stats(labels, count):
         stats[k, 3] = y1[k] - y0[k] + 1
         stats[k, 4] = area[k]
     return stats
+
+
+@njit(cache=True)
+def _near_arm(labels, arm, stats, candidates, reach):
+    """Which of the ``candidates`` labels have a pixel within ``reach`` pixels (chessboard
+    distance, inside the image) of a non-zero ``arm`` pixel: bool (len(candidates),).
+
+    The same as testing each label against ``cv2.dilate(arm, ones((2 reach + 1,) * 2))``, but
+    only over the candidates' boxes: first whether the box grown by ``reach`` holds any arm
+    pixel at all (most do not), then pixel by pixel.
+    """
+    h, w = labels.shape
+    near = np.zeros(candidates.size, dtype=np.bool_)
+    for m in range(candidates.size):
+        k = candidates[m]
+        x0, y0, bw, bh = stats[k, 0], stats[k, 1], stats[k, 2], stats[k, 3]
+        r0, r1 = max(y0 - reach, 0), min(y0 + bh + reach, h)
+        c0, c1 = max(x0 - reach, 0), min(x0 + bw + reach, w)
+        any_arm = False
+        for r in range(r0, r1):
+            for c in range(c0, c1):
+                any_arm |= arm[r, c] != 0
+        if not any_arm:
+            continue
+        for r in range(y0, y0 + bh):
+            for c in range(x0, x0 + bw):
+                if labels[r, c] != k:
+                    continue
+                for rr in range(max(r - reach, 0), min(r + reach + 1, h)):
+                    for cc in range(max(c - reach, 0), min(c + reach + 1, w)):
+                        if arm[rr, cc] != 0:
+                            near[m] = True
+                            break
+                    if near[m]:
+                        break
+                if near[m]:
+                    break
+            if near[m]:
+                break
+    return near
 
 
 @njit(cache=True)

@@ -84,6 +84,22 @@ def _zhang_suen_kernel(fg, tables):
     return out
 
 
+@njit(cache=True, inline='always')
+def _requeue(j, forget, codes, queued, verdict, img, list0, list1, len0, len1):
+    """Forget the deleted neighbour in pixel j's code; list j for each type that now deletes it.
+
+    Returns the new list lengths (the appends are unconditional writes, see _thin_crop).
+    """
+    code = codes[j] & forget
+    codes[j] = code
+    q = queued[j]
+    add = verdict[code] & ~q & (img[j] * np.uint8(3))
+    list0[len0] = j
+    list1[len1] = j
+    queued[j] = q | add
+    return len0 + np.uint64(add & 1), len1 + np.uint64(add >> 1)
+
+
 @njit(cache=True)
 def _thin_crop(img, ch, cw, tables):
     """Thin, in place, a flat (ch * cw) 0/1 uint8 image whose outer ring is kept (ch, cw >= 3).
@@ -103,6 +119,10 @@ def _thin_crop(img, ch, cw, tables):
                        dtype=np.int64).view(np.uint64)
     forget = np.array([~(1 << 4), ~(1 << 5), ~(1 << 6), ~(1 << 7),
                        ~(1 << 0), ~(1 << 1), ~(1 << 2), ~(1 << 3)], dtype=np.uint8)
+    o0, o1, o2, o3 = offsets[0], offsets[1], offsets[2], offsets[3]
+    o4, o5, o6, o7 = offsets[4], offsets[5], offsets[6], offsets[7]
+    f0, f1, f2, f3 = forget[0], forget[1], forget[2], forget[3]
+    f4, f5, f6, f7 = forget[4], forget[5], forget[6], forget[7]
     # codes[i]: neighbour byte of foreground pixel i, kept up to date as pixels are deleted
     # (undefined for background pixels, whose verdict is masked by img).
     # queued[i] bit t: i is on type t's list. The outer ring is marked as on both lists, so
@@ -145,19 +165,17 @@ def _thin_crop(img, ch, cw, tables):
         # type stays listed: it is judged again, on the image of the time, when that type runs.
         for k in range(n_deleted):
             img[deleted[k]] = 0
+        # (unrolled over the 8 neighbours, offsets and masks in registers: about 6% faster)
         for k in range(n_deleted):
             i = deleted[k]
-            for d in range(8):
-                j = i + offsets[d]
-                code = codes[j] & forget[d]
-                codes[j] = code
-                q = queued[j]
-                add = verdict[code] & ~q & (img[j] * np.uint8(3))
-                list0[len0] = j
-                len0 += np.uint64(add & 1)
-                list1[len1] = j
-                len1 += np.uint64(add >> 1)
-                queued[j] = q | add
+            len0, len1 = _requeue(i + o0, f0, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o1, f1, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o2, f2, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o3, f3, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o4, f4, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o5, f5, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o6, f6, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o7, f7, codes, queued, verdict, img, list0, list1, len0, len1)
         if len0 == 0 and len1 == 0:
             break
         # Sub-iteration of the other type: decide every listed pixel on the current image

@@ -16,6 +16,7 @@ from the joint state nearest the image stamp, see core/perception/joint_history)
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -194,7 +195,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # An extent without a single pixel outside it (an obstacle filling the view: the border is
     # repeated) has no distance to anything (FLT_MAX): bound it by the crop, what can be seen.
     # (Tested first: the maximum is a read-only pass, np.minimum with a scalar is 9x slower.)
-    bound = np.float32(np.hypot(*half_width.shape))
+    bound = np.float32(math.hypot(*half_width.shape))
     if half_width.max() > bound:
         np.minimum(half_width, bound, out=half_width)
     # The kernels of skeleton_chains, lift_pixels, douglas_peucker, skeleton_capsules and

@@ -67,7 +67,7 @@ import numpy as np
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.perception._segmentation_kernels import (_classify_kernel,
                                                                   _component_stats, _crop_kernel,
-                                                                  _nearest_reading,
+                                                                  _near_arm, _nearest_reading,
                                                                   _occlusion_fill)
 
 __all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter', 'SegmentationResult',
@@ -401,9 +401,12 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     areas = stats[1:, 4]
     large = areas >= min_area
     if arm is not None and count > 1 and not large.all():
-        # counted, not np.unique'd: a few tenths of a millisecond less per frame
-        near = np.bincount(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0], minlength=count)
-        large |= near[1:] > 0
+        # only the small components' boxes are looked at (the same as testing them against
+        # cv2.dilate(arm, _NEAR_ARM), which cost a millisecond per frame with the arm in view)
+        small = np.flatnonzero(~large)
+        arm = np.ascontiguousarray(arm)
+        arm = arm.view(np.uint8) if arm.dtype == np.bool_ else np.asarray(arm != 0, dtype=np.uint8)
+        large[small] = _near_arm(labels, arm, stats, small + 1, _NEAR_ARM.shape[0] // 2)
     keep = np.flatnonzero(large)
     if keep.size > max_components:
         keep = np.sort(keep[np.argsort(-areas[keep], kind='stable')[:max_components]])
