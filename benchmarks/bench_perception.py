@@ -1,5 +1,7 @@
-"""Per-frame cost of the perception pipeline, one core: real 640x480 sensor frames and simulator
-frames, against the pipeline of a baseline commit run in the same process.
+"""Time the perception pipeline per frame on one core, against a baseline in the same process.
+
+Real 640x480 sensor frames and simulator frames, each processed by this tree's pipeline and by
+the pipeline of a baseline commit, interleaved.
 
 Baseline: the package as of commit c836b88 by default (``--baseline COMMIT``; before the
 "fastperc" work; 5b0cd51 was the baseline of the earlier rows of docs/benchmarks.md):
@@ -68,8 +70,10 @@ def one_core():
 
 
 def import_baseline(commit=BASELINE_COMMIT):
-    """The package at ``commit`` as ``mvee_baseline`` (extracted once into the temp folder;
-    its numba cache lives there too)."""
+    """Import the package at ``commit`` as ``mvee_baseline``.
+
+    It is extracted once into the temp folder; its numba cache lives there too.
+    """
     root = Path(tempfile.gettempdir()) / f'mvee_baseline_{commit}'
     package = root / 'mvee_baseline'
     if not (root / 'complete').is_file():
@@ -141,7 +145,8 @@ def sim_frames(n_frames):
                        (skeleton.start, skeleton.end, skeleton.radius)))
     pose = (np.asarray(camera.position), np.asarray(camera.quaternion))
     world.close()
-    return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames, world.urdf_path
+    intrinsics = (k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+    return background, intrinsics, pose, model, frames, world.urdf_path
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -167,19 +172,28 @@ class Recorder:
 
 
 def run_interleaved(new, base, frames):
-    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first;
-    per frame (timings, wall seconds, largest obstacle's capsules) for each."""
-    out = {'new': [], 'base': []}
+    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first.
+
+    Returns per frame (timings, wall seconds, largest obstacle's capsules) for each.
+    """
+    out = {'new': [], 'base': [], 'same': []}
     with Recorder(perception) as recorder:
         for k, (depth, stamp, robot) in enumerate(frames):
             recorder.new_frame()
             order = (('new', new), ('base', base)) if k % 2 == 0 else (('base', base), ('new', new))
+            primitives = {}
             for name, pipeline in order:
                 t0 = time.perf_counter()
                 result = pipeline.process(depth, stamp, robot)
                 wall = time.perf_counter() - t0
-                capsules = max([m.capsule_a.shape[0] for m in result.obstacles], default=0)
-                out[name].append((result.timings, wall, capsules))
+                sizes = [m.capsule_a.shape[0] for m in result.obstacles]
+                out[name].append((result.timings, wall, max(sizes, default=0), len(sizes),
+                                  sum(sizes)))
+                primitives[name] = result.primitives
+            out['same'].append(all(
+                np.array_equal(getattr(primitives['new'], field), getattr(primitives['base'], field))
+                for field in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center',
+                              'box_half_extents', 'obstacle_id', 'capsule_assumed')))
     return out, recorder
 
 
@@ -212,11 +226,14 @@ def stats(values):
 def report(label, runs, mo):
     new, base = runs['new'], runs['base']
     print(f'\n{label}: {len(new)} frames')
-    print(f'  {"stage":<22}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}{"ratio":>8}   (ms)')
+    print(f'  {"stage":<26}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}'
+          f'{"ratio":>8}{"p99 ratio":>10}   (ms)')
 
     def row(name, a, b):
         (am, ap), (bm, bp) = stats(a), stats(b)
-        print(f'  {name:<22}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{am / bm if bm > 0 else np.nan:8.2f}')
+        ratio = am / bm if bm > 0 else np.nan
+        ratio99 = ap / bp if bp > 0 else np.nan
+        print(f'  {name:<26}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{ratio:8.2f}{ratio99:10.2f}')
 
     for stage in STAGES:
         row(stage, [t[0][stage] for t in new], [t[0][stage] for t in base])
@@ -225,12 +242,17 @@ def report(label, runs, mo):
     for stage in ('thinning', 'graph', 'lift', 'primitives'):
         row(f'model_obstacle {stage}', [t[stage] for t in mo['new']], [t[stage] for t in mo['base']])
     row('model_obstacle sum', [sum(t.values()) for t in mo['new']], [sum(t.values()) for t in mo['base']])
-    counts_new, counts_base = [t[2] for t in new], [t[2] for t in base]
-    print(f'  capsules of the largest obstacle: new median {np.median(counts_new):.0f} (max {max(counts_new)}), '
-          f'baseline median {np.median(counts_base):.0f} (max {max(counts_base)})')
+    for index, what in ((2, 'capsules of the largest obstacle'), (3, 'obstacles per frame'),
+                        (4, 'capsules per frame (seen)')):
+        a, b = [t[index] for t in new], [t[index] for t in base]
+        print(f'  {what}: new median {np.median(a):.0f} (max {max(a)}), '
+              f'baseline median {np.median(b):.0f} (max {max(b)})')
+    print(f'  primitives identical to the baseline\'s in {sum(runs["same"])} of '
+          f'{len(runs["same"])} frames')
     median, p99 = stats([t[1] for t in new])
-    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} ({median:.2f} ms); '
-          f'p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} ({p99:.2f} ms)')
+    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} '
+          f'({median:.2f} ms); p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} '
+          f'({p99:.2f} ms)')
 
 
 def bench_real(base_perception, base_camera, passes):
@@ -287,7 +309,7 @@ def bench_sim(base_perception, base_camera, n_frames):
 
 
 def _baseline_arm(urdf_path):
-    """The baseline's own ArmModel of the URDF (its classes, not the new ones)."""
+    """Load the baseline's own ArmModel of the URDF (its classes, not the new ones)."""
     import importlib
     kinematics = importlib.import_module('mvee_baseline.core.geometry.kinematics')
     return kinematics.ArmModel.from_urdf(urdf_path)
@@ -301,8 +323,8 @@ def main():
     args = parser.parse_args()
     cpu = one_core()
     base_perception, base_camera = import_baseline(args.baseline)
-    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {args.baseline} '
-          f'as mvee_baseline; load average {os.getloadavg()[0]:.2f} at the start')
+    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit '
+          f'{args.baseline} as mvee_baseline; load average {os.getloadavg()[0]:.2f} at the start')
     bench_real(base_perception, base_camera, args.passes)
     bench_sim(base_perception, base_camera, args.frames)
 

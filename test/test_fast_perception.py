@@ -46,13 +46,15 @@ def real_frames():
     frames = [(tue, load_depth_mm(p))
               for p in sorted((REAL_DEPTH / 'tue_people').glob('*_depth_mm.png'))]
     pcl = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
-    frames.append((pcl, load_depth_mm(REAL_DEPTH / 'pcl_five_people' / 'five_people_depth_mm.png')))
+    pcl_path = REAL_DEPTH / 'pcl_five_people' / 'five_people_depth_mm.png'
+    frames.append((pcl, load_depth_mm(pcl_path)))
     return frames
 
 
 def random_scene(rng, h=48, w=64):
     """A small depth image with holes, jumps, odd values; its camera; robot capsules in view."""
-    intrinsics = CameraIntrinsics(fx=60.0, fy=62.0, cx=w / 2 - 0.5, cy=h / 2 + 0.3, width=w, height=h)
+    intrinsics = CameraIntrinsics(fx=60.0, fy=62.0, cx=w / 2 - 0.5, cy=h / 2 + 0.3, width=w,
+                                  height=h)
     depth = (1.5 + 0.8 * rng.random((h, w))).astype(np.float32)
     depth[rng.random((h, w)) < 0.3] = np.float32(1.0)        # a nearer layer: depth edges
     depth[rng.random((h, w)) < 0.1] = np.nan
@@ -60,7 +62,7 @@ def random_scene(rng, h=48, w=64):
     q = rng.normal(size=4)
     extrinsics = CameraExtrinsics.from_pose(rng.normal(size=3) * 0.2, q / np.linalg.norm(q))
     points = back_project(np.where(np.isfinite(depth), depth, 2.0), intrinsics,
-                                       extrinsics).reshape(-1, 3)
+                          extrinsics).reshape(-1, 3)
     start = points[rng.integers(0, points.shape[0], 3)]
     end = start + rng.normal(size=(3, 3)) * 0.3
     end[2] = start[2]                                          # a degenerate segment (a sphere)
@@ -76,7 +78,8 @@ def test_classify_matches_the_numpy_reference(seed):
     background[rng.random((h, w)) < 0.1] = np.nan
     zone = (np.full((h, w), 1.2, np.float32), np.full((h, w), 1.9, np.float32))
     cases = [dict(), dict(background=background), dict(background=background, keep_out=zone),
-             dict(robot_segments=robot), dict(robot_segments=robot, self_filter_depth_tolerance=0.05),
+             dict(robot_segments=robot),
+             dict(robot_segments=robot, self_filter_depth_tolerance=0.05),
              dict(background=background, robot_segments=robot, self_filter_depth_tolerance=0.03,
                   keep_out=zone)]
     for case in cases:
@@ -141,7 +144,8 @@ def model_obstacle_reference(crop, intrinsics, extrinsics, params):
     skeleton = zhang_suen(mask)
     half_width = cv2.distanceTransform(crop.extent, cv2.DIST_L2, cv2.DIST_MASK_5)
     np.minimum(half_width, np.float32(np.hypot(*half_width.shape)), out=half_width)
-    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio, params.extend_branch_ends)
+    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio,
+                            params.extend_branch_ends)
     pixels, offsets, nodes = graph.chain_pixels, graph.chain_offsets, graph.branch_nodes
     assert pixels.shape[0] > 0
     surface, widths, points, radii = lift_pixels(crop.depth, pixels, half_width, intrinsics,
@@ -169,7 +173,8 @@ def test_model_obstacle_matches_the_stage_functions(inflation):
             crop = segmentation.extract_component(result.labels, result.label_values[k],
                                                   result.boxes[k], depth, intrinsics,
                                                   result.codes, params.occlusion_margin)
-            model = perception_pipeline.model_obstacle(crop, intrinsics, pipeline.extrinsics, params)
+            model = perception_pipeline.model_obstacle(crop, intrinsics, pipeline.extrinsics,
+                                                       params)
             a, b, r, points, radii, pixels, box = model_obstacle_reference(
                 crop, intrinsics, pipeline.extrinsics, params)
             for fast, reference in ((model.capsule_a, a), (model.capsule_b, b),

@@ -40,7 +40,9 @@ def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2
 @njit(cache=True)
 def _robot_hits(points, rays, n, depth_tol, seg_start, seg_axis, seg_inv_len2, seg_reach2,
                 seg_radius2, hit, near):
-    """Which readings are the robot: hit[m] for world points[:, m], m < n (False on entry).
+    """Mark the readings that are the robot: hit[m] for world points[:, m], m < n.
+
+    ``hit`` is False on entry.
 
     rays[:, m] is the reading's ray step R (x, y, 1). A reading is the robot when it lies
     within the reach sqrt(seg_reach2[i]) of segment i, or when its stretch of ray
@@ -91,7 +93,7 @@ def _robot_hits(points, rays, n, depth_tol, seg_start, seg_axis, seg_inv_len2, s
 
 @njit(cache=True)
 def _row_min3(row, out):
-    """out[u] = min(row[u - 1], row[u], row[u + 1]) (indices clamped), NaN counted as +inf."""
+    """Set out[u] = min(row[u - 1], row[u], row[u + 1]) (indices clamped), NaN as +inf."""
     w = row.shape[0]
     inf = np.float32(np.inf)
     for u in range(w):              # branch-free selects: vectorised by LLVM
@@ -113,7 +115,7 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                      edge_threshold, fx, fy, cx, cy, rotation, translation, box_min, box_max,
                      seg_start, seg_axis, seg_inv_len2, seg_reach2, seg_radius2, depth_tol,
                      reach_min, reach_max, zone_lo, zone_hi, use_zone, codes, mask):
-    """Per-pixel classes (classify_pixels), one pass over the image.
+    """Classify every pixel (classify_pixels) in one pass over the image.
 
     The depth-edge test (some 8-neighbour nearer than d (1 - edge_threshold), border indices
     clamped, NaN never nearer) is the 3x3 minimum of the depth (NaN as +inf) against that
@@ -152,7 +154,9 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
         ray_y = (v - cy) / fy
         # the ray R (ray_x, ray_y, 1) of pixel (u, v) in the world, summed in the same order
         # as rotation @ (ray_x, ray_y, 1) term by term (the same bits)
-        row_x, row_y, row_z = rotation[0, 1] * ray_y, rotation[1, 1] * ray_y, rotation[2, 1] * ray_y
+        row_x = rotation[0, 1] * ray_y
+        row_y = rotation[1, 1] * ray_y
+        row_z = rotation[2, 1] * ray_y
         r00, r10, r20 = rotation[0, 0], rotation[1, 0], rotation[2, 0]
         r02, r12, r22 = rotation[0, 2], rotation[1, 2], rotation[2, 2]
         t0, t1, t2 = translation[0], translation[1], translation[2]
@@ -256,12 +260,13 @@ def _component_stats(labels, count):
 
 @njit(cache=True)
 def _near_arm(labels, arm, stats, candidates, reach):
-    """Which of the ``candidates`` labels have a pixel within ``reach`` pixels (chessboard
-    distance, inside the image) of a non-zero ``arm`` pixel: bool (len(candidates),).
+    """Tell which ``candidates`` labels come within ``reach`` pixels of the arm.
 
-    The same as testing each label against ``cv2.dilate(arm, ones((2 reach + 1,) * 2))``, but
-    only over the candidates' boxes: first whether the box grown by ``reach`` holds any arm
-    pixel at all (most do not), then pixel by pixel.
+    Returns bool (len(candidates),): whether the label has a pixel within ``reach`` pixels
+    (chessboard distance, inside the image) of a non-zero ``arm`` pixel. The same as testing
+    each label against ``cv2.dilate(arm, ones((2 reach + 1,) * 2))``, but only over the
+    candidates' boxes: first whether the box grown by ``reach`` holds any arm pixel at all
+    (most do not), then pixel by pixel.
     """
     h, w = labels.shape
     near = np.zeros(candidates.size, dtype=np.bool_)
@@ -296,7 +301,7 @@ def _near_arm(labels, arm, stats, candidates, reach):
 
 @njit(cache=True)
 def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy, want_fill):
-    """One obstacle's crop (see extract_component), in one pass over it.
+    """Crop one obstacle (see extract_component) in one pass over the crop.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's

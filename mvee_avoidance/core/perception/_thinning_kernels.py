@@ -86,7 +86,7 @@ def _zhang_suen_kernel(fg, tables):
 
 @njit(cache=True, inline='always')
 def _requeue(j, forget, codes, queued, verdict, img, list0, list1, len0, len1):
-    """Forget the deleted neighbour in pixel j's code; list j for each type that now deletes it.
+    """Forget a deleted neighbour in pixel j's code; list j for each type that now deletes it.
 
     Returns the new list lengths (the appends are unconditional writes, see _thin_crop).
     """
@@ -168,14 +168,22 @@ def _thin_crop(img, ch, cw, tables):
         # (unrolled over the 8 neighbours, offsets and masks in registers: about 6% faster)
         for k in range(n_deleted):
             i = deleted[k]
-            len0, len1 = _requeue(i + o0, f0, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o1, f1, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o2, f2, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o3, f3, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o4, f4, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o5, f5, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o6, f6, codes, queued, verdict, img, list0, list1, len0, len1)
-            len0, len1 = _requeue(i + o7, f7, codes, queued, verdict, img, list0, list1, len0, len1)
+            len0, len1 = _requeue(i + o0, f0, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o1, f1, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o2, f2, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o3, f3, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o4, f4, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o5, f5, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o6, f6, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
+            len0, len1 = _requeue(i + o7, f7, codes, queued, verdict, img, list0, list1,
+                                  len0, len1)
         if len0 == 0 and len1 == 0:
             break
         # Sub-iteration of the other type: decide every listed pixel on the current image

@@ -27,8 +27,10 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.geometry.distance import PrimitiveSet
 from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.core.perception._primitives_kernels import _bounding_box_kernel, _capsules_kernel
-from mvee_avoidance.core.perception._skeleton_kernels import (_chains_kernel, _douglas_peucker_kernel,
+from mvee_avoidance.core.perception._primitives_kernels import (_bounding_box_kernel,
+                                                                _capsules_kernel)
+from mvee_avoidance.core.perception._skeleton_kernels import (_chains_kernel,
+                                                              _douglas_peucker_kernel,
                                                               _lift_depth_kernel)
 from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS,
                                                        MERGE_SUMMARY_TOLERANCE, BoundingBox,
@@ -211,7 +213,8 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     t2 = clock()
     rotation, translation = _frame_arrays(extrinsics)
     surface, widths, points, radii = _lift_depth_kernel(
-        np.ascontiguousarray(depth, dtype=np.float32), np.ascontiguousarray(pixels, dtype=np.int64),
+        np.ascontiguousarray(depth, dtype=np.float32),
+        np.ascontiguousarray(pixels, dtype=np.int64),
         half_width, int(params.depth_window), 0.5 * (intrinsics.fx + intrinsics.fy),
         float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
         int(origin[0]), int(origin[1]), params.radius_model == 'paper', rotation, translation)
@@ -276,7 +279,7 @@ _MERGE_LIMITS = _merge_limits(MERGE_MAX_EXCESS, MERGE_EXCESS_RATIO, None)
 
 
 def _frame_arrays(extrinsics: CameraExtrinsics):
-    """The extrinsics' rotation (3, 3) and translation (3,) as C-contiguous float64."""
+    """Return the extrinsics' rotation (3, 3) and translation (3,), C-contiguous float64."""
     return (np.ascontiguousarray(extrinsics.rotation, dtype=np.float64),
             np.ascontiguousarray(extrinsics.translation, dtype=np.float64).reshape(3))
 
@@ -443,7 +446,8 @@ class PerceptionPipeline:
         # the extra fields at once (a PrimitiveSet validates and copies on construction)
         capsule_ids = None
         if shadow_ids is not None:
-            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
+            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64)
+                                          for c in capsules])
             capsule_ids[n_capsules - shadow_ids.size:n_capsules] = shadow_ids
         box_margin = np.full(len(boxes), self.params.bounding_box_margin) if boxes else None
         assumed = None

@@ -795,7 +795,8 @@ def assemble_primitives(capsules, boxes, capsule_ids=None, box_margin=None,
         b = np.concatenate([c[2] for c in capsules])
         radius = np.concatenate([c[3] for c in capsules])
         if capsule_ids is None:
-            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64) for c in capsules])
+            capsule_ids = np.concatenate([np.full(len(c[3]), c[0], dtype=np.int64)
+                                          for c in capsules])
     else:
         a = b = np.zeros((0, 3))
         radius = np.zeros(0)
@@ -811,5 +812,6 @@ def assemble_primitives(capsules, boxes, capsule_ids=None, box_margin=None,
         box_ids = np.zeros(0, dtype=np.int64)
     return PrimitiveSet(capsule_a=a, capsule_b=b, capsule_radius=radius, box_center=center,
                         box_rotation=rotation, box_half_extents=half,
-                        obstacle_id=np.concatenate([np.asarray(capsule_ids, dtype=np.int64), box_ids]),
+                        obstacle_id=np.concatenate([np.asarray(capsule_ids, dtype=np.int64),
+                                                    box_ids]),
                         box_margin=box_margin, capsule_assumed=capsule_assumed)

@@ -285,7 +285,9 @@ def _classify_reference(depth_m, intrinsics: CameraIntrinsics, extrinsics: Camer
                         min_depth, max_depth, workspace_min, workspace_max, background=None,
                         background_margin=0.05, robot_segments=None, self_filter_margin=0.05,
                         depth_edge_threshold=0.0, self_filter_depth_tolerance=0.0, keep_out=None):
-    """Plain-numpy reference of :func:`classify_pixels` (its arguments; ``keep_out`` as (lo, hi)).
+    """Classify the pixels as :func:`classify_pixels` does, in plain numpy (the reference).
+
+    The arguments are classify_pixels'; ``keep_out`` as (lo, hi) arrays.
 
     Each test on the whole image in turn, as the module docstring lists them: the depth edge
     by the eight shifted neighbour images (edge-replicated), the robot by the batched
@@ -326,17 +328,19 @@ def _classify_reference(depth_m, intrinsics: CameraIntrinsics, extrinsics: Camer
                             (rows - intrinsics.cy) / intrinsics.fy, np.ones((h, w))], axis=-1)
     rotation = np.asarray(extrinsics.rotation, dtype=np.float64)
     rays = rays_camera @ rotation.T
-    points = rays * depth[..., None] + np.asarray(extrinsics.translation, dtype=np.float64).reshape(3)
+    translation = np.asarray(extrinsics.translation, dtype=np.float64).reshape(3)
+    points = rays * depth[..., None] + translation
     with np.errstate(invalid='ignore'):
-        inside = np.all((points >= np.asarray(workspace_min)) & (points <= np.asarray(workspace_max)),
-                        axis=-1)
+        inside = np.all((points >= np.asarray(workspace_min))
+                        & (points <= np.asarray(workspace_max)), axis=-1)
     assign(~inside, PIXEL_OUTSIDE_WORKSPACE)
     start, end, radius = as_robot_segments(robot_segments)
     todo = ~decided
     if start.shape[0] and todo.any():
         p, ray = points[todo], rays[todo]
         zero = np.zeros(p.shape[0])
-        grown = PrimitiveSet(capsule_a=start, capsule_b=end, capsule_radius=radius + self_filter_margin)
+        grown = PrimitiveSet(capsule_a=start, capsule_b=end,
+                             capsule_radius=radius + self_filter_margin)
         robot = (segments_vs_primitives(p, p, zero, grown).clearance <= 0.0).any(axis=1)
         tolerance = float(self_filter_depth_tolerance)
         if tolerance > 0.0:
@@ -470,7 +474,9 @@ class ComponentCrop:
 
 def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
                     want_fill):
-    """Plain-numpy reference of :func:`_crop_kernel` (the same outputs; the sums up to rounding).
+    """Crop one obstacle as :func:`_crop_kernel` does, in plain numpy (the reference).
+
+    The same outputs; the sums up to rounding.
 
     The crop's inside is the part within the image; the extent is M_k, the depth-edge pixels
     with a reading and the other obstacles' and the robot's pixels nearer than M_k's farthest
