@@ -208,3 +208,30 @@ def test_small_components_near_the_arm_match_a_dilation(seed):
     assert np.array_equal(values, expected)
     assert np.array_equal(areas, all_areas[expected - 1])
     assert np.any(near & (all_areas < 40)) or seed > 0
+
+
+@pytest.mark.parametrize('seed', range(5))
+def test_chains_of_unpadded_crops_match_the_step_by_step_graph(seed):
+    """skeleton_chains traces a skeleton with an empty outer ring as it is (no padded copy):
+    the same graph as skeleton_graph (which always pads), its spurs pruned and its ends
+    extended by the plain references, with and without skeleton pixels on the border."""
+    from mvee_avoidance.core.perception.skeleton import (_extend_branch_ends_reference,
+                                                         _prune_spurs_reference, skeleton_graph)
+    rng = np.random.default_rng(seed)
+    blobs = cv2.GaussianBlur(rng.random((70, 90)), (0, 0), 3.0)
+    mask = (blobs > np.quantile(blobs, 0.6)).astype(np.uint8)
+    for ring in (False, True):
+        m = mask.copy()
+        if ring:
+            m[:, :12] = 1                                      # reaches the border
+        else:
+            m[0, :], m[-1, :], m[:, 0], m[:, -1] = 0, 0, 0, 0
+        skeleton = zhang_suen(m)
+        assert skeleton[[0, -1], :].any() or skeleton[:, [0, -1]].any() or not ring
+        half_width = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_5)
+        fast = skeleton_chains(skeleton, m, half_width, 1.0, True)
+        slow = _extend_branch_ends_reference(
+            _prune_spurs_reference(skeleton_graph(skeleton), half_width, 1.0), m, half_width)
+        assert np.array_equal(fast.chain_pixels, slow.chain_pixels)
+        assert np.array_equal(fast.chain_offsets, slow.chain_offsets)
+        assert np.array_equal(fast.branch_nodes, slow.branch_nodes)

@@ -511,16 +511,39 @@ def _padded(image):
 
 
 @njit(cache=True)
+def _ring_is_zero(image):
+    """Whether the outermost rows and columns of a 2-D image are all 0."""
+    h, w = image.shape
+    for c in range(w):
+        if image[0, c] != 0 or image[h - 1, c] != 0:
+            return False
+    for r in range(h):
+        if image[r, 0] != 0 or image[r, w - 1] != 0:
+            return False
+    return True
+
+
+@njit(cache=True)
 def _chains_kernel(image, mask, half_width, ratio, extend):
-    """:func:`skeleton_chains` in one call: (node_kind, chain pixels, offsets, branch nodes)."""
-    w = image.shape[1] + 2
-    _, node_kind8, chain, offsets, nodes32 = _trace_kernel(_padded(image))
+    """Run :func:`skeleton_chains` in one call: (node_kind, chain pixels, offsets, branch nodes).
+
+    The trace needs a ring of zeros round the image; an obstacle crop has one already (its
+    margin), and is then traced as it is instead of copied into a padded image.
+    """
+    h, w = image.shape
+    if h >= 3 and w >= 3 and _ring_is_zero(image):
+        _, node_kind8, chain, offsets, nodes32 = _trace_kernel(image)
+        shift = 0
+    else:
+        _, node_kind8, chain, offsets, nodes32 = _trace_kernel(_padded(image))
+        w += 2
+        shift = 1
     node_kind = node_kind8.astype(np.int64)
     nodes = nodes32.astype(np.int64)
     pixels = np.empty((chain.size, 2), dtype=np.int64)
     for k in range(chain.size):
-        pixels[k, 0] = chain[k] // w - 1
-        pixels[k, 1] = chain[k] % w - 1
+        pixels[k, 0] = chain[k] // w - shift
+        pixels[k, 1] = chain[k] % w - shift
     changed, p2, o2, n2 = _rebuild_kernel(node_kind, nodes, offsets, pixels,
                                           _artefact_free(node_kind, nodes, offsets))
     if changed:
