@@ -1,7 +1,11 @@
-"""Per-frame cost of the perception pipeline, one core: real 640x480 sensor frames and simulator
-frames, against the pipeline of commit 5b0cd51 run in the same process.
+"""Time the perception pipeline per frame on one core, against a baseline in the same process.
 
-Baseline: the package as of commit 5b0cd51 (``git archive 5b0cd51 mvee_avoidance config urdf``,
+Real 640x480 sensor frames and simulator frames, each processed by this tree's pipeline and by
+the pipeline of a baseline commit, interleaved.
+
+Baseline: the package as of commit c836b88 by default (``--baseline COMMIT``; before the
+"fastperc" work; 5b0cd51 was the baseline of the earlier rows of docs/benchmarks.md):
+``git archive COMMIT mvee_avoidance config urdf``,
 extracted into a temporary folder with every ``mvee_avoidance`` import rewritten to
 ``mvee_baseline``, so that both import side by side). Both pipelines get the same frames,
 interleaved frame by frame so that the load of the shared machine hits both alike.
@@ -12,8 +16,8 @@ interleaved frame by frame so that the load of the shared machine hits both alik
 * Simulator frames: the paper scenario from 22 s (the person approaching and reaching for
   the arm), physics at 500 Hz, one frame every 1/30 s with the arm moving towards its goal
   posture, ``world.render(0).depth_m``; the background is learned from the same scene without
-  people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (the
-  baseline has no ``arm`` argument).
+  people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (a
+  baseline without the ``arm`` argument, such as 5b0cd51, is built without it).
 
 Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline, and
 their ratio. The 'primitives' stage of process() also holds what process() does after the
@@ -26,6 +30,7 @@ Targets (issue "Real time on real sensor data"): <= 8 ms median and <= 16 ms p99
 one core.
 
 Usage: .venv/bin/python benchmarks/bench_perception.py [--passes 40] [--frames 150]
+[--baseline c836b88]
 """
 import argparse
 import json
@@ -48,7 +53,7 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
 from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
 
-BASELINE_COMMIT = '5b0cd51'
+BASELINE_COMMIT = 'c836b88'
 TARGET_MEDIAN, TARGET_P99 = 8e-3, 16e-3
 REPO = Path(__file__).resolve().parents[1]
 REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
@@ -65,8 +70,10 @@ def one_core():
 
 
 def import_baseline(commit=BASELINE_COMMIT):
-    """The package at ``commit`` as ``mvee_baseline`` (extracted once into the temp folder;
-    its numba cache lives there too)."""
+    """Import the package at ``commit`` as ``mvee_baseline``.
+
+    It is extracted once into the temp folder; its numba cache lives there too.
+    """
     root = Path(tempfile.gettempdir()) / f'mvee_baseline_{commit}'
     package = root / 'mvee_baseline'
     if not (root / 'complete').is_file():
@@ -80,8 +87,11 @@ def import_baseline(commit=BASELINE_COMMIT):
             path.write_text(re.sub(r'\bmvee_avoidance\b', 'mvee_baseline', text), encoding='utf-8')
         (root / 'complete').write_text(commit)
     sys.path.insert(0, str(root))
-    import mvee_baseline.core.camera as camera
     import mvee_baseline.core.perception as base_perception
+    try:
+        import mvee_baseline.core.geometry.camera as camera
+    except ImportError:                                   # before the restructuring (5b0cd51)
+        import mvee_baseline.core.camera as camera
     return base_perception, camera
 
 
@@ -135,7 +145,8 @@ def sim_frames(n_frames):
                        (skeleton.start, skeleton.end, skeleton.radius)))
     pose = (np.asarray(camera.position), np.asarray(camera.quaternion))
     world.close()
-    return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames
+    intrinsics = (k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+    return background, intrinsics, pose, model, frames, world.urdf_path
 
 
 # --- timing ---------------------------------------------------------------------------------------
@@ -161,19 +172,28 @@ class Recorder:
 
 
 def run_interleaved(new, base, frames):
-    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first;
-    per frame (timings, wall seconds, largest obstacle's capsules) for each."""
-    out = {'new': [], 'base': []}
+    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first.
+
+    Returns per frame (timings, wall seconds, largest obstacle's capsules) for each.
+    """
+    out = {'new': [], 'base': [], 'same': []}
     with Recorder(perception) as recorder:
         for k, (depth, stamp, robot) in enumerate(frames):
             recorder.new_frame()
             order = (('new', new), ('base', base)) if k % 2 == 0 else (('base', base), ('new', new))
+            primitives = {}
             for name, pipeline in order:
                 t0 = time.perf_counter()
                 result = pipeline.process(depth, stamp, robot)
                 wall = time.perf_counter() - t0
-                capsules = max([m.capsule_a.shape[0] for m in result.obstacles], default=0)
-                out[name].append((result.timings, wall, capsules))
+                sizes = [m.capsule_a.shape[0] for m in result.obstacles]
+                out[name].append((result.timings, wall, max(sizes, default=0), len(sizes),
+                                  sum(sizes)))
+                primitives[name] = result.primitives
+            out['same'].append(all(
+                np.array_equal(getattr(primitives['new'], field), getattr(primitives['base'], field))
+                for field in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center',
+                              'box_half_extents', 'obstacle_id', 'capsule_assumed')))
     return out, recorder
 
 
@@ -206,11 +226,14 @@ def stats(values):
 def report(label, runs, mo):
     new, base = runs['new'], runs['base']
     print(f'\n{label}: {len(new)} frames')
-    print(f'  {"stage":<22}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}{"ratio":>8}   (ms)')
+    print(f'  {"stage":<26}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}'
+          f'{"ratio":>8}{"p99 ratio":>10}   (ms)')
 
     def row(name, a, b):
         (am, ap), (bm, bp) = stats(a), stats(b)
-        print(f'  {name:<22}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{am / bm if bm > 0 else np.nan:8.2f}')
+        ratio = am / bm if bm > 0 else np.nan
+        ratio99 = ap / bp if bp > 0 else np.nan
+        print(f'  {name:<26}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{ratio:8.2f}{ratio99:10.2f}')
 
     for stage in STAGES:
         row(stage, [t[0][stage] for t in new], [t[0][stage] for t in base])
@@ -219,12 +242,17 @@ def report(label, runs, mo):
     for stage in ('thinning', 'graph', 'lift', 'primitives'):
         row(f'model_obstacle {stage}', [t[stage] for t in mo['new']], [t[stage] for t in mo['base']])
     row('model_obstacle sum', [sum(t.values()) for t in mo['new']], [sum(t.values()) for t in mo['base']])
-    counts_new, counts_base = [t[2] for t in new], [t[2] for t in base]
-    print(f'  capsules of the largest obstacle: new median {np.median(counts_new):.0f} (max {max(counts_new)}), '
-          f'baseline median {np.median(counts_base):.0f} (max {max(counts_base)})')
+    for index, what in ((2, 'capsules of the largest obstacle'), (3, 'obstacles per frame'),
+                        (4, 'capsules per frame (seen)')):
+        a, b = [t[index] for t in new], [t[index] for t in base]
+        print(f'  {what}: new median {np.median(a):.0f} (max {max(a)}), '
+              f'baseline median {np.median(b):.0f} (max {max(b)})')
+    print(f'  primitives identical to the baseline\'s in {sum(runs["same"])} of '
+          f'{len(runs["same"])} frames')
     median, p99 = stats([t[1] for t in new])
-    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} ({median:.2f} ms); '
-          f'p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} ({p99:.2f} ms)')
+    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} '
+          f'({median:.2f} ms); p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} '
+          f'({p99:.2f} ms)')
 
 
 def bench_real(base_perception, base_camera, passes):
@@ -259,11 +287,16 @@ def bench_real(base_perception, base_camera, passes):
 
 
 def bench_sim(base_perception, base_camera, n_frames):
-    background, k, (position, quaternion), model, frames = sim_frames(n_frames + 5)
+    background, k, (position, quaternion), model, frames, urdf_path = sim_frames(n_frames + 5)
     new = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
                              CameraExtrinsics.from_pose(position, quaternion), None, arm=model)
-    base = base_perception.PerceptionPipeline(base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
-                                              base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    base_args = (base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+                 base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    try:
+        base_model = _baseline_arm(urdf_path)
+        base = base_perception.PerceptionPipeline(*base_args, None, arm=base_model)
+    except (TypeError, ImportError):                      # a baseline without the arm argument
+        base = base_perception.PerceptionPipeline(*base_args)
     for i, depth in enumerate(background):
         new.process(depth, 0.01 * i)
         base.process(depth, 0.01 * i)
@@ -275,15 +308,23 @@ def bench_sim(base_perception, base_camera, n_frames):
     report('simulator frames (paper scenario from 22 s, the person near the arm)', runs, mo)
 
 
+def _baseline_arm(urdf_path):
+    """Load the baseline's own ArmModel of the URDF (its classes, not the new ones)."""
+    import importlib
+    kinematics = importlib.import_module('mvee_baseline.core.geometry.kinematics')
+    return kinematics.ArmModel.from_urdf(urdf_path)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--passes', type=int, default=40, help='passes over the 6 real frames')
     parser.add_argument('--frames', type=int, default=150, help='simulator frames')
+    parser.add_argument('--baseline', default=BASELINE_COMMIT, help='baseline commit')
     args = parser.parse_args()
     cpu = one_core()
-    base_perception, base_camera = import_baseline()
-    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {BASELINE_COMMIT} '
-          f'as mvee_baseline')
+    base_perception, base_camera = import_baseline(args.baseline)
+    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit '
+          f'{args.baseline} as mvee_baseline; load average {os.getloadavg()[0]:.2f} at the start')
     bench_real(base_perception, base_camera, args.passes)
     bench_sim(base_perception, base_camera, args.frames)
 
