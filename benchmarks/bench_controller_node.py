@@ -1,4 +1,5 @@
-"""controller_node's achieved rate and period jitter at 500 Hz, over real DDS (issue "MVEE controller").
+"""controller_node's achieved rate and period jitter at 500 Hz, over real DDS (issue "MVEE
+controller").
 
 The node runs in this process on its own executor (wall clock), with 10 capsule primitives
 near the arm; a feeder in a child process publishes joint states at 500 Hz and obstacles
@@ -52,7 +53,8 @@ node.create_subscription(Float64MultiArray, 'joint_commands',
 names = [f'joint{i}' for i in range(1, 8)]
 q = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
-node.create_timer(0.002, lambda: joints.publish(conversions.joint_state_message(names, q, np.zeros(7), now())))
+node.create_timer(0.002, lambda: joints.publish(
+    conversions.joint_state_message(names, q, np.zeros(7), now())))
 node.create_timer(1 / float(__import__('os').environ.get('BENCH_OBSTACLE_HZ', '30')),
                   lambda: obstacles.publish(conversions.primitives_cloud_message(
                       primitives, np.zeros((10, 3)), now(), 'world')))
@@ -111,8 +113,10 @@ def run_controller(seconds, rate, kind='events'):
     from mvee_avoidance.nodes.controller_node import ControllerNode
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = ControllerNode(context=context, parameter_overrides=[Parameter('control_rate', value=rate),
-                          Parameter('input_timeout', value=float(os.environ.get('BENCH_INPUT_TIMEOUT', '0.1')))])
+    node = ControllerNode(context=context, parameter_overrides=[Parameter('control_rate',
+                                                                          value=rate),
+                          Parameter('input_timeout',
+                                    value=float(os.environ.get('BENCH_INPUT_TIMEOUT', '0.1')))])
     ticks = []
     step_times = []
     original = node._on_timer
@@ -123,8 +127,8 @@ def run_controller(seconds, rate, kind='events'):
         original()
         step_times.append(time.perf_counter() - start)
     node._timer.callback = timed_tick
-    feeder = subprocess.Popen([sys.executable, '-c', FEEDER, str(seconds + 2.0)], stdout=subprocess.PIPE,
-                              text=True, env=dict(os.environ))
+    feeder = subprocess.Popen([sys.executable, '-c', FEEDER, str(seconds + 2.0)],
+                              stdout=subprocess.PIPE, text=True, env=dict(os.environ))
     executor = make_executor(kind, context)
     executor.add_node(node)
     end = time.perf_counter() + seconds + 2.0
@@ -142,20 +146,24 @@ def main():
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rate', type=float, default=500.0)
     parser.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',
-                        help="the node's executor: rclpy's EventsExecutor (what controller_node's main uses) "
+                        help="the node's executor: rclpy's EventsExecutor (what controller_node's "
+                             "main uses) "
                              'or the SingleThreadedExecutor')
     options = parser.parse_args()
     nominal = 1.0 / options.rate
     noop = period_stats(run_noop_timer(options.seconds, options.rate), nominal)
-    ticks, step_times, arrivals, steps = run_controller(options.seconds, options.rate, options.executor)
+    ticks, step_times, arrivals, steps = run_controller(options.seconds, options.rate,
+                                                        options.executor)
     # only the steady part: after the feeder is up and the node is controlling
     if steps < 0.5 * options.rate * options.seconds:
-        raise SystemExit(f'the node controlled in only {steps} ticks (it held position): not a valid measurement')
+        raise SystemExit(f'the node controlled in only {steps} ticks (it held position): not a '
+                         'valid measurement')
     ticks = [t for t in ticks if t > ticks[0] + 1.5]
     node = period_stats(ticks, nominal)
-    received = period_stats(arrivals[len(arrivals) // 10:], nominal) if len(arrivals) > 10 else None
-    print(f'controller_node at {options.rate:g} Hz for {options.seconds:g} s, {options.executor} executor '
-          '(2 cores shared with the feeder process)')
+    received = period_stats(arrivals[len(arrivals) // 10:], nominal) if len(arrivals) > 10 \
+        else None
+    print(f'controller_node at {options.rate:g} Hz for {options.seconds:g} s, {options.executor} '
+          'executor (2 cores shared with the feeder process)')
     print(f'{"loop":<40}{"rate Hz":>9}{"median ms":>11}{"p99 err ms":>12}{"max err ms":>12}')
     for name, s in [('no-op rclpy timer (baseline)', noop), ('controller_node ticks', node),
                     ('commands received (other process)', received)]:
@@ -167,7 +175,8 @@ def main():
           f'p99 {np.percentile(step_us, 99):.0f} us; {steps} control steps')
     print(f'p99 period error ratio controller / no-op timer: '
           f'{node["p99_error_ms"] / max(noop["p99_error_ms"], 1e-9):.2f}')
-    verdict = 'met' if node['rate_hz'] >= 0.98 * options.rate and node['p99_error_ms'] < 1.0 else 'NOT met'
+    verdict = 'met' if node['rate_hz'] >= 0.98 * options.rate \
+        and node['p99_error_ms'] < 1.0 else 'NOT met'
     print(f'target: {options.rate:g} Hz sustained, p99 period error < 1 ms -> {verdict}')
 
 

@@ -56,7 +56,8 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 def children(pid: int) -> dict[str, int]:
-    """Node module name -> pid of ``pid``'s child processes started with ``-m mvee_avoidance.nodes.X``."""
+    """Node module name -> pid of ``pid``'s child processes started with ``-m
+    mvee_avoidance.nodes.X``."""
     found = {}
     for entry in Path('/proc').iterdir():
         if not entry.name.isdigit():
@@ -77,14 +78,16 @@ def children(pid: int) -> dict[str, int]:
 def run_demo(tree: Path, mode: str, duration: float, domain: int, out: Path) -> dict:
     """One demo from ``tree``; returns the per-process CPU per simulated second and the RTFs."""
     env = dict(os.environ)
-    env.update(PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain),
-               MPLBACKEND='Agg', FASTRTPS_DEFAULT_PROFILES_FILE=str(tree / 'config' / 'fastdds.xml'),
+    env.update(PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=str(domain),
+               MPLBACKEND='Agg',
+               FASTRTPS_DEFAULT_PROFILES_FILE=str(tree / 'config' / 'fastdds.xml'),
                FASTDDS_DEFAULT_PROFILES_FILE=str(tree / 'config' / 'fastdds.xml'))
-    command = [sys.executable, '-m', 'mvee_avoidance.demo', '--no-animation', '--duration', str(duration),
-               '--out', str(out)] + (['--real-time'] if mode == 'realtime' else [])
+    command = [sys.executable, '-m', 'mvee_avoidance.demo', '--no-animation', '--duration',
+               str(duration), '--out', str(out)] + (['--real-time'] if mode == 'realtime' else [])
     load = os.getloadavg()[0]
-    process = subprocess.Popen(command, cwd=tree, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True)
+    process = subprocess.Popen(command, cwd=tree, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
     samples = []            # (wall, {name: cpu seconds})
     pids = {}
     done = threading.Event()
@@ -113,7 +116,8 @@ def run_demo(tree: Path, mode: str, duration: float, domain: int, out: Path) -> 
     sampler.join()
     window = [p for p in progress if p[1] >= 1.0]
     if code != 0 or len(window) < 2:
-        why = f'exit {code}' if code else 'fewer than 2 progress lines past 1 s simulated: --duration too short?'
+        why = f'exit {code}' if code \
+            else 'fewer than 2 progress lines past 1 s simulated: --duration too short?'
         raise RuntimeError(f'demo from {tree} ({mode}) failed ({why}):\n' + ''.join(lines[-15:]))
     (w0, s0), (w1, s1) = window[0], window[-1]
 
@@ -140,12 +144,17 @@ def median(runs, key):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=2, help='runs per tree and mode (default 2)')
-    parser.add_argument('--modes', default='lockstep,realtime', help='lockstep, realtime or both (default)')
-    parser.add_argument('--duration', type=float, default=34.0, help='simulated seconds per run (default 34)')
-    parser.add_argument('--baseline', type=Path, help='source tree of the baseline (a git worktree)')
+    parser.add_argument('--modes', default='lockstep,realtime',
+                        help='lockstep, realtime or both (default)')
+    parser.add_argument('--duration', type=float, default=34.0,
+                        help='simulated seconds per run (default 34)')
+    parser.add_argument('--baseline', type=Path,
+                        help='source tree of the baseline (a git worktree)')
     parser.add_argument('--baseline-ref', default='main',
-                        help='without --baseline: a temporary worktree of this git ref (default main)')
-    parser.add_argument('--no-warmup', action='store_true', help='skip the short untimed run per tree')
+                        help='without --baseline: a temporary worktree of this git ref (default '
+                             'main)')
+    parser.add_argument('--no-warmup', action='store_true',
+                        help='skip the short untimed run per tree')
     parser.add_argument('--json', type=Path, help='write every run and the medians here')
     options = parser.parse_args(argv)
     modes = [m.strip() for m in options.modes.split(',') if m.strip()]
@@ -174,18 +183,22 @@ def main(argv=None) -> int:
             for mode in modes:
                 for name in ('baseline', 'this') if k % 2 == 0 else ('this', 'baseline'):
                     domain += 1
-                    r = run_demo(trees[name], mode, options.duration, domain, scratch / f'{name}_{mode}_{k}')
+                    r = run_demo(trees[name], mode, options.duration, domain,
+                                 scratch / f'{name}_{mode}_{k}')
                     runs[(name, mode)].append(r)
                     print(f'run {k + 1} {mode:8s} {name:8s} load {r["load"]:4.1f}  CPU s / sim s: '
                           + ' '.join(f'{n} {r[n]:.3f}' for n in NODES + ('total',))
                           + f'  rtf {r["rtf"]:.3f} (demo {r["rtf_demo"]}); frames processed '
-                          f'{r.get("frames")}, min true clearance {r.get("clearance")}', flush=True)
+                          f'{r.get("frames")}, min true clearance {r.get("clearance")}',
+                          flush=True)
     finally:
         if temporary is not None:
-            subprocess.run(['git', '-C', str(ROOT), 'worktree', 'remove', '--force', str(temporary)],
+            subprocess.run(['git', '-C', str(ROOT), 'worktree', 'remove', '--force',
+                            str(temporary)],
                            capture_output=True)
         shutil.rmtree(scratch, ignore_errors=True)
-    print(f'\nmedians of {options.runs} runs: CPU seconds per simulated second (this / baseline = ratio), RTF')
+    print(f'\nmedians of {options.runs} runs: CPU seconds per simulated second (this / baseline = '
+          'ratio), RTF')
     table = {}
     for mode in modes:
         this, base = runs[('this', mode)], runs[('baseline', mode)]
@@ -193,7 +206,8 @@ def main(argv=None) -> int:
         for key in NODES + ('total', 'rtf', 'rtf_demo', 'frames', 'clearance', 'load'):
             a, b = median(this, key), median(base, key)
             table[f'{mode}/{key}'] = {'this': a, 'baseline': b}
-            ratio = f' = {a / b:5.2f}x' if b and key in NODES + ('total', 'rtf', 'rtf_demo') else ''
+            ratio = f' = {a / b:5.2f}x' if b \
+                and key in NODES + ('total', 'rtf', 'rtf_demo') else ''
             print(f'  {key:16s} {a:7.3f} / {b:7.3f}' + ratio)
     if options.json:
         options.json.write_text(json.dumps({'runs': {f'{t}/{m}': v for (t, m), v in runs.items()},

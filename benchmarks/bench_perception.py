@@ -15,7 +15,8 @@ interleaved frame by frame so that the load of the shared machine hits both alik
   people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (the
   baseline has no ``arm`` argument).
 
-Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline, and
+Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline,
+and
 their ratio. The 'primitives' stage of process() also holds what process() does after the
 obstacles are modelled (it is not all model_obstacle's); the model_obstacle rows time
 only model_obstacle (thinning, graph, lift, primitives) on identical crops, the two versions
@@ -46,13 +47,14 @@ import numpy as np  # noqa: E402
 from mvee_avoidance.core.perception import pipeline as perception  # noqa: E402
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
-from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
+from mvee_avoidance.core.perception import (  # noqa: E402
+    STAGES, PerceptionParameters, PerceptionPipeline)
 
 BASELINE_COMMIT = '5b0cd51'
 TARGET_MEDIAN, TARGET_P99 = 8e-3, 16e-3
 REPO = Path(__file__).resolve().parents[1]
-REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
-                   track_max_gap=60.0)
+REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5],
+                   workspace_max=[3.0, 0.9, 3.5], track_max_gap=60.0)
 Q_GOAL = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.6, 0.0])
 
 
@@ -71,7 +73,8 @@ def import_baseline(commit=BASELINE_COMMIT):
     package = root / 'mvee_baseline'
     if not (root / 'complete').is_file():
         root.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(['git', '-C', str(REPO), 'archive', commit, 'mvee_avoidance', 'config', 'urdf'],
+        archive = subprocess.run(['git', '-C', str(REPO), 'archive', commit, 'mvee_avoidance',
+                                  'config', 'urdf'],
                                  check=True, capture_output=True).stdout
         subprocess.run(['tar', '-x', '-C', str(root)], input=archive, check=True)
         (root / 'mvee_avoidance').rename(package)
@@ -104,7 +107,8 @@ def real_frames():
     info = json.loads((folder / 'tue_people' / 'camera_info.json').read_text())
     k = np.asarray(info['K'], dtype=np.float64).reshape(3, 3)
     tue = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], info['width'], info['height'])
-    frames = [('tue', tue, load_depth_mm(p)) for p in sorted((folder / 'tue_people').glob('*_depth_mm.png'))]
+    frames = [('tue', tue, load_depth_mm(p))
+              for p in sorted((folder / 'tue_people').glob('*_depth_mm.png'))]
     frames.append(('pcl', (525.0, 525.0, 319.5, 239.5, 640, 480),
                    load_depth_mm(folder / 'pcl_five_people' / 'five_people_depth_mm.png')))
     return frames
@@ -138,7 +142,7 @@ def sim_frames(n_frames):
     return background, (k.fx, k.fy, k.cx, k.cy, k.width, k.height), pose, model, frames
 
 
-# --- timing ---------------------------------------------------------------------------------------
+# --- timing --------------------------------------------------------------------------------------
 
 class Recorder:
     """Wraps a module's model_obstacle to keep every crop it models, per frame."""
@@ -167,7 +171,8 @@ def run_interleaved(new, base, frames):
     with Recorder(perception) as recorder:
         for k, (depth, stamp, robot) in enumerate(frames):
             recorder.new_frame()
-            order = (('new', new), ('base', base)) if k % 2 == 0 else (('base', base), ('new', new))
+            order = (('new', new), ('base', base)) if k % 2 == 0 \
+                else (('base', base), ('new', new))
             for name, pipeline in order:
                 t0 = time.perf_counter()
                 result = pipeline.process(depth, stamp, robot)
@@ -206,24 +211,30 @@ def stats(values):
 def report(label, runs, mo):
     new, base = runs['new'], runs['base']
     print(f'\n{label}: {len(new)} frames')
-    print(f'  {"stage":<22}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}{"ratio":>8}   (ms)')
+    print(f'  {"stage":<22}{"new median":>11}{"p99":>8}{"base median":>13}{"p99":>8}{"ratio":>8}  '
+          ' (ms)')
 
     def row(name, a, b):
         (am, ap), (bm, bp) = stats(a), stats(b)
-        print(f'  {name:<22}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{am / bm if bm > 0 else np.nan:8.2f}')
+        ratio = am / bm if bm > 0 else np.nan
+        print(f'  {name:<22}{am:11.3f}{ap:8.3f}{bm:13.3f}{bp:8.3f}{ratio:8.2f}')
 
     for stage in STAGES:
         row(stage, [t[0][stage] for t in new], [t[0][stage] for t in base])
     row('total (timings)', [t[0]['total'] for t in new], [t[0]['total'] for t in base])
     row('process() wall', [t[1] for t in new], [t[1] for t in base])
     for stage in ('thinning', 'graph', 'lift', 'primitives'):
-        row(f'model_obstacle {stage}', [t[stage] for t in mo['new']], [t[stage] for t in mo['base']])
-    row('model_obstacle sum', [sum(t.values()) for t in mo['new']], [sum(t.values()) for t in mo['base']])
+        row(f'model_obstacle {stage}', [t[stage] for t in mo['new']],
+            [t[stage] for t in mo['base']])
+    row('model_obstacle sum', [sum(t.values()) for t in mo['new']],
+        [sum(t.values()) for t in mo['base']])
     counts_new, counts_base = [t[2] for t in new], [t[2] for t in base]
-    print(f'  capsules of the largest obstacle: new median {np.median(counts_new):.0f} (max {max(counts_new)}), '
+    print(f'  capsules of the largest obstacle: new median {np.median(counts_new):.0f} (max '
+          f'{max(counts_new)}), '
           f'baseline median {np.median(counts_base):.0f} (max {max(counts_base)})')
     median, p99 = stats([t[1] for t in new])
-    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} ({median:.2f} ms); '
+    print(f'  targets: median <= 8 ms: {"met" if median <= TARGET_MEDIAN * 1e3 else "MISSED"} '
+          f'({median:.2f} ms); '
           f'p99 <= 16 ms: {"met" if p99 <= TARGET_P99 * 1e3 else "MISSED"} ({p99:.2f} ms)')
 
 
@@ -237,7 +248,8 @@ def bench_real(base_perception, base_camera, passes):
                                              CameraExtrinsics.identity(),
                                              PerceptionParameters.from_dict(REAL_PARAMS))
         base_pipes[name] = base_perception.PerceptionPipeline(
-            base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), base_camera.CameraExtrinsics.identity(),
+            base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+            base_camera.CameraExtrinsics.identity(),
             base_perception.PerceptionParameters.from_dict(REAL_PARAMS))
 
     class Switch:
@@ -254,7 +266,8 @@ def bench_real(base_perception, base_camera, passes):
     warm = [(depth, -1000.0 + i, name) for i, (name, _, depth) in enumerate(frames)]
     run_interleaved(Switch(new_pipes), Switch(base_pipes), warm)
     runs, recorder = run_interleaved(Switch(new_pipes), Switch(base_pipes), sequence)
-    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle, recorder.crops[:len(frames) * 5])
+    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle,
+                              recorder.crops[:len(frames) * 5])
     report(f'real frames (5 tue_people + 1 pcl_five_people, {passes} passes)', runs, mo)
 
 
@@ -262,8 +275,10 @@ def bench_sim(base_perception, base_camera, n_frames):
     background, k, (position, quaternion), model, frames = sim_frames(n_frames + 5)
     new = PerceptionPipeline(CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
                              CameraExtrinsics.from_pose(position, quaternion), None, arm=model)
-    base = base_perception.PerceptionPipeline(base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
-                                              base_camera.CameraExtrinsics.from_pose(position, quaternion))
+    base = base_perception.PerceptionPipeline(base_camera.CameraIntrinsics(*k[:4], int(k[4]),
+                                                                           int(k[5])),
+                                              base_camera.CameraExtrinsics.from_pose(position,
+                                                                                     quaternion))
     for i, depth in enumerate(background):
         new.process(depth, 0.01 * i)
         base.process(depth, 0.01 * i)
@@ -282,8 +297,8 @@ def main():
     args = parser.parse_args()
     cpu = one_core()
     base_perception, base_camera = import_baseline()
-    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit {BASELINE_COMMIT} '
-          f'as mvee_baseline')
+    print(f'bench_perception: pinned to CPU {cpu}, OpenCV threads 1; baseline: commit '
+          f'{BASELINE_COMMIT} as mvee_baseline')
     bench_real(base_perception, base_camera, args.passes)
     bench_sim(base_perception, base_camera, args.frames)
 

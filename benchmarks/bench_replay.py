@@ -63,12 +63,14 @@ def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:
                 names, world.joint_positions(), world.joint_velocities(), t), ns)
             if (i + 1) % steps == 0:
                 frame = world.render(0)
-                image = Image(header=conversions.header(frame.stamp, camera.frame_id), height=k.height,
+                image = Image(header=conversions.header(frame.stamp, camera.frame_id),
+                              height=k.height,
                               width=k.width, encoding='16UC1', is_bigendian=0, step=k.width * 2)
                 image.data = frame.depth_mm.astype('<u2').tobytes()
                 writer.write('/camera/depth/image_raw', image, ns)
                 writer.write('/camera/depth/camera_info',
-                             conversions.camera_info_message(intrinsics, frame.stamp, camera.frame_id), ns)
+                             conversions.camera_info_message(intrinsics, frame.stamp,
+                                                             camera.frame_id), ns)
     return path
 
 
@@ -103,7 +105,8 @@ def run(bag: Path, rate: float, perception_args=(), replay_args=(), quiet_s: flo
     stamps = frame_stamps(bag)
     position, orientation = simulator_camera_pose()
     fmt = lambda v: '[' + ', '.join(f'{x:.9g}' for x in v) + ']'  # noqa: E731
-    entry = [str(perception_script)] if perception_script else ['-m', 'mvee_avoidance.nodes.perception_node']
+    entry = [str(perception_script)] if perception_script \
+        else ['-m', 'mvee_avoidance.nodes.perception_node']
     perception_cmd = [sys.executable, *entry, '--ros-args',
                       '-p', 'use_sim_time:=true', '-p', f'camera_position:={fmt(position)}',
                       '-p', f'camera_orientation:={fmt(orientation)}', *perception_args]
@@ -113,25 +116,31 @@ def run(bag: Path, rate: float, perception_args=(), replay_args=(), quiet_s: flo
     rclpy.init(context=context)
     node = rclpy.create_node('bench_replay_counter', context=context)
     got, diagnostics = {}, []
-    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE)
     node.create_subscription(PointCloud2, 'mvee/obstacle_primitives',
                              lambda m: got.setdefault(int(m.header.stamp.sec) * 1_000_000_000
-                                                      + int(m.header.stamp.nanosec), time.monotonic()), deep)
+                                                      + int(m.header.stamp.nanosec),
+                                                      time.monotonic()), deep)
     node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, deep)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     log_dir = Path(tempfile.mkdtemp(prefix='bench_replay_'))
     perception_log = open(log_dir / 'perception.log', 'w')
-    perception = subprocess.Popen(perception_cmd, stdout=perception_log, stderr=subprocess.STDOUT, cwd=ROOT)
+    perception = subprocess.Popen(perception_cmd, stdout=perception_log, stderr=subprocess.STDOUT,
+                                  cwd=ROOT)
     replay = None
     try:
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and 'waiting for camera_info' not in (log_dir / 'perception.log').read_text():
+        while time.monotonic() < deadline \
+                and 'waiting for camera_info' not in (log_dir / 'perception.log').read_text():
             executor.spin_once(timeout_sec=0.05)
-        while time.monotonic() < deadline and node.count_publishers('mvee/obstacle_primitives') < 1:
+        while time.monotonic() < deadline \
+                and node.count_publishers('mvee/obstacle_primitives') < 1:
             executor.spin_once(timeout_sec=0.05)
         started = time.monotonic()
-        replay = subprocess.Popen(replay_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        replay = subprocess.Popen(replay_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, cwd=ROOT)
         while replay.poll() is None and time.monotonic() - started < 600:
             executor.spin_once(timeout_sec=0.05)
         replay_cpu = _cpu_seconds(replay.pid)
@@ -158,7 +167,8 @@ def run(bag: Path, rate: float, perception_args=(), replay_args=(), quiet_s: flo
     return dict(rate=rate, frames=len(stamps), processed=len(processed), replay_wall=replay_wall,
                 cpu=dict(replay=replay_cpu, perception=perception_cpu, here=time.process_time()),
                 replay_out=replay_out.strip().splitlines()[-3:],
-                perception_log=[line for line in (log_dir / 'perception.log').read_text().splitlines()
+                perception_log=[line
+                                for line in (log_dir / 'perception.log').read_text().splitlines()
                                 if 'frames' in line or 'drop' in line or 'lost' in line][-6:],
                 diagnostics=diagnostics[-1] if diagnostics else None, log_dir=str(log_dir))
 
@@ -167,13 +177,17 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 0.0])
     parser.add_argument('--frames', type=int, default=98)
-    parser.add_argument('--bag', type=Path, default=Path(tempfile.gettempdir()) / 'mvee_bench_replay_bag')
+    parser.add_argument('--bag', type=Path,
+                        default=Path(tempfile.gettempdir()) / 'mvee_bench_replay_bag')
     parser.add_argument('--perception-arg', action='append', default=[], dest='perception_args')
     parser.add_argument('--replay-arg', action='append', default=[], dest='replay_args')
-    parser.add_argument('--load', type=int, default=0, help='busy-looping processes during the runs')
+    parser.add_argument('--load', type=int, default=0,
+                        help='busy-looping processes during the runs')
     parser.add_argument('--repeat', type=int, default=1)
-    parser.add_argument('--perception-script', help='run this script instead of perception_node (probes)')
-    parser.add_argument('--no-profile', action='store_true', help='run without the Fast DDS profile')
+    parser.add_argument('--perception-script',
+                        help='run this script instead of perception_node (probes)')
+    parser.add_argument('--no-profile', action='store_true',
+                        help='run without the Fast DDS profile')
     options = parser.parse_args(argv)
     if options.no_profile:   # set and empty: ros.qos then leaves Fast DDS at its defaults
         for key in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
@@ -182,26 +196,30 @@ def main(argv=None):
         profile = ROOT / 'config' / 'fastdds.xml'
         if profile.is_file():
             os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', str(profile))
-            os.environ.setdefault('FASTDDS_DEFAULT_PROFILES_FILE', os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'])
+            os.environ.setdefault('FASTDDS_DEFAULT_PROFILES_FILE',
+                                  os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'])
     print('profile:', os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or '(none)', flush=True)
     bag = options.bag
     if not bag.exists():
         print(f'writing {bag} ...', flush=True)
         make_bag(bag, options.frames)
-    load = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(options.load)]
+    load = [subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+            for _ in range(options.load)]
     try:
         for _ in range(options.repeat):
             for rate in options.rates:
                 result = run(bag, rate, options.perception_args, options.replay_args,
                              perception_script=options.perception_script)
-                print(f"rate {rate:g}: {result['processed']} of {result['frames']} frames processed "
+                print(f"rate {rate:g}: {result['processed']} of {result['frames']} frames "
+                      "processed "
                       f"(replay {result['replay_wall']:.1f} s), load {options.load}; CPU s: "
                       + ', '.join(f'{k} {v:.1f}' for k, v in result['cpu'].items()), flush=True)
                 for line in result['replay_out'] + result['perception_log']:
                     print('   ', line)
                 if result['diagnostics'] is not None:
                     for status in result['diagnostics'].status:
-                        print('    diagnostics:', status.message, {kv.key: kv.value for kv in status.values})
+                        print('    diagnostics:', status.message,
+                              {kv.key: kv.value for kv in status.values})
     finally:
         for process in load:
             process.kill()

@@ -36,7 +36,8 @@ import pybullet as p  # noqa: E402
 from numba import njit  # noqa: E402
 
 from mvee_avoidance.sim import world as world_module  # noqa: E402
-from mvee_avoidance.sim._raycast_kernels import BOX, CAPSULE, CYLINDER, SPHERE, _capsule, _sphere, compose  # noqa: E402
+from mvee_avoidance.sim._raycast_kernels import (  # noqa: E402
+    BOX, CAPSULE, CYLINDER, SPHERE, _capsule, _sphere, compose)
 from mvee_avoidance.sim.config import load_sim_config  # noqa: E402
 from mvee_avoidance.sim.people import people_from_config  # noqa: E402
 from mvee_avoidance.sim.kinect import apply_sensor_model  # noqa: E402
@@ -120,8 +121,8 @@ def _reference_classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_ed
 
 
 @njit(cache=True)
-def _reference_finalize(z, state, normals, axial_a, axial_b, axial_z0, min_range, max_range, quantize,
-                        depth_mm, depth_m):
+def _reference_finalize(z, state, normals, axial_a, axial_b, axial_z0, min_range, max_range,
+                        quantize, depth_mm, depth_m):
     height, width = z.shape
     noisy = normals.size > 0
     k = 0
@@ -152,7 +153,8 @@ def _reference_sensor_model(true_depth, noise, rng, fx, min_range, max_range):
     state = np.empty(z.shape, dtype=np.uint8)
     enabled = noise.enabled
     _reference_classify(z, float(fx), float(noise.projector_baseline) if enabled else 0.0,
-                        float(noise.edge_jump[0]), float(noise.edge_jump[1]), int(noise.edge_width_px),
+                        float(noise.edge_jump[0]), float(noise.edge_jump[1]),
+                        int(noise.edge_width_px),
                         bool(enabled and noise.edge_dropout > 0.0), state)
     if enabled and noise.edge_dropout > 0.0:
         edges = np.flatnonzero(state == _EDGE)
@@ -165,8 +167,8 @@ def _reference_sensor_model(true_depth, noise, rng, fx, min_range, max_range):
         normals = np.empty(0, dtype=np.float32)
     depth_mm = np.empty(z.shape, dtype=np.uint16)
     depth_m = np.empty(z.shape, dtype=np.float32)
-    _reference_finalize(z, state, normals, float(a), float(b), float(z0), float(min_range), float(max_range),
-                        bool(enabled and noise.quantize), depth_mm, depth_m)
+    _reference_finalize(z, state, normals, float(a), float(b), float(z0), float(min_range),
+                        float(max_range), bool(enabled and noise.quantize), depth_mm, depth_m)
     return depth_mm, depth_m
 
 
@@ -194,7 +196,8 @@ def _reference_box(dx, dy, cx, cy, cz, rot, hx, hy, hz):
 
 @njit(cache=True)
 def _reference_raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth, ids):
-    """The intersection kernel before: every primitive's every pixel through _sphere / _capsule / _box."""
+    """The intersection kernel before: every primitive's every pixel through _sphere / _capsule /
+    _box."""
     height, width = depth.shape
     rot = np.empty((3, 3))
     for k in range(prims.shape[0]):
@@ -206,7 +209,8 @@ def _reference_raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near,
             wy = prims[k, 3 + 3 * e] - translation_wc[1]
             wz = prims[k, 4 + 3 * e] - translation_wc[2]
             for i in range(3):
-                pts[e, i] = rotation_wc[0, i] * wx + rotation_wc[1, i] * wy + rotation_wc[2, i] * wz
+                pts[e, i] = (rotation_wc[0, i] * wx + rotation_wc[1, i] * wy
+                             + rotation_wc[2, i] * wz)
         radius = prims[k, 8]
         lo = np.empty(3)
         hi = np.empty(3)
@@ -249,21 +253,23 @@ def _reference_raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near,
                     t = _capsule(dx, dy, dd, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1],
                                  pts[1, 2], radius, kind == CYLINDER)
                 else:
-                    t = _reference_box(dx, dy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18], prims[k, 19],
-                                       prims[k, 20])
+                    t = _reference_box(dx, dy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18],
+                                       prims[k, 19], prims[k, 20])
                 if near <= t <= far and t < depth[v, u]:
                     depth[v, u] = t
                     ids[v, u] = body
 
 
 def _reference_render_layers(world, camera):
-    """SimWorld._render_layers before (analytic, static cache): full-image moving layers, composed."""
+    """SimWorld._render_layers before (analytic, static cache): full-image moving layers,
+    composed."""
     intrinsics = camera.intrinsics
     depth = np.full((intrinsics.height, intrinsics.width), np.inf)
     ids = np.full((intrinsics.height, intrinsics.width), -1, dtype=np.int32)
-    _reference_raycast(world._moving_primitives(camera), intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
-                       np.ascontiguousarray(camera.rotation), np.ascontiguousarray(camera.position), camera.near,
-                       camera.far, depth, ids)
+    _reference_raycast(world._moving_primitives(camera), intrinsics.fx, intrinsics.fy,
+                       intrinsics.cx, intrinsics.cy,
+                       np.ascontiguousarray(camera.rotation),
+                       np.ascontiguousarray(camera.position), camera.near, camera.far, depth, ids)
     static_depth, static_ids = world._static_layer(camera)
     labels_lut, instances_lut = world._labels()
     out = (np.empty_like(depth), np.empty_like(ids), np.empty(ids.shape, dtype=np.uint8),
@@ -287,7 +293,8 @@ def _reference_drive_servos(self):
         velocity = np.clip(wanted, previous - accel * dt, previous + accel * dt)
         step = velocity * dt
         arrive = np.abs(error) <= np.maximum(np.abs(step), accel * dt * dt)
-        setpoint = np.clip(np.where(arrive, self._command, setpoint + step), self.lower_limits, self.upper_limits)
+        setpoint = np.clip(np.where(arrive, self._command, setpoint + step), self.lower_limits,
+                           self.upper_limits)
         velocity = np.where(arrive, 0.0, velocity)
     physics = self.config.physics
     c = self._client
@@ -296,13 +303,14 @@ def _reference_drive_servos(self):
             self._velocity_limits_list):
         p.setJointMotorControl2(self.arm, index, p.POSITION_CONTROL, targetPosition=target,
                                 targetVelocity=target_velocity, force=effort, maxVelocity=limit,
-                                positionGain=physics.position_gain, velocityGain=physics.velocity_gain,
-                                physicsClientId=c)
+                                positionGain=physics.position_gain,
+                                velocityGain=physics.velocity_gain, physicsClientId=c)
     self._setpoint, self._setpoint_velocity = setpoint.tolist(), velocity.tolist()
 
 
 def use_reference(world):
-    """Swap the reference render, sensor model and servo update into `world` (undo: restore_package)."""
+    """Swap the reference render, sensor model and servo update into `world` (undo:
+    restore_package)."""
     world._render_layers = lambda camera: _reference_render_layers(world, camera)
     world._drive_servos = types.MethodType(_reference_drive_servos, world)
     world_module.apply_sensor_model = _reference_sensor_model
@@ -313,7 +321,7 @@ def restore_package(world):
     world_module.apply_sensor_model = apply_sensor_model
 
 
-# -- measurements ----------------------------------------------------------------------------------
+# -- measurements ---------------------------------------------------------------------------------
 
 def stats(samples):
     samples = np.asarray(samples) * 1e3
@@ -357,8 +365,10 @@ def bench_physics(repeats):
                 steps[name] = step
             result = interleaved(steps, repeats)
         (median, p99), (ref_median, ref_p99) = result['new'], result['reference']
-        print(f'  {rate:3.0f} Hz, {len(people)} people: median {median * 1e3:6.1f} us (p99 {p99 * 1e3:6.1f}); '
-              f'reference {ref_median * 1e3:6.1f} us (p99 {ref_p99 * 1e3:6.1f}): {ref_median / median:.2f}x')
+        print(f'  {rate:3.0f} Hz, {len(people)} people: median {median * 1e3:6.1f} us (p99 '
+              f'{p99 * 1e3:6.1f}); '
+              f'reference {ref_median * 1e3:6.1f} us (p99 {ref_p99 * 1e3:6.1f}): '
+              f'{ref_median / median:.2f}x')
 
 
 def bench_render(repeats):
@@ -384,18 +394,21 @@ def bench_render(repeats):
             _reference_sensor_model(depth, quiet, np.random.default_rng(3), fx, lo, hi)))
         _reference_sensor_model(depth, noise, np.random.default_rng(0), fx, lo, hi)
         groups = [
-            {'render: moving bodies drawn over the static layer': lambda: world._render_layers(analytic),
-             'reference: full-image layers, composed, float32 copy': lambda: _reference_render_layers(world,
-                                                                                                      analytic)},
+            {'render: moving bodies drawn over the static layer':
+             lambda: world._render_layers(analytic),
+             'reference: full-image layers, composed, float32 copy':
+             lambda: _reference_render_layers(world, analytic)},
             {'sensor model (shadows, edges, noise bank, range, 1 mm)':
                 lambda: apply_sensor_model(depth, noise, np.random.default_rng(0), fx, lo, hi),
              'reference: normals drawn per frame': lambda: _reference_sensor_model(
                  depth, noise, np.random.default_rng(0), fx, lo, hi)},
             {'whole frame, analytic renderer (default)': lambda: world.render(analytic),
-             'whole frame, reference render + sensor model': lambda: reference_frame(world, analytic)},
+             'whole frame, reference render + sensor model': lambda: reference_frame(world,
+                                                                                     analytic)},
             {'TinyRenderer pass (moving bodies, culled window)': lambda: world.render_exact(tiny),
              'whole frame, TinyRenderer path': lambda: world.render(tiny),
-             'baseline: single-pass TinyRenderer of the whole scene': lambda: single.render_raw(world.client),
+             'baseline: single-pass TinyRenderer of the whole scene': lambda: single.render_raw(
+                 world.client),
              'baseline: whole frame with the single-pass render': lambda: world.render(single)},
         ]
         results = {}
@@ -404,7 +417,8 @@ def bench_render(repeats):
             for name in group:
                 median, p99 = results[name]
                 print(f'  {name:55s} median {median:6.2f} ms   p99 {p99:6.2f} ms')
-        print(f'  render identical to the reference: {same}; sensor model identical where no noise is drawn: '
+        print(f'  render identical to the reference: {same}; sensor model identical where no '
+              'noise is drawn: '
               f'{same_model}')
         frame = world.render(analytic)
         share = np.bincount(frame.labels.ravel(), minlength=4) / frame.labels.size
@@ -417,7 +431,8 @@ def bench_render(repeats):
                                     'whole frame, reference render + sensor model'),
                                    ('whole frame, analytic renderer (default)',
                                     'baseline: whole frame with the single-pass render')):
-            print(f'  {new_name}: {results[old_name][0] / results[new_name][0]:.2f}x faster than {old_name}')
+            print(f'  {new_name}: {results[old_name][0] / results[new_name][0]:.2f}x faster than '
+                  f'{old_name}')
 
 
 def reference_frame(world, camera):
@@ -454,16 +469,20 @@ def run_scenario(config, camera, seconds, start=18.0, reference=False):
 
 
 def bench_real_time(seconds):
-    print(f'real-time factor, paper scenario t = 18 .. {18 + seconds:.0f} s (person walking in and reaching), '
-          'one 640x480 camera at 30 Hz:')
+    print(f'real-time factor, paper scenario t = 18 .. {18 + seconds:.0f} s (person walking in '
+          'and reaching), one 640x480 camera at 30 Hz:')
     variants = []
     for rate in (240.0, 500.0):
         physics = {'physics': {'rate_hz': rate}}
-        variants += [(f'{rate:.0f} Hz, analytic renderer (default)', load_sim_config(overrides=physics), False),
-                     (f'{rate:.0f} Hz, reference render/model/servo', load_sim_config(overrides=physics), True)]
-    variants += [('240 Hz, TinyRenderer path', load_sim_config(overrides={'cameras': [{'renderer': 'tiny'}]}), False),
+        variants += [(f'{rate:.0f} Hz, analytic renderer (default)',
+                      load_sim_config(overrides=physics), False),
+                     (f'{rate:.0f} Hz, reference render/model/servo',
+                      load_sim_config(overrides=physics), True)]
+    variants += [('240 Hz, TinyRenderer path',
+                  load_sim_config(overrides={'cameras': [{'renderer': 'tiny'}]}), False),
                  ('240 Hz, baseline single-pass TinyRenderer',
-                  load_sim_config(overrides={'cameras': [{'renderer': 'tiny', 'static_cache': False}]}), False)]
+                  load_sim_config(overrides={
+                      'cameras': [{'renderer': 'tiny', 'static_cache': False}]}), False)]
     results = {}
     for name, cfg, reference in variants:
         sim, wall, frames = run_scenario(cfg, 0, seconds, reference=reference)
@@ -475,13 +494,15 @@ def bench_real_time(seconds):
         old = results[f'{rate} Hz, reference render/model/servo']
         print(f'  {rate} Hz: default / reference {new / old:.2f}x')
     base = results['240 Hz, baseline single-pass TinyRenderer']
-    print(f'  240 Hz: default / single-pass baseline {results["240 Hz, analytic renderer (default)"] / base:.2f}x, '
+    print('  240 Hz: default / single-pass baseline '
+          f'{results["240 Hz, analytic renderer (default)"] / base:.2f}x, '
           f'TinyRenderer path / baseline {results["240 Hz, TinyRenderer path"] / base:.2f}x')
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--seconds', type=float, default=6.0, help='simulated seconds for the real-time factor')
+    parser.add_argument('--seconds', type=float, default=6.0,
+                        help='simulated seconds for the real-time factor')
     parser.add_argument('--quick', action='store_true', help='fewer repetitions')
     args = parser.parse_args()
     try:

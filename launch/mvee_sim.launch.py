@@ -14,7 +14,8 @@ from launch_ros.actions import Node
 
 def _nodes(context):
     from mvee_avoidance.bringup import system_parameters
-    avoidance = LaunchConfiguration('avoidance').perform(context).lower() not in ('false', '0', 'no')
+    avoidance = LaunchConfiguration('avoidance').perform(context).lower() not in ('false', '0',
+                                                                                  'no')
     scenario = LaunchConfiguration('scenario').perform(context) or None
     lock_step = LaunchConfiguration('lock_step').perform(context).lower() in ('true', '1', 'yes')
     extra = {'sim_node': {'lock_step': lock_step}}
@@ -25,9 +26,12 @@ def _nodes(context):
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument('avoidance', default_value='true', description='false: attraction only'),
-        DeclareLaunchArgument('scenario', default_value='paper', description='paper | reach | walk | random'),
+        DeclareLaunchArgument('avoidance', default_value='true',
+                              description='false: attraction only'),
+        DeclareLaunchArgument('scenario', default_value='paper',
+                              description='paper | reach | walk | random'),
         DeclareLaunchArgument('lock_step', default_value='false',
-                              description='true: the simulation waits for every command and frame'),
+                              description='true: the simulation waits for every command and '
+                                          'frame'),
         OpaqueFunction(function=_nodes),
     ])

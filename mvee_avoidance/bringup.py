@@ -73,8 +73,8 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
     camera = config.cameras[0]
     # one physics step per control tick (the lock-step simulator steps once per command): the
     # physics rate follows the controller's control_rate, its one home
-    control_rate = (extra or {}).get('controller_node', {}).get('control_rate',
-                                                                ControllerParameters().control_rate)
+    control_rate = (extra or {}).get('controller_node', {}).get(
+        'control_rate', ControllerParameters().control_rate)
     position, quaternion = camera.position, camera.quaternion
     sim = {'use_sim_time': False, 'real_time_factor': float(real_time_factor),
            'physics_rate': float(control_rate)}
@@ -85,15 +85,16 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
     if seed is not None:
         sim['seed'] = int(seed)
     perception = {'use_sim_time': use_sim_time, 'camera_position': list(map(float, position)),
-                  'camera_orientation': list(map(float, quaternion)), 'camera_frame': camera.frame_id,
-                  'image_reliability': 'reliable'}
+                  'camera_orientation': list(map(float, quaternion)),
+                  'camera_frame': camera.frame_id, 'image_reliability': 'reliable'}
     controller = {'use_sim_time': use_sim_time}
     if urdf_path:
         urdf = str(Path(urdf_path).expanduser().resolve())
         for parameters in (sim, perception, controller):
             parameters['urdf_path'] = urdf
     elif config.world.urdf:     # the sim config's arm is the one perception and control must model
-        perception['urdf_path'] = controller['urdf_path'] = str(Path(config.world.urdf).expanduser().resolve())
+        perception['urdf_path'] = controller['urdf_path'] = str(
+            Path(config.world.urdf).expanduser().resolve())
     if not avoidance:   # the same task motion with no avoidance at all: shows what it prevents
         controller.update(method='attraction_only', ssm_enabled=False)
     nodes = [NodeLaunch('sim_node', NODE_MODULES['sim_node'], sim),
@@ -118,8 +119,10 @@ def write_params_file(nodes: list[NodeLaunch], folder: Path) -> Path:
 
 def default_log_dir() -> Path:
     """A new folder for one bringup's logs: ``$ROS_LOG_DIR`` (else ``$ROS_HOME/log``, else
-    ``~/.ros/log``) / ``mvee_bringup_<YYYY-mm-dd-HH-MM-SS>_<pid>``, as ROS 2 names its log folders."""
-    base = os.environ.get('ROS_LOG_DIR') or (Path(os.environ['ROS_HOME']) / 'log' if os.environ.get('ROS_HOME')
+    ``~/.ros/log``) / ``mvee_bringup_<YYYY-mm-dd-HH-MM-SS>_<pid>``, as ROS 2 names its log
+    folders."""
+    base = os.environ.get('ROS_LOG_DIR') or (Path(os.environ['ROS_HOME']) / 'log'
+                                             if os.environ.get('ROS_HOME')
                                              else Path.home() / '.ros' / 'log')
     return Path(base) / f'mvee_bringup_{time.strftime("%Y-%m-%d-%H-%M-%S")}_{os.getpid()}'
 
@@ -154,8 +157,8 @@ class ProcessGroup:
     get SIGTERM when this process dies.
     """
 
-    def __init__(self, nodes: list[NodeLaunch], env: dict | None = None, log_dir: Path | None = None,
-                 echo: bool = False):
+    def __init__(self, nodes: list[NodeLaunch], env: dict | None = None,
+                 log_dir: Path | None = None, echo: bool = False):
         self.log_dir = Path(log_dir) if log_dir else default_log_dir()
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.params_file = write_params_file(nodes, self.log_dir)
@@ -164,13 +167,15 @@ class ProcessGroup:
         self._print_lock = threading.Lock()
         self._readers = []
         for node in nodes:
-            command = [sys.executable, '-u', '-m', node.module, '--ros-args', '--params-file', str(self.params_file)]
+            command = [sys.executable, '-u', '-m', node.module, '--ros-args', '--params-file',
+                       str(self.params_file)]
             process = subprocess.Popen(
-                command, env=env or loopback_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                command, env=env or loopback_environment(), stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=_die_with_parent)
             self.processes[node.name] = process
-            reader = threading.Thread(target=self._copy_output, args=(node.name, process), daemon=True,
-                                      name=f'log {node.name}')
+            reader = threading.Thread(target=self._copy_output, args=(node.name, process),
+                                      daemon=True, name=f'log {node.name}')
             reader.start()
             self._readers.append(reader)
 
@@ -219,7 +224,8 @@ class ProcessGroup:
 
     def log_tail(self, name: str, lines: int = 20) -> str:
         path = self.log_dir / f'{name}.log'
-        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:]) if path.exists() else ''
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:]) if path.exists() \
+            else ''
 
 
 def build_nodes_in_process(nodes: list[NodeLaunch], context=None) -> list:
@@ -242,7 +248,8 @@ def _raise_interrupt(signum, frame):
 def _run_processes(nodes: list[NodeLaunch], log_dir) -> int:
     group = ProcessGroup(nodes, log_dir=log_dir, echo=True)
     pids = ', '.join(f'{name} (pid {p.pid})' for name, p in group.processes.items())
-    print(f'mvee_bringup: started {pids}; logs in {group.log_dir}; Ctrl-C or SIGTERM stops', flush=True)
+    print(f'mvee_bringup: started {pids}; logs in {group.log_dir}; Ctrl-C or SIGTERM stops',
+          flush=True)
     exited = {}
     try:
         while not exited:
@@ -254,13 +261,16 @@ def _run_processes(nodes: list[NodeLaunch], log_dir) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if exited:
-        print(f'mvee_bringup: {", ".join(f"{n} exited with code {c}" for n, c in exited.items())}; '
+        print('mvee_bringup: '
+              f'{", ".join(f"{n} exited with code {c}" for n, c in exited.items())}; '
               'stopping the others', file=sys.stderr, flush=True)
     codes = group.stop()
     failed = {name: code for name, code in codes.items() if code != 0}
     if failed:
-        print(f'mvee_bringup: exit codes {failed}; logs in {group.log_dir}', file=sys.stderr, flush=True)
-        for name in failed:      # where each one ended, on the console too (a CI log keeps nothing else)
+        print(f'mvee_bringup: exit codes {failed}; logs in {group.log_dir}', file=sys.stderr,
+              flush=True)
+        # where each one ended, on the console too (a CI log keeps nothing else)
+        for name in failed:
             for line in group.log_tail(name, 15).splitlines():
                 print(f'mvee_bringup: {name} log: {line}', file=sys.stderr, flush=True)
         return 1
@@ -315,16 +325,22 @@ def main(args=None) -> int:
         epilog='nodes and their topics and parameters: sim_node --help, perception_node --help, '
                'controller_node --help')
     parser.add_argument('--mode', choices=('processes', 'single'), default='processes',
-                        help='processes (default): one process per node; single: all in this process')
+                        help='processes (default): one process per node; single: all in this '
+                             'process')
     parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
-    parser.add_argument('--urdf', metavar='PATH', help='URDF of a 7-DOF arm for all three nodes (their urdf_path; '
+    parser.add_argument('--urdf', metavar='PATH',
+                        help='URDF of a 7-DOF arm for all three nodes (their urdf_path; '
                         'default: the package arm)')
     parser.add_argument('--scenario', help='paper | reach | walk | random')
-    parser.add_argument('--seed', type=int, help='seed of the people\'s motions and the camera noise')
-    parser.add_argument('--no-avoidance', action='store_true', help='task force only (shows contact)')
+    parser.add_argument('--seed', type=int,
+                        help='seed of the people\'s motions and the camera noise')
+    parser.add_argument('--no-avoidance', action='store_true',
+                        help='task force only (shows contact)')
     parser.add_argument('--real-time-factor', type=float, default=1.0,
-                        help='sim speed: 1 = real time (default), 2 = twice as fast, 0 = as fast as possible')
-    parser.add_argument('--log-dir', help='folder for the node logs and the parameters file (kept; default '
+                        help='sim speed: 1 = real time (default), 2 = twice as fast, 0 = as fast '
+                             'as possible')
+    parser.add_argument('--log-dir',
+                        help='folder for the node logs and the parameters file (kept; default '
                         '$ROS_LOG_DIR or ~/.ros/log /mvee_bringup_<time>_<pid>)')
     options = parser.parse_args(args)
     if options.urdf and not Path(options.urdf).expanduser().is_file():
@@ -337,7 +353,8 @@ def main(args=None) -> int:
     import faulthandler
     faulthandler.register(signal.SIGUSR1, all_threads=True)   # where a stop hangs, on request
     nodes = system_parameters(options.sim_config, options.scenario, options.seed,
-                              not options.no_avoidance, options.real_time_factor, urdf_path=options.urdf)
+                              not options.no_avoidance, options.real_time_factor,
+                              urdf_path=options.urdf)
     if options.mode == 'processes':
         return _run_processes(nodes, options.log_dir)
     return _run_single(nodes)

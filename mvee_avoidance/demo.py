@@ -39,28 +39,34 @@ from mvee_avoidance.demo_scene import PAPER_GOAL as GOAL
 
 def parse_args(args=None):
     parser = argparse.ArgumentParser(prog='demo', description=__doc__.splitlines()[0])
-    parser.add_argument('--out', help='results folder (default: results/<UTC time>[-no-avoidance])')
-    parser.add_argument('--duration', type=float, default=34.0, help='simulated seconds (default 34)')
+    parser.add_argument('--out',
+                        help='results folder (default: results/<UTC time>[-no-avoidance])')
+    parser.add_argument('--duration', type=float, default=34.0,
+                        help='simulated seconds (default 34)')
     parser.add_argument('--no-avoidance', action='store_true',
-                        help='switch the avoidance off (attraction only, no speed/separation monitoring)')
+                        help='switch the avoidance off (attraction only, no speed/separation '
+                             'monitoring)')
     parser.add_argument('--scenario', default='paper', help='paper | reach | walk | random')
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--real-time', action='store_true',
-                        help='run against the wall clock instead of in lock-step (the result then depends on '
+                        help='run against the wall clock instead of in lock-step (the result then '
+                             'depends on '
                              'whether this machine keeps up with the camera and control rates)')
     parser.add_argument('--real-time-factor', type=float, default=1.0,
                         help='with --real-time: simulation speed (1 = real time)')
-    parser.add_argument('--record', action='store_true', help='record depth, camera info and joint states to bag/')
+    parser.add_argument('--record', action='store_true',
+                        help='record depth, camera info and joint states to bag/')
     parser.add_argument('--no-animation', action='store_true', help='skip the GIF')
     parser.add_argument('--sim-config', help='simulation YAML merged over config/sim.yaml')
-    parser.add_argument('--urdf', metavar='PATH', help='URDF of another 7-DOF arm (default: the package arm); '
+    parser.add_argument('--urdf', metavar='PATH',
+                        help='URDF of another 7-DOF arm (default: the package arm); '
                         'the goal and the person are then placed for it')
     parser.add_argument('--goal', type=float, nargs=3, metavar=('X', 'Y', 'Z'),
-                        help='tool goal in the arm base frame, m (default: the paper\'s (0, -0.65, 0.45) when '
-                             'the arm reaches it, else one in its workspace)')
+                        help='tool goal in the arm base frame, m (default: the paper\'s (0, '
+                             '-0.65, 0.45) when the arm reaches it, else one in its workspace)')
     parser.add_argument('--stall-timeout', type=float, default=60.0,
-                        help='give up when simulated time has not advanced for this many wall seconds '
-                             '(default 60); a slow machine only makes the run longer')
+                        help='give up when simulated time has not advanced for this many wall '
+                             'seconds (default 60); a slow machine only makes the run longer')
     options = parser.parse_args(args)
     if options.urdf and not Path(options.urdf).expanduser().is_file():
         parser.error(f'--urdf: file not found: {options.urdf}')
@@ -70,7 +76,8 @@ def parse_args(args=None):
 def _merged(base: dict, over: dict) -> dict:
     result = dict(base)
     for key, value in over.items():
-        result[key] = _merged(result[key], value) if isinstance(value, dict) and isinstance(result.get(key), dict) \
+        result[key] = _merged(result[key], value) if isinstance(value, dict) \
+            and isinstance(result.get(key), dict) \
             else value
     return result
 
@@ -88,9 +95,11 @@ def place_task(options, out: Path) -> tuple[tuple, str | None]:
     from mvee_avoidance import demo_scene
     from mvee_avoidance.core.geometry.kinematics import ArmModel
     model = ArmModel.from_urdf(options.urdf or default_urdf_path())
-    goal = demo_scene.demo_goal(model) if options.goal is None else np.asarray(options.goal, dtype=float)
+    goal = demo_scene.demo_goal(model) if options.goal is None \
+        else np.asarray(options.goal, dtype=float)
     user = yaml.safe_load(Path(options.sim_config).read_text()) if options.sim_config else {}
-    overrides = demo_scene.paper_scene_overrides(model, goal) if options.scenario == 'paper' else {}
+    overrides = demo_scene.paper_scene_overrides(model, goal) if options.scenario == 'paper' \
+        else {}
     path = out / 'sim_config.yaml'
     path.write_text(yaml.safe_dump(_merged(user or {}, overrides), sort_keys=False))
     return tuple(round(float(v), 4) for v in goal), str(path)
@@ -143,7 +152,8 @@ def _monitor_executor(context):
 def run(options) -> dict:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     stamp = datetime.now(timezone.utc).strftime('%Y%m%d-%H%M%S')
-    out = Path(options.out or Path('results') / (stamp + ('-no-avoidance' if options.no_avoidance else '')))
+    out = Path(options.out
+               or Path('results') / (stamp + ('-no-avoidance' if options.no_avoidance else '')))
     out.mkdir(parents=True, exist_ok=True)
 
     from mvee_avoidance import bringup
@@ -159,11 +169,12 @@ def run(options) -> dict:
     sim = {'duration': options.duration + 0.5, 'lock_step': not options.real_time}
     extra = {'sim_node': sim, 'controller_node': controller}
     nodes = bringup.system_parameters(sim_config, options.scenario, options.seed,
-                                      not options.no_avoidance, options.real_time_factor, extra=extra,
-                                      urdf_path=urdf)
+                                      not options.no_avoidance, options.real_time_factor,
+                                      extra=extra, urdf_path=urdf)
     print(f'mvee_avoidance demo: scenario {options.scenario!r}, avoidance '
           f'{"OFF" if options.no_avoidance else "on"}, {options.duration:g} s simulated '
-          f'({"against the wall clock" if options.real_time else "in lock-step"}); results in {out}/')
+          f'({"against the wall clock" if options.real_time else "in lock-step"}); results in '
+          f'{out}/')
     if urdf or options.goal is not None:
         print(f'arm {urdf or "the package arm"}, goal {list(goal)} m, sim settings {sim_config}')
     wall_start = time.monotonic()
@@ -188,9 +199,10 @@ def run(options) -> dict:
             sim_time = monitor.sim_time
             if sim_time > last_sim_time:
                 last_progress, last_sim_time = time.monotonic(), sim_time
-            progress.show(f'sim {sim_time:5.1f}/{options.duration:g} s | to goal {_fmt(monitor.goal_distance)} | '
-                          f'clearance true {_fmt(monitor.true_clearance)} perceived {_fmt(monitor.perceived_clearance)}'
-                          f' | stops {monitor.stops}')
+            progress.show(f'sim {sim_time:5.1f}/{options.duration:g} s | to goal '
+                          f'{_fmt(monitor.goal_distance)} | '
+                          f'clearance true {_fmt(monitor.true_clearance)} perceived '
+                          f'{_fmt(monitor.perceived_clearance)} | stops {monitor.stops}')
             if sim_time >= options.duration:
                 break
             exited = group.poll()
@@ -198,7 +210,8 @@ def run(options) -> dict:
                 failure = f'node(s) exited early: {exited}'
                 break
             if time.monotonic() - last_progress > options.stall_timeout:
-                failure = (f'the simulation stopped advancing (at {sim_time:.2f} s simulated, nothing for '
+                failure = (f'the simulation stopped advancing (at {sim_time:.2f} s simulated, '
+                           'nothing for '
                            f'{options.stall_timeout:g} s wall time)')
                 break
     except KeyboardInterrupt:
@@ -216,16 +229,18 @@ def run(options) -> dict:
         for name in codes:
             tail = (out / 'logs' / f'{name}.log')
             if tail.exists():
-                print(f'--- {name} (last lines)\n' + '\n'.join(tail.read_text().splitlines()[-5:]), file=sys.stderr)
+                print(f'--- {name} (last lines)\n' + '\n'.join(tail.read_text().splitlines()[-5:]),
+                      file=sys.stderr)
 
     record = monitor.record
     record.save(out / 'episode.npz')
     summary = record.summary()
-    summary.update(avoidance=not options.no_avoidance, scenario=options.scenario, seed=options.seed,
-                   timing='real time' if options.real_time else 'lock-step',
+    summary.update(avoidance=not options.no_avoidance, scenario=options.scenario,
+                   seed=options.seed, timing='real time' if options.real_time else 'lock-step',
                    goal=list(goal), urdf=urdf, episode_wall_time=round(episode_wall, 2),
                    achieved_real_time_factor=round(monitor.sim_time / max(episode_wall, 1e-9), 3),
-                   contact=bool(summary.get('min_true_clearance') is not None and summary['min_true_clearance'] <= 0.0),
+                   contact=bool(summary.get('min_true_clearance') is not None
+                                and summary['min_true_clearance'] <= 0.0),
                    bag=str(out / 'bag') if options.record else None, failure=failure,
                    timing_measured=monitor.timing())
     from mvee_avoidance.analysis.figures import figure12
@@ -235,7 +250,8 @@ def run(options) -> dict:
         from mvee_avoidance.analysis.animation import render_record
         from mvee_avoidance.sim.config import load_sim_config
         overrides = {'scenario': {'name': [options.scenario], 'seed': options.seed}}
-        gif = render_record(record, out / 'episode.gif', config=load_sim_config(sim_config, overrides))
+        gif = render_record(record, out / 'episode.gif',
+                            config=load_sim_config(sim_config, overrides))
         summary['animation'] = str(gif.relative_to(out))
     summary['total_wall_time'] = round(time.monotonic() - wall_start, 2)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2, allow_nan=False))
@@ -246,8 +262,8 @@ def main(args=None) -> int:
     options = parse_args(args)
     result = run(options)
     s = result['summary']
-    print(f"goal reached: {s['goal_reached']} (final distance {_fmt(s.get('final_goal_distance'))}, "
-          f"time to goal {s.get('time_to_goal')} s)")
+    print(f"goal reached: {s['goal_reached']} (final distance "
+          f"{_fmt(s.get('final_goal_distance'))}, time to goal {s.get('time_to_goal')} s)")
     print(f"minimum clearance: true {_fmt(s.get('min_true_clearance'))}, "
           f"perceived {_fmt(s.get('min_perceived_clearance'))}; contact: {s['contact']}; "
           f"protective stops: {s['protective_stops']['count']}")
@@ -258,8 +274,10 @@ def main(args=None) -> int:
           f"{latency.get('median_ms')} ms, p99 {latency.get('p99_ms')} ms; controller held "
           f"{ {k: round(v, 3) for k, v in t['controller_hold_seconds'].items()} }")
     print(f"real-time factor achieved: {s['achieved_real_time_factor']:.3f} "
-          f"({s['episode_wall_time']:.0f} s wall for {options.duration:g} s simulated, {s['timing']})")
-    print(f"results: {result['out']}/ (summary.json, figures/, episode.gif) in {s['total_wall_time']:.0f} s")
+          f"({s['episode_wall_time']:.0f} s wall for {options.duration:g} s simulated, "
+          f"{s['timing']})")
+    print(f"results: {result['out']}/ (summary.json, figures/, episode.gif) in "
+          f"{s['total_wall_time']:.0f} s")
     return 1 if result['failure'] else 0
 
 

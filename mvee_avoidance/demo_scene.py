@@ -24,7 +24,8 @@ from mvee_avoidance.core.parameter_schema import load_schema
 
 def _controller_goal() -> tuple:
     # the goal's one home: controller_node's ``goal`` parameter (config/controller.yaml)
-    spec = next(s for s in load_schema(package_file('config', 'controller.yaml'), 'controller_node')
+    spec = next(s
+                for s in load_schema(package_file('config', 'controller.yaml'), 'controller_node')
                 if s.name == 'goal')
     return tuple(float(v) for v in spec.default)
 
@@ -60,7 +61,8 @@ def demo_goal(model, preferred=PAPER_GOAL) -> np.ndarray:
 
 
 def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndarray:
-    """The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no obstacles.
+    """The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no
+    obstacles.
 
     Runs the configured control law (``params``: ControllerParameters, default the schema's)
     step by step as the controller node would, until the tool is within goal_tolerance and the
@@ -84,7 +86,8 @@ def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndar
         distance = float(diagnostics.goal_distance)
         if distance <= params.goal_tolerance and np.abs(qdot).max() <= params.still_velocity:
             return q
-    raise ValueError(f'the arm does not reach the goal {goal.tolist()} (still {distance:.3f} m away after '
+    raise ValueError(f'the arm does not reach the goal {goal.tolist()} (still {distance:.3f} m '
+                     'away after '
                      f'{max_seconds:g} s of control from q = 0): choose a goal in its workspace')
 
 
@@ -94,7 +97,8 @@ def elbow_point(model, q) -> np.ndarray:
 
 
 def paper_scene_overrides(model, goal, params=None) -> dict:
-    """Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this arm.
+    """Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this
+    arm.
 
     The hand's closest point ``scenario.paper.reach_target`` becomes the elbow of
     :func:`goal_posture` at ``goal``; the rest of the scenario (timing, approach side) is kept.

@@ -26,7 +26,8 @@ class NodeRig:
         self.executor.add_node(node)
 
     def spin_until(self, predicate, timeout: float) -> bool:
-        """Spin until ``predicate()`` holds or ``timeout`` s of steady time pass; its last value."""
+        """Spin until ``predicate()`` holds or ``timeout`` s of steady time pass; its last
+        value."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not predicate():
             self.executor.spin_once(timeout_sec=0.002)

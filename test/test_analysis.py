@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.analysis.animation import CAPTION_HEIGHT, View, frame_times, render_episode, render_record
+from mvee_avoidance.analysis.animation import (CAPTION_HEIGHT, View, frame_times, render_episode,
+                                               render_record)
 from mvee_avoidance.analysis.episode import EpisodeRecord
 from mvee_avoidance.analysis.figures import PANELS, figure12
 from mvee_avoidance.testing import default_arm_model
@@ -22,7 +23,8 @@ def model():
 
 def random_record(rng, model, n_joint=700, n_ctrl=300, n_truth=120):
     """A record with random contents in every stream (more rows than the initial capacity)."""
-    record = EpisodeRecord(GOAL, model=model, protective_distance=0.03, metadata={'scenario': 'test'})
+    record = EpisodeRecord(GOAL, model=model, protective_distance=0.03,
+                           metadata={'scenario': 'test'})
     S = record.n_segments
     for t in np.sort(rng.uniform(0, 20, n_joint)):
         record.append_joint(t, model.random_configuration(rng))
@@ -31,8 +33,8 @@ def random_record(rng, model, n_joint=700, n_ctrl=300, n_truth=120):
         clearance[rng.random(S) < 0.2] = np.inf
         weights = rng.random((S, 3))
         weights /= weights.sum(axis=0)
-        record.append_control(t, clearance, rng.normal(size=(S, 3)), rng.normal(size=(S, 3)) * 10, weights,
-                              rng.normal(size=3), bool(k % 37 < 5), float(rng.random()))
+        record.append_control(t, clearance, rng.normal(size=(S, 3)), rng.normal(size=(S, 3)) * 10,
+                              weights, rng.normal(size=3), bool(k % 37 < 5), float(rng.random()))
     for t in np.sort(rng.uniform(0, 20, n_truth)):
         clearance = rng.uniform(0.0, 2.0, S)
         clearance[rng.random(S) < 0.1] = np.inf
@@ -42,8 +44,10 @@ def random_record(rng, model, n_joint=700, n_ctrl=300, n_truth=120):
     return record
 
 
-STREAM_ARRAYS = ('t_joint', 'q', 'tool_point', 'goal_distance', 't_ctrl', 'clearance', 'control_points', 'forces',
-                 'weights', 'reaction_force', 'protective_stop', 'speed_scale', 't_truth', 'true_clearance')
+STREAM_ARRAYS = ('t_joint', 'q', 'tool_point', 'goal_distance', 't_ctrl', 'clearance',
+                 'control_points', 'forces',
+                 'weights', 'reaction_force', 'protective_stop', 'speed_scale', 't_truth',
+                 'true_clearance')
 
 
 def test_append_save_load_round_trip(tmp_path, model):
@@ -95,7 +99,8 @@ def test_tool_point_and_goal_distance_match_arm_model(model):
         record.append_joint(0.1 * k, q)
     expected = np.array([model.tool_point(q) for q in qs])
     np.testing.assert_allclose(record.tool_point, expected, atol=1e-12)
-    np.testing.assert_allclose(record.goal_distance, np.linalg.norm(expected - GOAL, axis=1), atol=1e-12)
+    np.testing.assert_allclose(record.goal_distance, np.linalg.norm(expected - GOAL, axis=1),
+                               atol=1e-12)
     # The zero pose: the arm stands vertical with its tool at (0, 0, 0.899) m.
     np.testing.assert_allclose(record.tool_point[0], [0.0, 0.0, 0.899], atol=1e-9)
     np.testing.assert_allclose(record.goal_distance[0], np.hypot(0.65, 0.899 - 0.45), atol=1e-9)
@@ -109,12 +114,13 @@ def synthetic_record(model):
     assert np.linalg.norm(model.tool_point(q_far) - goal) > 0.05
     record = EpisodeRecord(goal, model=model, protective_distance=0.03)
     # Goal reached at 1.0 s but left again; reached for good from 2.0 s.
-    for t, q in zip([0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0], [q_far, q_far, q_goal, q_far, q_goal, q_goal, q_goal]):
+    for t, q in zip([0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0],
+                    [q_far, q_far, q_goal, q_far, q_goal, q_goal, q_goal]):
         record.append_joint(t, q)
     S = record.n_segments
     t_ctrl = 0.5 * np.arange(20)                       # 0 .. 9.5 s
     flags = np.zeros(20, bool)
-    flags[[2, 3, 4]] = True                            # 1.0 -> 2.5 s (ends at the first clear sample)
+    flags[[2, 3, 4]] = True  # 1.0 -> 2.5 s (ends at the first clear sample)
     flags[[9, 10]] = True                              # 4.5 -> 5.5 s
     flags[[18, 19]] = True                             # 9.0 -> still active at 9.5 s
     for k, t in enumerate(t_ctrl):
@@ -122,8 +128,8 @@ def synthetic_record(model):
         if k == 3:
             clearance[1] = -0.01                       # the perceived minimum: CP2 at 1.5 s
         weights = np.full((S, 3), 1.0 / S)
-        record.append_control(t, clearance, np.zeros((S, 3)), np.ones((S, 3)), weights, np.zeros(3),
-                              flags[k], 0.0 if flags[k] else 1.0)
+        record.append_control(t, clearance, np.zeros((S, 3)), np.ones((S, 3)), weights,
+                              np.zeros(3), flags[k], 0.0 if flags[k] else 1.0)
     rng = np.random.default_rng(4)
     true = rng.uniform(0.2, 1.0, (20, S))
     true[:3] = np.inf
@@ -170,7 +176,8 @@ def test_summary_goal_not_reached_and_explicit_start(model):
     assert summary['duration'] == pytest.approx(2.0)
     # Everything unknown is null, never NaN or inf.
     assert summary['min_true_clearance'] is None and summary['min_perceived_clearance'] is None
-    assert summary['protective_stops'] == {'count': 0, 'total_duration': 0.0, 'intervals': [], 'open_at_end': False}
+    assert summary['protective_stops'] == {'count': 0, 'total_duration': 0.0, 'intervals': [],
+                                           'open_at_end': False}
     json.dumps(summary, allow_nan=False)
     empty = EpisodeRecord(GOAL, model=model).summary()
     assert empty['duration'] == 0.0 and empty['final_goal_distance'] is None
@@ -181,7 +188,8 @@ def test_bad_input_is_rejected_with_a_clear_message(model):
     record = EpisodeRecord(GOAL, model=model)
     S = record.n_segments
     good = dict(clearance=np.ones(S), control_points=np.zeros((S, 3)), forces=np.zeros((S, 3)),
-                weights=np.zeros((S, 3)), reaction_force=np.zeros(3), protective_stop=False, speed_scale=1.0)
+                weights=np.zeros((S, 3)), reaction_force=np.zeros(3), protective_stop=False,
+                speed_scale=1.0)
     with pytest.raises(ValueError, match=r'q must have shape \(7,\)'):
         record.append_joint(0.0, np.zeros(6))
     with pytest.raises(ValueError, match='q must be finite'):
@@ -256,8 +264,10 @@ def test_render_episode_frame_count_and_the_arm_moves(tmp_path, model):
     q_move = np.zeros((61, 7))
     q_move[:, 1] = np.linspace(0.0, 0.9, 61)          # shoulder pitch: the arm swings over
     q_move[:, 3] = np.linspace(0.0, 0.8, 61)
-    moving = render_episode(t, q_move, out_path=tmp_path / 'moving.gif', fps=5, size=size, goal=GOAL, people=[])
-    still = render_episode(t, np.zeros((61, 7)), out_path=tmp_path / 'still.gif', fps=5, size=size, people=[])
+    moving = render_episode(t, q_move, out_path=tmp_path / 'moving.gif', fps=5, size=size,
+                            goal=GOAL, people=[])
+    still = render_episode(t, np.zeros((61, 7)), out_path=tmp_path / 'still.gif', fps=5, size=size,
+                           people=[])
     expected_frames = len(frame_times(0.0, 1.2, 5))
     assert expected_frames == 7                          # 0, 0.2, ..., 1.2 s
     frames = iio.imread(moving, index=None)
@@ -290,9 +300,11 @@ def test_render_shows_the_scripted_person_and_the_record(tmp_path, model):
     size = (320, 240)
     t = np.array([27.0, 27.4])
     q = np.zeros((2, 7))
-    with_person = iio.imread(render_episode(t, q, out_path=tmp_path / 'person.gif', fps=5, size=size),
+    with_person = iio.imread(render_episode(t, q, out_path=tmp_path / 'person.gif', fps=5,
+                                            size=size),
                              index=None)
-    nobody = iio.imread(render_episode(t, q, out_path=tmp_path / 'nobody.gif', fps=5, size=size, people=[]),
+    nobody = iio.imread(render_episode(t, q, out_path=tmp_path / 'nobody.gif', fps=5, size=size,
+                                       people=[]),
                         index=None)
     assert with_person.shape[0] == nobody.shape[0] == 3
 
@@ -306,7 +318,8 @@ def test_render_shows_the_scripted_person_and_the_record(tmp_path, model):
     for k in range(11):
         record.append_joint(0.1 * k, np.full(7, 0.05 * k))
         record.append_truth(0.1 * k, np.full(4, 0.5 - 0.01 * k))
-    frames = iio.imread(render_record(record, tmp_path / 'record.gif', fps=10, size=size, people=[]), index=None)
+    frames = iio.imread(
+        render_record(record, tmp_path / 'record.gif', fps=10, size=size, people=[]), index=None)
     assert frames.shape[0] == 11
     with pytest.raises(ValueError, match='must end in .gif'):
         render_episode(t, q, out_path=tmp_path / 'x.mp4')

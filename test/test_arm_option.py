@@ -29,21 +29,24 @@ def test_system_parameters_give_every_node_the_same_absolute_urdf(tmp_path, monk
     monkeypatch.chdir(Path(KUKA_PATH).parent)
     nodes = bringup.system_parameters(urdf_path='model.urdf')
     assert [n.name for n in nodes] == list(NODES)
-    assert {n.name: n.parameters['urdf_path'] for n in nodes} == {name: str(Path(KUKA_PATH).resolve())
+    assert {n.name: n.parameters['urdf_path'] for n in nodes} == {name: str(
+        Path(KUKA_PATH).resolve())
                                                                   for name in NODES}
     # without it nothing changes: every node keeps its own default (the package arm)
     assert all('urdf_path' not in n.parameters for n in bringup.system_parameters())
     # a sim config naming an arm gives perception and control the same one
     config = tmp_path / 'sim.yaml'
     config.write_text(yaml.safe_dump({'world': {'urdf': KUKA_PATH}}))
-    from_config = {n.name: n.parameters.get('urdf_path') for n in bringup.system_parameters(str(config))}
+    from_config = {
+        n.name: n.parameters.get('urdf_path') for n in bringup.system_parameters(str(config))}
     assert from_config == {'sim_node': None, 'perception_node': str(Path(KUKA_PATH).resolve()),
                            'controller_node': str(Path(KUKA_PATH).resolve())}
 
 
 def test_bringup_command_line_passes_the_urdf_to_all_nodes(monkeypatch, capsys):
     launched = []
-    monkeypatch.setattr(bringup, '_run_processes', lambda nodes, log_dir: launched.append(nodes) or 0)
+    monkeypatch.setattr(bringup, '_run_processes',
+                        lambda nodes, log_dir: launched.append(nodes) or 0)
     monkeypatch.setattr(signal, 'signal', lambda *args: None)    # main() installs handlers
     monkeypatch.setattr(faulthandler, 'register', lambda *args, **kwargs: None)
     assert bringup.main(['--urdf', KUKA_PATH]) == 0
@@ -105,7 +108,8 @@ def test_demo_rejects_a_missing_urdf(capsys):
 
 def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
     options = demo.parse_args(['--goal', '0', '-3', '0.4', '--out', str(tmp_path / 'run')])
-    with pytest.raises(SystemExit, match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
+    with pytest.raises(SystemExit,
+                       match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
         demo.run(options)
 
 
@@ -133,7 +137,8 @@ def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(t
     print({'time_to_goal': outcome.time_to_goal, 'min_true_clearance': outcome.min_true_clearance,
            'min_perceived_clearance': outcome.min_perceived_clearance, 'stops': len(outcome.stops),
            'frames': outcome.frames, 'wall_time': outcome.wall_time})
-    assert np.isfinite(outcome.time_to_goal) and outcome.final_goal_distance <= params.goal_tolerance
+    assert np.isfinite(outcome.time_to_goal) \
+        and outcome.final_goal_distance <= params.goal_tolerance
     # the person came close (the scenario is a threat to this arm too) and never touched it
     assert not outcome.contacts and 0.0 < outcome.min_true_clearance < 0.3
     assert outcome.min_perceived_clearance < params.safety_index
@@ -168,6 +173,7 @@ def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_appl
             np.testing.assert_array_equal(part2[near], part[near])
             np.testing.assert_allclose(p2[near], person_point[near], atol=1e-4)
             np.testing.assert_allclose(n2[near], normal[near], atol=1e-3)
-            np.testing.assert_allclose(surface_point[near], (axis_point - radius[:, None] * normal)[near], atol=1e-4)
+            np.testing.assert_allclose(surface_point[near],
+                                       (axis_point - radius[:, None] * normal)[near], atol=1e-4)
             nearest = min(nearest, clearance.min())
     assert nearest < 0.2                    # the person's hand came near the arm

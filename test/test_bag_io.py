@@ -12,8 +12,8 @@ from mvee_avoidance.bag_io import BagWriter, bag_topics, message_class, read_bag
 def test_round_trip_preserves_messages(tmp_path):
     depth = np.random.default_rng(0).uniform(0.5, 4.0, size=(12, 16))
     image = conversions.array_to_depth_image(depth, '16UC1', 1.25, 'camera')
-    joints = conversions.joint_state_message([f'joint{i}' for i in range(1, 8)], np.arange(7) * 0.1,
-                                             seconds=1.5)
+    joints = conversions.joint_state_message([f'joint{i}' for i in range(1, 8)],
+                                             np.arange(7) * 0.1, seconds=1.5)
     with BagWriter(tmp_path / 'bag') as writer:
         writer.write('camera/depth/image_raw', image, 1_250_000_000)
         writer.write('joint_states', joints, 1_500_000_000)
@@ -39,7 +39,8 @@ def test_reads_a_bag_written_by_rosbags_itself(tmp_path):
     msg = Img(header=Header(stamp=Time(sec=3, nanosec=5), frame_id='cam'), height=2, width=3,
               encoding='16UC1', is_bigendian=0, step=6, data=data.view(np.uint8))
     with Writer(tmp_path / 'other', version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        connection = writer.add_connection('camera/depth/image_raw', Img.__msgtype__, typestore=store)
+        connection = writer.add_connection('camera/depth/image_raw', Img.__msgtype__,
+                                           typestore=store)
         writer.write(connection, 3_000_000_005, store.serialize_cdr(msg, Img.__msgtype__))
     (message,) = list(read_bag(tmp_path / 'other'))
     depth = conversions.depth_image_to_array(message.message)

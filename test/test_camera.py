@@ -1,4 +1,5 @@
-"""core/geometry/camera and core/geometry/transforms: decoding, back-projection, the quaternion convention."""
+"""core/geometry/camera and core/geometry/transforms: decoding, back-projection, the quaternion
+convention."""
 import numpy as np
 import pybullet
 import pytest
@@ -25,7 +26,8 @@ def test_quaternion_to_matrix_matches_pybullet():
 
 def test_vectorised_quaternions_match_the_scalar_conversion():
     q = random_quaternions(np.random.default_rng(5), 50)
-    np.testing.assert_allclose(quaternions_to_matrices(q), [quaternion_to_matrix(row) for row in q], atol=1e-14)
+    np.testing.assert_allclose(quaternions_to_matrices(q),
+                               [quaternion_to_matrix(row) for row in q], atol=1e-14)
     with pytest.raises(ValueError, match='unit length'):
         quaternions_to_matrices([[0, 0, 0, 2.0]])
 
@@ -39,8 +41,9 @@ def test_matrix_to_quaternion_round_trip():
     # the pivot branches: rotations by pi about each axis
     for axis in np.eye(3):
         q = np.append(axis, 0.0)
-        np.testing.assert_allclose(quaternion_to_matrix(matrix_to_quaternion(quaternion_to_matrix(q))),
-                                   quaternion_to_matrix(q), atol=1e-12)
+        np.testing.assert_allclose(
+            quaternion_to_matrix(matrix_to_quaternion(quaternion_to_matrix(q))),
+            quaternion_to_matrix(q), atol=1e-12)
 
 
 def test_quaternion_rejects_bad_input():
@@ -91,7 +94,8 @@ def test_decode_honours_encoding_step_and_endianness(encoding, bigendian, paddin
 def test_decode_applies_range_and_rejects_bad_buffers():
     data, step = encode_depth(np.array([[0.3, 1.0, 5.0]]), '16UC1')
     decoded = decode_depth(data, 3, 1, step, '16UC1', min_depth=0.5, max_depth=4.5)
-    assert np.isnan(decoded[0, 0]) and decoded[0, 1] == pytest.approx(1.0) and np.isnan(decoded[0, 2])
+    assert np.isnan(decoded[0, 0]) and decoded[0, 1] == pytest.approx(1.0) \
+        and np.isnan(decoded[0, 2])
     with pytest.raises(ValueError, match='unsupported depth encoding'):
         decode_depth(data, 3, 1, step, 'rgb8')
     with pytest.raises(ValueError, match='shorter than'):
@@ -116,12 +120,14 @@ def test_encode_decode_round_trip_quantises_to_millimetres():
 def test_back_projection_matches_the_pinhole_formula_and_projects_back():
     rng = np.random.default_rng(4)
     depth = rng.uniform(0.5, 4.5, size=(480, 640)).astype(np.float32)
-    extrinsics = CameraExtrinsics(look_at_rotation([2.0, -1.0, 1.0], [0, 0, 0.3]), np.array([2.0, -1.0, 1.0]))
+    extrinsics = CameraExtrinsics(look_at_rotation([2.0, -1.0, 1.0], [0, 0, 0.3]),
+                                  np.array([2.0, -1.0, 1.0]))
     world = back_project(depth, KINECT, extrinsics)
     v, u = 123, 456
     d = float(depth[v, u])
     camera_point = np.array([(u - 319.5) * d / 525.0, (v - 239.5) * d / 525.0, d])
-    np.testing.assert_allclose(world[v, u], extrinsics.rotation @ camera_point + extrinsics.translation, atol=1e-9)
+    np.testing.assert_allclose(
+        world[v, u], extrinsics.rotation @ camera_point + extrinsics.translation, atol=1e-9)
     pixels = KINECT.project(extrinsics.to_camera(world.reshape(-1, 3)))
     vv, uu = np.mgrid[0:480, 0:640]
     np.testing.assert_allclose(pixels, np.column_stack([uu.ravel(), vv.ravel()]), atol=1e-6)

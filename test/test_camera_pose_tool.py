@@ -6,7 +6,8 @@ import yaml
 
 from mvee_avoidance import package_file
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics
-from mvee_avoidance.core.geometry.transforms import (matrix_to_quaternion, matrix_to_rpy, pose_from_values,
+from mvee_avoidance.core.geometry.transforms import (matrix_to_quaternion, matrix_to_rpy,
+                                                     pose_from_values,
                                                      quaternion_to_matrix, rpy_to_matrix)
 from mvee_avoidance.sim.config import default_camera, load_sim_config
 from mvee_avoidance.tools import camera_pose
@@ -21,13 +22,16 @@ def _printed(capsys, argv) -> dict:
 
 def test_the_simulators_camera_is_reproduced_from_its_eye_and_target(capsys):
     pose = yaml.safe_load(package_file('config', 'sim.yaml').read_text())['cameras'][0]['pose']
-    printed = _printed(capsys, ['--position', *map(str, pose['eye']), '--look-at', *map(str, pose['target'])])
+    printed = _printed(
+        capsys, ['--position', *map(str, pose['eye']), '--look-at', *map(str, pose['target'])])
     seven, six = printed['x y z qx qy qz qw'], printed['x y z roll pitch yaw']
     sim = load_sim_config().cameras[0]           # the pose sim_node renders from
     np.testing.assert_allclose(seven[:3], sim.position, atol=1e-6)
     np.testing.assert_allclose(seven[3:], sim.quaternion, atol=2e-6)
-    np.testing.assert_allclose(seven[3:], [-0.294, -0.788, 0.508, 0.189], atol=1e-3)   # as in issue 11
-    np.testing.assert_allclose(rpy_to_matrix(*six[3:]), quaternion_to_matrix(sim.quaternion), atol=1e-5)
+    # as in issue 11
+    np.testing.assert_allclose(seven[3:], [-0.294, -0.788, 0.508, 0.189], atol=1e-3)
+    np.testing.assert_allclose(rpy_to_matrix(*six[3:]), quaternion_to_matrix(sim.quaternion),
+                               atol=1e-5)
     # independently of look_at_rotation: the target lies on the optical z axis in front of the
     # camera, and the world's up points up in the image (-y, REP 103's y is down)
     camera = CameraExtrinsics.from_pose(seven[:3], seven[3:])
@@ -51,7 +55,8 @@ def test_a_degenerate_look_at_exits_2(capsys):
     assert 'parallel' in capsys.readouterr().err
 
 
-@pytest.mark.parametrize('rpy', [(0.3, -0.4, 2.0), (-2.9, 1.2, -0.1), (0.0, 0.0, 0.0), (1.0, -1.5, 3.0)])
+@pytest.mark.parametrize('rpy',
+                         [(0.3, -0.4, 2.0), (-2.9, 1.2, -0.1), (0.0, 0.0, 0.0), (1.0, -1.5, 3.0)])
 def test_roll_pitch_yaw_round_trips_and_matches_the_seven_value_form(rpy):
     rotation = rpy_to_matrix(*rpy)
     # fixed axes: roll about x first, then pitch about y, then yaw about z

@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from mvee_avoidance.campaign.runner import METHODS, _sim_config, build_scene, episode, run_campaign, summarise, table
+from mvee_avoidance.campaign.runner import (METHODS, _sim_config, build_scene, episode,
+                                            run_campaign, summarise, table)
 from mvee_avoidance.campaign.scenes import KINDS
 
 SEEDS = range(10)
@@ -55,8 +56,9 @@ def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it():
     assert none['contacts'] >= 6, 'the scenes must be threats'
     assert mvee['contacts'] == 0, [(e['seed'], e['contacts']) for e in results
                                    if e['method'] == 'mvee' and e['contact']]
-    stops = [s for e in results if e['method'] == 'mvee' for s in e['stops'][:len(e['stops']) - e['stop_at_end']]]
-    assert not stops or min(stops) >= 0.5 - 1e-9                       # no stop shorter than its dwell
+    stops = [s for e in results if e['method'] == 'mvee'
+             for s in e['stops'][:len(e['stops']) - e['stop_at_end']]]
+    assert not stops or min(stops) >= 0.5 - 1e-9  # no stop shorter than its dwell
     if mvee['perception_error'].get('frames'):
         assert mvee['perception_error']['max'] <= 0.05
 

@@ -1,4 +1,5 @@
-"""Capsules fitted to point sets and to a URDF's collision meshes (core/geometry/capsule_fit.py, kinematics).
+"""Capsules fitted to point sets and to a URDF's collision meshes (core/geometry/capsule_fit.py,
+kinematics).
 
 References: brute force (every pair and triple of points for the enclosing circle, dense samples
 along the axis for point-capsule distances), trimesh's own enclosing-cylinder optimiser and convex
@@ -16,7 +17,8 @@ import pytest
 import trimesh
 
 from mvee_avoidance import default_urdf_path
-from mvee_avoidance.core.geometry.capsule_fit import (capsule_volume, fit_capsule, point_segment_distances,
+from mvee_avoidance.core.geometry.capsule_fit import (capsule_volume, fit_capsule,
+                                                      point_segment_distances,
                                                       segment_radius, smallest_enclosing_circle)
 from mvee_avoidance.core.geometry.kinematics import ArmModel, with_segment_radii
 
@@ -93,9 +95,11 @@ def test_fit_capsule_encloses_the_points_and_is_tight_on_shapes_with_a_known_cap
         t = rng.uniform(0, 1, 3000)
         direction = rng.normal(size=(3000, 3))
         direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        points = a + t[:, None] * (b - a) + direction * 0.07 * rng.uniform(0, 1, (3000, 1)) ** (1 / 3)
+        points = a + t[:, None] * (b - a) + direction * 0.07 * rng.uniform(0, 1,
+                                                                           (3000, 1)) ** (1 / 3)
         fa, fb, radius = fit_capsule(points)
-        assert np.all(sampled_distances(points, fa, fb) <= radius + np.linalg.norm(fb - fa) / 4000 + 1e-12)
+        assert np.all(sampled_distances(points, fa, fb) <= radius + np.linalg.norm(fb - fa) / 4000
+                      + 1e-12)
         assert capsule_volume(fa, fb, radius) <= capsule_volume(a, b, 0.07) * 1.05
         assert radius <= 0.07 * 1.05      # the principal axis is the true one only up to sampling
     # a flat disc of radius 0.1: a sphere-like capsule of radius 0.1
@@ -147,7 +151,8 @@ def test_iiwa_segments_enclose_their_link_meshes_placed_by_pybullet(kuka):
             skeleton = kuka.skeleton(q)
             for s in range(7):
                 # segment s is rigid in link s + 1 (the iiwa has no coincident joint origins)
-                state = pybullet.getLinkState(body, s, computeForwardKinematics=True, physicsClientId=client)
+                state = pybullet.getLinkState(body, s, computeForwardKinematics=True,
+                                              physicsClientId=client)
                 rotation = np.array(pybullet.getMatrixFromQuaternion(state[5])).reshape(3, 3)
                 world = meshes[s + 1] @ rotation.T + np.array(state[4])
                 distances = sampled_distances(world, skeleton.start[s], skeleton.end[s])
@@ -161,7 +166,8 @@ def test_iiwa_segments_enclose_their_link_meshes_placed_by_pybullet(kuka):
     # the mesh base (link 0) is bounded by a fitted capsule for the self-filter
     base = kuka.base_capsules
     assert base.skipped == () and len(base.radius) == 1
-    assert np.all(sampled_distances(link_vertices(0), base.start[0], base.end[0]) <= base.radius[0] + 1e-4)
+    assert np.all(sampled_distances(link_vertices(0), base.start[0], base.end[0]) <= base.radius[0]
+                  + 1e-4)
 
 
 def test_radius_overrides_replace_only_the_given_segments(kuka):
@@ -171,9 +177,11 @@ def test_radius_overrides_replace_only_the_given_segments(kuka):
     expected[1], expected[6] = 0.09, 0.2
     np.testing.assert_array_equal(override.segment_radii, expected)
     assert override.radius_sources[1] == 'override' and override.radius_sources[0] == 'mesh'
-    np.testing.assert_array_equal(with_segment_radii(kuka, [0, 0.09, 0, 0, 0, 0, 0.2]).segment_radii, expected)
+    np.testing.assert_array_equal(
+        with_segment_radii(kuka, [0, 0.09, 0, 0, 0, 0, 0.2]).segment_radii, expected)
     assert with_segment_radii(kuka, []) is kuka
-    np.testing.assert_array_equal(ArmModel.from_urdf(KUKA_PATH, radii={'lbr_iiwa_link_3': 0.1}).segment_radii[2], 0.1)
+    np.testing.assert_array_equal(
+        ArmModel.from_urdf(KUKA_PATH, radii={'lbr_iiwa_link_3': 0.1}).segment_radii[2], 0.1)
     with pytest.raises(ValueError, match=r'radii must have shape \(7,\)'):
         with_segment_radii(kuka, [0.1, 0.1])
     with pytest.raises(ValueError, match=r'radii\[3\] must be a positive finite number'):
@@ -181,7 +189,8 @@ def test_radius_overrides_replace_only_the_given_segments(kuka):
     # without mesh fitting the old behaviour: the default radius, the base mesh skipped
     plain = ArmModel.from_urdf(KUKA_PATH, fit_meshes=False, default_radius=0.08)
     np.testing.assert_array_equal(plain.segment_radii, np.full(7, 0.08))
-    assert plain.radius_sources == ('default',) * 7 and plain.base_capsules.skipped == ('lbr_iiwa_link_0',)
+    assert plain.radius_sources == ('default',) * 7 \
+        and plain.base_capsules.skipped == ('lbr_iiwa_link_0',)
     # the package arm's capsules come from its primitives, untouched
     arm = ArmModel.from_urdf(default_urdf_path())
     np.testing.assert_array_equal(arm.segment_radii, [0.07, 0.06, 0.05, 0.045])

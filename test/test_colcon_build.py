@@ -26,8 +26,8 @@ def colcon_install(tmp_path_factory):
     shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(
         '.venv*', '.git', 'build', 'install', 'log', 'results', '__pycache__', '*.egg-info'))
     result = subprocess.run(
-        [str(colcon), 'build', '--base-paths', str(work / 'src'), '--build-base', str(work / 'build'),
-         '--install-base', str(work / 'install')],
+        [str(colcon), 'build', '--base-paths', str(work / 'src'), '--build-base',
+         str(work / 'build'), '--install-base', str(work / 'install')],
         cwd=work, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stdout + result.stderr
     return work / 'install'
@@ -60,9 +60,11 @@ def test_installed_executable_starts(colcon_install):
     site = next((colcon_install / 'mvee_avoidance' / 'lib').glob('python3*/site-packages'))
     env['PYTHONPATH'] = f'{site}{os.pathsep}' + env.get('PYTHONPATH', '')
     env['AMENT_PREFIX_PATH'] = str(colcon_install / 'mvee_avoidance')
-    result = subprocess.run([str(exe)], env=env, cwd=colcon_install, capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run([str(exe)], env=env, cwd=colcon_install, capture_output=True,
+                            text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
-    # the installed executable finds the installed URDF (share/) and reports the zero-pose tool point
+    # the installed executable finds the installed URDF (share/) and reports the zero-pose tool
+    # point
     assert 'share/mvee_avoidance/urdf/mvee_arm.urdf' in result.stdout
-    assert re.search(r'tool point at zero pose: \[0\.000, 0\.000, 0\.899\]', result.stdout), result.stdout
+    assert re.search(r'tool point at zero pose: \[0\.000, 0\.000, 0\.899\]', result.stdout), \
+        result.stdout

@@ -1,4 +1,5 @@
-"""controller_node over real rclpy/DDS: commands and their contents, holds, bad goals and markers."""
+"""controller_node over real rclpy/DDS: commands and their contents, holds, bad goals and
+markers."""
 import math
 import time
 
@@ -25,7 +26,8 @@ from node_rig import NodeRig
 JOINTS = [f'joint{i}' for i in range(1, 8)]
 MODEL = default_arm_model()   # built once per test session
 Q0 = np.array([0.1, 0.3, 0.0, 0.8, 0.0, 0.4, 0.0])
-OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]], capsule_radius=[0.1])
+OBSTACLE = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2]], capsule_b=[[0.35, -0.2, 0.8]],
+                        capsule_radius=[0.1])
 
 
 class Rig(NodeRig):
@@ -36,18 +38,23 @@ class Rig(NodeRig):
         params = {'control_rate': 100.0, 'diagnostics_rate': 100.0}
         params.update(overrides)
         node = ControllerNode(MODEL, context=context, problem_logger=self.log,
-                              parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.joint_pub = self.peer.create_publisher(conversions.JointState, 'joint_states', STATE_QOS)
+                              parameter_overrides=[Parameter(k, value=v)
+                                                   for k, v in params.items()])
+        self.joint_pub = self.peer.create_publisher(conversions.JointState, 'joint_states',
+                                                    STATE_QOS)
         self.obstacle_pub = self.peer.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
-        self.cloud_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
+        self.cloud_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives',
+                                                    STATE_QOS)
         self.goal_pub = self.peer.create_publisher(PoseStamped, 'goal_pose', LATCHED_QOS)
         self.commands = []
         self.controls = []
         self.peer.create_subscription(Float64MultiArray, 'joint_commands',
-                                      lambda m: self.commands.append((time.monotonic(), np.array(m.data))),
+                                      lambda m: self.commands.append(
+                                          (time.monotonic(), np.array(m.data))),
                                       COMMAND_QOS)
         self.peer.create_subscription(PointCloud2, 'mvee/control_points',
-                                      lambda m: self.controls.append(conversions.control_diagnostics_from_message(m)),
+                                      lambda m: self.controls.append(
+                                          conversions.control_diagnostics_from_message(m)),
                                       STATE_QOS)
         self.attach(node)
         self.q = Q0.copy()
@@ -63,13 +70,15 @@ class Rig(NodeRig):
 
     def _feed_joints(self):
         if self.feed_joints:
-            self.joint_pub.publish(conversions.joint_state_message(JOINTS, self.q, np.zeros(7), self._now()))
+            self.joint_pub.publish(
+                conversions.joint_state_message(JOINTS, self.q, np.zeros(7), self._now()))
 
     def _feed_obstacles(self):
-        if self.feed_obstacles:   # both encodings: the node reads the one its obstacle_source names
+        if self.feed_obstacles:  # both encodings: the node reads the one its obstacle_source names
             now = self._now()
             frame = self.obstacle_frame
-            self.obstacle_pub.publish(conversions.primitives_to_marker_array(self.obstacles, now, frame))
+            self.obstacle_pub.publish(
+                conversions.primitives_to_marker_array(self.obstacles, now, frame))
             self.cloud_pub.publish(conversions.primitives_cloud_message(
                 self.obstacles, np.zeros((len(self.obstacles), 3)), now, frame))
 
@@ -118,7 +127,8 @@ def test_commands_match_the_core_step_at_the_set_rate(rig):
     ticks, start = rig.node.counters.ticks, len(rig.commands)
     assert rig.spin_until(lambda: rig.node.counters.ticks >= ticks + 20, 30.0)
     published = rig.node.counters.ticks - ticks
-    assert rig.spin_until(lambda: len(rig.commands) - start >= published, 10.0), (len(rig.commands) - start, published)
+    assert rig.spin_until(lambda: len(rig.commands) - start >= published, 10.0), \
+        (len(rig.commands) - start, published)
     assert len(rig.commands) - start <= rig.node.counters.ticks - ticks
     assert all(np.all(np.isfinite(c)) and c.shape == (7,) for _, c in rig.commands)
 
@@ -169,19 +179,24 @@ def test_bad_goals_are_rejected_and_the_arm_holds(rig, goal, reason):
 
 
 @pytest.mark.parametrize('source', ['primitives', 'markers'])
-def test_outputs_are_in_base_link_and_obstacles_from_another_frame_get_one_warning(ros_context, source):
+def test_outputs_are_in_base_link_and_obstacles_from_another_frame_get_one_warning(ros_context,
+                                                                                   source):
     rig = Rig(ros_context, obstacle_source=source)
     try:
         frames = []
-        rig.peer.create_subscription(PointCloud2, 'mvee/control_points', lambda m: frames.append(m.header.frame_id),
-                                     STATE_QOS)
+        rig.peer.create_subscription(PointCloud2, 'mvee/control_points',
+                                     lambda m: frames.append(m.header.frame_id), STATE_QOS)
         assert rig.spin_until(lambda: moving(rig) and frames, 5.0), rig.log.lines
-        in_frame = lambda: [text for level, text in rig.log.lines if "in frame '" in text]  # noqa: E731
+        in_frame = lambda: [text for level, text in rig.log.lines  # noqa: E731
+                            if "in frame '" in text]
         assert set(frames) == {'base_link'} and in_frame() == []
         rig.obstacle_frame = 'camera_depth_optical_frame'
-        assert rig.spin_until(lambda: rig.node.problems.count('obstacle_frame') >= 3, 5.0), rig.log.lines
-        warnings = [text for level, text in rig.log.lines if level == 'warning' and text in in_frame()]
-        assert len(warnings) == 1 and "frame 'camera_depth_optical_frame', expected world_frame 'base_link'" \
+        assert rig.spin_until(lambda: rig.node.problems.count('obstacle_frame') >= 3, 5.0), \
+            rig.log.lines
+        warnings = [text
+                    for level, text in rig.log.lines if level == 'warning' and text in in_frame()]
+        assert len(warnings) == 1 \
+            and "frame 'camera_depth_optical_frame', expected world_frame 'base_link'" \
             in warnings[0], rig.log.lines
         assert len(rig.node.supervisor.obstacles) == 1, 'used all the same'
         rig.obstacle_frame = 'base_link'
@@ -196,7 +211,8 @@ def test_malformed_markers_are_ignored_with_one_log_line(marker_rig):
     rig.feed_obstacles = False
     for _ in range(3):
         msg = conversions.primitives_to_marker_array(
-            PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
+            PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]],
+                         capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
                          capsule_radius=[0.1, 0.1]), rig._now(), 'base_link')
         bad = [m for m in msg.markers if m.ns.endswith('/capsule')][1]
         bad.pose.position.x = float('nan')
@@ -233,12 +249,13 @@ def test_parameter_changes_are_validated(rig):
 
 def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
     rig.feed_obstacles = False
-    two = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]], capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]],
-                       capsule_radius=[0.1, 0.1])
+    two = PrimitiveSet(capsule_a=[[0.35, -0.2, 0.2], [1, 1, 1]],
+                       capsule_b=[[0.35, -0.2, 0.8], [1, 1, 2]], capsule_radius=[0.1, 0.1])
     for _ in range(3):
         msg = conversions.primitives_cloud_message(two, np.zeros((2, 3)), rig._now(), 'base_link')
         data = bytearray(msg.data)
-        data[msg.point_step + 16:msg.point_step + 24] = np.array([np.nan]).tobytes()   # second record's ax
+        # second record's ax
+        data[msg.point_step + 16:msg.point_step + 24] = np.array([np.nan]).tobytes()
         msg.data = bytes(data)
         rig.cloud_pub.publish(msg)
         rig.spin_for(0.05)
@@ -248,12 +265,13 @@ def test_malformed_primitive_records_are_ignored_with_one_log_line(rig):
     assert len(warnings) == 1 and 'non-finite' in warnings[0]
 
 
-# ----------------------------------------------------------------------------- ros2_control outputs
+# ---------------------------------------------------------------------------- ros2_control outputs
 
 TRAJECTORY_TOPIC = '/joint_trajectory_controller/joint_trajectory'
 FORWARD_TOPIC = '/forward_position_controller/commands'
 #: Deep enough that no message of a burst is overwritten before the test node takes it.
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                  reliability=ReliabilityPolicy.RELIABLE)
 
 
 class Ros2ControlRig(Rig):
@@ -265,7 +283,8 @@ class Ros2ControlRig(Rig):
         super().__init__(context, **overrides)
         self.follow = follow
         self.trajectories, self.forwards, self.deep_commands = [], [], []
-        self.peer.create_subscription(JointTrajectory, TRAJECTORY_TOPIC, self.trajectories.append, DEEP)
+        self.peer.create_subscription(JointTrajectory, TRAJECTORY_TOPIC, self.trajectories.append,
+                                      DEEP)
         self.peer.create_subscription(Float64MultiArray, FORWARD_TOPIC,
                                       lambda m: self.forwards.append(np.array(m.data)), DEEP)
         self.peer.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, DEEP)
@@ -281,14 +300,17 @@ class Ros2ControlRig(Rig):
 
 
 @pytest.mark.parametrize('stamp', ['now', 'zero'])
-def test_trajectory_and_forward_outputs_carry_exactly_the_joint_commands_positions(ros_context, stamp):
+def test_trajectory_and_forward_outputs_carry_exactly_the_joint_commands_positions(ros_context,
+                                                                                   stamp):
     rig = Ros2ControlRig(ros_context, follow=True, trajectory_topic=TRAJECTORY_TOPIC,
                          forward_command_topic=FORWARD_TOPIC, trajectory_stamp=stamp)
     distinct = lambda: len({tuple(t.points[0].positions) for t in rig.trajectories})  # noqa: E731
     try:
-        assert rig.spin_until(lambda: distinct() >= 30 and len(rig.forwards) >= 30, 30.0), rig.log.lines
+        assert rig.spin_until(lambda: distinct() >= 30 and len(rig.forwards) >= 30, 30.0), \
+            rig.log.lines
         rig.node._timer.cancel()     # no more commands: take in what is still on its way
-        assert rig.spin_until(lambda: len(rig.trajectories) == len(rig.forwards) == len(rig.deep_commands), 10.0)
+        assert rig.spin_until(
+            lambda: len(rig.trajectories) == len(rig.forwards) == len(rig.deep_commands), 10.0)
         topics = rig.published_topics()
         assert topics[TRAJECTORY_TOPIC] == ['trajectory_msgs/msg/JointTrajectory']
         assert topics[FORWARD_TOPIC] == ['std_msgs/msg/Float64MultiArray']
@@ -298,15 +320,18 @@ def test_trajectory_and_forward_outputs_carry_exactly_the_joint_commands_positio
         for trajectory, forward, command in zip(positions, rig.forwards, rig.deep_commands):
             assert np.array_equal(trajectory, command) and np.array_equal(forward, command)
         for trajectory in rig.trajectories:
-            assert trajectory.joint_names == list(MODEL.joint_names) and len(trajectory.points) == 1
+            assert trajectory.joint_names == list(MODEL.joint_names) \
+                and len(trajectory.points) == 1
             point = trajectory.points[0]
-            assert (point.time_from_start.sec, point.time_from_start.nanosec) == (0, 10_000_000)  # 1 / 100 Hz
+            # 1 / 100 Hz
+            assert (point.time_from_start.sec, point.time_from_start.nanosec) == (0, 10_000_000)
             assert len(point.velocities) == 0 and len(point.accelerations) == 0
         stamps = [conversions.stamp_to_seconds(t.header.stamp) for t in rig.trajectories]
         if stamp == 'zero':
             assert set(stamps) == {0.0}
         else:
-            assert min(stamps) > 0.0 and stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+            assert min(stamps) > 0.0 and stamps == sorted(stamps) \
+                and len(set(stamps)) == len(stamps)
     finally:
         rig.close()
 
@@ -317,17 +342,21 @@ def test_ros2_control_outputs_are_off_by_default(ros_context):
         assert rig.spin_until(lambda: moving(rig) and '/joint_commands' in rig.published_topics()
                               and len(rig.deep_commands) >= 30, 20.0), rig.log.lines
         topics = rig.published_topics()
-        assert not any('trajectory_msgs/msg/JointTrajectory' in types for types in topics.values()), topics
-        assert sorted(t for t, types in topics.items() if 'std_msgs/msg/Float64MultiArray' in types) == \
+        assert not any('trajectory_msgs/msg/JointTrajectory' in types
+                       for types in topics.values()), topics
+        assert sorted(
+            t for t, types in topics.items() if 'std_msgs/msg/Float64MultiArray' in types) == \
             ['/joint_commands', '/mvee/latency']
         assert rig.trajectories == [] and rig.forwards == []
-        assert (rig.node.settings.trajectory_topic, rig.node.settings.forward_command_topic) == ('', '')
+        assert (rig.node.settings.trajectory_topic,
+                rig.node.settings.forward_command_topic) == ('', '')
     finally:
         rig.close()
 
 
 def test_a_non_finite_step_sends_the_held_position_on_every_command_topic(ros_context):
-    rig = Ros2ControlRig(ros_context, trajectory_topic=TRAJECTORY_TOPIC, forward_command_topic=FORWARD_TOPIC)
+    rig = Ros2ControlRig(ros_context, trajectory_topic=TRAJECTORY_TOPIC,
+                         forward_command_topic=FORWARD_TOPIC)
     try:
         assert rig.spin_until(lambda: moving(rig), 10.0), rig.log.lines
         step = rig.node.supervisor.controller.step_unchecked
@@ -337,10 +366,13 @@ def test_a_non_finite_step_sends_the_held_position_on_every_command_topic(ros_co
             return np.full_like(q_next, np.nan), diagnostics, state
         rig.node.supervisor.controller.step_unchecked = broken
         n = (len(rig.deep_commands), len(rig.trajectories), len(rig.forwards))
-        assert rig.spin_until(lambda: rig.node.holding == 'non-finite command' and len(rig.trajectories) > n[1] + 10
-                              and len(rig.forwards) > n[2] + 10 and len(rig.deep_commands) > n[0] + 10, 10.0)
-        held = rig.q      # the measured position when the hold began (the rig's joints stand still)
-        after = (rig.deep_commands[n[0]:], [np.array(t.points[0].positions) for t in rig.trajectories[n[1]:]],
+        assert rig.spin_until(lambda: rig.node.holding == 'non-finite command' and len(
+            rig.trajectories) > n[1] + 10
+                              and len(rig.forwards) > n[2] + 10 and len(
+                                  rig.deep_commands) > n[0] + 10, 10.0)
+        held = rig.q  # the measured position when the hold began (the rig's joints stand still)
+        after = (rig.deep_commands[n[0]:],
+                 [np.array(t.points[0].positions) for t in rig.trajectories[n[1]:]],
                  rig.forwards[n[2]:])
         for stream in after:
             assert all(np.all(np.isfinite(c)) for c in stream)
@@ -350,12 +382,16 @@ def test_a_non_finite_step_sends_the_held_position_on_every_command_topic(ros_co
 
 
 @pytest.mark.parametrize('name, value, reason', [
-    ('trajectory_topic', 'joint trajectory', 'must not contain characters other than alphanumerics'),
-    ('forward_command_topic', 'joint_commands', 'it resolves to /joint_commands, where joint_commands already goes'),
+    ('trajectory_topic', 'joint trajectory',
+     'must not contain characters other than alphanumerics'),
+    ('forward_command_topic', 'joint_commands',
+     'it resolves to /joint_commands, where joint_commands already goes'),
     ('trajectory_stamp', 'later', "violates one_of<>: [[now, zero]]"),
 ])
-def test_a_bad_ros2_control_topic_parameter_stops_the_node_with_one_line(ros_context, name, value, reason):
+def test_a_bad_ros2_control_topic_parameter_stops_the_node_with_one_line(ros_context, name, value,
+                                                                         reason):
     with pytest.raises(InvalidParameters) as raised:
-        ControllerNode(MODEL, context=ros_context, parameter_overrides=[Parameter(name, value=value)])
+        ControllerNode(MODEL, context=ros_context,
+                       parameter_overrides=[Parameter(name, value=value)])
     assert f"parameter '{name}' = '{value}'" in str(raised.value) and reason in str(raised.value)
     assert '\n' not in str(raised.value)

@@ -15,7 +15,8 @@ from mvee_avoidance.nodes.problems import ProblemLog
 from mvee_avoidance.nodes.controller_interface import SCHEMA
 from mvee_avoidance.nodes.controller_intake import ControllerIntake
 from mvee_avoidance.nodes.controller_outputs import (LATENCY_LABELS, CommandOutputs, StepOutputs,
-                                                     checked_command_topic, loop_status, step_messages)
+                                                     checked_command_topic, loop_status,
+                                                     step_messages)
 from mvee_avoidance.nodes.controller_settings import build_settings
 from mvee_avoidance.nodes.controller_status import HoldLog, LatencyRecords, LoopCounters, RateGate
 from mvee_avoidance.ros.parameters import InvalidParameters, schema_specs
@@ -34,14 +35,15 @@ def held(cause, resumed=None, error=None):
 
 def test_counters_count_ticks_steps_stop_onsets_and_ticks_held_per_cause():
     counters = LoopCounters()
-    for tick in [held('a'), held('a'), held('b'), stepped(), stepped(stop=True), stepped(stop=True),
-                 stepped(), stepped(stop=True), held('a')]:
+    for tick in [held('a'), held('a'), held('b'), stepped(), stepped(stop=True),
+                 stepped(stop=True), stepped(), stepped(stop=True), held('a')]:
         counters.count(tick)
     # 9 ticks, 5 steps, two protective stops begun (ticks 5 and 8), 'a' held 3 ticks, 'b' 1
     assert (counters.ticks, counters.steps, counters.protective_stops) == (9, 5, 2)
     assert counters.hold_ticks == {'a': 3, 'b': 1}
     assert counters.values('a', 0.002) == [('ticks', 9), ('steps', 5), ('protective_stops', 2),
-                                           ('holding', 'a'), ('held_s:a', 0.006), ('held_s:b', 0.002)]
+                                           ('holding', 'a'), ('held_s:a', 0.006),
+                                           ('held_s:b', 0.002)]
     assert counters.values(None, 0.01)[3] == ('holding', '')
 
 
@@ -113,8 +115,8 @@ class BallArm:
 def intake():
     log = RecordingLogger()
     clock = SimpleNamespace(now=7.5)
-    parts = ControllerIntake(FakeSupervisor(), ProblemLog(log), log, BallArm(), 'mvee/obstacle_primitives',
-                             lambda: clock.now)
+    parts = ControllerIntake(FakeSupervisor(), ProblemLog(log), log, BallArm(),
+                             'mvee/obstacle_primitives', lambda: clock.now)
     return parts, log, clock
 
 
@@ -130,7 +132,8 @@ def test_joint_states_out_of_order_are_ignored_with_one_warning(intake):
     parts.joint_state_rejected('lacks joints joint1')
     parts.joint_state(3.0, q, None, 3.0)
     assert log.lines == [
-        ('warning', 'joint_states out of order (stamp 1.5000 s is older than the last one); ignored'),
+        ('warning',
+         'joint_states out of order (stamp 1.5000 s is older than the last one); ignored'),
         ('info', 'joint_states_order: resolved (after 2 occurrences)'),
         ('error', 'joint_states rejected: lacks joints joint1; holding position'),
         ('info', 'joint_states valid again (after 2 occurrences)'),
@@ -140,15 +143,18 @@ def test_joint_states_out_of_order_are_ignored_with_one_warning(intake):
 def parsed(stamp, errors=(), not_ready=None, n=1):
     primitives = PrimitiveSet(capsule_a=[[0.0, 0.0, 0.0]] * n, capsule_b=[[0.0, 0.0, 1.0]] * n,
                               capsule_radius=[0.1] * n)
-    return SimpleNamespace(primitives=primitives, velocity=np.zeros((n, 3)), stamp=stamp, errors=list(errors),
-                           not_ready=not_ready)
+    return SimpleNamespace(primitives=primitives, velocity=np.zeros((n, 3)), stamp=stamp,
+                           errors=list(errors), not_ready=not_ready)
 
 
-def test_obstacles_without_a_stamp_arrive_at_the_clock_time_and_malformed_ones_are_said_once(intake):
+def test_obstacles_without_a_stamp_arrive_at_the_clock_time_and_malformed_ones_are_said_once(
+        intake):
     parts, log, clock = intake
-    assert parts.obstacles(parsed(math.nan, errors=['primitive 1: non-finite position'])) is Accepted.TAKEN
+    assert parts.obstacles(
+        parsed(math.nan, errors=['primitive 1: non-finite position'])) is Accepted.TAKEN
     clock.now = 7.6
-    assert parts.obstacles(parsed(7.55, errors=['primitive 1: non-finite position'])) is Accepted.TAKEN
+    assert parts.obstacles(
+        parsed(7.55, errors=['primitive 1: non-finite position'])) is Accepted.TAKEN
     assert parts.cloud(parsed(7.56, not_ready='blinded')) is Accepted.TAKEN
     clock.now = 7.7
     assert parts.obstacles(parsed(7.0)) is Accepted.OUT_OF_ORDER
@@ -158,9 +164,11 @@ def test_obstacles_without_a_stamp_arrive_at_the_clock_time_and_malformed_ones_a
     parts.cloud_rejected('3 bytes is not a whole record')
     parts.cloud(parsed(7.8))
     assert log.lines == [
-        ('warning', 'obstacles: 1 malformed primitive(s) ignored, first: primitive 1: non-finite position'),
+        ('warning',
+         'obstacles: 1 malformed primitive(s) ignored, first: primitive 1: non-finite position'),
         ('info', 'obstacles well-formed again (after 2 occurrences)'),
-        ('warning', 'mvee/obstacle_primitives out of order (stamp 7.0000 s is older than the last one); ignored'),
+        ('warning', 'mvee/obstacle_primitives out of order (stamp 7.0000 s is older than the last '
+                    'one); ignored'),
         ('error', 'mvee/obstacle_primitives rejected: 3 bytes is not a whole record'),
         ('info', 'mvee/obstacle_primitives valid again (after 1 occurrence)'),
         ('info', 'obstacles_order: resolved (after 1 occurrence)'),
@@ -172,9 +180,10 @@ def test_obstacles_in_another_frame_get_one_warning_and_one_line_when_right_agai
     for frame in ('base_link', '', 'camera', 'camera', 'base_link'):
         parts.obstacle_frame(frame, 'base_link')
     assert log.lines == [
-        ('warning', "mvee/obstacle_primitives in frame 'camera', expected world_frame 'base_link'; used as if "
-                    "in 'base_link' (no transform is applied): set world_frame:=camera on both nodes or fix "
-                    "the publisher"),
+        ('warning', "mvee/obstacle_primitives in frame 'camera', expected world_frame "
+                    "'base_link'; used as if "
+                    "in 'base_link' (no transform is applied): set world_frame:=camera on both "
+                    "nodes or fix the publisher"),
         ('info', "mvee/obstacle_primitives in frame 'base_link' again (after 2 occurrences)"),
     ]
 
@@ -184,7 +193,8 @@ def test_goals_out_of_reach_or_in_another_frame_are_refused_and_clear_the_goal(i
     assert parts.set_goal([0.0, 0.6, 0.0], source="parameter 'goal'")
     np.testing.assert_array_equal(parts.goal, [0.0, 0.6, 0.0])
     assert parts.shown_goal == [0.0, 0.6, 0.0]
-    assert not parts.set_goal([0.0, 0.0, -1.25], source='goal_pose')      # |goal| 1.25 m: 0.25 m too far
+    # |goal| 1.25 m: 0.25 m too far
+    assert not parts.set_goal([0.0, 0.0, -1.25], source='goal_pose')
     assert parts.goal is None and parts.shown_goal is None
     assert not parts.goal_frame('camera', 'base_link') and parts.goal_frame('', 'base_link')
     assert parts.goal_frame('base_link', 'base_link')
@@ -194,8 +204,9 @@ def test_goals_out_of_reach_or_in_another_frame_are_refused_and_clear_the_goal(i
         [[0.0, 0.6, 0.0], None, None, None, [0.3, 0.4, 0.0]]
     assert log.lines == [
         ('info', "goal [0.0, 0.6, 0.0] from parameter 'goal'"),
-        ('error', 'goal_pose [0.0, 0.0, -1.25] is out of reach by 0.250 m; holding position until a valid '
-                  'goal arrives'),
+        ('error',
+         'goal_pose [0.0, 0.0, -1.25] is out of reach by 0.250 m; holding position until a valid '
+         'goal arrives'),
         ('info', 'new goal [0.3, 0.4, 0.0] accepted (after 3 occurrences)'),
         ('info', 'goal [0.3, 0.4, 0.0] from goal_pose'),
     ]
@@ -208,9 +219,12 @@ def test_command_topics_must_be_valid_and_not_joint_commands():
         if ' ' in name:
             raise RuntimeError(f"topic name '{name}' is invalid")
         return name if name.startswith('/') else '/' + name
-    assert checked_command_topic('trajectory_topic', '/jtc/joint_trajectory', resolve) == '/jtc/joint_trajectory'
-    with pytest.raises(InvalidParameters, match="parameter 'forward_command_topic' = '/joint_commands' violates "
-                       "a valid topic name other than joint_commands .it resolves to /joint_commands"):
+    assert checked_command_topic('trajectory_topic', '/jtc/joint_trajectory',
+                                 resolve) == '/jtc/joint_trajectory'
+    with pytest.raises(InvalidParameters,
+                       match="parameter 'forward_command_topic' = '/joint_commands' violates "
+                       "a valid topic name other than joint_commands .it resolves to "
+                       "/joint_commands"):
         checked_command_topic('forward_command_topic', '/joint_commands', resolve)
     with pytest.raises(InvalidParameters, match="topic name 'a b' is invalid"):
         checked_command_topic('trajectory_topic', 'a b', resolve)
@@ -236,23 +250,27 @@ JOINTS = [f'joint{i}' for i in range(1, 8)]
 @pytest.mark.parametrize('stamp, expected', [('now', 12.25), ('zero', 0.0)])
 def test_the_command_goes_on_every_topic_that_is_set(stamp, expected):
     node = FakeNode()
-    settings = SimpleNamespace(trajectory_topic='/jtc/joint_trajectory', forward_command_topic='/fpc/commands',
+    settings = SimpleNamespace(trajectory_topic='/jtc/joint_trajectory',
+                               forward_command_topic='/fpc/commands',
                                trajectory_stamp=stamp, law=SimpleNamespace(control_rate=250.0))
     outputs = CommandOutputs(node, settings, JOINTS)
     command = np.array([0.1, -0.2, 0.3, 0.4, 0.0, 0.5, -0.6])
     outputs.publish(command, 12.25, settings)
     (message,), (forward,), (trajectory,) = (node.published[t] for t in
-                                             ('joint_commands', '/fpc/commands', '/jtc/joint_trajectory'))
+                                             ('joint_commands', '/fpc/commands',
+                                              '/jtc/joint_trajectory'))
     assert forward is message and list(message.data) == command.tolist()
-    assert trajectory.joint_names == JOINTS and list(trajectory.points[0].positions) == command.tolist()
-    assert (trajectory.points[0].time_from_start.sec, trajectory.points[0].time_from_start.nanosec) == (0, 4_000_000)
+    assert trajectory.joint_names == JOINTS \
+        and list(trajectory.points[0].positions) == command.tolist()
+    assert (trajectory.points[0].time_from_start.sec,
+            trajectory.points[0].time_from_start.nanosec) == (0, 4_000_000)
     assert conversions.stamp_to_seconds(trajectory.header.stamp) == expected
 
 
 def test_only_joint_commands_when_no_ros2_control_topic_is_set():
     node = FakeNode()
-    settings = SimpleNamespace(trajectory_topic='', forward_command_topic='', trajectory_stamp='now',
-                               law=SimpleNamespace(control_rate=500.0))
+    settings = SimpleNamespace(trajectory_topic='', forward_command_topic='',
+                               trajectory_stamp='now', law=SimpleNamespace(control_rate=500.0))
     CommandOutputs(node, settings, JOINTS).publish(np.zeros(7), 1.0, settings)
     assert list(node.published) == ['joint_commands']
 
@@ -274,10 +292,12 @@ def test_step_messages_put_the_obstacle_point_at_the_control_point_where_there_i
     np.testing.assert_array_equal(robot, [[0.0, 0.0, 0.5], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(obstacle, [[0.2, 0.0, 0.5], [0.0, 0.0, 1.0]], rtol=1e-7)
     decoded = conversions.control_diagnostics_from_message(control)
-    np.testing.assert_allclose(decoded.obstacle_point, [[0.2, 0.0, 0.5], [0.0, 0.0, 1.0]], rtol=1e-7)
+    np.testing.assert_allclose(decoded.obstacle_point, [[0.2, 0.0, 0.5], [0.0, 0.0, 1.0]],
+                               rtol=1e-7)
     np.testing.assert_array_equal(decoded.force, [[-3.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     np.testing.assert_array_equal(decoded.weight, [[1.0, 2.0, 3.0], [0.0, 0.0, 0.0]])
-    assert (decoded.speed_scale, decoded.protective_stop, decoded.holding, decoded.stamp) == (0.5, False, False, 3.5)
+    assert (decoded.speed_scale, decoded.protective_stop, decoded.holding,
+            decoded.stamp) == (0.5, False, False, 3.5)
     assert (force.vector.x, force.vector.y, force.vector.z) == (-3.0, 0.0, 0.0)
     assert {m.header.frame_id for m in (distances, control, force)} == {'base_link'}
 
@@ -289,13 +309,17 @@ def test_step_outputs_one_latency_record_per_frame_and_diagnostics_at_their_rate
     tick = Tick(np.zeros(7), diagnostics_of_two_segments(), None, obstacle_stamp=1.0)
     for now in (1.02, 1.04, 1.12):              # diagnostics at 1.02 and 1.12 (0.1 s apart)
         outputs.publish(tick, 1.01, now, settings)
-    outputs.publish(Tick(np.zeros(7), diagnostics_of_two_segments(), None, obstacle_stamp=1.1), 1.13, 1.14, settings)
+    outputs.publish(Tick(np.zeros(7), diagnostics_of_two_segments(), None, obstacle_stamp=1.1),
+                    1.13, 1.14, settings)
     latency = node.published['mvee/latency']
     assert [list(m.data) for m in latency] == [[1.0, 1.01, 1.02], [1.1, 1.13, 1.14]]
-    assert latency[0].layout.dim[1].label == ','.join(LATENCY_LABELS) == 'image_stamp,obstacles_received,first_command'
-    stamps = [conversions.stamp_to_seconds(m.header.stamp) for m in node.published['mvee/reaction_force']]
+    assert latency[0].layout.dim[1].label == ','.join(LATENCY_LABELS) \
+        == 'image_stamp,obstacles_received,first_command'
+    stamps = [conversions.stamp_to_seconds(m.header.stamp)
+              for m in node.published['mvee/reaction_force']]
     assert stamps == [1.02, 1.12]
-    assert len(node.published['mvee/segment_distances']) == len(node.published['mvee/control_points']) == 2
+    assert len(node.published['mvee/segment_distances']) == len(
+        node.published['mvee/control_points']) == 2
 
 
 def test_loop_status_warns_while_holding():

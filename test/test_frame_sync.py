@@ -15,7 +15,8 @@ class Counts:
     """What FrameSync tells its FrameStats, recorded."""
 
     def __init__(self):
-        self.stamps, self.superseded, self.processed, self.dropped, self.pending = [], 0, 0, Counter(), 0
+        self.stamps, self.superseded, self.processed = [], 0, 0
+        self.dropped, self.pending = Counter(), 0
 
     def receive(self, stamp):
         self.stamps.append(stamp)
@@ -71,7 +72,8 @@ def test_without_the_self_filter_or_without_any_joint_state_a_frame_goes_on_at_o
     assert sync.offer('a', 10.25) == 'a' and counts.pending == 0
     sync, counts = make()
     assert not sync.has_joint_state
-    assert sync.offer('a', 10.25) == 'a' and counts.pending == 0     # the node drops it: no joint state
+    # the node drops it: no joint state
+    assert sync.offer('a', 10.25) == 'a' and counts.pending == 0
 
 
 def test_a_frame_waits_for_its_joint_state_and_uses_the_one_nearest_its_stamp():
@@ -91,7 +93,8 @@ def test_a_frame_waits_for_its_joint_state_and_uses_the_one_nearest_its_stamp():
 def test_the_tolerance_bounds_the_wait_and_the_joint_state_used():
     sync, counts = make(tolerance=0.5)
     sync.add_joint_state(10.0, q(1.0))
-    assert sync.offer('at the latest', 10.0) == 'at the latest'      # 10.0 - 10.0 = 0: its state is there
+    # 10.0 - 10.0 = 0: its state is there
+    assert sync.offer('at the latest', 10.0) == 'at the latest'
     assert sync.offer('at the tolerance', 10.5) is None              # 0.5 <= 0.5: waits
     sync.add_joint_state(10.5, q(2.0))
     assert sync.release() == 'at the tolerance'
@@ -114,7 +117,7 @@ def test_a_newer_checked_frame_supersedes_the_one_waiting_for_its_joint_state():
     assert sync.release() is None                                    # 'b' is gone
 
 
-def test_pending_counts_the_frame_waiting_for_camera_info_and_the_one_waiting_for_its_joint_state():
+def test_pending_counts_the_frame_waiting_for_camera_info_and_the_one_awaiting_its_joint_state():
     sync, counts = make(tolerance=0.5)
     sync.add_joint_state(10.0, q(1.0))
     sync.offer('a', 10.25)

@@ -25,12 +25,13 @@ pytestmark = pytest.mark.integration
 
 
 def run_demo(tmp_path, *extra):
-    options = demo.parse_args(['--out', str(tmp_path / 'run'), '--no-animation', '--sim-config', str(FAST_SIM),
-                               *extra])
+    options = demo.parse_args(['--out', str(tmp_path / 'run'), '--no-animation', '--sim-config',
+                               str(FAST_SIM), *extra])
     result = demo.run(options)
     summary = json.loads((tmp_path / 'run' / 'summary.json').read_text())
     print({k: summary[k] for k in ('goal_reached', 'time_to_goal', 'min_true_clearance',
-                                   'min_perceived_clearance', 'achieved_real_time_factor', 'episode_wall_time')})
+                                   'min_perceived_clearance', 'achieved_real_time_factor',
+                                   'episode_wall_time')})
     return result, summary
 
 
@@ -42,7 +43,8 @@ def test_paper_scenario_reaches_the_goal_with_clearance_throughout(tmp_path):
     assert summary['min_true_clearance'] is not None and 0.0 < summary['min_true_clearance'] < 0.3
     assert summary['samples']['truth'] > 500 and summary['samples']['control'] > 1000
     # perception saw the person: the controller's perceived clearance came within the safety index
-    assert summary['min_perceived_clearance'] is not None and summary['min_perceived_clearance'] < 0.25
+    assert summary['min_perceived_clearance'] is not None \
+        and summary['min_perceived_clearance'] < 0.25
     figures = sorted(p.name for p in (tmp_path / 'run' / 'figures').glob('*.png'))
     assert len(figures) == 8 and 'figure12.png' in figures
 
@@ -51,15 +53,17 @@ def test_without_avoidance_the_person_touches_the_arm(tmp_path):
     result, summary = run_demo(tmp_path, '--no-avoidance', '--duration', '29')
     assert result['failure'] is None, result['failure']
     assert summary['contact'] and summary['min_true_clearance'] <= 0.0
-    assert summary['min_true_clearance_segment'] in ('CP2', 'CP3')   # at the elbow, as in the paper
+    assert summary['min_true_clearance_segment'] in ('CP2', 'CP3')  # at the elbow, as in the paper
 
 
 def test_controller_holds_while_perception_is_silent(tmp_path):
     """No perception_node: the controller never gets obstacles, so the arm must not move."""
     import rclpy
-    nodes = [n for n in bringup.system_parameters(str(FAST_SIM), extra={'sim_node': {'physics_rate': 500.0}})
+    nodes = [n for n in bringup.system_parameters(str(FAST_SIM),
+                                                  extra={'sim_node': {'physics_rate': 500.0}})
              if n.name != 'perception_node']
-    group = bringup.ProcessGroup(nodes, env=bringup.loopback_environment(), log_dir=tmp_path / 'logs')
+    group = bringup.ProcessGroup(nodes, env=bringup.loopback_environment(),
+                                 log_dir=tmp_path / 'logs')
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('silent_perception_probe', context=context)
@@ -86,6 +90,7 @@ def test_controller_holds_while_perception_is_silent(tmp_path):
     assert np.max(np.abs(np.array(positions))) < 1e-3
     log = (tmp_path / 'logs' / 'controller_node.log').read_text()
     assert 'holding position: no mvee/obstacle_primitives yet' in log
-    assert log.count('holding position: no mvee/obstacle_primitives yet') == 1, 'the hold must be logged once'
+    assert log.count('holding position: no mvee/obstacle_primitives yet') == 1, \
+        'the hold must be logged once'
     assert all(code in (0, -2) for code in codes.values()), (codes, {
         name: group.log_tail(name, 40) for name, code in codes.items() if code not in (0, -2)})

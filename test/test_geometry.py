@@ -1,4 +1,5 @@
-"""Tests of core/geometry/distance: every distance against dense brute-force sampling and closed forms.
+"""Tests of core/geometry/distance: every distance against dense brute-force sampling and closed
+forms.
 
 Sampling references and their tolerances: if a shape is sampled so that every point of it is
 within ``cover`` of a sample (the covering radius, computed from the grid spacing below), the

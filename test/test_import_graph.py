@@ -27,8 +27,8 @@ MOVED = {
     'supervisor': 'control.supervisor',
 }
 ALIASES = {f'{PACKAGE}.core.{old}' for old, new in MOVED.items() if old != new} | {
-    f'{PACKAGE}.{old}' for old in ('sim.human', 'conversions', 'perception_output', 'nodes.parameters',
-                                   'nodes.common')}
+    f'{PACKAGE}.{old}' for old in ('sim.human', 'conversions', 'perception_output',
+                                   'nodes.parameters', 'nodes.common')}
 #: Top-level packages that make a module a ROS module.
 ROS_PACKAGES = {'rclpy', 'rosidl_runtime_py', 'builtin_interfaces', 'std_msgs', 'sensor_msgs',
                 'geometry_msgs', 'visualization_msgs', 'diagnostic_msgs', 'trajectory_msgs',
@@ -118,7 +118,8 @@ def _cycles(graph):
 
 def test_the_graph_is_read_from_every_module():
     # the scan must see the package: its layers and the imports that join them
-    assert f'{PACKAGE}.core.control.mvee' in MODULES and f'{PACKAGE}.nodes.controller_node' in MODULES
+    assert f'{PACKAGE}.core.control.mvee' in MODULES \
+        and f'{PACKAGE}.nodes.controller_node' in MODULES
     assert f'{PACKAGE}.core.control' in GRAPH[f'{PACKAGE}.nodes.controller_node']
     assert f'{PACKAGE}.core.control.factory' in GRAPH[f'{PACKAGE}.core.control']
     assert 'rclpy.node' in GRAPH[f'{PACKAGE}.nodes.controller_node']
@@ -154,7 +155,8 @@ def test_core_knows_nothing_of_ros_or_of_the_layers_above_it():
 
 def test_geometry_imports_neither_perception_nor_control_and_perception_not_control():
     layers = {'geometry': ('perception', 'control'), 'perception': ('control',)}
-    offending = [(name, target) for name, targets in GRAPH.items() for layer, banned in layers.items()
+    offending = [(name, target)
+                 for name, targets in GRAPH.items() for layer, banned in layers.items()
                  if name.startswith(f'{PACKAGE}.core.{layer}') for target in targets
                  if any(target.startswith(f'{PACKAGE}.core.{b}') for b in banned)]
     assert offending == []
@@ -194,7 +196,8 @@ def test_the_old_people_module_gives_every_name_of_the_new_package():
                                       ('perception_output', 'ros.perception_output'),
                                       ('nodes.parameters', 'ros.parameters')])
 def test_the_moved_ros_modules_are_their_old_paths(old, new):
-    assert importlib.import_module(f'{PACKAGE}.{old}') is importlib.import_module(f'{PACKAGE}.{new}')
+    assert importlib.import_module(f'{PACKAGE}.{old}') is importlib.import_module(
+        f'{PACKAGE}.{new}')
 
 
 def test_nodes_common_still_gives_every_name_it_gave():
@@ -203,6 +206,7 @@ def test_nodes_common_still_gives_every_name_it_gave():
     from mvee_avoidance.ros import qos
     assert common.ProblemLog is problems.ProblemLog and common.FrameStats is frame_stats.FrameStats
     assert common.run_node is run.run_node and common.take_waiting is qos.take_waiting
-    for name in ('SENSOR_QOS', 'STATE_QOS', 'COMMAND_QOS', 'IMAGE_QOS', 'LATCHED_QOS', 'STATE_INTAKE_QOS',
+    for name in ('SENSOR_QOS', 'STATE_QOS', 'COMMAND_QOS', 'IMAGE_QOS', 'LATCHED_QOS',
+                 'STATE_INTAKE_QOS',
                  'image_intake_qos', 'use_package_dds_profile', 'SHUTDOWN_GRACE_S'):
         assert hasattr(common, name), name

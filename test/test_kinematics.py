@@ -1,4 +1,5 @@
-"""core/geometry/kinematics against pybullet's own forward kinematics and Jacobians, finite differences,
+"""core/geometry/kinematics against pybullet's own forward kinematics and Jacobians, finite
+differences,
 brute-force skeleton construction and the default arm's stated geometry."""
 import contextlib
 import dataclasses
@@ -49,18 +50,21 @@ class PyBulletArm:
 
     def link_frame(self, link):
         """World pose of a (non-root) link frame: (4,4)."""
-        state = pybullet.getLinkState(self.body, self.link_index[link], computeForwardKinematics=True,
-                                      physicsClientId=self.client)
+        state = pybullet.getLinkState(self.body, self.link_index[link],
+                                      computeForwardKinematics=True, physicsClientId=self.client)
         transform = np.eye(4)
         transform[:3, :3] = np.reshape(pybullet.getMatrixFromQuaternion(state[5]), (3, 3))
         transform[:3, 3] = state[4]
         return transform
 
     def jacobian(self, link, local_point, joint_names):
-        """Linear Jacobian (3,7) of a point given in the link frame, columns in joint_names order."""
+        """Linear Jacobian (3,7) of a point given in the link frame, columns in joint_names
+        order."""
         zeros = [0.0] * len(self.movable)
-        linear, _ = pybullet.calculateJacobian(self.body, self.link_index[link], list(map(float, local_point)),
-                                               self._positions, zeros, zeros, physicsClientId=self.client)
+        linear, _ = pybullet.calculateJacobian(self.body, self.link_index[link],
+                                               list(map(float, local_point)),
+                                               self._positions, zeros, zeros,
+                                               physicsClientId=self.client)
         linear = np.array(linear)
         columns = [self.movable.index(self.joint_index[name]) for name in joint_names]
         return linear[:, columns]
@@ -86,7 +90,8 @@ def _origin(rng, zero_translation=False):
 
 def _link(name, radius=None):
     inertial = ('<inertial><mass value="0.5"/>'
-                '<inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial>')
+                '<inertia ixx="0.001" ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/>'
+                '</inertial>')
     collision = '' if radius is None else (
         f'<collision><geometry><sphere radius="{radius}"/></geometry></collision>'
         f'<collision><origin xyz="0 0 0.05"/><geometry><cylinder radius="{radius}" length="0.1"/>'
@@ -102,7 +107,7 @@ def random_chain_urdf(rng):
     last joint, and an off-chain branch (a fixed sensor and a revolute finger) on link3.
     """
     links = [_link('world'), _link('base')]
-    joints = [f'<joint name="world_to_base" type="fixed"><parent link="world"/><child link="base"/>'
+    joints = ['<joint name="world_to_base" type="fixed"><parent link="world"/><child link="base"/>'
               f'{_origin(rng)}</joint>']
     parent = 'base'
     continuous = rng.integers(1, 8)
@@ -116,20 +121,24 @@ def random_chain_urdf(rng):
         axis /= np.linalg.norm(axis)
         kind = 'continuous' if k == continuous else 'revolute'
         limit = ('<limit effort="10" velocity="2"/>' if kind == 'continuous'
-                 else f'<limit lower="{float(-rng.uniform(1, 3))!r}" upper="{float(rng.uniform(1, 3))!r}" '
-                      f'effort="10" velocity="2"/>')
+                 else f'<limit lower="{float(-rng.uniform(1, 3))!r}" '
+                      f'upper="{float(rng.uniform(1, 3))!r}" effort="10" velocity="2"/>')
         links.append(_link(f'link{k}', radius=0.03 + 0.01 * k))
-        joints.append(f'<joint name="j{k}" type="{kind}"><parent link="{parent}"/><child link="link{k}"/>'
-                      f'{_origin(rng, zero_translation=rng.random() < 0.3)}'
-                      f'<axis xyz="{float(axis[0])!r} {float(axis[1])!r} {float(axis[2])!r}"/>{limit}</joint>')
+        joints.append(f'<joint name="j{k}" type="{kind}"><parent link="{parent}"/><child '
+                      f'link="link{k}"/>{_origin(rng, zero_translation=rng.random() < 0.3)}'
+                      f'<axis xyz="{float(axis[0])!r} {float(axis[1])!r} '
+                      f'{float(axis[2])!r}"/>{limit}</joint>')
         parent = f'link{k}'
-    for name, parent_name in (('flange', 'link7'), ('tool', 'flange'), ('sensor', 'link3'), ('finger', 'link3')):
+    for name, parent_name in (('flange', 'link7'), ('tool', 'flange'), ('sensor', 'link3'),
+                              ('finger', 'link3')):
         links.append(_link(name))
         kind = 'revolute' if name == 'finger' else 'fixed'
-        extra = '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/>' if kind == 'revolute' else ''
+        extra = '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="1" velocity="1"/>' \
+            if kind == 'revolute' else ''
         joints.append(f'<joint name="{name}_joint" type="{kind}"><parent link="{parent_name}"/>'
                       f'<child link="{name}"/>{_origin(rng)}{extra}</joint>')
-    return '<?xml version="1.0"?><robot name="random_chain">' + ''.join(links + joints) + '</robot>'
+    return '<?xml version="1.0"?><robot name="random_chain">' + ''.join(links
+                                                                        + joints) + '</robot>'
 
 
 @pytest.fixture(scope='module')
@@ -154,7 +163,8 @@ def random_chain_paths(tmp_path_factory):
 
 
 def _models_to_check(random_chain_paths):
-    """(URDF path, model) pairs covering the default arm, kuka (with a tool offset) and random chains."""
+    """(URDF path, model) pairs covering the default arm, kuka (with a tool offset) and random
+    chains."""
     cases = [(default_urdf_path(), ArmModel.from_urdf(default_urdf_path())),
              (KUKA_PATH, ArmModel.from_urdf(KUKA_PATH)),
              (KUKA_PATH, ArmModel.from_urdf(KUKA_PATH, tool_offset=[0.01, -0.02, 0.126]))]
@@ -163,7 +173,8 @@ def _models_to_check(random_chain_paths):
 
 
 # --------------------------------------------------------------------------- against pybullet
-@pytest.mark.parametrize('case', ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2'])
+@pytest.mark.parametrize('case',
+                         ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2'])
 def test_forward_kinematics_matches_pybullet(case, random_chain_paths):
     names = ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2']
     path, model = _models_to_check(random_chain_paths)[names.index(case)]
@@ -171,7 +182,8 @@ def test_forward_kinematics_matches_pybullet(case, random_chain_paths):
     rng = np.random.default_rng(100 + names.index(case))
     with pybullet_arm(path) as sim:
         non_root = [name for name in model.chain_link_names if name in sim.link_index]
-        assert len(non_root) == len(model.chain_link_names) - (model.base_link not in sim.link_index)
+        assert len(non_root) == len(model.chain_link_names) - (
+            model.base_link not in sim.link_index)
         for _ in range(n_configs):
             q = model.random_configuration(rng)
             sim.set_q(model.joint_names, q)
@@ -183,20 +195,25 @@ def test_forward_kinematics_matches_pybullet(case, random_chain_paths):
             # Link frames 1..7 and the joint frames: URDF child link frame = joint frame.
             for k, joint in enumerate(model.joint_names):
                 frame = sim.link_frame(model.link_names[k + 1])
-                np.testing.assert_allclose(fk.link_transforms[k + 1], frame, atol=PYBULLET_TOL, rtol=0)
-                np.testing.assert_allclose(fk.joint_positions[k], frame[:3, 3], atol=PYBULLET_TOL, rtol=0)
+                np.testing.assert_allclose(fk.link_transforms[k + 1], frame, atol=PYBULLET_TOL,
+                                           rtol=0)
+                np.testing.assert_allclose(fk.joint_positions[k], frame[:3, 3], atol=PYBULLET_TOL,
+                                           rtol=0)
                 axis = frame[:3, :3] @ sim.joint_axis[joint]
-                np.testing.assert_allclose(fk.joint_axes[k], axis / np.linalg.norm(axis), atol=PYBULLET_TOL, rtol=0)
+                np.testing.assert_allclose(fk.joint_axes[k], axis / np.linalg.norm(axis),
+                                           atol=PYBULLET_TOL, rtol=0)
             tip = sim.link_frame(model.tip_link)
             np.testing.assert_allclose(fk.tool_point, tip[:3, :3] @ model.tool_offset + tip[:3, 3],
                                        atol=PYBULLET_TOL, rtol=0)
-            np.testing.assert_allclose(fk.tool_transform[:3, :3], tip[:3, :3], atol=PYBULLET_TOL, rtol=0)
+            np.testing.assert_allclose(fk.tool_transform[:3, :3], tip[:3, :3], atol=PYBULLET_TOL,
+                                       rtol=0)
             np.testing.assert_array_equal(model.tool_point(q), fk.tool_point)
             np.testing.assert_array_equal(model.joint_positions(q), fk.joint_positions)
             np.testing.assert_array_equal(model.joint_axes(q), fk.joint_axes)
 
 
-@pytest.mark.parametrize('case', ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2'])
+@pytest.mark.parametrize('case',
+                         ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2'])
 def test_point_jacobians_match_pybullet(case, random_chain_paths):
     names = ['default', 'kuka', 'kuka_tool_offset', 'random0', 'random1', 'random2']
     path, model = _models_to_check(random_chain_paths)[names.index(case)]
@@ -222,7 +239,8 @@ def test_point_jacobians_match_pybullet(case, random_chain_paths):
             np.testing.assert_allclose(model.point_jacobians(fk, indices, np.array(world_points)),
                                        np.array(expected), atol=PYBULLET_TOL, rtol=0)
             np.testing.assert_allclose(model.tool_jacobian(fk),
-                                       sim.jacobian(model.tip_link, model.tool_offset, model.joint_names),
+                                       sim.jacobian(model.tip_link, model.tool_offset,
+                                                    model.joint_names),
                                        atol=PYBULLET_TOL, rtol=0)
 
 
@@ -250,12 +268,14 @@ def _urdf_sphere_radii(path, link):
 def test_default_arm_zero_pose_and_skeleton(arm):
     fk = arm.forward(np.zeros(7))
     np.testing.assert_allclose(fk.tool_point, [0.0, 0.0, 0.899], atol=1e-12)
-    np.testing.assert_allclose(fk.joint_positions[:, 2], [0.0, 0.10, 0.50, 0.50, 0.80, 0.80, 0.80], atol=1e-12)
+    np.testing.assert_allclose(fk.joint_positions[:, 2], [0.0, 0.10, 0.50, 0.50, 0.80, 0.80, 0.80],
+                               atol=1e-12)
     np.testing.assert_allclose(fk.joint_positions[:, :2], 0.0, atol=1e-12)
     skeleton = arm.skeleton(np.zeros(7))
     assert isinstance(skeleton, RobotSkeleton)
     assert arm.n_segments == 4
-    np.testing.assert_allclose(skeleton.points, [[0, 0, 0], [0, 0, 0.1], [0, 0, 0.5], [0, 0, 0.8], [0, 0, 0.899]],
+    np.testing.assert_allclose(skeleton.points,
+                               [[0, 0, 0], [0, 0, 0.1], [0, 0, 0.5], [0, 0, 0.8], [0, 0, 0.899]],
                                atol=1e-12)
     np.testing.assert_array_equal(skeleton.start, skeleton.points[:-1])
     np.testing.assert_array_equal(skeleton.end, skeleton.points[1:])
@@ -273,14 +293,16 @@ def test_paper_goal_is_within_reach(arm):
     reach = np.linalg.norm(np.diff(skeleton.points[1:], axis=0), axis=1).sum()
     distance = np.linalg.norm(PAPER_GOAL - shoulder)
     assert distance < reach - 0.05
-    # And reachable within the joint limits: damped least squares on our model, checked in pybullet.
+    # And reachable within the joint limits: damped least squares on our model, checked in
+    # pybullet.
     limits = arm.joint_limits
     rng = np.random.default_rng(3)
     q = arm.random_configuration(rng) * 0.3
     for _ in range(300):
         error = PAPER_GOAL - arm.tool_point(q)
         jac = arm.tool_jacobian(q)
-        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), error), limits.lower, limits.upper)
+        q = np.clip(q + jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), error),
+                    limits.lower, limits.upper)
     assert np.all((q >= limits.lower) & (q <= limits.upper))
     with pybullet_arm(default_urdf_path()) as sim:
         sim.set_q(arm.joint_names, q)
@@ -304,7 +326,8 @@ def test_point_jacobian_matches_central_differences(which, arm, kuka):
                 dq[k] = step
                 numeric[:, k] = ((model.link_transform(q + dq, link) @ local)
                                  - (model.link_transform(q - dq, link) @ local))[:3] / (2 * step)
-            np.testing.assert_allclose(model.point_jacobian(q, link, point[:3]), numeric, atol=1e-8, rtol=0)
+            np.testing.assert_allclose(model.point_jacobian(q, link, point[:3]), numeric,
+                                       atol=1e-8, rtol=0)
 
 
 def test_link_by_name_equals_link_by_index(arm, kuka):
@@ -315,11 +338,14 @@ def test_link_by_name_equals_link_by_index(arm, kuka):
         for index, name in enumerate(model.link_names):
             assert model.link_index(name) == index
             assert model.link_index(np.int64(index)) == index
-            np.testing.assert_array_equal(model.link_transform(q, name), model.link_transform(q, index))
-            np.testing.assert_array_equal(model.point_jacobian(q, name, point), model.point_jacobian(q, index, point))
+            np.testing.assert_array_equal(model.link_transform(q, name),
+                                          model.link_transform(q, index))
+            np.testing.assert_array_equal(model.point_jacobian(q, name, point),
+                                          model.point_jacobian(q, index, point))
         np.testing.assert_array_equal(model.link_transform(q, 0), np.eye(4))
     q = arm.random_configuration(rng)
-    np.testing.assert_array_equal(arm.point_jacobian(q, 'tool0', point), arm.point_jacobian(q, 7, point))
+    np.testing.assert_array_equal(arm.point_jacobian(q, 'tool0', point),
+                                  arm.point_jacobian(q, 7, point))
 
 
 def test_jacobian_columns_vanish_beyond_the_link(arm):
@@ -332,7 +358,8 @@ def test_jacobian_columns_vanish_beyond_the_link(arm):
     assert batch.shape == (40, 3, 7)
     for jac, index, point in zip(batch, indices, points):
         np.testing.assert_array_equal(jac[:, index:], 0.0)
-        np.testing.assert_allclose(jac, arm.point_jacobian(q, int(index), point), atol=1e-15, rtol=0)
+        np.testing.assert_allclose(jac, arm.point_jacobian(q, int(index), point), atol=1e-15,
+                                   rtol=0)
         # Brute force: the rigid-body velocity of the point for each unit joint rate.
         for k in range(index):
             expected = np.cross(fk.joint_axes[k], point - fk.joint_positions[k])
@@ -368,9 +395,11 @@ def test_skeleton_matches_brute_force_and_is_rigid_in_its_links(arm, kuka, rando
             for s, index in enumerate(skeleton.link_index):
                 # Both endpoints keep their coordinates in the segment's link frame.
                 relative = np.linalg.inv(fk.link_transforms[index])
-                for now, before in ((skeleton.start[s], skeleton0.start[s]), (skeleton.end[s], skeleton0.end[s])):
+                for now, before in ((skeleton.start[s], skeleton0.start[s]),
+                                    (skeleton.end[s], skeleton0.end[s])):
                     np.testing.assert_allclose((relative @ np.append(now, 1))[:3],
-                                               (inverse0[s] @ np.append(before, 1))[:3], atol=1e-12)
+                                               (inverse0[s] @ np.append(before, 1))[:3],
+                                               atol=1e-12)
     # kuka: distinct joints, the tool point (link 7 origin) on joint 7, mesh collision -> radii
     # fitted to the meshes (checked against the meshes in test_capsule_fit.py).
     skeleton = kuka.skeleton(np.zeros(7))
@@ -381,7 +410,8 @@ def test_skeleton_matches_brute_force_and_is_rigid_in_its_links(arm, kuka, rando
     # random chains: radii from their collision spheres/cylinders (0.03 + 0.01 k for link k).
     for path in random_chain_paths:
         model = ArmModel.from_urdf(path)
-        np.testing.assert_allclose(model.segment_radii, 0.03 + 0.01 * model.segment_link_indices, atol=1e-12)
+        np.testing.assert_allclose(model.segment_radii, 0.03 + 0.01 * model.segment_link_indices,
+                                   atol=1e-12)
 
 
 def test_radius_options(arm):
@@ -422,10 +452,12 @@ def test_urdf_loads_without_mesh_files(tmp_path):
     model = ArmModel.from_urdf(lonely)
     reference = ArmModel.from_urdf(KUKA_PATH)
     q = np.linspace(-1, 1, 7)
-    np.testing.assert_array_equal(model.forward(q).link_transforms, reference.forward(q).link_transforms)
+    np.testing.assert_array_equal(model.forward(q).link_transforms,
+                                  reference.forward(q).link_transforms)
     # the meshes it names are missing: default radii, the files listed, the base skipped
     np.testing.assert_array_equal(model.segment_radii, np.full(7, 0.05))
-    assert model.radius_sources == ('default',) * 7 and model.base_capsules.skipped == ('lbr_iiwa_link_0',)
+    assert model.radius_sources == ('default',) * 7 \
+        and model.base_capsules.skipped == ('lbr_iiwa_link_0',)
     assert model.unread_meshes == tuple(sorted(f'meshes/link_{k}.stl' for k in range(8)))
 
 
@@ -438,7 +470,8 @@ def test_urdf_loads_without_mesh_files(tmp_path):
 ])
 def test_bad_q_raises(arm, q, match):
     for call in (arm.forward, arm.joint_positions, arm.tool_point, arm.skeleton, arm.tool_jacobian,
-                 lambda q: arm.point_jacobian(q, 3, np.zeros(3)), lambda q: arm.link_transform(q, 'link2')):
+                 lambda q: arm.point_jacobian(q, 3, np.zeros(3)),
+                 lambda q: arm.link_transform(q, 'link2')):
         with pytest.raises(ValueError, match=match):
             call(q)
 
@@ -495,31 +528,38 @@ def test_bad_urdf_raises(tmp_path):
         with pytest.raises(ValueError, match='cannot parse URDF'):
             ArmModel.from_urdf(broken)
     dangling = tmp_path / 'dangling.urdf'
-    dangling.write_text('<robot name="x"><link name="a"/><joint name="j" type="fixed"><parent link="a"/>'
-                        '<child link="b"/></joint></robot>')
+    dangling.write_text('<robot name="x"><link name="a"/><joint name="j" type="fixed"><parent '
+                        'link="a"/><child link="b"/></joint></robot>')
     with pytest.raises(ValueError, match="joint 'j' refers to unknown link 'b'"):
         ArmModel.from_urdf(dangling)
-    six = _edited_default_urdf(tmp_path, ('name="joint7" type="revolute"', 'name="joint7" type="fixed"'))
-    with pytest.raises(ValueError, match='no serial chain of exactly 7 revolute/continuous joints'):
+    six = _edited_default_urdf(tmp_path,
+                               ('name="joint7" type="revolute"', 'name="joint7" type="fixed"'))
+    with pytest.raises(ValueError,
+                       match='no serial chain of exactly 7 revolute/continuous joints'):
         ArmModel.from_urdf(six)
     with pytest.raises(ValueError, match='has 6 revolute/continuous joints, expected exactly 7'):
         ArmModel.from_urdf(six, tip_link='tool0')
-    eight = _edited_default_urdf(tmp_path, ('name="tool0_joint" type="fixed"', 'name="tool0_joint" type="revolute"'),
+    eight = _edited_default_urdf(tmp_path, ('name="tool0_joint" type="fixed"',
+                                            'name="tool0_joint" type="revolute"'),
                                  ('<origin xyz="0 0 0.099" rpy="0 0 0"/>\n  </joint>',
                                   '<origin xyz="0 0 0.099" rpy="0 0 0"/><axis xyz="0 0 1"/>'
-                                  '<limit lower="-1" upper="1" velocity="1" effort="1"/>\n  </joint>'))
+                                  '<limit lower="-1" upper="1" velocity="1" effort="1"/>\n  '
+                                  '</joint>'))
     with pytest.raises(ValueError, match='no serial chain of exactly 7'):
         ArmModel.from_urdf(eight)
     assert ArmModel.from_urdf(eight, tip_link='link7').tip_link == 'link7'
-    prismatic = _edited_default_urdf(tmp_path, ('name="joint3" type="revolute"', 'name="joint3" type="prismatic"'))
-    with pytest.raises(ValueError, match="joint 'joint3' on the chain has unsupported type 'prismatic'"):
+    prismatic = _edited_default_urdf(
+        tmp_path, ('name="joint3" type="revolute"', 'name="joint3" type="prismatic"'))
+    with pytest.raises(ValueError,
+                       match="joint 'joint3' on the chain has unsupported type 'prismatic'"):
         ArmModel.from_urdf(prismatic, tip_link='tool0')
     default = default_urdf_path()
     with pytest.raises(ValueError, match="unknown tip_link 'hand'"):
         ArmModel.from_urdf(default, tip_link='hand')
     with pytest.raises(ValueError, match="unknown base_link 'pedestal'"):
         ArmModel.from_urdf(default, base_link='pedestal')
-    with pytest.raises(ValueError, match="tip_link 'link1' is not a descendant of base_link 'link3'"):
+    with pytest.raises(ValueError,
+                       match="tip_link 'link1' is not a descendant of base_link 'link3'"):
         ArmModel.from_urdf(default, base_link='link3', tip_link='link1')
 
 
@@ -544,13 +584,16 @@ def test_two_arms_are_ambiguous(tmp_path):
     path.write_text(ET.tostring(first, encoding='unicode'))
     with pytest.raises(ValueError, match='several 7-joint chains'):
         ArmModel.from_urdf(path)
-    assert ArmModel.from_urdf(path, tip_link='b_tool').joint_names == tuple(f'b_j{k}' for k in range(1, 8))
+    assert ArmModel.from_urdf(path, tip_link='b_tool').joint_names == tuple(f'b_j{k}'
+                                                                            for k in range(1, 8))
 
 
 def test_bad_radii_and_tool_offset_raise(tmp_path):
     default = default_urdf_path()
-    inconsistent = _edited_default_urdf(tmp_path, ('<geometry><sphere radius="0.05"/></geometry>\n    </collision>',
-                                                   '<geometry><sphere radius="0.055"/></geometry>\n    </collision>'))
+    inconsistent = _edited_default_urdf(tmp_path, ('<geometry><sphere '
+                                                   'radius="0.05"/></geometry>\n    </collision>',
+                                                   '<geometry><sphere radius="0.055"/>'
+                                                   '</geometry>\n    </collision>'))
     with pytest.raises(ValueError, match='inconsistent capsule radii for skeleton segment 2'):
         ArmModel.from_urdf(inconsistent)
     assert ArmModel.from_urdf(inconsistent, radii={'link4': 0.05}).segment_radii[2] == 0.05
@@ -560,7 +603,8 @@ def test_bad_radii_and_tool_offset_raise(tmp_path):
         ArmModel.from_urdf(default, radii=[0.1, -0.1, 0.1, 0.1])
     with pytest.raises(ValueError, match='radii\\[2\\] must be a positive finite number'):
         ArmModel.from_urdf(default, radii=[0.1, 0.1, np.nan, 0.1])
-    with pytest.raises(ValueError, match="radii key 'link3' .* is not the link of any skeleton segment"):
+    with pytest.raises(ValueError,
+                       match="radii key 'link3' .* is not the link of any skeleton segment"):
         ArmModel.from_urdf(default, radii={'link3': 0.1})
     with pytest.raises(ValueError, match="unknown link 'elbow'"):
         ArmModel.from_urdf(default, radii={'elbow': 0.1})
@@ -576,7 +620,8 @@ def test_reach_margin_is_a_necessary_condition_checked_by_sampling():
     """Every tool point the arm actually reaches has a margin >= 0; points far beyond do not."""
     model = ArmModel.from_urdf(default_urdf_path())
     rng = np.random.default_rng(11)
-    margins = [model.reach_margin(model.tool_point(model.random_configuration(rng))) for _ in range(300)]
+    margins = [model.reach_margin(model.tool_point(model.random_configuration(rng)))
+               for _ in range(300)]
     assert min(margins) >= -1e-9
     # the stretched arm reaches exactly its length from the shoulder (closed form: 0.799 m)
     assert model.reach_margin([0.0, 0.0, 0.899]) == pytest.approx(0.0, abs=1e-9)

@@ -1,6 +1,6 @@
 """The package, its tests, benchmarks and launch file pass flake8 (pycodestyle and pyflakes, as
-ament_flake8 runs them; the line length is setup.cfg's): no unused import, undefined name,
-redefinition, placeholder-less f-string, and the layout rules."""
+ament_flake8 runs them; the line length is setup.cfg's, 99 as ament_flake8's): no unused import,
+undefined name, redefinition, placeholder-less f-string, and the layout rules."""
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +10,8 @@ TARGETS = ['mvee_avoidance', 'test', 'benchmarks', 'launch', 'setup.py']
 
 
 def _flake8(*paths, cwd=ROOT):
-    return subprocess.run([sys.executable, '-m', 'flake8', *paths], cwd=cwd, capture_output=True, text=True)
+    return subprocess.run([sys.executable, '-m', 'flake8', *paths], cwd=cwd, capture_output=True,
+                          text=True)
 
 
 def test_flake8_finds_nothing():

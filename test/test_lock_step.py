@@ -114,11 +114,12 @@ def test_perception_releases_a_stopped_period_and_waiting_commands_allow_one_per
     rig.wake()
     rig.command()
     rig.command()
-    assert rig.step == 7                        # stopped short of the goal 9: frame 8 waits for frame 1
-    for _ in range(3):                          # commands while blocked: not queued, and nothing moves
+    assert rig.step == 7  # stopped short of the goal 9: frame 8 waits for frame 1
+    for _ in range(3):  # commands while blocked: not queued, and nothing moves
         assert rig.command() is None
     assert rig.step == 7
-    # obstacles for frame 1: the stopped period finishes (to 9, publishing frame 8) without a command
+    # obstacles for frame 1: the stopped period finishes (to 9, publishing frame 8) without a
+    # command
     assert rig.answer() == pytest.approx(9 * DT)
     assert rig.step == 9 and rig.published == [1, 8]
     assert [c for c in rig.problems.clears if c[0] == 'lock_step_perception'] == [
@@ -168,7 +169,8 @@ def test_obstacle_stamps_older_than_the_waiting_frame_do_not_release_it():
     rig.lock.obstacles(0.0)
     assert rig.lock.last_obstacle_stamp == 100.0
     assert rig.command() is not None and rig.step == 18 and rig.published == [1, 8, 16]
-    assert rig.wake() is None and rig.lock.frame_waiting is None    # 100 s answers the frame at step 16
+    # 100 s answers the frame at step 16
+    assert rig.wake() is None and rig.lock.frame_waiting is None
 
 
 def test_each_wait_gives_up_after_the_timeout_with_a_report_and_clears_when_the_peer_is_back():
@@ -181,18 +183,22 @@ def test_each_wait_gives_up_after_the_timeout_with_a_report_and_clears_when_the_
     # perception silent for over the timeout: one report, the stopped period finishes
     assert rig.wake(after=0.02) == pytest.approx(9 * DT)
     assert rig.step == 9 and rig.published == [1, 8]
-    assert rig.problems.reports == [('lock_step_perception', 'lock-step: no mvee/obstacle_primitives for the frame '
+    assert rig.problems.reports == [('lock_step_perception',
+                                     'lock-step: no mvee/obstacle_primitives for the frame '
                                      'at 0.004 s within 1 s; advancing anyway', True)]
-    # no command for over the timeout either: one period anyway (frame 8 waits, step 16 is not reached)
+    # no command for over the timeout either: one period anyway (frame 8 waits, step 16 is not
+    # reached)
     assert rig.wake(after=0.5) is None
     assert rig.wake(after=0.51) == pytest.approx(12 * DT) and rig.step == 12
-    assert rig.problems.reports[-1] == ('lock_step', 'lock-step: no joint command for 1 s; advancing anyway', True)
+    assert rig.problems.reports[-1] == ('lock_step', 'lock-step: no joint command for 1 s; '
+                                                     'advancing anyway', True)
     # a command clears the command problem; obstacles for frame 8 clear the perception problem
     rig.command()
     assert rig.step == 15
     assert rig.problems.clears[-1] == ('lock_step', 'lock-step: commands arriving again')
     rig.answer()
-    assert rig.problems.clears[-1] == ('lock_step_perception', 'lock-step: obstacles arriving again')
+    assert rig.problems.clears[-1] == ('lock_step_perception',
+                                       'lock-step: obstacles arriving again')
     assert len(rig.problems.reports) == 2
 
 
@@ -214,8 +220,10 @@ def test_a_timeout_of_zero_gives_up_at_every_wake_up_once_wall_time_passed():
                      'lock_step_perception', 'lock_step']
 
 
-@pytest.mark.parametrize('period_steps, steps_per_command', [(1.0, 1), (2.4, 2), (2.6, 3), (7.7, 8), (0.4, 0)])
-def test_a_period_that_is_no_multiple_of_the_physics_step_rounds_to_whole_steps(period_steps, steps_per_command):
+@pytest.mark.parametrize('period_steps, steps_per_command',
+                         [(1.0, 1), (2.4, 2), (2.6, 3), (7.7, 8), (0.4, 0)])
+def test_a_period_that_is_no_multiple_of_the_physics_step_rounds_to_whole_steps(period_steps,
+                                                                                steps_per_command):
     """Each advance runs from the current step to ``now + period`` and stops within half a step
     of it, so it takes round(P) steps; a period under half a step never advances (as today: the
     nodes' callers pair lock-step with a physics step no longer than the period)."""
@@ -231,7 +239,7 @@ def test_a_world_that_starts_later_and_a_period_changed_at_run_time():
     assert rig.wake() == pytest.approx(12.5 + 3 * DT)
     assert rig.step == 3 and rig.published == [1]           # the first frame at the first step
     rig.lock.obstacles(rig.t)
-    rig.period = 5 * DT                         # lock_step_period set at run time: the next advance
+    rig.period = 5 * DT  # lock_step_period set at run time: the next advance
     rig.command()
     assert rig.step == 8 and rig.published == [1, 8]
     rig.period = 2 * DT
@@ -246,13 +254,15 @@ def test_may_step_and_next_step_publishes_frame():
     frames = Periodic(8 * DT, 0.0)
     lock = LockStepStepper(DT, frames)              # no problem log: reports go nowhere
     assert lock.next_step_publishes_frame(0.0)      # the first frame is due at the first step
-    assert lock.target(0.0, 0.0, 3 * DT, 1.0) == pytest.approx(3 * DT)      # the first advance: no command
+    # the first advance: no command
+    assert lock.target(0.0, 0.0, 3 * DT, 1.0) == pytest.approx(3 * DT)
     assert frames.due(1 * DT) and frames.next == pytest.approx(8 * DT)
     assert not lock.next_step_publishes_frame(6 * DT) and lock.next_step_publishes_frame(7 * DT)
     assert lock.may_step(7 * DT)                    # nothing is waiting for perception
     lock.frame_published(1 * DT)
     assert lock.may_step(6 * DT) and not lock.may_step(7 * DT)
-    assert lock.target(0.5, 7 * DT, 3 * DT, 1.0) is None     # waiting for perception, not yet timed out
+    # waiting for perception, not yet timed out
+    assert lock.target(0.5, 7 * DT, 3 * DT, 1.0) is None
     assert lock.target(5.0, 7 * DT, 3 * DT, 6.0) is None
     assert lock.target(5.0, 7 * DT, 3 * DT, 2.0) == pytest.approx(10 * DT)   # 5 s > 2 s: gives up
     assert lock.frame_waiting is None and lock.goal == pytest.approx(10 * DT)

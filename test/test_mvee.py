@@ -15,7 +15,8 @@ from mvee_avoidance.testing.geometry import random_rotation
 from mvee_avoidance import default_urdf_path, demo_scene
 from mvee_avoidance.core.geometry import distance as geometry
 from mvee_avoidance.core.control.apf import ApfController, apf_step
-from mvee_avoidance.core.control.parameters import ControllerParameters, default_schema_path, load_schema
+from mvee_avoidance.core.control.parameters import (ControllerParameters, default_schema_path,
+                                                    load_schema)
 from mvee_avoidance.core.geometry import PrimitiveSet
 from mvee_avoidance.core.geometry.kinematics import ArmModel
 from mvee_avoidance.core.control import controller_for
@@ -39,14 +40,16 @@ def params():
 
 def sphere(center, radius):
     center = np.asarray(center, dtype=float)
-    return PrimitiveSet(capsule_a=center[None], capsule_b=center[None], capsule_radius=np.array([radius]))
+    return PrimitiveSet(capsule_a=center[None], capsule_b=center[None],
+                        capsule_radius=np.array([radius]))
 
 
 def random_scene(rng, n_capsules=4, n_boxes=3):
     """Capsules and boxes scattered through the arm's workspace (some touching or inside it)."""
     centers = rng.uniform([-0.6, -0.8, 0.0], [0.6, 0.6, 1.0], size=(n_capsules + n_boxes, 3))
     directions = rng.normal(size=(n_capsules, 3))
-    half = rng.uniform(0.0, 0.2, size=(n_capsules, 1)) * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    half = rng.uniform(0.0, 0.2, size=(n_capsules, 1)) * directions / np.linalg.norm(
+        directions, axis=1, keepdims=True)
     return PrimitiveSet(
         capsule_a=centers[:n_capsules] - half, capsule_b=centers[:n_capsules] + half,
         capsule_radius=rng.uniform(0.02, 0.12, n_capsules), box_center=centers[n_capsules:],
@@ -76,13 +79,17 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     for start, end, r in rows:
         entries = []
         for j in range(nc):
-            signed, x, o, n = geometry.segment_capsule(start, end, primitives.capsule_a[j] + shift[j],
+            signed, x, o, n = geometry.segment_capsule(start, end,
+                                                       primitives.capsule_a[j] + shift[j],
                                                        primitives.capsule_b[j] + shift[j],
-                                                       primitives.capsule_radius[j], return_normal=True)
+                                                       primitives.capsule_radius[j],
+                                                       return_normal=True)
             entries.append((signed - r, x, o, n))
         for j in range(primitives.n_boxes):
-            signed, x, o, n = geometry.segment_box(start, end, primitives.box_center[j] + shift[nc + j],
-                                                   primitives.box_rotation[j], primitives.box_half_extents[j],
+            signed, x, o, n = geometry.segment_box(start, end,
+                                                   primitives.box_center[j] + shift[nc + j],
+                                                   primitives.box_rotation[j],
+                                                   primitives.box_half_extents[j],
                                                    return_normal=True)
             entries.append((signed - r, x, o, n))
         table.append(entries)
@@ -90,7 +97,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     nearest = [int(np.argmin([e[0] for e in table[i]])) if table[i] else -1 for i in range(n_seg)]
     # measured before assumed: nearest an assumed capsule or a box, the direction is the
     # nearest seen capsule's
-    unmeasured = [bool(primitives.capsule_assumed[j]) if j < nc else True for j in range(len(primitives))]
+    unmeasured = [bool(primitives.capsule_assumed[j]) if j < nc else True
+                  for j in range(len(primitives))]
     for i in range(n_seg):
         seen = [j for j in range(len(primitives)) if not unmeasured[j]]
         if nearest[i] >= 0 and unmeasured[nearest[i]] and seen:
@@ -101,7 +109,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     # speed and separation monitoring looks at the control points the joints can move
     jacobians = np.zeros((n_seg, 3, 7))
     for i in range(n_seg):
-        x = table[i][nearest[i]][1] if nearest[i] >= 0 else 0.5 * (skeleton.start[i] + skeleton.end[i])
+        x = table[i][nearest[i]][1] if nearest[i] >= 0 \
+            else 0.5 * (skeleton.start[i] + skeleton.end[i])
         jacobians[i] = model.point_jacobian(q, int(model.segment_link_indices[i]), x)
     moving = np.linalg.norm(jacobians, axis=(1, 2)) >= p.ssm_min_mobility
     effective = d.copy()
@@ -109,7 +118,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         for i in range(n_seg):
             if nearest[i] >= 0:
                 v = velocity[nearest[i]] @ table[i][nearest[i]][3]
-                effective[i] = d[i] - p.approach_horizon * np.clip(v, -p.recede_speed_max, p.approach_speed_max)
+                effective[i] = d[i] - p.approach_horizon * np.clip(v, -p.recede_speed_max,
+                                                                   p.approach_speed_max)
     guarded = np.minimum(effective, d)
     monitored = guarded.copy()
     if method != 'apf':
@@ -125,12 +135,14 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         scale, stop = 1.0, False
     else:
         if stopped:
-            stop = stop_elapsed < p.ssm_stop_dwell or d_min <= p.ssm_stop_distance + p.ssm_hysteresis
+            stop = stop_elapsed < p.ssm_stop_dwell \
+                or d_min <= p.ssm_stop_distance + p.ssm_hysteresis
         else:
             stop = d_min < p.ssm_stop_distance
 
         def ramp(x):
-            return float(np.clip((x - p.ssm_stop_distance) / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
+            return float(np.clip(
+                (x - p.ssm_stop_distance) / (p.ssm_slow_distance - p.ssm_stop_distance), 0, 1))
         scale = 0.0 if stop else min(ramp(d_min), ramp(d_slowed))
 
     g = goal - tool
@@ -144,7 +156,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         _, x, o, n = table[i][nearest[i]]
         if method == 'apf':
             continue
-        f = f_max / (1 + math.exp((2 * effective[i] / p.safety_index - 1) * p.repulsion_steepness)) \
+        f = f_max / (1
+                     + math.exp((2 * effective[i] / p.safety_index - 1) * p.repulsion_steepness)) \
             if effective[i] < p.safety_index else 0.0
         magnitude[i] = f
         b = np.cross(n, [0.0, 0.0, 1.0])
@@ -152,12 +165,14 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
             b = np.cross(n, [1.0, 0.0, 0.0])
         b /= np.linalg.norm(b)
         w = g - (g @ n) * n + p.tangential_bias * g_norm * b
-        t = w / max(np.linalg.norm(w), p.tangential_smoothing * g_norm) if np.linalg.norm(w) > 1e-12 else b
+        t = w / max(np.linalg.norm(w), p.tangential_smoothing * g_norm) \
+            if np.linalg.norm(w) > 1e-12 else b
         forces[i] = f * n + p.tangential_gain * f * min(1.0, g_norm / p.goal_tolerance) * t
     # mobility gate: how fast the joints can move each control point along x, y, z
     if p.weight_mobility_reference > 0:
         row_norm = np.linalg.norm(jacobians, axis=2)
-        mobility = np.where(row_norm < 1e-9, 0.0, np.minimum(1.0, row_norm / p.weight_mobility_reference))
+        mobility = np.where(row_norm < 1e-9, 0.0,
+                            np.minimum(1.0, row_norm / p.weight_mobility_reference))
     else:
         mobility = np.ones((n_seg, 3))
     gated = np.abs(forces) * mobility
@@ -165,7 +180,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
     weights = np.divide(gated, sums, out=np.zeros_like(forces), where=sums > 0)
     force_jacobian = sum(np.diag(weights[i]) @ jacobians[i] for i in range(n_seg))
     resultant = forces.sum(axis=0)
-    reaction = resultant - p.reaction_damping * force_jacobian @ qdot if np.any(resultant != 0) else np.zeros(3)
+    reaction = resultant - p.reaction_damping * force_jacobian @ qdot if np.any(resultant != 0) \
+        else np.zeros(3)
 
     jac_e = model.point_jacobian(q, 7, tool)
     attraction = p.attraction_gain * g
@@ -182,7 +198,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
             dt_, _, _, n_t = tool_entries[k]
             if dt_ < p.safety_index:
                 dc = max(dt_, 1e-3)
-                rep = min(p.apf_repulsion_gain * (1 / dc - 1 / p.safety_index) / dc ** 2, p.repulsion_max) * n_t
+                rep = min(p.apf_repulsion_gain * (1 / dc - 1 / p.safety_index) / dc ** 2,
+                          p.repulsion_max) * n_t
         tau_avoid = jac_e.T @ rep
         resultant = reaction = rep
     else:
@@ -201,22 +218,27 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         # guarded evasion: no threatened segment (movable, inside the release distance) may come
         # nearer, no other one nearer than that distance; with none threatened, no segment in the
         # slow band may come nearer
-        moved = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:nc], capsule_b=primitives.capsule_b + shift[:nc],
-                             capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[nc:],
-                             box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents,
+        moved = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:nc],
+                             capsule_b=primitives.capsule_b + shift[:nc],
+                             capsule_radius=primitives.capsule_radius,
+                             box_center=primitives.box_center + shift[nc:],
+                             box_rotation=primitives.box_rotation,
+                             box_half_extents=primitives.box_half_extents,
                              obstacle_id=primitives.obstacle_id, box_margin=primitives.box_margin)
         # a segment nearest an assumed capsule or a box, with a seen capsule inside the band,
         # is guarded against the seen capsules only
         seen = [j for j in range(len(primitives)) if not unmeasured[j]]
         columns = [seen if nearest[i] >= 0 and unmeasured[nearest[i]] and seen
-                   and min(table[i][j][0] for j in seen) < p.ssm_slow_distance else list(range(len(primitives)))
+                   and min(table[i][j][0] for j in seen) < p.ssm_slow_distance
+                   else list(range(len(primitives)))
                    for i in range(n_seg)]
         current = np.array([min(table[i][j][0] for j in columns[i]) for i in range(n_seg)])
 
         def reached(step):
             """Each segment's clearance after the step, or None when the guard refuses it."""
             after = model.skeleton(np.clip(q + step, lo, hi))
-            pair = geometry.segments_vs_primitives(after.start, after.end, after.radius, moved).clearance
+            pair = geometry.segments_vs_primitives(after.start, after.end, after.radius,
+                                                   moved).clearance
             found = np.array([pair[i, columns[i]].min() for i in range(n_seg)])
             return found if np.all(found >= limit) else None
 
@@ -225,7 +247,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
         candidates = [('push', dq)]
         movable = np.zeros(n_seg, bool)            # the APF has no per-segment rates
         if method != 'apf':
-            rates = np.array([table[i][nearest[i]][3] @ jacobians[i] if nearest[i] >= 0 else np.zeros(7)
+            rates = np.array([table[i][nearest[i]][3] @ jacobians[i] if nearest[i] >= 0
+                              else np.zeros(7)
                               for i in range(n_seg)])
             movable = np.linalg.norm(rates, axis=1) >= p.ssm_min_mobility
             rows = (d < p.ssm_slow_distance) & movable
@@ -234,7 +257,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                 escape = g_rows.T @ np.linalg.solve(g_rows @ g_rows.T + 1e-3 * np.eye(rows.sum()),
                                                     np.ones(rows.sum()))
                 candidates.append(('escape', escape / np.max(np.abs(escape) / dq_max)))
-                candidates += [('retreat', np.where(np.abs(g) > 1e-6, np.sign(g), 0.0) * dq_max) for g in g_rows]
+                candidates += [('retreat', np.where(np.abs(g) > 1e-6, np.sign(g), 0.0) * dq_max)
+                               for g in g_rows]
         release = p.ssm_stop_distance + p.ssm_hysteresis
         band = (current < release) & movable                  # scored: the threatened segments
         reserve = release
@@ -256,9 +280,12 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
                         best = item
                 dq, evasion = np.clip(q + best[2], lo, hi) - q, best[1]
                 break
-    return dict(q_next=q + dq, evasion=evasion if stop and len(primitives) and p.ssm_stop_mode != 'hold' else None,
+    return dict(q_next=q + dq,
+                evasion=(evasion if stop and len(primitives) and p.ssm_stop_mode != 'hold'
+                         else None),
                 clearance=d, effective_distance=effective, repulsion=magnitude,
-                force=forces, weight=weights, vee_jacobian=jacobians, force_jacobian=force_jacobian,
+                force=forces, weight=weights, vee_jacobian=jacobians,
+                force_jacobian=force_jacobian,
                 resultant_force=resultant, reaction_force=reaction, task_force=task_force,
                 posture_torque=tau_posture, torque=tau, speed_scale=scale, protective_stop=stop,
                 goal_distance=g_norm)
@@ -283,7 +310,8 @@ def run(controller, q0, goal, primitives, steps, check_limits=None, record_every
     configurations = []
     reached_at = None
     for k in range(steps):
-        q_next, diag, state = controller.step_unchecked(q, qdot, goal, primitives, None, 0.0, state)
+        q_next, diag, state = controller.step_unchecked(q, qdot, goal, primitives, None, 0.0,
+                                                        state)
         if check_limits is not None:
             check_limits(q, q_next)
         min_clearance = np.minimum(min_clearance, diag.clearance)
@@ -295,8 +323,8 @@ def run(controller, q0, goal, primitives, steps, check_limits=None, record_every
         if diag.goal_reached:
             reached_at = k
             break
-    return dict(q=q, diag=diag, reached_at=reached_at, min_clearance=min_clearance, path=np.array(path),
-                configurations=configurations)
+    return dict(q=q, diag=diag, reached_at=reached_at, min_clearance=min_clearance,
+                path=np.array(path), configurations=configurations)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -318,14 +346,15 @@ def test_yaml_schema_matches_the_parameter_object():
 
 def test_parameters_from_a_ros_parameter_file(tmp_path):
     path = tmp_path / 'params.yaml'
-    path.write_text('controller_node:\n  ros__parameters:\n    safety_index: 0.4\n    method: apf\n'
-                    '    posture: [0, 0.1, 0, 1, 0, 0, 0]\n')
+    path.write_text('controller_node:\n  ros__parameters:\n    safety_index: 0.4\n    method: '
+                    'apf\n    posture: [0, 0.1, 0, 1, 0, 0, 0]\n')
     loaded = ControllerParameters.from_yaml(path)
     assert loaded.safety_index == 0.4 and loaded.method == 'apf'
     assert loaded.posture == (0.0, 0.1, 0.0, 1.0, 0.0, 0.0, 0.0)
     assert loaded.repulsion_max == ControllerParameters().repulsion_max
     assert ControllerParameters.from_dict(loaded.to_dict()) == loaded
-    path.write_text('a:\n  ros__parameters: {safety_index: 0.4}\nb:\n  ros__parameters: {safety_index: 0.5}\n')
+    path.write_text('a:\n  ros__parameters: {safety_index: 0.4}\nb:\n  ros__parameters: '
+                    '{safety_index: 0.5}\n')
     with pytest.raises(ValueError, match='node_name'):
         ControllerParameters.from_yaml(path)
     assert ControllerParameters.from_yaml(path, node_name='b').safety_index == 0.5
@@ -338,7 +367,8 @@ def test_parameters_from_a_ros_parameter_file(tmp_path):
     ('control_rate', 0.0), ('control_rate', float('inf')), ('step_gain', 0.0),
     ('repulsion_steepness', 0.0), ('velocity_limit_scale', 1.5), ('velocity_limit_scale', 0.0),
     ('goal_tolerance', 0.0), ('approach_horizon', -0.1), ('ssm_hysteresis', -0.01),
-    ('input_timeout', 0.0), ('method', 'rrt'), ('posture', [0.0] * 6), ('posture', [0.0] * 6 + [np.nan]),
+    ('input_timeout', 0.0), ('method', 'rrt'), ('posture', [0.0] * 6),
+    ('posture', [0.0] * 6 + [np.nan]),
     ('safety_index', 'far'), ('safety_index', True), ('ssm_enabled', 1), ('tangential_bias', 2.0),
 ])
 def test_bad_parameter_is_named(name, value):
@@ -367,8 +397,10 @@ def test_controller_rejects_a_posture_outside_the_limits_and_a_huge_margin(model
 def test_repulsion_magnitude_closed_form():
     rho, f_max, alpha = 0.25, 60.0, 6.0
     d = np.linspace(-0.1, 0.4, 501)
-    expected = np.array([f_max / (1 + math.exp((2 * x / rho - 1) * alpha)) if x < rho else 0.0 for x in d])
-    np.testing.assert_allclose(repulsion_magnitude(d, rho, f_max, alpha), expected, rtol=1e-14, atol=0)
+    expected = np.array(
+        [f_max / (1 + math.exp((2 * x / rho - 1) * alpha)) if x < rho else 0.0 for x in d])
+    np.testing.assert_allclose(repulsion_magnitude(d, rho, f_max, alpha), expected, rtol=1e-14,
+                               atol=0)
     assert repulsion_magnitude(rho / 2, rho, f_max, alpha) == pytest.approx(f_max / 2, rel=1e-15)
     assert repulsion_magnitude(rho, rho, f_max, alpha) == 0.0
     inside = repulsion_magnitude(d[d < rho], rho, f_max, alpha)
@@ -391,19 +423,22 @@ def test_step_matches_the_reference(model, method):
         goal = rng.uniform([-0.5, -0.6, 0.1], [0.5, 0.6, 0.8])
         primitives = random_scene(rng)
         if trial % 2:                    # some capsules assumed (hidden parts, shadow rungs)
-            primitives = dataclasses.replace(primitives, capsule_assumed=rng.random(primitives.n_capsules) < 0.5)
+            primitives = dataclasses.replace(
+                primitives, capsule_assumed=rng.random(primitives.n_capsules) < 0.5)
         velocity = rng.normal(scale=0.8, size=(len(primitives), 3))
         age = float(rng.uniform(0.0, 0.15))
         stopped = bool(trial % 3 == 0)
         elapsed = float(rng.choice([0.0, 0.3, 0.6])) if stopped else 0.0
         q_next, diag, state = controller.step(q, qdot, goal, primitives, velocity, age,
                                               ControllerState(stopped, elapsed))
-        ref = reference_step(model, base, q, qdot, goal, primitives, velocity, age, stopped, method,
-                             elapsed)
+        ref = reference_step(model, base, q, qdot, goal, primitives, velocity, age, stopped,
+                             method, elapsed)
         np.testing.assert_allclose(q_next, ref['q_next'], rtol=0, atol=1e-12)
-        for key in ('clearance', 'effective_distance', 'repulsion', 'force', 'weight', 'force_jacobian',
+        for key in ('clearance', 'effective_distance', 'repulsion', 'force', 'weight',
+                    'force_jacobian',
                     'resultant_force', 'reaction_force', 'task_force', 'posture_torque', 'torque'):
-            np.testing.assert_allclose(getattr(diag, key), ref[key], rtol=1e-9, atol=1e-9, err_msg=key)
+            np.testing.assert_allclose(getattr(diag, key), ref[key], rtol=1e-9, atol=1e-9,
+                                       err_msg=key)
         if method != 'apf':
             np.testing.assert_allclose(diag.vee_jacobian, ref['vee_jacobian'], rtol=0, atol=1e-12)
         assert diag.speed_scale == pytest.approx(ref['speed_scale'], abs=1e-12)
@@ -416,13 +451,15 @@ def test_step_matches_the_reference(model, method):
 
 def test_no_obstacles_means_no_forces_and_nothing_undefined(model, params):
     q = np.array([0.3, 0.5, -0.2, 1.0, 0.1, 0.4, 0.0])
-    q_next, diag, state = mvee_step(model, q, np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), None, params, None)
+    q_next, diag, state = mvee_step(model, q, np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), None,
+                                    params, None)
     assert np.all(np.isinf(diag.clearance)) and diag.min_clearance == np.inf
     assert np.all(diag.nearest_primitive == -1)
     for field in StepDiagnostics._fields:
         value = np.asarray(getattr(diag, field), dtype=float)
         assert not np.isnan(value).any(), field
-    assert np.all(diag.force == 0) and np.all(diag.weight == 0) and np.all(diag.reaction_force == 0)
+    assert np.all(diag.force == 0) and np.all(diag.weight == 0) \
+        and np.all(diag.reaction_force == 0)
     assert diag.speed_scale == 1.0 and not diag.protective_stop and state is RUNNING
     assert np.any(q_next != q)
 
@@ -462,7 +499,8 @@ def test_every_jacobian_passes_a_finite_difference_check(model, params):
     for _ in range(10):
         q = model.random_configuration(rng) * 0.9
         goal = rng.uniform([-0.4, -0.6, 0.2], [0.4, 0.6, 0.8])
-        _, diag, _ = mvee_step(model, q, np.zeros(7), goal, random_scene(rng, 6, 4), None, params, None)
+        _, diag, _ = mvee_step(model, q, np.zeros(7), goal, random_scene(rng, 6, 4), None, params,
+                               None)
         expected_jf = np.zeros((3, 7))
         for i, link in enumerate(model.segment_link_indices):
             fd = _body_point_jacobian_fd(model, q, int(link), diag.control_point[i])
@@ -471,13 +509,15 @@ def test_every_jacobian_passes_a_finite_difference_check(model, params):
             expected_jf += np.diag(diag.weight[i]) @ fd
         # J_F is the derivative of sum_i diag(W_i) x_i(q) with the weights held.
         np.testing.assert_allclose(diag.force_jacobian, expected_jf, rtol=0, atol=1e-8)
-        # The task Jacobian, through the task force's damping term: F_a(qdot) - F_a(0) = -k_v J_e qdot.
+        # The task Jacobian, through the task force's damping term: F_a(qdot) - F_a(0) = -k_v J_e
+        # qdot.
         qdot = rng.normal(size=7)
         _, moving, _ = mvee_step(model, q, qdot, goal, PrimitiveSet.empty(), None, params, None)
-        _, still, _ = mvee_step(model, q, np.zeros(7), goal, PrimitiveSet.empty(), None, params, None)
+        _, still, _ = mvee_step(model, q, np.zeros(7), goal, PrimitiveSet.empty(), None, params,
+                                None)
         fd_tool = _body_point_jacobian_fd(model, q, 7, model.tool_point(q))
-        np.testing.assert_allclose(still.task_force - moving.task_force, params.task_damping * fd_tool @ qdot,
-                                   rtol=0, atol=1e-8)
+        np.testing.assert_allclose(still.task_force - moving.task_force,
+                                   params.task_damping * fd_tool @ qdot, rtol=0, atol=1e-8)
 
 
 def test_tangential_part_breaks_exact_symmetry(model):
@@ -489,16 +529,18 @@ def test_tangential_part_breaks_exact_symmetry(model):
     x = 0.5 * (skeleton.start[2] + skeleton.end[2])            # middle of the forearm axis
     axis = skeleton.end[2] - skeleton.start[2]
     n = np.cross(axis, [0.0, 1.0, 0.0])
-    n /= np.linalg.norm(n)                                     # perpendicular to the forearm, in plane y = 0
+    n /= np.linalg.norm(n)  # perpendicular to the forearm, in plane y = 0
     center = x - (0.1 + 0.05 + model.segment_radii[2]) * n     # sphere 0.1 m below the forearm
     goal = model.tool_point(q) - 0.6 * n                       # x_g - x_e parallel to the normal
     _, diag, _ = MveeController(model, p).step(q, np.zeros(7), goal, sphere(center, 0.05))
     assert diag.nearest_primitive[2] == 0 and diag.clearance[2] == pytest.approx(0.1, abs=1e-9)
     np.testing.assert_allclose(diag.normal[2], n, atol=1e-9)
     tangential = diag.tangential_force[2]
-    assert np.linalg.norm(tangential) == pytest.approx(p.tangential_gain * diag.repulsion[2], rel=1e-9)
+    assert np.linalg.norm(tangential) == pytest.approx(p.tangential_gain * diag.repulsion[2],
+                                                       rel=1e-9)
     b = np.cross(n, [0.0, 0.0, 1.0])
-    np.testing.assert_allclose(tangential / np.linalg.norm(tangential), b / np.linalg.norm(b), atol=1e-9)
+    np.testing.assert_allclose(tangential / np.linalg.norm(tangential), b / np.linalg.norm(b),
+                               atol=1e-9)
 
 
 def test_approaching_obstacle_pushes_harder_than_static_than_receding(model):
@@ -514,20 +556,24 @@ def test_approaching_obstacle_pushes_harder_than_static_than_receding(model):
         center = x - (d0 + 0.05 + model.segment_radii[2]) * n
         primitives = sphere(center, 0.05)
         for speed in (-3.0, -0.1, 0.0, 0.3, 1.0, 3.0, 30.0):     # along n: > 0 towards the link
-            _, diag, _ = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, speed * n[None], 0.0)
+            _, diag, _ = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, speed * n[None],
+                                         0.0)
             assert diag.nearest_primitive[2] == 0
             assert diag.approach_speed[2] == pytest.approx(speed, rel=1e-9)
-            d_eff = d0 - p.approach_horizon * np.clip(speed, -p.recede_speed_max, p.approach_speed_max)
+            d_eff = d0 - p.approach_horizon * np.clip(speed, -p.recede_speed_max,
+                                                      p.approach_speed_max)
             assert diag.effective_distance[2] == pytest.approx(d_eff, abs=1e-9)
             assert diag.repulsion[2] == pytest.approx(
-                repulsion_magnitude(d_eff, p.safety_index, p.repulsion_max, p.repulsion_steepness), rel=1e-9)
+                repulsion_magnitude(d_eff, p.safety_index, p.repulsion_max, p.repulsion_steepness),
+                rel=1e-9)
             results[d0, speed] = diag.repulsion[2]
     inside = [results[0.12, s] for s in (-3.0, -0.1, 0.0, 0.3, 1.0, 3.0, 30.0)]
-    assert 0 < inside[0] < inside[1] < inside[2] < inside[3] < inside[4] < inside[5]  # receding < static < approaching
-    assert results[0.12, -3.0] == pytest.approx(                           # the receding cap: still repels
+    # receding < static < approaching
+    assert 0 < inside[0] < inside[1] < inside[2] < inside[3] < inside[4] < inside[5]
+    assert results[0.12, -3.0] == pytest.approx(  # the receding cap: still repels
         repulsion_magnitude(0.12 + p.approach_horizon * p.recede_speed_max, p.safety_index,
                             p.repulsion_max, p.repulsion_steepness), rel=1e-9)
-    assert results[0.12, 30.0] == results[0.12, 3.0] < p.repulsion_max        # bounded: the cap holds
+    assert results[0.12, 30.0] == results[0.12, 3.0] < p.repulsion_max  # bounded: the cap holds
     assert results[0.32, 0.0] == 0.0 < results[0.32, 1.0]                  # felt from beyond rho
 
 
@@ -541,9 +587,12 @@ def test_obstacles_are_predicted_to_the_control_time(model):
     for age in (0.0, 0.05, 0.5):
         _, moved, _ = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, velocity, age)
         shift = velocity * min(age, p.prediction_max_age)
-        shifted = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:3], capsule_b=primitives.capsule_b + shift[:3],
-                               capsule_radius=primitives.capsule_radius, box_center=primitives.box_center + shift[3:],
-                               box_rotation=primitives.box_rotation, box_half_extents=primitives.box_half_extents)
+        shifted = PrimitiveSet(capsule_a=primitives.capsule_a + shift[:3],
+                               capsule_b=primitives.capsule_b + shift[:3],
+                               capsule_radius=primitives.capsule_radius,
+                               box_center=primitives.box_center + shift[3:],
+                               box_rotation=primitives.box_rotation,
+                               box_half_extents=primitives.box_half_extents)
         reference = geometry.segments_vs_primitives(model.skeleton(q).start, model.skeleton(q).end,
                                                     model.segment_radii, shifted)
         np.testing.assert_allclose(moved.pair_clearance, reference.clearance, rtol=0, atol=1e-12)
@@ -556,8 +605,10 @@ def test_obstacles_are_predicted_to_the_control_time(model):
 def test_speed_separation_hysteresis_sequence():
     p = ControllerParameters(ssm_slow_distance=0.15, ssm_stop_distance=0.03, ssm_hysteresis=0.02,
                              ssm_stop_dwell=0.0)
-    sequence = [0.30, 0.15, 0.09, 0.031, 0.029, 0.04, 0.049, 0.0501, 0.04, 0.031, 0.02, -0.01, 0.06, np.inf]
-    expected_stop = [False, False, False, False, True, True, True, False, False, False, True, True, False, False]
+    sequence = [0.30, 0.15, 0.09, 0.031, 0.029, 0.04, 0.049, 0.0501, 0.04, 0.031, 0.02, -0.01,
+                0.06, np.inf]
+    expected_stop = [False, False, False, False, True, True, True, False, False, False, True, True,
+                     False, False]
     state = RUNNING
     for d, stop in zip(sequence, expected_stop):
         scale, state = speed_separation(d, state, p)
@@ -584,7 +635,8 @@ def test_protective_stop_with_hysteresis_in_the_step(model, mode):
     expected_stop = [False, False, False, True, True, True, False, False, True]
     for d, stop in zip(sequence, expected_stop):
         primitives = sphere(tool + (d + r_tool + r_obstacle) * out, r_obstacle)
-        q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, state)
+        q_next, diag, state = controller.step(q, np.zeros(7), PAPER_GOAL, primitives, None, 0.0,
+                                              state)
         assert diag.min_clearance == pytest.approx(d, abs=1e-9)
         assert diag.protective_stop == stop == state.protective_stop, d
         if stop and mode == 'hold':
@@ -595,7 +647,8 @@ def test_protective_stop_with_hysteresis_in_the_step(model, mode):
             assert diag.speed_scale == 0.0
             np.testing.assert_allclose(diag.torque, diag.avoidance_torque, atol=1e-12)
             assert np.any(q_next != q)
-            after = controller.step(q_next, np.zeros(7), PAPER_GOAL, primitives, None, 0.0, state)[1]
+            after = controller.step(q_next, np.zeros(7), PAPER_GOAL, primitives, None, 0.0,
+                                    state)[1]
             assert after.min_clearance > diag.min_clearance
         else:
             assert np.any(q_next != q)
@@ -614,7 +667,7 @@ def test_reaches_reachable_goals_from_random_starts(model, params):
     reached = 0
     while reached < 8:
         start = rng.uniform(0.8 * lower, 0.8 * upper)
-        goal = model.tool_point(rng.uniform(0.8 * lower, 0.8 * upper))   # reachable by construction
+        goal = model.tool_point(rng.uniform(0.8 * lower, 0.8 * upper))  # reachable by construction
         if not (0.3 < np.linalg.norm(goal - shoulder) < 0.7 and goal[2] > 0.15):
             continue
         result = run(controller, start, goal, PrimitiveSet.empty(), 6000)
@@ -628,7 +681,8 @@ def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
     the tool's own path: the tool-only APF runs the arm into it, MVEE goes round it."""
     p = ControllerParameters(ssm_enabled=False)
     primitives = sphere([0.08, -0.25, 0.46], 0.05)
-    free = run(MveeController(model, p), np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), 4000, record_every=10)
+    free = run(MveeController(model, p), np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), 4000,
+               record_every=10)
     # Without avoidance the arm's own path crosses the ball (so it is in the arm's way) ...
     assert free['reached_at'] is not None
     along = [geometry.segments_vs_primitives(model.skeleton(q).start, model.skeleton(q).end,
@@ -636,7 +690,8 @@ def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
              for q in free['configurations']]
     assert min(along) < 0
     # ... but not in the tool's: the tool sphere stays clear of it.
-    tool_clearance = [np.linalg.norm(x - [0.08, -0.25, 0.46]) - 0.05 - model.segment_radii[-1] for x in free['path']]
+    tool_clearance = [np.linalg.norm(x - [0.08, -0.25, 0.46]) - 0.05 - model.segment_radii[-1]
+                      for x in free['path']]
     assert min(tool_clearance) > 0.05
     apf = run(ApfController(model, p), np.zeros(7), PAPER_GOAL, primitives, 4000)
     assert apf['min_clearance'].min() <= 0.0
@@ -645,7 +700,8 @@ def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
     assert np.all(mvee['min_clearance'] > 0.0)
     assert mvee['reached_at'] is not None and mvee['diag'].goal_distance <= 0.01
     # The same with speed and separation monitoring on (the default configuration).
-    guarded = run(MveeController(model, ControllerParameters()), np.zeros(7), PAPER_GOAL, primitives, 6000)
+    guarded = run(MveeController(model, ControllerParameters()), np.zeros(7), PAPER_GOAL,
+                  primitives, 6000)
     assert np.all(guarded['min_clearance'] > 0.0) and guarded['reached_at'] is not None
 
 
@@ -667,7 +723,7 @@ def test_tangential_part_escapes_the_local_minimum_that_stalls_apf(model):
     assert apf['reached_at'] is None
     assert apf['diag'].goal_distance > 0.3
     to_goal = np.linalg.norm(apf['path'] - goal, axis=1)
-    assert to_goal[-2000] - to_goal[-1] < 0.02                          # stuck: < 2 cm in its last 4 s
+    assert to_goal[-2000] - to_goal[-1] < 0.02  # stuck: < 2 cm in its last 4 s
     assert np.all(np.abs(apf['path'][:, 1]) < 1e-9)                     # never left the plane
 
     mvee = run(MveeController(model, p), q0, goal, primitives, 4000)
@@ -696,7 +752,8 @@ def test_joint_position_and_velocity_limits_are_never_exceeded(model):
         if trial == 0:
             start[3] = upper[3] - 0.001                                   # inside the margin band
         goal = rng.uniform([-1.2, -1.2, -0.2], [1.2, 1.2, 1.4])
-        controller = controller_for(model, dataclasses.replace(p, method=('mvee', 'apf')[trial % 2]))
+        controller = controller_for(model,
+                                    dataclasses.replace(p, method=('mvee', 'apf')[trial % 2]))
         run(controller, start, goal, random_scene(rng, 3, 2), 400, check_limits=check)
     assert worst['speed'] > 0.99           # the velocity limit was actually reached
     assert worst['limit'] < 0.021          # and joints were driven to the margin
@@ -722,7 +779,8 @@ def test_joint_position_and_velocity_limits_are_never_exceeded(model):
 ])
 @pytest.mark.parametrize('step', [mvee_step, apf_step])
 def test_bad_inputs_are_rejected(model, params, step, change, match):
-    arguments = dict(q=np.zeros(7), qdot=np.zeros(7), goal=PAPER_GOAL, obstacles=sphere([0.3, 0.0, 0.5], 0.1),
+    arguments = dict(q=np.zeros(7), qdot=np.zeros(7), goal=PAPER_GOAL,
+                     obstacles=sphere([0.3, 0.0, 0.5], 0.1),
                      obstacle_velocity=None, params=params, state=None, obstacle_age=0.0)
     arguments.update(change)
     with pytest.raises(ValueError, match=match):
@@ -744,8 +802,10 @@ def test_steps_are_pure_and_deterministic(model, params, step):
     primitives = random_scene(rng)
     velocity = rng.normal(size=(len(primitives), 3))
     inputs = [q.copy(), qdot.copy(), velocity.copy()]
-    first = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING, obstacle_age=0.03)
-    second = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING, obstacle_age=0.03)
+    first = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING,
+                 obstacle_age=0.03)
+    second = step(model, q, qdot, PAPER_GOAL, primitives, velocity, params, RUNNING,
+                  obstacle_age=0.03)
     for before, after in zip(inputs, [q, qdot, velocity]):
         assert np.array_equal(before, after)                 # inputs untouched
     assert np.array_equal(first[0], second[0]) and first[2] == second[2]
@@ -775,7 +835,8 @@ def test_works_with_another_seven_joint_arm():
         reached += 1
     q = np.array([0.3, 0.6, 0.0, -1.0, 0.0, 0.5, 0.0])
     elbow = arm.joint_positions(q)[3]
-    _, diag, _ = controller.step(q, np.zeros(7), arm.tool_point(q), sphere(elbow + [0.0, 0.2, 0.0], 0.05))
+    _, diag, _ = controller.step(q, np.zeros(7), arm.tool_point(q),
+                                 sphere(elbow + [0.0, 0.2, 0.0], 0.05))
     assert diag.clearance.shape == (arm.n_segments,) == (7,)
     assert np.count_nonzero(diag.repulsion) >= 1 and np.all(np.isfinite(diag.torque))
 
@@ -801,23 +862,27 @@ def _hand_at_pedestal_run(model, params):
     skeleton = model.skeleton(q)
     target = 0.5 * (skeleton.start[1] + skeleton.end[1])
     offset = np.array([0.35, 0.0, 0.0])
-    box = dict(box_center=[[0.28, 0.0, 0.3]], box_rotation=[np.eye(3)], box_half_extents=[[0.2, 0.25, 0.9]])
+    box = dict(box_center=[[0.28, 0.0, 0.3]], box_rotation=[np.eye(3)],
+               box_half_extents=[[0.2, 0.25, 0.9]])
     qdot, state = np.zeros(7), RUNNING
     nearest, smallest_jf = np.inf, np.inf
     dt = params.control_period
     for k in range(int(1.0 / dt)):
         t = k * dt
         hand = target + offset * max(0.0, 1.0 - t / 0.5)
-        hand_capsule = dict(capsule_a=[hand], capsule_b=[hand + [0.1, 0.0, 0.0]], capsule_radius=[0.04])
+        hand_capsule = dict(capsule_a=[hand], capsule_b=[hand + [0.1, 0.0, 0.0]],
+                            capsule_radius=[0.04])
         velocity = np.zeros((2, 3))
         velocity[0] = -offset / 0.5 if t < 0.5 else 0.0
-        q_next, diag, state = controller.step(q, qdot, PAPER_GOAL, PrimitiveSet(**hand_capsule, **box),
+        q_next, diag, state = controller.step(q, qdot, PAPER_GOAL,
+                                              PrimitiveSet(**hand_capsule, **box),
                                               velocity, 0.0, state)
         qdot, q = (q_next - q) / dt, q_next
         if diag.protective_stop:
             smallest_jf = min(smallest_jf, float(np.linalg.norm(diag.force_jacobian)))
         moving = model.skeleton(q)
-        clearance = geometry.segments_vs_primitives(moving.start[1:], moving.end[1:], moving.radius[1:],
+        clearance = geometry.segments_vs_primitives(moving.start[1:], moving.end[1:],
+                                                    moving.radius[1:],
                                                     PrimitiveSet(**hand_capsule)).clearance
         nearest = min(nearest, float(clearance.min()))
     return nearest, smallest_jf
@@ -831,7 +896,8 @@ def test_a_person_at_the_pedestal_does_not_freeze_the_arm(model):
     force-only weights the stopped arm now gets out too, 1.7 cm, by a fastest retreat instead
     of the collapsed push: the column, which no step moves, no longer decides the choice.)"""
     gated, gated_jf = _hand_at_pedestal_run(model, ControllerParameters())
-    paper, paper_jf = _hand_at_pedestal_run(model, ControllerParameters(weight_mobility_reference=0.0))
+    paper, paper_jf = _hand_at_pedestal_run(model,
+                                            ControllerParameters(weight_mobility_reference=0.0))
     assert paper_jf < 0.1                             # the mechanism, reproduced
     assert paper > 0.01                               # 9707367: < 0.005, the push chosen
     assert gated > 0.015 and gated_jf > 0.3
@@ -911,25 +977,28 @@ def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(mo
             # the box's face on the person's side is 6 cm from the axis, its others >= 16 cm
             length = np.linalg.norm(b - a)
             third = np.cross(axis, side)
-            primitives = PrimitiveSet(capsule_a=[person], capsule_b=[person], capsule_radius=[0.03],
-                                      box_center=[middle - side * 0.10],
+            primitives = PrimitiveSet(capsule_a=[person], capsule_b=[person],
+                                      capsule_radius=[0.03], box_center=[middle - side * 0.10],
                                       box_rotation=[np.column_stack([axis, side, third])],
                                       box_half_extents=[[0.5 * length + 0.2, 0.16, 0.2]])
         else:
             primitives = PrimitiveSet(capsule_a=[person, hidden - 0.1 * axis],
                                       capsule_b=[person, hidden + 0.1 * axis],
                                       capsule_radius=[0.03, 0.12], capsule_assumed=[False, True])
-        found = geometry.segments_vs_primitives(skeleton.start, skeleton.end, model.segment_radii, primitives)
+        found = geometry.segments_vs_primitives(skeleton.start, skeleton.end, model.segment_radii,
+                                                primitives)
         if found.clearance[i, 1] >= found.clearance[i, 0] or np.linalg.norm(
                 model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
             continue                                            # the segment can move
-        assert found.normal[i, 1] @ side > 0.9                  # the envelope pushes towards the person
+        assert found.normal[i, 1] @ side > 0.9  # the envelope pushes towards the person
         goal = np.asarray(model.tool_point(q), dtype=np.float64)        # no task force
         q_next, diag, _ = controller.step(q, np.zeros(7), goal, primitives)
-        assert diag.nearest_primitive[i] == 1 and diag.clearance[i] == pytest.approx(found.clearance[i, 1], abs=1e-9)
+        assert diag.nearest_primitive[i] == 1 \
+            and diag.clearance[i] == pytest.approx(found.clearance[i, 1], abs=1e-9)
         after = model.skeleton(q_next)
         before_seen = geometry.segment_capsule(a, b, person, person, 0.03)[0]
-        after_seen = geometry.segment_capsule(after.start[i], after.end[i], person, person, 0.03)[0]
+        after_seen = geometry.segment_capsule(after.start[i], after.end[i], person, person,
+                                              0.03)[0]
         assert after_seen > before_seen
         checked += 1
     assert checked >= 8
@@ -949,22 +1018,26 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
     moved = away = tried = 0
     for _ in range(40):
         q, skeleton, i, (a, b, r), axis, side, middle = random_segment_and_side(model, rng)
-        if np.linalg.norm(model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
+        if np.linalg.norm(
+                model.point_jacobian(q, int(model.segment_link_indices[i]), middle)) < 0.1:
             continue
         person = middle + side * (r + 0.06 + 0.03)              # seen, 6 cm beside the segment
         shadow = middle - side * 0.05                           # its axis beyond the segment
-        primitives = PrimitiveSet(capsule_a=[person, shadow - 0.3 * axis], capsule_b=[person, shadow + 0.3 * axis],
+        primitives = PrimitiveSet(capsule_a=[person, shadow - 0.3 * axis],
+                                  capsule_b=[person, shadow + 0.3 * axis],
                                   capsule_radius=[0.03, 0.15], capsule_assumed=[False, True])
         seen = PrimitiveSet(capsule_a=[person], capsule_b=[person], capsule_radius=[0.03])
         goal = np.asarray(model.tool_point(q), dtype=np.float64)
-        q_next, diag, state = controller.step(q, np.zeros(7), goal, primitives, None, 0.0, ControllerState(True, 0.0))
+        q_next, diag, state = controller.step(q, np.zeros(7), goal, primitives, None, 0.0,
+                                              ControllerState(True, 0.0))
         assert state.protective_stop
         if diag.nearest_primitive[i] != 1:
             continue
-        before = geometry.segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, seen).minimum()[0]
+        before = geometry.segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                                 seen).minimum()[0]
         after_skeleton = model.skeleton(q_next)
-        after = geometry.segments_vs_primitives(after_skeleton.start, after_skeleton.end, after_skeleton.radius,
-                                                seen).minimum()[0]
+        after = geometry.segments_vs_primitives(after_skeleton.start, after_skeleton.end,
+                                                after_skeleton.radius, seen).minimum()[0]
         # no segment comes nearer to the seen person than the stop's release distance, and none
         # inside it nearer at all
         release = p.ssm_stop_distance + p.ssm_hysteresis
@@ -999,13 +1072,17 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
         np.testing.assert_allclose(q_next, ref['q_next'], rtol=0, atol=1e-12)
         assert state.protective_stop and np.any(q_next != q)
         before, after = model.skeleton(q), model.skeleton(q_next)
-        d0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, primitives).minimum()[0]
-        d1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, primitives).minimum()[0]
+        d0 = geometry.segments_vs_primitives(before.start, before.end, before.radius,
+                                             primitives).minimum()[0]
+        d1 = geometry.segments_vs_primitives(after.start, after.end, after.radius,
+                                             primitives).minimum()[0]
         # the seen capsules (the scene's box is an envelope: measured before assumed)
         seen = PrimitiveSet(capsule_a=primitives.capsule_a, capsule_b=primitives.capsule_b,
                             capsule_radius=primitives.capsule_radius)
-        s0 = geometry.segments_vs_primitives(before.start, before.end, before.radius, seen).minimum()[0]
-        s1 = geometry.segments_vs_primitives(after.start, after.end, after.radius, seen).minimum()[0]
+        s0 = geometry.segments_vs_primitives(before.start, before.end, before.radius,
+                                             seen).minimum()[0]
+        s1 = geometry.segments_vs_primitives(after.start, after.end, after.radius,
+                                             seen).minimum()[0]
         band = d0 < p.ssm_slow_distance
         # nearest the box with a seen capsule in the band: guarded against what is seen; none
         # nearer than the stop's release distance, and none inside it nearer at all
@@ -1031,7 +1108,8 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
     walked into it at 0.64 m/s. A forearm-sized capsule (0.3 m, radius 5 cm) lying across a
     random side of a segment comes at it at 80 % of that point's escape speed (every joint at
     its limit in the helpful direction: the closed form the campaign judges contacts by) and
-    must never touch the arm (true clearance from core/geometry/distance's brute force, the capsule where
+    must never touch the arm (true clearance from core/geometry/distance's brute force, the capsule
+    where
     it really is). Before the fastest retreats one of these 25 touched (1 cm deep); at 95 % of
     the escape speed 3 of 20 touched, up to 10 cm deep, and none with them."""
     p = ControllerParameters()
@@ -1059,19 +1137,22 @@ def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
 
         def capsule(t):
             c = centre + velocity * t
-            return PrimitiveSet(capsule_a=(c - half_length * along)[None], capsule_b=(c + half_length * along)[None],
+            return PrimitiveSet(capsule_a=(c - half_length * along)[None],
+                                capsule_b=(c + half_length * along)[None],
                                 capsule_radius=np.array([radius]))
 
         def clearance(q, t):
             s = model.skeleton(q)
-            return geometry.segments_vs_primitives(s.start, s.end, s.radius, capsule(t)).minimum()[0].min()
+            return geometry.segments_vs_primitives(s.start, s.end, s.radius,
+                                                   capsule(t)).minimum()[0].min()
 
         if clearance(q, 0.0) < 0.15:
             continue                                   # another segment already nearer
         trials += 1
         qdot, state, lowest = np.zeros(7), RUNNING, math.inf
-        for k in range(int(0.3 / np.linalg.norm(velocity) / dt)):     # until it would be 10 cm deep
-            q_next, _, state = controller.step(q, qdot, PAPER_GOAL, capsule(k * dt), velocity[None], 0.0, state)
+        for k in range(int(0.3 / np.linalg.norm(velocity) / dt)):  # until it would be 10 cm deep
+            q_next, _, state = controller.step(q, qdot, PAPER_GOAL, capsule(k * dt),
+                                               velocity[None], 0.0, state)
             qdot, q = (q_next - q) / dt, q_next
             lowest = min(lowest, clearance(q, (k + 1) * dt))
         worst.append(lowest)
@@ -1087,7 +1168,8 @@ def test_the_kernel_outputs_are_named_in_the_order_the_diagnostics_take_them():
     params = ControllerParameters()
     controller = MveeController(model, params)
     q = np.array([0.1, 0.4, 0.0, -0.8, 0.0, 0.6, 0.0])
-    obstacles = PrimitiveSet(capsule_a=[[0.3, 0.0, 0.3]], capsule_b=[[0.3, 0.0, 0.9]], capsule_radius=[0.05])
+    obstacles = PrimitiveSet(capsule_a=[[0.3, 0.0, 0.3]], capsule_b=[[0.3, 0.0, 0.9]],
+                             capsule_radius=[0.05])
     goal = model.tool_point(q) + [0.05, 0.0, 0.0]
     _, diagnostics, _ = controller.step(q, np.zeros(7), goal, obstacles)
     skeleton = model.skeleton(q)

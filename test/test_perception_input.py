@@ -74,9 +74,12 @@ class Camera:
 
 
 def settings(**changes):
-    values = dict(perception=PerceptionParameters.defaults().replace(background_frames=0, min_component_area=10),
-                  extrinsics=CameraExtrinsics.identity(), camera_frame='cam', world_frame='base_link',
-                  self_filter=False, background_file='', startup_wait_timeout=10.0, camera_rate=0.0)
+    values = dict(perception=PerceptionParameters.defaults().replace(background_frames=0,
+                                                                     min_component_area=10),
+                  extrinsics=CameraExtrinsics.identity(), camera_frame='cam',
+                  world_frame='base_link',
+                  self_filter=False, background_file='', startup_wait_timeout=10.0,
+                  camera_rate=0.0)
     values.update(changes)
     return SimpleNamespace(**values)
 
@@ -84,8 +87,8 @@ def settings(**changes):
 def make(camera=None, **changes):
     log, stats = Log(), FrameStats()
     infos = []
-    perception = PerceptionInput(settings(**changes), MODEL, ProblemLog(log), stats, Reader, camera or Camera(),
-                                 info=infos.append)
+    perception = PerceptionInput(settings(**changes), MODEL, ProblemLog(log), stats, Reader,
+                                 camera or Camera(), info=infos.append)
     return perception, log, stats, infos
 
 
@@ -123,7 +126,8 @@ def test_a_bad_camera_info_is_logged_once_and_its_recovery_once():
     perception, log, _, _ = make()
     perception.camera_info(info('K is singular'))
     perception.camera_info(info('K is singular'))
-    assert log.lines == [('error', 'camera_info rejected: K is singular')] and perception.intrinsics is None
+    assert log.lines == [('error', 'camera_info rejected: K is singular')] \
+        and perception.intrinsics is None
     perception.camera_info(info())
     assert log.lines[-1] == ('info', 'camera_info valid again (after 2 occurrences)')
     assert perception.intrinsics == INTRINSICS
@@ -134,9 +138,11 @@ def test_bad_and_out_of_order_images_are_dropped_with_their_reason():
     perception.camera_info(info())
     assert feed(perception, image(1.0)) is not None
     assert feed(perception, image(0.5)) is None
-    assert log.lines[-1] == ('warning', 'depth image dropped: stamp 0.5000 s is not after the last processed '
+    assert log.lines[-1] == ('warning',
+                             'depth image dropped: stamp 0.5000 s is not after the last processed '
                              '1.0000 s')
-    assert feed(perception, image(2.0, error='no valid depth reading')) is None    # in order, but bad
+    # in order, but bad
+    assert feed(perception, image(2.0, error='no valid depth reading')) is None
     assert log.lines[-2:] == [('info', 'image_order: resolved (after 1 occurrence)'),
                               ('error', 'depth image dropped: no valid depth reading')]
     assert feed(perception, image(3.0)) is not None
@@ -147,7 +153,8 @@ def test_bad_and_out_of_order_images_are_dropped_with_their_reason():
 def test_frames_taken_together_and_an_unexpected_frame_id():
     perception, log, stats, _ = make()
     perception.camera_info(info())
-    assert feed(perception, image(1.0, 'other'), image(1.25, 'other'), image(1.5, 'other')).result.stamp == 1.5
+    assert feed(perception, image(1.0, 'other'), image(1.25, 'other'),
+                image(1.5, 'other')).result.stamp == 1.5
     assert stats.received == 3 and stats.superseded == 2 and stats.processed == 1
     assert len(log.lines) == 1 and log.lines[0][0] == 'warning' and "'other'" in log.lines[0][1]
     feed(perception, image(2.0, 'other'))
@@ -159,12 +166,14 @@ def test_frames_taken_together_and_an_unexpected_frame_id():
 def test_the_self_filter_waits_for_the_joint_state_and_uses_the_nearest():
     perception, log, stats, _ = make(self_filter=True)
     perception.camera_info(info())
-    assert feed(perception, image(1.0)) is None                     # no joint state at all: a start-up race
+    assert feed(perception, image(1.0)) is None  # no joint state at all: a start-up race
     assert stats.dropped == {'self_filter': 1} and log.lines == []
-    perception.check_startup(11.0)                                  # still none after startup_wait_timeout
-    assert len(log.lines) == 1 and log.lines[0][0] == 'warning' and 'no joint_states 11 s' in log.lines[0][1]
+    perception.check_startup(11.0)  # still none after startup_wait_timeout
+    assert len(log.lines) == 1 and log.lines[0][0] == 'warning' \
+        and 'no joint_states 11 s' in log.lines[0][1]
     perception.joint_states([joint_state(2.0)])
-    assert feed(perception, image(2.03125)) is None and stats.pending == 1     # its joint state is on its way
+    # its joint state is on its way
+    assert feed(perception, image(2.03125)) is None and stats.pending == 1
     perception.joint_states([joint_state(2.015625, np.full(7, 0.25)), joint_state(2.0625)])
     processed = perception.released()
     assert processed is not None and processed.result.stamp == 2.03125 and stats.pending == 0
@@ -178,7 +187,8 @@ def test_joint_states_out_of_order_and_bad_ones_are_told_apart():
     level, text = log.lines[-1]
     assert level == 'warning' and 'out of order' in text and text.endswith('; ignored')
     perception.joint_states([joint_state(3.0, np.full(7, np.nan))])
-    assert log.lines[-1] == ('error', 'joint_states rejected: joint state positions contain NaN or inf')
+    assert log.lines[-1] == ('error',
+                             'joint_states rejected: joint state positions contain NaN or inf')
     perception.joint_states([joint_state(3.5)])
     assert log.lines[-1] == ('info', 'joint_states valid again (after 1 occurrence)')
 
@@ -188,11 +198,13 @@ def test_with_the_pose_from_tf_frames_wait_for_it_and_a_new_pose_is_told_once():
     perception, log, stats, infos = make(camera)
     perception.camera_info(info())
     assert feed(perception, image(1.0)) is None
-    assert stats.dropped == {'camera_pose': 1} and 'no transform base_link -> cam on tf yet' in log.lines[-1][1]
+    assert stats.dropped == {'camera_pose': 1} \
+        and 'no transform base_link -> cam on tf yet' in log.lines[-1][1]
     camera.tf_pose = (np.array([0.5, 0.0, 1.0]), np.array([0.0, 0.0, 0.0, 1.0]))
     assert feed(perception, image(2.0)) is not None
     assert feed(perception, image(3.0)) is not None
-    assert infos == ['camera pose from tf: cam in base_link at [0.5, 0.0, 1.0] m, quaternion [0.0, 0.0, 0.0, 1.0]']
+    assert infos == ['camera pose from tf: cam in base_link at [0.5, 0.0, 1.0] m, quaternion '
+                     '[0.0, 0.0, 0.0, 1.0]']
     np.testing.assert_allclose(perception.pipeline().extrinsics.translation, [0.5, 0.0, 1.0])
     assert log.lines[-1] == ('info', 'camera pose on tf found (after 1 occurrence)')
 
@@ -206,7 +218,8 @@ def test_a_fault_in_the_pipeline_drops_that_frame():
         raise IndexError('index 80 is out of bounds')
     pipeline.process = broken
     assert feed(perception, image(1.0)) is None
-    assert log.lines == [('error', 'depth image dropped: perception failed: IndexError: index 80 is out of bounds')]
+    assert log.lines == [
+        ('error', 'depth image dropped: perception failed: IndexError: index 80 is out of bounds')]
     assert stats.dropped == {'pipeline': 1}
 
 
@@ -223,8 +236,10 @@ def test_new_settings_rebuild_the_pipeline_and_forget_the_joint_states():
 def test_the_input_handling_and_its_bookkeeping_import_no_ros():
     import subprocess
     import sys
-    code = ('import sys; import mvee_avoidance.nodes.perception_input, mvee_avoidance.nodes.frame_report, '
-            'mvee_avoidance.core.perception.frame_sync; '
-            'print(sorted(m for m in sys.modules if m.split(".")[0] in {"rclpy", "sensor_msgs", "diagnostic_msgs"}))')
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout
+    code = ('import sys; import mvee_avoidance.nodes.perception_input, '
+            'mvee_avoidance.nodes.frame_report, mvee_avoidance.core.perception.frame_sync; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in {"rclpy", "sensor_msgs", '
+            '"diagnostic_msgs"}))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout
     assert out.strip() == '[]', out

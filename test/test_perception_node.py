@@ -47,7 +47,8 @@ Q_WRONG = Q_ARM + np.array([0.8, -0.4, 0.0, -0.6, 0.0, 0.0, 0.0])   # a pose far
 NODE_PERCEPTION = {'background_frames': 0}
 #: perception_node's default camera_frame (the simulator camera's frame_id).
 CAMERA_FRAME = 'camera_depth_optical_frame'
-DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE)
+DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                  reliability=ReliabilityPolicy.RELIABLE)
 
 
 #: Real sensor frames of people kept with the tests (README and licences there).
@@ -92,8 +93,10 @@ def scene() -> Scene:
         frames = []
         for _ in range(3):
             frame = world.render(0)
-            assert np.count_nonzero(frame.labels == LABEL_PERSON) > 5000, 'the person must be in view'
-            frames.append(Frame(frame.stamp, frame.depth_mm.copy(), frame.depth_m.copy(), world.joint_positions()))
+            assert np.count_nonzero(frame.labels == LABEL_PERSON) > 5000, \
+                'the person must be in view'
+            frames.append(Frame(frame.stamp, frame.depth_mm.copy(), frame.depth_m.copy(),
+                                world.joint_positions()))
             world.step(steps)
         k = camera.intrinsics
         return Scene(CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height),
@@ -105,23 +108,25 @@ def image_16uc1(depth_mm, seconds, frame_id=CAMERA_FRAME, padding=0) -> Image:
     """A 16UC1 Image; ``padding`` extra bytes at the end of every row (step > width * 2)."""
     height, width = depth_mm.shape
     rows = np.zeros((height, width * 2 + padding), dtype=np.uint8)
-    rows[:, :width * 2] = np.ascontiguousarray(depth_mm, dtype='<u2').view(np.uint8).reshape(height, width * 2)
-    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width, encoding='16UC1',
-                is_bigendian=0, step=width * 2 + padding)
+    rows[:, :width * 2] = np.ascontiguousarray(depth_mm, dtype='<u2').view(np.uint8).reshape(
+        height, width * 2)
+    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width,
+                encoding='16UC1', is_bigendian=0, step=width * 2 + padding)
     msg.data = rows.tobytes()
     return msg
 
 
 def image_32fc1(depth_m, seconds, frame_id=CAMERA_FRAME) -> Image:
     height, width = depth_m.shape
-    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width, encoding='32FC1',
-                is_bigendian=0, step=width * 4)
+    msg = Image(header=conversions.header(seconds, frame_id), height=height, width=width,
+                encoding='32FC1', is_bigendian=0, step=width * 4)
     msg.data = np.ascontiguousarray(depth_m, dtype='<f4').tobytes()
     return msg
 
 
 def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -> np.ndarray:
-    """What the core gets from a frame sent in ``encoding`` (REP 118), written out independently."""
+    """What the core gets from a frame sent in ``encoding`` (REP 118), written out
+    independently."""
     if encoding == '16UC1':
         depth = frame.depth_mm.astype(np.float32) * np.float32(1e-3)
         depth[frame.depth_mm == 0] = np.nan
@@ -142,16 +147,22 @@ class Rig(NodeRig):
     def __init__(self, context, image_qos=IMAGE_QOS, **params):
         super().__init__(context, 'perception_test_peer')
         self.image_pub = self.peer.create_publisher(Image, 'camera/depth/image_raw', image_qos)
-        self.info_pub = self.peer.create_publisher(CameraInfo, 'camera/depth/camera_info', SENSOR_QOS)
+        self.info_pub = self.peer.create_publisher(CameraInfo, 'camera/depth/camera_info',
+                                                   SENSOR_QOS)
         self.joint_pub = self.peer.create_publisher(JointState, 'joint_states', STATE_QOS)
         self.obstacles, self.distances = {}, {}
         self.peer.create_subscription(MarkerArray, 'mvee/obstacles', self._on_obstacles, DEEP)
-        self.peer.create_subscription(PointCloud2, 'mvee/segment_distances', self._on_distances, DEEP)
+        self.peer.create_subscription(PointCloud2, 'mvee/segment_distances', self._on_distances,
+                                      DEEP)
         self.attach(PerceptionNode(context=context, problem_logger=self.log,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
-        if params.get('image_reliability') != 'reliable' or image_qos.reliability == ReliabilityPolicy.RELIABLE:
-            pubs = [self.image_pub, self.info_pub, self.joint_pub, self.node._obstacle_pub, self.node._distance_pub]
-            assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), 10.0), \
+                                   parameter_overrides=[Parameter(k, value=v)
+                                                        for k, v in params.items()]))
+        if params.get('image_reliability') != 'reliable' \
+                or image_qos.reliability == ReliabilityPolicy.RELIABLE:
+            pubs = [self.image_pub, self.info_pub, self.joint_pub, self.node._obstacle_pub,
+                    self.node._distance_pub]
+            assert self.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs),
+                                   10.0), \
                 'the peer and perception_node did not match'
 
     def _on_obstacles(self, msg):
@@ -162,20 +173,23 @@ class Rig(NodeRig):
 
     def camera_info(self, intrinsics: CameraIntrinsics, seconds=0.0):
         self.info_pub.publish(conversions.camera_info_message(intrinsics, seconds, CAMERA_FRAME))
-        assert self.spin_until(lambda: self.node._intrinsics == intrinsics, 5.0), 'camera_info not taken'
+        assert self.spin_until(lambda: self.node._intrinsics == intrinsics, 5.0), \
+            'camera_info not taken'
 
     def joint_states(self, *stamped):
         """Publish (stamp, q) joint states and wait until the node holds them all."""
         held = len(self.node._history)
         for seconds, q in stamped:
-            self.joint_pub.publish(conversions.joint_state_message(JOINTS, q, np.zeros(7), seconds))
+            self.joint_pub.publish(
+                conversions.joint_state_message(JOINTS, q, np.zeros(7), seconds))
         assert self.spin_until(lambda: len(self.node._history) == held + len(stamped), 5.0)
 
     def image(self, msg: Image):
         """Publish an image and spin until the node's callback has run on it."""
         received = self.node.frames_received
         self.image_pub.publish(msg)
-        assert self.spin_until(lambda: self.node.frames_received > received, 5.0), 'image not received'
+        assert self.spin_until(lambda: self.node.frames_received > received, 5.0), \
+            'image not received'
 
     def processed(self, seconds: float) -> MarkerArray:
         """The obstacles published for the frame stamped ``seconds`` (waits for them)."""
@@ -198,8 +212,8 @@ def make_rig(ros_context):
 
 
 def scene_rig(make_rig, scene, **params):
-    values = dict(NODE_PERCEPTION, camera_position=scene.position, camera_orientation=scene.quaternion,
-                  image_reliability='reliable')
+    values = dict(NODE_PERCEPTION, camera_position=scene.position,
+                  camera_orientation=scene.quaternion, image_reliability='reliable')
     values.update(params)
     return make_rig(**values)
 
@@ -210,13 +224,17 @@ def scene_rig(make_rig, scene, **params):
 def assert_same_obstacles(msg: MarkerArray, result, seconds: float):
     parsed = conversions.marker_array_to_primitives(msg)
     assert parsed.errors == []
-    assert key_of(parsed.stamp) == key_of(seconds) and msg.markers[0].header.frame_id == 'base_link'
+    assert key_of(parsed.stamp) == key_of(seconds) \
+        and msg.markers[0].header.frame_id == 'base_link'
     got, expected = parsed.primitives, result.primitives
     np.testing.assert_array_equal(got.obstacle_id, expected.obstacle_id)
-    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_half_extents', 'box_rotation'):
-        np.testing.assert_allclose(getattr(got, name), getattr(expected, name), atol=1e-9, err_msg=name)
+    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_half_extents',
+                 'box_rotation'):
+        np.testing.assert_allclose(getattr(got, name), getattr(expected, name), atol=1e-9,
+                                   err_msg=name)
     velocity = {int(k): v for k, v in zip(result.obstacle_ids, result.velocities)}
-    np.testing.assert_allclose(parsed.velocity, [velocity[int(k)] for k in expected.obstacle_id], atol=1e-9)
+    np.testing.assert_allclose(parsed.velocity, [velocity[int(k)] for k in expected.obstacle_id],
+                               atol=1e-9)
 
 
 def expected_distances(q, primitives):
@@ -246,7 +264,8 @@ def test_obstacles_and_distances_equal_the_core_on_simulated_frames(make_rig, sc
         rig.image(msg)
         obstacles = rig.processed(t)
         result = core.process(reference_depth(frame, encoding, params), t, MODEL.skeleton(frame.q))
-        assert len(result.obstacle_ids) >= 1 and result.primitives.n_capsules >= 5, 'the person is found'
+        assert len(result.obstacle_ids) >= 1 and result.primitives.n_capsules >= 5, \
+            'the person is found'
         assert_same_obstacles(obstacles, result, t)
 
         key = key_of(t)
@@ -256,13 +275,15 @@ def test_obstacles_and_distances_equal_the_core_on_simulated_frames(make_rig, sc
         np.testing.assert_allclose(clearance, want_clearance, atol=1e-6)
         np.testing.assert_allclose(robot, want_robot, atol=1e-6)
         np.testing.assert_allclose(obstacle, want_obstacle, atol=1e-6)
-        assert np.all(np.isfinite(clearance)) and clearance.min() < 0.5, 'the person is near the arm'
+        assert np.all(np.isfinite(clearance)) and clearance.min() < 0.5, \
+            'the person is near the arm'
         # the check tells the poses apart: the arm as it was just before would be elsewhere
         assert np.max(np.abs(expected_distances(Q_WRONG, result.primitives)[0] - clearance)) > 0.01
     assert rig.log.lines == [] and rig.node.frames_processed == 3
 
 
-def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_processed(make_rig, scene):
+def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_processed(make_rig,
+                                                                                       scene):
     rig = scene_rig(make_rig, scene)
     good_frame = scene.frames[0]
     height, width = good_frame.depth_mm.shape
@@ -308,8 +329,8 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     good(30.1)
 
     # wrong encoding
-    rgb = Image(header=conversions.header(30.2, CAMERA_FRAME), height=height, width=width, encoding='rgb8',
-                is_bigendian=0, step=width * 3)
+    rgb = Image(header=conversions.header(30.2, CAMERA_FRAME), height=height, width=width,
+                encoding='rgb8', is_bigendian=0, step=width * 3)
     rgb.data = bytes(height * width * 3)
     bad(rgb, 'error', "unsupported depth encoding 'rgb8'", 'image')
     good(30.3)
@@ -318,7 +339,8 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     # step too short for the width
     short = image_16uc1(good_frame.depth_mm[:, :-1], 30.4)
     short.width = width
-    bad(short, 'error', f'step {2 * (width - 1)} is shorter than width*2 = {2 * width} bytes', 'image')
+    bad(short, 'error', f'step {2 * (width - 1)} is shorter than width*2 = {2 * width} bytes',
+        'image')
     good(30.5)
 
     # size differs from camera_info
@@ -338,14 +360,15 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     good(31.1)
 
     # out-of-order stamp (before the last processed frame)
-    bad(image_16uc1(good_frame.depth_mm, 31.05), 'warning', 'stamp 31.0500 s is not after the last processed '
+    bad(image_16uc1(good_frame.depth_mm, 31.05), 'warning',
+        'stamp 31.0500 s is not after the last processed '
         '31.1000 s', 'image_order', joint_state=False)
     good(31.2)
     cleared('image_order: resolved (after 1 occurrence)')
 
     # no joint state near the stamp for the self-filter (the latest is 0.8 s older)
-    bad(image_16uc1(good_frame.depth_mm, 32.0), 'error', 'no joint state for the self-filter near its stamp',
-        'self_filter', joint_state=False)
+    bad(image_16uc1(good_frame.depth_mm, 32.0), 'error',
+        'no joint state for the self-filter near its stamp', 'self_filter', joint_state=False)
     good(32.1)
     cleared('joint states for the self-filter available again')
 
@@ -353,8 +376,9 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
     assert sorted(rig.obstacles) == sorted(good_stamps) == sorted(rig.distances)
     assert rig.node.frames_processed == len(good_stamps) == 9
     errors = rig.log.problems()
-    assert len(errors) == 7, errors          # one line per kind of bad image (the start-up race logs none)
-    # every frame counted once: 9 processed, 9 dropped with their reason (none lost, none superseded)
+    assert len(errors) == 7, errors  # one line per kind of bad image (the start-up race logs none)
+    # every frame counted once: 9 processed, 9 dropped with their reason (none lost, none
+    # superseded)
     stats = rig.node.stats
     assert stats.dropped == {'no_camera_info': 2, 'image': 5, 'image_order': 1, 'self_filter': 1}
     assert stats.received == stats.processed + stats.dropped_total == 18
@@ -365,7 +389,8 @@ def test_bad_images_are_dropped_with_one_log_line_each_and_the_next_frame_is_pro
 
 
 def test_an_incompatible_image_qos_is_reported_once(make_rig):
-    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    best_effort = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.BEST_EFFORT)
     rig = make_rig(image_qos=best_effort, image_reliability='reliable')
     assert rig.spin_until(lambda: rig.node.problems.active('image_qos'), 10.0), rig.log.lines
     rig.spin_until(lambda: False, 0.2)
@@ -405,7 +430,8 @@ def test_frame_stats_counts_lost_frames_from_the_stamps():
     assert line.startswith('1 of 15 frames processed; 2 lost (gaps in the stamps at a 33.') and \
         line.endswith('3 superseded by a newer frame, 2 dropped (image 2), 1 waiting')
     values = stats.values()
-    assert values['frames lost'] == 2 and values['dropped: image'] == 2 and values['frames waiting'] == 1
+    assert values['frames lost'] == 2 and values['dropped: image'] == 2 \
+        and values['frames waiting'] == 1
     # a known camera rate is used as it is
     known = FrameStats(period=0.1)
     for t in (0.0, 0.3):
@@ -418,7 +444,8 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
     are superseded; frames that never arrived are lost (gaps in the stamps); the statistics
     line comes after a quiet spell and at shutdown, and /diagnostics carries the same counts."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20, reliability=ReliabilityPolicy.RELIABLE)
+    deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
+                      reliability=ReliabilityPolicy.RELIABLE)
     rig = scene_rig(make_rig, scene, image_qos=deep)
     log = RecordingLogger()
     rig.node.get_logger = lambda: log
@@ -434,7 +461,8 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
         rig.image_pub.publish(image_16uc1(frame.depth_mm, t, scene.frame_id))
     assert rig.image_pub.wait_for_all_acked(Duration(seconds=30))     # all five are in its queue
     rig.processed(stamps[-1])
-    assert rig.node.stats.received == 5 and rig.node.stats.processed == 1 and rig.node.stats.superseded == 4
+    assert rig.node.stats.received == 5 and rig.node.stats.processed == 1 \
+        and rig.node.stats.superseded == 4
     assert sorted(rig.obstacles) == [key_of(stamps[-1])]
     # two frames never sent (lost on the way, as far as the node can tell), then two more
     for k in (7, 8):
@@ -445,17 +473,20 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
     stats = rig.node.stats
     assert (stats.processed, stats.superseded, stats.lost, stats.sent) == (3, 4, 2, 9)
     # after a quiet spell: one statistics line and a WARN status with the counts
-    expected = '3 of 9 frames processed; 2 lost (gaps in the stamps at a 33.3 ms camera period), ' \
-               '4 superseded by a newer frame, 0 dropped'
-    assert rig.spin_until(lambda: any(text.startswith(expected) for _, text in log.lines), 30.0), log.lines
-    assert rig.spin_until(lambda: statuses and dict((kv.key, kv.value) for kv in statuses[-1].values)
+    expected = ('3 of 9 frames processed; 2 lost (gaps in the stamps at a 33.3 ms camera period), '
+                '4 superseded by a newer frame, 0 dropped')
+    assert rig.spin_until(lambda: any(text.startswith(expected) for _, text in log.lines), 30.0), \
+        log.lines
+    assert rig.spin_until(lambda: statuses and dict((kv.key, kv.value)
+                                                    for kv in statuses[-1].values)
                           .get('frames processed') == '3', 30.0)
     values = {kv.key: kv.value for kv in statuses[-1].values}
     assert values['frames sent (received + lost)'] == '9' and values['frames lost'] == '2'
     assert values['frames superseded'] == '4' and values['frames dropped'] == '0'
     assert values['last frame stamp (s)'] == f'{50.0 + 8 * period:.6f}'
     assert statuses[-1].hardware_id == scene.frame_id
-    assert any(st.level == DiagnosticStatus.WARN and 'not processed' in st.message for st in statuses)
+    assert any(st.level == DiagnosticStatus.WARN
+               and 'not processed' in st.message for st in statuses)
     # nothing new: no second line; at shutdown the totals once more
     lines = len(log.lines)
     rig.spin_until(lambda: False, 2.5)
@@ -468,8 +499,8 @@ def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, sce
 
 #: Camera frame = world frame (no extrinsics are known); the box keeps what lies in front of the
 #: camera within 3.5 m and drops what is more than 0.9 m below its optical axis (the floor).
-REAL_PERCEPTION = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
-                       track_max_gap=60.0)
+REAL_PERCEPTION = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5],
+                       workspace_max=[3.0, 0.9, 3.5], track_max_gap=60.0)
 #: pcl_five_people's intrinsics, from the README (fitted from the organised cloud).
 PCL_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
 
@@ -477,8 +508,10 @@ PCL_INTRINSICS = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=
 def real_frames():
     folder = REAL_DEPTH
     tue, pcl = folder / 'tue_people', folder / 'pcl_five_people'
-    if not (tue / 'camera_info.json').is_file() or not (pcl / 'five_people_depth_mm.png').is_file():
-        pytest.fail(f'the real depth frames are missing: expected {tue}/*.png with camera_info.json and '
+    if not (tue / 'camera_info.json').is_file() \
+            or not (pcl / 'five_people_depth_mm.png').is_file():
+        pytest.fail(f'the real depth frames are missing: expected {tue}/*.png with '
+                    'camera_info.json and '
                     f'{pcl}/five_people_depth_mm.png')
     info = json.loads((tue / 'camera_info.json').read_text())
     tue_intrinsics = CameraIntrinsics.from_matrix(info['K'], info['width'], info['height'])
@@ -499,7 +532,8 @@ def test_real_depth_frames_of_people_go_through_the_node(make_rig):
         t = 100.0 + k
         if intrinsics != core_intrinsics:      # a new camera: the node rebuilds its pipeline too
             rig.camera_info(intrinsics, t)
-            core, core_intrinsics = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params), intrinsics
+            core, core_intrinsics = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(),
+                                                       params), intrinsics
         rig.image(image_16uc1(raw, t))
         obstacles = rig.processed(t)
         frame = Frame(t, raw, None, None)
@@ -510,19 +544,23 @@ def test_real_depth_frames_of_people_go_through_the_node(make_rig):
         assert boxes.box_center.shape[0] == len(result.obstacle_ids) >= 1, path.name
         if 'tue_people' in str(path):
             # the man stands 1.6-2.1 m in front of the sensor, in the middle of the image
-            assert any(1.5 <= c[2] <= 2.3 and abs(c[0]) < 0.5 for c in boxes.box_center), boxes.box_center
+            assert any(1.5 <= c[2] <= 2.3 and abs(c[0]) < 0.5 for c in boxes.box_center), \
+                boxes.box_center
         else:
             extents = 2 * boxes.box_half_extents.max(axis=1)
-            people = np.count_nonzero((extents >= 1.0) & (extents <= 2.2) & (boxes.box_center[:, 2] < 2.9))
+            people = np.count_nonzero(
+                (extents >= 1.0) & (extents <= 2.2) & (boxes.box_center[:, 2] < 2.9))
             assert people >= 4, 'five people side by side (two touching at one depth may merge)'
     assert rig.log.problems() == [] and rig.node.frames_processed == len(frames)
-    assert rig.distances == {}, 'no segment distances without the self-filter (no arm in these scenes)'
+    assert rig.distances == {}, \
+        'no segment distances without the self-filter (no arm in these scenes)'
 
 
 # ------------------------------------------------------------------------------ start-up races
 
 @pytest.mark.parametrize('self_filter, missing', [(False, 'camera_info'), (True, 'joint_states')])
-def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_once(make_rig, self_filter, missing):
+def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_once(
+        make_rig, self_filter, missing):
     """Images before the first camera_info / joint state are an ordinary start-up race: no log
     line, the frames counted; only when the input is still missing after startup_wait_timeout
     one warning says what is missing."""
@@ -535,7 +573,8 @@ def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_on
     depth[15:45, 25:55] = 2000
     rig.image(image_16uc1(depth, 1.0))
     rig.image(image_16uc1(depth, 1.1))
-    text = 'no camera_info on camera/depth/camera_info' if missing == 'camera_info' else 'no joint_states'
+    text = 'no camera_info on camera/depth/camera_info' if missing == 'camera_info' \
+        else 'no joint_states'
     warned = lambda: [line for level, line in rig.log.lines if text in line]  # noqa: E731
     assert rig.spin_until(lambda: warned(), 15.0), rig.log.lines
     rig.image(image_16uc1(depth, 1.2))
@@ -550,10 +589,11 @@ def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_on
         assert rig.node.stats.dropped == {'self_filter': 3}
 
 
-# ------------------------------------------------------------------------------ frames and camera pose
+# -------------------------------------------------------------------------- frames and camera pose
 
 def test_a_standalone_node_defaults_to_the_simulators_camera(make_rig):
-    """One source: perception_node's default camera pose and frame are sim_node's default camera."""
+    """One source: perception_node's default camera pose and frame are sim_node's default
+    camera."""
     rig = make_rig(self_filter=False)
     camera = load_sim_config().cameras[0]          # what sim_node renders from
     with SimWorld(load_sim_config()) as world:     # and the camera the simulated world places
@@ -567,8 +607,10 @@ def test_a_standalone_node_defaults_to_the_simulators_camera(make_rig):
     np.testing.assert_allclose(s.extrinsics.translation, want.translation, atol=1e-6)
     assert s.camera_frame == camera.frame_id and s.world_frame == 'base_link'
     # and what `ros2 param get` shows
-    np.testing.assert_allclose(rig.node.get_parameter('camera_position').value, camera.position, atol=1e-6)
-    np.testing.assert_allclose(rig.node.get_parameter('camera_orientation').value, camera.quaternion, atol=1e-6)
+    np.testing.assert_allclose(rig.node.get_parameter('camera_position').value, camera.position,
+                               atol=1e-6)
+    np.testing.assert_allclose(rig.node.get_parameter('camera_orientation').value,
+                               camera.quaternion, atol=1e-6)
     assert rig.node.get_parameter('camera_frame').value == camera.frame_id
 
 
@@ -579,30 +621,37 @@ def test_camera_pose_as_a_static_transform_or_with_roll_pitch_yaw(make_rig):
     want = CameraExtrinsics.from_pose(position, quaternion)
     rpy = matrix_to_rpy(want.rotation)
     for pose in (position + quaternion.tolist(), position + rpy.tolist()):
-        rig = make_rig(self_filter=False, camera_pose=pose, camera_frame='cam_optical', world_frame='arm_base')
+        rig = make_rig(self_filter=False, camera_pose=pose, camera_frame='cam_optical',
+                       world_frame='arm_base')
         s = rig.node.settings
         np.testing.assert_allclose(s.extrinsics.rotation, want.rotation, atol=1e-9)
         np.testing.assert_allclose(s.extrinsics.translation, position, atol=1e-12)
-        np.testing.assert_allclose(s.camera_orientation, quaternion * np.sign(quaternion[3]), atol=1e-9)
+        np.testing.assert_allclose(s.camera_orientation, quaternion * np.sign(quaternion[3]),
+                                   atol=1e-9)
         assert s.camera_frame == 'cam_optical'
         rig.close()
 
 
 @pytest.mark.parametrize('params, text', [
-    ({'camera_pose': [1.0, 2.0, 1.0, 0.5, 0.5, 0.5, 0.9]}, "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.5, 0.5, 0.5, "
-                                                           "0.9] violates unit quaternion (norm 1 +- 0.01)"),
-    ({'camera_pose': [1.0, 2.0, 1.0, 0.0]}, "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.0] violates size 7"),
-    ({'camera_orientation': [0.0, 0.0, 0.0, 0.95]}, "parameter 'camera_orientation' = [0.0, 0.0, 0.0, 0.95] "
-                                                    "violates unit quaternion (norm 1 +- 0.01)"),
-    ({'camera_position': [1.0, 2.0]}, "parameter 'camera_position' = [1.0, 2.0] violates fixed_size<>: [3]"),
+    ({'camera_pose': [1.0, 2.0, 1.0, 0.5, 0.5, 0.5, 0.9]},
+     "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.5, 0.5, 0.5, 0.9] violates unit quaternion "
+     "(norm 1 +- 0.01)"),
+    ({'camera_pose': [1.0, 2.0, 1.0, 0.0]},
+     "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.0] violates size 7"),
+    ({'camera_orientation': [0.0, 0.0, 0.0, 0.95]},
+     "parameter 'camera_orientation' = [0.0, 0.0, 0.0, 0.95] "
+     "violates unit quaternion (norm 1 +- 0.01)"),
+    ({'camera_position': [1.0, 2.0]},
+     "parameter 'camera_position' = [1.0, 2.0] violates fixed_size<>: [3]"),
     ({'camera_pose': [1.0, 2.0, 1.0, 0.0, 0.0, 0.0], 'camera_position': [1.0, 2.0, 1.5]},
-     "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.0, 0.0, 0.0] violates not together with camera_position or "
-     "camera_orientation (camera_position given too)"),
+     "parameter 'camera_pose' = [1.0, 2.0, 1.0, 0.0, 0.0, 0.0] violates not together with "
+     "camera_position or camera_orientation (camera_position given too)"),
 ])
 def test_a_camera_pose_that_is_not_a_pose_is_refused_at_start_up(ros_context, params, text):
     from mvee_avoidance.ros.parameters import InvalidParameters
     with pytest.raises(InvalidParameters) as raised:
-        PerceptionNode(context=ros_context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        PerceptionNode(context=ros_context,
+                       parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
     assert str(raised.value).startswith(text) and '\n' not in str(raised.value), str(raised.value)
 
 
@@ -613,7 +662,8 @@ def test_images_from_another_frame_get_one_warning_and_are_processed(make_rig, s
         rig.image(image_16uc1(frame.depth_mm, frame.stamp, 'some_other_camera'))
         rig.processed(frame.stamp)
     warnings = [line for level, line in rig.log.lines if level == 'warning']
-    assert len(warnings) == 1 and "'some_other_camera'" in warnings[0] and CAMERA_FRAME in warnings[0], rig.log.lines
+    assert len(warnings) == 1 and "'some_other_camera'" in warnings[0] \
+        and CAMERA_FRAME in warnings[0], rig.log.lines
     assert rig.node.frames_processed == 2
     rig.image(image_16uc1(scene.frames[2].depth_mm, scene.frames[2].stamp, scene.frame_id))
     rig.processed(scene.frames[2].stamp)
@@ -643,7 +693,7 @@ def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, sce
     assert rig.node.frames_processed == 2
 
 
-# ------------------------------------------------------------------------------ camera pose from tf
+# ----------------------------------------------------------------------------- camera pose from tf
 
 class FakeTf2Ros:
     """What perception_node uses of tf2_ros (Buffer, TransformListener, the lookup exceptions),
@@ -701,12 +751,14 @@ def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, sce
     first, second = scene.frames[0], scene.frames[1]
     tf_rig.image(image_16uc1(first.depth_mm, first.stamp, scene.frame_id))
     assert tf_rig.spin_until(lambda: tf_rig.node.stats.dropped.get('camera_pose') == 1, 5.0)
-    dropped = [line for level, line in tf_rig.log.lines if 'no transform base_link -> ' + CAMERA_FRAME in line]
+    dropped = [line for level, line in tf_rig.log.lines
+               if 'no transform base_link -> ' + CAMERA_FRAME in line]
     assert len(dropped) == 1, tf_rig.log.lines
     fake.publish_static('base_link', CAMERA_FRAME, scene.position, scene.quaternion)
     tf_rig.image(image_16uc1(second.depth_mm, second.stamp, scene.frame_id))
     from_tf = conversions.marker_array_to_primitives(tf_rig.processed(second.stamp)).primitives
-    np.testing.assert_allclose(tf_rig.node._input.pipeline().extrinsics.translation, scene.position, atol=1e-9)
+    np.testing.assert_allclose(tf_rig.node._input.pipeline().extrinsics.translation,
+                               scene.position, atol=1e-9)
 
     monkeypatch.setattr('mvee_avoidance.nodes.perception_node.tf2_ros_module', lambda: None)
     for pose, same in ((scene.position, True), (elsewhere, False)):
@@ -720,13 +772,16 @@ def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, sce
         if same:
             np.testing.assert_allclose(from_tf.capsule_a, given.capsule_a, atol=1e-9)
         else:
-            assert len(given) != len(from_tf) or np.abs(given.capsule_a - from_tf.capsule_a).max() > 0.1
+            assert len(given) != len(from_tf) \
+                or np.abs(given.capsule_a - from_tf.capsule_a).max() > 0.1
         rig.close()
 
 
 def test_camera_pose_source_tf_without_tf2_ros_is_refused_at_start_up(ros_context):
     from mvee_avoidance.ros.parameters import InvalidParameters
     with pytest.raises(InvalidParameters) as raised:
-        PerceptionNode(context=ros_context, parameter_overrides=[Parameter('camera_pose_source', value='tf')])
+        PerceptionNode(context=ros_context,
+                       parameter_overrides=[Parameter('camera_pose_source', value='tf')])
     text = str(raised.value)
-    assert text.startswith("parameter 'camera_pose_source' = 'tf' violates") and 'tf2_ros' in text and '\n' not in text
+    assert text.startswith("parameter 'camera_pose_source' = 'tf' violates") \
+        and 'tf2_ros' in text and '\n' not in text

@@ -1,4 +1,5 @@
-"""core/perception/pipeline (the pipeline), core/perception/tracking, core/perception/joint_history,
+"""core/perception/pipeline (the pipeline), core/perception/tracking,
+core/perception/joint_history,
 the parameters, and the accuracy of the whole chain against the simulator's ground truth."""
 import math
 
@@ -40,7 +41,8 @@ def test_parameter_file_lists_every_parameter_with_unit_range_and_description():
         elif entry['type'] == 'double_array':
             assert 'fixed_size<>' in rules and 'element_bounds<>' in rules, name
         expected = entry['default_value']
-        assert defaults[name] == (list(map(float, expected)) if isinstance(expected, list) else expected)
+        assert defaults[name] == (list(map(float, expected)) if isinstance(expected, list)
+                                  else expected)
     assert [spec.name for spec in parameter_schema()] == list(entries)
 
 
@@ -52,7 +54,8 @@ def test_parameter_file_lists_every_parameter_with_unit_range_and_description():
     ('emit_bounding_boxes', 1, "'emit_bounding_boxes' = 1 violates type: bool"),
     ('workspace_min', [0.0, 0.0], r"'workspace_min' = \[0.0, 0.0\] violates fixed_size<>: \[3\]"),
     ('workspace_max', [1.0, 1.0, 1e9], "'workspace_max'.*violates element_bounds<>"),
-    ('radius_model', 'round', r"'radius_model' = 'round' violates one_of<>: \[\[silhouette, paper\]\]"),
+    ('radius_model', 'round',
+     r"'radius_model' = 'round' violates one_of<>: \[\[silhouette, paper\]\]"),
     ('velocity_smoothing', 1.5, "'velocity_smoothing'"),
     ('background_margin', 'a', "'background_margin' = 'a' violates type: double"),
     ('no_such_parameter', 1, 'unknown perception parameter'),
@@ -171,7 +174,8 @@ def test_tracker_ignores_out_of_order_and_resets_after_a_gap():
 # --- the pipeline on analytic scenes ------------------------------------------------------------
 
 def test_pipeline_primitives_cover_a_rendered_capsule_scene():
-    capsules = [((-0.6, -0.2, 2.2), (-0.5, 0.4, 2.3), 0.1), ((0.3, -0.3, 1.8), (0.6, 0.2, 1.9), 0.07)]
+    capsules = [((-0.6, -0.2, 2.2), (-0.5, 0.4, 2.3), 0.1),
+                ((0.3, -0.3, 1.8), (0.6, 0.2, 1.9), 0.07)]
     depth, hit = render_capsules(KINECT, IDENTITY, capsules)
     pipeline = PerceptionPipeline(KINECT, IDENTITY, synthetic_params())
     result = pipeline.process(depth, 5.0)
@@ -206,7 +210,8 @@ def test_pipeline_recovers_the_velocity_of_a_moving_capsule():
     a0, b0 = np.array([-0.5, -0.3, 2.0]), np.array([-0.4, 0.3, 2.1])
     for k in range(12):
         t = 10.0 + k / 30.0
-        depth, _ = render_capsules(KINECT, IDENTITY, [(a0 + velocity * (t - 10), b0 + velocity * (t - 10), 0.08)])
+        depth, _ = render_capsules(KINECT, IDENTITY,
+                                   [(a0 + velocity * (t - 10), b0 + velocity * (t - 10), 0.08)])
         result = pipeline.process(depth, t)
         assert result.obstacle_ids.tolist() == [0], 'one obstacle, one stable id'
     np.testing.assert_allclose(result.velocities[0], velocity, atol=0.04)
@@ -216,7 +221,8 @@ def test_pipeline_background_learning_and_relearning():
     wall = np.full((480, 640), 3.0, np.float32)
     params = synthetic_params(background_frames=3)
     pipeline = PerceptionPipeline(KINECT, IDENTITY, params)
-    scene, _ = render_capsules(KINECT, IDENTITY, [((0.0, -0.3, 2.0), (0.1, 0.3, 2.0), 0.08)], background=3.0)
+    scene, _ = render_capsules(KINECT, IDENTITY, [((0.0, -0.3, 2.0), (0.1, 0.3, 2.0), 0.08)],
+                               background=3.0)
     for stamp in (0.0, 0.1, 0.2):
         result = pipeline.process(wall, stamp)
     assert result.background_ready and len(result.obstacles) == 0
@@ -252,7 +258,8 @@ def sphere_overhang(model):
     """How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
     every sphere inside one of them), brute force."""
     capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
-    return float(np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
+    return float(
+        np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
 
 
 @pytest.fixture(scope='module')
@@ -263,8 +270,8 @@ def sim_run():
     from mvee_avoidance.core.geometry import segments_vs_primitives
     from mvee_avoidance.core.geometry.kinematics import ArmModel
     from mvee_avoidance.core.perception.segmentation import (PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE,
-                                                             PIXEL_NO_READING, PIXEL_OUTSIDE_WORKSPACE,
-                                                             PIXEL_ROBOT)
+                                                             PIXEL_NO_READING,
+                                                             PIXEL_OUTSIDE_WORKSPACE, PIXEL_ROBOT)
     from mvee_avoidance.sim.ground_truth import true_clearance
     from mvee_avoidance.sim.kinect import LABEL_PERSON, LABEL_ROBOT
     from mvee_avoidance.sim.world import SimWorld
@@ -272,7 +279,8 @@ def sim_run():
     model = ArmModel.from_urdf(default_urdf_path())
     empty = SimWorld(people=[])
     camera = empty.cameras[0]
-    intrinsics = CameraIntrinsics.from_matrix(camera.K, camera.intrinsics.width, camera.intrinsics.height)
+    intrinsics = CameraIntrinsics.from_matrix(camera.K, camera.intrinsics.width,
+                                              camera.intrinsics.height)
     extrinsics = CameraExtrinsics.from_pose(camera.position, camera.quaternion)
     params = PerceptionParameters.defaults()
     pipeline = PerceptionPipeline(intrinsics, extrinsics, params)
@@ -294,7 +302,8 @@ def sim_run():
         result = pipeline.process(frame.depth_m, frame.stamp, skeleton)
         capsules = result.capsules
         truth = true_clearance(world).minimum
-        perceived = (segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, capsules)
+        perceived = (segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                            capsules)
                      .minimum()[0].min() if len(capsules) else math.inf)
         codes = result.segmentation.codes
         reached = ~np.isin(codes, not_filtered)        # pixels the self-filter decided on
@@ -305,11 +314,14 @@ def sim_run():
                    person=person.sum(), person_removed=(codes[person] == PIXEL_ROBOT).sum(),
                    coverage=math.nan, capsules=[o.capsule_a.shape[0] for o in result.obstacles],
                    hidden=result.hidden_pixels,
-                   sphere_out=max([sphere_overhang(o) for o in result.obstacles], default=-math.inf))
+                   sphere_out=max([sphere_overhang(o) for o in result.obstacles],
+                                  default=-math.inf))
         visible = (frame.labels == LABEL_PERSON) & np.isfinite(frame.true_depth)
         if k % 3 == 0 and visible.sum() > 500 and len(capsules):
-            points = back_project(np.where(visible, frame.true_depth, np.nan), intrinsics, extrinsics)[visible]
-            distance = segments_vs_primitives(points, points, np.zeros(len(points)), capsules).minimum()[0]
+            points = back_project(np.where(visible, frame.true_depth, np.nan), intrinsics,
+                                  extrinsics)[visible]
+            distance = segments_vs_primitives(points, points, np.zeros(len(points)),
+                                              capsules).minimum()[0]
             row['coverage'] = float(np.mean(distance <= 0.01))
         rows.append(row)
         k += 1
@@ -320,7 +332,8 @@ def sim_run():
 def test_sim_primitives_cover_the_person(sim_run):
     near = [r['coverage'] for r in sim_run if np.isfinite(r['coverage']) and r['truth'] < 0.5]
     assert len(near) >= 20
-    print(f'coverage (capsules, 1 cm): min {min(near):.3f}, mean {np.mean(near):.3f} over {len(near)} frames')
+    print(f'coverage (capsules, 1 cm): min {min(near):.3f}, mean {np.mean(near):.3f} over '
+          f'{len(near)} frames')
     assert min(near) >= 0.95
 
 
@@ -330,7 +343,8 @@ def test_sim_self_filter_removes_robot_keeps_person(sim_run):
     assert robot > 10000 and person > 100000, 'the frames must show a moving arm and the person'
     robot_fraction = sum(r['robot_removed'] for r in sim_run) / robot
     person_fraction = sum(r['person_removed'] for r in sim_run) / person
-    print(f'self-filter: {robot_fraction:.4f} of robot pixels removed, {person_fraction:.4f} of person pixels')
+    print(f'self-filter: {robot_fraction:.4f} of robot pixels removed, {person_fraction:.4f} of '
+          'person pixels')
     assert robot_fraction >= 0.99 and person_fraction <= 0.01
 
 
@@ -342,7 +356,8 @@ def clearance_errors(sim_run, occluded=False):
 
 
 def test_sim_clearance_is_never_optimistic_where_the_arm_hides_the_person(sim_run):
-    """Where the arm hides part of the person, what is behind it is filled in (core/perception/segmentation):
+    """Where the arm hides part of the person, what is behind it is filled in
+    (core/perception/segmentation):
     conservative by construction, never optimistic."""
     errors = clearance_errors(sim_run, occluded=True)
     assert errors.size >= 20
@@ -355,15 +370,18 @@ def test_sim_clearance_is_close_and_never_optimistic(sim_run):
     within = np.mean(np.abs(errors) <= 0.03)
     print(f'clearance error (perceived - true, true < 0.5 m): mean {errors.mean():.4f}, '
           f'min {errors.min():.4f}, max {errors.max():.4f}, within 3 cm {within:.3f}')
-    assert errors.max() <= 0.01, 'perception must not see the person more than 1 cm farther than it is'
+    assert errors.max() <= 0.01, \
+        'perception must not see the person more than 1 cm farther than it is'
     assert np.mean(np.abs(errors)) <= 0.02
     assert within >= 0.85
-    assert np.all(np.abs(errors) <= 0.03), 'issue 4: within 3 cm whenever the true clearance is under 0.5 m'
+    assert np.all(np.abs(errors) <= 0.03), \
+        'issue 4: within 3 cm whenever the true clearance is under 0.5 m'
 
 
 def test_sim_capsules_hold_every_lifted_sphere_and_are_few(sim_run):
     counts = [c for r in sim_run for c in r['capsules']]
-    print(f'capsules per obstacle: median {np.median(counts):.0f}, max {max(counts)}; worst sphere '
+    print(f'capsules per obstacle: median {np.median(counts):.0f}, max {max(counts)}; worst '
+          'sphere '
           f'overhang {max(r["sphere_out"] for r in sim_run):.2e} m')
     assert all(r['sphere_out'] <= 1e-9 for r in sim_run), 'every lifted sphere inside a capsule'
     assert max(counts) <= 30, 'issue "Real time": one person is a few tens of capsules at most'
@@ -384,7 +402,8 @@ def test_an_obstacle_filling_the_whole_view_gives_finite_primitives_that_cover_i
     for array in (primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius):
         assert np.all(np.isfinite(array))
     assert primitives.capsule_radius.max() < 100.0
-    surface = back_project(depth, intrinsics)[height // 4:3 * height // 4, width // 4:3 * width // 4]
+    surface = back_project(depth,
+                           intrinsics)[height // 4:3 * height // 4, width // 4:3 * width // 4]
     surface = surface.reshape(-1, 3)
     caps = list(zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius))
     # round capsules for a flat wall: within 2 cm of it, and as near as it is

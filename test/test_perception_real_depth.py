@@ -48,7 +48,8 @@ def coverage(depth, mask, intrinsics, model, tolerance=0.01, with_box=False):
     inside = distance_to_capsules(points, capsules) <= tolerance
     if with_box:
         box = model.box
-        inside |= np.all(np.abs((points - box.center) @ box.rotation) <= box.half_extents + tolerance, axis=1)
+        inside |= np.all(np.abs((points - box.center) @ box.rotation) <= box.half_extents
+                         + tolerance, axis=1)
     return float(np.mean(inside))
 
 
@@ -56,7 +57,8 @@ def sphere_overhang(model):
     """How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
     each inside one of them), brute force."""
     capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
-    return float(np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
+    return float(
+        np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
 
 
 def test_tue_frames_find_the_man_in_the_centre(real_depth):
@@ -74,7 +76,8 @@ def test_tue_frames_find_the_man_in_the_centre(real_depth):
         result = pipeline.process(depth, 3600.0 * hours + 60.0 * minutes + seconds)
         assert len(result.primitives) > 0 and np.all(np.isfinite(result.primitives.capsule_a))
         man = [i for i, c in enumerate(result.centroids) if 1.6 <= c[2] <= 2.1 and abs(c[0]) < 0.4]
-        assert len(man) == 1, f'{path.name}: one obstacle at the man\'s place, got {result.centroids}'
+        assert len(man) == 1, \
+            f'{path.name}: one obstacle at the man\'s place, got {result.centroids}'
         i = man[0]
         mask = result.segmentation.mask(i)
         assert mask[200:280, 300:340].mean() > 0.5, 'the man is in the centre of the image'

@@ -2,7 +2,8 @@
 (``--joint-positions``) on a bag without joint states, no robot in view (``--no-robot``), the
 summary's account of every frame, and bad arguments -> one line and exit code 2.
 
-The scenes are exact ray casts of capsules (mvee_avoidance/testing/scenes.py): the arm's own capsules at a known
+The scenes are exact ray casts of capsules (mvee_avoidance/testing/scenes.py): the arm's own
+capsules at a known
 pose plus a person. The distances written are checked against dense brute-force sampling from
 the arm at that pose, the primitives against PerceptionPipeline run directly on the same
 frames. No DDS.
@@ -62,7 +63,8 @@ def _frames(with_arm: bool):
         if not capsules:   # an empty view: a wall behind the workspace, so the frame has readings
             capsules = [((-2.5, -3.0, 0.5), (-2.5, 3.0, 0.5), 1.0)]
         depth, _ = render_capsules(INTRINSICS, extrinsics, capsules)
-        mm = np.where(np.isfinite(depth), np.round(np.nan_to_num(depth) * 1000.0), 0).astype(np.uint16)
+        mm = np.where(np.isfinite(depth), np.round(np.nan_to_num(depth) * 1000.0),
+                      0).astype(np.uint16)
         frames.append((stamp, mm))
     return frames
 
@@ -80,7 +82,8 @@ def _write_bag(path, frames, joint_states=False, extra=()):
         for stamp, mm in frames:
             ns = int(round(stamp * 1e9))
             if joint_states:
-                writer.write(JOINTS, conversions.joint_state_message(MODEL.joint_names, Q_FIXED, seconds=stamp), ns)
+                writer.write(JOINTS, conversions.joint_state_message(MODEL.joint_names, Q_FIXED,
+                                                                     seconds=stamp), ns)
             writer.write(INFO, conversions.camera_info_message(INTRINSICS, stamp, FRAME), ns)
             writer.write(IMAGE, _image(mm, stamp), ns + 1)
         for topic, msg, ns in extra:
@@ -90,8 +93,10 @@ def _write_bag(path, frames, joint_states=False, extra=()):
 
 def _direct(frames, q):
     """PerceptionPipeline run directly on the frames with the arm at q: [PerceptionResult]."""
-    params = PerceptionParameters.defaults().replace(background_frames=2, emit_bounding_boxes=False)
-    pipeline = PerceptionPipeline(INTRINSICS, _extrinsics(), params, arm=MODEL if q is not None else None)
+    params = PerceptionParameters.defaults().replace(background_frames=2,
+                                                     emit_bounding_boxes=False)
+    pipeline = PerceptionPipeline(INTRINSICS, _extrinsics(), params,
+                                  arm=MODEL if q is not None else None)
     skeleton = MODEL.skeleton(q) if q is not None else None
     results = []
     for stamp, mm in frames:
@@ -111,7 +116,8 @@ def _brute_clearance(q, primitives, samples=4001):
     out = np.full(len(skeleton.radius), np.inf)
     for i, (a, b, r) in enumerate(zip(skeleton.start, skeleton.end, skeleton.radius)):
         points = a + s * (b - a)
-        for ca, cb, cr in zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius):
+        for ca, cb, cr in zip(primitives.capsule_a, primitives.capsule_b,
+                              primitives.capsule_radius):
             axis = cb - ca
             u = np.clip(((points - ca) @ axis) / max(axis @ axis, 1e-300), 0.0, 1.0)[:, None]
             out[i] = min(out[i], np.min(np.linalg.norm(points - (ca + u * axis), axis=1)) - cr - r)
@@ -162,15 +168,18 @@ def test_a_bag_without_joint_states_with_a_fixed_pose_gives_the_distances_from_t
     for (ns, msg), result in zip(sorted(distances.items()), direct):
         clearance, robot, obstacle = conversions.segment_distances_to_arrays(msg)
         parsed = conversions.marker_array_to_primitives(outputs['/mvee/obstacles'][ns]).primitives
-        np.testing.assert_allclose(parsed.capsule_a, result.primitives.capsule_a, atol=1e-9, rtol=0)
-        np.testing.assert_allclose(parsed.capsule_radius, result.primitives.capsule_radius, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(parsed.capsule_a, result.primitives.capsule_a, atol=1e-9,
+                                   rtol=0)
+        np.testing.assert_allclose(parsed.capsule_radius, result.primitives.capsule_radius,
+                                   atol=1e-9, rtol=0)
         if not len(result.primitives):
             assert np.all(np.isinf(clearance))
             continue
         brute = _brute_clearance(Q_FIXED, result.primitives)
         np.testing.assert_allclose(clearance, brute, atol=1e-3, rtol=0)
         assert clearance.min() > 0.0
-        zero_pose_differs += np.max(np.abs(_brute_clearance(np.zeros(7), result.primitives) - clearance)) > 0.1
+        zero_pose_differs += np.max(
+            np.abs(_brute_clearance(np.zeros(7), result.primitives) - clearance)) > 0.1
     assert zero_pose_differs == 4
     assert summary_min(printed) < 0.12
 
@@ -178,21 +187,23 @@ def test_a_bag_without_joint_states_with_a_fixed_pose_gives_the_distances_from_t
 def test_the_camera_pose_in_either_form_places_the_obstacles_as_position_and_orientation_do(
         arm_frames, params_file, tmp_path, capsys):
     """--camera-pose x y z qx qy qz qw and x y z roll pitch yaw (perception_node's camera_pose)
-    give the obstacles --camera-position/--camera-orientation give; a camera 0.3 m aside is used too."""
+    give the obstacles --camera-position/--camera-orientation give; a camera 0.3 m aside is used
+    too."""
     from mvee_avoidance.core.geometry.transforms import matrix_to_rpy, quaternion_to_matrix
     bag = _write_bag(tmp_path / 'bag', arm_frames)
     position, orientation = pb.simulator_camera_pose()
     rpy = matrix_to_rpy(quaternion_to_matrix(orientation)).tolist()
     shifted = [position[0] + 0.3, *position[1:]]
-    ways = {'apart': ['--camera-position', *map(str, position), '--camera-orientation', *map(str, orientation)],
+    ways = {'apart': ['--camera-position', *map(str, position), '--camera-orientation',
+                      *map(str, orientation)],
             'seven': ['--camera-pose', *map(str, position), *map(str, orientation)],
             'six': ['--camera-pose', *map(str, position), *map(str, rpy)],
             'shifted': ['--camera-pose', *map(str, shifted), *map(str, orientation)]}
     capsules = {}
     for name, arguments in ways.items():
         out = tmp_path / name
-        assert pb.main([str(bag), str(out), '--params', str(params_file), '--joint-positions', *map(str, Q_FIXED),
-                        *arguments]) == 0
+        assert pb.main([str(bag), str(out), '--params', str(params_file), '--joint-positions',
+                        *map(str, Q_FIXED), *arguments]) == 0
         obstacles = _outputs(out)['/mvee/obstacles']
         capsules[name] = [conversions.marker_array_to_primitives(obstacles[k]).primitives.capsule_a
                           for k in sorted(obstacles)]
@@ -216,8 +227,10 @@ def test_without_joint_states_or_a_pose_every_frame_is_a_counted_skip_naming_the
                              pb.load_settings(params_file))
     assert summary.frames_read == 6 and summary.frames_processed == 0
     assert summary.skipped == {'self_filter': 6}
-    assert '--joint-positions gives a fixed one, --no-robot processes without' in summary.problems['self_filter']
-    assert any(line.startswith('  self_filter x6 (frames skipped: no joint state near the image stamp)')
+    assert '--joint-positions gives a fixed one, --no-robot processes without' \
+        in summary.problems['self_filter']
+    assert any(line.startswith('  self_filter x6 (frames skipped: no joint state near the image '
+                               'stamp)')
                for line in summary.lines())
 
 
@@ -226,10 +239,12 @@ def test_a_fixed_pose_is_used_instead_of_the_bags_joint_states(arm_frames, param
     other = [(JOINTS, conversions.joint_state_message(MODEL.joint_names, np.zeros(7), seconds=t),
               int(round(t * 1e9)) - 1000) for t in STAMPS]
     bag = _write_bag(tmp_path / 'bag', arm_frames, extra=other)
-    summary = pb.process_bag(bag, tmp_path / 'out', pb.load_settings(params_file, joint_positions=Q_FIXED))
+    summary = pb.process_bag(bag, tmp_path / 'out',
+                             pb.load_settings(params_file, joint_positions=Q_FIXED))
     assert summary.frames_processed == 6 and summary.joint_states_unused == 6
     assert '  6 joint states in the bag not used (the arm pose is fixed)' in summary.lines()
-    expected = min(_brute_clearance(Q_FIXED, r.primitives).min() for r in _direct(arm_frames, Q_FIXED)
+    expected = min(_brute_clearance(Q_FIXED, r.primitives).min()
+                   for r in _direct(arm_frames, Q_FIXED)
                    if r.background_ready)
     assert summary.min_clearance == pytest.approx(expected, abs=1e-3)
 
@@ -253,12 +268,14 @@ def test_no_robot_processes_every_frame_and_reports_no_distances(params_file, tm
     assert [len(r.obstacle_ids) for r in direct] == [0, 0, 1, 1, 1, 1]
     for (ns, msg), result in zip(sorted(outputs['/mvee/obstacles'].items()), direct):
         parsed = conversions.marker_array_to_primitives(msg).primitives
-        np.testing.assert_allclose(parsed.capsule_b, result.primitives.capsule_b, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(parsed.capsule_b, result.primitives.capsule_b, atol=1e-9,
+                                   rtol=0)
 
 
 # ----------------------------------------------------------------------------- bad input
 
-def test_bad_frames_are_counted_skips_by_cause_and_every_frame_is_accounted_for(arm_frames, params_file,
+def test_bad_frames_are_counted_skips_by_cause_and_every_frame_is_accounted_for(arm_frames,
+                                                                                params_file,
                                                                                 tmp_path):
     stamp, mm = arm_frames[0]
     unset = conversions.camera_info_message(INTRINSICS, 2.4, FRAME)
@@ -269,7 +286,8 @@ def test_bad_frames_are_counted_skips_by_cause_and_every_frame_is_accounted_for(
            (IMAGE, _image(mm, 1.05), 2_300_000_000),              # older than the last processed
            (INFO, unset, 2_400_000_000)]
     bag = _write_bag(tmp_path / 'bag', arm_frames, extra=bad)
-    summary = pb.process_bag(bag, tmp_path / 'out', pb.load_settings(params_file, joint_positions=Q_FIXED))
+    summary = pb.process_bag(bag, tmp_path / 'out',
+                             pb.load_settings(params_file, joint_positions=Q_FIXED))
     assert summary.frames_read == 10 and summary.frames_processed == 6
     assert summary.skipped == {'image': 3, 'image_order': 1, 'camera_info': 1}
     assert summary.frames_read == summary.frames_processed + summary.frames_skipped
@@ -280,33 +298,40 @@ def test_bad_frames_are_counted_skips_by_cause_and_every_frame_is_accounted_for(
     assert any('no valid depth reading' in c for c in causes)
     lines = summary.lines()
     assert '10 depth frames read, 6 processed (1 learning the background), 4 skipped' in lines
-    assert any(line.startswith('  image x3 (frames skipped: bad image: size, encoding or no valid reading)')
+    assert any(line.startswith('  image x3 (frames skipped: bad image: size, encoding or no valid '
+                               'reading)')
                for line in lines)
-    assert any(line.startswith('  camera_info x1 (messages ignored: camera info rejected)') for line in lines)
+    assert any(line.startswith('  camera_info x1 (messages ignored: camera info rejected)')
+               for line in lines)
 
 
 BAD_ARGUMENTS = [
     (['--joint-positions', '0', '0', '0', '0', '0', '0'],
-     'joint positions: 7 values needed, one per joint of mvee_arm (joint1 joint2 joint3 joint4 joint5 joint6 '
-     'joint7), got 6'),
+     'joint positions: 7 values needed, one per joint of mvee_arm (joint1 joint2 joint3 joint4 '
+     'joint5 joint6 joint7), got 6'),
     (['--joint-positions', '0', '0', '0', 'nan', '0', '0', '0'],
      "argument --joint-positions: 'nan' is not a finite number (see --help)"),
-    (['--joint-positions', '0', '0', '0', 'x', '0', '0', '0'], "argument --joint-positions: 'x' is not a number"),
+    (['--joint-positions', '0', '0', '0', 'x', '0', '0', '0'],
+     "argument --joint-positions: 'x' is not a number"),
     (['--joint-positions', '0', '0', '0', '3.0', '0', '0', '0'],
      'joint positions: joint4 = 3 rad is outside its limits [-2.094, 2.094]'),
     (['--joint-positions', *['0'] * 7, '--no-robot'],
      'argument --no-robot: not allowed with argument --joint-positions (see --help)'),
-    (['--camera-position', '1', 'inf', '1'], "argument --camera-position: 'inf' is not a finite number"),
+    (['--camera-position', '1', 'inf', '1'],
+     "argument --camera-position: 'inf' is not a finite number"),
     (['--camera-orientation', '0', '0', '0', '0'], 'quaternion'),
     (['--camera-pose', '1', '2', '3', '0', '0'], '--camera-pose: '),
     (['--camera-pose', '1', '2', '3', '0', '0', '0', '2'], 'quaternion'),
     (['--camera-pose', *['0'] * 6, '--camera-position', '1', '1', '1'],
      'argument --camera-position: not allowed with argument --camera-pose'),
-    (['--camera-pose', *['0'] * 6, '--camera-orientation', '0', '0', '0', '1'], '--camera-pose replaces'),
-    (['--image-topic', INFO], f'bag topic {INFO} is sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image'),
+    (['--camera-pose', *['0'] * 6, '--camera-orientation', '0', '0', '0', '1'],
+     '--camera-pose replaces'),
+    (['--image-topic', INFO],
+     f'bag topic {INFO} is sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image'),
     (['--image-topic', 'camera/color/image_raw'],
      f"has no camera/color/image_raw topic (its sensor_msgs/msg/Image topics: ['{IMAGE}']"),
-    (['--joint-topic', IMAGE], f'bag topic {IMAGE} is sensor_msgs/msg/Image, not sensor_msgs/msg/JointState'),
+    (['--joint-topic', IMAGE],
+     f'bag topic {IMAGE} is sensor_msgs/msg/Image, not sensor_msgs/msg/JointState'),
     (['--no-such-option'], 'unrecognized arguments: --no-such-option'),
 ]
 
@@ -316,7 +341,8 @@ def one_frame_bag(arm_frames, tmp_path_factory):
     return _write_bag(tmp_path_factory.mktemp('one') / 'bag', arm_frames[:1])
 
 
-@pytest.mark.parametrize('arguments, message', BAD_ARGUMENTS, ids=[str(k) for k in range(len(BAD_ARGUMENTS))])
+@pytest.mark.parametrize('arguments, message', BAD_ARGUMENTS,
+                         ids=[str(k) for k in range(len(BAD_ARGUMENTS))])
 def test_bad_arguments_exit_2_with_one_line(arguments, message, one_frame_bag, tmp_path, capsys):
     out = tmp_path / 'out'
     try:
@@ -326,25 +352,32 @@ def test_bad_arguments_exit_2_with_one_line(arguments, message, one_frame_bag, t
     captured = capsys.readouterr()
     assert code == 2 and captured.out == ''
     lines = captured.err.splitlines()
-    assert len(lines) == 1 and lines[0].startswith('mvee_process_bag: ') and message in lines[0], lines
+    assert len(lines) == 1 and lines[0].startswith('mvee_process_bag: ') and message in lines[0], \
+        lines
     assert not out.exists()
 
 
-def test_a_pose_with_no_robot_in_the_params_file_and_a_missing_bag_exit_2_with_one_line(tmp_path, capsys):
+def test_a_pose_with_no_robot_in_the_params_file_and_a_missing_bag_exit_2_with_one_line(tmp_path,
+                                                                                        capsys):
     params = tmp_path / 'params.yaml'
     params.write_text('perception_node:\n  ros__parameters:\n    self_filter: false\n')
     assert pb.main([str(tmp_path / 'missing'), str(tmp_path / 'out'), '--params', str(params),
                     '--joint-positions', *['0'] * 7]) == 2
-    assert capsys.readouterr().err == ('mvee_process_bag: a fixed arm pose (--joint-positions) and no robot in '
-                                       'view (--no-robot, or self_filter: false) exclude each other\n')
+    assert capsys.readouterr().err == ('mvee_process_bag: a fixed arm pose (--joint-positions) '
+                                       'and no robot in '
+                                       'view (--no-robot, or self_filter: false) exclude each '
+                                       'other\n')
     assert pb.main([str(tmp_path / 'missing'), str(tmp_path / 'out')]) == 2
     assert capsys.readouterr().err == f'mvee_process_bag: no bag at {tmp_path / "missing"}\n'
 
 
 def test_the_executable_reports_a_bad_argument_in_one_line_without_a_traceback(tmp_path):
-    done = subprocess.run([str(Path(sys.executable).parent / 'mvee_process_bag'), str(tmp_path / 'bag'),
+    done = subprocess.run([str(Path(sys.executable).parent / 'mvee_process_bag'),
+                           str(tmp_path / 'bag'),
                            str(tmp_path / 'out'), '--joint-positions', '0', '1'],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and done.stdout == ''
-    assert done.stderr.splitlines() == ['mvee_process_bag: joint positions: 7 values needed, one per joint of '
-                                        'mvee_arm (joint1 joint2 joint3 joint4 joint5 joint6 joint7), got 2']
+    assert done.stderr.splitlines() == ['mvee_process_bag: joint positions: 7 values needed, one '
+                                        'per joint of '
+                                        'mvee_arm (joint1 joint2 joint3 joint4 joint5 joint6 '
+                                        'joint7), got 2']

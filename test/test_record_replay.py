@@ -40,7 +40,8 @@ from mvee_avoidance.tools.replay import BagPlayer
 from mvee_avoidance.testing.recording import RecordingLogger
 
 IMAGE, INFO, JOINTS = 'camera/depth/image_raw', 'camera/depth/camera_info', 'joint_states'
-DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE)
 JOINT_NAMES = [f'joint{i}' for i in range(1, 8)]
 
 
@@ -76,10 +77,13 @@ def _small_frames(n=6, t0=5.0, dt=0.1, seed=0):
     for i in range(n):
         t = t0 + i * dt
         q = rng.uniform(-1.0, 1.0, 7)
-        records.append((JOINTS, conversions.joint_state_message(JOINT_NAMES, q, rng.normal(size=7), t)))
+        records.append(
+            (JOINTS, conversions.joint_state_message(JOINT_NAMES, q, rng.normal(size=7), t)))
         records.append((INFO, conversions.camera_info_message(intrinsics, t, 'cam')))
-        records.append((IMAGE, conversions.array_to_depth_image(rng.uniform(0.6, 4.0, (12, 16)), '16UC1', t, 'cam')))
-    return [(topic, msg, int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9))) for topic, msg in records]
+        records.append((IMAGE, conversions.array_to_depth_image(rng.uniform(0.6, 4.0, (12, 16)),
+                                                                '16UC1', t, 'cam')))
+    return [(topic, msg, int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9)))
+            for topic, msg in records]
 
 
 def _write_bag(path, records):
@@ -106,8 +110,10 @@ class SimRecording:
         """(topic, kind, stamp s, payload) in log order; the joint state at a frame's stamp and
         the camera info come before the image."""
         events = [(t, 0, JOINTS, (q, qd)) for t, q, qd in self.joints]
-        events += [(t, 1, INFO, None) for t, _ in self.frames] + [(t, 2, IMAGE, mm) for t, mm in self.frames]
-        return [(topic, stamp, payload) for stamp, _, topic, payload in sorted(events, key=lambda e: (e[0], e[1]))]
+        events += [(t, 1, INFO, None) for t, _ in self.frames] + [(t, 2, IMAGE, mm)
+                                                                  for t, mm in self.frames]
+        return [(topic, stamp, payload)
+                for stamp, _, topic, payload in sorted(events, key=lambda e: (e[0], e[1]))]
 
 
 def _simulate(move_arm: bool) -> SimRecording:
@@ -122,10 +128,12 @@ def _simulate(move_arm: bool) -> SimRecording:
         camera = world.cameras[0]
         k = camera.intrinsics
         intrinsics = CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height)
-        extrinsics = CameraExtrinsics.from_pose(np.asarray(camera.position), np.asarray(camera.quaternion))
+        extrinsics = CameraExtrinsics.from_pose(np.asarray(camera.position),
+                                                np.asarray(camera.quaternion))
         if move_arm:
             world.command_positions([0.6, 0.5, 0.0, -0.9, 0.3, 0.6, 0.0])
-            state = lambda: (world.sim_time, world.joint_positions(), world.joint_velocities())  # noqa: E731
+            state = lambda: (world.sim_time, world.joint_positions(),  # noqa: E731
+                             world.joint_velocities())
             joints = []
         else:   # the arm holds still: every joint state the same, whichever one is the nearest;
             # a few before the first image so a live subscriber has one when it comes
@@ -146,7 +154,8 @@ def _simulate(move_arm: bool) -> SimRecording:
                     world.add_person(people_from_config(config.scenario, config.world.floor_z)[0])
             joints.append(state())
             frames.append((world.sim_time, world.render(0).depth_mm.copy()))
-        return SimRecording(intrinsics, extrinsics, frames, joints, list(world.joint_names), camera.frame_id)
+        return SimRecording(intrinsics, extrinsics, frames, joints, list(world.joint_names),
+                            camera.frame_id)
     finally:
         world.close()
 
@@ -173,7 +182,8 @@ def _simulate_stream(n_frames: int, start_time: float = 23.0) -> SimRecording:
             if (i + 1) % steps == 0:
                 frames.append((world.sim_time, world.render(0).depth_mm.copy()))
         return SimRecording(CameraIntrinsics(k.fx, k.fy, k.cx, k.cy, k.width, k.height),
-                            CameraExtrinsics.from_pose(np.asarray(camera.position), np.asarray(camera.quaternion)),
+                            CameraExtrinsics.from_pose(np.asarray(camera.position),
+                                                       np.asarray(camera.quaternion)),
                             frames, joints, list(world.joint_names), camera.frame_id)
 
 
@@ -189,12 +199,16 @@ def _write_sim_bag(path, rec: SimRecording):
         for topic, stamp, payload in rec.records():
             ns = int(round(stamp * 1e9))
             if topic == JOINTS:
-                writer.write(topic, conversions.joint_state_message(rec.joint_names, *payload, seconds=stamp), ns)
+                writer.write(topic, conversions.joint_state_message(rec.joint_names, *payload,
+                                                                    seconds=stamp), ns)
             elif topic == INFO:
-                writer.write(topic, conversions.camera_info_message(rec.intrinsics, stamp, rec.frame_id), ns)
+                writer.write(topic, conversions.camera_info_message(rec.intrinsics, stamp,
+                                                                    rec.frame_id), ns)
             else:
-                image = Image(header=conversions.header(stamp, rec.frame_id), height=payload.shape[0],
-                              width=payload.shape[1], encoding='16UC1', is_bigendian=0, step=payload.shape[1] * 2)
+                image = Image(header=conversions.header(stamp, rec.frame_id),
+                              height=payload.shape[0],
+                              width=payload.shape[1], encoding='16UC1', is_bigendian=0,
+                              step=payload.shape[1] * 2)
                 image.data = payload.astype('<u2').tobytes()
                 writer.write(topic, image, ns)
     return path
@@ -222,7 +236,8 @@ def _direct(rec: SimRecording, params=None):
 
 
 def _outputs(path):
-    """{stamp s: (primitives, clearance (S,), robot (S, 3), obstacle (S, 3))} of a processed bag."""
+    """{stamp s: (primitives, clearance (S,), robot (S, 3), obstacle (S, 3))} of a processed
+    bag."""
     obstacles, distances = {}, {}
     for m in read_bag(path):
         if m.topic.lstrip('/') == 'mvee/obstacles':
@@ -237,8 +252,10 @@ def _outputs(path):
 
 def _assert_same_primitives(a, b, atol=1e-9):
     np.testing.assert_array_equal(a.obstacle_id, b.obstacle_id)
-    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_rotation', 'box_half_extents'):
-        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=atol, rtol=0, err_msg=name)
+    for name in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center', 'box_rotation',
+                 'box_half_extents'):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=atol, rtol=0,
+                                   err_msg=name)
 
 
 def _process(bag, out, **settings):
@@ -255,11 +272,13 @@ def _brute_clearance(skeleton, primitives, samples=801):
     s = np.linspace(0.0, 1.0, samples)[:, None]
     n_capsules = primitives.capsule_a.shape[0]
     margins = getattr(primitives, 'box_margin', None)
-    margins = np.full(primitives.box_center.shape[0], np.inf) if margins is None else np.asarray(margins)
+    margins = np.full(primitives.box_center.shape[0], np.inf) if margins is None \
+        else np.asarray(margins)
     for i, (a, b, r) in enumerate(zip(skeleton.start, skeleton.end, skeleton.radius)):
         points = a + s * (b - a)
         capsule = np.full(n_capsules, np.inf)
-        for k, (ca, cb, cr) in enumerate(zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius)):
+        for k, (ca, cb, cr) in enumerate(
+                zip(primitives.capsule_a, primitives.capsule_b, primitives.capsule_radius)):
             axis = cb - ca
             u = np.clip(((points - ca) @ axis) / max(axis @ axis, 1e-300), 0.0, 1.0)[:, None]
             capsule[k] = np.min(np.linalg.norm(points - (ca + u * axis), axis=1)) - cr - r
@@ -268,7 +287,8 @@ def _brute_clearance(skeleton, primitives, samples=801):
                                             primitives.box_half_extents)):
             local = (points - c) @ rot
             box = np.min(np.linalg.norm(local - np.clip(local, -h, h), axis=1)) - r
-            own = capsule[primitives.obstacle_id[:n_capsules] == primitives.obstacle_id[n_capsules + j]]
+            own = capsule[primitives.obstacle_id[:n_capsules] == primitives.obstacle_id[n_capsules
+                                                                                        + j]]
             if np.isfinite(margins[j]) and own.size:
                 box = max(box, own.min() - margins[j])
             out[i] = min(out[i], box)
@@ -293,7 +313,8 @@ def test_recorder_writes_every_message_with_header_stamps(ros_context, spin, tmp
     executor = _executor(ros_context, recorder, source)
     try:
         assert spin(executor, lambda: '/chatter' in recorder.subscriptions_by_topic
-                    and all(p.get_subscription_count() >= 1 for p in pubs.values()), 10.0), 'no discovery'
+                    and all(p.get_subscription_count() >= 1 for p in pubs.values()), 10.0), \
+                        'no discovery'
         unstamped = conversions.joint_state_message(JOINT_NAMES, np.arange(7.0), seconds=0.0)
         before = recorder.get_clock().now().nanoseconds
         for topic, msg, _ in records:
@@ -301,7 +322,8 @@ def test_recorder_writes_every_message_with_header_stamps(ros_context, spin, tmp
             executor.spin_once(timeout_sec=0.0)
         pubs[JOINTS].publish(unstamped)
         pubs['chatter'].publish(String(data='hello'))
-        assert spin(executor, lambda: recorder.total == len(records) + 2, 10.0), recorder.count_line()
+        assert spin(executor, lambda: recorder.total == len(records) + 2, 10.0), \
+            recorder.count_line()
         after = recorder.get_clock().now().nanoseconds
         line = recorder.count_line()
     finally:
@@ -331,8 +353,8 @@ def test_record_command_line_records_until_its_duration(ros_context, spin, tmp_p
     bag = tmp_path / 'cli_bag'
     # --duration counts from the recorder's start; discovery alone can take a few seconds on a
     # loaded machine (a missed first announcement is repeated seconds later), so it is generous
-    process = subprocess.Popen([sys.executable, '-m', 'mvee_avoidance.tools.record', '-o', str(bag),
-                                '--topics', JOINTS, '--duration', '10'],
+    process = subprocess.Popen([sys.executable, '-m', 'mvee_avoidance.tools.record', '-o',
+                                str(bag), '--topics', JOINTS, '--duration', '10'],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     source = Node('cli_source', context=ros_context)
     publisher = source.create_publisher(JointState, JOINTS, STATE_QOS)
@@ -363,7 +385,8 @@ def test_record_command_line_records_until_its_duration(ros_context, spin, tmp_p
 
 # ----------------------------------------------------------------------------- (b) replay
 
-def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_context, spin, tmp_path):
+def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_context, spin,
+                                                                          tmp_path):
     records = _small_frames(n=6, dt=0.1)
     bag = _write_bag(tmp_path / 'bag', records)
     rate = 2.0
@@ -373,7 +396,8 @@ def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_co
     clocks = []
     sink.create_subscription(ClockMsg, '/clock', lambda m: clocks.append(
         m.clock.sec * 1_000_000_000 + m.clock.nanosec), DEEP_RELIABLE)
-    follower = Node('follower', context=ros_context, parameter_overrides=[Parameter('use_sim_time', value=True)])
+    follower = Node('follower', context=ros_context,
+                    parameter_overrides=[Parameter('use_sim_time', value=True)])
     executor = _executor(ros_context, player, sink, follower)
     last = records[-1][2]
     try:
@@ -386,7 +410,8 @@ def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_co
             node.destroy_node()
         executor.shutdown()
     for topic in (IMAGE, INFO, JOINTS):
-        assert sink.received[topic] == [msg for t, msg, _ in records if t == topic]   # original stamps
+        # original stamps
+        assert sink.received[topic] == [msg for t, msg, _ in records if t == topic]
     assert [(t, s) for t, s, _ in player.log] == [(t, s) for t, _, s in records]   # log order
     span = (records[-1][2] - records[0][2]) * 1e-9
     offsets = np.array([(s - records[0][2]) * 1e-9 / rate for _, s, _ in player.log])
@@ -400,7 +425,8 @@ def test_replay_publishes_every_message_in_order_with_its_stamp_and_clock(ros_co
 def test_replay_as_fast_as_possible_and_in_a_loop(ros_context, spin, tmp_path):
     records = _small_frames(n=4, dt=2.0)          # 6 s of recording
     bag = _write_bag(tmp_path / 'bag', records)
-    player = BagPlayer(bag, rate=0.0, loop=True, wait_for_subscribers=1, keep_log=True, context=ros_context)
+    player = BagPlayer(bag, rate=0.0, loop=True, wait_for_subscribers=1, keep_log=True,
+                       context=ros_context)
     sink = Sink({IMAGE: Image, INFO: CameraInfo, JOINTS: JointState}, ros_context)
     executor = _executor(ros_context, player, sink)
     try:
@@ -439,7 +465,8 @@ def test_replay_rejects_bad_bags_and_topics(ros_context, tmp_path):
         text = writer.add_connection('text', Str.__msgtype__, typestore=store)
         writer.write(thing, 1, store.serialize_cdr(Thing(value=1.0), Thing.__msgtype__))
         writer.write(text, 2, store.serialize_cdr(Str(data='x'), Str.__msgtype__))
-    with pytest.raises(ValueError, match="cannot replay thing: message type 'no_such_pkg/msg/Thing' is not importable"):
+    with pytest.raises(ValueError, match="cannot replay thing: message type "
+                                         "'no_such_pkg/msg/Thing' is not importable"):
         BagPlayer(tmp_path / 'custom', context=ros_context)
     player = BagPlayer(tmp_path / 'custom', topics=['/text'], context=ros_context)
     assert player.topics == ['text'] and player.total == 1
@@ -467,13 +494,17 @@ def test_process_bag_equals_the_pipeline_run_directly(sim_recording, processed):
     np.testing.assert_allclose(sorted(outputs), [t for t, _ in sim_recording.frames], atol=1e-9)
     assert summary.frames_learning == sum(not r.background_ready for r, _ in direct) == 9
     with_person = 0
-    for (stamp, (parsed, clearance, robot, obstacle)), (result, skeleton) in zip(outputs.items(), direct):
+    for (stamp, (parsed, clearance, robot, obstacle)), (result, skeleton) in zip(outputs.items(),
+                                                                                 direct):
         assert parsed.stamp == pytest.approx(result.stamp, abs=1e-9)
         _assert_same_primitives(parsed.primitives, result.primitives)
-        expected = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
-                                          result.primitives).minimum()[0] if len(result.primitives) \
-            else np.full(len(skeleton.radius), np.inf)
-        np.testing.assert_allclose(clearance, expected, rtol=1e-6, atol=1e-6)   # float32 in the cloud
+        if len(result.primitives):
+            expected = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                              result.primitives).minimum()[0]
+        else:
+            expected = np.full(len(skeleton.radius), np.inf)
+        # float32 in the cloud
+        np.testing.assert_allclose(clearance, expected, rtol=1e-6, atol=1e-6)
         if len(result.primitives):
             with_person += 1
             brute = _brute_clearance(skeleton, result.primitives)
@@ -484,7 +515,8 @@ def test_process_bag_equals_the_pipeline_run_directly(sim_recording, processed):
     assert with_person == 7          # the person is seen in every frame after the background
     finite = [np.min(c) for _, c, _, _ in outputs.values() if np.isfinite(np.min(c))]
     assert summary.min_clearance == pytest.approx(min(finite), abs=1e-6)
-    assert summary.obstacles_per_frame == [len(r.obstacle_ids) for r, _ in direct if r.background_ready]
+    assert summary.obstacles_per_frame == [len(r.obstacle_ids)
+                                           for r, _ in direct if r.background_ready]
     assert summary.written == {'/mvee/obstacles': 17, '/mvee/segment_distances': 17}
 
 
@@ -499,10 +531,12 @@ def test_processing_a_bag_twice_gives_identical_output(sim_bag, processed, tmp_p
 
 
 def _write_with_rosbags(path, rec: SimRecording):
-    """The recording written with rosbags' own writer and serialiser (not the package's BagWriter)."""
+    """The recording written with rosbags' own writer and serialiser (not the package's
+    BagWriter)."""
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
-    Img, Info, Joint = T['sensor_msgs/msg/Image'], T['sensor_msgs/msg/CameraInfo'], T['sensor_msgs/msg/JointState']
+    Img, Info, Joint = (T['sensor_msgs/msg/Image'], T['sensor_msgs/msg/CameraInfo'],
+                        T['sensor_msgs/msg/JointState'])
     Header, Time = T['std_msgs/msg/Header'], T['builtin_interfaces/msg/Time']
     Roi = T['sensor_msgs/msg/RegionOfInterest']
 
@@ -516,22 +550,29 @@ def _write_with_rosbags(path, rec: SimRecording):
                        for topic, cls in ((IMAGE, Img), (INFO, Info), (JOINTS, Joint))}
         for topic, stamp, payload in rec.records():
             if topic == JOINTS:
-                msg = Joint(header=header(stamp), name=list(rec.joint_names), position=np.asarray(payload[0]),
+                msg = Joint(header=header(stamp), name=list(rec.joint_names),
+                            position=np.asarray(payload[0]),
                             velocity=np.asarray(payload[1]), effort=np.zeros(0))
             elif topic == INFO:
-                msg = Info(header=header(stamp), height=rec.intrinsics.height, width=rec.intrinsics.width,
-                           distortion_model='plumb_bob', d=np.zeros(5), k=k.ravel(), r=np.eye(3).ravel(),
+                msg = Info(header=header(stamp), height=rec.intrinsics.height,
+                           width=rec.intrinsics.width,
+                           distortion_model='plumb_bob', d=np.zeros(5), k=k.ravel(),
+                           r=np.eye(3).ravel(),
                            p=np.hstack([k, np.zeros((3, 1))]).ravel(), binning_x=0, binning_y=0,
                            roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
             else:
-                msg = Img(header=header(stamp), height=payload.shape[0], width=payload.shape[1], encoding='16UC1',
-                          is_bigendian=0, step=payload.shape[1] * 2, data=payload.astype('<u2').view(np.uint8).ravel())
-            writer.write(connections[topic], int(round(stamp * 1e9)), store.serialize_cdr(msg, msg.__msgtype__))
+                msg = Img(header=header(stamp), height=payload.shape[0], width=payload.shape[1],
+                          encoding='16UC1',
+                          is_bigendian=0, step=payload.shape[1] * 2,
+                          data=payload.astype('<u2').view(np.uint8).ravel())
+            writer.write(connections[topic], int(round(stamp * 1e9)),
+                         store.serialize_cdr(msg, msg.__msgtype__))
     return path
 
 
 def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, processed, tmp_path):
-    summary, outputs = _process(_write_with_rosbags(tmp_path / 'rosbags', sim_recording), tmp_path / 'out')
+    summary, outputs = _process(_write_with_rosbags(tmp_path / 'rosbags', sim_recording),
+                                tmp_path / 'out')
     assert summary.frames_processed == processed[0].frames_processed == 17
     assert list(outputs) == list(processed[1])
     for a, b in zip(processed[1].values(), outputs.values()):
@@ -539,19 +580,21 @@ def test_a_bag_written_by_rosbags_itself_is_processed_alike(sim_recording, proce
         np.testing.assert_array_equal(a[1], b[1])
 
 
-def test_command_line_with_a_ros_params_file_and_a_camera_pose(sim_recording, sim_bag, tmp_path, capsys):
+def test_command_line_with_a_ros_params_file_and_a_camera_pose(sim_recording, sim_bag, tmp_path,
+                                                               capsys):
     position, orientation = pb.simulator_camera_pose()
     params = tmp_path / 'params.yaml'
     params.write_text('sim_node:\n  ros__parameters:\n    real_time_factor: 1.0\n'
-                      'perception_node:\n  ros__parameters:\n    use_sim_time: true\n    background_frames: 0\n'
+                      'perception_node:\n  ros__parameters:\n    use_sim_time: true\n    '
+                      'background_frames: 0\n'
                       '    min_component_area: 150\n    camera_position: [9.0, 9.0, 9.0]\n')
     out = tmp_path / 'out'
-    assert pb.main([str(sim_bag), str(out), '--params', str(params), '--camera-position', *map(str, position),
-                    '--camera-orientation', *map(str, orientation)]) == 0
+    assert pb.main([str(sim_bag), str(out), '--params', str(params), '--camera-position',
+                    *map(str, position), '--camera-orientation', *map(str, orientation)]) == 0
     printed = capsys.readouterr().out
     assert '17 depth frames read, 17 processed (0 learning the background), 0 skipped' in printed
-    direct = _direct(sim_recording, PerceptionParameters.defaults().replace(background_frames=0,
-                                                                            min_component_area=150))
+    direct = _direct(sim_recording, PerceptionParameters.defaults().replace(
+        background_frames=0, min_component_area=150))
     outputs = _outputs(out)
     for (parsed, *_), (result, _) in zip(outputs.values(), direct):
         _assert_same_primitives(parsed.primitives, result.primitives)
@@ -573,24 +616,31 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
     offline = _process(bag, tmp_path / 'offline', params_path=tmp_path / 'params.yaml')[1]
     position, orientation = pb.simulator_camera_pose()
     perception = PerceptionNode(context=ros_context, parameter_overrides=[
-        Parameter('camera_position', value=position), Parameter('camera_orientation', value=orientation),
-        Parameter('image_reliability', value='reliable'), Parameter('joint_state_tolerance', value=1.0)])
+        Parameter('camera_position', value=position),
+        Parameter('camera_orientation', value=orientation),
+        Parameter('image_reliability', value='reliable'),
+        Parameter('joint_state_tolerance', value=1.0)])
     player = BagPlayer(bag, rate=1.0, wait_for_subscribers=1, context=ros_context)
-    sink = Sink({'mvee/obstacles': MarkerArray, 'mvee/segment_distances': PointCloud2}, ros_context)
+    sink = Sink({'mvee/obstacles': MarkerArray, 'mvee/segment_distances': PointCloud2},
+                ros_context)
     executor = _executor(ros_context, perception, player, sink)
     try:
-        assert spin(executor, lambda: all(p.get_subscription_count() >= 1 for p in player.pubs.values())
+        assert spin(executor,
+                    lambda: all(p.get_subscription_count() >= 1 for p in player.pubs.values())
                     and sink.count_publishers('mvee/obstacles') >= 1, 30.0), 'no discovery'
-        assert spin(executor, lambda: player.done and len(sink.received['mvee/obstacles']) == len(rec.frames),
-                    120.0), f'perception: {perception.statistics_line()}; replay: {player.flow_line()}'
-        assert spin(executor, lambda: len(sink.received['mvee/segment_distances']) == len(rec.frames), 30.0)
+        assert spin(executor, lambda: player.done
+                    and len(sink.received['mvee/obstacles']) == len(rec.frames), 120.0), \
+            f'perception: {perception.statistics_line()}; replay: {player.flow_line()}'
+        assert spin(executor,
+                    lambda: len(sink.received['mvee/segment_distances']) == len(rec.frames), 30.0)
     finally:
         for node in (perception, player, sink):
             node.destroy_node()
         executor.shutdown()
     live = [conversions.marker_array_to_primitives(m) for m in sink.received['mvee/obstacles']]
     assert [p.stamp for p in live] == pytest.approx(list(offline), abs=1e-9)
-    for parsed, (off, clearance, _, _), cloud in zip(live, offline.values(), sink.received['mvee/segment_distances']):
+    for parsed, (off, clearance, _, _), cloud in zip(live, offline.values(),
+                                                     sink.received['mvee/segment_distances']):
         _assert_same_primitives(parsed.primitives, off.primitives, atol=0.0)
         np.testing.assert_array_equal(conversions.segment_distances_to_arrays(cloud)[0], clearance)
     assert sum(len(p.primitives) > 0 for p in live) == 7
@@ -609,8 +659,10 @@ def _replay_live(ros_context, spin, bag, n_frames, **player_options):
         Parameter('camera_orientation', value=orientation)])
     log = RecordingLogger()
     perception.get_logger = lambda: log
-    player = BagPlayer(bag, publish_clock=True, wait_for_subscribers=1, context=ros_context, **player_options)
-    sink = Sink({'mvee/obstacle_primitives': PointCloud2, '/diagnostics': DiagnosticArray}, ros_context)
+    player = BagPlayer(bag, publish_clock=True, wait_for_subscribers=1, context=ros_context,
+                       **player_options)
+    sink = Sink({'mvee/obstacle_primitives': PointCloud2, '/diagnostics': DiagnosticArray},
+                ros_context)
     executor = _executor(ros_context, perception, player, sink)
     stats = perception.stats
     outputs = lambda: {m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec  # noqa: E731
@@ -623,7 +675,8 @@ def _replay_live(ros_context, spin, bag, n_frames, **player_options):
                     return {kv.key: kv.value for kv in status.values}
         return {}
     try:
-        assert spin(executor, lambda: player.done, 180.0), f'{player.published} of {player.total} published'
+        assert spin(executor, lambda: player.done, 180.0), \
+            f'{player.published} of {player.total} published'
         # settled: every frame the node took is accounted for, its outputs and a status are in
         assert spin(executor, lambda: stats.pending == 0 and len(outputs()) == stats.processed
                     and diagnostics().get('frames received') == str(stats.received)
@@ -639,48 +692,57 @@ def _replay_live(ros_context, spin, bag, n_frames, **player_options):
     return outputs(), stats, values, final, player
 
 
-def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ros_context, spin, stream_bag):
+def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ros_context, spin,
+                                                                              stream_bag):
     """The README's command on a 30 Hz 640x480 bag written by rosbags itself: every frame is
     processed (>= 99 %), the player holding a frame while perception is still at the last one,
     and the node's log line and /diagnostics say so."""
     rec, bag = stream_bag
     n = len(rec.frames)
-    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=1.0, output_timeout=30.0)
+    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=1.0,
+                                                         output_timeout=30.0)
     stamps = {int(round(t * 1e9)) for t, _ in rec.frames}
     assert len(outputs) >= 0.99 * n and outputs <= stamps, f'{len(outputs)} of {n}'
     assert player.images_published == n and player.output_timeouts == 0
     # what was not processed is exactly what the node counted as not processed
-    assert n - len(outputs) == stats.not_processed == stats.lost + stats.superseded + stats.dropped_total
+    assert n - len(outputs) == stats.not_processed \
+        == stats.lost + stats.superseded + stats.dropped_total
     assert stats.sent == stats.received == n and stats.processed == len(outputs)
     assert values['frames sent (received + lost)'] == str(n)
     assert values['frames processed'] == str(len(outputs))
     assert values['camera period (ms)'] == '33.33'
-    assert len(final) == 1 and final[0].startswith(f'at shutdown: {len(outputs)} of {n} frames processed; ')
+    assert len(final) == 1 \
+        and final[0].startswith(f'at shutdown: {len(outputs)} of {n} frames processed; ')
 
 
-def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_by_frame(ros_context, spin,
-                                                                                        stream_bag):
+def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_by_frame(
+        ros_context, spin, stream_bag):
     """At 4x the recorded speed without flow control (120 frames/s, the player, perception and
     the sink sharing one thread) perception skips frames; every frame it did not process is in
     its counts: superseded by a newer one, lost before it arrived (gaps in the stamps) or
     dropped for a reason, and the log line and /diagnostics give the same numbers."""
     rec, bag = stream_bag
     n = len(rec.frames)
-    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=4.0, output_topic=None)
+    outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=4.0,
+                                                         output_topic=None)
     assert player.images_published == n and player.holds == 0
     assert len(outputs) < n, 'perception kept up with 120 frames/s: make this test harder'
     # frames lost after the last one that arrived leave no gap in the stamps: only the player
     # knows them (on a loaded machine the last 13 of 60 never arrived)
     tail = sum(1 for stamp, _ in rec.frames if stamp > stats.last_stamp + 1e-6)
     assert stats.sent + tail == n, f'{stats.summary()}'     # every frame seen or counted as lost
-    assert n - tail - len(outputs) == stats.not_processed == stats.lost + stats.superseded + stats.dropped_total
+    assert n - tail - len(outputs) == stats.not_processed \
+        == stats.lost + stats.superseded + stats.dropped_total
     assert stats.received == stats.processed + stats.superseded + stats.dropped_total
     assert values['frames processed'] == str(len(outputs))
-    assert values['frames lost'] == str(stats.lost) and values['frames superseded'] == str(stats.superseded)
+    assert values['frames lost'] == str(stats.lost) \
+        and values['frames superseded'] == str(stats.superseded)
     assert values['frames dropped'] == str(stats.dropped_total)
-    assert len(final) == 1 and final[0].startswith(f'at shutdown: {len(outputs)} of {n - tail} frames processed; '
+    assert len(final) == 1 and final[0].startswith(f'at shutdown: {len(outputs)} of {n - tail} '
+                                                   'frames processed; '
                                                    f'{stats.lost} lost ')
-    assert f'{stats.superseded} superseded by a newer frame, {stats.dropped_total} dropped' in final[0]
+    assert (f'{stats.superseded} superseded by a newer frame, {stats.dropped_total} dropped'
+            in final[0])
 
 
 class Responder(Node):
@@ -690,23 +752,29 @@ class Responder(Node):
     def __init__(self, context):
         super().__init__('responder', context=context)
         self.images = []
-        self.create_subscription(Image, IMAGE, lambda m: self.images.append(m.header.stamp), DEEP_RELIABLE)
+        self.create_subscription(Image, IMAGE, lambda m: self.images.append(m.header.stamp),
+                                 DEEP_RELIABLE)
         self.output = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
 
     def answer(self, stamp):
-        self.output.publish(PointCloud2(header=conversions.header(conversions.stamp_to_seconds(stamp), 'base_link')))
+        self.output.publish(PointCloud2(
+            header=conversions.header(conversions.stamp_to_seconds(stamp), 'base_link')))
 
 
 @pytest.mark.parametrize('rate', [0.0, 1.0])
-def test_replay_publishes_the_next_image_after_the_output_of_the_last(ros_context, spin, tmp_path, rate):
+def test_replay_publishes_the_next_image_after_the_output_of_the_last(ros_context, spin, tmp_path,
+                                                                      rate):
     records = _small_frames(n=4, dt=0.05)
     bag = _write_bag(tmp_path / 'bag', records)
-    player = BagPlayer(bag, rate=rate, wait_for_subscribers=1, output_timeout=0.5, context=ros_context)
+    player = BagPlayer(bag, rate=rate, wait_for_subscribers=1, output_timeout=0.5,
+                       context=ros_context)
     responder = Responder(ros_context)
     sink = Sink({INFO: CameraInfo, JOINTS: JointState}, ros_context)
     executor = _executor(ros_context, player, responder, sink)
     try:
-        assert spin(executor, lambda: player.image_topics and player._output_sub.get_publisher_count() == 1, 30.0)
+        assert spin(executor,
+                    lambda: player.image_topics and player._output_sub.get_publisher_count() == 1,
+                    30.0)
         assert spin(executor, lambda: len(responder.images) == 1, 30.0)
         # no output yet: the second image is held, the messages before it are not
         spin(executor, lambda: False, 0.3)
@@ -734,7 +802,8 @@ def test_process_bag_bad_inputs_are_errors_or_counted_skips(tmp_path):
     settings = pb.load_settings()
     with pytest.raises(ValueError, match='no bag at'):
         pb.process_bag(tmp_path / 'missing', tmp_path / 'o1', settings)
-    joints_only = _write_bag(tmp_path / 'joints_only', [r for r in _small_frames(n=2) if r[0] == JOINTS])
+    joints_only = _write_bag(tmp_path / 'joints_only',
+                             [r for r in _small_frames(n=2) if r[0] == JOINTS])
     with pytest.raises(ValueError, match='has no camera/depth/image_raw topic'):
         pb.process_bag(joints_only, tmp_path / 'o2', settings)
     records = _small_frames(n=6)
@@ -746,15 +815,19 @@ def test_process_bag_bad_inputs_are_errors_or_counted_skips(tmp_path):
     late = [r for r in records[9:]]
     bad_size = conversions.array_to_depth_image(np.ones((5, 5)), '16UC1', 5.65, 'cam')
     old = conversions.array_to_depth_image(np.ones((12, 16)), '16UC1', 5.0, 'cam')
-    wrong_names = conversions.joint_state_message([f'j{i}' for i in range(7)], np.zeros(7), seconds=6.0)
+    wrong_names = conversions.joint_state_message([f'j{i}' for i in range(7)], np.zeros(7),
+                                                  seconds=6.0)
     last = conversions.array_to_depth_image(np.ones((12, 16)), '16UC1', 6.0, 'cam')
-    blind = conversions.array_to_depth_image(np.zeros((12, 16)), '16UC1', 5.6, 'cam')   # no reading at all
-    extra = [(IMAGE, bad_size, 5_650_000_000), (IMAGE, old, 5_660_000_000), (IMAGE, blind, 5_670_000_000),
+    # no reading at all
+    blind = conversions.array_to_depth_image(np.zeros((12, 16)), '16UC1', 5.6, 'cam')
+    extra = [(IMAGE, bad_size, 5_650_000_000), (IMAGE, old, 5_660_000_000),
+             (IMAGE, blind, 5_670_000_000),
              (JOINTS, wrong_names, 6_000_000_000), (IMAGE, last, 6_500_000_000)]
-    summary = pb.process_bag(_write_bag(tmp_path / 'bad', early + late + extra), tmp_path / 'o3', settings)
+    summary = pb.process_bag(_write_bag(tmp_path / 'bad', early + late + extra), tmp_path / 'o3',
+                             settings)
     assert summary.frames_read == 3 + 3 + 4
-    assert summary.skipped == {'no_camera_info': 3, 'image': 2, 'image_order': 1, 'joint_states': 1,
-                               'self_filter': 1}
+    assert summary.skipped == {'no_camera_info': 3, 'image': 2, 'image_order': 1,
+                               'joint_states': 1, 'self_filter': 1}
     assert summary.frames_processed == 3
     assert 'no camera_info' in summary.problems['no_camera_info']
     assert 'image is 5x5 but camera_info says 16x12' in summary.problems['image']

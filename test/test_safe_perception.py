@@ -1,6 +1,7 @@
 """The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
 
-Every test builds an exact scene with the analytic capsule renderer (mvee_avoidance/testing/scenes.py),
+Every test builds an exact scene with the analytic capsule renderer
+(mvee_avoidance/testing/scenes.py),
 reproduces what the package did before (the old parameters, or the mechanism switched off) and
 checks the new behaviour against an independent reference: brute-force distances to the true
 capsules, or the scene's geometry in closed form.
@@ -12,13 +13,15 @@ import pytest
 from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.geometry import PrimitiveSet, segment_box, segment_capsule, segments_vs_primitives
+from mvee_avoidance.core.geometry import (PrimitiveSet, segment_box, segment_capsule,
+                                          segments_vs_primitives)
 from mvee_avoidance.core.geometry.kinematics import ArmModel
-from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.perception.occlusion import (robot_occlusion_depth, robot_samples,
+                                                      shadow_capsules)
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone, ObstacleSegmenter,
-                                                         classify_pixels)
+from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone,
+                                                         ObstacleSegmenter, classify_pixels)
 from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -42,11 +45,12 @@ def test_a_hand_next_to_a_link_keeps_its_pixels():
     view = (EYE - np.array([0.0, 0.0, 0.6])) / np.linalg.norm(EYE - [0.0, 0.0, 0.6])
     beside = np.cross(view, [0.0, 0.0, 1.0])
     beside /= np.linalg.norm(beside)
-    hand_center = np.array([0.0, 0.0, 0.6]) + beside * (0.06 + 0.03 + 0.04)       # 3 cm gap, sideways
+    hand_center = np.array([0.0, 0.0, 0.6]) + beside * (0.06 + 0.03 + 0.04)  # 3 cm gap, sideways
     hand = (tuple(hand_center), tuple(hand_center), 0.04)
     depth, hit = render_capsules(KINECT, CAMERA, [link, hand], background=WALL)
     rng = np.random.default_rng(1)
-    noisy = np.where(hit == 0, depth + rng.normal(scale=0.01, size=depth.shape), depth).astype(np.float32)
+    noisy = np.where(hit == 0, depth + rng.normal(scale=0.01, size=depth.shape),
+                     depth).astype(np.float32)
     robot = (np.array([link[0]]), np.array([link[1]]), np.array([link[2]]))
     args = (KINECT, CAMERA, 0.5, 4.5, [-3, -3, -1], [3, 3, 3.0])
     old = classify_pixels(noisy, *args, None, 0.05, robot, 0.05)[0]
@@ -136,7 +140,7 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     arm_segments = (np.array([arm[0]]), np.array([arm[1]]), np.array([arm[2]]))
     hidden = np.array([0.3, 0.05, 0.5]) + np.outer(np.linspace(0, 1, 30), [0.0, 0.25, 0.0])
     hidden_visible = True
-    for point in hidden:                                       # the forearm's end is behind the arm
+    for point in hidden:  # the forearm's end is behind the arm
         local = CAMERA.to_camera(point)
         u = int(round(KINECT.fx * local[0] / local[2] + KINECT.cx))
         v = int(round(KINECT.fy * local[1] / local[2] + KINECT.cy))
@@ -144,7 +148,8 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     assert not hidden_visible, 'the scene must hide part of the forearm behind the arm'
     results = {}
     for fill in (0.0, 0.15):
-        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=fill, occlusion_depth=0.0,
+        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=fill,
+                                                             occlusion_depth=0.0,
                                                              emit_bounding_boxes=False))
         results[fill] = pipeline.process(depth, 0.0, arm_segments)
     behind = hidden[distance_to_capsules(hidden, [arm]) > 0.0]
@@ -181,22 +186,25 @@ def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
     true = distance_to_capsules(axis, [forearm]).min() - link[2]   # brute force, +5 cm
     pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=0.15, occlusion_depth=0.0,
                                                          emit_bounding_boxes=False))
-    result = pipeline.process(depth, 0.0, (np.array([link[0]]), np.array([link[1]]), np.array([link[2]])))
+    result = pipeline.process(depth, 0.0,
+                              (np.array([link[0]]), np.array([link[1]]), np.array([link[2]])))
     primitives = result.primitives
     assumed = primitives.capsule_assumed
     assumed = np.zeros(primitives.n_capsules, bool) if assumed is None else assumed
-    seen = PrimitiveSet(capsule_a=primitives.capsule_a[~assumed], capsule_b=primitives.capsule_b[~assumed],
+    seen = PrimitiveSet(capsule_a=primitives.capsule_a[~assumed],
+                        capsule_b=primitives.capsule_b[~assumed],
                         capsule_radius=primitives.capsule_radius[~assumed])
     found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]], seen)
     clearance, index = found.minimum()
     inflation = pipeline.params.radius_inflation
     assert true - inflation - 0.02 <= clearance[0] <= true + 0.02
-    true_normal = -beside * 0.10 + view * 0.12                    # from the forearm's end to the link
+    true_normal = -beside * 0.10 + view * 0.12  # from the forearm's end to the link
     true_normal /= np.linalg.norm(true_normal)
     assert found.normal[0, index[0]] @ true_normal > 0.9
     assert result.hidden_pixels > 0 and assumed.any()
     hidden_ends = np.concatenate([primitives.capsule_a[assumed], primitives.capsule_b[assumed]])
-    assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))   # behind the link
+    # behind the link
+    assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))
 
 
 def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
@@ -220,7 +228,7 @@ def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
         near_link = cv2.dilate((hit == 0).astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
         pipeline = PerceptionPipeline(KINECT, CAMERA, params(
             min_component_area=400, occlusion_depth=0.0, emit_bounding_boxes=False,
-            workspace_min=[-0.6, -0.6, -0.7], workspace_max=[0.6, 0.6, 2.5]))      # the wall outside
+            workspace_min=[-0.6, -0.6, -0.7], workspace_max=[0.6, 0.6, 2.5]))  # the wall outside
         assert 100 < np.count_nonzero(hit == 1) < pipeline.params.min_component_area
         result = pipeline.process(depth, 0.0, robot)
         seen = ~result.primitives.capsule_assumed
@@ -228,10 +236,12 @@ def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
                                   capsule_b=result.primitives.capsule_b[seen],
                                   capsule_radius=result.primitives.capsule_radius[seen])
         true = distance_to_capsules(np.linspace(link[0], link[1], 2001), [stub]).min() - link[2]
-        perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) else np.inf
+        perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) \
+            else np.inf
         found[gap] = (bool(near_link[hit == 1].any()), true, perceived)
     touching, true, perceived = found[0.06]
-    assert touching and true - pipeline.params.radius_inflation - 0.02 <= perceived <= true + 0.02, found
+    assert touching \
+        and true - pipeline.params.radius_inflation - 0.02 <= perceived <= true + 0.02, found
     touching, _, perceived = found[0.20]
     assert not touching and perceived == np.inf, found
 
@@ -273,13 +283,17 @@ def test_a_capped_box_counts_no_nearer_than_its_capsules_minus_the_margin():
     rng = np.random.default_rng(5)
     for _ in range(50):
         center = rng.uniform(-0.3, 0.3, 3)
-        primitives = PrimitiveSet(capsule_a=[center + [0, 0, -0.3]], capsule_b=[center + [0, 0, 0.3]],
-                                  capsule_radius=[0.05], box_center=[center], box_rotation=[np.eye(3)],
-                                  box_half_extents=[[0.4, 0.4, 0.5]], obstacle_id=[7, 7], box_margin=[0.03])
+        primitives = PrimitiveSet(capsule_a=[center + [0, 0, -0.3]],
+                                  capsule_b=[center + [0, 0, 0.3]],
+                                  capsule_radius=[0.05], box_center=[center],
+                                  box_rotation=[np.eye(3)],
+                                  box_half_extents=[[0.4, 0.4, 0.5]], obstacle_id=[7, 7],
+                                  box_margin=[0.03])
         p = rng.uniform(-0.8, 0.8, 3)
         q = p + rng.normal(scale=0.3, size=3)
         found = segments_vs_primitives(p[None], q[None], [0.04], primitives)
-        capsule = segment_capsule(p, q, center + [0, 0, -0.3], center + [0, 0, 0.3], 0.05)[0] - 0.04
+        capsule = segment_capsule(p, q, center + [0, 0, -0.3], center + [0, 0, 0.3],
+                                  0.05)[0] - 0.04
         box = segment_box(p, q, center, np.eye(3), [0.4, 0.4, 0.5])[0] - 0.04
         assert found.clearance[0, 0] == pytest.approx(capsule, abs=1e-9)
         assert found.clearance[0, 1] == pytest.approx(max(box, capsule - 0.03), abs=1e-9)

@@ -8,8 +8,8 @@ from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsi
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.core.perception.segmentation import (
     PIXEL_BACKGROUND, PIXEL_DEPTH_EDGE, PIXEL_OBSTACLE, PIXEL_OUTSIDE_WORKSPACE,
-    PIXEL_ROBOT, BackgroundModel, KeepOutZone, ObstacleSegmenter, classify_pixels, extract_component,
-    label_components)
+    PIXEL_ROBOT, BackgroundModel, KeepOutZone, ObstacleSegmenter, classify_pixels,
+    extract_component, label_components)
 from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -17,7 +17,8 @@ SMALL = CameraIntrinsics(fx=80.0, fy=82.0, cx=31.5, cy=23.0, width=64, height=48
 
 
 def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min, box_max,
-                    background, margin, segments, self_margin, edge, depth_tolerance=0.0, zone=None):
+                    background, margin, segments, self_margin, edge, depth_tolerance=0.0,
+                    zone=None):
     """Per-pixel classification written out directly from METHOD.md section 2 (slow loops),
     with the package's two additions: the robot test along the ray (the reading's stretch
     +/- depth_tolerance, sampled every 0.5 mm, against the capsules) and the keep-out zone
@@ -32,7 +33,8 @@ def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min
             ray = extrinsics.rotation @ np.array([(u - intrinsics.cx) / intrinsics.fx,
                                                   (v - intrinsics.cy) / intrinsics.fy, 1.0])
             here = ray * d + extrinsics.translation
-            in_zone = zone is not None and np.linalg.norm(here - zone[0]) <= zone[1] and here[2] >= zone[2]
+            in_zone = zone is not None and np.linalg.norm(here - zone[0]) <= zone[1] \
+                and here[2] >= zone[2]
             if (background is not None and not in_zone and np.isfinite(background[v, u])
                     and d >= background[v, u] - margin):
                 codes[v, u] = PIXEL_BACKGROUND
@@ -42,16 +44,19 @@ def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min
             if edge > 0 and any(n < d * (1 - edge) for n in neighbours if np.isfinite(n)):
                 codes[v, u] = PIXEL_DEPTH_EDGE
                 continue
-            pc = np.array([(u - intrinsics.cx) * d / intrinsics.fx, (v - intrinsics.cy) * d / intrinsics.fy, d])
+            pc = np.array([(u - intrinsics.cx) * d / intrinsics.fx,
+                           (v - intrinsics.cy) * d / intrinsics.fy, d])
             pw = extrinsics.rotation @ pc + extrinsics.translation
             if np.any(pw < box_min) or np.any(pw > box_max):
                 codes[v, u] = PIXEL_OUTSIDE_WORKSPACE
                 continue
-            if segments and distance_to_capsules(pw, [(a, b, r + self_margin) for a, b, r in segments])[0] <= 0:
+            if segments and distance_to_capsules(
+                    pw, [(a, b, r + self_margin) for a, b, r in segments])[0] <= 0:
                 codes[v, u] = PIXEL_ROBOT
                 continue
             if segments and depth_tolerance > 0:
-                stretch = here + np.outer(np.arange(-depth_tolerance, depth_tolerance + 1e-9, 5e-4), ray)
+                stretch = here + np.outer(
+                    np.arange(-depth_tolerance, depth_tolerance + 1e-9, 5e-4), ray)
                 if distance_to_capsules(stretch, segments).min() <= 0:
                     codes[v, u] = PIXEL_ROBOT
                     continue
@@ -61,7 +66,8 @@ def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min
 
 def test_classify_pixels_matches_reference():
     rng = np.random.default_rng(0)
-    extrinsics = CameraExtrinsics(look_at_rotation([2.0, 0.5, 1.5], [0.0, 0.0, 0.5]), np.array([2.0, 0.5, 1.5]))
+    extrinsics = CameraExtrinsics(look_at_rotation([2.0, 0.5, 1.5], [0.0, 0.0, 0.5]),
+                                  np.array([2.0, 0.5, 1.5]))
     for trial in range(3):
         depth = rng.uniform(0.3, 5.0, size=(48, 64)).astype(np.float32)
         depth[rng.random(depth.shape) < 0.1] = np.nan
@@ -75,7 +81,8 @@ def test_classify_pixels_matches_reference():
         box_min, box_max = np.array([-1.0, -1.5, 0.0]), np.array([2.0, 1.5, 2.0])
         args = dict(min_depth=0.5, max_depth=4.5, background_margin=0.05, self_filter_margin=0.04,
                     depth_edge_threshold=[0.0, 0.05, 0.2][trial])
-        codes, mask = classify_pixels(depth, SMALL, extrinsics, args['min_depth'], args['max_depth'],
+        codes, mask = classify_pixels(depth, SMALL, extrinsics, args['min_depth'],
+                                      args['max_depth'],
                                       box_min, box_max, background if trial else None,
                                       args['background_margin'], (start, end, radius),
                                       args['self_filter_margin'], args['depth_edge_threshold'])
@@ -94,25 +101,32 @@ def test_classify_pixels_with_depth_tolerance_and_keep_out_zone_matches_referenc
     zone = KeepOutZone((0.2, 0.0, 0.4), 1.0, 0.1)
     robot_changed = 0
     for trial in range(3):
-        robot = [((0.0, 0.0, 0.1), (0.1, -0.2, 0.6), 0.08), ((0.1, -0.2, 0.6), (0.5, 0.1, 0.7), 0.06)]
+        robot = [((0.0, 0.0, 0.1), (0.1, -0.2, 0.6), 0.08),
+                 ((0.1, -0.2, 0.6), (0.5, 0.1, 0.7), 0.06)]
         depth, _ = render_capsules(SMALL, extrinsics, robot, background=np.nan)
-        depth = np.where(np.isfinite(depth), depth + rng.normal(scale=0.02, size=depth.shape), depth)
+        depth = np.where(np.isfinite(depth), depth + rng.normal(scale=0.02, size=depth.shape),
+                         depth)
         clutter = rng.uniform(0.8, 4.0, size=depth.shape)
-        depth = np.where(np.isfinite(depth) | (rng.random(depth.shape) < 0.3), depth, clutter).astype(np.float32)
-        background = np.full(depth.shape, 3.0, dtype=np.float32)   # everything nearer is foreground
-        background[rng.random(depth.shape) < 0.5] = 0.5           # ... or background, but for the zone
+        depth = np.where(np.isfinite(depth) | (rng.random(depth.shape) < 0.3), depth,
+                         clutter).astype(np.float32)
+        background = np.full(depth.shape, 3.0, dtype=np.float32)  # everything nearer is foreground
+        background[rng.random(depth.shape) < 0.5] = 0.5  # ... or background, but for the zone
         start, end, radius = (np.array([c[i] for c in robot], float) for i in range(3))
         tolerance = [0.0, 0.02, 0.05][trial]
-        codes, _ = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3], background,
+        codes, _ = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3],
+                                   background,
                                    0.05, (start, end, radius), 0.01, 0.0, tolerance, zone)
         expected = reference_codes(depth, SMALL, extrinsics, 0.5, 4.5, np.array([-3, -3, -1]),
-                                   np.array([3, 3, 3]), background, 0.05, list(zip(start, end, radius)),
-                                   0.01, 0.0, tolerance, (np.array(zone.center), zone.radius, zone.min_z))
+                                   np.array([3, 3, 3]), background, 0.05,
+                                   list(zip(start, end, radius)),
+                                   0.01, 0.0, tolerance,
+                                   (np.array(zone.center), zone.radius, zone.min_z))
         np.testing.assert_array_equal(codes, expected)
-        plain = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3], background,
-                                0.05, (start, end, radius), 0.01, 0.0)[0]
+        plain = classify_pixels(depth, SMALL, extrinsics, 0.5, 4.5, [-3, -3, -1], [3, 3, 3],
+                                background, 0.05, (start, end, radius), 0.01, 0.0)[0]
         robot_changed += np.count_nonzero((codes == PIXEL_ROBOT) != (plain == PIXEL_ROBOT))
-        assert np.count_nonzero((codes == PIXEL_OBSTACLE) & (plain == PIXEL_BACKGROUND)) > 0  # the zone
+        # the zone
+        assert np.count_nonzero((codes == PIXEL_OBSTACLE) & (plain == PIXEL_BACKGROUND)) > 0
     assert robot_changed > 0, 'the depth tolerance must matter in these scenes'
 
 
@@ -122,7 +136,8 @@ def test_classify_pixels_rejects_bad_input():
     with pytest.raises(ValueError, match='intrinsics expect'):
         classify_pixels(np.ones((10, 10)), SMALL, ident, 0.5, 4.5, [-1] * 3, [1] * 3)
     with pytest.raises(ValueError, match='background'):
-        classify_pixels(depth, SMALL, ident, 0.5, 4.5, [-1] * 3, [1] * 3, background=np.ones((3, 3)))
+        classify_pixels(depth, SMALL, ident, 0.5, 4.5, [-1] * 3, [1] * 3,
+                        background=np.ones((3, 3)))
     with pytest.raises(ValueError, match='robot segments'):
         classify_pixels(depth, SMALL, ident, 0.5, 4.5, [-1] * 3, [1] * 3,
                         robot_segments=(np.zeros((2, 3)), np.zeros((3, 3)), np.zeros(2)))
@@ -138,7 +153,8 @@ def test_label_components_stats_match_opencv_and_filters():
     rng = np.random.default_rng(1)
     mask = ((cv2.GaussianBlur(rng.random((120, 160)), (0, 0), 3) > 0.52) * 255).astype(np.uint8)
     labels, values, boxes, areas = label_components(mask, 0, 1, 10000)
-    count, ref_labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    count, ref_labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8,
+                                                                   ltype=cv2.CV_32S)
     np.testing.assert_array_equal(labels, ref_labels)
     np.testing.assert_array_equal(boxes, stats[1:, :4])
     np.testing.assert_array_equal(areas, stats[1:, 4])
@@ -169,7 +185,8 @@ def test_several_obstacles_come_out_as_separate_components():
                 ((0.7, 0.0, 1.8), (1.0, 0.1, 1.8), 0.06)]
     depth, hit = wall_scene(capsules)
     segmenter = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(), params(background_frames=0,
-                                                                              workspace_max=[5, 5, 3.5]))
+                                                                              workspace_max=[5, 5,
+                                                                                             3.5]))
     result = segmenter.segment(depth)
     assert result.count == 3
     for k in range(3):
@@ -181,10 +198,12 @@ def test_several_obstacles_come_out_as_separate_components():
 
 def test_depth_edge_separates_objects_touching_in_the_image():
     capsules = [((-0.3, 0.0, 1.5), (0.3, 0.0, 1.5), 0.08),        # in front
-                ((0.0, -0.5, 2.5), (0.0, 0.5, 2.5), 0.12)]        # behind, crossing it in the image
+                ((0.0, -0.5, 2.5), (0.0, 0.5, 2.5), 0.12)]  # behind, crossing it in the image
     depth, hit = wall_scene(capsules, wall=np.nan)
-    with_edges = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(), params(depth_edge_threshold=0.05))
-    without = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(), params(depth_edge_threshold=0.0))
+    with_edges = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(),
+                                   params(depth_edge_threshold=0.05))
+    without = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(),
+                                params(depth_edge_threshold=0.0))
     assert without.segment(depth).count == 1
     result = with_edges.segment(depth)
     assert result.count == 3, 'the near bar, and the far bar cut in two by it'
@@ -242,11 +261,12 @@ def test_segmenter_learns_background_then_finds_new_object():
     for _ in range(3):
         result = segmenter.segment(empty)
     assert result.background_ready and result.count == 0
-    scene, hit = render_capsules(KINECT, CameraExtrinsics.identity(), [((0.2, -0.2, 1.5), (0.4, 0.2, 1.5), 0.07)],
-                                 background=empty)
+    scene, hit = render_capsules(KINECT, CameraExtrinsics.identity(),
+                                 [((0.2, -0.2, 1.5), (0.4, 0.2, 1.5), 0.07)], background=empty)
     result = segmenter.segment(scene)
     assert result.count == 1
-    assert np.array_equal(result.mask(0), (hit == 0) & (result.codes == PIXEL_OBSTACLE) & result.mask(0))
+    assert np.array_equal(result.mask(0),
+                          (hit == 0) & (result.codes == PIXEL_OBSTACLE) & result.mask(0))
     assert np.count_nonzero(result.mask(0)) >= 0.95 * np.count_nonzero(hit == 0)
     assert np.all(result.codes[100:200, 100:140] == PIXEL_BACKGROUND)
     fresh = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(), params(background_frames=2))
@@ -288,7 +308,8 @@ def test_occluding_robot_does_not_thin_the_obstacle():
     """The arm passing in front of a person cuts the person's mask; its width must not shrink."""
     person = ((0.0, -0.6, 2.5), (0.0, 0.6, 2.5), 0.15)
     arm = ((-0.5, 0.0, 1.6), (0.5, 0.05, 1.6), 0.05)
-    depth, hit = render_capsules(KINECT, CameraExtrinsics.identity(), [person, arm], background=np.nan)
+    depth, hit = render_capsules(KINECT, CameraExtrinsics.identity(), [person, arm],
+                                 background=np.nan)
     segmenter = ObstacleSegmenter(KINECT, CameraExtrinsics.identity(), params())
     result = segmenter.segment(depth, (np.array([arm[0]]), np.array([arm[1]]), np.array([arm[2]])))
     assert result.count == 2, 'the arm cuts the person into two components'

@@ -1,4 +1,5 @@
-"""People: the pybullet bodies follow the script, scenario timings, speed limits, purity, dimensions.
+"""People: the pybullet bodies follow the script, scenario timings, speed limits, purity,
+dimensions.
 
 Speeds are measured by finite differences of the positions over whole scripts; the body poses
 are read back from pybullet and compared with the script's capsules.
@@ -10,7 +11,8 @@ import pybullet as p
 import pytest
 
 from mvee_avoidance.sim.config import load_sim_config
-from mvee_avoidance.sim.people import (MAX_POINT_SPEED, MAX_WALK_SPEED, PART_NAMES, BodyDimensions, Person,
+from mvee_avoidance.sim.people import (MAX_POINT_SPEED, MAX_WALK_SPEED, PART_NAMES, BodyDimensions,
+                                       Person,
                                        ScriptBuilder, parse_paper, parse_reach, people_from_config,
                                        stand_point_for_reach, with_time_shift)
 from mvee_avoidance.sim.world import SimWorld
@@ -27,7 +29,8 @@ def horizontal_clearance(capsules, radius_from_axis=0.0):
     """Smallest horizontal distance of any capsule surface from the world z axis (m)."""
     a, b, r = capsules.a[:, :2], capsules.b[:, :2], capsules.radius
     d = b - a
-    t = np.clip(-np.einsum('ij,ij->i', a, d) / np.maximum(np.einsum('ij,ij->i', d, d), 1e-12), 0, 1)
+    t = np.clip(-np.einsum('ij,ij->i', a, d) / np.maximum(np.einsum('ij,ij->i', d, d), 1e-12), 0,
+                1)
     return float(np.min(np.linalg.norm(a + t[:, None] * d, axis=1) - r)) - radius_from_axis
 
 
@@ -40,15 +43,19 @@ def test_pybullet_bodies_are_where_the_script_says():
             for index, someone in enumerate(people):
                 capsules = someone.capsules_at(t)
                 for part, body in enumerate(world.person_bodies(index)):
-                    position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
+                    position, orientation = p.getBasePositionAndOrientation(
+                        body, physicsClientId=world.client)
                     axis = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)[:, 2]
                     shape = p.getCollisionShapeData(body, -1, physicsClientId=world.client)[0]
                     assert shape[2] == p.GEOM_CAPSULE
                     half = 0.5 * shape[3][0]
-                    np.testing.assert_allclose(np.array(position) - half * axis, capsules.a[part], atol=1e-6)
-                    np.testing.assert_allclose(np.array(position) + half * axis, capsules.b[part], atol=1e-6)
+                    np.testing.assert_allclose(np.array(position) - half * axis, capsules.a[part],
+                                               atol=1e-6)
+                    np.testing.assert_allclose(np.array(position) + half * axis, capsules.b[part],
+                                               atol=1e-6)
                     assert shape[3][1] == pytest.approx(capsules.radius[part])
-        colours = {tuple(p.getVisualShapeData(world.person_bodies(k)[0], physicsClientId=world.client)[0][7])
+        colours = {tuple(
+            p.getVisualShapeData(world.person_bodies(k)[0], physicsClientId=world.client)[0][7])
                    for k in range(2)}
         assert len(colours) == 2
 
@@ -67,7 +74,8 @@ def test_paper_scenario_timeline():
     hand = np.array([someone.capsules_at(t).b[PART_NAMES.index('forearm_right')] for t in times])
     gap = np.linalg.norm(hand - params.reach_target, axis=1)
     assert abs(times[np.argmin(gap)] - params.t_closest) < 0.02
-    np.testing.assert_allclose(someone.capsules_at(params.t_closest).b[5], params.reach_target, atol=1e-12)
+    np.testing.assert_allclose(someone.capsules_at(params.t_closest).b[5], params.reach_target,
+                               atol=1e-12)
     assert someone.script.events['gone'] <= params.t_gone
     # starts and ends far from the arm
     assert horizontal_clearance(someone.capsules_at(0.0)) > 2.0
@@ -80,7 +88,8 @@ SCRIPTS = ['paper', 'reach', 'walk', 'random-0', 'random-1']
 def scripts_to_check(name):
     """(person, how long to sample) for one scenario; random ones give two people each."""
     if name.startswith('random'):
-        return [(someone, someone.script.end_time + 1.0) for someone in person('random', int(name[-1]))]
+        return [(someone, someone.script.end_time + 1.0)
+                for someone in person('random', int(name[-1]))]
     return [(person(name)[0], {'paper': 45.0, 'reach': 20.0, 'walk': 12.0}[name])]
 
 
@@ -129,11 +138,13 @@ def test_body_is_an_adult_of_rigid_capsules():
     rng = np.random.default_rng(5)
     for t in rng.uniform(0, 100, 40):
         capsules = someone.capsules_at(t)
-        np.testing.assert_allclose(np.linalg.norm(capsules.b - capsules.a, axis=1), body.lengths, atol=1e-9)
+        np.testing.assert_allclose(np.linalg.norm(capsules.b - capsules.a, axis=1), body.lengths,
+                                   atol=1e-9)
         np.testing.assert_array_equal(capsules.radius, body.radii)
         top = capsules.b[1, 2] + capsules.radius[1] - FLOOR
         assert abs(top - 1.75) < 0.02                                   # stature
-        assert np.all(capsules.a[:, 2] - capsules.radius > FLOOR - 1e-9)  # nobody sinks into the floor
+        # nobody sinks into the floor
+        assert np.all(capsules.a[:, 2] - capsules.radius > FLOOR - 1e-9)
     assert 0.13 <= body.torso_radius <= 0.2 and 0.03 <= body.forearm_radius <= 0.06
     assert 0.6 <= body.arm_length <= 0.7 and 0.8 <= body.leg_length <= 0.95
     short = BodyDimensions.adult(1.6)
@@ -145,7 +156,8 @@ def test_body_is_an_adult_of_rigid_capsules():
 def test_reach_scenario_puts_the_hand_on_the_target_each_time():
     params = parse_reach(CONFIG.scenario.reach)
     someone = person('reach')[0]
-    period = params.reach_duration + params.hold_duration + params.withdraw_duration + params.pause_duration
+    period = (params.reach_duration + params.hold_duration + params.withdraw_duration
+              + params.pause_duration)
     body = someone.body
     for k in range(params.repetitions):
         t_hold = params.t_start + k * period + params.reach_duration + 0.5 * params.hold_duration
@@ -155,8 +167,10 @@ def test_reach_scenario_puts_the_hand_on_the_target_each_time():
         reach = np.linalg.norm(shoulder - params.reach_target)
         assert reach == pytest.approx(params.reach_extension * body.arm_length)
         between = capsules = someone.capsules_at(params.t_start + (k + 1) * period - 0.1)
-        assert np.linalg.norm(between.b[5] - params.reach_target) > 0.3      # back at rest between reaches
-    stand, yaw = stand_point_for_reach(params.reach_target, params.approach_direction, 'right', body, FLOOR, 0.9)
+        # back at rest between reaches
+        assert np.linalg.norm(between.b[5] - params.reach_target) > 0.3
+    stand, yaw = stand_point_for_reach(params.reach_target, params.approach_direction, 'right',
+                                       body, FLOOR, 0.9)
     np.testing.assert_allclose(someone.pelvis_at(0.0), stand)
 
 
@@ -169,7 +183,7 @@ def test_walk_scenario_crosses_the_shared_space():
     times = np.arange(0.0, 12.0, 0.05)
     inside = [horizontal_clearance(someone.capsules_at(t), radius) < 0 for t in times]
     assert any(inside) and not inside[0] and not inside[-1]
-    capsules = someone.capsules_at(5.0)                       # mid-walk: facing the walking direction
+    capsules = someone.capsules_at(5.0)  # mid-walk: facing the walking direction
     heading = np.subtract(walk['end'], walk['start'])
     left = capsules.a[2, :2] - capsules.a[4, :2]              # left shoulder minus right shoulder
     assert abs(left @ heading) < 1e-9 and heading[0] * left[1] - heading[1] * left[0] > 0
@@ -177,7 +191,8 @@ def test_walk_scenario_crosses_the_shared_space():
 
 def test_several_people_at_once():
     people = people_from_config(CONFIG.scenario, FLOOR, names=['paper', 'walk', 'random'], seed=1)
-    assert len(people) == 4 and len({q.name for q in people}) == 4 and len({q.color for q in people}) == 4
+    assert len(people) == 4 and len({q.name for q in people}) == 4 \
+        and len({q.color for q in people}) == 4
     with SimWorld(CONFIG, people=people, start_time=20.0) as world:
         assert len(world.people) == 4
         bodies = [world.person_bodies(k) for k in range(4)]
@@ -195,7 +210,8 @@ def test_bad_motions_are_rejected():
     with pytest.raises(ValueError, match='exceeds'):
         ScriptBuilder([0, 0]).walk_segment([3, 0], 0.0, 1.0)
     with pytest.raises(ValueError, match='overlap'):
-        ScriptBuilder([1, 0]).reach('left', [0, 0, 0], 0, 1, 2, 3).reach('left', [0, 0, 0], 2.5, 3, 4, 5)
+        ScriptBuilder([1, 0]).reach('left', [0, 0, 0], 0, 1, 2, 3).reach('left', [0, 0, 0], 2.5, 3,
+                                                                         4, 5)
     with pytest.raises(ValueError, match='reach arm'):
         ScriptBuilder([1, 0]).reach('middle', [0, 0, 0], 0, 1, 2, 3)
     with pytest.raises(ValueError, match='finite'):
@@ -204,4 +220,5 @@ def test_bad_motions_are_rejected():
     with pytest.raises(ValueError, match='walk would have to start'):
         people_from_config(early.scenario, FLOOR)
     with pytest.raises(ValueError, match='after t_gone'):
-        people_from_config(load_sim_config(overrides={'scenario': {'paper': {'t_gone': 28.5}}}).scenario, FLOOR)
+        people_from_config(
+            load_sim_config(overrides={'scenario': {'paper': {'t_gone': 28.5}}}).scenario, FLOOR)

@@ -1,4 +1,5 @@
-"""Synthetic Kinect: projection and intrinsics, metric depth, static-layer compositing, noise model.
+"""Synthetic Kinect: projection and intrinsics, metric depth, static-layer compositing, noise
+model.
 
 References are independent of the code under test: back-projection and projection are written
 out here from METHOD.md section 1, surfaces are compared with their analytic distance
@@ -12,12 +13,14 @@ import pytest
 
 from mvee_avoidance.sim.config import NoiseConfig, load_sim_config
 from mvee_avoidance.sim.people import ScriptBuilder, Person
-from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, NORMAL_BANK_SIZE,
+from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC,
+                                       NORMAL_BANK_SIZE,
                                        DepthCamera, apply_sensor_model, axial_sigma, normal_bank,
                                        pose_from_look_at)
 from mvee_avoidance.sim.world import SimWorld
 
-SMALL_CAMERA = {'width': 200, 'height': 150, 'intrinsics': {'fx': 190.0, 'fy': 175.0, 'cx': 97.3, 'cy': 78.6},
+SMALL_CAMERA = {'width': 200, 'height': 150,
+                'intrinsics': {'fx': 190.0, 'fy': 175.0, 'cx': 97.3, 'cy': 78.6},
                 'noise': {'enabled': False}}
 
 
@@ -73,7 +76,8 @@ def test_look_at_pose_points_the_optical_axis_at_the_target():
     for _ in range(20):
         eye, target = rng.uniform(-3, 3, 3), rng.uniform(-3, 3, 3)
         position, quaternion = pose_from_look_at(eye, target, (0, 0, 1))
-        rotation = np.array(p.getMatrixFromQuaternion(quaternion)).reshape(3, 3)  # pybullet's own (x, y, z, w)
+        # pybullet's own (x, y, z, w)
+        rotation = np.array(p.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
         forward = (target - eye) / np.linalg.norm(target - eye)
         np.testing.assert_allclose(position, eye)
         np.testing.assert_allclose(rotation[:, 2], forward, atol=1e-9)   # z forward
@@ -96,25 +100,29 @@ def test_K_projection_matches_the_rendered_pixels():
         plates = []
         for row in range(3):
             for col in range(4):
-                # image rectangle inside cell (col, row) of a 4 x 3 grid, edges at random sub-pixel spots
+                # image rectangle inside cell (col, row) of a 4 x 3 grid, edges at random sub-pixel
+                # spots
                 u0, u1 = 8 + 48 * col + rng.uniform(0, 8), 8 + 48 * col + rng.uniform(24, 36)
                 v0, v1 = 8 + 48 * row + rng.uniform(0, 8), 8 + 48 * row + rng.uniform(24, 36)
                 z = rng.uniform(0.8, 3.0)
                 corners = np.array([[(u0 - cx) * z / fx, (v0 - cy) * z / fy],
                                     [(u1 - cx) * z / fx, (v1 - cy) * z / fy]])
                 centre_c = np.array([corners[:, 0].mean(), corners[:, 1].mean(), z + 5e-5])
-                half = [0.5 * (corners[1, 0] - corners[0, 0]), 0.5 * (corners[1, 1] - corners[0, 1]), 5e-5]
+                half = [0.5 * (corners[1, 0] - corners[0, 0]),
+                        0.5 * (corners[1, 1] - corners[0, 1]), 5e-5]
                 visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=client)
                 centre_w = camera.rotation @ centre_c + camera.position
                 body = p.createMultiBody(0, -1, visual, basePosition=centre_w.tolist(),
-                                         baseOrientation=camera.quaternion.tolist(), physicsClientId=client)
+                                         baseOrientation=camera.quaternion.tolist(),
+                                         physicsClientId=client)
                 plates.append((body, u0, u1, v0, v1, z))
         depth, ids = camera.render_raw(client)
     finally:
         p.disconnect(client)
     columns, rows = np.arange(200), np.arange(150)
     for body, u0, u1, v0, v1, z in plates:
-        inside = (((columns >= u0) & (columns <= u1))[None, :] & ((rows >= v0) & (rows <= v1))[:, None])
+        inside = (
+            ((columns >= u0) & (columns <= u1))[None, :] & ((rows >= v0) & (rows <= v1))[:, None])
         rendered = ids == body
         # pixel centres within 0.02 px of an edge may go either way
         near_edge = ((np.abs(columns - u0) < 0.02) | (np.abs(columns - u1) < 0.02))[None, :] | \
@@ -125,7 +133,8 @@ def test_K_projection_matches_the_rendered_pixels():
     points = rng.uniform(-1, 1, (20, 3)) + [0, 0, 0.3]
     pc = (points - camera.position) @ camera.rotation
     uv, z = camera.world_to_pixel(points)
-    np.testing.assert_allclose(uv, np.column_stack([fx * pc[:, 0] / pc[:, 2] + cx, fy * pc[:, 1] / pc[:, 2] + cy]))
+    np.testing.assert_allclose(
+        uv, np.column_stack([fx * pc[:, 0] / pc[:, 2] + cx, fy * pc[:, 1] / pc[:, 2] + cy]))
     np.testing.assert_allclose(z, pc[:, 2])
 
 
@@ -143,16 +152,19 @@ def test_noise_free_depth_back_projects_onto_the_true_surfaces():
         floor, pedestal = world.static_bodies[:2]
         wc = world.config.world
         pedestal_half = np.array([*wc.pedestal_half_extents, (wc.pedestal_top_z - wc.floor_z) / 2])
-        box_rotation = np.array(p.getMatrixFromQuaternion(p.getQuaternionFromEuler(box[2]))).reshape(3, 3)
+        box_rotation = np.array(
+            p.getMatrixFromQuaternion(p.getQuaternionFromEuler(box[2]))).reshape(3, 3)
         checks = {
             floor: box_signed_distance(points, np.array([0, 0, wc.floor_z - 0.05]), np.eye(3),
-                                       np.array([wc.floor_half_extent, wc.floor_half_extent, 0.05])),
-            pedestal: box_signed_distance(points, np.array([0, 0, wc.floor_z + pedestal_half[2]]), np.eye(3),
-                                          pedestal_half),
+                                       np.array(
+                                           [wc.floor_half_extent, wc.floor_half_extent, 0.05])),
+            pedestal: box_signed_distance(points, np.array([0, 0, wc.floor_z + pedestal_half[2]]),
+                                          np.eye(3), pedestal_half),
             box_id: box_signed_distance(points, np.array(box[0]), box_rotation, np.array(box[1])),
         }
         capsules = person.capsules_at(world.sim_time)
-        person_distance = np.min([capsule_distance(points, a, b, r) for a, b, r in zip(*capsules)], axis=0)
+        person_distance = np.min([capsule_distance(points, a, b, r) for a, b, r in zip(*capsules)],
+                                 axis=0)
         for body, distance in checks.items():
             mask = ids == body
             assert mask.sum() > 100, body
@@ -164,8 +176,10 @@ def test_noise_free_depth_back_projects_onto_the_true_surfaces():
         valid = frame.depth_mm > 0
         np.testing.assert_array_equal(valid, np.isfinite(frame.depth_m))
         # (to the nearest millimetre; float32 rounding may move a half-millimetre tie)
-        np.testing.assert_allclose(frame.depth_mm[valid], frame.depth_m[valid] * 1000.0, atol=0.5 + 1e-3)
-        in_range = np.isfinite(frame.true_depth) & (frame.true_depth >= 0.5) & (frame.true_depth <= 4.5)
+        np.testing.assert_allclose(frame.depth_mm[valid], frame.depth_m[valid] * 1000.0,
+                                   atol=0.5 + 1e-3)
+        in_range = np.isfinite(frame.true_depth) & (frame.true_depth >= 0.5) & (
+            frame.true_depth <= 4.5)
         np.testing.assert_array_equal(valid, in_range)
         assert frame.depth_mm.dtype == np.uint16 and frame.depth_m.dtype == np.float32
 
@@ -185,7 +199,8 @@ def test_static_layer_composite_equals_one_render_and_second_camera():
             cached, single = world.render(0), world.render(1)
             assert (cached.camera, single.camera) == ('cached', 'single_pass')
             both = np.isfinite(cached.true_depth) & np.isfinite(single.true_depth)
-            np.testing.assert_array_equal(np.isfinite(cached.true_depth), np.isfinite(single.true_depth))
+            np.testing.assert_array_equal(np.isfinite(cached.true_depth),
+                                          np.isfinite(single.true_depth))
             np.testing.assert_allclose(cached.true_depth[both], single.true_depth[both], atol=2e-4)
             assert np.mean(cached.body_ids != single.body_ids) < 1e-3
             assert {LABEL_STATIC, LABEL_ROBOT, LABEL_PERSON} <= set(np.unique(cached.labels))
@@ -194,7 +209,8 @@ def test_static_layer_composite_equals_one_render_and_second_camera():
 
 
 def test_nothing_in_view_gives_no_reading():
-    config = small_config(pose={'eye': [0.0, 0.0, 5.0], 'target': [0.0, 0.0, 10.0], 'up': [1.0, 0.0, 0.0]})
+    config = small_config(
+        pose={'eye': [0.0, 0.0, 5.0], 'target': [0.0, 0.0, 10.0], 'up': [1.0, 0.0, 0.0]})
     with SimWorld(config, people=[]) as world:
         frame = world.render()
         assert np.all(frame.labels == LABEL_NONE) and np.all(frame.depth_mm == 0)
@@ -220,7 +236,8 @@ def test_axial_noise_grows_with_depth_as_the_model_says():
     model = noise()
     for z in (1.0, 2.0, 3.0, 4.0):
         depth = np.full((200, 200), z)
-        _, depth_m = apply_sensor_model(depth, model, np.random.default_rng(int(z)), 570.0, 0.5, 4.5 + 0.5)
+        _, depth_m = apply_sensor_model(depth, model, np.random.default_rng(int(z)), 570.0, 0.5,
+                                        4.5 + 0.5)
         values = depth_m[np.isfinite(depth_m)].astype(np.float64)
         sigma = 0.0012 + 0.0019 * (z - 0.4) ** 2
         assert values.size > 0.99 * depth.size
@@ -231,20 +248,23 @@ def test_axial_noise_grows_with_depth_as_the_model_says():
 
 def test_quantisation_to_one_millimetre_in_both_encodings():
     depth = np.random.default_rng(3).uniform(0.6, 4.4, (60, 80))
-    depth_mm, depth_m = apply_sensor_model(depth, noise(), np.random.default_rng(4), 570.0, 0.5, 4.5)
+    depth_mm, depth_m = apply_sensor_model(depth, noise(), np.random.default_rng(4), 570.0, 0.5,
+                                           4.5)
     valid = depth_mm > 0
     assert valid.mean() > 0.99
-    np.testing.assert_array_equal(depth_m[valid], depth_mm[valid].astype(np.float32) / np.float32(1000))
+    np.testing.assert_array_equal(depth_m[valid],
+                                  depth_mm[valid].astype(np.float32) / np.float32(1000))
     assert np.all(np.isnan(depth_m[~valid]))
-    _, exact = apply_sensor_model(depth, noise(quantize=False, axial=(0, 0, 0)), np.random.default_rng(4),
-                                  570.0, 0.5, 4.5)
+    _, exact = apply_sensor_model(depth, noise(quantize=False, axial=(0, 0, 0)),
+                                  np.random.default_rng(4), 570.0, 0.5, 4.5)
     np.testing.assert_array_equal(exact, depth.astype(np.float32))   # quantize off: exact metres
 
 
 def test_no_reading_outside_the_range_or_without_a_surface():
     depth = np.array([[0.3, 0.49, 0.5, 2.0, 4.5, 4.51, 10.0, np.inf, np.nan, 0.0]])
     for model in (NoiseConfig.off(), noise(axial=(0.0, 0.0, 0.0))):
-        depth_mm, depth_m = apply_sensor_model(depth, model, np.random.default_rng(0), 570.0, 0.5, 4.5)
+        depth_mm, depth_m = apply_sensor_model(depth, model, np.random.default_rng(0), 570.0, 0.5,
+                                               4.5)
         np.testing.assert_array_equal(depth_mm[0], [0, 0, 500, 2000, 4500, 0, 0, 0, 0, 0])
         np.testing.assert_array_equal(np.isnan(depth_m[0]), depth_mm[0] == 0)
     with pytest.raises(ValueError, match='2-D'):
@@ -256,7 +276,8 @@ def test_missing_pixels_at_depth_discontinuities():
     depth[:, :30] = 1.5                       # a vertical step between columns 29 and 30
     depth[20, 10] += 0.01                     # a 1 cm bump: below the j0 + j2 z^2 threshold
     for width, expected_columns in ((1, [29, 30]), (2, [28, 29, 30, 31])):
-        depth_mm, _ = apply_sensor_model(depth, noise(axial=(0, 0, 0), edge_dropout=1.0, edge_width_px=width),
+        depth_mm, _ = apply_sensor_model(depth, noise(axial=(0, 0, 0), edge_dropout=1.0,
+                                                      edge_width_px=width),
                                          np.random.default_rng(0), 570.0, 0.5, 4.5)
         missing = np.nonzero(np.all(depth_mm == 0, axis=0))[0]
         np.testing.assert_array_equal(missing, expected_columns)
@@ -275,7 +296,8 @@ def shadow_reference(depth, fx, cx, baseline, fg_depth, fg_columns):
     x_bg = (u - cx) * depth[0] / fx                       # background point, camera frame
     x_cross = baseline + (x_bg - baseline) * fg_depth / depth[0]  # ray hits the plate's plane here
     u_cross = fx * x_cross / fg_depth + cx
-    blocked = (u_cross >= fg_columns[0] - 0.5) & (u_cross <= fg_columns[1] + 0.5) & (depth[0] > fg_depth)
+    blocked = (u_cross >= fg_columns[0] - 0.5) & (u_cross <= fg_columns[1]
+                                                  + 0.5) & (depth[0] > fg_depth)
     return np.repeat(blocked[None, :], height, axis=0)
 
 
@@ -291,7 +313,8 @@ def test_projector_shadow_beside_nearer_objects(baseline):
     width = fx * abs(baseline) * (1 / 1.5 - 1 / 3.0)      # 14.25 px
     assert abs(missing[0].sum() - width) <= 1.0
     side = np.nonzero(missing[0])[0]
-    assert (side.max() < 80) if baseline > 0 else (side.min() >= 120)   # +x projector: shadow on the left
+    # +x projector: shadow on the left
+    assert (side.max() < 80) if baseline > 0 else (side.min() >= 120)
     assert np.mean(missing != reference) <= 1.0 / 200 + 1e-12     # agree up to one boundary column
     assert not np.any(missing[:, 80:120])
 
@@ -305,7 +328,8 @@ def test_sensor_model_is_seeded_and_switchable():
     other = apply_sensor_model(depth, model, np.random.default_rng(12), 570.0, 0.5, 4.5)
     np.testing.assert_array_equal(first[0], again[0])
     assert np.any(first[0] != other[0])
-    off_mm, off_m = apply_sensor_model(depth, NoiseConfig.off(), np.random.default_rng(11), 570.0, 0.5, 4.5)
+    off_mm, off_m = apply_sensor_model(depth, NoiseConfig.off(), np.random.default_rng(11), 570.0,
+                                       0.5, 4.5)
     np.testing.assert_array_equal(off_mm, np.rint(depth * 1000).astype(np.uint16))
     np.testing.assert_array_equal(off_m, depth.astype(np.float32))
 
@@ -315,10 +339,11 @@ def test_sensor_model_draws_as_documented():
     takes the bank's normal at offset + k, wrapping around (a bank smaller than the image)."""
     depth = np.full((40, 60), 3.0)
     depth[:, :30] = 1.5                       # discontinuity pixels: columns 29 and 30
-    depth[5, 40] = np.inf                     # a hole: its four neighbours are discontinuity pixels too
+    depth[5, 40] = np.inf  # a hole: its four neighbours are discontinuity pixels too
     model = noise(edge_dropout=0.5, quantize=False)
     bank = np.random.default_rng(1).standard_normal(997).astype(np.float32)
-    _, depth_m = apply_sensor_model(depth, model, np.random.default_rng(8), 570.0, 0.5, 4.5, bank=bank)
+    _, depth_m = apply_sensor_model(depth, model, np.random.default_rng(8), 570.0, 0.5, 4.5,
+                                    bank=bank)
     edge = np.zeros(depth.shape, dtype=bool)
     edge[:, [29, 30]] = True
     edge[[4, 6, 5, 5], [40, 40, 39, 41]] = True
@@ -351,7 +376,8 @@ def test_normal_bank_noise_is_independent_within_and_between_frames():
             world.step()
             frame = world.render()
             true = frame.true_depth.astype(np.float64)
-            residuals.append((frame.depth_m - true) / axial_sigma(true, config.cameras[0].noise.axial))
+            residuals.append(
+                (frame.depth_m - true) / axial_sigma(true, config.cameras[0].noise.axial))
     residuals = np.array(residuals)
     valid = np.all(np.isfinite(residuals), axis=0)
     assert valid.sum() > 10000
@@ -359,7 +385,8 @@ def test_normal_bank_noise_is_independent_within_and_between_frames():
     assert np.all(np.abs(r.mean(axis=1)) < 0.05) and np.all(np.abs(r.std(axis=1) - 1.0) < 0.05)
     beside = valid[:, :-1] & valid[:, 1:]
     for k in range(4):
-        assert abs(np.corrcoef(residuals[k][:, :-1][beside], residuals[k][:, 1:][beside])[0, 1]) < 0.03
+        assert abs(
+            np.corrcoef(residuals[k][:, :-1][beside], residuals[k][:, 1:][beside])[0, 1]) < 0.03
         for m in range(k):
             assert abs(np.corrcoef(r[k], r[m])[0, 1]) < 0.03
 
@@ -414,11 +441,13 @@ def sphere_trace(kind, row, origin, directions, far=6.0):
 def primitive_pixel_box(kind, row, camera):
     """Pixel rectangle (u0, u1, v0, v1) holding the projection of the primitive's world AABB."""
     if kind == 'box':
-        corners = row[2:5] + (np.array(list(np.ndindex(2, 2, 2))) * 2 - 1) * row[18:21] @ row[9:18].reshape(3, 3).T
+        corners = row[2:5] + (np.array(list(np.ndindex(2, 2, 2))) * 2
+                              - 1) * row[18:21] @ row[9:18].reshape(3, 3).T
     else:
         lo = np.minimum(row[2:5], row[5:8]) - row[8]
         hi = np.maximum(row[2:5], row[5:8]) + row[8]
-        corners = np.array([np.where(np.array(bits, dtype=bool), hi, lo) for bits in np.ndindex(2, 2, 2)])
+        corners = np.array(
+            [np.where(np.array(bits, dtype=bool), hi, lo) for bits in np.ndindex(2, 2, 2)])
     uv, _ = camera.world_to_pixel(corners)
     return (int(np.floor(uv[:, 0].min())) - 2, int(np.ceil(uv[:, 0].max())) + 2,
             int(np.floor(uv[:, 1].min())) - 2, int(np.ceil(uv[:, 1].max())) + 2)
@@ -434,8 +463,8 @@ def test_analytic_ray_casting_matches_sphere_tracing(kind):
     rng = np.random.default_rng({'sphere': 1, 'capsule': 2, 'cylinder': 3, 'box': 4}[kind])
     for _ in range(3):
         row = np.zeros(kernels.ROW)
-        row[0] = {'sphere': kernels.SPHERE, 'capsule': kernels.CAPSULE, 'cylinder': kernels.CYLINDER,
-                  'box': kernels.BOX}[kind]
+        row[0] = {'sphere': kernels.SPHERE, 'capsule': kernels.CAPSULE,
+                  'cylinder': kernels.CYLINDER, 'box': kernels.BOX}[kind]
         row[1] = 9
         centre = rng.uniform(-0.15, 0.15, 3) + [0, 0, 0.2]
         axis = rng.normal(size=3)
@@ -458,9 +487,10 @@ def test_analytic_ray_casting_matches_sphere_tracing(kind):
         v, u = np.nonzero(inside)
         rays = np.column_stack([(u - 97.3) / 190.0, (v - 78.6) / 175.0, np.ones(u.size)])
         norms = np.linalg.norm(rays, axis=1)
-        traced = sphere_trace(kind, row, camera.position, (rays / norms[:, None]) @ camera.rotation.T)
+        traced = sphere_trace(kind, row, camera.position,
+                              (rays / norms[:, None]) @ camera.rotation.T)
         expected = np.full(depth.shape, np.inf)
-        expected[v, u] = traced / norms                            # distance along the ray -> optical z
+        expected[v, u] = traced / norms  # distance along the ray -> optical z
         hit = np.isfinite(expected)
         # silhouette pixels (rays grazing the surface) may go either way
         agree = np.isfinite(depth) == hit
@@ -485,23 +515,31 @@ def test_primitives_drawn_over_the_static_layer_equal_drawing_them_alone_and_com
     layer; the reference renders them alone and composes the two layers here: the nearer
     surface, ties within TIE_TOLERANCE going to the primitive."""
     from mvee_avoidance.sim import _raycast_kernels as kernels
-    from mvee_avoidance.sim.raycast import box_primitive, capsule_primitives, render_over_layer, render_primitives
+    from mvee_avoidance.sim.raycast import (box_primitive, capsule_primitives, render_over_layer,
+                                            render_primitives)
     camera = DepthCamera(small_config().cameras[0])
     camera.set_pose([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])        # optical frame = world frame
     shape = (150, 200)
     static_depth = np.full(shape, np.inf)
     static_depth[:, :120] = 1.0                                    # a wall, body 4
     static_depth[100:, :] = 2.5                                    # the floor, body 3
-    static_ids = np.where(np.isfinite(static_depth), np.where(static_depth == 1.0, 4, 3), -1).astype(np.int32)
-    labels_lut = np.array([LABEL_NONE] + [LABEL_STATIC] * 7 + [LABEL_ROBOT, LABEL_PERSON, LABEL_PERSON],
+    static_ids = np.where(np.isfinite(static_depth), np.where(static_depth == 1.0, 4, 3),
+                          -1).astype(np.int32)
+    labels_lut = np.array([LABEL_NONE] + [LABEL_STATIC] * 7
+                          + [LABEL_ROBOT, LABEL_PERSON, LABEL_PERSON],
                           dtype=np.uint8)                          # indexed by body id + 1
     instances_lut = np.array([0] * 9 + [1, 2], dtype=np.int16)
     rows = np.vstack([
-        capsule_primitives(np.array([[-0.3, -0.2, 1.1], [0.1, 0.0, 0.9]]), np.array([[0.2, 0.3, 0.8], [0.4, 0.1, 1.4]]),
+        capsule_primitives(np.array([[-0.3, -0.2, 1.1], [0.1, 0.0, 0.9]]),
+                           np.array([[0.2, 0.3, 0.8], [0.4, 0.1, 1.4]]),
                            np.array([0.08, 0.12]), [7, 8]),
-        capsule_primitives(np.array([[0.0, 0.2, 2.0]]), np.array([[0.0, 0.2, 2.0]]), np.array([0.3]), [9]),  # a sphere
-        box_primitive([-0.4, -0.35, 1.0 + 0.05 + 1e-5], np.eye(3), [0.05, 0.05, 0.05], 7)[None],   # flush: a tie
-        box_primitive([-0.3, 0.1, 1.0 + 0.05 + 1e-4], np.eye(3), [0.04, 0.04, 0.05], 8)[None],   # 0.1 mm behind
+        # a sphere
+        capsule_primitives(np.array([[0.0, 0.2, 2.0]]), np.array([[0.0, 0.2, 2.0]]),
+                           np.array([0.3]), [9]),
+        # flush: a tie
+        box_primitive([-0.4, -0.35, 1.0 + 0.05 + 1e-5], np.eye(3), [0.05, 0.05, 0.05], 7)[None],
+        # 0.1 mm behind
+        box_primitive([-0.3, 0.1, 1.0 + 0.05 + 1e-4], np.eye(3), [0.04, 0.04, 0.05], 8)[None],
     ])
     moving_depth, moving_ids = render_primitives(camera, rows)
     static_wins = static_depth < moving_depth - kernels.TIE_TOLERANCE
@@ -526,8 +564,10 @@ def test_primitives_drawn_over_the_static_layer_equal_drawing_them_alone_and_com
 
 
 def test_analytic_renderer_is_exact_and_agrees_with_tinyrenderer():
-    cameras = [{**SMALL_CAMERA, 'name': 'tiny'}, {**SMALL_CAMERA, 'name': 'analytic', 'renderer': 'analytic'},
-               {**SMALL_CAMERA, 'name': 'analytic_all', 'renderer': 'analytic', 'static_cache': False}]
+    cameras = [{**SMALL_CAMERA, 'name': 'tiny'},
+               {**SMALL_CAMERA, 'name': 'analytic', 'renderer': 'analytic'},
+               {**SMALL_CAMERA, 'name': 'analytic_all', 'renderer': 'analytic',
+                'static_cache': False}]
     config = load_sim_config(overrides={'cameras': cameras})
     person = standing_person((0.7, -0.4), math.pi, reach_target=(0.2, -0.3, 0.4))
     with SimWorld(config, people=[person], start_time=3.0) as world:
@@ -535,10 +575,12 @@ def test_analytic_renderer_is_exact_and_agrees_with_tinyrenderer():
         world.step(5)
         tiny, analytic, analytic_all = (world.render(k) for k in range(3))
         camera = world.cameras[1]
-        points, v, u = back_project(analytic.true_depth, camera.K, camera.rotation, camera.position)
+        points, v, u = back_project(analytic.true_depth, camera.K, camera.rotation,
+                                    camera.position)
         labels = analytic.labels[v, u]
         capsules = person.capsules_at(world.sim_time)
-        on_person = np.min([capsule_distance(points, a, b, r) for a, b, r in zip(*capsules)], axis=0)
+        on_person = np.min([capsule_distance(points, a, b, r) for a, b, r in zip(*capsules)],
+                           axis=0)
         assert np.abs(on_person[labels == LABEL_PERSON]).max() < 1e-5     # exact, no tessellation
         arm = world.arm_capsule_links()
         on_arm = np.min([capsule_distance(points, a, b, r) for a, b, r in arm.values()], axis=0)
@@ -551,16 +593,18 @@ def test_analytic_renderer_is_exact_and_agrees_with_tinyrenderer():
             close = np.abs(other.true_depth[same] - analytic.true_depth[same]) < 2e-3
             assert close.mean() > 0.98
         np.testing.assert_allclose(analytic_all.true_depth[np.isfinite(analytic_all.true_depth)],
-                                   analytic.true_depth[np.isfinite(analytic_all.true_depth)], atol=1e-5)
+                                   analytic.true_depth[np.isfinite(analytic_all.true_depth)],
+                                   atol=1e-5)
 
 
 def test_analytic_renderer_with_a_mesh_arm_falls_back_to_tinyrenderer_for_the_arm():
     import pybullet_data
-    cameras = [{**SMALL_CAMERA, 'name': 'tiny'}, {**SMALL_CAMERA, 'name': 'analytic', 'renderer': 'analytic'}]
+    cameras = [{**SMALL_CAMERA, 'name': 'tiny'},
+               {**SMALL_CAMERA, 'name': 'analytic', 'renderer': 'analytic'}]
     config = load_sim_config(overrides={'cameras': cameras})
     person = standing_person((0.7, -0.4), math.pi, reach_target=(0.2, -0.3, 0.4))
-    with SimWorld(config, urdf_path=pybullet_data.getDataPath() + '/kuka_iiwa/model.urdf', people=[person],
-                  start_time=3.0) as world:
+    with SimWorld(config, urdf_path=pybullet_data.getDataPath() + '/kuka_iiwa/model.urdf',
+                  people=[person], start_time=3.0) as world:
         tiny, analytic = world.render(0), world.render(1)
         robot = tiny.labels == LABEL_ROBOT
         assert robot.sum() > 100

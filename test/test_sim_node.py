@@ -1,4 +1,5 @@
-"""sim_node over real rclpy/DDS: streams, stamps, image contents, commands, lock-step, ground truth.
+"""sim_node over real rclpy/DDS: streams, stamps, image contents, commands, lock-step, ground
+truth.
 
 Every test builds the node in its own rclpy context with a small, fast simulation (160x120
 camera, 240 Hz physics, camera noise off, from a temporary YAML passed as ``config_file``)
@@ -39,7 +40,8 @@ FOV_DEG = (58.5, 46.6)           # config/sim.yaml default (Kinect v1)
 JOINTS = [f'joint{i}' for i in range(1, 8)]
 
 #: Deep reader queues so that the test never loses a message it checks for contiguity.
-DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE)
 DEEP_BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                               reliability=ReliabilityPolicy.BEST_EFFORT)
 
@@ -73,18 +75,26 @@ class Rig(NodeRig):
         self.clock, self.joints, self.images, self.infos = [], [], [], []
         self.truth, self.people = [], []
         self.peer.create_subscription(Clock, '/clock', self._on_clock, DEEP_RELIABLE)
-        self.peer.create_subscription(JointState, 'joint_states', self.joints.append, DEEP_RELIABLE)
-        self.peer.create_subscription(Image, 'camera/depth/image_raw', self._on_image, DEEP_RELIABLE)
-        self.peer.create_subscription(CameraInfo, 'camera/depth/camera_info', self.infos.append, DEEP_BEST_EFFORT)
-        self.peer.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self.truth.append, DEEP_RELIABLE)
-        self.peer.create_subscription(MarkerArray, 'sim/ground_truth/people', self.people.append, DEEP_RELIABLE)
-        self.command_pub = self.peer.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
-        self.obstacle_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
+        self.peer.create_subscription(JointState, 'joint_states', self.joints.append,
+                                      DEEP_RELIABLE)
+        self.peer.create_subscription(Image, 'camera/depth/image_raw', self._on_image,
+                                      DEEP_RELIABLE)
+        self.peer.create_subscription(CameraInfo, 'camera/depth/camera_info', self.infos.append,
+                                      DEEP_BEST_EFFORT)
+        self.peer.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self.truth.append,
+                                      DEEP_RELIABLE)
+        self.peer.create_subscription(MarkerArray, 'sim/ground_truth/people', self.people.append,
+                                      DEEP_RELIABLE)
+        self.command_pub = self.peer.create_publisher(Float64MultiArray, 'joint_commands',
+                                                      COMMAND_QOS)
+        self.obstacle_pub = self.peer.create_publisher(PointCloud2, 'mvee/obstacle_primitives',
+                                                       STATE_QOS)
         values = {'config_file': config_file}
         values.update(params)
         self.node = SimNode(context=context, problem_logger=self.log,
                             parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
-        publishers = [self.node._clock_pub, self.node._joint_pub, self.node._image_pub, self.node._info_pub]
+        publishers = [self.node._clock_pub, self.node._joint_pub, self.node._image_pub,
+                      self.node._info_pub]
         if self.node.settings.publish_ground_truth:
             publishers += [self.node._truth_pub, self.node._people_pub]
         ready = lambda: (all(p.get_subscription_count() >= 1 for p in publishers)  # noqa: E731
@@ -142,11 +152,13 @@ def advance_to(world: SimWorld, step: int):
 
 
 @pytest.mark.parametrize('encoding', ['16UC1', '32FC1'])
-def test_streams_have_consistent_stamps_sizes_encodings_and_contents(make_rig, sim_config_file, encoding):
+def test_streams_have_consistent_stamps_sizes_encodings_and_contents(make_rig, sim_config_file,
+                                                                     encoding):
     last = 60    # steps: the run stops at duration = 0.25 s, so the test can drain every message
     rig = make_rig(depth_encoding=encoding, real_time_factor=1.0, publish_ground_truth=False,
                    duration=last / RATE)
-    frames = [max(1, math.ceil(k * RATE / CAMERA_RATE - 1e-9)) for k in range(8)]   # 1, 8, 16 ... 56
+    # 1, 8, 16 ... 56
+    frames = [max(1, math.ceil(k * RATE / CAMERA_RATE - 1e-9)) for k in range(8)]
 
     def info_steps():
         return [to_step(conversions.stamp_to_seconds(i.header.stamp)) for i in rig.infos]
@@ -155,9 +167,11 @@ def test_streams_have_consistent_stamps_sizes_encodings_and_contents(make_rig, s
         return (rig.sim_step == last and rig.joints and rig.image_steps() == frames
                 and to_step(conversions.stamp_to_seconds(rig.joints[-1].header.stamp)) == last
                 and len(rig.infos) == len(frames))
-    assert rig.spin_until(drained, 20.0), (rig.sim_step, len(rig.joints), rig.image_steps(), info_steps())
+    assert rig.spin_until(drained, 20.0), \
+        (rig.sim_step, len(rig.joints), rig.image_steps(), info_steps())
     rig.spin_for(0.1)
-    assert rig.sim_step == last and rig.node.world.step_count == last, 'the run must stop at duration'
+    assert rig.sim_step == last and rig.node.world.step_count == last, \
+        'the run must stop at duration'
     world = rig.node.world
     camera = world.cameras[0]
 
@@ -186,7 +200,8 @@ def test_streams_have_consistent_stamps_sizes_encodings_and_contents(make_rig, s
         assert info.header.frame_id == camera.frame_id == 'camera_depth_optical_frame'
         np.testing.assert_allclose(np.reshape(info.k, (3, 3)), k_expected, rtol=1e-12)
         np.testing.assert_allclose(np.reshape(info.k, (3, 3)), camera.K, rtol=1e-12)
-        np.testing.assert_allclose(np.reshape(info.p, (3, 4)), np.hstack([k_expected, np.zeros((3, 1))]), rtol=1e-12)
+        np.testing.assert_allclose(np.reshape(info.p, (3, 4)),
+                                   np.hstack([k_expected, np.zeros((3, 1))]), rtol=1e-12)
 
     # -- images: size, encoding, step, and exactly what the world renders at that step
     pixel_bytes = {'16UC1': 2, '32FC1': 4}[encoding]
@@ -199,12 +214,14 @@ def test_streams_have_consistent_stamps_sizes_encodings_and_contents(make_rig, s
             assert msg.is_bigendian == 0 and msg.header.frame_id == camera.frame_id
             advance_to(replay, step)
             frame = replay.render(0)
-            assert frame.stamp == pytest.approx(conversions.stamp_to_seconds(msg.header.stamp), abs=1e-9)
+            assert frame.stamp == pytest.approx(conversions.stamp_to_seconds(msg.header.stamp),
+                                                abs=1e-9)
             decoded = conversions.depth_image_to_array(msg)
             if encoding == '16UC1':
                 raw = np.frombuffer(bytes(msg.data), dtype='<u2').reshape(HEIGHT, WIDTH)
                 np.testing.assert_array_equal(raw, frame.depth_mm)
-                expected_m = np.where(frame.depth_mm > 0, frame.depth_mm.astype(np.float32) * np.float32(1e-3), np.nan)
+                expected_m = np.where(frame.depth_mm > 0,
+                                      frame.depth_mm.astype(np.float32) * np.float32(1e-3), np.nan)
                 np.testing.assert_array_equal(decoded, expected_m)
                 tolerance = 0.5e-3 + 1e-6        # millimetre rounding, noise off
             else:
@@ -305,12 +322,14 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     assert rig.sim_step == 7 and rig.image_steps() == [1] and rig.log.problems() == []
     # obstacles for frame 1 (an empty obstacle set, stamped with the frame)
     frame_1 = conversions.stamp_to_seconds(rig.images[0][1].header.stamp)
-    rig.obstacle_pub.publish(conversions.primitives_cloud_message(PrimitiveSet(), np.zeros((0, 3)), frame_1,
-                                                                  'base_link'))
-    assert rig.spin_until(lambda: rig.sim_step == 3 * period, 5.0), rig.sim_step   # the period finishes
+    rig.obstacle_pub.publish(conversions.primitives_cloud_message(PrimitiveSet(), np.zeros((0, 3)),
+                                                                  frame_1, 'base_link'))
+    # the period finishes
+    assert rig.spin_until(lambda: rig.sim_step == 3 * period, 5.0), rig.sim_step
     assert rig.image_steps() == [1, 8]
     assert command_and_wait(4 * period) and command_and_wait(5 * period)
-    # step 16 is the next frame and frame 8 has no obstacles: stop at 15, then give up after the timeout
+    # step 16 is the next frame and frame 8 has no obstacles: stop at 15, then give up after the
+    # timeout
     commanded = time.monotonic()
     rig.command(np.zeros(7))
     assert rig.spin_until(lambda: rig.sim_step == 6 * period, timeout + 5.0), rig.sim_step
@@ -318,7 +337,8 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
     assert resumed - commanded >= timeout
     assert rig.image_steps() == [1, 8, 16]
     problems = rig.log.problems()
-    assert len(problems) == 1 and 'no mvee/obstacle_primitives for the frame at 0.033 s' in problems[0]
+    assert len(problems) == 1 \
+        and 'no mvee/obstacle_primitives for the frame at 0.033 s' in problems[0]
     # no command at all: the run advances one period after the timeout, with one warning
     assert rig.spin_until(lambda: rig.sim_step == 7 * period, timeout + 5.0), rig.sim_step
     resumed = next(wall for wall, t in rig.clock if to_step(t) == 7 * period)
@@ -333,14 +353,16 @@ def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_
 
 
 def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_config_file):
-    rig = make_rig(scenario='reach', real_time_factor=0.0, ground_truth_rate=30.0, joint_state_rate=30.0)
+    rig = make_rig(scenario='reach', real_time_factor=0.0, ground_truth_rate=30.0,
+                   joint_state_rate=30.0)
     assert rig.spin_until(lambda: len(rig.truth) >= 4 and len(rig.people) >= 4, 15.0)
     model = ArmModel.from_urdf(rig.node.world.urdf_path)
     segment_links = [model.link_names[i] for i in model.segment_link_indices]
     replay = replay_world(sim_config_file, {'scenario': {'name': ['reach']}})
     try:
         assert len(replay.people) == 1
-        people = {to_step(conversions.stamp_to_seconds(m.markers[0].header.stamp)): m for m in rig.people}
+        people = {to_step(conversions.stamp_to_seconds(m.markers[0].header.stamp)): m
+                  for m in rig.people}
         for msg in rig.truth[:4]:
             assert msg.header.frame_id == 'base_link'
             step = to_step(conversions.stamp_to_seconds(msg.header.stamp))
@@ -352,13 +374,17 @@ def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_
                 row = truth.link_names.index(link)
                 column = int(np.argmin(truth.distance[row]))
                 assert clearance[segment] == pytest.approx(truth.distance[row, column], abs=1e-6)
-                np.testing.assert_allclose(robot[segment], truth.arm_points[row, column], atol=1e-6)
-                np.testing.assert_allclose(person[segment], truth.person_points[row, column], atol=1e-6)
-            # independently: the arm's skeleton capsules against the people's capsules (core geometry)
+                np.testing.assert_allclose(robot[segment], truth.arm_points[row, column],
+                                           atol=1e-6)
+                np.testing.assert_allclose(person[segment], truth.person_points[row, column],
+                                           atol=1e-6)
+            # independently: the arm's skeleton capsules against the people's capsules (core
+            # geometry)
             capsules = replay.people[0].capsules_at(replay.sim_time)
             skeleton = model.skeleton(replay.joint_positions())
-            found = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius, PrimitiveSet(
-                capsule_a=capsules.a, capsule_b=capsules.b, capsule_radius=capsules.radius))
+            found = segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
+                                           PrimitiveSet(capsule_a=capsules.a, capsule_b=capsules.b,
+                                                        capsule_radius=capsules.radius))
             np.testing.assert_allclose(clearance, found.minimum()[0], atol=1e-3)
             assert np.all(np.isfinite(clearance)) and clearance.min() < 1.0   # the person is near
             # the people topic at the same stamp: the person's true capsules
@@ -366,7 +392,8 @@ def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_
             assert parsed.errors == []
             np.testing.assert_allclose(parsed.primitives.capsule_a, capsules.a, atol=1e-9)
             np.testing.assert_allclose(parsed.primitives.capsule_b, capsules.b, atol=1e-9)
-            np.testing.assert_allclose(parsed.primitives.capsule_radius, capsules.radius, atol=1e-12)
+            np.testing.assert_allclose(parsed.primitives.capsule_radius, capsules.radius,
+                                       atol=1e-12)
             assert np.all(parsed.primitives.obstacle_id == 0)
     finally:
         replay.close()
@@ -378,7 +405,8 @@ def test_ground_truth_topics_equal_the_true_clearance_per_segment(make_rig, sim_
 def test_parameter_changes_are_validated_and_take_effect(make_rig):
     rig = make_rig(real_time_factor=1.0, publish_ground_truth=False)
     result = rig.node.set_parameters([Parameter('depth_encoding', value='rgb8')])[0]
-    assert not result.successful and "'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]]" in result.reason
+    assert not result.successful \
+        and "'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]]" in result.reason
     assert rig.node.settings.depth_encoding == '16UC1'
     result = rig.node.set_parameters([Parameter('real_time_factor', value=-1.0)])[0]
     assert not result.successful and rig.node.settings.real_time_factor == 1.0
@@ -389,10 +417,13 @@ def test_parameter_changes_are_validated_and_take_effect(make_rig):
     assert rig.images[-1][1].encoding == '32FC1' and rig.images[-1][1].step == WIDTH * 4
 
 
-def test_a_bad_depth_encoding_at_start_up_stops_the_node_naming_value_and_rule(ros_context, sim_config_file):
-    """No fall-back to the defaults: the node refuses to start (run_node turns this into exit code 2)."""
+def test_a_bad_depth_encoding_at_start_up_stops_the_node_naming_value_and_rule(ros_context,
+                                                                               sim_config_file):
+    """No fall-back to the defaults: the node refuses to start (run_node turns this into exit code
+    2)."""
     with pytest.raises(InvalidParameters) as raised:
         SimNode(context=ros_context, parameter_overrides=[
-            Parameter('config_file', value=sim_config_file), Parameter('depth_encoding', value='rgb8')])
-    assert str(raised.value) == ("parameter 'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, 32FC1]] "
-                                 "(must be one of ['16UC1', '32FC1'])")
+            Parameter('config_file', value=sim_config_file),
+            Parameter('depth_encoding', value='rgb8')])
+    assert str(raised.value) == ("parameter 'depth_encoding' = 'rgb8' violates one_of<>: [[16UC1, "
+                                 "32FC1]] (must be one of ['16UC1', '32FC1'])")

@@ -10,7 +10,8 @@ from types import SimpleNamespace
 import pytest
 
 from mvee_avoidance.sim.lock_step import LockStepStepper
-from mvee_avoidance.sim.schedule import (FAST_BUDGET_S, LOCK_STEP_POLL_S, MAX_LAG_S, MIN_TIMER_PERIOD_S,
+from mvee_avoidance.sim.schedule import (FAST_BUDGET_S, LOCK_STEP_POLL_S, MAX_LAG_S,
+                                         MIN_TIMER_PERIOD_S,
                                          REAL_TIME_BUDGET_S, Periodic, RealTimePacer, timer_period)
 from mvee_avoidance.sim.stepper import SimStepper
 
@@ -77,7 +78,8 @@ class Record:
 
 def make(lock_step=False, frame_steps=8.0, joint_steps=1.0, truth_steps=8.0, start=0.0, tick=0.0):
     world, clock = World(start), Clock(tick=tick)
-    stepper = SimStepper(world, frame_steps * DT, joint_steps * DT, truth_steps * DT, lock_step, clock=clock)
+    stepper = SimStepper(world, frame_steps * DT, joint_steps * DT, truth_steps * DT, lock_step,
+                         clock=clock)
     return world, clock, stepper, Record(world)
 
 
@@ -91,7 +93,8 @@ def test_periodic_keeps_its_own_grid_and_reached_does_not_move_it():
     late = Periodic(10 * DT, 2.0)
     assert not late.reached(2.0 - 2e-9) and late.reached(2.0 - 0.5e-9)
     assert late.next == 2.0 and late.due(2.0) and late.next == pytest.approx(2.0 + 10 * DT)
-    # a stream that fell behind (e.g. ground truth switched back on) is due at every step until it caught up
+    # a stream that fell behind (e.g. ground truth switched back on) is due at every step until it
+    # caught up
     assert [late.due(2.0 + 35 * DT) for _ in range(5)] == [True, True, True, False, False]
 
 
@@ -102,7 +105,8 @@ def test_timer_period():
     assert timer_period(lock, DT) == pytest.approx(0.005)       # a tenth of the timeout
     lock.lock_step_timeout = 0.0
     assert timer_period(lock, DT) == MIN_TIMER_PERIOD_S == 0.001
-    assert timer_period(settings(real_time_factor=1.0), DT) == pytest.approx(DT)   # one physics step
+    # one physics step
+    assert timer_period(settings(real_time_factor=1.0), DT) == pytest.approx(DT)
     assert timer_period(settings(real_time_factor=2.0), DT) == pytest.approx(DT / 2)
     assert timer_period(settings(real_time_factor=10.0), DT) == MIN_TIMER_PERIOD_S
     assert timer_period(settings(real_time_factor=0.0), DT) == MIN_TIMER_PERIOD_S
@@ -145,7 +149,7 @@ def test_free_running_steps_to_the_wall_clock_and_says_what_each_step_publishes(
     s.publish_ground_truth = False
     clock.now += 0.1
     stepper.advance(s, record)
-    assert world.steps == 216 and record.steps(3)[-1] == 168    # no ground truth while switched off
+    assert world.steps == 216 and record.steps(3)[-1] == 168  # no ground truth while switched off
 
 
 def test_free_running_stops_at_the_budget_and_at_the_duration():
@@ -168,7 +172,8 @@ def test_free_running_far_behind_starts_afresh_instead_of_catching_up_in_a_burst
     stepper.advance(s, record)
     clock.now += 5.0                         # paused in a debugger
     stepper.advance(s, record)
-    assert world.steps == math.floor(REAL_TIME_BUDGET_S / TICK) == 20    # one budget's worth, not 5 s
+    # one budget's worth, not 5 s
+    assert world.steps == math.floor(REAL_TIME_BUDGET_S / TICK) == 20
     assert stepper.pacer.sim_start == world.sim_time and stepper.pacer.wall_start == clock.now
 
 
@@ -178,7 +183,8 @@ def test_lock_step_through_the_stepper_matches_the_lock_step_rules():
     """The schedule of test_lock_step's first cases, through SimStepper: one period per command,
     stopped before frame 8 until frame 1's obstacles arrive."""
     world, clock, stepper, record = make(lock_step=True)
-    assert isinstance(stepper.lock_step, LockStepStepper) and stepper.lock_step.frames is stepper.frames
+    assert isinstance(stepper.lock_step, LockStepStepper) \
+        and stepper.lock_step.frames is stepper.frames
     s = settings(lock_step=True, lock_step_period=3 * DT, lock_step_timeout=1.0)
     stepper.advance(s, record)
     assert world.steps == 3
@@ -193,7 +199,7 @@ def test_lock_step_through_the_stepper_matches_the_lock_step_rules():
     assert world.steps == 9 and record.steps(2) == [1, 8]
     stepper.advance(s, record)               # the command that came while blocked: one more period
     assert world.steps == 12
-    clock.now += 1.5                         # no command for longer than the timeout: one period anyway
+    clock.now += 1.5  # no command for longer than the timeout: one period anyway
     stepper.advance(s, record)
     assert world.steps == 15
     stepper.command()

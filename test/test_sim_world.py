@@ -1,4 +1,5 @@
-"""SimWorld: the arm and its limits, stepping, determinism, isolation; config validation; ground truth.
+"""SimWorld: the arm and its limits, stepping, determinism, isolation; config validation; ground
+truth.
 
 References: joint data parsed from the URDF text here (not through pybullet), and arm-person
 clearances recomputed here from the segments (Ericson's closest points of two segments) and
@@ -14,8 +15,8 @@ import pytest
 
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.sim.config import load_sim_config, node_overrides
-from mvee_avoidance.sim.ground_truth import (Clearance, clearance_per_segment, people_primitives, true_capsules,
-                                             true_clearance)
+from mvee_avoidance.sim.ground_truth import (Clearance, clearance_per_segment, people_primitives,
+                                             true_capsules, true_clearance)
 from mvee_avoidance.sim.people import PART_NAMES, Person, ScriptBuilder, people_from_config
 from mvee_avoidance.sim.world import SimWorld
 
@@ -42,7 +43,8 @@ def urdf_joints(path):
 
 
 def goal_posture():
-    """Elbow-up joint angles putting the default arm's tool point on the paper's goal (0, -0.65, 0.45):
+    """Elbow-up joint angles putting the default arm's tool point on the paper's goal (0, -0.65,
+    0.45):
     joint 1 turns the shoulder-elbow plane onto the y-z plane, joints 2 and 4 solve the planar
     two-link problem (upper arm 0.4 m, forearm + hand 0.399 m)."""
     shoulder, goal = np.array([0.0, 0.0, 0.1]), np.array([0.0, -0.65, 0.45])
@@ -56,7 +58,8 @@ def goal_posture():
 
 
 def segment_distance(p1, q1, p2, q2):
-    """Closest distance of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection 5.1.9)."""
+    """Closest distance of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection
+    5.1.9)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, f = d1 @ d1, d2 @ d2, d2 @ r
     if a < 1e-15 and e < 1e-15:
@@ -97,10 +100,13 @@ def test_joints_and_limits_come_from_the_urdf(path):
 
 def test_a_urdf_without_seven_joints_or_missing_is_rejected(tmp_path):
     two = tmp_path / 'two.urdf'
-    inertial = '<inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>'
+    inertial = ('<inertial><mass value="1"/>'
+                '<inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>')
     links = ''.join(f'<link name="{name}">{inertial}</link>' for name in 'abc')
-    joints = ''.join(f'<joint name="j{k}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
-                     '<axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" effort="1"/></joint>'
+    joints = ''.join(f'<joint name="j{k}" type="revolute"><parent link="{parent}"/><child '
+                     f'link="{child}"/>'
+                     '<axis xyz="0 0 1"/><limit lower="-1" upper="1" velocity="1" '
+                     'effort="1"/></joint>'
                      for k, (parent, child) in enumerate(('ab', 'bc')))
     two.write_text(f'<robot name="two">{links}{joints}</robot>')
     with pytest.raises(ValueError, match='exactly 7 movable joints, found 2'):
@@ -123,7 +129,8 @@ def test_commanded_positions_are_reached_within_the_velocity_limits(path):
                 world.step()
                 peak = np.maximum(peak, np.abs(world.joint_velocities()))
             np.testing.assert_allclose(world.joint_positions(), target, atol=2e-3)
-            assert np.all(peak <= world.velocity_limits * 1.02 + 1e-6), (peak, world.velocity_limits)
+            assert np.all(peak <= world.velocity_limits * 1.02 + 1e-6), \
+                (peak, world.velocity_limits)
             assert np.all(np.abs(world.joint_velocities()) < 1e-2)
 
 
@@ -134,7 +141,8 @@ def servo_reference(command, setpoint, velocity, dt, accel, vmax, lower, upper):
     if math.isinf(accel):
         step = np.clip(error, -vmax * dt, vmax * dt)
         return setpoint + step, step / dt
-    wanted = np.sign(error) * np.minimum(vmax, np.sqrt(2.0 * accel * np.abs(error)))   # can still stop
+    # can still stop
+    wanted = np.sign(error) * np.minimum(vmax, np.sqrt(2.0 * accel * np.abs(error)))
     new_velocity = np.clip(wanted, velocity - accel * dt, velocity + accel * dt)
     step = new_velocity * dt
     arrive = np.abs(error) <= np.maximum(np.abs(step), accel * dt * dt)
@@ -150,7 +158,8 @@ def test_servo_setpoints_follow_the_velocity_and_acceleration_limits(monkeypatch
     real = world_module.p.setJointMotorControl2
 
     def record(body, joint, mode, **kwargs):
-        sent[joint] = (kwargs['targetPosition'], kwargs['targetVelocity'], kwargs['maxVelocity'], kwargs['force'])
+        sent[joint] = (kwargs['targetPosition'], kwargs['targetVelocity'], kwargs['maxVelocity'],
+                       kwargs['force'])
         return real(body, joint, mode, **kwargs)
 
     config = small_config({'physics': {'rate_hz': 500.0, 'max_joint_acceleration': accel}})
@@ -163,10 +172,13 @@ def test_servo_setpoints_follow_the_velocity_and_acceleration_limits(monkeypatch
         span = world.upper_limits - world.lower_limits
         for k in range(900):
             if k % 150 == 0:     # big moves, small nudges and repeats of the command
-                command = world.command_positions(world.lower_limits + span * rng.uniform(0.1, 0.9, 7) if k % 300 == 0
-                                                  else world.last_command + rng.normal(0.0, 1e-4, 7))
+                command = world.command_positions(world.lower_limits
+                                                  + span * rng.uniform(0.1, 0.9, 7) if k % 300 == 0
+                                                  else world.last_command
+                                                  + rng.normal(0.0, 1e-4, 7))
             world.step()
-            setpoint, velocity = servo_reference(command, setpoint, velocity, world.dt, a, world.velocity_limits,
+            setpoint, velocity = servo_reference(command, setpoint, velocity, world.dt, a,
+                                                 world.velocity_limits,
                                                  world.lower_limits, world.upper_limits)
             got = np.array([sent[j] for j in world.joint_indices])
             np.testing.assert_array_equal(got[:, 0], setpoint)
@@ -201,7 +213,8 @@ def test_teleport_sets_the_state_and_the_arm_holds_it():
         np.testing.assert_array_equal(world.joint_velocities(), np.zeros(7))
         world.step(int(0.5 * world.rate_hz))
         np.testing.assert_allclose(world.joint_positions(), q, atol=1e-3)
-        tool = p.getLinkState(world.arm, 7, computeForwardKinematics=True, physicsClientId=world.client)[4]
+        tool = p.getLinkState(world.arm, 7, computeForwardKinematics=True,
+                              physicsClientId=world.client)[4]
         np.testing.assert_allclose(tool, [0.0, -0.65, 0.45], atol=2e-3)
 
 
@@ -209,7 +222,8 @@ def test_fixed_rate_time_and_step_validation():
     config = load_sim_config(overrides={**SMALL, 'physics': {'rate_hz': 500.0}})
     with SimWorld(config, people=[], start_time=2.0) as world:
         assert world.dt == 1.0 / 500.0
-        assert p.getPhysicsEngineParameters(physicsClientId=world.client)['fixedTimeStep'] == 1.0 / 500.0
+        engine = p.getPhysicsEngineParameters(physicsClientId=world.client)
+        assert engine['fixedTimeStep'] == 1.0 / 500.0
         world.step(250)
         assert world.sim_time == 2.5 and world.step_count == 250
         for bad in (0, -1, 1.5, True):
@@ -278,8 +292,10 @@ def test_config_defaults_and_overrides(tmp_path):
     mine = load_sim_config(user, overrides={'world': {'floor_z': -0.9}})
     assert mine.physics.rate_hz == 480.0 and mine.scenario.names == ('paper', 'walk')
     assert mine.scenario.seed == 9 and mine.world.floor_z == -0.9
-    assert mine.cameras == config.cameras and mine.physics.solver_iterations == config.physics.solver_iterations
-    pose = load_sim_config(overrides={'cameras': [{'pose': {'position': [1, 2, 3], 'quaternion': [0, 0, 0, 1]}}]})
+    assert mine.cameras == config.cameras \
+        and mine.physics.solver_iterations == config.physics.solver_iterations
+    pose = load_sim_config(
+        overrides={'cameras': [{'pose': {'position': [1, 2, 3], 'quaternion': [0, 0, 0, 1]}}]})
     assert pose.cameras[0].position == (1.0, 2.0, 3.0)
 
 
@@ -289,14 +305,17 @@ def test_config_defaults_and_overrides(tmp_path):
     ({'physics': {'warp': 1}}, 'unknown key'),
     ({'world': {'pedestal_top_z': -1.0}}, 'pedestal_top_z'),
     ({'world': {'initial_joint_positions': [0.0] * 6}}, 'initial_joint_positions'),
-    ({'world': {'static_boxes': [{'center': [0, 0, 0], 'half_extents': [0, 1, 1], 'rpy': [0, 0, 0]}]}},
+    ({'world': {
+        'static_boxes': [{'center': [0, 0, 0], 'half_extents': [0, 1, 1], 'rpy': [0, 0, 0]}]}},
      'half_extents'),
     ({'cameras': [{'width': 0}]}, r'cameras\[0\]\.width'),
     ({'cameras': [{'range': [0.2, 4.5]}]}, 'inside clip'),
     ({'cameras': [{'noise': {'edge_dropout': 1.5}}]}, 'edge_dropout'),
     ({'cameras': [{'noise': {'enabled': 'yes'}}]}, 'enabled'),
-    ({'cameras': [{'pose': {'position': [0, 0, 1], 'quaternion': [0, 0, 0.5, 0.5]}}]}, 'unit length'),
-    ({'cameras': [{'pose': {'eye': [0, 0, 1], 'target': [0, 0, 1], 'up': [0, 0, 1]}}]}, 'coincide'),
+    ({'cameras': [{'pose': {'position': [0, 0, 1], 'quaternion': [0, 0, 0.5, 0.5]}}]},
+     'unit length'),
+    ({'cameras': [{'pose': {'eye': [0, 0, 1], 'target': [0, 0, 1], 'up': [0, 0, 1]}}]},
+     'coincide'),
     ({'cameras': [{}, {'name': 'kinect'}]}, 'unique'),
     ({'scenario': {'name': 'dance'}}, r'scenario\.name'),
     ({'scenario': {'paper': {'t_enter': 30.0}}}, 't_enter'),
@@ -309,14 +328,15 @@ def test_bad_config_values_raise_naming_the_key(overrides, message):
         load_sim_config(overrides=overrides)
 
 
-# --- ground truth ---------------------------------------------------------------------------------
+# --- ground truth --------------------------------------------------------------------------------
 
 def arm_capsules_from_urdf(world):
     """World capsules of the default arm from pybullet's link frames and the URDF's sphere radii:
     a link's capsule runs from its own frame to the next frame along the chain."""
     root = ET.parse(default_urdf_path()).getroot()
     radius = {link.get('name'): float(link.find('collision/geometry/sphere').get('radius'))
-              for link in root.findall('link') if link.find('collision/geometry/sphere') is not None}
+              for link in root.findall('link') if link.find(
+                  'collision/geometry/sphere') is not None}
     frames = {}
     for index in range(p.getNumJoints(world.arm, physicsClientId=world.client)):
         name = p.getJointInfo(world.arm, index, physicsClientId=world.client)[12].decode()
@@ -327,14 +347,16 @@ def arm_capsules_from_urdf(world):
 
 
 def crowding_person(rng, floor_z):
-    """Someone right next to the arm, reaching at random points around it (penetrations included)."""
+    """Someone right next to the arm, reaching at random points around it (penetrations
+    included)."""
     angle = rng.uniform(-math.pi, math.pi)
     start = 0.42 * np.array([math.cos(angle), math.sin(angle)])
     builder = ScriptBuilder(start, angle + math.pi)
     t = 0.0
     for _ in range(4):
         target = rng.uniform([-0.35, -0.35, 0.0], [0.35, 0.35, 0.8])
-        builder.reach('right' if rng.random() < 0.5 else 'left', target, t, t + 1.0, t + 1.2, t + 2.0)
+        builder.reach('right' if rng.random() < 0.5 else 'left', target, t, t + 1.0, t + 1.2,
+                      t + 2.0)
         t += 2.0
     return Person(builder.build(), floor_z=floor_z)
 
@@ -342,12 +364,14 @@ def crowding_person(rng, floor_z):
 def test_clearance_matches_an_independent_capsule_computation():
     rng = np.random.default_rng(21)
     config = small_config()
-    people = [crowding_person(rng, config.world.floor_z), crowding_person(rng, config.world.floor_z)]
+    people = [crowding_person(rng, config.world.floor_z),
+              crowding_person(rng, config.world.floor_z)]
     people += people_from_config(config.scenario, config.world.floor_z, names=['random'], seed=2)
     with SimWorld(config, people=people) as world:
         checked = negative = 0
         for _ in range(8):
-            q = world.lower_limits + (world.upper_limits - world.lower_limits) * rng.uniform(0.25, 0.75, 7)
+            q = world.lower_limits + (world.upper_limits
+                                      - world.lower_limits) * rng.uniform(0.25, 0.75, 7)
             world.set_joint_positions(q)
             world.step(int(rng.integers(60, 240)))
             clearance = true_clearance(world)
@@ -357,10 +381,12 @@ def test_clearance_matches_an_independent_capsule_computation():
             for row, name in enumerate(clearance.link_names):
                 a1, b1, r1 = arm[name]
                 for column in range(clearance.distance.shape[1]):
-                    person, part = clearance.person_index[column], PART_NAMES.index(clearance.part_names[column])
+                    person, part = clearance.person_index[column], PART_NAMES.index(
+                        clearance.part_names[column])
                     c = capsules[person]
                     expected = segment_distance(a1, b1, c.a[part], c.b[part]) - r1 - c.radius[part]
-                    assert abs(clearance.distance[row, column] - expected) < 1e-3, (name, column, expected)
+                    assert abs(clearance.distance[row, column] - expected) < 1e-3, \
+                        (name, column, expected)
                     checked += 1
                     negative += expected < 0
             assert clearance.minimum == pytest.approx(clearance.distance.min())
@@ -380,7 +406,8 @@ def test_paper_reach_touches_the_elbow_of_the_goal_posture():
         world.set_joint_positions(q)
         world.step(1)
         np.testing.assert_allclose(world.arm_capsule_links()[1][1], elbow, atol=1e-6)
-    for start, touching in ((12.0, False), (26.0, False), (28.0, True), (28.6, False), (31.0, False)):
+    for start, touching in ((12.0, False), (26.0, False), (28.0, True), (28.6, False),
+                            (31.0, False)):
         with SimWorld(config, start_time=start) as world:
             world.set_joint_positions(q)
             clearance = true_clearance(world)
@@ -405,7 +432,8 @@ def test_clearance_for_a_mesh_arm_and_people_capsules_now():
         link = world.collision_links[3]
         centre = np.array(p.getLinkState(world.arm, link, physicsClientId=world.client)[0])
         body = world.person_bodies(0)[0]
-        p.resetBasePositionAndOrientation(body, centre.tolist(), [0, 0, 0, 1], physicsClientId=world.client)
+        p.resetBasePositionAndOrientation(body, centre.tolist(), [0, 0, 0, 1],
+                                          physicsClientId=world.client)
         assert true_clearance(world).distance[3, 0] < -0.05
         caps = true_capsules(world)
         expected = world.people[0].capsules_at(world.sim_time)
@@ -424,8 +452,10 @@ def test_clearance_per_segment_takes_each_segments_nearest_pair_and_ignores_othe
                          [inf, 0.70]])      # link7: part 1
     arm = np.arange(3 * 2 * 3, dtype=float).reshape(3, 2, 3)
     person = -arm
-    truth = Clearance(stamp=1.0, link_indices=(2, 5, 7), link_names=('link2', 'link_hand', 'link7'),
-                      person_index=np.array([0, 1]), part_names=('head', 'torso'), distance=distance,
+    truth = Clearance(stamp=1.0, link_indices=(2, 5, 7),
+                      link_names=('link2', 'link_hand', 'link7'),
+                      person_index=np.array([0, 1]), part_names=('head', 'torso'),
+                      distance=distance,
                       arm_points=arm, person_points=person, normals=np.full((3, 2, 3), np.nan))
     clearance, robot, closest = clearance_per_segment(truth, ['link1', 'link2', 'link4', 'link7'])
     np.testing.assert_array_equal(clearance, [inf, 0.10, inf, 0.70])
@@ -434,8 +464,8 @@ def test_clearance_per_segment_takes_each_segments_nearest_pair_and_ignores_othe
     # two measured links on one segment: the nearer one wins; no people: all inf
     both, _, _ = clearance_per_segment(truth, ['link2', 'link7', 'link2'])
     np.testing.assert_array_equal(both, [inf, 0.70, 0.10])     # a repeated name: its last segment
-    empty = Clearance(1.0, (2,), ('link2',), np.zeros(0, int), (), np.zeros((1, 0)), np.zeros((1, 0, 3)),
-                      np.zeros((1, 0, 3)), np.zeros((1, 0, 3)))
+    empty = Clearance(1.0, (2,), ('link2',), np.zeros(0, int), (), np.zeros((1, 0)),
+                      np.zeros((1, 0, 3)), np.zeros((1, 0, 3)), np.zeros((1, 0, 3)))
     clearance, robot, closest = clearance_per_segment(empty, ['link2'])
     assert clearance.tolist() == [inf] and robot.tolist() == closest.tolist() == [[0.0, 0.0, 0.0]]
 
@@ -449,11 +479,14 @@ def test_people_primitives_stack_every_persons_capsules_with_their_index():
         assert len(capsules) == 2
         np.testing.assert_array_equal(primitives.capsule_a, np.vstack([c.a for c in capsules]))
         np.testing.assert_array_equal(primitives.capsule_b, np.vstack([c.b for c in capsules]))
-        np.testing.assert_array_equal(primitives.capsule_radius, np.concatenate([c.radius for c in capsules]))
+        np.testing.assert_array_equal(primitives.capsule_radius,
+                                      np.concatenate([c.radius for c in capsules]))
         np.testing.assert_array_equal(primitives.obstacle_id,
-                                      [0] * len(capsules[0].radius) + [1] * len(capsules[1].radius))
+                                      [0] * len(capsules[0].radius) + [1] * len(
+                                          capsules[1].radius))
         later = people_primitives(world, world.sim_time + 1.0)
-        np.testing.assert_array_equal(later.capsule_a[:10], world.people[0].capsules_at(world.sim_time + 1.0).a)
+        np.testing.assert_array_equal(later.capsule_a[:10],
+                                      world.people[0].capsules_at(world.sim_time + 1.0).a)
     with SimWorld(config, people=[]) as empty:
         assert people_primitives(empty) is None
 
@@ -465,4 +498,5 @@ def test_node_overrides_leave_unset_values_to_the_config():
         'physics': {'rate_hz': 500.0}}
     assert node_overrides(seed=0) == {'scenario': {'seed': 0}}
     config = load_sim_config(overrides=node_overrides('walk', 3, '', 480.0))
-    assert config.scenario.names == ('walk',) and config.scenario.seed == 3 and config.physics.rate_hz == 480.0
+    assert config.scenario.names == ('walk',) and config.scenario.seed == 3 \
+        and config.physics.rate_hz == 480.0

@@ -1,4 +1,5 @@
-"""core/perception/skeleton and core/perception/primitives: graph, spurs, branch ends, Douglas-Peucker, 3-D lift,
+"""core/perception/skeleton and core/perception/primitives: graph, spurs, branch ends,
+Douglas-Peucker, 3-D lift,
 capsules, their merging and the bounding box, each against an independent reference (the
 plain-numpy reference kept beside every numba kernel, brute force, closed forms)."""
 import cv2
@@ -7,17 +8,21 @@ import pytest
 from scipy import ndimage
 
 from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
-from mvee_avoidance.core.perception import _primitives_kernels, _skeleton_kernels, primitives, skeleton
+from mvee_avoidance.core.perception import (_primitives_kernels, _skeleton_kernels, primitives,
+                                            skeleton)
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry import cuboid_inside_outside
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
-from mvee_avoidance.core.perception.primitives import (assemble_primitives, bounding_box, capsule_links,
-                                                       capsule_spans, chain_capsules, drop_contained_capsules,
-                                                       merge_capsules, skeleton_capsules, sphere_summary,
-                                                       split_spans_by_radius)
-from mvee_avoidance.core.perception.skeleton import (douglas_peucker, extend_branch_ends, lift_pixels,
-                                                     lift_skeleton, prune_spurs, skeleton_chains, skeleton_graph,
-                                                     window_median_depth)
+from mvee_avoidance.core.perception.primitives import (assemble_primitives, bounding_box,
+                                                       capsule_links,
+                                                       capsule_spans, chain_capsules,
+                                                       drop_contained_capsules,
+                                                       merge_capsules, skeleton_capsules,
+                                                       sphere_summary, split_spans_by_radius)
+from mvee_avoidance.core.perception.skeleton import (douglas_peucker, extend_branch_ends,
+                                                     lift_pixels,
+                                                     lift_skeleton, prune_spurs, skeleton_chains,
+                                                     skeleton_graph, window_median_depth)
 from mvee_avoidance.core.perception.thinning import zhang_suen
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -47,7 +52,8 @@ def check_graph_consistency(skeleton, graph):
     assert all(near_junction[p] for p in pixels - covered), \
         'only junction pixels and the tiny loops dropped next to them may lie on no branch'
     ends = {tuple(p) for p in np.argwhere(count == 1)}
-    chain_ends = {tuple(chain[0]) for chain in graph.branches} | {tuple(chain[-1]) for chain in graph.branches}
+    chain_ends = {tuple(chain[0]) for chain in graph.branches} | {tuple(chain[-1])
+                                                                  for chain in graph.branches}
     assert ends <= chain_ends, 'every one-neighbour pixel must end a branch'
     # a junction cluster left with one branch (its tiny loop dropped) ends a branch too
     assert graph.endpoints >= len(ends)
@@ -196,7 +202,8 @@ def capsule_pipeline(capsules, **overrides):
     values = dict(background_frames=0, workspace_min=[-5, -5, 0.1], workspace_max=[5, 5, 6],
                   radius_inflation=0.0)
     values.update(overrides)
-    return PerceptionPipeline(KINECT, CameraExtrinsics.identity(), PerceptionParameters.from_dict(values))
+    return PerceptionPipeline(KINECT, CameraExtrinsics.identity(),
+                              PerceptionParameters.from_dict(values))
 
 
 def axis_and_radius_errors(model, a, b, radius):
@@ -233,13 +240,16 @@ def test_paper_radius_is_short_and_oblique_axis_is_better_for_tilted_capsule():
     errors = {}
     for radius_model in ('silhouette', 'paper'):
         for axis_model in ('depth', 'oblique'):
-            result = capsule_pipeline(None, radius_model=radius_model, axis_model=axis_model).process(depth, 0.0)
-            errors[radius_model, axis_model] = axis_and_radius_errors(result.obstacles[0], a, b, radius)
+            result = capsule_pipeline(None, radius_model=radius_model,
+                                      axis_model=axis_model).process(depth, 0.0)
+            errors[radius_model, axis_model] = axis_and_radius_errors(result.obstacles[0], a, b,
+                                                                      radius)
     # The paper's r = w d / f is short by about r * w / f (1 cm here); the silhouette form is not.
     assert np.median(errors['paper', 'depth'][1]) < -0.007
     assert abs(np.median(errors['silhouette', 'depth'][1])) < 0.004
     # Axis r / sin(beta) behind the surface along the ray: nearer the truth than d_s + r.
-    assert np.median(errors['silhouette', 'oblique'][0]) < 0.6 * np.median(errors['silhouette', 'depth'][0])
+    assert np.median(errors['silhouette', 'oblique'][0]) < 0.6 * np.median(
+        errors['silhouette', 'depth'][0])
     assert np.median(errors['silhouette', 'oblique'][0]) < 0.005
 
 
@@ -287,7 +297,8 @@ def test_chain_capsules_cover_every_sphere():
     assert a.shape == (5, 3)                    # 2 + 1 (sphere) + 2
     spans = [(0, 10), (10, 24), (25, 25), (26, 40), (40, 59)]
     for k, (lo, hi) in enumerate(spans):
-        inside = distance_to_capsules(points[lo:hi + 1], [(a[k], b[k], radius[k])]) + radii[lo:hi + 1]
+        inside = distance_to_capsules(points[lo:hi + 1],
+                                      [(a[k], b[k], radius[k])]) + radii[lo:hi + 1]
         assert np.all(inside <= 1e-9), 'every sphere (s_j, r_j) of the span lies in its capsule'
         assert radius[k] >= radii[lo:hi + 1].max() - 1e-12
     line = np.column_stack([np.linspace(0, 1, 11), np.zeros(11), np.zeros(11)])
@@ -302,7 +313,8 @@ def test_fitted_capsule_axes_cover_every_sphere_and_ignore_displaced_vertices():
     offsets, vertices = np.array([0, 25, 26, 60]), np.array([0, 10, 24, 25, 26, 40, 59])
     a, b, radius = chain_capsules(points, radii, offsets, vertices, fit_axis=True)
     for k, (lo, hi) in enumerate([(0, 10), (10, 24), (25, 25), (26, 40), (40, 59)]):
-        inside = distance_to_capsules(points[lo:hi + 1], [(a[k], b[k], radius[k])]) + radii[lo:hi + 1]
+        inside = distance_to_capsules(points[lo:hi + 1],
+                                      [(a[k], b[k], radius[k])]) + radii[lo:hi + 1]
         assert np.all(inside <= 1e-9)
     # A limb whose two small end spheres were lifted 2 cm in front of its axis (tips, bends):
     # the vertex-to-vertex axis lies 2 cm off the limb and the radius grows by that much; the
@@ -337,7 +349,8 @@ def reference_radius_split(radii, lo, hi, spread, ratio, min_span):
             + reference_radius_split(radii, best, hi, spread, ratio, min_span))
 
 
-@pytest.mark.parametrize('spread, ratio, min_span', [(0.01, 0.0, 1), (0.01, 0.3, 4), (0.0, 0.2, 8)])
+@pytest.mark.parametrize('spread, ratio, min_span',
+                         [(0.01, 0.0, 1), (0.01, 0.3, 4), (0.0, 0.2, 8)])
 def test_split_spans_by_radius_matches_brute_force(spread, ratio, min_span):
     rng = np.random.default_rng(12)
     # Tapers, steps (an elbow) and pixel noise along three chains.
@@ -388,12 +401,14 @@ def test_drop_contained_capsules_keeps_the_union():
 def test_bounding_box_contains_spheres_and_is_consistent():
     rng = np.random.default_rng(9)
     direction = np.array([0.6, -0.2, 0.77])
-    points = np.outer(np.linspace(-0.5, 0.5, 40), direction) + rng.normal(scale=0.05, size=(40, 3)) + [1, 2, 0.5]
+    points = np.outer(np.linspace(-0.5, 0.5, 40),
+                      direction) + rng.normal(scale=0.05, size=(40, 3)) + [1, 2, 0.5]
     radii = rng.uniform(0.02, 0.1, 40)
     box = bounding_box(points, radii, inflation=0.01)
     r = box.rotation
     assert np.allclose(r.T @ r, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
-    assert abs(r[:, 0] @ direction) / np.linalg.norm(direction) > 0.98, 'major axis along the points'
+    assert abs(r[:, 0] @ direction) / np.linalg.norm(direction) > 0.98, \
+        'major axis along the points'
     local = (points - box.center) @ r
     assert np.all(np.abs(local) + radii[:, None] <= box.half_extents - 0.01 + 1e-9)
     # tight: every face touched by some sphere (before the inflation)
@@ -404,8 +419,10 @@ def test_bounding_box_contains_spheres_and_is_consistent():
     np.testing.assert_allclose(vertices.mean(axis=0), box.center, atol=1e-12)
     np.testing.assert_allclose(np.sort(np.abs((vertices - box.center) @ r), axis=0),
                                np.tile(box.half_extents, (8, 1)), atol=1e-12)
-    np.testing.assert_allclose(cuboid_inside_outside(vertices, box.center, r, box.half_extents), 1.0)
-    edges = [np.linalg.norm(vertices[i] - vertices[i ^ (1 << k)]) for i in range(8) for k in range(3)]
+    np.testing.assert_allclose(cuboid_inside_outside(vertices, box.center, r, box.half_extents),
+                               1.0)
+    edges = [np.linalg.norm(vertices[i] - vertices[i ^ (1 << k)]) for i in range(8)
+             for k in range(3)]
     np.testing.assert_allclose(sorted(set(np.round(edges, 9))), np.sort(box.dimensions), atol=1e-9)
 
 
@@ -450,8 +467,8 @@ def reference_graph(image):
     padded[1:-1, 1:-1] = image != 0
     _, kind, chain, offsets, nodes = skeleton._trace_kernel(padded)
     rows, cols = np.divmod(chain, w + 2)
-    graph = skeleton.SkeletonGraph(kind.astype(np.int64), np.column_stack([rows - 1, cols - 1]), offsets,
-                                   nodes.astype(np.int64).reshape(-1, 2))
+    graph = skeleton.SkeletonGraph(kind.astype(np.int64), np.column_stack([rows - 1, cols - 1]),
+                                   offsets, nodes.astype(np.int64).reshape(-1, 2))
     a, z = graph.branch_nodes.T
     artefact = ((a >= 0) & (a == z) & (np.diff(offsets) - 2 < _skeleton_kernels._MIN_LOOP_INTERIOR)
                 & (graph.node_kind[np.maximum(a, 0)] == skeleton.NODE_JUNCTION))
@@ -465,25 +482,29 @@ def assert_same_graph(got, expected):
 
 def test_graph_kernels_are_bit_identical_to_their_references():
     rng = np.random.default_rng(21)
-    for mask in random_blobs(20, 25) + [shape(n).astype(np.uint8) for n in ('bar', 'T', 'X', 'ring')]:
+    for mask in random_blobs(20,
+                             25) + [shape(n).astype(np.uint8) for n in ('bar', 'T', 'X', 'ring')]:
         thin = zhang_suen(mask)
         graph = skeleton_graph(thin)
         assert_same_graph(graph, reference_graph(thin))
         for _ in range(3):                        # joins after arbitrary removals
             keep = rng.random(graph.branch_nodes.shape[0]) < 0.7
-            assert_same_graph(skeleton._rebuild(graph, keep), skeleton._rebuild_reference(graph, keep))
+            assert_same_graph(skeleton._rebuild(graph, keep),
+                              skeleton._rebuild_reference(graph, keep))
         width = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
         for ratio in (0.0, 0.5, 1.0, 3.0):
             pruned = prune_spurs(graph, width, ratio)
             assert_same_graph(pruned, skeleton._prune_spurs_reference(graph, width, ratio))
             extended = extend_branch_ends(pruned, mask, width)
-            assert_same_graph(extended, skeleton._extend_branch_ends_reference(pruned, mask, width))
+            assert_same_graph(extended,
+                              skeleton._extend_branch_ends_reference(pruned, mask, width))
             assert_same_graph(skeleton_chains(thin, mask, width, ratio, True), extended)
             assert_same_graph(skeleton_chains(thin, mask, width, ratio, False), pruned)
 
 
 def test_lift_pixels_matches_median_and_lift_skeleton():
-    depth, hit = render_capsules(KINECT, CameraExtrinsics.identity(), [((-0.3, -0.2, 1.8), (0.3, 0.3, 2.2), 0.09)])
+    depth, hit = render_capsules(KINECT, CameraExtrinsics.identity(),
+                                 [((-0.3, -0.2, 1.8), (0.3, 0.3, 2.2), 0.09)])
     crop = (slice(100, 400), slice(150, 500))
     mask = (hit[crop] >= 0).astype(np.uint8)
     crop_depth = np.where(mask > 0, depth[crop], np.nan).astype(np.float32)
@@ -491,8 +512,8 @@ def test_lift_pixels_matches_median_and_lift_skeleton():
     pixels = skeleton_chains(zhang_suen(mask), mask, width, 1.0).chain_pixels
     extrinsics = CameraExtrinsics.from_pose([0.5, -1.0, 1.2], [0.2, -0.3, 0.1, 0.93])
     for model in ('silhouette', 'paper'):
-        surface, widths, points, radii = lift_pixels(crop_depth, pixels, width, KINECT, (100, 150), 2,
-                                                     model, extrinsics)
+        surface, widths, points, radii = lift_pixels(crop_depth, pixels, width, KINECT, (100, 150),
+                                                     2, model, extrinsics)
         expected_surface = window_median_depth(crop_depth, pixels[:, 0], pixels[:, 1], 2)
         assert np.array_equal(surface, expected_surface) and np.all(np.isfinite(surface))
         assert np.array_equal(widths, width[pixels[:, 0], pixels[:, 1]].astype(np.float64))
@@ -511,11 +532,14 @@ def test_containment_kernel_and_bounding_box_kernel_match_their_references():
         radius = rng.uniform(0.02, 0.2, 15)
         assert np.array_equal(primitives._containers(a, b, radius, 1e-9),
                               primitives._containers_reference(a, b, radius))
-        points = (rng.normal(size=(40, 3)) * [1.0, 0.4, 0.1]) @ np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        points = (rng.normal(size=(40, 3)) * [1.0, 0.4, 0.1]) @ np.linalg.qr(
+            rng.normal(size=(3, 3)))[0]
         radii = rng.uniform(0.0, 0.1, 40)
-        got, expected = bounding_box(points, radii, 0.01), primitives._bounding_box_reference(points, radii, 0.01)
+        got, expected = bounding_box(points, radii,
+                                     0.01), primitives._bounding_box_reference(points, radii, 0.01)
         for name in ('center', 'rotation', 'half_extents'):
-            np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=0, atol=1e-9)
+            np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=0,
+                                       atol=1e-9)
 
 
 def test_symmetric_eigen3_against_numpy():
@@ -538,7 +562,8 @@ def random_chains(rng, n_chains=4):
         t = np.linspace(0.0, rng.uniform(0.2, 0.5), n)
         points.append(start + np.outer(t, direction / np.linalg.norm(direction))
                       + np.cumsum(rng.normal(scale=0.003, size=(n, 3)), axis=0))
-        radii.append(np.clip(rng.uniform(0.03, 0.1) + np.cumsum(rng.normal(scale=0.002, size=n)), 0.005, None))
+        radii.append(np.clip(rng.uniform(0.03, 0.1) + np.cumsum(rng.normal(scale=0.002, size=n)),
+                             0.005, None))
         offsets.append(offsets[-1] + n)
     offsets = np.array(offsets)
     total = offsets[-1]
@@ -550,7 +575,7 @@ def test_capsule_spans_and_links_against_brute_force():
     rng = np.random.default_rng(24)
     for _ in range(10):
         points, radii, offsets, vertices = random_chains(rng, 5)
-        offsets = np.concatenate([offsets[:-1], [offsets[-1] - 1, offsets[-1]]])   # a 1-point chain
+        offsets = np.concatenate([offsets[:-1], [offsets[-1] - 1, offsets[-1]]])  # a 1-point chain
         spans = capsule_spans(offsets, vertices)
         expected = []
         for lo, hi in zip(offsets[:-1], offsets[1:]):
@@ -562,17 +587,23 @@ def test_capsule_spans_and_links_against_brute_force():
         nodes[nodes[:, 0] < 0, 1] = -1                                    # rings
         for given in (None, nodes):
             links = {tuple(x) for x in capsule_links(spans, offsets, given).tolist()}
-            assert links == {tuple(x) for x in primitives._capsule_links_reference(spans, offsets, given).tolist()}
+            assert links == {tuple(x) for x in primitives._capsule_links_reference(spans, offsets,
+                                                                                   given).tolist()}
             chain = np.searchsorted(offsets, spans[:, 0], side='right') - 1
             for i, j in links:
                 assert i < j
                 if chain[i] != chain[j]:
                     assert given is not None
-                    ends_i = {given[chain[i], 0] if i == np.flatnonzero(chain == chain[i])[0] else -2,
-                              given[chain[i], 1] if i == np.flatnonzero(chain == chain[i])[-1] else -2}
-                    ends_j = {given[chain[j], 0] if j == np.flatnonzero(chain == chain[j])[0] else -2,
-                              given[chain[j], 1] if j == np.flatnonzero(chain == chain[j])[-1] else -2}
-                    assert (ends_i & ends_j) - {-1, -2}, 'capsules of two chains linked only at a shared node'
+                    ends_i = {given[chain[i], 0] if i == np.flatnonzero(chain == chain[i])[0]
+                              else -2,
+                              given[chain[i], 1] if i == np.flatnonzero(
+                                  chain == chain[i])[-1] else -2}
+                    ends_j = {given[chain[j], 0] if j == np.flatnonzero(chain == chain[j])[0]
+                              else -2,
+                              given[chain[j], 1] if j == np.flatnonzero(
+                                  chain == chain[j])[-1] else -2}
+                    assert (ends_i & ends_j) - {-1, -2}, \
+                        'capsules of two chains linked only at a shared node'
 
 
 def test_sphere_summary_is_held_by_any_capsule_holding_it():
@@ -614,8 +645,8 @@ def sample_in_capsule(rng, a, b, radius, count):
     return np.concatenate(found)[:count]
 
 
-@pytest.mark.parametrize('excess, ratio, linked', [(0.0, 0.0, False), (0.01, 0.0, True), (0.02, 0.25, True),
-                                                   (0.03, 0.0, False)])
+@pytest.mark.parametrize('excess, ratio, linked', [(0.0, 0.0, False), (0.01, 0.0, True),
+                                                   (0.02, 0.25, True), (0.03, 0.0, False)])
 def test_merge_capsules_matches_its_reference(excess, ratio, linked):
     rng = np.random.default_rng(26)
     for _ in range(6):
@@ -624,8 +655,8 @@ def test_merge_capsules_matches_its_reference(excess, ratio, linked):
         spans = capsule_spans(offsets, vertices)
         links = capsule_links(spans, offsets) if linked else None
         got = merge_capsules(points, radii, spans, a, b, radius, excess, ratio, links=links)
-        expected = primitives._merge_capsules_reference(points, radii, spans, a, b, radius, excess, ratio,
-                                                        links=links)
+        expected = primitives._merge_capsules_reference(points, radii, spans, a, b, radius, excess,
+                                                        ratio, links=links)
         assert np.array_equal(got[3], expected[3]), 'the same merges'
         for g, e in zip(got[:3], expected[:3]):
             np.testing.assert_allclose(g, e, rtol=0, atol=1e-9)
@@ -643,20 +674,22 @@ def test_merged_capsules_cover_every_sphere_and_stay_within_their_allowance():
         inputs = list(zip(a, b, radius))
         for i, (lo, hi) in enumerate(spans):          # every sphere inside its merged capsule
             k = group[i]
-            inside = distance_to_capsules(points[lo:hi + 1], [(ma[k], mb[k], mr[k])]) + radii[lo:hi + 1]
+            inside = distance_to_capsules(points[lo:hi + 1],
+                                          [(ma[k], mb[k], mr[k])]) + radii[lo:hi + 1]
             assert np.all(inside <= 1e-9)
         for k in range(mr.size):                       # no point farther out than the allowance
             samples = sample_in_capsule(rng, ma[k], mb[k], mr[k], 3000)
             outside = distance_to_capsules(samples, inputs)
             assert outside.max() <= max(excess, ratio * mr[k]) + 1e-9
         # skeleton_capsules is the whole chain of steps in one call
-        one = skeleton_capsules(points, radii, offsets, np.full((offsets.size - 1, 2), -1), vertices,
-                                0.01, 0.3, 4, True, excess, ratio)
+        one = skeleton_capsules(points, radii, offsets, np.full((offsets.size - 1, 2), -1),
+                                vertices, 0.01, 0.3, 4, True, excess, ratio)
         split = split_spans_by_radius(radii, offsets, vertices, 0.01, 0.3, 4)
         sa, sb, sr = chain_capsules(points, radii, offsets, split, fit_axis=True)
         sspans = capsule_spans(offsets, split)
         expected = merge_capsules(points, radii, sspans, sa, sb, sr, excess, ratio,
-                                  links=capsule_links(sspans, offsets, np.full((offsets.size - 1, 2), -1)))
+                                  links=capsule_links(sspans, offsets,
+                                                      np.full((offsets.size - 1, 2), -1)))
         for g, e in zip(one, expected[:3]):
             np.testing.assert_allclose(g, e, rtol=0, atol=1e-12)
 
@@ -674,7 +707,8 @@ def test_merge_closed_forms():
     points, radii = limb((0, 0, 2), (0.6, 0, 2), 0.05)
     offsets, vertices = np.array([0, 40]), np.array([0, 10, 20, 30, 39])
     a, b, radius = chain_capsules(points, radii, offsets, vertices)
-    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b, radius, 0.005, 0.0)
+    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b,
+                                       radius, 0.005, 0.0)
     assert mr.size == 1 and group.tolist() == [0, 0, 0, 0]
     assert mr[0] == pytest.approx(0.05, abs=1e-12)
     assert sorted([ma[0][0], mb[0][0]]) == pytest.approx([0.0, 0.6], abs=1e-9)
@@ -688,20 +722,24 @@ def test_merge_closed_forms():
     _, _, mr, group = merge_capsules(points, radii, spans, a, b, radius, 0.02, 0.0)
     assert group.tolist() == [0, 0, 1] and mr.tolist() == pytest.approx([0.08, 0.04]), \
         'the step between them joins the elbow, the forearm keeps its radius'
-    assert merge_capsules(points, radii, spans, a, b, radius, 0.05, 0.0)[2].tolist() == pytest.approx([0.08])
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.05,
+                          0.0)[2].tolist() == pytest.approx([0.08])
     # A capsule inside another is absorbed even when nothing may grow.
     points = np.array([[0, 0, 2.0], [0.5, 0, 2.0], [0.2, 0.01, 2.0], [0.3, 0.01, 2.0]])
     radii = np.array([0.1, 0.1, 0.02, 0.02])
     offsets, vertices = np.array([0, 2, 4]), np.array([0, 1, 2, 3])
     a, b, radius = chain_capsules(points, radii, offsets, vertices)
-    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b, radius, 0.0, 0.0)
+    ma, mb, mr, group = merge_capsules(points, radii, capsule_spans(offsets, vertices), a, b,
+                                       radius, 0.0, 0.0)
     assert mr.size == 1 and group.tolist() == [0, 0] and mr[0] == pytest.approx(0.1)
     # Unlinked capsules never merge.
     points, radii = limb((0, 0, 2), (0.6, 0, 2), 0.05)
     offsets, vertices = np.array([0, 20, 40]), np.array([0, 19, 20, 39])
     a, b, radius = chain_capsules(points, radii, offsets, vertices)
     spans = capsule_spans(offsets, vertices)
-    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0, links=np.zeros((0, 2)))[2].size == 2
-    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0, links=[[0, 1]])[2].size == 1
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0,
+                          links=np.zeros((0, 2)))[2].size == 2
+    assert merge_capsules(points, radii, spans, a, b, radius, 0.01, 0.0,
+                          links=[[0, 1]])[2].size == 1
     with pytest.raises(ValueError, match='excess_ratio'):
         merge_capsules(points, radii, spans, a, b, radius, 0.01, 1.0)

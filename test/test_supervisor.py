@@ -23,7 +23,8 @@ def supervisor(model, **params):
 
 
 def far_obstacle():
-    return PrimitiveSet(capsule_a=[[3.0, 3.0, 0.5]], capsule_b=[[3.0, 3.0, 1.0]], capsule_radius=[0.1])
+    return PrimitiveSet(capsule_a=[[3.0, 3.0, 0.5]], capsule_b=[[3.0, 3.0, 1.0]],
+                        capsule_radius=[0.1])
 
 
 def test_holds_until_every_input_is_there_and_says_why(model):
@@ -34,7 +35,8 @@ def test_holds_until_every_input_is_there_and_says_why(model):
     tick = sup.tick(0.001)
     assert tick.hold_cause == 'no obstacles yet'
     np.testing.assert_array_equal(tick.command, Q0)                   # holds where it stands
-    sup.take_obstacles(0.0, PrimitiveSet.empty(), np.zeros((0, 3)), 0.002, not_ready='learning the background')
+    sup.take_obstacles(0.0, PrimitiveSet.empty(), np.zeros((0, 3)), 0.002,
+                       not_ready='learning the background')
     assert sup.tick(0.003).hold_cause == 'perception not ready: learning the background'
     sup.take_obstacles(0.01, far_obstacle(), np.zeros((1, 3)), 0.011)
     tick = sup.tick(0.012)
@@ -81,18 +83,22 @@ def test_the_approach_of_a_hand_is_measured_from_the_clearance(model):
     for k in range(6):
         t = k / 30.0
         hand = middle + away * (0.6 - 2.0 * t) + rng.normal(scale=0.002, size=3)
-        sup.take_obstacles(t, PrimitiveSet(capsule_a=[hand], capsule_b=[hand], capsule_radius=[0.04]),
+        sup.take_obstacles(t,
+                           PrimitiveSet(capsule_a=[hand], capsule_b=[hand], capsule_radius=[0.04]),
                            np.zeros((1, 3)), t)
     approach = sup.segment_approach
     # reference: the same clearances by the validated query, slope by numpy's polyfit
     times = np.arange(2, 6) / 30.0
     rng = np.random.default_rng(0)
-    hands = [middle + away * (0.6 - 2.0 * k / 30.0) + rng.normal(scale=0.002, size=3) for k in range(6)][2:]
+    hands = [middle + away * (0.6 - 2.0 * k / 30.0) + rng.normal(scale=0.002, size=3)
+             for k in range(6)][2:]
     clearance = [segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
-                                        PrimitiveSet(capsule_a=[h], capsule_b=[h], capsule_radius=[0.04]))
+                                        PrimitiveSet(capsule_a=[h], capsule_b=[h],
+                                                     capsule_radius=[0.04]))
                  .minimum()[0] for h in hands]
     expected = -np.polyfit(times, np.array(clearance), 1)[0]
     np.testing.assert_allclose(approach, expected, atol=1e-9)
     assert approach[2] == pytest.approx(2.0, abs=0.1)
-    sup.take_obstacles(0.3, PrimitiveSet.empty(), np.zeros((0, 3)), 0.3, not_ready='learning the background')
-    assert np.all(sup.segment_approach == 0.0)            # a frame without a world model forgets it
+    sup.take_obstacles(0.3, PrimitiveSet.empty(), np.zeros((0, 3)), 0.3,
+                       not_ready='learning the background')
+    assert np.all(sup.segment_approach == 0.0)  # a frame without a world model forgets it

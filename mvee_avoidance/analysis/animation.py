@@ -36,7 +36,8 @@ _PALETTE_SAMPLES = 16
 
 @dataclass(frozen=True)
 class View:
-    """A fixed viewpoint: eye and target points (m), up vector, vertical field of view (deg), clip (m).
+    """A fixed viewpoint: eye and target points (m), up vector, vertical field of view (deg), clip
+    (m).
 
     The default looks at the shared space from the arm's front left, above the goal side, so
     the arm's motion towards the goal and a person approaching from +x are both in view.
@@ -50,14 +51,17 @@ class View:
     far: float = 12.0
 
     def matrices(self, size: tuple[int, int]) -> tuple[list, list]:
-        """pybullet (column-major, 16 floats) view and projection matrices for an image size (w, h)."""
+        """pybullet (column-major, 16 floats) view and projection matrices for an image size (w,
+        h)."""
         width, height = size
         view = p.computeViewMatrix(list(self.eye), list(self.target), list(self.up))
-        projection = p.computeProjectionMatrixFOV(self.fov_deg, width / height, self.near, self.far)
+        projection = p.computeProjectionMatrixFOV(self.fov_deg, width / height, self.near,
+                                                  self.far)
         return list(view), list(projection)
 
     def project(self, points, size: tuple[int, int]) -> np.ndarray:
-        """Pixel coordinates (N, 2) (u right, v down) of world points (N, 3) in an image of size (w, h)."""
+        """Pixel coordinates (N, 2) (u right, v down) of world points (N, 3) in an image of size
+        (w, h)."""
         width, height = size
         view, projection = self.matrices(size)
         transform = np.array(projection).reshape(4, 4).T @ np.array(view).reshape(4, 4).T
@@ -115,12 +119,14 @@ def _check_inputs(t, q, fps, size, goal, clearance_t, clearance):
         if clearance_t.ndim != 1 or clearance.shape != clearance_t.shape:
             raise ValueError(f'clearance_t and clearance must both have shape (N,), got '
                              f'{clearance_t.shape} and {clearance.shape}')
-        if np.isnan(clearance_t).any() or np.isnan(clearance).any() or np.any(np.diff(clearance_t) < 0):
+        if np.isnan(clearance_t).any() or np.isnan(clearance).any() \
+                or np.any(np.diff(clearance_t) < 0):
             raise ValueError('clearance_t must be non-decreasing and neither array may hold NaN')
     return t, q, goal, clearance_t, clearance
 
 
-def _caption(image: np.ndarray, t: float, goal_distance: float | None, clearance: float | None) -> None:
+def _caption(image: np.ndarray, t: float, goal_distance: float | None,
+             clearance: float | None) -> None:
     """Draw the caption band onto an RGB image (in place)."""
     band = image[:CAPTION_HEIGHT]
     band[:] = (band * 0.25 + 10).astype(np.uint8)
@@ -129,20 +135,23 @@ def _caption(image: np.ndarray, t: float, goal_distance: float | None, clearance
         parts.append(f'goal {goal_distance * 100:5.1f} cm')
     color = (255, 255, 255)
     if clearance is not None and not math.isnan(clearance):
-        parts.append('min clearance ' + ('  -  ' if math.isinf(clearance) else f'{clearance * 100:5.1f} cm'))
+        parts.append('min clearance '
+                     + ('  -  ' if math.isinf(clearance) else f'{clearance * 100:5.1f} cm'))
         if clearance <= 0:
             color = (255, 80, 80)
     scale = 0.45 * image.shape[1] / 480.0
-    cv2.putText(image, '   '.join(parts), (6, CAPTION_HEIGHT - 7), cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1,
-                cv2.LINE_AA)
+    cv2.putText(image, '   '.join(parts), (6, CAPTION_HEIGHT - 7), cv2.FONT_HERSHEY_SIMPLEX, scale,
+                color, 1, cv2.LINE_AA)
 
 
 def _place_people(world: SimWorld, t: float) -> None:
     for index, person in enumerate(world.people):
         capsules = person.capsules_at(t)
         middle, quaternion = segment_poses(capsules.a, capsules.b)
-        for body, position, orientation in zip(world.person_bodies(index), middle.tolist(), quaternion.tolist()):
-            p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=world.client)
+        for body, position, orientation in zip(world.person_bodies(index), middle.tolist(),
+                                               quaternion.tolist()):
+            p.resetBasePositionAndOrientation(body, position, orientation,
+                                              physicsClientId=world.client)
 
 
 def _palette(samples: list[np.ndarray], max_colors: int) -> Image.Image:
@@ -150,16 +159,19 @@ def _palette(samples: list[np.ndarray], max_colors: int) -> Image.Image:
     half = [frame[::2, ::2] for frame in samples]
     width = half[0].shape[1]
     swatch = np.zeros((8, width, 3), np.uint8)
-    keys = [(255, 255, 255), (255, 80, 80), (10, 10, 10), tuple(int(c * 255) for c in _GOAL_COLOR[:3])]
+    keys = [(255, 255, 255), (255, 80, 80), (10, 10, 10),
+            tuple(int(c * 255) for c in _GOAL_COLOR[:3])]
     for index, color in enumerate(keys):
         swatch[:, index * width // len(keys):(index + 1) * width // len(keys)] = color
     stacked = np.ascontiguousarray(np.vstack(half + [swatch]))
-    return Image.fromarray(stacked, 'RGB').quantize(colors=max_colors, method=Image.Quantize.MEDIANCUT)
+    return Image.fromarray(stacked, 'RGB').quantize(colors=max_colors,
+                                                    method=Image.Quantize.MEDIANCUT)
 
 
 def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif', fps: float = 10,
                    size: tuple[int, int] = (480, 360), goal=None, clearance_t=None, clearance=None,
-                   people=None, urdf_path=None, view: View | None = None, max_colors: int = 128) -> Path:
+                   people=None, urdf_path=None, view: View | None = None,
+                   max_colors: int = 128) -> Path:
     """Re-render an episode from the simulator as a GIF.
 
     Parameters
@@ -196,11 +208,13 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
     pathlib.Path
         The GIF written.
     """
-    t, q, goal, clearance_t, clearance = _check_inputs(t, q, fps, size, goal, clearance_t, clearance)
+    t, q, goal, clearance_t, clearance = _check_inputs(t, q, fps, size, goal, clearance_t,
+                                                       clearance)
     out_path = Path(out_path)
     if out_path.suffix.lower() != '.gif':
         raise ValueError(f'out_path must end in .gif (no MP4 writer is installed), got {out_path}')
-    if isinstance(max_colors, bool) or not isinstance(max_colors, int) or not 16 <= max_colors <= 256:
+    if isinstance(max_colors, bool) or not isinstance(max_colors, int) \
+            or not 16 <= max_colors <= 256:
         raise ValueError(f'max_colors must be an integer in [16, 256], got {max_colors!r}')
     config = config if config is not None else load_sim_config()
     view = view if view is not None else View()
@@ -216,30 +230,36 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
             model = ArmModel.from_urdf(world.urdf_path)
             marker = p.createVisualShape(p.GEOM_SPHERE, radius=0.025, rgbaColor=list(_GOAL_COLOR),
                                          physicsClientId=world.client)
-            p.createMultiBody(0.0, -1, marker, basePosition=goal.tolist(), physicsClientId=world.client)
+            p.createMultiBody(0.0, -1, marker, basePosition=goal.tolist(),
+                              physicsClientId=world.client)
         view_matrix, projection_matrix = view.matrices(size)
 
         def render(index: int) -> np.ndarray:
             world.set_joint_positions(world.clamp_to_limits(joints[index]))
             _place_people(world, float(times[index]))
             _, _, rgba, _, _ = p.getCameraImage(size[0], size[1], view_matrix, projection_matrix,
-                                                renderer=p.ER_TINY_RENDERER, lightDirection=list(_LIGHT_DIRECTION),
+                                                renderer=p.ER_TINY_RENDERER,
+                                                lightDirection=list(_LIGHT_DIRECTION),
                                                 shadow=0, flags=p.ER_NO_SEGMENTATION_MASK,
                                                 physicsClientId=world.client)
-            image = np.ascontiguousarray(np.asarray(rgba, dtype=np.uint8).reshape(size[1], size[0], 4)[:, :, :3])
-            distance = None if model is None else float(np.linalg.norm(model.tool_point(joints[index]) - goal))
+            image = np.ascontiguousarray(
+                np.asarray(rgba, dtype=np.uint8).reshape(size[1], size[0], 4)[:, :, :3])
+            distance = None if model is None \
+                else float(np.linalg.norm(model.tool_point(joints[index]) - goal))
             _caption(image, float(times[index]), distance,
                      None if shown_clearance is None else float(shown_clearance[index]))
             return image
 
-        sample_indices = np.unique(np.linspace(0, len(times) - 1, min(_PALETTE_SAMPLES, len(times))).astype(int))
+        sample_indices = np.unique(
+            np.linspace(0, len(times) - 1, min(_PALETTE_SAMPLES, len(times))).astype(int))
         palette = _palette([render(int(i)) for i in sample_indices], max_colors)
-        frames = [Image.fromarray(render(i), 'RGB').quantize(palette=palette, dither=Image.Dither.NONE)
+        frames = [Image.fromarray(render(i), 'RGB').quantize(palette=palette,
+                                                             dither=Image.Dither.NONE)
                   for i in range(len(times))]
 
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(out_path, save_all=True, append_images=frames[1:], duration=int(round(1000.0 / fps)),
-                   loop=0, optimize=False)
+    frames[0].save(out_path, save_all=True, append_images=frames[1:],
+                   duration=int(round(1000.0 / fps)), loop=0, optimize=False)
     return out_path
 
 
@@ -266,5 +286,5 @@ def render_record(record, out_path, config: SimConfig | None = None, fps: float 
     elif clearance != 'none' and len(record.t_ctrl):
         series = record.min_clearance_series('perceived')
     kwargs.setdefault('urdf_path', record.urdf_path)
-    return render_episode(record.t_joint, record.q, config, out_path, fps=fps, size=size, goal=record.goal,
-                          clearance_t=series[0], clearance=series[1], **kwargs)
+    return render_episode(record.t_joint, record.q, config, out_path, fps=fps, size=size,
+                          goal=record.goal, clearance_t=series[0], clearance=series[1], **kwargs)

@@ -120,8 +120,8 @@ class _Stream:
         for key, (shape, dtype) in self._specs.items():
             array = np.asarray(arrays[key], dtype=dtype)
             if array.shape[1:] != shape:
-                raise ValueError(f'{self.name} stream column {key} must have rows of shape {shape}, '
-                                 f'got {array.shape[1:]}')
+                raise ValueError(f'{self.name} stream column {key} must have rows of shape '
+                                 f'{shape}, got {array.shape[1:]}')
             buffer = np.empty((self._capacity,) + shape, dtype)
             buffer[:size] = array
             self._data[key] = buffer
@@ -177,28 +177,34 @@ class EpisodeRecord:
         self.goal.flags.writeable = False
         self.urdf_path = None if urdf_path is None else str(urdf_path)
         self._model = model
-        if not (isinstance(goal_tolerance, (int, float)) and math.isfinite(goal_tolerance) and goal_tolerance > 0):
-            raise ValueError(f'goal_tolerance must be a finite number > 0 (m), got {goal_tolerance!r}')
+        if not (isinstance(goal_tolerance, (int, float)) and math.isfinite(goal_tolerance)
+                and goal_tolerance > 0):
+            raise ValueError('goal_tolerance must be a finite number > 0 (m), got '
+                             f'{goal_tolerance!r}')
         self.goal_tolerance = float(goal_tolerance)
         if protective_distance is not None and not (isinstance(protective_distance, (int, float))
                                                     and math.isfinite(protective_distance)
                                                     and protective_distance >= 0):
             raise ValueError(f'protective_distance must be None or a finite number >= 0 (m), '
                              f'got {protective_distance!r}')
-        self.protective_distance = None if protective_distance is None else float(protective_distance)
-        if start_time is not None and not (isinstance(start_time, (int, float)) and math.isfinite(start_time)):
+        self.protective_distance = None if protective_distance is None \
+            else float(protective_distance)
+        if start_time is not None \
+                and not (isinstance(start_time, (int, float)) and math.isfinite(start_time)):
             raise ValueError(f'start_time must be None or a finite number (s), got {start_time!r}')
         self.start_time = None if start_time is None else float(start_time)
         if n_segments is None:
             n_segments = self.model.n_segments
-        if isinstance(n_segments, bool) or not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
+        if isinstance(n_segments, bool) or not isinstance(n_segments, (int, np.integer)) \
+                or n_segments < 1:
             raise ValueError(f'n_segments must be a positive integer, got {n_segments!r}')
         self.n_segments = int(n_segments)
         metadata = {} if metadata is None else dict(metadata)
         try:
             json.dumps(metadata, allow_nan=False)
         except (TypeError, ValueError) as error:
-            raise ValueError(f'metadata must be JSON-serialisable without NaN/inf: {error}') from None
+            raise ValueError(
+                f'metadata must be JSON-serialisable without NaN/inf: {error}') from None
         self.metadata = metadata
         self._events: dict[str, list[float]] = {}
         segments = self.n_segments
@@ -262,24 +268,30 @@ class EpisodeRecord:
         reaction_force = finite_array(reaction_force, 'reaction_force', (3,))
         if not isinstance(protective_stop, (bool, np.bool_)) and protective_stop not in (0, 1):
             raise ValueError(f'protective_stop must be a bool, got {protective_stop!r}')
-        if isinstance(speed_scale, bool) or not isinstance(speed_scale, (int, float, np.integer, np.floating)) \
+        if isinstance(speed_scale, bool) \
+                or not isinstance(speed_scale, (int, float, np.integer, np.floating)) \
                 or not 0.0 <= float(speed_scale) <= 1.0:
             raise ValueError(f'speed_scale must be a number in [0, 1], got {speed_scale!r}')
         self._control.append({'t': t, 'clearance': clearance, 'control_points': control_points,
-                              'forces': forces, 'weights': weights, 'reaction_force': reaction_force,
-                              'protective_stop': bool(protective_stop), 'speed_scale': float(speed_scale)})
+                              'forces': forces, 'weights': weights,
+                              'reaction_force': reaction_force,
+                              'protective_stop': bool(protective_stop),
+                              'speed_scale': float(speed_scale)})
 
     def append_truth(self, t: float, true_clearance) -> None:
-        """Append one ground-truth sample: stamp t (s), true clearance (S,) m (+inf: nobody near)."""
+        """Append one ground-truth sample: stamp t (s), true clearance (S,) m (+inf: nobody
+        near)."""
         t = self._truth.check_stamp(t)
-        true_clearance = finite_array(true_clearance, 'true_clearance', (self.n_segments,), allow_inf=True)
+        true_clearance = finite_array(true_clearance, 'true_clearance', (self.n_segments,),
+                                      allow_inf=True)
         self._truth.append({'t': t, 'true_clearance': true_clearance})
 
     def mark_event(self, name: str, t: float) -> None:
         """Record a named instant (e.g. 'goal_reached', 'person_closest') at sim time t (s)."""
         if not isinstance(name, str) or not name:
             raise ValueError(f'event name must be a non-empty string, got {name!r}')
-        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) or not math.isfinite(t):
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(t):
             raise ValueError(f'event time must be a finite number (s), got {t!r}')
         self._events.setdefault(name, []).append(float(t))
 
@@ -393,7 +405,8 @@ class EpisodeRecord:
         stops = []
         for start, end in zip(starts, ends):
             is_open = end == len(flags)
-            stops.append((float(t[start]), float(t[end - 1] if is_open else t[end]), bool(is_open)))
+            stops.append(
+                (float(t[start]), float(t[end - 1] if is_open else t[end]), bool(is_open)))
         return stops
 
     def min_clearance_series(self, which: str = 'true') -> tuple[np.ndarray, np.ndarray]:
@@ -412,7 +425,8 @@ class EpisodeRecord:
 
     # ------------------------------------------------------------------ summary
     def _time_span(self) -> tuple[float | None, float | None]:
-        firsts = [float(s.column('t')[0]) for s in (self._joint, self._control, self._truth) if len(s)]
+        firsts = [float(s.column('t')[0])
+                  for s in (self._joint, self._control, self._truth) if len(s)]
         lasts = [s.last_stamp for s in (self._joint, self._control, self._truth) if len(s)]
         if not firsts:
             return self.start_time, self.start_time
@@ -461,7 +475,8 @@ class EpisodeRecord:
             'min_true_clearance_segment': None if true_segment is None else labels[true_segment],
             'min_true_clearance_time': _json_number(true_time),
             'min_perceived_clearance': _json_number(seen_value),
-            'min_perceived_clearance_segment': None if seen_segment is None else labels[seen_segment],
+            'min_perceived_clearance_segment':
+                None if seen_segment is None else labels[seen_segment],
             'min_perceived_clearance_time': _json_number(seen_time),
             'protective_stops': {
                 'count': len(stops),
@@ -472,26 +487,30 @@ class EpisodeRecord:
             'start_time': _json_number(start),
             'end_time': _json_number(end),
             'duration': 0.0 if start is None else float(end - start),
-            'samples': {'joint': len(self._joint), 'control': len(self._control), 'truth': len(self._truth)},
+            'samples': {'joint': len(self._joint), 'control': len(self._control),
+                        'truth': len(self._truth)},
             'events': self.events,
             'metadata': dict(self.metadata),
         }
 
     # ------------------------------------------------------------------ files
     def save(self, path) -> Path:
-        """Write the record to one compressed .npz (the suffix is added if missing); returns the path."""
+        """Write the record to one compressed .npz (the suffix is added if missing); returns the
+        path."""
         path = Path(path)
         if path.suffix != '.npz':
             path = path.with_name(path.name + '.npz')
         self._update_kinematics()
         header = {
-            'format_version': FORMAT_VERSION, 'goal': self.goal.tolist(), 'urdf_path': self.urdf_path,
+            'format_version': FORMAT_VERSION, 'goal': self.goal.tolist(),
+            'urdf_path': self.urdf_path,
             'n_segments': self.n_segments, 'goal_tolerance': self.goal_tolerance,
             'protective_distance': self.protective_distance, 'start_time': self.start_time,
             'events': self._events, 'metadata': self.metadata,
         }
         arrays = {}
-        for prefix, stream in (('joint', self._joint), ('control', self._control), ('truth', self._truth)):
+        for prefix, stream in (('joint', self._joint), ('control', self._control),
+                               ('truth', self._truth)):
             for key, value in stream.arrays().items():
                 arrays[f'{prefix}/{key}'] = value
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -500,18 +519,21 @@ class EpisodeRecord:
 
     @classmethod
     def load(cls, path, model=None) -> 'EpisodeRecord':
-        """Read a record written by :meth:`save` (tool points come from the file, no URDF needed)."""
+        """Read a record written by :meth:`save` (tool points come from the file, no URDF
+        needed)."""
         with np.load(Path(path), allow_pickle=False) as data:
             if 'header' not in data.files:
                 raise ValueError(f'{path} is not an episode record (no header)')
             header = json.loads(str(data['header']))
             if header.get('format_version') != FORMAT_VERSION:
-                raise ValueError(f'{path}: unsupported episode record version {header.get("format_version")!r}')
-            record = cls(header['goal'], urdf_path=header['urdf_path'], n_segments=header['n_segments'],
-                         goal_tolerance=header['goal_tolerance'],
-                         protective_distance=header['protective_distance'], start_time=header['start_time'],
-                         model=model, metadata=header['metadata'])
-            record._events = {name: [float(t) for t in times] for name, times in header['events'].items()}
+                raise ValueError(f'{path}: unsupported episode record version '
+                                 f'{header.get("format_version")!r}')
+            record = cls(header['goal'], urdf_path=header['urdf_path'],
+                         n_segments=header['n_segments'], goal_tolerance=header['goal_tolerance'],
+                         protective_distance=header['protective_distance'],
+                         start_time=header['start_time'], model=model, metadata=header['metadata'])
+            record._events = {
+                name: [float(t) for t in times] for name, times in header['events'].items()}
             for prefix, stream in (('joint', record._joint), ('control', record._control),
                                    ('truth', record._truth)):
                 stream.fill({key: data[f'{prefix}/{key}'] for key in stream._specs})

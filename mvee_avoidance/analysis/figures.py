@@ -70,7 +70,8 @@ def _finish(ax, title: str, ylabel: str, legend_handles=None) -> None:
     ax.grid(True, alpha=0.3)
     handles, labels = ax.get_legend_handles_labels()
     if legend_handles:
-        handles, labels = handles + legend_handles, labels + [h.get_label() for h in legend_handles]
+        handles, labels = handles + legend_handles, labels + [h.get_label()
+                                                              for h in legend_handles]
     if handles:
         ax.legend(handles, labels, fontsize='small', loc='best', ncol=2 if len(handles) > 4 else 1)
 
@@ -87,10 +88,11 @@ def draw_min_distance(ax, record: EpisodeRecord, protective_distance: float | No
     has_perceived, has_truth = len(record.t_ctrl) > 0, len(record.t_truth) > 0
     for i, (label, color) in enumerate(zip(labels, colors)):
         if has_perceived:
-            ax.plot(record.t_ctrl, _finite_or_nan(record.clearance[:, i]), color=color, lw=1.3, label=label)
+            ax.plot(record.t_ctrl, _finite_or_nan(record.clearance[:, i]), color=color, lw=1.3,
+                    label=label)
         if has_truth:
-            ax.plot(record.t_truth, _finite_or_nan(record.true_clearance[:, i]), color=color, lw=1.0,
-                    ls='--', label=None if has_perceived else label)
+            ax.plot(record.t_truth, _finite_or_nan(record.true_clearance[:, i]), color=color,
+                    lw=1.0, ls='--', label=None if has_perceived else label)
     if protective_distance is not None:
         ax.axhline(protective_distance, color=_STOP_COLOR, ls=':', lw=1.2,
                    label=f'protective distance {protective_distance * 100:.0f} cm')
@@ -116,20 +118,24 @@ def draw_segment_vectors(ax, record: EpisodeRecord, which: str, axis: int, title
     values = record.forces if which == 'forces' else record.weights
     component = 'xyz'[axis]
     if len(record.t_ctrl):
-        for i, (label, color) in enumerate(zip(segment_labels(record.n_segments), _colors(record.n_segments))):
+        for i, (label, color) in enumerate(
+                zip(segment_labels(record.n_segments), _colors(record.n_segments))):
             ax.plot(record.t_ctrl, values[:, i, axis], color=color, lw=1.2, label=label)
     else:
         _no_data(ax, 'controller diagnostics')
     _shade_stops(ax, record)
-    ylabel = f'force $F_{{i,{component}}}$ (N)' if which == 'forces' else f'weight $W_{{i}}^{{{component}}}$ (-)'
+    ylabel = f'force $F_{{i,{component}}}$ (N)' if which == 'forces' \
+        else f'weight $W_{{i}}^{{{component}}}$ (-)'
     _finish(ax, title, ylabel)
 
 
 def draw_reaction_force(ax, record: EpisodeRecord) -> None:
     """Panel (f): F_react in y and z, N."""
     if len(record.t_ctrl):
-        ax.plot(record.t_ctrl, record.reaction_force[:, 1], color='tab:blue', lw=1.2, label='$F_{react,y}$')
-        ax.plot(record.t_ctrl, record.reaction_force[:, 2], color='tab:orange', lw=1.2, label='$F_{react,z}$')
+        ax.plot(record.t_ctrl, record.reaction_force[:, 1], color='tab:blue', lw=1.2,
+                label='$F_{react,y}$')
+        ax.plot(record.t_ctrl, record.reaction_force[:, 2], color='tab:orange', lw=1.2,
+                label='$F_{react,z}$')
     else:
         _no_data(ax, 'controller diagnostics')
     _shade_stops(ax, record)
@@ -139,10 +145,12 @@ def draw_reaction_force(ax, record: EpisodeRecord) -> None:
 def draw_goal_distance(ax, record: EpisodeRecord) -> None:
     """Panel (g): |x_e - x_g| in m, with the goal tolerance and the time the goal is reached."""
     if len(record.t_joint):
-        ax.plot(record.t_joint, record.goal_distance, color='tab:green', lw=1.4, label='distance to goal')
+        ax.plot(record.t_joint, record.goal_distance, color='tab:green', lw=1.4,
+                label='distance to goal')
         reached = record.goal_reached_time()
         if reached is not None:
-            ax.axvline(reached, color='0.3', ls='--', lw=1.0, label=f'goal reached at {reached:.2f} s')
+            ax.axvline(reached, color='0.3', ls='--', lw=1.0,
+                       label=f'goal reached at {reached:.2f} s')
     else:
         _no_data(ax, 'joint states')
     ax.axhline(record.goal_tolerance, color=_STOP_COLOR, ls=':', lw=1.2,
@@ -153,7 +161,8 @@ def draw_goal_distance(ax, record: EpisodeRecord) -> None:
 
 
 def draw_speed_scale(ax, record: EpisodeRecord) -> None:
-    """Extra overview panel (not in the paper): the speed scale of the speed and separation monitoring."""
+    """Extra overview panel (not in the paper): the speed scale of the speed and separation
+    monitoring."""
     if len(record.t_ctrl):
         ax.plot(record.t_ctrl, record.speed_scale, color='tab:purple', lw=1.2, label='speed scale')
     else:
@@ -228,7 +237,8 @@ def figure12(record: EpisodeRecord, out_dir, protective_distance: float | None =
     reached = 'reached' if summary['goal_reached'] else 'NOT reached'
     clearance = summary['min_true_clearance']
     clearance_text = 'n/a' if clearance is None else f'{clearance * 100:.1f} cm'
+    stops = summary['protective_stops']['count']
     figure.suptitle(f'Figure 12: MVEE reaction motion (goal {reached}, minimum true clearance '
-                    f'{clearance_text}, {summary["protective_stops"]["count"]} protective stop(s))')
+                    f'{clearance_text}, {stops} protective stop(s))')
     paths.append(_save(figure, out_dir / f'{OVERVIEW}.png', max(60, dpi * 3 // 4)))
     return paths

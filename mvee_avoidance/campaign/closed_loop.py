@@ -82,12 +82,14 @@ class EpisodeOutcome:
     min_true_clearance_per_link: dict = field(default_factory=dict)
     contacts: list = field(default_factory=list)    # LinkContact per (link) contact episode
     min_perceived_clearance: float = math.inf       # what the controller saw (its own step)
-    frame_true: list = field(default_factory=list)  # per processed frame: true clearance at the image time
-    frame_perceived: list = field(default_factory=list)  # ... and perceived (perception's distances)
+    # per processed frame: true clearance at the image time
+    frame_true: list = field(default_factory=list)
+    # ... and perceived (perception's distances)
+    frame_perceived: list = field(default_factory=list)
     # ... and whether the person point nearest the arm is in the image
     frame_in_view: list = field(default_factory=list)
     stops: list = field(default_factory=list)       # protective stop durations, s
-    stop_at_end: bool = False                       # the last stop was still on when the episode ended
+    stop_at_end: bool = False  # the last stop was still on when the episode ended
     holds: dict = field(default_factory=dict)       # hold cause -> seconds held
     # when the tool entered the goal tolerance for good (NaN: not at the end)
     time_to_goal: float = math.nan
@@ -95,10 +97,12 @@ class EpisodeOutcome:
     frames: int = 0
     wall_time: float = 0.0
     perception_ms: list = field(default_factory=list)
-    trace_time: list = field(default_factory=list)  # with run(trace_every=n): sim time of every n-th step
+    # with run(trace_every=n): sim time of every n-th step
+    trace_time: list = field(default_factory=list)
     trace_q: list = field(default_factory=list)     # ... and the measured joint positions then
     trace_true: list = field(default_factory=list)  # ... per-link true clearance (last evaluated)
-    trace_seen: list = field(default_factory=list)  # ... the controller's per-segment clearance (NaN: holding)
+    # ... the controller's per-segment clearance (NaN: holding)
+    trace_seen: list = field(default_factory=list)
     trace_state: list = field(default_factory=list)  # ... 'stop', 'hold: <cause>' or ''
 
     @property
@@ -117,7 +121,8 @@ class EpisodeOutcome:
         return perceived[keep] - true[keep]
 
     def frames_out_of_view(self, near: float = 0.5) -> int:
-        """Frames with true clearance < ``near`` whose nearest person point is outside the image."""
+        """Frames with true clearance < ``near`` whose nearest person point is outside the
+        image."""
         true = np.asarray(self.frame_true, dtype=np.float64)
         return int(np.count_nonzero((true < near) & ~np.asarray(self.frame_in_view, dtype=bool)))
 
@@ -141,7 +146,8 @@ class EpisodeOutcome:
             'final_goal_distance': self.final_goal_distance,
             'frames': self.frames,
             'wall_time': self.wall_time,
-            'perception_ms_median': float(np.median(self.perception_ms)) if self.perception_ms else math.nan,
+            'perception_ms_median':
+                float(np.median(self.perception_ms)) if self.perception_ms else math.nan,
         }
 
 
@@ -182,15 +188,18 @@ class ClosedLoop:
         self.goal = np.array(goal, dtype=np.float64)
         camera = world.cameras[0]
         self.camera_period = 1.0 / camera.rate_hz
-        self.latency = self.camera_period if perception_latency is None else float(perception_latency)
+        self.latency = self.camera_period if perception_latency is None \
+            else float(perception_latency)
         if not (math.isfinite(self.latency) and self.latency >= 0):
             raise ValueError(f'perception_latency must be >= 0 s, got {perception_latency}')
         self.pipeline = PerceptionPipeline(_intrinsics(camera),
-                                           CameraExtrinsics.from_pose(camera.position, camera.quaternion),
+                                           CameraExtrinsics.from_pose(camera.position,
+                                                                      camera.quaternion),
                                            perception_params, arm=self.model)
         controller = controller_for(self.model, self.params)
-        self.supervisor = CommandSupervisor(controller, self.params.input_timeout, resync_tolerance,
-                                            needs_obstacles=self.params.method != 'attraction_only')
+        self.supervisor = CommandSupervisor(
+            controller, self.params.input_timeout, resync_tolerance,
+            needs_obstacles=self.params.method != 'attraction_only')
         self.supervisor.set_goal(self.goal)
         self._links = self._link_table()
 
@@ -206,7 +215,8 @@ class ClosedLoop:
         capsules = self.world.arm_capsule_links()
         self._exact_capsules = set(capsules) == set(self.world.collision_links)
         links = sorted(capsules) if self._exact_capsules else list(self.world.collision_links)
-        names = [p.getJointInfo(self.world.arm, link, physicsClientId=self.world.client)[12].decode()
+        names = [p.getJointInfo(self.world.arm, link,
+                                physicsClientId=self.world.client)[12].decode()
                  for link in links]
         model_index = [self.model.link_index(name) for name in names]
         return names, links, model_index
@@ -258,7 +268,8 @@ class ClosedLoop:
         clearance = truth.distance[rows, index]
         arm_points = truth.arm_points[rows, index]
         if detail:
-            return (clearance, arm_points, truth.person_points[rows, index], truth.normals[rows, index], index)
+            return (clearance, arm_points, truth.person_points[rows, index],
+                    truth.normals[rows, index], index)
         return clearance, arm_points
 
     def _link_states(self):
@@ -278,11 +289,13 @@ class ClosedLoop:
         capsule = person.capsules_at(t)
         axis = capsule.b[local] - capsule.a[local]
         length2 = float(axis @ axis)
-        s = 0.0 if length2 < 1e-12 else float(np.clip((person_points[i] - capsule.a[local]) @ axis / length2, 0, 1))
+        s = 0.0 if length2 < 1e-12 \
+            else float(np.clip((person_points[i] - capsule.a[local]) @ axis / length2, 0, 1))
         velocity = (1.0 - s) * va[local] + s * vb[local]
         normal = normals[i]
         jacobian = self.model.point_jacobian(q, model_index[i], arm_points[i])
-        escape = float(np.sum(np.abs(normal @ jacobian) * np.asarray(self.model.joint_limits.velocity)))
+        escape = float(
+            np.sum(np.abs(normal @ jacobian) * np.asarray(self.model.joint_limits.velocity)))
         approach = float(velocity @ normal)
         return LinkContact(t, names[i], math.inf, onset=t,
                            part=f'{person.name}/{person.part_names[local]}', person_speed=approach,
@@ -300,7 +313,8 @@ class ClosedLoop:
     @property
     def startup_time(self) -> float:
         """Sim seconds perception needs before its first world model reaches the controller."""
-        frames = self.pipeline.params.background_frames if self.pipeline.background is not None else 0
+        frames = self.pipeline.params.background_frames if self.pipeline.background is not None \
+            else 0
         return frames * self.camera_period + self.latency
 
     def _mobility(self, q, link_index: int, point) -> float:
@@ -321,7 +335,8 @@ class ClosedLoop:
         perception's start-up takes, so that every controller starts moving at the same time).
         """
         if oracle not in (False, True, 'camera') or (oracle == 'camera' and camera):
-            raise ValueError(f"oracle must be False, True or 'camera' (with camera=False), got {oracle!r}")
+            raise ValueError("oracle must be False, True or 'camera' (with camera=False), got "
+                             f"{oracle!r}")
         world, supervisor, params = self.world, self.supervisor, self.params
         wall_start = time.perf_counter()
         dt = 1.0 / world.rate_hz
@@ -345,7 +360,8 @@ class ClosedLoop:
             qdot = world.joint_velocities()
             if step % 10 == 0:
                 at_goal = np.linalg.norm(self.model.tool_point(q) - self.goal) <= tolerance
-                entered = (entered if not math.isnan(entered) else now - t0) if at_goal else math.nan
+                entered = (entered if not math.isnan(entered) else now - t0) if at_goal \
+                    else math.nan
             tracing = trace_every and step % trace_every == 0
             if tracing:
                 outcome.trace_time.append(now)
@@ -366,12 +382,14 @@ class ClosedLoop:
                 queue.append((now + self.latency, now, result.primitives, velocity, not_ready))
                 if result.background_ready:
                     true_now, _, person_point, _, _ = self._true_clearance(detail=True)
-                    nearest = person_point[int(np.argmin(true_now))] if np.isfinite(true_now).any() else None
+                    nearest = person_point[int(np.argmin(true_now))] \
+                        if np.isfinite(true_now).any() else None
                     outcome.frame_in_view.append(nearest is not None and self._in_image(nearest))
                     perceived = np.inf
                     if len(result.primitives):
-                        perceived = float(segments_vs_primitives(skeleton.start, skeleton.end, skeleton.radius,
-                                                                 result.primitives).clearance.min())
+                        perceived = float(segments_vs_primitives(
+                            skeleton.start, skeleton.end, skeleton.radius,
+                            result.primitives).clearance.min())
                     outcome.frame_true.append(float(true_now.min()))
                     outcome.frame_perceived.append(perceived)
             if oracle == 'camera' and now >= next_frame - 1e-9:
@@ -386,7 +404,8 @@ class ClosedLoop:
                                                for person in world.people])
                     truth = PrimitiveSet(capsule_a=np.concatenate([c.a for c in capsules]),
                                          capsule_b=np.concatenate([c.b for c in capsules]),
-                                         capsule_radius=np.concatenate([c.radius for c in capsules]))
+                                         capsule_radius=np.concatenate(
+                                             [c.radius for c in capsules]))
                 else:
                     velocity, truth = np.zeros((0, 3)), PrimitiveSet.empty()
                 if oracle == 'camera':
@@ -411,16 +430,19 @@ class ClosedLoop:
             stopped = diag is not None and diag.protective_stop
             if tracing:
                 outcome.trace_true.append(last_truth.copy())
-                outcome.trace_seen.append(np.full(self.model.segment_radii.shape, np.nan) if diag is None
+                outcome.trace_seen.append(np.full(self.model.segment_radii.shape, np.nan)
+                                          if diag is None
                                           else np.asarray(diag.clearance, dtype=float).copy())
-                outcome.trace_state.append(f'hold: {cause}' if cause else ('stop' if stopped else ''))
+                outcome.trace_state.append(f'hold: {cause}' if cause
+                                           else ('stop' if stopped else ''))
             if stopped and stop_started is None:
                 stop_started = now
             elif not stopped and stop_started is not None and diag is not None:
                 outcome.stops.append(now - stop_started)
                 stop_started = None
             if diag is not None:
-                outcome.min_perceived_clearance = min(outcome.min_perceived_clearance, float(diag.min_clearance))
+                outcome.min_perceived_clearance = min(outcome.min_perceived_clearance,
+                                                      float(diag.min_clearance))
             world.step()
             # Ground truth after the step. Far from everyone it is evaluated every TRUTH_STRIDE
             # steps only: nothing closes 5 cm in that time (a 2 m/s hand against the arm's fastest
@@ -443,7 +465,8 @@ class ClosedLoop:
                 if clearance[i] < 0.0:
                     contact = open_contacts.get(i)
                     if contact is None:
-                        contact = open_contacts[i] = self._contact_onset(world.sim_time, int(i), q_after)
+                        contact = open_contacts[i] = self._contact_onset(world.sim_time, int(i),
+                                                                         q_after)
                     if clearance[i] < contact.depth:
                         contact.time, contact.depth = world.sim_time, float(clearance[i])
             for i in [i for i in open_contacts if not clearance[i] < 0.0]:

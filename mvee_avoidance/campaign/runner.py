@@ -75,7 +75,8 @@ def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
     within = np.flatnonzero(np.linalg.norm(tools - np.asarray(goal), axis=1) <= 0.01)
     arrival = float(outcome.trace_time[within[0]]) if within.size else math.nan
     return Nominal(np.array(outcome.trace_time), np.array([k.start for k in skeletons]),
-                   np.array([k.end for k in skeletons]), arrival, np.asarray(loop.model.segment_radii))
+                   np.array([k.end for k in skeletons]), arrival,
+                   np.asarray(loop.model.segment_radii))
 
 
 def build_scene(seed: int, kind: str | None = None, config=None, model=None):
@@ -91,7 +92,8 @@ def build_scene(seed: int, kind: str | None = None, config=None, model=None):
                       config.world.floor_z, kind)
 
 
-def episode(scene, method: str, config=None, perception_params=None, controller_overrides=None) -> dict:
+def episode(scene, method: str, config=None, perception_params=None,
+            controller_overrides=None) -> dict:
     """Run one scene with one controller; the episode's outcome as a dict."""
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.core.control.parameters import ControllerParameters
@@ -106,7 +108,8 @@ def episode(scene, method: str, config=None, perception_params=None, controller_
         outcome = loop.run(scene.duration, camera=not blind, oracle=oracle,
                            hold_until=loop.startup_time if blind else 0.0)
     result = outcome.to_dict()
-    result.update(seed=scene.seed, kind=scene.kind, method=method, present_at_start=scene.present_at_start,
+    result.update(seed=scene.seed, kind=scene.kind, method=method,
+                  present_at_start=scene.present_at_start,
                   description=scene.description, goal=np.asarray(scene.goal).tolist(),
                   start_q=np.asarray(scene.start_q).tolist())
     return result
@@ -118,7 +121,8 @@ def _worker(task):
     warnings.filterwarnings('ignore')
     from mvee_avoidance.core.perception.parameters import PerceptionParameters
     config = _sim_config(noise)
-    perception = PerceptionParameters.from_dict(perception_overrides) if perception_overrides else None
+    perception = PerceptionParameters.from_dict(perception_overrides) if perception_overrides \
+        else None
     try:
         scene = build_scene(seed, kind, config)
     except RuntimeError as error:
@@ -127,29 +131,36 @@ def _worker(task):
 
 
 def summarise(episodes: list[dict], near: float = 0.5) -> dict:
-    """Per controller: contacts, clearance distribution, perception error percentiles, goal, stops."""
+    """Per controller: contacts, clearance distribution, perception error percentiles, goal,
+    stops."""
     summary = {}
     for method in sorted({e['method'] for e in episodes}):
         runs = [e for e in episodes if e['method'] == method and 'error' not in e]
         if not runs:
             continue
         clearance = np.array([e['min_true_clearance_movable'] for e in runs])
-        errors = np.concatenate([np.asarray(e['perception_error_near'], dtype=float) for e in runs]) \
+        errors = np.concatenate(
+            [np.asarray(e['perception_error_near'], dtype=float) for e in runs]) \
             if runs else np.zeros(0)
         stops = [len(e['stops']) for e in runs]
-        stop_lengths = [s for e in runs for s in e['stops'][:len(e['stops']) - bool(e.get('stop_at_end'))]]
+        stop_lengths = [s for e in runs
+                        for s in e['stops'][:len(e['stops']) - bool(e.get('stop_at_end'))]]
         reached = [e['time_to_goal'] for e in runs if math.isfinite(e['time_to_goal'])]
         summary[method] = {
             'episodes': len(runs),
             'contacts': int(sum(e['contact'] for e in runs)),
             'contact_seeds': [e['seed'] for e in runs if e['contact']],
-            'unavoidable_contacts': int(sum(any(not c['avoidable'] for c in e['contacts']) and not e['contact']
+            'unavoidable_contacts': int(sum(any(not c['avoidable'] for c in e['contacts'])
+                                            and not e['contact']
                                             for e in runs)),
-            'min_clearance': {'min': float(clearance.min()), 'p5': float(np.percentile(clearance, 5)),
+            'min_clearance': {'min': float(clearance.min()),
+                              'p5': float(np.percentile(clearance, 5)),
                               'median': float(np.median(clearance))},
             'frames_near_out_of_view': int(sum(e.get('frames_near_out_of_view', 0) for e in runs)),
-            'perception_error': ({'frames': int(errors.size), 'p50': float(np.percentile(errors, 50)),
-                                  'p99': float(np.percentile(errors, 99)), 'max': float(errors.max()),
+            'perception_error': ({'frames': int(errors.size),
+                                  'p50': float(np.percentile(errors, 50)),
+                                  'p99': float(np.percentile(errors, 99)),
+                                  'max': float(errors.max()),
                                   'min': float(errors.min())} if errors.size else {'frames': 0}),
             'goal_reached': len(reached),
             'time_to_goal_median': float(np.median(reached)) if reached else math.nan,
@@ -165,14 +176,17 @@ def table(summary: dict) -> str:
     """The summary as a Markdown table."""
     header = ('| controller | episodes | contacts (links that could move away) | '
               'other contacts (person faster than the link can retreat) | '
-              'min true clearance: min / p5 / median (m) | perceived - true, frames < 0.5 m: p50 / p99 / max (m) | '
-              'goal reached | time to goal median (s) | stops per episode: mean / max | shortest stop (s) |')
+              'min true clearance: min / p5 / median (m) | perceived - true, frames < 0.5 m: p50 '
+              '/ p99 / max (m) | '
+              'goal reached | time to goal median (s) | stops per episode: mean / max | shortest '
+              'stop (s) |')
     lines = [header, '|' + '---|' * 10]
     for method, s in summary.items():
         c, e = s['min_clearance'], s['perception_error']
         err = (f"{e['p50']:+.3f} / {e['p99']:+.3f} / {e['max']:+.3f} ({e['frames']} frames)"
                if e.get('frames') else 'n/a')
-        lines.append(f"| {method} | {s['episodes']} | {s['contacts']} | {s['unavoidable_contacts']} | "
+        lines.append(f"| {method} | {s['episodes']} | {s['contacts']} | "
+                     f"{s['unavoidable_contacts']} | "
                      f"{c['min']:.3f} / {c['p5']:.3f} / {c['median']:.3f} | {err} | "
                      f"{s['goal_reached']}/{s['episodes']} | {s['time_to_goal_median']:.2f} | "
                      f"{s['stops_per_episode_mean']:.2f} / {s['stops_per_episode_max']} | "
@@ -190,7 +204,8 @@ def plot(episodes: list[dict], path: Path) -> None:
         values = np.sort([e['min_true_clearance_movable'] for e in episodes
                           if e['method'] == method and 'error' not in e])
         if values.size:
-            ax.step(values, np.arange(1, values.size + 1) / values.size, where='post', label=method)
+            ax.step(values, np.arange(1, values.size + 1) / values.size, where='post',
+                    label=method)
     ax.axvline(0.0, color='k', lw=0.8)
     ax.set_xlabel('minimum true clearance of the episode (m, links that can move away)')
     ax.set_ylabel('fraction of episodes')
@@ -202,16 +217,19 @@ def plot(episodes: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def run_campaign(episodes: int, first_seed: int = 0, methods=('mvee', 'apf', 'none'), jobs: int | None = None,
-                 kind: str | None = None, noise: bool = True, progress=None, perception_overrides=None,
-                 controller_overrides=None) -> list[dict]:
-    """Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode dicts.
+def run_campaign(episodes: int, first_seed: int = 0, methods=('mvee', 'apf', 'none'),
+                 jobs: int | None = None,
+                 kind: str | None = None, noise: bool = True, progress=None,
+                 perception_overrides=None, controller_overrides=None) -> list[dict]:
+    """Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode
+    dicts.
 
     ``perception_overrides`` / ``controller_overrides``: parameter name -> value for every episode
     (the controller's are applied on top of each method's own settings).
     """
     tasks = [(seed, tuple(methods), kind, noise, dict(perception_overrides or {}),
-              dict(controller_overrides or {})) for seed in range(first_seed, first_seed + episodes)]
+              dict(controller_overrides or {}))
+             for seed in range(first_seed, first_seed + episodes)]
     jobs = max(1, min(jobs or os.cpu_count() or 1, len(tasks)))
     results = []
     if jobs == 1:
@@ -249,11 +267,15 @@ def main(argv=None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog='\n\n'.join(__doc__.split('\n\n')[1:]))
     parser.add_argument('--episodes', type=int, default=30, help='number of scenes (default 30)')
-    parser.add_argument('--first-seed', type=int, default=0, help='seed of the first scene (default 0)')
+    parser.add_argument('--first-seed', type=int, default=0,
+                        help='seed of the first scene (default 0)')
     parser.add_argument('--methods', default='mvee,apf,none', help='comma list of mvee, apf, none')
-    parser.add_argument('--kind', default=None, help='only scenes of this kind (reach, pedestal, sweep, tool, multi)')
-    parser.add_argument('--jobs', type=int, default=None, help='worker processes (default: one per core)')
-    parser.add_argument('--no-noise', action='store_true', help='exact depth (no Kinect noise model)')
+    parser.add_argument('--kind', default=None,
+                        help='only scenes of this kind (reach, pedestal, sweep, tool, multi)')
+    parser.add_argument('--jobs', type=int, default=None,
+                        help='worker processes (default: one per core)')
+    parser.add_argument('--no-noise', action='store_true',
+                        help='exact depth (no Kinect noise model)')
     parser.add_argument('--out', default=None, help='output folder (default campaign/<time>)')
     parser.add_argument('--perception-param', action='append', default=[], metavar='NAME=VALUE',
                         help='override a perception parameter (YAML value), repeatable')
@@ -275,7 +297,8 @@ def main(argv=None) -> int:
 
     def progress(done, total, batch):
         flags = ' '.join(f"{e['method']}:{'CONTACT' if e.get('contact') else 'ok'}"
-                         f"({e.get('min_true_clearance_movable', float('nan')):+.3f})" for e in batch)
+                         f"({e.get('min_true_clearance_movable', float('nan')):+.3f})"
+                         for e in batch)
         print(f'[{done}/{total}] seed {batch[0]["seed"]} {batch[0].get("kind", "?")}: {flags} '
               f'({time.perf_counter() - started:.0f} s)', flush=True)
 
@@ -291,7 +314,8 @@ def main(argv=None) -> int:
     print(f'{len(results)} episodes in {time.perf_counter() - started:.0f} s; results in {out}')
     errors = [e for e in results if 'error' in e]
     if errors:
-        print(f'{len(errors)} episode(s) could not be built: {errors[0]["error"]}', file=sys.stderr)
+        print(f'{len(errors)} episode(s) could not be built: {errors[0]["error"]}',
+              file=sys.stderr)
     return 0
 
 

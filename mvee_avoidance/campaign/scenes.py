@@ -77,14 +77,16 @@ class Nominal:
     def point(self, t: float, segment: int, s: float) -> np.ndarray:
         """The point at fraction ``s`` along ``segment`` at time ``t`` (nearest sample)."""
         k = int(np.clip(np.searchsorted(self.times, t), 0, len(self.times) - 1))
-        return self.seg_start[k, segment] + s * (self.seg_end[k, segment] - self.seg_start[k, segment])
+        return self.seg_start[k, segment] + s * (self.seg_end[k, segment]
+                                                 - self.seg_start[k, segment])
 
     def swept_distance(self, point) -> float:
         """Smallest distance (m) from a point to any segment axis at any sampled time."""
         p = np.asarray(point, dtype=np.float64)
         a, b = self.seg_start.reshape(-1, 3), self.seg_end.reshape(-1, 3)
         d = b - a
-        t = np.clip(np.einsum('ij,ij->i', p - a, d) / np.maximum(np.einsum('ij,ij->i', d, d), 1e-12), 0, 1)
+        t = np.clip(
+            np.einsum('ij,ij->i', p - a, d) / np.maximum(np.einsum('ij,ij->i', d, d), 1e-12), 0, 1)
         return float(np.min(np.linalg.norm(a + t[:, None] * d - p, axis=1)))
 
 
@@ -103,7 +105,8 @@ class Scene:
 
 
 def random_start(model, rng) -> np.ndarray:
-    """A start pose: the vertical arm (as in the paper) or a random one with the tool above z = 0.2 m."""
+    """A start pose: the vertical arm (as in the paper) or a random one with the tool above z = 0.2
+    m."""
     if rng.random() < 0.3:
         return np.zeros(7)
     limits = model.joint_limits
@@ -116,20 +119,23 @@ def random_start(model, rng) -> np.ndarray:
 
 
 def random_goal(model, rng, start_tool) -> np.ndarray:
-    """A reachable tool goal 0.3-0.75 m from the base axis, z in [0.15, 0.8], >= 0.3 m from the start."""
+    """A reachable tool goal 0.3-0.75 m from the base axis, z in [0.15, 0.8], >= 0.3 m from the
+    start."""
     limits = model.joint_limits
     for _ in range(500):
         q = rng.uniform(np.asarray(limits.lower) * 0.8, np.asarray(limits.upper) * 0.8)
         goal = model.tool_point(q)
         radial = math.hypot(goal[0], goal[1])
-        if 0.3 <= radial <= 0.75 and 0.15 <= goal[2] <= 0.8 and np.linalg.norm(goal - start_tool) >= 0.3 \
+        if 0.3 <= radial <= 0.75 and 0.15 <= goal[2] <= 0.8 \
+                and np.linalg.norm(goal - start_tool) >= 0.3 \
                 and model.reach_margin(goal) > 0.03:
             return goal
     return np.array(PAPER_GOAL)
 
 
 def _in_view(camera, points) -> bool:
-    """True when every point projects inside the camera image with a 10-pixel margin, in front of it."""
+    """True when every point projects inside the camera image with a 10-pixel margin, in front of
+    it."""
     pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
     local = (pts - camera.position) @ camera.rotation
     if np.any(local[:, 2] < 0.6):
@@ -166,9 +172,11 @@ class _Planner:
             raise _Retry('too far')
 
     def _check_quiet(self, person: Person, until: float, margin: float = 0.15):
-        """Before its threat begins the person keeps ``margin`` from the nominal arm (twice that at t = 0)."""
+        """Before its threat begins the person keeps ``margin`` from the nominal arm (twice that at
+        t = 0)."""
         for t in np.arange(0.0, max(until, 0.0) + 1e-9, 0.1):
-            if self.nominal.clearance_to(person, float(t)) < (2.0 * margin if t == 0.0 else margin):
+            if self.nominal.clearance_to(person,
+                                         float(t)) < (2.0 * margin if t == 0.0 else margin):
                 raise _Retry('touches the arm before the threat')
 
     def _approach_in(self, builder_start, stand, yaw, arrive_by: float, body):
@@ -188,7 +196,8 @@ class _Planner:
         builder.turn_to(yaw)
         return builder
 
-    def reach(self, segments=(1, 2, 3), t_range=(1.2, 6.0), at_tool=False, pedestal=False) -> Person:
+    def reach(self, segments=(1, 2, 3), t_range=(1.2, 6.0), at_tool=False,
+              pedestal=False) -> Person:
         rng, nominal = self.rng, self.nominal
         body = self.body()
         if at_tool:
@@ -241,7 +250,8 @@ class _Planner:
         hold = float(rng.uniform(0.5, 2.0))
         back = float(rng.uniform(0.6, 1.2))
         away = np.array([math.cos(azimuth), math.sin(azimuth)]) * float(rng.uniform(1.2, 2.2))
-        builder = self._approach_in(stand + away, stand, yaw, t_start - float(rng.uniform(0.2, 0.8)), body)
+        builder = self._approach_in(stand + away, stand, yaw,
+                                    t_start - float(rng.uniform(0.2, 0.8)), body)
         builder.hold_until(t_start)
         builder.reach(arm, target, t_start, t_hit, t_hit + hold, t_hit + hold + back)
         builder.hold_until(t_hit + hold + back)
@@ -253,8 +263,10 @@ class _Planner:
         # beside the pedestal the body is close to the column and the shoulder by design
         self._check_quiet(person, t_start, 0.04 if pedestal else 0.15)
         what = 'tool at the goal' if at_tool else f'segment {segment} at {s:.2f}'
-        self.notes.append(f"{'pedestal ' if pedestal else ''}reach ({arm} hand, {speed:.1f} m/s) for "
-                          f'{what} at t = {t_hit:.2f} s from azimuth {math.degrees(azimuth):.0f} deg')
+        self.notes.append(f"{'pedestal ' if pedestal else ''}reach ({arm} hand, {speed:.1f} m/s) "
+                          "for "
+                          f'{what} at t = {t_hit:.2f} s from azimuth '
+                          f'{math.degrees(azimuth):.0f} deg')
         self.end_time = max(getattr(self, 'end_time', 0.0), builder.time)
         return person
 
@@ -306,8 +318,9 @@ class _Planner:
         person = Person(builder.build(), body, self.floor_z, name=f'person{len(self.notes) + 1}',
                         color=PERSON_COLORS[(len(self.notes) + 1) % len(PERSON_COLORS)])
         self._check_quiet(person, t_cross - 1.0)
-        self.notes.append(f'walk ({speed:.1f} m/s) across the path of segment {segment} at t = {t_cross:.2f} s, '
-                          f'{lead:.2f} s ahead of the arm, heading {math.degrees(heading):.0f} deg')
+        self.notes.append(f'walk ({speed:.1f} m/s) across the path of segment {segment} at t = '
+                          f'{t_cross:.2f} s, {lead:.2f} s ahead of the arm, '
+                          f'heading {math.degrees(heading):.0f} deg')
         self.end_time = max(getattr(self, 'end_time', 0.0), t_walk + duration)
         return person
 
@@ -351,7 +364,8 @@ def make_scene(seed: int, model, nominal_for, camera, floor_z: float, kind: str 
     if kind not in KINDS:
         raise ValueError(f'scene kind must be one of {KINDS}, got {kind!r}')
     present = bool(rng.random() < 0.3)
-    parts = [str(k) for k in rng.choice(('reach', 'pedestal', 'sweep', 'tool'), size=int(rng.integers(2, 4)))] \
+    parts = [str(k) for k in rng.choice(('reach', 'pedestal', 'sweep', 'tool'),
+                                        size=int(rng.integers(2, 4)))] \
         if kind == 'multi' else [kind]
     for _ in range(6):                       # a new start and goal when no placement fits
         start = random_start(model, rng)

@@ -94,21 +94,25 @@ def _is_number(value) -> bool:
 
 def _as_double(name, value, shown=None):
     if not _is_number(value):
-        raise ParameterError(name, shown if shown is not None else value, 'type: double', 'must be a number')
+        raise ParameterError(name, shown if shown is not None else value, 'type: double',
+                             'must be a number')
     value = float(value)
     if not math.isfinite(value):
-        raise ParameterError(name, shown if shown is not None else value, 'type: double', 'must be finite')
+        raise ParameterError(name, shown if shown is not None else value, 'type: double',
+                             'must be finite')
     return value
 
 
 def _as_int(name, value, shown=None):
     if _is_number(value) and float(value).is_integer():
         return int(value)
-    raise ParameterError(name, shown if shown is not None else value, 'type: int', 'must be an integer')
+    raise ParameterError(name, shown if shown is not None else value, 'type: int',
+                         'must be an integer')
 
 
 def _as_sequence(name, value, type_):
-    if isinstance(value, (str, bytes, Mapping)) or not (hasattr(value, '__len__') and hasattr(value, '__iter__')):
+    if isinstance(value, (str, bytes, Mapping)) \
+            or not (hasattr(value, '__len__') and hasattr(value, '__iter__')):
         raise ParameterError(name, value, f'type: {type_}', 'must be a list')
     return list(value.tolist() if hasattr(value, 'tolist') else value)
 
@@ -144,7 +148,8 @@ def coerce(name: str, value, type_: str):
         if not all(isinstance(item, str) for item in items):
             raise ParameterError(name, value, f'type: {type_}', 'must be a list of strings')
         return tuple(items)
-    raise ValueError(f'parameter {name!r}: unknown schema type {type_!r}; expected one of {list(TYPES)}')
+    raise ValueError(f'parameter {name!r}: unknown schema type {type_!r}; expected one of '
+                     f'{list(TYPES)}')
 
 
 # ---------------------------------------------------------------------------------------------
@@ -174,7 +179,8 @@ def _holds(rule: str, args, value) -> tuple[bool, str]:
     if rule == 'not_empty<>':
         return len(value) > 0, 'must not be empty'
     if rule == 'element_bounds<>':
-        return all(args[0] <= v <= args[1] for v in value), f'every element must be in [{args[0]}, {args[1]}]'
+        return all(args[0] <= v <= args[1]
+                   for v in value), f'every element must be in [{args[0]}, {args[1]}]'
     if rule == 'lower_element_bounds<>':
         return all(v >= args[0] for v in value), f'every element must be >= {args[0]}'
     if rule == 'upper_element_bounds<>':
@@ -203,10 +209,13 @@ def _check_rules_fit(name: str, type_: str, validation: Mapping) -> None:
     array = type_.endswith('_array')
     for rule, args in validation.items():
         if rule not in RULES:
-            raise ValueError(f'schema entry {name!r}: unknown validation rule {rule!r}; known: {list(RULES)}')
+            raise ValueError(f'schema entry {name!r}: unknown validation rule {rule!r}; known: '
+                             f'{list(RULES)}')
         if len(args or []) != RULES[rule]:
-            raise ValueError(f'schema entry {name!r}: {rule} takes {RULES[rule]} argument(s), got {args!r}')
-        if rule in _SCALAR_RULES and not scalar or rule in _SIZE_RULES + _ELEMENT_RULES and not array:
+            raise ValueError(f'schema entry {name!r}: {rule} takes {RULES[rule]} argument(s), got '
+                             f'{args!r}')
+        if rule in _SCALAR_RULES and not scalar or rule in _SIZE_RULES + _ELEMENT_RULES \
+                and not array:
             raise ValueError(f'schema entry {name!r}: {rule} does not apply to type {type_}')
 
 
@@ -268,11 +277,13 @@ def spec_from_entry(name: str, entry: Mapping) -> ParameterSpec:
         raise ValueError(f'schema entry {name!r} must be a mapping')
     type_ = entry.get('type')
     if type_ not in TYPES:
-        raise ValueError(f'schema entry {name!r} has unknown type {type_!r}; expected one of {list(TYPES)}')
+        raise ValueError(f'schema entry {name!r} has unknown type {type_!r}; expected one of '
+                         f'{list(TYPES)}')
     for key in ('default_value', 'description'):
         if key not in entry:
             raise ValueError(f'schema entry {name!r} lacks {key!r}')
-    unknown = sorted(set(entry) - {'type', 'default_value', 'description', 'unit', 'validation', 'read_only'})
+    unknown = sorted(set(entry)
+                     - {'type', 'default_value', 'description', 'unit', 'validation', 'read_only'})
     if unknown:
         raise ValueError(f'schema entry {name!r}: unknown key(s) {unknown}')
     validation = dict(entry.get('validation') or {})
@@ -284,9 +295,10 @@ def spec_from_entry(name: str, entry: Mapping) -> ParameterSpec:
     try:
         default = spec.validate(entry['default_value'])
     except ParameterError as error:
-        raise ValueError(f'schema entry {name!r}: its default_value breaks its own rules: {error}') from None
-    return ParameterSpec(spec.name, spec.type, default, spec.description, spec.unit, spec.validation,
-                         spec.read_only)
+        raise ValueError(
+            f'schema entry {name!r}: its default_value breaks its own rules: {error}') from None
+    return ParameterSpec(spec.name, spec.type, default, spec.description, spec.unit,
+                         spec.validation, spec.read_only)
 
 
 def _read_yaml(path) -> Mapping:
@@ -311,7 +323,8 @@ def _load(path: str) -> dict:
     for namespace, entries in document.items():
         if not isinstance(entries, Mapping):
             raise ValueError(f'parameter schema {path!r}: {namespace!r} must map names to entries')
-        namespaces[str(namespace)] = tuple(spec_from_entry(name, entry) for name, entry in entries.items())
+        namespaces[str(namespace)] = tuple(spec_from_entry(name, entry)
+                                           for name, entry in entries.items())
     return namespaces
 
 

@@ -54,7 +54,8 @@ class CameraPoseSource:
 
     def __init__(self, node, mode: str, tf2_ros):
         if mode == 'tf' and tf2_ros is None:
-            raise ValueError("camera_pose_source 'tf' needs tf2_ros (a full ROS 2 install); it is not importable "
+            raise ValueError("camera_pose_source 'tf' needs tf2_ros (a full ROS 2 install); it is "
+                             "not importable "
                              "here: give camera_pose instead, or camera_pose_source:=parameters")
         self.uses_tf = mode == 'tf' or (mode == 'auto' and tf2_ros is not None)
         self._tf2_ros = tf2_ros
@@ -85,7 +86,8 @@ class CameraPoseSource:
         position = np.array([t.x, t.y, t.z], dtype=np.float64)
         quaternion = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
         norm = float(np.linalg.norm(quaternion))
-        if not (np.isfinite(position).all() and np.isfinite(quaternion).all() and abs(norm - 1.0) < 0.01):
+        if not (np.isfinite(position).all() and np.isfinite(quaternion).all()
+                and abs(norm - 1.0) < 0.01):
             return self._pose
         self._pose, self._looked_up = (position, quaternion / norm), now
         return self._pose

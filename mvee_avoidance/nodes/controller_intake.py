@@ -47,7 +47,8 @@ class ControllerIntake:
         () -> now, seconds (the node's clock): the obstacles' arrival time.
     """
 
-    def __init__(self, supervisor, problems, logger, model, obstacle_topic: str, clock: Callable[[], float]):
+    def __init__(self, supervisor, problems, logger, model, obstacle_topic: str,
+                 clock: Callable[[], float]):
         self.supervisor = supervisor
         self.problems = problems
         self._logger = logger
@@ -65,7 +66,8 @@ class ControllerIntake:
     def joint_state(self, stamp: float, q, qdot, now: float) -> Accepted:
         """A converted joint state: stamp s, q (7,) rad, qdot (7,) rad/s or None."""
         if self.supervisor.take_joint_state(stamp, q, qdot, now) is Accepted.OUT_OF_ORDER:
-            self.problems.report('joint_states_order', f'joint_states out of order (stamp {stamp:.4f} s '
+            self.problems.report('joint_states_order',
+                                 f'joint_states out of order (stamp {stamp:.4f} s '
                                  'is older than the last one); ignored', warn=True)
             return Accepted.OUT_OF_ORDER
         self.problems.clear('joint_states', 'joint_states valid again')
@@ -81,8 +83,10 @@ class ControllerIntake:
         """The frame the obstacles came in: another than ``world_frame`` gets one warning."""
         self.problems.check_frame(
             'obstacle_frame', frame_id, world_frame,
-            f"{self.obstacle_topic} in frame '{frame_id}', expected world_frame '{world_frame}'; used as if "
-            f"in '{world_frame}' (no transform is applied): set world_frame:={frame_id} on both nodes or fix "
+            f"{self.obstacle_topic} in frame '{frame_id}', expected world_frame '{world_frame}'; "
+            "used as if "
+            f"in '{world_frame}' (no transform is applied): set world_frame:={frame_id} on both "
+            "nodes or fix "
             f"the publisher", f"{self.obstacle_topic} in frame '{world_frame}' again")
 
     def cloud_rejected(self, reason: str) -> None:
@@ -107,7 +111,8 @@ class ControllerIntake:
         taken = self.supervisor.take_obstacles(stamp, parsed.primitives, parsed.velocity, now,
                                                getattr(parsed, 'not_ready', None))
         if taken is Accepted.OUT_OF_ORDER:
-            self.problems.report('obstacles_order', f'{self.obstacle_topic} out of order (stamp {stamp:.4f} s '
+            self.problems.report('obstacles_order',
+                                 f'{self.obstacle_topic} out of order (stamp {stamp:.4f} s '
                                  'is older than the last one); ignored', warn=True)
             return taken
         self.problems.clear('obstacles_order')

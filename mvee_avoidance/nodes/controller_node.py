@@ -27,7 +27,7 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup as ExclusiveGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -36,7 +36,8 @@ from mvee_avoidance.core.control import CommandSupervisor, controller_for
 from mvee_avoidance.core.geometry import ArmModel
 from mvee_avoidance.nodes.controller_interface import SCHEMA, TOPICS
 from mvee_avoidance.nodes.controller_intake import ControllerIntake
-from mvee_avoidance.nodes.controller_outputs import LATENCY_LABELS, CommandOutputs, StepOutputs, loop_status
+from mvee_avoidance.nodes.controller_outputs import (LATENCY_LABELS, CommandOutputs, StepOutputs,
+                                                     loop_status)
 from mvee_avoidance.nodes.controller_settings import arm_model, build_settings, start_controller
 from mvee_avoidance.nodes.controller_status import HoldLog, LoopCounters
 from mvee_avoidance.nodes.interface import NodeInterface
@@ -48,7 +49,8 @@ from mvee_avoidance.ros.qos import LATCHED_QOS, STATE_QOS
 
 __all__ = ['INTERFACE', 'LATENCY_LABELS', 'ControllerNode', 'create_node', 'main']
 
-INTERFACE = NodeInterface(name='controller_node', summary=__doc__.split('\n\n')[0], topics=TOPICS, schema=SCHEMA)
+INTERFACE = NodeInterface(name='controller_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
+                          schema=SCHEMA)
 
 
 class ControllerNode(Node):
@@ -68,33 +70,35 @@ class ControllerNode(Node):
         kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(problem_logger or self.get_logger())
-        self._params = TypedParameters(self, INTERFACE.specs(), build_settings, on_change=self._on_parameters)
+        self._params = TypedParameters(self, INTERFACE.specs(), build_settings,
+                                       on_change=self._on_parameters)
         settings = self._params.value
         self.model = arm_model(settings) if model is None else model
         self.joint_names = list(self.model.joint_names)
-        controller = start_controller(self.model, settings.law)
+        controller, law = start_controller(self.model, settings.law), settings.law
         markers = settings.obstacle_source == 'markers'
         obstacle_topic = 'mvee/obstacles' if markers else 'mvee/obstacle_primitives'
-        self.supervisor = CommandSupervisor(controller, settings.law.input_timeout, settings.resync_tolerance,
-                                            needs_obstacles=settings.law.method != 'attraction_only',
-                                            obstacle_topic=obstacle_topic)
-        self.intake = ControllerIntake(self.supervisor, self.problems, self.get_logger(), self.model,
-                                       obstacle_topic, self._now)
+        self.supervisor = CommandSupervisor(
+            controller, law.input_timeout, settings.resync_tolerance,
+            needs_obstacles=law.method != 'attraction_only', obstacle_topic=obstacle_topic)
+        self.intake = ControllerIntake(self.supervisor, self.problems, self.get_logger(),
+                                       self.model, obstacle_topic, self._now)
         self.intake.set_goal(settings.goal, source="parameter 'goal'")
         self.counters, self._hold_log = LoopCounters(), HoldLog(self.problems, self.get_logger())
         self.last_step = None       # (q_next, StepDiagnostics) of the latest step, for tests
-
         self._commands = CommandOutputs(self, settings, self.joint_names)
         self._step_outputs = StepOutputs(self)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         # Inputs and the control loop in separate groups: with a multi-threaded executor the loop
         # never waits behind an obstacle message being parsed (the inputs are swapped in whole).
-        inputs, self._loop_group = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS, callback_group=inputs)
+        inputs, self._loop_group = ExclusiveGroup(), ExclusiveGroup()
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS,
+                                 callback_group=inputs)
         self.create_subscription(MarkerArray if markers else PointCloud2, obstacle_topic,
                                  self._on_obstacles if markers else self._on_primitives, STATE_QOS,
                                  callback_group=inputs)
-        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, LATCHED_QOS, callback_group=inputs)
+        self.create_subscription(PoseStamped, 'goal_pose', self._on_goal, LATCHED_QOS,
+                                 callback_group=inputs)
         self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer,
                                         callback_group=self._loop_group)
         self.create_timer(1.0, self._publish_status, callback_group=inputs)
@@ -102,21 +106,21 @@ class ControllerNode(Node):
         # the collector's reach keeps full collections (multi-millisecond pauses) off the loop.
         gc.collect()
         gc.freeze()
-        self.get_logger().info(f'controller_node: {settings.law.method} at {settings.law.control_rate:g} Hz, '
-                               f'{len(self.model.segment_radii)} segments, goal {self.intake.shown_goal}')
+        self.get_logger().info(
+            f'controller_node: {settings.law.method} at {settings.law.control_rate:g} Hz, '
+            f'{len(self.model.segment_radii)} segments, goal {self.intake.shown_goal}')
 
     def _on_parameters(self, settings):
-        self.supervisor.set_controller(controller_for(self.model, settings.law), settings.law.input_timeout,
-                                       settings.resync_tolerance, settings.law.method != 'attraction_only')
+        self.supervisor.set_controller(controller_for(self.model, settings.law),
+                                       settings.law.input_timeout, settings.resync_tolerance,
+                                       settings.law.method != 'attraction_only')
         if abs(self._timer.timer_period_ns - 1e9 / settings.law.control_rate) > 1:
             self._timer.cancel()
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / settings.law.control_rate, self._on_timer,
                                             callback_group=self._loop_group)
 
-    @property
-    def settings(self):
-        return self._params.value
+    settings = property(lambda self: self._params.value)
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -128,7 +132,8 @@ class ControllerNode(Node):
         except ValueError as error:
             self.intake.joint_state_rejected(str(error))
             return
-        self.intake.joint_state(conversions.stamp_to_seconds(msg.header.stamp), q, qdot, self._now())
+        self.intake.joint_state(conversions.stamp_to_seconds(msg.header.stamp), q, qdot,
+                                self._now())
 
     def _on_primitives(self, msg: PointCloud2):
         self.intake.obstacle_frame(msg.header.frame_id, self.settings.world_frame)
@@ -167,24 +172,20 @@ class ControllerNode(Node):
             self._step_outputs.publish(tick, self.supervisor.obstacle_arrival, now, self.settings)
 
     def status(self):
-        """The control loop's counters as a diagnostic_msgs/DiagnosticStatus (also on /diagnostics at 1 Hz)."""
+        """The control loop's counters as a DiagnosticStatus (also on /diagnostics at 1 Hz)."""
         cause = self.supervisor.hold_cause
-        return loop_status(self.get_name(), cause, self.counters.values(cause, 1.0 / self.settings.law.control_rate))
+        return loop_status(self.get_name(), cause,
+                           self.counters.values(cause, 1.0 / self.settings.law.control_rate))
 
     def _publish_status(self):
         message = DiagnosticArray(status=[self.status()])
         message.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(message)
 
-    @property
-    def steps(self) -> int:
-        """Control-law steps so far (ticks that did not hold)."""
-        return self.counters.steps
-
-    @property
-    def holding(self) -> str | None:
-        """Why the node is holding position, or None while it controls."""
-        return self.supervisor.hold_cause
+    steps = property(lambda self: self.counters.steps,
+                     doc='Control-law steps so far (ticks that did not hold).')
+    holding = property(lambda self: self.supervisor.hold_cause,
+                       doc='Why the node is holding position (str), or None while it controls.')
 
 
 def create_node(**kwargs) -> ControllerNode:

@@ -47,8 +47,8 @@ def checked_command_topic(parameter: str, topic: str, resolve) -> str:
         except Exception as error:  # rclpy's name validation raises its own exception types
             raise ValueError(str(error)) from None
         if resolved == resolve('joint_commands'):
-            raise ValueError(f'it resolves to {resolved}, where joint_commands already goes (remap '
-                             'joint_commands instead)')
+            raise ValueError(f'it resolves to {resolved}, where joint_commands already goes '
+                             '(remap joint_commands instead)')
     return topic
 
 
@@ -60,7 +60,8 @@ class CommandOutputs:
     def __init__(self, node, settings, joint_names):
         self._joint_names = list(joint_names)
         self._command = node.create_publisher(Float64MultiArray, 'joint_commands', COMMAND_QOS)
-        self._trajectory = self._optional(node, JointTrajectory, 'trajectory_topic', settings.trajectory_topic)
+        self._trajectory = self._optional(node, JointTrajectory, 'trajectory_topic',
+                                          settings.trajectory_topic)
         self._forward = self._optional(node, Float64MultiArray, 'forward_command_topic',
                                        settings.forward_command_topic)
 
@@ -68,7 +69,8 @@ class CommandOutputs:
     def _optional(node, msg_type, parameter: str, topic: str):
         if not topic:
             return None
-        return node.create_publisher(msg_type, checked_command_topic(parameter, topic, node.resolve_topic_name),
+        return node.create_publisher(msg_type, checked_command_topic(parameter, topic,
+                                                                     node.resolve_topic_name),
                                      COMMAND_QOS)
 
     def publish(self, command, now: float, settings) -> None:
@@ -92,9 +94,11 @@ class StepOutputs:
         self._latency = LatencyRecords() if latency is None else latency
         self._due = RateGate() if due is None else due
         self._latency_pub = node.create_publisher(Float64MultiArray, 'mvee/latency', STATE_QOS)
-        self._publishers = (node.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS),
+        self._publishers = (node.create_publisher(PointCloud2, 'mvee/segment_distances',
+                                                  STATE_QOS),
                             node.create_publisher(PointCloud2, 'mvee/control_points', STATE_QOS),
-                            node.create_publisher(Vector3Stamped, 'mvee/reaction_force', STATE_QOS))
+                            node.create_publisher(Vector3Stamped, 'mvee/reaction_force',
+                                                  STATE_QOS))
 
     def publish(self, tick, arrival: float | None, now: float, settings) -> None:
         """A stepping Tick's outputs at ``now`` s; ``arrival``: when its obstacle frame came, s."""
@@ -103,7 +107,8 @@ class StepOutputs:
             self._latency_pub.publish(conversions.float_array_message(record, LATENCY_LABELS))
         if self._due.due(now, 1.0 / settings.diagnostics_rate):
             for publisher, message in zip(self._publishers,
-                                          step_messages(tick.diagnostics, now, settings.world_frame)):
+                                          step_messages(tick.diagnostics, now,
+                                                        settings.world_frame)):
                 publisher.publish(message)
 
 
@@ -115,13 +120,15 @@ def step_messages(diagnostics, now: float, frame: str, holding: bool = False) ->
     clearance = np.asarray(diagnostics.clearance, dtype=np.float64)
     control_point = np.asarray(diagnostics.control_point, dtype=np.float64)
     obstacle_point = np.where(np.isfinite(clearance)[:, None],
-                              np.asarray(diagnostics.obstacle_point, dtype=np.float64), control_point)
-    distances = conversions.segment_distances_message(clearance, control_point, obstacle_point, now, frame)
+                              np.asarray(diagnostics.obstacle_point, dtype=np.float64),
+                              control_point)
+    distances = conversions.segment_distances_message(clearance, control_point, obstacle_point,
+                                                      now, frame)
     control = conversions.control_diagnostics_message(conversions.ControlDiagnostics(
         stamp=now, control_point=control_point, obstacle_point=obstacle_point, clearance=clearance,
         force=np.asarray(diagnostics.force), weight=np.asarray(diagnostics.weight),
-        speed_scale=float(diagnostics.speed_scale), protective_stop=bool(diagnostics.protective_stop),
-        holding=holding), frame)
+        speed_scale=float(diagnostics.speed_scale),
+        protective_stop=bool(diagnostics.protective_stop), holding=holding), frame)
     return distances, control, conversions.vector3_stamped(diagnostics.reaction_force, now, frame)
 
 

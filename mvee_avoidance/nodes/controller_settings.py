@@ -47,7 +47,8 @@ def arm_model(settings) -> ArmModel:
 def start_controller(model: ArmModel, law: ControllerParameters):
     """The control law for ``model``, warmed up (compiled); InvalidParameters when the law's
     posture and joint limit margin do not fit this arm's joint limits."""
-    with parameter_guard("this arm's joint limits", posture=law.posture, joint_limit_margin=law.joint_limit_margin):
+    with parameter_guard("this arm's joint limits", posture=law.posture,
+                         joint_limit_margin=law.joint_limit_margin):
         controller = controller_for(model, law)
     controller.warm_up()
     return controller

@@ -36,9 +36,10 @@ class LoopCounters:
     def values(self, hold_cause: str | None, period: float) -> list:
         """[(key, value)]: ticks, steps, protective_stops, holding ('' while controlling), then
         ``held_s:<cause>`` (seconds, 4 decimals, at the control ``period`` s) by cause."""
-        values = [('ticks', self.ticks), ('steps', self.steps), ('protective_stops', self.protective_stops),
-                  ('holding', hold_cause or '')]
-        return values + [(f'held_s:{c}', round(n * period, 4)) for c, n in sorted(self.hold_ticks.items())]
+        values = [('ticks', self.ticks), ('steps', self.steps),
+                  ('protective_stops', self.protective_stops), ('holding', hold_cause or '')]
+        return values + [(f'held_s:{c}', round(n * period, 4))
+                         for c, n in sorted(self.hold_ticks.items())]
 
 
 class HoldLog:
@@ -78,7 +79,8 @@ class LatencyRecords:
     def __init__(self):
         self._stamp = None
 
-    def record(self, obstacle_stamp: float | None, arrival: float | None, now: float) -> tuple | None:
+    def record(self, obstacle_stamp: float | None, arrival: float | None,
+               now: float) -> tuple | None:
         """(obstacle_stamp, arrival, now), s, for a step from a new frame; None otherwise
         (no frame, or the frame of the last record)."""
         if obstacle_stamp is None or obstacle_stamp == self._stamp:

@@ -39,7 +39,8 @@ class DemoMonitor(Node):
         Where to write the bag (must not exist); None: no recording.
     """
 
-    def __init__(self, goal, bag_path=None, urdf_path=None, *, node_name: str = 'demo_monitor', **kwargs):
+    def __init__(self, goal, bag_path=None, urdf_path=None, *, node_name: str = 'demo_monitor',
+                 **kwargs):
         super().__init__(node_name, **kwargs)
         # the protective distance the figures mark: the controller's default ssm_stop_distance
         self.record = EpisodeRecord(goal, urdf_path=urdf_path or default_urdf_path(),
@@ -59,22 +60,26 @@ class DemoMonitor(Node):
             from mvee_avoidance.bag_io import BagWriter
             self._bag = BagWriter(bag_path)
             # reliable, so that no frame of the (reliable) simulator is lost in the recording
-            self.create_subscription(Image, 'camera/depth/image_raw', self._recorder('camera/depth/image_raw'),
-                                     RELIABLE_IMAGE_QOS)
+            self.create_subscription(Image, 'camera/depth/image_raw',
+                                     self._recorder('camera/depth/image_raw'), RELIABLE_IMAGE_QOS)
             self.create_subscription(CameraInfo, 'camera/depth/camera_info',
-                                     self._recorder('camera/depth/camera_info'), RELIABLE_IMAGE_QOS)
+                                     self._recorder('camera/depth/camera_info'),
+                                     RELIABLE_IMAGE_QOS)
         # joint_states come at the physics rate (500 Hz): their stamps are the simulated time
         # (no /clock subscription besides), and their callback does no kinematics
         self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_QOS)
         self.create_subscription(PointCloud2, 'mvee/control_points', self._on_control, STATE_QOS)
         self.create_subscription(Vector3Stamped, 'mvee/reaction_force', self._on_force, STATE_QOS)
-        self.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self._on_truth, STATE_QOS)
+        self.create_subscription(PointCloud2, 'sim/ground_truth/clearance', self._on_truth,
+                                 STATE_QOS)
         self.camera_frames = 0
         self.perception_outputs = 0
         self.latency = []                 # (image stamp, obstacles received, first command), s
         self.controller_status = {}
-        self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info, SENSOR_QOS)
-        self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles, STATE_QOS)
+        self.create_subscription(CameraInfo, 'camera/depth/camera_info', self._on_camera_info,
+                                 SENSOR_QOS)
+        self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles,
+                                 STATE_QOS)
         self.create_subscription(Float64MultiArray, 'mvee/latency', self._on_latency, STATE_QOS)
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, STATE_QOS)
 
@@ -102,12 +107,14 @@ class DemoMonitor(Node):
 
         def stats(values):
             return ({'median_ms': round(float(np.median(values)), 2),
-                     'p99_ms': round(float(np.percentile(values, 99)), 2), 'samples': int(values.size)}
+                     'p99_ms': round(float(np.percentile(values, 99)), 2),
+                     'samples': int(values.size)}
                     if values.size else None)
-        holds = {key[len('held_s:'):]: float(value) for key, value in self.controller_status.items()
-                 if key.startswith('held_s:')}
+        holds = {key[len('held_s:'):]: float(value)
+                 for key, value in self.controller_status.items() if key.startswith('held_s:')}
         return {'camera_frames': self.camera_frames, 'perception_outputs': self.perception_outputs,
-                'frames_processed_fraction': (round(self.perception_outputs / self.camera_frames, 4)
+                'frames_processed_fraction': (round(self.perception_outputs / self.camera_frames,
+                                                    4)
                                               if self.camera_frames else None),
                 'latency_image_to_first_command': stats(end_to_end),
                 'latency_image_to_obstacles_received': stats(perception),
@@ -115,7 +122,8 @@ class DemoMonitor(Node):
 
     def _recorder(self, topic):
         def write(msg):
-            self._bag.write(topic, msg, int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9)))
+            self._bag.write(topic, msg,
+                            int(round(conversions.stamp_to_seconds(msg.header.stamp) * 1e9)))
         return write
 
     @property
@@ -140,7 +148,8 @@ class DemoMonitor(Node):
 
     def _on_control(self, msg: PointCloud2):
         diagnostics = conversions.control_diagnostics_from_message(msg)
-        self.perceived_clearance = float(np.min(diagnostics.clearance)) if diagnostics.clearance.size else math.inf
+        self.perceived_clearance = float(np.min(diagnostics.clearance)) \
+            if diagnostics.clearance.size else math.inf
         if diagnostics.protective_stop and not self._stopped:
             self.stops += 1
         self._stopped = diagnostics.protective_stop

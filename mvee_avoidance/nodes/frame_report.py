@@ -113,7 +113,8 @@ class FrameReport:
         received, processed, missed = (a - b for a, b in zip(counters, before))
         self._status_mark = counters
         if received and not processed:
-            level, message = 'ERROR', f'{received} frames received since the last status, none processed'
+            level = 'ERROR'
+            message = f'{received} frames received since the last status, none processed'
         elif self.last_frame is None:
             level, message = 'WARN', 'no depth frame received yet'
         elif now - self.last_frame >= NO_FRAMES_WARNING:
@@ -123,7 +124,8 @@ class FrameReport:
         else:
             level, message = 'OK', 'every frame processed'
         values = stats.values()
-        values['last frame stamp (s)'] = '' if stats.last_stamp is None else f'{stats.last_stamp:.6f}'
+        values['last frame stamp (s)'] = '' if stats.last_stamp is None \
+            else f'{stats.last_stamp:.6f}'
         if self.processing_times:
             values['processing median (ms)'] = f'{np.median(self.processing_times) * 1e3:.1f}'
         return FrameStatus(level, message, self.hardware_id, values)

@@ -89,7 +89,8 @@ class FrameStats:
         if not period:
             return 0
         runs = self._runs + ([tuple(self._run)] if self._run is not None else [])
-        return sum(max(0, int(round((last - first) / period)) + 1 - distinct) for first, last, distinct in runs)
+        return sum(max(0, int(round((last - first) / period)) + 1 - distinct)
+                   for first, last, distinct in runs)
 
     @property
     def dropped_total(self) -> int:
@@ -109,8 +110,10 @@ class FrameStats:
         """One line: 'P of S frames processed; L lost (...), U superseded, D dropped (...)'."""
         period = self.camera_period()
         reasons = ', '.join(f'{k} {v}' for k, v in sorted(self.dropped.items()))
-        text = (f'{self.processed} of {self.sent} frames processed; {self.lost} lost (gaps in the stamps'
-                + (f' at a {period * 1e3:.1f} ms camera period)' if period else ', camera period not known yet)')
+        text = (f'{self.processed} of {self.sent} frames processed; {self.lost} lost (gaps in the '
+                'stamps'
+                + (f' at a {period * 1e3:.1f} ms camera period)' if period
+                   else ', camera period not known yet)')
                 + f', {self.superseded} superseded by a newer frame, {self.dropped_total} dropped'
                 + (f' ({reasons})' if reasons else ''))
         if self.pending:

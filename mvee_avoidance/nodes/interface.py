@@ -24,7 +24,8 @@ class Topic:
     direction : str
         'in' (subscribed) or 'out' (published).
     name : str
-        As the node uses it (relative names are remappable: ``-r joint_states:=/arm/joint_states``).
+        As the node uses it (relative names are remappable: ``-r
+        joint_states:=/arm/joint_states``).
     type : str
         e.g. 'sensor_msgs/Image'.
     qos : rclpy.qos.QoSProfile
@@ -62,19 +63,24 @@ class NodeInterface:
         derived = self.defaults()
         unknown = set(derived) - {spec.name for spec in specs}
         if unknown:
-            raise ValueError(f'{self.name}: derived defaults for unknown parameters {sorted(unknown)}')
-        return [replace(spec, default=spec.validate(derived[spec.name])) if spec.name in derived else spec
+            raise ValueError(f'{self.name}: derived defaults for unknown parameters '
+                             f'{sorted(unknown)}')
+        return [replace(spec, default=spec.validate(derived[spec.name])) if spec.name in derived
+                else spec
                 for spec in specs]
 
 
 def qos_text(profile: QoSProfile) -> str:
     """'reliable, volatile, keep last 10': a QoS profile in words."""
     reliability = {ReliabilityPolicy.RELIABLE: 'reliable',
-                   ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(profile.reliability, 'system default')
+                   ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(profile.reliability,
+                                                                     'system default')
     durability = {DurabilityPolicy.VOLATILE: 'volatile',
-                  DurabilityPolicy.TRANSIENT_LOCAL: 'transient local'}.get(profile.durability, 'volatile')
+                  DurabilityPolicy.TRANSIENT_LOCAL: 'transient local'}.get(profile.durability,
+                                                                           'volatile')
     history = (f'keep last {profile.depth}' if profile.history == HistoryPolicy.KEEP_LAST
-               else 'keep all' if profile.history == HistoryPolicy.KEEP_ALL else f'depth {profile.depth}')
+               else 'keep all' if profile.history == HistoryPolicy.KEEP_ALL
+               else f'depth {profile.depth}')
     return f'{reliability}, {durability}, {history}'
 
 
@@ -102,17 +108,22 @@ def help_text(interface: NodeInterface, width: int = 100) -> str:
     """The node's ``--help``: what it does, usage, topics with types and QoS, every parameter."""
     name = interface.name
     lines = [textwrap.fill(' '.join(interface.summary.split()), width), '',
-             f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] [--params-file FILE]]', '',
-             'topics (relative names are remappable with -r):']
+             f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] '
+             '[--params-file FILE]]', '', 'topics (relative names are remappable with -r):']
     for topic in interface.topics:
-        lines.append(f'  {topic.direction:<4} {topic.name:<30} {topic.type:<32} {qos_text(topic.qos)}')
+        lines.append(f'  {topic.direction:<4} {topic.name:<30} {topic.type:<32} '
+                     f'{qos_text(topic.qos)}')
         if topic.note:
-            lines.append(textwrap.fill(topic.note, width, initial_indent=' ' * 7, subsequent_indent=' ' * 7))
-    lines += ['', f'parameters (-p NAME:=VALUE, or a params file "{name}: ros__parameters: {{NAME: VALUE}}"):']
+            lines.append(textwrap.fill(topic.note, width, initial_indent=' ' * 7,
+                                       subsequent_indent=' ' * 7))
+    lines += ['', f'parameters (-p NAME:=VALUE, or a params file "{name}: ros__parameters: '
+                  f'{{NAME: VALUE}}"):']
     for spec in interface.specs():
         unit = f' {spec.unit_text}' if spec.unit_text else ''
         rules = f'; {spec.rules_text()}' if spec.validation else ''
         fixed = '; read-only' if spec.read_only else ''
-        lines.append(f'  {spec.name} ({spec.type}, default {value_text(spec.default)}{unit}{rules}{fixed})')
-        lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6, subsequent_indent=' ' * 6))
+        lines.append(f'  {spec.name} ({spec.type}, default '
+                     f'{value_text(spec.default)}{unit}{rules}{fixed})')
+        lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6,
+                                   subsequent_indent=' ' * 6))
     return '\n'.join(lines)

@@ -15,7 +15,8 @@ not after the last processed), ``self_filter`` (no joint state near the stamp; s
 none has come yet: a start-up race), ``camera_pose`` (the pose from tf not there yet),
 ``pipeline`` (perception failed on it), and ``no_camera_info`` (a frame before the first
 camera_info replaced by a newer one, silently; :meth:`PerceptionInput.check_startup` warns
-once when camera_info or the first joint state is still missing after startup_wait_timeout). A camera_info
+once when camera_info or the first joint state is still missing after startup_wait_timeout). A
+camera_info
 or joint state that is not usable is logged (``camera_info``, ``joint_states``,
 ``joint_order``) and ignored. A depth image stamped in another frame than ``camera_frame`` gets
 one warning and is processed with the configured pose (the pose, not the frame id, places the
@@ -28,7 +29,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from mvee_avoidance.core.perception import FrameSync, JointHistory, JointStateOutOfOrder, PerceptionPipeline
+from mvee_avoidance.core.perception import (FrameSync, JointHistory, JointStateOutOfOrder,
+                                            PerceptionPipeline)
 from mvee_avoidance.nodes.pipeline_cache import PipelineCache
 
 __all__ = ['PerceptionInput', 'Processed']
@@ -69,7 +71,8 @@ class PerceptionInput:
         Logs an informational line (the camera pose found on tf).
     """
 
-    def __init__(self, settings, model, problems, stats, reader, camera_source, info: Callable[[str], None]):
+    def __init__(self, settings, model, problems, stats, reader, camera_source,
+                 info: Callable[[str], None]):
         self.model = model
         self.joint_names = list(model.joint_names)
         self.problems, self.stats, self.reader = problems, stats, reader
@@ -84,9 +87,11 @@ class PerceptionInput:
         return JointHistory(settings.perception.joint_history_size, len(self.joint_names))
 
     def configure(self, settings) -> None:
-        """New settings: the pipeline is built again on the next frame, the joint states forgotten."""
+        """New settings: the pipeline is built again on the next frame, the joint states
+        forgotten."""
         self.pipelines.invalidate()
-        self.sync.configure(self._history(settings), settings.self_filter, settings.perception.joint_state_tolerance)
+        self.sync.configure(self._history(settings), settings.self_filter,
+                            settings.perception.joint_state_tolerance)
         self.stats.period = 1.0 / settings.camera_rate if settings.camera_rate > 0 else None
         self.settings = settings
 
@@ -96,7 +101,8 @@ class PerceptionInput:
 
     # ------------------------------------------------------------------ inputs
     def camera_info(self, msg) -> Processed | None:
-        """A camera_info; the frame that waited for the first one, processed (None: none, or dropped)."""
+        """A camera_info; the frame that waited for the first one, processed (None: none, or
+        dropped)."""
         try:
             intrinsics = self.reader.intrinsics(msg)
         except ValueError as error:
@@ -134,31 +140,38 @@ class PerceptionInput:
         frame_id, s = self.reader.frame_id(msgs[-1]), self.settings
         self.problems.check_frame(
             'camera_frame', frame_id, s.camera_frame,
-            f"depth images in frame '{frame_id}', expected camera_frame '{s.camera_frame}'; processed with the "
-            f"configured camera pose ({s.camera_frame} in {s.world_frame}): check camera_pose or set "
+            f"depth images in frame '{frame_id}', expected camera_frame '{s.camera_frame}'; "
+            "processed with the "
+            f"configured camera pose ({s.camera_frame} in {s.world_frame}): check camera_pose or "
+            "set "
             f"camera_frame:={frame_id}", f"depth images in frame '{s.camera_frame}' again")
         return msgs[-1]
 
     def image(self, msg, started: float) -> Processed | None:
         """The newest depth image (``started``: perf_counter s of its callback): processed now, or
         None (dropped, or waiting for the first camera_info or for its joint state)."""
-        if self.intrinsics is None:     # an ordinary start-up race: check_startup warns if it lasts
+        if self.intrinsics is None:  # an ordinary start-up race: check_startup warns if it lasts
             self.sync.wait_for_camera_info((msg, started))
             return None
         return self._check(msg, started)
 
     def check_startup(self, waited: float | None) -> None:
         """One warning when, ``waited`` s (None: no image yet) after the first depth image, the
-        first camera_info or (with the self-filter) joint state has not come after startup_wait_timeout."""
+        first camera_info or (with the self-filter) joint state has not come after
+        startup_wait_timeout."""
         s = self.settings
         if waited is None or waited < s.startup_wait_timeout:
             return
         if self.intrinsics is None:
-            self.problems.report('no_camera_info', f'no camera_info on camera/depth/camera_info {waited:.0f} s '
-                                 'after the first depth image; the frames wait for it (does the camera '
-                                 'driver publish it? is the topic remapped like the image?)', warn=True)
+            self.problems.report('no_camera_info',
+                                 f'no camera_info on camera/depth/camera_info {waited:.0f} s '
+                                 'after the first depth image; the frames wait for it (does the '
+                                 'camera '
+                                 'driver publish it? is the topic remapped like the image?)',
+                                 warn=True)
         elif s.self_filter and not self.sync.has_joint_state:
-            self.problems.report('no_joint_state', f'no joint_states {waited:.0f} s after the first depth '
+            self.problems.report('no_joint_state',
+                                 f'no joint_states {waited:.0f} s after the first depth '
                                  'image; the self-filter needs them (remap joint_states, or '
                                  'self_filter:=false with no robot in view)', warn=True)
 
@@ -200,15 +213,18 @@ class PerceptionInput:
             try:
                 q = self.sync.joint_state_at(stamp)
             except ValueError as error:
-                self._drop('self_filter', f'depth image dropped: no joint state for the self-filter '
+                self._drop('self_filter',
+                           f'depth image dropped: no joint state for the self-filter '
                            f'near its stamp ({error})')
                 return None
             self.problems.clear('self_filter', 'joint states for the self-filter available again')
             skeleton = self.model.skeleton(q)
         if self.camera_source.uses_tf and not self._take_tf_pose():
-            self._drop('camera_pose', f'depth image dropped: no transform {s.world_frame} -> {s.camera_frame} '
-                       'on tf yet (camera_pose_source: tf); publish it, e.g. with static_transform_publisher '
-                       '(mvee_camera_pose prints the numbers), or set camera_pose_source:=parameters')
+            self._drop('camera_pose',
+                       f'depth image dropped: no transform {s.world_frame} -> {s.camera_frame} '
+                       'on tf yet (camera_pose_source: tf); publish it, e.g. with '
+                       'static_transform_publisher (mvee_camera_pose prints the numbers), or set '
+                       'camera_pose_source:=parameters')
             return None
         pipeline = self.pipeline()
         try:
@@ -216,8 +232,10 @@ class PerceptionInput:
         except ValueError as error:
             self._drop('pipeline', f'depth image dropped: perception failed: {error}')
             return None
-        except Exception as error:      # a fault in the pipeline itself: one frame lost, never the node
-            self._drop('pipeline', f'depth image dropped: perception failed: {type(error).__name__}: {error}')
+        # a fault in the pipeline itself: one frame lost, never the node
+        except Exception as error:
+            self._drop('pipeline',
+                       f'depth image dropped: perception failed: {type(error).__name__}: {error}')
             return None
         self.sync.processed(stamp)
         return Processed(result, skeleton, self.reader.frame_id(msg), started)
@@ -230,6 +248,7 @@ class PerceptionInput:
             return False
         if self.pipelines.use_tf_pose(*pose):
             self.info(f'camera pose from tf: {s.camera_frame} in {s.world_frame} at '
-                      f'{np.round(pose[0], 4).tolist()} m, quaternion {np.round(pose[1], 5).tolist()}')
+                      f'{np.round(pose[0], 4).tolist()} m, quaternion '
+                      f'{np.round(pose[1], 5).tolist()}')
         self.problems.clear('camera_pose', 'camera pose on tf found')
         return True

@@ -33,80 +33,78 @@ from visualization_msgs.msg import MarkerArray
 from mvee_avoidance.nodes.camera_tf import CameraPoseSource, tf2_ros_module
 from mvee_avoidance.nodes.frame_report import FrameReport
 from mvee_avoidance.nodes.frame_stats import FrameStats
-from mvee_avoidance.nodes.interface import NodeInterface, Topic
+from mvee_avoidance.nodes.interface import NodeInterface
 from mvee_avoidance.nodes.perception_input import PerceptionInput
-from mvee_avoidance.nodes.perception_settings import arm_model, build_settings, simulator_camera_defaults
+from mvee_avoidance.nodes.perception_interface import TOPICS
+from mvee_avoidance.nodes.perception_settings import (arm_model, build_settings,
+                                                      simulator_camera_defaults)
 from mvee_avoidance.nodes.pipeline_cache import warm_up
 from mvee_avoidance.nodes.problems import ProblemLog
 from mvee_avoidance.nodes.run import run_node
 from mvee_avoidance.ros import conversions
 from mvee_avoidance.ros.parameters import TypedParameters, parameter_guard
 from mvee_avoidance.ros.perception_output import MessageReader, debug_image, frame_messages
-from mvee_avoidance.ros.qos import SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, image_intake_qos, take_waiting
+from mvee_avoidance.ros.qos import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, image_intake_qos,
+                                    take_waiting)
 
 INTERFACE = NodeInterface(
-    name='perception_node',
-    summary=__doc__.split('\n\n')[0],
-    topics=(
-        Topic('in', 'camera/depth/image_raw', 'sensor_msgs/Image', image_intake_qos(False),
-              '16UC1 (mm) or 32FC1 (m); reliable with image_reliability:=reliable; newest frame only'),
-        Topic('in', 'camera/depth/camera_info', 'sensor_msgs/CameraInfo', SENSOR_QOS, 'K and the image size'),
-        Topic('in', 'joint_states', 'sensor_msgs/JointState', STATE_INTAKE_QOS,
-              'for the self-filter (the state nearest each image stamp)'),
-        Topic('out', 'mvee/obstacles', 'visualization_msgs/MarkerArray', STATE_QOS,
-              'capsules, boxes, velocities, skeleton; stamped with the image time; only while subscribed'),
-        Topic('out', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS,
-              'the same primitives, one record each (what controller_node reads)'),
-        Topic('out', 'mvee/segment_distances', 'sensor_msgs/PointCloud2', STATE_QOS,
-              'per arm segment at the image time (needs self_filter)'),
-        Topic('out', 'mvee/debug_image', 'sensor_msgs/Image', SENSOR_QOS, 'rgb8, publish_debug_image:=true'),
-        Topic('out', '/diagnostics', 'diagnostic_msgs/DiagnosticArray', STATE_QOS, 'frame counts, 1 Hz'),
-    ),
+    name='perception_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
     schema=(('perception.yaml', 'perception_node'), ('perception.yaml', 'perception')),
     defaults=lambda: simulator_camera_defaults(),
 )
 
 
 class PerceptionNode(Node):
-    """The perception pipeline as a ROS 2 node (see the module docstring), for ``model`` (an ArmModel;
+    """The perception pipeline as a ROS 2 node (see the module docstring), for ``model`` (an
+    ArmModel;
     default from ``urdf_path``), logging problems to ``problem_logger`` (default: its own logger);
-    :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter is invalid."""
+    :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter is
+    invalid."""
 
     INTERFACE = INTERFACE
 
-    def __init__(self, model=None, *, node_name: str = 'perception_node', problem_logger=None, **kwargs):
+    def __init__(self, model=None, *, node_name: str = 'perception_node', problem_logger=None,
+                 **kwargs):
         # every name given at start-up declared, so that TypedParameters sees misspelled ones
         kwargs.setdefault('automatically_declare_parameters_from_overrides', True)
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(problem_logger or self.get_logger())
-        self._params = TypedParameters(self, INTERFACE.specs(), build_settings,   # a change: a new pipeline
+        # a change: a new pipeline
+        self._params = TypedParameters(self, INTERFACE.specs(), build_settings,
                                        on_change=lambda settings: self._input.configure(settings))
         s = self.settings
         self.model = arm_model(s) if model is None else model
         self.joint_names = list(self.model.joint_names)
-        with parameter_guard('a camera pose source available here', camera_pose_source=s.camera_pose_source):
+        with parameter_guard('a camera pose source available here',
+                             camera_pose_source=s.camera_pose_source):
             self._camera_source = CameraPoseSource(self, s.camera_pose_source, tf2_ros_module())
         self.last_result = None          # the latest PerceptionResult (tests, monitoring)
         self.stats = FrameStats(1.0 / s.camera_rate if s.camera_rate > 0 else None)
         self._frames = FrameReport(self.stats, time.monotonic())
-        self._input = PerceptionInput(s, self.model, self.problems, self.stats, MessageReader, self._camera_source,
+        self._input = PerceptionInput(s, self.model, self.problems, self.stats, MessageReader,
+                                      self._camera_source,
                                       info=lambda text: self.get_logger().info(text))
         self._obstacle_pub = self.create_publisher(MarkerArray, 'mvee/obstacles', STATE_QOS)
-        self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances', STATE_QOS)
-        self._primitives_pub = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives', STATE_QOS)
+        self._distance_pub = self.create_publisher(PointCloud2, 'mvee/segment_distances',
+                                                   STATE_QOS)
+        self._primitives_pub = self.create_publisher(PointCloud2, 'mvee/obstacle_primitives',
+                                                     STATE_QOS)
         self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_subscription(CameraInfo, 'camera/depth/camera_info',
-                                 lambda msg: self._publish(self._input.camera_info(msg)), SENSOR_QOS)
-        self._joint_sub = self.create_subscription(JointState, 'joint_states', self._on_joint_state, STATE_INTAKE_QOS)
+                                 lambda msg: self._publish(self._input.camera_info(msg)),
+                                 SENSOR_QOS)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states',
+                                                   self._on_joint_state, STATE_INTAKE_QOS)
         self._image_sub = self.create_subscription(
-            Image, 'camera/depth/image_raw', self._on_image, image_intake_qos(s.image_reliability == 'reliable'),
+            Image, 'camera/depth/image_raw', self._on_image,
+            image_intake_qos(s.image_reliability == 'reliable'),
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos))
         warm_up(s.perception)
         # steady clock: with use_sim_time the ROS clock stops with the bag, the reports must not
         self.create_timer(1.0, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f'perception_node: waiting for camera_info and depth images; camera pose from '
-                               f'{self._camera_source.description}')
+        self.get_logger().info('perception_node: waiting for camera_info and depth images; '
+                               f'camera pose from {self._camera_source.description}')
 
     settings = property(lambda self: self._params.value)
     frames_received = property(lambda self: self.stats.received)
@@ -120,9 +118,10 @@ class PerceptionNode(Node):
         self._input.pipelines.relearn_background()
 
     def _on_incompatible_qos(self, event):
-        self.problems.report('image_qos', 'camera/depth/image_raw: the publisher\'s QoS is incompatible with '
-                             f'image_reliability={self.settings.image_reliability!r} (a best-effort camera '
-                             'needs best_effort); no images will arrive')
+        self.problems.report('image_qos',
+                             'camera/depth/image_raw: the publisher\'s QoS is incompatible with '
+                             f'image_reliability={self.settings.image_reliability!r} (a '
+                             'best-effort camera needs best_effort); no images will arrive')
 
     def _on_joint_state(self, msg: JointState):
         # every joint state waiting too: the executor hands over one per wait
@@ -145,10 +144,12 @@ class PerceptionNode(Node):
         self.last_result = result = processed.result
         for note in result.notes:
             self.get_logger().warn(note)
-        # the MarkerArray (RViz's; no node reads it) only while subscribed: its markers cost the most CPU
+        # the MarkerArray (RViz's; no node reads it) only while subscribed: its markers cost the
+        # most CPU
         messages = frame_messages(result, processed.skeleton, self.settings.world_frame,
                                   markers=self._obstacle_pub.get_subscription_count() > 0)
-        outputs = ((self._obstacle_pub, messages.obstacles), (self._primitives_pub, messages.primitives),
+        outputs = ((self._obstacle_pub, messages.obstacles),
+                   (self._primitives_pub, messages.primitives),
                    (self._distance_pub, messages.distances))
         for publisher, message in outputs:
             if message is not None:

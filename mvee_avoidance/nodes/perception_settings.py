@@ -47,13 +47,15 @@ def build_settings(values: dict) -> SimpleNamespace:
     (PerceptionParameters) and ``extrinsics`` (CameraExtrinsics).
     """
     perception_names = {spec.name for spec in parameter_schema()}
-    perception = PerceptionParameters.from_dict({k: v for k, v in values.items() if k in perception_names})
+    perception = PerceptionParameters.from_dict(
+        {k: v for k, v in values.items() if k in perception_names})
     node = {k: v for k, v in values.items() if k not in perception_names}
     position, orientation = camera_pose_values(node)
     extrinsics = CameraExtrinsics.from_pose(position, orientation)
     if not node['camera_frame']:
         node['camera_frame'] = simulator_camera_defaults()['camera_frame']
-    node['camera_position'], node['camera_orientation'] = tuple(position.tolist()), tuple(orientation.tolist())
+    node['camera_position'], node['camera_orientation'] = tuple(position.tolist()), tuple(
+        orientation.tolist())
     return SimpleNamespace(perception=perception, extrinsics=extrinsics, **node)
 
 
@@ -70,19 +72,23 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
         A wrong number of values or a quaternion whose norm is not 1 within
         :data:`~mvee_avoidance.core.geometry.transforms.QUATERNION_NORM_TOLERANCE`.
     """
-    from mvee_avoidance.core.geometry.transforms import QUATERNION_NORM_TOLERANCE, pose_from_values, unit_quaternion
+    from mvee_avoidance.core.geometry.transforms import (QUATERNION_NORM_TOLERANCE,
+                                                         pose_from_values, unit_quaternion)
     tolerance = QUATERNION_NORM_TOLERANCE
     pose = node.get('camera_pose') or ()
     if pose:
         defaults = simulator_camera_defaults()
         others = [name for name in ('camera_position', 'camera_orientation')
                   if node.get(name) and (len(node[name]) != len(defaults[name])
-                                         or not np.allclose(node[name], defaults[name], rtol=0.0, atol=1e-9))]
+                                         or not np.allclose(node[name], defaults[name], rtol=0.0,
+                                                            atol=1e-9))]
         if others:      # two poses given: which one is meant cannot be guessed
-            raise ParameterError('camera_pose', pose, 'not together with camera_position or camera_orientation',
+            raise ParameterError('camera_pose', pose,
+                                 'not together with camera_position or camera_orientation',
                                  f'{" and ".join(others)} given too')
         if len(pose) not in (6, 7):
-            raise ParameterError('camera_pose', pose, 'size 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)',
+            raise ParameterError('camera_pose', pose,
+                                 'size 7 (x y z qx qy qz qw) or 6 (x y z roll pitch yaw)',
                                  f'has {len(pose)} elements')
         try:
             return pose_from_values(pose, tolerance)
@@ -96,20 +102,22 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
     position = position or defaults['camera_position']
     orientation = orientation or defaults['camera_orientation']
     if len(position) != 3:
-        raise ParameterError('camera_position', position, 'fixed_size<>: [3]', f'has {len(position)} elements')
+        raise ParameterError('camera_position', position, 'fixed_size<>: [3]',
+                             f'has {len(position)} elements')
     if len(orientation) != 4:
         raise ParameterError('camera_orientation', orientation, 'fixed_size<>: [4]',
                              f'has {len(orientation)} elements')
     try:
         orientation = unit_quaternion(orientation, tolerance)
     except ValueError as error:
-        raise ParameterError('camera_orientation', orientation, f'unit quaternion (norm 1 +- {tolerance:g})',
-                             str(error)) from None
+        raise ParameterError('camera_orientation', orientation,
+                             f'unit quaternion (norm 1 +- {tolerance:g})', str(error)) from None
     return np.asarray(position, dtype=np.float64), orientation
 
 
 def arm_model(settings) -> ArmModel:
-    """The arm of ``settings.urdf_path`` (empty: the package's URDF) with ``settings.segment_radii``.
+    """The arm of ``settings.urdf_path`` (empty: the package's URDF) with
+    ``settings.segment_radii``.
 
     Raises
     ------

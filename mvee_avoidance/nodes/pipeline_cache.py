@@ -47,11 +47,14 @@ class PipelineCache:
                 try:
                     background = BackgroundModel.load(settings.background_file)
                 except (OSError, ValueError) as error:
-                    self.problems.report('background', f'background_file {settings.background_file!r} not usable '
+                    self.problems.report('background', 'background_file '
+                                                       f'{settings.background_file!r} not usable '
                                          f'({error}); learning one instead')
-            # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in view)
+            # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in
+            # view)
             extrinsics = self.tf_extrinsics if use_tf else settings.extrinsics
-            self._pipeline = PerceptionPipeline(intrinsics, extrinsics, settings.perception, background,
+            self._pipeline = PerceptionPipeline(intrinsics, extrinsics, settings.perception,
+                                                background,
                                                 arm=self.arm if settings.self_filter else None)
         return self._pipeline
 
@@ -61,8 +64,10 @@ class PipelineCache:
         then built again with it."""
         extrinsics = CameraExtrinsics.from_pose(position, quaternion)
         old = self.tf_extrinsics
-        if old is not None and (np.allclose(old.translation, extrinsics.translation, atol=1e-6, rtol=0)
-                                and np.allclose(old.rotation, extrinsics.rotation, atol=1e-9, rtol=0)):
+        if old is not None and (np.allclose(old.translation, extrinsics.translation, atol=1e-6,
+                                            rtol=0)
+                                and np.allclose(old.rotation, extrinsics.rotation, atol=1e-9,
+                                                rtol=0)):
             return False
         self.tf_extrinsics = extrinsics
         self._pipeline = None

@@ -23,7 +23,8 @@ class ProblemLog:
         self._active[key] = 1
         (self._logger.warning if warn else self._logger.error)(message)
 
-    def check_frame(self, key: str, frame_id: str, expected: str, mismatch: str, again: str) -> None:
+    def check_frame(self, key: str, frame_id: str, expected: str, mismatch: str,
+                    again: str) -> None:
         """Warn once (``mismatch``) while messages come in ``frame_id`` != ``expected`` (an empty
         frame id counts as right); say ``again`` when they are right once more."""
         if frame_id and frame_id != expected:

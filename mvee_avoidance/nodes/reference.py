@@ -35,7 +35,8 @@ def _cell(text: str) -> str:
 
 def parameter_table(specs) -> str:
     """A markdown table of ``specs``: name, type, default, unit, rules, description."""
-    rows = ['| parameter | type | default | unit | valid values | description |', '|---|---|---|---|---|---|']
+    rows = ['| parameter | type | default | unit | valid values | description |',
+            '|---|---|---|---|---|---|']
     for spec in specs:
         rules = f'`{_cell(spec.rules_text())}`' if spec.validation else ''
         if spec.read_only:
@@ -51,8 +52,8 @@ def generated_sections() -> dict:
 
 
 def _pattern(name: str) -> re.Pattern:
-    return re.compile(re.escape(_BEGIN.format(name=name)) + r'\n(.*?)\n' + re.escape(_END.format(name=name)),
-                      re.DOTALL)
+    return re.compile(re.escape(_BEGIN.format(name=name)) + r'\n(.*?)\n'
+                      + re.escape(_END.format(name=name)), re.DOTALL)
 
 
 def readme_sections(text: str) -> dict:
@@ -76,8 +77,10 @@ def updated_readme(text: str) -> str:
     for name, table in generated_sections().items():
         pattern = _pattern(name)
         if not pattern.search(text):
-            raise ValueError(f'README has no markers {_BEGIN.format(name=name)!r} ... {_END.format(name=name)!r}')
-        text = pattern.sub(lambda _: f'{_BEGIN.format(name=name)}\n{table}\n{_END.format(name=name)}', text)
+            raise ValueError(f'README has no markers {_BEGIN.format(name=name)!r} ... '
+                             f'{_END.format(name=name)!r}')
+        text = pattern.sub(
+            lambda _: f'{_BEGIN.format(name=name)}\n{table}\n{_END.format(name=name)}', text)
     return text
 
 
@@ -96,7 +99,8 @@ def main(argv=None) -> int:
         path.write_text(new, encoding='utf-8')
         return 0
     if new != text:
-        print(f'{path}: the parameter tables differ from config/*.yaml; run with --write', file=sys.stderr)
+        print(f'{path}: the parameter tables differ from config/*.yaml; run with --write',
+              file=sys.stderr)
         return 1
     return 0
 

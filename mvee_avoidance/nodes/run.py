@@ -25,7 +25,8 @@ class _StopRequest:
         import signal
         self.requested = False
         self.spinning = False
-        self._previous = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._previous = {
+            sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _handle(self, signum, frame):
         if self.requested:
@@ -49,7 +50,8 @@ class _StopRequest:
 
 
 def run_node(node_class, args=None) -> int:
-    """A node's ``main``: init, build ``node_class()``, spin until SIGINT, SIGTERM or shutdown, clean up.
+    """A node's ``main``: init, build ``node_class()``, spin until SIGINT, SIGTERM or shutdown,
+    clean up.
 
     ``--help`` (before any ``--ros-args``) prints ``node_class.INTERFACE``'s help and returns 0
     without starting ROS. Invalid start-up parameters print one line (``<node>: parameter
@@ -104,7 +106,8 @@ def run_node(node_class, args=None) -> int:
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()
-        except KeyboardInterrupt:     # the first stop request came during the clean-up (after an error)
+        # the first stop request came during the clean-up (after an error)
+        except KeyboardInterrupt:
             pass
         faulthandler.cancel_dump_traceback_later()
         stop.restore()

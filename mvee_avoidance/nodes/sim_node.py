@@ -27,16 +27,16 @@ from types import SimpleNamespace
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from mvee_avoidance.core.geometry import ArmModel
-from mvee_avoidance.nodes.interface import NodeInterface, Topic
+from mvee_avoidance.nodes.interface import NodeInterface
 from mvee_avoidance.nodes.problems import ProblemLog
 from mvee_avoidance.nodes.run import run_node
+from mvee_avoidance.nodes.sim_interface import CLOCK_QOS, TOPICS
 from mvee_avoidance.nodes.sim_world import world_from_parameters
 from mvee_avoidance.ros import conversions
 from mvee_avoidance.ros.parameters import TypedParameters
@@ -44,26 +44,8 @@ from mvee_avoidance.ros.qos import COMMAND_QOS, IMAGE_QOS, STATE_QOS
 from mvee_avoidance.sim.schedule import timer_period
 from mvee_avoidance.sim.stepper import SimStepper
 
-#: /clock: reliable, keep last 10 (what rclpy's time source subscribes with).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-INTERFACE = NodeInterface(
-    name='sim_node',
-    summary=__doc__.split('\n\n')[0],
-    topics=(
-        Topic('in', 'joint_commands', 'std_msgs/Float64MultiArray', COMMAND_QOS, '7 positions, URDF joint order'),
-        Topic('in', 'mvee/obstacle_primitives', 'sensor_msgs/PointCloud2', STATE_QOS, 'lock_step only: its stamp'),
-        Topic('out', '/clock', 'rosgraph_msgs/Clock', CLOCK_QOS, 'every physics step'),
-        Topic('out', 'joint_states', 'sensor_msgs/JointState', STATE_QOS, 'at joint_state_rate'),
-        Topic('out', 'camera/depth/image_raw', 'sensor_msgs/Image', IMAGE_QOS, 'depth_encoding, camera rate'),
-        Topic('out', 'camera/depth/camera_info', 'sensor_msgs/CameraInfo', IMAGE_QOS, 'with every image'),
-        Topic('out', 'sim/ground_truth/clearance', 'sensor_msgs/PointCloud2', STATE_QOS,
-              'true clearance per arm segment (evaluation only)'),
-        Topic('out', 'sim/ground_truth/people', 'visualization_msgs/MarkerArray', STATE_QOS,
-              "the people's true capsules (evaluation only; only while subscribed)"),
-    ),
-    schema=(('sim_node.yaml', 'sim_node'),),
-)
+INTERFACE = NodeInterface(name='sim_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
+                          schema=(('sim_node.yaml', 'sim_node'),))
 
 
 class SimNode(Node):
@@ -79,7 +61,8 @@ class SimNode(Node):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(problem_logger or self.get_logger())
         # every value is valid on its own (config/sim_node.yaml's rules): nothing to check together
-        self._params = TypedParameters(self, INTERFACE.specs(), lambda values: SimpleNamespace(**values),
+        self._params = TypedParameters(self, INTERFACE.specs(),
+                                       lambda values: SimpleNamespace(**values),
                                        on_change=self._on_parameters)
         s = self._params.value
         self.world = world = world if world is not None else world_from_parameters(s)
@@ -88,18 +71,22 @@ class SimNode(Node):
         self._segment_links = [self.model.link_names[i] for i in self.model.segment_link_indices]
         camera = world.cameras[0]
         self._intrinsics = k = camera.intrinsics
-        self.stepper = SimStepper(world, 1.0 / camera.rate_hz, max(1.0 / s.joint_state_rate, world.dt),
+        self.stepper = SimStepper(world, 1.0 / camera.rate_hz,
+                                  max(1.0 / s.joint_state_rate, world.dt),
                                   1.0 / s.ground_truth_rate, s.lock_step, self.problems)
 
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', STATE_QOS)
         self._image_pub = self.create_publisher(Image, 'camera/depth/image_raw', IMAGE_QOS)
         self._info_pub = self.create_publisher(CameraInfo, 'camera/depth/camera_info', IMAGE_QOS)
-        self._truth_pub = self.create_publisher(PointCloud2, 'sim/ground_truth/clearance', STATE_QOS)
+        self._truth_pub = self.create_publisher(PointCloud2, 'sim/ground_truth/clearance',
+                                                STATE_QOS)
         self._people_pub = self.create_publisher(MarkerArray, 'sim/ground_truth/people', STATE_QOS)
-        self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command, COMMAND_QOS)
+        self.create_subscription(Float64MultiArray, 'joint_commands', self._on_command,
+                                 COMMAND_QOS)
         if s.lock_step:
-            self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles, STATE_QOS)
+            self.create_subscription(PointCloud2, 'mvee/obstacle_primitives', self._on_obstacles,
+                                     STATE_QOS)
 
         self.frames_published = 0
         self._publish_step(world.sim_time, joints=True, frame=False, truth=False)
@@ -108,8 +95,9 @@ class SimNode(Node):
         self._report_timer = self.create_timer(5.0, self._report, clock=wall)
         self._report_mark = (time.monotonic(), world.sim_time)
         self.get_logger().info(
-            f'sim_node: {world.rate_hz:g} Hz physics, camera {k.width}x{k.height} at {camera.rate_hz:g} Hz, '
-            f'{len(world.people)} people, real_time_factor {s.real_time_factor:g}'
+            f'sim_node: {world.rate_hz:g} Hz physics, camera {k.width}x{k.height} at '
+            f'{camera.rate_hz:g} Hz, {len(world.people)} people, '
+            f'real_time_factor {s.real_time_factor:g}'
             f'{", lock-step" if s.lock_step else ""}')
 
     @property
@@ -117,7 +105,8 @@ class SimNode(Node):
         return self._params.value
 
     def _on_parameters(self, settings):
-        """real_time_factor and lock_step_timeout may change at run time: so does the timer's period."""
+        """real_time_factor and lock_step_timeout may change at run time: so does the timer's
+        period."""
         timer = getattr(self, '_timer', None)
         if timer is not None:
             period_ns = int(round(timer_period(settings, self.world.dt) * 1e9))
@@ -128,13 +117,14 @@ class SimNode(Node):
         try:
             q = conversions.joint_command_to_array(msg, len(self.joint_names))
         except ValueError as error:
-            self.problems.report('command', f'joint_commands rejected: {error}; keeping the last good command')
+            self.problems.report('command', f'joint_commands rejected: {error}; keeping the last '
+                                            'good command')
             return
         self.problems.clear('command', 'joint_commands valid again')
         self.world.command_positions(q)
         self.stepper.command()
         if self.settings.lock_step:
-            self._advance()   # at once, not at the next timer tick: lock-step runs as fast as its peers
+            self._advance()  # at once, not at the next tick: lock-step runs as fast as its peers
 
     def _on_obstacles(self, msg: PointCloud2):
         self.stepper.obstacles(conversions.stamp_to_seconds(msg.header.stamp))
@@ -158,28 +148,35 @@ class SimNode(Node):
         (w0, s0), (wall, sim) = self._report_mark, (time.monotonic(), self.world.sim_time)
         self._report_mark = (wall, sim)
         if wall > w0:
-            self.get_logger().info(f'sim time {sim:.1f} s, real-time factor {(sim - s0) / (wall - w0):.2f}, '
+            self.get_logger().info(f'sim time {sim:.1f} s, real-time factor '
+                                   f'{(sim - s0) / (wall - w0):.2f}, '
                                    f'{self.frames_published} frames')
 
     def _publish_frame(self):
         frame, frame_id = self.world.render(0), self.world.cameras[0].frame_id
         encoding = self.settings.depth_encoding
         pixels = frame.depth_mm if encoding == '16UC1' else frame.depth_m
-        self._image_pub.publish(conversions.encoded_depth_image(pixels, encoding, frame.stamp, frame_id))
-        self._info_pub.publish(conversions.camera_info_message(self._intrinsics, frame.stamp, frame_id))
+        self._image_pub.publish(
+            conversions.encoded_depth_image(pixels, encoding, frame.stamp, frame_id))
+        self._info_pub.publish(
+            conversions.camera_info_message(self._intrinsics, frame.stamp, frame_id))
         self.frames_published += 1
 
     def _publish_ground_truth(self):
         # imported here: pybullet prints a line when imported (not for --help or a parameter error)
-        from mvee_avoidance.sim.ground_truth import clearance_per_segment, people_primitives, true_clearance
+        from mvee_avoidance.sim.ground_truth import (clearance_per_segment, people_primitives,
+                                                     true_clearance)
         world, frame_id = self.world, self.settings.world_frame
-        truth = clearance_per_segment(true_clearance(world), self._segment_links)   # (S,), (S, 3), (S, 3)
-        self._truth_pub.publish(conversions.segment_distances_message(*truth, world.sim_time, frame_id))
+        # (S,), (S, 3), (S, 3)
+        truth = clearance_per_segment(true_clearance(world), self._segment_links)
+        self._truth_pub.publish(
+            conversions.segment_distances_message(*truth, world.sim_time, frame_id))
         if self._people_pub.get_subscription_count() == 0:
             return      # a MarkerArray for RViz or a recorder only: not built for nobody
         primitives = people_primitives(world)
         if primitives is not None:
-            self._people_pub.publish(conversions.primitives_to_marker_array(primitives, world.sim_time, frame_id))
+            self._people_pub.publish(
+                conversions.primitives_to_marker_array(primitives, world.sim_time, frame_id))
 
     def destroy_node(self):
         try:

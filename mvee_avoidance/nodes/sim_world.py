@@ -32,5 +32,6 @@ def world_from_parameters(settings):
             if not Path(s.urdf_path).is_file():     # before pybullet prints its banner
                 raise ValueError(f'URDF not found: {s.urdf_path}')
     from mvee_avoidance.sim.world import SimWorld
-    with parameter_guard(URDF_RULE, urdf_path=s.urdf_path) if s.urdf_path else contextlib.nullcontext():
+    with parameter_guard(URDF_RULE, urdf_path=s.urdf_path) if s.urdf_path \
+            else contextlib.nullcontext():
         return SimWorld(config)

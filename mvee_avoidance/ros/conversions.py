@@ -29,7 +29,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics, decode_depth, encode_depth
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.geometry.transforms import matrix_to_quaternion, quaternion_to_matrix, quaternions_to_matrices
+from mvee_avoidance.core.geometry.transforms import (matrix_to_quaternion, quaternion_to_matrix,
+                                                     quaternions_to_matrices)
 
 # ---------------------------------------------------------------------------- stamps
 
@@ -53,8 +54,10 @@ def header(seconds: float, frame_id: str) -> Header:
 # ---------------------------------------------------------------------------- images
 
 
-def depth_image_to_array(msg: Image, min_depth: float = 0.0, max_depth: float = math.inf) -> np.ndarray:
-    """sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN = none."""
+def depth_image_to_array(msg: Image, min_depth: float = 0.0,
+                         max_depth: float = math.inf) -> np.ndarray:
+    """sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN =
+    none."""
     return decode_depth(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview))
                         else msg.data, msg.width, msg.height, msg.step, msg.encoding,
                         bool(msg.is_bigendian), min_depth, max_depth)
@@ -93,7 +96,8 @@ def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) ->
     """
     dtype = _DEPTH_PIXEL_TYPES.get(encoding)
     if dtype is None:
-        raise ValueError(f'unsupported depth encoding {encoding!r} (one of {sorted(_DEPTH_PIXEL_TYPES)})')
+        raise ValueError(f'unsupported depth encoding {encoding!r} (one of '
+                         f'{sorted(_DEPTH_PIXEL_TYPES)})')
     pixels = np.asarray(pixels)
     if pixels.ndim != 2:
         raise ValueError(f'depth image must be 2-D, got shape {pixels.shape}')
@@ -166,12 +170,14 @@ def joint_command_message(positions) -> Float64MultiArray:
     """Joint position command (forward position controller convention)."""
     positions = np.asarray(positions, dtype=np.float64)
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
+    msg.layout.dim = [
+        MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
     msg.data = positions.tolist()
     return msg
 
 
-def joint_trajectory_message(joint_names, positions, time_from_start: float, stamp: float) -> JointTrajectory:
+def joint_trajectory_message(joint_names, positions, time_from_start: float,
+                             stamp: float) -> JointTrajectory:
     """A joint position command as a one-point trajectory_msgs/JointTrajectory.
 
     Parameters
@@ -271,26 +277,30 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
     clear = Marker(header=hdr, action=Marker.DELETEALL)
     out.markers.append(clear)
     if not_ready:
-        status = _marker(hdr, _STATUS_NS, int(not_ready), Marker.TEXT_VIEW_FACING, (1.0, 0.6, 0.0, 1.0))
-        status.text = f'perception not ready: {NOT_READY_REASONS.get(int(not_ready), "unknown reason")}'
+        status = _marker(hdr, _STATUS_NS, int(not_ready), Marker.TEXT_VIEW_FACING,
+                         (1.0, 0.6, 0.0, 1.0))
+        reason = NOT_READY_REASONS.get(int(not_ready), 'unknown reason')
+        status.text = f'perception not ready: {reason}'
         status.scale.z = 0.1
         out.markers.append(status)
     n_capsules = primitives.capsule_a.shape[0]
     for i in range(n_capsules):
         k = int(primitives.obstacle_id[i])
-        a, b, r = primitives.capsule_a[i], primitives.capsule_b[i], float(primitives.capsule_radius[i])
+        a, b, r = primitives.capsule_a[i], primitives.capsule_b[i], float(
+            primitives.capsule_radius[i])
         axis = b - a
         length = float(np.linalg.norm(axis))
         rotation = _axis_rotation(axis / length) if length > 1e-12 else np.eye(3)
         hidden = bool(primitives.capsule_assumed[i])
         kind = 'hidden' if hidden else 'capsule'
-        m = _marker(hdr, f'obstacle_{k}/{kind}', i, Marker.CYLINDER, _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
+        m = _marker(hdr, f'obstacle_{k}/{kind}', i, Marker.CYLINDER,
+                    _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
         m.pose = _pose(0.5 * (a + b), rotation)
         m.scale = Vector3(x=2 * r, y=2 * r, z=length)
         out.markers.append(m)
         for j, end in enumerate((a, b)):
-            cap = _marker(hdr, f'obstacle_{k}/{"hidden_cap" if hidden else "cap"}', 2 * i + j, Marker.SPHERE,
-                          _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
+            cap = _marker(hdr, f'obstacle_{k}/{"hidden_cap" if hidden else "cap"}', 2 * i + j,
+                          Marker.SPHERE, _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
             cap.pose.position = Point(x=float(end[0]), y=float(end[1]), z=float(end[2]))
             cap.scale = Vector3(x=2 * r, y=2 * r, z=2 * r)
             out.markers.append(cap)
@@ -393,11 +403,14 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
             if kind in ('capsule', 'hidden'):
                 if m.type != Marker.CYLINDER:
                     raise ValueError(f'capsule marker must be a CYLINDER, got type {m.type}')
-                if not np.all(np.isfinite(scale)) or np.any(scale < 0) or abs(scale[0] - scale[1]) > 1e-9:
-                    raise ValueError(f'capsule scale must be finite (2r, 2r, length >= 0), got {scale.tolist()}')
+                if not np.all(np.isfinite(scale)) or np.any(scale < 0) \
+                        or abs(scale[0] - scale[1]) > 1e-9:
+                    raise ValueError('capsule scale must be finite (2r, 2r, length >= 0), got '
+                                     f'{scale.tolist()}')
                 centre, rotation = _marker_pose(m)
                 half = 0.5 * scale[2] * rotation[:, 2]
-                capsules.append((k, centre - half, centre + half, 0.5 * scale[0], kind == 'hidden'))
+                capsules.append(
+                    (k, centre - half, centre + half, 0.5 * scale[0], kind == 'hidden'))
             elif kind == 'box':
                 if m.type != Marker.CUBE:
                     raise ValueError(f'box marker must be a CUBE, got type {m.type}')
@@ -514,11 +527,11 @@ def float_array_message(values, labels) -> Float64MultiArray:
     msg.data = values.ravel().tolist()
     return msg
 
-# ---------------------------------------------------------------------------- controller diagnostics
+# -------------------------------------------------------------------------- controller diagnostics
 
 
-_CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy', 'wz',
-                   'segment', 'speed_scale', 'protective_stop', 'holding')
+_CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy',
+                   'wz', 'segment', 'speed_scale', 'protective_stop', 'holding')
 _CONTROL_DTYPE = np.dtype([(name, '<f4') for name in _CONTROL_FIELDS])
 
 
@@ -606,7 +619,8 @@ def diagnostic_status(name: str, level: str, message: str, hardware_id: str = ''
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     return DiagnosticStatus(level=getattr(DiagnosticStatus, level), name=name, message=message,
                             hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=str(v)) for k, v in (values or {}).items()])
+                            values=[KeyValue(key=k, value=str(v))
+                                    for k, v in (values or {}).items()])
 
 # ---------------------------------------------------------------------------- compact primitives
 
@@ -619,7 +633,8 @@ CAPSULE, BOX, NOT_READY, HIDDEN_CAPSULE = 0.0, 1.0, 2.0, 3.0
 
 def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str,
                              not_ready: int = 0) -> PointCloud2:
-    """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
+    """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per
+    primitive.
 
     The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
     500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs
@@ -647,7 +662,8 @@ def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float,
         cloud['b' + axis][nc:n] = primitives.box_half_extents[:, i]
         cloud['v' + axis][:n] = velocity[:, i]
     cloud['radius'][:nc] = primitives.capsule_radius
-    cloud['radius'][nc:n] = np.where(np.isfinite(primitives.box_margin), primitives.box_margin, -1.0)
+    cloud['radius'][nc:n] = np.where(np.isfinite(primitives.box_margin), primitives.box_margin,
+                                     -1.0)
     cloud['qw'][:nc] = 1.0
     for j in range(primitives.n_boxes):
         q = matrix_to_quaternion(primitives.box_rotation[j])
@@ -667,7 +683,8 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     if status.any():
         code = int(cloud['obstacle'][np.flatnonzero(status)[0]])
         not_ready = NOT_READY_REASONS.get(code, f'reason code {code}')
-    capsule = finite & ((cloud['kind'] == CAPSULE) | (cloud['kind'] == HIDDEN_CAPSULE)) & (cloud['radius'] >= 0)
+    capsule = finite & ((cloud['kind'] == CAPSULE) | (cloud['kind'] == HIDDEN_CAPSULE)) & (
+        cloud['radius'] >= 0)
     quaternion = np.column_stack([cloud['qx'], cloud['qy'], cloud['qz'], cloud['qw']])
     norm = np.linalg.norm(quaternion, axis=1)
     box = finite & (cloud['kind'] == BOX) & (np.abs(norm - 1.0) < 1e-3) & \
@@ -680,11 +697,16 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     b = np.column_stack([cloud['bx'], cloud['by'], cloud['bz']])
     v = np.column_stack([cloud['vx'], cloud['vy'], cloud['vz']])
     rotation = quaternions_to_matrices(quaternion[box])
-    primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
-                              box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
-                              obstacle_id=np.concatenate([cloud['obstacle'][capsule],
-                                                          cloud['obstacle'][box]]).astype(np.int64),
-                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf),
+    primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule],
+                              capsule_radius=cloud['radius'][capsule],
+                              box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3),
+                              box_half_extents=b[box],
+                              obstacle_id=np.concatenate(
+                                  [cloud['obstacle'][capsule], cloud['obstacle'][box]]
+                              ).astype(np.int64),
+                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box],
+                                                  np.inf),
                               capsule_assumed=cloud['kind'][capsule] == HIDDEN_CAPSULE)
     velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))
-    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors, not_ready)
+    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors,
+                           not_ready)

@@ -27,8 +27,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema, numeric_range,
-                                                  show_value)
+from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema,
+                                                  numeric_range, show_value)
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -46,11 +46,13 @@ EXIT_INVALID_PARAMETERS = 2
 
 
 class InvalidParameters(Exception):
-    """A node's start-up parameters are invalid; ``str()`` is one line naming parameter, value, rule."""
+    """A node's start-up parameters are invalid; ``str()`` is one line naming parameter, value,
+    rule."""
 
 
 def schema_specs(*sources) -> list:
-    """The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml', 'controller_node')``."""
+    """The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml',
+    'controller_node')``."""
     from mvee_avoidance import package_file
     specs = []
     for file_name, namespace in sources:
@@ -63,7 +65,8 @@ def descriptor(spec) -> ParameterDescriptor:
     unit = f' [{spec.unit_text}]' if spec.unit_text else ''
     result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.type],
                                  description=f'{spec.description}{unit}',
-                                 additional_constraints=spec.rules_text(), read_only=spec.read_only)
+                                 additional_constraints=spec.rules_text(),
+                                 read_only=spec.read_only)
     bounds = numeric_range(spec)
     if bounds is not None and spec.type == 'double':
         low = max(bounds[0], -sys.float_info.max)
@@ -152,8 +155,10 @@ class TypedParameters:
         # A node built with automatically_declare_parameters_from_overrides (ours are) has
         # every name given at start-up declared already: what was given, misspelled names too,
         # is public then. Other nodes: each spec's given value through a declaration of its own.
-        started_with = [name for name in node.list_parameters([], 0).names if name not in _RCLPY_OWN]
-        given = {name: node.get_parameter(name).value for name in started_with if name in self._specs}
+        started_with = [name
+                        for name in node.list_parameters([], 0).names if name not in _RCLPY_OWN]
+        given = {
+            name: node.get_parameter(name).value for name in started_with if name in self._specs}
         for name in started_with:
             if name in self._specs:
                 node.undeclare_parameter(name)
@@ -172,9 +177,11 @@ class TypedParameters:
         except ParameterError as error:
             raise InvalidParameters(str(error)) from None
         except ValueError as error:
-            raise InvalidParameters(f'invalid parameters: {" ".join(str(error).split())}') from None
+            raise InvalidParameters(
+                f'invalid parameters: {" ".join(str(error).split())}') from None
         for spec in specs:
-            node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec), ignore_override=True)
+            node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec),
+                                   ignore_override=True)
         self._warn_unknown([name for name in started_with if name not in self._specs])
         node.add_on_set_parameters_callback(self._validate)
 
@@ -205,7 +212,7 @@ class TypedParameters:
                 return SetParametersResult(successful=False, reason=str(error))
         try:
             typed = self._build(values)
-            if self._on_change is not None:      # e.g. a new controller for the new law: may refuse it
+            if self._on_change is not None:  # e.g. a new controller for the new law: may refuse it
                 self._on_change(typed)
         except ValueError as error:
             return SetParametersResult(successful=False, reason=' '.join(str(error).split()))

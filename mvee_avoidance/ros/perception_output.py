@@ -23,10 +23,12 @@ from mvee_avoidance.ros import conversions
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
 from mvee_avoidance.core.geometry import segments_vs_primitives
 
-__all__ = ['FrameMessages', 'MessageReader', 'debug_image', 'depth_from_image', 'frame_messages', 'segment_clearances']
+__all__ = ['FrameMessages', 'MessageReader', 'debug_image', 'depth_from_image', 'frame_messages',
+           'segment_clearances']
 
 
-def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float, max_depth: float) -> np.ndarray:
+def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float,
+                     max_depth: float) -> np.ndarray:
     """A depth image of the camera described by ``intrinsics`` -> depth (H, W) float32 metres.
 
     Readings outside [min_depth, max_depth] metres become NaN (no reading).
@@ -119,23 +121,27 @@ def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> 
     not_ready = 0 if result.background_ready else 1
     obstacles = None
     if markers:
-        obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp, world_frame,
-                                                           velocities, centroids, result.skeleton_segments,
-                                                           not_ready)
-    per_primitive = np.array([velocities.get(int(k), np.zeros(3)) for k in result.primitives.obstacle_id])
+        obstacles = conversions.primitives_to_marker_array(result.primitives, result.stamp,
+                                                           world_frame,
+                                                           velocities, centroids,
+                                                           result.skeleton_segments, not_ready)
+    per_primitive = np.array(
+        [velocities.get(int(k), np.zeros(3)) for k in result.primitives.obstacle_id])
     compact = conversions.primitives_cloud_message(result.primitives, per_primitive.reshape(-1, 3),
                                                    result.stamp, world_frame, not_ready)
     if skeleton is None:
         return FrameMessages(obstacles, None, None, compact)
     clearance, robot, obstacle = segment_clearances(skeleton, result.primitives)
-    distances = conversions.segment_distances_message(clearance, robot, obstacle, result.stamp, world_frame)
+    distances = conversions.segment_distances_message(clearance, robot, obstacle, result.stamp,
+                                                      world_frame)
     return FrameMessages(obstacles, distances, clearance, compact)
 
 
 def debug_image(result, camera_frame: str) -> Image:
     """``mvee/debug_image`` of one processed frame: rgb8 (H, W), obstacle pixels blue, skeleton
     pixels green, stamped with the image time in ``camera_frame``."""
-    labels = result.segmentation.obstacle_labels() if hasattr(result.segmentation, 'obstacle_labels') \
+    labels = result.segmentation.obstacle_labels() \
+        if hasattr(result.segmentation, 'obstacle_labels') \
         else (result.segmentation.labels > 0).astype(np.int32)
     rgb = np.zeros(labels.shape + (3,), dtype=np.uint8)
     rgb[labels > 0] = (60, 110, 200)

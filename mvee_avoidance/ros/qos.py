@@ -60,7 +60,8 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 #: What the simulator publishes images with: reliable, so that a reliable subscriber loses none
 #: (measured here: best-effort 640x480 depth over Fast DDS on one machine lost ~30% of the frames);
 #: best-effort subscribers (the sensor-data profile, as for a real camera) still match it.
-IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
+IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
+                       reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -78,7 +79,8 @@ IMAGE_INTAKE_DEPTH = 10
 def image_intake_qos(reliable: bool) -> QoSProfile:
     """Image subscription QoS: keep last :data:`IMAGE_INTAKE_DEPTH`, best effort or reliable."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMAGE_INTAKE_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT))
 
 
 def take_waiting(subscription, limit: int = 1000) -> list:
@@ -91,7 +93,8 @@ def take_waiting(subscription, limit: int = 1000) -> list:
     taken = []
     while len(taken) < limit:
         with subscription.handle:
-            message_info = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            message_info = subscription.handle.take_message(subscription.msg_type,
+                                                            subscription.raw)
         if message_info is None:
             break
         taken.append(message_info[0])

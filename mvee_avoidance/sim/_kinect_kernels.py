@@ -72,7 +72,7 @@ def classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_edges, state)
     surface_below = np.empty(width, dtype=np.bool_)
     above = np.zeros(width, dtype=np.bool_)
     below = np.zeros(width, dtype=np.bool_)
-    beside = np.zeros(width + 1, dtype=np.bool_)   # beside[u + 1]: pair (u, u + 1); ends stay False
+    beside = np.zeros(width + 1, dtype=np.bool_)  # beside[u + 1]: pair (u, u + 1); ends stay False
     for u in range(width):
         surface_below[u] = _is_surface(z[0, u])
     edges = 0
@@ -84,14 +84,17 @@ def classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_edges, state)
         if detect_edges:
             if v + 1 < height:
                 for u in range(width):
-                    below[u] = _apart(z[v, u], z[v + 1, u], surface[u], surface_below[u], edge_j0, edge_j2)
+                    below[u] = _apart(z[v, u], z[v + 1, u], surface[u], surface_below[u], edge_j0,
+                                      edge_j2)
             else:
                 below[:] = False
             for u in range(width - 1):
-                beside[u + 1] = _apart(z[v, u], z[v, u + 1], surface[u], surface[u + 1], edge_j0, edge_j2)
+                beside[u + 1] = _apart(z[v, u], z[v, u + 1], surface[u], surface[u + 1], edge_j0,
+                                       edge_j2)
             for u in range(width):
                 if surface[u]:
-                    state[v, u] = EDGE if (beside[u] or beside[u + 1] or above[u] or below[u]) else SURFACE
+                    state[v, u] = EDGE if (beside[u] or beside[u + 1] or above[u] or below[u]) \
+                        else SURFACE
                 else:
                     state[v, u] = NO_SURFACE
             above, below = below, above
@@ -134,8 +137,8 @@ def classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_edges, state)
 
 
 @njit(cache=True)
-def finalize(z, state, uniforms, edge_dropout, normals, offset, axial_a, axial_b, axial_z0, min_range,
-             max_range, quantize, depth_mm, depth_m):
+def finalize(z, state, uniforms, edge_dropout, normals, offset, axial_a, axial_b, axial_z0,
+             min_range, max_range, quantize, depth_mm, depth_m):
     """Dropout, noise, range and quantisation for every SURFACE / EDGE pixel of `state`.
 
     EDGE pixel number e (C order) goes missing when uniforms[e] < edge_dropout (`uniforms`

@@ -17,7 +17,8 @@ CYLINDER = 2
 BOX = 3
 #: Depth difference (m) below which the static and moving layers count as the same surface.
 TIE_TOLERANCE = 2e-5
-#: Columns of a primitive row: type, body id, p0 (3), p1 (3), radius, rotation (9, row-major), half extents (3).
+#: Columns of a primitive row: type, body id, p0 (3), p1 (3), radius, rotation (9, row-major), half
+#: extents (3).
 ROW = 21
 
 
@@ -87,7 +88,8 @@ def _wins(t, current, is_static):
 
 @njit(cache=True, inline='always')
 def static_nearer(static_depth, moving_depth):
-    """Whether a static surface beats a moving one (compose, raycast): nearer by more than TIE_TOLERANCE.
+    """Whether a static surface beats a moving one (compose, raycast): nearer by more than
+    TIE_TOLERANCE.
 
     Surfaces within TIE_TOLERANCE of each other count as coplanar and go to the moving layer:
     the arm's base plate is flush with the pedestal top, and the two layers' depths differ in
@@ -127,7 +129,8 @@ def _draw_sphere(window, dxs, cy, fy, cx_, cy_, cz_, r, near, far, hit, out):
 
 @njit(cache=True)
 def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, far, hit, out):
-    """_capsule over the window's pixels, the same arithmetic with its per-primitive terms hoisted."""
+    """_capsule over the window's pixels, the same arithmetic with its per-primitive terms
+    hoisted."""
     v0, v1, u0, u1 = window
     body, label, instance = hit
     depth, ids, static, depth32, labels, instances = out
@@ -231,7 +234,8 @@ def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hi
 
 
 @njit(cache=True)
-def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut, instances_lut, out):
+def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut,
+            instances_lut, out):
     """Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
 
     out = (depth, ids, static, depth32, labels, instances), each (H, W): depth (float64) holds
@@ -262,7 +266,8 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, label
             wy = prims[k, 3 + 3 * e] - translation_wc[1]
             wz = prims[k, 4 + 3 * e] - translation_wc[2]
             for i in range(3):
-                pts[e, i] = rotation_wc[0, i] * wx + rotation_wc[1, i] * wy + rotation_wc[2, i] * wz
+                pts[e, i] = (rotation_wc[0, i] * wx + rotation_wc[1, i] * wy
+                             + rotation_wc[2, i] * wz)
         radius = prims[k, 8]
         if kind == BOX:
             for i in range(3):
@@ -303,15 +308,17 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, label
                   max(0, int(math.floor(umin))), min(width - 1, int(math.ceil(umax))))
         if window[0] > window[1] or window[2] > window[3]:
             continue
-        hit = (body, int(labels_lut[body + 1]), int(instances_lut[body + 1])) if labels_lut.size else (body, 0, 0)
+        hit = (body, int(labels_lut[body + 1]), int(instances_lut[body + 1])) if labels_lut.size \
+            else (body, 0, 0)
         if kind == SPHERE:
-            _draw_sphere(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], radius, near, far, hit, out)
+            _draw_sphere(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], radius, near, far,
+                         hit, out)
         elif kind == CAPSULE or kind == CYLINDER:
-            _draw_capsule(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1],
-                          pts[1, 2], radius, kind == CYLINDER, near, far, hit, out)
+            _draw_capsule(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0],
+                          pts[1, 1], pts[1, 2], radius, kind == CYLINDER, near, far, hit, out)
         else:
-            _draw_box(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18], prims[k, 19],
-                      prims[k, 20], near, far, hit, out)
+            _draw_box(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18],
+                      prims[k, 19], prims[k, 20], near, far, hit, out)
 
 
 @njit(cache=True)

@@ -139,7 +139,8 @@ def _deep_merge(base: dict, override: dict, where: str = '') -> dict:
     """Recursively merge `override` into a copy of `base`; lists are replaced as a whole."""
     merged = copy.deepcopy(base)
     for key, value in override.items():
-        if key in _REPLACED_WHOLE:  # alternative forms ({eye, target, up} or {position, quaternion})
+        # alternative forms ({eye, target, up} or {position, quaternion})
+        if key in _REPLACED_WHOLE:
             merged[key] = copy.deepcopy(value)
         elif key == 'cameras' and isinstance(value, list) and not where:
             merged[key] = _merge_cameras(base.get('cameras', []), value)
@@ -191,7 +192,8 @@ def _parse_world(s: ConfigSection) -> WorldConfig:
     floor_z = s.number('floor_z', -100.0, 0.0)
     top = s.number('pedestal_top_z', -100.0, 100.0)
     if top <= floor_z:
-        raise ValueError(f'sim config: world.pedestal_top_z ({top}) must be above world.floor_z ({floor_z})')
+        raise ValueError(f'sim config: world.pedestal_top_z ({top}) must be above world.floor_z '
+                         f'({floor_z})')
     boxes = []
     raw_boxes = s.raw('static_boxes')
     if not isinstance(raw_boxes, list):
@@ -225,7 +227,8 @@ def _parse_noise(s: ConfigSection) -> NoiseConfig:
         projector_baseline=s.number('projector_baseline', -1.0, 1.0),
     )
     if config.edge_jump[0] <= 0.0:
-        raise ValueError('sim config: edge_jump[0] must be > 0 (a zero threshold marks every pixel)')
+        raise ValueError('sim config: edge_jump[0] must be > 0 (a zero threshold marks every '
+                         'pixel)')
     s.finish()
     return config
 
@@ -248,11 +251,14 @@ def _parse_camera(s: ConfigSection) -> CameraConfig:
     low, high = s.vector('range', 2, 0.0, 1000.0)
     where = s.where
     if not near < far:
-        raise ValueError(f'sim config: {where}.clip must be [near, far] with near < far, got {[near, far]}')
+        raise ValueError(f'sim config: {where}.clip must be [near, far] with near < far, got '
+                         f'{[near, far]}')
     if not low < high:
-        raise ValueError(f'sim config: {where}.range must be [min, max] with min < max, got {[low, high]}')
+        raise ValueError(f'sim config: {where}.range must be [min, max] with min < max, got '
+                         f'{[low, high]}')
     if low < near or high > far:
-        raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip {[near, far]}')
+        raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip '
+                         f'{[near, far]}')
     pose = s.section('pose')
     if 'eye' in pose.data:
         from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion
@@ -267,7 +273,8 @@ def _parse_camera(s: ConfigSection) -> CameraConfig:
         quaternion = pose.vector('quaternion', 4, -1.0, 1.0)
         norm = math.sqrt(sum(q * q for q in quaternion))
         if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f'sim config: {where}.pose.quaternion must be unit length (x, y, z, w), '
+            raise ValueError(f'sim config: {where}.pose.quaternion must be unit length (x, y, z, '
+                             'w), '
                              f'got norm {norm:.6g}')
         quaternion = tuple(q / norm for q in quaternion)
     pose.finish()
@@ -316,7 +323,8 @@ def parse_sim_config(data: dict) -> SimConfig:
     cameras_raw = top.raw('cameras')
     if not isinstance(cameras_raw, list) or not cameras_raw:
         raise ValueError('sim config: cameras must be a non-empty list')
-    cameras = tuple(_parse_camera(ConfigSection(c, f'cameras[{i}]')) for i, c in enumerate(cameras_raw))
+    cameras = tuple(_parse_camera(ConfigSection(c, f'cameras[{i}]'))
+                    for i, c in enumerate(cameras_raw))
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):
         raise ValueError(f'sim config: camera names must be unique, got {names}')
@@ -376,7 +384,8 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
     return parse_sim_config(data)
 
 
-def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_rate: float = 0.0) -> dict:
+def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '',
+                   physics_rate: float = 0.0) -> dict:
     """sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
 
     Parameters
@@ -392,7 +401,8 @@ def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_r
     """
     overrides = {}
     if scenario:
-        overrides.setdefault('scenario', {})['name'] = [name.strip() for name in scenario.split(',')]
+        overrides.setdefault('scenario',
+                             {})['name'] = [name.strip() for name in scenario.split(',')]
     if seed >= 0:
         overrides.setdefault('scenario', {})['seed'] = int(seed)
     if urdf:

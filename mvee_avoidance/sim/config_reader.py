@@ -1,6 +1,7 @@
 """Typed reading of the simulator's settings: one mapping at a time, every error naming its key.
 
-Shared by the settings file (sim/config.py) and the people's scenarios (sim/people/scenarios.py), which
+Shared by the settings file (sim/config.py) and the people's scenarios (sim/people/scenarios.py),
+which
 validate their own sections with it.
 """
 from __future__ import annotations
@@ -31,17 +32,21 @@ class ConfigSection:
 
     def number(self, key: str, low=-math.inf, high=math.inf, low_open=False) -> float:
         value = self.raw(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f'sim config: {self._name(key)} must be a finite number, got {value!r}')
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            raise ValueError(f'sim config: {self._name(key)} must be a finite number, got '
+                             f'{value!r}')
         if value < low or value > high or (low_open and value == low):
             bound = '(' if low_open else '['
-            raise ValueError(f'sim config: {self._name(key)} must be in {bound}{low}, {high}], got {value!r}')
+            raise ValueError(f'sim config: {self._name(key)} must be in {bound}{low}, {high}], '
+                             f'got {value!r}')
         return float(value)
 
     def integer(self, key: str, low: int, high: int) -> int:
         value = self.raw(key)
         if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-            raise ValueError(f'sim config: {self._name(key)} must be an integer in [{low}, {high}], got {value!r}')
+            raise ValueError(f'sim config: {self._name(key)} must be an integer in [{low}, '
+                             f'{high}], got {value!r}')
         return int(value)
 
     def boolean(self, key: str) -> bool:
@@ -53,9 +58,11 @@ class ConfigSection:
     def text(self, key: str, choices=None) -> str:
         value = self.raw(key)
         if not isinstance(value, str) or not value:
-            raise ValueError(f'sim config: {self._name(key)} must be a non-empty string, got {value!r}')
+            raise ValueError(f'sim config: {self._name(key)} must be a non-empty string, got '
+                             f'{value!r}')
         if choices is not None and value not in choices:
-            raise ValueError(f'sim config: {self._name(key)} must be one of {list(choices)}, got {value!r}')
+            raise ValueError(f'sim config: {self._name(key)} must be one of {list(choices)}, got '
+                             f'{value!r}')
         return value
 
     def vector(self, key: str, size: int, low=-math.inf, high=math.inf, value=None) -> tuple:
@@ -68,16 +75,19 @@ class ConfigSection:
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used)
         if unknown:
-            raise ValueError(f'sim config: unknown key(s) {unknown} in {self.where or "the top level"}')
+            raise ValueError(f'sim config: unknown key(s) {unknown} in '
+                             f'{self.where or "the top level"}')
 
 
 def config_vector(value, size: int, name: str, low=-math.inf, high=math.inf) -> tuple:
-    """``value`` as a tuple of ``size`` finite floats in [low, high], else ValueError naming ``name``."""
+    """``value`` as a tuple of ``size`` finite floats in [low, high], else ValueError naming
+    ``name``."""
     if not isinstance(value, (list, tuple)) or len(value) != size:
         raise ValueError(f'sim config: {name} must be a list of {size} numbers, got {value!r}')
     for item in value:
         if isinstance(item, bool) or not isinstance(item, (int, float)) or not math.isfinite(item):
             raise ValueError(f'sim config: {name} must hold finite numbers, got {value!r}')
         if not low <= item <= high:
-            raise ValueError(f'sim config: {name} values must be in [{low}, {high}], got {value!r}')
+            raise ValueError(
+                f'sim config: {name} values must be in [{low}, {high}], got {value!r}')
     return tuple(float(v) for v in value)

@@ -58,15 +58,18 @@ class Clearance:
     @property
     def argmin(self) -> tuple[int, int]:
         """(row, column) of the smallest clearance."""
-        return tuple(int(i) for i in np.unravel_index(np.argmin(self.distance), self.distance.shape))
+        return tuple(int(i)
+                     for i in np.unravel_index(np.argmin(self.distance), self.distance.shape))
 
     def per_link(self) -> np.ndarray:
         """(L,) smallest clearance of each link to any person."""
-        return self.distance.min(axis=1) if self.distance.shape[1] else np.full(len(self.link_indices), np.inf)
+        return self.distance.min(axis=1) if self.distance.shape[1] \
+            else np.full(len(self.link_indices), np.inf)
 
     def per_person(self, n_people: int) -> np.ndarray:
         """(n_people,) smallest clearance of the arm to each person."""
-        return np.array([self.distance[:, self.person_index == k].min() if np.any(self.person_index == k)
+        return np.array([self.distance[:, self.person_index == k].min()
+                         if np.any(self.person_index == k)
                          else np.inf for k in range(n_people)])
 
 
@@ -90,7 +93,8 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
     client = world.client
     world.sync_proxies()
     links = list(world.collision_links)
-    names = tuple(p.getJointInfo(world.arm, link, physicsClientId=client)[12].decode() for link in links)
+    names = tuple(p.getJointInfo(world.arm, link, physicsClientId=client)[12].decode()
+                  for link in links)
     columns = [(k, part, body) for k in range(len(world.people))
                for part, body in zip(PART_NAMES, world.person_bodies(k))]
     distance = np.full((len(links), len(columns)), np.inf)
@@ -101,8 +105,8 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
         proxy = world.proxy_body(link)
         body_a, link_a = (proxy, -1) if proxy is not None else (world.arm, link)
         for column, (_, _, body_b) in enumerate(columns):
-            points = p.getClosestPoints(body_a, body_b, max_distance, linkIndexA=link_a, linkIndexB=-1,
-                                        physicsClientId=client)
+            points = p.getClosestPoints(body_a, body_b, max_distance, linkIndexA=link_a,
+                                        linkIndexB=-1, physicsClientId=client)
             if not points:
                 continue
             best = min(points, key=lambda point: point[8])
@@ -116,7 +120,8 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
                      arm_points=arm_points, person_points=person_points, normals=normals)
 
 
-def clearance_per_segment(truth: Clearance, segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def clearance_per_segment(truth: Clearance,
+                          segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The true clearance of each arm skeleton segment (mvee/segment_distances' contents).
 
     Parameters

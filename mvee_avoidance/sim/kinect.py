@@ -39,7 +39,8 @@ import numpy as np
 import pybullet as p
 
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
-from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, quaternion_to_matrix
+from mvee_avoidance.core.geometry.transforms import (look_at_rotation, matrix_to_quaternion,
+                                                     quaternion_to_matrix)
 from mvee_avoidance.sim import _kinect_kernels as _kernels
 from mvee_avoidance.core.validation import finite_array
 from mvee_avoidance.sim.config import CameraConfig, NoiseConfig
@@ -49,7 +50,8 @@ LABEL_NONE = 0
 LABEL_STATIC = 1
 LABEL_ROBOT = 2
 LABEL_PERSON = 3
-LABEL_NAMES = {LABEL_NONE: 'none', LABEL_STATIC: 'static', LABEL_ROBOT: 'robot', LABEL_PERSON: 'person'}
+LABEL_NAMES = {LABEL_NONE: 'none', LABEL_STATIC: 'static', LABEL_ROBOT: 'robot',
+               LABEL_PERSON: 'person'}
 
 
 def pose_from_look_at(eye, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +89,8 @@ def opengl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> 
 
 def opengl_view(rotation_wc: np.ndarray, translation_wc: np.ndarray) -> np.ndarray:
     """(4, 4) world -> OpenGL eye transform for an optical frame with pose (R_wc, t_wc)."""
-    flip = np.diag([1.0, -1.0, -1.0])  # optical (x right, y down, z forward) -> GL (y up, -z forward)
+    # optical (x right, y down, z forward) -> GL (y up, -z forward)
+    flip = np.diag([1.0, -1.0, -1.0])
     view = np.eye(4)
     view[:3, :3] = flip @ rotation_wc.T
     view[:3, 3] = -flip @ rotation_wc.T @ translation_wc
@@ -95,7 +98,8 @@ def opengl_view(rotation_wc: np.ndarray, translation_wc: np.ndarray) -> np.ndarr
 
 
 def linearize_depth(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
-    """Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1]: z = f n / (f - d (f - n))."""
+    """Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1]: z = f n / (f - d (f -
+    n))."""
     d = np.asarray(buffer, dtype=np.float64)
     return far * near / (far - d * (far - near))
 
@@ -122,7 +126,8 @@ def normal_bank() -> np.ndarray:
     """
     global _normal_bank
     if _normal_bank is None:
-        bank = np.random.default_rng(_NORMAL_BANK_SEED).standard_normal(NORMAL_BANK_SIZE, dtype=np.float32)
+        bank = np.random.default_rng(_NORMAL_BANK_SEED).standard_normal(NORMAL_BANK_SIZE,
+                                                                        dtype=np.float32)
         bank.flags.writeable = False
         _normal_bank = bank
     return _normal_bank
@@ -174,29 +179,33 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
     depth_m : numpy.ndarray, shape (H, W), float32
         32FC1: metres, NaN = no reading.
     """
-    z = np.ascontiguousarray(true_depth, dtype=np.float64)  # NaN counts as no surface in the kernels
+    # NaN counts as no surface in the kernels
+    z = np.ascontiguousarray(true_depth, dtype=np.float64)
     if z.ndim != 2:
         raise ValueError(f'true_depth must be a 2-D image, got shape {z.shape}')
     state = np.empty(z.shape, dtype=np.uint8)
     enabled = noise.enabled
     dropout = bool(enabled and noise.edge_dropout > 0.0)
     edges = _kernels.classify(z, float(fx), float(noise.projector_baseline) if enabled else 0.0,
-                              float(noise.edge_jump[0]), float(noise.edge_jump[1]), int(noise.edge_width_px),
-                              dropout, state)
+                              float(noise.edge_jump[0]), float(noise.edge_jump[1]),
+                              int(noise.edge_width_px), dropout, state)
     uniforms = rng.random(edges) if dropout else np.empty(0)
     a, b, z0 = noise.axial
     offset = 0
     if enabled and (a > 0.0 or b > 0.0):
         normals = normal_bank() if bank is None else np.ascontiguousarray(bank, dtype=np.float32)
         if normals.ndim != 1 or normals.size == 0:
-            raise ValueError(f'the normal bank must be a non-empty 1-D array, got shape {normals.shape}')
+            raise ValueError('the normal bank must be a non-empty 1-D array, got shape '
+                             f'{normals.shape}')
         offset = int(rng.integers(normals.size))
     else:
         normals = np.empty(0, dtype=np.float32)
     depth_mm = np.empty(z.shape, dtype=np.uint16)
     depth_m = np.empty(z.shape, dtype=np.float32)
-    _kernels.finalize(z, state, uniforms, float(noise.edge_dropout), normals, offset, float(a), float(b), float(z0),
-                      float(min_range), float(max_range), bool(enabled and noise.quantize), depth_mm, depth_m)
+    _kernels.finalize(z, state, uniforms, float(noise.edge_dropout), normals, offset, float(a),
+                      float(b), float(z0),
+                      float(min_range), float(max_range), bool(enabled and noise.quantize),
+                      depth_mm, depth_m)
     return depth_mm, depth_m
 
 
@@ -264,7 +273,8 @@ class DepthCamera:
     def set_pose(self, position, quaternion) -> None:
         """Move the optical frame: position (3,) m and quaternion (x, y, z, w) in the world."""
         self.position = finite_array(position, 'camera position', (3,), copy=True)
-        self.quaternion = finite_array(quaternion, 'camera quaternion (x, y, z, w)', (4,), copy=True)
+        self.quaternion = finite_array(quaternion, 'camera quaternion (x, y, z, w)', (4,),
+                                       copy=True)
         self.rotation = quaternion_to_matrix(self.quaternion)
         self._view = opengl_view(self.rotation, self.position)
         self._view_list = self._view.T.reshape(-1).tolist()
@@ -327,8 +337,10 @@ class DepthCamera:
             u0, v0, width, height = (int(x) for x in window)
             if not (0 <= u0 and 0 <= v0 and width > 0 and height > 0 and u0 + width <= full_w
                     and v0 + height <= full_h):
-                raise ValueError(f'render window {window} must lie inside the {full_w}x{full_h} image')
-            sub = CameraIntrinsics(fx=self.intrinsics.fx, fy=self.intrinsics.fy, cx=self.intrinsics.cx - u0,
+                raise ValueError(f'render window {window} must lie inside the {full_w}x{full_h} '
+                                 'image')
+            sub = CameraIntrinsics(fx=self.intrinsics.fx, fy=self.intrinsics.fy,
+                                   cx=self.intrinsics.cx - u0,
                                    cy=self.intrinsics.cy - v0, width=width, height=height)
             projection = opengl_projection(sub, self.near, self.far).T.reshape(-1).tolist()
         _, _, _, buffer, segmentation = p.getCameraImage(

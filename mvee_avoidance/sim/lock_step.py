@@ -117,8 +117,10 @@ class LockStepStepper:
             elif self.next_step_publishes_frame(sim_time):
                 if not waited:
                     return None
-                self.problems.report('lock_step_perception', f'lock-step: no mvee/obstacle_primitives for the '
-                                     f'frame at {self.frame_waiting:.3f} s within {timeout:g} s; advancing '
+                self.problems.report('lock_step_perception',
+                                     f'lock-step: no mvee/obstacle_primitives for the '
+                                     f'frame at {self.frame_waiting:.3f} s within {timeout:g} s; '
+                                     'advancing '
                                      'anyway', warn=True)
                 self.frame_waiting = None
         if self.goal is not None and sim_time + 0.5 * self.dt < self.goal:

@@ -1,4 +1,5 @@
-"""Analytic depth rendering of spheres, capsules, cylinders and boxes (an alternative to TinyRenderer).
+"""Analytic depth rendering of spheres, capsules, cylinders and boxes (an alternative to
+TinyRenderer).
 
 TinyRenderer shades every covered pixel (about 0.25 us each on this class of CPU) and draws
 tessellated spheres and capsules; for a scene made of these primitives, intersecting each pixel
@@ -42,24 +43,28 @@ def arm_visuals(client: int, arm: int):
         elif geometry == p.GEOM_CAPSULE:
             visuals.append((link, _kernels.CAPSULE, position, rotation, (dims[0], dims[1])))
         elif geometry == p.GEOM_BOX:
-            visuals.append((link, _kernels.BOX, position, rotation, tuple(0.5 * np.asarray(dims[:3]))))
+            visuals.append(
+                (link, _kernels.BOX, position, rotation, tuple(0.5 * np.asarray(dims[:3]))))
         else:
             return None
     return visuals
 
 
 def link_frames(client: int, arm: int) -> dict:
-    """World pose (position (3,), rotation (3, 3)) of every link's URDF frame, base (-1) included."""
+    """World pose (position (3,), rotation (3, 3)) of every link's URDF frame, base (-1)
+    included."""
     frames = {}
     base_position, base_orientation = p.getBasePositionAndOrientation(arm, physicsClientId=client)
     # pybullet reports the base at its inertial frame; step back to the URDF base frame
     inertial = p.getDynamicsInfo(arm, -1, physicsClientId=client)
     inv_position, inv_orientation = p.invertTransform(inertial[3], inertial[4])
-    position, orientation = p.multiplyTransforms(base_position, base_orientation, inv_position, inv_orientation)
+    position, orientation = p.multiplyTransforms(base_position, base_orientation, inv_position,
+                                                 inv_orientation)
     frames[-1] = (np.array(position), _rotation(orientation))
     count = p.getNumJoints(arm, physicsClientId=client)
     if count:
-        states = p.getLinkStates(arm, list(range(count)), computeForwardKinematics=True, physicsClientId=client)
+        states = p.getLinkStates(arm, list(range(count)), computeForwardKinematics=True,
+                                 physicsClientId=client)
         for link, state in enumerate(states):
             frames[link] = (np.array(state[4]), _rotation(state[5]))
     return frames
@@ -89,7 +94,8 @@ def arm_primitives(client: int, arm: int, visuals) -> np.ndarray:
 
 
 def capsule_primitives(a: np.ndarray, b: np.ndarray, radius: np.ndarray, bodies) -> np.ndarray:
-    """Primitive rows (N, ROW) of capsules with endpoints a, b (N, 3), radii (N,), body ids (N,)."""
+    """Primitive rows (N, ROW) of capsules with endpoints a, b (N, 3), radii (N,), body ids
+    (N,)."""
     rows = np.zeros((len(radius), ROW))
     rows[:, 0] = _kernels.CAPSULE
     rows[:, 1] = bodies
@@ -115,7 +121,8 @@ def _cast(camera, prims: np.ndarray, luts, out) -> None:
         raise ValueError(f'primitives must have shape (N, {ROW}), got {prims.shape}')
     if len(prims):
         _kernels.raycast(prims, intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy,
-                         np.ascontiguousarray(camera.rotation), np.ascontiguousarray(camera.position),
+                         np.ascontiguousarray(camera.rotation),
+                         np.ascontiguousarray(camera.position),
                          camera.near, camera.far, *luts, out)
 
 
@@ -130,12 +137,14 @@ def render_primitives(camera, prims: np.ndarray) -> tuple[np.ndarray, np.ndarray
     shape = (camera.intrinsics.height, camera.intrinsics.width)
     depth = np.full(shape, np.inf)
     ids = np.full(shape, -1, dtype=np.int32)
-    empty = (np.zeros((0, 0), dtype=np.float32), np.zeros((0, 0), dtype=np.uint8), np.zeros((0, 0), dtype=np.int16))
+    empty = (np.zeros((0, 0), dtype=np.float32), np.zeros((0, 0), dtype=np.uint8),
+             np.zeros((0, 0), dtype=np.int16))
     _cast(camera, prims, _NO_LABELS, (depth, ids, np.zeros(shape, dtype=np.bool_), *empty))
     return depth, ids
 
 
-def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray, instances_lut: np.ndarray):
+def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray,
+                      instances_lut: np.ndarray):
     """Primitive rows drawn over a static layer: what render_primitives and then compose give.
 
     Parameters
@@ -155,5 +164,6 @@ def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray, 
     """
     depth, ids, depth32, labels, instances = (a.copy() for a in layer)
     static = np.ones(depth.shape, dtype=np.bool_)
-    _cast(camera, prims, (labels_lut, instances_lut), (depth, ids, static, depth32, labels, instances))
+    _cast(camera, prims, (labels_lut, instances_lut),
+          (depth, ids, static, depth32, labels, instances))
     return depth, ids, labels, instances, depth32

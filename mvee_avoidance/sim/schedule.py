@@ -21,11 +21,13 @@ import math
 import time
 from typing import Callable
 
-#: Longest period of the lock-step wall timer (s): how late the start and a lock_step_timeout may be seen.
+#: Longest period of the lock-step wall timer (s): how late the start and a lock_step_timeout may
+#: be seen.
 LOCK_STEP_POLL_S = 0.02
 #: Shortest period of the stepping timer (s).
 MIN_TIMER_PERIOD_S = 0.001
-#: Free-running at a real-time factor: wall seconds of stepping per callback, so commands are read in between.
+#: Free-running at a real-time factor: wall seconds of stepping per callback, so commands are read
+#: in between.
 REAL_TIME_BUDGET_S = 0.02
 #: Free-running as fast as possible (real_time_factor 0): wall seconds of stepping per callback.
 FAST_BUDGET_S = 0.005
@@ -66,7 +68,8 @@ class Periodic:
         return t + EPS >= self.next
 
     def due(self, t: float) -> bool:
-        """Whether the step ending at ``t`` (s) publishes; if so, the next due time moves one period on."""
+        """Whether the step ending at ``t`` (s) publishes; if so, the next due time moves one
+        period on."""
         if not self.reached(t):
             return False
         self.next += self.period
@@ -98,13 +101,15 @@ class RealTimePacer:
             self.wall_start = now
 
     def target(self, now: float, real_time_factor: float) -> tuple[float, float]:
-        """(sim time to step to, wall seconds the stepping may take) at wall time ``now`` (s), after :meth:`begin`."""
+        """(sim time to step to, wall seconds the stepping may take) at wall time ``now`` (s),
+        after :meth:`begin`."""
         if real_time_factor > 0:
             return self.sim_start + real_time_factor * (now - self.wall_start), REAL_TIME_BUDGET_S
         return math.inf, FAST_BUDGET_S
 
     def catch_up(self, sim_time: float, target: float, real_time_factor: float) -> None:
-        """After stepping: far behind the target (e.g. paused in a debugger), start afresh instead of in a burst."""
+        """After stepping: far behind the target (e.g. paused in a debugger), start afresh instead
+        of in a burst."""
         if real_time_factor > 0 and target - sim_time > MAX_LAG_S:
             self.sim_start = sim_time
             self.wall_start = self._clock()

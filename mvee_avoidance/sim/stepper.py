@@ -1,4 +1,5 @@
-"""One wake-up of the simulator: step the world as far as allowed, say what each step publishes. No ROS.
+"""One wake-up of the simulator: step the world as far as allowed, say what each step publishes. No
+ROS.
 
 Free-running, the target is the wall clock's (:class:`~mvee_avoidance.sim.schedule.RealTimePacer`)
 and one call steps for at most a few milliseconds of wall time, so commands are read in
@@ -42,8 +43,8 @@ class SimStepper:
         None when free-running.
     """
 
-    def __init__(self, world, frame_period: float, joint_period: float, truth_period: float, lock_step: bool,
-                 problems=None, clock: Callable[[], float] = time.monotonic):
+    def __init__(self, world, frame_period: float, joint_period: float, truth_period: float,
+                 lock_step: bool, problems=None, clock: Callable[[], float] = time.monotonic):
         self.world = world
         self.frames = Periodic(frame_period, world.sim_time)
         self.joints = Periodic(joint_period, world.sim_time)
@@ -80,7 +81,8 @@ class SimStepper:
         if s.duration > 0 and world.sim_time >= s.duration:
             return
         if self.lock_step is not None:
-            target = self.lock_step.target(now, world.sim_time, s.lock_step_period, s.lock_step_timeout)
+            target = self.lock_step.target(now, world.sim_time, s.lock_step_period,
+                                           s.lock_step_timeout)
             if target is None:
                 return
             budget = math.inf

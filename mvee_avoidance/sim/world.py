@@ -27,8 +27,8 @@ from mvee_avoidance.sim._raycast_kernels import compose as _compose
 from mvee_avoidance.core.validation import finite_array
 from mvee_avoidance.sim.config import SimConfig, load_sim_config
 from mvee_avoidance.sim.people import Person, people_from_config
-from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, DepthCamera,
-                                       DepthFrame, apply_sensor_model)
+from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC,
+                                       DepthCamera, DepthFrame, apply_sensor_model)
 
 FLOOR_COLOR = (0.82, 0.82, 0.80, 1.0)
 PEDESTAL_COLOR = (0.45, 0.45, 0.48, 1.0)
@@ -48,7 +48,8 @@ def capsule_tessellation(radius: float, max_error: float = 1e-3) -> tuple[int, i
     return n, n // 4
 
 
-def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_cap: int | None = None):
+def capsule_mesh(radius: float, length: float, n_around: int | None = None,
+                 n_cap: int | None = None):
     """Triangle mesh of a capsule along z, centred at the origin.
 
     pybullet's own capsule visual is coarse (its depth deviates from the true capsule by up to
@@ -72,8 +73,8 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_ca
     vertices = [[0.0, 0.0, -half - rr]]
     for phi, z0 in zip(phis, offsets):
         for theta in thetas:
-            vertices.append([rr * math.cos(phi) * math.cos(theta), rr * math.cos(phi) * math.sin(theta),
-                             z0 + rr * math.sin(phi)])
+            vertices.append([rr * math.cos(phi) * math.cos(theta),
+                             rr * math.cos(phi) * math.sin(theta), z0 + rr * math.sin(phi)])
     vertices.append([0.0, 0.0, half + rr])
     rings, top = len(phis), len(vertices) - 1
     indices = []
@@ -90,7 +91,8 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_ca
 
 
 def segment_poses(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest arc)."""
+    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest
+    arc)."""
     middle = 0.5 * (a + b)
     d = b - a
     norm = np.linalg.norm(d, axis=1, keepdims=True)
@@ -125,8 +127,8 @@ class SimWorld:
         there (e.g. 27.0 to begin just before the paper scenario's closest approach).
     """
 
-    def __init__(self, config: SimConfig | None = None, urdf_path=None, people=None, seed: int | None = None,
-                 start_time: float = 0.0):
+    def __init__(self, config: SimConfig | None = None, urdf_path=None, people=None,
+                 seed: int | None = None, start_time: float = 0.0):
         self.config = config if config is not None else load_sim_config()
         self.seed = int(self.config.scenario.seed if seed is None else seed)
         if not math.isfinite(start_time):
@@ -151,11 +153,14 @@ class SimWorld:
         physics = self.config.physics
         self._extra_boxes = []
         self._label_table = None
-        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=physics.solver_iterations,
-                                    numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.dt,
+                                    numSolverIterations=physics.solver_iterations,
+                                    numSubSteps=0, deterministicOverlappingPairs=1,
+                                    physicsClientId=c)
         p.setGravity(*physics.gravity, physicsClientId=c)
         self.static_bodies = build_static_scene(c, self.config.world)
-        path = urdf_path if urdf_path is not None else (self.config.world.urdf or default_urdf_path())
+        path = urdf_path if urdf_path is not None \
+            else (self.config.world.urdf or default_urdf_path())
         path = Path(path)
         if not path.is_file():
             raise ValueError(f'URDF not found: {path}')
@@ -165,13 +170,15 @@ class SimWorld:
                               physicsClientId=c)
         self._read_joints()
         for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c)):
-            p.setCollisionFilterPair(self.arm, self.static_bodies[1], link, -1, 0, physicsClientId=c)
+            p.setCollisionFilterPair(self.arm, self.static_bodies[1], link, -1, 0,
+                                     physicsClientId=c)
         self._build_capsule_proxies()
         self._arm_visuals = raycast.arm_visuals(c, self.arm)  # None: meshes, TinyRenderer only
         q0 = self.config.world.initial_joint_positions
         self.set_joint_positions(np.zeros(7) if q0 is None else np.asarray(q0))
         if people is None:
-            people = people_from_config(self.config.scenario, self.config.world.floor_z, seed=self.seed)
+            people = people_from_config(self.config.scenario, self.config.world.floor_z,
+                                        seed=self.seed)
         self.people = []
         self._person_bodies = []
         self._placed_at = None          # sim time the people's pybullet bodies were last placed at
@@ -192,7 +199,8 @@ class SimWorld:
                 joints.append(info)
         if len(joints) != 7:
             names = [j[1].decode() for j in joints]
-            raise ValueError(f'{self.urdf_path} must have exactly 7 movable joints, found {len(joints)}: {names}')
+            raise ValueError(f'{self.urdf_path} must have exactly 7 movable joints, found '
+                             f'{len(joints)}: {names}')
         self.joint_indices = [j[0] for j in joints]
         self.joint_names = [j[1].decode() for j in joints]
         self.link_names = [j[12].decode() for j in joints]
@@ -204,7 +212,8 @@ class SimWorld:
         effort = np.array([j[10] for j in joints], dtype=np.float64)
         velocity = np.array([j[11] for j in joints], dtype=np.float64)
         if np.any(effort <= 0):
-            raise ValueError(f'{self.urdf_path}: every movable joint needs an effort limit > 0, got {effort}')
+            raise ValueError(f'{self.urdf_path}: every movable joint needs an effort limit > 0, '
+                             f'got {effort}')
         self.effort_limits = effort
         self.velocity_limits = np.where(velocity > 0, velocity, np.inf)
         self._efforts_list = effort.tolist()
@@ -213,7 +222,8 @@ class SimWorld:
         self._servo_limits = list(zip(self.velocity_limits.tolist(), self.lower_limits.tolist(),
                                       self.upper_limits.tolist()))
         # Link indices (pybullet) of every moving link that has collision geometry.
-        self.collision_links = [index for index in range(p.getNumJoints(self.arm, physicsClientId=c))
+        self.collision_links = [index
+                                for index in range(p.getNumJoints(self.arm, physicsClientId=c))
                                 if p.getCollisionShapeData(self.arm, index, physicsClientId=c)]
 
     def _build_capsule_proxies(self) -> None:
@@ -236,8 +246,10 @@ class SimWorld:
             if length < 1e-9:
                 shape = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
             else:
-                shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=length, physicsClientId=c)
-            visual = p.createVisualShape(p.GEOM_SPHERE, radius=1e-3, rgbaColor=[0, 0, 0, 0], physicsClientId=c)
+                shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=length,
+                                               physicsClientId=c)
+            visual = p.createVisualShape(p.GEOM_SPHERE, radius=1e-3, rgbaColor=[0, 0, 0, 0],
+                                         physicsClientId=c)
             body = p.createMultiBody(0.0, shape, visual, physicsClientId=c)
             p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
             self._proxies[link] = (body, a_local, b_local, radius)
@@ -247,8 +259,8 @@ class SimWorld:
         c = self._client
         bodies = []
         for radius, length in zip(person.radii, person.body.lengths):
-            shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=float(radius), height=float(length),
-                                           physicsClientId=c)
+            shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=float(radius),
+                                           height=float(length), physicsClientId=c)
             vertices, indices = capsule_mesh(float(radius), float(length))
             visual = p.createVisualShape(p.GEOM_MESH, vertices=vertices, indices=indices,
                                          rgbaColor=list(person.color), physicsClientId=c)
@@ -294,7 +306,8 @@ class SimWorld:
             self._step_count += 1
 
     def people_capsules(self) -> list:
-        """Every person's capsules (human.Capsules) at the current sim time (computed once per time)."""
+        """Every person's capsules (human.Capsules) at the current sim time (computed once per
+        time)."""
         t = self.sim_time
         cached_t, capsules = self._capsules_cache
         if cached_t != t:
@@ -312,15 +325,18 @@ class SimWorld:
         self._placed_at = t
 
     def _place_person(self, index: int, t: float) -> None:
-        capsules = self.people_capsules()[index] if t == self.sim_time else self.people[index].capsules_at(t)
+        capsules = self.people_capsules()[index] if t == self.sim_time \
+            else self.people[index].capsules_at(t)
         middle, quaternion = segment_poses(capsules.a, capsules.b)
         c = self._client
-        for body, position, orientation in zip(self._person_bodies[index], middle.tolist(), quaternion.tolist()):
+        for body, position, orientation in zip(self._person_bodies[index], middle.tolist(),
+                                               quaternion.tolist()):
             p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=c)
 
     # -- the arm ------------------------------------------------------------------------------
     def _check_q(self, q, name: str) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) else q.astype(np.float64)
+        q = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) \
+            else q.astype(np.float64)
         if q.shape != (7,):
             raise ValueError(f'{name} must have shape (7,), got {q.shape}')
         if not np.all(np.isfinite(q)):
@@ -353,7 +369,8 @@ class SimWorld:
         """
         q = self._check_q(q, 'joint positions')
         if np.any(q < self.lower_limits - 1e-9) or np.any(q > self.upper_limits + 1e-9):
-            raise ValueError(f'joint positions {q} outside the limits [{self.lower_limits}, {self.upper_limits}]')
+            raise ValueError(f'joint positions {q} outside the limits [{self.lower_limits}, '
+                             f'{self.upper_limits}]')
         for index, value in zip(self.joint_indices, q):
             p.resetJointState(self.arm, index, float(value), 0.0, physicsClientId=self._client)
         self._setpoint = q.tolist()           # servo state, Python floats (see _drive_servos)
@@ -376,7 +393,8 @@ class SimWorld:
 
     def _drive_servos(self) -> None:
         """Advance the setpoints one step toward the command and hand them to pybullet."""
-        # Per joint on Python floats: for 7 values that is faster than numpy, with the same arithmetic.
+        # Per joint on Python floats: for 7 values that is faster than numpy, with the same
+        # arithmetic.
         dt = self.dt
         accel = self.config.physics.max_joint_acceleration
         dv = accel * dt
@@ -385,16 +403,19 @@ class SimWorld:
         c = self._client
         targets, velocities = [], []
         for index, command, setpoint, previous, (vmax, lower, upper), effort, limit in zip(
-                self.joint_indices, self._command.tolist(), self._setpoint, self._setpoint_velocity,
+                self.joint_indices, self._command.tolist(), self._setpoint,
+                self._setpoint_velocity,
                 self._servo_limits, self._efforts_list, self._velocity_limits_list):
             error = command - setpoint
             if math.isinf(accel):
                 step = min(max(error, -vmax * dt), vmax * dt)
                 target, velocity = setpoint + step, step / dt
             else:
-                # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a |e|
+                # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a
+                # |e|
                 reachable = math.sqrt(2.0 * accel * abs(error))
-                wanted = (1.0 if error > 0.0 else -1.0 if error < 0.0 else 0.0) * min(vmax, reachable)
+                wanted = (1.0 if error > 0.0 else -1.0 if error < 0.0 else 0.0) * min(vmax,
+                                                                                      reachable)
                 velocity = min(max(wanted, previous - dv), previous + dv)
                 step = velocity * dt
                 if abs(error) <= max(abs(step), settle):    # arrive: stop exactly on the command
@@ -408,8 +429,8 @@ class SimWorld:
             # the servo overshoots the velocity limit by a few per cent when catching up
             p.setJointMotorControl2(self.arm, index, p.POSITION_CONTROL, targetPosition=target,
                                     targetVelocity=velocity, force=effort, maxVelocity=limit,
-                                    positionGain=physics.position_gain, velocityGain=physics.velocity_gain,
-                                    physicsClientId=c)
+                                    positionGain=physics.position_gain,
+                                    velocityGain=physics.velocity_gain, physicsClientId=c)
         self._setpoint, self._setpoint_velocity = targets, velocities
 
     @property
@@ -417,18 +438,21 @@ class SimWorld:
         return self._command.copy()
 
     def link_frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's child link."""
+        """World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's
+        child link."""
         states = p.getLinkStates(self.arm, self.joint_indices, computeForwardKinematics=True,
                                  physicsClientId=self._client)
         return [(np.array(s[4]), np.array(s[5])) for s in states]
 
     def arm_capsule_links(self) -> dict:
-        """{link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as capsules."""
+        """{link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as
+        capsules."""
         c = self._client
         result = {}
         if not self._proxies:
             return result
-        states = p.getLinkStates(self.arm, list(self._proxies), computeForwardKinematics=True, physicsClientId=c)
+        states = p.getLinkStates(self.arm, list(self._proxies), computeForwardKinematics=True,
+                                 physicsClientId=c)
         for (link, (_, a_local, b_local, radius)), state in zip(self._proxies.items(), states):
             position, orientation = state[:2]
             rotation = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
@@ -460,7 +484,8 @@ class SimWorld:
         half = finite_array(half_extents, 'box half_extents', (3,), copy=True)
         if np.any(half <= 0):
             raise ValueError(f'box half_extents must be > 0, got {half}')
-        body = _create_box(self._client, center, half, finite_array(rpy, 'box rpy', (3,), copy=True), color)
+        body = _create_box(self._client, center, half,
+                           finite_array(rpy, 'box rpy', (3,), copy=True), color)
         self.static_bodies.append(body)
         self._extra_boxes.append((center, half, np.asarray(rpy, dtype=np.float64), color))
         self._static_version += 1
@@ -507,7 +532,8 @@ class SimWorld:
             for private, public in zip(bodies, self.static_bodies):
                 mapping[private + 1] = public
             layer = (depth, mapping[ids + 1])
-            self._static_layers = {k: v for k, v in self._static_layers.items() if k[0] != id(camera)}
+            self._static_layers = {
+                k: v for k, v in self._static_layers.items() if k[0] != id(camera)}
             self._static_layers[key] = layer
         return layer
 
@@ -518,7 +544,8 @@ class SimWorld:
         cached = self._labelled_layers.get(id(camera))
         if cached is None or cached[0] is not depth or cached[1] is not luts:
             labels_lut, instances_lut = luts
-            cached = (depth, luts, (depth, ids, depth.astype(np.float32), labels_lut[ids + 1], instances_lut[ids + 1]))
+            cached = (depth, luts, (depth, ids, depth.astype(np.float32), labels_lut[ids + 1],
+                                    instances_lut[ids + 1]))
             self._labelled_layers[id(camera)] = cached
         return cached[2]
 
@@ -532,7 +559,8 @@ class SimWorld:
         self.place_people()
         boxes = [p.getAABB(self.arm, link, physicsClientId=c)
                  for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
-        boxes += [p.getAABB(body, -1, physicsClientId=c) for bodies in self._person_bodies for body in bodies]
+        boxes += [p.getAABB(body, -1, physicsClientId=c) for bodies in self._person_bodies
+                  for body in bodies]
         lo = np.array([b[0] for b in boxes], dtype=np.float64) - margin
         hi = np.array([b[1] for b in boxes], dtype=np.float64) + margin
         return lo, hi
@@ -551,13 +579,15 @@ class SimWorld:
         return self._render_layers(camera)[:2]
 
     def _render_layers(self, camera: DepthCamera):
-        """(depth, body ids, labels, person instances, float32 depth or None) now, see render_exact."""
+        """(depth, body ids, labels, person instances, float32 depth or None) now, see
+        render_exact."""
         c = self._client
         if camera.renderer == 'analytic' and camera.static_cache and self._arm_visuals is not None:
             # the primitives straight over a copy of the static layer: no full-image moving layer
             labels_lut, instances_lut = self._labels()
             return raycast.render_over_layer(camera, self._moving_primitives(camera),
-                                             self._labelled_static_layer(camera), labels_lut, instances_lut)
+                                             self._labelled_static_layer(camera), labels_lut,
+                                             instances_lut)
         if camera.renderer != 'analytic':
             self.place_people()
         if camera.renderer == 'analytic':
@@ -582,13 +612,15 @@ class SimWorld:
         return out
 
     def _tiny_pass(self, camera: DepthCamera, hidden, window) -> tuple[np.ndarray, np.ndarray]:
-        """TinyRenderer render inside `window` ('full', None or (u0, v0, w, h)) with bodies hidden."""
+        """TinyRenderer render inside `window` ('full', None or (u0, v0, w, h)) with bodies
+        hidden."""
         intrinsics = camera.intrinsics
         if window is None:
             return (np.full((intrinsics.height, intrinsics.width), np.inf),
                     np.full((intrinsics.height, intrinsics.width), -1, dtype=np.int32))
         c = self._client
-        colors = [[shape[7] for shape in p.getVisualShapeData(b, physicsClientId=c)] for b in hidden]
+        colors = [[shape[7] for shape in p.getVisualShapeData(b, physicsClientId=c)]
+                  for b in hidden]
         for body in hidden:
             p.changeVisualShape(body, -1, rgbaColor=[0.0, 0.0, 0.0, 0.0], physicsClientId=c)
         try:
@@ -603,7 +635,8 @@ class SimWorld:
         c = self._client
         rows = []
         for capsules, bodies in zip(self.people_capsules(), self._person_bodies):
-            rows.append(raycast.capsule_primitives(capsules.a, capsules.b, capsules.radius, bodies))
+            rows.append(
+                raycast.capsule_primitives(capsules.a, capsules.b, capsules.radius, bodies))
         if self._arm_visuals is not None:
             rows.append(raycast.arm_primitives(c, self.arm, self._arm_visuals))
         if not camera.static_cache:
@@ -622,7 +655,8 @@ class SimWorld:
                          for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
             window = camera.pixel_window(np.array([b[0] for b in arm_boxes]) - 0.05,
                                          np.array([b[1] for b in arm_boxes]) + 0.05)
-            hidden = list(self.static_bodies) + [b for bodies in self._person_bodies for b in bodies]
+            hidden = list(self.static_bodies) + [b for bodies in self._person_bodies
+                                                 for b in bodies]
             arm_depth, arm_ids = self._tiny_pass(camera, hidden, window)
             nearer = arm_depth < depth
             depth, ids = np.where(nearer, arm_depth, depth), np.where(nearer, arm_ids, ids)
@@ -636,9 +670,10 @@ class SimWorld:
         rng = np.random.default_rng([self.seed, int(index), self._step_count])
         depth_mm, depth_m = apply_sensor_model(depth, camera.noise, rng, camera.intrinsics.fx,
                                                camera.min_range, camera.max_range)
-        return DepthFrame(stamp=self.sim_time, camera=camera.name, depth_mm=depth_mm, depth_m=depth_m,
-                          true_depth=depth.astype(np.float32) if depth32 is None else depth32, labels=labels,
-                          body_ids=ids, instances=instances)
+        return DepthFrame(stamp=self.sim_time, camera=camera.name, depth_mm=depth_mm,
+                          depth_m=depth_m,
+                          true_depth=depth.astype(np.float32) if depth32 is None else depth32,
+                          labels=labels, body_ids=ids, instances=instances)
 
     # -- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
@@ -664,9 +699,10 @@ class SimWorld:
 
 
 def _create_box(client: int, center, half, rpy, color) -> int:
-    collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(map(float, half)), physicsClientId=client)
-    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(map(float, half)), rgbaColor=list(color),
-                                 physicsClientId=client)
+    collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(map(float, half)),
+                                       physicsClientId=client)
+    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(map(float, half)),
+                                 rgbaColor=list(color), physicsClientId=client)
     return p.createMultiBody(0.0, collision, visual, basePosition=list(map(float, center)),
                              baseOrientation=_rpy_quaternion(rpy), physicsClientId=client)
 
@@ -691,7 +727,8 @@ def build_static_scene(client: int, world) -> list[int]:
 
 
 def _link_capsule(shapes) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(a, b, radius) in the link's inertial frame if the collision shapes form exactly one capsule.
+    """(a, b, radius) in the link's inertial frame if the collision shapes form exactly one
+    capsule.
 
     Recognised: a single capsule; a single sphere (zero-length capsule); a cylinder with a sphere
     of the same radius centred on each end face. Anything else (meshes, boxes) returns None.

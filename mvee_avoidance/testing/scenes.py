@@ -90,7 +90,8 @@ def distance_to_capsules(points, capsules):
         a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
         axis = b - a
         length2 = axis @ axis
-        t = np.zeros(points.shape[0]) if length2 == 0 else np.clip((points - a) @ axis / length2, 0, 1)
+        t = np.zeros(points.shape[0]) if length2 == 0 \
+            else np.clip((points - a) @ axis / length2, 0, 1)
         d = np.linalg.norm(points - (a + t[:, None] * axis), axis=1) - radius
         best = np.minimum(best, d)
     return best

@@ -1,6 +1,7 @@
 """Print the optical-frame pose of a camera placed at a point and looking at another.
 
-    mvee_camera_pose --position X Y Z --look-at X Y Z [--up X Y Z] [--parent base_link] [--child FRAME]
+    mvee_camera_pose --position X Y Z --look-at X Y Z [--up X Y Z] [--parent base_link] [--child
+    FRAME]
     python -m mvee_avoidance.tools.camera_pose --position 1.6 1.2 1.1 --look-at 0.3 -0.3 0.2
 
 The optical frame is REP 103's (z forward along the line of sight, x right and y down in the
@@ -17,11 +18,14 @@ import sys
 
 import numpy as np
 
-from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, matrix_to_rpy
+from mvee_avoidance.core.geometry.transforms import (look_at_rotation, matrix_to_quaternion,
+                                                     matrix_to_rpy)
 
 
-def look_at_pose(position, look_at, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position (3,), quaternion (x, y, z, w) with w >= 0, roll pitch yaw (3,)) of the optical frame.
+def look_at_pose(position, look_at,
+                 up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(position (3,), quaternion (x, y, z, w) with w >= 0, roll pitch yaw (3,)) of the optical
+    frame.
 
     Raises
     ------
@@ -29,7 +33,8 @@ def look_at_pose(position, look_at, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.
         position and look_at coincide, or up is parallel to the line of sight.
     """
     rotation = look_at_rotation(position, look_at, up)
-    return np.asarray(position, dtype=np.float64), matrix_to_quaternion(rotation), matrix_to_rpy(rotation)
+    return np.asarray(position,
+                      dtype=np.float64), matrix_to_quaternion(rotation), matrix_to_rpy(rotation)
 
 
 def _number(value: float) -> str:
@@ -41,7 +46,8 @@ def _numbers(values) -> str:
     return ' '.join(_number(float(v)) for v in values)
 
 
-def pose_text(position, quaternion, rpy, parent: str = 'base_link', child: str = 'camera_depth_optical_frame') -> str:
+def pose_text(position, quaternion, rpy, parent: str = 'base_link',
+              child: str = 'camera_depth_optical_frame') -> str:
     """The lines main prints."""
     seven = list(position) + list(quaternion)
     six = list(position) + list(rpy)
@@ -51,9 +57,10 @@ def pose_text(position, quaternion, rpy, parent: str = 'base_link', child: str =
         f'x y z roll pitch yaw:  {_numbers(six)}',
         f'perception_node:       -p camera_pose:=[{",".join(_numbers(seven).split())}] '
         f'-p world_frame:={parent} -p camera_frame:={child}',
-        f'static transform:      ros2 run tf2_ros static_transform_publisher --x {p[0]} --y {p[1]} --z {p[2]} '
-        f'--qx {q[0]} --qy {q[1]} --qz {q[2]} --qw {q[3]} --frame-id {parent} --child-frame-id {child}',
-        f'  (or --roll {r[0]} --pitch {r[1]} --yaw {r[2]} instead of the quaternion)',
+        f'static transform:      ros2 run tf2_ros static_transform_publisher --x {p[0]} --y '
+        f'{p[1]} --z {p[2]} '
+        f'--qx {q[0]} --qy {q[1]} --qz {q[2]} --qw {q[3]} --frame-id {parent} --child-frame-id '
+        f'{child}', f'  (or --roll {r[0]} --pitch {r[1]} --yaw {r[2]} instead of the quaternion)',
     ])
 
 
@@ -64,7 +71,8 @@ def main(argv=None) -> int:
                         help='camera (optical frame origin) in the parent frame, m')
     parser.add_argument('--look-at', nargs=3, type=float, required=True, metavar=('X', 'Y', 'Z'),
                         help='the point the camera looks at, in the parent frame, m')
-    parser.add_argument('--up', nargs=3, type=float, default=(0.0, 0.0, 1.0), metavar=('X', 'Y', 'Z'),
+    parser.add_argument('--up', nargs=3, type=float, default=(0.0, 0.0, 1.0),
+                        metavar=('X', 'Y', 'Z'),
                         help='world direction up in the image (default 0 0 1)')
     parser.add_argument('--parent', default='base_link', help='parent frame (default base_link)')
     parser.add_argument('--child', default='camera_depth_optical_frame',

@@ -12,7 +12,8 @@ Reads the depth images, camera info and joint states of BAG in log-time order an
 to the core :class:`~mvee_avoidance.core.perception.PerceptionPipeline` the way perception_node
 does: the same checks (no camera info yet, size, encoding, out-of-order stamps), the same
 self-filter (the joint state nearest the image stamp among those logged before the image,
-:class:`~mvee_avoidance.core.perception.joint_history.JointHistory`, within ``joint_state_tolerance``) and
+:class:`~mvee_avoidance.core.perception.joint_history.JointHistory`, within
+``joint_state_tolerance``) and
 the same output (:func:`mvee_avoidance.ros.perception_output.frame_messages`). OUT is a new bag
 with ``/mvee/obstacles`` (MarkerArray) and ``/mvee/segment_distances`` (PointCloud2) per
 processed frame, logged at the image time; a summary says how many frames were read, processed
@@ -64,8 +65,8 @@ JOINT_TOPIC = 'joint_states'
 OBSTACLES_TOPIC = '/mvee/obstacles'
 DISTANCES_TOPIC = '/mvee/segment_distances'
 #: perception_node parameters that matter offline (the others, e.g. QoS, are ignored).
-NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path', 'world_frame',
-             'self_filter', 'background_file')
+NODE_KEYS = ('camera_pose', 'camera_position', 'camera_orientation', 'camera_frame', 'urdf_path',
+             'world_frame', 'self_filter', 'background_file')
 IGNORED_KEYS = ('use_sim_time', 'image_reliability', 'publish_debug_image')
 #: The message type each input topic must have.
 TOPIC_TYPES = {'image': 'sensor_msgs/msg/Image', 'info': 'sensor_msgs/msg/CameraInfo',
@@ -96,8 +97,8 @@ class OfflineSettings:
         if not self.self_filter:
             return 'no robot in view: self-filter off, no distances'
         if self.joint_positions is not None:
-            return (f'arm fixed at {np.round(self.joint_positions, 4).tolist()} rad (--joint-positions): '
-                    'self-filter and distances at that pose')
+            return (f'arm fixed at {np.round(self.joint_positions, 4).tolist()} rad '
+                    '(--joint-positions): self-filter and distances at that pose')
         return (f'arm pose from {joint_topic} (the state nearest each image stamp, within '
                 f'{self.perception.joint_state_tolerance:g} s)')
 
@@ -113,8 +114,8 @@ def check_joint_positions(model: ArmModel, values) -> np.ndarray:
     names = list(model.joint_names)
     q = np.asarray(values, dtype=np.float64).reshape(-1)
     if q.size != len(names):
-        raise ValueError(f'joint positions: {len(names)} values needed, one per joint of {model.name} '
-                         f'({" ".join(names)}), got {q.size}')
+        raise ValueError(f'joint positions: {len(names)} values needed, one per joint of '
+                         f'{model.name} ({" ".join(names)}), got {q.size}')
     if not np.isfinite(q).all():
         raise ValueError(f'joint positions must be finite, got {q.tolist()}')
     lower, upper = model.joint_limits.lower, model.joint_limits.upper
@@ -130,7 +131,8 @@ def simulator_camera_pose(sim_config_path=None) -> tuple[list, list]:
     """(position [x, y, z] m, quaternion [x, y, z, w]) that mvee_bringup gives perception_node."""
     from mvee_avoidance.bringup import system_parameters
     perception = next(n for n in system_parameters(sim_config_path) if n.name == 'perception_node')
-    return list(perception.parameters['camera_position']), list(perception.parameters['camera_orientation'])
+    return list(perception.parameters['camera_position']), list(
+        perception.parameters['camera_orientation'])
 
 
 def _read_params_file(path) -> tuple[PerceptionParameters, dict]:
@@ -143,14 +145,15 @@ def _read_params_file(path) -> tuple[PerceptionParameters, dict]:
         raise ValueError(f'{path}: expected a mapping')
     known = {spec.name for spec in parameter_schema()} | set(NODE_KEYS) | set(IGNORED_KEYS)
     values = None
-    if isinstance(document.get('perception_node'), dict):       # a ROS 2 file, perhaps of several nodes
+    if isinstance(document.get('perception_node'), dict):  # a ROS 2 file, perhaps of several nodes
         values = document['perception_node'].get('ros__parameters') or {}
     elif len(document) == 1 and isinstance(next(iter(document.values())), dict) \
             and 'ros__parameters' in next(iter(document.values())):
         values = next(iter(document.values()))['ros__parameters'] or {}
     elif set(document) <= known:                                 # plain name: value pairs
         values = document
-    if values is None:   # a schema like config/perception.yaml (from_yaml names what is wrong otherwise)
+    # a schema like config/perception.yaml (from_yaml names what is wrong otherwise)
+    if values is None:
         return PerceptionParameters.from_yaml(path), {}
     if not isinstance(values, dict):
         raise ValueError(f'{path}: expected name: value pairs')
@@ -190,10 +193,12 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
     perception, node = (PerceptionParameters.defaults(), {}) if params_path is None \
         else _read_params_file(params_path)
     default_position, default_orientation = simulator_camera_pose(sim_config_path)
-    if node.get('camera_pose'):       # perception_node's camera_pose replaces position and orientation
+    if node.get('camera_pose'):  # perception_node's camera_pose replaces position and orientation
         pose_position, pose_orientation = pose_from_values(node['camera_pose'])
-        node['camera_position'], node['camera_orientation'] = pose_position.tolist(), pose_orientation.tolist()
-    position = camera_position if camera_position is not None else node.get('camera_position', default_position)
+        node['camera_position'] = pose_position.tolist()
+        node['camera_orientation'] = pose_orientation.tolist()
+    position = camera_position if camera_position is not None \
+        else node.get('camera_position', default_position)
     orientation = camera_orientation if camera_orientation is not None \
         else node.get('camera_orientation', default_orientation)
     position = np.asarray(position, dtype=np.float64)
@@ -202,7 +207,8 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
         raise ValueError(f'camera position needs 3 values and orientation 4 (x y z w), got '
                          f'{position.size} and {orientation.size}')
     if not (np.isfinite(position).all() and np.isfinite(orientation).all()):
-        raise ValueError(f'camera pose must be finite, got position {position.tolist()} and orientation '
+        raise ValueError(f'camera pose must be finite, got position {position.tolist()} and '
+                         'orientation '
                          f'{orientation.tolist()}')
     extrinsics = CameraExtrinsics.from_pose(position, orientation)
     urdf = urdf_path or node.get('urdf_path') or default_urdf_path()
@@ -213,13 +219,14 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
         try:
             background = BackgroundModel.load(node['background_file'])
         except (OSError, ValueError) as error:
-            raise ValueError(f"background_file {node['background_file']!r} not usable: {error}") from None
+            raise ValueError(
+                f"background_file {node['background_file']!r} not usable: {error}") from None
     model = ArmModel.from_urdf(urdf)
     robot = bool(node.get('self_filter', True) if self_filter is None else self_filter)
     if joint_positions is not None:
         if not robot:
-            raise ValueError('a fixed arm pose (--joint-positions) and no robot in view (--no-robot, '
-                             'or self_filter: false) exclude each other')
+            raise ValueError('a fixed arm pose (--joint-positions) and no robot in view '
+                             '(--no-robot, or self_filter: false) exclude each other')
         joint_positions = check_joint_positions(model, joint_positions)
     return OfflineSettings(
         perception=perception, extrinsics=extrinsics, camera_position=tuple(position.tolist()),
@@ -244,7 +251,8 @@ class OfflinePerception:
         self.joint_names = list(settings.model.joint_names)
         self.history = JointHistory(settings.perception.joint_history_size, len(self.joint_names))
         self.fixed_skeleton = (settings.model.skeleton(settings.joint_positions)
-                               if settings.joint_positions is not None and settings.self_filter else None)
+                               if settings.joint_positions is not None
+                               and settings.self_filter else None)
         self.intrinsics = None
         self.pipeline = None
         self.last_stamp = None
@@ -287,12 +295,14 @@ class OfflinePerception:
             return None
         stamp = conversions.stamp_to_seconds(msg.header.stamp)
         if self.last_stamp is not None and stamp <= self.last_stamp:
-            self._problem('image_order', f'depth image dropped: stamp {stamp:.4f} s is not after the last '
+            self._problem('image_order',
+                          f'depth image dropped: stamp {stamp:.4f} s is not after the last '
                           f'processed {self.last_stamp:.4f} s')
             return None
         s = self.settings
         try:
-            depth = depth_from_image(msg, self.intrinsics, s.perception.min_depth, s.perception.max_depth)
+            depth = depth_from_image(msg, self.intrinsics, s.perception.min_depth,
+                                     s.perception.max_depth)
         except ValueError as error:
             self._problem('image', f'depth image dropped: {error}', cause=str(error))
             return None
@@ -301,12 +311,14 @@ class OfflinePerception:
             try:
                 _, q = self.history.nearest(stamp, s.perception.joint_state_tolerance)
             except ValueError as error:
-                self._problem('self_filter', f'depth image dropped: no joint state for the self-filter near '
+                self._problem('self_filter',
+                              f'depth image dropped: no joint state for the self-filter near '
                               f'its stamp ({error})')
                 return None
             skeleton = s.model.skeleton(q)
         if self.pipeline is None:
-            self.pipeline = PerceptionPipeline(self.intrinsics, s.extrinsics, s.perception, s.background,
+            self.pipeline = PerceptionPipeline(self.intrinsics, s.extrinsics, s.perception,
+                                               s.background,
                                                arm=s.model if s.self_filter else None)
         try:
             result = self.pipeline.process(depth, stamp, skeleton)
@@ -380,31 +392,38 @@ class ProcessSummary:
         """The summary as printed."""
         out = [self.arm] if self.arm else []
         out.append(f'{self.frames_read} depth frames read, {self.frames_processed} processed '
-                   f'({self.frames_learning} learning the background), {self.frames_skipped} skipped')
-        for reasons, kind in ((FRAME_REASONS, 'frames skipped'), (INPUT_REASONS, 'messages ignored')):
+                   f'({self.frames_learning} learning the background), {self.frames_skipped} '
+                   'skipped')
+        for reasons, kind in ((FRAME_REASONS, 'frames skipped'),
+                              (INPUT_REASONS, 'messages ignored')):
             for key in (k for k in reasons if k in self.skipped):
-                out.append(f'  {key} x{self.skipped[key]} ({kind}: {reasons[key]}): {self.problems[key]}')
+                out.append(f'  {key} x{self.skipped[key]} ({kind}: {reasons[key]}): '
+                           f'{self.problems[key]}')
                 causes = self.causes.get(key, {})
                 if len(causes) > 1:
-                    out += [f'    {count} x {cause}' for cause, count in sorted(causes.items(), key=lambda c: -c[1])]
+                    out += [f'    {count} x {cause}'
+                            for cause, count in sorted(causes.items(), key=lambda c: -c[1])]
         if self.joint_states_unused:
             why = 'no robot in view' if not self.robot else 'the arm pose is fixed'
             out.append(f'  {self.joint_states_unused} joint states in the bag not used ({why})')
         if self.obstacles_per_frame:
             obstacles = np.asarray(self.obstacles_per_frame)
             primitives = np.asarray(self.primitives_per_frame)
-            out.append(f'obstacles per frame: min {obstacles.min()}, median {np.median(obstacles):g}, '
-                       f'max {obstacles.max()} ({int(np.count_nonzero(obstacles))} of {obstacles.size} frames '
+            out.append(f'obstacles per frame: min {obstacles.min()}, median '
+                       f'{np.median(obstacles):g}, '
+                       f'max {obstacles.max()} ({int(np.count_nonzero(obstacles))} of '
+                       f'{obstacles.size} frames '
                        f'after the background with obstacles); primitives per frame: median '
                        f'{np.median(primitives):g}, max {primitives.max()}')
         if not self.robot:
             out.append('distances: none (no robot in view)')
         elif math.isfinite(self.min_clearance):
-            out.append(f'minimum clearance {self.min_clearance:.3f} m (segment {self.min_clearance_segment} '
-                       f'at t = {self.min_clearance_stamp:.3f} s)')
+            out.append(f'minimum clearance {self.min_clearance:.3f} m (segment '
+                       f'{self.min_clearance_segment} at t = {self.min_clearance_stamp:.3f} s)')
         else:
             out.append('minimum clearance: none measured (no obstacle seen)')
-        out.append('wrote ' + ', '.join(f'{count} {topic}' for topic, count in self.written.items()))
+        out.append('wrote '
+                   + ', '.join(f'{count} {topic}' for topic, count in self.written.items()))
         return out
 
 
@@ -445,13 +464,16 @@ def _input_topics(bag, contents: dict, topics: dict) -> dict:
         names[kind] = _find(contents, topic)
         expected = TOPIC_TYPES[kind]
         of_type = sorted(t for t, (type_name, _) in contents.items() if type_name == expected)
-        option = {'image': '--image-topic', 'info': '--info-topic', 'joints': '--joint-topic'}[kind]
+        option = {'image': '--image-topic', 'info': '--info-topic',
+                  'joints': '--joint-topic'}[kind]
         if names[kind] is None and kind == 'image':
-            raise ValueError(f'bag {bag} has no {topic} topic (its {expected} topics: {of_type or "none"}; '
-                             f'{option} names another)')
+            raise ValueError(f'bag {bag} has no {topic} topic (its {expected} topics: '
+                             f'{of_type or "none"}; {option} names another)')
         if names[kind] is not None and contents[names[kind]][0] != expected:
-            raise ValueError(f'bag topic {names[kind]} is {contents[names[kind]][0]}, not {expected} '
-                             f'(its {expected} topics: {of_type or "none"}; {option} names another)')
+            raise ValueError(f'bag topic {names[kind]} is {contents[names[kind]][0]}, not '
+                             f'{expected} '
+                             f'(its {expected} topics: {of_type or "none"}; {option} names '
+                             'another)')
     return names
 
 
@@ -476,20 +498,25 @@ def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: 
     """
     settings = settings if settings is not None else load_settings()
     contents = bag_contents(bag)
-    names = _input_topics(bag, contents, {'image': image_topic, 'info': info_topic, 'joints': joint_topic})
+    names = _input_topics(bag, contents,
+                          {'image': image_topic, 'info': info_topic, 'joints': joint_topic})
     if Path(out).exists():
         raise ValueError(f'output bag {out} already exists; choose a new folder')
     offline = OfflinePerception(settings)
-    summary = ProcessSummary(arm=settings.arm_text(names['joints'] or joint_topic), robot=settings.self_filter)
+    summary = ProcessSummary(arm=settings.arm_text(names['joints'] or joint_topic),
+                             robot=settings.self_filter)
     if names['info'] is None:
-        offline.problems['no_camera_info'] = f'the bag has no {info_topic}: no frame can be processed'
+        offline.problems['no_camera_info'] = (f'the bag has no {info_topic}: no frame can be '
+                                              'processed')
     pose_from_bag = settings.self_filter and settings.joint_positions is None
     if names['joints'] is not None and not pose_from_bag:
         summary.joint_states_unused = contents[names['joints']][1]
         names['joints'] = None
     elif names['joints'] is None and pose_from_bag:
-        offline.problems['self_filter'] = (f'the bag has no {joint_topic}: the self-filter needs the arm pose '
-                                           '(--joint-positions gives a fixed one, --no-robot processes without)')
+        offline.problems['self_filter'] = (f'the bag has no {joint_topic}: the self-filter needs '
+                                           'the arm pose '
+                                           '(--joint-positions gives a fixed one, --no-robot '
+                                           'processes without)')
     written = Counter()
     read = 0
     with BagWriter(out) as writer:
@@ -500,7 +527,8 @@ def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: 
             except StopIteration:
                 break
             except Exception as error:   # rosbags and the deserialiser raise their own kinds
-                raise ValueError(f'bag {bag}: reading failed after {read} messages ({type(error).__name__}: '
+                raise ValueError(f'bag {bag}: reading failed after {read} messages '
+                                 f'({type(error).__name__}: '
                                  f'{error}); {out} holds what was processed before') from None
             read += 1
             if message.topic == names['info']:
@@ -567,37 +595,53 @@ def _finite(text: str) -> float:
 def parse_args(args=None):
     parser = _Parser(
         prog='mvee_process_bag', description=__doc__.splitlines()[0],
-        epilog=f'reads (bag): --image-topic (sensor_msgs/Image), --info-topic (sensor_msgs/CameraInfo), '
-               f'--joint-topic (sensor_msgs/JointState, not read with --joint-positions or --no-robot); '
-               f'writes (new bag): {OBSTACLES_TOPIC} (visualization_msgs/MarkerArray), {DISTANCES_TOPIC} '
-               '(sensor_msgs/PointCloud2, not with --no-robot). No DDS. The summary counts the frames read, '
-               'processed (and learning the background) and skipped, with the reason of each skip. '
-               'Exit code 0 when processed, 2 on bad arguments or an unreadable bag. The perception '
-               'parameters, their defaults, units and ranges: perception_node --help.')
-    parser.add_argument('bag', help='input rosbag2 folder (depth images, camera info, joint states)')
+        epilog='reads (bag): --image-topic (sensor_msgs/Image), --info-topic '
+               '(sensor_msgs/CameraInfo), '
+               '--joint-topic (sensor_msgs/JointState, not read with --joint-positions or '
+               '--no-robot); '
+               f'writes (new bag): {OBSTACLES_TOPIC} (visualization_msgs/MarkerArray), '
+               f'{DISTANCES_TOPIC} '
+               '(sensor_msgs/PointCloud2, not with --no-robot). No DDS. The summary counts the '
+               'frames read, '
+               'processed (and learning the background) and skipped, with the reason of each '
+               'skip. Exit code 0 when processed, 2 on bad arguments or an unreadable bag. The '
+               'perception parameters, their defaults, units and ranges: perception_node --help.')
+    parser.add_argument('bag',
+                        help='input rosbag2 folder (depth images, camera info, joint states)')
     parser.add_argument('out', help='output bag folder to create')
     camera = parser.add_mutually_exclusive_group()
     camera.add_argument('--camera-pose', nargs='+', type=_finite, metavar='V',
-                        help='camera optical frame pose in the world, as perception_node\'s camera_pose: '
-                             'x y z qx qy qz qw (static_transform_publisher order) or x y z roll pitch yaw '
-                             '(m, rad; mvee_camera_pose prints it for a camera looking at a point)')
+                        help='camera optical frame pose in the world, as perception_node\'s '
+                             'camera_pose: '
+                             'x y z qx qy qz qw (static_transform_publisher order) or x y z roll '
+                             'pitch yaw (m, rad; mvee_camera_pose prints it for a camera looking '
+                             'at a point)')
     camera.add_argument('--camera-position', nargs=3, type=_finite, metavar=('X', 'Y', 'Z'),
-                        help='camera optical frame position in the world, m (default: the simulator camera)')
-    parser.add_argument('--camera-orientation', nargs=4, type=_finite, metavar=('X', 'Y', 'Z', 'W'),
-                        help='camera optical frame orientation quaternion (default: the simulator camera)')
-    parser.add_argument('--params', help='perception parameters YAML (default: config/perception.yaml)')
-    parser.add_argument('--urdf', help='arm URDF for the self-filter and the distances (default: the package arm)')
+                        help='camera optical frame position in the world, m (default: the '
+                             'simulator camera)')
+    parser.add_argument('--camera-orientation', nargs=4, type=_finite,
+                        metavar=('X', 'Y', 'Z', 'W'),
+                        help='camera optical frame orientation quaternion (default: the simulator '
+                             'camera)')
+    parser.add_argument('--params',
+                        help='perception parameters YAML (default: config/perception.yaml)')
+    parser.add_argument('--urdf', help='arm URDF for the self-filter and the distances (default: '
+                                       'the package arm)')
     arm = parser.add_mutually_exclusive_group()
     arm.add_argument('--joint-positions', nargs='+', type=_finite, metavar='Q',
-                     help='a fixed arm pose, one value per joint in URDF chain order (arm_info prints it), rad: '
-                          'the self-filter and the distances use it, the bag needs no joint states')
+                     help='a fixed arm pose, one value per joint in URDF chain order (arm_info '
+                          'prints it), rad: the self-filter and the distances use it, the bag '
+                          'needs no joint states')
     arm.add_argument('--no-robot', action='store_true',
                      help='no robot in view: self-filter off, no distances, joint states not read')
     arm.add_argument('--no-self-filter', action='store_true', help='the same as --no-robot')
     parser.add_argument('--sim-config', help='simulation YAML whose camera gives the default pose')
-    parser.add_argument('--image-topic', default=IMAGE_TOPIC, help='depth images in the bag (default %(default)s)')
-    parser.add_argument('--info-topic', default=INFO_TOPIC, help='camera info in the bag (default %(default)s)')
-    parser.add_argument('--joint-topic', default=JOINT_TOPIC, help='joint states in the bag (default %(default)s)')
+    parser.add_argument('--image-topic', default=IMAGE_TOPIC,
+                        help='depth images in the bag (default %(default)s)')
+    parser.add_argument('--info-topic', default=INFO_TOPIC,
+                        help='camera info in the bag (default %(default)s)')
+    parser.add_argument('--joint-topic', default=JOINT_TOPIC,
+                        help='joint states in the bag (default %(default)s)')
     return parser.parse_args(args)
 
 
@@ -606,7 +650,8 @@ def main(args=None) -> int:
     no_robot = options.no_robot or options.no_self_filter
     if options.camera_pose is not None:
         if options.camera_orientation is not None:
-            print('mvee_process_bag: --camera-pose replaces --camera-position and --camera-orientation; '
+            print('mvee_process_bag: --camera-pose replaces --camera-position and '
+                  '--camera-orientation; '
                   'give one or the other', file=sys.stderr)
             return 2
         try:
@@ -614,18 +659,21 @@ def main(args=None) -> int:
         except ValueError as error:
             print(f'mvee_process_bag: --camera-pose: {error}', file=sys.stderr)
             return 2
-        options.camera_position, options.camera_orientation = position.tolist(), orientation.tolist()
+        options.camera_position = position.tolist()
+        options.camera_orientation = orientation.tolist()
     try:
-        settings = load_settings(options.params, options.camera_position, options.camera_orientation,
+        settings = load_settings(options.params, options.camera_position,
+                                 options.camera_orientation,
                                  options.urdf, False if no_robot else None, options.sim_config,
                                  options.joint_positions)
-        summary = process_bag(options.bag, options.out, settings, options.image_topic, options.info_topic,
-                              options.joint_topic)
+        summary = process_bag(options.bag, options.out, settings, options.image_topic,
+                              options.info_topic, options.joint_topic)
     except (ValueError, OSError) as error:
         print(f'mvee_process_bag: {error}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f'mvee_process_bag: interrupted; {options.out} holds what was processed before', file=sys.stderr)
+        print(f'mvee_process_bag: interrupted; {options.out} holds what was processed before',
+              file=sys.stderr)
         return 130
     print(f'mvee_process_bag: {options.bag} -> {options.out}')
     for line in summary.lines():

@@ -92,7 +92,7 @@ class Recorder(Node):
         self._bag = BagWriter(self.bag_path)
         self.counts = {}                 # fully qualified topic -> messages written
         self.subscriptions_by_topic = {}
-        self._waiting = {}               # fully qualified name -> name as given, type not known yet
+        self._waiting = {}  # fully qualified name -> name as given, type not known yet
         for topic in topics:
             name = self.resolve_topic_name(topic)
             self.counts[name] = 0
@@ -115,13 +115,15 @@ class Recorder(Node):
         if msg_class is CameraInfo:
             return SENSOR_QOS
         publishers = self.get_publishers_info_by_topic(name)
-        if publishers and all(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in publishers):
+        if publishers and all(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                              for p in publishers):
             return RECORD_BEST_EFFORT_QOS
         return RECORD_STATE_QOS
 
     def _subscribe(self, name: str, msg_class) -> None:
         self.subscriptions_by_topic[name] = self.create_subscription(
-            msg_class, name, lambda msg, topic=name: self._write(topic, msg), self._qos(name, msg_class))
+            msg_class, name, lambda msg, topic=name: self._write(topic, msg),
+            self._qos(name, msg_class))
 
     def _discover(self) -> None:
         if not self._waiting:
@@ -132,7 +134,8 @@ class Recorder(Node):
                 continue
             type_names = types[name]
             if len(type_names) > 1:
-                self.get_logger().warning(f'{name} has several types {type_names}; recording {type_names[0]}')
+                self.get_logger().warning(f'{name} has several types {type_names}; recording '
+                                          f'{type_names[0]}')
             try:
                 msg_class = message_class(type_names[0])
             except ValueError as error:
@@ -169,19 +172,22 @@ class Recorder(Node):
 
 def parse_args(args=None):
     parser = argparse.ArgumentParser(
-        prog='mvee_record', description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog='mvee_record', description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog='topics (in): each of --topics, with its type as discovered; QoS: images\n'
-               f'  {qos_text(SENSOR_QOS)} ({qos_text(RELIABLE_IMAGE_QOS)} with --reliable-images), others\n'
-               f'  {qos_text(RECORD_STATE_QOS)} ({qos_text(RECORD_BEST_EFFORT_QOS)} when every publisher is '
-               'best effort)')
-    parser.add_argument('-o', '--output', help='bag folder to create (default: rosbag2_<date-time>)')
+               f'  {qos_text(SENSOR_QOS)} ({qos_text(RELIABLE_IMAGE_QOS)} with '
+               '--reliable-images), others\n'
+               f'  {qos_text(RECORD_STATE_QOS)} ({qos_text(RECORD_BEST_EFFORT_QOS)} when every '
+               'publisher is best effort)')
+    parser.add_argument('-o', '--output',
+                        help='bag folder to create (default: rosbag2_<date-time>)')
     parser.add_argument('--topics', nargs='+', default=list(DEFAULT_TOPICS), metavar='TOPIC',
                         help='topics to record (default: %(default)s)')
     parser.add_argument('--duration', type=float, default=0.0,
                         help='stop after this many seconds (wall clock); 0 = until Ctrl-C')
     parser.add_argument('--reliable-images', action='store_true',
-                        help='subscribe images reliably (loses nothing from a reliable publisher such as '
-                             'sim_node; does not match a best-effort camera)')
+                        help='subscribe images reliably (loses nothing from a reliable publisher '
+                             'such as sim_node; does not match a best-effort camera)')
     return parser.parse_args(args)
 
 
@@ -195,8 +201,10 @@ def main(args=None) -> int:
     node = None
     tty = sys.stdout.isatty()
     try:
-        node = Recorder(options.output or default_bag_name(), options.topics, options.reliable_images)
-        print(f'mvee_record: recording {", ".join(node.counts)} to {node.bag_path}; Ctrl-C stops', flush=True)
+        node = Recorder(options.output or default_bag_name(), options.topics,
+                        options.reliable_images)
+        print(f'mvee_record: recording {", ".join(node.counts)} to {node.bag_path}; Ctrl-C stops',
+              flush=True)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         start = last_line = time.monotonic()
@@ -207,7 +215,8 @@ def main(args=None) -> int:
                 break
             if now - last_line >= (0.5 if tty else 5.0):
                 last_line = now
-                print(('\r' if tty else '') + node.count_line(), end='' if tty else '\n', flush=True)
+                print(('\r' if tty else '') + node.count_line(), end='' if tty else '\n',
+                      flush=True)
     except ValueError as error:
         print(f'mvee_record: {error}', file=sys.stderr)
         return 2
@@ -216,7 +225,8 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             node.close()
-            print(('\n' if tty else '') + f'mvee_record: wrote {node.bag_path}: {node.count_line()}', flush=True)
+            print(('\n' if tty else '')
+                  + f'mvee_record: wrote {node.bag_path}: {node.count_line()}', flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -63,8 +63,8 @@ from mvee_avoidance.nodes.interface import qos_text
 
 #: STATE_QOS (reliable, volatile) with a deeper history: a reliable writer can only resend
 #: what it still holds, and joint states come at up to 1000 Hz when replayed fast.
-REPLAY_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=STATE_QOS.reliability,
-                              durability=STATE_QOS.durability)
+REPLAY_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                              reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
 #: The output the player waits for by default: perception_node's compact obstacles (cheap to read).
 DEFAULT_OUTPUT_TOPIC = 'mvee/obstacle_primitives'
 #: Types of the outputs perception_node publishes, so they are subscribed before it runs.
@@ -73,7 +73,8 @@ KNOWN_OUTPUT_TYPES = {'mvee/obstacle_primitives': 'sensor_msgs/msg/PointCloud2',
                       'mvee/obstacles': 'visualization_msgs/msg/MarkerArray'}
 #: Output subscription: best effort matches reliable and best-effort publishers alike (a lost
 #: output costs one timeout, never a frame).
-OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+OUTPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.BEST_EFFORT)
 #: After this many output timeouts in a row the player stops waiting (until an output comes).
 MAX_CONSECUTIVE_TIMEOUTS = 3
 #: Seconds a rate-0 publisher waits for its acknowledgements before going on.
@@ -89,7 +90,8 @@ def _stamp_ns(msg):
         return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
     markers = getattr(msg, 'markers', None)
     if markers:
-        return max(int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec) for m in markers)
+        return max(int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+                   for m in markers)
     return None
 
 
@@ -149,7 +151,8 @@ def select_topics(contents: dict, topics=None, publish_clock: bool = False) -> d
         try:
             classes[topic] = message_class(type_name)
         except ValueError as error:
-            raise ValueError(f'cannot replay {topic}: {error}; leave it out with --topics') from None
+            raise ValueError(
+                f'cannot replay {topic}: {error}; leave it out with --topics') from None
     if not classes or not any(contents[t][1] for t in classes):
         raise ValueError(f'nothing to replay: no messages on {sorted(classes) or "any topic"}')
     return classes
@@ -207,8 +210,8 @@ class BagPlayer(Node):
     def __init__(self, bag_path, rate: float = 1.0, topics=None, publish_clock: bool = False,
                  loop: bool = False, clock_rate: float = 100.0, wait_for_subscribers: int = 0,
                  keep_log: bool = False, output_topic: str | None = DEFAULT_OUTPUT_TOPIC,
-                 output_timeout: float = 2.0, wait_timeout: float = math.inf, start_delay: float = 0.0,
-                 *, node_name: str = 'mvee_replay', **kwargs):
+                 output_timeout: float = 2.0, wait_timeout: float = math.inf,
+                 start_delay: float = 0.0, *, node_name: str = 'mvee_replay', **kwargs):
         rate = float(rate)
         if not math.isfinite(rate) or rate < 0:
             raise ValueError(f'rate must be finite and >= 0, got {rate}')
@@ -230,9 +233,11 @@ class BagPlayer(Node):
         self.topics = list(classes)
         self.total = sum(self.contents[t][1] for t in self.topics)
         self.image_topics = [t for t, cls in classes.items() if cls is Image]
-        self.pubs = {topic: self.create_publisher(cls, topic, IMAGE_QOS if cls is Image else REPLAY_STATE_QOS)
+        self.pubs = {topic: self.create_publisher(cls, topic,
+                                                  IMAGE_QOS if cls is Image else REPLAY_STATE_QOS)
                      for topic, cls in classes.items()}
-        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self.publish_clock else None
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self.publish_clock \
+            else None
         self.log = [] if keep_log else None
         self.done = False
         self.published = 0
@@ -256,7 +261,7 @@ class BagPlayer(Node):
         self.output_timeout = float(output_timeout)
         self._output_sub = None
         self._output_stamp_ns = None  # newest output stamp seen
-        self._awaiting = None         # (image stamp ns, steady seconds published) of the last image
+        self._awaiting = None  # (image stamp ns, steady seconds published) of the last image
         self._hold_since = None
         self._consecutive_timeouts = 0
         self._waiting_enabled = True
@@ -272,7 +277,8 @@ class BagPlayer(Node):
 
     # ------------------------------------------------------------------ flow control
     def _subscribe_output(self, msg_class) -> None:
-        self._output_sub = self.create_subscription(msg_class, self.output_topic, self._on_output, OUTPUT_QOS)
+        self._output_sub = self.create_subscription(msg_class, self.output_topic, self._on_output,
+                                                    OUTPUT_QOS)
 
     def _find_output_type(self, now: float) -> None:
         """Subscribe the output topic as soon as the graph shows its type (unknown topics)."""
@@ -322,12 +328,14 @@ class BagPlayer(Node):
                 self._waiting_enabled = False
                 self.get_logger().warning(
                     f'no {self.output_topic} for the last {self._consecutive_timeouts} images '
-                    f'({self.output_timeout:g} s each): publishing without waiting until it answers again')
+                    f'({self.output_timeout:g} s each): publishing without waiting until it '
+                    'answers again')
             return False
         return True
 
     def _acks_pending(self, topic: str, now: float) -> bool:
-        """At rate 0: True while the publisher's unacknowledged messages would overflow its history."""
+        """At rate 0: True while the publisher's unacknowledged messages would overflow its
+        history."""
         if self.rate != 0 or self._unacked[topic] < self.pubs[topic].qos_profile.depth - 1:
             return False
         if self.pubs[topic].wait_for_all_acked(Duration(seconds=0)):
@@ -359,9 +367,10 @@ class BagPlayer(Node):
                 return True
         if now - self._created >= self._wait_timeout:
             missing = sorted(t for t, c in counts.items() if c < self._wait_for)
-            self.get_logger().warning(f'starting after {self._wait_timeout:g} s although {", ".join(missing)} '
-                                      f'{"has" if len(missing) == 1 else "have"} fewer than {self._wait_for} '
-                                      f'subscriber(s)')
+            self.get_logger().warning(f'starting after {self._wait_timeout:g} s although '
+                                      f'{", ".join(missing)} '
+                                      f'{"has" if len(missing) == 1 else "have"} fewer than '
+                                      f'{self._wait_for} subscriber(s)')
             return True
         return False
 
@@ -410,7 +419,8 @@ class BagPlayer(Node):
             now = time.monotonic()
             if self._first_ns is None:
                 self._first_ns, self._pass_start = message.timestamp_ns, now
-            if self.rate > 0 and (message.timestamp_ns - self._first_ns) * 1e-9 / self.rate > now - self._pass_start:
+            if self.rate > 0 and (message.timestamp_ns
+                                  - self._first_ns) * 1e-9 / self.rate > now - self._pass_start:
                 break                  # not due yet
             is_image = message.topic in self.image_topics
             if (is_image and self._output_pending(now)) or self._acks_pending(message.topic, now):
@@ -440,7 +450,8 @@ class BagPlayer(Node):
         self._interpolated_clock()
 
     def _interpolated_clock(self) -> None:
-        if (self._clock_pub is None or self.rate == 0 or self._first_ns is None or self._pending is None
+        if (self._clock_pub is None or self.rate == 0 or self._first_ns is None
+            or self._pending is None
                 or self._hold_since is not None):
             return
         bag_now = self._first_ns + int((time.monotonic() - self._pass_start) * self.rate * 1e9)
@@ -454,8 +465,10 @@ class BagPlayer(Node):
             return ''
         if self.output_topic is None:
             return f'{self.images_published} images, not waiting for any output'
-        return (f'{self.images_published} images, {self.outputs_received} outputs on {self.output_topic}; '
-                f'held {self.holds} images for {self.held_seconds:.1f} s in all waiting for the previous '
+        return (f'{self.images_published} images, {self.outputs_received} outputs on '
+                f'{self.output_topic}; '
+                f'held {self.holds} images for {self.held_seconds:.1f} s in all waiting for the '
+                'previous '
                 f"image's output, {self.output_timeouts} timeouts")
 
     def wait_for_acks(self, timeout_s: float = 2.0) -> bool:
@@ -474,33 +487,41 @@ class BagPlayer(Node):
 
 def parse_args(args=None):
     parser = argparse.ArgumentParser(
-        prog='mvee_replay', description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog='topics (out): every topic of the bag (or --topics) with its recorded type; QoS: images\n'
-               f'  {qos_text(IMAGE_QOS)}, others {qos_text(REPLAY_STATE_QOS)}; /clock with --clock.\n'
-               'topics (in): --output-topic (sensor_msgs/PointCloud2, default mvee/obstacle_primitives), '
-               'only its stamp')
+        prog='mvee_replay', description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog='topics (out): every topic of the bag (or --topics) with its recorded type; QoS: '
+               'images\n'
+               f'  {qos_text(IMAGE_QOS)}, others {qos_text(REPLAY_STATE_QOS)}; /clock with '
+               '--clock.\ntopics (in): --output-topic (sensor_msgs/PointCloud2, default '
+               'mvee/obstacle_primitives), only its stamp')
     parser.add_argument('bag', help='rosbag2 folder (mcap or sqlite3)')
     parser.add_argument('--rate', type=float, default=1.0,
-                        help='speed factor: 1 = as recorded, 2 = twice as fast, 0 = as fast as possible')
-    parser.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics (default: all)')
+                        help='speed factor: 1 = as recorded, 2 = twice as fast, 0 = as fast as '
+                             'possible')
+    parser.add_argument('--topics', nargs='+', metavar='TOPIC',
+                        help='only these topics (default: all)')
     parser.add_argument('--clock', action='store_true', help='publish /clock from the bag time')
-    parser.add_argument('--clock-rate', type=float, default=100.0, help='Hz of /clock between messages')
+    parser.add_argument('--clock-rate', type=float, default=100.0,
+                        help='Hz of /clock between messages')
     parser.add_argument('--loop', action='store_true', help='start again at the end')
     parser.add_argument('--wait-for-subscribers', type=int, default=1, metavar='N',
-                        help='start when every topic (or, after 1 s more, every image topic) has at least N '
-                             'subscribers (default 1; 0: at once)')
+                        help='start when every topic (or, after 1 s more, every image topic) has '
+                             'at least N subscribers (default 1; 0: at once)')
     parser.add_argument('--wait-timeout', type=float, default=30.0, metavar='S',
                         help='start after S seconds even without subscribers (default 30)')
     parser.add_argument('--delay', type=float, default=0.5,
-                        help='seconds to wait at least before playing, for discovery (default 0.5)')
+                        help='seconds to wait at least before playing, for discovery '
+                             '(default 0.5)')
     parser.add_argument('--output-topic', default=DEFAULT_OUTPUT_TOPIC, metavar='TOPIC',
-                        help="hold each image until the previous image's output arrived on TOPIC, while TOPIC "
+                        help="hold each image until the previous image's output arrived on TOPIC, "
+                             "while TOPIC "
                              'has a publisher (default %(default)s)')
     parser.add_argument('--no-wait-for-output', action='store_true',
-                        help='never hold images: keep the recorded pace strictly (frames a node cannot keep '
-                             'up with are then skipped by it)')
+                        help='never hold images: keep the recorded pace strictly (frames a node '
+                             'cannot keep up with are then skipped by it)')
     parser.add_argument('--output-timeout', type=float, default=2.0, metavar='S',
-                        help='seconds to wait for an output before publishing the next image anyway (default 2)')
+                        help='seconds to wait for an output before publishing the next image '
+                             'anyway (default 2)')
     options = parser.parse_args(args)
     if options.output_timeout <= 0:
         parser.error('--output-timeout must be > 0')
@@ -518,9 +539,11 @@ def main(args=None) -> int:
                          options.clock_rate, options.wait_for_subscribers, output_topic=output,
                          output_timeout=options.output_timeout, wait_timeout=options.wait_timeout,
                          start_delay=options.delay)
-        print(f'mvee_replay: {node.total} messages on {", ".join(node.topics)} at rate {options.rate:g}'
+        print(f'mvee_replay: {node.total} messages on {", ".join(node.topics)} at rate '
+              f'{options.rate:g}'
               f'{" with /clock" if options.clock else ""}{", looping" if options.loop else ""}'
-              + (f', each image after the output of the previous one on {output} (while it has a publisher)'
+              + (f', each image after the output of the previous one on {output} (while it has a '
+                 'publisher)'
                  if output and node.image_topics else ''), flush=True)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
@@ -541,10 +564,10 @@ def main(args=None) -> int:
         if node is not None:
             state = 'done' if node.done else 'stopped'
             flow = node.flow_line()
+            acks = f'; {node.ack_timeouts} acknowledgement timeouts' if node.ack_timeouts else ''
             print(f'mvee_replay: {state}, {node.published} messages published'
                   f'{f" ({node.passes} full passes)" if node.loop else ""}'
-                  f'{f"; {flow}" if flow else ""}'
-                  f'{f"; {node.ack_timeouts} acknowledgement timeouts" if node.ack_timeouts else ""}', flush=True)
+                  f'{f"; {flow}" if flow else ""}{acks}', flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

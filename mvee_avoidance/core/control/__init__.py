@@ -7,9 +7,12 @@ Modules:
 - ``mvee``: The MVEE reaction motion (METHOD.md section 7): one pure, deterministic control step.
 - ``apf``: Baseline: the classic single-point artificial potential field (Khatib 1986).
 - ``factory``: Which controller a parameter set names: MVEE, the APF baseline or attraction only.
-- ``parameters``: Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
-- ``safety``: Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit state.
-- ``supervisor``: The controller's command supervisor: each control tick, hold the arm or step the control law.
+- ``parameters``: Parameters of the reactive controller (MVEE, the APF baseline, speed and
+separation).
+- ``safety``: Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit
+state.
+- ``supervisor``: The controller's command supervisor: each control tick, hold the arm or step the
+control law.
 - ``cache``: One controller per (class, model, parameters), so that the pure step functions
 
 Every public name of these modules is importable from this package.

@@ -1,8 +1,10 @@
-"""numba kernels of one control step (MVEE and the APF baseline); see core/control/mvee.py for the law.
+"""numba kernels of one control step (MVEE and the APF baseline); see core/control/mvee.py for the
+law.
 
 Every njit function a kernel calls lives in this file: numba's on-disk cache only checks the
 file a function is defined in, so a callee in another module could leave a stale cache behind.
-Inputs are trusted (checked by the callers in core/control/mvee.py and core/control/apf.py). Parameters come in
+Inputs are trusted (checked by the callers in core/control/mvee.py and core/control/apf.py).
+Parameters come in
 as one float64 vector indexed by the constants below, built by ``parameter_vector``.
 """
 import math
@@ -154,7 +156,8 @@ def fixed_perpendicular(n):
 def tangent_direction(n, g, bias, smoothing):
     """Direction t of the tangential force (|t| <= 1).
 
-    v = (I - n n^T) g + bias |g| b with b = fixed_perpendicular(n), and t = v / max(|v|, smoothing |g|):
+    v = (I - n n^T) g + bias |g| b with b = fixed_perpendicular(n), and t = v / max(|v|, smoothing
+    |g|):
     the unit vector of METHOD.md's rule wherever the projection is not small against |g|,
     shrinking continuously to the fixed-perpendicular push bias / smoothing where it vanishes
     (a plain unit() would flip direction from one step to the next there and make the arm
@@ -285,7 +288,8 @@ def _nearest(clearance, robot_point, obstacle_point, normal, seg_start, seg_end)
 
 @njit(cache=True)
 def _task(joint_pos, joint_axes, tool, qdot, goal, prm):
-    """Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g - x_e|."""
+    """Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g -
+    x_e|."""
     n_joints = joint_pos.shape[0]
     jac_e = point_jacobian(joint_pos, joint_axes, tool, n_joints)
     f_a = np.empty(3)
@@ -335,9 +339,12 @@ def _posture_torque(jac_e, q, posture, prm):
     c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
     det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
     inv = np.empty((3, 3))
-    inv[0, 0], inv[0, 1], inv[0, 2] = c00, a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2], a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-    inv[1, 0], inv[1, 1], inv[1, 2] = c01, a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0], a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
-    inv[2, 0], inv[2, 1], inv[2, 2] = c02, a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1], a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    inv[0, 0], inv[0, 1], inv[0, 2] = (c00, a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2],
+                                       a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1])
+    inv[1, 0], inv[1, 1], inv[1, 2] = (c01, a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0],
+                                       a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2])
+    inv[2, 0], inv[2, 1], inv[2, 2] = (c02, a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1],
+                                       a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0])
     y = np.zeros(3)
     for r in range(3):
         for c in range(3):
@@ -442,19 +449,22 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             own -= xdot * n[i, k]
         if own > 0.0:
             monitored[i] -= prm[HORIZON] * own
-    scale, stop = speed_separation(_moving_clearance(guarded, vee_jacobian, prm[SSM_MOBILITY]), stopped,
-                                   stop_elapsed, prm[SSM_ON], prm[D_SLOW], prm[D_STOP], prm[HYSTERESIS],
-                                   prm[STOP_DWELL])
+    scale, stop = speed_separation(_moving_clearance(guarded, vee_jacobian, prm[SSM_MOBILITY]),
+                                   stopped,
+                                   stop_elapsed, prm[SSM_ON], prm[D_SLOW], prm[D_STOP],
+                                   prm[HYSTERESIS], prm[STOP_DWELL])
     if not stop and prm[SSM_ON] != 0.0:
         slowed = _moving_clearance(monitored, vee_jacobian, prm[SSM_MOBILITY])
-        scale = min(scale, min(max((slowed - prm[D_STOP]) / (prm[D_SLOW] - prm[D_STOP]), 0.0), 1.0))
+        scale = min(scale,
+                    min(max((slowed - prm[D_STOP]) / (prm[D_SLOW] - prm[D_STOP]), 0.0), 1.0))
     elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 
     g = np.empty(3)
     for k in range(3):
         g[k] = goal[k] - tool[k]
     g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-    # The tangential part fades out inside the goal tolerance: at the goal there is nowhere to slide.
+    # The tangential part fades out inside the goal tolerance: at the goal there is nowhere to
+    # slide.
     fade = min(1.0, g_norm / prm[GOAL_TOL])
 
     magnitude = np.zeros(n_segments)

@@ -35,8 +35,10 @@ class ApfController(MveeController):
 
 
 def apf_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state, obstacle_age=0.0):
-    """One APF control step; arguments and results as :func:`mvee_avoidance.core.control.mvee.mvee_step`."""
+    """One APF control step; arguments and results as
+    :func:`mvee_avoidance.core.control.mvee.mvee_step`."""
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
-    return cached_controller(ApfController, model, params).step(q, qdot, goal, obstacles, obstacle_velocity,
+    return cached_controller(ApfController, model, params).step(q, qdot, goal, obstacles,
+                                                                obstacle_velocity,
                                                                 obstacle_age, state)

@@ -109,8 +109,8 @@ _GAIN_RESOLUTION = 1e-9
 #: retreat: it would not help, and rounding would pick its direction.
 _IDLE_RATE = 1e-6
 
-__all__ = ['MveeController', 'StepDiagnostics', 'guarded_columns', 'measured_directions', 'mvee_step',
-           'repulsion_magnitude']
+__all__ = ['MveeController', 'StepDiagnostics', 'guarded_columns', 'measured_directions',
+           'mvee_step', 'repulsion_magnitude']
 
 
 class StepDiagnostics(NamedTuple):
@@ -172,9 +172,11 @@ def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray
     d = np.asarray(d, dtype=np.float64)
     if np.isnan(d).any():
         raise ValueError('d must not be NaN')
-    for name, value, positive in (('rho', rho, True), ('f_max', f_max, False), ('alpha', alpha, True)):
+    for name, value, positive in (('rho', rho, True), ('f_max', f_max, False),
+                                  ('alpha', alpha, True)):
         if not (math.isfinite(value) and (value > 0 if positive else value >= 0)):
-            raise ValueError(f'{name} must be finite and {"> 0" if positive else ">= 0"}, got {value}')
+            raise ValueError(f'{name} must be finite and {"> 0" if positive else ">= 0"}, got '
+                             f'{value}')
     flat = np.array([kernels.repulsion_magnitude(float(v), rho, f_max, alpha) for v in d.ravel()])
     return flat.reshape(d.shape)
 
@@ -204,9 +206,11 @@ class MveeController:
     def __init__(self, model, params: ControllerParameters, repulsion: bool = True):
         if not isinstance(params, ControllerParameters):
             raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
-        for attribute in ('forward', 'skeleton', 'joint_limits', 'segment_link_indices', 'segment_radii'):
+        for attribute in ('forward', 'skeleton', 'joint_limits', 'segment_link_indices',
+                          'segment_radii'):
             if not hasattr(model, attribute):
-                raise ValueError(f'model must be an ArmModel (missing {attribute!r}), got {type(model).__name__}')
+                raise ValueError(f'model must be an ArmModel (missing {attribute!r}), got '
+                                 f'{type(model).__name__}')
         self.model = model
         self.params = params
         limits = model.joint_limits
@@ -218,20 +222,24 @@ class MveeController:
         self._q_hi = np.ascontiguousarray(upper - margin)
         tight = np.flatnonzero(self._q_lo > self._q_hi)
         if tight.size:
-            raise ValueError(f'joint_limit_margin {margin} rad leaves no range for joint(s) {tight.tolist()}')
+            raise ValueError(f'joint_limit_margin {margin} rad leaves no range for joint(s) '
+                             f'{tight.tolist()}')
         self._posture = np.array(params.posture, dtype=np.float64)
         if self._posture.shape != (self.n_joints,):
-            raise ValueError(f'posture must have {self.n_joints} elements, got {self._posture.shape[0]}')
+            raise ValueError(f'posture must have {self.n_joints} elements, got '
+                             f'{self._posture.shape[0]}')
         outside = np.flatnonzero((self._posture < lower) | (self._posture > upper))
         if outside.size:
             raise ValueError(f'posture is outside the joint limits at joint(s) {outside.tolist()}')
         self._dq_max = np.ascontiguousarray(
-            np.asarray(limits.velocity, dtype=np.float64) * params.velocity_limit_scale * params.control_period)
+            np.asarray(limits.velocity,
+                       dtype=np.float64) * params.velocity_limit_scale * params.control_period)
         self._seg_link = np.ascontiguousarray(model.segment_link_indices, dtype=np.int64)
         radius = np.asarray(model.segment_radii, dtype=np.float64)
         self.n_segments = radius.shape[0]
         # The APF baseline appends the tool as a sphere of the last segment's radius.
-        self._radius = np.ascontiguousarray(np.append(radius, radius[-1]) if self._tool_row else radius)
+        self._radius = np.ascontiguousarray(np.append(radius, radius[-1]) if self._tool_row
+                                            else radius)
         self._prm = kernels.parameter_vector(params, repulsion_enabled=repulsion)
         self._max_age = params.prediction_max_age
         self._zero_velocity = {}
@@ -258,7 +266,8 @@ class MveeController:
             Returned by the previous step (default: no protective stop).
         segment_approach : array_like, shape (S,), optional
             How fast each robot segment's clearance shrinks through the obstacles' own motion,
-            m/s (measured from successive obstacle frames, see core/control/supervisor.py); the approach
+            m/s (measured from successive obstacle frames, see core/control/supervisor.py); the
+            approach
             speed of segment i is the larger of this and its nearest primitive's velocity along
             n_i. None: zeros.
 
@@ -277,25 +286,30 @@ class MveeController:
         n_primitives = len(obstacles)
         if obstacle_velocity is not None:
             try:
-                obstacle_velocity = np.array(obstacle_velocity, dtype=np.float64, order='C', copy=True)
+                obstacle_velocity = np.array(obstacle_velocity, dtype=np.float64, order='C',
+                                             copy=True)
             except (TypeError, ValueError):
-                raise ValueError(f'obstacle_velocity must be a numeric array of shape ({n_primitives}, 3)') from None
+                raise ValueError('obstacle_velocity must be a numeric array of shape '
+                                 f'({n_primitives}, 3)') from None
             if obstacle_velocity.shape != (n_primitives, 3):
-                raise ValueError(f'obstacle_velocity must have shape ({n_primitives}, 3) (one row per primitive), '
+                raise ValueError(f'obstacle_velocity must have shape ({n_primitives}, 3) (one row '
+                                 'per primitive), '
                                  f'got {obstacle_velocity.shape}')
             if not np.isfinite(obstacle_velocity).all():
                 raise ValueError('obstacle_velocity must be finite, got NaN or infinity')
         if not isinstance(obstacle_age, numbers.Real) or isinstance(obstacle_age, bool) \
                 or not math.isfinite(obstacle_age) or obstacle_age < 0.0:
-            raise ValueError(f'obstacle_age must be a finite number of seconds >= 0, got {obstacle_age!r}')
+            raise ValueError('obstacle_age must be a finite number of seconds >= 0, got '
+                             f'{obstacle_age!r}')
         if state is None:
             state = RUNNING
         elif not isinstance(state, ControllerState):
             raise ValueError(f'state must be a ControllerState, got {type(state).__name__}')
         if segment_approach is not None:
-            segment_approach = finite_array(segment_approach, 'segment_approach', (self.n_segments,), copy=True)
-        return self.step_unchecked(q, qdot, goal, obstacles, obstacle_velocity, float(obstacle_age), state,
-                                   segment_approach)
+            segment_approach = finite_array(segment_approach, 'segment_approach',
+                                            (self.n_segments,), copy=True)
+        return self.step_unchecked(q, qdot, goal, obstacles, obstacle_velocity,
+                                   float(obstacle_age), state, segment_approach)
 
     def step_unchecked(self, q, qdot, goal, obstacles, obstacle_velocity, obstacle_age, state,
                        segment_approach=None):
@@ -326,7 +340,8 @@ class MveeController:
         if obstacle_velocity is None:
             velocity = self._zero_velocity.get(n_primitives)
             if velocity is None:
-                velocity = self._zero_velocity.setdefault(n_primitives, np.zeros((n_primitives, 3)))
+                velocity = self._zero_velocity.setdefault(n_primitives,
+                                                          np.zeros((n_primitives, 3)))
         else:
             velocity = obstacle_velocity
         # Always through the prediction (a copy when the age is 0), made read-only like a
@@ -354,22 +369,27 @@ class MveeController:
         if segment_approach is None:
             segment_approach = self._zero_approach
         out = kernels.KernelOutput._make(self._kernel(
-            joint_pos, joint_axes, tool, seg_start, seg_end, self._seg_link, clearance, robot_point,
-            obstacle_point, normal, velocity, segment_approach, age, q, qdot, goal, self._q_lo, self._q_hi,
+            joint_pos, joint_axes, tool, seg_start, seg_end, self._seg_link, clearance,
+            robot_point,
+            obstacle_point, normal, velocity, segment_approach, age, q, qdot, goal, self._q_lo,
+            self._q_hi,
             self._dq_max, self._posture, self._prm, state.protective_stop, state.stop_elapsed))
         stop, elapsed = out.protective_stop, out.stop_elapsed
         q_next = out.q_next
         if stop and n_primitives and self.params.ssm_stop_mode == 'evade':
-            q_next = self._guarded(q, q_next, out.clearance[:self.n_segments], clearance[:self.n_segments],
-                                   capsule_a, capsule_b, box_center, obstacles, out.normal[:self.n_segments],
+            q_next = self._guarded(q, q_next, out.clearance[:self.n_segments],
+                                   clearance[:self.n_segments],
+                                   capsule_a, capsule_b, box_center, obstacles,
+                                   out.normal[:self.n_segments],
                                    out.vee_jacobian[:self.n_segments])
         # the diagnostics' fields nearest_primitive .. goal_reached are the kernel's, in order
         diagnostics = StepDiagnostics(q_next - q, *out[2:28], tool_point=tool,
-                                      pair_clearance=clearance[:self.n_segments], stop_elapsed=elapsed)
+                                      pair_clearance=clearance[:self.n_segments],
+                                      stop_elapsed=elapsed)
         return q_next, diagnostics, (ControllerState(True, elapsed) if stop else RUNNING)
 
-    def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center, obstacles,
-                 normal, jacobian):
+    def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center,
+                 obstacles, normal, jacobian):
         """The evasion step of a protective stop (see the module docstring): of the candidate
         steps (:meth:`_evasion_candidates`), among those that bring no threatened segment nearer
         to an obstacle and no other segment nearer than the release distance, the one whose
@@ -384,7 +404,8 @@ class MveeController:
         """
         band = self.params.ssm_slow_distance
         counted = guarded_columns(pair_clearance, obstacles.capsule_assumed, band)
-        current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None else clearance
+        current = np.where(counted, pair_clearance, np.inf).min(axis=1) if counted is not None \
+            else clearance
         steps, movable = self._evasion_candidates(q_next - q, clearance, normal, jacobian)
         # guarded and scored: the movable segments the stop is about (inside its release
         # distance); every other segment may come nearer down to that distance, no further.
@@ -402,8 +423,10 @@ class MveeController:
             best, best_gain = None, -np.inf
             for step in steps:
                 candidate = np.clip(q + step, self._q_lo, self._q_hi)
-                found = self._pair_clearance(candidate, capsule_a, capsule_b, box_center, obstacles)
-                reached = np.where(counted, found, np.inf).min(axis=1) if counted is not None else found.min(axis=1)
+                found = self._pair_clearance(candidate, capsule_a, capsule_b, box_center,
+                                             obstacles)
+                reached = np.where(counted, found, np.inf).min(axis=1) if counted is not None \
+                    else found.min(axis=1)
                 if not np.all(reached >= limit):
                     continue
                 gain = float((reached - current)[scored].min()) if scored.any() else 0.0
@@ -437,11 +460,13 @@ class MveeController:
         if not len(threatened):
             return [push], movable
         escape = self._escape_step(threatened)
-        retreats = [np.where(np.abs(g) > _IDLE_RATE, np.sign(g), 0.0) * self._dq_max for g in threatened]
+        retreats = [np.where(np.abs(g) > _IDLE_RATE, np.sign(g), 0.0) * self._dq_max
+                    for g in threatened]
         return [push] + ([escape] if escape is not None else []) + retreats, movable
 
     def _pair_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
-        """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``, metres."""
+        """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``,
+        metres."""
         skeleton = self.model.skeleton(q)
         found = np.empty((self.n_segments, len(obstacles)))
         scratch = np.empty((self.n_segments, len(obstacles), 3))
@@ -463,15 +488,16 @@ class MveeController:
         separates them all.
         """
         damping = 1e-3
-        step = gradient.T @ np.linalg.solve(gradient @ gradient.T + damping * np.eye(gradient.shape[0]),
+        step = gradient.T @ np.linalg.solve(gradient @ gradient.T
+                                            + damping * np.eye(gradient.shape[0]),
                                             np.ones(gradient.shape[0]))
         scale = np.max(np.abs(step) / self._dq_max)
         return step / scale if scale > 0.0 else None
 
     def warm_up(self):
         """Compile (or load from numba's cache) every kernel now, e.g. when a node starts."""
-        primitives = PrimitiveSet(capsule_a=np.zeros((1, 3)) + 5.0, capsule_b=np.ones((1, 3)) + 5.0,
-                                  capsule_radius=np.ones(1) * 0.1)
+        primitives = PrimitiveSet(capsule_a=np.zeros((1, 3)) + 5.0,
+                                  capsule_b=np.ones((1, 3)) + 5.0, capsule_radius=np.ones(1) * 0.1)
         q = np.zeros(self.n_joints)
         goal = np.asarray(self.model.tool_point(q), dtype=np.float64)
         self.step(q, q, goal, primitives, np.zeros((1, 3)), 0.01)
@@ -585,5 +611,6 @@ def mvee_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state,
     """
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
-    return cached_controller(MveeController, model, params).step(q, qdot, goal, obstacles, obstacle_velocity,
+    return cached_controller(MveeController, model, params).step(q, qdot, goal, obstacles,
+                                                                 obstacle_velocity,
                                                                  obstacle_age, state)

@@ -101,7 +101,8 @@ class ControllerParameters:
                                 spec.metadata['validation'])
             object.__setattr__(self, spec.name, value)
         if self.ssm_stop_distance >= self.ssm_slow_distance:
-            raise ValueError(f'ssm_stop_distance ({self.ssm_stop_distance} m) must be smaller than '
+            raise ValueError(f'ssm_stop_distance ({self.ssm_stop_distance} m) must be smaller '
+                             'than '
                              f'ssm_slow_distance ({self.ssm_slow_distance} m)')
 
     # ------------------------------------------------------------------ derived values
@@ -120,7 +121,8 @@ class ControllerParameters:
     def from_dict(cls, values: Mapping) -> 'ControllerParameters':
         """Defaults overridden by ``values`` (name -> value); unknown names are an error."""
         if not isinstance(values, Mapping):
-            raise ValueError(f'controller parameters must be a mapping, got {type(values).__name__}')
+            raise ValueError('controller parameters must be a mapping, got '
+                             f'{type(values).__name__}')
         known = set(cls.names())
         unknown = sorted(str(name) for name in values if name not in known)
         if unknown:
@@ -149,9 +151,11 @@ class ControllerParameters:
         """name -> {'type', 'default_value', 'unit', 'validation'} from the field metadata."""
         result = {}
         for spec in dataclasses.fields(cls):
-            default = spec.default if spec.default is not dataclasses.MISSING else spec.default_factory()
+            default = spec.default if spec.default is not dataclasses.MISSING \
+                else spec.default_factory()
             result[spec.name] = {'type': spec.metadata['type'],
-                                 'default_value': list(default) if isinstance(default, tuple) else default,
+                                 'default_value': list(default) if isinstance(default,
+                                                                              tuple) else default,
                                  'unit': spec.metadata['unit'],
                                  'validation': spec.metadata['validation']}
         return result
@@ -175,14 +179,16 @@ def _read_yaml(path):
         with open(path, encoding='utf-8') as stream:
             document = yaml.safe_load(stream)
     except yaml.YAMLError as error:
-        raise ValueError(f'cannot parse controller parameter file {str(path)!r}: {error}') from error
+        raise ValueError(
+            f'cannot parse controller parameter file {str(path)!r}: {error}') from error
     if not isinstance(document, Mapping):
         raise ValueError(f'controller parameter file {str(path)!r} must hold a mapping')
     return document
 
 
 def load_schema(path=None) -> dict:
-    """The schema in config/controller.yaml: name -> {type, default_value, unit, description, validation}."""
+    """The schema in config/controller.yaml: name -> {type, default_value, unit, description,
+    validation}."""
     document = _read_yaml(default_schema_path() if path is None else path)
     if SCHEMA_NAMESPACE not in document or not isinstance(document[SCHEMA_NAMESPACE], Mapping):
         raise ValueError(f'controller schema must have a top-level {SCHEMA_NAMESPACE!r} mapping')
@@ -200,7 +206,8 @@ def _parameter_values(document, node_name, source):
     if ros_nodes:
         if node_name is None:
             if len(ros_nodes) > 1:
-                raise ValueError(f'{source} holds parameters for several nodes {sorted(ros_nodes)}: '
+                raise ValueError(f'{source} holds parameters for several nodes '
+                                 f'{sorted(ros_nodes)}: '
                                  'pass node_name')
             node_name = next(iter(ros_nodes))
         if node_name not in ros_nodes:

@@ -50,7 +50,8 @@ class ControllerState:
             raise ValueError(f'protective_stop must be a bool, got {self.protective_stop!r}')
         if not (isinstance(self.stop_elapsed, (int, float)) and math.isfinite(self.stop_elapsed)
                 and self.stop_elapsed >= 0.0):
-            raise ValueError(f'stop_elapsed must be a finite number of seconds >= 0, got {self.stop_elapsed!r}')
+            raise ValueError('stop_elapsed must be a finite number of seconds >= 0, got '
+                             f'{self.stop_elapsed!r}')
         object.__setattr__(self, 'stop_elapsed', float(self.stop_elapsed))
 
 
@@ -79,7 +80,8 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
     try:
         value = float(min_clearance)
     except (TypeError, ValueError):
-        raise ValueError(f'min_clearance must be a number of metres, got {min_clearance!r}') from None
+        raise ValueError(
+            f'min_clearance must be a number of metres, got {min_clearance!r}') from None
     if math.isnan(value):
         raise ValueError('min_clearance must not be NaN')
     if not isinstance(state, ControllerState):
@@ -92,5 +94,6 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
                                            params.ssm_hysteresis, params.ssm_stop_dwell)
     if not stop:
         return float(scale), RUNNING
-    elapsed = state.stop_elapsed + params.control_period if state.protective_stop else params.control_period
+    elapsed = state.stop_elapsed + params.control_period if state.protective_stop \
+        else params.control_period
     return float(scale), ControllerState(True, elapsed)

@@ -199,7 +199,8 @@ class CommandSupervisor:
 
     @property
     def segment_approach(self) -> np.ndarray:
-        """(S,) filtered speed at which the obstacles close on each segment, m/s (> 0 approaching)."""
+        """(S,) filtered speed at which the obstacles close on each segment, m/s (> 0
+        approaching)."""
         return self._approach.copy()
 
     def set_goal(self, goal):
@@ -270,7 +271,8 @@ class CommandSupervisor:
                 velocity, float(age), self.state, np.maximum(self._approach, 0.0))
         except ValueError as error:
             tick = self._hold('control step failed')
-            return Tick(tick.command, None, tick.hold_cause, resumed, f'control step failed: {error}')
+            return Tick(tick.command, None, tick.hold_cause, resumed,
+                        f'control step failed: {error}')
         if not np.all(np.isfinite(q_next)):
             tick = self._hold('non-finite command')
             return Tick(tick.command, None, tick.hold_cause, resumed,

@@ -4,10 +4,13 @@ the frames every other section uses).
 
 Modules:
 
-- ``distance``: Distance geometry between the robot's segments and the obstacle primitives (METHOD.md 4-6).
+- ``distance``: Distance geometry between the robot's segments and the obstacle primitives
+(METHOD.md 4-6).
 - ``transforms``: Rigid transforms and the package's one quaternion convention.
-- ``kinematics``: Kinematics of a 7-DOF serial arm loaded from a URDF: forward kinematics, skeleton, Jacobians.
-- ``camera``: Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding, back-projection.
+- ``kinematics``: Kinematics of a 7-DOF serial arm loaded from a URDF: forward kinematics,
+skeleton, Jacobians.
+- ``camera``: Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding,
+back-projection.
 - ``capsule_fit``: Capsules that enclose point sets (the vertices of a link's collision mesh).
 
 Every public name of these modules is importable from this package.

@@ -360,7 +360,8 @@ def cap_boxes_kernel(obstacle_id, n_capsules, box_margin, clearance, robot_point
         for i in range(n_segments):
             best = -1
             for c in range(n_capsules):
-                if obstacle_id[c] == obstacle_id[j] and (best < 0 or clearance[i, c] < clearance[i, best]):
+                if obstacle_id[c] == obstacle_id[j] \
+                        and (best < 0 or clearance[i, c] < clearance[i, best]):
                     best = c
             if best < 0:
                 continue
@@ -370,4 +371,5 @@ def cap_boxes_kernel(obstacle_id, n_capsules, box_margin, clearance, robot_point
                 for k in range(3):
                     robot_point[i, j, k] = robot_point[i, best, k]
                     normal[i, j, k] = normal[i, best, k]
-                    obstacle_point[i, j, k] = obstacle_point[i, best, k] + margin * normal[i, best, k]
+                    obstacle_point[i, j, k] = (obstacle_point[i, best, k]
+                                               + margin * normal[i, best, k])

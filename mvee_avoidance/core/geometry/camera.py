@@ -1,4 +1,5 @@
-"""Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding, back-projection.
+"""Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding,
+back-projection.
 
 Pixel (u, v) is column u, row v. The camera optical frame follows REP 103 (x right, y down,
 z forward); depth d is the z coordinate in that frame, metres.
@@ -61,9 +62,10 @@ class CameraIntrinsics:
             raise ValueError(f'K must have 9 values, got {matrix.size}')
         matrix = matrix.reshape(3, 3)
         if matrix[0, 1] != 0 or np.any(matrix[2] != [0, 0, 1]) or matrix[1, 0] != 0:
-            raise ValueError(f'K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {matrix.tolist()}')
-        return cls(float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]), float(matrix[1, 2]),
-                   int(width), int(height))
+            raise ValueError('K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got '
+                             f'{matrix.tolist()}')
+        return cls(float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]),
+                   float(matrix[1, 2]), int(width), int(height))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -180,7 +182,8 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
         raise ValueError(f'image size must be positive, got {width}x{height}')
     pixel_bytes = DEPTH_ENCODINGS[encoding]
     if step < width * pixel_bytes:
-        raise ValueError(f'step {step} is shorter than width*{pixel_bytes} = {width * pixel_bytes} bytes')
+        raise ValueError(f'step {step} is shorter than width*{pixel_bytes} = '
+                         f'{width * pixel_bytes} bytes')
     buffer = np.frombuffer(memoryview(data), dtype=np.uint8)
     if buffer.size != step * height:
         raise ValueError(f'data has {buffer.size} bytes, expected step*height = {step * height}')
@@ -191,7 +194,8 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
         depth = raw.astype(np.float32) * np.float32(1e-3)
         depth[raw == 0] = np.nan
     else:
-        depth = np.ascontiguousarray(rows).view(order + 'f4').reshape(height, width).astype(np.float32)
+        depth = np.ascontiguousarray(rows).view(order + 'f4').reshape(height,
+                                                                      width).astype(np.float32)
         depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
     with np.errstate(invalid='ignore'):
         depth[(depth < min_depth) | (depth > max_depth)] = np.nan

@@ -84,7 +84,8 @@ def smallest_enclosing_circle(points2d, rng=None) -> tuple[np.ndarray, float]:
         """Index of the first point in [start, stop) outside the circle, or None."""
         if start >= stop:
             return None
-        outside = np.flatnonzero(np.linalg.norm(pts[start:stop] - circle[0], axis=1) > circle[1] + tol)
+        outside = np.flatnonzero(np.linalg.norm(pts[start:stop] - circle[0], axis=1) > circle[1]
+                                 + tol)
         return None if outside.size == 0 else start + int(outside[0])
 
     # Welzl's three nested loops, each scan for the next point outside done on arrays
@@ -118,7 +119,8 @@ def _capsule_along(points, u):
     centre2, radius = smallest_enclosing_circle(planar)
     t = points @ u
     rho = np.linalg.norm(planar - centre2, axis=1)
-    # a point at axial t and radial rho is inside when the axis reaches within sqrt(r^2 - rho^2) of t
+    # a point at axial t and radial rho is inside when the axis reaches within sqrt(r^2 - rho^2) of
+    # t
     half = np.sqrt(np.maximum(radius * radius - rho * rho, 0.0))
     t0, t1 = float(np.min(t + half)), float(np.max(t - half))
     if t0 > t1:     # a flat set: a sphere anywhere in [t1, t0] along the axis holds it

@@ -6,7 +6,8 @@ Two layers live here:
   segment, cuboid, cylinder, capsule), which validate their input and are the reference;
 - the batched query :func:`segments_vs_primitives` (every robot segment against every
   primitive of a :class:`PrimitiveSet`), the controller's hot path. Its numba kernel lives in
-  :mod:`mvee_avoidance.core.geometry._distance_kernels`, which is imported (and JIT-compiled, or loaded
+  :mod:`mvee_avoidance.core.geometry._distance_kernels`, which is imported (and JIT-compiled, or
+  loaded
   from numba's on-disk cache) on the first batched call, not when this module is imported.
 
 Conventions: float64 arrays, metres. A ``rotation`` is a proper rotation matrix (orthonormal to
@@ -632,7 +633,8 @@ class PrimitiveSet:
         by default: the box as it is). See :func:`segments_vs_primitives`.
     capsule_assumed : numpy.ndarray of bool, shape (Nc,)
         True for capsules perception assumes rather than sees (the occlusion shadows of
-        core/perception/occlusion.py); they count as obstacles like any other, and the messages mark them
+        core/perception/occlusion.py); they count as obstacles like any other, and the messages
+        mark them
         (conversions: hidden capsules). Default: all False.
     """
 
@@ -669,13 +671,15 @@ class PrimitiveSet:
         margin = np.full(n_boxes, np.inf) if self.box_margin is None else np.array(
             self.box_margin, dtype=np.float64).reshape(-1)
         if margin.shape != (n_boxes,) or np.any(np.isnan(margin)) or np.any(margin < 0.0):
-            raise ValueError(f'box_margin must be {n_boxes} values >= 0 (inf allowed), got {self.box_margin!r}')
+            raise ValueError(f'box_margin must be {n_boxes} values >= 0 (inf allowed), got '
+                             f'{self.box_margin!r}')
         margin.flags.writeable = False
         object.__setattr__(self, 'box_margin', margin)
         assumed = np.zeros(n_capsules, dtype=bool) if self.capsule_assumed is None else np.array(
             self.capsule_assumed, dtype=bool).reshape(-1)
         if assumed.shape != (n_capsules,):
-            raise ValueError(f'capsule_assumed must have {n_capsules} flags, got {np.shape(self.capsule_assumed)}')
+            raise ValueError(f'capsule_assumed must have {n_capsules} flags, got '
+                             f'{np.shape(self.capsule_assumed)}')
         assumed.flags.writeable = False
         object.__setattr__(self, 'capsule_assumed', assumed)
         n_primitives = n_capsules + n_boxes
@@ -797,7 +801,8 @@ def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: Primitive
     the witness points and normal are the capsule's. A whole-person box overlaps every link the
     person reaches towards long before the hand arrives; taken as it is, it would be the
     nearest primitive of those links, hide the hand's approach and give them the direction of
-    a box face. Computed by a numba kernel; the first call in a fresh environment compiles it (a few seconds; later
+    a box face. Computed by a numba kernel; the first call in a fresh environment compiles it (a
+    few seconds; later
     processes load it from numba's on-disk cache in a fraction of a second), see
     :func:`warm_up`.
 
@@ -842,7 +847,8 @@ def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: Primitive
 def cap_boxes(primitives: PrimitiveSet, clearance, robot_point, obstacle_point, normal) -> None:
     """Apply the boxes' ``box_margin`` to the pair results (S, P), (S, P, 3), in place."""
     if primitives.n_boxes and primitives.n_capsules and np.isfinite(primitives.box_margin).any():
-        _kernels().cap_boxes_kernel(primitives.obstacle_id, primitives.n_capsules, primitives.box_margin,
+        _kernels().cap_boxes_kernel(primitives.obstacle_id, primitives.n_capsules,
+                                    primitives.box_margin,
                                     clearance, robot_point, obstacle_point, normal)
 
 

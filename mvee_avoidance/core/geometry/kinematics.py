@@ -34,7 +34,8 @@ _COINCIDENT_TOL = 1e-9
 # Collision radii of one link that differ by more than this are inconsistent (metres).
 _RADIUS_TOL = 1e-9
 
-__all__ = ['ArmModel', 'ForwardKinematics', 'JointLimits', 'RobotSkeleton', 'N_JOINTS', 'with_segment_radii']
+__all__ = ['ArmModel', 'ForwardKinematics', 'JointLimits', 'RobotSkeleton', 'N_JOINTS',
+           'with_segment_radii']
 
 
 def _readonly(array):
@@ -133,7 +134,8 @@ def _as_transform(origin):
 
 
 class BaseCapsules(NamedTuple):
-    """Capsules (B of them) bounding the collision shapes of the fixed links, base frame, metres."""
+    """Capsules (B of them) bounding the collision shapes of the fixed links, base frame,
+    metres."""
 
     start: np.ndarray       # (B, 3)
     end: np.ndarray         # (B, 3)
@@ -147,7 +149,8 @@ def _fixed_capsules(spec, rigid, meshes) -> BaseCapsules:
     A cylinder (radius r, length L) is bounded by the capsule on its axis of length L and
     radius r; a box by the capsule along its longest edge with the half-diagonal of the other
     two as radius; a sphere is a capsule of zero length; a mesh by the capsule
-    :func:`~mvee_avoidance.core.geometry.capsule_fit.fit_capsule` fits to its vertices. A mesh that is
+    :func:`~mvee_avoidance.core.geometry.capsule_fit.fit_capsule` fits to its vertices. A mesh that
+    is
     not read (``meshes`` is None, or its file is missing) lists its link in ``skipped``.
     """
     start, end, radius, skipped = [], [], [], []
@@ -155,7 +158,8 @@ def _fixed_capsules(spec, rigid, meshes) -> BaseCapsules:
         if index != 0:
             continue
         for collision in spec.links_by_name[name].collisions or ():
-            frame = offset @ (np.eye(4) if collision.origin is None else np.asarray(collision.origin, float))
+            frame = offset @ (np.eye(4) if collision.origin is None
+                              else np.asarray(collision.origin, float))
             geometry = collision.geometry
             if geometry.mesh is not None:
                 vertices = None if meshes is None else meshes.vertices(geometry.mesh)
@@ -230,14 +234,17 @@ class _ChainSpec:
         self.tip_link = tip_link
         path = self._path(base_link, tip_link)
         if path is None:
-            raise ValueError(f'tip_link {tip_link!r} is not a descendant of base_link {base_link!r}')
+            raise ValueError(f'tip_link {tip_link!r} is not a descendant of base_link '
+                             f'{base_link!r}')
         for joint in path:
             if joint.type not in _MOVABLE_TYPES + ('fixed',):
-                raise ValueError(f'joint {joint.name!r} on the chain has unsupported type {joint.type!r} '
+                raise ValueError(f'joint {joint.name!r} on the chain has unsupported type '
+                                 f'{joint.type!r} '
                                  '(only revolute, continuous and fixed)')
         movable = [joint for joint in path if joint.type in _MOVABLE_TYPES]
         if len(movable) != N_JOINTS:
-            raise ValueError(f'the chain {base_link!r} -> {tip_link!r} has {len(movable)} revolute/continuous '
+            raise ValueError(f'the chain {base_link!r} -> {tip_link!r} has {len(movable)} '
+                             'revolute/continuous '
                              f'joints, expected exactly {N_JOINTS}')
         self.path = path
         self.movable = movable
@@ -271,11 +278,14 @@ class _ChainSpec:
                     joint.type in _MOVABLE_TYPES + ('fixed',) for joint in path):
                 candidates.append(path)
         if not candidates:
-            raise ValueError(f'URDF has no serial chain of exactly {N_JOINTS} revolute/continuous joints '
+            raise ValueError(f'URDF has no serial chain of exactly {N_JOINTS} revolute/continuous '
+                             'joints '
                              f'below {base!r} (pass base_link/tip_link to choose one)')
-        movable_sets = {tuple(j.name for j in path if j.type in _MOVABLE_TYPES) for path in candidates}
+        movable_sets = {tuple(j.name for j in path if j.type in _MOVABLE_TYPES)
+                        for path in candidates}
         if len(movable_sets) > 1:
-            raise ValueError(f'URDF has several {N_JOINTS}-joint chains below {base!r}: pass tip_link '
+            raise ValueError(f'URDF has several {N_JOINTS}-joint chains below {base!r}: pass '
+                             'tip_link '
                              f'(candidate tips: {sorted(path[-1].child for path in candidates)})')
         # Leaves reached through the same 7 joints differ only by fixed branches after the last
         # movable joint: the tip is the end of their common path.
@@ -323,7 +333,8 @@ class _MeshReader:
         self._cache = {}
 
     def vertices(self, mesh):
-        scale = np.ones(3) if mesh.scale is None else np.broadcast_to(np.asarray(mesh.scale, float), (3,))
+        scale = np.ones(3) if mesh.scale is None \
+            else np.broadcast_to(np.asarray(mesh.scale, float), (3,))
         key = (mesh.filename, tuple(scale))
         if key not in self._cache:
             self._cache[key] = self._read(mesh.filename, scale)
@@ -338,7 +349,8 @@ class _MeshReader:
             vertices = None if loaded is None else np.asarray(loaded.vertices, dtype=np.float64)
         except Exception:   # an unreadable file is reported like a missing one
             vertices = None
-        if vertices is None or vertices.ndim != 2 or len(vertices) == 0 or not np.isfinite(vertices).all():
+        if vertices is None or vertices.ndim != 2 or len(vertices) == 0 \
+                or not np.isfinite(vertices).all():
             self.unread.append(str(filename))
             return None
         return vertices * scale
@@ -353,10 +365,12 @@ def _load_urdf(path):
     if not path.is_file():
         raise ValueError(f'URDF file not found: {str(path)!r}')
     try:
-        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False, build_collision_scene_graph=False,
+        urdf = yourdfpy.URDF.load(str(path), build_scene_graph=False,
+                                  build_collision_scene_graph=False,
                                   load_meshes=False, load_collision_meshes=False)
     except Exception as error:
-        raise ValueError(f'cannot parse URDF {str(path)!r}: {type(error).__name__}: {error}') from error
+        raise ValueError(
+            f'cannot parse URDF {str(path)!r}: {type(error).__name__}: {error}') from error
     return urdf.robot
 
 
@@ -411,7 +425,8 @@ class ArmModel:
         skeleton.
     """
 
-    def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None, fit_meshes=True):
+    def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None,
+                 fit_meshes=True):
         self.name = spec.robot_name
         self._construction = (spec, default_radius, fit_meshes)
         self.base_link = spec.base_link
@@ -431,7 +446,8 @@ class ArmModel:
         for joint in spec.path:
             accumulated = accumulated @ _as_transform(joint.origin)
             if joint.type in _MOVABLE_TYPES:
-                axis = np.array([1.0, 0.0, 0.0]) if joint.axis is None else np.asarray(joint.axis, float)
+                axis = np.array([1.0, 0.0, 0.0]) if joint.axis is None \
+                    else np.asarray(joint.axis, float)
                 norm = np.linalg.norm(axis)
                 if not np.isfinite(norm) or norm < 1e-12:
                     raise ValueError(f'joint {joint.name!r} has a zero or non-finite axis {axis}')
@@ -524,8 +540,8 @@ class ArmModel:
     def with_radii(self, radii) -> 'ArmModel':
         """The same arm with segment radii overridden (``radii`` as in :meth:`from_urdf`)."""
         spec, default_radius, fit_meshes = self._construction
-        return ArmModel(spec, default_radius=default_radius, radii=radii, tool_offset=self.tool_offset,
-                        fit_meshes=fit_meshes)
+        return ArmModel(spec, default_radius=default_radius, radii=radii,
+                        tool_offset=self.tool_offset, fit_meshes=fit_meshes)
 
     @staticmethod
     def _limits(movable):
@@ -538,7 +554,8 @@ class ArmModel:
                     raise ValueError(f'revolute joint {joint.name!r} has no position limits')
                 lower[k], upper[k] = float(limit.lower), float(limit.upper)
                 if not lower[k] <= upper[k]:
-                    raise ValueError(f'joint {joint.name!r} has lower limit {lower[k]} > upper {upper[k]}')
+                    raise ValueError(f'joint {joint.name!r} has lower limit {lower[k]} > upper '
+                                     f'{upper[k]}')
             if limit is not None:
                 if limit.velocity is not None and float(limit.velocity) > 0:
                     velocity[k] = float(limit.velocity)
@@ -585,7 +602,8 @@ class ArmModel:
             if not found and mesh_points:
                 # the segment's ends in its link's frame (constant: the segment is rigid in it)
                 zero = self.forward(np.zeros(N_JOINTS)) if zero is None else zero
-                ends = np.vstack([zero.joint_positions[self._group_starts], zero.tool_point[None]])[s:s + 2]
+                ends = np.vstack(
+                    [zero.joint_positions[self._group_starts], zero.tool_point[None]])[s:s + 2]
                 link = zero.link_transforms[index]
                 local = (ends - link[:3, 3]) @ link[:3, :3]
                 segment_radii[s] = _positive_radius(segment_radius(np.vstack(mesh_points), *local),
@@ -598,8 +616,8 @@ class ArmModel:
                 continue
             values = np.array([r for _, r in found])
             if values.max() - values.min() > _RADIUS_TOL:
-                raise ValueError(f'inconsistent capsule radii for skeleton segment {s} (link index {index}): '
-                                 f'{found}; pass radii= to choose')
+                raise ValueError(f'inconsistent capsule radii for skeleton segment {s} (link '
+                                 f'index {index}): {found}; pass radii= to choose')
             segment_radii[s] = _positive_radius(values[0], f'collision radius of {found[0][0]!r}')
             sources.append('primitives')
         self.segment_radii = _readonly(segment_radii)
@@ -615,16 +633,19 @@ class ArmModel:
                 segments = np.flatnonzero(self.segment_link_indices == index)
                 if segments.size == 0:
                     links = [self.link_names[i] for i in self.segment_link_indices]
-                    raise ValueError(f'radii key {key!r} (link index {index}) is not the link of any skeleton '
+                    raise ValueError(f'radii key {key!r} (link index {index}) is not the link of '
+                                     'any skeleton '
                                      f'segment; segment links: {links}')
                 for s in segments:
                     overrides[int(s)] = _positive_radius(value, f'radii[{key!r}]')
             return overrides
         if np.shape(radii) != (self.n_segments,):
-            raise ValueError(f'radii must have shape ({self.n_segments},) (one per skeleton segment), '
+            raise ValueError(f'radii must have shape ({self.n_segments},) (one per skeleton '
+                             'segment), '
                              f'got {np.shape(radii)}')
         # None and 0 keep the URDF's radius (0 because a ROS double array cannot hold None)
-        return {s: _positive_radius(v, f'radii[{s}]') for s, v in enumerate(radii) if v is not None and v != 0}
+        return {s: _positive_radius(v, f'radii[{s}]')
+                for s, v in enumerate(radii) if v is not None and v != 0}
 
     # ------------------------------------------------------------------ inputs
     def link_index(self, link) -> int:
@@ -632,7 +653,8 @@ class ArmModel:
         if isinstance(link, str):
             entry = self._link_lookup.get(link)
             if entry is None:
-                raise ValueError(f'unknown link {link!r}; links on the chain: {list(self.chain_link_names)}')
+                raise ValueError(f'unknown link {link!r}; links on the chain: '
+                                 f'{list(self.chain_link_names)}')
             return entry[0]
         if isinstance(link, numbers.Integral) and not isinstance(link, (bool, np.bool_)):
             if 0 <= link <= N_JOINTS:
@@ -712,8 +734,8 @@ class ArmModel:
         points[:-1] = fk.joint_positions[self._group_starts]
         points[-1] = fk.tool_point
         _readonly(points)
-        return RobotSkeleton(points=points, start=points[:-1], end=points[1:], radius=self.segment_radii,
-                             link_index=self.segment_link_indices)
+        return RobotSkeleton(points=points, start=points[:-1], end=points[1:],
+                             radius=self.segment_radii, link_index=self.segment_link_indices)
 
     # ------------------------------------------------------------------ Jacobians
     def point_jacobian(self, q_or_fk, link, point) -> np.ndarray:
@@ -731,7 +753,8 @@ class ArmModel:
         """
         index = self.link_index(link)
         point = finite_array(point, 'point', (3,))
-        return self._jacobians(self._fk(q_or_fk), self._column_masks[index:index + 1], point[None])[0]
+        return self._jacobians(self._fk(q_or_fk), self._column_masks[index:index + 1],
+                               point[None])[0]
 
     def point_jacobians(self, q_or_fk, link_indices, points) -> np.ndarray:
         """Position Jacobians of M world points, each rigid in its link, in one call.
@@ -751,8 +774,8 @@ class ArmModel:
         indices = np.asarray(link_indices)
         points = np.asarray(points, dtype=np.float64)
         if indices.ndim != 1 or indices.dtype.kind not in 'iu':
-            raise ValueError(f'link_indices must be a 1-D integer array, got shape {indices.shape} '
-                             f'dtype {indices.dtype}')
+            raise ValueError('link_indices must be a 1-D integer array, got shape '
+                             f'{indices.shape} dtype {indices.dtype}')
         if points.shape != (indices.shape[0], 3):
             raise ValueError(f'points must have shape ({indices.shape[0]}, 3), got {points.shape}')
         if not np.isfinite(points).all():
@@ -777,7 +800,8 @@ class ArmModel:
         # with W[c, a, j] = sum_b eps[a, b, c] z_j[b]: two small matmuls instead of a loop.
         z = fk.joint_axes
         weights = (self._eps_cab @ z.T).reshape(3, 3 * N_JOINTS)
-        moments = (z[:, :, None] * fk.joint_positions[:, None, :]).reshape(N_JOINTS, 9) @ self._eps_bca
+        moments = (z[:, :, None] * fk.joint_positions[:, None, :]).reshape(N_JOINTS,
+                                                                           9) @ self._eps_bca
         jac = (points @ weights).reshape(-1, 3, N_JOINTS)
         jac -= moments.T
         jac *= masks[:, None, :]
@@ -805,19 +829,22 @@ class ArmModel:
         point = finite_array(point, 'point', (3,))
         if self._fixed_reach is None:
             rng = np.random.default_rng(0)
-            samples = np.array([self.joint_positions(self.random_configuration(rng)) for _ in range(8)])
+            samples = np.array(
+                [self.joint_positions(self.random_configuration(rng)) for _ in range(8)])
             fixed = np.all(np.ptp(samples, axis=0) < 1e-9, axis=1)
             zero = self.forward(np.zeros(N_JOINTS))
             chain = np.vstack([zero.joint_positions, zero.tool_point[None]])
             lengths = np.linalg.norm(np.diff(chain, axis=0), axis=1)
-            reach_after = np.cumsum(lengths[::-1])[::-1]  # stretched length from joint k to the tool
+            # stretched length from joint k to the tool
+            reach_after = np.cumsum(lengths[::-1])[::-1]
             self._fixed_reach = (zero.joint_positions[fixed].copy(), reach_after[fixed].copy())
         origins, reach = self._fixed_reach
         return float(np.min(reach - np.linalg.norm(origins - point, axis=1)))
 
     # ------------------------------------------------------------------ helpers
     def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
-        """A uniform random configuration within the position limits ([-pi, pi] where unlimited)."""
+        """A uniform random configuration within the position limits ([-pi, pi] where
+        unlimited)."""
         lower = np.where(np.isfinite(self.joint_limits.lower), self.joint_limits.lower, -np.pi)
         upper = np.where(np.isfinite(self.joint_limits.upper), self.joint_limits.upper, np.pi)
         return rng.uniform(lower, upper)

@@ -60,7 +60,8 @@ def quaternions_to_matrices(quaternions_xyzw) -> np.ndarray:
     return np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1)], axis=1)
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1)],
+                    axis=1)
 
 
 def matrix_to_quaternion(rotation) -> np.ndarray:
@@ -98,7 +99,8 @@ def matrix_to_quaternion(rotation) -> np.ndarray:
 
 
 def pose_to_matrix(position, quaternion_xyzw) -> np.ndarray:
-    """Homogeneous transform (4, 4) from a position (3,) in metres and a quaternion (x, y, z, w)."""
+    """Homogeneous transform (4, 4) from a position (3,) in metres and a quaternion (x, y, z,
+    w)."""
     transform = np.eye(4)
     transform[:3, :3] = quaternion_to_matrix(quaternion_xyzw)
     transform[:3, 3] = finite_array(position, 'position', (3,))
@@ -140,7 +142,8 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     ``static_transform_publisher``'s ``--roll --pitch --yaw``.
     """
     roll, pitch, yaw = finite_array([roll, pitch, yaw], 'roll, pitch, yaw', (3,))
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(
+        yaw), np.sin(yaw)
     return np.array([
         [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
@@ -172,15 +175,18 @@ QUATERNION_NORM_TOLERANCE = 0.01
 
 
 def unit_quaternion(quaternion_xyzw, tolerance: float = QUATERNION_NORM_TOLERANCE) -> np.ndarray:
-    """``quaternion_xyzw`` (x, y, z, w) normalised; ValueError when its norm is not 1 +- ``tolerance``."""
+    """``quaternion_xyzw`` (x, y, z, w) normalised; ValueError when its norm is not 1 +-
+    ``tolerance``."""
     q = finite_array(quaternion_xyzw, 'quaternion (x, y, z, w)', (4,))
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > tolerance:
-        raise ValueError(f'quaternion (x, y, z, w) must be unit length to {tolerance:g}, got norm {norm:.6g}')
+        raise ValueError(f'quaternion (x, y, z, w) must be unit length to {tolerance:g}, got norm '
+                         f'{norm:.6g}')
     return q / norm
 
 
-def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """(position (3,), unit quaternion (x, y, z, w)) from a pose written in one of the usual forms.
 
     Parameters
@@ -201,5 +207,7 @@ def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE) -> tu
         return finite_array(array[:3], 'position', (3,)), unit_quaternion(array[3:], tolerance)
     if array.size == 6:
         return (finite_array(array[:3], 'position', (3,)),
-                matrix_to_quaternion(rpy_to_matrix(*finite_array(array[3:], 'roll, pitch, yaw', (3,)))))
-    raise ValueError(f'a pose is 7 values (x y z qx qy qz qw) or 6 (x y z roll pitch yaw), got {array.size}')
+                matrix_to_quaternion(
+                    rpy_to_matrix(*finite_array(array[3:], 'roll, pitch, yaw', (3,)))))
+    raise ValueError('a pose is 7 values (x y z qx qy qz qw) or 6 (x y z roll pitch yaw), got '
+                     f'{array.size}')

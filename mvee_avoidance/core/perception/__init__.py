@@ -3,16 +3,23 @@ skeleton -> capsules and bounding boxes -> tracked primitives with velocities.
 
 Modules:
 
-- ``pipeline``: The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
-- ``parameters``: The perception parameters: a typed, validated object read from config/perception.yaml.
+- ``pipeline``: The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md
+sections 1-4).
+- ``parameters``: The perception parameters: a typed, validated object read from
+config/perception.yaml.
 - ``segmentation``: Obstacle segmentation of a depth image (METHOD.md section 2).
-- ``thinning``: Zhang-Suen thinning (METHOD.md section 3): bit-identical to the definition, and fast.
+- ``thinning``: Zhang-Suen thinning (METHOD.md section 3): bit-identical to the definition, and
+fast.
 - ``skeleton``: From a thinned mask to a 3-D skeleton with radii (METHOD.md section 4, first half).
-- ``primitives``: Bounding primitives of an obstacle from its 3-D skeleton (METHOD.md section 4, second half).
-- ``occlusion``: What an obstacle may hide behind itself: capsules standing for its occlusion shadow.
+- ``primitives``: Bounding primitives of an obstacle from its 3-D skeleton (METHOD.md section 4,
+second half).
+- ``occlusion``: What an obstacle may hide behind itself: capsules standing for its occlusion
+shadow.
 - ``tracking``: Obstacle identities and velocities across frames (for the controller's prediction).
-- ``joint_history``: A short history of joint states, to self-filter an image with the arm's pose at its stamp.
-- ``frame_sync``: Which depth frame to work on, and when: the newest one, with the joint state nearest its stamp.
+- ``joint_history``: A short history of joint states, to self-filter an image with the arm's pose
+at its stamp.
+- ``frame_sync``: Which depth frame to work on, and when: the newest one, with the joint state
+nearest its stamp.
 
 Every public name of these modules is importable from this package.
 """

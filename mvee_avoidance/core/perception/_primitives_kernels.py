@@ -256,10 +256,14 @@ def _segment_segment(a1, b1, a2, b2):
     ee = d2x * d2x + d2y * d2y + d2z * d2z
     bb = d1x * d2x + d1y * d2y + d1z * d2z
     if aa <= 1e-24 or ee <= 1e-24 or aa * ee - bb * bb <= 1e-14 * aa * ee:
-        return min(min(_point_segment(a1[0], a1[1], a1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2]),
-                       _point_segment(b1[0], b1[1], b1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2])),
-                   min(_point_segment(a2[0], a2[1], a2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2]),
-                       _point_segment(b2[0], b2[1], b2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2])))
+        return min(min(_point_segment(a1[0], a1[1], a1[2], a2[0], a2[1], a2[2], b2[0], b2[1],
+                                      b2[2]),
+                       _point_segment(b1[0], b1[1], b1[2], a2[0], a2[1], a2[2], b2[0], b2[1],
+                                      b2[2])),
+                   min(_point_segment(a2[0], a2[1], a2[2], a1[0], a1[1], a1[2], b1[0], b1[1],
+                                      b1[2]),
+                       _point_segment(b2[0], b2[1], b2[2], a1[0], a1[1], a1[2], b1[0], b1[1],
+                                      b1[2])))
     c = d1x * rx + d1y * ry + d1z * rz
     f = d2x * rx + d2y * ry + d2z * rz
     s = min(max((bb * f - c * ee) / (aa * ee - bb * bb), 0.0), 1.0)
@@ -288,7 +292,8 @@ def _containers_kernel(a, b, radius, order, tolerance):
         for m in range(n_kept):
             j = kept[m]
             limit = radius[j] + tolerance - radius[i]
-            if (_point_segment(a[i, 0], a[i, 1], a[i, 2], a[j, 0], a[j, 1], a[j, 2], b[j, 0], b[j, 1], b[j, 2]) <= limit
+            if (_point_segment(a[i, 0], a[i, 1], a[i, 2], a[j, 0], a[j, 1], a[j, 2], b[j, 0],
+                               b[j, 1], b[j, 2]) <= limit
                     and _point_segment(b[i, 0], b[i, 1], b[i, 2], a[j, 0], a[j, 1], a[j, 2],
                                        b[j, 0], b[j, 1], b[j, 2]) <= limit):
                 container[i] = j
@@ -324,7 +329,8 @@ def _group_line(moments, g, h, ga, gb, start, u):
     ux, uy, uz = 1.0, 0.0, 0.0
     best = -1.0
     for group in (g, h):
-        dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+        dx, dy, dz = (gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1],
+                      gb[group, 2] - ga[group, 2])
         length = np.sqrt(dx * dx + dy * dy + dz * dz)
         if length > best and length > 0.0:
             best = length
@@ -386,7 +392,8 @@ def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
                 for j in range(lo, hi + 1):
                     if interior == 0 and lo < j < hi:
                         continue
-                    centres[n, 0], centres[n, 1], centres[n, 2] = points[j, 0], points[j, 1], points[j, 2]
+                    centres[n, 0], centres[n, 1], centres[n, 2] = (points[j, 0], points[j, 1],
+                                                                   points[j, 2])
                     sizes[n] = radii[j]
                     n += 1
                 i = follow[i]
@@ -454,13 +461,15 @@ def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
     cx, cy, cz = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (z0 + z1)
     rho = 0.0
     for j in range(n):
-        rho = max(rho, (centres[j, 0] - cx) ** 2 + (centres[j, 1] - cy) ** 2 + (centres[j, 2] - cz) ** 2)
+        rho = max(
+            rho, (centres[j, 0] - cx) ** 2 + (centres[j, 1] - cy) ** 2 + (centres[j, 2] - cz) ** 2)
     rho = np.sqrt(rho)
     count = 0
     for k in range(originals.size):
         i = originals[k]
         reach = 2.0 * rho + limit + reach_of[i]
-        if (middle[i, 0] - cx) ** 2 + (middle[i, 1] - cy) ** 2 + (middle[i, 2] - cz) ** 2 <= reach * reach:
+        if (middle[i, 0] - cx) ** 2 + (middle[i, 1] - cy) ** 2 + (middle[i, 2]
+                                                                  - cz) ** 2 <= reach * reach:
             near[count] = i
             count += 1
     return count
@@ -530,7 +539,8 @@ def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, 
     centres, sizes, along, across, cap, start, u, relevant, previous, near, axis, inverse = work
     n = _gather(points, radii, spans, head, follow, g, h, centres, sizes)
     biggest = _largest_feasible(fattest, absolute, ratio)
-    n_near = _near_capsules(centres, n, middle, reach_of, originals, _allowed(biggest, absolute, ratio), near)
+    n_near = _near_capsules(centres, n, middle, reach_of, originals,
+                            _allowed(biggest, absolute, ratio), near)
     best = np.inf
     big_first = moments[h, 0] > moments[g, 0]
     for line in range(3):
@@ -540,7 +550,8 @@ def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, 
             _group_line(moments, g, h, ga, gb, start, u)
         else:
             group = (h if big_first else g) if line == 0 else (g if big_first else h)
-            dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+            dx, dy, dz = (gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1],
+                          gb[group, 2] - ga[group, 2])
             length = np.sqrt(dx * dx + dy * dy + dz * dz)
             if length <= 0.0:
                 continue
@@ -573,7 +584,8 @@ def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
         for m in range(originals.size):
             i = originals[m]
             reach = limit + r[i] + r[k] + (reach_of[i] - r[i]) + (reach_of[k] - r[k])
-            dx, dy, dz = middle[i, 0] - middle[k, 0], middle[i, 1] - middle[k, 1], middle[i, 2] - middle[k, 2]
+            dx, dy, dz = (middle[i, 0] - middle[k, 0], middle[i, 1] - middle[k, 1],
+                          middle[i, 2] - middle[k, 2])
             if r[i] > fattest[k] and dx * dx + dy * dy + dz * dz <= reach * reach:
                 fattest[k] = r[i]
     return fattest
@@ -589,14 +601,15 @@ def _add_edges(g, alive, linked, ga, gb, gr, points, radii, spans, head, follow,
     for k in originals:
         if not alive[k] or k == g or not linked[g, k]:
             continue
-        if max(largest[g], largest[k]) > _largest_feasible(min(fattest[g], fattest[k]), absolute, ratio):
+        if max(largest[g], largest[k]) > _largest_feasible(min(fattest[g], fattest[k]), absolute,
+                                                           ratio):
             continue
         if _segment_segment(ga[g], gb[g], ga[k], gb[k]) > gr[g] + gr[k]:
             continue
         lo, hi = min(g, k), max(g, k)
         c = _merge_candidate(points, radii, spans, head, follow, moments, lo, hi, ga, gb, a, b, r,
-                             middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges], work,
-                             min(fattest[g], fattest[k]))
+                             middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges],
+                             work, min(fattest[g], fattest[k]))
         if c < np.inf:
             edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = lo, hi, c
             n_edges += 1
@@ -669,9 +682,10 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
                     min(fattest[g], fattest[h]), absolute, ratio):
                 continue
             if _segment_segment(ga[g], gb[g], ga[h], gb[h]) <= gr[g] + gr[h]:
-                c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r,
-                                     middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges],
-                                     work, min(fattest[g], fattest[h]))
+                c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a,
+                                     b, r,
+                                     middle, reach_of, originals, absolute, ratio, step,
+                                     edge_cap[n_edges], work, min(fattest[g], fattest[h]))
                 if c < np.inf:
                     edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = g, h, c
                     n_edges += 1
@@ -679,7 +693,8 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
         best = 0                             # cheapest, then lowest (g, h)
         for e in range(1, n_edges):
             if (edge_cost[e] < edge_cost[best] or (edge_cost[e] == edge_cost[best] and (
-                    edge_g[e] < edge_g[best] or (edge_g[e] == edge_g[best] and edge_h[e] < edge_h[best])))):
+                    edge_g[e] < edge_g[best]
+                    or (edge_g[e] == edge_g[best] and edge_h[e] < edge_h[best])))):
                 best = e
         keep, gone = edge_g[best], edge_h[best]
         ga[keep] = edge_cap[best, 0:3]
@@ -713,8 +728,10 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
                 edge_cap[m] = edge_cap[e]
                 m += 1
         n_edges = _add_edges(keep, alive, linked, ga, gb, gr, points, radii, spans, head, follow,
-                             moments, a, b, r, middle, reach_of, originals, absolute, ratio, step, work,
-                             edge_g, edge_h, edge_cost, edge_cap, m, largest, fattest)   # ... and price the new group's
+                             moments, a, b, r, middle, reach_of, originals, absolute, ratio, step,
+                             work,
+                             # ... and price the new group's
+                             edge_g, edge_h, edge_cost, edge_cap, m, largest, fattest)
     roots = np.flatnonzero(alive)
     index = np.full(n, -1, dtype=np.int64)
     for m in range(roots.size):
@@ -730,8 +747,10 @@ def _protrusion(points, radii, j, p, q):
     """How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
     linearly from one to the other, inside their convex hull), measured at the projection of
     s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q)."""
-    dx, dy, dz = points[q, 0] - points[p, 0], points[q, 1] - points[p, 1], points[q, 2] - points[p, 2]
-    rx, ry, rz = points[j, 0] - points[p, 0], points[j, 1] - points[p, 1], points[j, 2] - points[p, 2]
+    dx, dy, dz = (points[q, 0] - points[p, 0], points[q, 1] - points[p, 1],
+                  points[q, 2] - points[p, 2])
+    rx, ry, rz = (points[j, 0] - points[p, 0], points[j, 1] - points[p, 1],
+                  points[j, 2] - points[p, 2])
     length2 = dx * dx + dy * dy + dz * dz
     t = 0.0
     if length2 > 0.0:
@@ -827,7 +846,8 @@ def _capsules_kernel(points, radii, offsets, nodes, vertex, spread, ratio, min_s
         linked[links[k, 0], links[k, 1]] = linked[links[k, 1], links[k, 0]] = True
     volume = np.empty(n)
     for i in range(n):
-        length = np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2 + (b[i, 2] - a[i, 2]) ** 2)
+        length = np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2
+                         + (b[i, 2] - a[i, 2]) ** 2)
         volume[i] = -(np.pi * r[i] ** 2 * length + 4.0 / 3.0 * np.pi * r[i] ** 3)
     container = _containers_kernel(a, b, r, np.argsort(volume, kind='mergesort'), tolerance)
     q_points, q_radii, q_spans = _sphere_summary_kernel(points, radii, spans, summary_tolerance)
@@ -932,13 +952,15 @@ def _box_extremes(points, radii, rotation):
     high = np.full(3, -np.inf)
     for j in range(points.shape[0]):
         for k in range(3):
-            t = points[j, 0] * rotation[0, k] + points[j, 1] * rotation[1, k] + points[j, 2] * rotation[2, k]
+            t = (points[j, 0] * rotation[0, k] + points[j, 1] * rotation[1, k]
+                 + points[j, 2] * rotation[2, k])
             low[k] = min(low[k], t - radii[j])
             high[k] = max(high[k], t + radii[j])
     middle = 0.5 * (low + high)
     center = np.empty(3)
     for k in range(3):
-        center[k] = rotation[k, 0] * middle[0] + rotation[k, 1] * middle[1] + rotation[k, 2] * middle[2]
+        center[k] = (rotation[k, 0] * middle[0] + rotation[k, 1] * middle[1]
+                     + rotation[k, 2] * middle[2])
     return center, 0.5 * (high - low)
 
 
@@ -947,7 +969,8 @@ def _bounding_box_kernel(points, radii, principal):
     """(valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
     radii >= 0)."""
     for j in range(points.shape[0]):
-        if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1]) and np.isfinite(points[j, 2])
+        if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1])
+                and np.isfinite(points[j, 2])
                 and np.isfinite(radii[j]) and radii[j] >= 0):
             return False, np.zeros(3), np.eye(3), np.zeros(3)
     rotation = _principal_frame_kernel(points) if principal else np.eye(3)

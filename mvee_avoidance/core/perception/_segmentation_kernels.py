@@ -11,7 +11,8 @@ from numba import njit
 
 @njit(cache=True)
 def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2z, e):
-    """Squared distance between segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 > 0)."""
+    """Squared distance between segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 >
+    0)."""
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
     a = d1x * d1x + d1y * d1y + d1z * d1z
@@ -55,17 +56,22 @@ def _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_le
         if depth_tol > 0.0:
             # the reading's stretch of ray [P - tol R(x,y,1), P + tol R(x,y,1)] against the axis
             if seg_inv_len2[i] > 0.0:
-                d2 = _segment_distance2(px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
-                                        px + depth_tol * rx, py + depth_tol * ry, pz + depth_tol * rz,
+                d2 = _segment_distance2(px - depth_tol * rx, py - depth_tol * ry,
+                                        pz - depth_tol * rz,
+                                        px + depth_tol * rx, py + depth_tol * ry,
+                                        pz + depth_tol * rz,
                                         seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
                                         seg_axis[i, 0], seg_axis[i, 1], seg_axis[i, 2],
                                         1.0 / seg_inv_len2[i])
             else:
                 d2 = _segment_distance2(seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
                                         seg_start[i, 0], seg_start[i, 1], seg_start[i, 2],
-                                        px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
-                                        2.0 * depth_tol * rx, 2.0 * depth_tol * ry, 2.0 * depth_tol * rz,
-                                        4.0 * depth_tol * depth_tol * (rx * rx + ry * ry + rz * rz))
+                                        px - depth_tol * rx, py - depth_tol * ry,
+                                        pz - depth_tol * rz,
+                                        2.0 * depth_tol * rx, 2.0 * depth_tol * ry,
+                                        2.0 * depth_tol * rz,
+                                        4.0 * depth_tol * depth_tol * (rx * rx + ry * ry
+                                                                       + rz * rz))
             if d2 <= seg_radius2[i]:
                 return True
     return False
@@ -100,7 +106,8 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                 um, up = max(u - 1, 0), min(u + 1, w - 1)
                 if ((depth[vm, um] < nearer) | (depth[vm, u] < nearer) | (depth[vm, up] < nearer)
                         | (depth[v, um] < nearer) | (depth[v, up] < nearer)
-                        | (depth[vp, um] < nearer) | (depth[vp, u] < nearer) | (depth[vp, up] < nearer)):
+                        | (depth[vp, um] < nearer) | (depth[vp, u] < nearer) | (
+                            depth[vp, up] < nearer)):
                     codes[v, u] = 1
                     continue
             ray_x = (u - cx) / fx
@@ -114,10 +121,11 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                     or pz < box_min[2] or pz > box_max[2]):
                 codes[v, u] = 3
                 continue
-            if (n_segments > 0 and reach_min[0] <= px <= reach_max[0] and reach_min[1] <= py <= reach_max[1]
+            if (n_segments > 0 and reach_min[0] <= px <= reach_max[0]
+                and reach_min[1] <= py <= reach_max[1]
                     and reach_min[2] <= pz <= reach_max[2]
-                    and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis, seg_inv_len2,
-                                  seg_reach2, seg_radius2)):
+                    and _is_robot(px, py, pz, rx, ry, rz, depth_tol, seg_start, seg_axis,
+                                  seg_inv_len2, seg_reach2, seg_radius2)):
                 codes[v, u] = 4
                 continue
             codes[v, u] = 5
@@ -156,7 +164,8 @@ def _component_stats(labels, count):
 
 
 @njit(cache=True)
-def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy, want_fill):
+def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
+                 want_fill):
     """One obstacle's crop (see extract_component), in two passes over it.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the

@@ -638,5 +638,6 @@ def _lift_depth_kernel(depth, pixels, half_width, half, focal, fx, fy, cx, cy, r
         x = (cols[k] + col0 - cx) / fx * scale
         y = (rows[k] + row0 - cy) / fy * scale
         for m in range(3):
-            points[k, m] = rotation[m, 0] * x + rotation[m, 1] * y + rotation[m, 2] * scale + translation[m]
+            points[k, m] = (rotation[m, 0] * x + rotation[m, 1] * y + rotation[m, 2] * scale
+                            + translation[m])
     return surface, widths, points, radii

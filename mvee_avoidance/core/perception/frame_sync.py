@@ -60,11 +60,13 @@ class FrameSync:
         Largest |joint state stamp - image stamp| accepted, seconds (``joint_state_tolerance``).
     """
 
-    def __init__(self, history: JointHistory, stats, self_filter: bool = True, tolerance: float = 0.05):
+    def __init__(self, history: JointHistory, stats, self_filter: bool = True,
+                 tolerance: float = 0.05):
         self.stats = stats
         self.configure(history, self_filter, tolerance)
         self.last_stamp: float | None = None     # seconds, of the last processed frame
-        self._pending: tuple[Any, float] | None = None   # (frame, stamp) waiting for its joint state
+        # (frame, stamp) waiting for its joint state
+        self._pending: tuple[Any, float] | None = None
         self._waiting: Any = None                # a frame that came before any camera_info
 
     def configure(self, history: JointHistory, self_filter: bool, tolerance: float) -> None:
@@ -112,7 +114,8 @@ class FrameSync:
         return frame
 
     def release(self):
-        """The frame waiting for its joint state once the history has reached its stamp, else None."""
+        """The frame waiting for its joint state once the history has reached its stamp, else
+        None."""
         if self._pending is None:
             return None
         frame, stamp = self._pending

@@ -84,7 +84,8 @@ class JointHistory:
             raise ValueError('joint state positions contain NaN or inf')
         latest = self.latest_stamp
         if latest is not None and stamp <= latest:
-            raise JointStateOutOfOrder(f'joint state stamp {stamp:.9f} s is out of order (not after the '
+            raise JointStateOutOfOrder(f'joint state stamp {stamp:.9f} s is out of order (not '
+                                       'after the '
                                        f'latest, {latest:.9f} s)')
         if self._count < self.capacity:
             index = (self._start + self._count) % self.capacity
@@ -127,6 +128,7 @@ class JointHistory:
         best = min(candidates, key=lambda i: (abs(stamps[i] - stamp), i))
         offset = abs(stamps[best] - stamp)
         if offset > tolerance:
-            raise ValueError(f'no joint state within {tolerance:g} s of {stamp:.9f} s: the nearest '
+            raise ValueError(f'no joint state within {tolerance:g} s of {stamp:.9f} s: the '
+                             'nearest '
                              f'is {offset:.6f} s away (stale)')
         return float(stamps[best]), self._positions[order[best]].copy()

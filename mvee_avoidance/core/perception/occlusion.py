@@ -139,7 +139,8 @@ def shadow_capsules(capsule_a, capsule_b, capsule_radius, camera_center, depth,
     r = np.asarray(capsule_radius, dtype=np.float64).reshape(-1)
     c = np.asarray(camera_center, dtype=np.float64).reshape(3)
     if a.shape != b.shape or r.shape != (a.shape[0],):
-        raise ValueError(f'capsules need a (N, 3), b (N, 3), radius (N,); got {a.shape}, {b.shape}, {r.shape}')
+        raise ValueError(f'capsules need a (N, 3), b (N, 3), radius (N,); got {a.shape}, '
+                         f'{b.shape}, {r.shape}')
     depth = np.broadcast_to(np.asarray(depth, dtype=np.float64), r.shape).copy()
     if not (np.all(np.isfinite(depth)) and np.all(depth >= 0.0)):
         raise ValueError(f'occlusion depth must be >= 0 m, got {depth}')

@@ -109,7 +109,8 @@ class PerceptionParameters:
             with another one (min_depth >= max_depth, workspace_min >= workspace_max).
         """
         if not isinstance(values, Mapping):
-            raise ValueError(f'parameters must be a mapping of name -> value, got {type(values).__name__}')
+            raise ValueError('parameters must be a mapping of name -> value, got '
+                             f'{type(values).__name__}')
         specs = {spec.name: spec for spec in parameter_schema(schema_path)}
         fields = {field.name for field in dataclasses.fields(cls)}
         if set(specs) != fields:
@@ -125,8 +126,10 @@ class PerceptionParameters:
         if resolved['min_depth'] >= resolved['max_depth']:
             raise ValueError(f"parameter 'max_depth' = {resolved['max_depth']} must exceed "
                              f"min_depth = {resolved['min_depth']}")
-        if not all(lo < hi for lo, hi in zip(resolved['workspace_min'], resolved['workspace_max'])):
-            raise ValueError(f"parameter 'workspace_max' = {list(resolved['workspace_max'])} must exceed "
+        if not all(lo < hi
+                   for lo, hi in zip(resolved['workspace_min'], resolved['workspace_max'])):
+            raise ValueError(f"parameter 'workspace_max' = {list(resolved['workspace_max'])} must "
+                             "exceed "
                              f"workspace_min = {list(resolved['workspace_min'])} in every element")
         return cls(**resolved)
 

@@ -25,14 +25,19 @@ import numpy as np
 
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry.distance import PrimitiveSet
-from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.perception.occlusion import (robot_occlusion_depth, robot_samples,
+                                                      shadow_capsules)
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS, BoundingBox,
-                                                       assemble_primitives, bounding_box, skeleton_capsules)
-from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
-                                                         ObstacleSegmenter, SegmentationResult, as_robot_segments,
-                                                         extract_component)
-from mvee_avoidance.core.perception.skeleton import douglas_peucker, lift_pixels, lift_skeleton, skeleton_chains
+from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS,
+                                                       BoundingBox,
+                                                       assemble_primitives, bounding_box,
+                                                       skeleton_capsules)
+from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop,
+                                                         KeepOutZone,
+                                                         ObstacleSegmenter, SegmentationResult,
+                                                         as_robot_segments, extract_component)
+from mvee_avoidance.core.perception.skeleton import (douglas_peucker, lift_pixels, lift_skeleton,
+                                                     skeleton_chains)
 from mvee_avoidance.core.perception.thinning import zhang_suen
 from mvee_avoidance.core.perception.tracking import ObstacleTracker
 
@@ -82,7 +87,8 @@ class PerceptionResult:
         The image stamp, seconds.
     primitives : PrimitiveSet
         Every obstacle's capsules, then the capsules of what the arm may hide of each
-        (``occlusion_fill``) and the rungs of their occlusion shadows (core/perception/occlusion.py), both
+        (``occlusion_fill``) and the rungs of their occlusion shadows
+        (core/perception/occlusion.py), both
         marked ``capsule_assumed``, then (``emit_bounding_boxes``) one box per obstacle;
         ``obstacle_id`` holds the track ids.
     obstacle_ids : numpy.ndarray, shape (K,), int64
@@ -148,7 +154,8 @@ class PerceptionResult:
             return PrimitiveSet.empty()
         return PrimitiveSet(capsule_a=np.concatenate([o.capsule_a for o in self.obstacles]),
                             capsule_b=np.concatenate([o.capsule_b for o in self.obstacles]),
-                            capsule_radius=np.concatenate([o.capsule_radius for o in self.obstacles]),
+                            capsule_radius=np.concatenate(
+                                [o.capsule_radius for o in self.obstacles]),
                             obstacle_id=self.skeleton_segment_ids)
 
     def skeleton_image(self) -> np.ndarray:
@@ -166,7 +173,8 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     Parameters
     ----------
     crop : ComponentCrop
-        The obstacle's masks and depth (:func:`~mvee_avoidance.core.perception.segmentation.extract_component`).
+        The obstacle's masks and depth
+        (:func:`~mvee_avoidance.core.perception.segmentation.extract_component`).
         ``crop.mask`` is thinned; the half-widths w_s are the distance transform of
         ``crop.extent`` (**choice**: occluders and the image border must not make the obstacle
         thinner than it is); d_s comes from ``crop.depth``.
@@ -190,7 +198,8 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     # An extent without a single pixel outside it (an obstacle filling the view: the border is
     # repeated) has no distance to anything (FLT_MAX): bound it by the crop, what can be seen.
     np.minimum(half_width, np.float32(np.hypot(*half_width.shape)), out=half_width)
-    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio, params.extend_branch_ends)
+    graph = skeleton_chains(skeleton, mask, half_width, params.spur_ratio,
+                            params.extend_branch_ends)
     pixels, offsets, nodes = graph.chain_pixels, graph.chain_offsets, graph.branch_nodes
     if pixels.shape[0] == 0:
         # Thinning can erase a tiny blob completely: fall back on its widest pixel.
@@ -198,7 +207,8 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
         pixels, offsets, nodes = np.array([peak]), np.array([0, 1]), np.full((1, 2), -1)
     t2 = clock()
     surface, widths, points, radii = lift_pixels(depth, pixels, half_width, intrinsics, origin,
-                                                 params.depth_window, params.radius_model, extrinsics)
+                                                 params.depth_window, params.radius_model,
+                                                 extrinsics)
     valid = np.isfinite(surface)
     if not valid.all():
         # A skeleton pixel without depth in its window (not expected: skeleton pixels are
@@ -213,8 +223,10 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
                 _add_times(timings, t0, t1, t2, clock(), clock())
             return None
     if params.axis_model != 'depth':
-        points_camera, radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths, intrinsics,
-                                             origin, params.radius_model, offsets, params.axis_model)
+        points_camera, radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths,
+                                             intrinsics,
+                                             origin, params.radius_model, offsets,
+                                             params.axis_model)
         points = extrinsics.to_world(points_camera)
     t3 = clock()
     # **choice**: simplify in (row, col, w_s), not (row, col) only. A capsule takes the largest
@@ -267,7 +279,8 @@ class PerceptionPipeline:
     arm : kinematics.ArmModel, optional
         The arm the self-filter removes: its fixed parts (``base_capsules``) are removed from
         every frame and, with ``params.keep_out``, its reach sphere is the keep-out zone
-        (:class:`~mvee_avoidance.core.perception.segmentation.KeepOutZone`). None: neither (a camera with
+        (:class:`~mvee_avoidance.core.perception.segmentation.KeepOutZone`). None: neither (a
+        camera with
         no arm in view).
 
     Notes
@@ -280,9 +293,11 @@ class PerceptionPipeline:
                  params: PerceptionParameters | None = None,
                  background: BackgroundModel | None = None, arm=None):
         if not isinstance(intrinsics, CameraIntrinsics):
-            raise ValueError(f'intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}')
+            raise ValueError('intrinsics must be a CameraIntrinsics, got '
+                             f'{type(intrinsics).__name__}')
         if not isinstance(extrinsics, CameraExtrinsics):
-            raise ValueError(f'extrinsics must be a CameraExtrinsics, got {type(extrinsics).__name__}')
+            raise ValueError('extrinsics must be a CameraExtrinsics, got '
+                             f'{type(extrinsics).__name__}')
         self.params = params if params is not None else PerceptionParameters.defaults()
         self.intrinsics = intrinsics
         self.extrinsics = extrinsics
@@ -290,9 +305,11 @@ class PerceptionPipeline:
         if arm is not None:
             fixed = (arm.base_capsules.start, arm.base_capsules.end, arm.base_capsules.radius)
             if self.params.keep_out:
-                keep_out = KeepOutZone.around_arm(arm, self.params.keep_out_margin, self.params.keep_out_min_z)
+                keep_out = KeepOutZone.around_arm(arm, self.params.keep_out_margin,
+                                                  self.params.keep_out_min_z)
         self.keep_out = keep_out
-        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background, keep_out, fixed)
+        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background,
+                                           keep_out, fixed)
         self.tracker = ObstacleTracker(self.params.track_gate, self.params.velocity_smoothing,
                                        self.params.track_max_gap)
 
@@ -362,8 +379,10 @@ class PerceptionPipeline:
                                      self.params.occlusion_fill if radii.size else 0.0, thickness)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
-            # what is seen and what the arm may hide of it, modelled apart (core/perception/segmentation.py)
-            model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params, timings)
+            # what is seen and what the arm may hide of it, modelled apart
+            # (core/perception/segmentation.py)
+            model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params,
+                                   timings)
             if model is not None:
                 models.append(model)
                 centroids.append(crop.centroid_camera)
@@ -380,12 +399,14 @@ class PerceptionPipeline:
         t0 = clock()
         center = np.asarray(self.extrinsics.translation, dtype=np.float64).reshape(3)
         shadow_ids = None
-        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius) for i, m in zip(update.ids, models)]
+        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
+                    for i, m in zip(update.ids, models)]
         n_seen = sum(len(c[3]) for c in capsules)
         capsules += [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
                      for i, m in zip(update.ids, hidden_models) if m is not None]
         if models and self.params.occlusion_depth > 0.0:
-            # what the obstacles may hide behind themselves (core/perception/occlusion.py), all in one call;
+            # what the obstacles may hide behind themselves (core/perception/occlusion.py), all in
+            # one call;
             # the shadow of a capsule hiding part of the arm reaches past it
             own_a = np.concatenate([c[1] for c in capsules])
             own_b = np.concatenate([c[2] for c in capsules])
@@ -394,8 +415,8 @@ class PerceptionPipeline:
             depth = np.full(own_r.shape, self.params.occlusion_depth)
             samples, sample_radius = robot_samples(*as_robot_segments(robot_segments))
             if samples.shape[0]:
-                depth = np.maximum(depth, robot_occlusion_depth(own_a, own_b, own_r, center, samples,
-                                                                sample_radius))
+                depth = np.maximum(depth, robot_occlusion_depth(own_a, own_b, own_r, center,
+                                                                samples, sample_radius))
             sa, sb, sr, source = shadow_capsules(own_a, own_b, own_r, center, depth)
             if sr.size:
                 capsules.append((-1, sa, sb, sr))      # the rungs' ids are their capsules', below

@@ -48,7 +48,8 @@ from mvee_avoidance.core.perception._primitives_kernels import (_chain_capsules_
                                                                 _MERGE_ITERATIONS)
 
 __all__ = ['BoundingBox', 'MERGE_EXCESS_RATIO', 'MERGE_MAX_EXCESS', 'MERGE_SUMMARY_TOLERANCE',
-           'assemble_primitives', 'bounding_box', 'capsule_links', 'capsule_spans', 'chain_capsules',
+           'assemble_primitives', 'bounding_box', 'capsule_links', 'capsule_spans',
+           'chain_capsules',
            'drop_contained_capsules', 'merge_capsules', 'skeleton_capsules', 'sphere_summary',
            'split_spans_by_radius']
 
@@ -125,7 +126,8 @@ def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float 
     """
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64).reshape(-1)
-    if offsets.size < 2 or offsets[0] != 0 or offsets[-1] != radii.size or np.any(np.diff(offsets) < 1):
+    if offsets.size < 2 or offsets[0] != 0 or offsets[-1] != radii.size \
+            or np.any(np.diff(offsets) < 1):
         raise ValueError('split_spans_by_radius: offsets must rise strictly from 0 to len(radii)')
     if not np.all(np.isfinite(radii)):
         raise ValueError('split_spans_by_radius: radii must be finite')
@@ -189,7 +191,8 @@ def capsule_links(spans, offsets, branch_nodes=None) -> np.ndarray:
         The chains.
     branch_nodes : array_like of int, shape (B, 2), optional
         Node id at each chain's start and end, -1 for a ring
-        (:attr:`~mvee_avoidance.core.perception.skeleton.SkeletonGraph.branch_nodes`); without it, only
+        (:attr:`~mvee_avoidance.core.perception.skeleton.SkeletonGraph.branch_nodes`); without it,
+        only
         consecutive capsules of a chain are neighbours.
 
     Returns
@@ -273,7 +276,8 @@ def _capsule_arrays(a, b, radius):
     b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3)
     radius = np.ascontiguousarray(radius, dtype=np.float64).reshape(-1)
     if not (a.shape == b.shape and radius.shape == (a.shape[0],)):
-        raise ValueError(f'capsules: a {a.shape}, b {b.shape} and radius {radius.shape} do not match')
+        raise ValueError(f'capsules: a {a.shape}, b {b.shape} and radius {radius.shape} do not '
+                         'match')
     return a, b, radius
 
 
@@ -370,8 +374,10 @@ def _merge_arrays(points, radii, spans, a, b, radius, max_excess, excess_ratio, 
     if radii.shape[0] != points.shape[0] or spans.shape[0] != n:
         raise ValueError(f'merge_capsules: {points.shape[0]} points, {radii.shape[0]} radii, '
                          f'{spans.shape[0]} spans, {n} capsules')
-    if spans.size and (spans.min() < 0 or spans.max() >= points.shape[0] or np.any(spans[:, 1] < spans[:, 0])):
-        raise ValueError('merge_capsules: spans must be (first, last) point indices, first <= last')
+    if spans.size and (spans.min() < 0 or spans.max() >= points.shape[0]
+                       or np.any(spans[:, 1] < spans[:, 0])):
+        raise ValueError(
+            'merge_capsules: spans must be (first, last) point indices, first <= last')
     max_excess, excess_ratio, step = _merge_limits(max_excess, excess_ratio, step)
     linked = np.ones((n, n), dtype=np.bool_)
     if links is not None:
@@ -383,7 +389,8 @@ def _merge_arrays(points, radii, spans, a, b, radius, max_excess, excess_ratio, 
     return points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked
 
 
-#: Part of a merged capsule's radius allowed as excess beyond MERGE_MAX_EXCESS (see merge_capsules).
+#: Part of a merged capsule's radius allowed as excess beyond MERGE_MAX_EXCESS (see
+#: merge_capsules).
 MERGE_EXCESS_RATIO = 0.25
 #: Protrusion tolerated when the spheres of a span are summarised for merging (sphere_summary).
 MERGE_SUMMARY_TOLERANCE = 0.002
@@ -506,8 +513,10 @@ def skeleton_capsules(points, radii, offsets, branch_nodes, vertices, spread: fl
     vertex[offsets[1:] - 1] = True
     max_excess, excess_ratio, step = _merge_limits(max_excess, excess_ratio, step)
     a, b, r, _ = _capsules_kernel(points, radii, offsets,
-                                  np.ascontiguousarray(branch_nodes, dtype=np.int64).reshape(-1, 2),
-                                  vertex, float(spread), float(ratio), int(min_span), bool(fit_axis),
+                                  np.ascontiguousarray(branch_nodes, dtype=np.int64).reshape(-1,
+                                                                                             2),
+                                  vertex, float(spread), float(ratio), int(min_span),
+                                  bool(fit_axis),
                                   max_excess, excess_ratio, step, float(summary_tolerance),
                                   float(tolerance))
     return a, b, r
@@ -518,7 +527,8 @@ def _sphere_summary_reference(points, radii, spans, tolerance):
     def protrusion(j, p, q):
         d = points[q] - points[p]
         t = 0.0 if d @ d == 0 else min(max((points[j] - points[p]) @ d / (d @ d), 0.0), 1.0)
-        return np.linalg.norm(points[j] - points[p] - t * d) + radii[j] - ((1 - t) * radii[p] + t * radii[q])
+        return np.linalg.norm(points[j] - points[p] - t * d) + radii[j] - ((1 - t) * radii[p]
+                                                                           + t * radii[q])
 
     out_points, out_radii, out_spans = [], [], []
     for lo, hi in spans:
@@ -541,7 +551,8 @@ def _sphere_summary_reference(points, radii, spans, tolerance):
         for j in sorted(kept):
             out_points.append(points[j])
             out_radii.append(radii[j] + grow.get(j, 0.0))
-    return np.array(out_points).reshape(-1, 3), np.array(out_radii), np.array(out_spans).reshape(-1, 2)
+    return np.array(out_points).reshape(-1,
+                                        3), np.array(out_radii), np.array(out_spans).reshape(-1, 2)
 
 
 def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MERGE_MAX_EXCESS,
@@ -557,7 +568,8 @@ def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MER
     points, radii, spans = _sphere_summary_reference(points, radii, spans, summary_tolerance)
     container = _containers_reference(a, b, radius, tolerance)
     originals = np.flatnonzero(container < 0)
-    members = {int(g): sorted(int(i) for i in np.flatnonzero((container == g) | (np.arange(n) == g)))
+    members = {int(g): sorted(int(i)
+                              for i in np.flatnonzero((container == g) | (np.arange(n) == g)))
                for g in originals}
     capsule = {int(g): (a[g].copy(), b[g].copy(), float(radius[g])) for g in originals}
 
@@ -679,7 +691,8 @@ class BoundingBox:
     def vertices(self) -> np.ndarray:
         """The eight corners c + R (+/-a, +/-b, +/-c), shape (8, 3); bit k of the row index
         set means the minus sign on axis k."""
-        signs = np.array([[1 - 2 * ((i >> k) & 1) for k in range(3)] for i in range(8)], dtype=np.float64)
+        signs = np.array([[1 - 2 * ((i >> k) & 1) for k in range(3)] for i in range(8)],
+                         dtype=np.float64)
         return self.center + (signs * self.half_extents) @ self.rotation.T
 
 

@@ -70,8 +70,8 @@ from mvee_avoidance.core.perception._segmentation_kernels import (_classify_kern
                                                                   _nearest_reading,
                                                                   _occlusion_fill)
 
-__all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter', 'SegmentationResult',
-           'as_robot_segments',
+__all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter',
+           'SegmentationResult', 'as_robot_segments',
            'classify_pixels', 'extract_component', 'label_components',
            'PIXEL_NO_READING', 'PIXEL_DEPTH_EDGE', 'PIXEL_BACKGROUND', 'PIXEL_OUTSIDE_WORKSPACE',
            'PIXEL_ROBOT', 'PIXEL_OBSTACLE']
@@ -108,13 +108,15 @@ def as_robot_segments(robot_segments):
         except (TypeError, ValueError):
             raise ValueError('robot_segments must be (start, end, radius) or have .start, .end, '
                              '.radius') from None
-    start = np.asarray(start, dtype=np.float64).reshape(-1, 3) if np.size(start) else np.zeros((0, 3))
+    start = np.asarray(start, dtype=np.float64).reshape(-1, 3) if np.size(start) \
+        else np.zeros((0, 3))
     end = np.asarray(end, dtype=np.float64).reshape(-1, 3) if np.size(end) else np.zeros((0, 3))
     radius = np.asarray(radius, dtype=np.float64).reshape(-1)
     if not start.shape == end.shape or radius.shape != (start.shape[0],):
         raise ValueError(f'robot segments need start (S, 3), end (S, 3), radius (S,); got '
                          f'{start.shape}, {end.shape}, {radius.shape}')
-    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(end)) and np.all(np.isfinite(radius))):
+    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))
+            and np.all(np.isfinite(radius))):
         raise ValueError('robot segments contain NaN or inf')
     if np.any(radius < 0):
         raise ValueError('robot segment radii must be >= 0')
@@ -152,9 +154,11 @@ class KeepOutZone:
 
     @classmethod
     def around_arm(cls, model, margin: float, min_z: float) -> 'KeepOutZone':
-        """The zone of an ArmModel: its reach sphere grown by its thickest link and ``margin`` (m)."""
+        """The zone of an ArmModel: its reach sphere grown by its thickest link and ``margin``
+        (m)."""
         center, reach = model.reach_sphere()
-        return cls(tuple(center), reach + float(np.max(model.segment_radii)) + float(margin), float(min_z))
+        return cls(tuple(center), reach + float(np.max(model.segment_radii)) + float(margin),
+                   float(min_z))
 
     def contains(self, points) -> np.ndarray:
         """(N,) bool for world points (N, 3)."""
@@ -168,8 +172,10 @@ class KeepOutZone:
         Along pixel (u, v)'s ray P(d) = t + d R (x, y, 1) the zone is one interval of d (a
         sphere and a half-space are convex); lo > hi where the ray misses it.
         """
-        rays = intrinsics.rays.reshape(-1, 3) @ np.asarray(extrinsics.rotation).T      # d = 1 steps, world
-        origin = np.asarray(extrinsics.translation, dtype=np.float64).reshape(3) - np.asarray(self.center)
+        # d = 1 steps, world
+        rays = intrinsics.rays.reshape(-1, 3) @ np.asarray(extrinsics.rotation).T
+        origin = np.asarray(extrinsics.translation,
+                            dtype=np.float64).reshape(3) - np.asarray(self.center)
         a = np.einsum('ij,ij->i', rays, rays)
         b = 2.0 * rays @ origin
         c = float(origin @ origin) - self.radius ** 2
@@ -254,7 +260,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
             raise ValueError(f'keep-out intervals are {zone_lo.shape}, depth image is {shape}')
     tolerance = float(self_filter_depth_tolerance)
     if not (np.isfinite(tolerance) and tolerance >= 0):
-        raise ValueError(f'self_filter_depth_tolerance must be >= 0 m, got {self_filter_depth_tolerance}')
+        raise ValueError('self_filter_depth_tolerance must be >= 0 m, got '
+                         f'{self_filter_depth_tolerance}')
     box_min = np.asarray(workspace_min, dtype=np.float64).reshape(3)
     box_max = np.asarray(workspace_max, dtype=np.float64).reshape(3)
     start, end, radius = as_robot_segments(robot_segments)
@@ -272,7 +279,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     mask = np.empty(shape, dtype=np.uint8)
     _classify_kernel(depth, background_image, background is not None, float(background_margin),
                      float(min_depth), float(max_depth), float(depth_edge_threshold),
-                     float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+                     float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
+                     float(intrinsics.cy),
                      np.ascontiguousarray(extrinsics.rotation, dtype=np.float64),
                      np.ascontiguousarray(extrinsics.translation, dtype=np.float64).reshape(3),
                      box_min, box_max, start, axis, inv_length2, reach * reach, radius * radius,
@@ -291,7 +299,8 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     """Opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
 
     **choice**: a component that touches the arm's silhouette (``arm``, within 3 pixels) is
-    kept whatever its area. The area filter is for speckle; next to the arm a small component is what is left
+    kept whatever its area. The area filter is for speckle; next to the arm a small component is
+    what is left
     of a hand or forearm whose rest the self-filter (or the arm in front of it) cut away: in
     campaign seed 97 the 177 visible pixels of a forearm 0.2 m from the arm, one side of the
     arm's silhouette, were dropped and the arm moved towards it seeing +0.45 m. (Flying pixels
@@ -308,7 +317,8 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     max_components : int
         Keep only this many of the largest components.
     arm : numpy.ndarray of bool, shape (H, W), optional
-        The arm's silhouette (``PIXEL_ROBOT``); components within 3 pixels of it are kept at any area.
+        The arm's silhouette (``PIXEL_ROBOT``); components within 3 pixels of it are kept at any
+        area.
 
     Returns
     -------
@@ -334,7 +344,8 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     large = areas >= min_area
     if arm is not None and count > 1 and not large.all():
         # counted, not np.unique'd: a few tenths of a millisecond less per frame
-        near = np.bincount(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0], minlength=count)
+        near = np.bincount(labels[cv2.dilate(np.asarray(arm, dtype=np.uint8), _NEAR_ARM) > 0],
+                           minlength=count)
         large |= near[1:] > 0
     keep = np.flatnonzero(large)
     if keep.size > max_components:
@@ -452,7 +463,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
-        codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
+        codes_image = _NO_CODES.setdefault(labels.shape,
+                                           np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
     mask, crop_depth, extent, robot_depth, edge_depth, missing, sums = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
         float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
@@ -460,11 +472,12 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
     if want_fill and np.isfinite(robot_depth).any():
-        near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8), np.ones((7, 7), np.uint8))
+        near_robot = cv2.dilate(np.isfinite(robot_depth).astype(np.uint8),
+                                np.ones((7, 7), np.uint8))
         fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
         filled = _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing & near_robot,
-                                 float(intrinsics.fx), float(occlusion_fill), float(robot_thickness),
-                                 0.02, fill_depth)
+                                 float(intrinsics.fx), float(occlusion_fill),
+                                 float(robot_thickness), 0.02, fill_depth)
         if filled:
             hidden = np.isfinite(fill_depth)
             crop_depth = np.where(hidden, fill_depth, crop_depth)
@@ -680,7 +693,8 @@ class ObstacleSegmenter:
         if background is not None and background.ready:
             shape = (intrinsics.height, intrinsics.width)
             if background.depth.shape != shape:
-                raise ValueError(f'background is {background.depth.shape}, camera images are {shape}')
+                raise ValueError(f'background is {background.depth.shape}, camera images are '
+                                 f'{shape}')
         self.background = background
         self.keep_out = keep_out
         self._zone = None if keep_out is None else keep_out.depth_intervals(intrinsics, extrinsics)
@@ -712,8 +726,9 @@ class ObstacleSegmenter:
         if learning:
             if self.background.add(depth_m, exclude=codes == PIXEL_ROBOT):
                 self._after_learning()
-                learning = False       # this frame completed it: segment it against the new background
-                codes, mask = classify_pixels(depth_m, self.intrinsics, self.extrinsics, p.min_depth,
+                learning = False  # this frame completed it: segment it against the new background
+                codes, mask = classify_pixels(depth_m, self.intrinsics, self.extrinsics,
+                                              p.min_depth,
                                               p.max_depth, p.workspace_min, p.workspace_max,
                                               self.background.depth, p.background_margin, robot,
                                               p.self_filter_margin, p.depth_edge_threshold,
@@ -721,15 +736,16 @@ class ObstacleSegmenter:
             else:
                 mask[:] = 0
         labels, label_values, boxes, areas = label_components(
-            mask, p.opening_kernel, p.min_component_area, p.max_obstacles, arm=codes == PIXEL_ROBOT)
+            mask, p.opening_kernel, p.min_component_area, p.max_obstacles,
+            arm=codes == PIXEL_ROBOT)
         return SegmentationResult(codes, labels, label_values, boxes, areas, not learning)
 
     def _after_learning(self):
         """Note what the new background holds inside the keep-out zone (it is not used there)."""
         depth = self.background.depth
         if self.background.hidden_pixels:
-            self.notes.append(f'background learned; {self.background.hidden_pixels} pixels hidden by the arm '
-                              'throughout were filled in from their surroundings')
+            self.notes.append(f'background learned; {self.background.hidden_pixels} pixels hidden '
+                              'by the arm throughout were filled in from their surroundings')
         if self._zone is None:
             return
         lo, hi = self._zone
@@ -740,7 +756,9 @@ class ObstacleSegmenter:
             rows, cols = np.nonzero(occupied)
             self.notes.append(
                 f'{count} pixels seen while learning the background lie within the arm\'s reach '
-                f'(image rows {rows.min()}-{rows.max()}, columns {cols.min()}-{cols.max()}): a person '
-                'or an object in the workspace. They are not background: whatever is there is treated '
-                'as an obstacle. Clear the workspace and relearn the background (or load one) if it '
-                'is fixed scenery the arm may approach.')
+                f'(image rows {rows.min()}-{rows.max()}, columns {cols.min()}-{cols.max()}): a '
+                'person '
+                'or an object in the workspace. They are not background: whatever is there is '
+                'treated '
+                'as an obstacle. Clear the workspace and relearn the background (or load one) '
+                'if it is fixed scenery the arm may approach.')

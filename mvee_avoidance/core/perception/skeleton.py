@@ -38,7 +38,8 @@ from mvee_avoidance.core.perception._skeleton_kernels import (_trace_kernel, _ar
                                                               _lift_depth_kernel, NODE_ISOLATED,
                                                               NODE_JUNCTION, _END_LOOKBACK)
 
-__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends', 'skeleton_chains', 'douglas_peucker',
+__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends',
+           'skeleton_chains', 'douglas_peucker',
            'window_median_depth', 'lift_skeleton', 'lift_pixels', 'NODE_ISOLATED', 'NODE_ENDPOINT',
            'NODE_JUNCTION']
 
@@ -78,7 +79,8 @@ class SkeletonGraph:
 
     def branch_lengths(self) -> np.ndarray:
         """Length of every branch along its chain, pixels, shape (B,)."""
-        steps = np.hypot(*np.diff(self.chain_pixels, axis=0).T) if len(self.chain_pixels) > 1 else np.zeros(0)
+        steps = np.hypot(*np.diff(self.chain_pixels, axis=0).T) if len(self.chain_pixels) > 1 \
+            else np.zeros(0)
         cumulative = np.concatenate([[0.0], np.cumsum(steps)])
         o = self.chain_offsets
         return cumulative[o[1:] - 1] - cumulative[o[:-1]]
@@ -118,7 +120,8 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     Parameters
     ----------
     skeleton : numpy.ndarray, shape (H, W)
-        Non-zero = skeleton pixel (e.g. :func:`~mvee_avoidance.core.perception.thinning.zhang_suen`).
+        Non-zero = skeleton pixel (e.g.
+        :func:`~mvee_avoidance.core.perception.thinning.zhang_suen`).
 
     Returns
     -------
@@ -138,7 +141,8 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     pixels[:, 0], pixels[:, 1] = np.divmod(chain, w + 2)
     pixels -= 1
     changed, pixels2, offsets2, nodes2 = _rebuild_kernel(node_kind, branch_nodes, offsets, pixels,
-                                                         _artefact_free(node_kind, branch_nodes, offsets))
+                                                         _artefact_free(node_kind, branch_nodes,
+                                                                        offsets))
     if not changed:
         return SkeletonGraph(node_kind, pixels, offsets, branch_nodes)
     return SkeletonGraph(node_kind, pixels2, offsets2, nodes2)
@@ -282,7 +286,8 @@ def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
         parts, tail = [], None
         for branch, reverse in steps:
             part = pixels[o[branch]:o[branch + 1]]
-            head, last = (lasts[branch], firsts[branch]) if reverse else (firsts[branch], lasts[branch])
+            head, last = (lasts[branch], firsts[branch]) if reverse \
+                else (firsts[branch], lasts[branch])
             if reverse:
                 part = part[::-1]
             if tail is not None:
@@ -313,7 +318,8 @@ def _bridge_reference(last, head, part):
     if steps == 1:
         return [part]
     fractions = np.arange(1, steps) / steps
-    between = np.column_stack([np.rint(last[0] + fractions * dr), np.rint(last[1] + fractions * dc)])
+    between = np.column_stack(
+        [np.rint(last[0] + fractions * dr), np.rint(last[1] + fractions * dc)])
     return [between.astype(part.dtype), part]
 
 
@@ -346,9 +352,10 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
         return graph
     mask = np.ascontiguousarray(mask, dtype=np.uint8)
     half_width = np.ascontiguousarray(half_width, dtype=np.float32)
-    changed, pixels, offsets = _extend_kernel(mask, half_width, graph.node_kind, graph.branch_nodes,
-                                              graph.chain_offsets,
-                                              np.ascontiguousarray(graph.chain_pixels, dtype=np.int64))
+    changed, pixels, offsets = _extend_kernel(mask, half_width, graph.node_kind,
+                                              graph.branch_nodes, graph.chain_offsets,
+                                              np.ascontiguousarray(graph.chain_pixels,
+                                                                   dtype=np.int64))
     if not changed:
         return graph
     return SkeletonGraph(graph.node_kind, pixels, offsets, graph.branch_nodes)
@@ -383,11 +390,12 @@ def _extend_branch_ends_reference(graph: SkeletonGraph, mask, half_width) -> Ske
             chain = np.concatenate(parts)
         pieces.append(chain)
         offsets.append(offsets[-1] + len(chain))
-    return SkeletonGraph(graph.node_kind, np.concatenate(pieces), np.array(offsets, dtype=np.int64),
-                         graph.branch_nodes)
+    return SkeletonGraph(graph.node_kind, np.concatenate(pieces),
+                         np.array(offsets, dtype=np.int64), graph.branch_nodes)
 
 
-def skeleton_chains(skeleton, mask, half_width, spur_ratio: float, extend: bool = True) -> SkeletonGraph:
+def skeleton_chains(skeleton, mask, half_width, spur_ratio: float,
+                    extend: bool = True) -> SkeletonGraph:
     """The skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
 
     The same graph as ``extend_branch_ends(prune_spurs(skeleton_graph(skeleton), half_width,
@@ -477,8 +485,8 @@ def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
         metres; NaN where the window holds no depth.
     """
     return _window_median_kernel(np.ascontiguousarray(depth, dtype=np.float32),
-                                 np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64),
-                                 int(window))
+                                 np.asarray(rows, dtype=np.int64),
+                                 np.asarray(cols, dtype=np.int64), int(window))
 
 
 def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
@@ -519,15 +527,18 @@ def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
     """
     if radius_model not in ('silhouette', 'paper'):
         raise ValueError(f"radius_model must be 'silhouette' or 'paper', got {radius_model!r}")
-    rotation = np.eye(3) if extrinsics is None else np.asarray(extrinsics.rotation, dtype=np.float64)
-    translation = np.zeros(3) if extrinsics is None else np.asarray(extrinsics.translation, dtype=np.float64)
+    rotation = np.eye(3) if extrinsics is None \
+        else np.asarray(extrinsics.rotation, dtype=np.float64)
+    translation = np.zeros(3) if extrinsics is None \
+        else np.asarray(extrinsics.translation, dtype=np.float64)
     return _lift_depth_kernel(np.ascontiguousarray(depth, dtype=np.float32),
                               np.ascontiguousarray(pixels, dtype=np.int64).reshape(-1, 2),
                               np.ascontiguousarray(half_width), int(window),
                               0.5 * (intrinsics.fx + intrinsics.fy), float(intrinsics.fx),
                               float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
                               int(origin[0]), int(origin[1]), radius_model == 'paper',
-                              np.ascontiguousarray(rotation), np.ascontiguousarray(translation).reshape(3))
+                              np.ascontiguousarray(rotation),
+                              np.ascontiguousarray(translation).reshape(3))
 
 
 #: Chain pixels on each side used for the local direction of a limb (axis_model 'oblique').

@@ -143,7 +143,8 @@ class ObstacleTracker:
                 velocities[k] = self._tracks[track_id].velocity
             return TrackUpdate(ids, velocities, False)
         self._stamp = stamp
-        for track_id in [t for t, track in self._tracks.items() if stamp - track.stamp > self.max_gap]:
+        for track_id in [
+                t for t, track in self._tracks.items() if stamp - track.stamp > self.max_gap]:
             del self._tracks[track_id]
         matches = self._associate(stamp, centroids, list(self._tracks))
         for k in range(n):

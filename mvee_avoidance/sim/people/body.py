@@ -18,8 +18,8 @@ __all__ = ['PART_NAMES', 'ARMS', 'MAX_WALK_SPEED', 'MAX_POINT_SPEED', 'PERSON_CO
            'wrap_angle']
 
 
-PART_NAMES = ('torso', 'head', 'upper_arm_left', 'forearm_left', 'upper_arm_right', 'forearm_right',
-              'thigh_left', 'shank_left', 'thigh_right', 'shank_right')
+PART_NAMES = ('torso', 'head', 'upper_arm_left', 'forearm_left', 'upper_arm_right',
+              'forearm_right', 'thigh_left', 'shank_left', 'thigh_right', 'shank_right')
 ARMS = ('left', 'right')
 #: Speed limits the scripts are built to respect (m/s).
 MAX_WALK_SPEED = 1.6
@@ -73,7 +73,8 @@ class BodyDimensions:
         return np.array([self.torso_radius, self.head_radius,
                          self.upper_arm_radius, self.forearm_radius,
                          self.upper_arm_radius, self.forearm_radius,
-                         self.thigh_radius, self.shank_radius, self.thigh_radius, self.shank_radius])
+                         self.thigh_radius, self.shank_radius, self.thigh_radius,
+                         self.shank_radius])
 
     @property
     def lengths(self) -> np.ndarray:
@@ -81,7 +82,8 @@ class BodyDimensions:
         return np.array([self.torso_top - self.torso_bottom, self.head_top - self.head_bottom,
                          self.upper_arm_length, self.forearm_length,
                          self.upper_arm_length, self.forearm_length,
-                         self.thigh_length, self.shank_length, self.thigh_length, self.shank_length])
+                         self.thigh_length, self.shank_length, self.thigh_length,
+                         self.shank_length])
 
     @property
     def arm_length(self) -> float:
@@ -108,7 +110,8 @@ class Capsules(NamedTuple):
 
 
 def min_jerk(tau: float) -> tuple[float, float]:
-    """Minimum-jerk progress s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, tau clipped to [0, 1]."""
+    """Minimum-jerk progress s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, tau clipped to [0,
+    1]."""
     tau = min(max(tau, 0.0), 1.0)
     tau2 = tau * tau
     return tau2 * tau * (10.0 - 15.0 * tau + 6.0 * tau2), 30.0 * tau2 * (1.0 - tau) ** 2

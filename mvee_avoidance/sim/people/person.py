@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from mvee_avoidance.sim.people.body import ARMS, BodyDimensions, Capsules, PART_NAMES, vector_norm, PERSON_COLORS
+from mvee_avoidance.sim.people.body import (ARMS, BodyDimensions, Capsules, PART_NAMES,
+                                            vector_norm, PERSON_COLORS)
 from mvee_avoidance.sim.people.script import MotionScript
 
 __all__ = ['Person']
@@ -76,8 +77,10 @@ class Person:
                 return reach.weight(t), reach.target
         return 0.0, None
 
-    def _arm_points(self, side: float, shoulder: tuple, swing: float, weight: float, target_body) -> tuple:
-        """Elbow and palm positions (body frame, 3-tuples) by two-link IK with the elbow back-out-down.
+    def _arm_points(self, side: float, shoulder: tuple, swing: float, weight: float,
+                    target_body) -> tuple:
+        """Elbow and palm positions (body frame, 3-tuples) by two-link IK with the elbow
+        back-out-down.
 
         On Python floats (numpy's per-call overhead dominates on 3-vectors); the dot products
         stay numpy's, so the results are those of the same formulas on arrays, bit for bit.
@@ -92,7 +95,8 @@ class Person:
         hand = (sx + rest_x, sy + rest_y, sz + rest_z)
         if weight > 0.0:
             keep = 1.0 - weight
-            hand = (keep * hand[0] + weight * target_body[0], keep * hand[1] + weight * target_body[1],
+            hand = (keep * hand[0] + weight * target_body[0],
+                    keep * hand[1] + weight * target_body[1],
                     keep * hand[2] + weight * target_body[2])
         reach = (hand[0] - sx, hand[1] - sy, hand[2] - sz)
         distance = vector_norm(reach)
@@ -144,8 +148,10 @@ class Person:
             target_body = None
             if target is not None:
                 dx, dy = target[0] - x, target[1] - y
-                target_body = (cos_yaw * dx + sin_yaw * dy, -sin_yaw * dx + cos_yaw * dy, target[2] - self.floor_z)
-            elbow, hand = self._arm_points(side, shoulder, leg_sign * swing_arm, weight, target_body)
+                target_body = (cos_yaw * dx + sin_yaw * dy, -sin_yaw * dx + cos_yaw * dy,
+                               target[2] - self.floor_z)
+            elbow, hand = self._arm_points(side, shoulder, leg_sign * swing_arm, weight,
+                                           target_body)
             a[2 + 2 * index], b[2 + 2 * index] = shoulder, elbow
             a[3 + 2 * index], b[3 + 2 * index] = elbow, hand
             theta = leg_sign * swing_leg
@@ -158,10 +164,12 @@ class Person:
             b[7 + 2 * index] = (knee[0] + shank * leg_x, knee[1], knee[2] + shank * leg_z)
         rotation = np.array([[cos_yaw, -sin_yaw, 0.0], [sin_yaw, cos_yaw, 0.0], [0.0, 0.0, 1.0]])
         offset = np.array([x, y, self.floor_z])
-        return Capsules(np.array(a) @ rotation.T + offset, np.array(b) @ rotation.T + offset, self._radii.copy())
+        return Capsules(np.array(a) @ rotation.T + offset, np.array(b) @ rotation.T + offset,
+                        self._radii.copy())
 
     def capsule_velocities_at(self, t: float, h: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-        """Velocities of the capsule endpoints (10, 3) each, m/s, by central differences (step h)."""
+        """Velocities of the capsule endpoints (10, 3) each, m/s, by central differences (step
+        h)."""
         after = self.capsules_at(t + h)
         before = self.capsules_at(t - h)
         return (after.a - before.a) / (2.0 * h), (after.b - before.b) / (2.0 * h)

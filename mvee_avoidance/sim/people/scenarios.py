@@ -12,7 +12,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mvee_avoidance.sim.config_reader import ConfigSection, config_vector
-from mvee_avoidance.sim.people.body import ARMS, MAX_WALK_SPEED, PERSON_COLORS, BodyDimensions, inverse_min_jerk
+from mvee_avoidance.sim.people.body import (ARMS, MAX_WALK_SPEED, PERSON_COLORS, BodyDimensions,
+                                            inverse_min_jerk)
 from mvee_avoidance.sim.people.person import Person
 from mvee_avoidance.sim.people.script import ScriptBuilder, MotionScript
 
@@ -127,7 +128,8 @@ class RandomParameters:
 def _interval(s: ConfigSection, key: str, low: float, high: float) -> tuple:
     values = s.vector(key, 2, low, high)
     if values[0] > values[1]:
-        raise ValueError(f'sim config: {s.where}.{key} must be [min, max] with min <= max, got {list(values)}')
+        raise ValueError(f'sim config: {s.where}.{key} must be [min, max] with min <= max, got '
+                         f'{list(values)}')
     return values
 
 
@@ -177,7 +179,8 @@ def parse_reach(data: dict) -> ReachParameters:
 
 def parse_walk(data: dict) -> WalkParameters:
     s = ConfigSection(data, 'scenario.walk')
-    p = WalkParameters(start=s.vector('start', 2, -100.0, 100.0), end=s.vector('end', 2, -100.0, 100.0),
+    p = WalkParameters(start=s.vector('start', 2, -100.0, 100.0),
+                       end=s.vector('end', 2, -100.0, 100.0),
                        t_start=s.number('t_start', 0.0, 1e6),
                        walk_speed=s.number('walk_speed', 0.1, MAX_WALK_SPEED))
     s.finish()
@@ -190,7 +193,8 @@ def parse_random(data: dict) -> RandomParameters:
     s = ConfigSection(data, 'scenario.random')
     box = s.raw('reach_box')
     if not isinstance(box, list) or len(box) != 2:
-        raise ValueError(f'sim config: scenario.random.reach_box must be [[x, y, z], [x, y, z]], got {box!r}')
+        raise ValueError('sim config: scenario.random.reach_box must be [[x, y, z], [x, y, z]], '
+                         f'got {box!r}')
     low = config_vector(box[0], 3, 'scenario.random.reach_box[0]')
     high = config_vector(box[1], 3, 'scenario.random.reach_box[1]')
     if any(lo >= hi for lo, hi in zip(low, high)):
@@ -211,7 +215,8 @@ def parse_random(data: dict) -> RandomParameters:
 
 
 def paper_person(params: PaperParameters, floor_z: float, shared_space_radius: float,
-                 body: BodyDimensions | None = None, name: str = 'paper', color=PERSON_COLORS[0]) -> Person:
+                 body: BodyDimensions | None = None, name: str = 'paper',
+                 color=PERSON_COLORS[0]) -> Person:
     """METHOD.md section 8: walk in (entering the shared space at t_enter), reach the hand to the
     target (the elbow of the arm's goal posture) arriving at t_closest, withdraw, step back out of
     the shared space by t_gone, turn round and walk away."""
@@ -222,12 +227,14 @@ def paper_person(params: PaperParameters, floor_z: float, shared_space_radius: f
                                        floor_z, params.reach_extension)
     if np.linalg.norm(stand) - _ANY_MARGIN * scale >= shared_space_radius:
         raise ValueError('paper scenario: the reach stand point lies outside the shared space')
-    # Walk in along the approach direction, timed so the body front crosses the boundary at t_enter.
+    # Walk in along the approach direction, timed so the body front crosses the boundary at
+    # t_enter.
     start = stand + params.walk_distance * direction
     duration = 1.875 * params.walk_distance / params.walk_speed
     remaining = _radial_crossing(stand, direction, shared_space_radius + _FRONT_MARGIN * scale)
     if remaining >= params.walk_distance:
-        raise ValueError('paper scenario: walk_distance too short to start outside the shared space')
+        raise ValueError('paper scenario: walk_distance too short to start outside the shared '
+                         'space')
     tau = inverse_min_jerk(1.0 - remaining / params.walk_distance)
     t_walk = params.t_enter - tau * duration
     if t_walk < 0.0:
@@ -237,10 +244,12 @@ def paper_person(params: PaperParameters, floor_z: float, shared_space_radius: f
     builder.walk_segment(stand, t_walk, duration)
     t_reach = params.t_closest - params.reach_duration
     if t_reach < builder.time:
-        raise ValueError(f'paper scenario: the reach must start at {t_reach:.2f} s, before the person '
+        raise ValueError(f'paper scenario: the reach must start at {t_reach:.2f} s, before the '
+                         'person '
                          f'arrives at {builder.time:.2f} s')
     t_back = params.t_closest + params.withdraw_duration
-    builder.reach(params.reach_arm, params.reach_target, t_reach, params.t_closest, params.t_closest, t_back)
+    builder.reach(params.reach_arm, params.reach_target, t_reach, params.t_closest,
+                  params.t_closest, t_back)
     # Step back out once the withdrawing hand has slowed (three quarters of its travel).
     t_leave = params.t_closest + 0.75 * params.withdraw_duration
     needed = _radial_crossing(stand, direction, shared_space_radius + _ANY_MARGIN * scale)
@@ -253,12 +262,15 @@ def paper_person(params: PaperParameters, floor_z: float, shared_space_radius: f
             best = (crossing, length, walk_time)
     crossing, length, walk_time = best
     if crossing > params.t_gone:
-        raise ValueError(f'paper scenario: at leave_speed {params.leave_speed} m/s the person is out '
-                         f'of the shared space only at {crossing:.2f} s, after t_gone {params.t_gone} s')
+        raise ValueError(f'paper scenario: at leave_speed {params.leave_speed} m/s the person is '
+                         'out '
+                         f'of the shared space only at {crossing:.2f} s, after t_gone '
+                         f'{params.t_gone} s')
     builder.walk_segment(stand + length * direction, t_leave, walk_time)
     builder.turn_to(yaw + math.pi)
     builder.walk_to(stand + (length + 2.5) * direction, params.walk_speed)
-    builder.event('enter', params.t_enter).event('closest', params.t_closest).event('gone', crossing)
+    builder.event('enter', params.t_enter).event('closest', params.t_closest).event('gone',
+                                                                                    crossing)
     builder.event('walk_start', t_walk).event('arrive', t_walk + duration)
     return Person(builder.build(), body, floor_z, name, color)
 
@@ -267,15 +279,17 @@ def reach_person(params: ReachParameters, floor_z: float, body: BodyDimensions |
                  name: str = 'reach', color=PERSON_COLORS[1]) -> Person:
     """Stands at the edge of the workspace and reaches to the target `repetitions` times."""
     body = body or BodyDimensions.adult()
-    stand, yaw = stand_point_for_reach(params.reach_target, params.approach_direction, params.reach_arm,
-                                       body, floor_z, params.reach_extension)
+    stand, yaw = stand_point_for_reach(params.reach_target, params.approach_direction,
+                                       params.reach_arm, body, floor_z, params.reach_extension)
     builder = ScriptBuilder(stand, yaw)
-    period = params.reach_duration + params.hold_duration + params.withdraw_duration + params.pause_duration
+    period = (params.reach_duration + params.hold_duration + params.withdraw_duration
+              + params.pause_duration)
     for k in range(params.repetitions):
         t0 = params.t_start + k * period
         t1 = t0 + params.reach_duration
         t2 = t1 + params.hold_duration
-        builder.reach(params.reach_arm, params.reach_target, t0, t1, t2, t2 + params.withdraw_duration)
+        builder.reach(params.reach_arm, params.reach_target, t0, t1, t2,
+                      t2 + params.withdraw_duration)
     return Person(builder.build(), body, floor_z, name, color)
 
 
@@ -297,8 +311,8 @@ def _segment_origin_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a + t * d))
 
 
-def random_people(params: RandomParameters, seed: int, floor_z: float, body: BodyDimensions | None = None,
-                  first_color: int = 3) -> list[Person]:
+def random_people(params: RandomParameters, seed: int, floor_z: float,
+                  body: BodyDimensions | None = None, first_color: int = 3) -> list[Person]:
     """`params.people` people wandering and reaching at random; person i is seeded by (seed, i).
 
     Every path keeps the pelvis at least region_radius[0] from the arm's axis; reaches go to
@@ -329,12 +343,13 @@ def random_people(params: RandomParameters, seed: int, floor_z: float, body: Bod
                 angle = rng.uniform(-math.pi, math.pi)
                 arm = ARMS[int(rng.integers(2))]
                 try:
-                    stand, yaw = stand_point_for_reach(target, (math.cos(angle), math.sin(angle)), arm,
-                                                       body, floor_z, rng.uniform(0.6, 0.95))
+                    stand, yaw = stand_point_for_reach(target, (math.cos(angle), math.sin(angle)),
+                                                       arm, body, floor_z, rng.uniform(0.6, 0.95))
                 except ValueError:
                     failures += 1
                     continue
-                if not inner <= np.linalg.norm(stand) <= outer or _segment_origin_distance(here, stand) < inner:
+                if not inner <= np.linalg.norm(stand) <= outer \
+                        or _segment_origin_distance(here, stand) < inner:
                     failures += 1
                     continue
                 builder.walk_to(stand, rng.uniform(*params.walk_speed))
@@ -367,7 +382,8 @@ def validate_scenario_parameters(scenario) -> None:
     parse_random(scenario.random)
 
 
-def people_from_config(scenario, floor_z: float, names=None, seed: int | None = None) -> list[Person]:
+def people_from_config(scenario, floor_z: float, names=None,
+                       seed: int | None = None) -> list[Person]:
     """The people of one or several scenarios.
 
     Parameters
@@ -380,14 +396,16 @@ def people_from_config(scenario, floor_z: float, names=None, seed: int | None = 
     seed : int, optional
         Seed for the random motions (default: scenario.seed).
     """
-    names = scenario.names if names is None else ((names,) if isinstance(names, str) else tuple(names))
+    names = scenario.names if names is None \
+        else ((names,) if isinstance(names, str) else tuple(names))
     seed = scenario.seed if seed is None else int(seed)
     body = BodyDimensions.adult(scenario.body_height)
     people = []
     for name in names:
         color = PERSON_COLORS[len(people) % len(PERSON_COLORS)]
         if name == 'paper':
-            people.append(paper_person(parse_paper(scenario.paper), floor_z, scenario.shared_space_radius,
+            people.append(paper_person(parse_paper(scenario.paper), floor_z,
+                                       scenario.shared_space_radius,
                                        body, name=f'paper{len(people)}', color=color))
         elif name == 'reach':
             people.append(reach_person(parse_reach(scenario.reach), floor_z, body,
@@ -408,7 +426,8 @@ def with_time_shift(person: Person, shift: float) -> Person:
     script = person.script
     segments = tuple(replace(s, t0=s.t0 + shift, t1=s.t1 + shift) for s in script.segments)
     reaches = tuple(replace(r, t_start=r.t_start + shift, t_arrive=r.t_arrive + shift,
-                            t_leave=r.t_leave + shift, t_back=r.t_back + shift) for r in script.reaches)
+                            t_leave=r.t_leave + shift, t_back=r.t_back + shift)
+                    for r in script.reaches)
     events = {k: v + shift for k, v in script.events.items()}
     return Person(MotionScript(script.start, script.start_yaw, segments, reaches, events),
                   person.body, person.floor_z, person.name, person.color)

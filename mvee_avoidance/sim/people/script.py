@@ -33,7 +33,8 @@ class _RootSegment:
 
 @dataclass(frozen=True)
 class Reach:
-    """One hand reach: rest -> target over [t_start, t_arrive], held until t_leave, back by t_back."""
+    """One hand reach: rest -> target over [t_start, t_arrive], held until t_leave, back by
+    t_back."""
 
     arm: str
     target: tuple        # world point the palm centre goes to, metres
@@ -177,7 +178,8 @@ class ScriptBuilder:
         """
         xy = tuple(float(v) for v in xy)
         if not 0.0 < peak_speed <= MAX_WALK_SPEED:
-            raise ValueError(f'walking speed must be in (0, {MAX_WALK_SPEED}] m/s, got {peak_speed}')
+            raise ValueError(f'walking speed must be in (0, {MAX_WALK_SPEED}] m/s, got '
+                             f'{peak_speed}')
         dx, dy = xy[0] - self._xy[0], xy[1] - self._xy[1]
         length = math.hypot(dx, dy)
         if length < 1e-9:
@@ -186,7 +188,8 @@ class ScriptBuilder:
         self.turn_to(heading)
         duration = 1.875 * length / peak_speed
         self._segments.append(_RootSegment(self._t, self._t + duration, self._xy, xy,
-                                           self._yaw, self._yaw, self._distance, float(peak_speed)))
+                                           self._yaw, self._yaw, self._distance,
+                                           float(peak_speed)))
         self._t += duration
         self._distance += length
         self._xy = xy
@@ -199,7 +202,8 @@ class ScriptBuilder:
         length = math.hypot(xy[0] - self._xy[0], xy[1] - self._xy[1])
         peak_speed = 1.875 * length / duration
         if peak_speed > MAX_WALK_SPEED + 1e-9:
-            raise ValueError(f'walk of {length:.3f} m in {duration:.3f} s exceeds {MAX_WALK_SPEED} m/s')
+            raise ValueError(f'walk of {length:.3f} m in {duration:.3f} s exceeds '
+                             f'{MAX_WALK_SPEED} m/s')
         self._segments.append(_RootSegment(self._t, self._t + duration, self._xy, xy,
                                            self._yaw, self._yaw, self._distance, peak_speed))
         self._t += duration
@@ -213,7 +217,8 @@ class ScriptBuilder:
         if arm not in ARMS:
             raise ValueError(f'reach arm must be one of {ARMS}, got {arm!r}')
         if not t_start < t_arrive <= t_leave < t_back:
-            raise ValueError(f'reach times must satisfy t_start < t_arrive <= t_leave < t_back, got '
+            raise ValueError('reach times must satisfy t_start < t_arrive <= t_leave < t_back, '
+                             'got '
                              f'{(t_start, t_arrive, t_leave, t_back)}')
         target = tuple(config_vector(list(np.asarray(target, dtype=float)), 3, 'reach target'))
         for other in self._reaches:
@@ -229,4 +234,5 @@ class ScriptBuilder:
 
     def build(self) -> MotionScript:
         return MotionScript(self._start, self._start_yaw, tuple(self._segments),
-                            tuple(sorted(self._reaches, key=lambda r: r.t_start)), dict(self._events))
+                            tuple(sorted(self._reaches, key=lambda r: r.t_start)),
+                            dict(self._events))
