@@ -1,4 +1,5 @@
-"""ament_python build of mvee_avoidance (colcon build, or pip install for a plain venv).
+"""
+ament_python build of mvee_avoidance (colcon build, or pip install for a plain venv).
 
 Python dependencies and their versions live in requirements.txt, ROS dependency keys in
 package.xml; install_requires stays empty as in every ament_python package, so colcon never

@@ -142,7 +142,7 @@ def run_controller(seconds, rate, kind='events'):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--seconds', type=float, default=10.0)
     parser.add_argument('--rate', type=float, default=500.0)
     parser.add_argument('--executor', choices=('events', 'single', 'multi'), default='events',

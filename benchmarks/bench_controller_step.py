@@ -1,4 +1,5 @@
-"""Median and p99 of one full control step (FK, all distances, forces, Jacobians, update).
+"""
+Median and p99 of one full control step (FK, all distances, forces, Jacobians, update).
 
 Run: .venv/bin/python benchmarks/bench_controller_step.py [--repetitions N]
 
@@ -45,8 +46,12 @@ def random_rotation(rng):
 
 
 def scene(model, seed=0):
-    """Arm state, goal and 10 moving primitives with the nearest 5 .. 15 cm from the arm:
-    inside the safety index and the slow-down band, outside the protective stop."""
+    """
+    Arm state, goal and 10 moving primitives with the nearest 5 ..
+
+    15 cm from the arm: inside the safety index and the slow-down band, outside the protective
+    stop.
+    """
     rng = np.random.default_rng(seed)
     q = np.array([-0.9, 0.5, -0.6, 1.0, 0.1, 0.3, 0.0])
     qdot = rng.normal(scale=0.3, size=7)
@@ -75,7 +80,7 @@ def scene(model, seed=0):
 
 
 def plain_step(model, p, q, qdot, goal, primitives, velocity, age):
-    """The MVEE step without the kernels: numpy, and a per-pair Python loop for the distances."""
+    """Run the MVEE step without the kernels: numpy, a per-pair Python loop for the distances."""
     dt = 1.0 / p.control_rate
     shift = velocity * min(age, p.prediction_max_age)
     nc = primitives.n_capsules
@@ -165,7 +170,7 @@ def timed(function, repetitions):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--repetitions', type=int, default=20000, help='timed calls per variant')
     args = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):

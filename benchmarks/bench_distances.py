@@ -1,4 +1,5 @@
-"""Median time of the batched segment-vs-primitive query against a per-pair Python loop.
+"""
+Median time of the batched segment-vs-primitive query against a per-pair Python loop.
 
 Run: .venv/bin/python benchmarks/bench_distances.py [--repetitions N]
 
@@ -73,7 +74,7 @@ def loop_public(seg_start, seg_end, seg_radius, primitives):
 
 
 def loop_internal(seg_start, seg_end, seg_radius, primitives):
-    """The same loop without input validation (the reference algorithms only)."""
+    """Return the same loop without input validation (the reference algorithms only)."""
     n_segments, n_primitives = seg_start.shape[0], len(primitives)
     clearance = np.empty((n_segments, n_primitives))
     nc = primitives.n_capsules
@@ -102,7 +103,7 @@ def median_us(function, args, repetitions):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--repetitions', type=int, default=20000,
                         help='timed calls of the batched query (the loops get 1/50 of them)')
     args = parser.parse_args()

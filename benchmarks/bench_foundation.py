@@ -1,4 +1,5 @@
-"""Foundation benchmark (issue "Foundation"): the per-control-step geometry of the default arm.
+"""
+Foundation benchmark (issue "Foundation"): the per-control-step geometry of the default arm.
 
 Times, on one core, in one process:
   1. forward kinematics + the robot skeleton + every control-point Jacobian (one per segment,
@@ -52,7 +53,7 @@ def scene(rng, n_capsules: int = 6, n_boxes: int = 4) -> geometry.PrimitiveSet:
 
 
 def per_pair_loop(start, end, radius, primitives: geometry.PrimitiveSet) -> np.ndarray:
-    """The baseline: the same clearances with one scalar call per (segment, primitive) pair."""
+    """Compute the baseline: the clearances with one scalar call per (segment, primitive) pair."""
     out = np.empty((len(radius), len(primitives)))
     for i in range(len(radius)):
         for j in range(primitives.n_capsules):
@@ -67,7 +68,7 @@ def per_pair_loop(start, end, radius, primitives: geometry.PrimitiveSet) -> np.n
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--repeats', type=int, default=20000)
     options = parser.parse_args()
     if hasattr(os, 'sched_setaffinity'):

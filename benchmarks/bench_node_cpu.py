@@ -142,7 +142,7 @@ def median(runs, key):
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--runs', type=int, default=2, help='runs per tree and mode (default 2)')
     parser.add_argument('--modes', default='lockstep,realtime',
                         help='lockstep, realtime or both (default)')

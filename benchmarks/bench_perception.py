@@ -1,5 +1,8 @@
-"""Per-frame cost of the perception pipeline, one core: real 640x480 sensor frames and simulator
-frames, against the pipeline of commit 5b0cd51 run in the same process.
+"""
+Per-frame cost of the perception pipeline, one core.
+
+real 640x480 sensor frames and simulator frames, against the pipeline of commit 5b0cd51 run in the
+same process.
 
 Baseline: the package as of commit 5b0cd51 (``git archive 5b0cd51 mvee_avoidance config urdf``,
 extracted into a temporary folder with every ``mvee_avoidance`` import rewritten to
@@ -165,8 +168,11 @@ class Recorder:
 
 
 def run_interleaved(new, base, frames):
-    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first;
-    per frame (timings, wall seconds, largest obstacle's capsules) for each."""
+    """
+    Process every (depth, stamp, robot) with both pipelines, alternating which goes first.
+
+    per frame (timings, wall seconds, largest obstacle's capsules) for each.
+    """
     out = {'new': [], 'base': []}
     with Recorder(perception) as recorder:
         for k, (depth, stamp, robot) in enumerate(frames):
@@ -291,7 +297,7 @@ def bench_sim(base_perception, base_camera, n_frames):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--passes', type=int, default=40, help='passes over the 6 real frames')
     parser.add_argument('--frames', type=int, default=150, help='simulator frames')
     args = parser.parse_args()

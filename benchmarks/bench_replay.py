@@ -40,7 +40,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 80))
 
 
 def make_bag(path: Path, frames: int = 98, start_time: float = 23.0) -> Path:
-    """A simulated recording like ``mvee_record`` of sim_node would write (see the docstring)."""
+    """Write a simulated recording like ``mvee_record`` of sim_node would (see the docstring)."""
     from sensor_msgs.msg import Image
     from mvee_avoidance.ros import conversions
     from mvee_avoidance.bag_io import BagWriter
@@ -174,7 +174,7 @@ def run(bag: Path, rate: float, perception_args=(), replay_args=(), quiet_s: flo
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--rates', type=float, nargs='+', default=[1.0, 0.0])
     parser.add_argument('--frames', type=int, default=98)
     parser.add_argument('--bag', type=Path,

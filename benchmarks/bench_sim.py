@@ -1,4 +1,5 @@
-"""Simulation speed: physics step, 640x480 depth frame, and the real-time factor on one core.
+"""
+Simulation speed: physics step, 640x480 depth frame, and the real-time factor on one core.
 
     .venv/bin/python benchmarks/bench_sim.py [--seconds 6] [--quick]
 
@@ -196,8 +197,11 @@ def _reference_box(dx, dy, cx, cy, cz, rot, hx, hy, hz):
 
 @njit(cache=True)
 def _reference_raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, depth, ids):
-    """The intersection kernel before: every primitive's every pixel through _sphere / _capsule /
-    _box."""
+    """
+    Return the intersection kernel before.
+
+    every primitive's every pixel through _sphere / _capsule / _box.
+    """
     height, width = depth.shape
     rot = np.empty((3, 3))
     for k in range(prims.shape[0]):
@@ -261,8 +265,11 @@ def _reference_raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near,
 
 
 def _reference_render_layers(world, camera):
-    """SimWorld._render_layers before (analytic, static cache): full-image moving layers,
-    composed."""
+    """
+    Run SimWorld._render_layers as before (analytic, static cache).
+
+    Full-image moving layers, composed.
+    """
     intrinsics = camera.intrinsics
     depth = np.full((intrinsics.height, intrinsics.width), np.inf)
     ids = np.full((intrinsics.height, intrinsics.width), -1, dtype=np.int32)
@@ -309,8 +316,7 @@ def _reference_drive_servos(self):
 
 
 def use_reference(world):
-    """Swap the reference render, sensor model and servo update into `world` (undo:
-    restore_package)."""
+    """Swap the reference render, sensor model and servo update into `world` (undo: restore)."""
     world._render_layers = lambda camera: _reference_render_layers(world, camera)
     world._drive_servos = types.MethodType(_reference_drive_servos, world)
     world_module.apply_sensor_model = _reference_sensor_model
@@ -338,7 +344,7 @@ def timed(fn, repeats):
 
 
 def interleaved(fns, repeats, rounds=5):
-    """Samples of each of `fns` ({name: fn}), run in alternating rounds so load changes hit all."""
+    """Sample of each of `fns` ({name: fn}), run in alternating rounds so load changes hit all."""
     samples = {name: [] for name in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
@@ -500,7 +506,7 @@ def bench_real_time(seconds):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--seconds', type=float, default=6.0,
                         help='simulated seconds for the real-time factor')
     parser.add_argument('--quick', action='store_true', help='fewer repetitions')

@@ -1,4 +1,5 @@
-"""Benchmark: our Zhang-Suen thinning against OpenCV contrib's, on 640x480 masks.
+"""
+Benchmark: our Zhang-Suen thinning against OpenCV contrib's, on 640x480 masks.
 
 Run it through ``bash benchmarks/run_bench_thinning.sh``: OpenCV's thinning is in
 opencv-contrib-python-headless, which clashes with the project's opencv-python-headless, so
@@ -65,7 +66,8 @@ def _limb(img, start, angles, lengths, thicknesses):
 
 
 def draw_person(img, feet_x, feet_y, scale, rng):
-    """Draw one standing person, about 350 * scale px tall, in a seeded random pose.
+    """
+    Draw one standing person, about 350 * scale px tall, in a seeded random pose.
 
     Body sizes for scale 1 are those of a 1.75 m adult at 200 px/m (about 2.6 m from a
     Kinect v1). ``rng`` is a numpy Generator.
@@ -116,7 +118,7 @@ def person_masks(n_people, count, seed):
 
 
 def horse_mask():
-    """The skimage horse (black on white, inverted to foreground) resized to 640x480."""
+    """Return the skimage horse (black on white, inverted to foreground) resized to 640x480."""
     from skimage import data
     horse = (~data.horse()).astype(np.uint8) * 255
     return cv2.resize(horse, (WIDTH, HEIGHT), interpolation=cv2.INTER_NEAREST)
@@ -186,7 +188,7 @@ def stats_ms(samples):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--repeats', type=int, default=200, help='calls of ours per mask')
     parser.add_argument('--cv-repeats', type=int, default=15, help='calls of OpenCV per mask')
     parser.add_argument('--masks', type=int, default=8, help='synthetic masks per group')

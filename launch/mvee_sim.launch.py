@@ -1,4 +1,5 @@
-"""ROS 2 launch file (for users with a full ROS 2 install): the simulated system.
+"""
+ROS 2 launch file (for users with a full ROS 2 install): the simulated system.
 
     ros2 launch mvee_avoidance mvee_sim.launch.py [avoidance:=false] [scenario:=paper]
 

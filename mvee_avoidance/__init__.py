@@ -1,4 +1,5 @@
-"""mvee_avoidance: skeleton-based obstacle modelling and MVEE reactive avoidance for a 7-DOF arm.
+"""
+mvee_avoidance: skeleton-based obstacle modelling and MVEE reactive avoidance for a 7-DOF arm.
 
 Layers, one direction only: ``core`` (pure numpy, no ROS) <- ``conversions`` (ROS messages <->
 numpy) <- ``nodes`` (thin rclpy glue). ``sim`` is the pybullet stand-in for the arm and sensor.

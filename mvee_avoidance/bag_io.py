@@ -1,6 +1,8 @@
-"""rosbag2 (mcap) recording and reading without a ROS install: rosbags for the container,
-rclpy's own CDR serialisation for the messages, so what is written is byte-for-byte what went
-over DDS and ``ros2 bag`` reads it.
+"""
+rosbag2 (mcap) recording and reading without a ROS install.
+
+rosbags for the container, rclpy's own CDR serialisation for the messages, so what is written is
+byte-for-byte what went over DDS and ``ros2 bag`` reads it.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ def message_type_name(msg_class) -> str:
 
 
 def message_class(type_name: str):
-    """The rclpy message class for 'pkg/msg/Type' (or 'pkg/Type')."""
+    """Return the rclpy message class for 'pkg/msg/Type' (or 'pkg/Type')."""
     parts = type_name.split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
@@ -36,12 +38,14 @@ def message_class(type_name: str):
 
 
 class BagWriter:
-    """Writes rclpy messages to a new rosbag2 folder (mcap storage).
+    """
+    Writes rclpy messages to a new rosbag2 folder (mcap storage).
 
     Parameters
     ----------
     path : str or Path
         The bag folder to create; it must not exist yet.
+
     """
 
     def __init__(self, path):
@@ -83,13 +87,16 @@ class BagMessage:
 
 
 def read_bag(path, topics=None) -> Iterator[BagMessage]:
-    """Messages of a rosbag2 folder (mcap or sqlite3) in log-time order, as rclpy messages.
+    """
+    Messages of a rosbag2 folder (mcap or sqlite3) in log-time order, as rclpy messages.
 
     Parameters
     ----------
     path : str or Path
+        The rosbag2 folder.
     topics : iterable of str, optional
         Only these topics (default: all).
+
     """
     path = Path(path)
     if not path.exists():

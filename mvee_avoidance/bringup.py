@@ -1,4 +1,5 @@
-"""Bringup: start sim_node, perception_node and controller_node together, stop them cleanly.
+"""
+Bringup: start sim_node, perception_node and controller_node together, stop them cleanly.
 
 Two ways, for two needs:
 
@@ -45,7 +46,7 @@ class NodeLaunch:
 
 
 def loopback_environment(domain_id: int | None = None) -> dict:
-    """This process's environment with DDS kept on loopback and (optionally) a domain id."""
+    """Return this process's environment with DDS kept on loopback and (optionally) a domain id."""
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if domain_id is not None:
@@ -57,7 +58,8 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
                       seed: int | None = None, avoidance: bool = True,
                       real_time_factor: float = 1.0, use_sim_time: bool = True,
                       extra: dict | None = None, urdf_path: str | None = None) -> list[NodeLaunch]:
-    """The three nodes with the parameters that must agree between them.
+    """
+    Return the three nodes with the parameters that must agree between them.
 
     The simulator's physics rate is the controller's ``control_rate`` (one physics step per
     control tick), whatever the sim config says.
@@ -110,7 +112,7 @@ def system_parameters(sim_config_path: str | None = None, scenario: str | None =
 
 
 def write_params_file(nodes: list[NodeLaunch], folder: Path) -> Path:
-    """A standard ROS 2 parameters file (``<node>: ros__parameters: {...}``) for all nodes."""
+    """Write a ROS 2 parameters file (``<node>: ros__parameters: {...}``) for all nodes."""
     path = Path(folder) / 'mvee_params.yaml'
     document = {node.name: {'ros__parameters': node.parameters} for node in nodes}
     path.write_text(yaml.safe_dump(document, sort_keys=False))
@@ -118,9 +120,12 @@ def write_params_file(nodes: list[NodeLaunch], folder: Path) -> Path:
 
 
 def default_log_dir() -> Path:
-    """A new folder for one bringup's logs: ``$ROS_LOG_DIR`` (else ``$ROS_HOME/log``, else
-    ``~/.ros/log``) / ``mvee_bringup_<YYYY-mm-dd-HH-MM-SS>_<pid>``, as ROS 2 names its log
-    folders."""
+    """
+    Return a new folder for one bringup's logs.
+
+    ``$ROS_LOG_DIR`` (else ``$ROS_HOME/log``, else ``~/.ros/log``) /
+    ``mvee_bringup_<YYYY-mm-dd-HH-MM-SS>_<pid>``, as ROS 2 names its log folders.
+    """
     base = os.environ.get('ROS_LOG_DIR') or (Path(os.environ['ROS_HOME']) / 'log'
                                              if os.environ.get('ROS_HOME')
                                              else Path.home() / '.ros' / 'log')
@@ -141,7 +146,8 @@ except OSError:   # pragma: no cover
 
 
 class ProcessGroup:
-    """The nodes as child processes, their output in ``log_dir/<node>.log`` (kept).
+    """
+    The nodes as child processes, their output in ``log_dir/<node>.log`` (kept).
 
     Parameters
     ----------
@@ -155,6 +161,7 @@ class ProcessGroup:
 
     ``stop()`` sends SIGINT, then SIGTERM, then SIGKILL, each after a timeout; the children also
     get SIGTERM when this process dies.
+
     """
 
     def __init__(self, nodes: list[NodeLaunch], env: dict | None = None,
@@ -321,7 +328,7 @@ def _run_single(nodes: list[NodeLaunch]) -> int:
 def main(args=None) -> int:
     parser = argparse.ArgumentParser(
         prog='mvee_bringup', formatter_class=argparse.RawDescriptionHelpFormatter,
-        description=__doc__.split('\n\n')[0] + '\n\n' + __doc__.split('\n\n', 1)[1].strip(),
+        description=__doc__.strip(),
         epilog='nodes and their topics and parameters: sim_node --help, perception_node --help, '
                'controller_node --help')
     parser.add_argument('--mode', choices=('processes', 'single'), default='processes',

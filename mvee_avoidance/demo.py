@@ -1,4 +1,5 @@
-"""The README's demo: the paper's scenario (METHOD.md section 8) end to end over ROS 2.
+"""
+The README's demo: the paper's scenario (METHOD.md section 8) end to end over ROS 2.
 
 Starts sim_node, perception_node and controller_node as separate processes (mvee_bringup),
 watches the episode from this process (a live line: sim time, distance to goal, minimum
@@ -38,7 +39,7 @@ from mvee_avoidance.demo_scene import PAPER_GOAL as GOAL
 
 
 def parse_args(args=None):
-    parser = argparse.ArgumentParser(prog='demo', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='demo', description=__doc__.strip().splitlines()[0])
     parser.add_argument('--out',
                         help='results folder (default: results/<UTC time>[-no-avoidance])')
     parser.add_argument('--duration', type=float, default=34.0,
@@ -83,7 +84,8 @@ def _merged(base: dict, over: dict) -> dict:
 
 
 def place_task(options, out: Path) -> tuple[tuple, str | None]:
-    """(goal, sim config path) of the run: the paper's as given, or placed for --urdf / --goal.
+    """
+    (goal, sim config path) of the run: the paper's as given, or placed for --urdf / --goal.
 
     With either option the goal comes from demo_scene.demo_goal (or --goal) and, for the paper
     scenario, the person's reach target from the arm's goal posture; those keys are merged
@@ -135,12 +137,15 @@ def _fmt(value, unit='m'):
 
 
 def _monitor_executor(context):
-    """The monitor's executor: rclpy's EventsExecutor where this rclpy has it (Jazzy's
-    rclpy.experimental), else a SingleThreadedExecutor. The monitor takes every joint state,
-    diagnostics sample and frame the nodes publish (over a thousand messages a second); the
-    SingleThreadedExecutor rebuilds its wait set for each, which took half a core of the two
-    this demo shares with the three nodes, 15 % with the EventsExecutor (free-running,
-    measured with the nodes beside it)."""
+    """
+    Return the monitor's executor.
+
+    rclpy's EventsExecutor where this rclpy has it (Jazzy's rclpy.experimental), else a
+    SingleThreadedExecutor. The monitor takes every joint state, diagnostics sample and frame the
+    nodes publish (over a thousand messages a second); the SingleThreadedExecutor rebuilds its wait
+    set for each, which took half a core of the two this demo shares with the three nodes, 15 %
+    with the EventsExecutor (free-running, measured with the nodes beside it).
+    """
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:

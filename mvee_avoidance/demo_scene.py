@@ -1,4 +1,5 @@
-"""The demo's task placed for any 7-DOF arm: a goal in its workspace, the person's reach target.
+"""
+The demo's task placed for any 7-DOF arm: a goal in its workspace, the person's reach target.
 
 The paper scenario (METHOD.md section 8) is written for the package arm: its goal
 (0, -0.65, 0.45) m is 92 % of that arm's stretched reach from the shoulder, and the person's hand
@@ -41,7 +42,8 @@ __all__ = ['PAPER_GOAL', 'demo_goal', 'goal_posture', 'elbow_point', 'paper_scen
 
 
 def demo_goal(model, preferred=PAPER_GOAL) -> np.ndarray:
-    """A tool goal (3,) in the arm's workspace: ``preferred`` if in reach, else pulled in.
+    """
+    Return a tool goal (3,) in the arm's workspace: ``preferred`` if in reach, else pulled in.
 
     ``preferred`` is kept when ``model.reach_margin(preferred)`` is at least
     MIN_MARGIN_FRACTION of the arm's reach; otherwise the goal is the point on the line from the
@@ -97,8 +99,8 @@ def elbow_point(model, q) -> np.ndarray:
 
 
 def paper_scene_overrides(model, goal, params=None) -> dict:
-    """Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this
-    arm.
+    """
+    Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this arm.
 
     The hand's closest point ``scenario.paper.reach_target`` becomes the elbow of
     :func:`goal_posture` at ``goal``; the rest of the scenario (timing, approach side) is kept.

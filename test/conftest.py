@@ -1,4 +1,5 @@
-"""Test-session isolation: loopback-only DDS and a private ROS domain, set before rclpy loads.
+"""
+Test-session isolation: loopback-only DDS and a private ROS domain, set before rclpy loads.
 
 pytest imports this file before any test module, so no test can import rclpy first.
 """
@@ -17,7 +18,7 @@ import pytest  # noqa: E402
 
 @pytest.fixture
 def ros_context():
-    """A private rclpy context for one test (init and shutdown around it)."""
+    """Return a private rclpy context for one test (init and shutdown around it)."""
     import rclpy
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -39,7 +40,7 @@ def spin_until(executor, predicate, timeout_s: float, step_s: float = 0.005) -> 
 
 @pytest.fixture(scope='session')
 def arm_model():
-    """The package's default ArmModel, parsed once per test session."""
+    """Return the package's default ArmModel, parsed once per test session."""
     from mvee_avoidance.testing import default_arm_model
     return default_arm_model()
 

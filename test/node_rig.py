@@ -1,6 +1,10 @@
-"""The rig every node test builds on: the node under test, a peer node that feeds it and records
-what it publishes, one executor spinning both, and a RecordingLogger that the node's problem log
-writes to (handed to the node's constructor as ``problem_logger``)."""
+"""
+The rig every node test builds on.
+
+the node under test, a peer node that feeds it and records what it publishes, one executor spinning
+both, and a RecordingLogger that the node's problem log writes to (handed to the node's constructor
+as ``problem_logger``).
+"""
 import time
 
 from rclpy.executors import SingleThreadedExecutor
@@ -26,8 +30,7 @@ class NodeRig:
         self.executor.add_node(node)
 
     def spin_until(self, predicate, timeout: float) -> bool:
-        """Spin until ``predicate()`` holds or ``timeout`` s of steady time pass; its last
-        value."""
+        """Spin until ``predicate()`` holds or ``timeout`` s (steady time) pass; its last value."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not predicate():
             self.executor.spin_once(timeout_sec=0.002)

@@ -22,7 +22,7 @@ def model():
 
 
 def random_record(rng, model, n_joint=700, n_ctrl=300, n_truth=120):
-    """A record with random contents in every stream (more rows than the initial capacity)."""
+    """Return a record with random contents in every stream (more rows than its first capacity)."""
     record = EpisodeRecord(GOAL, model=model, protective_distance=0.03,
                            metadata={'scenario': 'test'})
     S = record.n_segments
@@ -107,7 +107,7 @@ def test_tool_point_and_goal_distance_match_arm_model(model):
 
 
 def synthetic_record(model):
-    """A record whose summary values are known by construction."""
+    """Return a record whose summary values are known by construction."""
     q_goal = np.array([-0.9, 0.8, 0.1, 1.2, -0.2, 0.5, 0.0])
     q_far = np.zeros(7)
     goal = model.tool_point(q_goal)
@@ -254,7 +254,7 @@ def test_figure12_with_joint_states_only(tmp_path, model):
 
 
 def scene_pixels(frame):
-    """The frame below the caption band, as int16 RGB."""
+    """Return the frame below the caption band, as int16 RGB."""
     return frame[CAPTION_HEIGHT + 2:, :, :3].astype(np.int16)
 
 

@@ -1,5 +1,8 @@
-"""--urdf on mvee_bringup and the demo: one URDF for all three nodes, the task placed for that arm,
-and the KUKA iiwa doing that task closed loop.
+"""
+--urdf on mvee_bringup and the demo.
+
+one URDF for all three nodes, the task placed for that arm, and the KUKA iiwa doing that task
+closed loop.
 
 No ROS is started: the launch descriptions and the demo's placement are checked, and the iiwa's
 episode runs in one process (campaign/closed_loop.py). References: the URDF's own joint origins

@@ -1,5 +1,8 @@
-"""core/geometry/camera and core/geometry/transforms: decoding, back-projection, the quaternion
-convention."""
+"""
+core/geometry/camera and core/geometry/transforms.
+
+decoding, back-projection, the quaternion convention.
+"""
 import numpy as np
 import pybullet
 import pytest

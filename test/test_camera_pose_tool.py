@@ -1,5 +1,9 @@
-"""mvee_camera_pose: the optical-frame pose of a camera at a point looking at another, and the
-pose forms perception_node accepts (x y z qx qy qz qw, x y z roll pitch yaw)."""
+"""
+mvee_camera_pose.
+
+the optical-frame pose of a camera at a point looking at another, and the pose forms
+perception_node accepts (x y z qx qy qz qw, x y z roll pitch yaw).
+"""
 import numpy as np
 import pytest
 import yaml

@@ -1,4 +1,5 @@
-"""The adversarial campaign: seeded scenes, the closed loop, and the first ten seeds in the suite.
+"""
+The adversarial campaign: seeded scenes, the closed loop, and the first ten seeds in the suite.
 
 The full campaign (`mvee_campaign --episodes 300`) is a script; here the first ten seeds run
 with the package's controller and without avoidance, so that a change that lets a person touch
@@ -65,13 +66,16 @@ def test_the_first_ten_seeds_touch_the_arm_without_avoidance_and_not_with_it():
 
 @pytest.mark.integration
 def test_a_segment_that_is_no_threat_yet_does_not_hold_back_a_threatened_ones_retreat(config):
-    """Mechanism (docs/method_choices.md, "Guarded evasion"): in a protective stop every segment
-    in the 15 cm band was guarded, so a segment 6-11 cm from an assumed capsule (174: a person at
-    the pedestal) or within the band of a second person (264) vetoed the retreat of the link a
-    hand was coming at, and link 2 (174, 6 mm) and links 4 and 7 (264, 15 and 10 mm) were
-    touched by a hand slower than they can retreat. Only the segments inside the stop's release
-    distance are guarded now; the others may give up clearance down to it. Seed 174 here (264
-    fails before and passes now too; the full campaign is a script)."""
+    """
+    Mechanism (docs/method_choices.md, "Guarded evasion").
+
+    in a protective stop every segment in the 15 cm band was guarded, so a segment 6-11 cm from an
+    assumed capsule (174: a person at the pedestal) or within the band of a second person (264)
+    vetoed the retreat of the link a hand was coming at, and link 2 (174, 6 mm) and links 4 and 7
+    (264, 15 and 10 mm) were touched by a hand slower than they can retreat. Only the segments
+    inside the stop's release distance are guarded now; the others may give up clearance down to
+    it. Seed 174 here (264 fails before and passes now too; the full campaign is a script).
+    """
     result = episode(build_scene(174, None, config), 'mvee', config)
     assert not result['contact'], result['contacts']
 

@@ -1,5 +1,8 @@
-"""controller_node over real rclpy/DDS: commands and their contents, holds, bad goals and
-markers."""
+"""
+controller_node over real rclpy/DDS.
+
+Commands and their contents, holds, bad goals and markers.
+"""
 import math
 import time
 
@@ -105,7 +108,7 @@ def marker_rig(ros_context):
 
 
 def moving(rig):
-    """The latest command differs from the measured joints (the controller is driving)."""
+    """Return the latest command differs from the measured joints (the controller is driving)."""
     return bool(rig.commands) and np.max(np.abs(rig.commands[-1][1] - rig.q)) > 1e-9
 
 
@@ -275,9 +278,12 @@ DEEP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 
 class Ros2ControlRig(Rig):
-    """A Rig that also records the JointTrajectory and forward-controller topics; with
-    ``follow`` the measured joints follow every command (a perfect servo), so that the arm
-    travels and every command differs from the one before."""
+    """
+    A Rig that also records the JointTrajectory and forward-controller topics.
+
+    with ``follow`` the measured joints follow every command (a perfect servo), so that the arm
+    travels and every command differs from the one before.
+    """
 
     def __init__(self, context, follow=False, **overrides):
         super().__init__(context, **overrides)

@@ -1,6 +1,10 @@
-"""controller_node's pieces without a ROS node: counters, hold log, latency records, the
-diagnostics rate gate, the input intake, the outgoing messages and the typed settings.
-Expectations are written out by hand (log lines, counts, seconds held, message fields)."""
+"""
+controller_node's pieces without a ROS node.
+
+counters, hold log, latency records, the diagnostics rate gate, the input intake, the outgoing
+messages and the typed settings. Expectations are written out by hand (log lines, counts, seconds
+held, message fields).
+"""
 import math
 from types import SimpleNamespace
 

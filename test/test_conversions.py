@@ -36,7 +36,7 @@ def test_depth_image_round_trip(encoding):
 
 
 def sim_node_image_before(pixels, encoding, seconds, frame_id):
-    """The Image sim_node built by hand before encoded_depth_image (the reference)."""
+    """Return the Image sim_node built by hand before encoded_depth_image (the reference)."""
     from sensor_msgs.msg import Image
     image = Image()
     image.header = conversions.header(seconds, frame_id)

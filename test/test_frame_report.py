@@ -1,6 +1,9 @@
-"""FrameReport (nodes/frame_report.py): when the statistics line is due, what it says, and the
-diagnostics status, driven with plain steady-clock seconds; and the DiagnosticStatus built from
-it."""
+"""
+FrameReport (nodes/frame_report.py).
+
+when the statistics line is due, what it says, and the diagnostics status, driven with plain
+steady-clock seconds; and the DiagnosticStatus built from it.
+"""
 from __future__ import annotations
 
 from mvee_avoidance.ros import conversions

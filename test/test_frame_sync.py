@@ -1,6 +1,9 @@
-"""FrameSync (core/perception/frame_sync.py) driven directly with plain numbers: which frame is
-worked on and when, and how every frame is counted. No ROS: frames are strings, the counter a
-recorder, stamps binary fractions so that every comparison is exact."""
+"""
+FrameSync (core/perception/frame_sync.py) driven directly with plain numbers.
+
+which frame is worked on and when, and how every frame is counted. No ROS: frames are strings, the
+counter a recorder, stamps binary fractions so that every comparison is exact.
+"""
 from __future__ import annotations
 
 from collections import Counter

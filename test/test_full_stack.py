@@ -1,4 +1,5 @@
-"""Full stack: sim_node, perception_node and controller_node as separate processes over real DDS.
+"""
+Full stack: sim_node, perception_node and controller_node as separate processes over real DDS.
 
 The paper scenario (METHOD.md section 8) runs in lock-step (the simulation waits for every
 command and for every frame's obstacles), so its outcome does not depend on how loaded this

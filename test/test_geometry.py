@@ -1,5 +1,7 @@
-"""Tests of core/geometry/distance: every distance against dense brute-force sampling and closed
-forms.
+"""
+Tests of core/geometry/distance.
+
+every distance against dense brute-force sampling and closed forms.
 
 Sampling references and their tolerances: if a shape is sampled so that every point of it is
 within ``cover`` of a sample (the covering radius, computed from the grid spacing below), the
@@ -30,13 +32,13 @@ ROUNDING = 1e-12   # metres: float64 rounding on coordinates of order 1 m
 # --------------------------------------------------------------------------------------------
 
 def segment_samples(p, q, n):
-    """n evenly spaced points of [p, q] and their covering radius."""
+    """N evenly spaced points of [p, q] and their covering radius."""
     t = np.linspace(0.0, 1.0, n)[:, None]
     return p + t * (q - p), 0.5 * np.linalg.norm(q - p) / (n - 1)
 
 
 def box_surface_samples(center, rotation, half_extents, m):
-    """An m x m grid on each of the six faces and its covering radius."""
+    """Return an m x m grid on each of the six faces and its covering radius."""
     u = np.linspace(-1.0, 1.0, m)
     grid_u, grid_v = (g.ravel() for g in np.meshgrid(u, u, indexing='ij'))
     faces, cover = [], 0.0
@@ -54,8 +56,11 @@ def box_surface_samples(center, rotation, half_extents, m):
 
 
 def cylinder_surface_samples(center, rotation, radius, half_length, n_angle, n_axial, n_radial):
-    """Side grid (angle x height) and two polar cap grids; covering radius (dr/2 + r dtheta/2
-    bounds a polar cell, chord <= arc)."""
+    """
+    Side grid (angle x height) and two polar cap grids.
+
+    covering radius (dr/2 + r dtheta/2 bounds a polar cell, chord <= arc).
+    """
     angle = np.linspace(0.0, 2 * np.pi, n_angle, endpoint=False)
     height = np.linspace(-half_length, half_length, n_axial)
     a, z = (g.ravel() for g in np.meshgrid(angle, height, indexing='ij'))
@@ -71,7 +76,8 @@ def cylinder_surface_samples(center, rotation, radius, half_length, n_angle, n_a
 
 
 def _nearest_indices(points, samples, chunk=256):
-    """Index of the (nearly) nearest sample to each point, found with a matrix product.
+    """
+    Index of the (nearly) nearest sample to each point, found with a matrix product.
 
     |a - b|^2 = |a|^2 + |b|^2 - 2 a.b loses about 1e-16 / d of relative accuracy, so the
     index found may be a sample a few 1e-9 m worse than the best one near d = 0; callers
@@ -115,7 +121,7 @@ def random_box(rng, scale=0.4):
 
 
 def on_segment(point, p, q, tol=1e-9):
-    """point lies on [p, q]."""
+    """Point lies on [p, q]."""
     d = q - p
     t = 0.0 if d @ d == 0 else np.clip((point - p) @ d / (d @ d), 0.0, 1.0)
     return np.linalg.norm(p + t * d - point) <= tol
@@ -322,8 +328,12 @@ def test_segment_box_matches_dense_sampling_on_random_cases():
 
 
 def test_segment_box_exact_against_edges_on_many_separated_cases():
-    """The endpoint + 12 edges minimum is exact: compare with a fine 1-D minimisation of the
-    closed-form box distance on many separated random segments (cheap enough for 300 cases)."""
+    """
+    The endpoint + 12 edges minimum is exact.
+
+    compare with a fine 1-D minimisation of the closed-form box distance on many separated random
+    segments (cheap enough for 300 cases).
+    """
     rng = np.random.default_rng(5)
     checked = 0
     for case in range(300):
@@ -420,7 +430,7 @@ def test_segment_box_negative_exactly_when_overlapping_on_grazing_cases():
 
 
 def _unit_perp(v):
-    """A unit vector perpendicular to v, not along any box axis (so it crosses edges)."""
+    """Return a unit vector perpendicular to v, not along any box axis (so it crosses edges)."""
     w = np.cross(v, [0.3, 0.5, 0.8])
     return w / np.linalg.norm(w)
 
@@ -714,7 +724,7 @@ def random_primitive_set(rng, n_capsules, n_boxes):
 
 
 def scalar_reference(seg_start, seg_end, seg_radius, primitives):
-    """The batched query written as a per-pair loop over the public scalar functions."""
+    """Return the batched query written as a per-pair loop over the public scalar functions."""
     n_seg, n_prim, nc = len(seg_start), len(primitives), primitives.n_capsules
     out = (np.empty((n_seg, n_prim)), np.empty((n_seg, n_prim, 3)),
            np.empty((n_seg, n_prim, 3)), np.empty((n_seg, n_prim, 3)))

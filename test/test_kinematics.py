@@ -58,8 +58,7 @@ class PyBulletArm:
         return transform
 
     def jacobian(self, link, local_point, joint_names):
-        """Linear Jacobian (3,7) of a point given in the link frame, columns in joint_names
-        order."""
+        """Linear Jacobian (3,7) of a point in the link frame, columns in joint_names order."""
         zeros = [0.0] * len(self.movable)
         linear, _ = pybullet.calculateJacobian(self.body, self.link_index[link],
                                                list(map(float, local_point)),
@@ -100,7 +99,8 @@ def _link(name, radius=None):
 
 
 def random_chain_urdf(rng):
-    """A random 7-joint serial URDF exercising everything the parser folds and ignores.
+    """
+    Return a random 7-joint serial URDF exercising everything the parser folds and ignores.
 
     A fixed world -> base joint, fixed links between some revolute joints, coincident joint
     origins, random (unit) axes and rpy, one continuous joint, fixed flange and tool after the

@@ -1,4 +1,5 @@
-"""LockStepStepper (mvee_avoidance.sim.lock_step) on its own: no ROS, no pybullet, no wall clock.
+"""
+LockStepStepper (mvee_avoidance.sim.lock_step) on its own: no ROS, no pybullet, no wall clock.
 
 A fake world at 240 Hz counts physics steps; ``Rig.wake`` is one wake-up of the simulator as
 LockStepStepper's contract says (ask ``target``, then step while below it and ``may_step``
@@ -19,7 +20,7 @@ DT = 1.0 / RATE
 
 
 def frame_steps(frame_rate: float, count: int) -> list:
-    """The steps of the first ``count`` camera frames (closed form, see the module docstring)."""
+    """Return the steps of the first ``count`` camera frames (closed form, see the module doc)."""
     return [max(1, math.ceil(k * RATE / frame_rate - 1e-6)) for k in range(count)]
 
 
@@ -131,8 +132,11 @@ def test_perception_releases_a_stopped_period_and_waiting_commands_allow_one_per
 
 @pytest.mark.parametrize('frame_rate', [70.0, 25.0, 30.0, 120.0, 13.0])
 def test_frame_periods_that_are_no_multiple_of_the_physics_step(frame_rate):
-    """Frames stay on their own grid (next due = last due + period, not last step + period);
-    120 Hz is two steps, so frame 1 follows frame 0 (due at the start, out at step 1) at step 2."""
+    """
+    Frames stay on their own grid (next due = last due + period, not last step + period).
+
+    120 Hz is two steps, so frame 1 follows frame 0 (due at the start, out at step 1) at step 2.
+    """
     rig = Rig(period_steps=2, frame_rate=frame_rate)
     rig.wake()
     while rig.step < 400:

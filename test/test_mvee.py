@@ -1,4 +1,5 @@
-"""The MVEE control law, the APF baseline, speed and separation monitoring and the parameters.
+"""
+The MVEE control law, the APF baseline, speed and separation monitoring and the parameters.
 
 References are independent of the kernels under test: the closed forms of METHOD.md section 7
 written out below in plain numpy on top of the scalar geometry functions and the public
@@ -296,7 +297,8 @@ def reference_step(model, p, q, qdot, goal, primitives, velocity, age, stopped, 
 # ---------------------------------------------------------------------------------------------
 
 def run(controller, q0, goal, primitives, steps, check_limits=None, record_every=0):
-    """Integrate q_(k+1) = step(q_k) with qdot = dq / dt; stop when the goal is reached.
+    """
+    Integrate q_(k+1) = step(q_k) with qdot = dq / dt; stop when the goal is reached.
 
     Returns a dict: final q and diagnostics, the step the goal was reached at (None: never),
     per-segment minimum clearance over the run, the tool path and every ``record_every``-th q.
@@ -521,8 +523,11 @@ def test_every_jacobian_passes_a_finite_difference_check(model, params):
 
 
 def test_tangential_part_breaks_exact_symmetry(model):
-    """Goal straight behind the obstacle (g parallel to n): the tangential force is still there,
-    perpendicular to n, along the fixed perpendicular n x z."""
+    """
+    Goal straight behind the obstacle (g parallel to n).
+
+    the tangential force is still there, perpendicular to n, along the fixed perpendicular n x z.
+    """
     p = ControllerParameters(tangential_bias=0.0, ssm_enabled=False)
     q = np.array([0.0, 0.3, 0.0, 0.9, 0.0, 0.3, 0.0])
     skeleton = model.skeleton(q)
@@ -1005,13 +1010,16 @@ def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(mo
 
 
 def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
-    """Mechanism (campaign seed 80): a person at the pedestal, the arm inside their occlusion
-    shadow (assumed capsules) with the person seen beside it. The direction away from the
-    seen person goes deeper into the shadow, so a guard measured against the shadow rejected
-    every step and the arm held for five seconds until a hidden arm came in. The guard now
-    measures such a segment against what is seen: the stopped arm moves, and no segment comes
-    nearer to the seen person than the stop's release distance, none inside it nearer at all
-    (brute force, core/geometry/distance)."""
+    """
+    Mechanism (campaign seed 80).
+
+    a person at the pedestal, the arm inside their occlusion shadow (assumed capsules) with the
+    person seen beside it. The direction away from the seen person goes deeper into the shadow, so
+    a guard measured against the shadow rejected every step and the arm held for five seconds until
+    a hidden arm came in. The guard now measures such a segment against what is seen: the stopped
+    arm moves, and no segment comes nearer to the seen person than the stop's release distance,
+    none inside it nearer at all (brute force, core/geometry/distance).
+    """
     p = ControllerParameters(ssm_stop_dwell=10.0)
     controller = MveeController(model, p)
     rng = np.random.default_rng(23)
@@ -1103,15 +1111,17 @@ def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
 
 
 def test_a_stopped_link_outruns_a_person_slower_than_its_joints(model):
-    """Mechanism (campaign seeds 137, 231, 255, ...): in a protective stop the weighted push
-    took a link away at a third of what its joints allow (0.3 of 0.85 m/s) while a person
-    walked into it at 0.64 m/s. A forearm-sized capsule (0.3 m, radius 5 cm) lying across a
-    random side of a segment comes at it at 80 % of that point's escape speed (every joint at
-    its limit in the helpful direction: the closed form the campaign judges contacts by) and
-    must never touch the arm (true clearance from core/geometry/distance's brute force, the capsule
-    where
-    it really is). Before the fastest retreats one of these 25 touched (1 cm deep); at 95 % of
-    the escape speed 3 of 20 touched, up to 10 cm deep, and none with them."""
+    """
+    Mechanism (campaign seeds 137, 231, 255, ...).
+
+    in a protective stop the weighted push took a link away at a third of what its joints allow
+    (0.3 of 0.85 m/s) while a person walked into it at 0.64 m/s. A forearm-sized capsule (0.3 m,
+    radius 5 cm) lying across a random side of a segment comes at it at 80 % of that point's escape
+    speed (every joint at its limit in the helpful direction: the closed form the campaign judges
+    contacts by) and must never touch the arm (true clearance from core/geometry/distance's brute
+    force, the capsule where it really is). Before the fastest retreats one of these 25 touched (1
+    cm deep); at 95 % of the escape speed 3 of 20 touched, up to 10 cm deep, and none with them.
+    """
     p = ControllerParameters()
     controller = MveeController(model, p)
     dt = p.control_period

@@ -1,5 +1,8 @@
-"""The executables as a user runs them: --help, invalid and unknown parameters, parameter files,
-a clean start and stop of mvee_bringup; plus the schema rule engine and the README's tables.
+"""
+The executables as a user runs them.
+
+--help, invalid and unknown parameters, parameter files, a clean start and stop of mvee_bringup;
+plus the schema rule engine and the README's tables.
 
 Real processes (the console scripts in this environment's bin/), DDS on loopback in this test
 session's ROS_DOMAIN_ID (conftest.py sets both in os.environ, which the children inherit).
@@ -32,7 +35,7 @@ NODES = {'controller_node': ControllerNode, 'perception_node': PerceptionNode, '
 
 
 def console_scripts() -> dict:
-    """executable -> 'module:function', from setup.py's entry points (every one is tested)."""
+    """Map executable -> 'module:function', from setup.py's entry points (each one tested)."""
     text = (ROOT / 'setup.py').read_text()
     return dict(re.findall(r"'(\w+) = ([\w.]+:\w+)'", text))
 
@@ -242,7 +245,7 @@ def test_the_readme_parameter_tables_are_the_generated_ones():
 
 @pytest.fixture(scope='module')
 def help_outputs():
-    """executable -> (exit code, output) of ``<executable> --help``, all run at once."""
+    """Return executable -> (exit code, output) of ``<executable> --help``, all run at once."""
     running = {name: subprocess.Popen([str(BIN / name), '--help'], env=child_env(),
                                       stdout=subprocess.PIPE,
                                       stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -252,7 +255,7 @@ def help_outputs():
 
 
 def _tool_parser(target: str, monkeypatch) -> argparse.ArgumentParser:
-    """The argparse parser a tool's main builds (captured when it parses ``--help``)."""
+    """Return the argparse parser a tool's main builds (captured when it parses ``--help``)."""
     import importlib
     module_name, function = target.split(':')
     captured = []
@@ -470,8 +473,12 @@ def test_bringup_stops_every_node_on_a_signal_exits_0_and_logs_no_error(sig, unt
 
 
 def test_bringup_in_one_process_stops_on_sigterm_without_error():
-    """--mode single: the three nodes on one executor in one process; no callback may still be
-    running when their nodes are destroyed (no "exception was never retrieved", no traceback)."""
+    """
+    --mode single.
+
+    the three nodes on one executor in one process; no callback may still be running when their
+    nodes are destroyed (no "exception was never retrieved", no traceback).
+    """
     bringup = Running([BIN / 'mvee_bringup', '--mode', 'single', '--sim-config', FAST_SIM])
     try:
         assert bringup.wait_for(lambda lines: any(re.search(r'\[perception_node\]: [1-9][0-9]* of '

@@ -1,6 +1,9 @@
-"""PerceptionInput (nodes/perception_input.py), perception_node's input handling without ROS:
-messages are plain objects read by a fake reader, the logger records; what is dropped, counted
-and logged once, and what is processed."""
+"""
+PerceptionInput (nodes/perception_input.py), perception_node's input handling without ROS.
+
+messages are plain objects read by a fake reader, the logger records; what is dropped, counted and
+logged once, and what is processed.
+"""
 from __future__ import annotations
 
 from types import SimpleNamespace

@@ -1,5 +1,8 @@
-"""perception_node over real rclpy/DDS: its output equals the core pipeline's, bad input is
-dropped with one log line each, and real sensor frames of people go through it.
+"""
+perception_node over real rclpy/DDS.
+
+its output equals the core pipeline's, bad input is dropped with one log line each, and real sensor
+frames of people go through it.
 
 A peer node publishes depth images, camera info and joint states and records mvee/obstacles
 and mvee/segment_distances. The reference is an independent core PerceptionPipeline run by the
@@ -105,7 +108,7 @@ def scene() -> Scene:
 
 
 def image_16uc1(depth_mm, seconds, frame_id=CAMERA_FRAME, padding=0) -> Image:
-    """A 16UC1 Image; ``padding`` extra bytes at the end of every row (step > width * 2)."""
+    """Return a 16UC1 Image; ``padding`` extra bytes at the end of every row (step > width * 2)."""
     height, width = depth_mm.shape
     rows = np.zeros((height, width * 2 + padding), dtype=np.uint8)
     rows[:, :width * 2] = np.ascontiguousarray(depth_mm, dtype='<u2').view(np.uint8).reshape(
@@ -192,7 +195,7 @@ class Rig(NodeRig):
             'image not received'
 
     def processed(self, seconds: float) -> MarkerArray:
-        """The obstacles published for the frame stamped ``seconds`` (waits for them)."""
+        """Return the obstacles published for the frame stamped ``seconds`` (waits for them)."""
         key = key_of(seconds)
         assert self.spin_until(lambda: key in self.obstacles, 10.0), \
             f'no mvee/obstacles for {seconds} s; problems: {self.log.problems()}'
@@ -440,9 +443,13 @@ def test_frame_stats_counts_lost_frames_from_the_stamps():
 
 
 def test_the_newest_frame_is_processed_and_every_other_one_counted(make_rig, scene):
-    """Frames that queued up while the node was busy: only the newest is worked on, the others
-    are superseded; frames that never arrived are lost (gaps in the stamps); the statistics
-    line comes after a quiet spell and at shutdown, and /diagnostics carries the same counts."""
+    """
+    Frames that queued up while the node was busy.
+
+    only the newest is worked on, the others are superseded; frames that never arrived are lost
+    (gaps in the stamps); the statistics line comes after a quiet spell and at shutdown, and
+    /diagnostics carries the same counts.
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                       reliability=ReliabilityPolicy.RELIABLE)
@@ -561,9 +568,12 @@ def test_real_depth_frames_of_people_go_through_the_node(make_rig):
 @pytest.mark.parametrize('self_filter, missing', [(False, 'camera_info'), (True, 'joint_states')])
 def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_once(
         make_rig, self_filter, missing):
-    """Images before the first camera_info / joint state are an ordinary start-up race: no log
-    line, the frames counted; only when the input is still missing after startup_wait_timeout
-    one warning says what is missing."""
+    """
+    Images before the first camera_info / joint state are an ordinary start-up race.
+
+    no log line, the frames counted; only when the input is still missing after
+    startup_wait_timeout one warning says what is missing.
+    """
     rig = make_rig(self_filter=self_filter, startup_wait_timeout=0.01, background_frames=0)
     intrinsics = CameraIntrinsics(60.0, 60.0, 39.5, 29.5, 80, 60)
     if missing == 'joint_states':
@@ -592,8 +602,11 @@ def test_a_missing_first_camera_info_or_joint_state_is_waited_for_then_warned_on
 # -------------------------------------------------------------------------- frames and camera pose
 
 def test_a_standalone_node_defaults_to_the_simulators_camera(make_rig):
-    """One source: perception_node's default camera pose and frame are sim_node's default
-    camera."""
+    """
+    One source: perception_node's default camera is sim_node's.
+
+    perception_node's default camera pose and frame are sim_node's default camera.
+    """
     rig = make_rig(self_filter=False)
     camera = load_sim_config().cameras[0]          # what sim_node renders from
     with SimWorld(load_sim_config()) as world:     # and the camera the simulated world places
@@ -671,8 +684,12 @@ def test_images_from_another_frame_get_one_warning_and_are_processed(make_rig, s
 
 
 def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, scene):
-    """Not only ValueError: any exception out of the pipeline (a kernel's IndexError on input
-    nobody foresaw) drops that one frame with one error naming it; the next frame is processed."""
+    """
+    Not only ValueError.
+
+    any exception out of the pipeline (a kernel's IndexError on input nobody foresaw) drops that
+    one frame with one error naming it; the next frame is processed.
+    """
     rig = scene_rig(make_rig, scene, self_filter=False)
     rig.camera_info(scene.intrinsics)
     rig.image(image_16uc1(scene.frames[0].depth_mm, scene.frames[0].stamp, scene.frame_id))
@@ -737,9 +754,13 @@ class FakeTf2Ros:
 
 
 def test_where_tf2_ros_is_importable_the_camera_pose_comes_from_tf(make_rig, scene, monkeypatch):
-    """camera_pose_source auto with tf2_ros there: frames wait (dropped, one line) until tf has
-    world_frame -> camera_frame, then the obstacles equal those of the same pose given as
-    camera_pose (and not those of the pose in the parameters, which is elsewhere)."""
+    """
+    camera_pose_source auto with tf2_ros there.
+
+    frames wait (dropped, one line) until tf has world_frame -> camera_frame, then the obstacles
+    equal those of the same pose given as camera_pose (and not those of the pose in the parameters,
+    which is elsewhere).
+    """
     fake = FakeTf2Ros()
     monkeypatch.setattr('mvee_avoidance.nodes.camera_tf.tf2_ros_module', lambda: fake)
     monkeypatch.setattr('mvee_avoidance.nodes.perception_node.tf2_ros_module', lambda: fake)

@@ -389,9 +389,13 @@ def test_sim_capsules_hold_every_lifted_sphere_and_are_few(sim_run):
 
 @pytest.mark.parametrize('shape', [(60, 80), (480, 640)])
 def test_an_obstacle_filling_the_whole_view_gives_finite_primitives_that_cover_it(shape):
-    """A wall (or a person right in front of the lens) with no pixel beside it: the half-width
-    has nothing to measure against (the distance transform returns FLT_MAX), which made the lift
-    divide by zero. The capsules must stay finite and lie on the middle of what is seen."""
+    """
+    A wall (or a person right in front of the lens) with no pixel beside it.
+
+    the half-width has nothing to measure against (the distance transform returns FLT_MAX), which
+    made the lift divide by zero. The capsules must stay finite and lie on the middle of what is
+    seen.
+    """
     height, width = shape
     intrinsics = CameraIntrinsics(fx=width * 0.82, fy=width * 0.82, cx=(width - 1) / 2,
                                   cy=(height - 1) / 2, width=width, height=height)

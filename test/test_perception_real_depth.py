@@ -1,5 +1,7 @@
-"""The perception pipeline on real sensor frames of people (test/data/real_depth, see its
-README): holes, flying pixels, range limits and noise that no simulator reproduces exactly.
+"""
+The perception pipeline on real sensor frames of people (test/data/real_depth, see its README).
+
+holes, flying pixels, range limits and noise that no simulator reproduces exactly.
 
 No background frame without the people exists, so these run without a background model:
 everything valid inside the range and the workspace box is foreground. The camera frame is

@@ -1,6 +1,9 @@
-"""mvee_process_bag's arm-pose modes and input checks (issue 11): a fixed arm pose
-(``--joint-positions``) on a bag without joint states, no robot in view (``--no-robot``), the
-summary's account of every frame, and bad arguments -> one line and exit code 2.
+"""
+mvee_process_bag's arm-pose modes and input checks (issue 11).
+
+a fixed arm pose (``--joint-positions``) on a bag without joint states, no robot in view
+(``--no-robot``), the summary's account of every frame, and bad arguments -> one line and exit code
+2.
 
 The scenes are exact ray casts of capsules (mvee_avoidance/testing/scenes.py): the arm's own
 capsules at a known
@@ -43,7 +46,7 @@ def _extrinsics():
 
 
 def _person(k):
-    """The person (one capsule) in frame k, stepping 2 cm away from the arm per frame."""
+    """Return the person (one capsule) in frame k, stepping 2 cm away from the arm per frame."""
     x = 0.56 + 0.02 * k
     return ((x, -0.6, -0.1), (x, -0.6, 1.0), 0.12)
 
@@ -92,7 +95,7 @@ def _write_bag(path, frames, joint_states=False, extra=()):
 
 
 def _direct(frames, q):
-    """PerceptionPipeline run directly on the frames with the arm at q: [PerceptionResult]."""
+    """Run PerceptionPipeline directly on the frames with the arm at q: [PerceptionResult]."""
     params = PerceptionParameters.defaults().replace(background_frames=2,
                                                      emit_bounding_boxes=False)
     pipeline = PerceptionPipeline(INTRINSICS, _extrinsics(), params,
@@ -108,8 +111,12 @@ def _direct(frames, q):
 
 
 def _brute_clearance(q, primitives, samples=4001):
-    """Per arm segment at pose q: the smallest surface distance to any capsule, sampling the
-    segment axis densely and measuring each sample exactly to every capsule axis (no kernel)."""
+    """
+    Per arm segment at pose q.
+
+    the smallest surface distance to any capsule, sampling the segment axis densely and measuring
+    each sample exactly to every capsule axis (no kernel).
+    """
     assert primitives.box_center.shape[0] == 0
     skeleton = MODEL.skeleton(q)
     s = np.linspace(0.0, 1.0, samples)[:, None]

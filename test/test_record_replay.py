@@ -1,4 +1,5 @@
-"""Record, replay and offline re-processing of bags (issue 6 item 3).
+"""
+Record, replay and offline re-processing of bags (issue 6 item 3).
 
 Node-level tests run the recorder / player with real rclpy and DDS in one executor with a test
 node; the offline processor is checked against PerceptionPipeline run directly on the same
@@ -107,8 +108,11 @@ class SimRecording:
     frame_id: str
 
     def records(self):
-        """(topic, kind, stamp s, payload) in log order; the joint state at a frame's stamp and
-        the camera info come before the image."""
+        """
+        (topic, kind, stamp s, payload) in log order.
+
+        the joint state at a frame's stamp and the camera info come before the image.
+        """
         events = [(t, 0, JOINTS, (q, qd)) for t, q, qd in self.joints]
         events += [(t, 1, INFO, None) for t, _ in self.frames] + [(t, 2, IMAGE, mm)
                                                                   for t, mm in self.frames]
@@ -166,8 +170,12 @@ def sim_recording():
 
 
 def _simulate_stream(n_frames: int, start_time: float = 23.0) -> SimRecording:
-    """A camera stream as recorded live: 640x480 frames at the camera's 30 Hz, joint states at
-    every physics step (240 Hz), the paper's person walking in, the arm moving."""
+    """
+    Return a camera stream as recorded live.
+
+    640x480 frames at the camera's 30 Hz, joint states at every physics step (240 Hz), the paper's
+    person walking in, the arm moving.
+    """
     from mvee_avoidance.sim.config import load_sim_config
     from mvee_avoidance.sim.world import SimWorld
     with SimWorld(load_sim_config(), start_time=start_time) as world:
@@ -220,7 +228,7 @@ def sim_bag(sim_recording, tmp_path_factory):
 
 
 def _direct(rec: SimRecording, params=None):
-    """PerceptionPipeline run directly on the recording (depth decoded and the arm posed here)."""
+    """Run PerceptionPipeline directly on the recording (depth decoded and the arm posed here)."""
     params = params or PerceptionParameters.defaults()
     pipeline = PerceptionPipeline(rec.intrinsics, rec.extrinsics, params)
     model = ArmModel.from_urdf(default_urdf_path())
@@ -236,8 +244,11 @@ def _direct(rec: SimRecording, params=None):
 
 
 def _outputs(path):
-    """{stamp s: (primitives, clearance (S,), robot (S, 3), obstacle (S, 3))} of a processed
-    bag."""
+    """
+    Read a processed bag.
+
+    {stamp s: (primitives, clearance (S,), robot (S, 3), obstacle (S, 3))}.
+    """
     obstacles, distances = {}, {}
     for m in read_bag(path):
         if m.topic.lstrip('/') == 'mvee/obstacles':
@@ -264,10 +275,14 @@ def _process(bag, out, **settings):
 
 
 def _brute_clearance(skeleton, primitives, samples=801):
-    """Per robot segment: min over primitives of the surface distance, by sampling the robot
-    axis densely and measuring each sample exactly to every capsule axis and box (no kernel).
-    A box with a finite ``box_margin`` m counts no nearer than its obstacle's nearest capsule
-    minus m (geometry.segments_vs_primitives). Penetrations come out as <= 0 (not their depth)."""
+    """
+    Per robot segment.
+
+    min over primitives of the surface distance, by sampling the robot axis densely and measuring
+    each sample exactly to every capsule axis and box (no kernel). A box with a finite
+    ``box_margin`` m counts no nearer than its obstacle's nearest capsule minus m
+    (geometry.segments_vs_primitives). Penetrations come out as <= 0 (not their depth).
+    """
     out = np.full(len(skeleton.radius), np.inf)
     s = np.linspace(0.0, 1.0, samples)[:, None]
     n_capsules = primitives.capsule_a.shape[0]
@@ -694,9 +709,12 @@ def _replay_live(ros_context, spin, bag, n_frames, **player_options):
 
 def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ros_context, spin,
                                                                               stream_bag):
-    """The README's command on a 30 Hz 640x480 bag written by rosbags itself: every frame is
-    processed (>= 99 %), the player holding a frame while perception is still at the last one,
-    and the node's log line and /diagnostics say so."""
+    """
+    The README's command on a 30 Hz 640x480 bag written by rosbags itself.
+
+    every frame is processed (>= 99 %), the player holding a frame while perception is still at the
+    last one, and the node's log line and /diagnostics say so.
+    """
     rec, bag = stream_bag
     n = len(rec.frames)
     outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=1.0,
@@ -746,8 +764,11 @@ def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_b
 
 
 class Responder(Node):
-    """Stands in for perception: records the images it gets, publishes an 'output' stamped like
-    an image when told to."""
+    """
+    Stands in for perception.
+
+    records the images it gets, publishes an 'output' stamped like an image when told to.
+    """
 
     def __init__(self, context):
         super().__init__('responder', context=context)

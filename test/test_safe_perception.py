@@ -1,4 +1,5 @@
-"""The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
+"""
+The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
 
 Every test builds an exact scene with the analytic capsule renderer
 (mvee_avoidance/testing/scenes.py),
@@ -38,9 +39,12 @@ def params(**changes):
 
 
 def test_a_hand_next_to_a_link_keeps_its_pixels():
-    """The old 5 cm 3-D margin stripped the pixels of a hand 3 cm beside a link; the new 1.5 cm
-    margin plus the depth test along the ray keeps every hand pixel outside 1.5 cm of the link,
-    and still removes the arm's own noisy surface (1 cm of depth noise)."""
+    """
+    The old 5 cm 3-D margin stripped the pixels of a hand 3 cm beside a link.
+
+    the new 1.5 cm margin plus the depth test along the ray keeps every hand pixel outside 1.5 cm
+    of the link, and still removes the arm's own noisy surface (1 cm of depth noise).
+    """
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - np.array([0.0, 0.0, 0.6])) / np.linalg.norm(EYE - [0.0, 0.0, 0.6])
     beside = np.cross(view, [0.0, 0.0, 1.0])
@@ -70,9 +74,12 @@ def back_project_pixels(depth, mask):
 
 
 def test_the_background_learned_with_the_arm_masked_sees_what_is_behind_its_start_pose():
-    """Learned from raw frames, the arm's start-up silhouette became background for good: an
-    object that appears later just behind where the arm stood went unseen. Masked and filled
-    in from its surroundings, it is seen."""
+    """
+    Learned from raw frames, the arm's start-up silhouette became background for good.
+
+    an object that appears later just behind where the arm stood went unseen. Masked and filled in
+    from its surroundings, it is seen.
+    """
     arm_start = [((0.0, 0.0, 0.0), (0.0, 0.0, 0.9), 0.07)]
     arm_moved = [((0.0, 0.0, 0.0), (0.0, -0.5, 0.6), 0.07)]
     behind = EYE + (np.array([0.0, 0.0, 0.5]) - EYE) * 1.22   # 0.35 m past where the arm stood
@@ -96,9 +103,12 @@ def test_the_background_learned_with_the_arm_masked_sees_what_is_behind_its_star
 
 
 def test_a_person_present_while_the_background_is_learned_stays_an_obstacle():
-    """A person standing still in the arm's reach during learning would be background for good;
-    inside the keep-out zone nothing is background, a note says why, and the same person
-    outside the zone is background as before."""
+    """
+    A person standing still in the arm's reach during learning would be background for good.
+
+    inside the keep-out zone nothing is background, a note says why, and the same person outside
+    the zone is background as before.
+    """
     person_near = [((0.6, 0.2, 0.1), (0.6, 0.2, 0.9), 0.15)]
     person_far = [((-1.8, -1.6, 0.1), (-1.8, -1.6, 0.9), 0.15)]
     zone = KeepOutZone((0.0, 0.0, 0.1), 1.3, 0.03)
@@ -132,8 +142,12 @@ def test_keep_out_intervals_are_the_zone_along_each_ray():
 
 
 def test_what_the_arm_hides_of_a_forearm_is_filled_in():
-    """The arm in front of a forearm cuts it in the image; the obstacle continues behind the arm
-    (mask grown into the robot pixels) and its capsules cover the hidden part."""
+    """
+    The arm in front of a forearm cuts it in the image.
+
+    the obstacle continues behind the arm (mask grown into the robot pixels) and its capsules cover
+    the hidden part.
+    """
     forearm = ((0.3, 0.9, 0.5), (0.3, 0.05, 0.5), 0.045)      # ends just behind the arm
     arm = ((0.9, 0.35, 0.0), (0.9, 0.35, 1.0), 0.06)          # nearer to the camera, across it
     depth, hit = render_capsules(KINECT, CAMERA, [forearm, arm], background=WALL)
@@ -163,13 +177,15 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
 
 
 def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
-    """A forearm seen beside and behind a link, its end touching the link's silhouette in the
-    image: what the arm may hide of it (occlusion fill) used to be thinned with what is seen,
-    so the forearm's capsule ran across the link's silhouette at the depth behind it, took the
-    link's width for its own and swallowed the link (perceived clearance -0.1 m for a true
-    +5 cm, normals pointing anywhere). Seen and hidden parts are modelled apart: the seen
-    capsules give the true clearance and direction, the hidden ones (marked assumed) still
-    stand behind the link."""
+    """
+    A forearm seen beside and behind a link, its end touching the link's silhouette in the image.
+
+    what the arm may hide of it (occlusion fill) used to be thinned with what is seen, so the
+    forearm's capsule ran across the link's silhouette at the depth behind it, took the link's
+    width for its own and swallowed the link (perceived clearance -0.1 m for a true +5 cm, normals
+    pointing anywhere). Seen and hidden parts are modelled apart: the seen capsules give the true
+    clearance and direction, the hidden ones (marked assumed) still stand behind the link.
+    """
     center = np.array([0.0, 0.0, 0.6])
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - center) / np.linalg.norm(EYE - center)          # from the link to the camera

@@ -1,5 +1,5 @@
-"""People: the pybullet bodies follow the script, scenario timings, speed limits, purity,
-dimensions.
+"""
+People: the pybullet bodies follow the script, scenario timings, speed limits, purity, dimensions.
 
 Speeds are measured by finite differences of the positions over whole scripts; the body poses
 are read back from pybullet and compared with the script's capsules.

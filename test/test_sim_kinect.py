@@ -1,5 +1,5 @@
-"""Synthetic Kinect: projection and intrinsics, metric depth, static-layer compositing, noise
-model.
+"""
+Synthetic Kinect: projection and intrinsics, metric depth, static-layer compositing, noise model.
 
 References are independent of the code under test: back-projection and projection are written
 out here from METHOD.md section 1, surfaces are compared with their analytic distance
@@ -88,8 +88,12 @@ def test_look_at_pose_points_the_optical_axis_at_the_target():
 
 
 def test_K_projection_matches_the_rendered_pixels():
-    """Thin fronto-parallel plates with edges at random sub-pixel positions: the rendered pixels
-    are exactly those whose centre K-projects inside the plate, and their depth is the plate's."""
+    """
+    Thin fronto-parallel plates with edges at random sub-pixel positions.
+
+    the rendered pixels are exactly those whose centre K-projects inside the plate, and their depth
+    is the plate's.
+    """
     config = small_config()
     camera = DepthCamera(config.cameras[0])
     camera.look_at([1.2, 1.0, 0.9], [0.0, 0.0, 0.3])
@@ -185,8 +189,11 @@ def test_noise_free_depth_back_projects_onto_the_true_surfaces():
 
 
 def test_static_layer_composite_equals_one_render_and_second_camera():
-    """Camera 0 composites a cached scenery layer with a culled render of the moving bodies;
-    camera 1 (same pose, a second camera by configuration) renders everything in one pass."""
+    """
+    Camera 0 composites a cached scenery layer with a culled render of the moving bodies.
+
+    camera 1 (same pose, a second camera by configuration) renders everything in one pass.
+    """
     cam = {**SMALL_CAMERA, 'name': 'cached'}
     full = {**SMALL_CAMERA, 'name': 'single_pass', 'static_cache': False, 'frame_id': 'cam2'}
     config = load_sim_config(overrides={'cameras': [cam, full]})
@@ -289,8 +296,12 @@ def test_missing_pixels_at_depth_discontinuities():
 
 
 def shadow_reference(depth, fx, cx, baseline, fg_depth, fg_columns):
-    """Independent geometric check: cast the projector ray to each background point and test
-    whether it crosses the foreground plate (a fronto-parallel plate at fg_depth)."""
+    """
+    Independent geometric check.
+
+    cast the projector ray to each background point and test whether it crosses the foreground
+    plate (a fronto-parallel plate at fg_depth).
+    """
     height, width = depth.shape
     u = np.arange(width, dtype=float)
     x_bg = (u - cx) * depth[0] / fx                       # background point, camera frame
@@ -335,8 +346,12 @@ def test_sensor_model_is_seeded_and_switchable():
 
 
 def test_sensor_model_draws_as_documented():
-    """Dropout uniforms for the discontinuity pixels, then the bank offset; the k-th reading
-    takes the bank's normal at offset + k, wrapping around (a bank smaller than the image)."""
+    """
+    Dropout uniforms for the discontinuity pixels, then the bank offset.
+
+    the k-th reading takes the bank's normal at offset + k, wrapping around (a bank smaller than
+    the image).
+    """
     depth = np.full((40, 60), 3.0)
     depth[:, :30] = 1.5                       # discontinuity pixels: columns 29 and 30
     depth[5, 40] = np.inf  # a hole: its four neighbours are discontinuity pixels too
@@ -511,9 +526,12 @@ def test_analytic_ray_casting_matches_sphere_tracing(kind):
 
 
 def test_primitives_drawn_over_the_static_layer_equal_drawing_them_alone_and_composing():
-    """The renderer's fast path draws the moving primitives straight over a copy of the static
-    layer; the reference renders them alone and composes the two layers here: the nearer
-    surface, ties within TIE_TOLERANCE going to the primitive."""
+    """
+    The renderer's fast path draws the moving primitives straight over a copy of the static layer.
+
+    the reference renders them alone and composes the two layers here: the nearer surface, ties
+    within TIE_TOLERANCE going to the primitive.
+    """
     from mvee_avoidance.sim import _raycast_kernels as kernels
     from mvee_avoidance.sim.raycast import (box_primitive, capsule_primitives, render_over_layer,
                                             render_primitives)

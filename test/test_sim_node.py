@@ -1,5 +1,5 @@
-"""sim_node over real rclpy/DDS: streams, stamps, image contents, commands, lock-step, ground
-truth.
+"""
+sim_node over real rclpy/DDS: streams, stamps, image contents, commands, lock-step, ground truth.
 
 Every test builds the node in its own rclpy context with a small, fast simulation (160x120
 camera, 240 Hz physics, camera noise off, from a temporary YAML passed as ``config_file``)
@@ -64,7 +64,8 @@ def to_step(seconds: float) -> int:
 
 
 class Rig(NodeRig):
-    """SimNode plus a peer that publishes commands / obstacles and records every output topic.
+    """
+    SimNode plus a peer that publishes commands / obstacles and records every output topic.
 
     The peer subscribes first and the node is spun only once every subscription matched, so the
     first messages the node publishes are not lost to discovery.
@@ -293,7 +294,8 @@ def test_a_command_moves_the_arm_and_bad_commands_are_rejected_once(make_rig):
 
 
 def test_lock_step_advances_per_command_waits_for_perception_and_times_out(make_rig):
-    """Lock-step with a 3-step period, frames every 8 steps (steps 1, 8, 16, 24 ...).
+    """
+    Lock-step with a 3-step period, frames every 8 steps (steps 1, 8, 16, 24 ...).
 
     Expected (module docstring of sim_node): one period per command; the next frame is not
     reached until obstacles stamped with the last frame arrived; each wait ends after
@@ -419,8 +421,11 @@ def test_parameter_changes_are_validated_and_take_effect(make_rig):
 
 def test_a_bad_depth_encoding_at_start_up_stops_the_node_naming_value_and_rule(ros_context,
                                                                                sim_config_file):
-    """No fall-back to the defaults: the node refuses to start (run_node turns this into exit code
-    2)."""
+    """
+    No fall-back to the defaults.
+
+    the node refuses to start (run_node turns this into exit code 2).
+    """
     with pytest.raises(InvalidParameters) as raised:
         SimNode(context=ros_context, parameter_overrides=[
             Parameter('config_file', value=sim_config_file),

@@ -21,7 +21,7 @@ TICK = 2.0 ** -10       # s: a fake wall clock's step, exact in binary
 
 
 def due_steps(period_steps: float, last: int) -> list:
-    """Steps (<= last) a stream of ``period_steps`` physics steps is published at (closed form)."""
+    """Step (<= last) a stream of ``period_steps`` physics steps is published at (closed form)."""
     steps, k = [], 0
     while max(1, math.ceil(k * period_steps - 1e-6)) <= last:
         steps.append(max(1, math.ceil(k * period_steps - 1e-6)))
@@ -180,8 +180,11 @@ def test_free_running_far_behind_starts_afresh_instead_of_catching_up_in_a_burst
 # ------------------------------------------------------------------------------ lock-step
 
 def test_lock_step_through_the_stepper_matches_the_lock_step_rules():
-    """The schedule of test_lock_step's first cases, through SimStepper: one period per command,
-    stopped before frame 8 until frame 1's obstacles arrive."""
+    """
+    The schedule of test_lock_step's first cases, through SimStepper.
+
+    one period per command, stopped before frame 8 until frame 1's obstacles arrive.
+    """
     world, clock, stepper, record = make(lock_step=True)
     assert isinstance(stepper.lock_step, LockStepStepper) \
         and stepper.lock_step.frames is stepper.frames

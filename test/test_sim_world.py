@@ -1,5 +1,7 @@
-"""SimWorld: the arm and its limits, stepping, determinism, isolation; config validation; ground
-truth.
+"""
+SimWorld: the arm and its limits, stepping, determinism, isolation; config validation.
+
+ground truth.
 
 References: joint data parsed from the URDF text here (not through pybullet), and arm-person
 clearances recomputed here from the segments (Ericson's closest points of two segments) and
@@ -135,8 +137,11 @@ def test_commanded_positions_are_reached_within_the_velocity_limits(path):
 
 
 def servo_reference(command, setpoint, velocity, dt, accel, vmax, lower, upper):
-    """command_positions' servo law written out on arrays: the setpoint (7,) and its velocity (7,)
-    one step later."""
+    """
+    command_positions' servo law written out on arrays.
+
+    the setpoint (7,) and its velocity (7,) one step later.
+    """
     error = command - setpoint
     if math.isinf(accel):
         step = np.clip(error, -vmax * dt, vmax * dt)
@@ -331,8 +336,11 @@ def test_bad_config_values_raise_naming_the_key(overrides, message):
 # --- ground truth --------------------------------------------------------------------------------
 
 def arm_capsules_from_urdf(world):
-    """World capsules of the default arm from pybullet's link frames and the URDF's sphere radii:
-    a link's capsule runs from its own frame to the next frame along the chain."""
+    """
+    World capsules of the default arm from pybullet's link frames and the URDF's sphere radii.
+
+    a link's capsule runs from its own frame to the next frame along the chain.
+    """
     root = ET.parse(default_urdf_path()).getroot()
     radius = {link.get('name'): float(link.find('collision/geometry/sphere').get('radius'))
               for link in root.findall('link') if link.find(
@@ -347,8 +355,7 @@ def arm_capsules_from_urdf(world):
 
 
 def crowding_person(rng, floor_z):
-    """Someone right next to the arm, reaching at random points around it (penetrations
-    included)."""
+    """Someone next to the arm, reaching at random points around it (penetrations included)."""
     angle = rng.uniform(-math.pi, math.pi)
     start = 0.42 * np.array([math.cos(angle), math.sin(angle)])
     builder = ScriptBuilder(start, angle + math.pi)
@@ -398,8 +405,12 @@ def test_clearance_matches_an_independent_capsule_computation():
 
 
 def test_paper_reach_touches_the_elbow_of_the_goal_posture():
-    """Without avoidance the arm holds the goal posture: the reaching hand touches it near the
-    elbow at the closest time, and the person is clear of it before and after."""
+    """
+    Without avoidance the arm holds the goal posture.
+
+    the reaching hand touches it near the elbow at the closest time, and the person is clear of it
+    before and after.
+    """
     q, elbow = goal_posture()
     config = small_config()
     with SimWorld(config) as world:                              # the paper person

@@ -1,7 +1,10 @@
-"""core/perception/skeleton and core/perception/primitives: graph, spurs, branch ends,
-Douglas-Peucker, 3-D lift,
-capsules, their merging and the bounding box, each against an independent reference (the
-plain-numpy reference kept beside every numba kernel, brute force, closed forms)."""
+"""
+core/perception/skeleton and core/perception/primitives.
+
+graph, spurs, branch ends, Douglas-Peucker, 3-D lift, capsules, their merging and the bounding box,
+each against an independent reference (the plain-numpy reference kept beside every numba kernel,
+brute force, closed forms).
+"""
 import cv2
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
-"""Tests of core.thinning against an independent, literal implementation of METHOD.md section 3.
+"""
+Tests of core.thinning against an independent, literal implementation of METHOD.md section 3.
 
 The reference below is written straight from the definition: whole-image neighbour arrays,
 B and A computed as defined, the conditions of each sub-iteration, marking on the image as it
@@ -63,7 +64,7 @@ def grid(h, w):
 
 
 def bar(h, w, width, angle_deg, center=None):
-    """A straight bar of the given width (px) through the image at an angle."""
+    """Return a straight bar of the given width (px) through the image at an angle."""
     rows, cols = grid(h, w)
     cy, cx = ((h - 1) / 2, (w - 1) / 2) if center is None else center
     t = np.radians(angle_deg)
@@ -83,7 +84,7 @@ def ring(h, w, outer, thickness):
 
 
 def letter(kind, size, thickness):
-    """An L, T or X shape of ``thickness`` px in a (size, size) image with a margin."""
+    """Return an L, T or X shape of ``thickness`` px in a (size, size) image with a margin."""
     m = np.zeros((size, size), dtype=bool)
     lo, hi = 3, size - 3
     mid = size // 2 - thickness // 2

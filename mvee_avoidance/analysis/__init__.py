@@ -1,4 +1,5 @@
-"""Results of an episode: the record the demo fills, the paper's Figure 12 and an animation.
+"""
+Results of an episode: the record the demo fills, the paper's Figure 12 and an animation.
 
 ``episode`` (EpisodeRecord: streams appended while the episode runs, saved as one .npz, and its
 summary), ``figures`` (Figure 12 (a)-(g) as PNG files, matplotlib Agg) and ``animation`` (the

@@ -1,4 +1,5 @@
-"""An animation of an episode, re-rendered from the simulator (headless, GIF).
+"""
+An animation of an episode, re-rendered from the simulator (headless, GIF).
 
 The recorded joint positions are replayed kinematically in a fresh :class:`SimWorld` (pybullet
 DIRECT, nothing is simulated): at each frame time the arm is set to the recorded configuration
@@ -36,8 +37,10 @@ _PALETTE_SAMPLES = 16
 
 @dataclass(frozen=True)
 class View:
-    """A fixed viewpoint: eye and target points (m), up vector, vertical field of view (deg), clip
-    (m).
+    """
+    A fixed viewpoint.
+
+    eye and target points (m), up vector, vertical field of view (deg), clip (m).
 
     The default looks at the shared space from the arm's front left, above the goal side, so
     the arm's motion towards the goal and a person approaching from +x are both in view.
@@ -51,8 +54,11 @@ class View:
     far: float = 12.0
 
     def matrices(self, size: tuple[int, int]) -> tuple[list, list]:
-        """pybullet (column-major, 16 floats) view and projection matrices for an image size (w,
-        h)."""
+        """
+        Return pybullet's view and projection matrices for an image size (w, h).
+
+        Column-major, 16 floats each.
+        """
         width, height = size
         view = p.computeViewMatrix(list(self.eye), list(self.target), list(self.up))
         projection = p.computeProjectionMatrixFOV(self.fov_deg, width / height, self.near,
@@ -172,7 +178,8 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
                    size: tuple[int, int] = (480, 360), goal=None, clearance_t=None, clearance=None,
                    people=None, urdf_path=None, view: View | None = None,
                    max_colors: int = 128) -> Path:
-    """Re-render an episode from the simulator as a GIF.
+    """
+    Re-render an episode from the simulator as a GIF.
 
     Parameters
     ----------
@@ -207,6 +214,7 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
     -------
     pathlib.Path
         The GIF written.
+
     """
     t, q, goal, clearance_t, clearance = _check_inputs(t, q, fps, size, goal, clearance_t,
                                                        clearance)
@@ -265,16 +273,27 @@ def render_episode(t, q, config: SimConfig | None = None, out_path='episode.gif'
 
 def render_record(record, out_path, config: SimConfig | None = None, fps: float = 10,
                   size: tuple[int, int] = (480, 360), clearance: str = 'true', **kwargs) -> Path:
-    """:func:`render_episode` of an EpisodeRecord's joint stream, goal and minimum clearance.
+    """
+    :func:`render_episode` of an EpisodeRecord's joint stream, goal and minimum clearance.
 
     Parameters
     ----------
     record : EpisodeRecord
+        The episode to render.
     clearance : {'true', 'perceived', 'none'}
         Which minimum clearance the caption shows ('true' falls back to 'perceived' when the
         record has no ground truth).
     **kwargs
         Passed on to render_episode (people, view, max_colors).
+    out_path : str or pathlib.Path
+        As in :func:`render_episode`.
+    config : SimConfig, optional
+        As in :func:`render_episode`.
+    fps : float
+        As in :func:`render_episode`.
+    size : (int, int)
+        As in :func:`render_episode`.
+
     """
     if clearance not in ('true', 'perceived', 'none'):
         raise ValueError(f"clearance must be 'true', 'perceived' or 'none', got {clearance!r}")

@@ -1,4 +1,5 @@
-"""The record of one episode: what the demo appends while it runs, saved as one .npz.
+"""
+The record of one episode: what the demo appends while it runs, saved as one .npz.
 
 An :class:`EpisodeRecord` holds three time-stamped streams, each with its own stamps because the
 topics behind them arrive at different rates (all stamps in simulated seconds):
@@ -46,7 +47,8 @@ def segment_labels(n_segments: int) -> list[str]:
 
 
 class _Stream:
-    """Columns of one time-stamped stream, stored in buffers that double when full.
+    """
+    Columns of one time-stamped stream, stored in buffers that double when full.
 
     Parameters
     ----------
@@ -54,6 +56,7 @@ class _Stream:
         Stream name used in error messages (``'joint'``, ``'control'``, ``'truth'``).
     columns : dict
         Column name -> (row shape, dtype). The stamp column ``t`` is added here.
+
     """
 
     def __init__(self, name: str, columns: dict):
@@ -129,7 +132,7 @@ class _Stream:
 
 
 def _json_number(value):
-    """A float for JSON, None where it is not finite (JSON has no inf or NaN)."""
+    """Return a float for JSON, None where it is not finite (JSON has no inf or NaN)."""
     if value is None:
         return None
     value = float(value)
@@ -146,7 +149,8 @@ def _argmin_finite(t: np.ndarray, values: np.ndarray):
 
 
 class EpisodeRecord:
-    """Everything recorded during one episode (see the module docstring for the streams).
+    """
+    Everything recorded during one episode (see the module docstring for the streams).
 
     Parameters
     ----------
@@ -168,6 +172,7 @@ class EpisodeRecord:
         An already loaded arm model (overrides urdf_path for the kinematics).
     metadata : dict, optional
         JSON-serialisable extra information saved with the record (scenario, seed, ...).
+
     """
 
     def __init__(self, goal, urdf_path=None, n_segments: int | None = None,
@@ -236,7 +241,8 @@ class EpisodeRecord:
 
     def append_control(self, t: float, clearance, control_points, forces, weights, reaction_force,
                        protective_stop: bool, speed_scale: float) -> None:
-        """Append one controller diagnostics sample.
+        """
+        Append one controller diagnostics sample.
 
         Parameters
         ----------
@@ -256,6 +262,7 @@ class EpisodeRecord:
             True while the arm holds in a protective stop.
         speed_scale : float
             Speed scale in [0, 1].
+
         """
         t = self._control.check_stamp(t)
         s = self.n_segments
@@ -279,8 +286,7 @@ class EpisodeRecord:
                               'speed_scale': float(speed_scale)})
 
     def append_truth(self, t: float, true_clearance) -> None:
-        """Append one ground-truth sample: stamp t (s), true clearance (S,) m (+inf: nobody
-        near)."""
+        """Append one ground-truth sample: stamp t (s), true clearance (S,) m (+inf: none near)."""
         t = self._truth.check_stamp(t)
         true_clearance = finite_array(true_clearance, 'true_clearance', (self.n_segments,),
                                       allow_inf=True)
@@ -389,7 +395,8 @@ class EpisodeRecord:
 
     @property
     def protective_stops(self) -> list[tuple[float, float, bool]]:
-        """Protective stops as (start, end, open) from the controller stream's flag.
+        """
+        Protective stops as (start, end, open) from the controller stream's flag.
 
         A stop starts at the first flagged sample of a run and ends at the first unflagged
         sample after it; a stop still active at the last sample ends there with open = True.
@@ -443,7 +450,8 @@ class EpisodeRecord:
         return float(self.t_joint[first])
 
     def summary(self) -> dict:
-        """The episode's results, JSON-serialisable (no inf or NaN: null instead).
+        """
+        Return the episode's results, JSON-serialisable (no inf or NaN: null instead).
 
         Returns
         -------
@@ -455,6 +463,7 @@ class EpisodeRecord:
             min_perceived_clearance; protective_stops {count, total_duration (s), intervals
             [[start, end], ...], open_at_end}; start_time, end_time, duration (s); samples per
             stream; events; metadata.
+
         """
         start, end = self._time_span()
         labels = segment_labels(self.n_segments)
@@ -495,8 +504,11 @@ class EpisodeRecord:
 
     # ------------------------------------------------------------------ files
     def save(self, path) -> Path:
-        """Write the record to one compressed .npz (the suffix is added if missing); returns the
-        path."""
+        """
+        Write the record to one compressed .npz (the suffix is added if missing).
+
+        returns the path.
+        """
         path = Path(path)
         if path.suffix != '.npz':
             path = path.with_name(path.name + '.npz')
@@ -519,8 +531,7 @@ class EpisodeRecord:
 
     @classmethod
     def load(cls, path, model=None) -> 'EpisodeRecord':
-        """Read a record written by :meth:`save` (tool points come from the file, no URDF
-        needed)."""
+        """Read a record written by :meth:`save` (tool points from the file, no URDF needed)."""
         with np.load(Path(path), allow_pickle=False) as data:
             if 'header' not in data.files:
                 raise ValueError(f'{path} is not an episode record (no header)')

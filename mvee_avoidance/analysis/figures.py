@@ -1,4 +1,5 @@
-"""The paper's Figure 12 (a)-(g) from an episode record, as PNG files.
+"""
+The paper's Figure 12 (a)-(g) from an episode record, as PNG files.
 
 Panels (METHOD.md section 8), all against sim time:
 
@@ -78,7 +79,8 @@ def _finish(ax, title: str, ylabel: str, legend_handles=None) -> None:
 
 def draw_min_distance(ax, record: EpisodeRecord, protective_distance: float | None = None,
                       distance_ylim: float | None = DISTANCE_YLIM) -> None:
-    """Panel (a): per-segment perceived (solid) and true (dashed) clearance, m.
+    """
+    Panel (a): per-segment perceived (solid) and true (dashed) clearance, m.
 
     The y axis stops at `distance_ylim` (m) when the distances go beyond it, so the close
     range that matters stays readable (None: automatic).
@@ -161,8 +163,11 @@ def draw_goal_distance(ax, record: EpisodeRecord) -> None:
 
 
 def draw_speed_scale(ax, record: EpisodeRecord) -> None:
-    """Extra overview panel (not in the paper): the speed scale of the speed and separation
-    monitoring."""
+    """
+    Extra overview panel (not in the paper).
+
+    the speed scale of the speed and separation monitoring.
+    """
     if len(record.t_ctrl):
         ax.plot(record.t_ctrl, record.speed_scale, color='tab:purple', lw=1.2, label='speed scale')
     else:
@@ -198,11 +203,13 @@ def _save(figure: Figure, path: Path, dpi: int) -> Path:
 
 def figure12(record: EpisodeRecord, out_dir, protective_distance: float | None = None,
              distance_ylim: float | None = DISTANCE_YLIM, dpi: int = _DPI) -> list[Path]:
-    """Write the paper's Figure 12 (a)-(g) as one PNG per panel plus the overview figure12.png.
+    """
+    Write the paper's Figure 12 (a)-(g) as one PNG per panel plus the overview figure12.png.
 
     Parameters
     ----------
     record : EpisodeRecord
+        The episode to plot.
     out_dir : str or pathlib.Path
         Folder for the PNG files (created if missing).
     protective_distance : float, optional
@@ -216,6 +223,7 @@ def figure12(record: EpisodeRecord, out_dir, protective_distance: float | None =
     -------
     list of pathlib.Path
         The seven panel files in PANELS order, then figure12.png.
+
     """
     if not isinstance(record, EpisodeRecord):
         raise ValueError(f'record must be an EpisodeRecord, got {type(record).__name__}')

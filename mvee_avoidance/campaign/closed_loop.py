@@ -1,4 +1,5 @@
-"""One episode in one process: simulator, perception and controller in a closed loop, no DDS.
+"""
+One episode in one process: simulator, perception and controller in a closed loop, no DDS.
 
 The same pieces as the ROS system, wired directly: ``SimWorld`` (pybullet arm, people, the
 synthetic Kinect with its noise), ``PerceptionPipeline`` (what perception_node runs on every
@@ -52,7 +53,8 @@ TRUTH_STRIDE = 5
 
 @dataclass
 class LinkContact:
-    """One contact between an arm link and a person: its onset and its deepest moment.
+    """
+    One contact between an arm link and a person: its onset and its deepest moment.
 
     Whether the link could have moved away is judged at the onset: the person's part came at
     the link's contact point at ``person_speed`` (m/s along the contact normal), and the fastest
@@ -121,8 +123,7 @@ class EpisodeOutcome:
         return perceived[keep] - true[keep]
 
     def frames_out_of_view(self, near: float = 0.5) -> int:
-        """Frames with true clearance < ``near`` whose nearest person point is outside the
-        image."""
+        """Count frames with true clearance < ``near`` whose nearest person point is off-image."""
         true = np.asarray(self.frame_true, dtype=np.float64)
         return int(np.count_nonzero((true < near) & ~np.asarray(self.frame_in_view, dtype=bool)))
 
@@ -157,7 +158,8 @@ def _intrinsics(camera) -> CameraIntrinsics:
 
 
 class ClosedLoop:
-    """Simulator + perception + supervised controller, stepped together (see the module docstring).
+    """
+    Simulator + perception + supervised controller, stepped together (see the module docstring).
 
     Parameters
     ----------
@@ -173,6 +175,7 @@ class ClosedLoop:
         As controller_node's parameter (rad).
     model : ArmModel, optional
         Default: from the world's URDF.
+
     """
 
     def __init__(self, world, goal, controller_params: ControllerParameters | None = None,
@@ -204,7 +207,8 @@ class ClosedLoop:
         self._links = self._link_table()
 
     def _link_table(self):
-        """(names, pybullet link indices, ArmModel link index) of the links the truth measures.
+        """
+        (names, pybullet link indices, ArmModel link index) of the links the truth measures.
 
         Every link with collision geometry. Where each of them is one capsule (the package arm)
         the truth is the exact capsule distance, computed here; otherwise (mesh or box links,
@@ -322,7 +326,8 @@ class ClosedLoop:
 
     def run(self, duration: float, trace_every: int = 0, camera: bool = True,
             oracle: bool | str = False, hold_until: float = 0.0) -> EpisodeOutcome:
-        """Run ``duration`` sim seconds from the world's current state.
+        """
+        Run ``duration`` sim seconds from the world's current state.
 
         ``trace_every`` > 0 records the joint positions every that many steps; ``camera`` False
         renders and perceives nothing (for a controller that needs no obstacles). ``oracle``

@@ -1,4 +1,5 @@
-"""``mvee_campaign``: the adversarial campaign (seeded scenes, every controller, one table).
+"""
+``mvee_campaign``: the adversarial campaign (seeded scenes, every controller, one table).
 
 Each episode is one scene (campaign/scenes.py) run in one process by the closed loop
 (campaign/closed_loop.py), no DDS, once per controller on the same seed:
@@ -57,7 +58,8 @@ def _sim_config(noise: bool):
 
 
 def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
-    """The arm's motion from ``start_q`` to ``goal`` with no avoidance, sampled every 10 ms.
+    """
+    Return the arm's motion from ``start_q`` to ``goal`` with no avoidance, sampled every 10 ms.
 
     It starts when perception would be ready, as every controller of an episode does.
     """
@@ -80,7 +82,7 @@ def nominal_motion(start_q, goal, config=None, duration: float = 10.0):
 
 
 def build_scene(seed: int, kind: str | None = None, config=None, model=None):
-    """The scene of ``seed`` for the package arm and the configured camera."""
+    """Return the scene of ``seed`` for the package arm and the configured camera."""
     from mvee_avoidance import default_urdf_path
     from mvee_avoidance.campaign.scenes import make_scene
     from mvee_avoidance.core.geometry.kinematics import ArmModel
@@ -131,8 +133,11 @@ def _worker(task):
 
 
 def summarise(episodes: list[dict], near: float = 0.5) -> dict:
-    """Per controller: contacts, clearance distribution, perception error percentiles, goal,
-    stops."""
+    """
+    Summarise the episodes per controller.
+
+    Contacts, clearance distribution, perception error percentiles, goal, stops.
+    """
     summary = {}
     for method in sorted({e['method'] for e in episodes}):
         runs = [e for e in episodes if e['method'] == method and 'error' not in e]
@@ -173,7 +178,7 @@ def summarise(episodes: list[dict], near: float = 0.5) -> dict:
 
 
 def table(summary: dict) -> str:
-    """The summary as a Markdown table."""
+    """Return the summary as a Markdown table."""
     header = ('| controller | episodes | contacts (links that could move away) | '
               'other contacts (person faster than the link can retreat) | '
               'min true clearance: min / p5 / median (m) | perceived - true, frames < 0.5 m: p50 '
@@ -221,8 +226,8 @@ def run_campaign(episodes: int, first_seed: int = 0, methods=('mvee', 'apf', 'no
                  jobs: int | None = None,
                  kind: str | None = None, noise: bool = True, progress=None,
                  perception_overrides=None, controller_overrides=None) -> list[dict]:
-    """Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode
-    dicts.
+    """
+    Run ``episodes`` scenes (seeds first_seed ..) with every controller; a list of episode dicts.
 
     ``perception_overrides`` / ``controller_overrides``: parameter name -> value for every episode
     (the controller's are applied on top of each method's own settings).
@@ -263,9 +268,10 @@ def _assignments(items) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='mvee_campaign', description=__doc__.split('\n\n')[0],
+    parser = argparse.ArgumentParser(prog='mvee_campaign',
+                                     description=__doc__.strip().split('\n\n')[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog='\n\n'.join(__doc__.split('\n\n')[1:]))
+                                     epilog='\n\n'.join(__doc__.strip().split('\n\n')[1:]))
     parser.add_argument('--episodes', type=int, default=30, help='number of scenes (default 30)')
     parser.add_argument('--first-seed', type=int, default=0,
                         help='seed of the first scene (default 0)')

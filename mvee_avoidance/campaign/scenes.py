@@ -1,4 +1,5 @@
-"""Seeded adversarial scenes: people who would touch the arm if it did not avoid them.
+"""
+Seeded adversarial scenes: people who would touch the arm if it did not avoid them.
 
 A scene is a pure function of its seed: start pose, goal, and one to three scripted people
 (sim/people/). Every person is aimed at the arm's *nominal* motion, the motion it makes with no
@@ -47,7 +48,8 @@ AFTER_PEOPLE = 2.5
 
 @dataclass
 class Nominal:
-    """The arm's motion without avoidance, sampled every ``dt`` seconds from t = 0.
+    """
+    The arm's motion without avoidance, sampled every ``dt`` seconds from t = 0.
 
     Attributes
     ----------
@@ -56,6 +58,7 @@ class Nominal:
         The robot skeleton's segments, world frame, metres.
     arrival : float
         First time the tool is within the goal tolerance (NaN: never).
+
     """
 
     times: np.ndarray
@@ -75,7 +78,7 @@ class Nominal:
         return float(found.clearance.min())
 
     def point(self, t: float, segment: int, s: float) -> np.ndarray:
-        """The point at fraction ``s`` along ``segment`` at time ``t`` (nearest sample)."""
+        """Return the point at fraction ``s`` along ``segment`` at time ``t`` (nearest sample)."""
         k = int(np.clip(np.searchsorted(self.times, t), 0, len(self.times) - 1))
         return self.seg_start[k, segment] + s * (self.seg_end[k, segment]
                                                  - self.seg_start[k, segment])
@@ -105,8 +108,11 @@ class Scene:
 
 
 def random_start(model, rng) -> np.ndarray:
-    """A start pose: the vertical arm (as in the paper) or a random one with the tool above z = 0.2
-    m."""
+    """
+    Return a start pose.
+
+    the vertical arm (as in the paper) or a random one with the tool above z = 0.2 m.
+    """
     if rng.random() < 0.3:
         return np.zeros(7)
     limits = model.joint_limits
@@ -180,7 +186,7 @@ class _Planner:
                 raise _Retry('touches the arm before the threat')
 
     def _approach_in(self, builder_start, stand, yaw, arrive_by: float, body):
-        """A script that walks in to ``stand`` (or stands there from t = 0) by ``arrive_by``."""
+        """Return a script: walk in to ``stand`` (or stand there from t = 0) by ``arrive_by``."""
         rng = self.rng
         if self.present or arrive_by < 1.0:
             return ScriptBuilder(stand, yaw)
@@ -271,9 +277,12 @@ class _Planner:
         return person
 
     def sweep(self) -> Person:
-        """A walk across the arm's path just ahead of the arm: the body crosses the point that
-        a distal link reaches a moment later, so without avoidance the arm runs into the
-        person's side; with it the arm slows or waits while they pass."""
+        """
+        Return a walk across the arm's path just ahead of the arm.
+
+        the body crosses the point that a distal link reaches a moment later, so without avoidance
+        the arm runs into the person's side; with it the arm slows or waits while they pass.
+        """
         rng, nominal = self.rng, self.nominal
         body = self.body()
         lead = float(rng.uniform(0.1, 0.35))
@@ -342,21 +351,26 @@ class _Retry(Exception):
 
 def make_scene(seed: int, model, nominal_for, camera, floor_z: float, kind: str | None = None,
                max_duration: float = 12.0) -> Scene:
-    """The scene of ``seed`` (see the module docstring).
+    """
+    Return the scene of ``seed`` (see the module docstring).
 
     Parameters
     ----------
     seed : int
+        Seed of the scene's random draws.
     model : ArmModel
+        The arm.
     nominal_for : callable (start_q, goal) -> Nominal
         The arm's motion without avoidance (campaign.runner.nominal_motion).
     camera : mvee_avoidance.sim.kinect.DepthCamera
         The camera whose view the people must be in.
     floor_z : float
+        Floor height, metres.
     kind : str, optional
         One of KINDS; default drawn from the seed.
     max_duration : float
         Scenes end by then (s).
+
     """
     rng = np.random.default_rng([20261221, int(seed)])
     if kind is None:

@@ -1,6 +1,9 @@
-"""Moved to :mod:`mvee_avoidance.core.perception.occlusion`; this alias keeps the old import path
-for this
-release. It is the moved module itself, so every name (and every patch of one) is shared."""
+"""
+Moved to :mod:`mvee_avoidance.core.perception.occlusion`.
+
+this alias keeps the old import path for this release. It is the moved module itself, so every name
+(and every patch of one) is shared.
+"""
 import sys
 
 from mvee_avoidance.core.perception import occlusion as _moved

@@ -1,4 +1,5 @@
-"""One parameter schema vocabulary, one loader and one rule engine (pure Python, no ROS).
+"""
+One parameter schema vocabulary, one loader and one rule engine (pure Python, no ROS).
 
 Every parameter of every node is described in a config/*.yaml file in the vocabulary of
 generate_parameter_library, plus a ``unit``::
@@ -53,7 +54,8 @@ _ELEMENT_RULES = ('element_bounds<>', 'lower_element_bounds<>', 'upper_element_b
 
 
 class ParameterError(ValueError):
-    """An invalid parameter value: ``name``, ``value`` and the ``rule`` it breaks.
+    """
+    An invalid parameter value: ``name``, ``value`` and the ``rule`` it breaks.
 
     ``str()`` is one line, e.g. ``parameter 'safety_index' = -1.0 violates gt<>: [0.0]
     (must be > 0.0)``.
@@ -66,14 +68,14 @@ class ParameterError(ValueError):
 
 
 def show_value(value) -> str:
-    """A value on one line as messages show it (tuples as lists)."""
+    """Return a value on one line as messages show it (tuples as lists)."""
     if isinstance(value, tuple):
         value = list(value)
     return ' '.join(repr(value).split())
 
 
 def _flow(value) -> str:
-    """A rule argument in YAML flow style: ``[[a, b]]``, ``[0.0, 1.0]``."""
+    """Return a rule argument in YAML flow style: ``[[a, b]]``, ``[0.0, 1.0]``."""
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(_flow(v) for v in value) + ']'
     return str(value) if isinstance(value, str) else repr(value)
@@ -118,12 +120,14 @@ def _as_sequence(name, value, type_):
 
 
 def coerce(name: str, value, type_: str):
-    """``value`` converted to ``type_`` (an int is a double; arrays become tuples).
+    """
+    ``value`` converted to ``type_`` (an int is a double; arrays become tuples).
 
     Raises
     ------
     ParameterError
         When the value is not of the type (``rule`` ``'type: <type>'``).
+
     """
     if type_ == 'double':
         return _as_double(name, value)
@@ -189,12 +193,14 @@ def _holds(rule: str, args, value) -> tuple[bool, str]:
 
 
 def check_value(name: str, value, type_: str, validation: Mapping | None = None):
-    """``value`` converted to ``type_`` after checking every rule of ``validation``.
+    """
+    ``value`` converted to ``type_`` after checking every rule of ``validation``.
 
     Raises
     ------
     ParameterError
         Naming the parameter, the value and the first rule (or the type) it breaks.
+
     """
     value = coerce(name, value, type_)
     for rule, args in (validation or {}).items():
@@ -225,7 +231,8 @@ def _check_rules_fit(name: str, type_: str, validation: Mapping) -> None:
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One parameter of a schema.
+    """
+    One parameter of a schema.
 
     Attributes
     ----------
@@ -241,6 +248,7 @@ class ParameterSpec:
         rule -> arguments, as in the YAML.
     read_only : bool
         Cannot be changed once the node runs.
+
     """
 
     name: str
@@ -266,12 +274,14 @@ class ParameterSpec:
 
 
 def spec_from_entry(name: str, entry: Mapping) -> ParameterSpec:
-    """One YAML entry (type, default_value, unit, description, validation) as a ParameterSpec.
+    """
+    One YAML entry (type, default_value, unit, description, validation) as a ParameterSpec.
 
     Raises
     ------
     ValueError
         A malformed entry (unknown type or rule, missing key, default breaking its own rules).
+
     """
     if not isinstance(entry, Mapping):
         raise ValueError(f'schema entry {name!r} must be a mapping')
@@ -329,12 +339,12 @@ def _load(path: str) -> dict:
 
 
 def load_namespaces(path) -> dict:
-    """namespace -> tuple of ParameterSpec, for every top-level key of the schema file."""
+    """Namespace -> tuple of ParameterSpec, for every top-level key of the schema file."""
     return dict(_load(str(Path(path))))
 
 
 def load_schema(path, namespace: str) -> tuple:
-    """The ParameterSpecs of one namespace of a schema file, in file order."""
+    """Return the ParameterSpecs of one namespace of a schema file, in file order."""
     namespaces = _load(str(Path(path)))
     if namespace not in namespaces:
         raise ValueError(f'parameter schema {str(path)!r} has no namespace {namespace!r} '
@@ -347,7 +357,8 @@ def load_schema(path, namespace: str) -> tuple:
 # ---------------------------------------------------------------------------------------------
 
 def numeric_range(spec: ParameterSpec) -> tuple[float, float] | None:
-    """(low, high) that every valid value of a double/int lies in, or None when unbounded.
+    """
+    (low, high) that every valid value of a double/int lies in, or None when unbounded.
 
     Open ends (``gt<>`` alone) are +-inf; ``gt<>`` / ``lt<>`` give their bound itself (the rule
     engine excludes it).
@@ -368,6 +379,6 @@ def numeric_range(spec: ParameterSpec) -> tuple[float, float] | None:
 
 
 def closest_name(name: str, known) -> str | None:
-    """The known name most like ``name`` (difflib), or None when none is close."""
+    """Return the known name most like ``name`` (difflib), or None when none is close."""
     matches = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
     return matches[0] if matches else None

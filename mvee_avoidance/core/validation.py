@@ -1,6 +1,9 @@
-"""Input checks shared by the whole package: finite float arrays of a given shape, positive and
-non-negative numbers. Each raises ValueError naming the argument, the shape it must have and
-what it got, so that a bad input is reported where it enters, never as a NaN further on.
+"""
+Input checks shared by the whole package.
+
+finite float arrays of a given shape, positive and non-negative numbers. Each raises ValueError
+naming the argument, the shape it must have and what it got, so that a bad input is reported where
+it enters, never as a NaN further on.
 """
 from __future__ import annotations
 
@@ -18,11 +21,13 @@ def shape_text(shape: tuple) -> str:
 
 def finite_array(value, name: str, shape: tuple, *, copy: bool = False,
                  allow_inf: bool = False) -> np.ndarray:
-    """``value`` as a float64 array of ``shape`` with finite values, else ValueError.
+    """
+    ``value`` as a float64 array of ``shape`` with finite values, else ValueError.
 
     Parameters
     ----------
     value : array_like
+        The value to check.
     name : str
         The argument's name, for the error message.
     shape : tuple of int or None
@@ -32,6 +37,7 @@ def finite_array(value, name: str, shape: tuple, *, copy: bool = False,
         view of ``value`` where it already is a float64 array.
     allow_inf : bool
         Accept +inf (e.g. "no obstacle" clearances); NaN and -inf are always refused.
+
     """
     try:
         array = np.array(value, dtype=np.float64, order='C', copy=True) if copy else \

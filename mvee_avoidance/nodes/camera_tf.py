@@ -1,4 +1,5 @@
-"""Where perception_node takes the camera pose from: its parameters, or /tf_static through tf2_ros.
+"""
+Where perception_node takes the camera pose from: its parameters, or /tf_static through tf2_ros.
 
 ``camera_pose_source`` (perception_node parameter):
 
@@ -27,7 +28,7 @@ LOOKUP_PERIOD = 1.0
 
 
 def tf2_ros_module():
-    """The tf2_ros module, or None where it is not importable (this package's pip install)."""
+    """Return the tf2_ros module, or None where it is not importable (the pip install)."""
     try:
         return importlib.import_module('tf2_ros')
     except ImportError:
@@ -35,7 +36,8 @@ def tf2_ros_module():
 
 
 class CameraPoseSource:
-    """The camera pose for a node: from tf2_ros (world_frame -> camera_frame) or fixed.
+    """
+    The camera pose for a node: from tf2_ros (world_frame -> camera_frame) or fixed.
 
     Parameters
     ----------
@@ -50,6 +52,7 @@ class CameraPoseSource:
     ------
     ValueError
         ``mode`` 'tf' without tf2_ros.
+
     """
 
     def __init__(self, node, mode: str, tf2_ros):

@@ -1,6 +1,8 @@
-"""What controller_node does with each converted input: hand it to the CommandSupervisor, or
-refuse it, and log each kind of problem once while it lasts (a ProblemLog) and once when it
-clears.
+"""
+What controller_node does with each converted input.
+
+hand it to the CommandSupervisor, or refuse it, and log each kind of problem once while it lasts (a
+ProblemLog) and once when it clears.
 
 ROS-free: the node converts the messages (ros/conversions.py) and passes in what came out (arrays,
 ParsedObstacles, a conversion's ValueError text); the supervisor, the problem log, the logger,
@@ -30,7 +32,8 @@ def _shown(goal) -> list:
 
 
 class ControllerIntake:
-    """The controller's inputs, checked and handed to ``supervisor``.
+    """
+    The controller's inputs, checked and handed to ``supervisor``.
 
     Parameters
     ----------
@@ -45,6 +48,7 @@ class ControllerIntake:
         The obstacle topic's name, for the log lines.
     clock : callable
         () -> now, seconds (the node's clock): the obstacles' arrival time.
+
     """
 
     def __init__(self, supervisor, problems, logger, model, obstacle_topic: str,
@@ -64,7 +68,7 @@ class ControllerIntake:
 
     # ------------------------------------------------------------------ joint states
     def joint_state(self, stamp: float, q, qdot, now: float) -> Accepted:
-        """A converted joint state: stamp s, q (7,) rad, qdot (7,) rad/s or None."""
+        """Return a converted joint state: stamp s, q (7,) rad, qdot (7,) rad/s or None."""
         if self.supervisor.take_joint_state(stamp, q, qdot, now) is Accepted.OUT_OF_ORDER:
             self.problems.report('joint_states_order',
                                  f'joint_states out of order (stamp {stamp:.4f} s '
@@ -75,12 +79,12 @@ class ControllerIntake:
         return Accepted.TAKEN
 
     def joint_state_rejected(self, reason: str) -> None:
-        """A joint state that could not be converted (``reason``: why)."""
+        """Return a joint state that could not be converted (``reason``: why)."""
         self.problems.report('joint_states', f'joint_states rejected: {reason}; holding position')
 
     # ------------------------------------------------------------------ obstacles
     def obstacle_frame(self, frame_id: str, world_frame: str) -> None:
-        """The frame the obstacles came in: another than ``world_frame`` gets one warning."""
+        """Check the obstacles' frame: another than ``world_frame`` gets one warning."""
         self.problems.check_frame(
             'obstacle_frame', frame_id, world_frame,
             f"{self.obstacle_topic} in frame '{frame_id}', expected world_frame '{world_frame}'; "
@@ -90,17 +94,21 @@ class ControllerIntake:
             f"the publisher", f"{self.obstacle_topic} in frame '{world_frame}' again")
 
     def cloud_rejected(self, reason: str) -> None:
-        """An mvee/obstacle_primitives cloud that could not be read (``reason``: why)."""
+        """Return an mvee/obstacle_primitives cloud that could not be read (``reason``: why)."""
         self.problems.report('obstacle_cloud', f'mvee/obstacle_primitives rejected: {reason}')
 
     def cloud(self, parsed) -> Accepted:
-        """A readable mvee/obstacle_primitives cloud's ParsedObstacles."""
+        """Return a readable mvee/obstacle_primitives cloud's ParsedObstacles."""
         self.problems.clear('obstacle_cloud', 'mvee/obstacle_primitives valid again')
         return self.obstacles(parsed)
 
     def obstacles(self, parsed) -> Accepted:
-        """ParsedObstacles (``primitives``, ``velocity`` (P, 3) m/s, ``stamp`` s or nan,
-        ``errors``, optionally ``not_ready``) to the supervisor."""
+        """
+        Parsedobstacles.
+
+        (``primitives``, ``velocity`` (P, 3) m/s, ``stamp`` s or nan, ``errors``, optionally
+        ``not_ready``) to the supervisor.
+        """
         if parsed.errors:
             self.problems.report('obstacle_markers', f'obstacles: {len(parsed.errors)} malformed '
                                  f'primitive(s) ignored, first: {parsed.errors[0]}', warn=True)
@@ -127,7 +135,7 @@ class ControllerIntake:
         return True
 
     def set_goal(self, goal, source: str) -> bool:
-        """A goal (3,) m in world_frame from ``source`` (for the log): used when within reach."""
+        """Take a goal (3,) m in world_frame from ``source`` (for the log): used if in reach."""
         margin = self._model.reach_margin(goal)
         if margin < 0:
             self.reject_goal(f'{source} {_shown(goal)} is out of reach by {-margin:.3f} m')

@@ -1,4 +1,5 @@
-"""controller_node: the MVEE reactive controller at a fixed rate (default 500 Hz).
+"""
+controller_node: the MVEE reactive controller at a fixed rate (default 500 Hz).
 
 Subscribes ``joint_states`` (sensor_msgs/JointState), ``mvee/obstacle_primitives`` (the compact
 PointCloud2 from perception_node; ``obstacle_source:=markers`` reads the ``mvee/obstacles``
@@ -49,12 +50,13 @@ from mvee_avoidance.ros.qos import LATCHED_QOS, STATE_QOS
 
 __all__ = ['INTERFACE', 'LATENCY_LABELS', 'ControllerNode', 'create_node', 'main']
 
-INTERFACE = NodeInterface(name='controller_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
-                          schema=SCHEMA)
+INTERFACE = NodeInterface(name='controller_node', summary=__doc__.strip().split('\n\n')[0],
+                          topics=TOPICS, schema=SCHEMA)
 
 
 class ControllerNode(Node):
-    """The MVEE controller as a ROS 2 node; see the module docstring.
+    """
+    The MVEE controller as a ROS 2 node; see the module docstring.
 
     Raises :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter
     is invalid. ``model`` (ArmModel): the arm, default loaded from ``urdf_path``;
@@ -125,7 +127,6 @@ class ControllerNode(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    # ------------------------------------------------------------------ inputs
     def _on_joint_state(self, msg: JointState):
         try:
             q, qdot = conversions.joint_state_to_arrays(msg, self.joint_names)
@@ -159,7 +160,6 @@ class ControllerNode(Node):
             return
         self.intake.set_goal(goal, source='goal_pose')
 
-    # ------------------------------------------------------------------ control loop
     def _on_timer(self):
         now = self._now()
         tick = self.supervisor.tick(now)
@@ -172,7 +172,7 @@ class ControllerNode(Node):
             self._step_outputs.publish(tick, self.supervisor.obstacle_arrival, now, self.settings)
 
     def status(self):
-        """The control loop's counters as a DiagnosticStatus (also on /diagnostics at 1 Hz)."""
+        """Return the loop's counters as a DiagnosticStatus (also on /diagnostics at 1 Hz)."""
         cause = self.supervisor.hold_cause
         return loop_status(self.get_name(), cause,
                            self.counters.values(cause, 1.0 / self.settings.law.control_rate))

@@ -1,5 +1,8 @@
-"""controller_node's outgoing messages: the command topics and the diagnostics, built from
-the control step (core.control.mvee's StepDiagnostics) and the loop's counters.
+"""
+controller_node's outgoing messages.
+
+the command topics and the diagnostics, built from the control step (core.control.mvee's
+StepDiagnostics) and the loop's counters.
 
 - The command, (7,) rad in URDF joint order, as std_msgs/Float64MultiArray on
   ``joint_commands``; when their parameters name topics, the same message on
@@ -36,7 +39,8 @@ LATENCY_LABELS = ('image_stamp', 'obstacles_received', 'first_command')
 
 
 def checked_command_topic(parameter: str, topic: str, resolve) -> str:
-    """``topic`` (the value of ``parameter``) when it is valid and not joint_commands.
+    """
+    ``topic`` (the value of ``parameter``) when it is valid and not joint_commands.
 
     ``resolve``: topic name -> fully qualified name (the node's ``resolve_topic_name``).
     Raises InvalidParameters (one line naming the parameter) otherwise.
@@ -53,9 +57,13 @@ def checked_command_topic(parameter: str, topic: str, resolve) -> str:
 
 
 class CommandOutputs:
-    """The command's publishers on ``node``: joint_commands and the ros2_control topics set in
-    ``settings`` (``trajectory_topic``, ``forward_command_topic``; empty: off). ``joint_names``:
-    the arm's 7, URDF order (the trajectory's)."""
+    """
+    The command's publishers on ``node``.
+
+    joint_commands and the ros2_control topics set in ``settings`` (``trajectory_topic``,
+    ``forward_command_topic``; empty: off). ``joint_names``: the arm's 7, URDF order (the
+    trajectory's).
+    """
 
     def __init__(self, node, settings, joint_names):
         self._joint_names = list(joint_names)
@@ -86,9 +94,12 @@ class CommandOutputs:
 
 
 class StepOutputs:
-    """A step's outputs on ``node``: its ``mvee/latency`` record (``latency``, default a new
-    LatencyRecords) and, when ``due`` (default a new RateGate) at ``diagnostics_rate``, its
-    diagnostics (:func:`step_messages`)."""
+    """
+    A step's outputs on ``node``.
+
+    its ``mvee/latency`` record (``latency``, default a new LatencyRecords) and, when ``due``
+    (default a new RateGate) at ``diagnostics_rate``, its diagnostics (:func:`step_messages`).
+    """
 
     def __init__(self, node, latency: LatencyRecords | None = None, due: RateGate | None = None):
         self._latency = LatencyRecords() if latency is None else latency
@@ -101,7 +112,11 @@ class StepOutputs:
                                                   STATE_QOS))
 
     def publish(self, tick, arrival: float | None, now: float, settings) -> None:
-        """A stepping Tick's outputs at ``now`` s; ``arrival``: when its obstacle frame came, s."""
+        """
+        Return a stepping Tick's outputs at ``now`` s; ``arrival``.
+
+        when its obstacle frame came, s.
+        """
         record = self._latency.record(tick.obstacle_stamp, arrival, now)
         if record is not None:
             self._latency_pub.publish(conversions.float_array_message(record, LATENCY_LABELS))
@@ -133,8 +148,12 @@ def step_messages(diagnostics, now: float, frame: str, holding: bool = False) ->
 
 
 def loop_status(name: str, hold_cause: str | None, values) -> DiagnosticStatus:
-    """The control loop's DiagnosticStatus: ``values`` [(key, value)] as strings, WARN and
-    'holding: <cause>' while ``hold_cause`` is set, else OK and 'controlling'."""
+    """
+    Return the control loop's DiagnosticStatus.
+
+    ``values`` [(key, value)] as strings, WARN and 'holding: <cause>' while ``hold_cause`` is set,
+    else OK and 'controlling'.
+    """
     return DiagnosticStatus(level=DiagnosticStatus.WARN if hold_cause else DiagnosticStatus.OK,
                             name=f'{name}: control loop', hardware_id='mvee_avoidance',
                             message=f'holding: {hold_cause}' if hold_cause else 'controlling',

@@ -1,4 +1,5 @@
-"""controller_node's typed parameters and what is built from them at start-up.
+"""
+controller_node's typed parameters and what is built from them at start-up.
 
 :func:`build_settings`: the control law's parameters (ControllerParameters, checked for how they
 fit together) plus the node's own (frames, topics, rates, the start-up goal); the values come
@@ -25,8 +26,11 @@ class ControllerSettings(SimpleNamespace):
 
 
 def build_settings(values: dict) -> ControllerSettings:
-    """name -> value (each valid on its own) to ControllerSettings; raises ValueError (or a
-    ParameterError) when the law's values do not fit together."""
+    """
+    Name -> value (each valid on its own) to ControllerSettings.
+
+    raises ValueError (or a ParameterError) when the law's values do not fit together.
+    """
     law_names = set(ControllerParameters.names())
     law = ControllerParameters.from_dict({k: v for k, v in values.items() if k in law_names})
     node = {k: v for k, v in values.items() if k not in law_names}
@@ -45,8 +49,12 @@ def arm_model(settings) -> ArmModel:
 
 
 def start_controller(model: ArmModel, law: ControllerParameters):
-    """The control law for ``model``, warmed up (compiled); InvalidParameters when the law's
-    posture and joint limit margin do not fit this arm's joint limits."""
+    """
+    Return the control law for ``model``, warmed up (compiled).
+
+    InvalidParameters when the law's posture and joint limit margin do not fit this arm's joint
+    limits.
+    """
     with parameter_guard("this arm's joint limits", posture=law.posture,
                          joint_limit_margin=law.joint_limit_margin):
         controller = controller_for(model, law)

@@ -1,4 +1,5 @@
-"""What controller_node reports about its control loop, as plain data (ROS-free).
+"""
+What controller_node reports about its control loop, as plain data (ROS-free).
 
 - :class:`LoopCounters`: ticks, steps, protective stops and the ticks held for each cause, and
   the key-values of the ``/diagnostics`` status built from them (seconds held = ticks x the
@@ -34,8 +35,12 @@ class LoopCounters:
             self.steps += 1
 
     def values(self, hold_cause: str | None, period: float) -> list:
-        """[(key, value)]: ticks, steps, protective_stops, holding ('' while controlling), then
-        ``held_s:<cause>`` (seconds, 4 decimals, at the control ``period`` s) by cause."""
+        """
+        [(key, value)].
+
+        ticks, steps, protective_stops, holding ('' while controlling), then ``held_s:<cause>``
+        (seconds, 4 decimals, at the control ``period`` s) by cause.
+        """
         values = [('ticks', self.ticks), ('steps', self.steps),
                   ('protective_stops', self.protective_stops), ('holding', hold_cause or '')]
         return values + [(f'held_s:{c}', round(n * period, 4))
@@ -43,7 +48,8 @@ class LoopCounters:
 
 
 class HoldLog:
-    """Logs a tick's hold cause once per hold, failed steps once, and resuming.
+    """
+    Logs a tick's hold cause once per hold, failed steps once, and resuming.
 
     Parameters
     ----------
@@ -51,6 +57,7 @@ class HoldLog:
         Keys ``hold:<cause>`` (warnings) and ``step`` (errors).
     logger
         Has ``info(text)``: the 'resuming' lines.
+
     """
 
     def __init__(self, problems, logger):
@@ -81,8 +88,11 @@ class LatencyRecords:
 
     def record(self, obstacle_stamp: float | None, arrival: float | None,
                now: float) -> tuple | None:
-        """(obstacle_stamp, arrival, now), s, for a step from a new frame; None otherwise
-        (no frame, or the frame of the last record)."""
+        """
+        (obstacle_stamp, arrival, now), s, for a step from a new frame.
+
+        None otherwise (no frame, or the frame of the last record).
+        """
         if obstacle_stamp is None or obstacle_stamp == self._stamp:
             return None
         self._stamp = obstacle_stamp

@@ -1,4 +1,5 @@
-"""demo_monitor: records an episode from the running system (for the demo and full-stack tests).
+"""
+demo_monitor: records an episode from the running system (for the demo and full-stack tests).
 
 Subscribes ``joint_states``, ``mvee/control_points`` with ``mvee/reaction_force`` (paired by
 stamp), ``mvee/segment_distances`` and the simulator's ``sim/ground_truth/clearance``, and fills an
@@ -30,13 +31,15 @@ RECORDED_TOPICS = ('camera/depth/image_raw', 'camera/depth/camera_info', 'joint_
 
 
 class DemoMonitor(Node):
-    """Watches the system and records it.
+    """
+    Watches the system and records it.
 
     Parameters
     ----------
     goal : (3,) metres
     bag_path : path, optional
         Where to write the bag (must not exist); None: no recording.
+
     """
 
     def __init__(self, goal, bag_path=None, urdf_path=None, *, node_name: str = 'demo_monitor',

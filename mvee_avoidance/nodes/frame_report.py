@@ -1,4 +1,5 @@
-"""What perception_node tells about its frames: the statistics line and the /diagnostics values.
+"""
+What perception_node tells about its frames: the statistics line and the /diagnostics values.
 
 No ROS here (the node builds the DiagnosticStatus from :class:`FrameStatus` with
 ``conversions.diagnostic_status``); times are seconds of a steady clock, passed in as ``now``.
@@ -29,7 +30,8 @@ NO_FRAMES_WARNING = 5.0
 
 
 class FrameStatus(NamedTuple):
-    """One diagnostics status of the frame stream, as plain data.
+    """
+    One diagnostics status of the frame stream, as plain data.
 
     ``level`` is a diagnostic_msgs/DiagnosticStatus level name ('OK', 'WARN', 'ERROR');
     ``values`` the key-values in order (str keys, values shown with ``str``).
@@ -42,7 +44,8 @@ class FrameStatus(NamedTuple):
 
 
 class FrameReport:
-    """The bookkeeping behind the statistics line and the diagnostics status.
+    """
+    The bookkeeping behind the statistics line and the diagnostics status.
 
     Parameters
     ----------
@@ -51,6 +54,7 @@ class FrameReport:
         ``not_processed``, ``last_stamp``).
     now : float
         Steady seconds at the start (the first line's interval starts here).
+
     """
 
     def __init__(self, stats, now: float):
@@ -64,14 +68,14 @@ class FrameReport:
         self._status_mark: tuple[int, int, int] | None = None   # counts at the last status
 
     def frame_taken(self, now: float, frame_id: str) -> None:
-        """A depth image taken at steady ``now`` s, in ``frame_id``."""
+        """Return a depth image taken at steady ``now`` s, in ``frame_id``."""
         self.last_frame = now
         if self.first_frame is None:
             self.first_frame = now
         self.hardware_id = frame_id
 
     def frame_processed(self, seconds: float) -> None:
-        """A frame went through, ``seconds`` after its callback started."""
+        """Return a frame went through, ``seconds`` after its callback started."""
         self.processing_times.append(seconds)
 
     def since_first_frame(self, now: float) -> float | None:
@@ -79,7 +83,7 @@ class FrameReport:
         return None if self.first_frame is None else now - self.first_frame
 
     def statistics_line(self, now: float) -> str:
-        """The counts since the start and the processing times since the last line."""
+        """Return the counts since the start and the processing times since the last line."""
         line = self.stats.summary()
         if self.processing_times:
             ms = np.asarray(self.processing_times) * 1e3
@@ -88,7 +92,8 @@ class FrameReport:
         return line
 
     def due_line(self, now: float, final: bool = False) -> str | None:
-        """The statistics line when one is due (``final``: at shutdown, always), else None.
+        """
+        Return the statistics line when one is due (``final``: at shutdown, always), else None.
 
         One is due when frames came since the last and they stopped :data:`QUIET_PERIOD` ago or
         the last line is :data:`REPORT_PERIOD` old; it starts a new interval of processing times.
@@ -105,8 +110,12 @@ class FrameReport:
         return line
 
     def status(self, now: float) -> FrameStatus:
-        """The diagnostics status: level and message from the frames since the last status,
-        the key-values (counts since the start) from the stats."""
+        """
+        Return the diagnostics status.
+
+        level and message from the frames since the last status, the key-values (counts since the
+        start) from the stats.
+        """
         stats = self.stats
         counters = (stats.received, stats.processed, stats.not_processed)
         before = self._status_mark or (0, 0, 0)

@@ -1,12 +1,16 @@
-"""Counting what became of every frame of a sensor stream: processed, superseded by a newer
-one, lost on the way (gaps in the stamps) or dropped for a reason."""
+"""
+Counting what became of every frame of a sensor stream.
+
+processed, superseded by a newer one, lost on the way (gaps in the stamps) or dropped for a reason.
+"""
 from __future__ import annotations
 
 from collections import Counter, deque
 
 
 class FrameStats:
-    """What became of every frame of a sensor stream, for a statistics line and diagnostics.
+    """
+    What became of every frame of a sensor stream, for a statistics line and diagnostics.
 
     Every frame the node takes from the middleware is ``received`` (its stamp), and then
     exactly one of: ``processed``, ``superseded`` (a newer frame was taken before it could be
@@ -25,6 +29,7 @@ class FrameStats:
         Camera frame period, seconds (None or 0: estimate from the stamps).
     pause : float
         Seconds of silence in the stamps that count as a pause, not as lost frames.
+
     """
 
     def __init__(self, period: float | None = None, pause: float = 5.0):
@@ -42,7 +47,7 @@ class FrameStats:
 
     # ------------------------------------------------------------------ events
     def receive(self, stamp: float) -> None:
-        """A frame with this stamp (seconds) was taken from the middleware."""
+        """Return a frame with this stamp (seconds) was taken from the middleware."""
         stamp = float(stamp)
         self.received += 1
         self.last_stamp = stamp
@@ -73,7 +78,7 @@ class FrameStats:
 
     # ------------------------------------------------------------------ results
     def camera_period(self) -> float | None:
-        """The period used to count lost frames (given, or estimated; None: not known yet)."""
+        """Period for counting lost frames (given, or estimated; None: not yet known)."""
         if self.period:
             return self.period
         if not self._steps:
@@ -121,7 +126,7 @@ class FrameStats:
         return text
 
     def values(self) -> dict:
-        """The counters by name (diagnostics key-values)."""
+        """Return the counters by name (diagnostics key-values)."""
         period = self.camera_period()
         out = {'frames sent (received + lost)': self.sent, 'frames received': self.received,
                'frames processed': self.processed, 'frames lost': self.lost,

@@ -1,4 +1,5 @@
-"""What a node offers a user: its topics (direction, type, QoS) and its parameter schema.
+"""
+What a node offers a user: its topics (direction, type, QoS) and its parameter schema.
 
 Each node module defines one :class:`NodeInterface` (``INTERFACE``) next to the code that
 creates the publishers and subscriptions, with the same QoS profiles. ``--help``
@@ -17,7 +18,8 @@ from mvee_avoidance.ros.parameters import schema_specs
 
 @dataclass(frozen=True)
 class Topic:
-    """One topic of a node.
+    """
+    One topic of a node.
 
     Attributes
     ----------
@@ -31,6 +33,7 @@ class Topic:
     qos : rclpy.qos.QoSProfile
     note : str
         When it is used, what it carries (short).
+
     """
 
     direction: str
@@ -42,7 +45,8 @@ class Topic:
 
 @dataclass(frozen=True)
 class NodeInterface:
-    """A node's name, what it does, its topics and its schema sources ((file, namespace) pairs).
+    """
+    A node's name, what it does, its topics and its schema sources ((file, namespace) pairs).
 
     ``defaults``, when given, is a callable returning {parameter name: default} for defaults
     that have another source than the schema file (perception_node's camera pose: the
@@ -85,7 +89,7 @@ def qos_text(profile: QoSProfile) -> str:
 
 
 def value_text(value) -> str:
-    """A parameter value as a user writes it (``""`` for an empty string, lists in brackets)."""
+    """Write a parameter value as a user would (``""`` for an empty string, lists in brackets)."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (tuple, list)):
@@ -105,7 +109,7 @@ def wants_help(args=None) -> bool:
 
 
 def help_text(interface: NodeInterface, width: int = 100) -> str:
-    """The node's ``--help``: what it does, usage, topics with types and QoS, every parameter."""
+    """Return the ``--help``: what the node does, usage, topics with types and QoS, parameters."""
     name = interface.name
     lines = [textwrap.fill(' '.join(interface.summary.split()), width), '',
              f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] '

@@ -1,5 +1,8 @@
-"""perception_node's inputs without ROS: camera_info, joint states and depth images checked,
-synchronised and run through the pipeline; every problem logged once, every frame counted.
+"""
+perception_node's inputs without ROS.
+
+camera_info, joint states and depth images checked, synchronised and run through the pipeline;
+every problem logged once, every frame counted.
 
 Messages are opaque here: a *reader* passed in reads what is needed from them (stamp, frame
 id, intrinsics, joint positions, depth; ``perception_output.MessageReader`` for ROS messages),
@@ -46,7 +49,8 @@ class Processed(NamedTuple):
 
 
 class PerceptionInput:
-    """The checks and the bookkeeping between perception_node's subscriptions and the pipeline.
+    """
+    The checks and the bookkeeping between perception_node's subscriptions and the pipeline.
 
     Parameters
     ----------
@@ -69,6 +73,7 @@ class PerceptionInput:
         (x, y, z, w)) or None while tf has none.
     info : callable
         Logs an informational line (the camera pose found on tf).
+
     """
 
     def __init__(self, settings, model, problems, stats, reader, camera_source,
@@ -87,8 +92,11 @@ class PerceptionInput:
         return JointHistory(settings.perception.joint_history_size, len(self.joint_names))
 
     def configure(self, settings) -> None:
-        """New settings: the pipeline is built again on the next frame, the joint states
-        forgotten."""
+        """
+        Return new settings.
+
+        the pipeline is built again on the next frame, the joint states forgotten.
+        """
         self.pipelines.invalidate()
         self.sync.configure(self._history(settings), settings.self_filter,
                             settings.perception.joint_state_tolerance)
@@ -96,13 +104,16 @@ class PerceptionInput:
         self.settings = settings
 
     def pipeline(self) -> PerceptionPipeline:
-        """The pipeline for the current camera and settings (built now if needed)."""
+        """Return the pipeline for the current camera and settings (built now if needed)."""
         return self.pipelines.get(self.intrinsics, self.settings, self.camera_source.uses_tf)
 
     # ------------------------------------------------------------------ inputs
     def camera_info(self, msg) -> Processed | None:
-        """A camera_info; the frame that waited for the first one, processed (None: none, or
-        dropped)."""
+        """
+        Return a camera_info.
+
+        the frame that waited for the first one, processed (None: none, or dropped).
+        """
         try:
             intrinsics = self.reader.intrinsics(msg)
         except ValueError as error:
@@ -134,8 +145,12 @@ class PerceptionInput:
         return None if ready is None else self._process(*ready)
 
     def take(self, msgs: list):
-        """Depth images taken together (oldest first): every one counted; returns the newest, the
-        one worked on (:meth:`image`), the others are superseded."""
+        """
+        Depth images taken together (oldest first).
+
+        every one counted; returns the newest, the one worked on (:meth:`image`), the others are
+        superseded.
+        """
         self.sync.receive([self.reader.stamp(msg) for msg in msgs])
         frame_id, s = self.reader.frame_id(msgs[-1]), self.settings
         self.problems.check_frame(
@@ -148,8 +163,12 @@ class PerceptionInput:
         return msgs[-1]
 
     def image(self, msg, started: float) -> Processed | None:
-        """The newest depth image (``started``: perf_counter s of its callback): processed now, or
-        None (dropped, or waiting for the first camera_info or for its joint state)."""
+        """
+        Process the newest depth image now (``started``: perf_counter s of its callback).
+
+        Returns the processed frame, or None (dropped, or waiting for the first camera_info or
+        for its joint state).
+        """
         if self.intrinsics is None:  # an ordinary start-up race: check_startup warns if it lasts
             self.sync.wait_for_camera_info((msg, started))
             return None
@@ -177,7 +196,7 @@ class PerceptionInput:
 
     # ------------------------------------------------------------------ one frame
     def _drop(self, key: str, message: str, warn: bool = False) -> None:
-        """A frame not processed for a reason: counted, and logged once per kind of problem."""
+        """Drop a frame for a reason: counted, and logged once per kind of problem."""
         self.stats.drop(key)
         self.problems.report(key, message, warn=warn)
 
@@ -241,7 +260,11 @@ class PerceptionInput:
         return Processed(result, skeleton, self.reader.frame_id(msg), started)
 
     def _take_tf_pose(self) -> bool:
-        """The camera pose from tf: False while there is none; a new one rebuilds the pipeline."""
+        """
+        Return the camera pose from tf.
+
+        False while there is none; a new one rebuilds the pipeline.
+        """
         s = self.settings
         pose = self.camera_source.pose(s.world_frame, s.camera_frame, time.monotonic())
         if pose is None:

@@ -1,5 +1,8 @@
-"""perception_node's topics, for its ``--help`` and the README (see nodes/interface.py); the
-node's module docstring says what it does with them."""
+"""
+perception_node's topics, for its ``--help`` and the README (see nodes/interface.py).
+
+the node's module docstring says what it does with them.
+"""
 from __future__ import annotations
 
 from mvee_avoidance.nodes.interface import Topic

@@ -1,4 +1,5 @@
-"""perception_node: depth image -> obstacle primitives and per-segment distances.
+"""
+perception_node: depth image -> obstacle primitives and per-segment distances.
 
 Subscribes ``camera/depth/image_raw`` (16UC1 mm or 32FC1 m; newest frame only),
 ``camera/depth/camera_info`` and ``joint_states`` (for the robot self-filter, using the joint
@@ -48,7 +49,7 @@ from mvee_avoidance.ros.qos import (SENSOR_QOS, STATE_INTAKE_QOS, STATE_QOS, ima
                                     take_waiting)
 
 INTERFACE = NodeInterface(
-    name='perception_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
+    name='perception_node', summary=__doc__.strip().split('\n\n')[0], topics=TOPICS,
     schema=(('perception.yaml', 'perception_node'), ('perception.yaml', 'perception')),
     defaults=lambda: simulator_camera_defaults(),
 )
@@ -92,8 +93,7 @@ class PerceptionNode(Node):
         self._debug_pub = self.create_publisher(Image, 'mvee/debug_image', SENSOR_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', STATE_QOS)
         self.create_subscription(CameraInfo, 'camera/depth/camera_info',
-                                 lambda msg: self._publish(self._input.camera_info(msg)),
-                                 SENSOR_QOS)
+                                 lambda m: self._publish(self._input.camera_info(m)), SENSOR_QOS)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_state, STATE_INTAKE_QOS)
         self._image_sub = self.create_subscription(
@@ -138,14 +138,13 @@ class PerceptionNode(Node):
         self._publish(self._input.image(msg, started))
 
     def _publish(self, processed):
-        """The messages of a frame that went through the pipeline (None: nothing to publish)."""
+        """Publish the messages of a frame that went through the pipeline (None: nothing)."""
         if processed is None:
             return
         self.last_result = result = processed.result
         for note in result.notes:
             self.get_logger().warn(note)
-        # the MarkerArray (RViz's; no node reads it) only while subscribed: its markers cost the
-        # most CPU
+        # the MarkerArray (RViz's; no node reads it) only while subscribed: markers cost most CPU
         messages = frame_messages(result, processed.skeleton, self.settings.world_frame,
                                   markers=self._obstacle_pub.get_subscription_count() > 0)
         outputs = ((self._obstacle_pub, messages.obstacles),
@@ -159,11 +158,11 @@ class PerceptionNode(Node):
         self._frames.frame_processed(time.perf_counter() - processed.started)
 
     def statistics_line(self) -> str:
-        """The counts since the start and the processing times since the last line."""
+        """Return the counts since the start and the processing times since the last line."""
         return self._frames.statistics_line(time.monotonic())
 
     def diagnostic_status(self, now: float | None = None):
-        """The ``/diagnostics`` DiagnosticStatus of the frame stream (counts since the start)."""
+        """Return the ``/diagnostics`` status of the frame stream (counts since the start)."""
         status = self._frames.status(time.monotonic() if now is None else now)
         return conversions.diagnostic_status(f'{self.get_name()}: depth frames', *status)
 

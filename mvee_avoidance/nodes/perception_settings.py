@@ -1,5 +1,7 @@
-"""perception_node's parameter values -> its settings: the perception parameters, the camera pose
-and the arm.
+"""
+perception_node's parameter values -> its settings.
+
+the perception parameters, the camera pose and the arm.
 
 The camera pose is the static transform ``world_frame`` -> ``camera_frame`` (the optical
 frame), given as ``camera_pose`` (x y z qx qy qz qw, or x y z roll pitch yaw) or
@@ -39,7 +41,8 @@ def simulator_camera_defaults() -> dict:
 
 
 def build_settings(values: dict) -> SimpleNamespace:
-    """The node's settings from its parameter values (name -> value).
+    """
+    Return the node's settings from its parameter values (name -> value).
 
     Every value is valid on its own (the schema's rules); this checks how they fit together.
     Returns the values not of the perception schema as attributes, ``camera_position`` (3,) m
@@ -60,7 +63,8 @@ def build_settings(values: dict) -> SimpleNamespace:
 
 
 def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(position, unit quaternion (x, y, z, w)) of the camera from the node's parameter values.
+    """
+    (position, unit quaternion (x, y, z, w)) of the camera from the node's parameter values.
 
     ``camera_pose`` (7 values x y z qx qy qz qw, or 6 x y z roll pitch yaw) when not empty,
     else ``camera_position`` and ``camera_orientation`` (each empty = the simulator's camera);
@@ -71,6 +75,7 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
     ParameterError
         A wrong number of values or a quaternion whose norm is not 1 within
         :data:`~mvee_avoidance.core.geometry.transforms.QUATERNION_NORM_TOLERANCE`.
+
     """
     from mvee_avoidance.core.geometry.transforms import (QUATERNION_NORM_TOLERANCE,
                                                          pose_from_values, unit_quaternion)

@@ -1,5 +1,8 @@
-"""perception_node's PerceptionPipeline: built when first needed for the camera and parameters in
-effect, built again after any of them changed (which learns the background again).
+"""
+perception_node's PerceptionPipeline.
+
+built when first needed for the camera and parameters in effect, built again after any of them
+changed (which learns the background again).
 
 No ROS here. The camera pose is the parameters' (``settings.extrinsics``) or, with the pose
 from tf, the latest one found there (:meth:`PipelineCache.use_tf_pose`).
@@ -16,7 +19,8 @@ __all__ = ['PipelineCache', 'warm_up']
 
 
 class PipelineCache:
-    """The pipeline for the current camera and settings.
+    """
+    The pipeline for the current camera and settings.
 
     Parameters
     ----------
@@ -25,6 +29,7 @@ class PipelineCache:
     problems : ProblemLog-like
         ``report(key, message)``: a ``background_file`` that cannot be loaded is reported as
         ``background`` (a background is learned instead).
+
     """
 
     def __init__(self, arm, problems):
@@ -59,9 +64,12 @@ class PipelineCache:
         return self._pipeline
 
     def use_tf_pose(self, position, quaternion) -> bool:
-        """The camera pose found on tf: position (3,) m, quaternion (x, y, z, w). True when it
-        differs from the one in use (within 1 um, 1e-9 in the rotation matrix): the pipeline is
-        then built again with it."""
+        """
+        Return the camera pose found on tf: position (3,) m, quaternion (x, y, z, w).
+
+        True when it differs from the one in use (within 1 um, 1e-9 in the rotation matrix): the
+        pipeline is then built again with it.
+        """
         extrinsics = CameraExtrinsics.from_pose(position, quaternion)
         old = self.tf_extrinsics
         if old is not None and (np.allclose(old.translation, extrinsics.translation, atol=1e-6,
@@ -80,8 +88,11 @@ class PipelineCache:
 
 
 def warm_up(parameters: PerceptionParameters) -> None:
-    """Compile (or load from numba's cache) the pipeline's kernels before the first frame: one
-    80x60 frame with one object through a pipeline of ``parameters`` (no background)."""
+    """
+    Compile (or load from numba's cache) the pipeline's kernels before the first frame.
+
+    one 80x60 frame with one object through a pipeline of ``parameters`` (no background).
+    """
     intrinsics = CameraIntrinsics(60.0, 60.0, 40.0, 30.0, 80, 60)
     params = parameters.replace(background_frames=0, min_component_area=10)
     pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params)

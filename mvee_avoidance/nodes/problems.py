@@ -3,7 +3,8 @@ from __future__ import annotations
 
 
 class ProblemLog:
-    """Logs each kind of problem once while it lasts, and once more when it clears.
+    """
+    Logs each kind of problem once while it lasts, and once more when it clears.
 
     A node calls ``report(key, message)`` on every bad input; only the first report of a key is
     logged (as an error, with how to fix it in the message), later ones are counted. ``clear``

@@ -1,4 +1,5 @@
-"""The README's parameter tables, generated from the nodes' schemas (config/*.yaml).
+"""
+The README's parameter tables, generated from the nodes' schemas (config/*.yaml).
 
 Each node's table sits in the README between two markers::
 
@@ -34,7 +35,7 @@ def _cell(text: str) -> str:
 
 
 def parameter_table(specs) -> str:
-    """A markdown table of ``specs``: name, type, default, unit, rules, description."""
+    """Return a markdown table of ``specs``: name, type, default, unit, rules, description."""
     rows = ['| parameter | type | default | unit | valid values | description |',
             '|---|---|---|---|---|---|']
     for spec in specs:
@@ -47,7 +48,7 @@ def parameter_table(specs) -> str:
 
 
 def generated_sections() -> dict:
-    """node name -> its generated table."""
+    """Node name -> its generated table."""
     return {interface.name: parameter_table(interface.specs()) for interface in node_interfaces()}
 
 
@@ -57,7 +58,7 @@ def _pattern(name: str) -> re.Pattern:
 
 
 def readme_sections(text: str) -> dict:
-    """node name -> the table found between its markers in ``text`` (absent nodes left out)."""
+    """Node name -> the table found between its markers in ``text`` (absent nodes left out)."""
     found = {}
     for name in generated_sections():
         match = _pattern(name).search(text)
@@ -67,12 +68,14 @@ def readme_sections(text: str) -> dict:
 
 
 def updated_readme(text: str) -> str:
-    """``text`` with every node's table between its markers replaced by the generated one.
+    """
+    ``text`` with every node's table between its markers replaced by the generated one.
 
     Raises
     ------
     ValueError
         When a node's markers are missing.
+
     """
     for name, table in generated_sections().items():
         pattern = _pattern(name)

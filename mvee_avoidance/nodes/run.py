@@ -11,9 +11,12 @@ SPIN_STEP_S = 0.1
 
 
 class _StopRequest:
-    """SIGINT and SIGTERM handlers: a stop while the node starts interrupts its construction
-    (KeyboardInterrupt), a stop while it spins ends the spin loop at its next step; any
-    further request is ignored (see :meth:`restore`).
+    """
+    SIGINT and SIGTERM handlers.
+
+    a stop while the node starts interrupts its construction (KeyboardInterrupt), a stop while it
+    spins ends the spin loop at its next step; any further request is ignored (see
+    :meth:`restore`).
 
     rclpy's own handlers shut the ROS context down inside the signal, so everything a node
     does afterwards (its last statistics line, a timer callback still running) fails on an
@@ -38,7 +41,10 @@ class _StopRequest:
             raise KeyboardInterrupt
 
     def restore(self):
-        """The handlers from before; after a stop request SIGINT and SIGTERM are ignored instead.
+        """
+        Return the handlers from before.
+
+        after a stop request SIGINT and SIGTERM are ignored instead.
 
         The process is then on its way out: a supervisor that escalates (mvee_bringup sends
         SIGTERM when a node is still alive 10 s after SIGINT, e.g. on a loaded machine) must not
@@ -50,8 +56,10 @@ class _StopRequest:
 
 
 def run_node(node_class, args=None) -> int:
-    """A node's ``main``: init, build ``node_class()``, spin until SIGINT, SIGTERM or shutdown,
-    clean up.
+    """
+    Return a node's ``main``.
+
+    init, build ``node_class()``, spin until SIGINT, SIGTERM or shutdown, clean up.
 
     ``--help`` (before any ``--ros-args``) prints ``node_class.INTERFACE``'s help and returns 0
     without starting ROS. Invalid start-up parameters print one line (``<node>: parameter

@@ -1,5 +1,8 @@
-"""sim_node's topics, for its ``--help`` and the README (see nodes/interface.py); the node's
-module docstring says what it does with them."""
+"""
+sim_node's topics, for its ``--help`` and the README (see nodes/interface.py).
+
+the node's module docstring says what it does with them.
+"""
 from __future__ import annotations
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy

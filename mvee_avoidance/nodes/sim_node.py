@@ -1,4 +1,5 @@
-"""sim_node: the pybullet world (arm, people, synthetic Kinect) as a ROS 2 node.
+"""
+sim_node: the pybullet world (arm, people, synthetic Kinect) as a ROS 2 node.
 
 Publishes ``/clock`` (every physics step; the other nodes run on it with use_sim_time),
 ``joint_states``, ``camera/depth/image_raw`` (16UC1 mm or 32FC1 m) with
@@ -44,7 +45,7 @@ from mvee_avoidance.ros.qos import COMMAND_QOS, IMAGE_QOS, STATE_QOS
 from mvee_avoidance.sim.schedule import timer_period
 from mvee_avoidance.sim.stepper import SimStepper
 
-INTERFACE = NodeInterface(name='sim_node', summary=__doc__.split('\n\n')[0], topics=TOPICS,
+INTERFACE = NodeInterface(name='sim_node', summary=__doc__.strip().split('\n\n')[0], topics=TOPICS,
                           schema=(('sim_node.yaml', 'sim_node'),))
 
 
@@ -61,8 +62,7 @@ class SimNode(Node):
         super().__init__(node_name, **kwargs)
         self.problems = ProblemLog(problem_logger or self.get_logger())
         # every value is valid on its own (config/sim_node.yaml's rules): nothing to check together
-        self._params = TypedParameters(self, INTERFACE.specs(),
-                                       lambda values: SimpleNamespace(**values),
+        self._params = TypedParameters(self, INTERFACE.specs(), lambda v: SimpleNamespace(**v),
                                        on_change=self._on_parameters)
         s = self._params.value
         self.world = world = world if world is not None else world_from_parameters(s)
@@ -105,8 +105,7 @@ class SimNode(Node):
         return self._params.value
 
     def _on_parameters(self, settings):
-        """real_time_factor and lock_step_timeout may change at run time: so does the timer's
-        period."""
+        """Retime the timer: real_time_factor and lock_step_timeout may change at run time."""
         timer = getattr(self, '_timer', None)
         if timer is not None:
             period_ns = int(round(timer_period(settings, self.world.dt) * 1e9))

@@ -1,4 +1,5 @@
-"""sim_node's SimWorld from its start-up parameters.
+"""
+sim_node's SimWorld from its start-up parameters.
 
 ``config_file`` (merged over config/sim.yaml), then ``scenario``, ``seed``, ``urdf_path`` and
 ``physics_rate`` over that (each unset value: the config's; see

@@ -1,4 +1,5 @@
-"""ROS 2 messages <-> numpy: the only module that knows both.
+"""
+ROS 2 messages <-> numpy: the only module that knows both.
 
 Nodes call these functions; the core never sees a message. Every parser raises ValueError with a
 message that says what is wrong, so a node can log it once and carry on.
@@ -56,8 +57,11 @@ def header(seconds: float, frame_id: str) -> Header:
 
 def depth_image_to_array(msg: Image, min_depth: float = 0.0,
                          max_depth: float = math.inf) -> np.ndarray:
-    """sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN =
-    none."""
+    """
+    Decode a depth image message.
+
+    sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN = none.
+    """
     return decode_depth(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview))
                         else msg.data, msg.width, msg.height, msg.step, msg.encoding,
                         bool(msg.is_bigendian), min_depth, max_depth)
@@ -78,7 +82,8 @@ _DEPTH_PIXEL_TYPES = {'16UC1': np.dtype('<u2'), '32FC1': np.dtype('<f4')}
 
 
 def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) -> Image:
-    """Depth already in the encoding's units -> sensor_msgs/Image, every pixel written as it is.
+    """
+    Depth already in the encoding's units -> sensor_msgs/Image, every pixel written as it is.
 
     For a camera that quantises itself (the simulated Kinect's ``depth_mm`` and ``depth_m``),
     so nothing is rounded twice; :func:`array_to_depth_image` encodes from metres instead.
@@ -93,6 +98,8 @@ def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) ->
     seconds : float
         header.stamp, seconds.
     frame_id : str
+        The image's frame id.
+
     """
     dtype = _DEPTH_PIXEL_TYPES.get(encoding)
     if dtype is None:
@@ -109,7 +116,7 @@ def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) ->
 
 
 def camera_info_message(intrinsics: CameraIntrinsics, seconds: float, frame_id: str) -> CameraInfo:
-    """CameraIntrinsics -> sensor_msgs/CameraInfo (no distortion, plumb_bob, P = [K | 0])."""
+    """Convert CameraIntrinsics to a CameraInfo message (no distortion, plumb_bob, P = [K | 0])."""
     k = intrinsics.matrix
     msg = CameraInfo(header=header(seconds, frame_id), width=intrinsics.width,
                      height=intrinsics.height, distortion_model='plumb_bob')
@@ -140,12 +147,14 @@ def joint_state_message(names, positions, velocities=None, seconds: float = 0.0)
 
 
 def joint_state_to_arrays(msg: JointState, joint_names) -> tuple[np.ndarray, np.ndarray | None]:
-    """Reorder a JointState into ``joint_names`` order.
+    """
+    Reorder a JointState into ``joint_names`` order.
 
     Returns
     -------
     positions : numpy.ndarray, shape (n,), radians
     velocities : numpy.ndarray, shape (n,), rad/s, or None when the message has none
+
     """
     names = list(msg.name)
     if len(msg.position) != len(names):
@@ -178,7 +187,8 @@ def joint_command_message(positions) -> Float64MultiArray:
 
 def joint_trajectory_message(joint_names, positions, time_from_start: float,
                              stamp: float) -> JointTrajectory:
-    """A joint position command as a one-point trajectory_msgs/JointTrajectory.
+    """
+    Return a joint position command as a one-point trajectory_msgs/JointTrajectory.
 
     Parameters
     ----------
@@ -190,6 +200,7 @@ def joint_trajectory_message(joint_names, positions, time_from_start: float,
         When the point is to be reached, seconds after ``stamp`` (> 0).
     stamp : float
         header.stamp, seconds; 0 = "start on arrival" for a joint_trajectory_controller.
+
     """
     positions = np.asarray(positions, dtype=np.float64).reshape(-1)
     if len(joint_names) != positions.size:
@@ -232,7 +243,7 @@ def _pose(position, rotation) -> Pose:
 
 
 def _axis_rotation(direction) -> np.ndarray:
-    """A rotation whose z column is ``direction`` (unit), any x, y."""
+    """Return a rotation whose z column is ``direction`` (unit), any x, y."""
     z = np.asarray(direction, dtype=np.float64)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, z)
@@ -255,11 +266,13 @@ def _marker(hdr: Header, ns: str, marker_id: int, marker_type: int, colour) -> M
 def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_id: str,
                                velocities: dict | None = None, centroids: dict | None = None,
                                skeleton_lines=None, not_ready: int = 0) -> MarkerArray:
-    """Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
+    """
+    Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
 
     Parameters
     ----------
     primitives : PrimitiveSet
+        The obstacle primitives.
     seconds : float
         Stamp (the image time), seconds.
     frame_id : str
@@ -271,6 +284,7 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
     not_ready : int
         A :data:`NOT_READY_REASONS` code when perception cannot vouch for free space (a
         ``perception_status`` TEXT_VIEW_FACING marker says why, id = the code); 0 otherwise.
+
     """
     hdr = header(seconds, frame_id)
     out = MarkerArray()
@@ -333,7 +347,8 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
 
 @dataclass(frozen=True)
 class ParsedObstacles:
-    """What ``marker_array_to_primitives`` recovers from an ``mvee/obstacles`` message.
+    """
+    What ``marker_array_to_primitives`` recovers from an ``mvee/obstacles`` message.
 
     Attributes
     ----------
@@ -348,6 +363,7 @@ class ParsedObstacles:
         Perception's reason for not vouching for free space in this frame (e.g. it is still
         learning its background): the primitives are then no world model and the controller
         holds. None for an ordinary frame.
+
     """
 
     primitives: PrimitiveSet
@@ -454,7 +470,7 @@ _POINT_FIELD_TYPES = {np.dtype('<f4'): PointField.FLOAT32, np.dtype('<f8'): Poin
 
 
 def _records_cloud(records: np.ndarray, seconds: float, frame_id: str) -> PointCloud2:
-    """A structured array of flat float fields -> an unorganised sensor_msgs/PointCloud2."""
+    """Return a structured array of flat float fields -> an unorganised sensor_msgs/PointCloud2."""
     dtype = records.dtype
     msg = PointCloud2(header=header(seconds, frame_id), height=1, width=int(records.size),
                       is_bigendian=False, point_step=dtype.itemsize,
@@ -486,7 +502,8 @@ _DISTANCE_DTYPE = np.dtype([(name, '<f4') for name in _DISTANCE_FIELDS])
 
 def segment_distances_message(clearance, robot_points, obstacle_points, seconds: float,
                               frame_id: str) -> PointCloud2:
-    """Per-segment distances -> sensor_msgs/PointCloud2 (one point per robot segment).
+    """
+    Per-segment distances -> sensor_msgs/PointCloud2 (one point per robot segment).
 
     Parameters
     ----------
@@ -494,6 +511,11 @@ def segment_distances_message(clearance, robot_points, obstacle_points, seconds:
         Metres (+inf where no obstacle is known).
     robot_points, obstacle_points : array_like, shape (S, 3)
         Closest points, metres, world frame (NaN where no obstacle).
+    seconds : float
+        Stamp, seconds.
+    frame_id : str
+        The cloud's frame id.
+
     """
     clearance = np.asarray(clearance, dtype=np.float64).reshape(-1)
     n = clearance.size
@@ -517,7 +539,7 @@ def segment_distances_to_arrays(msg: PointCloud2) -> tuple[np.ndarray, np.ndarra
 
 
 def float_array_message(values, labels) -> Float64MultiArray:
-    """A 2-D Float64MultiArray (rows x len(labels)) with the column labels in layout.dim[1]."""
+    """Build a 2-D Float64MultiArray (rows x len(labels)), the column labels in layout.dim[1]."""
     values = np.asarray(values, dtype=np.float64).reshape(-1, len(labels))
     msg = Float64MultiArray()
     msg.layout.dim = [
@@ -537,7 +559,8 @@ _CONTROL_DTYPE = np.dtype([(name, '<f4') for name in _CONTROL_FIELDS])
 
 @dataclass(frozen=True)
 class ControlDiagnostics:
-    """One control step as published on ``mvee/control_points`` (S robot segments).
+    """
+    One control step as published on ``mvee/control_points`` (S robot segments).
 
     Attributes
     ----------
@@ -557,6 +580,7 @@ class ControlDiagnostics:
     protective_stop : bool
     holding : bool
         The node is holding position (stale input, bad goal, protective stop).
+
     """
 
     stamp: float
@@ -571,7 +595,7 @@ class ControlDiagnostics:
 
 
 def control_diagnostics_message(diagnostics: ControlDiagnostics, frame_id: str) -> PointCloud2:
-    """ControlDiagnostics -> sensor_msgs/PointCloud2, one point per segment (fields above)."""
+    """Convert ControlDiagnostics to a PointCloud2, one point per segment (fields above)."""
     n = diagnostics.clearance.shape[0]
     cloud = np.zeros(n, dtype=_CONTROL_DTYPE)
     for i, axis in enumerate('xyz'):
@@ -614,8 +638,12 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
 
 
 def diagnostic_status(name: str, level: str, message: str, hardware_id: str = '', values=None):
-    """-> diagnostic_msgs/DiagnosticStatus; ``level`` by name ('OK', 'WARN', 'ERROR', 'STALE'),
-    ``values`` a dict whose items become KeyValues (each value shown with ``str``), in order."""
+    """
+    -> diagnostic_msgs/DiagnosticStatus.
+
+    ``level`` by name ('OK', 'WARN', 'ERROR', 'STALE'), ``values`` a dict whose items become
+    KeyValues (each value shown with ``str``), in order.
+    """
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     return DiagnosticStatus(level=getattr(DiagnosticStatus, level), name=name, message=message,
                             hardware_id=hardware_id,
@@ -633,8 +661,8 @@ CAPSULE, BOX, NOT_READY, HIDDEN_CAPSULE = 0.0, 1.0, 2.0, 3.0
 
 def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str,
                              not_ready: int = 0) -> PointCloud2:
-    """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per
-    primitive.
+    """
+    Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
 
     The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
     500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs

@@ -1,4 +1,5 @@
-"""Declare a node's ROS parameters from its YAML schema and keep a typed, validated copy.
+"""
+Declare a node's ROS parameters from its YAML schema and keep a typed, validated copy.
 
 Every node's parameters are :class:`~mvee_avoidance.core.parameter_schema.ParameterSpec`
 objects read from config/*.yaml (one vocabulary, one rule engine). :class:`TypedParameters`
@@ -46,8 +47,11 @@ EXIT_INVALID_PARAMETERS = 2
 
 
 class InvalidParameters(Exception):
-    """A node's start-up parameters are invalid; ``str()`` is one line naming parameter, value,
-    rule."""
+    """
+    A node's start-up parameters are invalid.
+
+    ``str()`` is one line naming parameter, value, rule.
+    """
 
 
 def schema_specs(*sources) -> list:
@@ -61,7 +65,7 @@ def schema_specs(*sources) -> list:
 
 
 def descriptor(spec) -> ParameterDescriptor:
-    """The ROS ParameterDescriptor of ``spec``: description [unit], rules, numeric range."""
+    """Return the ROS ParameterDescriptor of ``spec``: description [unit], rules, numeric range."""
     unit = f' [{spec.unit_text}]' if spec.unit_text else ''
     result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.type],
                                  description=f'{spec.description}{unit}',
@@ -89,7 +93,8 @@ def _from_ros(value):
 
 @contextmanager
 def parameter_guard(rule: str, **values):
-    """Turn a ValueError or OSError raised while *using* parameter values into InvalidParameters.
+    """
+    Turn a ValueError or OSError raised while *using* parameter values into InvalidParameters.
 
     For what only the values' consumer can check (a URDF path, a config file, a posture
     inside this arm's joint limits): ``with parameter_guard('a readable URDF',
@@ -129,7 +134,8 @@ _RCLPY_OWN = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 class TypedParameters:
-    """Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
+    """
+    Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
 
     Parameters
     ----------
@@ -145,6 +151,7 @@ class TypedParameters:
     ------
     InvalidParameters
         A value given at start-up breaks its rule, or the values do not fit together.
+
     """
 
     def __init__(self, node: Node, specs, build: Callable, on_change: Callable | None = None):
@@ -186,8 +193,11 @@ class TypedParameters:
         node.add_on_set_parameters_callback(self._validate)
 
     def _warn_unknown(self, names) -> None:
-        """One warning per name given at start-up that no spec has, naming the closest known
-        one; the name is undeclared again (qos_overrides.* are rclpy's own and stay)."""
+        """
+        One warning per name given at start-up that no spec has, naming the closest known one.
+
+        the name is undeclared again (qos_overrides.* are rclpy's own and stay).
+        """
         known = list(self._specs) + sorted(_RCLPY_OWN)
         for name in names:
             if name.startswith('qos_overrides.'):

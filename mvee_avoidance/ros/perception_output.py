@@ -1,6 +1,8 @@
-"""One depth frame in, perception's messages out: the part perception_node and the offline
-``mvee_process_bag`` share, so that a bag re-processed offline gives exactly what the node
-publishes live.
+"""
+One depth frame in, perception's messages out.
+
+the part perception_node and the offline ``mvee_process_bag`` share, so that a bag re-processed
+offline gives exactly what the node publishes live.
 
 - :func:`depth_from_image`: a depth Image checked against the camera's size and decoded;
 - :func:`frame_messages`: a :class:`~mvee_avoidance.core.perception.PerceptionResult` (and the
@@ -29,7 +31,8 @@ __all__ = ['FrameMessages', 'MessageReader', 'debug_image', 'depth_from_image', 
 
 def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float,
                      max_depth: float) -> np.ndarray:
-    """A depth image of the camera described by ``intrinsics`` -> depth (H, W) float32 metres.
+    """
+    Return a depth image of the camera described by ``intrinsics`` -> depth (H, W) float32 metres.
 
     Readings outside [min_depth, max_depth] metres become NaN (no reading).
 
@@ -38,6 +41,7 @@ def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float,
     ValueError
         The image's size differs from the camera's, it cannot be decoded (encoding, step), or
         it has no valid reading at all.
+
     """
     if (msg.width, msg.height) != (intrinsics.width, intrinsics.height):
         raise ValueError(f'image is {msg.width}x{msg.height} but camera_info says '
@@ -52,13 +56,15 @@ def depth_from_image(msg: Image, intrinsics: CameraIntrinsics, min_depth: float,
 
 
 def segment_clearances(skeleton, primitives) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every arm segment's clearance to the nearest primitive.
+    """
+    Every arm segment's clearance to the nearest primitive.
 
     Parameters
     ----------
     skeleton : kinematics.RobotSkeleton
         The arm's segments (start, end (S, 3) m; radius (S,) m) at the image time.
     primitives : PrimitiveSet
+        The obstacle primitives.
 
     Returns
     -------
@@ -66,6 +72,7 @@ def segment_clearances(skeleton, primitives) -> tuple[np.ndarray, np.ndarray, np
         Metres; +inf for every segment when there is no primitive.
     robot_points, obstacle_points : numpy.ndarray, shape (S, 3)
         The closest points, metres; with no primitive both are the segment midpoints.
+
     """
     n = len(skeleton.radius)
     robot = 0.5 * (skeleton.start + skeleton.end)
@@ -79,7 +86,8 @@ def segment_clearances(skeleton, primitives) -> tuple[np.ndarray, np.ndarray, np
 
 @dataclass(frozen=True)
 class FrameMessages:
-    """What perception publishes for one frame.
+    """
+    What perception publishes for one frame.
 
     Attributes
     ----------
@@ -92,6 +100,7 @@ class FrameMessages:
         ``mvee/segment_distances``; None without the arm's skeleton (self-filter off).
     clearance : numpy.ndarray, shape (S,), or None
         The clearances in ``distances``, metres (float64, before the float32 encoding).
+
     """
 
     obstacles: MarkerArray | None
@@ -101,11 +110,13 @@ class FrameMessages:
 
 
 def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> FrameMessages:
-    """The messages of one processed frame, stamped with the image time ``result.stamp``.
+    """
+    Return the messages of one processed frame, stamped with the image time ``result.stamp``.
 
     Parameters
     ----------
     result : core.perception.PerceptionResult
+        The frame's perception result.
     skeleton : kinematics.RobotSkeleton or None
         The arm at the image time (what the self-filter used); None: no distances.
     world_frame : str
@@ -113,6 +124,7 @@ def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> 
     markers : bool
         Build the ``mvee/obstacles`` MarkerArray (False: ``obstacles`` is None; perception_node
         skips it while nobody subscribes to that topic).
+
     """
     ids = [int(i) for i in result.obstacle_ids]
     velocities = {k: v for k, v in zip(ids, result.velocities)}
@@ -138,8 +150,12 @@ def frame_messages(result, skeleton, world_frame: str, markers: bool = True) -> 
 
 
 def debug_image(result, camera_frame: str) -> Image:
-    """``mvee/debug_image`` of one processed frame: rgb8 (H, W), obstacle pixels blue, skeleton
-    pixels green, stamped with the image time in ``camera_frame``."""
+    """
+    ``mvee/debug_image`` of one processed frame.
+
+    rgb8 (H, W), obstacle pixels blue, skeleton pixels green, stamped with the image time in
+    ``camera_frame``.
+    """
     labels = result.segmentation.obstacle_labels() \
         if hasattr(result.segmentation, 'obstacle_labels') \
         else (result.segmentation.labels > 0).astype(np.int32)
@@ -153,8 +169,11 @@ def debug_image(result, camera_frame: str) -> Image:
 
 
 class MessageReader:
-    """What perception reads from its ROS messages (nodes.perception_input.PerceptionInput's
-    reader); each raises ValueError on a message it cannot use."""
+    """
+    What perception reads from its ROS messages (nodes.perception_input.PerceptionInput's reader).
+
+    each raises ValueError on a message it cannot use.
+    """
 
     @staticmethod
     def stamp(msg) -> float:

@@ -32,7 +32,8 @@ def package_dds_profile():
 
 
 def use_package_dds_profile(environ=None):
-    """Point Fast DDS at config/fastdds.xml unless the user chose a profile (or none).
+    """
+    Point Fast DDS at config/fastdds.xml unless the user chose a profile (or none).
 
     Sets both :data:`DDS_PROFILE_VARIABLES` in ``environ`` (default ``os.environ``) when
     neither is set; has to happen before the process creates its first DDS participant
@@ -84,7 +85,8 @@ def image_intake_qos(reliable: bool) -> QoSProfile:
 
 
 def take_waiting(subscription, limit: int = 1000) -> list:
-    """The messages already waiting in ``subscription``'s queue, taken now, oldest first.
+    """
+    Return the messages already waiting in ``subscription``'s queue, taken now, oldest first.
 
     A callback uses it to see everything that arrived while its node was busy (rclpy's
     executor hands over one message per subscription per wait): the newest frame, or every

@@ -1,4 +1,5 @@
-"""numba kernels of the depth sensor model (mvee_avoidance.sim.kinect.apply_sensor_model).
+"""
+numba kernels of the depth sensor model (mvee_avoidance.sim.kinect.apply_sensor_model).
 
 Two passes over the image instead of a dozen numpy temporaries: `classify` finds, per pixel,
 whether a surface is seen, whether the projector's pattern reaches it and whether it sits on a
@@ -55,7 +56,8 @@ def _shadow_row(z, state, v, shift):
 
 @njit(cache=True)
 def classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_edges, state):
-    """Fill `state` (H, W) uint8 with NO_SURFACE / SURFACE / SHADOW / EDGE; return the EDGE count.
+    """
+    Fill `state` (H, W) uint8 with NO_SURFACE / SURFACE / SHADOW / EDGE; return the EDGE count.
 
     Shadow: the projector sits `baseline` metres along the optical +x axis; surface pixel u at
     depth z appears in the projector at u_p = u - fx baseline / z, and it is shadowed when a
@@ -139,7 +141,8 @@ def classify(z, fx, baseline, edge_j0, edge_j2, edge_width, detect_edges, state)
 @njit(cache=True)
 def finalize(z, state, uniforms, edge_dropout, normals, offset, axial_a, axial_b, axial_z0,
              min_range, max_range, quantize, depth_mm, depth_m):
-    """Dropout, noise, range and quantisation for every SURFACE / EDGE pixel of `state`.
+    """
+    Dropout, noise, range and quantisation for every SURFACE / EDGE pixel of `state`.
 
     EDGE pixel number e (C order) goes missing when uniforms[e] < edge_dropout (`uniforms`
     empty: no dropout). The k-th SURFACE / EDGE pixel left (C order) gets the standard normal

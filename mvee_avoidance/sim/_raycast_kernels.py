@@ -1,4 +1,5 @@
-"""numba kernels of the analytic depth renderer (mvee_avoidance.sim.raycast) and of compositing.
+"""
+numba kernels of the analytic depth renderer (mvee_avoidance.sim.raycast) and of compositing.
 
 For every primitive, the pixels of its projected bounding box are intersected with it
 analytically: ray p(t) = t (x, y, 1) in the camera optical frame, x = (u - cx) / fx,
@@ -35,7 +36,8 @@ def _sphere(dx, dy, dd, cx, cy, cz, r):
 
 @njit(cache=True)
 def _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped_cylinder):
-    """Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r.
+    """
+    Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r.
 
     The reference form of the intersection; `_draw_capsule` evaluates the same expressions with
     the per-primitive terms hoisted out of the pixel loop and calls this one for its rare cases.
@@ -88,8 +90,10 @@ def _wins(t, current, is_static):
 
 @njit(cache=True, inline='always')
 def static_nearer(static_depth, moving_depth):
-    """Whether a static surface beats a moving one (compose, raycast): nearer by more than
-    TIE_TOLERANCE.
+    """
+    Whether a static surface beats a moving one (compose, raycast).
+
+    nearer by more than TIE_TOLERANCE.
 
     Surfaces within TIE_TOLERANCE of each other count as coplanar and go to the moving layer:
     the arm's base plate is flush with the pedestal top, and the two layers' depths differ in
@@ -129,8 +133,11 @@ def _draw_sphere(window, dxs, cy, fy, cx_, cy_, cz_, r, near, far, hit, out):
 
 @njit(cache=True)
 def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, far, hit, out):
-    """_capsule over the window's pixels, the same arithmetic with its per-primitive terms
-    hoisted."""
+    """
+    Draw _capsule over the window's pixels.
+
+    The same arithmetic, with its per-primitive terms hoisted.
+    """
     v0, v1, u0, u1 = window
     body, label, instance = hit
     depth, ids, static, depth32, labels, instances = out
@@ -187,8 +194,11 @@ def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, 
 
 @njit(cache=True)
 def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hit, out):
-    """Box (centre c, axes = columns of rot, half extents h) over the window's pixels: nearest
-    t > 0 where the ray enters it."""
+    """
+    Box (centre c, axes = columns of rot, half extents h) over the window's pixels.
+
+    nearest t > 0 where the ray enters it.
+    """
     v0, v1, u0, u1 = window
     body, label, instance = hit
     depth, ids, static, depth32, labels, instances = out
@@ -236,7 +246,8 @@ def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hi
 @njit(cache=True)
 def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut,
             instances_lut, out):
-    """Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
+    """
+    Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
 
     out = (depth, ids, static, depth32, labels, instances), each (H, W): depth (float64) holds
     the nearest optical z found so far (inf = nothing) and is updated in place; ids (int32)

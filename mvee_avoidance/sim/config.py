@@ -1,4 +1,5 @@
-"""Simulation settings: load config/sim.yaml, merge user overrides, validate every value.
+"""
+Simulation settings: load config/sim.yaml, merge user overrides, validate every value.
 
 config/sim.yaml is the one place the defaults live. `load_sim_config()` reads it, merges a user
 file and/or a dict of overrides over it (only the keys that change need to be given), checks
@@ -339,7 +340,8 @@ def parse_sim_config(data: dict) -> SimConfig:
 
 
 def default_camera() -> CameraConfig:
-    """The simulator's default camera (config/sim.yaml ``cameras[0]``), parsed and validated.
+    """
+    Return the simulator's default camera (config/sim.yaml ``cameras[0]``), parsed and validated.
 
     The one source of the default camera pose: sim_node renders from it, mvee_bringup gives
     it to perception_node, and perception_node's own defaults (``camera_position``,
@@ -355,7 +357,8 @@ def default_camera() -> CameraConfig:
 
 
 def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
-    """Load the packaged defaults, merge a user YAML file and a dict over them, validate.
+    """
+    Load the packaged defaults, merge a user YAML file and a dict over them, validate.
 
     Parameters
     ----------
@@ -368,6 +371,7 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
     Returns
     -------
     SimConfig
+
     """
     with open(default_config_path(), encoding='utf-8') as stream:
         data = yaml.safe_load(stream)
@@ -386,7 +390,8 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
 
 def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '',
                    physics_rate: float = 0.0) -> dict:
-    """sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
+    """
+    sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
 
     Parameters
     ----------
@@ -398,6 +403,7 @@ def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '',
         Path of the arm's URDF; '' = unset.
     physics_rate : float
         Physics step rate, Hz; 0 = unset.
+
     """
     overrides = {}
     if scenario:

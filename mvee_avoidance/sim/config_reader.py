@@ -1,4 +1,5 @@
-"""Typed reading of the simulator's settings: one mapping at a time, every error naming its key.
+"""
+Typed reading of the simulator's settings: one mapping at a time, every error naming its key.
 
 Shared by the settings file (sim/config.py) and the people's scenarios (sim/people/scenarios.py),
 which

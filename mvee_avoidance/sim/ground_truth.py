@@ -1,4 +1,5 @@
-"""Ground truth for evaluation only: the people's true capsules and the true arm-person clearance.
+"""
+Ground truth for evaluation only: the people's true capsules and the true arm-person clearance.
 
 Nothing that stands in for the real system (perception, controller) may read these; they exist
 to score it. Clearances come from pybullet's getClosestPoints between every arm link that has
@@ -20,7 +21,8 @@ from mvee_avoidance.sim.people import PART_NAMES, Capsules
 
 @dataclass(frozen=True)
 class Clearance:
-    """True distances between arm links and person parts at one instant.
+    """
+    True distances between arm links and person parts at one instant.
 
     Attributes
     ----------
@@ -38,6 +40,7 @@ class Clearance:
         The closest points on the link and on the part (NaN where distance is inf).
     normals : numpy.ndarray, shape (L, P, 3)
         Unit contact normal on the part, pointing towards the link (NaN where distance is inf).
+
     """
 
     stamp: float
@@ -80,13 +83,16 @@ def true_capsules(world, t: float | None = None) -> list[Capsules]:
 
 
 def true_clearance(world, max_distance: float = 10.0) -> Clearance:
-    """Clearance between every arm link with collision geometry and every person part, now.
+    """
+    Clearance between every arm link with collision geometry and every person part, now.
 
     Parameters
     ----------
     world : mvee_avoidance.sim.world.SimWorld
+        The simulated world at its current time.
     max_distance : float
         Pairs farther apart than this (m) report inf.
+
     """
     if not max_distance > 0:
         raise ValueError(f'max_distance must be > 0, got {max_distance}')
@@ -122,11 +128,13 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
 
 def clearance_per_segment(truth: Clearance,
                           segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The true clearance of each arm skeleton segment (mvee/segment_distances' contents).
+    """
+    Return the true clearance of each arm skeleton segment (mvee/segment_distances' contents).
 
     Parameters
     ----------
     truth : Clearance
+        What :func:`true_clearance` returned.
     segment_links : sequence of str, length S
         The link each skeleton segment belongs to (ArmModel: ``link_names[segment_link_indices]``);
         measured links not among them are ignored.
@@ -137,6 +145,7 @@ def clearance_per_segment(truth: Clearance,
         Smallest clearance of the segment's link to any person part, metres (inf with none).
     robot_points, person_points : numpy.ndarray, shape (S, 3)
         The closest points of that pair, metres (zeros where the clearance is inf).
+
     """
     segment_of = {name: segment for segment, name in enumerate(segment_links)}
     n = len(segment_links)

@@ -1,5 +1,8 @@
-"""Moved to :mod:`mvee_avoidance.sim.people` (body, script, person, scenarios); this alias keeps
-the old import path for this release."""
+"""
+Moved to :mod:`mvee_avoidance.sim.people` (body, script, person, scenarios).
+
+this alias keeps the old import path for this release.
+"""
 from mvee_avoidance.sim.people import (ARMS, BodyDimensions, Capsules, MAX_POINT_SPEED,
                                        MAX_WALK_SPEED, MotionScript, PART_NAMES, PERSON_COLORS,
                                        PaperParameters, Person, RandomParameters, Reach,

@@ -1,4 +1,5 @@
-"""A synthetic depth camera: Kinect v1 geometry, pybullet TinyRenderer depth, a sensor error model.
+"""
+A synthetic depth camera: Kinect v1 geometry, pybullet TinyRenderer depth, a sensor error model.
 
 Conventions (METHOD.md section 1): pixel (u, v) is column u, row v, its centre at integer
 coordinates; intrinsics K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; the camera optical frame is
@@ -55,19 +56,22 @@ LABEL_NAMES = {LABEL_NONE: 'none', LABEL_STATIC: 'static', LABEL_ROBOT: 'robot',
 
 
 def pose_from_look_at(eye, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of an optical frame at `eye` looking at `target` with `up` up in the image.
+    """
+    Pose of an optical frame at `eye` looking at `target` with `up` up in the image.
 
     Returns
     -------
     position : numpy.ndarray, shape (3,)
     quaternion : numpy.ndarray, shape (4,), (x, y, z, w)
+
     """
     rotation = look_at_rotation(eye, target, up)
     return np.asarray(eye, dtype=np.float64).copy(), matrix_to_quaternion(rotation)
 
 
 def opengl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> np.ndarray:
-    """(4, 4) OpenGL projection that makes TinyRenderer's pixel (u, v) sample ray K^-1 (u, v, 1).
+    """
+    (4, 4) OpenGL projection that makes TinyRenderer's pixel (u, v) sample ray K^-1 (u, v, 1).
 
     Derivation: in the OpenGL eye frame (x right, y up, looking down -z) a point at depth z has
     x_ndc = P00 x / z - P02 and window x = (x_ndc + 1) W / 2; TinyRenderer samples column u at
@@ -98,14 +102,17 @@ def opengl_view(rotation_wc: np.ndarray, translation_wc: np.ndarray) -> np.ndarr
 
 
 def linearize_depth(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
-    """Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1]: z = f n / (f - d (f -
-    n))."""
+    """
+    Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1].
+
+    z = f n / (f - d (f - n)).
+    """
     d = np.asarray(buffer, dtype=np.float64)
     return far * near / (far - d * (far - near))
 
 
 def axial_sigma(z, axial) -> np.ndarray:
-    """Standard deviation (m) of the axial noise at depth z (m): a + b (z - z0)^2."""
+    """Return standard deviation (m) of the axial noise at depth z (m): a + b (z - z0)^2."""
     a, b, z0 = axial
     z = np.asarray(z, dtype=np.float64)
     return a + b * (z - z0) ** 2
@@ -118,7 +125,8 @@ _normal_bank = None
 
 
 def normal_bank() -> np.ndarray:
-    """The process-wide bank of NORMAL_BANK_SIZE standard normals (float32, read-only).
+    """
+    Return the process-wide bank of NORMAL_BANK_SIZE standard normals (float32, read-only).
 
     Drawn once, on first use, from a fixed seed, so every process holds the same bank; each
     frame reads a window of it at an offset drawn from that frame's generator
@@ -136,7 +144,8 @@ def normal_bank() -> np.ndarray:
 def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator, fx: float,
                        min_range: float, max_range: float, bank: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Turn exact depth into what the sensor reports.
+    """
+    Turn exact depth into what the sensor reports.
 
     In order: projector shadows (no reading where a nearer surface blocks the IR projector,
     which sits `noise.projector_baseline` metres along the optical +x axis: a surface point at
@@ -178,6 +187,7 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
         16UC1: millimetres, 0 = no reading.
     depth_m : numpy.ndarray, shape (H, W), float32
         32FC1: metres, NaN = no reading.
+
     """
     # NaN counts as no surface in the kernels
     z = np.ascontiguousarray(true_depth, dtype=np.float64)
@@ -211,7 +221,8 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
 
 @dataclass
 class DepthFrame:
-    """One simulated depth image with its ground truth.
+    """
+    One simulated depth image with its ground truth.
 
     Attributes
     ----------
@@ -231,6 +242,7 @@ class DepthFrame:
         pybullet body unique id of the surface seen, -1 for none (ground truth).
     instances : numpy.ndarray, (H, W) int16
         Person index + 1 on person pixels, 0 elsewhere (ground truth).
+
     """
 
     stamp: float
@@ -244,12 +256,14 @@ class DepthFrame:
 
 
 class DepthCamera:
-    """A pinhole depth camera rendered with pybullet's TinyRenderer.
+    """
+    A pinhole depth camera rendered with pybullet's TinyRenderer.
 
     Parameters
     ----------
     config : CameraConfig
         Size, intrinsics, clip planes, range, rate, pose and noise (see config/sim.yaml).
+
     """
 
     def __init__(self, config: CameraConfig):
@@ -311,7 +325,8 @@ class DepthCamera:
 
     # -- rendering --------------------------------------------------------------------------
     def render_raw(self, client: int, window=None) -> tuple[np.ndarray, np.ndarray]:
-        """Render the scene of a pybullet client.
+        """
+        Render the scene of a pybullet client.
 
         Parameters
         ----------
@@ -328,6 +343,7 @@ class DepthCamera:
             Exact optical-z depth (m), inf where nothing is hit.
         body_ids : numpy.ndarray, shape (H, W), int32
             Body unique id seen at each pixel, -1 where nothing is hit.
+
         """
         full_w, full_h = self.intrinsics.width, self.intrinsics.height
         if window is None:
@@ -359,17 +375,21 @@ class DepthCamera:
         return depth, body_ids
 
     def pixel_window(self, boxes_min: np.ndarray, boxes_max: np.ndarray, margin_px: int = 2):
-        """Smallest image window (u0, v0, w, h) holding the projections of axis-aligned boxes.
+        """
+        Smallest image window (u0, v0, w, h) holding the projections of axis-aligned boxes.
 
         Parameters
         ----------
         boxes_min, boxes_max : numpy.ndarray, shape (N, 3)
             World AABB corners, metres.
+        margin_px : int
+            Pixels added around the projections on every side.
 
         Returns
         -------
         tuple of 4 int, or None when no box is in front of the camera and in the image, or
         'full' when a box reaches behind the near plane (the whole image must be rendered).
+
         """
         lo = np.asarray(boxes_min, dtype=np.float64)
         hi = np.asarray(boxes_max, dtype=np.float64)

@@ -1,4 +1,5 @@
-"""Lock-step: the simulation advances only as fast as its peers answer. No ROS.
+"""
+Lock-step: the simulation advances only as fast as its peers answer. No ROS.
 
 The simulation advances one ``period`` (a control period, sim seconds) only after a new joint
 command arrived, and, after publishing a depth frame, it does not pass the next frame's time
@@ -32,7 +33,8 @@ class _NoProblems:
 
 
 class LockStepStepper:
-    """How far lock-step may advance, from the commands and obstacle stamps seen so far.
+    """
+    How far lock-step may advance, from the commands and obstacle stamps seen so far.
 
     Call :meth:`command` for every valid joint command, :meth:`obstacles` for every obstacle
     message, :meth:`frame_published` after every depth frame; ask :meth:`target` where to step
@@ -61,6 +63,7 @@ class LockStepStepper:
         Newest obstacle stamp seen (s), -inf before the first.
     last_advance_wall : float or None
         Wall time (s) of the last advance, None before the first.
+
     """
 
     def __init__(self, dt: float, frames: Periodic, problems=None):
@@ -75,7 +78,7 @@ class LockStepStepper:
         self.last_advance_wall: float | None = None
 
     def command(self) -> None:
-        """A valid joint command arrived."""
+        """Return a valid joint command arrived."""
         self.commands += 1
 
     def obstacles(self, stamp: float) -> None:
@@ -83,7 +86,11 @@ class LockStepStepper:
         self.last_obstacle_stamp = max(self.last_obstacle_stamp, stamp)
 
     def frame_published(self, stamp: float) -> None:
-        """A depth frame stamped ``stamp`` (s) went out: the next frame waits for its obstacles."""
+        """
+        Return a depth frame stamped ``stamp`` (s) went out.
+
+        the next frame waits for its obstacles.
+        """
         self.frame_waiting = stamp
 
     def next_step_publishes_frame(self, sim_time: float) -> bool:
@@ -96,7 +103,8 @@ class LockStepStepper:
         return self.frame_waiting is None or not self.next_step_publishes_frame(sim_time)
 
     def target(self, now: float, sim_time: float, period: float, timeout: float) -> float | None:
-        """Sim time (s) lock-step may advance to, or None to wait.
+        """
+        Sim time (s) lock-step may advance to, or None to wait.
 
         Parameters
         ----------
@@ -108,6 +116,7 @@ class LockStepStepper:
             Sim seconds per command (``lock_step_period``).
         timeout : float
             Wall seconds after the last advance at which a wait gives up (``lock_step_timeout``).
+
         """
         waited = self.last_advance_wall is not None and now - self.last_advance_wall > timeout
         if self.frame_waiting is not None:

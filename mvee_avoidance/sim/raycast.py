@@ -25,12 +25,14 @@ def _rotation(quaternion) -> np.ndarray:
 
 
 def arm_visuals(client: int, arm: int):
-    """Visual primitives of an arm in their link frames, or None if any visual is a mesh/plane.
+    """
+    Visual primitives of an arm in their link frames, or None if any visual is a mesh/plane.
 
     Returns
     -------
     list of (link, kind, position (3,), rotation (3, 3), dimensions)
         link -1 is the base; kind is one of the kernel's SPHERE / CYLINDER / CAPSULE / BOX.
+
     """
     visuals = []
     for shape in p.getVisualShapeData(arm, physicsClientId=client):
@@ -51,8 +53,7 @@ def arm_visuals(client: int, arm: int):
 
 
 def link_frames(client: int, arm: int) -> dict:
-    """World pose (position (3,), rotation (3, 3)) of every link's URDF frame, base (-1)
-    included."""
+    """World pose (position (3,), rotation (3, 3)) of every link's URDF frame, base (-1) too."""
     frames = {}
     base_position, base_orientation = p.getBasePositionAndOrientation(arm, physicsClientId=client)
     # pybullet reports the base at its inertial frame; step back to the URDF base frame
@@ -127,12 +128,16 @@ def _cast(camera, prims: np.ndarray, luts, out) -> None:
 
 
 def render_primitives(camera, prims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of primitive rows, exact.
+    """
+    Depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of primitive rows, exact.
 
     Parameters
     ----------
     camera : mvee_avoidance.sim.kinect.DepthCamera
+        The camera rendered from.
     prims : numpy.ndarray, shape (N, ROW)
+        Primitive rows (capsule_primitives, box_primitive).
+
     """
     shape = (camera.intrinsics.height, camera.intrinsics.width)
     depth = np.full(shape, np.inf)
@@ -145,12 +150,15 @@ def render_primitives(camera, prims: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray,
                       instances_lut: np.ndarray):
-    """Primitive rows drawn over a static layer: what render_primitives and then compose give.
+    """
+    Primitive rows drawn over a static layer: what render_primitives and then compose give.
 
     Parameters
     ----------
     camera : mvee_avoidance.sim.kinect.DepthCamera
+        The camera rendered from.
     prims : numpy.ndarray, shape (N, ROW)
+        Primitive rows (capsule_primitives, box_primitive).
     layer : tuple of numpy.ndarray, each (H, W)
         The static scenery alone: depth (float64, m, inf = nothing), body ids (int32, -1 =
         none), depth as float32, labels (uint8) and person instances (int16); not modified.
@@ -161,6 +169,7 @@ def render_over_layer(camera, prims: np.ndarray, layer, labels_lut: np.ndarray,
     -------
     depth, ids, labels, instances, depth32 : numpy.ndarray, each (H, W), new arrays
         The nearer surface per pixel (compose's tie rule), as in `layer`.
+
     """
     depth, ids, depth32, labels, instances = (a.copy() for a in layer)
     static = np.ones(depth.shape, dtype=np.bool_)

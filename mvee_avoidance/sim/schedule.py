@@ -1,4 +1,5 @@
-"""When the simulator steps and what each physics step publishes, against the wall clock. No ROS.
+"""
+When the simulator steps and what each physics step publishes, against the wall clock. No ROS.
 
 - :class:`Periodic`: the sim times a stream (joint states, camera frames, ground truth) is
   published at.
@@ -38,7 +39,8 @@ EPS = 1e-9
 
 
 def timer_period(settings, dt: float) -> float:
-    """Wall seconds between the stepping timer's ticks (see the module docstring).
+    """
+    Wall seconds between the stepping timer's ticks (see the module docstring).
 
     ``settings``: sim_node's ``lock_step`` (bool), ``lock_step_timeout`` (wall s) and
     ``real_time_factor``; ``dt``: the physics step (sim s).
@@ -51,7 +53,8 @@ def timer_period(settings, dt: float) -> float:
 
 
 class Periodic:
-    """The sim times ``start, start + period, start + 2 period ...`` (s) a stream is due at.
+    """
+    The sim times ``start, start + period, start + 2 period ...`` (s) a stream is due at.
 
     A physics step ending at sim time ``t`` publishes when ``t`` has reached the next due time
     (within :data:`EPS`); the due time then moves on by one period from where it was, not from
@@ -68,8 +71,11 @@ class Periodic:
         return t + EPS >= self.next
 
     def due(self, t: float) -> bool:
-        """Whether the step ending at ``t`` (s) publishes; if so, the next due time moves one
-        period on."""
+        """
+        Whether the step ending at ``t`` (s) publishes.
+
+        if so, the next due time moves one period on.
+        """
         if not self.reached(t):
             return False
         self.next += self.period
@@ -77,7 +83,8 @@ class Periodic:
 
 
 class RealTimePacer:
-    """Free-running pace: sim time ``sim_start + real_time_factor x (wall - wall_start)``.
+    """
+    Free-running pace: sim time ``sim_start + real_time_factor x (wall - wall_start)``.
 
     The wall clock starts at the first :meth:`begin`. ``real_time_factor`` is read at every
     call (it may change at run time); 0 runs as fast as possible.
@@ -88,6 +95,7 @@ class RealTimePacer:
         Sim time (s) at the start.
     clock : callable
         Wall clock, seconds (default: ``time.monotonic``), read when the pacer starts afresh.
+
     """
 
     def __init__(self, sim_start: float, clock: Callable[[], float] = time.monotonic):
@@ -108,8 +116,11 @@ class RealTimePacer:
         return math.inf, FAST_BUDGET_S
 
     def catch_up(self, sim_time: float, target: float, real_time_factor: float) -> None:
-        """After stepping: far behind the target (e.g. paused in a debugger), start afresh instead
-        of in a burst."""
+        """
+        After stepping.
+
+        far behind the target (e.g. paused in a debugger), start afresh instead of in a burst.
+        """
         if real_time_factor > 0 and target - sim_time > MAX_LAG_S:
             self.sim_start = sim_time
             self.wall_start = self._clock()

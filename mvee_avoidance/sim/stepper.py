@@ -1,5 +1,7 @@
-"""One wake-up of the simulator: step the world as far as allowed, say what each step publishes. No
-ROS.
+"""
+One wake-up of the simulator: step the world as far as allowed, say what each step publishes.
+
+No ROS.
 
 Free-running, the target is the wall clock's (:class:`~mvee_avoidance.sim.schedule.RealTimePacer`)
 and one call steps for at most a few milliseconds of wall time, so commands are read in
@@ -19,7 +21,8 @@ from mvee_avoidance.sim.schedule import Periodic, RealTimePacer
 
 
 class SimStepper:
-    """Physics steps per wake-up and the streams each one publishes.
+    """
+    Physics steps per wake-up and the streams each one publishes.
 
     Parameters
     ----------
@@ -41,6 +44,7 @@ class SimStepper:
     pacer : RealTimePacer
     lock_step : LockStepStepper or None
         None when free-running.
+
     """
 
     def __init__(self, world, frame_period: float, joint_period: float, truth_period: float,
@@ -54,7 +58,7 @@ class SimStepper:
         self._clock = clock
 
     def command(self) -> None:
-        """A valid joint command arrived (counted in lock-step)."""
+        """Return a valid joint command arrived (counted in lock-step)."""
         if self.lock_step is not None:
             self.lock_step.command()
 
@@ -64,7 +68,8 @@ class SimStepper:
             self.lock_step.obstacles(stamp)
 
     def advance(self, settings, on_step: Callable[[float, bool, bool, bool], None]) -> None:
-        """Step as far as allowed now.
+        """
+        Step as far as allowed now.
 
         Parameters
         ----------
@@ -74,6 +79,7 @@ class SimStepper:
         on_step : callable
             ``on_step(t, joints, frame, truth)`` after each physics step, ``t`` its sim time (s),
             the flags whether the joint state, a camera frame, the ground truth are due at it.
+
         """
         s, world = settings, self.world
         now = self._clock()

@@ -1,4 +1,5 @@
-"""The pybullet world: a 7-DOF arm on a pedestal, the floor, static boxes and kinematic people.
+"""
+The pybullet world: a 7-DOF arm on a pedestal, the floor, static boxes and kinematic people.
 
 Every `SimWorld` owns its own pybullet DIRECT client (never the global default one), so several
 worlds can live in one process. The arm is loaded from a URDF with a fixed base at the world
@@ -37,7 +38,8 @@ _MOVABLE = (p.JOINT_REVOLUTE, p.JOINT_PRISMATIC)
 
 
 def capsule_tessellation(radius: float, max_error: float = 1e-3) -> tuple[int, int]:
-    """(n_around, n_cap) for a capsule mesh whose rendered depth stays within `max_error` (m).
+    """
+    (n_around, n_cap) for a capsule mesh whose rendered depth stays within `max_error` (m).
 
     Rendering cost grows with the triangle count (about 0.6 us per triangle in TinyRenderer),
     so thin limbs get fewer facets than the torso. The facet error scales as r / n^2; the
@@ -50,7 +52,8 @@ def capsule_tessellation(radius: float, max_error: float = 1e-3) -> tuple[int, i
 
 def capsule_mesh(radius: float, length: float, n_around: int | None = None,
                  n_cap: int | None = None):
-    """Triangle mesh of a capsule along z, centred at the origin.
+    """
+    Triangle mesh of a capsule along z, centred at the origin.
 
     pybullet's own capsule visual is coarse (its depth deviates from the true capsule by up to
     ~3 cm at r = 0.1 m); this mesh has `n_around` vertices per ring and `n_cap` rings per cap
@@ -61,6 +64,7 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None,
     -------
     vertices : list of [x, y, z]
     indices : list of int, three per triangle, counter-clockwise seen from outside
+
     """
     if n_around is None or n_cap is None:
         n_around, n_cap = capsule_tessellation(radius)
@@ -91,8 +95,7 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None,
 
 
 def segment_poses(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest
-    arc)."""
+    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest)."""
     middle = 0.5 * (a + b)
     d = b - a
     norm = np.linalg.norm(d, axis=1, keepdims=True)
@@ -110,7 +113,8 @@ def _rpy_quaternion(rpy) -> list:
 
 
 class SimWorld:
-    """A pybullet world with the arm, static scenery, people and depth cameras.
+    """
+    A pybullet world with the arm, static scenery, people and depth cameras.
 
     Parameters
     ----------
@@ -125,6 +129,7 @@ class SimWorld:
     start_time : float
         Simulated time of the first state (s); the scripted people start their motions from
         there (e.g. 27.0 to begin just before the paper scenario's closest approach).
+
     """
 
     def __init__(self, config: SimConfig | None = None, urdf_path=None, people=None,
@@ -227,7 +232,8 @@ class SimWorld:
                                 if p.getCollisionShapeData(self.arm, index, physicsClientId=c)]
 
     def _build_capsule_proxies(self) -> None:
-        """Exact capsule stand-ins for links whose collision geometry is one capsule.
+        """
+        Exact capsule stand-ins for links whose collision geometry is one capsule.
 
         URDF has no capsule element, so a capsule link is written as a cylinder plus a sphere at
         each end. pybullet measures cylinder distances by GJK/EPA (errors up to ~5 mm when
@@ -290,7 +296,8 @@ class SimWorld:
         return self._step_count
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by n fixed steps; the people move with the time.
+        """
+        Advance the physics by n fixed steps; the people move with the time.
 
         People are kinematic and take part in no dynamics, so their pybullet bodies are placed
         only when something looks at them (TinyRenderer, pybullet distance queries,
@@ -306,8 +313,7 @@ class SimWorld:
             self._step_count += 1
 
     def people_capsules(self) -> list:
-        """Every person's capsules (human.Capsules) at the current sim time (computed once per
-        time)."""
+        """Every person's capsules (human.Capsules) at the current sim time (computed once)."""
         t = self.sim_time
         cached_t, capsules = self._capsules_cache
         if cached_t != t:
@@ -359,11 +365,12 @@ class SimWorld:
         return np.array([s[3] for s in states])
 
     def clamp_to_limits(self, q) -> np.ndarray:
-        """q (7,) clipped into the URDF's joint limits."""
+        """Q (7,) clipped into the URDF's joint limits."""
         return np.clip(self._check_q(q, 'joint positions'), self.lower_limits, self.upper_limits)
 
     def set_joint_positions(self, q) -> None:
-        """Teleport the arm to q (7,) at rest (for resets) and hold it there.
+        """
+        Teleport the arm to q (7,) at rest (for resets) and hold it there.
 
         Raises ValueError when q is outside the joint limits.
         """
@@ -379,7 +386,8 @@ class SimWorld:
         self._drive_servos()
 
     def command_positions(self, q) -> np.ndarray:
-        """Set the joint position command (7,), clamped into the joint limits.
+        """
+        Set the joint position command (7,), clamped into the joint limits.
 
         Like a real drive, the servo setpoint then moves toward the command with each joint's
         velocity limit and the configured acceleration limit (physics.max_joint_acceleration),
@@ -512,7 +520,8 @@ class SimWorld:
         return self._label_table
 
     def _static_layer(self, camera: DepthCamera) -> tuple[np.ndarray, np.ndarray]:
-        """Depth and body ids of the static scenery alone, rendered once per camera pose.
+        """
+        Depth and body ids of the static scenery alone, rendered once per camera pose.
 
         Rendered in a private client holding only the scenery, built in the same order, so
         its body ids are mapped back onto this world's static bodies.
@@ -538,7 +547,7 @@ class SimWorld:
         return layer
 
     def _labelled_static_layer(self, camera: DepthCamera) -> tuple:
-        """The static layer as (depth, ids, float32 depth, labels, instances), cached with it."""
+        """Return the static layer (depth, ids, float32 depth, labels, instances), cached."""
         depth, ids = self._static_layer(camera)
         luts = self._labels()
         cached = self._labelled_layers.get(id(camera))
@@ -550,7 +559,8 @@ class SimWorld:
         return cached[2]
 
     def _dynamic_boxes(self, margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-        """World AABBs (N, 3) min / max of everything that moves: arm links and people.
+        """
+        World AABBs (N, 3) min / max of everything that moves: arm links and people.
 
         pybullet's AABBs bound the collision shapes; `margin` (m) covers visual shapes that
         stick out of them (the package's arm and the people have identical ones).
@@ -566,7 +576,8 @@ class SimWorld:
         return lo, hi
 
     def render_exact(self, camera: DepthCamera | int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """Exact depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of the scene now.
+        """
+        Exact depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of the scene now.
 
         renderer 'tiny': with the camera's static_cache on, the scenery (floor, pedestal, static
         boxes) comes from a layer rendered once per camera pose and TinyRenderer draws only the
@@ -579,8 +590,7 @@ class SimWorld:
         return self._render_layers(camera)[:2]
 
     def _render_layers(self, camera: DepthCamera):
-        """(depth, body ids, labels, person instances, float32 depth or None) now, see
-        render_exact."""
+        """(depth, body ids, labels, person instances, float32 depth or None) now: render_exact."""
         c = self._client
         if camera.renderer == 'analytic' and camera.static_cache and self._arm_visuals is not None:
             # the primitives straight over a copy of the static layer: no full-image moving layer
@@ -612,8 +622,7 @@ class SimWorld:
         return out
 
     def _tiny_pass(self, camera: DepthCamera, hidden, window) -> tuple[np.ndarray, np.ndarray]:
-        """TinyRenderer render inside `window` ('full', None or (u0, v0, w, h)) with bodies
-        hidden."""
+        """Render with TinyRenderer in `window` ('full', None or (u0, v0, w, h)), bodies hidden."""
         intrinsics = camera.intrinsics
         if window is None:
             return (np.full((intrinsics.height, intrinsics.width), np.inf),
@@ -630,8 +639,12 @@ class SimWorld:
                 p.changeVisualShape(body, -1, rgbaColor=list(color[0]), physicsClientId=c)
 
     def _moving_primitives(self, camera: DepthCamera) -> np.ndarray:
-        """Primitive rows (N, raycast.ROW) the analytic renderer draws: the people, the arm when
-        its visuals are primitives, and the static boxes when the camera has no static layer."""
+        """
+        Primitive rows (N, raycast.ROW) the analytic renderer draws.
+
+        the people, the arm when its visuals are primitives, and the static boxes when the camera
+        has no static layer.
+        """
         c = self._client
         rows = []
         for capsules, bodies in zip(self.people_capsules(), self._person_bodies):
@@ -708,7 +721,8 @@ def _create_box(client: int, center, half, rpy, color) -> int:
 
 
 def build_static_scene(client: int, world) -> list[int]:
-    """Create the floor (first), the pedestal (second) and the configured static boxes.
+    """
+    Create the floor (first), the pedestal (second) and the configured static boxes.
 
     The floor is a box whose top face is z = floor_z; the pedestal spans floor_z .. pedestal_top_z
     under the arm's base. Returns the body ids in that order.

@@ -1,7 +1,9 @@
-"""Test support, for the package's own tests and for anyone building on it: uniformly random
-rotations (``geometry``), exact depth images of capsule scenes (``scenes``), a logger that
-records what a node logs (``recording``) and the default arm, built once (``arm``). Nothing here
-imports ROS; the node rig the node tests share is test/node_rig.py.
+"""
+Test support, for the package's own tests and for anyone building on it.
+
+uniformly random rotations (``geometry``), exact depth images of capsule scenes (``scenes``), a
+logger that records what a node logs (``recording``) and the default arm, built once (``arm``).
+Nothing here imports ROS; the node rig the node tests share is test/node_rig.py.
 """
 from mvee_avoidance.testing.arm import default_arm_model
 from mvee_avoidance.testing.geometry import random_rotation

@@ -11,5 +11,5 @@ __all__ = ['default_arm_model']
 
 @cache
 def default_arm_model() -> ArmModel:
-    """The ArmModel of urdf/mvee_arm.urdf, parsed on the first call only (yourdfpy: ~0.1 s)."""
+    """Return the ArmModel of urdf/mvee_arm.urdf, parsed on the first call only (~0.1 s)."""
     return ArmModel.from_urdf(default_urdf_path())

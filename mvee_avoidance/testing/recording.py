@@ -21,5 +21,5 @@ class RecordingLogger:
         self.lines.append(('info', text))
 
     def problems(self):
-        """The error and warning lines, in order."""
+        """Return the error and warning lines, in order."""
         return [text for level, text in self.lines if level in ('error', 'warning')]

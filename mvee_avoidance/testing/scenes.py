@@ -1,4 +1,5 @@
-"""Analytic depth images of capsules (exact ray casting in numpy), for tests of perception.
+"""
+Analytic depth images of capsules (exact ray casting in numpy), for tests of perception.
 
 Independent of the package's perception code: each pixel's ray is intersected in closed form
 with every capsule (infinite cylinder clipped to the segment, plus the two end spheres), so the
@@ -47,11 +48,13 @@ def _ray_cylinder(rays, a, b, radius):
 
 
 def render_capsules(intrinsics, extrinsics, capsules, background=np.nan):
-    """Depth image of capsules seen by a pinhole camera.
+    """
+    Depth image of capsules seen by a pinhole camera.
 
     Parameters
     ----------
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     extrinsics : CameraExtrinsics
         Camera pose in the world.
     capsules : list of (a (3,), b (3,), radius)
@@ -63,6 +66,7 @@ def render_capsules(intrinsics, extrinsics, capsules, background=np.nan):
     -------
     depth : (H, W) float32, metres (z along the optical axis)
     hit : (H, W) int, index of the capsule seen, -1 = background
+
     """
     h, w = intrinsics.height, intrinsics.width
     rays = intrinsics.rays.reshape(-1, 3)          # z component 1: the ray parameter is the depth

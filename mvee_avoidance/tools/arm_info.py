@@ -1,4 +1,5 @@
-"""arm_info: print an arm's kinematic chain, limits and capsule skeleton (default arm or a URDF).
+"""
+arm_info: print an arm's kinematic chain, limits and capsule skeleton (default arm or a URDF).
 
 Usage: ``arm_info [URDF] [--q Q1 ... Q7]`` (``ros2 run mvee_avoidance arm_info`` after colcon).
 """
@@ -14,7 +15,7 @@ from mvee_avoidance.core.geometry.kinematics import ArmModel
 
 
 def main(args=None) -> int:
-    parser = argparse.ArgumentParser(prog='arm_info', description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog='arm_info', description=__doc__.strip().splitlines()[0])
     parser.add_argument('urdf', nargs='?', help='URDF path (default: the package arm)')
     parser.add_argument('--q', nargs=7, type=float, metavar='Q', help='joint positions, radians')
     options = parser.parse_args(args)

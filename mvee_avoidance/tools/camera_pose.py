@@ -1,4 +1,5 @@
-"""Print the optical-frame pose of a camera placed at a point and looking at another.
+"""
+Print the optical-frame pose of a camera placed at a point and looking at another.
 
     mvee_camera_pose --position X Y Z --look-at X Y Z [--up X Y Z] [--parent base_link] [--child
     FRAME]
@@ -48,7 +49,7 @@ def _numbers(values) -> str:
 
 def pose_text(position, quaternion, rpy, parent: str = 'base_link',
               child: str = 'camera_depth_optical_frame') -> str:
-    """The lines main prints."""
+    """Return the lines main prints."""
     seven = list(position) + list(quaternion)
     six = list(position) + list(rpy)
     p, q, r = _numbers(position).split(), _numbers(quaternion).split(), _numbers(rpy).split()
@@ -65,7 +66,8 @@ def pose_text(position, quaternion, rpy, parent: str = 'base_link',
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='mvee_camera_pose', description=__doc__.split('\n\n')[0],
+    parser = argparse.ArgumentParser(prog='mvee_camera_pose',
+                                     description=__doc__.strip().split('\n\n')[0],
                                      epilog='Optical frame (REP 103): z forward, x right, y down.')
     parser.add_argument('--position', nargs=3, type=float, required=True, metavar=('X', 'Y', 'Z'),
                         help='camera (optical frame origin) in the parent frame, m')

@@ -1,4 +1,5 @@
-"""mvee_process_bag: re-process a recorded bag offline, without DDS, as perception_node would.
+"""
+mvee_process_bag: re-process a recorded bag offline, without DDS, as perception_node would.
 
 Usage::
 
@@ -75,7 +76,8 @@ TOPIC_TYPES = {'image': 'sensor_msgs/msg/Image', 'info': 'sensor_msgs/msg/Camera
 
 @dataclass
 class OfflineSettings:
-    """Everything the offline pipeline needs; see :func:`load_settings`.
+    """
+    Everything the offline pipeline needs; see :func:`load_settings`.
 
     ``self_filter`` False means no robot in view (no self-filter, no distances);
     ``joint_positions`` (shape (7,), rad, URDF chain order), when given, is the arm's fixed
@@ -104,12 +106,14 @@ class OfflineSettings:
 
 
 def check_joint_positions(model: ArmModel, values) -> np.ndarray:
-    """A fixed arm pose checked against the arm: (n,) float64 rad, URDF chain order.
+    """
+    Return a fixed arm pose checked against the arm: (n,) float64 rad, URDF chain order.
 
     Raises
     ------
     ValueError
         Not one value per joint, a non-finite value, or a value outside its joint's limits.
+
     """
     names = list(model.joint_names)
     q = np.asarray(values, dtype=np.float64).reshape(-1)
@@ -167,13 +171,15 @@ def _read_params_file(path) -> tuple[PerceptionParameters, dict]:
 
 def load_settings(params_path=None, camera_position=None, camera_orientation=None, urdf_path=None,
                   self_filter=None, sim_config_path=None, joint_positions=None) -> OfflineSettings:
-    """Offline settings: perception.yaml < ``params_path`` < the explicit arguments.
+    """
+    Offline settings: perception.yaml < ``params_path`` < the explicit arguments.
 
     Parameters
     ----------
     params_path : path, optional
         See the module docstring.
     camera_position : (3,) metres, optional
+        Camera position in the world.
     camera_orientation : (4,) quaternion (x, y, z, w), optional
         Default: the simulator's default camera (config/sim.yaml, or ``sim_config_path``).
     urdf_path : path, optional
@@ -183,12 +189,15 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
         ``self_filter``, else True (perception_node's default).
     joint_positions : (7,) rad, optional
         A fixed arm pose (URDF chain order) used instead of joint states; needs the self-filter.
+    sim_config_path : path, optional
+        The simulator config the default camera comes from.
 
     Raises
     ------
     ValueError
         Missing files, unknown or invalid parameters, a bad camera or arm pose, a fixed arm
         pose with no robot in view.
+
     """
     perception, node = (PerceptionParameters.defaults(), {}) if params_path is None \
         else _read_params_file(params_path)
@@ -236,7 +245,8 @@ def load_settings(params_path=None, camera_position=None, camera_orientation=Non
 
 
 class OfflinePerception:
-    """perception_node's input handling without ROS: feed it the bag's messages in log order.
+    """
+    perception_node's input handling without ROS: feed it the bag's messages in log order.
 
     ``skipped`` counts the dropped inputs by the same problem keys the node logs
     (``no_camera_info``, ``image_order``, ``image``, ``self_filter``, ``pipeline``,
@@ -332,7 +342,8 @@ class OfflinePerception:
 
 @dataclass
 class ProcessSummary:
-    """What :func:`process_bag` did.
+    """
+    What :func:`process_bag` did.
 
     Attributes
     ----------
@@ -365,6 +376,7 @@ class ProcessSummary:
     min_clearance_segment : int or None
     written : dict
         Output topic -> messages written.
+
     """
 
     arm: str = ''
@@ -389,7 +401,7 @@ class ProcessSummary:
         return sum(v for k, v in self.skipped.items() if k in FRAME_REASONS)
 
     def lines(self) -> list[str]:
-        """The summary as printed."""
+        """Return the summary as printed."""
         out = [self.arm] if self.arm else []
         out.append(f'{self.frames_read} depth frames read, {self.frames_processed} processed '
                    f'({self.frames_learning} learning the background), {self.frames_skipped} '
@@ -444,7 +456,7 @@ INPUT_REASONS = {
 
 
 def _find(contents: dict, topic: str):
-    """The bag's name of ``topic`` (relative or absolute), or None."""
+    """Return the bag's name of ``topic`` (relative or absolute), or None."""
     for name in contents:
         if name.lstrip('/') == topic.lstrip('/'):
             return name
@@ -452,12 +464,14 @@ def _find(contents: dict, topic: str):
 
 
 def _input_topics(bag, contents: dict, topics: dict) -> dict:
-    """{'image' | 'info' | 'joints': the bag's topic name or None}, each type checked.
+    """
+    {'image' | 'info' | 'joints': the bag's topic name or None}, each type checked.
 
     Raises
     ------
     ValueError
         No image topic, or a topic of another type than ``TOPIC_TYPES`` says.
+
     """
     names = {}
     for kind, topic in topics.items():
@@ -479,7 +493,8 @@ def _input_topics(bag, contents: dict, topics: dict) -> dict:
 
 def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: str = IMAGE_TOPIC,
                 info_topic: str = INFO_TOPIC, joint_topic: str = JOINT_TOPIC) -> ProcessSummary:
-    """Re-process ``bag`` offline and write the obstacles and distances to the new bag ``out``.
+    """
+    Re-process ``bag`` offline and write the obstacles and distances to the new bag ``out``.
 
     Parameters
     ----------
@@ -495,6 +510,7 @@ def process_bag(bag, out, settings: OfflineSettings | None = None, image_topic: 
     ValueError
         No bag, no depth image topic in it, an input topic of the wrong type, ``out`` exists,
         the bag cannot be read to its end.
+
     """
     settings = settings if settings is not None else load_settings()
     contents = bag_contents(bag)
@@ -594,7 +610,7 @@ def _finite(text: str) -> float:
 
 def parse_args(args=None):
     parser = _Parser(
-        prog='mvee_process_bag', description=__doc__.splitlines()[0],
+        prog='mvee_process_bag', description=__doc__.strip().splitlines()[0],
         epilog='reads (bag): --image-topic (sensor_msgs/Image), --info-topic '
                '(sensor_msgs/CameraInfo), '
                '--joint-topic (sensor_msgs/JointState, not read with --joint-positions or '

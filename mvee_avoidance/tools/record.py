@@ -1,4 +1,5 @@
-"""mvee_record: record ROS 2 topics to a new rosbag2 (mcap) folder until Ctrl-C.
+"""
+mvee_record: record ROS 2 topics to a new rosbag2 (mcap) folder until Ctrl-C.
 
 Usage::
 
@@ -54,7 +55,7 @@ RECORD_BEST_EFFORT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 
 def _stamp_ns(msg) -> int:
-    """The message's header stamp in nanoseconds, 0 when it has no header."""
+    """Return the message's header stamp in nanoseconds, 0 when it has no header."""
     header = getattr(msg, 'header', None)
     stamp = getattr(header, 'stamp', None)
     if stamp is None:
@@ -68,7 +69,8 @@ def default_bag_name() -> str:
 
 
 class Recorder(Node):
-    """Subscribes topics and writes every message to a new bag; see the module docstring.
+    """
+    Subscribes topics and writes every message to a new bag; see the module docstring.
 
     Parameters
     ----------
@@ -79,6 +81,7 @@ class Recorder(Node):
         subscribed at once; others as soon as the graph shows their type.
     reliable_images : bool
         Subscribe images reliably instead of best effort.
+
     """
 
     def __init__(self, bag_path, topics=DEFAULT_TOPICS, reliable_images: bool = False, *,
@@ -172,7 +175,7 @@ class Recorder(Node):
 
 def parse_args(args=None):
     parser = argparse.ArgumentParser(
-        prog='mvee_record', description=__doc__.splitlines()[0],
+        prog='mvee_record', description=__doc__.strip().splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog='topics (in): each of --topics, with its type as discovered; QoS: images\n'
                f'  {qos_text(SENSOR_QOS)} ({qos_text(RELIABLE_IMAGE_QOS)} with '

@@ -1,4 +1,5 @@
-"""mvee_replay: publish a rosbag2's messages again, with their original stamps.
+"""
+mvee_replay: publish a rosbag2's messages again, with their original stamps.
 
 Usage::
 
@@ -101,12 +102,14 @@ def _name(topic: str) -> str:
 
 
 def bag_contents(path) -> dict:
-    """{topic: (type name, message count)} of a bag, with clear errors.
+    """
+    {topic: (type name, message count)} of a bag, with clear errors.
 
     Raises
     ------
     ValueError
         No such folder, or it is not a rosbag2 that rosbags can open.
+
     """
     path = Path(path)
     if not path.exists():
@@ -119,7 +122,8 @@ def bag_contents(path) -> dict:
 
 
 def select_topics(contents: dict, topics=None, publish_clock: bool = False) -> dict:
-    """The bag topics to play and their rclpy classes.
+    """
+    Return the bag topics to play and their rclpy classes.
 
     Parameters
     ----------
@@ -134,6 +138,7 @@ def select_topics(contents: dict, topics=None, publish_clock: bool = False) -> d
     ------
     ValueError
         A requested topic is not in the bag, a type is not importable, or nothing is left.
+
     """
     by_name = {_name(topic): topic for topic in contents}
     if topics is None:
@@ -159,7 +164,8 @@ def select_topics(contents: dict, topics=None, publish_clock: bool = False) -> d
 
 
 class BagPlayer(Node):
-    """Publishes a bag's messages at the recorded pace; see the module docstring.
+    """
+    Publishes a bag's messages at the recorded pace; see the module docstring.
 
     Parameters
     ----------
@@ -205,6 +211,7 @@ class BagPlayer(Node):
         those waits timed out.
     ack_timeouts : int
         Rate-0 waits for acknowledgements that timed out.
+
     """
 
     def __init__(self, bag_path, rate: float = 1.0, topics=None, publish_clock: bool = False,
@@ -308,7 +315,7 @@ class BagPlayer(Node):
             self.get_logger().info(f'{self.output_topic} answers again: waiting for it again')
 
     def _output_pending(self, now: float) -> bool:
-        """True while the next image must wait for the previous image's output."""
+        """Return True while the next image must wait for the previous image's output."""
         if self._awaiting is None:
             return False
         stamp, since = self._awaiting
@@ -334,8 +341,7 @@ class BagPlayer(Node):
         return True
 
     def _acks_pending(self, topic: str, now: float) -> bool:
-        """At rate 0: True while the publisher's unacknowledged messages would overflow its
-        history."""
+        """At rate 0: True while the publisher's unacknowledged messages would overflow history."""
         if self.rate != 0 or self._unacked[topic] < self.pubs[topic].qos_profile.depth - 1:
             return False
         if self.pubs[topic].wait_for_all_acked(Duration(seconds=0)):
@@ -375,7 +381,7 @@ class BagPlayer(Node):
         return False
 
     def _next(self):
-        """The next message of the bag, starting a new pass at the end when looping."""
+        """Return the next message of the bag, starting a new pass at the end when looping."""
         if self._messages is None:
             self._messages = read_bag(self.bag_path, self.topics)
         message = next(self._messages, None)
@@ -460,7 +466,7 @@ class BagPlayer(Node):
             self._publish_clock(bag_now)
 
     def flow_line(self) -> str:
-        """What flow control did: images, holds, timeouts."""
+        """Return what flow control did: images, holds, timeouts."""
         if not self.image_topics:
             return ''
         if self.output_topic is None:
@@ -487,7 +493,7 @@ class BagPlayer(Node):
 
 def parse_args(args=None):
     parser = argparse.ArgumentParser(
-        prog='mvee_replay', description=__doc__.splitlines()[0],
+        prog='mvee_replay', description=__doc__.strip().splitlines()[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog='topics (out): every topic of the bag (or --topics) with its recorded type; QoS: '
                'images\n'

@@ -1,6 +1,8 @@
-"""Control, METHOD.md section 7: the MVEE reaction motion (virtual end-effectors, reaction
-force with damping, torque iteration), the APF baseline, speed and separation
-monitoring and the command supervisor.
+"""
+Control, METHOD.md section 7.
+
+the MVEE reaction motion (virtual end-effectors, reaction force with damping, torque iteration),
+the APF baseline, speed and separation monitoring and the command supervisor.
 
 Modules:
 

@@ -1,5 +1,7 @@
-"""numba kernels of one control step (MVEE and the APF baseline); see core/control/mvee.py for the
-law.
+"""
+numba kernels of one control step (MVEE and the APF baseline).
+
+see core/control/mvee.py for the law.
 
 Every njit function a kernel calls lives in this file: numba's on-disk cache only checks the
 file a function is defined in, so a callee in another module could leave a stale cache behind.
@@ -31,7 +33,7 @@ APF_MIN_DISTANCE = 1e-3
 
 
 def parameter_vector(params, repulsion_enabled=True):
-    """The float64 vector the kernels read, from a ControllerParameters."""
+    """Return the float64 vector the kernels read, from a ControllerParameters."""
     v = np.empty(N_PARAMETERS)
     v[RHO] = params.safety_index
     v[F_MAX] = params.repulsion_max if repulsion_enabled else 0.0
@@ -116,7 +118,8 @@ def repulsion_magnitude(d, rho, f_max, alpha):
 
 @njit(cache=True)
 def speed_separation(min_clearance, stopped, elapsed, ssm_on, d_slow, d_stop, hysteresis, dwell):
-    """(speed scale in [0, 1], protective stop) from the minimum clearance and the last stop state.
+    """
+    (speed scale in [0, 1], protective stop) from the minimum clearance and the last stop state.
 
     The stop starts when the clearance drops below d_stop and ends only once it exceeds
     d_stop + hysteresis *and* it has lasted ``dwell`` seconds (``elapsed``: how long the
@@ -137,7 +140,11 @@ def speed_separation(min_clearance, stopped, elapsed, ssm_on, d_slow, d_stop, hy
 
 @njit(cache=True)
 def fixed_perpendicular(n):
-    """A unit vector perpendicular to the unit n: horizontal n x z, or n x x when n is vertical."""
+    """
+    Return a unit vector perpendicular to the unit n.
+
+    horizontal n x z, or n x x when n is vertical.
+    """
     b = np.empty(3)
     b[0], b[1], b[2] = n[1], -n[0], 0.0                       # n x (0, 0, 1)
     norm = math.sqrt(b[0] * b[0] + b[1] * b[1])
@@ -154,7 +161,8 @@ def fixed_perpendicular(n):
 
 @njit(cache=True)
 def tangent_direction(n, g, bias, smoothing):
-    """Direction t of the tangential force (|t| <= 1).
+    """
+    Direction t of the tangential force (|t| <= 1).
 
     v = (I - n n^T) g + bias |g| b with b = fixed_perpendicular(n), and t = v / max(|v|, smoothing
     |g|):
@@ -213,7 +221,8 @@ def predict_primitives(capsule_a, capsule_b, box_center, velocity, age):
 
 @njit(cache=True)
 def mobility_gate(vee_jacobian, reference):
-    """(S, 3) factors in [0, 1]: min(1, |J_i[l, :]| / reference) per segment i and direction l.
+    """
+    (S, 3) factors in [0, 1]: min(1, |J_i[l, :]| / reference) per segment i and direction l.
 
     |J_i[l, :]| (m/rad) is how fast the joints can move control point i along world axis l; a
     point on or next to a joint axis (the column on its pedestal, the root of the upper arm)
@@ -238,7 +247,8 @@ def mobility_gate(vee_jacobian, reference):
 
 @njit(cache=True)
 def _moving_clearance(distance, vee_jacobian, min_mobility):
-    """Smallest clearance over the segments whose control point the joints can move.
+    """
+    Smallest clearance over the segments whose control point the joints can move.
 
     A control point whose Jacobian (Frobenius) norm is below ``min_mobility`` (m/rad) cannot
     approach anything (the column turning on its own axis, the shoulder sphere): speed and
@@ -288,8 +298,11 @@ def _nearest(clearance, robot_point, obstacle_point, normal, seg_start, seg_end)
 
 @njit(cache=True)
 def _task(joint_pos, joint_axes, tool, qdot, goal, prm):
-    """Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g -
-    x_e|."""
+    """
+    Return the tool Jacobian, the attraction force and the goal distance.
+
+    Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g - x_e|.
+    """
     n_joints = joint_pos.shape[0]
     jac_e = point_jacobian(joint_pos, joint_axes, tool, n_joints)
     f_a = np.empty(3)
@@ -360,7 +373,8 @@ def _posture_torque(jac_e, q, posture, prm):
 
 @njit(cache=True)
 def _update(q, tau, q_lo, q_hi, dq_max, eta, stop):
-    """q_next = q + eta tau scaled so that every |dq_j| <= dq_max_j, clamped inside [q_lo, q_hi].
+    """
+    q_next = q + eta tau scaled so that every |dq_j| <= dq_max_j, clamped inside [q_lo, q_hi].
 
     The whole step is scaled (not clipped per joint) so that it keeps the torque's direction;
     q_next = q when ``stop`` (a protective stop in 'hold' mode).
@@ -400,7 +414,8 @@ def _is_still(qdot, limit):
 def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                 clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                 q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
-    """One MVEE step from the distances of every segment to every primitive (S, P).
+    """
+    One MVEE step from the distances of every segment to every primitive (S, P).
 
     ``seg_approach`` (S,): how fast each segment's clearance has been shrinking through the
     obstacles' own motion (m/s, measured by the caller from successive obstacle frames); the
@@ -533,8 +548,12 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
 def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
-    """One single-point APF step. Row S of the distance arrays is the tool sphere; rows 0..S-1
-    are the robot segments (monitoring and speed/separation only)."""
+    """
+    One single-point APF step.
+
+    Row S of the distance arrays is the tool sphere; rows 0..S-1 are the robot segments (monitoring
+    and speed/separation only).
+    """
     n_segments = seg_start.shape[0]
     n_joints = q.shape[0]
     index, distance, x, o, n = _nearest(clearance[:n_segments], robot_point[:n_segments],

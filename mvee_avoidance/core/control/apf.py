@@ -1,4 +1,5 @@
-"""Baseline: the classic single-point artificial potential field (Khatib 1986).
+"""
+Baseline: the classic single-point artificial potential field (Khatib 1986).
 
 Attraction plus repulsion at the end effector only, behind the same interface as the MVEE step
 (core/control/mvee.py) so that the two compare on equal terms: the same task force, posture term,
@@ -35,8 +36,11 @@ class ApfController(MveeController):
 
 
 def apf_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state, obstacle_age=0.0):
-    """One APF control step; arguments and results as
-    :func:`mvee_avoidance.core.control.mvee.mvee_step`."""
+    """
+    One APF control step.
+
+    arguments and results as :func:`mvee_avoidance.core.control.mvee.mvee_step`.
+    """
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
     return cached_controller(ApfController, model, params).step(q, qdot, goal, obstacles,

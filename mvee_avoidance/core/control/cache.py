@@ -1,8 +1,10 @@
-"""The controller cache of the pure step functions: one controller per (class, model, parameters).
+"""
+The controller cache of the pure step functions: one controller per (class, model, parameters).
 
 So that :func:`~mvee_avoidance.core.control.mvee.mvee_step` and
 :func:`~mvee_avoidance.core.control.apf.apf_step`
-do not rebuild it on every call."""
+do not rebuild it on every call.
+"""
 from __future__ import annotations
 
 __all__ = ['cached_controller']
@@ -12,7 +14,8 @@ _cache: dict = {}
 
 
 def cached_controller(cls, model, params):
-    """A controller per (class, model, params), so the pure step functions do not rebuild it.
+    """
+    Return a controller per (class, model, params), so the pure step functions do not rebuild it.
 
     Looked up by identity first (no hashing of the parameters in the loop), then by equal
     parameters, so a caller passing equal but new parameter objects still hits the cache.

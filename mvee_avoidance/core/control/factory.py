@@ -1,4 +1,5 @@
-"""Which controller a parameter set names: MVEE, the APF baseline or attraction only.
+"""
+Which controller a parameter set names: MVEE, the APF baseline or attraction only.
 
 Apart from both controller modules so that neither imports the other: the APF baseline builds on
 the MVEE controller (core/control/apf.py), and this is the one place that knows them both.
@@ -13,7 +14,7 @@ __all__ = ['controller_for']
 
 
 def controller_for(model, params: ControllerParameters):
-    """The controller ``params.method`` names: MVEE, the APF baseline, or attraction only."""
+    """Build the controller ``params.method`` names: MVEE, the APF baseline, or attraction only."""
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')
     if params.method == 'apf':

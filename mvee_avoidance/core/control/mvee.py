@@ -1,4 +1,5 @@
-"""The MVEE reaction motion (METHOD.md section 7): one pure, deterministic control step.
+"""
+The MVEE reaction motion (METHOD.md section 7): one pure, deterministic control step.
 
 Per step, for the arm at ``q`` and obstacle primitives predicted to the control time:
 
@@ -114,7 +115,8 @@ __all__ = ['MveeController', 'StepDiagnostics', 'guarded_columns', 'measured_dir
 
 
 class StepDiagnostics(NamedTuple):
-    """What one control step computed (S robot segments, P primitives, 7 joints).
+    """
+    What one control step computed (S robot segments, P primitives, 7 joints).
 
     Forces are virtual newtons, torques N m, distances metres, world frame. A segment with no
     obstacle has clearance +inf, primitive -1, control and obstacle point at its midpoint and a
@@ -182,7 +184,8 @@ def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray
 
 
 class MveeController:
-    """The MVEE control law for one arm and one parameter set; see the module docstring.
+    """
+    The MVEE control law for one arm and one parameter set; see the module docstring.
 
     Parameters
     ----------
@@ -198,6 +201,7 @@ class MveeController:
     ValueError
         Not an ArmModel / ControllerParameters, a posture outside the joint limits, or a joint
         limit margin that leaves no room between the limits.
+
     """
 
     _kernel = staticmethod(kernels.mvee_kernel)
@@ -248,7 +252,8 @@ class MveeController:
     # ------------------------------------------------------------------ API
     def step(self, q, qdot, goal, obstacles, obstacle_velocity=None, obstacle_age=0.0,
              state: ControllerState | None = None, segment_approach=None):
-        """One validated control step.
+        """
+        One validated control step.
 
         Parameters
         ----------
@@ -277,6 +282,7 @@ class MveeController:
             The joint position command, rad.
         diagnostics : StepDiagnostics
         state_next : ControllerState
+
         """
         q = finite_array(q, 'q', (self.n_joints,), copy=True)
         qdot = finite_array(qdot, 'qdot', (self.n_joints,), copy=True)
@@ -313,7 +319,8 @@ class MveeController:
 
     def step_unchecked(self, q, qdot, goal, obstacles, obstacle_velocity, obstacle_age, state,
                        segment_approach=None):
-        """:meth:`step` without input checks, for a node's control loop.
+        """
+        :meth:`step` without input checks, for a node's control loop.
 
         q, qdot (7,) and goal (3,) must be writable C-contiguous float64 arrays (another array
         type makes numba compile a second specialisation on first use), obstacle_velocity a
@@ -390,10 +397,12 @@ class MveeController:
 
     def _guarded(self, q, q_next, clearance, pair_clearance, capsule_a, capsule_b, box_center,
                  obstacles, normal, jacobian):
-        """The evasion step of a protective stop (see the module docstring): of the candidate
-        steps (:meth:`_evasion_candidates`), among those that bring no threatened segment nearer
-        to an obstacle and no other segment nearer than the release distance, the one whose
-        smallest gain in clearance over the threatened segments is largest; when none
+        """
+        Return the evasion step of a protective stop (see the module docstring).
+
+        of the candidate steps (:meth:`_evasion_candidates`), among those that bring no threatened
+        segment nearer to an obstacle and no other segment nearer than the release distance, the
+        one whose smallest gain in clearance over the threatened segments is largest; when none
         qualifies, the same with every candidate halved (up to three times); q when none ever
         qualifies. Threatened: the movable segments inside the release distance
         (``ssm_stop_distance + ssm_hysteresis``); with none there, the movable segments inside
@@ -513,10 +522,13 @@ def _unmeasured(n_primitives: int, assumed) -> np.ndarray:
 
 
 def measured_directions(clearance, normal, assumed) -> None:
-    """Measured before assumed (**choice**): where a segment's nearest primitive is an assumed
-    capsule (what an obstacle may hide behind itself or the arm may hide of it) or a bounding
-    box (an envelope), its normal is replaced, in place, by the normal of the segment's nearest
-    seen capsule; the clearance stays the assumed or enclosing one.
+    """
+    Measured before assumed (**choice**).
+
+    where a segment's nearest primitive is an assumed capsule (what an obstacle may hide behind
+    itself or the arm may hide of it) or a bounding box (an envelope), its normal is replaced, in
+    place, by the normal of the segment's nearest seen capsule; the clearance stays the assumed or
+    enclosing one.
 
     Inside an occlusion shadow the nearest rung says only that the arm may be close to a
     person, not on which side they are: its normal points anywhere. A box says the same of the
@@ -532,6 +544,7 @@ def measured_directions(clearance, normal, assumed) -> None:
         Unit normals from each primitive to each segment; rows changed in place.
     assumed : numpy.ndarray of bool, shape (Nc,)
         Per capsule (the first Nc primitives); every primitive after them is a box.
+
     """
     n_primitives = clearance.shape[1]
     unmeasured = _unmeasured(n_primitives, assumed)
@@ -582,19 +595,23 @@ def guarded_columns(clearance, assumed, band):
 
 
 def mvee_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state, obstacle_age=0.0):
-    """One MVEE control step: pure and deterministic (see the module docstring).
+    """
+    One MVEE control step: pure and deterministic (see the module docstring).
 
     Parameters
     ----------
     model : ArmModel
+        The arm.
     q, qdot : array_like, shape (7,)
         Measured joint positions (rad) and velocities (rad/s).
     goal : array_like, shape (3,)
         Tool goal, metres.
     obstacles : PrimitiveSet
+        The obstacle primitives, world frame.
     obstacle_velocity : array_like (P, 3) or None
         Primitive velocities, m/s (None: static).
     params : ControllerParameters
+        The control law's parameters.
     state : ControllerState or None
         From the previous step (None: no protective stop).
     obstacle_age : float
@@ -608,6 +625,7 @@ def mvee_step(model, q, qdot, goal, obstacles, obstacle_velocity, params, state,
     ------
     ValueError
         Bad shapes, NaN or infinite inputs, a negative age, wrong types.
+
     """
     if not isinstance(params, ControllerParameters):
         raise ValueError(f'params must be ControllerParameters, got {type(params).__name__}')

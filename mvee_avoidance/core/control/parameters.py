@@ -1,4 +1,5 @@
-"""Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
+"""
+Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
 
 One typed, immutable object, :class:`ControllerParameters`, validated on construction by the
 shared rule engine (core/parameter_schema.py): a bad value raises ``ValueError`` naming the
@@ -28,7 +29,7 @@ SCHEMA_NAMESPACE = 'mvee_controller'
 
 
 def _param(default, type_, unit, validation=None):
-    """A dataclass field with its schema metadata (type, unit, validation rules)."""
+    """Return a dataclass field with its schema metadata (type, unit, validation rules)."""
     factory = (lambda: tuple(default)) if isinstance(default, (list, tuple)) else None
     metadata = {'type': type_, 'unit': unit, 'validation': dict(validation or {})}
     if factory is not None:
@@ -38,7 +39,8 @@ def _param(default, type_, unit, validation=None):
 
 @dataclass(frozen=True)
 class ControllerParameters:
-    """Every parameter of the control law, with its default.
+    """
+    Every parameter of the control law, with its default.
 
     See ``config/controller.yaml`` for each parameter's description; the symbols refer to
     METHOD.md section 7. Build with keyword arguments, :meth:`from_dict` or :meth:`from_yaml`;
@@ -49,6 +51,7 @@ class ControllerParameters:
     ValueError
         On construction, naming the first invalid parameter (wrong type, out of range, or an
         inconsistent pair such as ``ssm_stop_distance >= ssm_slow_distance``).
+
     """
 
     method: str = _param('mvee', 'string', '', {'one_of<>': [list(METHODS)]})
@@ -108,7 +111,7 @@ class ControllerParameters:
     # ------------------------------------------------------------------ derived values
     @property
     def control_period(self) -> float:
-        """dt = 1 / control_rate, seconds."""
+        """Control period dt = 1 / control_rate, seconds."""
         return 1.0 / self.control_rate
 
     # ------------------------------------------------------------------ construction
@@ -131,7 +134,8 @@ class ControllerParameters:
 
     @classmethod
     def from_yaml(cls, path, node_name: str | None = None) -> 'ControllerParameters':
-        """Load from a YAML file.
+        """
+        Load from a YAML file.
 
         Accepted layouts: a ROS 2 parameter file (``<node>: {ros__parameters: {...}}``; pass
         ``node_name`` when it holds several nodes), the schema itself (``config/controller.yaml``:
@@ -141,14 +145,14 @@ class ControllerParameters:
         return cls.from_dict(_parameter_values(document, node_name, str(path)))
 
     def to_dict(self) -> dict:
-        """name -> value (``posture`` as a list), ready for YAML or ROS parameters."""
+        """Name -> value (``posture`` as a list), ready for YAML or ROS parameters."""
         values = dataclasses.asdict(self)
         values['posture'] = list(self.posture)
         return values
 
     @classmethod
     def schema(cls) -> dict:
-        """name -> {'type', 'default_value', 'unit', 'validation'} from the field metadata."""
+        """Name -> {'type', 'default_value', 'unit', 'validation'} from the field metadata."""
         result = {}
         for spec in dataclasses.fields(cls):
             default = spec.default if spec.default is not dataclasses.MISSING \
@@ -187,8 +191,11 @@ def _read_yaml(path):
 
 
 def load_schema(path=None) -> dict:
-    """The schema in config/controller.yaml: name -> {type, default_value, unit, description,
-    validation}."""
+    """
+    Return the schema in config/controller.yaml.
+
+    name -> {type, default_value, unit, description, validation}.
+    """
     document = _read_yaml(default_schema_path() if path is None else path)
     if SCHEMA_NAMESPACE not in document or not isinstance(document[SCHEMA_NAMESPACE], Mapping):
         raise ValueError(f'controller schema must have a top-level {SCHEMA_NAMESPACE!r} mapping')

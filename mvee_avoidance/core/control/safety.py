@@ -1,4 +1,5 @@
-"""Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit state.
+"""
+Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit state.
 
 Besides the repulsion, the controller slows the arm as the minimum clearance d_min between any
 robot segment and any obstacle primitive shrinks, and stops it below a protective distance:
@@ -31,7 +32,8 @@ __all__ = ['ControllerState', 'RUNNING', 'STOPPED', 'speed_separation']
 
 @dataclass(frozen=True)
 class ControllerState:
-    """What the control law remembers between steps (hysteresis of the protective stop).
+    """
+    What the control law remembers between steps (hysteresis of the protective stop).
 
     Attributes
     ----------
@@ -40,6 +42,7 @@ class ControllerState:
     stop_elapsed : float
         How long the active stop has lasted, seconds (0 when running). A stop ends only once
         this reaches ``ssm_stop_dwell``.
+
     """
 
     protective_stop: bool = False
@@ -60,7 +63,8 @@ STOPPED = ControllerState(True)
 
 
 def speed_separation(min_clearance: float, state: ControllerState, params: ControllerParameters):
-    """Speed scale and protective stop for a minimum clearance (see the module docstring).
+    """
+    Speed scale and protective stop for a minimum clearance (see the module docstring).
 
     Parameters
     ----------
@@ -70,12 +74,14 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
     state : ControllerState
         The state returned by the previous step (one control period earlier).
     params : ControllerParameters
+        The control law's parameters.
 
     Returns
     -------
     scale : float
         In [0, 1]; 1 when speed and separation monitoring is disabled.
     state_next : ControllerState
+
     """
     try:
         value = float(min_clearance)

@@ -1,4 +1,5 @@
-"""The controller's command supervisor: each control tick, hold the arm or step the control law.
+"""
+The controller's command supervisor: each control tick, hold the arm or step the control law.
 
 What controller_node decides between its inputs and the control law, without ROS, so that the
 node, the in-process campaign (mvee_avoidance.campaign) and the tests run the same logic:
@@ -55,7 +56,8 @@ class Accepted(enum.Enum):
 
 @dataclass(frozen=True)
 class Tick:
-    """The outcome of one control tick.
+    """
+    The outcome of one control tick.
 
     Attributes
     ----------
@@ -71,6 +73,7 @@ class Tick:
         A control step that failed this tick (the arm holds), else None.
     obstacle_stamp : float or None
         Image stamp of the obstacle frame the step used (None while holding, or without one).
+
     """
 
     command: np.ndarray | None
@@ -82,7 +85,8 @@ class Tick:
 
 
 class CommandSupervisor:
-    """Hold-or-step logic around a controller (MveeController, ApfController).
+    """
+    Hold-or-step logic around a controller (MveeController, ApfController).
 
     Parameters
     ----------
@@ -96,6 +100,7 @@ class CommandSupervisor:
         obstacle stream.
     obstacle_topic : str
         Name used in the hold causes.
+
     """
 
     def __init__(self, controller, input_timeout: float, resync_tolerance: float,
@@ -137,7 +142,7 @@ class CommandSupervisor:
             self.needs_obstacles = bool(needs_obstacles)
 
     def take_joint_state(self, stamp: float, q, qdot, now: float) -> Accepted:
-        """A measured joint state (q, qdot (7,) rad, rad/s; qdot None: from the last one)."""
+        """Take a measured joint state (q, qdot (7,) rad, rad/s; qdot None: from the last one)."""
         if self._joint_stamp is not None and stamp < self._joint_stamp:
             return Accepted.OUT_OF_ORDER
         q = np.array(q, dtype=np.float64)
@@ -154,7 +159,8 @@ class CommandSupervisor:
 
     def take_obstacles(self, stamp: float, primitives: PrimitiveSet, velocity, now: float,
                        not_ready: str | None = None) -> Accepted:
-        """Perception's latest output: primitives with (P, 3) velocities at the image ``stamp``.
+        """
+        Perception's latest output: primitives with (P, 3) velocities at the image ``stamp``.
 
         ``not_ready``: perception's reason for not vouching for free space (the primitives are
         then ignored and the arm holds), None when the output is a full world model.
@@ -199,12 +205,11 @@ class CommandSupervisor:
 
     @property
     def segment_approach(self) -> np.ndarray:
-        """(S,) filtered speed at which the obstacles close on each segment, m/s (> 0
-        approaching)."""
+        """(S,) filtered speed at which obstacles close on each segment, m/s (> 0 approaching)."""
         return self._approach.copy()
 
     def set_goal(self, goal):
-        """The tool goal (3,) m, or None (no valid goal: hold)."""
+        """Return the tool goal (3,) m, or None (no valid goal: hold)."""
         self._goal = None if goal is None else np.array(goal, dtype=np.float64)
 
     @property

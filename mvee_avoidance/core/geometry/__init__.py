@@ -1,6 +1,8 @@
-"""Shared geometry: distances between the arm and obstacle primitives, transforms, the
-arm's kinematics and collision capsules, the camera model (METHOD.md sections 5-6 and
-the frames every other section uses).
+"""
+Shared geometry.
+
+distances between the arm and obstacle primitives, transforms, the arm's kinematics and collision
+capsules, the camera model (METHOD.md sections 5-6 and the frames every other section uses).
 
 Modules:
 

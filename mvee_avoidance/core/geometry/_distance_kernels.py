@@ -1,4 +1,5 @@
-"""numba kernel of :func:`mvee_avoidance.core.geometry.segments_vs_primitives`.
+"""
+numba kernel of :func:`mvee_avoidance.core.geometry.segments_vs_primitives`.
 
 The same algorithms as the plain-numpy reference functions in ``geometry.py`` (read those
 first), written on 3-tuples of floats so that nothing is allocated inside the loops. Private:
@@ -35,7 +36,7 @@ def _sub(a, b):
 
 @njit(cache=True)
 def _axpy(a, s, b):
-    """a + s * b."""
+    """Return a + s * b."""
     return (a[0] + s * b[0], a[1] + s * b[1], a[2] + s * b[2])
 
 
@@ -248,7 +249,7 @@ def _deepest_point_parameter(p, d, h):
 
 @njit(cache=True)
 def _place(k, i, vk, vi, vj):
-    """The 3-tuple with value vk at index k, vi at index i and vj at the remaining index."""
+    """Return the 3-tuple with value vk at index k, vi at index i and vj at the remaining index."""
     x = vk if k == 0 else (vi if i == 0 else vj)
     y = vk if k == 1 else (vi if i == 1 else vj)
     z = vk if k == 2 else (vi if i == 2 else vj)
@@ -300,7 +301,8 @@ def _store(out, i, j, v):
 def segments_vs_primitives_kernel(seg_start, seg_end, seg_radius, capsule_a, capsule_b,
                                   capsule_radius, box_center, box_rotation, box_half_extents,
                                   clearance, robot_point, obstacle_point, normal):
-    """Fill clearance (S, P), robot_point, obstacle_point, normal (S, P, 3) in place.
+    """
+    Fill clearance (S, P), robot_point, obstacle_point, normal (S, P, 3) in place.
 
     Column j < Nc is capsule j, column Nc + j box j. The caller has checked the shapes and
     the primitives; the robot segments are checked here, where it costs nanoseconds.
@@ -311,6 +313,7 @@ def segments_vs_primitives_kernel(seg_start, seg_end, seg_radius, capsule_a, cap
         0 on success (outputs filled), else the first problem found in the robot segments
         (nothing filled): 1 seg_start not finite, 2 seg_end not finite, 3 seg_radius not
         finite, 4 seg_radius negative.
+
     """
     n_segments = seg_start.shape[0]
     for i in range(n_segments):

@@ -1,5 +1,5 @@
-"""Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding,
-back-projection.
+"""
+Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding, back-projection.
 
 Pixel (u, v) is column u, row v. The camera optical frame follows REP 103 (x right, y down,
 z forward); depth d is the z coordinate in that frame, metres.
@@ -22,9 +22,11 @@ DEPTH_ENCODINGS = {'16UC1': 2, 'mono16': 2, '32FC1': 4}
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
-    """Pinhole intrinsics of a depth image: the package's one intrinsics class (perception, the
-    nodes and the simulated Kinect all use it). Build it with keywords: the field order is
-    fx, fy, cx, cy, width, height.
+    """
+    Pinhole intrinsics of a depth image.
+
+    the package's one intrinsics class (perception, the nodes and the simulated Kinect all use it).
+    Build it with keywords: the field order is fx, fy, cx, cy, width, height.
 
     Attributes
     ----------
@@ -34,6 +36,7 @@ class CameraIntrinsics:
         Principal point, pixels.
     width, height : int
         Image size, pixels (> 0).
+
     """
 
     fx: float
@@ -118,12 +121,14 @@ class CameraIntrinsics:
 
 @dataclass(frozen=True)
 class CameraExtrinsics:
-    """Pose of the camera optical frame in the world: Pw = rotation @ Pc + translation.
+    """
+    Pose of the camera optical frame in the world: Pw = rotation @ Pc + translation.
 
     Attributes
     ----------
     rotation : numpy.ndarray, shape (3, 3)
     translation : numpy.ndarray, shape (3,), metres
+
     """
 
     rotation: np.ndarray
@@ -151,7 +156,8 @@ class CameraExtrinsics:
 def decode_depth(data, width: int, height: int, step: int, encoding: str,
                  is_bigendian: bool = False, min_depth: float = 0.0,
                  max_depth: float = np.inf) -> np.ndarray:
-    """Decode a depth image buffer to metres.
+    """
+    Decode a depth image buffer to metres.
 
     Parameters
     ----------
@@ -173,6 +179,7 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
     -------
     numpy.ndarray, shape (height, width), float32
         Depth in metres; NaN where there is no reading.
+
     """
     if encoding not in DEPTH_ENCODINGS:
         raise ValueError(f'unsupported depth encoding {encoding!r}; expected one of '
@@ -203,12 +210,14 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
 
 
 def encode_depth(depth_m, encoding: str = '16UC1') -> tuple[bytes, int]:
-    """Encode a depth image in metres (NaN = no reading) into a little-endian buffer.
+    """
+    Encode a depth image in metres (NaN = no reading) into a little-endian buffer.
 
     Returns
     -------
     (bytes, int)
         The buffer and its step (bytes per row, unpadded).
+
     """
     depth = np.asarray(depth_m, dtype=np.float64)
     if depth.ndim != 2:
@@ -227,13 +236,15 @@ def encode_depth(depth_m, encoding: str = '16UC1') -> tuple[bytes, int]:
 
 def back_project(depth_m, intrinsics: CameraIntrinsics,
                  extrinsics: CameraExtrinsics | None = None) -> np.ndarray:
-    """Back-project a whole depth image (METHOD.md eqs. 1-2) in one vectorised pass.
+    """
+    Back-project a whole depth image (METHOD.md eqs. 1-2) in one vectorised pass.
 
     Parameters
     ----------
     depth_m : numpy.ndarray, shape (height, width)
         Depth in metres, NaN = no reading.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     extrinsics : CameraExtrinsics, optional
         When given, points are returned in the world frame, else in the camera frame.
 
@@ -241,6 +252,7 @@ def back_project(depth_m, intrinsics: CameraIntrinsics,
     -------
     numpy.ndarray, shape (height, width, 3)
         Points in metres (NaN where depth is NaN).
+
     """
     depth = np.asarray(depth_m)
     if depth.shape != (intrinsics.height, intrinsics.width):

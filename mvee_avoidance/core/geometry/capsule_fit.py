@@ -1,4 +1,5 @@
-"""Capsules that enclose point sets (the vertices of a link's collision mesh).
+"""
+Capsules that enclose point sets (the vertices of a link's collision mesh).
 
 Pure numpy; lengths in metres. Two fits:
 
@@ -67,7 +68,8 @@ def _circle_three(p, q, r):
 
 
 def smallest_enclosing_circle(points2d, rng=None) -> tuple[np.ndarray, float]:
-    """The smallest circle holding every point (N, 2): (centre (2,), radius).
+    """
+    Return the smallest circle holding every point (N, 2): (centre (2,), radius).
 
     Welzl's randomised incremental algorithm (expected linear time); the shuffle is seeded, so
     the result is reproducible. A relative tolerance of 1e-12 counts points on the circle as in.
@@ -113,7 +115,7 @@ def _orthonormal_basis(u):
 
 
 def _capsule_along(points, u):
-    """The tightest capsule (a, b, r) of axis direction u (unit) enclosing the points."""
+    """Return the tightest capsule (a, b, r) of axis direction u (unit) enclosing the points."""
     e1, e2 = _orthonormal_basis(u)
     planar = np.column_stack([points @ e1, points @ e2])
     centre2, radius = smallest_enclosing_circle(planar)
@@ -136,17 +138,20 @@ def capsule_volume(a, b, radius) -> float:
 
 
 def fit_capsule(points, directions=None) -> tuple[np.ndarray, np.ndarray, float]:
-    """A small capsule enclosing the points (N, 3): (a (3,), b (3,), radius).
+    """
+    Return a small capsule enclosing the points (N, 3): (a (3,), b (3,), radius).
 
     Parameters
     ----------
     points : array_like, shape (N, 3)
+        The points to enclose, metres.
     directions : array_like, shape (D, 3), optional
         Candidate axis directions (need not be unit). Default: the points' three principal axes
         and the three coordinate axes of their frame.
 
     Returns the least-volume capsule over the candidates; every point lies within ``radius``
     of the segment [a, b] (up to rounding).
+
     """
     points = _points(points)
     if directions is None:

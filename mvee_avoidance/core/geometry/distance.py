@@ -1,4 +1,5 @@
-"""Distance geometry between the robot's segments and the obstacle primitives (METHOD.md 4-6).
+"""
+Distance geometry between the robot's segments and the obstacle primitives (METHOD.md 4-6).
 
 Two layers live here:
 
@@ -91,7 +92,7 @@ def _clamp01(x: float) -> float:
 
 
 def _unit_perpendicular(v: np.ndarray) -> np.ndarray:
-    """A unit vector perpendicular to the non-zero ``v``, chosen deterministically."""
+    """Return a unit vector perpendicular to the non-zero ``v``, chosen deterministically."""
     # Cross with the coordinate axis least aligned with v: never (nearly) parallel to it.
     axis = np.zeros(3)
     axis[int(np.argmin(np.abs(v)))] = 1.0
@@ -138,7 +139,8 @@ def _segment_segment_parameters(p1, d1, p2, d2) -> tuple[float, float]:
 
 
 def _parallel_segment_parameters(p1, d1, p2, d2) -> tuple[float, float]:
-    """Closest pair of (near-)parallel segments: the best endpoint-vs-segment pair.
+    """
+    Closest pair of (near-)parallel segments: the best endpoint-vs-segment pair.
 
     Parallel segments always have a closest pair with an endpoint in it, so this is exact for
     them; Ericson's own branch (s = 0) can miss the pair at the other end of segment 1 when the
@@ -159,7 +161,8 @@ def _parallel_segment_parameters(p1, d1, p2, d2) -> tuple[float, float]:
 
 
 def segment_segment(p1, q1, p2, q2):
-    """Closest points of two segments [p1, q1] and [p2, q2] (Ericson 5.1.9).
+    """
+    Closest points of two segments [p1, q1] and [p2, q2] (Ericson 5.1.9).
 
     Zero-length segments (points), parallel, collinear and crossing segments are all handled;
     where the closest pair is not unique (parallel overlap) one valid pair is returned.
@@ -175,6 +178,7 @@ def segment_segment(p1, q1, p2, q2):
         Minimum distance between the segments, metres (>= 0).
     c1, c2 : numpy.ndarray, shape (3,)
         The closest points on segment 1 and segment 2; ``|c1 - c2| == distance``.
+
     """
     p1 = finite_array(p1, 'p1', (3,))
     q1 = finite_array(q1, 'q1', (3,))
@@ -220,7 +224,8 @@ def _point_box_local(q: np.ndarray, h: np.ndarray):
 
 
 def point_box(p, center, rotation, half_extents, return_normal: bool = False):
-    """Signed distance from a point to a solid box (cuboid) and the closest surface point.
+    """
+    Signed distance from a point to a solid box (cuboid) and the closest surface point.
 
     METHOD.md section 6: q = R^T (p - c), delta = max(|q| - h, 0) per axis; d = |delta| outside,
     d = -min(h - |q|) inside.
@@ -247,6 +252,7 @@ def point_box(p, center, rotation, half_extents, return_normal: bool = False):
     normal : numpy.ndarray, shape (3,)
         Only if ``return_normal``: unit vector from the box to the point outside
         (``(p - closest) / distance``), the nearest face's outward normal inside.
+
     """
     p = finite_array(p, 'p', (3,))
     center = finite_array(center, 'center', (3,))
@@ -260,7 +266,7 @@ def point_box(p, center, rotation, half_extents, return_normal: bool = False):
 
 
 def _box_edges(h: np.ndarray):
-    """The 12 edges of the box [-h, h] as (start, end) pairs in the box frame."""
+    """Return the 12 edges of the box [-h, h] as (start, end) pairs in the box frame."""
     edges = []
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
@@ -275,7 +281,8 @@ def _box_edges(h: np.ndarray):
 
 
 def _deepest_point_parameter(p: np.ndarray, d: np.ndarray, h: np.ndarray) -> tuple[float, float]:
-    """Parameter t in [0, 1] maximising the inside depth of p + t d in the box [-h, h], and it.
+    """
+    Parameter t in [0, 1] maximising the inside depth of p + t d in the box [-h, h], and it.
 
     The inside depth min_k (h_k - |q_k|) is the minimum of the six lines h_k -/+ (p_k + t d_k),
     a concave piecewise-linear function of t: its maximum over [0, 1] is at t = 0, t = 1 or
@@ -332,7 +339,8 @@ def _segment_box_local(p: np.ndarray, q: np.ndarray, h: np.ndarray):
 
 
 def segment_box(p, q, center, rotation, half_extents, return_normal: bool = False):
-    """Exact signed distance between a segment and a solid box, with the witness points.
+    """
+    Exact signed distance between a segment and a solid box, with the witness points.
 
     Separated: the minimum over both endpoints against the box and the segment against the 12
     box edges (exact, see ``_segment_box_local``). Overlapping: minus the penetration depth, the
@@ -358,6 +366,7 @@ def segment_box(p, q, center, rotation, half_extents, return_normal: bool = Fals
     normal : numpy.ndarray, shape (3,)
         Only if ``return_normal``: ``(c_segment - c_box) / distance`` when separated, the
         outward normal of the face at ``c_box`` when touching or overlapping.
+
     """
     p = finite_array(p, 'p', (3,))
     q = finite_array(q, 'q', (3,))
@@ -375,7 +384,8 @@ def segment_box(p, q, center, rotation, half_extents, return_normal: bool = Fals
 # --------------------------------------------------------------------------------------------
 
 def _capsule_direction(from_axis: np.ndarray, query_direction, axis_direction) -> np.ndarray:
-    """Unit vector from the capsule axis towards the query, with fallbacks when they touch.
+    """
+    Return unit vector from the capsule axis towards the query, with fallbacks when they touch.
 
     ``from_axis`` is query point minus axis point. When it vanishes (the query point lies on the
     axis) the direction is taken perpendicular to both the query segment and the axis (the way
@@ -397,7 +407,8 @@ def _capsule_direction(from_axis: np.ndarray, query_direction, axis_direction) -
 
 
 def point_capsule(p, a, b, radius):
-    """Signed distance from a point to a capsule {x : dist(x, [a, b]) <= radius}.
+    """
+    Signed distance from a point to a capsule {x : dist(x, [a, b]) <= radius}.
 
     Parameters
     ----------
@@ -417,6 +428,7 @@ def point_capsule(p, a, b, radius):
     outward_normal : numpy.ndarray, shape (3,)
         Unit outward surface normal there (from the axis towards p; when p is on the axis a
         fixed perpendicular to the axis, or +z for a sphere's center).
+
     """
     p = finite_array(p, 'p', (3,))
     a = finite_array(a, 'a', (3,))
@@ -429,7 +441,8 @@ def point_capsule(p, a, b, radius):
 
 
 def segment_capsule(p, q, a, b, radius, return_normal: bool = False):
-    """Signed distance between a segment [p, q] and a capsule with axis [a, b].
+    """
+    Signed distance between a segment [p, q] and a capsule with axis [a, b].
 
     Parameters
     ----------
@@ -453,6 +466,7 @@ def segment_capsule(p, q, a, b, radius, return_normal: bool = False):
         Only if ``return_normal``: unit outward normal at ``c_capsule_surface``, which points
         from the capsule to ``c_segment``; when ``c_segment`` lies on the axis, perpendicular to
         both segment and axis (or another fixed perpendicular if they are parallel).
+
     """
     p = finite_array(p, 'p', (3,))
     q = finite_array(q, 'q', (3,))
@@ -470,7 +484,8 @@ def segment_capsule(p, q, a, b, radius, return_normal: bool = False):
 # --------------------------------------------------------------------------------------------
 
 def point_cylinder(p, center, rotation, radius, half_length):
-    """Signed distance from a point to a solid (capped) cylinder.
+    """
+    Signed distance from a point to a solid (capped) cylinder.
 
     Parameters
     ----------
@@ -492,6 +507,7 @@ def point_cylinder(p, center, rotation, radius, half_length):
     outward_normal : numpy.ndarray, shape (3,)
         Unit vector from the cylinder to p outside; the outward normal of the nearest side or
         cap inside (on the axis, the side direction ``rotation[:, 0]``).
+
     """
     p = finite_array(p, 'p', (3,))
     center = finite_array(center, 'center', (3,))
@@ -537,7 +553,8 @@ def _local_ratios(points, center, rotation, abc):
 
 
 def superquadric_inside_outside(points, center, rotation, abc, e1, e2):
-    """Barr's superquadric inside-outside function F of each point (< 1 inside, 1 on surface).
+    """
+    Barr's superquadric inside-outside function F of each point (< 1 inside, 1 on surface).
 
     With p' = R^T (p - c) = (x, y, z):
     F = ((|x|/a)^(2/e2) + (|y|/b)^(2/e2))^(e2/e1) + (|z|/c)^(2/e1).
@@ -549,6 +566,7 @@ def superquadric_inside_outside(points, center, rotation, abc, e1, e2):
     points : array_like, shape (N, 3)
         World points, metres.
     center : array_like, shape (3,)
+        Centre, metres.
     rotation : array_like, shape (3, 3)
         Proper rotation, columns = the superquadric's x', y', z' axes.
     abc : array_like, shape (3,)
@@ -561,6 +579,7 @@ def superquadric_inside_outside(points, center, rotation, abc, e1, e2):
     -------
     numpy.ndarray, shape (N,)
         F at each point (dimensionless, >= 0; may be inf far outside).
+
     """
     ratios = _local_ratios(points, center, rotation, abc)
     e1 = positive(e1, 'e1')
@@ -578,7 +597,8 @@ def superquadric_inside_outside(points, center, rotation, abc, e1, e2):
 
 
 def cuboid_inside_outside(points, center, rotation, abc):
-    """The cuboid limit (e1, e2 -> 0) of the superquadric, max(|x|/a, |y|/b, |z|/c).
+    """
+    Return the cuboid limit (e1, e2 -> 0) of the superquadric, max(|x|/a, |y|/b, |z|/c).
 
     It is the limit of F^(e1/2); its level set 1 is the box surface. Arguments and shapes as
     in :func:`superquadric_inside_outside`; returns shape (N,).
@@ -587,7 +607,8 @@ def cuboid_inside_outside(points, center, rotation, abc):
 
 
 def cylinder_inside_outside(points, center, rotation, abc):
-    """The cylinder limit (e2 = 1, e1 -> 0), max(sqrt((x/a)^2 + (y/b)^2), |z|/c).
+    """
+    Return the cylinder limit (e2 = 1, e1 -> 0), max(sqrt((x/a)^2 + (y/b)^2), |z|/c).
 
     It is the limit of F^(e1/2); its level set 1 is the surface of the (elliptic) cylinder
     about z'. Arguments and shapes as in :func:`superquadric_inside_outside`; returns (N,).
@@ -608,7 +629,8 @@ def _frozen_array(value, name, shape, dtype=np.float64) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class PrimitiveSet:
-    """The obstacle primitives: capsules (spheres are zero-length capsules) and boxes.
+    """
+    The obstacle primitives: capsules (spheres are zero-length capsules) and boxes.
 
     Primitive j of the set is capsule j for j < Nc and box j - Nc after that. Arrays are
     validated, copied to C-contiguous float64 and made read-only on construction.
@@ -636,6 +658,7 @@ class PrimitiveSet:
         core/perception/occlusion.py); they count as obstacles like any other, and the messages
         mark them
         (conversions: hidden capsules). Default: all False.
+
     """
 
     capsule_a: np.ndarray = None
@@ -698,7 +721,7 @@ class PrimitiveSet:
 
     @classmethod
     def empty(cls) -> 'PrimitiveSet':
-        """A set with no primitives."""
+        """Return a set with no primitives."""
         return cls()
 
     @property
@@ -715,7 +738,8 @@ class PrimitiveSet:
 
 @dataclass(frozen=True, eq=False)
 class Clearances:
-    """Every robot segment against every primitive (result of :func:`segments_vs_primitives`).
+    """
+    Every robot segment against every primitive (result of :func:`segments_vs_primitives`).
 
     Attributes
     ----------
@@ -734,6 +758,7 @@ class Clearances:
         ``obstacle_point`` when it is on or inside it.
     obstacle_id : numpy.ndarray of int64, shape (P,)
         The obstacle each primitive belongs to (from the :class:`PrimitiveSet`).
+
     """
 
     clearance: np.ndarray
@@ -743,7 +768,8 @@ class Clearances:
     obstacle_id: np.ndarray
 
     def minimum(self):
-        """Per-segment minimum clearance and the primitive attaining it.
+        """
+        Per-segment minimum clearance and the primitive attaining it.
 
         Returns
         -------
@@ -751,6 +777,7 @@ class Clearances:
             metres; +inf when there are no primitives.
         index : numpy.ndarray of int64, shape (S,)
             Primitive index (column of ``clearance``); -1 when there are no primitives.
+
         """
         n_segments, n_primitives = self.clearance.shape
         if n_primitives == 0:
@@ -791,7 +818,8 @@ def _kernels():
 
 
 def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: PrimitiveSet) -> Clearances:
-    """Clearance, witness points and normal for every robot segment against every primitive.
+    """
+    Clearance, witness points and normal for every robot segment against every primitive.
 
     Pair (i, j) equals :func:`segment_capsule` / :func:`segment_box` (with ``return_normal``)
     of robot segment i against primitive j, with segment i's radius subtracted, except that a
@@ -819,6 +847,7 @@ def segments_vs_primitives(seg_start, seg_end, seg_radius, primitives: Primitive
     -------
     Clearances
         Arrays of shape (S, P) and (S, P, 3), P = len(primitives).
+
     """
     # Shapes here; finiteness and radius signs inside the kernel (a separate numpy pass per
     # array would cost more than the whole query).

@@ -1,4 +1,5 @@
-"""Kinematics of a 7-DOF serial arm loaded from a URDF: forward kinematics, skeleton, Jacobians.
+"""
+Kinematics of a 7-DOF serial arm loaded from a URDF: forward kinematics, skeleton, Jacobians.
 
 Collision meshes are read (trimesh) only to size the capsules of links that have no sphere or
 cylinder collision elements (core/geometry/capsule_fit.py); visual geometry is never read.
@@ -45,7 +46,8 @@ def _readonly(array):
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Joint limits of the 7 chain joints, in chain order.
+    """
+    Joint limits of the 7 chain joints, in chain order.
 
     Attributes
     ----------
@@ -55,6 +57,7 @@ class JointLimits:
         Speed limits, rad/s (inf where the URDF gives none).
     effort : ndarray, shape (7,)
         Torque limits, N m (inf where the URDF gives none).
+
     """
 
     lower: np.ndarray
@@ -65,7 +68,8 @@ class JointLimits:
 
 @dataclass(frozen=True)
 class ForwardKinematics:
-    """Forward kinematics of one configuration, computed once by :meth:`ArmModel.forward`.
+    """
+    Forward kinematics of one configuration, computed once by :meth:`ArmModel.forward`.
 
     All arrays are read-only, world (= base link) frame, metres.
 
@@ -83,6 +87,7 @@ class ForwardKinematics:
         Tip link pose moved by the tool offset (orientation of the tip link).
     tool_point : ndarray, shape (3,)
         The tool point, origin of ``tool_transform``.
+
     """
 
     q: np.ndarray
@@ -95,7 +100,8 @@ class ForwardKinematics:
 
 @dataclass(frozen=True)
 class RobotSkeleton:
-    """The arm as S capsules: segments between distinct joint origins, the last one to the tool.
+    """
+    The arm as S capsules: segments between distinct joint origins, the last one to the tool.
 
     Attributes
     ----------
@@ -109,6 +115,7 @@ class RobotSkeleton:
         Capsule radius of each segment, metres.
     link_index : ndarray of int, shape (S,)
         Index of the link each segment is rigid in.
+
     """
 
     points: np.ndarray
@@ -134,8 +141,7 @@ def _as_transform(origin):
 
 
 class BaseCapsules(NamedTuple):
-    """Capsules (B of them) bounding the collision shapes of the fixed links, base frame,
-    metres."""
+    """Capsules (B) bounding the collision shapes of the fixed links, base frame, metres."""
 
     start: np.ndarray       # (B, 3)
     end: np.ndarray         # (B, 3)
@@ -144,7 +150,8 @@ class BaseCapsules(NamedTuple):
 
 
 def _fixed_capsules(spec, rigid, meshes) -> BaseCapsules:
-    """A capsule around every sphere, cylinder, box and mesh of the links rigid in link 0.
+    """
+    Return a capsule around every sphere, cylinder, box and mesh of the links rigid in link 0.
 
     A cylinder (radius r, length L) is bounded by the capsule on its axis of length L and
     radius r; a box by the capsule along its longest edge with the half-diagonal of the other
@@ -262,7 +269,7 @@ class _ChainSpec:
         return path[::-1]
 
     def _auto_tip(self, base):
-        """The end of the unique chain with 7 movable joints below ``base``."""
+        """Return the end of the unique chain with 7 movable joints below ``base``."""
         leaves = []
         stack = [base]
         while stack:
@@ -298,7 +305,8 @@ class _ChainSpec:
         return common[-1].child
 
     def rigid_links(self):
-        """Map every link below the base that is rigid in a chain link to (index, offset).
+        """
+        Map every link below the base that is rigid in a chain link to (index, offset).
 
         The offset is the constant transform from the frame of chain link ``index`` to the link.
         Links hanging off the chain through a movable joint are not included.
@@ -321,7 +329,8 @@ class _ChainSpec:
 
 
 class _MeshReader:
-    """Vertices of a URDF's collision meshes (read with trimesh, once per file and scale).
+    """
+    Vertices of a URDF's collision meshes (read with trimesh, once per file and scale).
 
     ``vertices(mesh)`` returns the (N, 3) vertices in the mesh element's frame (its scale
     applied), or None when the file cannot be found or read (``unread`` lists those files).
@@ -385,7 +394,8 @@ def _positive_radius(value, name):
 
 
 class ArmModel:
-    """A 7-DOF serial chain from a URDF: forward kinematics, robot skeleton and Jacobians.
+    """
+    A 7-DOF serial chain from a URDF: forward kinematics, robot skeleton and Jacobians.
 
     Build it with :meth:`from_urdf`. Methods taking ``q_or_fk`` accept either a configuration
     ``q`` (shape (7,), radians) or the :class:`ForwardKinematics` of one, so a control step can
@@ -423,6 +433,7 @@ class ArmModel:
         Capsules bounding the collision geometry of the links that never move (the base and
         what is fixed to it), base frame: what the perception self-filter removes besides the
         skeleton.
+
     """
 
     def __init__(self, spec: _ChainSpec, default_radius=0.05, radii=None, tool_offset=None,
@@ -501,7 +512,8 @@ class ArmModel:
     @classmethod
     def from_urdf(cls, path, base_link=None, tip_link=None, default_radius=0.05, radii=None,
                   tool_offset=None, fit_meshes=True) -> 'ArmModel':
-        """Load the 7-joint serial chain of a URDF (mesh files only for collision meshes).
+        """
+        Load the 7-joint serial chain of a URDF (mesh files only for collision meshes).
 
         Parameters
         ----------
@@ -530,6 +542,7 @@ class ArmModel:
         ValueError
             Missing or unparsable file, no unique 7-joint chain, unknown link, inconsistent
             collision radii, bad radii or tool offset.
+
         """
         robot = _load_urdf(path)
         spec = _ChainSpec(robot, base_link, tip_link)
@@ -538,7 +551,7 @@ class ArmModel:
                    fit_meshes=fit_meshes)
 
     def with_radii(self, radii) -> 'ArmModel':
-        """The same arm with segment radii overridden (``radii`` as in :meth:`from_urdf`)."""
+        """Copy the arm with segment radii overridden (``radii`` as in :meth:`from_urdf`)."""
         spec, default_radius, fit_meshes = self._construction
         return ArmModel(spec, default_radius=default_radius, radii=radii,
                         tool_offset=self.tool_offset, fit_meshes=fit_meshes)
@@ -678,12 +691,14 @@ class ArmModel:
 
     # ------------------------------------------------------------------ forward kinematics
     def forward(self, q) -> ForwardKinematics:
-        """Forward kinematics of configuration ``q`` (shape (7,), radians).
+        """
+        Forward kinematics of configuration ``q`` (shape (7,), radians).
 
         Returns
         -------
         ForwardKinematics
             Link transforms (8,4,4), joint origins and axes (7,3), tool transform and point.
+
         """
         q = self._check_q(q).copy()
         coef = self._coef_template.copy()
@@ -708,7 +723,7 @@ class ArmModel:
         return self._fk(q_or_fk).joint_positions
 
     def joint_axes(self, q_or_fk) -> np.ndarray:
-        """Unit joint axes in the world frame, shape (7,3)."""
+        """Return unit joint axes in the world frame, shape (7,3)."""
         return self._fk(q_or_fk).joint_axes
 
     def tool_point(self, q_or_fk) -> np.ndarray:
@@ -728,7 +743,7 @@ class ArmModel:
         return self._fk(q_or_fk).link_transforms[self.link_index(link)].copy()
 
     def skeleton(self, q_or_fk) -> RobotSkeleton:
-        """The robot skeleton (capsule segments) at a configuration; see :class:`RobotSkeleton`."""
+        """Return the capsule segments at a configuration (a :class:`RobotSkeleton`)."""
         fk = self._fk(q_or_fk)
         points = np.empty((self.n_segments + 1, 3))
         points[:-1] = fk.joint_positions[self._group_starts]
@@ -739,17 +754,20 @@ class ArmModel:
 
     # ------------------------------------------------------------------ Jacobians
     def point_jacobian(self, q_or_fk, link, point) -> np.ndarray:
-        """Position Jacobian of a world point rigidly attached to ``link``, shape (3,7).
+        """
+        Position Jacobian of a world point rigidly attached to ``link``, shape (3,7).
 
         Column k is ``z_k x (point - p_k)`` for joints k up to the link's index, zero beyond.
 
         Parameters
         ----------
         q_or_fk : array_like (7,) or ForwardKinematics
+            Joint positions (rad), or their forward kinematics.
         link : str or int
             Link name or index 0..7.
         point : array_like, shape (3,)
             The point in the world frame, metres.
+
         """
         index = self.link_index(link)
         point = finite_array(point, 'point', (3,))
@@ -757,11 +775,13 @@ class ArmModel:
                                point[None])[0]
 
     def point_jacobians(self, q_or_fk, link_indices, points) -> np.ndarray:
-        """Position Jacobians of M world points, each rigid in its link, in one call.
+        """
+        Position Jacobians of M world points, each rigid in its link, in one call.
 
         Parameters
         ----------
         q_or_fk : array_like (7,) or ForwardKinematics
+            Joint positions (rad), or their forward kinematics.
         link_indices : array_like of int, shape (M,)
             Link index 0..7 of each point.
         points : array_like, shape (M, 3)
@@ -770,6 +790,7 @@ class ArmModel:
         Returns
         -------
         ndarray, shape (M, 3, 7)
+
         """
         indices = np.asarray(link_indices)
         points = np.asarray(points, dtype=np.float64)
@@ -819,7 +840,8 @@ class ArmModel:
         return origins[k].copy(), float(reach[k])
 
     def reach_margin(self, point) -> float:
-        """How far inside the arm's reach a world point is, metres (negative: out of reach).
+        """
+        How far inside the arm's reach a world point is, metres (negative: out of reach).
 
         A necessary condition only (joint limits and self-collision can still forbid a point
         with a positive margin): for every joint whose origin does not move (it lies on the
@@ -855,7 +877,8 @@ class ArmModel:
 
 
 def with_segment_radii(model: ArmModel, radii) -> ArmModel:
-    """``model`` with the segment radii (S,) metres overridden where non-zero; empty = ``model``.
+    """
+    ``model`` with the segment radii (S,) metres overridden where non-zero; empty = ``model``.
 
     The form of the nodes' ``segment_radii`` parameter: one value per skeleton segment, 0 keeps
     the URDF's radius. Raises ValueError on a wrong count or a negative or non-finite value.

@@ -1,4 +1,5 @@
-"""Rigid transforms and the package's one quaternion convention.
+"""
+Rigid transforms and the package's one quaternion convention.
 
 Quaternions are (x, y, z, w), as in ROS messages and pybullet. This module is the only place
 that converts between quaternions and rotation matrices; everything else calls it.
@@ -14,7 +15,8 @@ __all__ = ['quaternion_to_matrix', 'quaternions_to_matrices', 'matrix_to_quatern
 
 
 def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
-    """Rotation matrix of a unit quaternion.
+    """
+    Rotation matrix of a unit quaternion.
 
     Parameters
     ----------
@@ -25,6 +27,7 @@ def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (3, 3)
+
     """
     x, y, z, w = finite_array(quaternion_xyzw, 'quaternion (x, y, z, w)', (4,))
     norm = np.sqrt(x * x + y * y + z * z + w * w)
@@ -39,7 +42,8 @@ def quaternion_to_matrix(quaternion_xyzw) -> np.ndarray:
 
 
 def quaternions_to_matrices(quaternions_xyzw) -> np.ndarray:
-    """Rotation matrices of N quaternions at once (the vectorised :func:`quaternion_to_matrix`).
+    """
+    Rotation matrices of N quaternions at once (the vectorised :func:`quaternion_to_matrix`).
 
     Parameters
     ----------
@@ -49,6 +53,7 @@ def quaternions_to_matrices(quaternions_xyzw) -> np.ndarray:
     Returns
     -------
     numpy.ndarray, shape (N, 3, 3)
+
     """
     q = np.asarray(quaternions_xyzw, dtype=np.float64).reshape(-1, 4)
     if not np.all(np.isfinite(q)):
@@ -65,12 +70,14 @@ def quaternions_to_matrices(quaternions_xyzw) -> np.ndarray:
 
 
 def matrix_to_quaternion(rotation) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0.
+    """
+    Return unit quaternion (x, y, z, w) of a rotation matrix, with w >= 0.
 
     Parameters
     ----------
     rotation : array_like, shape (3, 3)
         A proper rotation (orthonormal, determinant +1, to 1e-6).
+
     """
     matrix = np.asarray(rotation, dtype=np.float64)
     if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
@@ -99,8 +106,7 @@ def matrix_to_quaternion(rotation) -> np.ndarray:
 
 
 def pose_to_matrix(position, quaternion_xyzw) -> np.ndarray:
-    """Homogeneous transform (4, 4) from a position (3,) in metres and a quaternion (x, y, z,
-    w)."""
+    """Homogeneous transform (4, 4) from a position (3,) in m and a quaternion (x, y, z, w)."""
     transform = np.eye(4)
     transform[:3, :3] = quaternion_to_matrix(quaternion_xyzw)
     transform[:3, 3] = finite_array(position, 'position', (3,))
@@ -108,7 +114,8 @@ def pose_to_matrix(position, quaternion_xyzw) -> np.ndarray:
 
 
 def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Rotation of a camera optical frame (REP 103: x right, y down, z forward) looking at target.
+    """
+    Rotation of a camera optical frame (REP 103: x right, y down, z forward) looking at target.
 
     Parameters
     ----------
@@ -121,6 +128,7 @@ def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     -------
     numpy.ndarray, shape (3, 3)
         Columns are the optical frame's x, y, z axes in the world.
+
     """
     eye = finite_array(eye, 'eye', (3,))
     forward = finite_array(target, 'target', (3,)) - eye
@@ -136,7 +144,8 @@ def look_at_rotation(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Rotation of fixed-axis roll (about x), then pitch (about y), then yaw (about z), radians.
+    """
+    Rotation of fixed-axis roll (about x), then pitch (about y), then yaw (about z), radians.
 
     R = Rz(yaw) Ry(pitch) Rx(roll): the convention of URDF ``rpy``, tf2's ``setRPY`` and
     ``static_transform_publisher``'s ``--roll --pitch --yaw``.
@@ -152,7 +161,8 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def matrix_to_rpy(rotation) -> np.ndarray:
-    """(roll, pitch, yaw) radians of a rotation, the inverse of :func:`rpy_to_matrix`.
+    """
+    (roll, pitch, yaw) radians of a rotation, the inverse of :func:`rpy_to_matrix`.
 
     Pitch is in [-pi/2, pi/2]; at pitch = +-pi/2 (gimbal lock) roll is taken as 0.
     """
@@ -175,8 +185,11 @@ QUATERNION_NORM_TOLERANCE = 0.01
 
 
 def unit_quaternion(quaternion_xyzw, tolerance: float = QUATERNION_NORM_TOLERANCE) -> np.ndarray:
-    """``quaternion_xyzw`` (x, y, z, w) normalised; ValueError when its norm is not 1 +-
-    ``tolerance``."""
+    """
+    ``quaternion_xyzw`` (x, y, z, w) normalised.
+
+    ValueError when its norm is not 1 +- ``tolerance``.
+    """
     q = finite_array(quaternion_xyzw, 'quaternion (x, y, z, w)', (4,))
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > tolerance:
@@ -187,7 +200,8 @@ def unit_quaternion(quaternion_xyzw, tolerance: float = QUATERNION_NORM_TOLERANC
 
 def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE
                      ) -> tuple[np.ndarray, np.ndarray]:
-    """(position (3,), unit quaternion (x, y, z, w)) from a pose written in one of the usual forms.
+    """
+    (position (3,), unit quaternion (x, y, z, w)) from a pose written in one of the usual forms.
 
     Parameters
     ----------
@@ -201,6 +215,7 @@ def pose_from_values(values, tolerance: float = QUATERNION_NORM_TOLERANCE
     ------
     ValueError
         Another number of values, non-finite values, a quaternion that is not unit length.
+
     """
     array = np.asarray(values, dtype=np.float64).reshape(-1)
     if array.size == 7:

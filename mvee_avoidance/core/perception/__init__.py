@@ -1,5 +1,8 @@
-"""Perception, METHOD.md sections 1-4: depth image -> segmented obstacles -> Zhang-Suen
-skeleton -> capsules and bounding boxes -> tracked primitives with velocities.
+"""
+Perception, METHOD.md sections 1-4.
+
+depth image -> segmented obstacles -> Zhang-Suen skeleton -> capsules and bounding boxes -> tracked
+primitives with velocities.
 
 Modules:
 

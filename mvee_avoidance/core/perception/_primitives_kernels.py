@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.primitives`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.primitives`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -19,9 +20,12 @@ _POWER_ITERATIONS = 20
 
 @njit(cache=True)
 def _fitted_axis(points, first, last, start, end):
-    """Least-squares line through points[first:last + 1], written to ``start`` and ``end`` (3,):
-    its ends at the extreme projections of the points (power iteration on the scatter matrix
-    from the first-to-last direction). Scalar arithmetic: no allocation per point."""
+    """
+    Least-squares line through points[first:last + 1], written to ``start`` and ``end`` (3,).
+
+    its ends at the extreme projections of the points (power iteration on the scatter matrix from
+    the first-to-last direction). Scalar arithmetic: no allocation per point.
+    """
     n = last - first + 1
     cx = cy = cz = 0.0
     for j in range(first, last + 1):
@@ -247,8 +251,12 @@ def _point_axis(px, py, pz, a, axis, inverse, i):
 
 @njit(cache=True)
 def _segment_segment(a1, b1, a2, b2):
-    """Distance between segments [a1, b1] and [a2, b2] (3-vectors): Ericson's closest points,
-    with the best of the four endpoint-to-segment distances for (nearly) parallel segments."""
+    """
+    Distance between segments [a1, b1] and [a2, b2] (3-vectors).
+
+    Ericson's closest points, with the best of the four endpoint-to-segment distances for (nearly)
+    parallel segments.
+    """
     d1x, d1y, d1z = b1[0] - a1[0], b1[1] - a1[1], b1[2] - a1[2]
     d2x, d2y, d2z = b2[0] - a2[0], b2[1] - a2[1], b2[2] - a2[2]
     rx, ry, rz = a1[0] - a2[0], a1[1] - a2[1], a1[2] - a2[2]
@@ -352,8 +360,12 @@ def _group_line(moments, g, h, ga, gb, start, u):
 
 @njit(cache=True)
 def _sphere_moments(points, spans, container):
-    """Per group (row): count, sum (3) and sum of outer products (xx, xy, xz, yy, yz, zz) of
-    its sphere centres relative to points[0], and (row 0 only, columns 10-12) that origin."""
+    """
+    Per group (row).
+
+    count, sum (3) and sum of outer products (xx, xy, xz, yy, yz, zz) of its sphere centres
+    relative to points[0], and (row 0 only, columns 10-12) that origin.
+    """
     n = spans.shape[0]
     moments = np.zeros((max(n, 1), 13))
     for k in range(3):
@@ -434,14 +446,17 @@ def _cover_on_line(centres, sizes, n, p0, u, along, across, out, hopeless):
 
 @njit(cache=True, inline='always')
 def _allowed(radius, absolute, ratio):
-    """The excess allowed to a merged capsule of this radius: max(absolute, ratio R)."""
+    """Return the excess allowed to a merged capsule of this radius: max(absolute, ratio R)."""
     return max(absolute, ratio * radius)
 
 
 @njit(cache=True, inline='always')
 def _largest_feasible(fattest, absolute, ratio):
-    """The largest radius R of a merged capsule whose excess, at least R - ``fattest``
-    (:func:`_fattest_cover`), can be within max(absolute, ratio R); ratio < 1."""
+    """
+    Return the largest radius R of a merged capsule whose excess, at least R.
+
+    ``fattest`` (:func:`_fattest_cover`), can be within max(absolute, ratio R); ratio < 1.
+    """
     return max(fattest + absolute, fattest / (1.0 - ratio))
 
 
@@ -531,11 +546,14 @@ def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limi
 @njit(cache=True)
 def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r, middle,
                      reach_of, originals, absolute, ratio, step, best_cap, work, fattest):
-    """Cost (excess bound) of a capsule covering groups g and h, written to best_cap; inf when
-    none is within its allowance (:func:`_allowed`). Tried axes, up to the first within it:
-    the axis of the group with more spheres, the least-squares line of their spheres, the
-    other group's axis. ``work`` holds the work space; ``fattest`` is the smaller of the two
-    groups' :func:`_fattest_cover` (a radius beyond :func:`_largest_feasible` is hopeless)."""
+    """
+    Cost (excess bound) of a capsule covering groups g and h, written to best_cap.
+
+    inf when none is within its allowance (:func:`_allowed`). Tried axes, up to the first within
+    it: the axis of the group with more spheres, the least-squares line of their spheres, the other
+    group's axis. ``work`` holds the work space; ``fattest`` is the smaller of the two groups'
+    :func:`_fattest_cover` (a radius beyond :func:`_largest_feasible` is hopeless).
+    """
     centres, sizes, along, across, cap, start, u, relevant, previous, near, axis, inverse = work
     n = _gather(points, radii, spans, head, follow, g, h, centres, sizes)
     biggest = _largest_feasible(fattest, absolute, ratio)
@@ -570,14 +588,17 @@ def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, 
 
 @njit(cache=True)
 def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
-    """Per capsule k: the largest radius of a capsule i that may lie within limit + r_i + r_k
-    of it (|m_k - m_i| - L_k / 2 - L_i / 2 <= limit + r_i + r_k); ``limit`` bounds every
-    allowance.
+    """
+    Per capsule k.
+
+    the largest radius of a capsule i that may lie within limit + r_i + r_k of it (|m_k - m_i| -
+    L_k / 2 - L_i / 2 <= limit + r_i + r_k); ``limit`` bounds every allowance.
 
     A merged capsule of radius R holding a sphere j of capsule k has an axis point x within
     R - r_j of s_j; a capsule i with f_i(x) <= limit there is that close to capsule k, so
     the excess bound is at least R - fattest[k]: a merge whose spheres' largest radius
-    exceeds :func:`_largest_feasible` of min_k fattest[k] is hopeless, whatever its axis."""
+    exceeds :func:`_largest_feasible` of min_k fattest[k] is hopeless, whatever its axis.
+    """
     n = r.size
     fattest = np.zeros(n)
     for k in range(n):
@@ -595,9 +616,12 @@ def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
 def _add_edges(g, alive, linked, ga, gb, gr, points, radii, spans, head, follow, moments, a, b, r,
                middle, reach_of, originals, absolute, ratio, step, work, edge_g, edge_h, edge_cost,
                edge_cap, n_edges, largest, fattest):
-    """Append every affordable merge of group g with a linked, touching group; new count.
+    """
+    Append every affordable merge of group g with a linked, touching group; new count.
+
     ``largest`` and ``fattest`` per group: the largest sphere radius and the smallest
-    :func:`_fattest_cover` of its capsules."""
+    :func:`_fattest_cover` of its capsules.
+    """
     for k in originals:
         if not alive[k] or k == g or not linked[g, k]:
             continue

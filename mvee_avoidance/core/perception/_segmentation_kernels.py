@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.segmentation`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.segmentation`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -11,8 +12,11 @@ from numba import njit
 
 @njit(cache=True)
 def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2z, e):
-    """Squared distance between segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 >
-    0)."""
+    """
+    Squared distance between two segments.
+
+    Segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 > 0).
+    """
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
     a = d1x * d1x + d1y * d1y + d1z * d1z
@@ -166,7 +170,8 @@ def _component_stats(labels, count):
 @njit(cache=True)
 def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
                  want_fill):
-    """One obstacle's crop (see extract_component), in two passes over it.
+    """
+    One obstacle's crop (see extract_component), in two passes over it.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
@@ -251,7 +256,8 @@ def _nearest_reading(labels, depth, label, x0, y0, w, h):
 @njit(cache=True)
 def _occlusion_fill(mask, crop_depth, robot_depth, edge_depth, missing_near_robot, fx,
                     fill_distance, robot_thickness, gap, fill_depth):
-    """Grow the obstacle mask into what hides it (see :func:`extract_component`).
+    """
+    Grow the obstacle mask into what hides it (see :func:`extract_component`).
 
     A breadth-first walk (8-neighbours, chessboard steps) from the mask through robot pixels
     nearer than the obstacle by more than ``gap``, depth-edge pixels and missing readings next

@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.skeleton`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.skeleton`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -48,7 +49,8 @@ def _nonzero_indices(flat):
 
 @njit(cache=True)
 def _trace_kernel(img):
-    """Graph of the non-zero pixels of a uint8 image whose outer ring is 0.
+    """
+    Graph of the non-zero pixels of a uint8 image whose outer ring is 0.
 
     Returns (node_of, node_kind, chain_pixels, chain_offsets, branch_nodes): node_of[i] is the
     node id of flat pixel i (-1 for chain-interior pixels, undefined off the skeleton); chains
@@ -213,7 +215,8 @@ def _node_degree_kernel(node_kind, branch_nodes):
 
 @njit(cache=True)
 def _spur_keep(node_kind, branch_nodes, offsets, pixels, half_width, ratio):
-    """Keep mask of :func:`prune_spurs` and whether anything was a spur candidate.
+    """
+    Keep mask of :func:`prune_spurs` and whether anything was a spur candidate.
 
     ``ratio`` has ``half_width``'s dtype: the threshold is computed in it, as numpy does.
     Branch lengths are differences of the running length along all chains, as
@@ -460,7 +463,7 @@ def _end_extension(mask, half_width, pixels, end, inner):
 
 @njit(cache=True)
 def _extend_kernel(mask, half_width, node_kind, branch_nodes, offsets, pixels):
-    """(changed, chain pixels, offsets) of :func:`extend_branch_ends`."""
+    """Return (changed, chain pixels, offsets) of :func:`extend_branch_ends`."""
     degree = _node_degree_kernel(node_kind, branch_nodes)
     n = branch_nodes.shape[0]
     free_start = np.zeros(n, dtype=np.bool_)

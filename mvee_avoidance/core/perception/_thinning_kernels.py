@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.thinning`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.thinning`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -20,7 +21,8 @@ def _neighbour_code(img, i, w):
 
 @njit(cache=True)
 def _foreground_bounds(fg):
-    """Bounding box (r0, r1, c0, c1), inclusive, of the non-zero pixels of (H, W) ``fg``.
+    """
+    Bounding box (r0, r1, c0, c1), inclusive, of the non-zero pixels of (H, W) ``fg``.
 
     r1 < 0 when there are none.
     """
@@ -53,7 +55,8 @@ def _foreground_bounds(fg):
 
 @njit(cache=True)
 def _zhang_suen_kernel(fg, tables):
-    """Zhang-Suen thinning of a C-contiguous (H, W) uint8 image (non-zero = foreground).
+    """
+    Zhang-Suen thinning of a C-contiguous (H, W) uint8 image (non-zero = foreground).
 
     Returns the (H, W) skeleton as uint8 0/1. ``tables`` is ``_DELETION_TABLES``.
     """
@@ -86,7 +89,8 @@ def _zhang_suen_kernel(fg, tables):
 
 @njit(cache=True)
 def _thin_crop(img, ch, cw, tables):
-    """Thin, in place, a flat (ch * cw) 0/1 uint8 image whose outer ring is kept (ch, cw >= 3).
+    """
+    Thin, in place, a flat (ch * cw) 0/1 uint8 image whose outer ring is kept (ch, cw >= 3).
 
     The inner loops are branch-free (a conditional append writes unconditionally and advances
     the length by the condition): the verdicts are data-dependent, and mispredicted branches

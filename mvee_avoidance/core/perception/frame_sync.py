@@ -1,4 +1,5 @@
-"""Which depth frame to work on, and when: the newest one, with the joint state nearest its stamp.
+"""
+Which depth frame to work on, and when: the newest one, with the joint state nearest its stamp.
 
 The depth images, their camera_info and the joint states come on separate topics at their own
 rates; this decides which frame perception_node works on and when, and counts what became of
@@ -45,7 +46,8 @@ __all__ = ['FrameSync']
 
 
 class FrameSync:
-    """The frame and joint-state bookkeeping between the subscriptions and the pipeline.
+    """
+    The frame and joint-state bookkeeping between the subscriptions and the pipeline.
 
     Parameters
     ----------
@@ -58,6 +60,7 @@ class FrameSync:
         Frames need the arm's joint state at their stamp.
     tolerance : float
         Largest |joint state stamp - image stamp| accepted, seconds (``joint_state_tolerance``).
+
     """
 
     def __init__(self, history: JointHistory, stats, self_filter: bool = True,
@@ -70,15 +73,18 @@ class FrameSync:
         self._waiting: Any = None                # a frame that came before any camera_info
 
     def configure(self, history: JointHistory, self_filter: bool, tolerance: float) -> None:
-        """New parameters (a new, empty history); frames waiting keep waiting."""
+        """Return new parameters (a new, empty history); frames waiting keep waiting."""
         self.history = history
         self.self_filter = bool(self_filter)
         self.tolerance = float(tolerance)
 
     # ------------------------------------------------------------------ frames
     def receive(self, stamps: Sequence[float]) -> None:
-        """Frames taken from the middleware together (stamps in seconds, oldest first): the
-        newest (last) is worked on, the others are superseded."""
+        """
+        Frames taken from the middleware together (stamps in seconds, oldest first).
+
+        the newest (last) is worked on, the others are superseded.
+        """
         for stamp in stamps:
             self.stats.receive(stamp)
         self.stats.supersede(len(stamps) - 1)
@@ -91,18 +97,22 @@ class FrameSync:
         self._count_pending()
 
     def camera_info_arrived(self):
-        """The frame that waited for the first camera_info (None: none did); it waits no more."""
+        """Release the frame that waited for the first camera_info (None: none did)."""
         frame, self._waiting = self._waiting, None
         self._count_pending()
         return frame
 
     def stale(self, stamp: float) -> bool:
-        """A frame stamped ``stamp`` (s) is not after the last processed one (out of order)."""
+        """Tell whether a frame stamped ``stamp`` (s) is not after the last processed one."""
         return self.last_stamp is not None and stamp <= self.last_stamp
 
     def offer(self, frame, stamp: float):
-        """A checked frame stamped ``stamp`` (s): returned when it is to be processed now, None
-        when it waits for its joint state (:meth:`release`). It supersedes a frame waiting."""
+        """
+        Return a checked frame stamped ``stamp`` (s).
+
+        returned when it is to be processed now, None when it waits for its joint state
+        (:meth:`release`). It supersedes a frame waiting.
+        """
         if self._pending is not None:
             self._pending = None
             self.stats.supersede()
@@ -127,7 +137,7 @@ class FrameSync:
         return frame
 
     def processed(self, stamp: float) -> None:
-        """The frame stamped ``stamp`` (s) went through the pipeline."""
+        """Return the frame stamped ``stamp`` (s) went through the pipeline."""
         self.last_stamp = float(stamp)
         self.stats.process()
 
@@ -136,7 +146,8 @@ class FrameSync:
 
     # ------------------------------------------------------------------ joint states
     def add_joint_state(self, stamp: float, q) -> None:
-        """A joint state: ``stamp`` seconds, ``q`` (n_joints,) radians.
+        """
+        Return a joint state: ``stamp`` seconds, ``q`` (n_joints,) radians.
 
         Raises
         ------
@@ -144,6 +155,7 @@ class FrameSync:
             Not after the latest one held (ignored: the history keeps what it has).
         ValueError
             Wrong length, NaN or inf.
+
         """
         self.history.add(stamp, q)
 
@@ -153,11 +165,13 @@ class FrameSync:
         return self.history.latest_stamp is not None
 
     def joint_state_at(self, stamp: float) -> np.ndarray:
-        """q (n_joints,) radians of the joint state nearest ``stamp`` (s), within the tolerance.
+        """
+        Q (n_joints,) radians of the joint state nearest ``stamp`` (s), within the tolerance.
 
         Raises
         ------
         ValueError
             No joint state yet, or the nearest farther than the tolerance (stale).
+
         """
         return self.history.nearest(stamp, self.tolerance)[1]

@@ -1,4 +1,5 @@
-"""A short history of joint states, to self-filter an image with the arm's pose at its stamp.
+"""
+A short history of joint states, to self-filter an image with the arm's pose at its stamp.
 
 The depth image and the joint states arrive on separate topics; the self-filter needs the
 joint state nearest the image's stamp, not the latest one (METHOD.md section 2, step 3).
@@ -17,7 +18,8 @@ class JointStateOutOfOrder(ValueError):
 
 
 class JointHistory:
-    """Ring buffer of (stamp, q) in increasing stamp order, with nearest-stamp lookup.
+    """
+    Ring buffer of (stamp, q) in increasing stamp order, with nearest-stamp lookup.
 
     Parameters
     ----------
@@ -25,6 +27,7 @@ class JointHistory:
         Entries kept (>= 1); the oldest is overwritten.
     n_joints : int, optional
         Length of q; taken from the first :meth:`add` when not given.
+
     """
 
     def __init__(self, capacity: int = 200, n_joints: int | None = None):
@@ -53,7 +56,8 @@ class JointHistory:
         self._count = 0
 
     def add(self, stamp: float, q):
-        """Append a joint state.
+        """
+        Append a joint state.
 
         Parameters
         ----------
@@ -68,6 +72,7 @@ class JointHistory:
             Out-of-order or repeated stamp (a ValueError).
         ValueError
             Non-finite values, wrong length.
+
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):
@@ -97,7 +102,8 @@ class JointHistory:
         self._positions[index] = q
 
     def nearest(self, stamp: float, tolerance: float = math.inf):
-        """The joint state whose stamp is nearest ``stamp`` (the earlier one on a tie).
+        """
+        Return the joint state whose stamp is nearest ``stamp`` (the earlier one on a tie).
 
         Parameters
         ----------
@@ -115,6 +121,7 @@ class JointHistory:
         ------
         ValueError
             Empty history, or the nearest entry farther than ``tolerance`` (stale).
+
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):

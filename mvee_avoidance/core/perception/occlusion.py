@@ -1,4 +1,5 @@
-"""What an obstacle may hide behind itself: capsules standing for its occlusion shadow.
+"""
+What an obstacle may hide behind itself: capsules standing for its occlusion shadow.
 
 A depth camera sees the front of an obstacle; what lies behind it along the camera's rays is
 unknown. For a person that is not empty space: facing away from the camera, their hands, and
@@ -30,7 +31,8 @@ __all__ = ['robot_occlusion_depth', 'robot_samples', 'shadow_capsules']
 
 
 def robot_samples(start, end, radius, spacing: float = 0.03):
-    """Points along the robot's segment axes (every ``spacing`` m, ends included) and their radii.
+    """
+    Points along the robot's segment axes (every ``spacing`` m, ends included) and their radii.
 
     Returns points (M, 3) and radius (M,), metres.
     """
@@ -50,7 +52,8 @@ def robot_samples(start, end, radius, spacing: float = 0.03):
 
 def robot_occlusion_depth(capsule_a, capsule_b, capsule_radius, camera_center, robot_points,
                           robot_radius, margin: float = 0.1) -> np.ndarray:
-    """How deep each capsule's shadow must reach to hold the arm points it hides, metres.
+    """
+    How deep each capsule's shadow must reach to hold the arm points it hides, metres.
 
     A robot point p (radius r_p) is hidden by capsule j when the line of sight from the camera
     centre c to p passes within r_j + r_p of the capsule's axis at a point nearer to the camera
@@ -60,17 +63,23 @@ def robot_occlusion_depth(capsule_a, capsule_b, capsule_radius, camera_center, r
 
     Parameters
     ----------
-    capsule_a, capsule_b : array_like (N, 3); capsule_radius : array_like (N,)
+    capsule_a, capsule_b : array_like (N, 3)
         The obstacle's capsules, world frame, metres.
+    capsule_radius : array_like (N,)
+        Their radii, metres.
     camera_center : array_like (3,)
-    robot_points : array_like (M, 3); robot_radius : array_like (M,)
-        Samples of the arm's axes and their radii (:func:`robot_samples`).
+        Camera centre, world frame, metres.
+    robot_points : array_like (M, 3)
+        Samples of the arm's axes (:func:`robot_samples`).
+    robot_radius : array_like (M,)
+        Their radii.
     margin : float
         Extra depth beyond the hidden point, metres.
 
     Returns
     -------
     numpy.ndarray, shape (N,)
+
     """
     a = np.asarray(capsule_a, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(capsule_b, dtype=np.float64).reshape(-1, 3)
@@ -109,7 +118,8 @@ def robot_occlusion_depth(capsule_a, capsule_b, capsule_radius, camera_center, r
 
 def shadow_capsules(capsule_a, capsule_b, capsule_radius, camera_center, depth,
                     max_rungs: int = 4):
-    """The rungs standing for the space each capsule hides from the camera.
+    """
+    Return the rungs standing for the space each capsule hides from the camera.
 
     Parameters
     ----------
@@ -133,6 +143,7 @@ def shadow_capsules(capsule_a, capsule_b, capsule_radius, camera_center, depth,
         Rung radii, metres.
     source : numpy.ndarray of int, shape (M,)
         The capsule each rung belongs to.
+
     """
     a = np.asarray(capsule_a, dtype=np.float64).reshape(-1, 3)
     b = np.asarray(capsule_b, dtype=np.float64).reshape(-1, 3)

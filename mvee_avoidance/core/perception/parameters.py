@@ -1,4 +1,5 @@
-"""The perception parameters: a typed, validated object read from config/perception.yaml.
+"""
+The perception parameters: a typed, validated object read from config/perception.yaml.
 
 config/perception.yaml (its ``perception`` namespace) is the single place where every perception
 threshold has its default, unit, description and validation rules, in the vocabulary of
@@ -50,7 +51,8 @@ def parameter_schema(path=None) -> tuple[ParameterSpec, ...]:
 
 @dataclass(frozen=True)
 class PerceptionParameters:
-    """One validated set of perception parameters; see config/perception.yaml for each meaning.
+    """
+    One validated set of perception parameters; see config/perception.yaml for each meaning.
 
     Build it with :meth:`defaults`, :meth:`from_dict` or :meth:`from_yaml`, never by hand
     (those validate every value and the relations between them).
@@ -95,18 +97,20 @@ class PerceptionParameters:
 
     @classmethod
     def defaults(cls, schema_path=None) -> 'PerceptionParameters':
-        """The defaults of config/perception.yaml (or of the schema at ``schema_path``)."""
+        """Return the defaults of config/perception.yaml (or of the schema at ``schema_path``)."""
         return cls.from_dict({}, schema_path=schema_path)
 
     @classmethod
     def from_dict(cls, values: Mapping, schema_path=None) -> 'PerceptionParameters':
-        """Defaults overridden by ``values`` (name -> value), every value validated.
+        """
+        Defaults overridden by ``values`` (name -> value), every value validated.
 
         Raises
         ------
         ValueError
             Naming the parameter: unknown name, wrong type, out of range, or inconsistent
             with another one (min_depth >= max_depth, workspace_min >= workspace_max).
+
         """
         if not isinstance(values, Mapping):
             raise ValueError('parameters must be a mapping of name -> value, got '
@@ -135,9 +139,13 @@ class PerceptionParameters:
 
     @classmethod
     def from_yaml(cls, path) -> 'PerceptionParameters':
-        """Read a YAML file: a full schema (like config/perception.yaml) whose defaults are used,
-        or plain ``name: value`` overrides of the package defaults, optionally nested as
-        ``<node name>: ros__parameters: {...}`` (a ROS 2 parameter file)."""
+        """
+        Read a YAML file.
+
+        a full schema (like config/perception.yaml) whose defaults are used, or plain ``name:
+        value`` overrides of the package defaults, optionally nested as ``<node name>:
+        ros__parameters: {...}`` (a ROS 2 parameter file).
+        """
         path = str(path)
         document = _read_yaml(path)
         if not _is_schema(document):
@@ -152,12 +160,12 @@ class PerceptionParameters:
         return cls.from_dict({}, schema_path=path)
 
     def replace(self, **changes) -> 'PerceptionParameters':
-        """A copy with some values changed, validated like :meth:`from_dict`."""
+        """Return a copy with some values changed, validated like :meth:`from_dict`."""
         values = dataclasses.asdict(self)
         values.update(changes)
         return type(self).from_dict(values)
 
     def as_dict(self) -> dict:
-        """name -> value (arrays as lists), e.g. to declare them as ROS parameters."""
+        """Name -> value (arrays as lists), e.g. to declare them as ROS parameters."""
         return {key: list(value) if isinstance(value, tuple) else value
                 for key, value in dataclasses.asdict(self).items()}

@@ -1,4 +1,5 @@
-"""The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
+"""
+The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
 
     depth (H, W) metres
       -> segmentation (range, background, depth edges, workspace box, robot self-filter,
@@ -50,7 +51,8 @@ STAGES = ('segmentation', 'thinning', 'graph', 'lift', 'primitives', 'tracking')
 
 @dataclass
 class ObstacleModel:
-    """The 3-D model of one obstacle, in the world frame.
+    """
+    The 3-D model of one obstacle, in the world frame.
 
     Attributes
     ----------
@@ -66,6 +68,7 @@ class ObstacleModel:
         (row, col) image pixel of each.
     box : BoundingBox
         Inflated by the safety inflation.
+
     """
 
     capsule_a: np.ndarray
@@ -79,7 +82,8 @@ class ObstacleModel:
 
 @dataclass
 class PerceptionResult:
-    """Everything perception found in one frame.
+    """
+    Everything perception found in one frame.
 
     Attributes
     ----------
@@ -114,6 +118,7 @@ class PerceptionResult:
         was learned); each is reported once.
     hidden_pixels : int
         Pixels added to obstacles where the robot may hide them (occlusion fill).
+
     """
 
     stamp: float
@@ -148,8 +153,12 @@ class PerceptionResult:
 
     @property
     def capsules(self) -> PrimitiveSet:
-        """The obstacles' own capsules: :attr:`primitives` without the occlusion-shadow rungs and
-        the bounding boxes (what perception sees, not what it assumes hidden)."""
+        """
+        The obstacles' own capsules.
+
+        :attr:`primitives` without the occlusion-shadow rungs and the bounding boxes (what
+        perception sees, not what it assumes hidden).
+        """
         if not self.obstacles:
             return PrimitiveSet.empty()
         return PrimitiveSet(capsule_a=np.concatenate([o.capsule_a for o in self.obstacles]),
@@ -168,7 +177,8 @@ class PerceptionResult:
 
 def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
                    extrinsics: CameraExtrinsics, params: PerceptionParameters, timings=None):
-    """Skeleton, 3-D lift and primitives of one obstacle (METHOD.md sections 3-4).
+    """
+    Skeleton, 3-D lift and primitives of one obstacle (METHOD.md sections 3-4).
 
     Parameters
     ----------
@@ -179,7 +189,9 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
         ``crop.extent`` (**choice**: occluders and the image border must not make the obstacle
         thinner than it is); d_s comes from ``crop.depth``.
     intrinsics, extrinsics : CameraIntrinsics, CameraExtrinsics
+        The camera's intrinsics and pose.
     params : PerceptionParameters
+        The perception parameters.
     timings : dict, optional
         Seconds are added to its 'thinning', 'graph' (distance transform, graph, spurs, branch
         ends), 'lift' and 'primitives' (simplification, capsules, merging, box) entries.
@@ -188,6 +200,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     -------
     ObstacleModel or None
         None when no skeleton pixel has a depth in its window.
+
     """
     mask, depth, origin = crop.mask, crop.depth, crop.origin
     clock = time.perf_counter
@@ -264,7 +277,8 @@ def _add_times(timings, t0, t1, t2, t3, t4):
 
 
 class PerceptionPipeline:
-    """Depth frames of one camera -> obstacle primitives with ids and velocities.
+    """
+    Depth frames of one camera -> obstacle primitives with ids and velocities.
 
     Parameters
     ----------
@@ -287,6 +301,7 @@ class PerceptionPipeline:
     -----
     Re-learn the background with :meth:`relearn_background`; save it with
     ``pipeline.background.save(path)``.
+
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
@@ -333,7 +348,8 @@ class PerceptionPipeline:
         self.tracker.reset()
 
     def process(self, depth_m, stamp: float, robot_segments=None) -> PerceptionResult:
-        """Run the whole pipeline on one frame.
+        """
+        Run the whole pipeline on one frame.
 
         Parameters
         ----------
@@ -349,6 +365,7 @@ class PerceptionPipeline:
         Returns
         -------
         PerceptionResult
+
         """
         clock = time.perf_counter
         t_start = clock()

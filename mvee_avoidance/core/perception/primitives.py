@@ -1,4 +1,5 @@
-"""Bounding primitives of an obstacle from its 3-D skeleton (METHOD.md section 4, second half).
+"""
+Bounding primitives of an obstacle from its 3-D skeleton (METHOD.md section 4, second half).
 
 * Capsules: one per polyline segment [A, B] of a skeleton branch, radius the largest r_s of the
   skeleton pixels between A and B (plus a safety inflation): one concave obstacle becomes
@@ -55,7 +56,8 @@ __all__ = ['BoundingBox', 'MERGE_EXCESS_RATIO', 'MERGE_MAX_EXCESS', 'MERGE_SUMMA
 
 
 def chain_capsules(points, radii, offsets, vertices, fit_axis: bool = False):
-    """Capsules along simplified skeleton chains: one per polyline segment.
+    """
+    Capsules along simplified skeleton chains: one per polyline segment.
 
     Parameters
     ----------
@@ -81,6 +83,7 @@ def chain_capsules(points, radii, offsets, vertices, fit_axis: bool = False):
         max over the span's points j (both vertices included) of dist(s_j, [a, b]) + r_j:
         max r_s when the points lie on the axis, and in any case every sphere (s_j, r_j) of
         the span lies inside the capsule, whatever the simplification tolerance was.
+
     """
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
@@ -97,7 +100,8 @@ def chain_capsules(points, radii, offsets, vertices, fit_axis: bool = False):
 
 def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float = 0.0,
                           min_span: int = 1) -> np.ndarray:
-    """Add vertices so that the radii within every span between vertices spread little.
+    """
+    Add vertices so that the radii within every span between vertices spread little.
 
     A span [lo, hi] of a chain whose radii spread (max - min) by more than
     max(``spread``, ``ratio`` x min) is split at the index that makes the larger of the two
@@ -123,6 +127,7 @@ def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float 
     -------
     numpy.ndarray, shape (M',), int
         Increasing indices of the vertices, a superset of ``vertices``.
+
     """
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64).reshape(-1)
@@ -145,7 +150,8 @@ def split_spans_by_radius(radii, offsets, vertices, spread: float, ratio: float 
 
 
 def capsule_spans(offsets, vertices) -> np.ndarray:
-    """The span of skeleton points behind each capsule of :func:`chain_capsules`.
+    """
+    Return the span of skeleton points behind each capsule of :func:`chain_capsules`.
 
     Parameters
     ----------
@@ -159,6 +165,7 @@ def capsule_spans(offsets, vertices) -> np.ndarray:
     numpy.ndarray, shape (C, 2), int
         (first, last) point index of every capsule, in :func:`chain_capsules`'s order:
         consecutive vertices of a chain, (v, v) for a chain with one vertex.
+
     """
     offsets = np.asarray(offsets, dtype=np.int64).reshape(-1)
     total = int(offsets[-1])
@@ -181,7 +188,8 @@ def capsule_spans(offsets, vertices) -> np.ndarray:
 
 
 def capsule_links(spans, offsets, branch_nodes=None) -> np.ndarray:
-    """Pairs of capsules that are neighbours along the skeleton.
+    """
+    Pairs of capsules that are neighbours along the skeleton.
 
     Parameters
     ----------
@@ -200,6 +208,7 @@ def capsule_links(spans, offsets, branch_nodes=None) -> np.ndarray:
     numpy.ndarray of int, shape (L, 2)
         (i, j), i < j, possibly repeated: consecutive capsules of a chain, the two end
         capsules of a ring, and every two capsules ending at the same node.
+
     """
     nodes = (np.zeros((0, 2), dtype=np.int64) if branch_nodes is None
              else np.ascontiguousarray(branch_nodes, dtype=np.int64).reshape(-1, 2))
@@ -291,7 +300,8 @@ def _containers(a, b, radius, tolerance):
 
 
 def drop_contained_capsules(a, b, radius, tolerance: float = 1e-9):
-    """Indices of the capsules to keep: every capsule inside another one is dropped.
+    """
+    Return indices of the capsules to keep: every capsule inside another one is dropped.
 
     A capsule is the convex hull of its two end spheres, so it lies inside a (convex) capsule
     exactly when both end spheres do: dist(end, other axis) + r <= R. Capsules are visited
@@ -312,6 +322,7 @@ def drop_contained_capsules(a, b, radius, tolerance: float = 1e-9):
     numpy.ndarray, shape (M,), int
         Increasing indices of the kept capsules; the union of the kept capsules is the union
         of all of them.
+
     """
     a, b, radius = _capsule_arrays(a, b, radius)
     return np.flatnonzero(_containers(a, b, radius, tolerance) < 0)
@@ -324,7 +335,8 @@ MERGE_MAX_EXCESS = 0.02
 
 
 def sphere_summary(points, radii, spans, tolerance: float):
-    """Replace each span's spheres by a few whose convex hull holds them all.
+    """
+    Replace each span's spheres by a few whose convex hull holds them all.
 
     Sphere j between two kept spheres p and q is dropped when it sticks out of their sweep
     (the ball moving linearly from (s_p, r_p) to (s_q, r_q), which lies in their convex hull)
@@ -336,7 +348,9 @@ def sphere_summary(points, radii, spans, tolerance: float):
     Parameters
     ----------
     points : numpy.ndarray, shape (P, 3)
+        Sphere centres, metres.
     radii : numpy.ndarray, shape (P,)
+        Sphere radii, metres.
     spans : numpy.ndarray of int, shape (N, 2)
         (first, last) sphere index of each span, first <= last.
     tolerance : float
@@ -348,6 +362,7 @@ def sphere_summary(points, radii, spans, tolerance: float):
         The kept spheres (grown), spans in turn.
     spans : numpy.ndarray of int, shape (N, 2)
         (first, last) index of each span's kept spheres.
+
     """
     return _sphere_summary_kernel(np.ascontiguousarray(points, dtype=np.float64),
                                   np.ascontiguousarray(radii, dtype=np.float64),
@@ -399,7 +414,8 @@ MERGE_SUMMARY_TOLERANCE = 0.002
 def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE_MAX_EXCESS,
                    excess_ratio: float = MERGE_EXCESS_RATIO, step=None, links=None,
                    tolerance: float = 1e-9, summary_tolerance: float = MERGE_SUMMARY_TOLERANCE):
-    """Merge the capsules of one obstacle into fewer, keeping every skeleton sphere covered.
+    """
+    Merge the capsules of one obstacle into fewer, keeping every skeleton sphere covered.
 
     Capsule i stands for the skeleton spheres (s_j, r_j), j in ``spans[i]``, and contains them.
     First every capsule lying inside another is absorbed by it (as in
@@ -459,6 +475,7 @@ def merge_capsules(points, radii, spans, a, b, radius, max_excess: float = MERGE
         The merged capsules, ordered by their lowest input capsule.
     group : numpy.ndarray of int, shape (N,)
         The merged capsule that covers input capsule i's spheres.
+
     """
     points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked = _merge_arrays(
         points, radii, spans, a, b, radius, max_excess, excess_ratio, step, links)
@@ -474,7 +491,8 @@ def skeleton_capsules(points, radii, offsets, branch_nodes, vertices, spread: fl
                       min_span: int, fit_axis: bool, max_excess: float = MERGE_MAX_EXCESS,
                       excess_ratio: float = MERGE_EXCESS_RATIO, step=None,
                       summary_tolerance: float = MERGE_SUMMARY_TOLERANCE, tolerance: float = 1e-9):
-    """The capsules of one obstacle's lifted skeleton, in one kernel call.
+    """
+    Return the capsules of one obstacle's lifted skeleton, in one kernel call.
 
     The same as :func:`split_spans_by_radius`, :func:`chain_capsules`, :func:`capsule_spans`,
     :func:`capsule_links` and :func:`merge_capsules` in turn (see those).
@@ -503,6 +521,7 @@ def skeleton_capsules(points, radii, offsets, branch_nodes, vertices, spread: fl
     a, b : numpy.ndarray, shape (M, 3)
     radius : numpy.ndarray, shape (M,)
         metres.
+
     """
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
@@ -558,8 +577,11 @@ def _sphere_summary_reference(points, radii, spans, tolerance):
 def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MERGE_MAX_EXCESS,
                               excess_ratio=MERGE_EXCESS_RATIO, step=None, links=None,
                               tolerance=1e-9, summary_tolerance=MERGE_SUMMARY_TOLERANCE):
-    """Plain-numpy reference of :func:`merge_capsules` (same rule, same order of merges): every
-    pair re-evaluated at every step, the cheapest merged."""
+    """
+    Plain-numpy reference of :func:`merge_capsules` (same rule, same order of merges).
+
+    every pair re-evaluated at every step, the cheapest merged.
+    """
     points, radii, spans, a, b, radius, max_excess, excess_ratio, step, linked = _merge_arrays(
         points, radii, spans, a, b, radius, max_excess, excess_ratio, step, links)
     n = radius.size
@@ -666,7 +688,8 @@ def _merge_capsules_reference(points, radii, spans, a, b, radius, max_excess=MER
 
 @dataclass(frozen=True)
 class BoundingBox:
-    """An oriented box (the cuboid superquadric) bounding one obstacle.
+    """
+    An oriented box (the cuboid superquadric) bounding one obstacle.
 
     Attributes
     ----------
@@ -676,6 +699,7 @@ class BoundingBox:
         Columns are the box axes (a proper rotation).
     half_extents : numpy.ndarray, shape (3,)
         (a, b, c), metres.
+
     """
 
     center: np.ndarray
@@ -689,15 +713,19 @@ class BoundingBox:
 
     @property
     def vertices(self) -> np.ndarray:
-        """The eight corners c + R (+/-a, +/-b, +/-c), shape (8, 3); bit k of the row index
-        set means the minus sign on axis k."""
+        """
+        The eight corners c + R (+/-a, +/-b, +/-c), shape (8, 3).
+
+        bit k of the row index set means the minus sign on axis k.
+        """
         signs = np.array([[1 - 2 * ((i >> k) & 1) for k in range(3)] for i in range(8)],
                          dtype=np.float64)
         return self.center + (signs * self.half_extents) @ self.rotation.T
 
 
 def _principal_frame(points) -> np.ndarray:
-    """Plain-numpy reference of :func:`_principal_frame_kernel`.
+    """
+    Plain-numpy reference of :func:`_principal_frame_kernel`.
 
     Right-handed frame (columns) of the principal axes of ``points`` (N, 3), major first.
     Signs are fixed (each axis's largest world component is positive, the third axis then
@@ -743,7 +771,8 @@ def _box_arrays(points, radii, frame):
 
 
 def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal') -> BoundingBox:
-    """Oriented bounding box of spheres (s_j, r_j) (METHOD.md section 4).
+    """
+    Oriented bounding box of spheres (s_j, r_j) (METHOD.md section 4).
 
     Parameters
     ----------
@@ -760,6 +789,7 @@ def bounding_box(points, radii, inflation: float = 0.0, frame: str = 'principal'
     -------
     BoundingBox
         The smallest box with those axes containing every sphere, grown by ``inflation``.
+
     """
     points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     radii = np.ascontiguousarray(radii, dtype=np.float64).reshape(-1)
@@ -786,17 +816,21 @@ def _bounding_box_reference(points, radii, inflation=0.0, frame='principal') -> 
 
 
 def assemble_primitives(capsules, boxes) -> PrimitiveSet:
-    """One PrimitiveSet for all obstacles: every capsule first, then every box.
+    """
+    One PrimitiveSet for all obstacles: every capsule first, then every box.
 
     Parameters
     ----------
     capsules : list of (obstacle_id, a (n, 3), b (n, 3), radius (n,))
+        Each obstacle's capsules.
     boxes : list of (obstacle_id, BoundingBox)
+        Each obstacle's bounding boxes.
 
     Returns
     -------
     PrimitiveSet
         ``obstacle_id`` tells which obstacle every primitive belongs to.
+
     """
     if capsules:
         a = np.concatenate([c[1] for c in capsules])

@@ -1,4 +1,5 @@
-"""Obstacle segmentation of a depth image (METHOD.md section 2).
+"""
+Obstacle segmentation of a depth image (METHOD.md section 2).
 
 Per pixel, cheapest test first, one fused pass (numba) that back-projects only the pixels that
 survive the tests before it:
@@ -86,7 +87,8 @@ PIXEL_OBSTACLE = 5            # foreground obstacle pixel (before opening / area
 
 
 def as_robot_segments(robot_segments):
-    """Normalise the robot's capsules to arrays.
+    """
+    Normalise the robot's capsules to arrays.
 
     Parameters
     ----------
@@ -97,6 +99,7 @@ def as_robot_segments(robot_segments):
     Returns
     -------
     (start, end, radius) : float64 arrays of shapes (S, 3), (S, 3), (S,); S = 0 for None.
+
     """
     if robot_segments is None:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
@@ -125,7 +128,8 @@ def as_robot_segments(robot_segments):
 
 @dataclass(frozen=True)
 class KeepOutZone:
-    """Where no reading is background: a sphere above a plane, world frame.
+    """
+    Where no reading is background: a sphere above a plane, world frame.
 
     Attributes
     ----------
@@ -136,6 +140,7 @@ class KeepOutZone:
     min_z : float
         Points below this height (the arm's mounting plane: pedestal, table top, floor) are
         outside the zone, metres.
+
     """
 
     center: tuple
@@ -154,8 +159,11 @@ class KeepOutZone:
 
     @classmethod
     def around_arm(cls, model, margin: float, min_z: float) -> 'KeepOutZone':
-        """The zone of an ArmModel: its reach sphere grown by its thickest link and ``margin``
-        (m)."""
+        """
+        Return the zone of an ArmModel.
+
+        its reach sphere grown by its thickest link and ``margin`` (m).
+        """
         center, reach = model.reach_sphere()
         return cls(tuple(center), reach + float(np.max(model.segment_radii)) + float(margin),
                    float(min_z))
@@ -167,7 +175,8 @@ class KeepOutZone:
         return inside & (p[:, 2] >= self.min_z)
 
     def depth_intervals(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics):
-        """Per pixel, the depths whose back-projection lies in the zone: (lo, hi), (H, W) float32.
+        """
+        Per pixel, the depths whose back-projection lies in the zone: (lo, hi), (H, W) float32.
 
         Along pixel (u, v)'s ray P(d) = t + d R (x, y, 1) the zone is one interval of d (a
         sphere and a half-space are convex); lo > hi where the ray misses it.
@@ -202,7 +211,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
                     background=None, background_margin: float = 0.05, robot_segments=None,
                     self_filter_margin: float = 0.05, depth_edge_threshold: float = 0.0,
                     self_filter_depth_tolerance: float = 0.0, keep_out=None):
-    """Classify every pixel of a depth image (the per-pixel tests of METHOD.md section 2).
+    """
+    Classify every pixel of a depth image (the per-pixel tests of METHOD.md section 2).
 
     Parameters
     ----------
@@ -238,6 +248,7 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
         PIXEL_* class of every pixel.
     mask : numpy.ndarray, shape (H, W), uint8
         255 where codes == PIXEL_OBSTACLE, else 0.
+
     """
     depth = np.ascontiguousarray(depth_m, dtype=np.float32)
     shape = (intrinsics.height, intrinsics.width)
@@ -296,7 +307,8 @@ _NEAR_ARM = np.ones((7, 7), dtype=np.uint8)
 
 
 def label_components(mask, opening_kernel: int, min_area: int, max_components: int, arm=None):
-    """Opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
+    """
+    Return opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
 
     **choice**: a component that touches the arm's silhouette (``arm``, within 3 pixels) is
     kept whatever its area. The area filter is for speckle; next to the arm a small component is
@@ -331,6 +343,7 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
         Bounding box (x, y, width, height) of each obstacle, pixels (x = column).
     areas : numpy.ndarray, shape (K,), int
         Pixel count of each obstacle.
+
     """
     mask = np.ascontiguousarray(mask, dtype=np.uint8)
     if opening_kernel > 1:
@@ -393,7 +406,7 @@ class ComponentCrop:
     hidden: np.ndarray | None = None
 
     def visible(self) -> 'ComponentCrop':
-        """The crop of what is seen: depth on M_k only, no hidden part."""
+        """Return the crop of what is seen: depth on M_k only, no hidden part."""
         if self.hidden is None:
             return self
         depth = np.where(self.hidden > 0, np.float32(np.nan), self.depth)
@@ -415,11 +428,13 @@ _NO_CODES = {}
 def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrinsics,
                       codes=None, margin: int = 24, occlusion_fill: float = 0.0,
                       robot_thickness: float = 0.14) -> ComponentCrop:
-    """One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
+    """
+    One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
 
     Parameters
     ----------
     labels : numpy.ndarray, shape (H, W), int32
+        Connected-component labels of the image.
     label : int
         The obstacle's label value.
     box : array_like, (x, y, width, height)
@@ -427,6 +442,7 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     depth_m : numpy.ndarray, shape (H, W), float32
         Depth, metres, NaN = no reading.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     codes : numpy.ndarray, shape (H, W), uint8, optional
         The PIXEL_* classes; without them ``extent`` is ``mask`` and nothing is filled.
     margin : int
@@ -446,6 +462,7 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     Returns
     -------
     ComponentCrop
+
     """
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
@@ -487,7 +504,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
 
 
 class BackgroundModel:
-    """Per-pixel background depth B: the median of the first ``n_frames`` frames, or loaded.
+    """
+    Per-pixel background depth B: the median of the first ``n_frames`` frames, or loaded.
 
     Readings the caller marks as the robot (``exclude``) are left out of the median; a pixel
     whose every reading was the robot (what the arm hides where it stands while the model
@@ -500,6 +518,7 @@ class BackgroundModel:
     ----------
     n_frames : int
         Frames to learn from (>= 1).
+
     """
 
     def __init__(self, n_frames: int):
@@ -527,7 +546,8 @@ class BackgroundModel:
         return self.n_frames if self.ready and not self._frames else len(self._frames)
 
     def add(self, depth_m, exclude=None) -> bool:
-        """Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready.
+        """
+        Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready.
 
         ``exclude``: (H, W) bool, readings that are not scene (the robot) and must not be learned.
         """
@@ -605,7 +625,8 @@ class BackgroundModel:
 
 @dataclass
 class SegmentationResult:
-    """Obstacle masks of one frame.
+    """
+    Obstacle masks of one frame.
 
     Attributes
     ----------
@@ -621,6 +642,7 @@ class SegmentationResult:
         Pixels of each obstacle mask.
     background_ready : bool
         False while the background model is still learning (then K = 0).
+
     """
 
     codes: np.ndarray
@@ -658,7 +680,8 @@ class SegmentationResult:
 
 
 class ObstacleSegmenter:
-    """Segmentation of successive depth frames of one camera, with its background model.
+    """
+    Segmentation of successive depth frames of one camera, with its background model.
 
     Parameters
     ----------
@@ -680,6 +703,7 @@ class ObstacleSegmenter:
     ----------
     notes : list of str
         Things worth a warning found while learning the background (taken by the caller).
+
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics, params,
@@ -709,7 +733,8 @@ class ObstacleSegmenter:
                 np.concatenate([radius, self._fixed[2]]))
 
     def segment(self, depth_m, robot_segments=None) -> SegmentationResult:
-        """Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`.
+        """
+        Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`.
 
         ``robot_segments``: the arm's capsules at the image time (None: no self-filter of the
         moving arm; its fixed parts are still removed).

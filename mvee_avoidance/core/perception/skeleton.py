@@ -1,4 +1,5 @@
-"""From a thinned mask to a 3-D skeleton with radii (METHOD.md section 4, first half).
+"""
+From a thinned mask to a 3-D skeleton with radii (METHOD.md section 4, first half).
 
 * :func:`skeleton_graph`: skeleton pixels, 8-connected; endpoints have one neighbour, junctions
   three or more (adjacent junction pixels form one junction); branches are the pixel chains
@@ -48,7 +49,8 @@ NODE_ENDPOINT = 1
 
 @dataclass
 class SkeletonGraph:
-    """Graph of a skeleton image.
+    """
+    Graph of a skeleton image.
 
     Attributes
     ----------
@@ -64,6 +66,7 @@ class SkeletonGraph:
         may put a pixel next to the cluster into the chain).
     branch_nodes : numpy.ndarray, shape (B, 2), int
         Node id at the start and end of each branch, -1 for a ring.
+
     """
 
     node_kind: np.ndarray
@@ -111,7 +114,8 @@ class SkeletonGraph:
 
 
 def skeleton_graph(skeleton) -> SkeletonGraph:
-    """Build the graph of a skeleton (METHOD.md section 4).
+    """
+    Build the graph of a skeleton (METHOD.md section 4).
 
     Tiny loops at a junction (thinning artefacts, see ``_MIN_LOOP_INTERIOR``) are dropped, and
     a junction with two branch ends (staircase corners of thinned curves produce such pixel
@@ -127,6 +131,7 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     -------
     SkeletonGraph
         Pixel coordinates are (row, col) in ``skeleton``.
+
     """
     image = np.asarray(skeleton)
     if image.ndim != 2:
@@ -149,7 +154,8 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
 
 
 def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph:
-    """Drop spurs: junction-to-endpoint branches shorter than ``ratio`` x the half-width there.
+    """
+    Drop spurs: junction-to-endpoint branches shorter than ``ratio`` x the half-width there.
 
     One pass (so real limbs are never eaten away step by step). A junction always keeps at
     least two branches (its longest spurs if need be), so no component loses its skeleton;
@@ -158,6 +164,7 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
     Parameters
     ----------
     graph : SkeletonGraph
+        The skeleton graph.
     half_width : numpy.ndarray, shape (H, W)
         Distance transform of the mask the skeleton came from, pixels.
     ratio : float
@@ -167,6 +174,7 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
     -------
     SkeletonGraph
         Same nodes (pruned endpoints keep their id but touch no branch).
+
     """
     if ratio <= 0 or graph.branch_nodes.shape[0] == 0:
         return graph
@@ -222,7 +230,8 @@ def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
 
 
 def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
-    """Plain-Python reference of :func:`_rebuild_kernel`.
+    """
+    Plain-Python reference of :func:`_rebuild_kernel`.
 
     Joins are planned on the small branch list (paths of (branch, reversed) steps) and the
     pixel chains assembled once at the end.
@@ -324,7 +333,8 @@ def _bridge_reference(last, head, part):
 
 
 def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
-    """Continue every branch beyond its free endpoints to where the limb's end sphere belongs.
+    """
+    Continue every branch beyond its free endpoints to where the limb's end sphere belongs.
 
     Thinning stops a branch well short of the tip of the shape (by up to the half-width), so
     capsules built on it would leave the tips of limbs (hands, feet, head) uncovered. At a free
@@ -338,6 +348,7 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
     Parameters
     ----------
     graph : SkeletonGraph
+        The skeleton graph.
     mask : numpy.ndarray, shape (H, W)
         The mask the skeleton came from (non-zero inside).
     half_width : numpy.ndarray, shape (H, W)
@@ -347,6 +358,7 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
     -------
     SkeletonGraph
         Same nodes and branches; chains ending at an endpoint node are longer.
+
     """
     if graph.branch_nodes.shape[0] == 0:
         return graph
@@ -396,7 +408,8 @@ def _extend_branch_ends_reference(graph: SkeletonGraph, mask, half_width) -> Ske
 
 def skeleton_chains(skeleton, mask, half_width, spur_ratio: float,
                     extend: bool = True) -> SkeletonGraph:
-    """The skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
+    """
+    Return the skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
 
     The same graph as ``extend_branch_ends(prune_spurs(skeleton_graph(skeleton), half_width,
     spur_ratio), mask, half_width)`` (without the last step when ``extend`` is False).
@@ -417,6 +430,7 @@ def skeleton_chains(skeleton, mask, half_width, spur_ratio: float,
     Returns
     -------
     SkeletonGraph
+
     """
     image = np.asarray(skeleton)
     if image.ndim != 2 or np.shape(mask) != image.shape or np.shape(half_width) != image.shape:
@@ -432,7 +446,8 @@ def skeleton_chains(skeleton, mask, half_width, spur_ratio: float,
 
 
 def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
-    """Douglas-Peucker simplification of a polyline (or of several chained ones), any dimension.
+    """
+    Douglas-Peucker simplification of a polyline (or of several chained ones), any dimension.
 
     The span [first, last] keeps the point farthest from the segment between them (distance to
     the segment, not the line; the first such point on ties) when that distance exceeds
@@ -452,6 +467,7 @@ def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
     -------
     numpy.ndarray, shape (M,), int
         Increasing indices of the kept points; always includes every chain's first and last.
+
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 1 or points.shape[0] < 1:
@@ -469,13 +485,15 @@ def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
 
 
 def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
-    """d_s: median of the finite depths in the (2 window + 1)^2 window around each pixel.
+    """
+    d_s: median of the finite depths in the (2 window + 1)^2 window around each pixel.
 
     Parameters
     ----------
     depth : numpy.ndarray, shape (h, w)
         Depth on M_k, NaN elsewhere, metres.
     rows, cols : array_like, shape (N,), int
+        Pixel coordinates of the window centres.
     window : int
         Half-size of the window, pixels.
 
@@ -483,6 +501,7 @@ def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
     -------
     numpy.ndarray, shape (N,)
         metres; NaN where the window holds no depth.
+
     """
     return _window_median_kernel(np.ascontiguousarray(depth, dtype=np.float32),
                                  np.asarray(rows, dtype=np.int64),
@@ -491,7 +510,8 @@ def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
 
 def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
                 radius_model: str = 'silhouette', extrinsics=None):
-    """d_s, w_s, r_s and the 3-D axis point of every skeleton pixel, in one kernel call.
+    """
+    d_s, w_s, r_s and the 3-D axis point of every skeleton pixel, in one kernel call.
 
     The same numbers as :func:`window_median_depth`, the half-width lookup and
     :func:`lift_skeleton` with ``axis_model='depth'`` (then ``extrinsics.to_world``), up to
@@ -506,11 +526,13 @@ def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
     half_width : numpy.ndarray, shape (h, w)
         w_s at every crop pixel, pixels.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     origin : (int, int)
         Image (row, col) of crop pixel (0, 0).
     window : int
         Half-size of the median window, pixels.
     radius_model : {'silhouette', 'paper'}
+        How the radius is measured (PerceptionParameters.radius_model).
     extrinsics : CameraExtrinsics, optional
         The points are returned in its world frame (default: the camera frame).
 
@@ -524,6 +546,7 @@ def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
         Axis points, metres.
     radii : numpy.ndarray, shape (N,)
         r_s, metres.
+
     """
     if radius_model not in ('silhouette', 'paper'):
         raise ValueError(f"radius_model must be 'silhouette' or 'paper', got {radius_model!r}")
@@ -550,7 +573,8 @@ _MIN_SIN_OBLIQUE = 0.7
 
 def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0, 0),
                   radius_model: str = 'silhouette', offsets=None, axis_model: str = 'depth'):
-    """Lift skeleton pixels to 3-D camera-frame axis points with radii.
+    """
+    Lift skeleton pixels to 3-D camera-frame axis points with radii.
 
     Radius. With tau = w_s / f, the paper's radius is r_s = tau d_s (METHOD.md section 4). It
     takes the half-width seen at the surface's depth for the radius, but a round limb's
@@ -583,12 +607,15 @@ def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0,
     half_widths : array_like, shape (N,)
         w_s, pixels.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     origin : (int, int)
         Image (row, col) of crop pixel (0, 0).
     radius_model : {'silhouette', 'paper'}
+        How the radius is measured (PerceptionParameters.radius_model).
     offsets : array_like of int, shape (B + 1,), optional
         Chain b is ``[offsets[b], offsets[b + 1])``; without it, 'oblique' falls back on 'depth'.
     axis_model : {'oblique', 'depth'}
+        How the axis is lifted (PerceptionParameters.axis_model).
 
     Returns
     -------
@@ -596,6 +623,7 @@ def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0,
         Axis points in the camera frame, metres.
     radii : numpy.ndarray, shape (N,)
         r_s, metres.
+
     """
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)

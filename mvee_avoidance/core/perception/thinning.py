@@ -1,4 +1,5 @@
-"""Zhang-Suen thinning (METHOD.md section 3): bit-identical to the definition, and fast.
+"""
+Zhang-Suen thinning (METHOD.md section 3): bit-identical to the definition, and fast.
 
 The definition is a sequence of parallel sub-iterations over the whole image. This module
 computes exactly the same sequence, but does far less work per sub-iteration:
@@ -33,13 +34,15 @@ __all__ = ['zhang_suen']
 
 
 def _deletion_tables():
-    """Tabulate the deletion rule of both sub-iterations for every neighbourhood.
+    """
+    Tabulate the deletion rule of both sub-iterations for every neighbourhood.
 
     Returns
     -------
     tables : (2, 256) uint8 array
         ``tables[t, code]`` is 1 when a foreground pixel whose neighbours p2..p9 are the bits
         0..7 of ``code`` is deleted by sub-iteration ``t + 1``, else 0.
+
     """
     tables = np.zeros((2, 256), dtype=np.uint8)
     for code in range(256):
@@ -62,7 +65,8 @@ _DELETION_TABLES = _deletion_tables()
 
 
 def zhang_suen(mask):
-    """Thin a binary mask to its Zhang-Suen skeleton (METHOD.md section 3).
+    """
+    Thin a binary mask to its Zhang-Suen skeleton (METHOD.md section 3).
 
     Bit-identical to the definition: two parallel sub-iterations per iteration, deletion by
     conditions (a)-(d) resp. (a), (b), (c'), (d'), repeated until an iteration deletes
@@ -87,6 +91,7 @@ def zhang_suen(mask):
     -----
     The first call in a fresh environment compiles the kernel with numba (a few seconds);
     the result is cached on disk (``cache=True``), so later processes only load it.
+
     """
     mask = np.asarray(mask)
     if mask.ndim != 2:

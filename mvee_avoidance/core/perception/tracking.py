@@ -1,4 +1,5 @@
-"""Obstacle identities and velocities across frames (for the controller's prediction).
+"""
+Obstacle identities and velocities across frames (for the controller's prediction).
 
 Each obstacle is represented by its 3-D centroid. A frame's centroids are matched to the
 existing tracks greedily by increasing distance to each track's predicted position
@@ -24,7 +25,8 @@ __all__ = ['ObstacleTracker', 'TrackUpdate']
 
 @dataclass(frozen=True)
 class TrackUpdate:
-    """Result of :meth:`ObstacleTracker.update`.
+    """
+    Result of :meth:`ObstacleTracker.update`.
 
     Attributes
     ----------
@@ -34,6 +36,7 @@ class TrackUpdate:
         Filtered velocity of each obstacle, m/s (zero for a new track).
     updated : bool
         False when the frame was out of order and the tracks were left untouched.
+
     """
 
     ids: np.ndarray
@@ -50,7 +53,8 @@ class _Track:
 
 
 class ObstacleTracker:
-    """Nearest-centroid association and filtered finite-difference velocities.
+    """
+    Nearest-centroid association and filtered finite-difference velocities.
 
     Parameters
     ----------
@@ -61,6 +65,7 @@ class ObstacleTracker:
         alpha in [0, 1]: weight of the newest finite difference (1 = raw).
     max_gap : float
         Tracks unseen for longer than this are dropped, seconds (>= 0).
+
     """
 
     def __init__(self, gate: float = 0.5, smoothing: float = 0.5, max_gap: float = 0.5):
@@ -114,7 +119,8 @@ class ObstacleTracker:
         return matches
 
     def update(self, stamp: float, centroids) -> TrackUpdate:
-        """Feed one frame's obstacle centroids.
+        """
+        Feed one frame's obstacle centroids.
 
         Parameters
         ----------
@@ -126,6 +132,7 @@ class ObstacleTracker:
         Returns
         -------
         TrackUpdate
+
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):

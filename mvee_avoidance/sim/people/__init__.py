@@ -1,7 +1,11 @@
-"""The simulated people: ``body`` (dimensions, capsules, speed limits, minimum jerk),
-``script`` (motion timelines and their builder), ``person`` (a body following a script, posed
-as a pure function of time) and ``scenarios`` (the sim config's paper, reach, walk and random
-people). Every public name of these modules is importable from here."""
+"""
+The simulated people.
+
+``body`` (dimensions, capsules, speed limits, minimum jerk), ``script`` (motion timelines and their
+builder), ``person`` (a body following a script, posed as a pure function of time) and
+``scenarios`` (the sim config's paper, reach, walk and random people). Every public name of these
+modules is importable from here.
+"""
 
 from mvee_avoidance.sim.people.body import (PART_NAMES, ARMS, MAX_WALK_SPEED, MAX_POINT_SPEED,
                                             PERSON_COLORS, BodyDimensions, vector_norm, Capsules,

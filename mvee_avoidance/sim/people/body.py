@@ -1,5 +1,8 @@
-"""A person's body: dimensions, the ten capsules, the speed limits people keep near robots,
-and the minimum-jerk profile every motion follows.
+"""
+A person's body.
+
+dimensions, the ten capsules, the speed limits people keep near robots, and the minimum-jerk
+profile every motion follows.
 
 Body frame: x forward, y left, z up, origin on the floor under the pelvis. Speeds stay within what
 people do near robots (the figures ISO/TS 15066 and ISO 13855 work with): the body walks at no
@@ -31,7 +34,8 @@ PERSON_COLORS = ((0.25, 0.45, 0.85, 1.0), (0.2, 0.7, 0.35, 1.0), (0.75, 0.3, 0.7
 
 @dataclass(frozen=True)
 class BodyDimensions:
-    """Segment lengths and capsule radii of an adult, metres (default: 1.75 m stature).
+    """
+    Segment lengths and capsule radii of an adult, metres (default: 1.75 m stature).
 
     Proportions follow common anthropometric tables (hip height ~0.53, shoulder height ~0.82,
     upper arm ~0.17, forearm + hand to the palm ~0.19 of stature); radii are those of capsules
@@ -110,15 +114,18 @@ class Capsules(NamedTuple):
 
 
 def min_jerk(tau: float) -> tuple[float, float]:
-    """Minimum-jerk progress s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 and ds/dtau, tau clipped to [0,
-    1]."""
+    """
+    Minimum-jerk progress s(tau) = 10 tau^3.
+
+    15 tau^4 + 6 tau^5 and ds/dtau, tau clipped to [0, 1].
+    """
     tau = min(max(tau, 0.0), 1.0)
     tau2 = tau * tau
     return tau2 * tau * (10.0 - 15.0 * tau + 6.0 * tau2), 30.0 * tau2 * (1.0 - tau) ** 2
 
 
 def inverse_min_jerk(s: float) -> float:
-    """tau in [0, 1] with min_jerk(tau) = s (bisection; s is monotone in tau)."""
+    """Tau in [0, 1] with min_jerk(tau) = s (bisection; s is monotone in tau)."""
     low, high = 0.0, 1.0
     for _ in range(60):
         mid = 0.5 * (low + high)

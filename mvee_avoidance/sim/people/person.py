@@ -1,6 +1,9 @@
-"""A kinematic person: body dimensions and a motion script, posed as a pure function of time
-(`Person.capsules_at(t)` -> world segments (a, b) and radii). World frame: the arm's base frame
-(z up); the person stands on the floor at z = floor_z.
+"""
+A kinematic person.
+
+body dimensions and a motion script, posed as a pure function of time (`Person.capsules_at(t)` ->
+world segments (a, b) and radii). World frame: the arm's base frame (z up); the person stands on
+the floor at z = floor_z.
 """
 from __future__ import annotations
 
@@ -16,7 +19,8 @@ __all__ = ['Person']
 
 
 class Person:
-    """A kinematic person: body dimensions + motion script, posed as a pure function of time.
+    """
+    A kinematic person: body dimensions + motion script, posed as a pure function of time.
 
     Parameters
     ----------
@@ -27,6 +31,7 @@ class Person:
     name : str
     color : tuple of 4 floats
         RGBA used when the person is drawn.
+
     """
 
     def __init__(self, script: MotionScript, body: BodyDimensions | None = None,
@@ -49,7 +54,8 @@ class Person:
 
     # -- gait -------------------------------------------------------------------------------
     def _gait_excursion(self, along: float, length: float, peak_speed: float) -> float:
-        """Foot excursion amplitude (m) at distance `along` into a walk of `length` metres.
+        """
+        Foot excursion amplitude (m) at distance `along` into a walk of `length` metres.
 
         The feet swing sinusoidally about the hips as a function of the distance walked,
         x_foot = e(s) sin(2 pi s / stride), so a foot moves at v (1 + dx_foot/ds) and its speed
@@ -125,7 +131,8 @@ class Person:
         return elbow, hand
 
     def capsules_at(self, t: float) -> Capsules:
-        """The ten capsules at time t (s): world endpoints a, b (10, 3) and radii (10,).
+        """
+        Return the ten capsules at time t (s): world endpoints a, b (10, 3) and radii (10,).
 
         A pure function of t: the same t always gives the same capsules.
         """
@@ -168,8 +175,7 @@ class Person:
                         self._radii.copy())
 
     def capsule_velocities_at(self, t: float, h: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
-        """Velocities of the capsule endpoints (10, 3) each, m/s, by central differences (step
-        h)."""
+        """Velocities of the capsule endpoints (10, 3) each, m/s, central differences (step h)."""
         after = self.capsules_at(t + h)
         before = self.capsules_at(t - h)
         return (after.a - before.a) / (2.0 * h), (after.b - before.b) / (2.0 * h)

@@ -1,8 +1,10 @@
-"""Scenarios, from the ``scenario`` section of the sim config (:func:`people_from_config`):
-``paper`` (METHOD.md section 8: enters the shared space at about 10 s, reaches toward the
-arm's elbow, hand closest at about 28 s, gone by 30 s),
-``reach`` (repeated reaches into the workspace), ``walk`` (a walk across it) and ``random``
-(seeded random walks and reaches for benchmark campaigns).
+"""
+Scenarios, from the ``scenario`` section of the sim config (:func:`people_from_config`).
+
+``paper`` (METHOD.md section 8: enters the shared space at about 10 s, reaches toward the arm's
+elbow, hand closest at about 28 s, gone by 30 s), ``reach`` (repeated reaches into the workspace),
+``walk`` (a walk across it) and ``random`` (seeded random walks and reaches for benchmark
+campaigns).
 """
 from __future__ import annotations
 
@@ -33,7 +35,8 @@ def _unit2(value, name: str) -> np.ndarray:
 
 def stand_point_for_reach(target, approach_direction, arm: str, body: BodyDimensions,
                           floor_z: float, extension: float) -> tuple[np.ndarray, float]:
-    """Where to stand (pelvis ground point) and which way to face to put a hand on `target`.
+    """
+    Where to stand (pelvis ground point) and which way to face to put a hand on `target`.
 
     The person faces the target from `approach_direction` (horizontal, pointing from the target
     toward the person) with the reaching shoulder's distance to the target equal to
@@ -43,6 +46,7 @@ def stand_point_for_reach(target, approach_direction, arm: str, body: BodyDimens
     -------
     stand : numpy.ndarray, shape (2,)
     yaw : float
+
     """
     target = np.asarray(target, dtype=float)
     direction = _unit2(approach_direction, 'approach_direction')
@@ -217,9 +221,13 @@ def parse_random(data: dict) -> RandomParameters:
 def paper_person(params: PaperParameters, floor_z: float, shared_space_radius: float,
                  body: BodyDimensions | None = None, name: str = 'paper',
                  color=PERSON_COLORS[0]) -> Person:
-    """METHOD.md section 8: walk in (entering the shared space at t_enter), reach the hand to the
-    target (the elbow of the arm's goal posture) arriving at t_closest, withdraw, step back out of
-    the shared space by t_gone, turn round and walk away."""
+    """
+    METHOD.md section 8.
+
+    walk in (entering the shared space at t_enter), reach the hand to the target (the elbow of the
+    arm's goal posture) arriving at t_closest, withdraw, step back out of the shared space by
+    t_gone, turn round and walk away.
+    """
     body = body or BodyDimensions.adult()
     scale = body.shoulder_height / 1.42
     direction = _unit2(params.approach_direction, 'approach_direction')
@@ -295,7 +303,7 @@ def reach_person(params: ReachParameters, floor_z: float, body: BodyDimensions |
 
 def walk_person(params: WalkParameters, floor_z: float, body: BodyDimensions | None = None,
                 name: str = 'walk', color=PERSON_COLORS[2]) -> Person:
-    """Walks in a straight line from start to end, facing the way it goes."""
+    """Walk in a straight line from start to end, facing the way it goes."""
     body = body or BodyDimensions.adult()
     start, end = np.asarray(params.start), np.asarray(params.end)
     heading = math.atan2(end[1] - start[1], end[0] - start[0])
@@ -313,7 +321,8 @@ def _segment_origin_distance(a: np.ndarray, b: np.ndarray) -> float:
 
 def random_people(params: RandomParameters, seed: int, floor_z: float,
                   body: BodyDimensions | None = None, first_color: int = 3) -> list[Person]:
-    """`params.people` people wandering and reaching at random; person i is seeded by (seed, i).
+    """
+    `params.people` people wandering and reaching at random; person i is seeded by (seed, i).
 
     Every path keeps the pelvis at least region_radius[0] from the arm's axis; reaches go to
     points drawn in reach_box that the person can reach from a stand point in the region.
@@ -384,17 +393,20 @@ def validate_scenario_parameters(scenario) -> None:
 
 def people_from_config(scenario, floor_z: float, names=None,
                        seed: int | None = None) -> list[Person]:
-    """The people of one or several scenarios.
+    """
+    Return the people of one or several scenarios.
 
     Parameters
     ----------
     scenario : mvee_avoidance.sim.config.ScenarioConfig
+        The scenario the people are built for.
     floor_z : float
         Floor height (m).
     names : str or sequence of str, optional
         Scenario names (default: scenario.names); each adds its people ('random' adds several).
     seed : int, optional
         Seed for the random motions (default: scenario.seed).
+
     """
     names = scenario.names if names is None \
         else ((names,) if isinstance(names, str) else tuple(names))
@@ -422,7 +434,7 @@ def people_from_config(scenario, floor_z: float, names=None,
 
 
 def with_time_shift(person: Person, shift: float) -> Person:
-    """The same person with its whole motion delayed by `shift` seconds."""
+    """Return the same person with its whole motion delayed by `shift` seconds."""
     script = person.script
     segments = tuple(replace(s, t0=s.t0 + shift, t1=s.t1 + shift) for s in script.segments)
     reaches = tuple(replace(r, t_start=r.t_start + shift, t_arrive=r.t_arrive + shift,

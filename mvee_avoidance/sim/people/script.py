@@ -1,7 +1,10 @@
-"""Motion scripts: a timeline of root segments (stand, turn on the spot, walk along a straight
-line, forwards or backwards) plus hand reaches, every transition on a minimum-jerk profile so
-that positions and velocities are continuous; `ScriptBuilder` composes them within the speed
-limits of sim/people/body.py.
+"""
+Motion scripts.
+
+a timeline of root segments (stand, turn on the spot, walk along a straight line, forwards or
+backwards) plus hand reaches, every transition on a minimum-jerk profile so that positions and
+velocities are continuous; `ScriptBuilder` composes them within the speed limits of
+sim/people/body.py.
 """
 from __future__ import annotations
 
@@ -33,8 +36,11 @@ class _RootSegment:
 
 @dataclass(frozen=True)
 class Reach:
-    """One hand reach: rest -> target over [t_start, t_arrive], held until t_leave, back by
-    t_back."""
+    """
+    One hand reach.
+
+    Rest -> target over [t_start, t_arrive], held until t_leave, back by t_back.
+    """
 
     arm: str
     target: tuple        # world point the palm centre goes to, metres
@@ -56,7 +62,8 @@ class Reach:
 
 @dataclass(frozen=True)
 class MotionScript:
-    """A person's whole motion: root segments (sorted, contiguous) and reaches.
+    """
+    A person's whole motion: root segments (sorted, contiguous) and reaches.
 
     `events` names instants of the scenario (for instance 'enter', 'closest', 'gone').
     """
@@ -78,7 +85,8 @@ class MotionScript:
         return max(times) if times else 0.0
 
     def root(self, t: float) -> tuple:
-        """Root state at time t.
+        """
+        Root state at time t.
 
         Returns
         -------
@@ -91,6 +99,7 @@ class MotionScript:
         along, length, peak_speed : float
             Distance walked in the current walk (m), that walk's length (m) and peak speed
             (m/s); zeros when standing or turning.
+
         """
         index = bisect.bisect_right(self._starts, t) - 1
         if index < 0:
@@ -108,7 +117,8 @@ class MotionScript:
 
 
 class ScriptBuilder:
-    """Builds a MotionScript step by step, keeping every transition within the speed limits.
+    """
+    Builds a MotionScript step by step, keeping every transition within the speed limits.
 
     Parameters
     ----------
@@ -118,6 +128,7 @@ class ScriptBuilder:
         Heading at time 0 (rad; 0 = facing world +x).
     max_turn_rate : float
         Peak yaw rate of on-the-spot turns (rad/s).
+
     """
 
     def __init__(self, start, yaw: float = 0.0, max_turn_rate: float = 2.0):
@@ -172,7 +183,8 @@ class ScriptBuilder:
         return self.turn_to(math.atan2(dy, dx))
 
     def walk_to(self, xy, peak_speed: float, backwards: bool = False) -> 'ScriptBuilder':
-        """Turn to the path (facing along it, or away from it when walking backwards), then walk.
+        """
+        Turn to the path (facing along it, or away from it when walking backwards), then walk.
 
         The walk follows a minimum-jerk profile: its duration is 1.875 * length / peak_speed.
         """
@@ -213,7 +225,7 @@ class ScriptBuilder:
 
     def reach(self, arm: str, target, t_start: float, t_arrive: float, t_leave: float,
               t_back: float) -> 'ScriptBuilder':
-        """Add a hand reach (times absolute; the body should stand still meanwhile)."""
+        """Add a movement of a hand (absolute times; the body should stand still meanwhile)."""
         if arm not in ARMS:
             raise ValueError(f'reach arm must be one of {ARMS}, got {arm!r}')
         if not t_start < t_arrive <= t_leave < t_back:
