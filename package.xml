@@ -36,6 +36,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-flake8</test_depend>
+  <test_depend>python3-pydocstyle</test_depend>
   <test_depend>python3-skimage</test_depend>
 
   <export>
