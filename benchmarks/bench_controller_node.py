@@ -1,4 +1,7 @@
-"""controller_node's achieved rate and period jitter at 500 Hz, over real DDS (issue "MVEE
+"""
+Achieved rate and period jitter of controller_node at 500 Hz, over real DDS.
+
+controller_node's achieved rate and period jitter at 500 Hz, over real DDS (issue "MVEE
 controller").
 
 The node runs in this process on its own executor (wall clock), with 10 capsule primitives

@@ -1,4 +1,7 @@
-"""CPU per node process and real-time factor of the demo, against a baseline tree in the same run
+"""
+CPU per node process and real-time factor of the demo, against a baseline tree.
+
+CPU per node process and real-time factor of the demo, against a baseline tree in the same run
 (issue "Real time on real sensor data": free-running is not real time).
 
 Runs ``python -m mvee_avoidance.demo`` (the README's ``./scripts/demo``: sim_node,
@@ -56,8 +59,12 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 def children(pid: int) -> dict[str, int]:
-    """Node module name -> pid of ``pid``'s child processes started with ``-m
-    mvee_avoidance.nodes.X``."""
+    """
+    Return the pids of ``pid``'s child processes, by node module name.
+
+    Node module name -> pid of ``pid``'s child processes started with ``-m
+    mvee_avoidance.nodes.X``.
+    """
     found = {}
     for entry in Path('/proc').iterdir():
         if not entry.name.isdigit():

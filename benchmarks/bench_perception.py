@@ -70,8 +70,12 @@ def one_core():
 
 
 def import_baseline(commit=BASELINE_COMMIT):
-    """The package at ``commit`` as ``mvee_baseline`` (extracted once into the temp folder;
-    its numba cache lives there too)."""
+    """
+    Import the package at ``commit`` as ``mvee_baseline``.
+
+    The package at ``commit`` as ``mvee_baseline`` (extracted once into the temp folder;
+    its numba cache lives there too).
+    """
     root = Path(tempfile.gettempdir()) / f'mvee_baseline_{commit}'
     package = root / 'mvee_baseline'
     if not (root / 'complete').is_file():

@@ -1,4 +1,7 @@
-"""How many frames of a replayed bag a live perception_node processes (issue "Real time on real
+"""
+Frames of a replayed bag that a live perception_node processes (benchmark).
+
+How many frames of a replayed bag a live perception_node processes (issue "Real time on real
 sensor data": mvee_replay into perception_node lost most frames).
 
 Writes (once, cached) a 30 Hz 640x480 16UC1 bag of the paper scenario from the simulator: depth

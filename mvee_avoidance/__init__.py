@@ -10,7 +10,8 @@ __version__ = '0.1.0'
 
 
 def package_file(folder: str, name: str) -> Path:
-    """A file of the package's ``urdf/`` or ``config/``, from a source tree or a colcon install.
+    """
+    Return a file of the package's ``urdf/`` or ``config/``, from a source tree or colcon install.
 
     The source tree (beside this package) is looked at first, then the ament share directory.
     """

@@ -63,7 +63,10 @@ def demo_goal(model, preferred=PAPER_GOAL) -> np.ndarray:
 
 
 def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndarray:
-    """The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no
+    """
+    Return the joint positions with which the controller reaches ``goal`` from q = 0.
+
+    The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no
     obstacles.
 
     Runs the configured control law (``params``: ControllerParameters, default the schema's)

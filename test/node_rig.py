@@ -14,8 +14,12 @@ from mvee_avoidance.testing import RecordingLogger
 
 
 class NodeRig:
-    """Subclasses create their publishers and subscriptions on ``self.peer``, build the node with
-    ``problem_logger=self.log`` and hand it to :meth:`attach` once it should start spinning."""
+    """
+    Base of the node test rigs: a peer node, a problem log and a spinning node.
+
+    Subclasses create their publishers and subscriptions on ``self.peer``, build the node with
+    ``problem_logger=self.log`` and hand it to :meth:`attach` once it should start spinning.
+    """
 
     def __init__(self, context, peer_name: str):
         self.log = RecordingLogger()

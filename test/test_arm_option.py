@@ -118,13 +118,17 @@ def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
 
 @pytest.mark.integration
 def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(tmp_path):
-    """The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
+    """
+    Check that the iiwa reaches its goal past the paper's person without being touched.
+
+    The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
     run closed loop in one process: the simulator's camera (320x240, noise on), perception and
     the controller as the nodes run them, without DDS (test_full_stack.py runs the package arm
     over DDS). Judged by the simulator's own truth: pybullet's closest points between the
     person's capsules and the iiwa's collision meshes, which neither perception nor the
     controller reads. Without avoidance the same person's forearm goes 8.8 cm into the iiwa's
-    link 4 (measured with the 'none' method, camera off)."""
+    link 4 (measured with the 'none' method, camera off).
+    """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
@@ -148,11 +152,15 @@ def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(t
 
 
 def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_apply():
-    """The closed loop's truth for arms whose links are not capsules (pybullet's closest points
+    """
+    Check that the truth for mesh links agrees with the exact capsules where both apply.
+
+    The closed loop's truth for arms whose links are not capsules (pybullet's closest points
     on the links' shapes, ClosedLoop._true_clearance_of_shapes) against its exact capsule
     distances, on the package arm, whose links are capsules (pybullet measures them through
     exact capsule bodies): per link the same clearance, person point, normal, and arm point
-    (pybullet's on the surface, the capsule path's on the axis one radius behind it)."""
+    (pybullet's on the surface, the capsule path's on the axis one radius behind it).
+    """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld

@@ -1,4 +1,7 @@
-"""Capsules fitted to point sets and to a URDF's collision meshes (core/geometry/capsule_fit.py,
+"""
+Capsules fitted to point sets and to a URDF's collision meshes.
+
+Capsules fitted to point sets and to a URDF's collision meshes (core/geometry/capsule_fit.py,
 kinematics).
 
 References: brute force (every pair and triple of points for the enclosing circle, dense samples
@@ -27,8 +30,12 @@ MESHES = os.path.join(pybullet_data.getDataPath(), 'kuka_iiwa', 'meshes')
 
 
 def sampled_distances(points, a, b, samples=4001):
-    """Distance of each point to [a, b] from dense samples of the segment (over-estimates by at
-    most half the sample spacing)."""
+    """
+    Return the distance of each point to [a, b] from dense samples of the segment.
+
+    Distance of each point to [a, b] from dense samples of the segment (over-estimates by at
+    most half the sample spacing).
+    """
     axis = a + np.linspace(0.0, 1.0, samples)[:, None] * (b - a)
     return np.array([np.linalg.norm(axis - point, axis=1).min() for point in points])
 

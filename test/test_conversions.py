@@ -215,8 +215,12 @@ def test_compact_primitives_round_trip_and_reject_bad_records():
 
 
 def test_not_ready_and_box_margin_survive_both_obstacle_encodings():
-    """Perception's "not ready" status and each box's margin reach the controller through the
-    compact cloud and through the MarkerArray alike; an ordinary frame carries neither."""
+    """
+    Check that "not ready" and box margins survive both obstacle encodings.
+
+    Perception's "not ready" status and each box's margin reach the controller through the
+    compact cloud and through the MarkerArray alike; an ordinary frame carries neither.
+    """
     primitives = PrimitiveSet(capsule_a=[[0.1, 0.2, 0.3]], capsule_b=[[0.1, 0.2, 0.6]],
                               capsule_radius=[0.05],
                               box_center=[[0.0, 0.5, 0.5]], box_rotation=[np.eye(3)],

@@ -777,8 +777,12 @@ def test_batched_query_equals_scalar_functions_pair_by_pair(seed, n_segments, n_
 
 
 def test_batched_query_resolves_symmetric_ties_like_the_scalar_functions():
-    """Axis-aligned scenes are full of ties (equally near faces, parallel overlaps, segments
-    through a center or along an axis): both implementations must pick the same witnesses."""
+    """
+    Check that the batched query resolves symmetric ties like the scalar functions.
+
+    Axis-aligned scenes are full of ties (equally near faces, parallel overlaps, segments
+    through a center or along an axis): both implementations must pick the same witnesses.
+    """
     quarter_turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
     primitives = PrimitiveSet(
         capsule_a=[[0, 0, 0], [0.5, 0, 0.5], [-0.3, 0.4, 0.5]],
@@ -871,8 +875,12 @@ def test_primitive_set_is_frozen_and_read_only():
 
 
 def test_one_compiled_kernel_serves_every_input_form():
-    """Lists, read-only, strided and float32 segment arrays all reach the kernel as the one
-    array type it was compiled for (no second JIT compile inside a control loop)."""
+    """
+    Check that one compiled kernel serves every input form.
+
+    Lists, read-only, strided and float32 segment arrays all reach the kernel as the one
+    array type it was compiled for (no second JIT compile inside a control loop).
+    """
     from mvee_avoidance.core.geometry import _distance_kernels as _geometry_kernels
     rng = np.random.default_rng(27)
     primitives = random_primitive_set(rng, 3, 3)

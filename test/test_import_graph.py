@@ -1,7 +1,11 @@
-"""The package's import graph, read from the source (every import statement, also those inside
+"""
+The package's import graph, read from the source.
+
+The package's import graph, read from the source (every import statement, also those inside
 functions, which is how circles used to hide): no circle anywhere, ``core`` free of ROS and of
 the layers above it, and the old ``mvee_avoidance.core.<module>`` paths kept as aliases of the
-new homes (and used by nothing inside the package)."""
+new homes (and used by nothing inside the package).
+"""
 from __future__ import annotations
 
 import ast

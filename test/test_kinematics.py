@@ -1,6 +1,10 @@
-"""core/geometry/kinematics against pybullet's own forward kinematics and Jacobians, finite
+"""
+Tests of core/geometry/kinematics against pybullet and independent references.
+
+core/geometry/kinematics against pybullet's own forward kinematics and Jacobians, finite
 differences,
-brute-force skeleton construction and the default arm's stated geometry."""
+brute-force skeleton construction and the default arm's stated geometry.
+"""
 import contextlib
 import dataclasses
 import os
@@ -163,8 +167,12 @@ def random_chain_paths(tmp_path_factory):
 
 
 def _models_to_check(random_chain_paths):
-    """(URDF path, model) pairs covering the default arm, kuka (with a tool offset) and random
-    chains."""
+    """
+    Return (URDF path, model) pairs to check.
+
+    (URDF path, model) pairs covering the default arm, kuka (with a tool offset) and random
+    chains.
+    """
     cases = [(default_urdf_path(), ArmModel.from_urdf(default_urdf_path())),
              (KUKA_PATH, ArmModel.from_urdf(KUKA_PATH)),
              (KUKA_PATH, ArmModel.from_urdf(KUKA_PATH, tool_offset=[0.01, -0.02, 0.126]))]

@@ -13,8 +13,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = ['mvee_avoidance', 'test', 'benchmarks', 'launch', 'setup.py']
 
@@ -45,8 +43,6 @@ def test_flake8_reports_what_it_should(tmp_path):
     assert {'F401', 'F821', 'E501', 'E302'} <= codes, result.stdout
 
 
-@pytest.mark.xfail(strict=True, reason='about 120 docstrings (listed by running pydocstyle) still '
-                   'need a one-line summary written by hand; remove this mark once they have one')
 def test_pep257_finds_nothing():
     result = _run('pydocstyle', *TARGETS)
     assert result.returncode == 0 and not result.stdout.strip(), result.stdout + result.stderr

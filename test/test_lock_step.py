@@ -228,9 +228,13 @@ def test_a_timeout_of_zero_gives_up_at_every_wake_up_once_wall_time_passed():
                          [(1.0, 1), (2.4, 2), (2.6, 3), (7.7, 8), (0.4, 0)])
 def test_a_period_that_is_no_multiple_of_the_physics_step_rounds_to_whole_steps(period_steps,
                                                                                 steps_per_command):
-    """Each advance runs from the current step to ``now + period`` and stops within half a step
+    """
+    Check that a period that is no multiple of the physics step rounds to whole steps.
+
+    Each advance runs from the current step to ``now + period`` and stops within half a step
     of it, so it takes round(P) steps; a period under half a step never advances (as today: the
-    nodes' callers pair lock-step with a physics step no longer than the period)."""
+    nodes' callers pair lock-step with a physics step no longer than the period).
+    """
     rig = Rig(period_steps=period_steps, frame_rate=1.0)     # frames out of the way: steps 1, 240
     rig.wake()
     for n in range(1, 20):

@@ -682,8 +682,12 @@ def test_reaches_reachable_goals_from_random_starts(model, params):
 
 
 def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
-    """A ball where the elbow passes on the way from the zero pose to the paper's goal, far from
-    the tool's own path: the tool-only APF runs the arm into it, MVEE goes round it."""
+    """
+    Check that the APF runs the elbow into a ball that MVEE avoids on its way to the goal.
+
+    A ball where the elbow passes on the way from the zero pose to the paper's goal, far from
+    the tool's own path: the tool-only APF runs the arm into it, MVEE goes round it.
+    """
     p = ControllerParameters(ssm_enabled=False)
     primitives = sphere([0.08, -0.25, 0.46], 0.05)
     free = run(MveeController(model, p), np.zeros(7), PAPER_GOAL, PrimitiveSet.empty(), 4000,
@@ -711,9 +715,13 @@ def test_elbow_obstacle_apf_touches_it_mvee_avoids_it_and_reaches(model):
 
 
 def test_tangential_part_escapes_the_local_minimum_that_stalls_apf(model):
-    """Ball exactly on the straight line from the tool to the goal, everything in the plane
+    """
+    Check that the tangential part escapes the local minimum that stalls the APF.
+
+    Ball exactly on the straight line from the tool to the goal, everything in the plane
     y = 0 of a planar arm configuration: attraction and the tool's repulsion are collinear, so
-    the single-point APF stops in front of the ball; MVEE slides round it to the goal."""
+    the single-point APF stops in front of the ball; MVEE slides round it to the goal.
+    """
     p = ControllerParameters(ssm_enabled=False)
     q0 = np.array([0.0, -0.089, 0.0, 0.843, 0.0, -0.721, 0.0])
     start = model.tool_point(q0)
@@ -859,9 +867,13 @@ def _settle(controller, model, goal, steps=3000):
 
 
 def _hand_at_pedestal_run(model, params):
-    """A person beside the pedestal (their bounding box overlaps the column) moves a hand in onto
+    """
+    Run a hand moving in onto the upper arm of a person beside the pedestal.
+
+    A person beside the pedestal (their bounding box overlaps the column) moves a hand in onto
     the upper arm's axis and leaves it there. Returns (smallest clearance of the moving segments
-    to the hand, smallest |J_F| while the protective stop is on)."""
+    to the hand, smallest |J_F| while the protective stop is on).
+    """
     controller = MveeController(model, params)
     q = _settle(controller, model, PAPER_GOAL)
     skeleton = model.skeleton(q)
@@ -894,12 +906,16 @@ def _hand_at_pedestal_run(model, params):
 
 
 def test_a_person_at_the_pedestal_does_not_freeze_the_arm(model):
-    """The box around a person beside the pedestal overlaps the column, whose control point lies
+    """
+    Check that a person at the pedestal does not freeze the arm.
+
+    The box around a person beside the pedestal overlaps the column, whose control point lies
     on joint 1's axis (J = 0). With METHOD.md's force-only weights (reference 0, what main did)
     the weight went there, J_F collapsed and the hand reached the upper arm; with the mobility
     gate the segments that can move take the weight and the arm gets out of the way. (With the
     force-only weights the stopped arm now gets out too, 1.7 cm, by a fastest retreat instead
-    of the collapsed push: the column, which no step moves, no longer decides the choice.)"""
+    of the collapsed push: the column, which no step moves, no longer decides the choice.)
+    """
     gated, gated_jf = _hand_at_pedestal_run(model, ControllerParameters())
     paper, paper_jf = _hand_at_pedestal_run(model,
                                             ControllerParameters(weight_mobility_reference=0.0))
@@ -926,8 +942,12 @@ def test_mobility_gate_is_the_jacobian_row_norm_against_the_reference(model):
 
 
 def test_protective_stops_last_at_least_their_dwell_under_noise():
-    """Clearance noise around the stop distance (sensor noise on a slow reach) makes the stop
-    chatter without a dwell; with it every stop lasts at least the dwell."""
+    """
+    Check that protective stops last at least their dwell under clearance noise.
+
+    Clearance noise around the stop distance (sensor noise on a slow reach) makes the stop
+    chatter without a dwell; with it every stop lasts at least the dwell.
+    """
     rng = np.random.default_rng(3)
     dt = 0.002
     clearance = 0.045 + 0.012 * rng.standard_normal(5000)       # 10 s around d_stop + hysteresis
@@ -950,8 +970,12 @@ def test_protective_stops_last_at_least_their_dwell_under_noise():
 
 
 def random_segment_and_side(model, rng):
-    """A random pose (0.8 of the joint ranges), one of its segments i >= 2, the segment's (start,
-    end, radius), unit axis, a random unit direction perpendicular to it, and its middle."""
+    """
+    Return a random pose, one of its segments and a random direction perpendicular to it.
+
+    A random pose (0.8 of the joint ranges), one of its segments i >= 2, the segment's (start,
+    end, radius), unit axis, a random unit direction perpendicular to it, and its middle.
+    """
     q = model.random_configuration(rng) * 0.8
     skeleton = model.skeleton(q)
     i = int(rng.integers(2, len(model.segment_radii)))
@@ -964,12 +988,16 @@ def random_segment_and_side(model, rng):
 
 @pytest.mark.parametrize('envelope', ['assumed capsule', 'box'])
 def test_a_segment_inside_an_assumed_capsule_is_pushed_away_from_what_is_seen(model, envelope):
-    """A segment inside an assumed capsule (what a person may hide behind themselves, or the
+    """
+    Check that a segment inside an assumed capsule is pushed away from what is seen.
+
+    A segment inside an assumed capsule (what a person may hide behind themselves, or the
     arm may hide of them) or inside a bounding box, whose axis lies on the far side from the
     person seen beside it: the envelope's normal points at the person (the box's nearest face
     is the person's side). The direction comes from the nearest seen capsule, so the push takes
     the segment away from the person; the clearance stays the envelope's. Brute force: the seen
-    capsule's distance before and after the step."""
+    capsule's distance before and after the step.
+    """
     params = ControllerParameters(ssm_enabled=False)
     controller = controller_for(model, params)
     rng = np.random.default_rng(21)
@@ -1061,10 +1089,14 @@ def test_a_stopped_arm_inside_a_shadow_evades_from_the_person_it_sees(model):
 
 
 def test_stopped_arm_evades_where_the_push_alone_would_freeze(model):
-    """Mechanism: inside a crowd or an occlusion shadow every halving of the weighted push
+    """
+    Check that a stopped arm evades where the push alone would freeze.
+
+    Mechanism: inside a crowd or an occlusion shadow every halving of the weighted push
     brought some guarded segment nearer, so the arm held while a hand came in (campaign seed
     37). Then the escape step must move the arm, no guarded segment nearer and every movable
-    segment in the band farther (brute-force distances of core/geometry/distance)."""
+    segment in the band farther (brute-force distances of core/geometry/distance).
+    """
     p = ControllerParameters(ssm_stop_dwell=10.0)
     controller = MveeController(model, p)
     rng = np.random.default_rng(5)

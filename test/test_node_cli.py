@@ -381,10 +381,14 @@ def test_a_params_file_applies_and_an_unknown_name_gets_one_warning_naming_the_c
 
 
 def test_a_node_asked_to_stop_again_while_it_exits_still_exits_0():
-    """A supervisor that escalates (mvee_bringup: SIGTERM to a node still alive 10 s after
+    """
+    Check that a node asked to stop again while it exits still exits with status 0.
+
+    A supervisor that escalates (mvee_bringup: SIGTERM to a node still alive 10 s after
     SIGINT, which a loaded machine can reach) must not turn a clean stop into death by the
     default SIGTERM action: after the first stop request every further SIGINT or SIGTERM is
-    ignored to the end. SIGTERM every 5 ms from the SIGINT on, until the process is gone."""
+    ignored to the end. SIGTERM every 5 ms from the SIGINT on, until the process is gone.
+    """
     node = Running([BIN / 'perception_node', '--ros-args', '-p', 'self_filter:=false'])
     try:
         assert node.wait_for(

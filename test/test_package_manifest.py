@@ -1,5 +1,9 @@
-"""package.xml declares every ROS package the code imports (a rosdep install from it must
-give a working package): the message packages are read from the source's own imports."""
+"""
+Tests that package.xml declares every ROS package the code imports.
+
+package.xml declares every ROS package the code imports (a rosdep install from it must
+give a working package): the message packages are read from the source's own imports.
+"""
 import ast
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
@@ -8,8 +12,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _ros_imports() -> set:
-    """Top-level packages imported as ``<pkg>.msg`` / ``<pkg>.srv`` / ``<pkg>.action``, plus
-    the ROS client libraries, anywhere in mvee_avoidance/."""
+    """
+    Return the top-level ROS packages imported anywhere in mvee_avoidance/.
+
+    Top-level packages imported as ``<pkg>.msg`` / ``<pkg>.srv`` / ``<pkg>.action``, plus
+    the ROS client libraries, anywhere in mvee_avoidance/.
+    """
     found = set()
     for path in (ROOT / 'mvee_avoidance').rglob('*.py'):
         for node in ast.walk(ast.parse(path.read_text(encoding='utf-8'), str(path))):

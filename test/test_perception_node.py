@@ -128,8 +128,12 @@ def image_32fc1(depth_m, seconds, frame_id=CAMERA_FRAME) -> Image:
 
 
 def reference_depth(frame: Frame, encoding: str, params: PerceptionParameters) -> np.ndarray:
-    """What the core gets from a frame sent in ``encoding`` (REP 118), written out
-    independently."""
+    """
+    Return what the core gets from a frame sent in ``encoding`` (REP 118).
+
+    What the core gets from a frame sent in ``encoding`` (REP 118), written out
+    independently.
+    """
     if encoding == '16UC1':
         depth = frame.depth_mm.astype(np.float32) * np.float32(1e-3)
         depth[frame.depth_mm == 0] = np.nan
@@ -713,8 +717,12 @@ def test_a_fault_inside_the_pipeline_loses_that_frame_not_the_node(make_rig, sce
 # ----------------------------------------------------------------------------- camera pose from tf
 
 class FakeTf2Ros:
-    """What perception_node uses of tf2_ros (Buffer, TransformListener, the lookup exceptions),
-    for the code path of a full ROS install; tf2_ros itself is not on PyPI."""
+    """
+    Fake of what perception_node uses of tf2_ros.
+
+    What perception_node uses of tf2_ros (Buffer, TransformListener, the lookup exceptions),
+    for the code path of a full ROS install; tf2_ros itself is not on PyPI.
+    """
 
     class LookupException(Exception):
         pass

@@ -1,6 +1,10 @@
-"""core/perception/pipeline (the pipeline), core/perception/tracking,
+"""
+Tests of the perception pipeline and its accuracy against the ground truth.
+
+core/perception/pipeline (the pipeline), core/perception/tracking,
 core/perception/joint_history,
-the parameters, and the accuracy of the whole chain against the simulator's ground truth."""
+the parameters, and the accuracy of the whole chain against the simulator's ground truth.
+"""
 import math
 
 import numpy as np
@@ -255,8 +259,12 @@ def test_pipeline_rejects_bad_input_and_handles_empty_frames():
 # --- accuracy against the simulator's ground truth -----------------------------------------------
 
 def sphere_overhang(model):
-    """How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
-    every sphere inside one of them), brute force."""
+    """
+    Return how far the worst lifted skeleton sphere sticks out of the obstacle's capsules.
+
+    How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
+    every sphere inside one of them), brute force.
+    """
     capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
     return float(
         np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))
@@ -264,8 +272,12 @@ def sphere_overhang(model):
 
 @pytest.fixture(scope='module')
 def sim_run():
-    """The paper's scenario from 22 s (approach, reach, withdrawal) at 30 Hz, the arm moving
-    towards its goal posture; per frame the perception result next to the ground truth."""
+    """
+    Run the paper's scenario from 22 s; return perception next to the ground truth per frame.
+
+    The paper's scenario from 22 s (approach, reach, withdrawal) at 30 Hz, the arm moving
+    towards its goal posture; per frame the perception result next to the ground truth.
+    """
     from mvee_avoidance import default_urdf_path
     from mvee_avoidance.core.geometry import segments_vs_primitives
     from mvee_avoidance.core.geometry.kinematics import ArmModel
@@ -349,16 +361,24 @@ def test_sim_self_filter_removes_robot_keeps_person(sim_run):
 
 
 def clearance_errors(sim_run, occluded=False):
-    """Perceived minus true clearance of the frames under 0.5 m where the arm hides part of the
-    person (occluded True: the model assumes more there, by design) or does not."""
+    """
+    Return the perceived minus true clearance of the near frames, split by occlusion.
+
+    Perceived minus true clearance of the frames under 0.5 m where the arm hides part of the
+    person (occluded True: the model assumes more there, by design) or does not.
+    """
     return np.array([r['perceived'] - r['truth'] for r in sim_run
                      if r['truth'] < 0.5 and (r['hidden'] > 0) == occluded])
 
 
 def test_sim_clearance_is_never_optimistic_where_the_arm_hides_the_person(sim_run):
-    """Where the arm hides part of the person, what is behind it is filled in
+    """
+    Check that the clearance is never optimistic where the arm hides the person.
+
+    Where the arm hides part of the person, what is behind it is filled in
     (core/perception/segmentation):
-    conservative by construction, never optimistic."""
+    conservative by construction, never optimistic.
+    """
     errors = clearance_errors(sim_run, occluded=True)
     assert errors.size >= 20
     assert errors.max() <= 0.01

@@ -56,8 +56,12 @@ def coverage(depth, mask, intrinsics, model, tolerance=0.01, with_box=False):
 
 
 def sphere_overhang(model):
-    """How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
-    each inside one of them), brute force."""
+    """
+    Return how far the worst lifted skeleton sphere sticks out of the obstacle's capsules.
+
+    How far the worst lifted skeleton sphere sticks out of the obstacle's capsules (<= 0:
+    each inside one of them), brute force.
+    """
     capsules = list(zip(model.capsule_a, model.capsule_b, model.capsule_radius))
     return float(
         np.max(distance_to_capsules(model.skeleton_points, capsules) + model.skeleton_radii))

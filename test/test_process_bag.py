@@ -193,9 +193,13 @@ def test_a_bag_without_joint_states_with_a_fixed_pose_gives_the_distances_from_t
 
 def test_the_camera_pose_in_either_form_places_the_obstacles_as_position_and_orientation_do(
         arm_frames, params_file, tmp_path, capsys):
-    """--camera-pose x y z qx qy qz qw and x y z roll pitch yaw (perception_node's camera_pose)
+    """
+    Check that the camera pose in either form places the obstacles as the explicit options do.
+
+    --camera-pose x y z qx qy qz qw and x y z roll pitch yaw (perception_node's camera_pose)
     give the obstacles --camera-position/--camera-orientation give; a camera 0.3 m aside is used
-    too."""
+    too.
+    """
     from mvee_avoidance.core.geometry.transforms import matrix_to_rpy, quaternion_to_matrix
     bag = _write_bag(tmp_path / 'bag', arm_frames)
     position, orientation = pb.simulator_camera_pose()

@@ -546,8 +546,12 @@ def test_processing_a_bag_twice_gives_identical_output(sim_bag, processed, tmp_p
 
 
 def _write_with_rosbags(path, rec: SimRecording):
-    """The recording written with rosbags' own writer and serialiser (not the package's
-    BagWriter)."""
+    """
+    Write the recording with rosbags' own writer and serialiser.
+
+    The recording written with rosbags' own writer and serialiser (not the package's
+    BagWriter).
+    """
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     Img, Info, Joint = (T['sensor_msgs/msg/Image'], T['sensor_msgs/msg/CameraInfo'],
@@ -662,10 +666,14 @@ def test_replayed_into_perception_node_gives_the_offline_primitives(ros_context,
 
 
 def _replay_live(ros_context, spin, bag, n_frames, **player_options):
-    """Replay ``bag`` into a live perception_node as the README says (use_sim_time, /clock, the
+    """
+    Replay ``bag`` into a live perception_node as the README says.
+
+    Replay ``bag`` into a live perception_node as the README says (use_sim_time, /clock, the
     simulator's camera, every other parameter at its default), in one executor with a sink of
     its outputs and of /diagnostics; returns (output stamps, stats, diagnostics values, final
-    statistics line, player); the output stamps are in nanoseconds."""
+    statistics line, player); the output stamps are in nanoseconds.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from mvee_avoidance.nodes.perception_node import PerceptionNode
     position, orientation = pb.simulator_camera_pose()
@@ -735,10 +743,14 @@ def test_a_rosbags_bag_replayed_at_rate_1_into_a_live_node_is_processed_whole(ro
 
 def test_a_strictly_paced_replay_the_node_cannot_keep_up_with_is_counted_frame_by_frame(
         ros_context, spin, stream_bag):
-    """At 4x the recorded speed without flow control (120 frames/s, the player, perception and
+    """
+    Check that every frame a strictly paced replay skips is counted.
+
+    At 4x the recorded speed without flow control (120 frames/s, the player, perception and
     the sink sharing one thread) perception skips frames; every frame it did not process is in
     its counts: superseded by a newer one, lost before it arrived (gaps in the stamps) or
-    dropped for a reason, and the log line and /diagnostics give the same numbers."""
+    dropped for a reason, and the log line and /diagnostics give the same numbers.
+    """
     rec, bag = stream_bag
     n = len(rec.frames)
     outputs, stats, values, final, player = _replay_live(ros_context, spin, bag, n, rate=4.0,

@@ -224,12 +224,16 @@ def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
 
 
 def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
-    """A forearm stub behind a link, touching the link's silhouette in the image, the rest of
+    """
+    Check that a small forearm stub touching the arm's silhouette is kept and modelled.
+
+    A forearm stub behind a link, touching the link's silhouette in the image, the rest of
     the person out of view: fewer visible pixels than the area filter's A_min. Speckle is
     dropped, but what touches the arm's silhouette is what the self-filter or the arm cut from
     a hand or forearm (campaign seed 97: 177 pixels of a forearm 0.2 m from the arm dropped,
     and the arm moved towards it). It is kept and modelled: its seen capsule gives the true
-    clearance (brute force). The same stub 20 cm aside, alone in the image, is dropped."""
+    clearance (brute force). The same stub 20 cm aside, alone in the image, is dropped.
+    """
     center = np.array([0.0, 0.0, 0.6])
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - center) / np.linalg.norm(EYE - center)

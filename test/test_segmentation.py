@@ -19,10 +19,14 @@ SMALL = CameraIntrinsics(fx=80.0, fy=82.0, cx=31.5, cy=23.0, width=64, height=48
 def reference_codes(depth, intrinsics, extrinsics, min_depth, max_depth, box_min, box_max,
                     background, margin, segments, self_margin, edge, depth_tolerance=0.0,
                     zone=None):
-    """Per-pixel classification written out directly from METHOD.md section 2 (slow loops),
+    """
+    Classify every pixel as written out directly from METHOD.md section 2.
+
+    Per-pixel classification written out directly from METHOD.md section 2 (slow loops),
     with the package's two additions: the robot test along the ray (the reading's stretch
     +/- depth_tolerance, sampled every 0.5 mm, against the capsules) and the keep-out zone
-    (centre, radius, min_z) inside which nothing is background."""
+    (centre, radius, min_z) inside which nothing is background.
+    """
     h, w = depth.shape
     codes = np.zeros((h, w), np.uint8)
     for v in range(h):

@@ -1,4 +1,7 @@
-"""SimStepper and its schedules (mvee_avoidance.sim.stepper, .schedule) on a fake world and a fake
+"""
+SimStepper and its schedules on a fake world and a fake wall clock.
+
+SimStepper and its schedules (mvee_avoidance.sim.stepper, .schedule) on a fake world and a fake
 wall clock: no ROS, no pybullet. Expected step counts and stream steps are closed forms.
 
 Physics at 240 Hz; a stream of period T is due at the first step whose time reaches each

@@ -45,10 +45,14 @@ def urdf_joints(path):
 
 
 def goal_posture():
-    """Elbow-up joint angles putting the default arm's tool point on the paper's goal (0, -0.65,
+    """
+    Return the elbow-up joint angles putting the tool point on the paper's goal.
+
+    Elbow-up joint angles putting the default arm's tool point on the paper's goal (0, -0.65,
     0.45):
     joint 1 turns the shoulder-elbow plane onto the y-z plane, joints 2 and 4 solve the planar
-    two-link problem (upper arm 0.4 m, forearm + hand 0.399 m)."""
+    two-link problem (upper arm 0.4 m, forearm + hand 0.399 m).
+    """
     shoulder, goal = np.array([0.0, 0.0, 0.1]), np.array([0.0, -0.65, 0.45])
     l1, l2 = 0.4, 0.399
     dy, dz = goal[1] - shoulder[1], goal[2] - shoulder[2]
@@ -60,8 +64,12 @@ def goal_posture():
 
 
 def segment_distance(p1, q1, p2, q2):
-    """Closest distance of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection
-    5.1.9)."""
+    """
+    Return the closest distance of segments [p1, q1] and [p2, q2].
+
+    Closest distance of segments [p1, q1] and [p2, q2] (Ericson, Real-Time Collision Detection
+    5.1.9).
+    """
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a, e, f = d1 @ d1, d2 @ d2, d2 @ r
     if a < 1e-15 and e < 1e-15:

@@ -69,9 +69,13 @@ def test_integrates_on_its_own_command_and_resynchronises_after_a_gap(model):
 
 
 def test_the_approach_of_a_hand_is_measured_from_the_clearance(model):
-    """A hand coming at 2 m/s towards the forearm while perception reports no velocity at all
+    """
+    Check that a hand's approach is measured from the clearance, not perceived velocity.
+
+    A hand coming at 2 m/s towards the forearm while perception reports no velocity at all
     (the person's centroid does not move): the supervisor's least-squares rate of the
-    clearance gives the control law the 2 m/s, and nothing for the segments it does not near."""
+    clearance gives the control law the 2 m/s, and nothing for the segments it does not near.
+    """
     sup = supervisor(model)
     sup.set_goal(GOAL)
     sup.take_joint_state(0.0, Q0, np.zeros(7), 0.0)

@@ -66,8 +66,12 @@ class View:
         return list(view), list(projection)
 
     def project(self, points, size: tuple[int, int]) -> np.ndarray:
-        """Pixel coordinates (N, 2) (u right, v down) of world points (N, 3) in an image of size
-        (w, h)."""
+        """
+        Project world points to pixel coordinates in an image of size (w, h).
+
+        Pixel coordinates (N, 2) (u right, v down) of world points (N, 3) in an image of size
+        (w, h).
+        """
         width, height = size
         view, projection = self.matrices(size)
         transform = np.array(projection).reshape(4, 4).T @ np.array(view).reshape(4, 4).T

@@ -113,9 +113,13 @@ class EpisodeOutcome:
         return any(c.avoidable for c in self.contacts)
 
     def perception_errors(self, near: float = 0.5) -> np.ndarray:
-        """Perceived minus true clearance of the frames with true clearance < ``near`` (m) whose
+        """
+        Return the perception errors of the near frames whose nearest person point is in view.
+
+        Perceived minus true clearance of the frames with true clearance < ``near`` (m) whose
         nearest person point is inside the camera's image (what lies outside it cannot be seen;
-        those frames are counted by :meth:`frames_out_of_view`)."""
+        those frames are counted by :meth:`frames_out_of_view`).
+        """
         true = np.asarray(self.frame_true, dtype=np.float64)
         perceived = np.asarray(self.frame_perceived, dtype=np.float64)
         in_view = np.asarray(self.frame_in_view, dtype=bool)
@@ -226,7 +230,10 @@ class ClosedLoop:
         return names, links, model_index
 
     def _true_clearance(self, detail: bool = False):
-        """(L,) per-link clearance to every person and (L, 3) the arm point of each, now (on the
+        """
+        Return the per-link clearance to every person and the arm point of each, now.
+
+        (L,) per-link clearance to every person and (L, 3) the arm point of each, now (on the
         capsule's axis, or on the link's surface for the other shapes).
 
         ``detail``: also (L, 3) the person surface point, (L, 3) the unit normal from the

@@ -125,8 +125,12 @@ def random_start(model, rng) -> np.ndarray:
 
 
 def random_goal(model, rng, start_tool) -> np.ndarray:
-    """A reachable tool goal 0.3-0.75 m from the base axis, z in [0.15, 0.8], >= 0.3 m from the
-    start."""
+    """
+    Return a random reachable tool goal away from the base axis and the start.
+
+    A reachable tool goal 0.3-0.75 m from the base axis, z in [0.15, 0.8], >= 0.3 m from the
+    start.
+    """
     limits = model.joint_limits
     for _ in range(500):
         q = rng.uniform(np.asarray(limits.lower) * 0.8, np.asarray(limits.upper) * 0.8)
@@ -140,8 +144,12 @@ def random_goal(model, rng, start_tool) -> np.ndarray:
 
 
 def _in_view(camera, points) -> bool:
-    """True when every point projects inside the camera image with a 10-pixel margin, in front of
-    it."""
+    """
+    Return whether every point projects inside the camera image, in front of it.
+
+    True when every point projects inside the camera image with a 10-pixel margin, in front of
+    it.
+    """
     pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
     local = (pts - camera.position) @ camera.rotation
     if np.any(local[:, 2] < 0.6):
@@ -178,8 +186,12 @@ class _Planner:
             raise _Retry('too far')
 
     def _check_quiet(self, person: Person, until: float, margin: float = 0.15):
-        """Before its threat begins the person keeps ``margin`` from the nominal arm (twice that at
-        t = 0)."""
+        """
+        Check that the person keeps ``margin`` from the nominal arm before its threat begins.
+
+        Before its threat begins the person keeps ``margin`` from the nominal arm (twice that at
+        t = 0).
+        """
         for t in np.arange(0.0, max(until, 0.0) + 1e-9, 0.1):
             if self.nominal.clearance_to(person,
                                          float(t)) < (2.0 * margin if t == 0.0 else margin):

@@ -74,9 +74,13 @@ class CameraPoseSource:
         return 'tf (tf2_ros)' if self.uses_tf else 'parameters'
 
     def pose(self, world_frame: str, camera_frame: str, now: float):
-        """(position (3,), quaternion (x, y, z, w)) of camera_frame in world_frame from tf, or None
+        """
+        Return the pose of camera_frame in world_frame from tf, or None while tf has none.
+
+        (position (3,), quaternion (x, y, z, w)) of camera_frame in world_frame from tf, or None
         while tf has no such transform; looked up at most every LOOKUP_PERIOD s once found.
-        ``now`` is a monotonic time in seconds. Only for ``uses_tf``."""
+        ``now`` is a monotonic time in seconds. Only for ``uses_tf``.
+        """
         if self._pose is not None and now - self._looked_up < LOOKUP_PERIOD:
             return self._pose
         try:

@@ -1,7 +1,11 @@
-"""Moved: QoS and the Fast DDS profile to :mod:`mvee_avoidance.ros.qos`, ``ProblemLog`` to
+"""
+Alias keeping the old import path of QoS, ProblemLog, FrameStats and run_node, now moved.
+
+Moved: QoS and the Fast DDS profile to :mod:`mvee_avoidance.ros.qos`, ``ProblemLog`` to
 :mod:`~mvee_avoidance.nodes.problems`, ``FrameStats`` to :mod:`~mvee_avoidance.nodes.frame_stats`,
 ``run_node`` to :mod:`~mvee_avoidance.nodes.run`; this alias keeps the old import path for this
-release."""
+release.
+"""
 from mvee_avoidance.ros.qos import (COMMAND_QOS, DDS_PROFILE_VARIABLES, IMAGE_INTAKE_DEPTH,
                                     IMAGE_QOS, LATCHED_QOS, SENSOR_QOS, STATE_INTAKE_QOS,
                                     STATE_QOS, image_intake_qos, package_dds_profile, take_waiting,

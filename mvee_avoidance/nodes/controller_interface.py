@@ -1,5 +1,9 @@
-"""controller_node's topics and parameter schema, for its ``--help`` and the README (see
-nodes/interface.py); the node's module docstring says what it does with them."""
+"""
+Topics and parameter schema of controller_node, for its ``--help`` and the README.
+
+controller_node's topics and parameter schema, for its ``--help`` and the README (see
+nodes/interface.py); the node's module docstring says what it does with them.
+"""
 from __future__ import annotations
 
 from mvee_avoidance.ros.qos import COMMAND_QOS, LATCHED_QOS, STATE_QOS

@@ -128,10 +128,14 @@ class StepOutputs:
 
 
 def step_messages(diagnostics, now: float, frame: str, holding: bool = False) -> tuple:
-    """(segment_distances PointCloud2, control_points PointCloud2, reaction_force Vector3Stamped)
+    """
+    Build the diagnostic messages of one controller step.
+
+    (segment_distances PointCloud2, control_points PointCloud2, reaction_force Vector3Stamped)
     of one step's StepDiagnostics (S segments: clearance (S,) m, inf without an obstacle;
     control_point, obstacle_point, force (S, 3); weight; speed_scale; protective_stop;
-    reaction_force (3,)), stamped ``now`` s in ``frame``."""
+    reaction_force (3,)), stamped ``now`` s in ``frame``.
+    """
     clearance = np.asarray(diagnostics.clearance, dtype=np.float64)
     control_point = np.asarray(diagnostics.control_point, dtype=np.float64)
     obstacle_point = np.where(np.isfinite(clearance)[:, None],

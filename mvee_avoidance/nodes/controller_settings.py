@@ -21,8 +21,12 @@ from mvee_avoidance.ros.parameters import parameter_guard
 
 
 class ControllerSettings(SimpleNamespace):
-    """``law`` (ControllerParameters), every law parameter by name too, and the node-level values
-    (``goal`` as a (3,) float64 array, m)."""
+    """
+    Settings of controller_node: the control law, its parameters and the node-level values.
+
+    ``law`` (ControllerParameters), every law parameter by name too, and the node-level values
+    (``goal`` as a (3,) float64 array, m).
+    """
 
 
 def build_settings(values: dict) -> ControllerSettings:
@@ -39,8 +43,12 @@ def build_settings(values: dict) -> ControllerSettings:
 
 
 def arm_model(settings) -> ArmModel:
-    """The arm of ``settings.urdf_path`` (empty: the package's) with ``settings.segment_radii``
-    (m, one per skeleton segment; 0 = the URDF's). Raises InvalidParameters."""
+    """
+    Return the arm of ``settings.urdf_path`` with ``settings.segment_radii``.
+
+    The arm of ``settings.urdf_path`` (empty: the package's) with ``settings.segment_radii``
+    (m, one per skeleton segment; 0 = the URDF's). Raises InvalidParameters.
+    """
     with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=settings.urdf_path):
         model = ArmModel.from_urdf(settings.urdf_path or default_urdf_path())
     with parameter_guard('one radius per skeleton segment of this arm (0 = the URDF\'s)',

@@ -106,8 +106,12 @@ class RateGate:
         self._last = -float('inf')
 
     def due(self, now: float, period: float) -> bool:
-        """Whether at ``now`` (s) ``period`` s (less 1 ns of rounding) have passed since the last
-        time it was; it then counts as the last time."""
+        """
+        Return whether ``period`` s have passed at ``now`` since the last time it was.
+
+        Whether at ``now`` (s) ``period`` s (less 1 ns of rounding) have passed since the last
+        time it was; it then counts as the last time.
+        """
         if now - self._last < period - 1e-9:
             return False
         self._last = now

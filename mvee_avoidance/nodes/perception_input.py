@@ -140,7 +140,7 @@ class PerceptionInput:
                 self.problems.clear('joint_states', 'joint_states valid again')
 
     def released(self) -> Processed | None:
-        """The frame that waited for its joint state, processed once that has come (else None)."""
+        """Return the waiting frame, processed once its joint state has come (else None)."""
         ready = self.sync.release()
         return None if ready is None else self._process(*ready)
 
@@ -175,9 +175,13 @@ class PerceptionInput:
         return self._check(msg, started)
 
     def check_startup(self, waited: float | None) -> None:
-        """One warning when, ``waited`` s (None: no image yet) after the first depth image, the
+        """
+        Warn once when a start-up input has not come after startup_wait_timeout.
+
+        One warning when, ``waited`` s (None: no image yet) after the first depth image, the
         first camera_info or (with the self-filter) joint state has not come after
-        startup_wait_timeout."""
+        startup_wait_timeout.
+        """
         s = self.settings
         if waited is None or waited < s.startup_wait_timeout:
             return

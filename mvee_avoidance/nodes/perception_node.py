@@ -56,11 +56,13 @@ INTERFACE = NodeInterface(
 
 
 class PerceptionNode(Node):
-    """The perception pipeline as a ROS 2 node (see the module docstring), for ``model`` (an
-    ArmModel;
-    default from ``urdf_path``), logging problems to ``problem_logger`` (default: its own logger);
-    :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter is
-    invalid."""
+    """
+    The perception pipeline as a ROS 2 node (see the module docstring).
+
+    For ``model`` (an ArmModel; default from ``urdf_path``), logging problems to
+    ``problem_logger`` (default: its own logger); raises
+    :class:`~mvee_avoidance.ros.parameters.InvalidParameters` when a start-up parameter is invalid.
+    """
 
     INTERFACE = INTERFACE
 

@@ -27,7 +27,8 @@ __all__ = ['arm_model', 'build_settings', 'camera_pose_values', 'simulator_camer
 
 
 def simulator_camera_defaults() -> dict:
-    """The camera defaults taken from the simulator's default camera (config/sim.yaml cameras[0]).
+    """
+    Return the camera defaults of the simulator's default camera (config/sim.yaml cameras[0]).
 
     One source for both: a standalone perception_node beside sim_node sees the scene where
     the simulator renders it. Returns ``camera_position``, ``camera_orientation`` (x, y, z, w)
@@ -121,13 +122,17 @@ def camera_pose_values(node: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def arm_model(settings) -> ArmModel:
-    """The arm of ``settings.urdf_path`` (empty: the package's URDF) with
+    """
+    Return the arm of ``settings.urdf_path`` with ``settings.segment_radii``.
+
+    The arm of ``settings.urdf_path`` (empty: the package's URDF) with
     ``settings.segment_radii``.
 
     Raises
     ------
     InvalidParameters
         The URDF is not a readable 7-joint serial arm, or the radii do not fit its segments.
+
     """
     with parameter_guard('a readable URDF of a 7-joint serial arm', urdf_path=settings.urdf_path):
         model = ArmModel.from_urdf(settings.urdf_path or default_urdf_path())

@@ -43,9 +43,13 @@ class PipelineCache:
         self._pipeline = None
 
     def get(self, intrinsics: CameraIntrinsics, settings, use_tf: bool) -> PerceptionPipeline:
-        """The pipeline (built now if needed) for ``intrinsics`` and the node's ``settings``
+        """
+        Return the pipeline for ``intrinsics`` and the node's settings, built now if needed.
+
+        The pipeline (built now if needed) for ``intrinsics`` and the node's ``settings``
         (``perception``, ``extrinsics``, ``background_file``, ``self_filter``); ``use_tf``: the
-        camera pose is :attr:`tf_extrinsics` instead of ``settings.extrinsics``."""
+        camera pose is :attr:`tf_extrinsics` instead of ``settings.extrinsics``.
+        """
         if self._pipeline is None:
             background = None
             if settings.background_file:

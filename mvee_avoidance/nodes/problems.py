@@ -26,8 +26,12 @@ class ProblemLog:
 
     def check_frame(self, key: str, frame_id: str, expected: str, mismatch: str,
                     again: str) -> None:
-        """Warn once (``mismatch``) while messages come in ``frame_id`` != ``expected`` (an empty
-        frame id counts as right); say ``again`` when they are right once more."""
+        """
+        Warn once while messages come in the wrong frame; say when they are right again.
+
+        Warn once (``mismatch``) while messages come in ``frame_id`` != ``expected`` (an empty
+        frame id counts as right); say ``again`` when they are right once more.
+        """
         if frame_id and frame_id != expected:
             self.report(key, mismatch, warn=True)
         else:

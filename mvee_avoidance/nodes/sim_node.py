@@ -50,9 +50,13 @@ INTERFACE = NodeInterface(name='sim_node', summary=__doc__.strip().split('\n\n')
 
 
 class SimNode(Node):
-    """The simulator node (see the module docstring), on ``world`` (a ready SimWorld) or one built
+    """
+    The simulator node (see the module docstring).
+
+    The simulator node (see the module docstring), on ``world`` (a ready SimWorld) or one built
     from the parameters, logging problems to ``problem_logger`` (default: its own logger);
-    InvalidParameters when a start-up parameter is invalid."""
+    InvalidParameters when a start-up parameter is invalid.
+    """
 
     INTERFACE = INTERFACE
 

@@ -22,8 +22,12 @@ URDF_RULE = 'a readable URDF of a 7-joint serial arm'
 
 
 def world_from_parameters(settings):
-    """A new SimWorld from sim_node's settings (``config_file``, ``scenario``, ``seed``,
-    ``urdf_path``, ``physics_rate``); raises InvalidParameters."""
+    """
+    Build a new SimWorld from sim_node's settings.
+
+    A new SimWorld from sim_node's settings (``config_file``, ``scenario``, ``seed``,
+    ``urdf_path``, ``physics_rate``); raises InvalidParameters.
+    """
     s = settings
     with parameter_guard(CONFIG_RULE, config_file=s.config_file):
         config = load_sim_config(s.config_file or None,

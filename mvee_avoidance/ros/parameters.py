@@ -55,8 +55,12 @@ class InvalidParameters(Exception):
 
 
 def schema_specs(*sources) -> list:
-    """The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml',
-    'controller_node')``."""
+    """
+    Return the specs of several (config file name, namespace) pairs.
+
+    The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml',
+    'controller_node')``.
+    """
     from mvee_avoidance import package_file
     specs = []
     for file_name, namespace in sources:
@@ -115,10 +119,14 @@ def parameter_guard(rule: str, **values):
 
 
 def _given_values(node: Node, names) -> dict:
-    """name -> the value given at start-up (command line, parameter file or the node's
+    """
+    Return the values given at start-up, by name, for the names that were given.
+
+    name -> the value given at start-up (command line, parameter file or the node's
     ``parameter_overrides``), for the names that were given, read through rclpy's public API:
     a dynamically typed declaration without a default takes the given value (or none), it is
-    read, and undeclared again for the typed declaration that follows."""
+    read, and undeclared again for the typed declaration that follows.
+    """
     given = {}
     for name in names:
         node.declare_parameter(name, descriptor=ParameterDescriptor(dynamic_typing=True))

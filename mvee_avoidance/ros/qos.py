@@ -1,4 +1,7 @@
-"""QoS profiles by kind of data, the package's Fast DDS profile, and taking what waits in a
+"""
+QoS profiles, the package's Fast DDS profile, and taking what waits in a queue.
+
+QoS profiles by kind of data, the package's Fast DDS profile, and taking what waits in a
 subscription's queue.
 
 QoS (DESIGN.md conventions): images use the sensor-data profile (best effort, keep last 5);

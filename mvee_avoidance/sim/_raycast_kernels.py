@@ -335,8 +335,12 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, label
 @njit(cache=True)
 def compose(static_depth, static_ids, depth, ids, labels_lut, instances_lut,
             out_depth, out_ids, out_labels, out_instances):
-    """Per pixel: the nearer of the static layer and the moving layer (static_nearer), its body
-    id, the body's label and person instance (lookup tables indexed by id + 1)."""
+    """
+    Compose the static and the moving depth layers per pixel.
+
+    Per pixel: the nearer of the static layer and the moving layer (static_nearer), its body
+    id, the body's label and person instance (lookup tables indexed by id + 1).
+    """
     height, width = depth.shape
     for v in range(height):
         for u in range(width):

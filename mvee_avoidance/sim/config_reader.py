@@ -81,8 +81,12 @@ class ConfigSection:
 
 
 def config_vector(value, size: int, name: str, low=-math.inf, high=math.inf) -> tuple:
-    """``value`` as a tuple of ``size`` finite floats in [low, high], else ValueError naming
-    ``name``."""
+    """
+    Return ``value`` as a tuple of ``size`` finite floats in [low, high].
+
+    ``value`` as a tuple of ``size`` finite floats in [low, high], else ValueError naming
+    ``name``.
+    """
     if not isinstance(value, (list, tuple)) or len(value) != size:
         raise ValueError(f'sim config: {name} must be a list of {size} numbers, got {value!r}')
     for item in value:

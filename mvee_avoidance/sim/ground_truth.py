@@ -167,8 +167,12 @@ def clearance_per_segment(truth: Clearance,
 
 
 def people_primitives(world, t: float | None = None) -> PrimitiveSet | None:
-    """Every person's capsules at time t (default: now) as one PrimitiveSet, obstacle_id = the
-    person's index; None with no people."""
+    """
+    Return every person's capsules at time t as one PrimitiveSet, or None.
+
+    Every person's capsules at time t (default: now) as one PrimitiveSet, obstacle_id = the
+    person's index; None with no people.
+    """
     capsules = true_capsules(world, t)
     if not capsules:
         return None

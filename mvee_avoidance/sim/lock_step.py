@@ -98,8 +98,12 @@ class LockStepStepper:
         return sim_time + self.dt + EPS >= self.frames.next
 
     def may_step(self, sim_time: float) -> bool:
-        """Whether the physics step from ``sim_time`` (s) may be taken now (False: it would
-        publish a frame while perception has not answered the last one)."""
+        """
+        Return whether the physics step from ``sim_time`` may be taken now.
+
+        Whether the physics step from ``sim_time`` (s) may be taken now (False: it would
+        publish a frame while perception has not answered the last one).
+        """
         return self.frame_waiting is None or not self.next_step_publishes_frame(sim_time)
 
     def target(self, now: float, sim_time: float, period: float, timeout: float) -> float | None:

@@ -1,4 +1,7 @@
-"""Analytic depth rendering of spheres, capsules, cylinders and boxes (an alternative to
+"""
+Analytic depth rendering of spheres, capsules, cylinders and boxes.
+
+Analytic depth rendering of spheres, capsules, cylinders and boxes (an alternative to
 TinyRenderer).
 
 TinyRenderer shades every covered pixel (about 0.25 us each on this class of CPU) and draws
@@ -95,8 +98,12 @@ def arm_primitives(client: int, arm: int, visuals) -> np.ndarray:
 
 
 def capsule_primitives(a: np.ndarray, b: np.ndarray, radius: np.ndarray, bodies) -> np.ndarray:
-    """Primitive rows (N, ROW) of capsules with endpoints a, b (N, 3), radii (N,), body ids
-    (N,)."""
+    """
+    Return the primitive rows of capsules.
+
+    Primitive rows (N, ROW) of capsules with endpoints a, b (N, 3), radii (N,), body ids
+    (N,).
+    """
     rows = np.zeros((len(radius), ROW))
     rows[:, 0] = _kernels.CAPSULE
     rows[:, 1] = bodies

@@ -109,8 +109,12 @@ class RealTimePacer:
             self.wall_start = now
 
     def target(self, now: float, real_time_factor: float) -> tuple[float, float]:
-        """(sim time to step to, wall seconds the stepping may take) at wall time ``now`` (s),
-        after :meth:`begin`."""
+        """
+        Return the sim time to step to and the wall seconds the stepping may take.
+
+        (sim time to step to, wall seconds the stepping may take) at wall time ``now`` (s),
+        after :meth:`begin`.
+        """
         if real_time_factor > 0:
             return self.sim_start + real_time_factor * (now - self.wall_start), REAL_TIME_BUDGET_S
         return math.inf, FAST_BUDGET_S

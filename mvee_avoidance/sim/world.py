@@ -446,15 +446,23 @@ class SimWorld:
         return self._command.copy()
 
     def link_frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's
-        child link."""
+        """
+        Return the world pose of the URDF frame of each movable joint's child link.
+
+        World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's
+        child link.
+        """
         states = p.getLinkStates(self.arm, self.joint_indices, computeForwardKinematics=True,
                                  physicsClientId=self._client)
         return [(np.array(s[4]), np.array(s[5])) for s in states]
 
     def arm_capsule_links(self) -> dict:
-        """{link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as
-        capsules."""
+        """
+        Return the world capsules of the links modelled exactly as capsules.
+
+        {link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as
+        capsules.
+        """
         c = self._client
         result = {}
         if not self._proxies:
@@ -741,7 +749,10 @@ def build_static_scene(client: int, world) -> list[int]:
 
 
 def _link_capsule(shapes) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(a, b, radius) in the link's inertial frame if the collision shapes form exactly one
+    """
+    Return the link's single capsule in its inertial frame, or None.
+
+    (a, b, radius) in the link's inertial frame if the collision shapes form exactly one
     capsule.
 
     Recognised: a single capsule; a single sphere (zero-length capsule); a cylinder with a sphere

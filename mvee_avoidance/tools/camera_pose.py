@@ -25,13 +25,17 @@ from mvee_avoidance.core.geometry.transforms import (look_at_rotation, matrix_to
 
 def look_at_pose(position, look_at,
                  up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(position (3,), quaternion (x, y, z, w) with w >= 0, roll pitch yaw (3,)) of the optical
+    """
+    Return the pose of the optical frame looking from ``position`` at ``look_at``.
+
+    (position (3,), quaternion (x, y, z, w) with w >= 0, roll pitch yaw (3,)) of the optical
     frame.
 
     Raises
     ------
     ValueError
         position and look_at coincide, or up is parallel to the line of sight.
+
     """
     rotation = look_at_rotation(position, look_at, up)
     return np.asarray(position,

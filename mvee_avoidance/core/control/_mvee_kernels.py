@@ -72,9 +72,13 @@ def parameter_vector(params, repulsion_enabled=True):
 
 
 class KernelOutput(NamedTuple):
-    """What :func:`mvee_kernel` and :func:`apf_kernel` return, by name (S segments, 7 joints;
+    """
+    Outputs of :func:`mvee_kernel` and :func:`apf_kernel`, by name.
+
+    What :func:`mvee_kernel` and :func:`apf_kernel` return, by name (S segments, 7 joints;
     units as :class:`~mvee_avoidance.core.control.mvee.StepDiagnostics`, whose fields from
-    ``nearest_primitive`` to ``goal_reached`` are these in the same order)."""
+    ``nearest_primitive`` to ``goal_reached`` are these in the same order).
+    """
 
     q_next: np.ndarray               # (7,) rad
     joint_step: np.ndarray           # (7,) rad

@@ -157,7 +157,10 @@ class StepDiagnostics(NamedTuple):
 
 
 def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray:
-    """The repulsive magnitude f(d) = F_max / (1 + exp((2 d / rho - 1) alpha)), 0 for d >= rho.
+    """
+    Return the repulsive magnitude f(d) of the distances ``d``.
+
+    The repulsive magnitude f(d) = F_max / (1 + exp((2 d / rho - 1) alpha)), 0 for d >= rho.
 
     Parameters
     ----------
@@ -170,6 +173,7 @@ def repulsion_magnitude(d, rho: float, f_max: float, alpha: float) -> np.ndarray
     -------
     numpy.ndarray
         f(d), same shape as ``d``, newtons.
+
     """
     d = np.asarray(d, dtype=np.float64)
     if np.isnan(d).any():
@@ -447,7 +451,10 @@ class MveeController:
         return q.copy()
 
     def _evasion_candidates(self, push, clearance, normal, jacobian):
-        """The joint steps a protective stop chooses its evasion from (**choice**), (7,) each,
+        """
+        Return the evasion candidates of a protective stop and which segments can move.
+
+        The joint steps a protective stop chooses its evasion from (**choice**), (7,) each,
         and which segments the joints can move at all ((S,) bool: at least ``ssm_min_mobility``
         m/rad of clearance per radian):
 
@@ -474,8 +481,12 @@ class MveeController:
         return [push] + ([escape] if escape is not None else []) + retreats, movable
 
     def _pair_clearance(self, q, capsule_a, capsule_b, box_center, obstacles):
-        """(S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``,
-        metres."""
+        """
+        Return each robot segment's clearance to each obstacle primitive at ``q``.
+
+        (S, P) each robot segment's clearance to each (predicted) obstacle primitive at ``q``,
+        metres.
+        """
         skeleton = self.model.skeleton(q)
         found = np.empty((self.n_segments, len(obstacles)))
         scratch = np.empty((self.n_segments, len(obstacles), 3))
@@ -487,7 +498,10 @@ class MveeController:
         return found
 
     def _escape_step(self, gradient):
-        """(7,) the joint step that moves every threatened segment away from its nearest obstacle
+        """
+        Return the joint step that moves every threatened segment away equally, or None.
+
+        (7,) the joint step that moves every threatened segment away from its nearest obstacle
         by the same amount to first order, at the joint speed limits, or None (**choice**).
 
         ``gradient`` (K, 7) holds the threatened segments' rows n_i^T J_i (the rate of segment
@@ -514,8 +528,12 @@ class MveeController:
 
 
 def _unmeasured(n_primitives: int, assumed) -> np.ndarray:
-    """(P,) bool: True for the assumed capsules and for every box (the primitives after the Nc
-    capsules): what says a person may be there, not where their surface is."""
+    """
+    Return which primitives are unmeasured: the assumed capsules and every box.
+
+    (P,) bool: True for the assumed capsules and for every box (the primitives after the Nc
+    capsules): what says a person may be there, not where their surface is.
+    """
     flags = np.ones(n_primitives, dtype=bool)
     flags[:assumed.size] = assumed
     return flags
@@ -560,7 +578,10 @@ def measured_directions(clearance, normal, assumed) -> None:
 
 
 def guarded_columns(clearance, assumed, band):
-    """(S, P) bool: the primitives the protective stop's guard measures each segment against,
+    """
+    Return the primitives the protective stop's guard measures each segment against.
+
+    (S, P) bool: the primitives the protective stop's guard measures each segment against,
     or None for all of them (**choice**).
 
     A segment whose nearest primitive is an assumed capsule or a box while a seen capsule lies
@@ -580,6 +601,7 @@ def guarded_columns(clearance, assumed, band):
         Per capsule; every primitive after them is a box.
     band : float
         The guard band (``ssm_slow_distance``), metres.
+
     """
     n_primitives = clearance.shape[1]
     unmeasured = _unmeasured(n_primitives, assumed)

@@ -353,8 +353,12 @@ def segments_vs_primitives_kernel(seg_start, seg_end, seg_radius, capsule_a, cap
 @njit(cache=True)
 def cap_boxes_kernel(obstacle_id, n_capsules, box_margin, clearance, robot_point, obstacle_point,
                      normal):
-    """Raise every box column to (its obstacle's nearest capsule - margin), taking that capsule's
-    witness points and normal where the bound applies; see geometry.segments_vs_primitives."""
+    """
+    Raise every box column to its obstacle's nearest capsule clearance less the margin.
+
+    Raise every box column to (its obstacle's nearest capsule - margin), taking that capsule's
+    witness points and normal where the bound applies; see geometry.segments_vs_primitives.
+    """
     n_segments, n_primitives = clearance.shape
     for j in range(n_capsules, n_primitives):
         margin = box_margin[j - n_capsules]

@@ -87,7 +87,7 @@ class CameraIntrinsics:
                 math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))))
 
     def camera_info(self, frame_id: str = '') -> dict:
-        """The fields of a sensor_msgs/CameraInfo for this distortion-free camera (plain data)."""
+        """Return this distortion-free camera's sensor_msgs/CameraInfo fields (plain data)."""
         return {
             'frame_id': frame_id, 'width': int(self.width), 'height': int(self.height),
             'distortion_model': 'plumb_bob', 'd': [0.0] * 5,

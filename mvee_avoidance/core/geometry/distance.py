@@ -795,9 +795,13 @@ _KERNEL_INPUT_ERRORS = {
 
 
 def _as_float64(value, name: str, shape: tuple) -> np.ndarray:
-    """Like validation.finite_array but without the finiteness pass, and always a writeable
+    """
+    Return ``value`` as a writeable C-contiguous float64 array, without a finiteness check.
+
+    Like validation.finite_array but without the finiteness pass, and always a writeable
     C-contiguous float64 array: the one array type the kernel is compiled for (a read-only or
-    strided array would make numba compile a second specialisation in the control loop)."""
+    strided array would make numba compile a second specialisation in the control loop).
+    """
     if not (type(value) is np.ndarray and value.dtype == np.float64
             and value.flags.c_contiguous and value.flags.writeable):
         try:

@@ -829,7 +829,8 @@ class ArmModel:
         return jac
 
     def reach_sphere(self) -> tuple[np.ndarray, float]:
-        """The smallest sphere about a fixed joint origin that holds every skeleton axis point.
+        """
+        Return the smallest sphere about a fixed joint origin that holds every skeleton axis point.
 
         Returns (center (3,), radius): the fixed origin and the stretched chain length after it,
         metres (add the largest segment radius for the capsule surfaces).
@@ -865,8 +866,12 @@ class ArmModel:
 
     # ------------------------------------------------------------------ helpers
     def random_configuration(self, rng: np.random.Generator) -> np.ndarray:
-        """A uniform random configuration within the position limits ([-pi, pi] where
-        unlimited)."""
+        """
+        Return a uniform random configuration within the position limits.
+
+        A uniform random configuration within the position limits ([-pi, pi] where
+        unlimited).
+        """
         lower = np.where(np.isfinite(self.joint_limits.lower), self.joint_limits.lower, -np.pi)
         upper = np.where(np.isfinite(self.joint_limits.upper), self.joint_limits.upper, np.pi)
         return rng.uniform(lower, upper)

@@ -240,8 +240,12 @@ def _point_segment(px, py, pz, ax, ay, az, bx, by, bz):
 
 @njit(cache=True, inline='always')
 def _point_axis(px, py, pz, a, axis, inverse, i):
-    """Distance of point p to segment i, [a_i, a_i + axis_i] (``inverse`` = 1 / |axis_i|^2,
-    0 for a point)."""
+    """
+    Return the distance of point p to segment i.
+
+    Distance of point p to segment i, [a_i, a_i + axis_i] (``inverse`` = 1 / |axis_i|^2,
+    0 for a point).
+    """
     rx, ry, rz = px - a[i, 0], py - a[i, 1], pz - a[i, 2]
     dx, dy, dz = axis[i, 0], axis[i, 1], axis[i, 2]
     t = min(max((rx * dx + ry * dy + rz * dz) * inverse[i], 0.0), 1.0)
@@ -319,10 +323,14 @@ _MERGE_ITERATIONS = 8
 
 @njit(cache=True)
 def _group_line(moments, g, h, ga, gb, start, u):
-    """Least-squares line (a point into ``start``, unit direction into ``u``) through the sphere
+    """
+    Fit a least-squares line through the sphere centres of groups g and h.
+
+    Least-squares line (a point into ``start``, unit direction into ``u``) through the sphere
     centres of groups g and h, from their moments (count, sums and sums of products of the
     centres relative to a common origin, see :func:`_sphere_moments`): power iteration from the
-    longer of the two group axes."""
+    longer of the two group axes.
+    """
     n = moments[g, 0] + moments[h, 0]
     cx = (moments[g, 1] + moments[h, 1]) / n
     cy = (moments[g, 2] + moments[h, 2]) / n
@@ -391,8 +399,12 @@ def _sphere_moments(points, spans, container):
 
 @njit(cache=True)
 def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
-    """Copy the spheres of groups g and h into ``centres`` (Q, 3) and ``sizes`` (Q,), the end
-    spheres of every span first (they decide most covers early); their count."""
+    """
+    Copy the spheres of groups g and h into ``centres`` and ``sizes``; return their count.
+
+    Copy the spheres of groups g and h into ``centres`` (Q, 3) and ``sizes`` (Q,), the end
+    spheres of every span first (they decide most covers early); their count.
+    """
     n = 0
     for interior in range(2):
         for group in (g, h):
@@ -414,9 +426,13 @@ def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
 
 @njit(cache=True)
 def _cover_on_line(centres, sizes, n, p0, u, along, across, out, hopeless):
-    """The shortest capsule on the line p0 + t u covering the spheres (centres[:n], sizes[:n]):
+    """
+    Find the shortest capsule on the line p0 + t u covering the given spheres.
+
+    The shortest capsule on the line p0 + t u covering the spheres (centres[:n], sizes[:n]):
     out = (ax, ay, az, bx, by, bz, R); ``along`` and ``across`` are work space (Q,). False
-    (out unset) as soon as R exceeds ``hopeless``."""
+    (out unset) as soon as R exceeds ``hopeless``.
+    """
     ux, uy, uz = u[0], u[1], u[2]
     big = 0.0
     for j in range(n):
@@ -462,10 +478,14 @@ def _largest_feasible(fattest, absolute, ratio):
 
 @njit(cache=True)
 def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
-    """The capsules that can matter to any capsule covering the spheres centres[:n] (into
+    """
+    Collect the capsules that can matter to any capsule covering the given spheres.
+
+    The capsules that can matter to any capsule covering the spheres centres[:n] (into
     ``near``; their count): every axis point x of such a capsule (radius R) lies within
     2 rho + R of the centre c of the spheres' bounding ball (radius rho), so f_i(x) <= limit
-    needs |c - m_i| - L_i / 2 - r_i <= 2 rho + limit."""
+    needs |c - m_i| - L_i / 2 - r_i <= 2 rho + limit.
+    """
     x0 = x1 = centres[0, 0]
     y0 = y1 = centres[0, 1]
     z0 = z1 = centres[0, 2]
@@ -493,7 +513,10 @@ def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
 @njit(cache=True)
 def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limit, step, relevant,
                   previous):
-    """Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
+    """
+    Bound the distance from the capsule ``cap`` to the union of the near capsules.
+
+    Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
     to the union of the capsules ``near[:n_near]`` (all that can matter,
     :func:`_near_capsules`); any value > ``limit`` once it exceeds it.
 
@@ -768,9 +791,13 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
 
 @njit(cache=True, inline='always')
 def _protrusion(points, radii, j, p, q):
-    """How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
+    """
+    Return how far sphere j sticks out of the sweep of the spheres p and q.
+
+    How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
     linearly from one to the other, inside their convex hull), measured at the projection of
-    s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q)."""
+    s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q).
+    """
     dx, dy, dz = (points[q, 0] - points[p, 0], points[q, 1] - points[p, 1],
                   points[q, 2] - points[p, 2])
     rx, ry, rz = (points[j, 0] - points[p, 0], points[j, 1] - points[p, 1],
@@ -785,9 +812,13 @@ def _protrusion(points, radii, j, p, q):
 
 @njit(cache=True)
 def _sphere_summary_kernel(points, radii, spans, tolerance):
-    """Few spheres per span whose convex hull holds all of the span's spheres (see
+    """
+    Summarise each span by a few spheres whose convex hull holds all of its spheres.
+
+    Few spheres per span whose convex hull holds all of the span's spheres (see
     :func:`sphere_summary`): Douglas-Peucker on the protrusion from the sweep between the
-    kept ends, then each kept sphere grown by the largest protrusion left next to it."""
+    kept ends, then each kept sphere grown by the largest protrusion left next to it.
+    """
     n_spans = spans.shape[0]
     keep = np.zeros(points.shape[0], dtype=np.bool_)
     grow = np.zeros(points.shape[0])
@@ -881,8 +912,12 @@ def _capsules_kernel(points, radii, offsets, nodes, vertex, spread, ratio, min_s
 
 @njit(cache=True)
 def _symmetric_eigen3(matrix):
-    """Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3x3 matrix by
-    cyclic Jacobi rotations (numpy.linalg.eigh is a LAPACK call costing tens of microseconds)."""
+    """
+    Return the eigenvalues and eigenvectors of a symmetric 3x3 matrix by Jacobi rotations.
+
+    Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3x3 matrix by
+    cyclic Jacobi rotations (numpy.linalg.eigh is a LAPACK call costing tens of microseconds).
+    """
     m = matrix.copy()
     v = np.eye(3)
     scale = m[0, 0] * m[0, 0] + m[1, 1] * m[1, 1] + m[2, 2] * m[2, 2]
@@ -990,8 +1025,12 @@ def _box_extremes(points, radii, rotation):
 
 @njit(cache=True)
 def _bounding_box_kernel(points, radii, principal):
-    """(valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
-    radii >= 0)."""
+    """
+    Compute the oriented bounding box of :func:`bounding_box`.
+
+    (valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
+    radii >= 0).
+    """
     for j in range(points.shape[0]):
         if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1])
                 and np.isfinite(points[j, 2])

@@ -20,8 +20,12 @@ NODE_JUNCTION = 3
 
 @njit(cache=True)
 def _nonzero_indices(flat):
-    """np.flatnonzero of a contiguous uint8 array, skipping zero 8-byte words (a skeleton
-    is a few hundred pixels of a crop's tens of thousands)."""
+    """
+    Return the nonzero indices of a contiguous uint8 array, skipping zero words.
+
+    np.flatnonzero of a contiguous uint8 array, skipping zero 8-byte words (a skeleton
+    is a few hundred pixels of a crop's tens of thousands).
+    """
     n = flat.size
     n8 = n - n % 8
     words = flat[:n8].view(np.uint64)
@@ -272,9 +276,13 @@ def _other_branch(first, second, branch):
 
 @njit(cache=True)
 def _emit_chain(steps_branch, steps_reverse, n_steps, closed, offsets, pixels, out, length, write):
-    """Append the pixels of one path of branches to ``out`` from index ``length`` (only count
+    """
+    Append the pixels of one path of branches to ``out``.
+
+    Append the pixels of one path of branches to ``out`` from index ``length`` (only count
     them when not ``write``): each branch in its direction, consecutive branches bridged by the
-    straight line between their end pixels (:func:`_bridge_reference`), a closed path closed."""
+    straight line between their end pixels (:func:`_bridge_reference`), a closed path closed.
+    """
     tail_r = tail_c = 0
     for k in range(n_steps):
         branch, reverse = steps_branch[k], steps_reverse[k]
@@ -316,9 +324,13 @@ def _emit_chain(steps_branch, steps_reverse, n_steps, closed, offsets, pixels, o
 
 @njit(cache=True)
 def _rebuild_kernel(node_kind, branch_nodes, offsets, pixels, keep):
-    """(changed, chain pixels, offsets, branch nodes) of the kept branches joined through
+    """
+    Rebuild the kept branches, joined through every two-ended junction.
+
+    (changed, chain pixels, offsets, branch nodes) of the kept branches joined through
     every junction left with exactly two branch ends; the same plan as
-    :func:`_rebuild_reference`, in one pass over the branch list and one over the pixels."""
+    :func:`_rebuild_reference`, in one pass over the branch list and one over the pixels.
+    """
     n_nodes = node_kind.size
     n_branches = branch_nodes.shape[0]
     count = np.zeros(n_nodes, dtype=np.int64)
@@ -422,8 +434,12 @@ _END_LOOKBACK = 8
 
 @njit(cache=True)
 def _end_extension(mask, half_width, pixels, end, inner):
-    """Pixels (K, 2) continuing the chain beyond its end pixel ``pixels[end]`` (see
-    :func:`extend_branch_ends`); ``inner`` is the chain pixel _END_LOOKBACK steps back."""
+    """
+    Return the pixels continuing the chain beyond its end pixel.
+
+    Pixels (K, 2) continuing the chain beyond its end pixel ``pixels[end]`` (see
+    :func:`extend_branch_ends`); ``inner`` is the chain pixel _END_LOOKBACK steps back.
+    """
     h, w = mask.shape
     er, ec = pixels[end, 0], pixels[end, 1]
     dr, dc = er - pixels[inner, 0], ec - pixels[inner, 1]

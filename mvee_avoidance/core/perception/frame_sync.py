@@ -124,8 +124,12 @@ class FrameSync:
         return frame
 
     def release(self):
-        """The frame waiting for its joint state once the history has reached its stamp, else
-        None."""
+        """
+        Return the frame waiting for its joint state once the history has reached its stamp.
+
+        The frame waiting for its joint state once the history has reached its stamp, else
+        None.
+        """
         if self._pending is None:
             return None
         frame, stamp = self._pending

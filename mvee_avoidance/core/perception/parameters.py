@@ -44,8 +44,12 @@ def _is_schema(document) -> bool:
 
 
 def parameter_schema(path=None) -> tuple[ParameterSpec, ...]:
-    """Every perception parameter's spec, in file order (default: config/perception.yaml's
-    ``perception`` namespace; see core/parameter_schema.py for the vocabulary)."""
+    """
+    Return every perception parameter's spec, in file order.
+
+    Every perception parameter's spec, in file order (default: config/perception.yaml's
+    ``perception`` namespace; see core/parameter_schema.py for the vocabulary).
+    """
     return load_schema(Path(path) if path is not None else default_config_path(), SCHEMA_NAMESPACE)
 
 

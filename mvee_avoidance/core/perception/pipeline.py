@@ -334,8 +334,12 @@ class PerceptionPipeline:
         return self.segmenter.background
 
     def relearn_background(self):
-        """Learn the background again from the next ``background_frames`` frames (no obstacles
-        are reported meanwhile). Needs ``background_frames`` > 0 or a loaded model."""
+        """
+        Learn the background again from the next ``background_frames`` frames.
+
+        Learn the background again from the next ``background_frames`` frames (no obstacles
+        are reported meanwhile). Needs ``background_frames`` > 0 or a loaded model.
+        """
         if self.segmenter.background is None:
             if self.params.background_frames <= 0:
                 raise ValueError('cannot relearn the background: background_frames is 0 and no '

@@ -369,7 +369,10 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
 
 @dataclass
 class ComponentCrop:
-    """One obstacle cropped to its bounding box plus a margin on every side (see
+    """
+    One obstacle cropped to its bounding box plus a margin on every side.
+
+    One obstacle cropped to its bounding box plus a margin on every side (see
     :func:`extract_component`; parts beyond the image are padding).
 
     Crop pixel (r, c) is image pixel (origin[0] + r, origin[1] + c).
@@ -395,6 +398,7 @@ class ComponentCrop:
         Pixels where the robot may hide the obstacle (``occlusion_fill``).
     hidden : numpy.ndarray, shape (h, w), uint8, optional
         1 on those pixels (None when there are none).
+
     """
 
     mask: np.ndarray
@@ -413,8 +417,12 @@ class ComponentCrop:
         return ComponentCrop(self.mask, self.extent, depth, self.centroid_camera, self.origin)
 
     def hidden_part(self) -> 'ComponentCrop | None':
-        """The hidden part as a crop of its own (mask = extent = the hidden pixels, their
-        assumed depth), None when nothing is hidden."""
+        """
+        Return the hidden part as a crop of its own, or None when nothing is hidden.
+
+        The hidden part as a crop of its own (mask = extent = the hidden pixels, their
+        assumed depth), None when nothing is hidden.
+        """
         if self.hidden is None:
             return None
         depth = np.where(self.hidden > 0, self.depth, np.float32(np.nan))

@@ -89,8 +89,12 @@ class SkeletonGraph:
         return cumulative[o[1:] - 1] - cumulative[o[:-1]]
 
     def node_degree(self) -> np.ndarray:
-        """Branch ends at every node, shape (N,) (a loop from a node to itself counts twice,
-        the one-pixel branch of an isolated pixel not at all)."""
+        """
+        Return the number of branch ends at every node.
+
+        Branch ends at every node, shape (N,) (a loop from a node to itself counts twice,
+        the one-pixel branch of an isolated pixel not at all).
+        """
         degree = np.zeros(self.node_kind.size, dtype=np.int64)
         ends = self.branch_nodes[self.branch_nodes[:, 0] >= 0]
         single = (ends[:, 0] == ends[:, 1]) & (self.node_kind[ends[:, 0]] == NODE_ISOLATED)
@@ -219,8 +223,12 @@ def _prune_spurs_reference(graph: SkeletonGraph, half_width, ratio: float) -> Sk
 
 
 def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
-    """The graph of the kept branches, joined through every junction left with two branch ends
-    (:func:`_rebuild_kernel`; the same graph object when nothing changes)."""
+    """
+    Rebuild the graph of the kept branches, joined through two-ended junctions.
+
+    The graph of the kept branches, joined through every junction left with two branch ends
+    (:func:`_rebuild_kernel`; the same graph object when nothing changes).
+    """
     changed, pixels, offsets, nodes = _rebuild_kernel(graph.node_kind, graph.branch_nodes,
                                                       graph.chain_offsets, graph.chain_pixels,
                                                       np.asarray(keep, dtype=np.bool_))
@@ -317,9 +325,13 @@ def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
 
 
 def _bridge_reference(last, head, part):
-    """The arrays that continue a chain ending at pixel ``last`` (row, col) with ``part``
+    """
+    Return the arrays that continue a chain ending at pixel ``last`` with ``part``.
+
+    The arrays that continue a chain ending at pixel ``last`` (row, col) with ``part``
     (whose first pixel is ``head``): two pixels of one junction cluster need not touch, so
-    the straight line between them is put in between; a repeated pixel is dropped."""
+    the straight line between them is put in between; a repeated pixel is dropped.
+    """
     dr, dc = head[0] - last[0], head[1] - last[1]
     steps = max(abs(dr), abs(dc))
     if steps == 0:

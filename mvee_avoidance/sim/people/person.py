@@ -85,7 +85,10 @@ class Person:
 
     def _arm_points(self, side: float, shoulder: tuple, swing: float, weight: float,
                     target_body) -> tuple:
-        """Elbow and palm positions (body frame, 3-tuples) by two-link IK with the elbow
+        """
+        Return the elbow and palm positions by two-link IK.
+
+        Elbow and palm positions (body frame, 3-tuples) by two-link IK with the elbow
         back-out-down.
 
         On Python floats (numpy's per-call overhead dominates on 3-vectors); the dot products

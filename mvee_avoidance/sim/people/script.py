@@ -208,7 +208,11 @@ class ScriptBuilder:
         return self
 
     def walk_segment(self, xy, t_start: float, duration: float) -> 'ScriptBuilder':
-        """A walk with given timing, keeping the current heading (the caller checks the speed)."""
+        """
+        Return a walk with given timing, keeping the current heading.
+
+        The caller checks the speed.
+        """
         self.hold_until(t_start)
         xy = tuple(float(v) for v in xy)
         length = math.hypot(xy[0] - self._xy[0], xy[1] - self._xy[1])
