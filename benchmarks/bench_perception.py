@@ -1,4 +1,5 @@
-"""Time the perception pipeline per frame on one core, against a baseline in the same process.
+"""
+Time the perception pipeline per frame on one core, against a baseline in the same process.
 
 Real 640x480 sensor frames and simulator frames, each processed by this tree's pipeline and by
 the pipeline of a baseline commit, interleaved.
@@ -19,8 +20,8 @@ interleaved frame by frame so that the load of the shared machine hits both alik
   people; the pipeline is built as mvee_avoidance/campaign/closed_loop.py builds it (a
   baseline without the ``arm`` argument, such as 5b0cd51, is built without it).
 
-Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline, and
-their ratio. The 'primitives' stage of process() also holds what process() does after the
+Printed per stage (core/perception/pipeline.STAGES): median and p99 per frame, new and baseline,
+and their ratio. The 'primitives' stage of process() also holds what process() does after the
 obstacles are modelled (it is not all model_obstacle's); the model_obstacle rows time
 only model_obstacle (thinning, graph, lift, primitives) on identical crops, the two versions
 interleaved, the fastest of three runs per crop. Capsules: per obstacle, the largest
@@ -51,13 +52,14 @@ import numpy as np  # noqa: E402
 from mvee_avoidance.core.perception import pipeline as perception  # noqa: E402
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
-from mvee_avoidance.core.perception import STAGES, PerceptionParameters, PerceptionPipeline  # noqa: E402
+from mvee_avoidance.core.perception import (  # noqa: E402
+    STAGES, PerceptionParameters, PerceptionPipeline)
 
 BASELINE_COMMIT = 'c836b88'
 TARGET_MEDIAN, TARGET_P99 = 8e-3, 16e-3
 REPO = Path(__file__).resolve().parents[1]
-REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5], workspace_max=[3.0, 0.9, 3.5],
-                   track_max_gap=60.0)
+REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5],
+                   workspace_max=[3.0, 0.9, 3.5], track_max_gap=60.0)
 Q_GOAL = np.array([0.0, 0.6, 0.0, -1.2, 0.0, 0.6, 0.0])
 
 
@@ -70,7 +72,8 @@ def one_core():
 
 
 def import_baseline(commit=BASELINE_COMMIT):
-    """Import the package at ``commit`` as ``mvee_baseline``.
+    """
+    Import the package at ``commit`` as ``mvee_baseline``.
 
     It is extracted once into the temp folder; its numba cache lives there too.
     """
@@ -78,7 +81,8 @@ def import_baseline(commit=BASELINE_COMMIT):
     package = root / 'mvee_baseline'
     if not (root / 'complete').is_file():
         root.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(['git', '-C', str(REPO), 'archive', commit, 'mvee_avoidance', 'config', 'urdf'],
+        archive = subprocess.run(['git', '-C', str(REPO), 'archive', commit, 'mvee_avoidance',
+                                  'config', 'urdf'],
                                  check=True, capture_output=True).stdout
         subprocess.run(['tar', '-x', '-C', str(root)], input=archive, check=True)
         (root / 'mvee_avoidance').rename(package)
@@ -114,7 +118,8 @@ def real_frames():
     info = json.loads((folder / 'tue_people' / 'camera_info.json').read_text())
     k = np.asarray(info['K'], dtype=np.float64).reshape(3, 3)
     tue = (k[0, 0], k[1, 1], k[0, 2], k[1, 2], info['width'], info['height'])
-    frames = [('tue', tue, load_depth_mm(p)) for p in sorted((folder / 'tue_people').glob('*_depth_mm.png'))]
+    frames = [('tue', tue, load_depth_mm(p))
+              for p in sorted((folder / 'tue_people').glob('*_depth_mm.png'))]
     frames.append(('pcl', (525.0, 525.0, 319.5, 239.5, 640, 480),
                    load_depth_mm(folder / 'pcl_five_people' / 'five_people_depth_mm.png')))
     return frames
@@ -149,7 +154,7 @@ def sim_frames(n_frames):
     return background, intrinsics, pose, model, frames, world.urdf_path
 
 
-# --- timing ---------------------------------------------------------------------------------------
+# --- timing --------------------------------------------------------------------------------------
 
 class Recorder:
     """Wraps a module's model_obstacle to keep every crop it models, per frame."""
@@ -172,7 +177,8 @@ class Recorder:
 
 
 def run_interleaved(new, base, frames):
-    """Process every (depth, stamp, robot) with both pipelines, alternating which goes first.
+    """
+    Process every (depth, stamp, robot) with both pipelines, alternating which goes first.
 
     Returns per frame (timings, wall seconds, largest obstacle's capsules) for each.
     """
@@ -180,7 +186,8 @@ def run_interleaved(new, base, frames):
     with Recorder(perception) as recorder:
         for k, (depth, stamp, robot) in enumerate(frames):
             recorder.new_frame()
-            order = (('new', new), ('base', base)) if k % 2 == 0 else (('base', base), ('new', new))
+            order = ((('new', new), ('base', base)) if k % 2 == 0
+                     else (('base', base), ('new', new)))
             primitives = {}
             for name, pipeline in order:
                 t0 = time.perf_counter()
@@ -191,7 +198,8 @@ def run_interleaved(new, base, frames):
                                   sum(sizes)))
                 primitives[name] = result.primitives
             out['same'].append(all(
-                np.array_equal(getattr(primitives['new'], field), getattr(primitives['base'], field))
+                np.array_equal(getattr(primitives['new'], field),
+                               getattr(primitives['base'], field))
                 for field in ('capsule_a', 'capsule_b', 'capsule_radius', 'box_center',
                               'box_half_extents', 'obstacle_id', 'capsule_assumed')))
     return out, recorder
@@ -240,8 +248,10 @@ def report(label, runs, mo):
     row('total (timings)', [t[0]['total'] for t in new], [t[0]['total'] for t in base])
     row('process() wall', [t[1] for t in new], [t[1] for t in base])
     for stage in ('thinning', 'graph', 'lift', 'primitives'):
-        row(f'model_obstacle {stage}', [t[stage] for t in mo['new']], [t[stage] for t in mo['base']])
-    row('model_obstacle sum', [sum(t.values()) for t in mo['new']], [sum(t.values()) for t in mo['base']])
+        row(f'model_obstacle {stage}', [t[stage] for t in mo['new']],
+            [t[stage] for t in mo['base']])
+    row('model_obstacle sum', [sum(t.values()) for t in mo['new']],
+        [sum(t.values()) for t in mo['base']])
     for index, what in ((2, 'capsules of the largest obstacle'), (3, 'obstacles per frame'),
                         (4, 'capsules per frame (seen)')):
         a, b = [t[index] for t in new], [t[index] for t in base]
@@ -265,7 +275,8 @@ def bench_real(base_perception, base_camera, passes):
                                              CameraExtrinsics.identity(),
                                              PerceptionParameters.from_dict(REAL_PARAMS))
         base_pipes[name] = base_perception.PerceptionPipeline(
-            base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])), base_camera.CameraExtrinsics.identity(),
+            base_camera.CameraIntrinsics(*k[:4], int(k[4]), int(k[5])),
+            base_camera.CameraExtrinsics.identity(),
             base_perception.PerceptionParameters.from_dict(REAL_PARAMS))
 
     class Switch:
@@ -282,7 +293,8 @@ def bench_real(base_perception, base_camera, passes):
     warm = [(depth, -1000.0 + i, name) for i, (name, _, depth) in enumerate(frames)]
     run_interleaved(Switch(new_pipes), Switch(base_pipes), warm)
     runs, recorder = run_interleaved(Switch(new_pipes), Switch(base_pipes), sequence)
-    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle, recorder.crops[:len(frames) * 5])
+    mo = model_obstacle_times(recorder.inner, base_perception.model_obstacle,
+                              recorder.crops[:len(frames) * 5])
     report(f'real frames (5 tue_people + 1 pcl_five_people, {passes} passes)', runs, mo)
 
 
@@ -316,7 +328,7 @@ def _baseline_arm(urdf_path):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument('--passes', type=int, default=40, help='passes over the 6 real frames')
     parser.add_argument('--frames', type=int, default=150, help='simulator frames')
     parser.add_argument('--baseline', default=BASELINE_COMMIT, help='baseline commit')

@@ -1,4 +1,5 @@
-"""The demo's task placed for any 7-DOF arm: a goal in its workspace, the person's reach target.
+"""
+The demo's task placed for any 7-DOF arm: a goal in its workspace, the person's reach target.
 
 The paper scenario (METHOD.md section 8) is written for the package arm: its goal
 (0, -0.65, 0.45) m is 92 % of that arm's stretched reach from the shoulder, and the person's hand
@@ -24,7 +25,8 @@ from mvee_avoidance.core.parameter_schema import load_schema
 
 def _controller_goal() -> tuple:
     # the goal's one home: controller_node's ``goal`` parameter (config/controller.yaml)
-    spec = next(s for s in load_schema(package_file('config', 'controller.yaml'), 'controller_node')
+    spec = next(s
+                for s in load_schema(package_file('config', 'controller.yaml'), 'controller_node')
                 if s.name == 'goal')
     return tuple(float(v) for v in spec.default)
 
@@ -40,7 +42,8 @@ __all__ = ['PAPER_GOAL', 'demo_goal', 'goal_posture', 'elbow_point', 'paper_scen
 
 
 def demo_goal(model, preferred=PAPER_GOAL) -> np.ndarray:
-    """A tool goal (3,) in the arm's workspace: ``preferred`` if in reach, else pulled in.
+    """
+    Return a tool goal (3,) in the arm's workspace: ``preferred`` if in reach, else pulled in.
 
     ``preferred`` is kept when ``model.reach_margin(preferred)`` is at least
     MIN_MARGIN_FRACTION of the arm's reach; otherwise the goal is the point on the line from the
@@ -60,7 +63,11 @@ def demo_goal(model, preferred=PAPER_GOAL) -> np.ndarray:
 
 
 def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndarray:
-    """The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no obstacles.
+    """
+    Return the joint positions with which the controller reaches ``goal`` from q = 0.
+
+    The joint positions (7,) rad the controller reaches ``goal`` (3,) with, from q = 0, no
+    obstacles.
 
     Runs the configured control law (``params``: ControllerParameters, default the schema's)
     step by step as the controller node would, until the tool is within goal_tolerance and the
@@ -84,7 +91,8 @@ def goal_posture(model, goal, params=None, max_seconds: float = 20.0) -> np.ndar
         distance = float(diagnostics.goal_distance)
         if distance <= params.goal_tolerance and np.abs(qdot).max() <= params.still_velocity:
             return q
-    raise ValueError(f'the arm does not reach the goal {goal.tolist()} (still {distance:.3f} m away after '
+    raise ValueError(f'the arm does not reach the goal {goal.tolist()} (still {distance:.3f} m '
+                     'away after '
                      f'{max_seconds:g} s of control from q = 0): choose a goal in its workspace')
 
 
@@ -94,7 +102,8 @@ def elbow_point(model, q) -> np.ndarray:
 
 
 def paper_scene_overrides(model, goal, params=None) -> dict:
-    """Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this arm.
+    """
+    Sim config keys (a dict to merge over config/sim.yaml) placing the paper person for this arm.
 
     The hand's closest point ``scenario.paper.reach_target`` becomes the elbow of
     :func:`goal_posture` at ``goal``; the rest of the scenario (timing, approach side) is kept.

@@ -1,5 +1,8 @@
-"""--urdf on mvee_bringup and the demo: one URDF for all three nodes, the task placed for that arm,
-and the KUKA iiwa doing that task closed loop.
+"""
+--urdf on mvee_bringup and the demo.
+
+one URDF for all three nodes, the task placed for that arm, and the KUKA iiwa doing that task
+closed loop.
 
 No ROS is started: the launch descriptions and the demo's placement are checked, and the iiwa's
 episode runs in one process (campaign/closed_loop.py). References: the URDF's own joint origins
@@ -29,21 +32,24 @@ def test_system_parameters_give_every_node_the_same_absolute_urdf(tmp_path, monk
     monkeypatch.chdir(Path(KUKA_PATH).parent)
     nodes = bringup.system_parameters(urdf_path='model.urdf')
     assert [n.name for n in nodes] == list(NODES)
-    assert {n.name: n.parameters['urdf_path'] for n in nodes} == {name: str(Path(KUKA_PATH).resolve())
+    assert {n.name: n.parameters['urdf_path'] for n in nodes} == {name: str(
+        Path(KUKA_PATH).resolve())
                                                                   for name in NODES}
     # without it nothing changes: every node keeps its own default (the package arm)
     assert all('urdf_path' not in n.parameters for n in bringup.system_parameters())
     # a sim config naming an arm gives perception and control the same one
     config = tmp_path / 'sim.yaml'
     config.write_text(yaml.safe_dump({'world': {'urdf': KUKA_PATH}}))
-    from_config = {n.name: n.parameters.get('urdf_path') for n in bringup.system_parameters(str(config))}
+    from_config = {
+        n.name: n.parameters.get('urdf_path') for n in bringup.system_parameters(str(config))}
     assert from_config == {'sim_node': None, 'perception_node': str(Path(KUKA_PATH).resolve()),
                            'controller_node': str(Path(KUKA_PATH).resolve())}
 
 
 def test_bringup_command_line_passes_the_urdf_to_all_nodes(monkeypatch, capsys):
     launched = []
-    monkeypatch.setattr(bringup, '_run_processes', lambda nodes, log_dir: launched.append(nodes) or 0)
+    monkeypatch.setattr(bringup, '_run_processes',
+                        lambda nodes, log_dir: launched.append(nodes) or 0)
     monkeypatch.setattr(signal, 'signal', lambda *args: None)    # main() installs handlers
     monkeypatch.setattr(faulthandler, 'register', lambda *args, **kwargs: None)
     assert bringup.main(['--urdf', KUKA_PATH]) == 0
@@ -105,19 +111,24 @@ def test_demo_rejects_a_missing_urdf(capsys):
 
 def test_demo_stops_with_one_line_for_a_goal_out_of_reach(tmp_path):
     options = demo.parse_args(['--goal', '0', '-3', '0.4', '--out', str(tmp_path / 'run')])
-    with pytest.raises(SystemExit, match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
+    with pytest.raises(SystemExit,
+                       match=r'demo: the arm does not reach the goal \[0.0, -3.0, 0.4\]'):
         demo.run(options)
 
 
 @pytest.mark.integration
 def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(tmp_path):
-    """The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
+    """
+    Check that the iiwa reaches its goal past the paper's person without being touched.
+
+    The demo's task for the KUKA iiwa (mesh collision geometry; capsules fitted to its meshes)
     run closed loop in one process: the simulator's camera (320x240, noise on), perception and
     the controller as the nodes run them, without DDS (test_full_stack.py runs the package arm
     over DDS). Judged by the simulator's own truth: pybullet's closest points between the
     person's capsules and the iiwa's collision meshes, which neither perception nor the
     controller reads. Without avoidance the same person's forearm goes 8.8 cm into the iiwa's
-    link 4 (measured with the 'none' method, camera off)."""
+    link 4 (measured with the 'none' method, camera off).
+    """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
@@ -133,18 +144,23 @@ def test_the_iiwa_reaches_its_goal_past_the_paper_person_without_being_touched(t
     print({'time_to_goal': outcome.time_to_goal, 'min_true_clearance': outcome.min_true_clearance,
            'min_perceived_clearance': outcome.min_perceived_clearance, 'stops': len(outcome.stops),
            'frames': outcome.frames, 'wall_time': outcome.wall_time})
-    assert np.isfinite(outcome.time_to_goal) and outcome.final_goal_distance <= params.goal_tolerance
+    assert np.isfinite(outcome.time_to_goal) \
+        and outcome.final_goal_distance <= params.goal_tolerance
     # the person came close (the scenario is a threat to this arm too) and never touched it
     assert not outcome.contacts and 0.0 < outcome.min_true_clearance < 0.3
     assert outcome.min_perceived_clearance < params.safety_index
 
 
 def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_apply():
-    """The closed loop's truth for arms whose links are not capsules (pybullet's closest points
+    """
+    Check that the truth for mesh links agrees with the exact capsules where both apply.
+
+    The closed loop's truth for arms whose links are not capsules (pybullet's closest points
     on the links' shapes, ClosedLoop._true_clearance_of_shapes) against its exact capsule
     distances, on the package arm, whose links are capsules (pybullet measures them through
     exact capsule bodies): per link the same clearance, person point, normal, and arm point
-    (pybullet's on the surface, the capsule path's on the axis one radius behind it)."""
+    (pybullet's on the surface, the capsule path's on the axis one radius behind it).
+    """
     from mvee_avoidance.campaign.closed_loop import ClosedLoop
     from mvee_avoidance.core.control.parameters import ControllerParameters
     from mvee_avoidance.sim.world import SimWorld
@@ -168,6 +184,7 @@ def test_the_truth_for_mesh_links_agrees_with_the_exact_capsules_where_both_appl
             np.testing.assert_array_equal(part2[near], part[near])
             np.testing.assert_allclose(p2[near], person_point[near], atol=1e-4)
             np.testing.assert_allclose(n2[near], normal[near], atol=1e-3)
-            np.testing.assert_allclose(surface_point[near], (axis_point - radius[:, None] * normal)[near], atol=1e-4)
+            np.testing.assert_allclose(surface_point[near],
+                                       (axis_point - radius[:, None] * normal)[near], atol=1e-4)
             nearest = min(nearest, clearance.min())
     assert nearest < 0.2                    # the person's hand came near the arm

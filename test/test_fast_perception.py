@@ -1,4 +1,5 @@
-"""The fast paths of the perception pipeline against independent references.
+"""
+The fast paths of the perception pipeline against independent references.
 
 * :func:`classify_pixels` (one fused numba pass: the depth-edge test as a separable 3x3
   minimum, the world points and the tests branch-free per row) against
@@ -52,7 +53,7 @@ def real_frames():
 
 
 def random_scene(rng, h=48, w=64):
-    """A small depth image with holes, jumps, odd values; its camera; robot capsules in view."""
+    """Make a small depth image with holes, jumps, odd values; its camera; robot capsules."""
     intrinsics = CameraIntrinsics(fx=60.0, fy=62.0, cx=w / 2 - 0.5, cy=h / 2 + 0.3, width=w,
                                   height=h)
     depth = (1.5 + 0.8 * rng.random((h, w))).astype(np.float32)
@@ -108,8 +109,12 @@ def test_classify_matches_the_reference_on_real_frames():
 
 
 def crop_cases():
-    """(labels, codes, depth, label, top, left, crop_h, crop_w) from real frames' components,
-    with robot pixels sprinkled in, margins 1 to 60 (crops leaving the image)."""
+    """
+    Yield crop cases from real frames' components.
+
+    (labels, codes, depth, label, top, left, crop_h, crop_w) from real frames' components,
+    with robot pixels sprinkled in, margins 1 to 60 (crops leaving the image).
+    """
     rng = np.random.default_rng(7)
     for intrinsics, depth in real_frames()[::3]:
         pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(),
@@ -194,8 +199,12 @@ def test_model_obstacle_matches_the_stage_functions(inflation):
 
 @pytest.mark.parametrize('seed', range(4))
 def test_small_components_near_the_arm_match_a_dilation(seed):
-    """label_components keeps a small component within 3 pixels of the arm: its box-by-box test
-    against the plain one, ``cv2.dilate`` of the arm image with a 7x7 square."""
+    """
+    Check label_components' box-by-box arm test against a dilation.
+
+    label_components keeps a small component within 3 pixels of the arm: its box-by-box test
+    against the plain one, ``cv2.dilate`` of the arm image with a 7x7 square.
+    """
     rng = np.random.default_rng(seed)
     h, w = 90, 120
     mask = (cv2.GaussianBlur(rng.random((h, w)), (0, 0), 1.2) > 0.55).astype(np.uint8) * 255
@@ -216,9 +225,13 @@ def test_small_components_near_the_arm_match_a_dilation(seed):
 
 @pytest.mark.parametrize('seed', range(5))
 def test_chains_of_unpadded_crops_match_the_step_by_step_graph(seed):
-    """skeleton_chains traces a skeleton with an empty outer ring as it is (no padded copy):
+    """
+    Check skeleton_chains on unpadded crops against the step-by-step graph.
+
+    skeleton_chains traces a skeleton with an empty outer ring as it is (no padded copy):
     the same graph as skeleton_graph (which always pads), its spurs pruned and its ends
-    extended by the plain references, with and without skeleton pixels on the border."""
+    extended by the plain references, with and without skeleton pixels on the border.
+    """
     from mvee_avoidance.core.perception.skeleton import (_extend_branch_ends_reference,
                                                          _prune_spurs_reference, skeleton_graph)
     rng = np.random.default_rng(seed)

@@ -1,6 +1,8 @@
-"""The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
+"""
+The perception mechanisms of "safe in scenes it was never tuned on", each against its failure.
 
-Every test builds an exact scene with the analytic capsule renderer (mvee_avoidance/testing/scenes.py),
+Every test builds an exact scene with the analytic capsule renderer
+(mvee_avoidance/testing/scenes.py),
 reproduces what the package did before (the old parameters, or the mechanism switched off) and
 checks the new behaviour against an independent reference: brute-force distances to the true
 capsules, or the scene's geometry in closed form.
@@ -12,13 +14,15 @@ import pytest
 from mvee_avoidance.testing.scenes import distance_to_capsules, render_capsules
 from mvee_avoidance import default_urdf_path
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
-from mvee_avoidance.core.geometry import PrimitiveSet, segment_box, segment_capsule, segments_vs_primitives
+from mvee_avoidance.core.geometry import (PrimitiveSet, segment_box, segment_capsule,
+                                          segments_vs_primitives)
 from mvee_avoidance.core.geometry.kinematics import ArmModel
-from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.perception.occlusion import (robot_occlusion_depth, robot_samples,
+                                                      shadow_capsules)
 from mvee_avoidance.core.perception import PerceptionPipeline
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
-from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone, ObstacleSegmenter,
-                                                         classify_pixels)
+from mvee_avoidance.core.perception.segmentation import (PIXEL_OBSTACLE, PIXEL_ROBOT, KeepOutZone,
+                                                         ObstacleSegmenter, classify_pixels)
 from mvee_avoidance.core.geometry.transforms import look_at_rotation
 
 KINECT = CameraIntrinsics(fx=525.0, fy=525.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -35,18 +39,22 @@ def params(**changes):
 
 
 def test_a_hand_next_to_a_link_keeps_its_pixels():
-    """The old 5 cm 3-D margin stripped the pixels of a hand 3 cm beside a link; the new 1.5 cm
-    margin plus the depth test along the ray keeps every hand pixel outside 1.5 cm of the link,
-    and still removes the arm's own noisy surface (1 cm of depth noise)."""
+    """
+    The old 5 cm 3-D margin stripped the pixels of a hand 3 cm beside a link.
+
+    the new 1.5 cm margin plus the depth test along the ray keeps every hand pixel outside 1.5 cm
+    of the link, and still removes the arm's own noisy surface (1 cm of depth noise).
+    """
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - np.array([0.0, 0.0, 0.6])) / np.linalg.norm(EYE - [0.0, 0.0, 0.6])
     beside = np.cross(view, [0.0, 0.0, 1.0])
     beside /= np.linalg.norm(beside)
-    hand_center = np.array([0.0, 0.0, 0.6]) + beside * (0.06 + 0.03 + 0.04)       # 3 cm gap, sideways
+    hand_center = np.array([0.0, 0.0, 0.6]) + beside * (0.06 + 0.03 + 0.04)  # 3 cm gap, sideways
     hand = (tuple(hand_center), tuple(hand_center), 0.04)
     depth, hit = render_capsules(KINECT, CAMERA, [link, hand], background=WALL)
     rng = np.random.default_rng(1)
-    noisy = np.where(hit == 0, depth + rng.normal(scale=0.01, size=depth.shape), depth).astype(np.float32)
+    noisy = np.where(hit == 0, depth + rng.normal(scale=0.01, size=depth.shape),
+                     depth).astype(np.float32)
     robot = (np.array([link[0]]), np.array([link[1]]), np.array([link[2]]))
     args = (KINECT, CAMERA, 0.5, 4.5, [-3, -3, -1], [3, 3, 3.0])
     old = classify_pixels(noisy, *args, None, 0.05, robot, 0.05)[0]
@@ -66,9 +74,12 @@ def back_project_pixels(depth, mask):
 
 
 def test_the_background_learned_with_the_arm_masked_sees_what_is_behind_its_start_pose():
-    """Learned from raw frames, the arm's start-up silhouette became background for good: an
-    object that appears later just behind where the arm stood went unseen. Masked and filled
-    in from its surroundings, it is seen."""
+    """
+    Learned from raw frames, the arm's start-up silhouette became background for good.
+
+    an object that appears later just behind where the arm stood went unseen. Masked and filled in
+    from its surroundings, it is seen.
+    """
     arm_start = [((0.0, 0.0, 0.0), (0.0, 0.0, 0.9), 0.07)]
     arm_moved = [((0.0, 0.0, 0.0), (0.0, -0.5, 0.6), 0.07)]
     behind = EYE + (np.array([0.0, 0.0, 0.5]) - EYE) * 1.22   # 0.35 m past where the arm stood
@@ -92,9 +103,12 @@ def test_the_background_learned_with_the_arm_masked_sees_what_is_behind_its_star
 
 
 def test_a_person_present_while_the_background_is_learned_stays_an_obstacle():
-    """A person standing still in the arm's reach during learning would be background for good;
-    inside the keep-out zone nothing is background, a note says why, and the same person
-    outside the zone is background as before."""
+    """
+    A person standing still in the arm's reach during learning would be background for good.
+
+    inside the keep-out zone nothing is background, a note says why, and the same person outside
+    the zone is background as before.
+    """
     person_near = [((0.6, 0.2, 0.1), (0.6, 0.2, 0.9), 0.15)]
     person_far = [((-1.8, -1.6, 0.1), (-1.8, -1.6, 0.9), 0.15)]
     zone = KeepOutZone((0.0, 0.0, 0.1), 1.3, 0.03)
@@ -128,15 +142,19 @@ def test_keep_out_intervals_are_the_zone_along_each_ray():
 
 
 def test_what_the_arm_hides_of_a_forearm_is_filled_in():
-    """The arm in front of a forearm cuts it in the image; the obstacle continues behind the arm
-    (mask grown into the robot pixels) and its capsules cover the hidden part."""
+    """
+    The arm in front of a forearm cuts it in the image.
+
+    the obstacle continues behind the arm (mask grown into the robot pixels) and its capsules cover
+    the hidden part.
+    """
     forearm = ((0.3, 0.9, 0.5), (0.3, 0.05, 0.5), 0.045)      # ends just behind the arm
     arm = ((0.9, 0.35, 0.0), (0.9, 0.35, 1.0), 0.06)          # nearer to the camera, across it
     depth, hit = render_capsules(KINECT, CAMERA, [forearm, arm], background=WALL)
     arm_segments = (np.array([arm[0]]), np.array([arm[1]]), np.array([arm[2]]))
     hidden = np.array([0.3, 0.05, 0.5]) + np.outer(np.linspace(0, 1, 30), [0.0, 0.25, 0.0])
     hidden_visible = True
-    for point in hidden:                                       # the forearm's end is behind the arm
+    for point in hidden:  # the forearm's end is behind the arm
         local = CAMERA.to_camera(point)
         u = int(round(KINECT.fx * local[0] / local[2] + KINECT.cx))
         v = int(round(KINECT.fy * local[1] / local[2] + KINECT.cy))
@@ -144,7 +162,8 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     assert not hidden_visible, 'the scene must hide part of the forearm behind the arm'
     results = {}
     for fill in (0.0, 0.15):
-        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=fill, occlusion_depth=0.0,
+        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=fill,
+                                                             occlusion_depth=0.0,
                                                              emit_bounding_boxes=False))
         results[fill] = pipeline.process(depth, 0.0, arm_segments)
     behind = hidden[distance_to_capsules(hidden, [arm]) > 0.0]
@@ -158,14 +177,18 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
 
 
 def test_what_another_person_hides_of_a_forearm_is_filled_in():
-    """A forearm reaching behind a person who stands between it and the camera, 1 m behind
+    """
+    Check that a hand hidden behind another person is filled in, with the option.
+
+    A forearm reaching behind a person who stands between it and the camera, 1 m behind
     them (beyond their own occlusion shadow): only the arm counted as an occluder, so the
     hidden part of the forearm was left out and a link next to its hidden hand was perceived
     17 cm clear for a true 6 mm (campaign seed 160, a hand behind another person). With
     ``occlusion_fill_obstacles`` another obstacle nearer than the forearm beside it hides it as
     the arm does: the hidden part is filled in up to ``occlusion_fill`` from what is seen, and
     the link's perceived clearance is not larger than the true one (brute force); the nearer
-    person's own model is unchanged."""
+    person's own model is unchanged.
+    """
     center = np.array([0.0, 0.0, 0.6])
     view = (EYE - center) / np.linalg.norm(EYE - center)
     beside = np.cross(view, [0.0, 0.0, 1.0])
@@ -173,37 +196,44 @@ def test_what_another_person_hides_of_a_forearm_is_filled_in():
     torso = ((0.0, 0.0, 0.2), (0.0, 0.0, 1.0), 0.16)
     behind = center - 1.0 * view
     forearm = (tuple(behind + 0.5 * beside), tuple(behind + 0.1 * beside), 0.045)
-    link = (behind - 0.05 * view - [0.0, 0.0, 0.15], behind - 0.05 * view + [0.0, 0.0, 0.15], 0.06)
+    up = np.array([0.0, 0.0, 0.15])
+    link = (behind - 0.05 * view - up, behind - 0.05 * view + up, 0.06)
     depth, hit = render_capsules(KINECT, CAMERA, [torso, forearm], background=10.0)
     hand = CAMERA.to_camera(np.asarray(forearm[1]))
     u = int(round(KINECT.fx * hand[0] / hand[2] + KINECT.cx))
     v = int(round(KINECT.fy * hand[1] / hand[2] + KINECT.cy))
-    assert hit[v, u] == 0 and (hit == 1).any(), 'the torso must hide the hand, not the whole forearm'
+    assert hit[v, u] == 0 and (hit == 1).any(), 'the torso must hide the hand, not the forearm'
     true = distance_to_capsules(np.linspace(link[0], link[1], 301), [forearm]).min() - link[2]
-    far_arm = (np.array([[-3.0, -3.0, 0.0]]), np.array([[-3.0, -3.0, 0.3]]), np.array([0.06]))  # out of view
+    # an arm out of view (without one the pipeline fills nothing)
+    far_arm = (np.array([[-3.0, -3.0, 0.0]]), np.array([[-3.0, -3.0, 0.3]]), np.array([0.06]))
     perceived, torso_capsules = {}, {}
     for behind_obstacles in (False, True):
-        pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=0.45, emit_bounding_boxes=False,
-                                                             occlusion_fill_obstacles=behind_obstacles))
+        settings = params(occlusion_fill=0.45, emit_bounding_boxes=False,
+                          occlusion_fill_obstacles=behind_obstacles)
+        pipeline = PerceptionPipeline(KINECT, CAMERA, settings)
         result = pipeline.process(depth, 0.0, far_arm)
-        found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]], result.primitives)
+        found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]],
+                                       result.primitives)
         perceived[behind_obstacles] = float(found.clearance.min())
         own = result.capsules
         nearest = np.argmin(np.linalg.norm(own.capsule_a - center, axis=1))
-        torso_capsules[behind_obstacles] = np.sort(own.capsule_radius[own.obstacle_id == own.obstacle_id[nearest]])
+        torso = own.obstacle_id == own.obstacle_id[nearest]
+        torso_capsules[behind_obstacles] = np.sort(own.capsule_radius[torso])
     assert perceived[False] > true + 0.1        # the hidden hand left out: optimistic
     assert perceived[True] <= true + 0.02
     np.testing.assert_allclose(torso_capsules[True], torso_capsules[False])
 
 
 def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
-    """A forearm seen beside and behind a link, its end touching the link's silhouette in the
-    image: what the arm may hide of it (occlusion fill) used to be thinned with what is seen,
-    so the forearm's capsule ran across the link's silhouette at the depth behind it, took the
-    link's width for its own and swallowed the link (perceived clearance -0.1 m for a true
-    +5 cm, normals pointing anywhere). Seen and hidden parts are modelled apart: the seen
-    capsules give the true clearance and direction, the hidden ones (marked assumed) still
-    stand behind the link."""
+    """
+    A forearm seen beside and behind a link, its end touching the link's silhouette in the image.
+
+    what the arm may hide of it (occlusion fill) used to be thinned with what is seen, so the
+    forearm's capsule ran across the link's silhouette at the depth behind it, took the link's
+    width for its own and swallowed the link (perceived clearance -0.1 m for a true +5 cm, normals
+    pointing anywhere). Seen and hidden parts are modelled apart: the seen capsules give the true
+    clearance and direction, the hidden ones (marked assumed) still stand behind the link.
+    """
     center = np.array([0.0, 0.0, 0.6])
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - center) / np.linalg.norm(EYE - center)          # from the link to the camera
@@ -220,31 +250,38 @@ def test_a_forearm_beside_the_arm_is_not_swallowed_by_what_the_arm_may_hide():
     true = distance_to_capsules(axis, [forearm]).min() - link[2]   # brute force, +5 cm
     pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=0.15, occlusion_depth=0.0,
                                                          emit_bounding_boxes=False))
-    result = pipeline.process(depth, 0.0, (np.array([link[0]]), np.array([link[1]]), np.array([link[2]])))
+    result = pipeline.process(depth, 0.0,
+                              (np.array([link[0]]), np.array([link[1]]), np.array([link[2]])))
     primitives = result.primitives
     assumed = primitives.capsule_assumed
     assumed = np.zeros(primitives.n_capsules, bool) if assumed is None else assumed
-    seen = PrimitiveSet(capsule_a=primitives.capsule_a[~assumed], capsule_b=primitives.capsule_b[~assumed],
+    seen = PrimitiveSet(capsule_a=primitives.capsule_a[~assumed],
+                        capsule_b=primitives.capsule_b[~assumed],
                         capsule_radius=primitives.capsule_radius[~assumed])
     found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]], seen)
     clearance, index = found.minimum()
     inflation = pipeline.params.radius_inflation
     assert true - inflation - 0.02 <= clearance[0] <= true + 0.02
-    true_normal = -beside * 0.10 + view * 0.12                    # from the forearm's end to the link
+    true_normal = -beside * 0.10 + view * 0.12  # from the forearm's end to the link
     true_normal /= np.linalg.norm(true_normal)
     assert found.normal[0, index[0]] @ true_normal > 0.9
     assert result.hidden_pixels > 0 and assumed.any()
     hidden_ends = np.concatenate([primitives.capsule_a[assumed], primitives.capsule_b[assumed]])
-    assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))   # behind the link
+    # behind the link
+    assert np.all(np.linalg.norm(hidden_ends - EYE, axis=1) > np.linalg.norm(center - EYE))
 
 
 def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
-    """A forearm stub behind a link, touching the link's silhouette in the image, the rest of
+    """
+    Check that a small forearm stub touching the arm's silhouette is kept and modelled.
+
+    A forearm stub behind a link, touching the link's silhouette in the image, the rest of
     the person out of view: fewer visible pixels than the area filter's A_min. Speckle is
     dropped, but what touches the arm's silhouette is what the self-filter or the arm cut from
     a hand or forearm (campaign seed 97: 177 pixels of a forearm 0.2 m from the arm dropped,
     and the arm moved towards it). It is kept and modelled: its seen capsule gives the true
-    clearance (brute force). The same stub 20 cm aside, alone in the image, is dropped."""
+    clearance (brute force). The same stub 20 cm aside, alone in the image, is dropped.
+    """
     center = np.array([0.0, 0.0, 0.6])
     link = ((0.0, 0.0, 0.3), (0.0, 0.0, 0.9), 0.06)
     view = (EYE - center) / np.linalg.norm(EYE - center)
@@ -259,7 +296,7 @@ def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
         near_link = cv2.dilate((hit == 0).astype(np.uint8), np.ones((15, 15), np.uint8)) > 0
         pipeline = PerceptionPipeline(KINECT, CAMERA, params(
             min_component_area=400, occlusion_depth=0.0, emit_bounding_boxes=False,
-            workspace_min=[-0.6, -0.6, -0.7], workspace_max=[0.6, 0.6, 2.5]))      # the wall outside
+            workspace_min=[-0.6, -0.6, -0.7], workspace_max=[0.6, 0.6, 2.5]))  # the wall outside
         assert 100 < np.count_nonzero(hit == 1) < pipeline.params.min_component_area
         result = pipeline.process(depth, 0.0, robot)
         seen = ~result.primitives.capsule_assumed
@@ -267,10 +304,12 @@ def test_what_is_left_of_a_forearm_next_to_the_arm_is_kept_however_small():
                                   capsule_b=result.primitives.capsule_b[seen],
                                   capsule_radius=result.primitives.capsule_radius[seen])
         true = distance_to_capsules(np.linspace(link[0], link[1], 2001), [stub]).min() - link[2]
-        perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) else np.inf
+        perceived = segments_vs_primitives(*robot, primitives).minimum()[0][0] if len(primitives) \
+            else np.inf
         found[gap] = (bool(near_link[hit == 1].any()), true, perceived)
     touching, true, perceived = found[0.06]
-    assert touching and true - pipeline.params.radius_inflation - 0.02 <= perceived <= true + 0.02, found
+    assert touching \
+        and true - pipeline.params.radius_inflation - 0.02 <= perceived <= true + 0.02, found
     touching, _, perceived = found[0.20]
     assert not touching and perceived == np.inf, found
 
@@ -312,13 +351,17 @@ def test_a_capped_box_counts_no_nearer_than_its_capsules_minus_the_margin():
     rng = np.random.default_rng(5)
     for _ in range(50):
         center = rng.uniform(-0.3, 0.3, 3)
-        primitives = PrimitiveSet(capsule_a=[center + [0, 0, -0.3]], capsule_b=[center + [0, 0, 0.3]],
-                                  capsule_radius=[0.05], box_center=[center], box_rotation=[np.eye(3)],
-                                  box_half_extents=[[0.4, 0.4, 0.5]], obstacle_id=[7, 7], box_margin=[0.03])
+        primitives = PrimitiveSet(capsule_a=[center + [0, 0, -0.3]],
+                                  capsule_b=[center + [0, 0, 0.3]],
+                                  capsule_radius=[0.05], box_center=[center],
+                                  box_rotation=[np.eye(3)],
+                                  box_half_extents=[[0.4, 0.4, 0.5]], obstacle_id=[7, 7],
+                                  box_margin=[0.03])
         p = rng.uniform(-0.8, 0.8, 3)
         q = p + rng.normal(scale=0.3, size=3)
         found = segments_vs_primitives(p[None], q[None], [0.04], primitives)
-        capsule = segment_capsule(p, q, center + [0, 0, -0.3], center + [0, 0, 0.3], 0.05)[0] - 0.04
+        capsule = segment_capsule(p, q, center + [0, 0, -0.3], center + [0, 0, 0.3],
+                                  0.05)[0] - 0.04
         box = segment_box(p, q, center, np.eye(3), [0.4, 0.4, 0.5])[0] - 0.04
         assert found.clearance[0, 0] == pytest.approx(capsule, abs=1e-9)
         assert found.clearance[0, 1] == pytest.approx(max(box, capsule - 0.03), abs=1e-9)

@@ -1,4 +1,5 @@
-"""One parameter schema vocabulary, one loader and one rule engine (pure Python, no ROS).
+"""
+One parameter schema vocabulary, one loader and one rule engine (pure Python, no ROS).
 
 Every parameter of every node is described in a config/*.yaml file in the vocabulary of
 generate_parameter_library, plus a ``unit``::
@@ -53,7 +54,8 @@ _ELEMENT_RULES = ('element_bounds<>', 'lower_element_bounds<>', 'upper_element_b
 
 
 class ParameterError(ValueError):
-    """An invalid parameter value: ``name``, ``value`` and the ``rule`` it breaks.
+    """
+    An invalid parameter value: ``name``, ``value`` and the ``rule`` it breaks.
 
     ``str()`` is one line, e.g. ``parameter 'safety_index' = -1.0 violates gt<>: [0.0]
     (must be > 0.0)``.
@@ -66,14 +68,14 @@ class ParameterError(ValueError):
 
 
 def show_value(value) -> str:
-    """A value on one line as messages show it (tuples as lists)."""
+    """Return a value on one line as messages show it (tuples as lists)."""
     if isinstance(value, tuple):
         value = list(value)
     return ' '.join(repr(value).split())
 
 
 def _flow(value) -> str:
-    """A rule argument in YAML flow style: ``[[a, b]]``, ``[0.0, 1.0]``."""
+    """Return a rule argument in YAML flow style: ``[[a, b]]``, ``[0.0, 1.0]``."""
     if isinstance(value, (list, tuple)):
         return '[' + ', '.join(_flow(v) for v in value) + ']'
     return str(value) if isinstance(value, str) else repr(value)
@@ -94,32 +96,38 @@ def _is_number(value) -> bool:
 
 def _as_double(name, value, shown=None):
     if not _is_number(value):
-        raise ParameterError(name, shown if shown is not None else value, 'type: double', 'must be a number')
+        raise ParameterError(name, shown if shown is not None else value, 'type: double',
+                             'must be a number')
     value = float(value)
     if not math.isfinite(value):
-        raise ParameterError(name, shown if shown is not None else value, 'type: double', 'must be finite')
+        raise ParameterError(name, shown if shown is not None else value, 'type: double',
+                             'must be finite')
     return value
 
 
 def _as_int(name, value, shown=None):
     if _is_number(value) and float(value).is_integer():
         return int(value)
-    raise ParameterError(name, shown if shown is not None else value, 'type: int', 'must be an integer')
+    raise ParameterError(name, shown if shown is not None else value, 'type: int',
+                         'must be an integer')
 
 
 def _as_sequence(name, value, type_):
-    if isinstance(value, (str, bytes, Mapping)) or not (hasattr(value, '__len__') and hasattr(value, '__iter__')):
+    if isinstance(value, (str, bytes, Mapping)) \
+            or not (hasattr(value, '__len__') and hasattr(value, '__iter__')):
         raise ParameterError(name, value, f'type: {type_}', 'must be a list')
     return list(value.tolist() if hasattr(value, 'tolist') else value)
 
 
 def coerce(name: str, value, type_: str):
-    """``value`` converted to ``type_`` (an int is a double; arrays become tuples).
+    """
+    ``value`` converted to ``type_`` (an int is a double; arrays become tuples).
 
     Raises
     ------
     ParameterError
         When the value is not of the type (``rule`` ``'type: <type>'``).
+
     """
     if type_ == 'double':
         return _as_double(name, value)
@@ -144,7 +152,8 @@ def coerce(name: str, value, type_: str):
         if not all(isinstance(item, str) for item in items):
             raise ParameterError(name, value, f'type: {type_}', 'must be a list of strings')
         return tuple(items)
-    raise ValueError(f'parameter {name!r}: unknown schema type {type_!r}; expected one of {list(TYPES)}')
+    raise ValueError(f'parameter {name!r}: unknown schema type {type_!r}; expected one of '
+                     f'{list(TYPES)}')
 
 
 # ---------------------------------------------------------------------------------------------
@@ -174,7 +183,8 @@ def _holds(rule: str, args, value) -> tuple[bool, str]:
     if rule == 'not_empty<>':
         return len(value) > 0, 'must not be empty'
     if rule == 'element_bounds<>':
-        return all(args[0] <= v <= args[1] for v in value), f'every element must be in [{args[0]}, {args[1]}]'
+        return all(args[0] <= v <= args[1]
+                   for v in value), f'every element must be in [{args[0]}, {args[1]}]'
     if rule == 'lower_element_bounds<>':
         return all(v >= args[0] for v in value), f'every element must be >= {args[0]}'
     if rule == 'upper_element_bounds<>':
@@ -183,12 +193,14 @@ def _holds(rule: str, args, value) -> tuple[bool, str]:
 
 
 def check_value(name: str, value, type_: str, validation: Mapping | None = None):
-    """``value`` converted to ``type_`` after checking every rule of ``validation``.
+    """
+    ``value`` converted to ``type_`` after checking every rule of ``validation``.
 
     Raises
     ------
     ParameterError
         Naming the parameter, the value and the first rule (or the type) it breaks.
+
     """
     value = coerce(name, value, type_)
     for rule, args in (validation or {}).items():
@@ -203,10 +215,13 @@ def _check_rules_fit(name: str, type_: str, validation: Mapping) -> None:
     array = type_.endswith('_array')
     for rule, args in validation.items():
         if rule not in RULES:
-            raise ValueError(f'schema entry {name!r}: unknown validation rule {rule!r}; known: {list(RULES)}')
+            raise ValueError(f'schema entry {name!r}: unknown validation rule {rule!r}; known: '
+                             f'{list(RULES)}')
         if len(args or []) != RULES[rule]:
-            raise ValueError(f'schema entry {name!r}: {rule} takes {RULES[rule]} argument(s), got {args!r}')
-        if rule in _SCALAR_RULES and not scalar or rule in _SIZE_RULES + _ELEMENT_RULES and not array:
+            raise ValueError(f'schema entry {name!r}: {rule} takes {RULES[rule]} argument(s), got '
+                             f'{args!r}')
+        if rule in _SCALAR_RULES and not scalar or rule in _SIZE_RULES + _ELEMENT_RULES \
+                and not array:
             raise ValueError(f'schema entry {name!r}: {rule} does not apply to type {type_}')
 
 
@@ -216,7 +231,8 @@ def _check_rules_fit(name: str, type_: str, validation: Mapping) -> None:
 
 @dataclass(frozen=True)
 class ParameterSpec:
-    """One parameter of a schema.
+    """
+    One parameter of a schema.
 
     Attributes
     ----------
@@ -232,6 +248,7 @@ class ParameterSpec:
         rule -> arguments, as in the YAML.
     read_only : bool
         Cannot be changed once the node runs.
+
     """
 
     name: str
@@ -257,22 +274,26 @@ class ParameterSpec:
 
 
 def spec_from_entry(name: str, entry: Mapping) -> ParameterSpec:
-    """One YAML entry (type, default_value, unit, description, validation) as a ParameterSpec.
+    """
+    One YAML entry (type, default_value, unit, description, validation) as a ParameterSpec.
 
     Raises
     ------
     ValueError
         A malformed entry (unknown type or rule, missing key, default breaking its own rules).
+
     """
     if not isinstance(entry, Mapping):
         raise ValueError(f'schema entry {name!r} must be a mapping')
     type_ = entry.get('type')
     if type_ not in TYPES:
-        raise ValueError(f'schema entry {name!r} has unknown type {type_!r}; expected one of {list(TYPES)}')
+        raise ValueError(f'schema entry {name!r} has unknown type {type_!r}; expected one of '
+                         f'{list(TYPES)}')
     for key in ('default_value', 'description'):
         if key not in entry:
             raise ValueError(f'schema entry {name!r} lacks {key!r}')
-    unknown = sorted(set(entry) - {'type', 'default_value', 'description', 'unit', 'validation', 'read_only'})
+    unknown = sorted(set(entry)
+                     - {'type', 'default_value', 'description', 'unit', 'validation', 'read_only'})
     if unknown:
         raise ValueError(f'schema entry {name!r}: unknown key(s) {unknown}')
     validation = dict(entry.get('validation') or {})
@@ -284,9 +305,10 @@ def spec_from_entry(name: str, entry: Mapping) -> ParameterSpec:
     try:
         default = spec.validate(entry['default_value'])
     except ParameterError as error:
-        raise ValueError(f'schema entry {name!r}: its default_value breaks its own rules: {error}') from None
-    return ParameterSpec(spec.name, spec.type, default, spec.description, spec.unit, spec.validation,
-                         spec.read_only)
+        raise ValueError(
+            f'schema entry {name!r}: its default_value breaks its own rules: {error}') from None
+    return ParameterSpec(spec.name, spec.type, default, spec.description, spec.unit,
+                         spec.validation, spec.read_only)
 
 
 def _read_yaml(path) -> Mapping:
@@ -311,17 +333,18 @@ def _load(path: str) -> dict:
     for namespace, entries in document.items():
         if not isinstance(entries, Mapping):
             raise ValueError(f'parameter schema {path!r}: {namespace!r} must map names to entries')
-        namespaces[str(namespace)] = tuple(spec_from_entry(name, entry) for name, entry in entries.items())
+        namespaces[str(namespace)] = tuple(spec_from_entry(name, entry)
+                                           for name, entry in entries.items())
     return namespaces
 
 
 def load_namespaces(path) -> dict:
-    """namespace -> tuple of ParameterSpec, for every top-level key of the schema file."""
+    """Namespace -> tuple of ParameterSpec, for every top-level key of the schema file."""
     return dict(_load(str(Path(path))))
 
 
 def load_schema(path, namespace: str) -> tuple:
-    """The ParameterSpecs of one namespace of a schema file, in file order."""
+    """Return the ParameterSpecs of one namespace of a schema file, in file order."""
     namespaces = _load(str(Path(path)))
     if namespace not in namespaces:
         raise ValueError(f'parameter schema {str(path)!r} has no namespace {namespace!r} '
@@ -334,7 +357,8 @@ def load_schema(path, namespace: str) -> tuple:
 # ---------------------------------------------------------------------------------------------
 
 def numeric_range(spec: ParameterSpec) -> tuple[float, float] | None:
-    """(low, high) that every valid value of a double/int lies in, or None when unbounded.
+    """
+    (low, high) that every valid value of a double/int lies in, or None when unbounded.
 
     Open ends (``gt<>`` alone) are +-inf; ``gt<>`` / ``lt<>`` give their bound itself (the rule
     engine excludes it).
@@ -355,6 +379,6 @@ def numeric_range(spec: ParameterSpec) -> tuple[float, float] | None:
 
 
 def closest_name(name: str, known) -> str | None:
-    """The known name most like ``name`` (difflib), or None when none is close."""
+    """Return the known name most like ``name`` (difflib), or None when none is close."""
     matches = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
     return matches[0] if matches else None

@@ -1,4 +1,5 @@
-"""Where perception_node takes the camera pose from: its parameters, or /tf_static through tf2_ros.
+"""
+Where perception_node takes the camera pose from: its parameters, or /tf_static through tf2_ros.
 
 ``camera_pose_source`` (perception_node parameter):
 
@@ -27,7 +28,7 @@ LOOKUP_PERIOD = 1.0
 
 
 def tf2_ros_module():
-    """The tf2_ros module, or None where it is not importable (this package's pip install)."""
+    """Return the tf2_ros module, or None where it is not importable (the pip install)."""
     try:
         return importlib.import_module('tf2_ros')
     except ImportError:
@@ -35,7 +36,8 @@ def tf2_ros_module():
 
 
 class CameraPoseSource:
-    """The camera pose for a node: from tf2_ros (world_frame -> camera_frame) or fixed.
+    """
+    The camera pose for a node: from tf2_ros (world_frame -> camera_frame) or fixed.
 
     Parameters
     ----------
@@ -50,11 +52,13 @@ class CameraPoseSource:
     ------
     ValueError
         ``mode`` 'tf' without tf2_ros.
+
     """
 
     def __init__(self, node, mode: str, tf2_ros):
         if mode == 'tf' and tf2_ros is None:
-            raise ValueError("camera_pose_source 'tf' needs tf2_ros (a full ROS 2 install); it is not importable "
+            raise ValueError("camera_pose_source 'tf' needs tf2_ros (a full ROS 2 install); it is "
+                             "not importable "
                              "here: give camera_pose instead, or camera_pose_source:=parameters")
         self.uses_tf = mode == 'tf' or (mode == 'auto' and tf2_ros is not None)
         self._tf2_ros = tf2_ros
@@ -70,9 +74,13 @@ class CameraPoseSource:
         return 'tf (tf2_ros)' if self.uses_tf else 'parameters'
 
     def pose(self, world_frame: str, camera_frame: str, now: float):
-        """(position (3,), quaternion (x, y, z, w)) of camera_frame in world_frame from tf, or None
+        """
+        Return the pose of camera_frame in world_frame from tf, or None while tf has none.
+
+        (position (3,), quaternion (x, y, z, w)) of camera_frame in world_frame from tf, or None
         while tf has no such transform; looked up at most every LOOKUP_PERIOD s once found.
-        ``now`` is a monotonic time in seconds. Only for ``uses_tf``."""
+        ``now`` is a monotonic time in seconds. Only for ``uses_tf``.
+        """
         if self._pose is not None and now - self._looked_up < LOOKUP_PERIOD:
             return self._pose
         try:
@@ -85,7 +93,8 @@ class CameraPoseSource:
         position = np.array([t.x, t.y, t.z], dtype=np.float64)
         quaternion = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
         norm = float(np.linalg.norm(quaternion))
-        if not (np.isfinite(position).all() and np.isfinite(quaternion).all() and abs(norm - 1.0) < 0.01):
+        if not (np.isfinite(position).all() and np.isfinite(quaternion).all()
+                and abs(norm - 1.0) < 0.01):
             return self._pose
         self._pose, self._looked_up = (position, quaternion / norm), now
         return self._pose

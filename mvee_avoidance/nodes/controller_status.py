@@ -1,4 +1,5 @@
-"""What controller_node reports about its control loop, as plain data (ROS-free).
+"""
+What controller_node reports about its control loop, as plain data (ROS-free).
 
 - :class:`LoopCounters`: ticks, steps, protective stops and the ticks held for each cause, and
   the key-values of the ``/diagnostics`` status built from them (seconds held = ticks x the
@@ -34,15 +35,21 @@ class LoopCounters:
             self.steps += 1
 
     def values(self, hold_cause: str | None, period: float) -> list:
-        """[(key, value)]: ticks, steps, protective_stops, holding ('' while controlling), then
-        ``held_s:<cause>`` (seconds, 4 decimals, at the control ``period`` s) by cause."""
-        values = [('ticks', self.ticks), ('steps', self.steps), ('protective_stops', self.protective_stops),
-                  ('holding', hold_cause or '')]
-        return values + [(f'held_s:{c}', round(n * period, 4)) for c, n in sorted(self.hold_ticks.items())]
+        """
+        [(key, value)].
+
+        ticks, steps, protective_stops, holding ('' while controlling), then ``held_s:<cause>``
+        (seconds, 4 decimals, at the control ``period`` s) by cause.
+        """
+        values = [('ticks', self.ticks), ('steps', self.steps),
+                  ('protective_stops', self.protective_stops), ('holding', hold_cause or '')]
+        return values + [(f'held_s:{c}', round(n * period, 4))
+                         for c, n in sorted(self.hold_ticks.items())]
 
 
 class HoldLog:
-    """Logs a tick's hold cause once per hold, failed steps once, and resuming.
+    """
+    Logs a tick's hold cause once per hold, failed steps once, and resuming.
 
     Parameters
     ----------
@@ -50,6 +57,7 @@ class HoldLog:
         Keys ``hold:<cause>`` (warnings) and ``step`` (errors).
     logger
         Has ``info(text)``: the 'resuming' lines.
+
     """
 
     def __init__(self, problems, logger):
@@ -78,9 +86,13 @@ class LatencyRecords:
     def __init__(self):
         self._stamp = None
 
-    def record(self, obstacle_stamp: float | None, arrival: float | None, now: float) -> tuple | None:
-        """(obstacle_stamp, arrival, now), s, for a step from a new frame; None otherwise
-        (no frame, or the frame of the last record)."""
+    def record(self, obstacle_stamp: float | None, arrival: float | None,
+               now: float) -> tuple | None:
+        """
+        (obstacle_stamp, arrival, now), s, for a step from a new frame.
+
+        None otherwise (no frame, or the frame of the last record).
+        """
         if obstacle_stamp is None or obstacle_stamp == self._stamp:
             return None
         self._stamp = obstacle_stamp
@@ -94,8 +106,12 @@ class RateGate:
         self._last = -float('inf')
 
     def due(self, now: float, period: float) -> bool:
-        """Whether at ``now`` (s) ``period`` s (less 1 ns of rounding) have passed since the last
-        time it was; it then counts as the last time."""
+        """
+        Return whether ``period`` s have passed at ``now`` since the last time it was.
+
+        Whether at ``now`` (s) ``period`` s (less 1 ns of rounding) have passed since the last
+        time it was; it then counts as the last time.
+        """
         if now - self._last < period - 1e-9:
             return False
         self._last = now

@@ -1,4 +1,5 @@
-"""What a node offers a user: its topics (direction, type, QoS) and its parameter schema.
+"""
+What a node offers a user: its topics (direction, type, QoS) and its parameter schema.
 
 Each node module defines one :class:`NodeInterface` (``INTERFACE``) next to the code that
 creates the publishers and subscriptions, with the same QoS profiles. ``--help``
@@ -17,19 +18,22 @@ from mvee_avoidance.ros.parameters import schema_specs
 
 @dataclass(frozen=True)
 class Topic:
-    """One topic of a node.
+    """
+    One topic of a node.
 
     Attributes
     ----------
     direction : str
         'in' (subscribed) or 'out' (published).
     name : str
-        As the node uses it (relative names are remappable: ``-r joint_states:=/arm/joint_states``).
+        As the node uses it (relative names are remappable: ``-r
+        joint_states:=/arm/joint_states``).
     type : str
         e.g. 'sensor_msgs/Image'.
     qos : rclpy.qos.QoSProfile
     note : str
         When it is used, what it carries (short).
+
     """
 
     direction: str
@@ -41,7 +45,8 @@ class Topic:
 
 @dataclass(frozen=True)
 class NodeInterface:
-    """A node's name, what it does, its topics and its schema sources ((file, namespace) pairs).
+    """
+    A node's name, what it does, its topics and its schema sources ((file, namespace) pairs).
 
     ``defaults``, when given, is a callable returning {parameter name: default} for defaults
     that have another source than the schema file (perception_node's camera pose: the
@@ -62,24 +67,29 @@ class NodeInterface:
         derived = self.defaults()
         unknown = set(derived) - {spec.name for spec in specs}
         if unknown:
-            raise ValueError(f'{self.name}: derived defaults for unknown parameters {sorted(unknown)}')
-        return [replace(spec, default=spec.validate(derived[spec.name])) if spec.name in derived else spec
+            raise ValueError(f'{self.name}: derived defaults for unknown parameters '
+                             f'{sorted(unknown)}')
+        return [replace(spec, default=spec.validate(derived[spec.name])) if spec.name in derived
+                else spec
                 for spec in specs]
 
 
 def qos_text(profile: QoSProfile) -> str:
     """'reliable, volatile, keep last 10': a QoS profile in words."""
     reliability = {ReliabilityPolicy.RELIABLE: 'reliable',
-                   ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(profile.reliability, 'system default')
+                   ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(profile.reliability,
+                                                                     'system default')
     durability = {DurabilityPolicy.VOLATILE: 'volatile',
-                  DurabilityPolicy.TRANSIENT_LOCAL: 'transient local'}.get(profile.durability, 'volatile')
+                  DurabilityPolicy.TRANSIENT_LOCAL: 'transient local'}.get(profile.durability,
+                                                                           'volatile')
     history = (f'keep last {profile.depth}' if profile.history == HistoryPolicy.KEEP_LAST
-               else 'keep all' if profile.history == HistoryPolicy.KEEP_ALL else f'depth {profile.depth}')
+               else 'keep all' if profile.history == HistoryPolicy.KEEP_ALL
+               else f'depth {profile.depth}')
     return f'{reliability}, {durability}, {history}'
 
 
 def value_text(value) -> str:
-    """A parameter value as a user writes it (``""`` for an empty string, lists in brackets)."""
+    """Write a parameter value as a user would (``""`` for an empty string, lists in brackets)."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (tuple, list)):
@@ -99,20 +109,25 @@ def wants_help(args=None) -> bool:
 
 
 def help_text(interface: NodeInterface, width: int = 100) -> str:
-    """The node's ``--help``: what it does, usage, topics with types and QoS, every parameter."""
+    """Return the ``--help``: what the node does, usage, topics with types and QoS, parameters."""
     name = interface.name
     lines = [textwrap.fill(' '.join(interface.summary.split()), width), '',
-             f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] [--params-file FILE]]', '',
-             'topics (relative names are remappable with -r):']
+             f'usage: {name} [-h] [--ros-args [-r FROM:=TO ...] [-p NAME:=VALUE ...] '
+             '[--params-file FILE]]', '', 'topics (relative names are remappable with -r):']
     for topic in interface.topics:
-        lines.append(f'  {topic.direction:<4} {topic.name:<30} {topic.type:<32} {qos_text(topic.qos)}')
+        lines.append(f'  {topic.direction:<4} {topic.name:<30} {topic.type:<32} '
+                     f'{qos_text(topic.qos)}')
         if topic.note:
-            lines.append(textwrap.fill(topic.note, width, initial_indent=' ' * 7, subsequent_indent=' ' * 7))
-    lines += ['', f'parameters (-p NAME:=VALUE, or a params file "{name}: ros__parameters: {{NAME: VALUE}}"):']
+            lines.append(textwrap.fill(topic.note, width, initial_indent=' ' * 7,
+                                       subsequent_indent=' ' * 7))
+    lines += ['', f'parameters (-p NAME:=VALUE, or a params file "{name}: ros__parameters: '
+                  f'{{NAME: VALUE}}"):']
     for spec in interface.specs():
         unit = f' {spec.unit_text}' if spec.unit_text else ''
         rules = f'; {spec.rules_text()}' if spec.validation else ''
         fixed = '; read-only' if spec.read_only else ''
-        lines.append(f'  {spec.name} ({spec.type}, default {value_text(spec.default)}{unit}{rules}{fixed})')
-        lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6, subsequent_indent=' ' * 6))
+        lines.append(f'  {spec.name} ({spec.type}, default '
+                     f'{value_text(spec.default)}{unit}{rules}{fixed})')
+        lines.append(textwrap.fill(spec.description, width, initial_indent=' ' * 6,
+                                   subsequent_indent=' ' * 6))
     return '\n'.join(lines)

@@ -1,5 +1,8 @@
-"""perception_node's PerceptionPipeline: built when first needed for the camera and parameters in
-effect, built again after any of them changed (which learns the background again).
+"""
+perception_node's PerceptionPipeline.
+
+built when first needed for the camera and parameters in effect, built again after any of them
+changed (which learns the background again).
 
 No ROS here. The camera pose is the parameters' (``settings.extrinsics``) or, with the pose
 from tf, the latest one found there (:meth:`PipelineCache.use_tf_pose`).
@@ -16,7 +19,8 @@ __all__ = ['PipelineCache', 'warm_up']
 
 
 class PipelineCache:
-    """The pipeline for the current camera and settings.
+    """
+    The pipeline for the current camera and settings.
 
     Parameters
     ----------
@@ -25,6 +29,7 @@ class PipelineCache:
     problems : ProblemLog-like
         ``report(key, message)``: a ``background_file`` that cannot be loaded is reported as
         ``background`` (a background is learned instead).
+
     """
 
     def __init__(self, arm, problems):
@@ -38,31 +43,43 @@ class PipelineCache:
         self._pipeline = None
 
     def get(self, intrinsics: CameraIntrinsics, settings, use_tf: bool) -> PerceptionPipeline:
-        """The pipeline (built now if needed) for ``intrinsics`` and the node's ``settings``
+        """
+        Return the pipeline for ``intrinsics`` and the node's settings, built now if needed.
+
+        The pipeline (built now if needed) for ``intrinsics`` and the node's ``settings``
         (``perception``, ``extrinsics``, ``background_file``, ``self_filter``); ``use_tf``: the
-        camera pose is :attr:`tf_extrinsics` instead of ``settings.extrinsics``."""
+        camera pose is :attr:`tf_extrinsics` instead of ``settings.extrinsics``.
+        """
         if self._pipeline is None:
             background = None
             if settings.background_file:
                 try:
                     background = BackgroundModel.load(settings.background_file)
                 except (OSError, ValueError) as error:
-                    self.problems.report('background', f'background_file {settings.background_file!r} not usable '
+                    self.problems.report('background', 'background_file '
+                                                       f'{settings.background_file!r} not usable '
                                          f'({error}); learning one instead')
-            # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in view)
+            # the arm's fixed parts and its keep-out zone come with the self-filter (an arm in
+            # view)
             extrinsics = self.tf_extrinsics if use_tf else settings.extrinsics
-            self._pipeline = PerceptionPipeline(intrinsics, extrinsics, settings.perception, background,
+            self._pipeline = PerceptionPipeline(intrinsics, extrinsics, settings.perception,
+                                                background,
                                                 arm=self.arm if settings.self_filter else None)
         return self._pipeline
 
     def use_tf_pose(self, position, quaternion) -> bool:
-        """The camera pose found on tf: position (3,) m, quaternion (x, y, z, w). True when it
-        differs from the one in use (within 1 um, 1e-9 in the rotation matrix): the pipeline is
-        then built again with it."""
+        """
+        Return the camera pose found on tf: position (3,) m, quaternion (x, y, z, w).
+
+        True when it differs from the one in use (within 1 um, 1e-9 in the rotation matrix): the
+        pipeline is then built again with it.
+        """
         extrinsics = CameraExtrinsics.from_pose(position, quaternion)
         old = self.tf_extrinsics
-        if old is not None and (np.allclose(old.translation, extrinsics.translation, atol=1e-6, rtol=0)
-                                and np.allclose(old.rotation, extrinsics.rotation, atol=1e-9, rtol=0)):
+        if old is not None and (np.allclose(old.translation, extrinsics.translation, atol=1e-6,
+                                            rtol=0)
+                                and np.allclose(old.rotation, extrinsics.rotation, atol=1e-9,
+                                                rtol=0)):
             return False
         self.tf_extrinsics = extrinsics
         self._pipeline = None
@@ -75,8 +92,11 @@ class PipelineCache:
 
 
 def warm_up(parameters: PerceptionParameters) -> None:
-    """Compile (or load from numba's cache) the pipeline's kernels before the first frame: one
-    80x60 frame with one object through a pipeline of ``parameters`` (no background)."""
+    """
+    Compile (or load from numba's cache) the pipeline's kernels before the first frame.
+
+    one 80x60 frame with one object through a pipeline of ``parameters`` (no background).
+    """
     intrinsics = CameraIntrinsics(60.0, 60.0, 40.0, 30.0, 80, 60)
     params = parameters.replace(background_frames=0, min_component_area=10)
     pipeline = PerceptionPipeline(intrinsics, CameraExtrinsics.identity(), params)

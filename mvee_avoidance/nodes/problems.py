@@ -3,7 +3,8 @@ from __future__ import annotations
 
 
 class ProblemLog:
-    """Logs each kind of problem once while it lasts, and once more when it clears.
+    """
+    Logs each kind of problem once while it lasts, and once more when it clears.
 
     A node calls ``report(key, message)`` on every bad input; only the first report of a key is
     logged (as an error, with how to fix it in the message), later ones are counted. ``clear``
@@ -23,9 +24,14 @@ class ProblemLog:
         self._active[key] = 1
         (self._logger.warning if warn else self._logger.error)(message)
 
-    def check_frame(self, key: str, frame_id: str, expected: str, mismatch: str, again: str) -> None:
-        """Warn once (``mismatch``) while messages come in ``frame_id`` != ``expected`` (an empty
-        frame id counts as right); say ``again`` when they are right once more."""
+    def check_frame(self, key: str, frame_id: str, expected: str, mismatch: str,
+                    again: str) -> None:
+        """
+        Warn once while messages come in the wrong frame; say when they are right again.
+
+        Warn once (``mismatch``) while messages come in ``frame_id`` != ``expected`` (an empty
+        frame id counts as right); say ``again`` when they are right once more.
+        """
         if frame_id and frame_id != expected:
             self.report(key, mismatch, warn=True)
         else:

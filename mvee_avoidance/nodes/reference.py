@@ -1,4 +1,5 @@
-"""The README's parameter tables, generated from the nodes' schemas (config/*.yaml).
+"""
+The README's parameter tables, generated from the nodes' schemas (config/*.yaml).
 
 Each node's table sits in the README between two markers::
 
@@ -34,8 +35,9 @@ def _cell(text: str) -> str:
 
 
 def parameter_table(specs) -> str:
-    """A markdown table of ``specs``: name, type, default, unit, rules, description."""
-    rows = ['| parameter | type | default | unit | valid values | description |', '|---|---|---|---|---|---|']
+    """Return a markdown table of ``specs``: name, type, default, unit, rules, description."""
+    rows = ['| parameter | type | default | unit | valid values | description |',
+            '|---|---|---|---|---|---|']
     for spec in specs:
         rules = f'`{_cell(spec.rules_text())}`' if spec.validation else ''
         if spec.read_only:
@@ -46,17 +48,17 @@ def parameter_table(specs) -> str:
 
 
 def generated_sections() -> dict:
-    """node name -> its generated table."""
+    """Node name -> its generated table."""
     return {interface.name: parameter_table(interface.specs()) for interface in node_interfaces()}
 
 
 def _pattern(name: str) -> re.Pattern:
-    return re.compile(re.escape(_BEGIN.format(name=name)) + r'\n(.*?)\n' + re.escape(_END.format(name=name)),
-                      re.DOTALL)
+    return re.compile(re.escape(_BEGIN.format(name=name)) + r'\n(.*?)\n'
+                      + re.escape(_END.format(name=name)), re.DOTALL)
 
 
 def readme_sections(text: str) -> dict:
-    """node name -> the table found between its markers in ``text`` (absent nodes left out)."""
+    """Node name -> the table found between its markers in ``text`` (absent nodes left out)."""
     found = {}
     for name in generated_sections():
         match = _pattern(name).search(text)
@@ -66,18 +68,22 @@ def readme_sections(text: str) -> dict:
 
 
 def updated_readme(text: str) -> str:
-    """``text`` with every node's table between its markers replaced by the generated one.
+    """
+    ``text`` with every node's table between its markers replaced by the generated one.
 
     Raises
     ------
     ValueError
         When a node's markers are missing.
+
     """
     for name, table in generated_sections().items():
         pattern = _pattern(name)
         if not pattern.search(text):
-            raise ValueError(f'README has no markers {_BEGIN.format(name=name)!r} ... {_END.format(name=name)!r}')
-        text = pattern.sub(lambda _: f'{_BEGIN.format(name=name)}\n{table}\n{_END.format(name=name)}', text)
+            raise ValueError(f'README has no markers {_BEGIN.format(name=name)!r} ... '
+                             f'{_END.format(name=name)!r}')
+        text = pattern.sub(
+            lambda _: f'{_BEGIN.format(name=name)}\n{table}\n{_END.format(name=name)}', text)
     return text
 
 
@@ -96,7 +102,8 @@ def main(argv=None) -> int:
         path.write_text(new, encoding='utf-8')
         return 0
     if new != text:
-        print(f'{path}: the parameter tables differ from config/*.yaml; run with --write', file=sys.stderr)
+        print(f'{path}: the parameter tables differ from config/*.yaml; run with --write',
+              file=sys.stderr)
         return 1
     return 0
 

@@ -1,4 +1,5 @@
-"""sim_node's SimWorld from its start-up parameters.
+"""
+sim_node's SimWorld from its start-up parameters.
 
 ``config_file`` (merged over config/sim.yaml), then ``scenario``, ``seed``, ``urdf_path`` and
 ``physics_rate`` over that (each unset value: the config's; see
@@ -21,8 +22,12 @@ URDF_RULE = 'a readable URDF of a 7-joint serial arm'
 
 
 def world_from_parameters(settings):
-    """A new SimWorld from sim_node's settings (``config_file``, ``scenario``, ``seed``,
-    ``urdf_path``, ``physics_rate``); raises InvalidParameters."""
+    """
+    Build a new SimWorld from sim_node's settings.
+
+    A new SimWorld from sim_node's settings (``config_file``, ``scenario``, ``seed``,
+    ``urdf_path``, ``physics_rate``); raises InvalidParameters.
+    """
     s = settings
     with parameter_guard(CONFIG_RULE, config_file=s.config_file):
         config = load_sim_config(s.config_file or None,
@@ -32,5 +37,6 @@ def world_from_parameters(settings):
             if not Path(s.urdf_path).is_file():     # before pybullet prints its banner
                 raise ValueError(f'URDF not found: {s.urdf_path}')
     from mvee_avoidance.sim.world import SimWorld
-    with parameter_guard(URDF_RULE, urdf_path=s.urdf_path) if s.urdf_path else contextlib.nullcontext():
+    with parameter_guard(URDF_RULE, urdf_path=s.urdf_path) if s.urdf_path \
+            else contextlib.nullcontext():
         return SimWorld(config)

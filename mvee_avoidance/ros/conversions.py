@@ -1,4 +1,5 @@
-"""ROS 2 messages <-> numpy: the only module that knows both.
+"""
+ROS 2 messages <-> numpy: the only module that knows both.
 
 Nodes call these functions; the core never sees a message. Every parser raises ValueError with a
 message that says what is wrong, so a node can log it once and carry on.
@@ -29,7 +30,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics, decode_depth, encode_depth
 from mvee_avoidance.core.geometry import PrimitiveSet
-from mvee_avoidance.core.geometry.transforms import matrix_to_quaternion, quaternion_to_matrix, quaternions_to_matrices
+from mvee_avoidance.core.geometry.transforms import (matrix_to_quaternion, quaternion_to_matrix,
+                                                     quaternions_to_matrices)
 
 # ---------------------------------------------------------------------------- stamps
 
@@ -53,8 +55,13 @@ def header(seconds: float, frame_id: str) -> Header:
 # ---------------------------------------------------------------------------- images
 
 
-def depth_image_to_array(msg: Image, min_depth: float = 0.0, max_depth: float = math.inf) -> np.ndarray:
-    """sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN = none."""
+def depth_image_to_array(msg: Image, min_depth: float = 0.0,
+                         max_depth: float = math.inf) -> np.ndarray:
+    """
+    Decode a depth image message.
+
+    sensor_msgs/Image (16UC1 mm or 32FC1 m) -> depth (height, width) float32 metres, NaN = none.
+    """
     return decode_depth(bytes(msg.data) if not isinstance(msg.data, (bytes, bytearray, memoryview))
                         else msg.data, msg.width, msg.height, msg.step, msg.encoding,
                         bool(msg.is_bigendian), min_depth, max_depth)
@@ -75,7 +82,8 @@ _DEPTH_PIXEL_TYPES = {'16UC1': np.dtype('<u2'), '32FC1': np.dtype('<f4')}
 
 
 def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) -> Image:
-    """Depth already in the encoding's units -> sensor_msgs/Image, every pixel written as it is.
+    """
+    Depth already in the encoding's units -> sensor_msgs/Image, every pixel written as it is.
 
     For a camera that quantises itself (the simulated Kinect's ``depth_mm`` and ``depth_m``),
     so nothing is rounded twice; :func:`array_to_depth_image` encodes from metres instead.
@@ -90,10 +98,13 @@ def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) ->
     seconds : float
         header.stamp, seconds.
     frame_id : str
+        The image's frame id.
+
     """
     dtype = _DEPTH_PIXEL_TYPES.get(encoding)
     if dtype is None:
-        raise ValueError(f'unsupported depth encoding {encoding!r} (one of {sorted(_DEPTH_PIXEL_TYPES)})')
+        raise ValueError(f'unsupported depth encoding {encoding!r} (one of '
+                         f'{sorted(_DEPTH_PIXEL_TYPES)})')
     pixels = np.asarray(pixels)
     if pixels.ndim != 2:
         raise ValueError(f'depth image must be 2-D, got shape {pixels.shape}')
@@ -105,7 +116,7 @@ def encoded_depth_image(pixels, encoding: str, seconds: float, frame_id: str) ->
 
 
 def camera_info_message(intrinsics: CameraIntrinsics, seconds: float, frame_id: str) -> CameraInfo:
-    """CameraIntrinsics -> sensor_msgs/CameraInfo (no distortion, plumb_bob, P = [K | 0])."""
+    """Convert CameraIntrinsics to a CameraInfo message (no distortion, plumb_bob, P = [K | 0])."""
     k = intrinsics.matrix
     msg = CameraInfo(header=header(seconds, frame_id), width=intrinsics.width,
                      height=intrinsics.height, distortion_model='plumb_bob')
@@ -136,12 +147,14 @@ def joint_state_message(names, positions, velocities=None, seconds: float = 0.0)
 
 
 def joint_state_to_arrays(msg: JointState, joint_names) -> tuple[np.ndarray, np.ndarray | None]:
-    """Reorder a JointState into ``joint_names`` order.
+    """
+    Reorder a JointState into ``joint_names`` order.
 
     Returns
     -------
     positions : numpy.ndarray, shape (n,), radians
     velocities : numpy.ndarray, shape (n,), rad/s, or None when the message has none
+
     """
     names = list(msg.name)
     if len(msg.position) != len(names):
@@ -166,13 +179,16 @@ def joint_command_message(positions) -> Float64MultiArray:
     """Joint position command (forward position controller convention)."""
     positions = np.asarray(positions, dtype=np.float64)
     msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
+    msg.layout.dim = [
+        MultiArrayDimension(label='joint', size=int(positions.size), stride=int(positions.size))]
     msg.data = positions.tolist()
     return msg
 
 
-def joint_trajectory_message(joint_names, positions, time_from_start: float, stamp: float) -> JointTrajectory:
-    """A joint position command as a one-point trajectory_msgs/JointTrajectory.
+def joint_trajectory_message(joint_names, positions, time_from_start: float,
+                             stamp: float) -> JointTrajectory:
+    """
+    Return a joint position command as a one-point trajectory_msgs/JointTrajectory.
 
     Parameters
     ----------
@@ -184,6 +200,7 @@ def joint_trajectory_message(joint_names, positions, time_from_start: float, sta
         When the point is to be reached, seconds after ``stamp`` (> 0).
     stamp : float
         header.stamp, seconds; 0 = "start on arrival" for a joint_trajectory_controller.
+
     """
     positions = np.asarray(positions, dtype=np.float64).reshape(-1)
     if len(joint_names) != positions.size:
@@ -226,7 +243,7 @@ def _pose(position, rotation) -> Pose:
 
 
 def _axis_rotation(direction) -> np.ndarray:
-    """A rotation whose z column is ``direction`` (unit), any x, y."""
+    """Return a rotation whose z column is ``direction`` (unit), any x, y."""
     z = np.asarray(direction, dtype=np.float64)
     helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x = np.cross(helper, z)
@@ -249,11 +266,13 @@ def _marker(hdr: Header, ns: str, marker_id: int, marker_type: int, colour) -> M
 def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_id: str,
                                velocities: dict | None = None, centroids: dict | None = None,
                                skeleton_lines=None, not_ready: int = 0) -> MarkerArray:
-    """Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
+    """
+    Obstacle primitives -> visualization_msgs/MarkerArray (encoding in the module docstring).
 
     Parameters
     ----------
     primitives : PrimitiveSet
+        The obstacle primitives.
     seconds : float
         Stamp (the image time), seconds.
     frame_id : str
@@ -265,32 +284,37 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
     not_ready : int
         A :data:`NOT_READY_REASONS` code when perception cannot vouch for free space (a
         ``perception_status`` TEXT_VIEW_FACING marker says why, id = the code); 0 otherwise.
+
     """
     hdr = header(seconds, frame_id)
     out = MarkerArray()
     clear = Marker(header=hdr, action=Marker.DELETEALL)
     out.markers.append(clear)
     if not_ready:
-        status = _marker(hdr, _STATUS_NS, int(not_ready), Marker.TEXT_VIEW_FACING, (1.0, 0.6, 0.0, 1.0))
-        status.text = f'perception not ready: {NOT_READY_REASONS.get(int(not_ready), "unknown reason")}'
+        status = _marker(hdr, _STATUS_NS, int(not_ready), Marker.TEXT_VIEW_FACING,
+                         (1.0, 0.6, 0.0, 1.0))
+        reason = NOT_READY_REASONS.get(int(not_ready), 'unknown reason')
+        status.text = f'perception not ready: {reason}'
         status.scale.z = 0.1
         out.markers.append(status)
     n_capsules = primitives.capsule_a.shape[0]
     for i in range(n_capsules):
         k = int(primitives.obstacle_id[i])
-        a, b, r = primitives.capsule_a[i], primitives.capsule_b[i], float(primitives.capsule_radius[i])
+        a, b, r = primitives.capsule_a[i], primitives.capsule_b[i], float(
+            primitives.capsule_radius[i])
         axis = b - a
         length = float(np.linalg.norm(axis))
         rotation = _axis_rotation(axis / length) if length > 1e-12 else np.eye(3)
         hidden = bool(primitives.capsule_assumed[i])
         kind = 'hidden' if hidden else 'capsule'
-        m = _marker(hdr, f'obstacle_{k}/{kind}', i, Marker.CYLINDER, _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
+        m = _marker(hdr, f'obstacle_{k}/{kind}', i, Marker.CYLINDER,
+                    _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
         m.pose = _pose(0.5 * (a + b), rotation)
         m.scale = Vector3(x=2 * r, y=2 * r, z=length)
         out.markers.append(m)
         for j, end in enumerate((a, b)):
-            cap = _marker(hdr, f'obstacle_{k}/{"hidden_cap" if hidden else "cap"}', 2 * i + j, Marker.SPHERE,
-                          _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
+            cap = _marker(hdr, f'obstacle_{k}/{"hidden_cap" if hidden else "cap"}', 2 * i + j,
+                          Marker.SPHERE, _HIDDEN_COLOUR if hidden else _CAPSULE_COLOUR)
             cap.pose.position = Point(x=float(end[0]), y=float(end[1]), z=float(end[2]))
             cap.scale = Vector3(x=2 * r, y=2 * r, z=2 * r)
             out.markers.append(cap)
@@ -323,7 +347,8 @@ def primitives_to_marker_array(primitives: PrimitiveSet, seconds: float, frame_i
 
 @dataclass(frozen=True)
 class ParsedObstacles:
-    """What ``marker_array_to_primitives`` recovers from an ``mvee/obstacles`` message.
+    """
+    What ``marker_array_to_primitives`` recovers from an ``mvee/obstacles`` message.
 
     Attributes
     ----------
@@ -338,6 +363,7 @@ class ParsedObstacles:
         Perception's reason for not vouching for free space in this frame (e.g. it is still
         learning its background): the primitives are then no world model and the controller
         holds. None for an ordinary frame.
+
     """
 
     primitives: PrimitiveSet
@@ -393,11 +419,14 @@ def marker_array_to_primitives(msg: MarkerArray) -> ParsedObstacles:
             if kind in ('capsule', 'hidden'):
                 if m.type != Marker.CYLINDER:
                     raise ValueError(f'capsule marker must be a CYLINDER, got type {m.type}')
-                if not np.all(np.isfinite(scale)) or np.any(scale < 0) or abs(scale[0] - scale[1]) > 1e-9:
-                    raise ValueError(f'capsule scale must be finite (2r, 2r, length >= 0), got {scale.tolist()}')
+                if not np.all(np.isfinite(scale)) or np.any(scale < 0) \
+                        or abs(scale[0] - scale[1]) > 1e-9:
+                    raise ValueError('capsule scale must be finite (2r, 2r, length >= 0), got '
+                                     f'{scale.tolist()}')
                 centre, rotation = _marker_pose(m)
                 half = 0.5 * scale[2] * rotation[:, 2]
-                capsules.append((k, centre - half, centre + half, 0.5 * scale[0], kind == 'hidden'))
+                capsules.append(
+                    (k, centre - half, centre + half, 0.5 * scale[0], kind == 'hidden'))
             elif kind == 'box':
                 if m.type != Marker.CUBE:
                     raise ValueError(f'box marker must be a CUBE, got type {m.type}')
@@ -441,7 +470,7 @@ _POINT_FIELD_TYPES = {np.dtype('<f4'): PointField.FLOAT32, np.dtype('<f8'): Poin
 
 
 def _records_cloud(records: np.ndarray, seconds: float, frame_id: str) -> PointCloud2:
-    """A structured array of flat float fields -> an unorganised sensor_msgs/PointCloud2."""
+    """Return a structured array of flat float fields -> an unorganised sensor_msgs/PointCloud2."""
     dtype = records.dtype
     msg = PointCloud2(header=header(seconds, frame_id), height=1, width=int(records.size),
                       is_bigendian=False, point_step=dtype.itemsize,
@@ -473,7 +502,8 @@ _DISTANCE_DTYPE = np.dtype([(name, '<f4') for name in _DISTANCE_FIELDS])
 
 def segment_distances_message(clearance, robot_points, obstacle_points, seconds: float,
                               frame_id: str) -> PointCloud2:
-    """Per-segment distances -> sensor_msgs/PointCloud2 (one point per robot segment).
+    """
+    Per-segment distances -> sensor_msgs/PointCloud2 (one point per robot segment).
 
     Parameters
     ----------
@@ -481,6 +511,11 @@ def segment_distances_message(clearance, robot_points, obstacle_points, seconds:
         Metres (+inf where no obstacle is known).
     robot_points, obstacle_points : array_like, shape (S, 3)
         Closest points, metres, world frame (NaN where no obstacle).
+    seconds : float
+        Stamp, seconds.
+    frame_id : str
+        The cloud's frame id.
+
     """
     clearance = np.asarray(clearance, dtype=np.float64).reshape(-1)
     n = clearance.size
@@ -504,7 +539,7 @@ def segment_distances_to_arrays(msg: PointCloud2) -> tuple[np.ndarray, np.ndarra
 
 
 def float_array_message(values, labels) -> Float64MultiArray:
-    """A 2-D Float64MultiArray (rows x len(labels)) with the column labels in layout.dim[1]."""
+    """Build a 2-D Float64MultiArray (rows x len(labels)), the column labels in layout.dim[1]."""
     values = np.asarray(values, dtype=np.float64).reshape(-1, len(labels))
     msg = Float64MultiArray()
     msg.layout.dim = [
@@ -514,17 +549,18 @@ def float_array_message(values, labels) -> Float64MultiArray:
     msg.data = values.ravel().tolist()
     return msg
 
-# ---------------------------------------------------------------------------- controller diagnostics
+# -------------------------------------------------------------------------- controller diagnostics
 
 
-_CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy', 'wz',
-                   'segment', 'speed_scale', 'protective_stop', 'holding')
+_CONTROL_FIELDS = ('x', 'y', 'z', 'ox', 'oy', 'oz', 'clearance', 'fx', 'fy', 'fz', 'wx', 'wy',
+                   'wz', 'segment', 'speed_scale', 'protective_stop', 'holding')
 _CONTROL_DTYPE = np.dtype([(name, '<f4') for name in _CONTROL_FIELDS])
 
 
 @dataclass(frozen=True)
 class ControlDiagnostics:
-    """One control step as published on ``mvee/control_points`` (S robot segments).
+    """
+    One control step as published on ``mvee/control_points`` (S robot segments).
 
     Attributes
     ----------
@@ -544,6 +580,7 @@ class ControlDiagnostics:
     protective_stop : bool
     holding : bool
         The node is holding position (stale input, bad goal, protective stop).
+
     """
 
     stamp: float
@@ -558,7 +595,7 @@ class ControlDiagnostics:
 
 
 def control_diagnostics_message(diagnostics: ControlDiagnostics, frame_id: str) -> PointCloud2:
-    """ControlDiagnostics -> sensor_msgs/PointCloud2, one point per segment (fields above)."""
+    """Convert ControlDiagnostics to a PointCloud2, one point per segment (fields above)."""
     n = diagnostics.clearance.shape[0]
     cloud = np.zeros(n, dtype=_CONTROL_DTYPE)
     for i, axis in enumerate('xyz'):
@@ -601,12 +638,17 @@ def vector3_stamped(vector, seconds: float, frame_id: str):
 
 
 def diagnostic_status(name: str, level: str, message: str, hardware_id: str = '', values=None):
-    """-> diagnostic_msgs/DiagnosticStatus; ``level`` by name ('OK', 'WARN', 'ERROR', 'STALE'),
-    ``values`` a dict whose items become KeyValues (each value shown with ``str``), in order."""
+    """
+    -> diagnostic_msgs/DiagnosticStatus.
+
+    ``level`` by name ('OK', 'WARN', 'ERROR', 'STALE'), ``values`` a dict whose items become
+    KeyValues (each value shown with ``str``), in order.
+    """
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     return DiagnosticStatus(level=getattr(DiagnosticStatus, level), name=name, message=message,
                             hardware_id=hardware_id,
-                            values=[KeyValue(key=k, value=str(v)) for k, v in (values or {}).items()])
+                            values=[KeyValue(key=k, value=str(v))
+                                    for k, v in (values or {}).items()])
 
 # ---------------------------------------------------------------------------- compact primitives
 
@@ -619,7 +661,8 @@ CAPSULE, BOX, NOT_READY, HIDDEN_CAPSULE = 0.0, 1.0, 2.0, 3.0
 
 def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float, frame_id: str,
                              not_ready: int = 0) -> PointCloud2:
-    """Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
+    """
+    Primitives -> ``mvee/obstacle_primitives``: sensor_msgs/PointCloud2, one point per primitive.
 
     The same content as ``mvee/obstacles`` in one binary float64 record per primitive, what a
     500 Hz control loop can take in microseconds (a MarkerArray of dozens of markers costs
@@ -647,7 +690,8 @@ def primitives_cloud_message(primitives: PrimitiveSet, velocity, seconds: float,
         cloud['b' + axis][nc:n] = primitives.box_half_extents[:, i]
         cloud['v' + axis][:n] = velocity[:, i]
     cloud['radius'][:nc] = primitives.capsule_radius
-    cloud['radius'][nc:n] = np.where(np.isfinite(primitives.box_margin), primitives.box_margin, -1.0)
+    cloud['radius'][nc:n] = np.where(np.isfinite(primitives.box_margin), primitives.box_margin,
+                                     -1.0)
     cloud['qw'][:nc] = 1.0
     for j in range(primitives.n_boxes):
         q = matrix_to_quaternion(primitives.box_rotation[j])
@@ -667,7 +711,8 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     if status.any():
         code = int(cloud['obstacle'][np.flatnonzero(status)[0]])
         not_ready = NOT_READY_REASONS.get(code, f'reason code {code}')
-    capsule = finite & ((cloud['kind'] == CAPSULE) | (cloud['kind'] == HIDDEN_CAPSULE)) & (cloud['radius'] >= 0)
+    capsule = finite & ((cloud['kind'] == CAPSULE) | (cloud['kind'] == HIDDEN_CAPSULE)) & (
+        cloud['radius'] >= 0)
     quaternion = np.column_stack([cloud['qx'], cloud['qy'], cloud['qz'], cloud['qw']])
     norm = np.linalg.norm(quaternion, axis=1)
     box = finite & (cloud['kind'] == BOX) & (np.abs(norm - 1.0) < 1e-3) & \
@@ -680,11 +725,16 @@ def primitives_cloud_to_obstacles(msg: PointCloud2) -> ParsedObstacles:
     b = np.column_stack([cloud['bx'], cloud['by'], cloud['bz']])
     v = np.column_stack([cloud['vx'], cloud['vy'], cloud['vz']])
     rotation = quaternions_to_matrices(quaternion[box])
-    primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule], capsule_radius=cloud['radius'][capsule],
-                              box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3), box_half_extents=b[box],
-                              obstacle_id=np.concatenate([cloud['obstacle'][capsule],
-                                                          cloud['obstacle'][box]]).astype(np.int64),
-                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box], np.inf),
+    primitives = PrimitiveSet(capsule_a=a[capsule], capsule_b=b[capsule],
+                              capsule_radius=cloud['radius'][capsule],
+                              box_center=a[box], box_rotation=rotation.reshape(-1, 3, 3),
+                              box_half_extents=b[box],
+                              obstacle_id=np.concatenate(
+                                  [cloud['obstacle'][capsule], cloud['obstacle'][box]]
+                              ).astype(np.int64),
+                              box_margin=np.where(cloud['radius'][box] >= 0, cloud['radius'][box],
+                                                  np.inf),
                               capsule_assumed=cloud['kind'][capsule] == HIDDEN_CAPSULE)
     velocity = np.ascontiguousarray(np.vstack([v[capsule], v[box]]))
-    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors, not_ready)
+    return ParsedObstacles(primitives, velocity, stamp_to_seconds(msg.header.stamp), errors,
+                           not_ready)

@@ -1,4 +1,5 @@
-"""Declare a node's ROS parameters from its YAML schema and keep a typed, validated copy.
+"""
+Declare a node's ROS parameters from its YAML schema and keep a typed, validated copy.
 
 Every node's parameters are :class:`~mvee_avoidance.core.parameter_schema.ParameterSpec`
 objects read from config/*.yaml (one vocabulary, one rule engine). :class:`TypedParameters`
@@ -27,8 +28,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema, numeric_range,
-                                                  show_value)
+from mvee_avoidance.core.parameter_schema import (ParameterError, closest_name, load_schema,
+                                                  numeric_range, show_value)
 
 _ROS_TYPES = {
     'double': ParameterType.PARAMETER_DOUBLE,
@@ -46,11 +47,20 @@ EXIT_INVALID_PARAMETERS = 2
 
 
 class InvalidParameters(Exception):
-    """A node's start-up parameters are invalid; ``str()`` is one line naming parameter, value, rule."""
+    """
+    A node's start-up parameters are invalid.
+
+    ``str()`` is one line naming parameter, value, rule.
+    """
 
 
 def schema_specs(*sources) -> list:
-    """The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml', 'controller_node')``."""
+    """
+    Return the specs of several (config file name, namespace) pairs.
+
+    The specs of several (config file name, namespace) pairs, e.g. ``('controller.yaml',
+    'controller_node')``.
+    """
     from mvee_avoidance import package_file
     specs = []
     for file_name, namespace in sources:
@@ -59,11 +69,12 @@ def schema_specs(*sources) -> list:
 
 
 def descriptor(spec) -> ParameterDescriptor:
-    """The ROS ParameterDescriptor of ``spec``: description [unit], rules, numeric range."""
+    """Return the ROS ParameterDescriptor of ``spec``: description [unit], rules, numeric range."""
     unit = f' [{spec.unit_text}]' if spec.unit_text else ''
     result = ParameterDescriptor(name=spec.name, type=_ROS_TYPES[spec.type],
                                  description=f'{spec.description}{unit}',
-                                 additional_constraints=spec.rules_text(), read_only=spec.read_only)
+                                 additional_constraints=spec.rules_text(),
+                                 read_only=spec.read_only)
     bounds = numeric_range(spec)
     if bounds is not None and spec.type == 'double':
         low = max(bounds[0], -sys.float_info.max)
@@ -86,7 +97,8 @@ def _from_ros(value):
 
 @contextmanager
 def parameter_guard(rule: str, **values):
-    """Turn a ValueError or OSError raised while *using* parameter values into InvalidParameters.
+    """
+    Turn a ValueError or OSError raised while *using* parameter values into InvalidParameters.
 
     For what only the values' consumer can check (a URDF path, a config file, a posture
     inside this arm's joint limits): ``with parameter_guard('a readable URDF',
@@ -107,10 +119,14 @@ def parameter_guard(rule: str, **values):
 
 
 def _given_values(node: Node, names) -> dict:
-    """name -> the value given at start-up (command line, parameter file or the node's
+    """
+    Return the values given at start-up, by name, for the names that were given.
+
+    name -> the value given at start-up (command line, parameter file or the node's
     ``parameter_overrides``), for the names that were given, read through rclpy's public API:
     a dynamically typed declaration without a default takes the given value (or none), it is
-    read, and undeclared again for the typed declaration that follows."""
+    read, and undeclared again for the typed declaration that follows.
+    """
     given = {}
     for name in names:
         node.declare_parameter(name, descriptor=ParameterDescriptor(dynamic_typing=True))
@@ -126,7 +142,8 @@ _RCLPY_OWN = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 class TypedParameters:
-    """Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
+    """
+    Declares ``specs`` on ``node`` and holds ``build(values)``'s result in ``.value``.
 
     Parameters
     ----------
@@ -142,6 +159,7 @@ class TypedParameters:
     ------
     InvalidParameters
         A value given at start-up breaks its rule, or the values do not fit together.
+
     """
 
     def __init__(self, node: Node, specs, build: Callable, on_change: Callable | None = None):
@@ -152,8 +170,10 @@ class TypedParameters:
         # A node built with automatically_declare_parameters_from_overrides (ours are) has
         # every name given at start-up declared already: what was given, misspelled names too,
         # is public then. Other nodes: each spec's given value through a declaration of its own.
-        started_with = [name for name in node.list_parameters([], 0).names if name not in _RCLPY_OWN]
-        given = {name: node.get_parameter(name).value for name in started_with if name in self._specs}
+        started_with = [name
+                        for name in node.list_parameters([], 0).names if name not in _RCLPY_OWN]
+        given = {
+            name: node.get_parameter(name).value for name in started_with if name in self._specs}
         for name in started_with:
             if name in self._specs:
                 node.undeclare_parameter(name)
@@ -172,15 +192,20 @@ class TypedParameters:
         except ParameterError as error:
             raise InvalidParameters(str(error)) from None
         except ValueError as error:
-            raise InvalidParameters(f'invalid parameters: {" ".join(str(error).split())}') from None
+            raise InvalidParameters(
+                f'invalid parameters: {" ".join(str(error).split())}') from None
         for spec in specs:
-            node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec), ignore_override=True)
+            node.declare_parameter(spec.name, _to_ros(values[spec.name]), descriptor(spec),
+                                   ignore_override=True)
         self._warn_unknown([name for name in started_with if name not in self._specs])
         node.add_on_set_parameters_callback(self._validate)
 
     def _warn_unknown(self, names) -> None:
-        """One warning per name given at start-up that no spec has, naming the closest known
-        one; the name is undeclared again (qos_overrides.* are rclpy's own and stay)."""
+        """
+        One warning per name given at start-up that no spec has, naming the closest known one.
+
+        the name is undeclared again (qos_overrides.* are rclpy's own and stay).
+        """
         known = list(self._specs) + sorted(_RCLPY_OWN)
         for name in names:
             if name.startswith('qos_overrides.'):
@@ -205,7 +230,7 @@ class TypedParameters:
                 return SetParametersResult(successful=False, reason=str(error))
         try:
             typed = self._build(values)
-            if self._on_change is not None:      # e.g. a new controller for the new law: may refuse it
+            if self._on_change is not None:  # e.g. a new controller for the new law: may refuse it
                 self._on_change(typed)
         except ValueError as error:
             return SetParametersResult(successful=False, reason=' '.join(str(error).split()))

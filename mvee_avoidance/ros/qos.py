@@ -1,4 +1,7 @@
-"""QoS profiles by kind of data, the package's Fast DDS profile, and taking what waits in a
+"""
+QoS profiles, the package's Fast DDS profile, and taking what waits in a queue.
+
+QoS profiles by kind of data, the package's Fast DDS profile, and taking what waits in a
 subscription's queue.
 
 QoS (DESIGN.md conventions): images use the sensor-data profile (best effort, keep last 5);
@@ -32,7 +35,8 @@ def package_dds_profile():
 
 
 def use_package_dds_profile(environ=None):
-    """Point Fast DDS at config/fastdds.xml unless the user chose a profile (or none).
+    """
+    Point Fast DDS at config/fastdds.xml unless the user chose a profile (or none).
 
     Sets both :data:`DDS_PROFILE_VARIABLES` in ``environ`` (default ``os.environ``) when
     neither is set; has to happen before the process creates its first DDS participant
@@ -60,7 +64,8 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
 #: What the simulator publishes images with: reliable, so that a reliable subscriber loses none
 #: (measured here: best-effort 640x480 depth over Fast DDS on one machine lost ~30% of the frames);
 #: best-effort subscribers (the sensor-data profile, as for a real camera) still match it.
-IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2, reliability=ReliabilityPolicy.RELIABLE)
+IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
+                       reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -78,11 +83,13 @@ IMAGE_INTAKE_DEPTH = 10
 def image_intake_qos(reliable: bool) -> QoSProfile:
     """Image subscription QoS: keep last :data:`IMAGE_INTAKE_DEPTH`, best effort or reliable."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=IMAGE_INTAKE_DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
+                      reliability=(ReliabilityPolicy.RELIABLE if reliable
+                                   else ReliabilityPolicy.BEST_EFFORT))
 
 
 def take_waiting(subscription, limit: int = 1000) -> list:
-    """The messages already waiting in ``subscription``'s queue, taken now, oldest first.
+    """
+    Return the messages already waiting in ``subscription``'s queue, taken now, oldest first.
 
     A callback uses it to see everything that arrived while its node was busy (rclpy's
     executor hands over one message per subscription per wait): the newest frame, or every
@@ -91,7 +98,8 @@ def take_waiting(subscription, limit: int = 1000) -> list:
     taken = []
     while len(taken) < limit:
         with subscription.handle:
-            message_info = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+            message_info = subscription.handle.take_message(subscription.msg_type,
+                                                            subscription.raw)
         if message_info is None:
             break
         taken.append(message_info[0])

@@ -1,4 +1,5 @@
-"""numba kernels of the analytic depth renderer (mvee_avoidance.sim.raycast) and of compositing.
+"""
+numba kernels of the analytic depth renderer (mvee_avoidance.sim.raycast) and of compositing.
 
 For every primitive, the pixels of its projected bounding box are intersected with it
 analytically: ray p(t) = t (x, y, 1) in the camera optical frame, x = (u - cx) / fx,
@@ -17,7 +18,8 @@ CYLINDER = 2
 BOX = 3
 #: Depth difference (m) below which the static and moving layers count as the same surface.
 TIE_TOLERANCE = 2e-5
-#: Columns of a primitive row: type, body id, p0 (3), p1 (3), radius, rotation (9, row-major), half extents (3).
+#: Columns of a primitive row: type, body id, p0 (3), p1 (3), radius, rotation (9, row-major), half
+#: extents (3).
 ROW = 21
 
 
@@ -34,7 +36,8 @@ def _sphere(dx, dy, dd, cx, cy, cz, r):
 
 @njit(cache=True)
 def _capsule(dx, dy, dd, ax, ay, az, bx, by, bz, r, capped_cylinder):
-    """Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r.
+    """
+    Nearest hit of ray t d with a capsule (or a capped cylinder) on segment a-b, radius r.
 
     The reference form of the intersection; `_draw_capsule` evaluates the same expressions with
     the per-primitive terms hoisted out of the pixel loop and calls this one for its rare cases.
@@ -87,7 +90,10 @@ def _wins(t, current, is_static):
 
 @njit(cache=True, inline='always')
 def static_nearer(static_depth, moving_depth):
-    """Whether a static surface beats a moving one (compose, raycast): nearer by more than TIE_TOLERANCE.
+    """
+    Whether a static surface beats a moving one (compose, raycast).
+
+    nearer by more than TIE_TOLERANCE.
 
     Surfaces within TIE_TOLERANCE of each other count as coplanar and go to the moving layer:
     the arm's base plate is flush with the pedestal top, and the two layers' depths differ in
@@ -127,7 +133,11 @@ def _draw_sphere(window, dxs, cy, fy, cx_, cy_, cz_, r, near, far, hit, out):
 
 @njit(cache=True)
 def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, far, hit, out):
-    """_capsule over the window's pixels, the same arithmetic with its per-primitive terms hoisted."""
+    """
+    Draw _capsule over the window's pixels.
+
+    The same arithmetic, with its per-primitive terms hoisted.
+    """
     v0, v1, u0, u1 = window
     body, label, instance = hit
     depth, ids, static, depth32, labels, instances = out
@@ -184,8 +194,11 @@ def _draw_capsule(window, dxs, cy, fy, ax, ay, az, bx, by, bz, r, capped, near, 
 
 @njit(cache=True)
 def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hit, out):
-    """Box (centre c, axes = columns of rot, half extents h) over the window's pixels: nearest
-    t > 0 where the ray enters it."""
+    """
+    Box (centre c, axes = columns of rot, half extents h) over the window's pixels.
+
+    nearest t > 0 where the ray enters it.
+    """
     v0, v1, u0, u1 = window
     body, label, instance = hit
     depth, ids, static, depth32, labels, instances = out
@@ -231,8 +244,10 @@ def _draw_box(window, dxs, cy, fy, cx_, cy_, cz_, rot, hx, hy, hz, near, far, hi
 
 
 @njit(cache=True)
-def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut, instances_lut, out):
-    """Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
+def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, labels_lut,
+            instances_lut, out):
+    """
+    Draw every primitive row of `prims` (N, ROW), world frame, into the images of `out`.
 
     out = (depth, ids, static, depth32, labels, instances), each (H, W): depth (float64) holds
     the nearest optical z found so far (inf = nothing) and is updated in place; ids (int32)
@@ -262,7 +277,8 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, label
             wy = prims[k, 3 + 3 * e] - translation_wc[1]
             wz = prims[k, 4 + 3 * e] - translation_wc[2]
             for i in range(3):
-                pts[e, i] = rotation_wc[0, i] * wx + rotation_wc[1, i] * wy + rotation_wc[2, i] * wz
+                pts[e, i] = (rotation_wc[0, i] * wx + rotation_wc[1, i] * wy
+                             + rotation_wc[2, i] * wz)
         radius = prims[k, 8]
         if kind == BOX:
             for i in range(3):
@@ -303,22 +319,28 @@ def raycast(prims, fx, fy, cx, cy, rotation_wc, translation_wc, near, far, label
                   max(0, int(math.floor(umin))), min(width - 1, int(math.ceil(umax))))
         if window[0] > window[1] or window[2] > window[3]:
             continue
-        hit = (body, int(labels_lut[body + 1]), int(instances_lut[body + 1])) if labels_lut.size else (body, 0, 0)
+        hit = (body, int(labels_lut[body + 1]), int(instances_lut[body + 1])) if labels_lut.size \
+            else (body, 0, 0)
         if kind == SPHERE:
-            _draw_sphere(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], radius, near, far, hit, out)
+            _draw_sphere(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], radius, near, far,
+                         hit, out)
         elif kind == CAPSULE or kind == CYLINDER:
-            _draw_capsule(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0], pts[1, 1],
-                          pts[1, 2], radius, kind == CYLINDER, near, far, hit, out)
+            _draw_capsule(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], pts[1, 0],
+                          pts[1, 1], pts[1, 2], radius, kind == CYLINDER, near, far, hit, out)
         else:
-            _draw_box(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18], prims[k, 19],
-                      prims[k, 20], near, far, hit, out)
+            _draw_box(window, dxs, cy, fy, pts[0, 0], pts[0, 1], pts[0, 2], rot, prims[k, 18],
+                      prims[k, 19], prims[k, 20], near, far, hit, out)
 
 
 @njit(cache=True)
 def compose(static_depth, static_ids, depth, ids, labels_lut, instances_lut,
             out_depth, out_ids, out_labels, out_instances):
-    """Per pixel: the nearer of the static layer and the moving layer (static_nearer), its body
-    id, the body's label and person instance (lookup tables indexed by id + 1)."""
+    """
+    Compose the static and the moving depth layers per pixel.
+
+    Per pixel: the nearer of the static layer and the moving layer (static_nearer), its body
+    id, the body's label and person instance (lookup tables indexed by id + 1).
+    """
     height, width = depth.shape
     for v in range(height):
         for u in range(width):

@@ -1,4 +1,5 @@
-"""Simulation settings: load config/sim.yaml, merge user overrides, validate every value.
+"""
+Simulation settings: load config/sim.yaml, merge user overrides, validate every value.
 
 config/sim.yaml is the one place the defaults live. `load_sim_config()` reads it, merges a user
 file and/or a dict of overrides over it (only the keys that change need to be given), checks
@@ -139,7 +140,8 @@ def _deep_merge(base: dict, override: dict, where: str = '') -> dict:
     """Recursively merge `override` into a copy of `base`; lists are replaced as a whole."""
     merged = copy.deepcopy(base)
     for key, value in override.items():
-        if key in _REPLACED_WHOLE:  # alternative forms ({eye, target, up} or {position, quaternion})
+        # alternative forms ({eye, target, up} or {position, quaternion})
+        if key in _REPLACED_WHOLE:
             merged[key] = copy.deepcopy(value)
         elif key == 'cameras' and isinstance(value, list) and not where:
             merged[key] = _merge_cameras(base.get('cameras', []), value)
@@ -191,7 +193,8 @@ def _parse_world(s: ConfigSection) -> WorldConfig:
     floor_z = s.number('floor_z', -100.0, 0.0)
     top = s.number('pedestal_top_z', -100.0, 100.0)
     if top <= floor_z:
-        raise ValueError(f'sim config: world.pedestal_top_z ({top}) must be above world.floor_z ({floor_z})')
+        raise ValueError(f'sim config: world.pedestal_top_z ({top}) must be above world.floor_z '
+                         f'({floor_z})')
     boxes = []
     raw_boxes = s.raw('static_boxes')
     if not isinstance(raw_boxes, list):
@@ -225,7 +228,8 @@ def _parse_noise(s: ConfigSection) -> NoiseConfig:
         projector_baseline=s.number('projector_baseline', -1.0, 1.0),
     )
     if config.edge_jump[0] <= 0.0:
-        raise ValueError('sim config: edge_jump[0] must be > 0 (a zero threshold marks every pixel)')
+        raise ValueError('sim config: edge_jump[0] must be > 0 (a zero threshold marks every '
+                         'pixel)')
     s.finish()
     return config
 
@@ -248,11 +252,14 @@ def _parse_camera(s: ConfigSection) -> CameraConfig:
     low, high = s.vector('range', 2, 0.0, 1000.0)
     where = s.where
     if not near < far:
-        raise ValueError(f'sim config: {where}.clip must be [near, far] with near < far, got {[near, far]}')
+        raise ValueError(f'sim config: {where}.clip must be [near, far] with near < far, got '
+                         f'{[near, far]}')
     if not low < high:
-        raise ValueError(f'sim config: {where}.range must be [min, max] with min < max, got {[low, high]}')
+        raise ValueError(f'sim config: {where}.range must be [min, max] with min < max, got '
+                         f'{[low, high]}')
     if low < near or high > far:
-        raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip {[near, far]}')
+        raise ValueError(f'sim config: {where}.range {[low, high]} must lie inside clip '
+                         f'{[near, far]}')
     pose = s.section('pose')
     if 'eye' in pose.data:
         from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion
@@ -267,7 +274,8 @@ def _parse_camera(s: ConfigSection) -> CameraConfig:
         quaternion = pose.vector('quaternion', 4, -1.0, 1.0)
         norm = math.sqrt(sum(q * q for q in quaternion))
         if abs(norm - 1.0) > 1e-3:
-            raise ValueError(f'sim config: {where}.pose.quaternion must be unit length (x, y, z, w), '
+            raise ValueError(f'sim config: {where}.pose.quaternion must be unit length (x, y, z, '
+                             'w), '
                              f'got norm {norm:.6g}')
         quaternion = tuple(q / norm for q in quaternion)
     pose.finish()
@@ -316,7 +324,8 @@ def parse_sim_config(data: dict) -> SimConfig:
     cameras_raw = top.raw('cameras')
     if not isinstance(cameras_raw, list) or not cameras_raw:
         raise ValueError('sim config: cameras must be a non-empty list')
-    cameras = tuple(_parse_camera(ConfigSection(c, f'cameras[{i}]')) for i, c in enumerate(cameras_raw))
+    cameras = tuple(_parse_camera(ConfigSection(c, f'cameras[{i}]'))
+                    for i, c in enumerate(cameras_raw))
     names = [c.name for c in cameras]
     if len(set(names)) != len(names):
         raise ValueError(f'sim config: camera names must be unique, got {names}')
@@ -331,7 +340,8 @@ def parse_sim_config(data: dict) -> SimConfig:
 
 
 def default_camera() -> CameraConfig:
-    """The simulator's default camera (config/sim.yaml ``cameras[0]``), parsed and validated.
+    """
+    Return the simulator's default camera (config/sim.yaml ``cameras[0]``), parsed and validated.
 
     The one source of the default camera pose: sim_node renders from it, mvee_bringup gives
     it to perception_node, and perception_node's own defaults (``camera_position``,
@@ -347,7 +357,8 @@ def default_camera() -> CameraConfig:
 
 
 def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
-    """Load the packaged defaults, merge a user YAML file and a dict over them, validate.
+    """
+    Load the packaged defaults, merge a user YAML file and a dict over them, validate.
 
     Parameters
     ----------
@@ -360,6 +371,7 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
     Returns
     -------
     SimConfig
+
     """
     with open(default_config_path(), encoding='utf-8') as stream:
         data = yaml.safe_load(stream)
@@ -376,8 +388,10 @@ def load_sim_config(path=None, overrides: dict | None = None) -> SimConfig:
     return parse_sim_config(data)
 
 
-def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_rate: float = 0.0) -> dict:
-    """sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
+def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '',
+                   physics_rate: float = 0.0) -> dict:
+    """
+    sim_node's parameters as :func:`load_sim_config` overrides (each unset value: the config's).
 
     Parameters
     ----------
@@ -389,10 +403,12 @@ def node_overrides(scenario: str = '', seed: int = -1, urdf: str = '', physics_r
         Path of the arm's URDF; '' = unset.
     physics_rate : float
         Physics step rate, Hz; 0 = unset.
+
     """
     overrides = {}
     if scenario:
-        overrides.setdefault('scenario', {})['name'] = [name.strip() for name in scenario.split(',')]
+        overrides.setdefault('scenario',
+                             {})['name'] = [name.strip() for name in scenario.split(',')]
     if seed >= 0:
         overrides.setdefault('scenario', {})['seed'] = int(seed)
     if urdf:

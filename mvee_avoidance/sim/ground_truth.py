@@ -1,4 +1,5 @@
-"""Ground truth for evaluation only: the people's true capsules and the true arm-person clearance.
+"""
+Ground truth for evaluation only: the people's true capsules and the true arm-person clearance.
 
 Nothing that stands in for the real system (perception, controller) may read these; they exist
 to score it. Clearances come from pybullet's getClosestPoints between every arm link that has
@@ -20,7 +21,8 @@ from mvee_avoidance.sim.people import PART_NAMES, Capsules
 
 @dataclass(frozen=True)
 class Clearance:
-    """True distances between arm links and person parts at one instant.
+    """
+    True distances between arm links and person parts at one instant.
 
     Attributes
     ----------
@@ -38,6 +40,7 @@ class Clearance:
         The closest points on the link and on the part (NaN where distance is inf).
     normals : numpy.ndarray, shape (L, P, 3)
         Unit contact normal on the part, pointing towards the link (NaN where distance is inf).
+
     """
 
     stamp: float
@@ -58,15 +61,18 @@ class Clearance:
     @property
     def argmin(self) -> tuple[int, int]:
         """(row, column) of the smallest clearance."""
-        return tuple(int(i) for i in np.unravel_index(np.argmin(self.distance), self.distance.shape))
+        return tuple(int(i)
+                     for i in np.unravel_index(np.argmin(self.distance), self.distance.shape))
 
     def per_link(self) -> np.ndarray:
         """(L,) smallest clearance of each link to any person."""
-        return self.distance.min(axis=1) if self.distance.shape[1] else np.full(len(self.link_indices), np.inf)
+        return self.distance.min(axis=1) if self.distance.shape[1] \
+            else np.full(len(self.link_indices), np.inf)
 
     def per_person(self, n_people: int) -> np.ndarray:
         """(n_people,) smallest clearance of the arm to each person."""
-        return np.array([self.distance[:, self.person_index == k].min() if np.any(self.person_index == k)
+        return np.array([self.distance[:, self.person_index == k].min()
+                         if np.any(self.person_index == k)
                          else np.inf for k in range(n_people)])
 
 
@@ -77,20 +83,24 @@ def true_capsules(world, t: float | None = None) -> list[Capsules]:
 
 
 def true_clearance(world, max_distance: float = 10.0) -> Clearance:
-    """Clearance between every arm link with collision geometry and every person part, now.
+    """
+    Clearance between every arm link with collision geometry and every person part, now.
 
     Parameters
     ----------
     world : mvee_avoidance.sim.world.SimWorld
+        The simulated world at its current time.
     max_distance : float
         Pairs farther apart than this (m) report inf.
+
     """
     if not max_distance > 0:
         raise ValueError(f'max_distance must be > 0, got {max_distance}')
     client = world.client
     world.sync_proxies()
     links = list(world.collision_links)
-    names = tuple(p.getJointInfo(world.arm, link, physicsClientId=client)[12].decode() for link in links)
+    names = tuple(p.getJointInfo(world.arm, link, physicsClientId=client)[12].decode()
+                  for link in links)
     columns = [(k, part, body) for k in range(len(world.people))
                for part, body in zip(PART_NAMES, world.person_bodies(k))]
     distance = np.full((len(links), len(columns)), np.inf)
@@ -101,8 +111,8 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
         proxy = world.proxy_body(link)
         body_a, link_a = (proxy, -1) if proxy is not None else (world.arm, link)
         for column, (_, _, body_b) in enumerate(columns):
-            points = p.getClosestPoints(body_a, body_b, max_distance, linkIndexA=link_a, linkIndexB=-1,
-                                        physicsClientId=client)
+            points = p.getClosestPoints(body_a, body_b, max_distance, linkIndexA=link_a,
+                                        linkIndexB=-1, physicsClientId=client)
             if not points:
                 continue
             best = min(points, key=lambda point: point[8])
@@ -116,12 +126,15 @@ def true_clearance(world, max_distance: float = 10.0) -> Clearance:
                      arm_points=arm_points, person_points=person_points, normals=normals)
 
 
-def clearance_per_segment(truth: Clearance, segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The true clearance of each arm skeleton segment (mvee/segment_distances' contents).
+def clearance_per_segment(truth: Clearance,
+                          segment_links) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return the true clearance of each arm skeleton segment (mvee/segment_distances' contents).
 
     Parameters
     ----------
     truth : Clearance
+        What :func:`true_clearance` returned.
     segment_links : sequence of str, length S
         The link each skeleton segment belongs to (ArmModel: ``link_names[segment_link_indices]``);
         measured links not among them are ignored.
@@ -132,6 +145,7 @@ def clearance_per_segment(truth: Clearance, segment_links) -> tuple[np.ndarray, 
         Smallest clearance of the segment's link to any person part, metres (inf with none).
     robot_points, person_points : numpy.ndarray, shape (S, 3)
         The closest points of that pair, metres (zeros where the clearance is inf).
+
     """
     segment_of = {name: segment for segment, name in enumerate(segment_links)}
     n = len(segment_links)
@@ -153,8 +167,12 @@ def clearance_per_segment(truth: Clearance, segment_links) -> tuple[np.ndarray, 
 
 
 def people_primitives(world, t: float | None = None) -> PrimitiveSet | None:
-    """Every person's capsules at time t (default: now) as one PrimitiveSet, obstacle_id = the
-    person's index; None with no people."""
+    """
+    Return every person's capsules at time t as one PrimitiveSet, or None.
+
+    Every person's capsules at time t (default: now) as one PrimitiveSet, obstacle_id = the
+    person's index; None with no people.
+    """
     capsules = true_capsules(world, t)
     if not capsules:
         return None

@@ -1,4 +1,5 @@
-"""A synthetic depth camera: Kinect v1 geometry, pybullet TinyRenderer depth, a sensor error model.
+"""
+A synthetic depth camera: Kinect v1 geometry, pybullet TinyRenderer depth, a sensor error model.
 
 Conventions (METHOD.md section 1): pixel (u, v) is column u, row v, its centre at integer
 coordinates; intrinsics K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; the camera optical frame is
@@ -39,7 +40,8 @@ import numpy as np
 import pybullet as p
 
 from mvee_avoidance.core.geometry.camera import CameraIntrinsics
-from mvee_avoidance.core.geometry.transforms import look_at_rotation, matrix_to_quaternion, quaternion_to_matrix
+from mvee_avoidance.core.geometry.transforms import (look_at_rotation, matrix_to_quaternion,
+                                                     quaternion_to_matrix)
 from mvee_avoidance.sim import _kinect_kernels as _kernels
 from mvee_avoidance.core.validation import finite_array
 from mvee_avoidance.sim.config import CameraConfig, NoiseConfig
@@ -49,23 +51,27 @@ LABEL_NONE = 0
 LABEL_STATIC = 1
 LABEL_ROBOT = 2
 LABEL_PERSON = 3
-LABEL_NAMES = {LABEL_NONE: 'none', LABEL_STATIC: 'static', LABEL_ROBOT: 'robot', LABEL_PERSON: 'person'}
+LABEL_NAMES = {LABEL_NONE: 'none', LABEL_STATIC: 'static', LABEL_ROBOT: 'robot',
+               LABEL_PERSON: 'person'}
 
 
 def pose_from_look_at(eye, target, up=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of an optical frame at `eye` looking at `target` with `up` up in the image.
+    """
+    Pose of an optical frame at `eye` looking at `target` with `up` up in the image.
 
     Returns
     -------
     position : numpy.ndarray, shape (3,)
     quaternion : numpy.ndarray, shape (4,), (x, y, z, w)
+
     """
     rotation = look_at_rotation(eye, target, up)
     return np.asarray(eye, dtype=np.float64).copy(), matrix_to_quaternion(rotation)
 
 
 def opengl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> np.ndarray:
-    """(4, 4) OpenGL projection that makes TinyRenderer's pixel (u, v) sample ray K^-1 (u, v, 1).
+    """
+    (4, 4) OpenGL projection that makes TinyRenderer's pixel (u, v) sample ray K^-1 (u, v, 1).
 
     Derivation: in the OpenGL eye frame (x right, y up, looking down -z) a point at depth z has
     x_ndc = P00 x / z - P02 and window x = (x_ndc + 1) W / 2; TinyRenderer samples column u at
@@ -87,7 +93,8 @@ def opengl_projection(intrinsics: CameraIntrinsics, near: float, far: float) -> 
 
 def opengl_view(rotation_wc: np.ndarray, translation_wc: np.ndarray) -> np.ndarray:
     """(4, 4) world -> OpenGL eye transform for an optical frame with pose (R_wc, t_wc)."""
-    flip = np.diag([1.0, -1.0, -1.0])  # optical (x right, y down, z forward) -> GL (y up, -z forward)
+    # optical (x right, y down, z forward) -> GL (y up, -z forward)
+    flip = np.diag([1.0, -1.0, -1.0])
     view = np.eye(4)
     view[:3, :3] = flip @ rotation_wc.T
     view[:3, 3] = -flip @ rotation_wc.T @ translation_wc
@@ -95,13 +102,17 @@ def opengl_view(rotation_wc: np.ndarray, translation_wc: np.ndarray) -> np.ndarr
 
 
 def linearize_depth(buffer: np.ndarray, near: float, far: float) -> np.ndarray:
-    """Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1]: z = f n / (f - d (f - n))."""
+    """
+    Metric depth (m, float64) from an OpenGL depth buffer d in [0, 1].
+
+    z = f n / (f - d (f - n)).
+    """
     d = np.asarray(buffer, dtype=np.float64)
     return far * near / (far - d * (far - near))
 
 
 def axial_sigma(z, axial) -> np.ndarray:
-    """Standard deviation (m) of the axial noise at depth z (m): a + b (z - z0)^2."""
+    """Return standard deviation (m) of the axial noise at depth z (m): a + b (z - z0)^2."""
     a, b, z0 = axial
     z = np.asarray(z, dtype=np.float64)
     return a + b * (z - z0) ** 2
@@ -114,7 +125,8 @@ _normal_bank = None
 
 
 def normal_bank() -> np.ndarray:
-    """The process-wide bank of NORMAL_BANK_SIZE standard normals (float32, read-only).
+    """
+    Return the process-wide bank of NORMAL_BANK_SIZE standard normals (float32, read-only).
 
     Drawn once, on first use, from a fixed seed, so every process holds the same bank; each
     frame reads a window of it at an offset drawn from that frame's generator
@@ -122,7 +134,8 @@ def normal_bank() -> np.ndarray:
     """
     global _normal_bank
     if _normal_bank is None:
-        bank = np.random.default_rng(_NORMAL_BANK_SEED).standard_normal(NORMAL_BANK_SIZE, dtype=np.float32)
+        bank = np.random.default_rng(_NORMAL_BANK_SEED).standard_normal(NORMAL_BANK_SIZE,
+                                                                        dtype=np.float32)
         bank.flags.writeable = False
         _normal_bank = bank
     return _normal_bank
@@ -131,7 +144,8 @@ def normal_bank() -> np.ndarray:
 def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator, fx: float,
                        min_range: float, max_range: float, bank: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Turn exact depth into what the sensor reports.
+    """
+    Turn exact depth into what the sensor reports.
 
     In order: projector shadows (no reading where a nearer surface blocks the IR projector,
     which sits `noise.projector_baseline` metres along the optical +x axis: a surface point at
@@ -173,36 +187,42 @@ def apply_sensor_model(true_depth, noise: NoiseConfig, rng: np.random.Generator,
         16UC1: millimetres, 0 = no reading.
     depth_m : numpy.ndarray, shape (H, W), float32
         32FC1: metres, NaN = no reading.
+
     """
-    z = np.ascontiguousarray(true_depth, dtype=np.float64)  # NaN counts as no surface in the kernels
+    # NaN counts as no surface in the kernels
+    z = np.ascontiguousarray(true_depth, dtype=np.float64)
     if z.ndim != 2:
         raise ValueError(f'true_depth must be a 2-D image, got shape {z.shape}')
     state = np.empty(z.shape, dtype=np.uint8)
     enabled = noise.enabled
     dropout = bool(enabled and noise.edge_dropout > 0.0)
     edges = _kernels.classify(z, float(fx), float(noise.projector_baseline) if enabled else 0.0,
-                              float(noise.edge_jump[0]), float(noise.edge_jump[1]), int(noise.edge_width_px),
-                              dropout, state)
+                              float(noise.edge_jump[0]), float(noise.edge_jump[1]),
+                              int(noise.edge_width_px), dropout, state)
     uniforms = rng.random(edges) if dropout else np.empty(0)
     a, b, z0 = noise.axial
     offset = 0
     if enabled and (a > 0.0 or b > 0.0):
         normals = normal_bank() if bank is None else np.ascontiguousarray(bank, dtype=np.float32)
         if normals.ndim != 1 or normals.size == 0:
-            raise ValueError(f'the normal bank must be a non-empty 1-D array, got shape {normals.shape}')
+            raise ValueError('the normal bank must be a non-empty 1-D array, got shape '
+                             f'{normals.shape}')
         offset = int(rng.integers(normals.size))
     else:
         normals = np.empty(0, dtype=np.float32)
     depth_mm = np.empty(z.shape, dtype=np.uint16)
     depth_m = np.empty(z.shape, dtype=np.float32)
-    _kernels.finalize(z, state, uniforms, float(noise.edge_dropout), normals, offset, float(a), float(b), float(z0),
-                      float(min_range), float(max_range), bool(enabled and noise.quantize), depth_mm, depth_m)
+    _kernels.finalize(z, state, uniforms, float(noise.edge_dropout), normals, offset, float(a),
+                      float(b), float(z0),
+                      float(min_range), float(max_range), bool(enabled and noise.quantize),
+                      depth_mm, depth_m)
     return depth_mm, depth_m
 
 
 @dataclass
 class DepthFrame:
-    """One simulated depth image with its ground truth.
+    """
+    One simulated depth image with its ground truth.
 
     Attributes
     ----------
@@ -222,6 +242,7 @@ class DepthFrame:
         pybullet body unique id of the surface seen, -1 for none (ground truth).
     instances : numpy.ndarray, (H, W) int16
         Person index + 1 on person pixels, 0 elsewhere (ground truth).
+
     """
 
     stamp: float
@@ -235,12 +256,14 @@ class DepthFrame:
 
 
 class DepthCamera:
-    """A pinhole depth camera rendered with pybullet's TinyRenderer.
+    """
+    A pinhole depth camera rendered with pybullet's TinyRenderer.
 
     Parameters
     ----------
     config : CameraConfig
         Size, intrinsics, clip planes, range, rate, pose and noise (see config/sim.yaml).
+
     """
 
     def __init__(self, config: CameraConfig):
@@ -264,7 +287,8 @@ class DepthCamera:
     def set_pose(self, position, quaternion) -> None:
         """Move the optical frame: position (3,) m and quaternion (x, y, z, w) in the world."""
         self.position = finite_array(position, 'camera position', (3,), copy=True)
-        self.quaternion = finite_array(quaternion, 'camera quaternion (x, y, z, w)', (4,), copy=True)
+        self.quaternion = finite_array(quaternion, 'camera quaternion (x, y, z, w)', (4,),
+                                       copy=True)
         self.rotation = quaternion_to_matrix(self.quaternion)
         self._view = opengl_view(self.rotation, self.position)
         self._view_list = self._view.T.reshape(-1).tolist()
@@ -301,7 +325,8 @@ class DepthCamera:
 
     # -- rendering --------------------------------------------------------------------------
     def render_raw(self, client: int, window=None) -> tuple[np.ndarray, np.ndarray]:
-        """Render the scene of a pybullet client.
+        """
+        Render the scene of a pybullet client.
 
         Parameters
         ----------
@@ -318,6 +343,7 @@ class DepthCamera:
             Exact optical-z depth (m), inf where nothing is hit.
         body_ids : numpy.ndarray, shape (H, W), int32
             Body unique id seen at each pixel, -1 where nothing is hit.
+
         """
         full_w, full_h = self.intrinsics.width, self.intrinsics.height
         if window is None:
@@ -327,8 +353,10 @@ class DepthCamera:
             u0, v0, width, height = (int(x) for x in window)
             if not (0 <= u0 and 0 <= v0 and width > 0 and height > 0 and u0 + width <= full_w
                     and v0 + height <= full_h):
-                raise ValueError(f'render window {window} must lie inside the {full_w}x{full_h} image')
-            sub = CameraIntrinsics(fx=self.intrinsics.fx, fy=self.intrinsics.fy, cx=self.intrinsics.cx - u0,
+                raise ValueError(f'render window {window} must lie inside the {full_w}x{full_h} '
+                                 'image')
+            sub = CameraIntrinsics(fx=self.intrinsics.fx, fy=self.intrinsics.fy,
+                                   cx=self.intrinsics.cx - u0,
                                    cy=self.intrinsics.cy - v0, width=width, height=height)
             projection = opengl_projection(sub, self.near, self.far).T.reshape(-1).tolist()
         _, _, _, buffer, segmentation = p.getCameraImage(
@@ -347,17 +375,21 @@ class DepthCamera:
         return depth, body_ids
 
     def pixel_window(self, boxes_min: np.ndarray, boxes_max: np.ndarray, margin_px: int = 2):
-        """Smallest image window (u0, v0, w, h) holding the projections of axis-aligned boxes.
+        """
+        Smallest image window (u0, v0, w, h) holding the projections of axis-aligned boxes.
 
         Parameters
         ----------
         boxes_min, boxes_max : numpy.ndarray, shape (N, 3)
             World AABB corners, metres.
+        margin_px : int
+            Pixels added around the projections on every side.
 
         Returns
         -------
         tuple of 4 int, or None when no box is in front of the camera and in the image, or
         'full' when a box reaches behind the near plane (the whole image must be rendered).
+
         """
         lo = np.asarray(boxes_min, dtype=np.float64)
         hi = np.asarray(boxes_max, dtype=np.float64)

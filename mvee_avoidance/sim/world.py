@@ -1,4 +1,5 @@
-"""The pybullet world: a 7-DOF arm on a pedestal, the floor, static boxes and kinematic people.
+"""
+The pybullet world: a 7-DOF arm on a pedestal, the floor, static boxes and kinematic people.
 
 Every `SimWorld` owns its own pybullet DIRECT client (never the global default one), so several
 worlds can live in one process. The arm is loaded from a URDF with a fixed base at the world
@@ -27,8 +28,8 @@ from mvee_avoidance.sim._raycast_kernels import compose as _compose
 from mvee_avoidance.core.validation import finite_array
 from mvee_avoidance.sim.config import SimConfig, load_sim_config
 from mvee_avoidance.sim.people import Person, people_from_config
-from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC, DepthCamera,
-                                       DepthFrame, apply_sensor_model)
+from mvee_avoidance.sim.kinect import (LABEL_NONE, LABEL_PERSON, LABEL_ROBOT, LABEL_STATIC,
+                                       DepthCamera, DepthFrame, apply_sensor_model)
 
 FLOOR_COLOR = (0.82, 0.82, 0.80, 1.0)
 PEDESTAL_COLOR = (0.45, 0.45, 0.48, 1.0)
@@ -37,7 +38,8 @@ _MOVABLE = (p.JOINT_REVOLUTE, p.JOINT_PRISMATIC)
 
 
 def capsule_tessellation(radius: float, max_error: float = 1e-3) -> tuple[int, int]:
-    """(n_around, n_cap) for a capsule mesh whose rendered depth stays within `max_error` (m).
+    """
+    (n_around, n_cap) for a capsule mesh whose rendered depth stays within `max_error` (m).
 
     Rendering cost grows with the triangle count (about 0.6 us per triangle in TinyRenderer),
     so thin limbs get fewer facets than the torso. The facet error scales as r / n^2; the
@@ -48,8 +50,10 @@ def capsule_tessellation(radius: float, max_error: float = 1e-3) -> tuple[int, i
     return n, n // 4
 
 
-def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_cap: int | None = None):
-    """Triangle mesh of a capsule along z, centred at the origin.
+def capsule_mesh(radius: float, length: float, n_around: int | None = None,
+                 n_cap: int | None = None):
+    """
+    Triangle mesh of a capsule along z, centred at the origin.
 
     pybullet's own capsule visual is coarse (its depth deviates from the true capsule by up to
     ~3 cm at r = 0.1 m); this mesh has `n_around` vertices per ring and `n_cap` rings per cap
@@ -60,6 +64,7 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_ca
     -------
     vertices : list of [x, y, z]
     indices : list of int, three per triangle, counter-clockwise seen from outside
+
     """
     if n_around is None or n_cap is None:
         n_around, n_cap = capsule_tessellation(radius)
@@ -72,8 +77,8 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_ca
     vertices = [[0.0, 0.0, -half - rr]]
     for phi, z0 in zip(phis, offsets):
         for theta in thetas:
-            vertices.append([rr * math.cos(phi) * math.cos(theta), rr * math.cos(phi) * math.sin(theta),
-                             z0 + rr * math.sin(phi)])
+            vertices.append([rr * math.cos(phi) * math.cos(theta),
+                             rr * math.cos(phi) * math.sin(theta), z0 + rr * math.sin(phi)])
     vertices.append([0.0, 0.0, half + rr])
     rings, top = len(phis), len(vertices) - 1
     indices = []
@@ -90,7 +95,7 @@ def capsule_mesh(radius: float, length: float, n_around: int | None = None, n_ca
 
 
 def segment_poses(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest arc)."""
+    """Midpoints (N, 3) and quaternions (N, 4) (x, y, z, w) turning +z onto b - a (shortest)."""
     middle = 0.5 * (a + b)
     d = b - a
     norm = np.linalg.norm(d, axis=1, keepdims=True)
@@ -108,7 +113,8 @@ def _rpy_quaternion(rpy) -> list:
 
 
 class SimWorld:
-    """A pybullet world with the arm, static scenery, people and depth cameras.
+    """
+    A pybullet world with the arm, static scenery, people and depth cameras.
 
     Parameters
     ----------
@@ -123,10 +129,11 @@ class SimWorld:
     start_time : float
         Simulated time of the first state (s); the scripted people start their motions from
         there (e.g. 27.0 to begin just before the paper scenario's closest approach).
+
     """
 
-    def __init__(self, config: SimConfig | None = None, urdf_path=None, people=None, seed: int | None = None,
-                 start_time: float = 0.0):
+    def __init__(self, config: SimConfig | None = None, urdf_path=None, people=None,
+                 seed: int | None = None, start_time: float = 0.0):
         self.config = config if config is not None else load_sim_config()
         self.seed = int(self.config.scenario.seed if seed is None else seed)
         if not math.isfinite(start_time):
@@ -151,11 +158,14 @@ class SimWorld:
         physics = self.config.physics
         self._extra_boxes = []
         self._label_table = None
-        p.setPhysicsEngineParameter(fixedTimeStep=self.dt, numSolverIterations=physics.solver_iterations,
-                                    numSubSteps=0, deterministicOverlappingPairs=1, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.dt,
+                                    numSolverIterations=physics.solver_iterations,
+                                    numSubSteps=0, deterministicOverlappingPairs=1,
+                                    physicsClientId=c)
         p.setGravity(*physics.gravity, physicsClientId=c)
         self.static_bodies = build_static_scene(c, self.config.world)
-        path = urdf_path if urdf_path is not None else (self.config.world.urdf or default_urdf_path())
+        path = urdf_path if urdf_path is not None \
+            else (self.config.world.urdf or default_urdf_path())
         path = Path(path)
         if not path.is_file():
             raise ValueError(f'URDF not found: {path}')
@@ -165,13 +175,15 @@ class SimWorld:
                               physicsClientId=c)
         self._read_joints()
         for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c)):
-            p.setCollisionFilterPair(self.arm, self.static_bodies[1], link, -1, 0, physicsClientId=c)
+            p.setCollisionFilterPair(self.arm, self.static_bodies[1], link, -1, 0,
+                                     physicsClientId=c)
         self._build_capsule_proxies()
         self._arm_visuals = raycast.arm_visuals(c, self.arm)  # None: meshes, TinyRenderer only
         q0 = self.config.world.initial_joint_positions
         self.set_joint_positions(np.zeros(7) if q0 is None else np.asarray(q0))
         if people is None:
-            people = people_from_config(self.config.scenario, self.config.world.floor_z, seed=self.seed)
+            people = people_from_config(self.config.scenario, self.config.world.floor_z,
+                                        seed=self.seed)
         self.people = []
         self._person_bodies = []
         self._placed_at = None          # sim time the people's pybullet bodies were last placed at
@@ -192,7 +204,8 @@ class SimWorld:
                 joints.append(info)
         if len(joints) != 7:
             names = [j[1].decode() for j in joints]
-            raise ValueError(f'{self.urdf_path} must have exactly 7 movable joints, found {len(joints)}: {names}')
+            raise ValueError(f'{self.urdf_path} must have exactly 7 movable joints, found '
+                             f'{len(joints)}: {names}')
         self.joint_indices = [j[0] for j in joints]
         self.joint_names = [j[1].decode() for j in joints]
         self.link_names = [j[12].decode() for j in joints]
@@ -204,7 +217,8 @@ class SimWorld:
         effort = np.array([j[10] for j in joints], dtype=np.float64)
         velocity = np.array([j[11] for j in joints], dtype=np.float64)
         if np.any(effort <= 0):
-            raise ValueError(f'{self.urdf_path}: every movable joint needs an effort limit > 0, got {effort}')
+            raise ValueError(f'{self.urdf_path}: every movable joint needs an effort limit > 0, '
+                             f'got {effort}')
         self.effort_limits = effort
         self.velocity_limits = np.where(velocity > 0, velocity, np.inf)
         self._efforts_list = effort.tolist()
@@ -213,11 +227,13 @@ class SimWorld:
         self._servo_limits = list(zip(self.velocity_limits.tolist(), self.lower_limits.tolist(),
                                       self.upper_limits.tolist()))
         # Link indices (pybullet) of every moving link that has collision geometry.
-        self.collision_links = [index for index in range(p.getNumJoints(self.arm, physicsClientId=c))
+        self.collision_links = [index
+                                for index in range(p.getNumJoints(self.arm, physicsClientId=c))
                                 if p.getCollisionShapeData(self.arm, index, physicsClientId=c)]
 
     def _build_capsule_proxies(self) -> None:
-        """Exact capsule stand-ins for links whose collision geometry is one capsule.
+        """
+        Exact capsule stand-ins for links whose collision geometry is one capsule.
 
         URDF has no capsule element, so a capsule link is written as a cylinder plus a sphere at
         each end. pybullet measures cylinder distances by GJK/EPA (errors up to ~5 mm when
@@ -236,8 +252,10 @@ class SimWorld:
             if length < 1e-9:
                 shape = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=c)
             else:
-                shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=length, physicsClientId=c)
-            visual = p.createVisualShape(p.GEOM_SPHERE, radius=1e-3, rgbaColor=[0, 0, 0, 0], physicsClientId=c)
+                shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=radius, height=length,
+                                               physicsClientId=c)
+            visual = p.createVisualShape(p.GEOM_SPHERE, radius=1e-3, rgbaColor=[0, 0, 0, 0],
+                                         physicsClientId=c)
             body = p.createMultiBody(0.0, shape, visual, physicsClientId=c)
             p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
             self._proxies[link] = (body, a_local, b_local, radius)
@@ -247,8 +265,8 @@ class SimWorld:
         c = self._client
         bodies = []
         for radius, length in zip(person.radii, person.body.lengths):
-            shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=float(radius), height=float(length),
-                                           physicsClientId=c)
+            shape = p.createCollisionShape(p.GEOM_CAPSULE, radius=float(radius),
+                                           height=float(length), physicsClientId=c)
             vertices, indices = capsule_mesh(float(radius), float(length))
             visual = p.createVisualShape(p.GEOM_MESH, vertices=vertices, indices=indices,
                                          rgbaColor=list(person.color), physicsClientId=c)
@@ -278,7 +296,8 @@ class SimWorld:
         return self._step_count
 
     def step(self, n: int = 1) -> None:
-        """Advance the physics by n fixed steps; the people move with the time.
+        """
+        Advance the physics by n fixed steps; the people move with the time.
 
         People are kinematic and take part in no dynamics, so their pybullet bodies are placed
         only when something looks at them (TinyRenderer, pybullet distance queries,
@@ -294,7 +313,7 @@ class SimWorld:
             self._step_count += 1
 
     def people_capsules(self) -> list:
-        """Every person's capsules (human.Capsules) at the current sim time (computed once per time)."""
+        """Every person's capsules (human.Capsules) at the current sim time (computed once)."""
         t = self.sim_time
         cached_t, capsules = self._capsules_cache
         if cached_t != t:
@@ -312,15 +331,18 @@ class SimWorld:
         self._placed_at = t
 
     def _place_person(self, index: int, t: float) -> None:
-        capsules = self.people_capsules()[index] if t == self.sim_time else self.people[index].capsules_at(t)
+        capsules = self.people_capsules()[index] if t == self.sim_time \
+            else self.people[index].capsules_at(t)
         middle, quaternion = segment_poses(capsules.a, capsules.b)
         c = self._client
-        for body, position, orientation in zip(self._person_bodies[index], middle.tolist(), quaternion.tolist()):
+        for body, position, orientation in zip(self._person_bodies[index], middle.tolist(),
+                                               quaternion.tolist()):
             p.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=c)
 
     # -- the arm ------------------------------------------------------------------------------
     def _check_q(self, q, name: str) -> np.ndarray:
-        q = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) else q.astype(np.float64)
+        q = np.asarray(q, dtype=np.float64) if not isinstance(q, np.ndarray) \
+            else q.astype(np.float64)
         if q.shape != (7,):
             raise ValueError(f'{name} must have shape (7,), got {q.shape}')
         if not np.all(np.isfinite(q)):
@@ -343,17 +365,19 @@ class SimWorld:
         return np.array([s[3] for s in states])
 
     def clamp_to_limits(self, q) -> np.ndarray:
-        """q (7,) clipped into the URDF's joint limits."""
+        """Q (7,) clipped into the URDF's joint limits."""
         return np.clip(self._check_q(q, 'joint positions'), self.lower_limits, self.upper_limits)
 
     def set_joint_positions(self, q) -> None:
-        """Teleport the arm to q (7,) at rest (for resets) and hold it there.
+        """
+        Teleport the arm to q (7,) at rest (for resets) and hold it there.
 
         Raises ValueError when q is outside the joint limits.
         """
         q = self._check_q(q, 'joint positions')
         if np.any(q < self.lower_limits - 1e-9) or np.any(q > self.upper_limits + 1e-9):
-            raise ValueError(f'joint positions {q} outside the limits [{self.lower_limits}, {self.upper_limits}]')
+            raise ValueError(f'joint positions {q} outside the limits [{self.lower_limits}, '
+                             f'{self.upper_limits}]')
         for index, value in zip(self.joint_indices, q):
             p.resetJointState(self.arm, index, float(value), 0.0, physicsClientId=self._client)
         self._setpoint = q.tolist()           # servo state, Python floats (see _drive_servos)
@@ -362,7 +386,8 @@ class SimWorld:
         self._drive_servos()
 
     def command_positions(self, q) -> np.ndarray:
-        """Set the joint position command (7,), clamped into the joint limits.
+        """
+        Set the joint position command (7,), clamped into the joint limits.
 
         Like a real drive, the servo setpoint then moves toward the command with each joint's
         velocity limit and the configured acceleration limit (physics.max_joint_acceleration),
@@ -376,7 +401,8 @@ class SimWorld:
 
     def _drive_servos(self) -> None:
         """Advance the setpoints one step toward the command and hand them to pybullet."""
-        # Per joint on Python floats: for 7 values that is faster than numpy, with the same arithmetic.
+        # Per joint on Python floats: for 7 values that is faster than numpy, with the same
+        # arithmetic.
         dt = self.dt
         accel = self.config.physics.max_joint_acceleration
         dv = accel * dt
@@ -385,16 +411,19 @@ class SimWorld:
         c = self._client
         targets, velocities = [], []
         for index, command, setpoint, previous, (vmax, lower, upper), effort, limit in zip(
-                self.joint_indices, self._command.tolist(), self._setpoint, self._setpoint_velocity,
+                self.joint_indices, self._command.tolist(), self._setpoint,
+                self._setpoint_velocity,
                 self._servo_limits, self._efforts_list, self._velocity_limits_list):
             error = command - setpoint
             if math.isinf(accel):
                 step = min(max(error, -vmax * dt), vmax * dt)
                 target, velocity = setpoint + step, step / dt
             else:
-                # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a |e|
+                # fastest velocity from which the setpoint can still stop on the command: v^2 = 2 a
+                # |e|
                 reachable = math.sqrt(2.0 * accel * abs(error))
-                wanted = (1.0 if error > 0.0 else -1.0 if error < 0.0 else 0.0) * min(vmax, reachable)
+                wanted = (1.0 if error > 0.0 else -1.0 if error < 0.0 else 0.0) * min(vmax,
+                                                                                      reachable)
                 velocity = min(max(wanted, previous - dv), previous + dv)
                 step = velocity * dt
                 if abs(error) <= max(abs(step), settle):    # arrive: stop exactly on the command
@@ -408,8 +437,8 @@ class SimWorld:
             # the servo overshoots the velocity limit by a few per cent when catching up
             p.setJointMotorControl2(self.arm, index, p.POSITION_CONTROL, targetPosition=target,
                                     targetVelocity=velocity, force=effort, maxVelocity=limit,
-                                    positionGain=physics.position_gain, velocityGain=physics.velocity_gain,
-                                    physicsClientId=c)
+                                    positionGain=physics.position_gain,
+                                    velocityGain=physics.velocity_gain, physicsClientId=c)
         self._setpoint, self._setpoint_velocity = targets, velocities
 
     @property
@@ -417,18 +446,29 @@ class SimWorld:
         return self._command.copy()
 
     def link_frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's child link."""
+        """
+        Return the world pose of the URDF frame of each movable joint's child link.
+
+        World pose (position (3,), quaternion (4,)) of the URDF frame of each movable joint's
+        child link.
+        """
         states = p.getLinkStates(self.arm, self.joint_indices, computeForwardKinematics=True,
                                  physicsClientId=self._client)
         return [(np.array(s[4]), np.array(s[5])) for s in states]
 
     def arm_capsule_links(self) -> dict:
-        """{link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as capsules."""
+        """
+        Return the world capsules of the links modelled exactly as capsules.
+
+        {link index: (a (3,), b (3,), radius)} world capsules of the links modelled exactly as
+        capsules.
+        """
         c = self._client
         result = {}
         if not self._proxies:
             return result
-        states = p.getLinkStates(self.arm, list(self._proxies), computeForwardKinematics=True, physicsClientId=c)
+        states = p.getLinkStates(self.arm, list(self._proxies), computeForwardKinematics=True,
+                                 physicsClientId=c)
         for (link, (_, a_local, b_local, radius)), state in zip(self._proxies.items(), states):
             position, orientation = state[:2]
             rotation = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
@@ -460,7 +500,8 @@ class SimWorld:
         half = finite_array(half_extents, 'box half_extents', (3,), copy=True)
         if np.any(half <= 0):
             raise ValueError(f'box half_extents must be > 0, got {half}')
-        body = _create_box(self._client, center, half, finite_array(rpy, 'box rpy', (3,), copy=True), color)
+        body = _create_box(self._client, center, half,
+                           finite_array(rpy, 'box rpy', (3,), copy=True), color)
         self.static_bodies.append(body)
         self._extra_boxes.append((center, half, np.asarray(rpy, dtype=np.float64), color))
         self._static_version += 1
@@ -487,7 +528,8 @@ class SimWorld:
         return self._label_table
 
     def _static_layer(self, camera: DepthCamera) -> tuple[np.ndarray, np.ndarray]:
-        """Depth and body ids of the static scenery alone, rendered once per camera pose.
+        """
+        Depth and body ids of the static scenery alone, rendered once per camera pose.
 
         Rendered in a private client holding only the scenery, built in the same order, so
         its body ids are mapped back onto this world's static bodies.
@@ -507,23 +549,26 @@ class SimWorld:
             for private, public in zip(bodies, self.static_bodies):
                 mapping[private + 1] = public
             layer = (depth, mapping[ids + 1])
-            self._static_layers = {k: v for k, v in self._static_layers.items() if k[0] != id(camera)}
+            self._static_layers = {
+                k: v for k, v in self._static_layers.items() if k[0] != id(camera)}
             self._static_layers[key] = layer
         return layer
 
     def _labelled_static_layer(self, camera: DepthCamera) -> tuple:
-        """The static layer as (depth, ids, float32 depth, labels, instances), cached with it."""
+        """Return the static layer (depth, ids, float32 depth, labels, instances), cached."""
         depth, ids = self._static_layer(camera)
         luts = self._labels()
         cached = self._labelled_layers.get(id(camera))
         if cached is None or cached[0] is not depth or cached[1] is not luts:
             labels_lut, instances_lut = luts
-            cached = (depth, luts, (depth, ids, depth.astype(np.float32), labels_lut[ids + 1], instances_lut[ids + 1]))
+            cached = (depth, luts, (depth, ids, depth.astype(np.float32), labels_lut[ids + 1],
+                                    instances_lut[ids + 1]))
             self._labelled_layers[id(camera)] = cached
         return cached[2]
 
     def _dynamic_boxes(self, margin: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-        """World AABBs (N, 3) min / max of everything that moves: arm links and people.
+        """
+        World AABBs (N, 3) min / max of everything that moves: arm links and people.
 
         pybullet's AABBs bound the collision shapes; `margin` (m) covers visual shapes that
         stick out of them (the package's arm and the people have identical ones).
@@ -532,13 +577,15 @@ class SimWorld:
         self.place_people()
         boxes = [p.getAABB(self.arm, link, physicsClientId=c)
                  for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
-        boxes += [p.getAABB(body, -1, physicsClientId=c) for bodies in self._person_bodies for body in bodies]
+        boxes += [p.getAABB(body, -1, physicsClientId=c) for bodies in self._person_bodies
+                  for body in bodies]
         lo = np.array([b[0] for b in boxes], dtype=np.float64) - margin
         hi = np.array([b[1] for b in boxes], dtype=np.float64) + margin
         return lo, hi
 
     def render_exact(self, camera: DepthCamera | int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """Exact depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of the scene now.
+        """
+        Exact depth (H, W) float64 (inf = nothing) and body ids (H, W) int32 of the scene now.
 
         renderer 'tiny': with the camera's static_cache on, the scenery (floor, pedestal, static
         boxes) comes from a layer rendered once per camera pose and TinyRenderer draws only the
@@ -551,13 +598,14 @@ class SimWorld:
         return self._render_layers(camera)[:2]
 
     def _render_layers(self, camera: DepthCamera):
-        """(depth, body ids, labels, person instances, float32 depth or None) now, see render_exact."""
+        """(depth, body ids, labels, person instances, float32 depth or None) now: render_exact."""
         c = self._client
         if camera.renderer == 'analytic' and camera.static_cache and self._arm_visuals is not None:
             # the primitives straight over a copy of the static layer: no full-image moving layer
             labels_lut, instances_lut = self._labels()
             return raycast.render_over_layer(camera, self._moving_primitives(camera),
-                                             self._labelled_static_layer(camera), labels_lut, instances_lut)
+                                             self._labelled_static_layer(camera), labels_lut,
+                                             instances_lut)
         if camera.renderer != 'analytic':
             self.place_people()
         if camera.renderer == 'analytic':
@@ -582,13 +630,14 @@ class SimWorld:
         return out
 
     def _tiny_pass(self, camera: DepthCamera, hidden, window) -> tuple[np.ndarray, np.ndarray]:
-        """TinyRenderer render inside `window` ('full', None or (u0, v0, w, h)) with bodies hidden."""
+        """Render with TinyRenderer in `window` ('full', None or (u0, v0, w, h)), bodies hidden."""
         intrinsics = camera.intrinsics
         if window is None:
             return (np.full((intrinsics.height, intrinsics.width), np.inf),
                     np.full((intrinsics.height, intrinsics.width), -1, dtype=np.int32))
         c = self._client
-        colors = [[shape[7] for shape in p.getVisualShapeData(b, physicsClientId=c)] for b in hidden]
+        colors = [[shape[7] for shape in p.getVisualShapeData(b, physicsClientId=c)]
+                  for b in hidden]
         for body in hidden:
             p.changeVisualShape(body, -1, rgbaColor=[0.0, 0.0, 0.0, 0.0], physicsClientId=c)
         try:
@@ -598,12 +647,17 @@ class SimWorld:
                 p.changeVisualShape(body, -1, rgbaColor=list(color[0]), physicsClientId=c)
 
     def _moving_primitives(self, camera: DepthCamera) -> np.ndarray:
-        """Primitive rows (N, raycast.ROW) the analytic renderer draws: the people, the arm when
-        its visuals are primitives, and the static boxes when the camera has no static layer."""
+        """
+        Primitive rows (N, raycast.ROW) the analytic renderer draws.
+
+        the people, the arm when its visuals are primitives, and the static boxes when the camera
+        has no static layer.
+        """
         c = self._client
         rows = []
         for capsules, bodies in zip(self.people_capsules(), self._person_bodies):
-            rows.append(raycast.capsule_primitives(capsules.a, capsules.b, capsules.radius, bodies))
+            rows.append(
+                raycast.capsule_primitives(capsules.a, capsules.b, capsules.radius, bodies))
         if self._arm_visuals is not None:
             rows.append(raycast.arm_primitives(c, self.arm, self._arm_visuals))
         if not camera.static_cache:
@@ -622,7 +676,8 @@ class SimWorld:
                          for link in range(-1, p.getNumJoints(self.arm, physicsClientId=c))]
             window = camera.pixel_window(np.array([b[0] for b in arm_boxes]) - 0.05,
                                          np.array([b[1] for b in arm_boxes]) + 0.05)
-            hidden = list(self.static_bodies) + [b for bodies in self._person_bodies for b in bodies]
+            hidden = list(self.static_bodies) + [b for bodies in self._person_bodies
+                                                 for b in bodies]
             arm_depth, arm_ids = self._tiny_pass(camera, hidden, window)
             nearer = arm_depth < depth
             depth, ids = np.where(nearer, arm_depth, depth), np.where(nearer, arm_ids, ids)
@@ -636,9 +691,10 @@ class SimWorld:
         rng = np.random.default_rng([self.seed, int(index), self._step_count])
         depth_mm, depth_m = apply_sensor_model(depth, camera.noise, rng, camera.intrinsics.fx,
                                                camera.min_range, camera.max_range)
-        return DepthFrame(stamp=self.sim_time, camera=camera.name, depth_mm=depth_mm, depth_m=depth_m,
-                          true_depth=depth.astype(np.float32) if depth32 is None else depth32, labels=labels,
-                          body_ids=ids, instances=instances)
+        return DepthFrame(stamp=self.sim_time, camera=camera.name, depth_mm=depth_mm,
+                          depth_m=depth_m,
+                          true_depth=depth.astype(np.float32) if depth32 is None else depth32,
+                          labels=labels, body_ids=ids, instances=instances)
 
     # -- lifetime -----------------------------------------------------------------------------
     def close(self) -> None:
@@ -664,15 +720,17 @@ class SimWorld:
 
 
 def _create_box(client: int, center, half, rpy, color) -> int:
-    collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(map(float, half)), physicsClientId=client)
-    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(map(float, half)), rgbaColor=list(color),
-                                 physicsClientId=client)
+    collision = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(map(float, half)),
+                                       physicsClientId=client)
+    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=list(map(float, half)),
+                                 rgbaColor=list(color), physicsClientId=client)
     return p.createMultiBody(0.0, collision, visual, basePosition=list(map(float, center)),
                              baseOrientation=_rpy_quaternion(rpy), physicsClientId=client)
 
 
 def build_static_scene(client: int, world) -> list[int]:
-    """Create the floor (first), the pedestal (second) and the configured static boxes.
+    """
+    Create the floor (first), the pedestal (second) and the configured static boxes.
 
     The floor is a box whose top face is z = floor_z; the pedestal spans floor_z .. pedestal_top_z
     under the arm's base. Returns the body ids in that order.
@@ -691,7 +749,11 @@ def build_static_scene(client: int, world) -> list[int]:
 
 
 def _link_capsule(shapes) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(a, b, radius) in the link's inertial frame if the collision shapes form exactly one capsule.
+    """
+    Return the link's single capsule in its inertial frame, or None.
+
+    (a, b, radius) in the link's inertial frame if the collision shapes form exactly one
+    capsule.
 
     Recognised: a single capsule; a single sphere (zero-length capsule); a cylinder with a sphere
     of the same radius centred on each end face. Anything else (meshes, boxes) returns None.

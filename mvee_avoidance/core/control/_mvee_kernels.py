@@ -1,8 +1,12 @@
-"""numba kernels of one control step (MVEE and the APF baseline); see core/control/mvee.py for the law.
+"""
+numba kernels of one control step (MVEE and the APF baseline).
+
+see core/control/mvee.py for the law.
 
 Every njit function a kernel calls lives in this file: numba's on-disk cache only checks the
 file a function is defined in, so a callee in another module could leave a stale cache behind.
-Inputs are trusted (checked by the callers in core/control/mvee.py and core/control/apf.py). Parameters come in
+Inputs are trusted (checked by the callers in core/control/mvee.py and core/control/apf.py).
+Parameters come in
 as one float64 vector indexed by the constants below, built by ``parameter_vector``.
 """
 import math
@@ -29,7 +33,7 @@ APF_MIN_DISTANCE = 1e-3
 
 
 def parameter_vector(params, repulsion_enabled=True):
-    """The float64 vector the kernels read, from a ControllerParameters."""
+    """Return the float64 vector the kernels read, from a ControllerParameters."""
     v = np.empty(N_PARAMETERS)
     v[RHO] = params.safety_index
     v[F_MAX] = params.repulsion_max if repulsion_enabled else 0.0
@@ -68,9 +72,13 @@ def parameter_vector(params, repulsion_enabled=True):
 
 
 class KernelOutput(NamedTuple):
-    """What :func:`mvee_kernel` and :func:`apf_kernel` return, by name (S segments, 7 joints;
+    """
+    Outputs of :func:`mvee_kernel` and :func:`apf_kernel`, by name.
+
+    What :func:`mvee_kernel` and :func:`apf_kernel` return, by name (S segments, 7 joints;
     units as :class:`~mvee_avoidance.core.control.mvee.StepDiagnostics`, whose fields from
-    ``nearest_primitive`` to ``goal_reached`` are these in the same order)."""
+    ``nearest_primitive`` to ``goal_reached`` are these in the same order).
+    """
 
     q_next: np.ndarray               # (7,) rad
     joint_step: np.ndarray           # (7,) rad
@@ -114,7 +122,8 @@ def repulsion_magnitude(d, rho, f_max, alpha):
 
 @njit(cache=True)
 def speed_separation(min_clearance, stopped, elapsed, ssm_on, d_slow, d_stop, hysteresis, dwell):
-    """(speed scale in [0, 1], protective stop) from the minimum clearance and the last stop state.
+    """
+    (speed scale in [0, 1], protective stop) from the minimum clearance and the last stop state.
 
     The stop starts when the clearance drops below d_stop and ends only once it exceeds
     d_stop + hysteresis *and* it has lasted ``dwell`` seconds (``elapsed``: how long the
@@ -135,7 +144,11 @@ def speed_separation(min_clearance, stopped, elapsed, ssm_on, d_slow, d_stop, hy
 
 @njit(cache=True)
 def fixed_perpendicular(n):
-    """A unit vector perpendicular to the unit n: horizontal n x z, or n x x when n is vertical."""
+    """
+    Return a unit vector perpendicular to the unit n.
+
+    horizontal n x z, or n x x when n is vertical.
+    """
     b = np.empty(3)
     b[0], b[1], b[2] = n[1], -n[0], 0.0                       # n x (0, 0, 1)
     norm = math.sqrt(b[0] * b[0] + b[1] * b[1])
@@ -152,9 +165,11 @@ def fixed_perpendicular(n):
 
 @njit(cache=True)
 def tangent_direction(n, g, bias, smoothing):
-    """Direction t of the tangential force (|t| <= 1).
+    """
+    Direction t of the tangential force (|t| <= 1).
 
-    v = (I - n n^T) g + bias |g| b with b = fixed_perpendicular(n), and t = v / max(|v|, smoothing |g|):
+    v = (I - n n^T) g + bias |g| b with b = fixed_perpendicular(n), and t = v / max(|v|, smoothing
+    |g|):
     the unit vector of METHOD.md's rule wherever the projection is not small against |g|,
     shrinking continuously to the fixed-perpendicular push bias / smoothing where it vanishes
     (a plain unit() would flip direction from one step to the next there and make the arm
@@ -210,7 +225,8 @@ def predict_primitives(capsule_a, capsule_b, box_center, velocity, age):
 
 @njit(cache=True)
 def mobility_gate(vee_jacobian, reference):
-    """(S, 3) factors in [0, 1]: min(1, |J_i[l, :]| / reference) per segment i and direction l.
+    """
+    (S, 3) factors in [0, 1]: min(1, |J_i[l, :]| / reference) per segment i and direction l.
 
     |J_i[l, :]| (m/rad) is how fast the joints can move control point i along world axis l; a
     point on or next to a joint axis (the column on its pedestal, the root of the upper arm)
@@ -235,7 +251,8 @@ def mobility_gate(vee_jacobian, reference):
 
 @njit(cache=True)
 def _moving_clearance(distance, vee_jacobian, min_mobility):
-    """Smallest clearance over the segments whose control point the joints can move.
+    """
+    Smallest clearance over the segments whose control point the joints can move.
 
     A control point whose Jacobian (Frobenius) norm is below ``min_mobility`` (m/rad) cannot
     approach anything (the column turning on its own axis, the shoulder sphere): speed and
@@ -285,7 +302,11 @@ def _nearest(clearance, robot_point, obstacle_point, normal, seg_start, seg_end)
 
 @njit(cache=True)
 def _task(joint_pos, joint_axes, tool, qdot, goal, prm):
-    """Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g - x_e|."""
+    """
+    Return the tool Jacobian, the attraction force and the goal distance.
+
+    Tool Jacobian J_e (3, 7), F_a = sat(k_a (x_g - x_e), F_a,max) - k_v J_e qdot, |x_g - x_e|.
+    """
     n_joints = joint_pos.shape[0]
     jac_e = point_jacobian(joint_pos, joint_axes, tool, n_joints)
     f_a = np.empty(3)
@@ -335,9 +356,12 @@ def _posture_torque(jac_e, q, posture, prm):
     c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
     det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
     inv = np.empty((3, 3))
-    inv[0, 0], inv[0, 1], inv[0, 2] = c00, a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2], a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-    inv[1, 0], inv[1, 1], inv[1, 2] = c01, a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0], a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
-    inv[2, 0], inv[2, 1], inv[2, 2] = c02, a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1], a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    inv[0, 0], inv[0, 1], inv[0, 2] = (c00, a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2],
+                                       a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1])
+    inv[1, 0], inv[1, 1], inv[1, 2] = (c01, a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0],
+                                       a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2])
+    inv[2, 0], inv[2, 1], inv[2, 2] = (c02, a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1],
+                                       a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0])
     y = np.zeros(3)
     for r in range(3):
         for c in range(3):
@@ -353,7 +377,8 @@ def _posture_torque(jac_e, q, posture, prm):
 
 @njit(cache=True)
 def _update(q, tau, q_lo, q_hi, dq_max, eta, stop):
-    """q_next = q + eta tau scaled so that every |dq_j| <= dq_max_j, clamped inside [q_lo, q_hi].
+    """
+    q_next = q + eta tau scaled so that every |dq_j| <= dq_max_j, clamped inside [q_lo, q_hi].
 
     The whole step is scaled (not clipped per joint) so that it keeps the torque's direction;
     q_next = q when ``stop`` (a protective stop in 'hold' mode).
@@ -393,7 +418,8 @@ def _is_still(qdot, limit):
 def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                 clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                 q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
-    """One MVEE step from the distances of every segment to every primitive (S, P).
+    """
+    One MVEE step from the distances of every segment to every primitive (S, P).
 
     ``seg_approach`` (S,): how fast each segment's clearance has been shrinking through the
     obstacles' own motion (m/s, measured by the caller from successive obstacle frames); the
@@ -442,19 +468,22 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
             own -= xdot * n[i, k]
         if own > 0.0:
             monitored[i] -= prm[HORIZON] * own
-    scale, stop = speed_separation(_moving_clearance(guarded, vee_jacobian, prm[SSM_MOBILITY]), stopped,
-                                   stop_elapsed, prm[SSM_ON], prm[D_SLOW], prm[D_STOP], prm[HYSTERESIS],
-                                   prm[STOP_DWELL])
+    scale, stop = speed_separation(_moving_clearance(guarded, vee_jacobian, prm[SSM_MOBILITY]),
+                                   stopped,
+                                   stop_elapsed, prm[SSM_ON], prm[D_SLOW], prm[D_STOP],
+                                   prm[HYSTERESIS], prm[STOP_DWELL])
     if not stop and prm[SSM_ON] != 0.0:
         slowed = _moving_clearance(monitored, vee_jacobian, prm[SSM_MOBILITY])
-        scale = min(scale, min(max((slowed - prm[D_STOP]) / (prm[D_SLOW] - prm[D_STOP]), 0.0), 1.0))
+        scale = min(scale,
+                    min(max((slowed - prm[D_STOP]) / (prm[D_SLOW] - prm[D_STOP]), 0.0), 1.0))
     elapsed_next = stop_elapsed + prm[DT] if stop and stopped else (prm[DT] if stop else 0.0)
 
     g = np.empty(3)
     for k in range(3):
         g[k] = goal[k] - tool[k]
     g_norm = math.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
-    # The tangential part fades out inside the goal tolerance: at the goal there is nowhere to slide.
+    # The tangential part fades out inside the goal tolerance: at the goal there is nowhere to
+    # slide.
     fade = min(1.0, g_norm / prm[GOAL_TOL])
 
     magnitude = np.zeros(n_segments)
@@ -523,8 +552,12 @@ def mvee_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
 def apf_kernel(joint_pos, joint_axes, tool, seg_start, seg_end, seg_link,
                clearance, robot_point, obstacle_point, normal, velocity, seg_approach, age,
                q, qdot, goal, q_lo, q_hi, dq_max, posture, prm, stopped, stop_elapsed):
-    """One single-point APF step. Row S of the distance arrays is the tool sphere; rows 0..S-1
-    are the robot segments (monitoring and speed/separation only)."""
+    """
+    One single-point APF step.
+
+    Row S of the distance arrays is the tool sphere; rows 0..S-1 are the robot segments (monitoring
+    and speed/separation only).
+    """
     n_segments = seg_start.shape[0]
     n_joints = q.shape[0]
     index, distance, x, o, n = _nearest(clearance[:n_segments], robot_point[:n_segments],

@@ -1,4 +1,5 @@
-"""Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
+"""
+Parameters of the reactive controller (MVEE, the APF baseline, speed and separation).
 
 One typed, immutable object, :class:`ControllerParameters`, validated on construction by the
 shared rule engine (core/parameter_schema.py): a bad value raises ``ValueError`` naming the
@@ -28,7 +29,7 @@ SCHEMA_NAMESPACE = 'mvee_controller'
 
 
 def _param(default, type_, unit, validation=None):
-    """A dataclass field with its schema metadata (type, unit, validation rules)."""
+    """Return a dataclass field with its schema metadata (type, unit, validation rules)."""
     factory = (lambda: tuple(default)) if isinstance(default, (list, tuple)) else None
     metadata = {'type': type_, 'unit': unit, 'validation': dict(validation or {})}
     if factory is not None:
@@ -38,7 +39,8 @@ def _param(default, type_, unit, validation=None):
 
 @dataclass(frozen=True)
 class ControllerParameters:
-    """Every parameter of the control law, with its default.
+    """
+    Every parameter of the control law, with its default.
 
     See ``config/controller.yaml`` for each parameter's description; the symbols refer to
     METHOD.md section 7. Build with keyword arguments, :meth:`from_dict` or :meth:`from_yaml`;
@@ -49,6 +51,7 @@ class ControllerParameters:
     ValueError
         On construction, naming the first invalid parameter (wrong type, out of range, or an
         inconsistent pair such as ``ssm_stop_distance >= ssm_slow_distance``).
+
     """
 
     method: str = _param('mvee', 'string', '', {'one_of<>': [list(METHODS)]})
@@ -101,13 +104,14 @@ class ControllerParameters:
                                 spec.metadata['validation'])
             object.__setattr__(self, spec.name, value)
         if self.ssm_stop_distance >= self.ssm_slow_distance:
-            raise ValueError(f'ssm_stop_distance ({self.ssm_stop_distance} m) must be smaller than '
+            raise ValueError(f'ssm_stop_distance ({self.ssm_stop_distance} m) must be smaller '
+                             'than '
                              f'ssm_slow_distance ({self.ssm_slow_distance} m)')
 
     # ------------------------------------------------------------------ derived values
     @property
     def control_period(self) -> float:
-        """dt = 1 / control_rate, seconds."""
+        """Control period dt = 1 / control_rate, seconds."""
         return 1.0 / self.control_rate
 
     # ------------------------------------------------------------------ construction
@@ -120,7 +124,8 @@ class ControllerParameters:
     def from_dict(cls, values: Mapping) -> 'ControllerParameters':
         """Defaults overridden by ``values`` (name -> value); unknown names are an error."""
         if not isinstance(values, Mapping):
-            raise ValueError(f'controller parameters must be a mapping, got {type(values).__name__}')
+            raise ValueError('controller parameters must be a mapping, got '
+                             f'{type(values).__name__}')
         known = set(cls.names())
         unknown = sorted(str(name) for name in values if name not in known)
         if unknown:
@@ -129,7 +134,8 @@ class ControllerParameters:
 
     @classmethod
     def from_yaml(cls, path, node_name: str | None = None) -> 'ControllerParameters':
-        """Load from a YAML file.
+        """
+        Load from a YAML file.
 
         Accepted layouts: a ROS 2 parameter file (``<node>: {ros__parameters: {...}}``; pass
         ``node_name`` when it holds several nodes), the schema itself (``config/controller.yaml``:
@@ -139,19 +145,21 @@ class ControllerParameters:
         return cls.from_dict(_parameter_values(document, node_name, str(path)))
 
     def to_dict(self) -> dict:
-        """name -> value (``posture`` as a list), ready for YAML or ROS parameters."""
+        """Name -> value (``posture`` as a list), ready for YAML or ROS parameters."""
         values = dataclasses.asdict(self)
         values['posture'] = list(self.posture)
         return values
 
     @classmethod
     def schema(cls) -> dict:
-        """name -> {'type', 'default_value', 'unit', 'validation'} from the field metadata."""
+        """Name -> {'type', 'default_value', 'unit', 'validation'} from the field metadata."""
         result = {}
         for spec in dataclasses.fields(cls):
-            default = spec.default if spec.default is not dataclasses.MISSING else spec.default_factory()
+            default = spec.default if spec.default is not dataclasses.MISSING \
+                else spec.default_factory()
             result[spec.name] = {'type': spec.metadata['type'],
-                                 'default_value': list(default) if isinstance(default, tuple) else default,
+                                 'default_value': list(default) if isinstance(default,
+                                                                              tuple) else default,
                                  'unit': spec.metadata['unit'],
                                  'validation': spec.metadata['validation']}
         return result
@@ -175,14 +183,19 @@ def _read_yaml(path):
         with open(path, encoding='utf-8') as stream:
             document = yaml.safe_load(stream)
     except yaml.YAMLError as error:
-        raise ValueError(f'cannot parse controller parameter file {str(path)!r}: {error}') from error
+        raise ValueError(
+            f'cannot parse controller parameter file {str(path)!r}: {error}') from error
     if not isinstance(document, Mapping):
         raise ValueError(f'controller parameter file {str(path)!r} must hold a mapping')
     return document
 
 
 def load_schema(path=None) -> dict:
-    """The schema in config/controller.yaml: name -> {type, default_value, unit, description, validation}."""
+    """
+    Return the schema in config/controller.yaml.
+
+    name -> {type, default_value, unit, description, validation}.
+    """
     document = _read_yaml(default_schema_path() if path is None else path)
     if SCHEMA_NAMESPACE not in document or not isinstance(document[SCHEMA_NAMESPACE], Mapping):
         raise ValueError(f'controller schema must have a top-level {SCHEMA_NAMESPACE!r} mapping')
@@ -200,7 +213,8 @@ def _parameter_values(document, node_name, source):
     if ros_nodes:
         if node_name is None:
             if len(ros_nodes) > 1:
-                raise ValueError(f'{source} holds parameters for several nodes {sorted(ros_nodes)}: '
+                raise ValueError(f'{source} holds parameters for several nodes '
+                                 f'{sorted(ros_nodes)}: '
                                  'pass node_name')
             node_name = next(iter(ros_nodes))
         if node_name not in ros_nodes:

@@ -1,4 +1,5 @@
-"""Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit state.
+"""
+Speed and separation monitoring (ISO/TS 15066 style) and the controller's explicit state.
 
 Besides the repulsion, the controller slows the arm as the minimum clearance d_min between any
 robot segment and any obstacle primitive shrinks, and stops it below a protective distance:
@@ -31,7 +32,8 @@ __all__ = ['ControllerState', 'RUNNING', 'STOPPED', 'speed_separation']
 
 @dataclass(frozen=True)
 class ControllerState:
-    """What the control law remembers between steps (hysteresis of the protective stop).
+    """
+    What the control law remembers between steps (hysteresis of the protective stop).
 
     Attributes
     ----------
@@ -40,6 +42,7 @@ class ControllerState:
     stop_elapsed : float
         How long the active stop has lasted, seconds (0 when running). A stop ends only once
         this reaches ``ssm_stop_dwell``.
+
     """
 
     protective_stop: bool = False
@@ -50,7 +53,8 @@ class ControllerState:
             raise ValueError(f'protective_stop must be a bool, got {self.protective_stop!r}')
         if not (isinstance(self.stop_elapsed, (int, float)) and math.isfinite(self.stop_elapsed)
                 and self.stop_elapsed >= 0.0):
-            raise ValueError(f'stop_elapsed must be a finite number of seconds >= 0, got {self.stop_elapsed!r}')
+            raise ValueError('stop_elapsed must be a finite number of seconds >= 0, got '
+                             f'{self.stop_elapsed!r}')
         object.__setattr__(self, 'stop_elapsed', float(self.stop_elapsed))
 
 
@@ -59,7 +63,8 @@ STOPPED = ControllerState(True)
 
 
 def speed_separation(min_clearance: float, state: ControllerState, params: ControllerParameters):
-    """Speed scale and protective stop for a minimum clearance (see the module docstring).
+    """
+    Speed scale and protective stop for a minimum clearance (see the module docstring).
 
     Parameters
     ----------
@@ -69,17 +74,20 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
     state : ControllerState
         The state returned by the previous step (one control period earlier).
     params : ControllerParameters
+        The control law's parameters.
 
     Returns
     -------
     scale : float
         In [0, 1]; 1 when speed and separation monitoring is disabled.
     state_next : ControllerState
+
     """
     try:
         value = float(min_clearance)
     except (TypeError, ValueError):
-        raise ValueError(f'min_clearance must be a number of metres, got {min_clearance!r}') from None
+        raise ValueError(
+            f'min_clearance must be a number of metres, got {min_clearance!r}') from None
     if math.isnan(value):
         raise ValueError('min_clearance must not be NaN')
     if not isinstance(state, ControllerState):
@@ -92,5 +100,6 @@ def speed_separation(min_clearance: float, state: ControllerState, params: Contr
                                            params.ssm_hysteresis, params.ssm_stop_dwell)
     if not stop:
         return float(scale), RUNNING
-    elapsed = state.stop_elapsed + params.control_period if state.protective_stop else params.control_period
+    elapsed = state.stop_elapsed + params.control_period if state.protective_stop \
+        else params.control_period
     return float(scale), ControllerState(True, elapsed)

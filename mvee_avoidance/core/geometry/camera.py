@@ -1,4 +1,5 @@
-"""Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding, back-projection.
+"""
+Depth camera model (METHOD.md section 1): intrinsics, extrinsics, depth decoding, back-projection.
 
 Pixel (u, v) is column u, row v. The camera optical frame follows REP 103 (x right, y down,
 z forward); depth d is the z coordinate in that frame, metres.
@@ -21,9 +22,11 @@ DEPTH_ENCODINGS = {'16UC1': 2, 'mono16': 2, '32FC1': 4}
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
-    """Pinhole intrinsics of a depth image: the package's one intrinsics class (perception, the
-    nodes and the simulated Kinect all use it). Build it with keywords: the field order is
-    fx, fy, cx, cy, width, height.
+    """
+    Pinhole intrinsics of a depth image.
+
+    the package's one intrinsics class (perception, the nodes and the simulated Kinect all use it).
+    Build it with keywords: the field order is fx, fy, cx, cy, width, height.
 
     Attributes
     ----------
@@ -33,6 +36,7 @@ class CameraIntrinsics:
         Principal point, pixels.
     width, height : int
         Image size, pixels (> 0).
+
     """
 
     fx: float
@@ -61,9 +65,10 @@ class CameraIntrinsics:
             raise ValueError(f'K must have 9 values, got {matrix.size}')
         matrix = matrix.reshape(3, 3)
         if matrix[0, 1] != 0 or np.any(matrix[2] != [0, 0, 1]) or matrix[1, 0] != 0:
-            raise ValueError(f'K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {matrix.tolist()}')
-        return cls(float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]), float(matrix[1, 2]),
-                   int(width), int(height))
+            raise ValueError('K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got '
+                             f'{matrix.tolist()}')
+        return cls(float(matrix[0, 0]), float(matrix[1, 1]), float(matrix[0, 2]),
+                   float(matrix[1, 2]), int(width), int(height))
 
     @property
     def matrix(self) -> np.ndarray:
@@ -82,7 +87,7 @@ class CameraIntrinsics:
                 math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))))
 
     def camera_info(self, frame_id: str = '') -> dict:
-        """The fields of a sensor_msgs/CameraInfo for this distortion-free camera (plain data)."""
+        """Return this distortion-free camera's sensor_msgs/CameraInfo fields (plain data)."""
         return {
             'frame_id': frame_id, 'width': int(self.width), 'height': int(self.height),
             'distortion_model': 'plumb_bob', 'd': [0.0] * 5,
@@ -116,12 +121,14 @@ class CameraIntrinsics:
 
 @dataclass(frozen=True)
 class CameraExtrinsics:
-    """Pose of the camera optical frame in the world: Pw = rotation @ Pc + translation.
+    """
+    Pose of the camera optical frame in the world: Pw = rotation @ Pc + translation.
 
     Attributes
     ----------
     rotation : numpy.ndarray, shape (3, 3)
     translation : numpy.ndarray, shape (3,), metres
+
     """
 
     rotation: np.ndarray
@@ -149,7 +156,8 @@ class CameraExtrinsics:
 def decode_depth(data, width: int, height: int, step: int, encoding: str,
                  is_bigendian: bool = False, min_depth: float = 0.0,
                  max_depth: float = np.inf) -> np.ndarray:
-    """Decode a depth image buffer to metres.
+    """
+    Decode a depth image buffer to metres.
 
     Parameters
     ----------
@@ -171,6 +179,7 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
     -------
     numpy.ndarray, shape (height, width), float32
         Depth in metres; NaN where there is no reading.
+
     """
     if encoding not in DEPTH_ENCODINGS:
         raise ValueError(f'unsupported depth encoding {encoding!r}; expected one of '
@@ -180,7 +189,8 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
         raise ValueError(f'image size must be positive, got {width}x{height}')
     pixel_bytes = DEPTH_ENCODINGS[encoding]
     if step < width * pixel_bytes:
-        raise ValueError(f'step {step} is shorter than width*{pixel_bytes} = {width * pixel_bytes} bytes')
+        raise ValueError(f'step {step} is shorter than width*{pixel_bytes} = '
+                         f'{width * pixel_bytes} bytes')
     buffer = np.frombuffer(memoryview(data), dtype=np.uint8)
     if buffer.size != step * height:
         raise ValueError(f'data has {buffer.size} bytes, expected step*height = {step * height}')
@@ -191,7 +201,8 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
         depth = raw.astype(np.float32) * np.float32(1e-3)
         depth[raw == 0] = np.nan
     else:
-        depth = np.ascontiguousarray(rows).view(order + 'f4').reshape(height, width).astype(np.float32)
+        depth = np.ascontiguousarray(rows).view(order + 'f4').reshape(height,
+                                                                      width).astype(np.float32)
         depth[~np.isfinite(depth) | (depth <= 0)] = np.nan
     with np.errstate(invalid='ignore'):
         depth[(depth < min_depth) | (depth > max_depth)] = np.nan
@@ -199,12 +210,14 @@ def decode_depth(data, width: int, height: int, step: int, encoding: str,
 
 
 def encode_depth(depth_m, encoding: str = '16UC1') -> tuple[bytes, int]:
-    """Encode a depth image in metres (NaN = no reading) into a little-endian buffer.
+    """
+    Encode a depth image in metres (NaN = no reading) into a little-endian buffer.
 
     Returns
     -------
     (bytes, int)
         The buffer and its step (bytes per row, unpadded).
+
     """
     depth = np.asarray(depth_m, dtype=np.float64)
     if depth.ndim != 2:
@@ -223,13 +236,15 @@ def encode_depth(depth_m, encoding: str = '16UC1') -> tuple[bytes, int]:
 
 def back_project(depth_m, intrinsics: CameraIntrinsics,
                  extrinsics: CameraExtrinsics | None = None) -> np.ndarray:
-    """Back-project a whole depth image (METHOD.md eqs. 1-2) in one vectorised pass.
+    """
+    Back-project a whole depth image (METHOD.md eqs. 1-2) in one vectorised pass.
 
     Parameters
     ----------
     depth_m : numpy.ndarray, shape (height, width)
         Depth in metres, NaN = no reading.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     extrinsics : CameraExtrinsics, optional
         When given, points are returned in the world frame, else in the camera frame.
 
@@ -237,6 +252,7 @@ def back_project(depth_m, intrinsics: CameraIntrinsics,
     -------
     numpy.ndarray, shape (height, width, 3)
         Points in metres (NaN where depth is NaN).
+
     """
     depth = np.asarray(depth_m)
     if depth.shape != (intrinsics.height, intrinsics.width):

@@ -1,4 +1,5 @@
-"""Capsules that enclose point sets (the vertices of a link's collision mesh).
+"""
+Capsules that enclose point sets (the vertices of a link's collision mesh).
 
 Pure numpy; lengths in metres. Two fits:
 
@@ -67,7 +68,8 @@ def _circle_three(p, q, r):
 
 
 def smallest_enclosing_circle(points2d, rng=None) -> tuple[np.ndarray, float]:
-    """The smallest circle holding every point (N, 2): (centre (2,), radius).
+    """
+    Return the smallest circle holding every point (N, 2): (centre (2,), radius).
 
     Welzl's randomised incremental algorithm (expected linear time); the shuffle is seeded, so
     the result is reproducible. A relative tolerance of 1e-12 counts points on the circle as in.
@@ -84,7 +86,8 @@ def smallest_enclosing_circle(points2d, rng=None) -> tuple[np.ndarray, float]:
         """Index of the first point in [start, stop) outside the circle, or None."""
         if start >= stop:
             return None
-        outside = np.flatnonzero(np.linalg.norm(pts[start:stop] - circle[0], axis=1) > circle[1] + tol)
+        outside = np.flatnonzero(np.linalg.norm(pts[start:stop] - circle[0], axis=1) > circle[1]
+                                 + tol)
         return None if outside.size == 0 else start + int(outside[0])
 
     # Welzl's three nested loops, each scan for the next point outside done on arrays
@@ -112,13 +115,14 @@ def _orthonormal_basis(u):
 
 
 def _capsule_along(points, u):
-    """The tightest capsule (a, b, r) of axis direction u (unit) enclosing the points."""
+    """Return the tightest capsule (a, b, r) of axis direction u (unit) enclosing the points."""
     e1, e2 = _orthonormal_basis(u)
     planar = np.column_stack([points @ e1, points @ e2])
     centre2, radius = smallest_enclosing_circle(planar)
     t = points @ u
     rho = np.linalg.norm(planar - centre2, axis=1)
-    # a point at axial t and radial rho is inside when the axis reaches within sqrt(r^2 - rho^2) of t
+    # a point at axial t and radial rho is inside when the axis reaches within sqrt(r^2 - rho^2) of
+    # t
     half = np.sqrt(np.maximum(radius * radius - rho * rho, 0.0))
     t0, t1 = float(np.min(t + half)), float(np.max(t - half))
     if t0 > t1:     # a flat set: a sphere anywhere in [t1, t0] along the axis holds it
@@ -134,17 +138,20 @@ def capsule_volume(a, b, radius) -> float:
 
 
 def fit_capsule(points, directions=None) -> tuple[np.ndarray, np.ndarray, float]:
-    """A small capsule enclosing the points (N, 3): (a (3,), b (3,), radius).
+    """
+    Return a small capsule enclosing the points (N, 3): (a (3,), b (3,), radius).
 
     Parameters
     ----------
     points : array_like, shape (N, 3)
+        The points to enclose, metres.
     directions : array_like, shape (D, 3), optional
         Candidate axis directions (need not be unit). Default: the points' three principal axes
         and the three coordinate axes of their frame.
 
     Returns the least-volume capsule over the candidates; every point lies within ``radius``
     of the segment [a, b] (up to rounding).
+
     """
     points = _points(points)
     if directions is None:

@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.primitives`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.primitives`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -19,9 +20,12 @@ _POWER_ITERATIONS = 20
 
 @njit(cache=True)
 def _fitted_axis(points, first, last, start, end):
-    """Least-squares line through points[first:last + 1], written to ``start`` and ``end`` (3,):
-    its ends at the extreme projections of the points (power iteration on the scatter matrix
-    from the first-to-last direction). Scalar arithmetic: no allocation per point."""
+    """
+    Least-squares line through points[first:last + 1], written to ``start`` and ``end`` (3,).
+
+    its ends at the extreme projections of the points (power iteration on the scatter matrix from
+    the first-to-last direction). Scalar arithmetic: no allocation per point.
+    """
     n = last - first + 1
     cx = cy = cz = 0.0
     for j in range(first, last + 1):
@@ -236,8 +240,12 @@ def _point_segment(px, py, pz, ax, ay, az, bx, by, bz):
 
 @njit(cache=True, inline='always')
 def _point_axis(px, py, pz, a, axis, inverse, i):
-    """Distance of point p to segment i, [a_i, a_i + axis_i] (``inverse`` = 1 / |axis_i|^2,
-    0 for a point)."""
+    """
+    Return the distance of point p to segment i.
+
+    Distance of point p to segment i, [a_i, a_i + axis_i] (``inverse`` = 1 / |axis_i|^2,
+    0 for a point).
+    """
     rx, ry, rz = px - a[i, 0], py - a[i, 1], pz - a[i, 2]
     dx, dy, dz = axis[i, 0], axis[i, 1], axis[i, 2]
     t = min(max((rx * dx + ry * dy + rz * dz) * inverse[i], 0.0), 1.0)
@@ -247,8 +255,12 @@ def _point_axis(px, py, pz, a, axis, inverse, i):
 
 @njit(cache=True)
 def _segment_segment(a1, b1, a2, b2):
-    """Distance between segments [a1, b1] and [a2, b2] (3-vectors): Ericson's closest points,
-    with the best of the four endpoint-to-segment distances for (nearly) parallel segments."""
+    """
+    Distance between segments [a1, b1] and [a2, b2] (3-vectors).
+
+    Ericson's closest points, with the best of the four endpoint-to-segment distances for (nearly)
+    parallel segments.
+    """
     d1x, d1y, d1z = b1[0] - a1[0], b1[1] - a1[1], b1[2] - a1[2]
     d2x, d2y, d2z = b2[0] - a2[0], b2[1] - a2[1], b2[2] - a2[2]
     rx, ry, rz = a1[0] - a2[0], a1[1] - a2[1], a1[2] - a2[2]
@@ -256,10 +268,14 @@ def _segment_segment(a1, b1, a2, b2):
     ee = d2x * d2x + d2y * d2y + d2z * d2z
     bb = d1x * d2x + d1y * d2y + d1z * d2z
     if aa <= 1e-24 or ee <= 1e-24 or aa * ee - bb * bb <= 1e-14 * aa * ee:
-        return min(min(_point_segment(a1[0], a1[1], a1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2]),
-                       _point_segment(b1[0], b1[1], b1[2], a2[0], a2[1], a2[2], b2[0], b2[1], b2[2])),
-                   min(_point_segment(a2[0], a2[1], a2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2]),
-                       _point_segment(b2[0], b2[1], b2[2], a1[0], a1[1], a1[2], b1[0], b1[1], b1[2])))
+        return min(min(_point_segment(a1[0], a1[1], a1[2], a2[0], a2[1], a2[2], b2[0], b2[1],
+                                      b2[2]),
+                       _point_segment(b1[0], b1[1], b1[2], a2[0], a2[1], a2[2], b2[0], b2[1],
+                                      b2[2])),
+                   min(_point_segment(a2[0], a2[1], a2[2], a1[0], a1[1], a1[2], b1[0], b1[1],
+                                      b1[2]),
+                       _point_segment(b2[0], b2[1], b2[2], a1[0], a1[1], a1[2], b1[0], b1[1],
+                                      b1[2])))
     c = d1x * rx + d1y * ry + d1z * rz
     f = d2x * rx + d2y * ry + d2z * rz
     s = min(max((bb * f - c * ee) / (aa * ee - bb * bb), 0.0), 1.0)
@@ -288,7 +304,8 @@ def _containers_kernel(a, b, radius, order, tolerance):
         for m in range(n_kept):
             j = kept[m]
             limit = radius[j] + tolerance - radius[i]
-            if (_point_segment(a[i, 0], a[i, 1], a[i, 2], a[j, 0], a[j, 1], a[j, 2], b[j, 0], b[j, 1], b[j, 2]) <= limit
+            if (_point_segment(a[i, 0], a[i, 1], a[i, 2], a[j, 0], a[j, 1], a[j, 2], b[j, 0],
+                               b[j, 1], b[j, 2]) <= limit
                     and _point_segment(b[i, 0], b[i, 1], b[i, 2], a[j, 0], a[j, 1], a[j, 2],
                                        b[j, 0], b[j, 1], b[j, 2]) <= limit):
                 container[i] = j
@@ -306,10 +323,14 @@ _MERGE_ITERATIONS = 8
 
 @njit(cache=True)
 def _group_line(moments, g, h, ga, gb, start, u):
-    """Least-squares line (a point into ``start``, unit direction into ``u``) through the sphere
+    """
+    Fit a least-squares line through the sphere centres of groups g and h.
+
+    Least-squares line (a point into ``start``, unit direction into ``u``) through the sphere
     centres of groups g and h, from their moments (count, sums and sums of products of the
     centres relative to a common origin, see :func:`_sphere_moments`): power iteration from the
-    longer of the two group axes."""
+    longer of the two group axes.
+    """
     n = moments[g, 0] + moments[h, 0]
     cx = (moments[g, 1] + moments[h, 1]) / n
     cy = (moments[g, 2] + moments[h, 2]) / n
@@ -324,7 +345,8 @@ def _group_line(moments, g, h, ga, gb, start, u):
     ux, uy, uz = 1.0, 0.0, 0.0
     best = -1.0
     for group in (g, h):
-        dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+        dx, dy, dz = (gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1],
+                      gb[group, 2] - ga[group, 2])
         length = np.sqrt(dx * dx + dy * dy + dz * dz)
         if length > best and length > 0.0:
             best = length
@@ -346,8 +368,12 @@ def _group_line(moments, g, h, ga, gb, start, u):
 
 @njit(cache=True)
 def _sphere_moments(points, spans, container):
-    """Per group (row): count, sum (3) and sum of outer products (xx, xy, xz, yy, yz, zz) of
-    its sphere centres relative to points[0], and (row 0 only, columns 10-12) that origin."""
+    """
+    Per group (row).
+
+    count, sum (3) and sum of outer products (xx, xy, xz, yy, yz, zz) of its sphere centres
+    relative to points[0], and (row 0 only, columns 10-12) that origin.
+    """
     n = spans.shape[0]
     moments = np.zeros((max(n, 1), 13))
     for k in range(3):
@@ -373,8 +399,12 @@ def _sphere_moments(points, spans, container):
 
 @njit(cache=True)
 def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
-    """Copy the spheres of groups g and h into ``centres`` (Q, 3) and ``sizes`` (Q,), the end
-    spheres of every span first (they decide most covers early); their count."""
+    """
+    Copy the spheres of groups g and h into ``centres`` and ``sizes``; return their count.
+
+    Copy the spheres of groups g and h into ``centres`` (Q, 3) and ``sizes`` (Q,), the end
+    spheres of every span first (they decide most covers early); their count.
+    """
     n = 0
     for interior in range(2):
         for group in (g, h):
@@ -386,7 +416,8 @@ def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
                 for j in range(lo, hi + 1):
                     if interior == 0 and lo < j < hi:
                         continue
-                    centres[n, 0], centres[n, 1], centres[n, 2] = points[j, 0], points[j, 1], points[j, 2]
+                    centres[n, 0], centres[n, 1], centres[n, 2] = (points[j, 0], points[j, 1],
+                                                                   points[j, 2])
                     sizes[n] = radii[j]
                     n += 1
                 i = follow[i]
@@ -395,9 +426,13 @@ def _gather(points, radii, spans, head, follow, g, h, centres, sizes):
 
 @njit(cache=True)
 def _cover_on_line(centres, sizes, n, p0, u, along, across, out, hopeless):
-    """The shortest capsule on the line p0 + t u covering the spheres (centres[:n], sizes[:n]):
+    """
+    Find the shortest capsule on the line p0 + t u covering the given spheres.
+
+    The shortest capsule on the line p0 + t u covering the spheres (centres[:n], sizes[:n]):
     out = (ax, ay, az, bx, by, bz, R); ``along`` and ``across`` are work space (Q,). False
-    (out unset) as soon as R exceeds ``hopeless``."""
+    (out unset) as soon as R exceeds ``hopeless``.
+    """
     ux, uy, uz = u[0], u[1], u[2]
     big = 0.0
     for j in range(n):
@@ -427,23 +462,30 @@ def _cover_on_line(centres, sizes, n, p0, u, along, across, out, hopeless):
 
 @njit(cache=True, inline='always')
 def _allowed(radius, absolute, ratio):
-    """The excess allowed to a merged capsule of this radius: max(absolute, ratio R)."""
+    """Return the excess allowed to a merged capsule of this radius: max(absolute, ratio R)."""
     return max(absolute, ratio * radius)
 
 
 @njit(cache=True, inline='always')
 def _largest_feasible(fattest, absolute, ratio):
-    """The largest radius R of a merged capsule whose excess, at least R - ``fattest``
-    (:func:`_fattest_cover`), can be within max(absolute, ratio R); ratio < 1."""
+    """
+    Return the largest radius R of a merged capsule whose excess, at least R.
+
+    ``fattest`` (:func:`_fattest_cover`), can be within max(absolute, ratio R); ratio < 1.
+    """
     return max(fattest + absolute, fattest / (1.0 - ratio))
 
 
 @njit(cache=True)
 def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
-    """The capsules that can matter to any capsule covering the spheres centres[:n] (into
+    """
+    Collect the capsules that can matter to any capsule covering the given spheres.
+
+    The capsules that can matter to any capsule covering the spheres centres[:n] (into
     ``near``; their count): every axis point x of such a capsule (radius R) lies within
     2 rho + R of the centre c of the spheres' bounding ball (radius rho), so f_i(x) <= limit
-    needs |c - m_i| - L_i / 2 - r_i <= 2 rho + limit."""
+    needs |c - m_i| - L_i / 2 - r_i <= 2 rho + limit.
+    """
     x0 = x1 = centres[0, 0]
     y0 = y1 = centres[0, 1]
     z0 = z1 = centres[0, 2]
@@ -454,13 +496,15 @@ def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
     cx, cy, cz = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (z0 + z1)
     rho = 0.0
     for j in range(n):
-        rho = max(rho, (centres[j, 0] - cx) ** 2 + (centres[j, 1] - cy) ** 2 + (centres[j, 2] - cz) ** 2)
+        rho = max(
+            rho, (centres[j, 0] - cx) ** 2 + (centres[j, 1] - cy) ** 2 + (centres[j, 2] - cz) ** 2)
     rho = np.sqrt(rho)
     count = 0
     for k in range(originals.size):
         i = originals[k]
         reach = 2.0 * rho + limit + reach_of[i]
-        if (middle[i, 0] - cx) ** 2 + (middle[i, 1] - cy) ** 2 + (middle[i, 2] - cz) ** 2 <= reach * reach:
+        if (middle[i, 0] - cx) ** 2 + (middle[i, 1] - cy) ** 2 + (middle[i, 2]
+                                                                  - cz) ** 2 <= reach * reach:
             near[count] = i
             count += 1
     return count
@@ -469,7 +513,10 @@ def _near_capsules(centres, n, middle, reach_of, originals, limit, near):
 @njit(cache=True)
 def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limit, step, relevant,
                   previous):
-    """Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
+    """
+    Bound the distance from the capsule ``cap`` to the union of the near capsules.
+
+    Upper bound on max over the capsule ``cap`` (ax, ay, az, bx, by, bz, R) of the distance
     to the union of the capsules ``near[:n_near]`` (all that can matter,
     :func:`_near_capsules`); any value > ``limit`` once it exceeds it.
 
@@ -522,15 +569,19 @@ def _excess_bound(cap, a, axis, inverse, r, middle, reach_of, near, n_near, limi
 @njit(cache=True)
 def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r, middle,
                      reach_of, originals, absolute, ratio, step, best_cap, work, fattest):
-    """Cost (excess bound) of a capsule covering groups g and h, written to best_cap; inf when
-    none is within its allowance (:func:`_allowed`). Tried axes, up to the first within it:
-    the axis of the group with more spheres, the least-squares line of their spheres, the
-    other group's axis. ``work`` holds the work space; ``fattest`` is the smaller of the two
-    groups' :func:`_fattest_cover` (a radius beyond :func:`_largest_feasible` is hopeless)."""
+    """
+    Cost (excess bound) of a capsule covering groups g and h, written to best_cap.
+
+    inf when none is within its allowance (:func:`_allowed`). Tried axes, up to the first within
+    it: the axis of the group with more spheres, the least-squares line of their spheres, the other
+    group's axis. ``work`` holds the work space; ``fattest`` is the smaller of the two groups'
+    :func:`_fattest_cover` (a radius beyond :func:`_largest_feasible` is hopeless).
+    """
     centres, sizes, along, across, cap, start, u, relevant, previous, near, axis, inverse = work
     n = _gather(points, radii, spans, head, follow, g, h, centres, sizes)
     biggest = _largest_feasible(fattest, absolute, ratio)
-    n_near = _near_capsules(centres, n, middle, reach_of, originals, _allowed(biggest, absolute, ratio), near)
+    n_near = _near_capsules(centres, n, middle, reach_of, originals,
+                            _allowed(biggest, absolute, ratio), near)
     best = np.inf
     big_first = moments[h, 0] > moments[g, 0]
     for line in range(3):
@@ -540,7 +591,8 @@ def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, 
             _group_line(moments, g, h, ga, gb, start, u)
         else:
             group = (h if big_first else g) if line == 0 else (g if big_first else h)
-            dx, dy, dz = gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1], gb[group, 2] - ga[group, 2]
+            dx, dy, dz = (gb[group, 0] - ga[group, 0], gb[group, 1] - ga[group, 1],
+                          gb[group, 2] - ga[group, 2])
             length = np.sqrt(dx * dx + dy * dy + dz * dz)
             if length <= 0.0:
                 continue
@@ -559,21 +611,25 @@ def _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, 
 
 @njit(cache=True)
 def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
-    """Per capsule k: the largest radius of a capsule i that may lie within limit + r_i + r_k
-    of it (|m_k - m_i| - L_k / 2 - L_i / 2 <= limit + r_i + r_k); ``limit`` bounds every
-    allowance.
+    """
+    Per capsule k.
+
+    the largest radius of a capsule i that may lie within limit + r_i + r_k of it (|m_k - m_i| -
+    L_k / 2 - L_i / 2 <= limit + r_i + r_k); ``limit`` bounds every allowance.
 
     A merged capsule of radius R holding a sphere j of capsule k has an axis point x within
     R - r_j of s_j; a capsule i with f_i(x) <= limit there is that close to capsule k, so
     the excess bound is at least R - fattest[k]: a merge whose spheres' largest radius
-    exceeds :func:`_largest_feasible` of min_k fattest[k] is hopeless, whatever its axis."""
+    exceeds :func:`_largest_feasible` of min_k fattest[k] is hopeless, whatever its axis.
+    """
     n = r.size
     fattest = np.zeros(n)
     for k in range(n):
         for m in range(originals.size):
             i = originals[m]
             reach = limit + r[i] + r[k] + (reach_of[i] - r[i]) + (reach_of[k] - r[k])
-            dx, dy, dz = middle[i, 0] - middle[k, 0], middle[i, 1] - middle[k, 1], middle[i, 2] - middle[k, 2]
+            dx, dy, dz = (middle[i, 0] - middle[k, 0], middle[i, 1] - middle[k, 1],
+                          middle[i, 2] - middle[k, 2])
             if r[i] > fattest[k] and dx * dx + dy * dy + dz * dz <= reach * reach:
                 fattest[k] = r[i]
     return fattest
@@ -583,20 +639,24 @@ def _fattest_cover(a, b, r, middle, reach_of, originals, limit):
 def _add_edges(g, alive, linked, ga, gb, gr, points, radii, spans, head, follow, moments, a, b, r,
                middle, reach_of, originals, absolute, ratio, step, work, edge_g, edge_h, edge_cost,
                edge_cap, n_edges, largest, fattest):
-    """Append every affordable merge of group g with a linked, touching group; new count.
+    """
+    Append every affordable merge of group g with a linked, touching group; new count.
+
     ``largest`` and ``fattest`` per group: the largest sphere radius and the smallest
-    :func:`_fattest_cover` of its capsules."""
+    :func:`_fattest_cover` of its capsules.
+    """
     for k in originals:
         if not alive[k] or k == g or not linked[g, k]:
             continue
-        if max(largest[g], largest[k]) > _largest_feasible(min(fattest[g], fattest[k]), absolute, ratio):
+        if max(largest[g], largest[k]) > _largest_feasible(min(fattest[g], fattest[k]), absolute,
+                                                           ratio):
             continue
         if _segment_segment(ga[g], gb[g], ga[k], gb[k]) > gr[g] + gr[k]:
             continue
         lo, hi = min(g, k), max(g, k)
         c = _merge_candidate(points, radii, spans, head, follow, moments, lo, hi, ga, gb, a, b, r,
-                             middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges], work,
-                             min(fattest[g], fattest[k]))
+                             middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges],
+                             work, min(fattest[g], fattest[k]))
         if c < np.inf:
             edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = lo, hi, c
             n_edges += 1
@@ -669,9 +729,10 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
                     min(fattest[g], fattest[h]), absolute, ratio):
                 continue
             if _segment_segment(ga[g], gb[g], ga[h], gb[h]) <= gr[g] + gr[h]:
-                c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a, b, r,
-                                     middle, reach_of, originals, absolute, ratio, step, edge_cap[n_edges],
-                                     work, min(fattest[g], fattest[h]))
+                c = _merge_candidate(points, radii, spans, head, follow, moments, g, h, ga, gb, a,
+                                     b, r,
+                                     middle, reach_of, originals, absolute, ratio, step,
+                                     edge_cap[n_edges], work, min(fattest[g], fattest[h]))
                 if c < np.inf:
                     edge_g[n_edges], edge_h[n_edges], edge_cost[n_edges] = g, h, c
                     n_edges += 1
@@ -679,7 +740,8 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
         best = 0                             # cheapest, then lowest (g, h)
         for e in range(1, n_edges):
             if (edge_cost[e] < edge_cost[best] or (edge_cost[e] == edge_cost[best] and (
-                    edge_g[e] < edge_g[best] or (edge_g[e] == edge_g[best] and edge_h[e] < edge_h[best])))):
+                    edge_g[e] < edge_g[best]
+                    or (edge_g[e] == edge_g[best] and edge_h[e] < edge_h[best])))):
                 best = e
         keep, gone = edge_g[best], edge_h[best]
         ga[keep] = edge_cap[best, 0:3]
@@ -713,8 +775,10 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
                 edge_cap[m] = edge_cap[e]
                 m += 1
         n_edges = _add_edges(keep, alive, linked, ga, gb, gr, points, radii, spans, head, follow,
-                             moments, a, b, r, middle, reach_of, originals, absolute, ratio, step, work,
-                             edge_g, edge_h, edge_cost, edge_cap, m, largest, fattest)   # ... and price the new group's
+                             moments, a, b, r, middle, reach_of, originals, absolute, ratio, step,
+                             work,
+                             # ... and price the new group's
+                             edge_g, edge_h, edge_cost, edge_cap, m, largest, fattest)
     roots = np.flatnonzero(alive)
     index = np.full(n, -1, dtype=np.int64)
     for m in range(roots.size):
@@ -727,11 +791,17 @@ def _merge_kernel(points, radii, spans, a, b, r, container, linked, absolute, ra
 
 @njit(cache=True, inline='always')
 def _protrusion(points, radii, j, p, q):
-    """How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
+    """
+    Return how far sphere j sticks out of the sweep of the spheres p and q.
+
+    How far sphere j sticks out of the sweep of the spheres p and q (the ball moving
     linearly from one to the other, inside their convex hull), measured at the projection of
-    s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q)."""
-    dx, dy, dz = points[q, 0] - points[p, 0], points[q, 1] - points[p, 1], points[q, 2] - points[p, 2]
-    rx, ry, rz = points[j, 0] - points[p, 0], points[j, 1] - points[p, 1], points[j, 2] - points[p, 2]
+    s_j: |s_j - c(t)| + r_j - ((1 - t) r_p + t r_q).
+    """
+    dx, dy, dz = (points[q, 0] - points[p, 0], points[q, 1] - points[p, 1],
+                  points[q, 2] - points[p, 2])
+    rx, ry, rz = (points[j, 0] - points[p, 0], points[j, 1] - points[p, 1],
+                  points[j, 2] - points[p, 2])
     length2 = dx * dx + dy * dy + dz * dz
     t = 0.0
     if length2 > 0.0:
@@ -742,9 +812,13 @@ def _protrusion(points, radii, j, p, q):
 
 @njit(cache=True)
 def _sphere_summary_kernel(points, radii, spans, tolerance):
-    """Few spheres per span whose convex hull holds all of the span's spheres (see
+    """
+    Summarise each span by a few spheres whose convex hull holds all of its spheres.
+
+    Few spheres per span whose convex hull holds all of the span's spheres (see
     :func:`sphere_summary`): Douglas-Peucker on the protrusion from the sweep between the
-    kept ends, then each kept sphere grown by the largest protrusion left next to it."""
+    kept ends, then each kept sphere grown by the largest protrusion left next to it.
+    """
     n_spans = spans.shape[0]
     keep = np.zeros(points.shape[0], dtype=np.bool_)
     grow = np.zeros(points.shape[0])
@@ -827,7 +901,8 @@ def _capsules_kernel(points, radii, offsets, nodes, vertex, spread, ratio, min_s
         linked[links[k, 0], links[k, 1]] = linked[links[k, 1], links[k, 0]] = True
     volume = np.empty(n)
     for i in range(n):
-        length = np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2 + (b[i, 2] - a[i, 2]) ** 2)
+        length = np.sqrt((b[i, 0] - a[i, 0]) ** 2 + (b[i, 1] - a[i, 1]) ** 2
+                         + (b[i, 2] - a[i, 2]) ** 2)
         volume[i] = -(np.pi * r[i] ** 2 * length + 4.0 / 3.0 * np.pi * r[i] ** 3)
     container = _containers_kernel(a, b, r, np.argsort(volume, kind='mergesort'), tolerance)
     q_points, q_radii, q_spans = _sphere_summary_kernel(points, radii, spans, summary_tolerance)
@@ -837,8 +912,12 @@ def _capsules_kernel(points, radii, offsets, nodes, vertex, spread, ratio, min_s
 
 @njit(cache=True)
 def _symmetric_eigen3(matrix):
-    """Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3x3 matrix by
-    cyclic Jacobi rotations (numpy.linalg.eigh is a LAPACK call costing tens of microseconds)."""
+    """
+    Return the eigenvalues and eigenvectors of a symmetric 3x3 matrix by Jacobi rotations.
+
+    Eigenvalues (descending) and unit eigenvectors (columns) of a symmetric 3x3 matrix by
+    cyclic Jacobi rotations (numpy.linalg.eigh is a LAPACK call costing tens of microseconds).
+    """
     m = matrix.copy()
     v = np.eye(3)
     scale = m[0, 0] * m[0, 0] + m[1, 1] * m[1, 1] + m[2, 2] * m[2, 2]
@@ -932,22 +1011,29 @@ def _box_extremes(points, radii, rotation):
     high = np.full(3, -np.inf)
     for j in range(points.shape[0]):
         for k in range(3):
-            t = points[j, 0] * rotation[0, k] + points[j, 1] * rotation[1, k] + points[j, 2] * rotation[2, k]
+            t = (points[j, 0] * rotation[0, k] + points[j, 1] * rotation[1, k]
+                 + points[j, 2] * rotation[2, k])
             low[k] = min(low[k], t - radii[j])
             high[k] = max(high[k], t + radii[j])
     middle = 0.5 * (low + high)
     center = np.empty(3)
     for k in range(3):
-        center[k] = rotation[k, 0] * middle[0] + rotation[k, 1] * middle[1] + rotation[k, 2] * middle[2]
+        center[k] = (rotation[k, 0] * middle[0] + rotation[k, 1] * middle[1]
+                     + rotation[k, 2] * middle[2])
     return center, 0.5 * (high - low)
 
 
 @njit(cache=True)
 def _bounding_box_kernel(points, radii, principal):
-    """(valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
-    radii >= 0)."""
+    """
+    Compute the oriented bounding box of :func:`bounding_box`.
+
+    (valid, centre, rotation, half-extents) of :func:`bounding_box` (valid: finite input,
+    radii >= 0).
+    """
     for j in range(points.shape[0]):
-        if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1]) and np.isfinite(points[j, 2])
+        if not (np.isfinite(points[j, 0]) and np.isfinite(points[j, 1])
+                and np.isfinite(points[j, 2])
                 and np.isfinite(radii[j]) and radii[j] >= 0):
             return False, np.zeros(3), np.eye(3), np.zeros(3)
     rotation = _principal_frame_kernel(points) if principal else np.eye(3)

@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.segmentation`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.segmentation`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -11,7 +12,11 @@ from numba import njit
 
 @njit(cache=True)
 def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2z, e):
-    """Squared distance between segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 > 0)."""
+    """
+    Squared distance between two segments.
+
+    Segment [p1, q1] and segment p2 + s d2, s in [0, 1] (e = d2.d2 > 0).
+    """
     d1x, d1y, d1z = q1x - p1x, q1y - p1y, q1z - p1z
     rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
     a = d1x * d1x + d1y * d1y + d1z * d1z
@@ -40,7 +45,8 @@ def _segment_distance2(p1x, p1y, p1z, q1x, q1y, q1z, p2x, p2y, p2z, d2x, d2y, d2
 @njit(cache=True)
 def _robot_hits(points, rays, n, depth_tol, seg_start, seg_axis, seg_inv_len2, seg_reach2,
                 seg_radius2, hit, near):
-    """Mark the readings that are the robot: hit[m] for world points[:, m], m < n.
+    """
+    Mark the readings that are the robot: hit[m] for world points[:, m], m < n.
 
     ``hit`` is False on entry.
 
@@ -80,14 +86,16 @@ def _robot_hits(points, rays, n, depth_tol, seg_start, seg_axis, seg_inv_len2, s
             px, py, pz = points[0, m], points[1, m], points[2, m]
             rx, ry, rz = rays[0, m], rays[1, m], rays[2, m]
             if inverse > 0.0:
-                d2 = _segment_distance2(px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
-                                        px + depth_tol * rx, py + depth_tol * ry, pz + depth_tol * rz,
-                                        sx, sy, sz, ax, ay, az, 1.0 / inverse)
+                d2 = _segment_distance2(
+                    px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
+                    px + depth_tol * rx, py + depth_tol * ry, pz + depth_tol * rz,
+                    sx, sy, sz, ax, ay, az, 1.0 / inverse)
             else:
-                d2 = _segment_distance2(sx, sy, sz, sx, sy, sz,
-                                        px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
-                                        2.0 * depth_tol * rx, 2.0 * depth_tol * ry, 2.0 * depth_tol * rz,
-                                        4.0 * depth_tol * depth_tol * (rx * rx + ry * ry + rz * rz))
+                d2 = _segment_distance2(
+                    sx, sy, sz, sx, sy, sz,
+                    px - depth_tol * rx, py - depth_tol * ry, pz - depth_tol * rz,
+                    2.0 * depth_tol * rx, 2.0 * depth_tol * ry, 2.0 * depth_tol * rz,
+                    4.0 * depth_tol * depth_tol * (rx * rx + ry * ry + rz * rz))
             hit[m] |= d2 <= seg_radius2[i]
 
 
@@ -115,7 +123,8 @@ def _classify_kernel(depth, background, use_background, background_margin, min_d
                      edge_threshold, fx, fy, cx, cy, rotation, translation, box_min, box_max,
                      seg_start, seg_axis, seg_inv_len2, seg_reach2, seg_radius2, depth_tol,
                      reach_min, reach_max, zone_lo, zone_hi, use_zone, codes, mask):
-    """Classify every pixel (classify_pixels) in one pass over the image.
+    """
+    Classify every pixel (classify_pixels) in one pass over the image.
 
     The depth-edge test (some 8-neighbour nearer than d (1 - edge_threshold), border indices
     clamped, NaN never nearer) is the 3x3 minimum of the depth (NaN as +inf) against that
@@ -260,7 +269,8 @@ def _component_stats(labels, count):
 
 @njit(cache=True)
 def _near_arm(labels, arm, stats, candidates, reach):
-    """Tell which ``candidates`` labels come within ``reach`` pixels of the arm.
+    """
+    Tell which ``candidates`` labels come within ``reach`` pixels of the arm.
 
     Returns bool (len(candidates),): whether the label has a pixel within ``reach`` pixels
     (chessboard distance, inside the image) of a non-zero ``arm`` pixel. The same as testing
@@ -300,8 +310,10 @@ def _near_arm(labels, arm, stats, candidates, reach):
 
 
 @njit(cache=True)
-def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy, want_fill):
-    """Crop one obstacle (see extract_component) in one pass over the crop.
+def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
+                 want_fill):
+    """
+    Crop one obstacle (see extract_component) in one pass over the crop.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
@@ -412,9 +424,10 @@ def _nearest_reading(labels, depth, label, x0, y0, w, h):
 
 
 @njit(cache=True)
-def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth, missing_near_occluder, fx,
-                    fill_distance, robot_thickness, gap, fill_depth):
-    """Grow the obstacle mask into what hides it (see :func:`extract_component`).
+def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
+                    missing_near_occluder, fx, fill_distance, robot_thickness, gap, fill_depth):
+    """
+    Grow the obstacle mask into what hides it (see :func:`extract_component`).
 
     A breadth-first walk (8-neighbours, chessboard steps) from the mask through robot pixels
     and other obstacles' pixels nearer than the obstacle by more than ``gap``, depth-edge

@@ -1,4 +1,5 @@
-"""numba kernels of :mod:`mvee_avoidance.core.perception.skeleton`; inputs are trusted.
+"""
+numba kernels of :mod:`mvee_avoidance.core.perception.skeleton`; inputs are trusted.
 
 The wrappers, their input checks, the algorithms' descriptions and the plain-numpy references
 are in that module.
@@ -19,8 +20,12 @@ NODE_JUNCTION = 3
 
 @njit(cache=True)
 def _nonzero_indices(flat):
-    """np.flatnonzero of a contiguous uint8 array, skipping zero 8-byte words (a skeleton
-    is a few hundred pixels of a crop's tens of thousands)."""
+    """
+    Return the nonzero indices of a contiguous uint8 array, skipping zero words.
+
+    np.flatnonzero of a contiguous uint8 array, skipping zero 8-byte words (a skeleton
+    is a few hundred pixels of a crop's tens of thousands).
+    """
     n = flat.size
     n8 = n - n % 8
     words = flat[:n8].view(np.uint64)
@@ -48,7 +53,8 @@ def _nonzero_indices(flat):
 
 @njit(cache=True)
 def _trace_kernel(img):
-    """Graph of the non-zero pixels of a uint8 image whose outer ring is 0.
+    """
+    Graph of the non-zero pixels of a uint8 image whose outer ring is 0.
 
     Returns (node_of, node_kind, chain_pixels, chain_offsets, branch_nodes): node_of[i] is the
     node id of flat pixel i (-1 for chain-interior pixels, undefined off the skeleton); chains
@@ -213,7 +219,8 @@ def _node_degree_kernel(node_kind, branch_nodes):
 
 @njit(cache=True)
 def _spur_keep(node_kind, branch_nodes, offsets, pixels, half_width, ratio):
-    """Keep mask of :func:`prune_spurs` and whether anything was a spur candidate.
+    """
+    Keep mask of :func:`prune_spurs` and whether anything was a spur candidate.
 
     ``ratio`` has ``half_width``'s dtype: the threshold is computed in it, as numpy does.
     Branch lengths are differences of the running length along all chains, as
@@ -269,9 +276,13 @@ def _other_branch(first, second, branch):
 
 @njit(cache=True)
 def _emit_chain(steps_branch, steps_reverse, n_steps, closed, offsets, pixels, out, length, write):
-    """Append the pixels of one path of branches to ``out`` from index ``length`` (only count
+    """
+    Append the pixels of one path of branches to ``out``.
+
+    Append the pixels of one path of branches to ``out`` from index ``length`` (only count
     them when not ``write``): each branch in its direction, consecutive branches bridged by the
-    straight line between their end pixels (:func:`_bridge_reference`), a closed path closed."""
+    straight line between their end pixels (:func:`_bridge_reference`), a closed path closed.
+    """
     tail_r = tail_c = 0
     for k in range(n_steps):
         branch, reverse = steps_branch[k], steps_reverse[k]
@@ -313,9 +324,13 @@ def _emit_chain(steps_branch, steps_reverse, n_steps, closed, offsets, pixels, o
 
 @njit(cache=True)
 def _rebuild_kernel(node_kind, branch_nodes, offsets, pixels, keep):
-    """(changed, chain pixels, offsets, branch nodes) of the kept branches joined through
+    """
+    Rebuild the kept branches, joined through every two-ended junction.
+
+    (changed, chain pixels, offsets, branch nodes) of the kept branches joined through
     every junction left with exactly two branch ends; the same plan as
-    :func:`_rebuild_reference`, in one pass over the branch list and one over the pixels."""
+    :func:`_rebuild_reference`, in one pass over the branch list and one over the pixels.
+    """
     n_nodes = node_kind.size
     n_branches = branch_nodes.shape[0]
     count = np.zeros(n_nodes, dtype=np.int64)
@@ -419,8 +434,12 @@ _END_LOOKBACK = 8
 
 @njit(cache=True)
 def _end_extension(mask, half_width, pixels, end, inner):
-    """Pixels (K, 2) continuing the chain beyond its end pixel ``pixels[end]`` (see
-    :func:`extend_branch_ends`); ``inner`` is the chain pixel _END_LOOKBACK steps back."""
+    """
+    Return the pixels continuing the chain beyond its end pixel.
+
+    Pixels (K, 2) continuing the chain beyond its end pixel ``pixels[end]`` (see
+    :func:`extend_branch_ends`); ``inner`` is the chain pixel _END_LOOKBACK steps back.
+    """
     h, w = mask.shape
     er, ec = pixels[end, 0], pixels[end, 1]
     dr, dc = er - pixels[inner, 0], ec - pixels[inner, 1]
@@ -460,7 +479,7 @@ def _end_extension(mask, half_width, pixels, end, inner):
 
 @njit(cache=True)
 def _extend_kernel(mask, half_width, node_kind, branch_nodes, offsets, pixels):
-    """(changed, chain pixels, offsets) of :func:`extend_branch_ends`."""
+    """Return (changed, chain pixels, offsets) of :func:`extend_branch_ends`."""
     degree = _node_degree_kernel(node_kind, branch_nodes)
     n = branch_nodes.shape[0]
     free_start = np.zeros(n, dtype=np.bool_)
@@ -525,7 +544,8 @@ def _ring_is_zero(image):
 
 @njit(cache=True)
 def _chains_kernel(image, mask, half_width, ratio, extend):
-    """Run :func:`skeleton_chains` in one call: (node_kind, chain pixels, offsets, branch nodes).
+    """
+    Run :func:`skeleton_chains` in one call: (node_kind, chain pixels, offsets, branch nodes).
 
     The trace needs a ring of zeros round the image; an obstacle crop has one already (its
     margin), and is then traced as it is instead of copied into a padded image.
@@ -661,5 +681,6 @@ def _lift_depth_kernel(depth, pixels, half_width, half, focal, fx, fy, cx, cy, r
         x = (cols[k] + col0 - cx) / fx * scale
         y = (rows[k] + row0 - cy) / fy * scale
         for m in range(3):
-            points[k, m] = rotation[m, 0] * x + rotation[m, 1] * y + rotation[m, 2] * scale + translation[m]
+            points[k, m] = (rotation[m, 0] * x + rotation[m, 1] * y + rotation[m, 2] * scale
+                            + translation[m])
     return surface, widths, points, radii

@@ -1,4 +1,5 @@
-"""A short history of joint states, to self-filter an image with the arm's pose at its stamp.
+"""
+A short history of joint states, to self-filter an image with the arm's pose at its stamp.
 
 The depth image and the joint states arrive on separate topics; the self-filter needs the
 joint state nearest the image's stamp, not the latest one (METHOD.md section 2, step 3).
@@ -17,7 +18,8 @@ class JointStateOutOfOrder(ValueError):
 
 
 class JointHistory:
-    """Ring buffer of (stamp, q) in increasing stamp order, with nearest-stamp lookup.
+    """
+    Ring buffer of (stamp, q) in increasing stamp order, with nearest-stamp lookup.
 
     Parameters
     ----------
@@ -25,6 +27,7 @@ class JointHistory:
         Entries kept (>= 1); the oldest is overwritten.
     n_joints : int, optional
         Length of q; taken from the first :meth:`add` when not given.
+
     """
 
     def __init__(self, capacity: int = 200, n_joints: int | None = None):
@@ -53,7 +56,8 @@ class JointHistory:
         self._count = 0
 
     def add(self, stamp: float, q):
-        """Append a joint state.
+        """
+        Append a joint state.
 
         Parameters
         ----------
@@ -68,6 +72,7 @@ class JointHistory:
             Out-of-order or repeated stamp (a ValueError).
         ValueError
             Non-finite values, wrong length.
+
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):
@@ -84,7 +89,8 @@ class JointHistory:
             raise ValueError('joint state positions contain NaN or inf')
         latest = self.latest_stamp
         if latest is not None and stamp <= latest:
-            raise JointStateOutOfOrder(f'joint state stamp {stamp:.9f} s is out of order (not after the '
+            raise JointStateOutOfOrder(f'joint state stamp {stamp:.9f} s is out of order (not '
+                                       'after the '
                                        f'latest, {latest:.9f} s)')
         if self._count < self.capacity:
             index = (self._start + self._count) % self.capacity
@@ -96,7 +102,8 @@ class JointHistory:
         self._positions[index] = q
 
     def nearest(self, stamp: float, tolerance: float = math.inf):
-        """The joint state whose stamp is nearest ``stamp`` (the earlier one on a tie).
+        """
+        Return the joint state whose stamp is nearest ``stamp`` (the earlier one on a tie).
 
         Parameters
         ----------
@@ -114,6 +121,7 @@ class JointHistory:
         ------
         ValueError
             Empty history, or the nearest entry farther than ``tolerance`` (stale).
+
         """
         stamp = float(stamp)
         if not math.isfinite(stamp):
@@ -127,6 +135,7 @@ class JointHistory:
         best = min(candidates, key=lambda i: (abs(stamps[i] - stamp), i))
         offset = abs(stamps[best] - stamp)
         if offset > tolerance:
-            raise ValueError(f'no joint state within {tolerance:g} s of {stamp:.9f} s: the nearest '
+            raise ValueError(f'no joint state within {tolerance:g} s of {stamp:.9f} s: the '
+                             'nearest '
                              f'is {offset:.6f} s away (stale)')
         return float(stamps[best]), self._positions[order[best]].copy()

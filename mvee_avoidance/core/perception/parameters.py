@@ -1,4 +1,5 @@
-"""The perception parameters: a typed, validated object read from config/perception.yaml.
+"""
+The perception parameters: a typed, validated object read from config/perception.yaml.
 
 config/perception.yaml (its ``perception`` namespace) is the single place where every perception
 threshold has its default, unit, description and validation rules, in the vocabulary of
@@ -43,14 +44,19 @@ def _is_schema(document) -> bool:
 
 
 def parameter_schema(path=None) -> tuple[ParameterSpec, ...]:
-    """Every perception parameter's spec, in file order (default: config/perception.yaml's
-    ``perception`` namespace; see core/parameter_schema.py for the vocabulary)."""
+    """
+    Return every perception parameter's spec, in file order.
+
+    Every perception parameter's spec, in file order (default: config/perception.yaml's
+    ``perception`` namespace; see core/parameter_schema.py for the vocabulary).
+    """
     return load_schema(Path(path) if path is not None else default_config_path(), SCHEMA_NAMESPACE)
 
 
 @dataclass(frozen=True)
 class PerceptionParameters:
-    """One validated set of perception parameters; see config/perception.yaml for each meaning.
+    """
+    One validated set of perception parameters; see config/perception.yaml for each meaning.
 
     Build it with :meth:`defaults`, :meth:`from_dict` or :meth:`from_yaml`, never by hand
     (those validate every value and the relations between them).
@@ -96,21 +102,24 @@ class PerceptionParameters:
 
     @classmethod
     def defaults(cls, schema_path=None) -> 'PerceptionParameters':
-        """The defaults of config/perception.yaml (or of the schema at ``schema_path``)."""
+        """Return the defaults of config/perception.yaml (or of the schema at ``schema_path``)."""
         return cls.from_dict({}, schema_path=schema_path)
 
     @classmethod
     def from_dict(cls, values: Mapping, schema_path=None) -> 'PerceptionParameters':
-        """Defaults overridden by ``values`` (name -> value), every value validated.
+        """
+        Defaults overridden by ``values`` (name -> value), every value validated.
 
         Raises
         ------
         ValueError
             Naming the parameter: unknown name, wrong type, out of range, or inconsistent
             with another one (min_depth >= max_depth, workspace_min >= workspace_max).
+
         """
         if not isinstance(values, Mapping):
-            raise ValueError(f'parameters must be a mapping of name -> value, got {type(values).__name__}')
+            raise ValueError('parameters must be a mapping of name -> value, got '
+                             f'{type(values).__name__}')
         specs = {spec.name: spec for spec in parameter_schema(schema_path)}
         fields = {field.name for field in dataclasses.fields(cls)}
         if set(specs) != fields:
@@ -126,16 +135,22 @@ class PerceptionParameters:
         if resolved['min_depth'] >= resolved['max_depth']:
             raise ValueError(f"parameter 'max_depth' = {resolved['max_depth']} must exceed "
                              f"min_depth = {resolved['min_depth']}")
-        if not all(lo < hi for lo, hi in zip(resolved['workspace_min'], resolved['workspace_max'])):
-            raise ValueError(f"parameter 'workspace_max' = {list(resolved['workspace_max'])} must exceed "
+        if not all(lo < hi
+                   for lo, hi in zip(resolved['workspace_min'], resolved['workspace_max'])):
+            raise ValueError(f"parameter 'workspace_max' = {list(resolved['workspace_max'])} must "
+                             "exceed "
                              f"workspace_min = {list(resolved['workspace_min'])} in every element")
         return cls(**resolved)
 
     @classmethod
     def from_yaml(cls, path) -> 'PerceptionParameters':
-        """Read a YAML file: a full schema (like config/perception.yaml) whose defaults are used,
-        or plain ``name: value`` overrides of the package defaults, optionally nested as
-        ``<node name>: ros__parameters: {...}`` (a ROS 2 parameter file)."""
+        """
+        Read a YAML file.
+
+        a full schema (like config/perception.yaml) whose defaults are used, or plain ``name:
+        value`` overrides of the package defaults, optionally nested as ``<node name>:
+        ros__parameters: {...}`` (a ROS 2 parameter file).
+        """
         path = str(path)
         document = _read_yaml(path)
         if not _is_schema(document):
@@ -150,12 +165,12 @@ class PerceptionParameters:
         return cls.from_dict({}, schema_path=path)
 
     def replace(self, **changes) -> 'PerceptionParameters':
-        """A copy with some values changed, validated like :meth:`from_dict`."""
+        """Return a copy with some values changed, validated like :meth:`from_dict`."""
         values = dataclasses.asdict(self)
         values.update(changes)
         return type(self).from_dict(values)
 
     def as_dict(self) -> dict:
-        """name -> value (arrays as lists), e.g. to declare them as ROS parameters."""
+        """Name -> value (arrays as lists), e.g. to declare them as ROS parameters."""
         return {key: list(value) if isinstance(value, tuple) else value
                 for key, value in dataclasses.asdict(self).items()}

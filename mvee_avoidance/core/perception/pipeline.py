@@ -1,4 +1,5 @@
-"""The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
+"""
+The perception pipeline: one depth frame in, obstacle primitives out (METHOD.md sections 1-4).
 
     depth (H, W) metres
       -> segmentation (range, background, depth edges, workspace box, robot self-filter,
@@ -25,7 +26,8 @@ import numpy as np
 
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.geometry.distance import PrimitiveSet
-from mvee_avoidance.core.perception.occlusion import robot_occlusion_depth, robot_samples, shadow_capsules
+from mvee_avoidance.core.perception.occlusion import (robot_occlusion_depth, robot_samples,
+                                                      shadow_capsules)
 from mvee_avoidance.core.perception.parameters import PerceptionParameters
 from mvee_avoidance.core.perception._primitives_kernels import (_bounding_box_kernel,
                                                                 _capsules_kernel)
@@ -35,8 +37,9 @@ from mvee_avoidance.core.perception._skeleton_kernels import (_chains_kernel,
 from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE_MAX_EXCESS,
                                                        MERGE_SUMMARY_TOLERANCE, BoundingBox,
                                                        _merge_limits, assemble_primitives)
-from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop, KeepOutZone,
-                                                         ObstacleSegmenter, SegmentationResult, as_robot_segments,
+from mvee_avoidance.core.perception.segmentation import (BackgroundModel, ComponentCrop,
+                                                         KeepOutZone, ObstacleSegmenter,
+                                                         SegmentationResult, as_robot_segments,
                                                          extract_component)
 from mvee_avoidance.core.perception.skeleton import lift_skeleton
 from mvee_avoidance.core.perception.thinning import zhang_suen
@@ -51,7 +54,8 @@ STAGES = ('segmentation', 'thinning', 'graph', 'lift', 'primitives', 'tracking')
 
 @dataclass
 class ObstacleModel:
-    """The 3-D model of one obstacle, in the world frame.
+    """
+    The 3-D model of one obstacle, in the world frame.
 
     Attributes
     ----------
@@ -67,6 +71,7 @@ class ObstacleModel:
         (row, col) image pixel of each.
     box : BoundingBox
         Inflated by the safety inflation.
+
     """
 
     capsule_a: np.ndarray
@@ -80,7 +85,8 @@ class ObstacleModel:
 
 @dataclass
 class PerceptionResult:
-    """Everything perception found in one frame.
+    """
+    Everything perception found in one frame.
 
     Attributes
     ----------
@@ -88,7 +94,8 @@ class PerceptionResult:
         The image stamp, seconds.
     primitives : PrimitiveSet
         Every obstacle's capsules, then the capsules of what the arm may hide of each
-        (``occlusion_fill``) and the rungs of their occlusion shadows (core/perception/occlusion.py), both
+        (``occlusion_fill``) and the rungs of their occlusion shadows
+        (core/perception/occlusion.py), both
         marked ``capsule_assumed``, then (``emit_bounding_boxes``) one box per obstacle;
         ``obstacle_id`` holds the track ids.
     obstacle_ids : numpy.ndarray, shape (K,), int64
@@ -114,6 +121,7 @@ class PerceptionResult:
         was learned); each is reported once.
     hidden_pixels : int
         Pixels added to obstacles where the robot may hide them (occlusion fill).
+
     """
 
     stamp: float
@@ -148,13 +156,18 @@ class PerceptionResult:
 
     @property
     def capsules(self) -> PrimitiveSet:
-        """The obstacles' own capsules: :attr:`primitives` without the occlusion-shadow rungs and
-        the bounding boxes (what perception sees, not what it assumes hidden)."""
+        """
+        The obstacles' own capsules.
+
+        :attr:`primitives` without the occlusion-shadow rungs and the bounding boxes (what
+        perception sees, not what it assumes hidden).
+        """
         if not self.obstacles:
             return PrimitiveSet.empty()
         return PrimitiveSet(capsule_a=np.concatenate([o.capsule_a for o in self.obstacles]),
                             capsule_b=np.concatenate([o.capsule_b for o in self.obstacles]),
-                            capsule_radius=np.concatenate([o.capsule_radius for o in self.obstacles]),
+                            capsule_radius=np.concatenate(
+                                [o.capsule_radius for o in self.obstacles]),
                             obstacle_id=self.skeleton_segment_ids)
 
     def skeleton_image(self) -> np.ndarray:
@@ -167,17 +180,21 @@ class PerceptionResult:
 
 def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
                    extrinsics: CameraExtrinsics, params: PerceptionParameters, timings=None):
-    """Skeleton, 3-D lift and primitives of one obstacle (METHOD.md sections 3-4).
+    """
+    Skeleton, 3-D lift and primitives of one obstacle (METHOD.md sections 3-4).
 
     Parameters
     ----------
     crop : ComponentCrop
-        The obstacle's masks and depth (:func:`~mvee_avoidance.core.perception.segmentation.extract_component`).
+        The obstacle's masks and depth
+        (:func:`~mvee_avoidance.core.perception.segmentation.extract_component`).
         ``crop.mask`` is thinned; the half-widths w_s are the distance transform of
         ``crop.extent`` (**choice**: occluders and the image border must not make the obstacle
         thinner than it is); d_s comes from ``crop.depth``.
     intrinsics, extrinsics : CameraIntrinsics, CameraExtrinsics
+        The camera's intrinsics and pose.
     params : PerceptionParameters
+        The perception parameters.
     timings : dict, optional
         Seconds are added to its 'thinning', 'graph' (distance transform, graph, spurs, branch
         ends), 'lift' and 'primitives' (simplification, capsules, merging, box) entries.
@@ -186,6 +203,7 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
     -------
     ObstacleModel or None
         None when no skeleton pixel has a depth in its window.
+
     """
     mask, depth, origin = crop.mask, crop.depth, crop.origin
     clock = time.perf_counter
@@ -232,8 +250,9 @@ def model_obstacle(crop: ComponentCrop, intrinsics: CameraIntrinsics,
                 _add_times(timings, t0, t1, t2, clock(), clock())
             return None
     if params.axis_model != 'depth':
-        points_camera, radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths, intrinsics,
-                                             origin, params.radius_model, offsets, params.axis_model)
+        points_camera, radii = lift_skeleton(pixels[:, 0], pixels[:, 1], surface, widths,
+                                             intrinsics, origin, params.radius_model, offsets,
+                                             params.axis_model)
         points = extrinsics.to_world(points_camera)
     t3 = clock()
     # **choice**: simplify in (row, col, w_s), not (row, col) only. A capsule takes the largest
@@ -292,7 +311,8 @@ def _add_times(timings, t0, t1, t2, t3, t4):
 
 
 class PerceptionPipeline:
-    """Depth frames of one camera -> obstacle primitives with ids and velocities.
+    """
+    Depth frames of one camera -> obstacle primitives with ids and velocities.
 
     Parameters
     ----------
@@ -307,22 +327,26 @@ class PerceptionPipeline:
     arm : kinematics.ArmModel, optional
         The arm the self-filter removes: its fixed parts (``base_capsules``) are removed from
         every frame and, with ``params.keep_out``, its reach sphere is the keep-out zone
-        (:class:`~mvee_avoidance.core.perception.segmentation.KeepOutZone`). None: neither (a camera with
+        (:class:`~mvee_avoidance.core.perception.segmentation.KeepOutZone`). None: neither (a
+        camera with
         no arm in view).
 
     Notes
     -----
     Re-learn the background with :meth:`relearn_background`; save it with
     ``pipeline.background.save(path)``.
+
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics,
                  params: PerceptionParameters | None = None,
                  background: BackgroundModel | None = None, arm=None):
         if not isinstance(intrinsics, CameraIntrinsics):
-            raise ValueError(f'intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}')
+            raise ValueError('intrinsics must be a CameraIntrinsics, got '
+                             f'{type(intrinsics).__name__}')
         if not isinstance(extrinsics, CameraExtrinsics):
-            raise ValueError(f'extrinsics must be a CameraExtrinsics, got {type(extrinsics).__name__}')
+            raise ValueError('extrinsics must be a CameraExtrinsics, got '
+                             f'{type(extrinsics).__name__}')
         self.params = params if params is not None else PerceptionParameters.defaults()
         self.intrinsics = intrinsics
         self.extrinsics = extrinsics
@@ -330,9 +354,11 @@ class PerceptionPipeline:
         if arm is not None:
             fixed = (arm.base_capsules.start, arm.base_capsules.end, arm.base_capsules.radius)
             if self.params.keep_out:
-                keep_out = KeepOutZone.around_arm(arm, self.params.keep_out_margin, self.params.keep_out_min_z)
+                keep_out = KeepOutZone.around_arm(arm, self.params.keep_out_margin,
+                                                  self.params.keep_out_min_z)
         self.keep_out = keep_out
-        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background, keep_out, fixed)
+        self.segmenter = ObstacleSegmenter(intrinsics, extrinsics, self.params, background,
+                                           keep_out, fixed)
         self.tracker = ObstacleTracker(self.params.track_gate, self.params.velocity_smoothing,
                                        self.params.track_max_gap)
 
@@ -342,8 +368,12 @@ class PerceptionPipeline:
         return self.segmenter.background
 
     def relearn_background(self):
-        """Learn the background again from the next ``background_frames`` frames (no obstacles
-        are reported meanwhile). Needs ``background_frames`` > 0 or a loaded model."""
+        """
+        Learn the background again from the next ``background_frames`` frames.
+
+        Learn the background again from the next ``background_frames`` frames (no obstacles
+        are reported meanwhile). Needs ``background_frames`` > 0 or a loaded model.
+        """
         if self.segmenter.background is None:
             if self.params.background_frames <= 0:
                 raise ValueError('cannot relearn the background: background_frames is 0 and no '
@@ -356,7 +386,8 @@ class PerceptionPipeline:
         self.tracker.reset()
 
     def process(self, depth_m, stamp: float, robot_segments=None) -> PerceptionResult:
-        """Run the whole pipeline on one frame.
+        """
+        Run the whole pipeline on one frame.
 
         Parameters
         ----------
@@ -372,6 +403,7 @@ class PerceptionPipeline:
         Returns
         -------
         PerceptionResult
+
         """
         clock = time.perf_counter
         t_start = clock()
@@ -403,8 +435,10 @@ class PerceptionPipeline:
                                      self.params.occlusion_fill_obstacles)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
-            # what is seen and what the arm may hide of it, modelled apart (core/perception/segmentation.py)
-            model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params, timings)
+            # what is seen and what the arm may hide of it, modelled apart
+            # (core/perception/segmentation.py)
+            model = model_obstacle(crop.visible(), self.intrinsics, self.extrinsics, self.params,
+                                   timings)
             if model is not None:
                 models.append(model)
                 centroids.append(crop.centroid_camera)
@@ -421,13 +455,14 @@ class PerceptionPipeline:
         t0 = clock()
         center = np.asarray(self.extrinsics.translation, dtype=np.float64).reshape(3)
         shadow_ids = None
-        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius) for i, m in zip(update.ids, models)]
+        capsules = [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
+                    for i, m in zip(update.ids, models)]
         n_seen = sum(len(c[3]) for c in capsules)
         capsules += [(int(i), m.capsule_a, m.capsule_b, m.capsule_radius)
                      for i, m in zip(update.ids, hidden_models) if m is not None]
         if models and self.params.occlusion_depth > 0.0:
-            # what the obstacles may hide behind themselves (core/perception/occlusion.py), all in one call;
-            # the shadow of a capsule hiding part of the arm reaches past it
+            # what the obstacles may hide behind themselves (core/perception/occlusion.py), all
+            # in one call; the shadow of a capsule hiding part of the arm reaches past it
             own_a = np.concatenate([c[1] for c in capsules])
             own_b = np.concatenate([c[2] for c in capsules])
             own_r = np.concatenate([c[3] for c in capsules])
@@ -435,8 +470,8 @@ class PerceptionPipeline:
             depth = np.full(own_r.shape, self.params.occlusion_depth)
             samples, sample_radius = robot_samples(*as_robot_segments(robot_segments))
             if samples.shape[0]:
-                depth = np.maximum(depth, robot_occlusion_depth(own_a, own_b, own_r, center, samples,
-                                                                sample_radius))
+                depth = np.maximum(depth, robot_occlusion_depth(own_a, own_b, own_r, center,
+                                                                samples, sample_radius))
             sa, sb, sr, source = shadow_capsules(own_a, own_b, own_r, center, depth)
             if sr.size:
                 capsules.append((-1, sa, sb, sr))      # the rungs' ids are their capsules', below

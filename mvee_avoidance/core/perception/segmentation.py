@@ -1,4 +1,5 @@
-"""Obstacle segmentation of a depth image (METHOD.md section 2).
+"""
+Obstacle segmentation of a depth image (METHOD.md section 2).
 
 Per pixel, cheapest test first, one fused pass (numba) that back-projects only the pixels that
 survive the tests before it:
@@ -74,7 +75,8 @@ from mvee_avoidance.core.perception._segmentation_kernels import (_classify_kern
                                                                   _near_arm, _nearest_reading,
                                                                   _occlusion_fill)
 
-__all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter', 'SegmentationResult',
+__all__ = ['BackgroundModel', 'ComponentCrop', 'KeepOutZone', 'ObstacleSegmenter',
+           'SegmentationResult',
            'as_robot_segments',
            'classify_pixels', 'extract_component', 'label_components',
            'PIXEL_NO_READING', 'PIXEL_DEPTH_EDGE', 'PIXEL_BACKGROUND', 'PIXEL_OUTSIDE_WORKSPACE',
@@ -90,7 +92,8 @@ PIXEL_OBSTACLE = 5            # foreground obstacle pixel (before opening / area
 
 
 def as_robot_segments(robot_segments):
-    """Normalise the robot's capsules to arrays.
+    """
+    Normalise the robot's capsules to arrays.
 
     Parameters
     ----------
@@ -101,6 +104,7 @@ def as_robot_segments(robot_segments):
     Returns
     -------
     (start, end, radius) : float64 arrays of shapes (S, 3), (S, 3), (S,); S = 0 for None.
+
     """
     if robot_segments is None:
         return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
@@ -112,13 +116,15 @@ def as_robot_segments(robot_segments):
         except (TypeError, ValueError):
             raise ValueError('robot_segments must be (start, end, radius) or have .start, .end, '
                              '.radius') from None
-    start = np.asarray(start, dtype=np.float64).reshape(-1, 3) if np.size(start) else np.zeros((0, 3))
+    start = (np.asarray(start, dtype=np.float64).reshape(-1, 3) if np.size(start)
+             else np.zeros((0, 3)))
     end = np.asarray(end, dtype=np.float64).reshape(-1, 3) if np.size(end) else np.zeros((0, 3))
     radius = np.asarray(radius, dtype=np.float64).reshape(-1)
     if not start.shape == end.shape or radius.shape != (start.shape[0],):
         raise ValueError(f'robot segments need start (S, 3), end (S, 3), radius (S,); got '
                          f'{start.shape}, {end.shape}, {radius.shape}')
-    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(end)) and np.all(np.isfinite(radius))):
+    if not (np.all(np.isfinite(start)) and np.all(np.isfinite(end))
+            and np.all(np.isfinite(radius))):
         raise ValueError('robot segments contain NaN or inf')
     if np.any(radius < 0):
         raise ValueError('robot segment radii must be >= 0')
@@ -127,7 +133,8 @@ def as_robot_segments(robot_segments):
 
 @dataclass(frozen=True)
 class KeepOutZone:
-    """Where no reading is background: a sphere above a plane, world frame.
+    """
+    Where no reading is background: a sphere above a plane, world frame.
 
     Attributes
     ----------
@@ -138,6 +145,7 @@ class KeepOutZone:
     min_z : float
         Points below this height (the arm's mounting plane: pedestal, table top, floor) are
         outside the zone, metres.
+
     """
 
     center: tuple
@@ -156,9 +164,14 @@ class KeepOutZone:
 
     @classmethod
     def around_arm(cls, model, margin: float, min_z: float) -> 'KeepOutZone':
-        """The zone of an ArmModel: its reach sphere grown by its thickest link and ``margin`` (m)."""
+        """
+        Return the zone of an ArmModel.
+
+        its reach sphere grown by its thickest link and ``margin`` (m).
+        """
         center, reach = model.reach_sphere()
-        return cls(tuple(center), reach + float(np.max(model.segment_radii)) + float(margin), float(min_z))
+        radius = reach + float(np.max(model.segment_radii)) + float(margin)
+        return cls(tuple(center), radius, float(min_z))
 
     def contains(self, points) -> np.ndarray:
         """(N,) bool for world points (N, 3)."""
@@ -167,13 +180,16 @@ class KeepOutZone:
         return inside & (p[:, 2] >= self.min_z)
 
     def depth_intervals(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics):
-        """Per pixel, the depths whose back-projection lies in the zone: (lo, hi), (H, W) float32.
+        """
+        Per pixel, the depths whose back-projection lies in the zone: (lo, hi), (H, W) float32.
 
         Along pixel (u, v)'s ray P(d) = t + d R (x, y, 1) the zone is one interval of d (a
         sphere and a half-space are convex); lo > hi where the ray misses it.
         """
-        rays = intrinsics.rays.reshape(-1, 3) @ np.asarray(extrinsics.rotation).T      # d = 1 steps, world
-        origin = np.asarray(extrinsics.translation, dtype=np.float64).reshape(3) - np.asarray(self.center)
+        # d = 1 steps, world
+        rays = intrinsics.rays.reshape(-1, 3) @ np.asarray(extrinsics.rotation).T
+        origin = (np.asarray(extrinsics.translation, dtype=np.float64).reshape(3)
+                  - np.asarray(self.center))
         a = np.einsum('ij,ij->i', rays, rays)
         b = 2.0 * rays @ origin
         c = float(origin @ origin) - self.radius ** 2
@@ -200,7 +216,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
                     background=None, background_margin: float = 0.05, robot_segments=None,
                     self_filter_margin: float = 0.05, depth_edge_threshold: float = 0.0,
                     self_filter_depth_tolerance: float = 0.0, keep_out=None):
-    """Classify every pixel of a depth image (the per-pixel tests of METHOD.md section 2).
+    """
+    Classify every pixel of a depth image (the per-pixel tests of METHOD.md section 2).
 
     Parameters
     ----------
@@ -236,6 +253,7 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
         PIXEL_* class of every pixel.
     mask : numpy.ndarray, shape (H, W), uint8
         255 where codes == PIXEL_OBSTACLE, else 0.
+
     """
     depth = np.ascontiguousarray(depth_m, dtype=np.float32)
     shape = (intrinsics.height, intrinsics.width)
@@ -258,7 +276,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
             raise ValueError(f'keep-out intervals are {zone_lo.shape}, depth image is {shape}')
     tolerance = float(self_filter_depth_tolerance)
     if not (np.isfinite(tolerance) and tolerance >= 0):
-        raise ValueError(f'self_filter_depth_tolerance must be >= 0 m, got {self_filter_depth_tolerance}')
+        raise ValueError('self_filter_depth_tolerance must be >= 0 m, got '
+                         f'{self_filter_depth_tolerance}')
     box_min = np.asarray(workspace_min, dtype=np.float64).reshape(3)
     box_max = np.asarray(workspace_max, dtype=np.float64).reshape(3)
     start, end, radius = as_robot_segments(robot_segments)
@@ -276,7 +295,8 @@ def classify_pixels(depth_m, intrinsics: CameraIntrinsics, extrinsics: CameraExt
     mask = np.empty(shape, dtype=np.uint8)
     _classify_kernel(depth, background_image, background is not None, float(background_margin),
                      float(min_depth), float(max_depth), float(depth_edge_threshold),
-                     float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
+                     float(intrinsics.fx), float(intrinsics.fy), float(intrinsics.cx),
+                     float(intrinsics.cy),
                      np.ascontiguousarray(extrinsics.rotation, dtype=np.float64),
                      np.ascontiguousarray(extrinsics.translation, dtype=np.float64).reshape(3),
                      box_min, box_max, start, axis, inv_length2, reach * reach, radius * radius,
@@ -289,7 +309,8 @@ def _classify_reference(depth_m, intrinsics: CameraIntrinsics, extrinsics: Camer
                         min_depth, max_depth, workspace_min, workspace_max, background=None,
                         background_margin=0.05, robot_segments=None, self_filter_margin=0.05,
                         depth_edge_threshold=0.0, self_filter_depth_tolerance=0.0, keep_out=None):
-    """Classify the pixels as :func:`classify_pixels` does, in plain numpy (the reference).
+    """
+    Classify the pixels as :func:`classify_pixels` does, in plain numpy (the reference).
 
     The arguments are classify_pixels'; ``keep_out`` as (lo, hi) arrays.
 
@@ -364,10 +385,12 @@ _NEAR_ARM = np.ones((7, 7), dtype=np.uint8)
 
 
 def label_components(mask, opening_kernel: int, min_area: int, max_components: int, arm=None):
-    """Opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
+    """
+    Return opening, 8-connected components, small ones dropped (METHOD.md section 2, step 4).
 
     **choice**: a component that touches the arm's silhouette (``arm``, within 3 pixels) is
-    kept whatever its area. The area filter is for speckle; next to the arm a small component is what is left
+    kept whatever its area. The area filter is for speckle; next to the arm a small component is
+    what is left
     of a hand or forearm whose rest the self-filter (or the arm in front of it) cut away: in
     campaign seed 97 the 177 visible pixels of a forearm 0.2 m from the arm, one side of the
     arm's silhouette, were dropped and the arm moved towards it seeing +0.45 m. (Flying pixels
@@ -384,7 +407,8 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
     max_components : int
         Keep only this many of the largest components.
     arm : numpy.ndarray of bool, shape (H, W), optional
-        The arm's silhouette (``PIXEL_ROBOT``); components within 3 pixels of it are kept at any area.
+        The arm's silhouette (``PIXEL_ROBOT``); components within 3 pixels of it are kept at any
+        area.
 
     Returns
     -------
@@ -397,6 +421,7 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
         Bounding box (x, y, width, height) of each obstacle, pixels (x = column).
     areas : numpy.ndarray, shape (K,), int
         Pixel count of each obstacle.
+
     """
     mask = np.ascontiguousarray(mask, dtype=np.uint8)
     if opening_kernel > 1:
@@ -424,8 +449,10 @@ def label_components(mask, opening_kernel: int, min_area: int, max_components: i
 
 @dataclass
 class ComponentCrop:
-    """One obstacle cropped to its bounding box plus a margin on every side (see
-    :func:`extract_component`; parts beyond the image are padding).
+    """
+    One obstacle cropped to its bounding box plus a margin on every side.
+
+    See :func:`extract_component`; parts beyond the image are padding.
 
     Crop pixel (r, c) is image pixel (origin[0] + r, origin[1] + c).
 
@@ -450,6 +477,7 @@ class ComponentCrop:
         Pixels where the robot or a nearer obstacle may hide the obstacle (``occlusion_fill``).
     hidden : numpy.ndarray, shape (h, w), uint8, optional
         1 on those pixels (None when there are none).
+
     """
 
     mask: np.ndarray
@@ -461,15 +489,19 @@ class ComponentCrop:
     hidden: np.ndarray | None = None
 
     def visible(self) -> 'ComponentCrop':
-        """The crop of what is seen: depth on M_k only, no hidden part."""
+        """Return the crop of what is seen: depth on M_k only, no hidden part."""
         if self.hidden is None:
             return self
         depth = np.where(self.hidden > 0, np.float32(np.nan), self.depth)
         return ComponentCrop(self.mask, self.extent, depth, self.centroid_camera, self.origin)
 
     def hidden_part(self) -> 'ComponentCrop | None':
-        """The hidden part as a crop of its own (mask = extent = the hidden pixels, their
-        assumed depth), None when nothing is hidden."""
+        """
+        Return the hidden part as a crop of its own, or None when nothing is hidden.
+
+        The hidden part as a crop of its own (mask = extent = the hidden pixels, their
+        assumed depth), None when nothing is hidden.
+        """
         if self.hidden is None:
             return None
         depth = np.where(self.hidden > 0, self.depth, np.float32(np.nan))
@@ -478,7 +510,8 @@ class ComponentCrop:
 
 def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
                     want_fill):
-    """Crop one obstacle as :func:`_crop_kernel` does, in plain numpy (the reference).
+    """
+    Crop one obstacle as :func:`_crop_kernel` does, in plain numpy (the reference).
 
     The same outputs (the other obstacles' depth last); the sums up to rounding.
 
@@ -512,7 +545,8 @@ def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, 
     if want_fill:
         edge_depth[inside] = np.where(~own & (code == 1), d, np.float32(np.nan))
         robot_depth[inside] = np.where(~own & (code == 4), d, np.float32(np.nan))
-        other_depth[inside] = np.where(~own & (code != 1) & (code != 4) & (lab > 0), d, np.float32(np.nan))
+        other = ~own & (code != 1) & (code != 4) & (lab > 0)
+        other_depth[inside] = np.where(other, d, np.float32(np.nan))
         missing[inside] = ~own & (code == 0) & (lab == 0)
     rows, cols = np.nonzero(own)
     z = d[own].astype(np.float64)
@@ -530,11 +564,13 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
                       codes=None, margin: int = 24, occlusion_fill: float = 0.0,
                       robot_thickness: float = 0.14,
                       fill_behind_obstacles: bool = False) -> ComponentCrop:
-    """One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
+    """
+    One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
 
     Parameters
     ----------
     labels : numpy.ndarray, shape (H, W), int32
+        The obstacles' labels (0: none).
     label : int
         The obstacle's label value.
     box : array_like, (x, y, width, height)
@@ -542,6 +578,7 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     depth_m : numpy.ndarray, shape (H, W), float32
         Depth, metres, NaN = no reading.
     intrinsics : CameraIntrinsics
+        The camera's pinhole model.
     codes : numpy.ndarray, shape (H, W), uint8, optional
         The PIXEL_* classes; without them ``extent`` is ``mask`` and nothing is filled.
     margin : int
@@ -564,6 +601,7 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     Returns
     -------
     ComponentCrop
+
     """
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
@@ -584,7 +622,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
-        codes_image = _NO_CODES.setdefault(labels.shape, np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
+        codes_image = _NO_CODES.setdefault(labels.shape,
+                                           np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
     mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
         float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
@@ -600,8 +639,9 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     if want_fill and occluders.any():
         near = cv2.dilate(occluders.astype(np.uint8), np.ones((7, 7), np.uint8))
         fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-        filled = _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth, missing & near,
-                                 float(intrinsics.fx), float(occlusion_fill), float(robot_thickness),
+        filled = _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
+                                 missing & near, float(intrinsics.fx), float(occlusion_fill),
+                                 float(robot_thickness),
                                  0.02, fill_depth)
         if filled:
             hidden = np.isfinite(fill_depth)
@@ -612,7 +652,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
 
 
 class BackgroundModel:
-    """Per-pixel background depth B: the median of the first ``n_frames`` frames, or loaded.
+    """
+    Per-pixel background depth B: the median of the first ``n_frames`` frames, or loaded.
 
     Readings the caller marks as the robot (``exclude``) are left out of the median; a pixel
     whose every reading was the robot (what the arm hides where it stands while the model
@@ -625,6 +666,7 @@ class BackgroundModel:
     ----------
     n_frames : int
         Frames to learn from (>= 1).
+
     """
 
     def __init__(self, n_frames: int):
@@ -652,7 +694,8 @@ class BackgroundModel:
         return self.n_frames if self.ready and not self._frames else len(self._frames)
 
     def add(self, depth_m, exclude=None) -> bool:
-        """Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready.
+        """
+        Feed one frame (H, W) metres while learning; returns :attr:`ready`. Ignored when ready.
 
         ``exclude``: (H, W) bool, readings that are not scene (the robot) and must not be learned.
         """
@@ -730,7 +773,8 @@ class BackgroundModel:
 
 @dataclass
 class SegmentationResult:
-    """Obstacle masks of one frame.
+    """
+    Obstacle masks of one frame.
 
     Attributes
     ----------
@@ -746,6 +790,7 @@ class SegmentationResult:
         Pixels of each obstacle mask.
     background_ready : bool
         False while the background model is still learning (then K = 0).
+
     """
 
     codes: np.ndarray
@@ -783,7 +828,8 @@ class SegmentationResult:
 
 
 class ObstacleSegmenter:
-    """Segmentation of successive depth frames of one camera, with its background model.
+    """
+    Segmentation of successive depth frames of one camera, with its background model.
 
     Parameters
     ----------
@@ -805,6 +851,7 @@ class ObstacleSegmenter:
     ----------
     notes : list of str
         Things worth a warning found while learning the background (taken by the caller).
+
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics, params,
@@ -818,7 +865,8 @@ class ObstacleSegmenter:
         if background is not None and background.ready:
             shape = (intrinsics.height, intrinsics.width)
             if background.depth.shape != shape:
-                raise ValueError(f'background is {background.depth.shape}, camera images are {shape}')
+                raise ValueError(f'background is {background.depth.shape}, '
+                                 f'camera images are {shape}')
         self.background = background
         self.keep_out = keep_out
         self._zone = None if keep_out is None else keep_out.depth_intervals(intrinsics, extrinsics)
@@ -833,7 +881,8 @@ class ObstacleSegmenter:
                 np.concatenate([radius, self._fixed[2]]))
 
     def segment(self, depth_m, robot_segments=None) -> SegmentationResult:
-        """Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`.
+        """
+        Segment one frame (H, W) metres, NaN = no reading; see :func:`classify_pixels`.
 
         ``robot_segments``: the arm's capsules at the image time (None: no self-filter of the
         moving arm; its fixed parts are still removed).
@@ -850,12 +899,13 @@ class ObstacleSegmenter:
         if learning:
             if self.background.add(depth_m, exclude=codes == PIXEL_ROBOT):
                 self._after_learning()
-                learning = False       # this frame completed it: segment it against the new background
-                codes, mask = classify_pixels(depth_m, self.intrinsics, self.extrinsics, p.min_depth,
-                                              p.max_depth, p.workspace_min, p.workspace_max,
-                                              self.background.depth, p.background_margin, robot,
-                                              p.self_filter_margin, p.depth_edge_threshold,
-                                              p.self_filter_depth_tolerance, self._zone)
+                # this frame completed it: segment it against the new background
+                learning = False
+                codes, mask = classify_pixels(
+                    depth_m, self.intrinsics, self.extrinsics, p.min_depth, p.max_depth,
+                    p.workspace_min, p.workspace_max, self.background.depth, p.background_margin,
+                    robot, p.self_filter_margin, p.depth_edge_threshold,
+                    p.self_filter_depth_tolerance, self._zone)
             else:
                 mask[:] = 0
         # without robot segments no pixel is PIXEL_ROBOT: no arm image to make and dilate
@@ -868,8 +918,8 @@ class ObstacleSegmenter:
         """Note what the new background holds inside the keep-out zone (it is not used there)."""
         depth = self.background.depth
         if self.background.hidden_pixels:
-            self.notes.append(f'background learned; {self.background.hidden_pixels} pixels hidden by the arm '
-                              'throughout were filled in from their surroundings')
+            self.notes.append(f'background learned; {self.background.hidden_pixels} pixels hidden '
+                              'by the arm throughout were filled in from their surroundings')
         if self._zone is None:
             return
         lo, hi = self._zone
@@ -880,7 +930,7 @@ class ObstacleSegmenter:
             rows, cols = np.nonzero(occupied)
             self.notes.append(
                 f'{count} pixels seen while learning the background lie within the arm\'s reach '
-                f'(image rows {rows.min()}-{rows.max()}, columns {cols.min()}-{cols.max()}): a person '
-                'or an object in the workspace. They are not background: whatever is there is treated '
-                'as an obstacle. Clear the workspace and relearn the background (or load one) if it '
-                'is fixed scenery the arm may approach.')
+                f'(image rows {rows.min()}-{rows.max()}, columns {cols.min()}-{cols.max()}): '
+                'a person or an object in the workspace. They are not background: whatever is '
+                'there is treated as an obstacle. Clear the workspace and relearn the background '
+                '(or load one) if it is fixed scenery the arm may approach.')

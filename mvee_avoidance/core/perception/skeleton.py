@@ -1,4 +1,5 @@
-"""From a thinned mask to a 3-D skeleton with radii (METHOD.md section 4, first half).
+"""
+From a thinned mask to a 3-D skeleton with radii (METHOD.md section 4, first half).
 
 * :func:`skeleton_graph`: skeleton pixels, 8-connected; endpoints have one neighbour, junctions
   three or more (adjacent junction pixels form one junction); branches are the pixel chains
@@ -38,7 +39,8 @@ from mvee_avoidance.core.perception._skeleton_kernels import (_trace_kernel, _ar
                                                               _lift_depth_kernel, NODE_ISOLATED,
                                                               NODE_JUNCTION, _END_LOOKBACK)
 
-__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends', 'skeleton_chains', 'douglas_peucker',
+__all__ = ['SkeletonGraph', 'skeleton_graph', 'prune_spurs', 'extend_branch_ends',
+           'skeleton_chains', 'douglas_peucker',
            'window_median_depth', 'lift_skeleton', 'lift_pixels', 'NODE_ISOLATED', 'NODE_ENDPOINT',
            'NODE_JUNCTION']
 
@@ -47,7 +49,8 @@ NODE_ENDPOINT = 1
 
 @dataclass
 class SkeletonGraph:
-    """Graph of a skeleton image.
+    """
+    Graph of a skeleton image.
 
     Attributes
     ----------
@@ -63,6 +66,7 @@ class SkeletonGraph:
         may put a pixel next to the cluster into the chain).
     branch_nodes : numpy.ndarray, shape (B, 2), int
         Node id at the start and end of each branch, -1 for a ring.
+
     """
 
     node_kind: np.ndarray
@@ -78,14 +82,19 @@ class SkeletonGraph:
 
     def branch_lengths(self) -> np.ndarray:
         """Length of every branch along its chain, pixels, shape (B,)."""
-        steps = np.hypot(*np.diff(self.chain_pixels, axis=0).T) if len(self.chain_pixels) > 1 else np.zeros(0)
+        steps = np.hypot(*np.diff(self.chain_pixels, axis=0).T) if len(self.chain_pixels) > 1 \
+            else np.zeros(0)
         cumulative = np.concatenate([[0.0], np.cumsum(steps)])
         o = self.chain_offsets
         return cumulative[o[1:] - 1] - cumulative[o[:-1]]
 
     def node_degree(self) -> np.ndarray:
-        """Branch ends at every node, shape (N,) (a loop from a node to itself counts twice,
-        the one-pixel branch of an isolated pixel not at all)."""
+        """
+        Return the number of branch ends at every node.
+
+        Branch ends at every node, shape (N,) (a loop from a node to itself counts twice,
+        the one-pixel branch of an isolated pixel not at all).
+        """
         degree = np.zeros(self.node_kind.size, dtype=np.int64)
         ends = self.branch_nodes[self.branch_nodes[:, 0] >= 0]
         single = (ends[:, 0] == ends[:, 1]) & (self.node_kind[ends[:, 0]] == NODE_ISOLATED)
@@ -109,7 +118,8 @@ class SkeletonGraph:
 
 
 def skeleton_graph(skeleton) -> SkeletonGraph:
-    """Build the graph of a skeleton (METHOD.md section 4).
+    """
+    Build the graph of a skeleton (METHOD.md section 4).
 
     Tiny loops at a junction (thinning artefacts, see ``_MIN_LOOP_INTERIOR``) are dropped, and
     a junction with two branch ends (staircase corners of thinned curves produce such pixel
@@ -118,12 +128,14 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     Parameters
     ----------
     skeleton : numpy.ndarray, shape (H, W)
-        Non-zero = skeleton pixel (e.g. :func:`~mvee_avoidance.core.perception.thinning.zhang_suen`).
+        Non-zero = skeleton pixel (e.g.
+        :func:`~mvee_avoidance.core.perception.thinning.zhang_suen`).
 
     Returns
     -------
     SkeletonGraph
         Pixel coordinates are (row, col) in ``skeleton``.
+
     """
     image = np.asarray(skeleton)
     if image.ndim != 2:
@@ -138,14 +150,16 @@ def skeleton_graph(skeleton) -> SkeletonGraph:
     pixels[:, 0], pixels[:, 1] = np.divmod(chain, w + 2)
     pixels -= 1
     changed, pixels2, offsets2, nodes2 = _rebuild_kernel(node_kind, branch_nodes, offsets, pixels,
-                                                         _artefact_free(node_kind, branch_nodes, offsets))
+                                                         _artefact_free(node_kind, branch_nodes,
+                                                                        offsets))
     if not changed:
         return SkeletonGraph(node_kind, pixels, offsets, branch_nodes)
     return SkeletonGraph(node_kind, pixels2, offsets2, nodes2)
 
 
 def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph:
-    """Drop spurs: junction-to-endpoint branches shorter than ``ratio`` x the half-width there.
+    """
+    Drop spurs: junction-to-endpoint branches shorter than ``ratio`` x the half-width there.
 
     One pass (so real limbs are never eaten away step by step). A junction always keeps at
     least two branches (its longest spurs if need be), so no component loses its skeleton;
@@ -154,6 +168,7 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
     Parameters
     ----------
     graph : SkeletonGraph
+        The skeleton graph.
     half_width : numpy.ndarray, shape (H, W)
         Distance transform of the mask the skeleton came from, pixels.
     ratio : float
@@ -163,6 +178,7 @@ def prune_spurs(graph: SkeletonGraph, half_width, ratio: float) -> SkeletonGraph
     -------
     SkeletonGraph
         Same nodes (pruned endpoints keep their id but touch no branch).
+
     """
     if ratio <= 0 or graph.branch_nodes.shape[0] == 0:
         return graph
@@ -207,8 +223,12 @@ def _prune_spurs_reference(graph: SkeletonGraph, half_width, ratio: float) -> Sk
 
 
 def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
-    """The graph of the kept branches, joined through every junction left with two branch ends
-    (:func:`_rebuild_kernel`; the same graph object when nothing changes)."""
+    """
+    Rebuild the graph of the kept branches, joined through two-ended junctions.
+
+    The graph of the kept branches, joined through every junction left with two branch ends
+    (:func:`_rebuild_kernel`; the same graph object when nothing changes).
+    """
     changed, pixels, offsets, nodes = _rebuild_kernel(graph.node_kind, graph.branch_nodes,
                                                       graph.chain_offsets, graph.chain_pixels,
                                                       np.asarray(keep, dtype=np.bool_))
@@ -218,7 +238,8 @@ def _rebuild(graph: SkeletonGraph, keep) -> SkeletonGraph:
 
 
 def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
-    """Plain-Python reference of :func:`_rebuild_kernel`.
+    """
+    Plain-Python reference of :func:`_rebuild_kernel`.
 
     Joins are planned on the small branch list (paths of (branch, reversed) steps) and the
     pixel chains assembled once at the end.
@@ -282,7 +303,8 @@ def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
         parts, tail = [], None
         for branch, reverse in steps:
             part = pixels[o[branch]:o[branch + 1]]
-            head, last = (lasts[branch], firsts[branch]) if reverse else (firsts[branch], lasts[branch])
+            head, last = (lasts[branch], firsts[branch]) if reverse \
+                else (firsts[branch], lasts[branch])
             if reverse:
                 part = part[::-1]
             if tail is not None:
@@ -303,9 +325,13 @@ def _rebuild_reference(graph: SkeletonGraph, keep) -> SkeletonGraph:
 
 
 def _bridge_reference(last, head, part):
-    """The arrays that continue a chain ending at pixel ``last`` (row, col) with ``part``
+    """
+    Return the arrays that continue a chain ending at pixel ``last`` with ``part``.
+
+    The arrays that continue a chain ending at pixel ``last`` (row, col) with ``part``
     (whose first pixel is ``head``): two pixels of one junction cluster need not touch, so
-    the straight line between them is put in between; a repeated pixel is dropped."""
+    the straight line between them is put in between; a repeated pixel is dropped.
+    """
     dr, dc = head[0] - last[0], head[1] - last[1]
     steps = max(abs(dr), abs(dc))
     if steps == 0:
@@ -313,12 +339,14 @@ def _bridge_reference(last, head, part):
     if steps == 1:
         return [part]
     fractions = np.arange(1, steps) / steps
-    between = np.column_stack([np.rint(last[0] + fractions * dr), np.rint(last[1] + fractions * dc)])
+    between = np.column_stack(
+        [np.rint(last[0] + fractions * dr), np.rint(last[1] + fractions * dc)])
     return [between.astype(part.dtype), part]
 
 
 def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
-    """Continue every branch beyond its free endpoints to where the limb's end sphere belongs.
+    """
+    Continue every branch beyond its free endpoints to where the limb's end sphere belongs.
 
     Thinning stops a branch well short of the tip of the shape (by up to the half-width), so
     capsules built on it would leave the tips of limbs (hands, feet, head) uncovered. At a free
@@ -332,6 +360,7 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
     Parameters
     ----------
     graph : SkeletonGraph
+        The skeleton graph.
     mask : numpy.ndarray, shape (H, W)
         The mask the skeleton came from (non-zero inside).
     half_width : numpy.ndarray, shape (H, W)
@@ -341,14 +370,16 @@ def extend_branch_ends(graph: SkeletonGraph, mask, half_width) -> SkeletonGraph:
     -------
     SkeletonGraph
         Same nodes and branches; chains ending at an endpoint node are longer.
+
     """
     if graph.branch_nodes.shape[0] == 0:
         return graph
     mask = np.ascontiguousarray(mask, dtype=np.uint8)
     half_width = np.ascontiguousarray(half_width, dtype=np.float32)
-    changed, pixels, offsets = _extend_kernel(mask, half_width, graph.node_kind, graph.branch_nodes,
-                                              graph.chain_offsets,
-                                              np.ascontiguousarray(graph.chain_pixels, dtype=np.int64))
+    changed, pixels, offsets = _extend_kernel(mask, half_width, graph.node_kind,
+                                              graph.branch_nodes, graph.chain_offsets,
+                                              np.ascontiguousarray(graph.chain_pixels,
+                                                                   dtype=np.int64))
     if not changed:
         return graph
     return SkeletonGraph(graph.node_kind, pixels, offsets, graph.branch_nodes)
@@ -383,12 +414,14 @@ def _extend_branch_ends_reference(graph: SkeletonGraph, mask, half_width) -> Ske
             chain = np.concatenate(parts)
         pieces.append(chain)
         offsets.append(offsets[-1] + len(chain))
-    return SkeletonGraph(graph.node_kind, np.concatenate(pieces), np.array(offsets, dtype=np.int64),
-                         graph.branch_nodes)
+    return SkeletonGraph(graph.node_kind, np.concatenate(pieces),
+                         np.array(offsets, dtype=np.int64), graph.branch_nodes)
 
 
-def skeleton_chains(skeleton, mask, half_width, spur_ratio: float, extend: bool = True) -> SkeletonGraph:
-    """The skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
+def skeleton_chains(skeleton, mask, half_width, spur_ratio: float,
+                    extend: bool = True) -> SkeletonGraph:
+    """
+    Return the skeleton graph, its spurs pruned and its free ends extended, in one kernel call.
 
     The same graph as ``extend_branch_ends(prune_spurs(skeleton_graph(skeleton), half_width,
     spur_ratio), mask, half_width)`` (without the last step when ``extend`` is False).
@@ -409,6 +442,7 @@ def skeleton_chains(skeleton, mask, half_width, spur_ratio: float, extend: bool 
     Returns
     -------
     SkeletonGraph
+
     """
     image = np.asarray(skeleton)
     if image.ndim != 2 or np.shape(mask) != image.shape or np.shape(half_width) != image.shape:
@@ -424,7 +458,8 @@ def skeleton_chains(skeleton, mask, half_width, spur_ratio: float, extend: bool 
 
 
 def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
-    """Douglas-Peucker simplification of a polyline (or of several chained ones), any dimension.
+    """
+    Douglas-Peucker simplification of a polyline (or of several chained ones), any dimension.
 
     The span [first, last] keeps the point farthest from the segment between them (distance to
     the segment, not the line; the first such point on ties) when that distance exceeds
@@ -444,6 +479,7 @@ def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
     -------
     numpy.ndarray, shape (M,), int
         Increasing indices of the kept points; always includes every chain's first and last.
+
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 1 or points.shape[0] < 1:
@@ -461,13 +497,15 @@ def douglas_peucker(points, tolerance: float, offsets=None) -> np.ndarray:
 
 
 def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
-    """d_s: median of the finite depths in the (2 window + 1)^2 window around each pixel.
+    """
+    d_s: median of the finite depths in the (2 window + 1)^2 window around each pixel.
 
     Parameters
     ----------
     depth : numpy.ndarray, shape (h, w)
         Depth on M_k, NaN elsewhere, metres.
     rows, cols : array_like, shape (N,), int
+        Pixel coordinates of the window centres.
     window : int
         Half-size of the window, pixels.
 
@@ -475,15 +513,17 @@ def window_median_depth(depth, rows, cols, window: int = 2) -> np.ndarray:
     -------
     numpy.ndarray, shape (N,)
         metres; NaN where the window holds no depth.
+
     """
     return _window_median_kernel(np.ascontiguousarray(depth, dtype=np.float32),
-                                 np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64),
-                                 int(window))
+                                 np.asarray(rows, dtype=np.int64),
+                                 np.asarray(cols, dtype=np.int64), int(window))
 
 
 def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
                 radius_model: str = 'silhouette', extrinsics=None):
-    """d_s, w_s, r_s and the 3-D axis point of every skeleton pixel, in one kernel call.
+    """
+    d_s, w_s, r_s and the 3-D axis point of every skeleton pixel, in one kernel call.
 
     The same numbers as :func:`window_median_depth`, the half-width lookup and
     :func:`lift_skeleton` with ``axis_model='depth'`` (then ``extrinsics.to_world``), up to
@@ -498,11 +538,13 @@ def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
     half_width : numpy.ndarray, shape (h, w)
         w_s at every crop pixel, pixels.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     origin : (int, int)
         Image (row, col) of crop pixel (0, 0).
     window : int
         Half-size of the median window, pixels.
     radius_model : {'silhouette', 'paper'}
+        How the radius is measured (PerceptionParameters.radius_model).
     extrinsics : CameraExtrinsics, optional
         The points are returned in its world frame (default: the camera frame).
 
@@ -516,18 +558,22 @@ def lift_pixels(depth, pixels, half_width, intrinsics, origin, window: int = 2,
         Axis points, metres.
     radii : numpy.ndarray, shape (N,)
         r_s, metres.
+
     """
     if radius_model not in ('silhouette', 'paper'):
         raise ValueError(f"radius_model must be 'silhouette' or 'paper', got {radius_model!r}")
-    rotation = np.eye(3) if extrinsics is None else np.asarray(extrinsics.rotation, dtype=np.float64)
-    translation = np.zeros(3) if extrinsics is None else np.asarray(extrinsics.translation, dtype=np.float64)
+    rotation = np.eye(3) if extrinsics is None \
+        else np.asarray(extrinsics.rotation, dtype=np.float64)
+    translation = np.zeros(3) if extrinsics is None \
+        else np.asarray(extrinsics.translation, dtype=np.float64)
     return _lift_depth_kernel(np.ascontiguousarray(depth, dtype=np.float32),
                               np.ascontiguousarray(pixels, dtype=np.int64).reshape(-1, 2),
                               np.ascontiguousarray(half_width), int(window),
                               0.5 * (intrinsics.fx + intrinsics.fy), float(intrinsics.fx),
                               float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy),
                               int(origin[0]), int(origin[1]), radius_model == 'paper',
-                              np.ascontiguousarray(rotation), np.ascontiguousarray(translation).reshape(3))
+                              np.ascontiguousarray(rotation),
+                              np.ascontiguousarray(translation).reshape(3))
 
 
 #: Chain pixels on each side used for the local direction of a limb (axis_model 'oblique').
@@ -539,7 +585,8 @@ _MIN_SIN_OBLIQUE = 0.7
 
 def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0, 0),
                   radius_model: str = 'silhouette', offsets=None, axis_model: str = 'depth'):
-    """Lift skeleton pixels to 3-D camera-frame axis points with radii.
+    """
+    Lift skeleton pixels to 3-D camera-frame axis points with radii.
 
     Radius. With tau = w_s / f, the paper's radius is r_s = tau d_s (METHOD.md section 4). It
     takes the half-width seen at the surface's depth for the radius, but a round limb's
@@ -572,12 +619,15 @@ def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0,
     half_widths : array_like, shape (N,)
         w_s, pixels.
     intrinsics : CameraIntrinsics
+        The camera's intrinsics.
     origin : (int, int)
         Image (row, col) of crop pixel (0, 0).
     radius_model : {'silhouette', 'paper'}
+        How the radius is measured (PerceptionParameters.radius_model).
     offsets : array_like of int, shape (B + 1,), optional
         Chain b is ``[offsets[b], offsets[b + 1])``; without it, 'oblique' falls back on 'depth'.
     axis_model : {'oblique', 'depth'}
+        How the axis is lifted (PerceptionParameters.axis_model).
 
     Returns
     -------
@@ -585,6 +635,7 @@ def lift_skeleton(rows, cols, surface_depth, half_widths, intrinsics, origin=(0,
         Axis points in the camera frame, metres.
     radii : numpy.ndarray, shape (N,)
         r_s, metres.
+
     """
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)

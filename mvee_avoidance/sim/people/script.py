@@ -1,7 +1,10 @@
-"""Motion scripts: a timeline of root segments (stand, turn on the spot, walk along a straight
-line, forwards or backwards) plus hand reaches, every transition on a minimum-jerk profile so
-that positions and velocities are continuous; `ScriptBuilder` composes them within the speed
-limits of sim/people/body.py.
+"""
+Motion scripts.
+
+a timeline of root segments (stand, turn on the spot, walk along a straight line, forwards or
+backwards) plus hand reaches, every transition on a minimum-jerk profile so that positions and
+velocities are continuous; `ScriptBuilder` composes them within the speed limits of
+sim/people/body.py.
 """
 from __future__ import annotations
 
@@ -33,7 +36,11 @@ class _RootSegment:
 
 @dataclass(frozen=True)
 class Reach:
-    """One hand reach: rest -> target over [t_start, t_arrive], held until t_leave, back by t_back."""
+    """
+    One hand reach.
+
+    Rest -> target over [t_start, t_arrive], held until t_leave, back by t_back.
+    """
 
     arm: str
     target: tuple        # world point the palm centre goes to, metres
@@ -55,7 +62,8 @@ class Reach:
 
 @dataclass(frozen=True)
 class MotionScript:
-    """A person's whole motion: root segments (sorted, contiguous) and reaches.
+    """
+    A person's whole motion: root segments (sorted, contiguous) and reaches.
 
     `events` names instants of the scenario (for instance 'enter', 'closest', 'gone').
     """
@@ -77,7 +85,8 @@ class MotionScript:
         return max(times) if times else 0.0
 
     def root(self, t: float) -> tuple:
-        """Root state at time t.
+        """
+        Root state at time t.
 
         Returns
         -------
@@ -90,6 +99,7 @@ class MotionScript:
         along, length, peak_speed : float
             Distance walked in the current walk (m), that walk's length (m) and peak speed
             (m/s); zeros when standing or turning.
+
         """
         index = bisect.bisect_right(self._starts, t) - 1
         if index < 0:
@@ -107,7 +117,8 @@ class MotionScript:
 
 
 class ScriptBuilder:
-    """Builds a MotionScript step by step, keeping every transition within the speed limits.
+    """
+    Builds a MotionScript step by step, keeping every transition within the speed limits.
 
     Parameters
     ----------
@@ -117,6 +128,7 @@ class ScriptBuilder:
         Heading at time 0 (rad; 0 = facing world +x).
     max_turn_rate : float
         Peak yaw rate of on-the-spot turns (rad/s).
+
     """
 
     def __init__(self, start, yaw: float = 0.0, max_turn_rate: float = 2.0):
@@ -171,13 +183,15 @@ class ScriptBuilder:
         return self.turn_to(math.atan2(dy, dx))
 
     def walk_to(self, xy, peak_speed: float, backwards: bool = False) -> 'ScriptBuilder':
-        """Turn to the path (facing along it, or away from it when walking backwards), then walk.
+        """
+        Turn to the path (facing along it, or away from it when walking backwards), then walk.
 
         The walk follows a minimum-jerk profile: its duration is 1.875 * length / peak_speed.
         """
         xy = tuple(float(v) for v in xy)
         if not 0.0 < peak_speed <= MAX_WALK_SPEED:
-            raise ValueError(f'walking speed must be in (0, {MAX_WALK_SPEED}] m/s, got {peak_speed}')
+            raise ValueError(f'walking speed must be in (0, {MAX_WALK_SPEED}] m/s, got '
+                             f'{peak_speed}')
         dx, dy = xy[0] - self._xy[0], xy[1] - self._xy[1]
         length = math.hypot(dx, dy)
         if length < 1e-9:
@@ -186,20 +200,26 @@ class ScriptBuilder:
         self.turn_to(heading)
         duration = 1.875 * length / peak_speed
         self._segments.append(_RootSegment(self._t, self._t + duration, self._xy, xy,
-                                           self._yaw, self._yaw, self._distance, float(peak_speed)))
+                                           self._yaw, self._yaw, self._distance,
+                                           float(peak_speed)))
         self._t += duration
         self._distance += length
         self._xy = xy
         return self
 
     def walk_segment(self, xy, t_start: float, duration: float) -> 'ScriptBuilder':
-        """A walk with given timing, keeping the current heading (the caller checks the speed)."""
+        """
+        Return a walk with given timing, keeping the current heading.
+
+        The caller checks the speed.
+        """
         self.hold_until(t_start)
         xy = tuple(float(v) for v in xy)
         length = math.hypot(xy[0] - self._xy[0], xy[1] - self._xy[1])
         peak_speed = 1.875 * length / duration
         if peak_speed > MAX_WALK_SPEED + 1e-9:
-            raise ValueError(f'walk of {length:.3f} m in {duration:.3f} s exceeds {MAX_WALK_SPEED} m/s')
+            raise ValueError(f'walk of {length:.3f} m in {duration:.3f} s exceeds '
+                             f'{MAX_WALK_SPEED} m/s')
         self._segments.append(_RootSegment(self._t, self._t + duration, self._xy, xy,
                                            self._yaw, self._yaw, self._distance, peak_speed))
         self._t += duration
@@ -209,11 +229,12 @@ class ScriptBuilder:
 
     def reach(self, arm: str, target, t_start: float, t_arrive: float, t_leave: float,
               t_back: float) -> 'ScriptBuilder':
-        """Add a hand reach (times absolute; the body should stand still meanwhile)."""
+        """Add a movement of a hand (absolute times; the body should stand still meanwhile)."""
         if arm not in ARMS:
             raise ValueError(f'reach arm must be one of {ARMS}, got {arm!r}')
         if not t_start < t_arrive <= t_leave < t_back:
-            raise ValueError(f'reach times must satisfy t_start < t_arrive <= t_leave < t_back, got '
+            raise ValueError('reach times must satisfy t_start < t_arrive <= t_leave < t_back, '
+                             'got '
                              f'{(t_start, t_arrive, t_leave, t_back)}')
         target = tuple(config_vector(list(np.asarray(target, dtype=float)), 3, 'reach target'))
         for other in self._reaches:
@@ -229,4 +250,5 @@ class ScriptBuilder:
 
     def build(self) -> MotionScript:
         return MotionScript(self._start, self._start_yaw, tuple(self._segments),
-                            tuple(sorted(self._reaches, key=lambda r: r.t_start)), dict(self._events))
+                            tuple(sorted(self._reaches, key=lambda r: r.t_start)),
+                            dict(self._events))
