@@ -102,12 +102,7 @@ class DemoMonitor(Node):
                 self.controller_status = {kv.key: kv.value for kv in status.values}
 
     def timing(self) -> dict:
-        """
-        Return the frame counts, latency percentiles and hold seconds per cause, JSON-ready.
-
-        Frames, perception outputs, end-to-end latency percentiles (ms) and the controller's
-        hold seconds per cause, JSON-ready.
-        """
+        """Return frame counts, latency percentiles (ms) and hold seconds per cause (JSON)."""
         latency = np.array(self.latency).reshape(-1, 3)
         end_to_end = (latency[:, 2] - latency[:, 0]) * 1e3
         perception = (latency[:, 1] - latency[:, 0]) * 1e3
