@@ -214,3 +214,23 @@ def test_nodes_common_still_gives_every_name_it_gave():
                  'STATE_INTAKE_QOS',
                  'image_intake_qos', 'use_package_dds_profile', 'SHUTDOWN_GRACE_S'):
         assert hasattr(common, name), name
+
+
+def node_modules():
+    """Return the modules under nodes/ that define an rclpy Node subclass."""
+    found = []
+    for path in sorted((ROOT / 'nodes').glob('*.py')):
+        tree = ast.parse(path.read_text())
+        classes = [n for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
+        if any(getattr(base, 'id', None) == 'Node' for c in classes for base in c.bases):
+            found.append(path)
+    return found
+
+
+def test_every_node_module_is_under_200_lines():
+    """Check that every node module stays under 200 lines (they read like the talker)."""
+    modules = node_modules()
+    names = {path.name for path in modules}
+    assert {'controller_node.py', 'perception_node.py', 'sim_node.py', 'demo_monitor.py'} <= names
+    lengths = {path.name: len(path.read_text().splitlines()) for path in modules}
+    assert all(n <= 200 for n in lengths.values()), lengths
