@@ -146,9 +146,9 @@ class PerceptionInput:
 
     def take(self, msgs: list):
         """
-        Depth images taken together (oldest first).
+        Take depth images that arrived together (oldest first) and return the newest.
 
-        every one counted; returns the newest, the one worked on (:meth:`image`), the others are
+        Every one is counted; the newest is the one worked on (:meth:`image`), the others are
         superseded.
         """
         self.sync.receive([self.reader.stamp(msg) for msg in msgs])
