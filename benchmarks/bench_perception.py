@@ -50,6 +50,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mvee_avoidance.core.perception import pipeline as perception  # noqa: E402
+from mvee_avoidance.testing import load_depth_mm  # noqa: E402
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics  # noqa: E402
 from mvee_avoidance.core.geometry.kinematics import ArmModel  # noqa: E402
 from mvee_avoidance.core.perception import (  # noqa: E402
@@ -103,13 +104,6 @@ def import_baseline(commit=BASELINE_COMMIT):
 
 #: Real sensor frames of people kept with the tests (README and licences there).
 REAL_DEPTH = REPO / 'test' / 'data' / 'real_depth'
-
-
-def load_depth_mm(path) -> np.ndarray:
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    depth = raw.astype(np.float32) * np.float32(1e-3)
-    depth[raw == 0] = np.nan
-    return depth
 
 
 def real_frames():

@@ -26,18 +26,11 @@ from mvee_avoidance.core.perception.primitives import (MERGE_EXCESS_RATIO, MERGE
                                                        bounding_box, skeleton_capsules)
 from mvee_avoidance.core.perception.skeleton import douglas_peucker, lift_pixels, skeleton_chains
 from mvee_avoidance.core.perception.thinning import zhang_suen
+from mvee_avoidance.testing import load_depth_mm
 
 REAL_DEPTH = Path(__file__).resolve().parent / 'data' / 'real_depth'
 REAL_PARAMS = dict(background_frames=0, workspace_min=[-3.0, -3.0, 0.5],
                    workspace_max=[3.0, 0.9, 3.5])
-
-
-def load_depth_mm(path) -> np.ndarray:
-    """Read a 16-bit millimetre PNG as float32 metres, NaN = no reading."""
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    depth = raw.astype(np.float32) * np.float32(1e-3)
-    depth[raw == 0] = np.nan
-    return depth
 
 
 def real_frames():

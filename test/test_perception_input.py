@@ -18,23 +18,10 @@ from mvee_avoidance.core.perception import PerceptionParameters
 from mvee_avoidance.nodes.frame_stats import FrameStats
 from mvee_avoidance.nodes.problems import ProblemLog
 from mvee_avoidance.nodes.perception_input import PerceptionInput
+from mvee_avoidance.testing import RecordingLogger
 
 MODEL = ArmModel.from_urdf(default_urdf_path())
 INTRINSICS = CameraIntrinsics(60.0, 60.0, 39.5, 29.5, 80, 60)
-
-
-class Log:
-    def __init__(self):
-        self.lines = []
-
-    def error(self, text):
-        self.lines.append(('error', text))
-
-    def warning(self, text):
-        self.lines.append(('warning', text))
-
-    def info(self, text):
-        self.lines.append(('info', text))
 
 
 class Reader:
@@ -88,7 +75,7 @@ def settings(**changes):
 
 
 def make(camera=None, **changes):
-    log, stats = Log(), FrameStats()
+    log, stats = RecordingLogger(), FrameStats()
     infos = []
     perception = PerceptionInput(settings(**changes), MODEL, ProblemLog(log), stats, Reader,
                                  camera or Camera(), info=infos.append)

@@ -11,10 +11,10 @@ the camera within 3.5 m and drops what is more than 0.9 m below its optical axis
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
+from mvee_avoidance.testing.depth_images import load_depth_mm as load_real_depth
 from mvee_avoidance.testing.scenes import distance_to_capsules
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics, back_project
 from mvee_avoidance.core.perception import PerceptionParameters, PerceptionPipeline
@@ -36,10 +36,8 @@ def real_depth() -> Path:
 
 
 def load_depth_mm(path) -> np.ndarray:
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    assert raw is not None and raw.dtype == np.uint16 and raw.shape == (480, 640), path
-    depth = raw.astype(np.float32) * np.float32(1e-3)
-    depth[raw == 0] = np.nan
+    depth = load_real_depth(path)          # ValueError unless a 16-bit single-channel PNG
+    assert depth.shape == (480, 640), path
     return depth
 
 
