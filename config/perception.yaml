@@ -201,16 +201,23 @@ perception:
       bounds<>: [-100.0, 100.0]
   occlusion_fill:
     type: double
-    default_value: 0.15
+    default_value: 0.45
     unit: m
-    description: "Where the arm hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind the arm up to this far, bending towards the arm at up to 45 degrees; that hidden part gets capsules of its own, marked assumed (the controller takes distances from them, directions from what is seen). 0 = only what is seen."
+    description: "Where the arm (with occlusion_fill_obstacles, also a nearer obstacle) hides part of an obstacle from the camera (nearer to it than the obstacle beside it in the image), the obstacle is assumed to continue behind it up to this far (a forearm with its hand), at the nearest depth that reach allows; that hidden part gets capsules of its own at a quarter of the resolution, marked assumed (the controller takes distances from them, directions from what is seen). 0 = only what is seen."
     validation:
       bounds<>: [0.0, 2.0]
   occlusion_fill_obstacles:
     type: bool
-    default_value: false
+    default_value: true
     unit: '1'
-    description: "Fill behind other obstacles too: where an obstacle nearer to the camera hides part of one beside it (a hand reaching behind another person), the hidden part is filled in as behind the arm (never in front of the nearer obstacle's seen surface). Off by default: in crowded scenes it multiplies the filled pixels and the perception time (docs/method_choices.md)."
+    description: "Fill behind other obstacles too: where an obstacle nearer to the camera hides part of one beside it (a hand reaching behind another person), the hidden part is filled in as behind the arm (never in front of the nearer obstacle's seen surface), where it could come within occlusion_fill_range of the arm."
+  occlusion_fill_range:
+    type: double
+    default_value: 0.5
+    unit: m
+    description: "Pixels other than the arm's join an obstacle's hidden part only where their ray passes within this distance of the arm's surface: farther, what they may hide cannot come near the arm. Keeps the fill (and the perception time) to the arm's surroundings in a crowd. At least the distance at which obstacles start to matter to the controller (safety_index, ssm_slow_distance)."
+    validation:
+      bounds<>: [0.01, 5.0]
   opening_kernel:
     type: int
     default_value: 3

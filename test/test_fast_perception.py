@@ -125,18 +125,17 @@ def crop_cases():
 def test_crop_kernel_matches_the_numpy_reference():
     n = 0
     for case in crop_cases():
-        for want_fill in (False, True):
-            args = case + (525.0, 530.0, 320.5, 240.0, want_fill)
-            fast, reference = _crop_kernel(*args), segmentation._crop_reference(*args)
-            sums = 6                                  # the camera-frame sums: up to rounding
-            for i, (a, b) in enumerate(zip(fast, reference)):
-                assert a.shape == b.shape and a.dtype == b.dtype
-                if i == sums:
-                    np.testing.assert_allclose(a, b, rtol=1e-10)
-                else:
-                    assert np.array_equal(a, b, equal_nan=True)
-            assert len(fast) == len(reference) == 8
-            n += 1
+        args = case + (525.0, 530.0, 320.5, 240.0)
+        fast, reference = _crop_kernel(*args), segmentation._crop_reference(*args)
+        sums = 3                                      # the camera-frame sums: up to rounding
+        for i, (a, b) in enumerate(zip(fast, reference)):
+            assert a.shape == b.shape and a.dtype == b.dtype
+            if i == sums:
+                np.testing.assert_allclose(a, b, rtol=1e-10)
+            else:
+                assert np.array_equal(a, b, equal_nan=True)
+        assert len(fast) == len(reference) == 4
+        n += 1
     assert n >= 30
 
 

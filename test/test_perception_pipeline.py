@@ -325,7 +325,7 @@ def sim_run():
                    robot=robot.sum(), robot_removed=(codes[robot] == PIXEL_ROBOT).sum(),
                    person=person.sum(), person_removed=(codes[person] == PIXEL_ROBOT).sum(),
                    coverage=math.nan, capsules=[o.capsule_a.shape[0] for o in result.obstacles],
-                   hidden=result.hidden_pixels,
+                   hidden=result.hidden_pixels, occluded=arm_hides_person(frame),
                    sphere_out=max([sphere_overhang(o) for o in result.obstacles],
                                   default=-math.inf))
         visible = (frame.labels == LABEL_PERSON) & np.isfinite(frame.true_depth)
@@ -339,6 +339,27 @@ def sim_run():
         k += 1
     world.close()
     return rows
+
+
+def arm_hides_person(frame, gap=0.02):
+    """
+    Say whether the rendered arm may hide part of the person (the simulator's truth).
+
+    True when an arm pixel within ``occlusion_margin`` pixels of a person pixel (where the
+    model takes occluders to hide part of an obstacle's width) is nearer to the camera than
+    that person pixel by more than ``gap`` metres (labels and true depth of the frame).
+    """
+    import cv2
+    from mvee_avoidance.sim.kinect import LABEL_PERSON, LABEL_ROBOT
+    near_px = PerceptionParameters.defaults().occlusion_margin
+    person = frame.labels == LABEL_PERSON
+    robot = frame.labels == LABEL_ROBOT
+    if not person.any() or not robot.any():
+        return False
+    kernel = np.ones((2 * near_px + 1, 2 * near_px + 1), np.uint8)
+    person_depth = np.where(person, frame.true_depth, 0.0).astype(np.float32)
+    farthest_person_nearby = cv2.dilate(person_depth, kernel)
+    return bool(np.any(robot & (frame.true_depth < farthest_person_nearby - gap)))
 
 
 def test_sim_primitives_cover_the_person(sim_run):
@@ -365,10 +386,11 @@ def clearance_errors(sim_run, occluded=False):
     Return the perceived minus true clearance of the near frames, split by occlusion.
 
     Perceived minus true clearance of the frames under 0.5 m where the arm hides part of the
-    person (occluded True: the model assumes more there, by design) or does not.
+    person (occluded True, the simulator's truth: the model assumes more there, by design) or
+    does not.
     """
     return np.array([r['perceived'] - r['truth'] for r in sim_run
-                     if r['truth'] < 0.5 and (r['hidden'] > 0) == occluded])
+                     if r['truth'] < 0.5 and r['occluded'] == occluded])
 
 
 def test_sim_clearance_is_never_optimistic_where_the_arm_hides_the_person(sim_run):

@@ -145,8 +145,10 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
     """
     The arm in front of a forearm cuts it in the image.
 
-    the obstacle continues behind the arm (mask grown into the robot pixels) and its capsules cover
-    the hidden part.
+    the obstacle continues behind the arm (mask grown into the robot pixels) and its capsules
+    with their shadows cover the hidden part: the hidden part is put at the nearest depth its
+    reach allows (here just behind the arm's back), the true forearm lies behind that, inside
+    its shadow.
     """
     forearm = ((0.3, 0.9, 0.5), (0.3, 0.05, 0.5), 0.045)      # ends just behind the arm
     arm = ((0.9, 0.35, 0.0), (0.9, 0.35, 1.0), 0.06)          # nearer to the camera, across it
@@ -161,9 +163,8 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
         hidden_visible &= hit[v, u] == 0
     assert not hidden_visible, 'the scene must hide part of the forearm behind the arm'
     results = {}
-    for fill in (0.0, 0.15):
+    for fill in (0.0, 0.45):
         pipeline = PerceptionPipeline(KINECT, CAMERA, params(occlusion_fill=fill,
-                                                             occlusion_depth=0.0,
                                                              emit_bounding_boxes=False))
         results[fill] = pipeline.process(depth, 0.0, arm_segments)
     behind = hidden[distance_to_capsules(hidden, [arm]) > 0.0]
@@ -172,8 +173,8 @@ def test_what_the_arm_hides_of_a_forearm_is_filled_in():
         p = result.primitives
         caps = list(zip(p.capsule_a, p.capsule_b, p.capsule_radius))
         return distance_to_capsules(behind, caps).max()
-    assert results[0.15].hidden_pixels > 0 and results[0.0].hidden_pixels == 0
-    assert uncovered(results[0.15]) <= 0.02 < uncovered(results[0.0])
+    assert results[0.45].hidden_pixels > 0 and results[0.0].hidden_pixels == 0
+    assert uncovered(results[0.45]) <= 0.02 < uncovered(results[0.0])
 
 
 def test_what_another_person_hides_of_a_forearm_is_filled_in():
@@ -187,7 +188,9 @@ def test_what_another_person_hides_of_a_forearm_is_filled_in():
     ``occlusion_fill_obstacles`` another obstacle nearer than the forearm beside it hides it as
     the arm does: the hidden part is filled in up to ``occlusion_fill`` from what is seen, and
     the link's perceived clearance is not larger than the true one (brute force); the nearer
-    person's own model is unchanged.
+    person's own model is unchanged. The arm stands out of view 3 m away (without one the
+    pipeline fills nothing): at the default ``occlusion_fill_range`` nothing is filled, what
+    the torso hides cannot come near it; the fill is judged with a range that reaches it.
     """
     center = np.array([0.0, 0.0, 0.6])
     view = (EYE - center) / np.linalg.norm(EYE - center)
@@ -204,12 +207,15 @@ def test_what_another_person_hides_of_a_forearm_is_filled_in():
     v = int(round(KINECT.fy * hand[1] / hand[2] + KINECT.cy))
     assert hit[v, u] == 0 and (hit == 1).any(), 'the torso must hide the hand, not the forearm'
     true = distance_to_capsules(np.linspace(link[0], link[1], 301), [forearm]).min() - link[2]
-    # an arm out of view (without one the pipeline fills nothing)
     far_arm = (np.array([[-3.0, -3.0, 0.0]]), np.array([[-3.0, -3.0, 0.3]]), np.array([0.06]))
+    settings = params(occlusion_fill=0.45, emit_bounding_boxes=False,
+                      occlusion_fill_obstacles=True)
+    assert PerceptionPipeline(KINECT, CAMERA, settings).process(depth, 0.0,
+                                                                far_arm).hidden_pixels == 0
     perceived, torso_capsules = {}, {}
     for behind_obstacles in (False, True):
         settings = params(occlusion_fill=0.45, emit_bounding_boxes=False,
-                          occlusion_fill_obstacles=behind_obstacles)
+                          occlusion_fill_obstacles=behind_obstacles, occlusion_fill_range=5.0)
         pipeline = PerceptionPipeline(KINECT, CAMERA, settings)
         result = pipeline.process(depth, 0.0, far_arm)
         found = segments_vs_primitives(np.array([link[0]]), np.array([link[1]]), [link[2]],

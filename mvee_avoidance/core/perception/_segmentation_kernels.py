@@ -310,18 +310,14 @@ def _near_arm(labels, arm, stats, candidates, reach):
 
 
 @njit(cache=True)
-def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
-                 want_fill):
+def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy):
     """
     Crop one obstacle (see extract_component) in one pass over the crop.
 
     Returns mask (uint8), depth (float32, NaN off the mask), extent (uint8: the mask, the
     depth-edge pixels and the occluders nearer than the mask's farthest reading; the image's
-    border rows and columns repeated where the crop leaves the image), robot depth, edge depth
-    (float32, NaN elsewhere), missing (uint8) and the sums (x, y, z, count) of the mask's
-    camera-frame points, and the other obstacles' depth (float32, NaN elsewhere). Without
-    ``want_fill`` the robot depth, edge depth, missing and other-obstacle arrays, which only the
-    occlusion fill reads, are empty (0, 0).
+    border rows and columns repeated where the crop leaves the image) and the sums (x, y, z,
+    count) of the mask's camera-frame points.
 
     The occluder test needs the mask's farthest reading, known only at the end of the pass:
     the candidates (other obstacles' pixels and robot pixels) are listed during the pass and
@@ -331,11 +327,6 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
     mask = np.zeros((crop_h, crop_w), np.uint8)
     extent = np.zeros((crop_h, crop_w), np.uint8)
     crop_depth = np.full((crop_h, crop_w), np.nan, np.float32)
-    fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
-    edge_depth = np.full(fill_shape, np.nan, np.float32)
-    robot_depth = np.full(fill_shape, np.nan, np.float32)
-    other_depth = np.full(fill_shape, np.nan, np.float32)
-    missing = np.zeros(fill_shape, np.uint8)
     sums = np.zeros(4)
     farthest = -np.inf
     r0, r1 = max(0, -top), min(crop_h, height - top)
@@ -370,24 +361,13 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
                 continue
             code = code_row[u]
             if code == 1:
-                d = depth_row[u]
-                if d == d:
+                if depth_row[u] == depth_row[u]:
                     extent[r, c] = 1
-                if want_fill:
-                    edge_depth[r, c] = d
             elif k > 0 or code == 4:
                 # an occluder when nearer than the mask's farthest reading: decided below
-                d = depth_row[u]
                 candidates[n_candidates] = r * crop_w + c
-                candidate_depth[n_candidates] = d
+                candidate_depth[n_candidates] = depth_row[u]
                 n_candidates += 1
-                if want_fill:
-                    if code == 4:
-                        robot_depth[r, c] = d
-                    else:
-                        other_depth[r, c] = d
-            elif want_fill and code == 0 and k == 0:
-                missing[r, c] = 1
     # occluders: anything nearer than the obstacle's farthest reading (NaN compares False)
     for i in range(n_candidates):
         if candidate_depth[i] < farthest:
@@ -409,7 +389,7 @@ def _crop_kernel(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy,
             else:
                 for c in range(crop_w):
                     extent[r, c] = extent[rr, min(max(c, c0), c1 - 1)]
-    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth
+    return mask, crop_depth, extent, sums
 
 
 @njit(cache=True)
@@ -424,8 +404,28 @@ def _nearest_reading(labels, depth, label, x0, y0, w, h):
 
 
 @njit(cache=True)
+def _ray_near_robot(u, v, fx, fy, cx, cy, seg_a, seg_b, seg_reach2):
+    """
+    Whether the ray through image pixel (u, v) passes within reach of a robot segment.
+
+    seg_a, seg_b (S, 3): the segments' ends in the camera frame; seg_reach2 (S,): each one's
+    (radius + range)^2. The ray runs from the camera 20 m out (beyond any depth reading).
+    """
+    dx, dy, dz = 20.0 * (u - cx) / fx, 20.0 * (v - cy) / fy, 20.0
+    e = dx * dx + dy * dy + dz * dz
+    for i in range(seg_a.shape[0]):
+        d2 = _segment_distance2(seg_a[i, 0], seg_a[i, 1], seg_a[i, 2],
+                                seg_b[i, 0], seg_b[i, 1], seg_b[i, 2],
+                                0.0, 0.0, 0.0, dx, dy, dz, e)
+        if d2 <= seg_reach2[i]:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
-                    missing_near_occluder, fx, fill_distance, robot_thickness, gap, fill_depth):
+                    missing_near_occluder, fx, fill_distance, robot_thickness, gap, fill_depth,
+                    top, left, fy, cx, cy, seg_a, seg_b, seg_reach2):
     """
     Grow the obstacle mask into what hides it (see :func:`extract_component`).
 
@@ -433,16 +433,22 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
     and other obstacles' pixels nearer than the obstacle by more than ``gap``, depth-edge
     pixels and missing readings next to those occluders, at most ``fill_distance`` metres (at
     the source pixel's depth) from the mask. The assumed depth of a reached pixel D metres
-    from the mask is the source pixel's depth brought forward by D (a limb bending towards the
-    camera at up to 45 degrees), but never in front of the robot's back (front +
-    ``robot_thickness``) or of the other obstacle's seen surface. Writes it into
+    from the mask is the nearest the reach L = ``fill_distance`` allows from the source
+    pixel's depth ds, ds - sqrt(L^2 - D^2) (a limb hidden behind the occluder may point
+    towards the camera), but never in front of the robot's back (front +
+    ``robot_thickness``) or of the other obstacle's seen surface. Pixels other than the
+    robot's are reached only where their ray passes within reach of a robot segment
+    (:func:`_ray_near_robot`; the crop's pixel (r, c) is image pixel (left + c, top + r)):
+    elsewhere a hidden part could not come near the arm. Writes the depth into
     ``fill_depth``; returns the number of pixels reached.
     """
     h, w = mask.shape
     steps = np.full((h, w), -1, np.int32)
     source = np.zeros((h, w), np.float32)
+    near = np.zeros((h, w), np.int8)               # 0 not yet known, 1 near the arm, 2 far
     queue_r = np.empty(h * w, np.int32)
     queue_c = np.empty(h * w, np.int32)
+    reach2 = fill_distance * fill_distance
     tail = 0
     for r in range(h):
         for c in range(w):
@@ -462,7 +468,7 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
         aside = k * ds / fx
         if not ds == ds or aside > fill_distance:
             continue
-        forward = ds - aside
+        forward = ds - np.sqrt(max(reach2 - aside * aside, 0.0))
         for dr in range(-1, 2):
             for dc in range(-1, 2):
                 rr, cc = r + dr, c + dc
@@ -474,16 +480,22 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
                     if not robot < ds - gap:       # the arm is not in front: it hides nothing here
                         continue
                     value = max(robot + robot_thickness, forward)
-                elif other == other:
-                    if not other < ds - gap:       # nor does an obstacle that is not in front
-                        continue
-                    value = max(other, forward)
-                elif edge_depth[rr, cc] == edge_depth[rr, cc]:
-                    value = edge_depth[rr, cc]
-                elif missing_near_occluder[rr, cc]:
-                    value = forward
                 else:
-                    continue
+                    if other == other:
+                        if not other < ds - gap:   # nor does an obstacle that is not in front
+                            continue
+                        value = max(other, forward)
+                    elif edge_depth[rr, cc] == edge_depth[rr, cc]:
+                        value = edge_depth[rr, cc]
+                    elif missing_near_occluder[rr, cc]:
+                        value = forward
+                    else:
+                        continue
+                    if near[rr, cc] == 0:
+                        near[rr, cc] = 1 if _ray_near_robot(left + cc, top + rr, fx, fy, cx, cy,
+                                                            seg_a, seg_b, seg_reach2) else 2
+                    if near[rr, cc] == 2:
+                        continue
                 steps[rr, cc] = k
                 source[rr, cc] = ds
                 fill_depth[rr, cc] = value
@@ -492,3 +504,59 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
                 tail += 1
                 filled += 1
     return filled
+
+
+@njit(cache=True)
+def _coarse_fill_grid(labels, codes, depth, label, x0, y0, w, h, k, top, left, rows, cols):
+    """
+    Classify the blocks around one obstacle, k x k pixels each (see extract_component).
+
+    Block (i, j) is image rows k (top + i) .. + k - 1, columns k (left + j) .. + k - 1. A block
+    holding any of the obstacle's pixels (looked for inside its box (x0, y0, w, h) only) is
+    its own, with the nearest of their readings; any other block is classified by its centre
+    pixel: robot (code 4) with the robot's reading, another obstacle with its reading, a
+    depth edge (code 1) with its reading, or a missing reading (code 0, no label). Returns
+    own (uint8), own depth, robot depth, other depth, edge depth (float32, NaN elsewhere),
+    missing (uint8) and the obstacle's farthest reading.
+    """
+    height, width = labels.shape
+    own = np.zeros((rows, cols), np.uint8)
+    own_depth = np.full((rows, cols), np.nan, np.float32)
+    robot_depth = np.full((rows, cols), np.nan, np.float32)
+    other_depth = np.full((rows, cols), np.nan, np.float32)
+    edge_depth = np.full((rows, cols), np.nan, np.float32)
+    missing = np.zeros((rows, cols), np.uint8)
+    farthest = -np.inf
+    for v in range(max(y0, k * top), min(y0 + h, k * (top + rows), height)):
+        i = v // k - top
+        for u in range(max(x0, k * left), min(x0 + w, k * (left + cols), width)):
+            if labels[v, u] == label:
+                j = u // k - left
+                d = depth[v, u]
+                own[i, j] = 1
+                if d == d:
+                    if not own_depth[i, j] <= d:
+                        own_depth[i, j] = d
+                    if d > farthest:
+                        farthest = d
+    half = k // 2
+    for i in range(rows):
+        v = k * (top + i) + half
+        if v < 0 or v >= height:
+            continue
+        for j in range(cols):
+            u = k * (left + j) + half
+            if own[i, j] or u < 0 or u >= width:
+                continue
+            code = codes[v, u]
+            lab = labels[v, u]
+            d = depth[v, u]
+            if code == 1:
+                edge_depth[i, j] = d
+            elif code == 4:
+                robot_depth[i, j] = d
+            elif lab > 0 and lab != label:
+                other_depth[i, j] = d
+            elif code == 0 and lab == 0:
+                missing[i, j] = 1
+    return own, own_depth, robot_depth, other_depth, edge_depth, missing, farthest

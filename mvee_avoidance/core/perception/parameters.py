@@ -75,6 +75,7 @@ class PerceptionParameters:
     keep_out_min_z: float
     occlusion_fill: float
     occlusion_fill_obstacles: bool
+    occlusion_fill_range: float
     opening_kernel: int
     min_component_area: int
     max_obstacles: int

@@ -421,8 +421,10 @@ class PerceptionPipeline:
         segmentation = self.segmenter.segment(depth, robot_segments)
         notes, self.segmenter.notes = self.segmenter.notes, []
         timings['segmentation'] = clock() - t_start
-        radii = as_robot_segments(robot_segments)[2]
+        starts, ends, radii = as_robot_segments(robot_segments)
         thickness = 2.0 * float(radii.max()) if radii.size else 0.0
+        robot_camera = ((self.extrinsics.to_camera(starts), self.extrinsics.to_camera(ends),
+                         radii) if radii.size else None)
 
         models, hidden_models, centroids = [], [], []
         hidden = 0
@@ -432,7 +434,8 @@ class PerceptionPipeline:
                                      segmentation.boxes[k], depth, self.intrinsics,
                                      segmentation.codes, self.params.occlusion_margin,
                                      self.params.occlusion_fill if radii.size else 0.0, thickness,
-                                     self.params.occlusion_fill_obstacles)
+                                     self.params.occlusion_fill_obstacles, robot_camera,
+                                     self.params.occlusion_fill_range)
             hidden += crop.hidden_pixels
             timings['segmentation'] += clock() - t0
             # what is seen and what the arm may hide of it, modelled apart
@@ -442,9 +445,9 @@ class PerceptionPipeline:
             if model is not None:
                 models.append(model)
                 centroids.append(crop.centroid_camera)
-                part = crop.hidden_part()
+                part = crop.hidden_part()             # (crop, intrinsics) on a coarse grid
                 hidden_models.append(None if part is None else model_obstacle(
-                    part, self.intrinsics, self.extrinsics, self.params, timings))
+                    part[0], part[1], self.extrinsics, self.params, timings))
 
         t0 = clock()
         centroids = (self.extrinsics.to_world(np.array(centroids)) if centroids

@@ -71,6 +71,7 @@ import numpy as np
 
 from mvee_avoidance.core.geometry.camera import CameraExtrinsics, CameraIntrinsics
 from mvee_avoidance.core.perception._segmentation_kernels import (_classify_kernel,
+                                                                  _coarse_fill_grid,
                                                                   _component_stats, _crop_kernel,
                                                                   _near_arm, _nearest_reading,
                                                                   _occlusion_fill)
@@ -89,6 +90,11 @@ PIXEL_BACKGROUND = 2          # not nearer than the background by delta_bg
 PIXEL_OUTSIDE_WORKSPACE = 3   # Pw outside the workspace box
 PIXEL_ROBOT = 4               # within r_i + delta_self of a robot segment
 PIXEL_OBSTACLE = 5            # foreground obstacle pixel (before opening / area filter)
+
+#: An obstacle's hidden part (what the arm or a nearer obstacle may hide of it) is an
+#: assumption: it is found and modelled on a grid of 4 x 4 pixel blocks (16 times fewer pixels
+#: to fill and thin, a quarter of the capsules), see :func:`extract_component`.
+HIDDEN_PART_BLOCK = 4
 
 
 def as_robot_segments(robot_segments):
@@ -467,16 +473,18 @@ class ComponentCrop:
         distance transform gives the half-widths w_s, so that occluders (the arm passing in
         front of a person) and the image border do not make the obstacle thinner than it is.
     depth : numpy.ndarray, shape (h, w), float32
-        Depth on the mask and on the hidden part (measured on M_k, assumed where hidden), NaN
-        elsewhere, metres.
+        Depth on the mask, NaN elsewhere, metres.
     centroid_camera : numpy.ndarray, shape (3,)
         Mean camera-frame position of M_k's back-projected pixels, metres.
     origin : tuple of int
         Image (row, col) of crop pixel (0, 0).
     hidden_pixels : int
-        Pixels where the robot or a nearer obstacle may hide the obstacle (``occlusion_fill``).
-    hidden : numpy.ndarray, shape (h, w), uint8, optional
-        1 on those pixels (None when there are none).
+        Pixels where the robot or a nearer obstacle may hide the obstacle (``occlusion_fill``),
+        counted in whole blocks of the coarse grid.
+    hidden : tuple (ComponentCrop, CameraIntrinsics), optional
+        That hidden part on the grid of ``HIDDEN_PART_BLOCK`` x ``HIDDEN_PART_BLOCK`` blocks
+        (mask = extent = the hidden blocks, their assumed depth), with the intrinsics of that
+        grid; None when nothing is hidden.
 
     """
 
@@ -486,34 +494,25 @@ class ComponentCrop:
     centroid_camera: np.ndarray
     origin: tuple
     hidden_pixels: int = 0
-    hidden: np.ndarray | None = None
+    hidden: tuple | None = None
 
     def visible(self) -> 'ComponentCrop':
-        """Return the crop of what is seen: depth on M_k only, no hidden part."""
+        """Return the crop of what is seen, without the hidden part."""
         if self.hidden is None:
             return self
-        depth = np.where(self.hidden > 0, np.float32(np.nan), self.depth)
-        return ComponentCrop(self.mask, self.extent, depth, self.centroid_camera, self.origin)
+        return ComponentCrop(self.mask, self.extent, self.depth, self.centroid_camera,
+                             self.origin)
 
-    def hidden_part(self) -> 'ComponentCrop | None':
-        """
-        Return the hidden part as a crop of its own, or None when nothing is hidden.
-
-        The hidden part as a crop of its own (mask = extent = the hidden pixels, their
-        assumed depth), None when nothing is hidden.
-        """
-        if self.hidden is None:
-            return None
-        depth = np.where(self.hidden > 0, self.depth, np.float32(np.nan))
-        return ComponentCrop(self.hidden, self.hidden, depth, self.centroid_camera, self.origin)
+    def hidden_part(self) -> 'tuple | None':
+        """Return the hidden part and its grid's intrinsics, or None when nothing is hidden."""
+        return self.hidden
 
 
-def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy,
-                    want_fill):
+def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, fy, cx, cy):
     """
     Crop one obstacle as :func:`_crop_kernel` does, in plain numpy (the reference).
 
-    The same outputs (the other obstacles' depth last); the sums up to rounding.
+    The same outputs; the sums up to rounding.
 
     The crop's inside is the part within the image; the extent is M_k, the depth-edge pixels
     with a reading and the other obstacles' and the robot's pixels nearer than M_k's farthest
@@ -537,23 +536,12 @@ def _crop_reference(labels, codes, depth, label, top, left, crop_h, crop_w, fx, 
     if r1 > r0 and c1 > c0:
         core = own | (~own & (code == 1) & np.isfinite(d)) | occluder
         extent = np.pad(core.astype(np.uint8), ((r0, crop_h - r1), (c0, crop_w - c1)), mode='edge')
-    fill_shape = (crop_h, crop_w) if want_fill else (0, 0)
-    edge_depth = np.full(fill_shape, np.nan, np.float32)
-    robot_depth = np.full(fill_shape, np.nan, np.float32)
-    other_depth = np.full(fill_shape, np.nan, np.float32)
-    missing = np.zeros(fill_shape, np.uint8)
-    if want_fill:
-        edge_depth[inside] = np.where(~own & (code == 1), d, np.float32(np.nan))
-        robot_depth[inside] = np.where(~own & (code == 4), d, np.float32(np.nan))
-        other = ~own & (code != 1) & (code != 4) & (lab > 0)
-        other_depth[inside] = np.where(other, d, np.float32(np.nan))
-        missing[inside] = ~own & (code == 0) & (lab == 0)
     rows, cols = np.nonzero(own)
     z = d[own].astype(np.float64)
     x = (cols + left + c0 - cx) / fx * z
     y = (rows + top + r0 - cy) / fy * z
     sums = np.array([x.sum(), y.sum(), z.sum(), float(z.size)])
-    return mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth
+    return mask, crop_depth, extent, sums
 
 
 #: Stand-in codes (every pixel an obstacle candidate) per image shape, for crops without codes.
@@ -563,7 +551,8 @@ _NO_CODES = {}
 def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrinsics,
                       codes=None, margin: int = 24, occlusion_fill: float = 0.0,
                       robot_thickness: float = 0.14,
-                      fill_behind_obstacles: bool = False) -> ComponentCrop:
+                      fill_behind_obstacles: bool = False, robot_camera=None,
+                      fill_range: float = np.inf) -> ComponentCrop:
     """
     One obstacle's mask, depth and width mask, cropped to its bounding box plus a margin.
 
@@ -586,17 +575,23 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         width up to this far from M_k, so it bounds how much width an occlusion can restore.
     occlusion_fill : float
         How far (m) the obstacle is assumed to continue behind what hides it (0: not at all).
-        The crop grows to hold it. Robot pixels (and with ``fill_behind_obstacles`` other
-        obstacles' pixels) nearer than the obstacle beside them, the depth-edge pixels between,
-        and missing readings next to those occluders (their projector shadow) become its hidden
-        part (``ComponentCrop.hidden``), at the obstacle's depth beside them brought forward by
-        the distance from it (a limb may bend towards the camera at up to 45 degrees), but
-        never in front of the robot's back (front + thickness) or the other obstacle's seen
-        surface.
+        On a grid of ``HIDDEN_PART_BLOCK`` pixel blocks around the obstacle, out to that far:
+        robot blocks (and with ``fill_behind_obstacles`` other obstacles' blocks) nearer than
+        the obstacle beside them, the depth-edge blocks between, and missing readings next to
+        those occluders (their projector shadow) become its hidden part
+        (``ComponentCrop.hidden``), at the nearest depth the reach allows, never in front of
+        the robot's back (front + thickness) or the other obstacle's seen surface
+        (``_occlusion_fill``).
     robot_thickness : float
         What the arm measures along a ray, metres (twice its thickest link's radius).
     fill_behind_obstacles : bool
         Other obstacles nearer than this one hide it too (False: only the robot does).
+    robot_camera : tuple of numpy.ndarray, optional
+        The arm's segments in the camera frame: start (S, 3), end (S, 3), radius (S,), metres.
+        With them, pixels other than the robot's are filled only where their ray passes within
+        ``fill_range`` of the arm's surface (beyond, a hidden part cannot come near the arm).
+    fill_range : float
+        That range, metres.
 
     Returns
     -------
@@ -605,50 +600,87 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
     """
     x0, y0, w, h = (int(value) for value in box)
     m = max(int(margin), 1)
-    want_fill = False
+    reach = 0
     if occlusion_fill > 0.0 and codes is not None:
         nearest = float(_nearest_reading(labels, depth_m, int(label), x0, y0, w, h))
         nearest = nearest if np.isfinite(nearest) else 1.0
-        reach = max(m, int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2)
-        # the crop grows to the fill distance, and the fill's arrays are made, only where the
-        # robot or another obstacle is within it: without them nothing can hide it, and a larger
-        # crop is only cost (and more occluders for the width than occlusion_margin allows)
+        reach = int(np.ceil(intrinsics.fx * occlusion_fill / max(nearest, 0.1))) + 2
+        # the fill's grid is made only where the robot or another obstacle is within reach:
+        # without them nothing can hide the obstacle
         rows = slice(max(y0 - reach, 0), y0 + h + reach)
         cols = slice(max(x0 - reach, 0), x0 + w + reach)
         others = labels[rows, cols]
         hidden_by_others = fill_behind_obstacles and ((others > 0) & (others != label)).any()
-        if hidden_by_others or (codes[rows, cols] == PIXEL_ROBOT).any():
-            m, want_fill = reach, True
+        if not (hidden_by_others or (codes[rows, cols] == PIXEL_ROBOT).any()):
+            reach = 0
     top, left, crop_h, crop_w = y0 - m, x0 - m, h + 2 * m, w + 2 * m
     codes_image = codes if codes is not None else _NO_CODES.get(labels.shape)
     if codes_image is None:
         codes_image = _NO_CODES.setdefault(labels.shape,
                                            np.full(labels.shape, PIXEL_OBSTACLE, np.uint8))
-    mask, crop_depth, extent, robot_depth, edge_depth, missing, sums, other_depth = _crop_kernel(
+    mask, crop_depth, extent, sums = _crop_kernel(
         labels, codes_image, depth_m, int(label), top, left, crop_h, crop_w, float(intrinsics.fx),
-        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy), want_fill)
+        float(intrinsics.fy), float(intrinsics.cx), float(intrinsics.cy))
     centroid = sums[:3] / sums[3] if sums[3] > 0 else np.full(3, np.nan)
     if codes is None:
         return ComponentCrop(mask, mask.copy(), crop_depth, centroid, (top, left))
-    if want_fill and not fill_behind_obstacles:
+    hidden, count = None, 0
+    if reach:
+        hidden, count = _hidden_part(labels, codes, depth_m, int(label), (x0, y0, w, h), reach,
+                                     intrinsics, float(occlusion_fill), float(robot_thickness),
+                                     fill_behind_obstacles, robot_camera, fill_range, centroid)
+    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), count, hidden)
+
+
+def _hidden_part(labels, codes, depth_m, label, box, reach, intrinsics, fill_distance,
+                 robot_thickness, fill_behind_obstacles, robot_camera, fill_range, centroid):
+    """
+    Return what may hide of an obstacle on the coarse grid (its crop, intrinsics), and pixels.
+
+    See :func:`extract_component`; (None, 0) when nothing is hidden. The pixel count is the
+    blocks' (``HIDDEN_PART_BLOCK`` squared each).
+    """
+    k = HIDDEN_PART_BLOCK
+    x0, y0, w, h = box
+    top, left = (y0 - reach) // k, (x0 - reach) // k
+    rows, cols = (y0 + h + reach) // k - top + 1, (x0 + w + reach) // k - left + 1
+    own, own_depth, robot_depth, other_depth, edge_depth, missing, farthest = _coarse_fill_grid(
+        labels, codes, depth_m, label, x0, y0, w, h, k, top, left, rows, cols)
+    if not fill_behind_obstacles:
         other_depth[:] = np.nan
-    if want_fill:
-        # what may hide the obstacle: the arm, and other obstacles nearer than its farthest reading
-        farthest = np.nanmax(crop_depth) if mask.any() else -np.inf
-        occluders = np.isfinite(robot_depth) | (other_depth < farthest)
-    if want_fill and occluders.any():
-        near = cv2.dilate(occluders.astype(np.uint8), np.ones((7, 7), np.uint8))
-        fill_depth = np.full((crop_h, crop_w), np.nan, dtype=np.float32)
-        filled = _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
-                                 missing & near, float(intrinsics.fx), float(occlusion_fill),
-                                 float(robot_thickness),
-                                 0.02, fill_depth)
-        if filled:
-            hidden = np.isfinite(fill_depth)
-            crop_depth = np.where(hidden, fill_depth, crop_depth)
-            return ComponentCrop(mask, extent, crop_depth, centroid, (top, left), filled,
-                                 hidden.astype(np.uint8))
-    return ComponentCrop(mask, extent, crop_depth, centroid, (top, left))
+    occluders = np.isfinite(robot_depth) | (other_depth < farthest)
+    if not occluders.any():
+        return None, 0
+    near = cv2.dilate(occluders.astype(np.uint8), np.ones((3, 3), np.uint8))
+    coarse = CameraIntrinsics(fx=intrinsics.fx / k, fy=intrinsics.fy / k,
+                              cx=(intrinsics.cx - (k - 1) / 2.0) / k,
+                              cy=(intrinsics.cy - (k - 1) / 2.0) / k,
+                              width=-(-int(intrinsics.width) // k),
+                              height=-(-int(intrinsics.height) // k))
+    fill_depth = np.full((rows, cols), np.nan, dtype=np.float32)
+    seg_a, seg_b, seg_reach2 = _ray_gate(robot_camera, fill_range)
+    filled = _occlusion_fill(own, own_depth, robot_depth, other_depth, edge_depth,
+                             missing & near, coarse.fx, fill_distance, robot_thickness, 0.02,
+                             fill_depth, top, left, coarse.fy, coarse.cx, coarse.cy, seg_a,
+                             seg_b, seg_reach2)
+    if not filled:
+        return None, 0
+    hidden = np.isfinite(fill_depth).astype(np.uint8)
+    return (ComponentCrop(hidden, hidden.copy(), fill_depth, centroid, (top, left)),
+            coarse), int(filled) * k * k
+
+
+def _ray_gate(robot_camera, fill_range: float):
+    """
+    Return the fill's robot gate: segment starts, ends (S, 3) and (radius + range)^2 (S,).
+
+    Without the robot (or with an infinite range) one segment that every ray reaches.
+    """
+    if robot_camera is None or not np.isfinite(fill_range):
+        return np.zeros((1, 3)), np.zeros((1, 3)), np.full(1, np.inf)
+    start, end, radius = (np.ascontiguousarray(a, dtype=np.float64) for a in robot_camera)
+    return (start.reshape(-1, 3), end.reshape(-1, 3),
+            (radius.reshape(-1) + float(fill_range)) ** 2)
 
 
 class BackgroundModel:
