@@ -337,3 +337,53 @@ def test_occluding_robot_does_not_thin_the_obstacle():
             'the margin bounds the width an occlusion restores'
     crop = extract_component(result.labels, result.label_values[0], result.boxes[0], depth, KINECT)
     assert np.array_equal(crop.extent, crop.mask), 'without codes there are no occluders'
+
+
+def _fill_row(fill_distance, gate_far=False):
+    """Run the occlusion fill on one row: the obstacle, 3 robot cells, 3 missing readings."""
+    from mvee_avoidance.core.perception._segmentation_kernels import _occlusion_fill
+    shape = (1, 8)
+    nan = np.float32(np.nan)
+    own = np.zeros(shape, np.uint8)
+    own[0, 0] = 1
+    own_depth = np.full(shape, nan, np.float32)
+    own_depth[0, 0] = 2.0
+    robot = np.full(shape, nan, np.float32)
+    robot[0, 1:4] = 1.4
+    missing = np.zeros(shape, np.uint8)
+    missing[0, 4:7] = 1
+    floor = np.full(shape, np.float32(1.4))                    # the robot's reading beside them
+    fill = np.full(shape, nan, np.float32)
+    if gate_far:    # one robot segment 50 m off every ray of the row, range 0.5 m
+        seg = np.array([[50.0, 50.0, 1.0]]), np.array([[50.0, 50.0, 2.0]]), np.array([0.56 ** 2])
+    else:
+        seg = np.zeros((1, 3)), np.zeros((1, 3)), np.array([np.inf])
+    count = _occlusion_fill(own, own_depth, robot, np.full(shape, nan, np.float32),
+                            np.full(shape, nan, np.float32), missing, floor, 100.0,
+                            fill_distance, 0.1, 0.02, fill, 0, 0, 100.0, 0.0, 0.0, *seg)
+    return count, fill[0]
+
+
+def test_the_occlusion_fill_takes_the_nearest_depth_its_reach_allows():
+    """
+    Check each hidden cell's depth against the rule in closed form.
+
+    A cell k steps from the obstacle (depth ds = 2 m, 2 cm per step at fx = 100) is hidden
+    at max(ds - sqrt(L^2 - D^2), floor) with D = 0.02 k: floor the robot's back (1.4 + 0.1)
+    on robot cells, the nearest reading around (1.4) on missing ones, never nearer.
+    """
+    for reach in (0.45, 1.0):
+        count, depth = _fill_row(reach)
+        assert count == 6
+        for k in range(1, 7):
+            forward = 2.0 - np.sqrt(reach ** 2 - (0.02 * k) ** 2)
+            floor = 1.5 if k <= 3 else 1.4
+            assert depth[k] == pytest.approx(max(forward, floor), abs=1e-6)
+    # reach 1 m: a missing reading would be 1.0 m away, in front of the arm casting its shadow
+    assert _fill_row(1.0)[1][4] == pytest.approx(1.4)
+
+
+def test_the_occlusion_fill_stays_where_it_could_come_near_the_arm():
+    """Robot cells are always filled; other cells only where their ray passes near the arm."""
+    count, depth = _fill_row(0.45, gate_far=True)
+    assert count == 3 and np.isfinite(depth[1:4]).all() and np.isnan(depth[4:]).all()

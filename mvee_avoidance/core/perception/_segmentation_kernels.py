@@ -424,8 +424,8 @@ def _ray_near_robot(u, v, fx, fy, cx, cy, seg_a, seg_b, seg_reach2):
 
 @njit(cache=True)
 def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
-                    missing_near_occluder, fx, fill_distance, robot_thickness, gap, fill_depth,
-                    top, left, fy, cx, cy, seg_a, seg_b, seg_reach2):
+                    missing_near_occluder, missing_floor, fx, fill_distance, robot_thickness,
+                    gap, fill_depth, top, left, fy, cx, cy, seg_a, seg_b, seg_reach2):
     """
     Grow the obstacle mask into what hides it (see :func:`extract_component`).
 
@@ -436,7 +436,9 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
     from the mask is the nearest the reach L = ``fill_distance`` allows from the source
     pixel's depth ds, ds - sqrt(L^2 - D^2) (a limb hidden behind the occluder may point
     towards the camera), but never in front of the robot's back (front +
-    ``robot_thickness``) or of the other obstacle's seen surface. Pixels other than the
+    ``robot_thickness``), of the other obstacle's seen surface, or, on a missing reading, of
+    ``missing_floor`` (the nearest reading around it: a projector shadow lies behind what casts
+    it, a dropout behind the nearest surface beside it). Pixels other than the
     robot's are reached only where their ray passes within reach of a robot segment
     (:func:`_ray_near_robot`; the crop's pixel (r, c) is image pixel (left + c, top + r)):
     elsewhere a hidden part could not come near the arm. Writes the depth into
@@ -488,7 +490,7 @@ def _occlusion_fill(mask, crop_depth, robot_depth, other_depth, edge_depth,
                     elif edge_depth[rr, cc] == edge_depth[rr, cc]:
                         value = edge_depth[rr, cc]
                     elif missing_near_occluder[rr, cc]:
-                        value = forward
+                        value = max(forward, missing_floor[rr, cc])
                     else:
                         continue
                     if near[rr, cc] == 0:

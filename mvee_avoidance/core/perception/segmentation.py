@@ -50,11 +50,15 @@ Occlusion (**choice**, after Flacco et al.'s depth-space view): where the arm, o
 obstacle, is nearer to the camera than an obstacle right next to it in the image, the obstacle
 may continue behind it. :func:`extract_component` marks the occluder's pixels (and the missing
 readings around them) next to the obstacle, up to ``occlusion_fill`` metres from it, as its
-*hidden* part, at the depth it has next to the occluder brought forward by the distance from
-it (a limb bending towards the camera at up to 45 degrees), never in front of the arm's back or
-of the other obstacle's seen surface. Other obstacles count as occluders with
-``occlusion_fill_obstacles`` only (off by default: it multiplies the filled pixels in a
-crowd). **choice**: the hidden part is
+*hidden* part: a hidden limb may lie anywhere within that reach of the last point seen, so a
+hidden pixel D metres aside gets the nearest depth the reach L allows, ds - sqrt(L^2 - D^2) (ds
+the depth seen beside the occluder), never in front of the arm's back, of the other
+obstacle's seen surface or, on a missing reading, of the nearest reading around it. The
+hidden part is an assumption, found and modelled on a grid of ``HIDDEN_PART_BLOCK`` pixel
+blocks, and only where a ray could come within
+``occlusion_fill_range`` of the arm (farther, nothing it may hide can touch the arm): so a
+forearm's length of fill behind every person in a crowd costs a few milliseconds, not a
+hundred. **choice**: the hidden part is
 modelled apart from what is seen (its own capsules, marked assumed,
 core/perception/pipeline.py). Thinned together, the skeleton of a forearm
 seen beside the arm ran across the arm's silhouette at the depth behind it and took the arm's
@@ -580,8 +584,8 @@ def extract_component(labels, label: int, box, depth_m, intrinsics: CameraIntrin
         the obstacle beside them, the depth-edge blocks between, and missing readings next to
         those occluders (their projector shadow) become its hidden part
         (``ComponentCrop.hidden``), at the nearest depth the reach allows, never in front of
-        the robot's back (front + thickness) or the other obstacle's seen surface
-        (``_occlusion_fill``).
+        the robot's back (front + thickness), the other obstacle's seen surface or, on a
+        missing reading, the nearest reading around it (``_occlusion_fill``).
     robot_thickness : float
         What the arm measures along a ray, metres (twice its thickest link's radius).
     fill_behind_obstacles : bool
@@ -652,6 +656,9 @@ def _hidden_part(labels, codes, depth_m, label, box, reach, intrinsics, fill_dis
     if not occluders.any():
         return None, 0
     near = cv2.dilate(occluders.astype(np.uint8), np.ones((3, 3), np.uint8))
+    readings = np.fmin(np.fmin(own_depth, robot_depth), np.fmin(other_depth, edge_depth))
+    floor = cv2.erode(np.where(np.isfinite(readings), readings, np.inf).astype(np.float32),
+                      np.ones((3, 3), np.uint8))          # the nearest reading around
     coarse = CameraIntrinsics(fx=intrinsics.fx / k, fy=intrinsics.fy / k,
                               cx=(intrinsics.cx - (k - 1) / 2.0) / k,
                               cy=(intrinsics.cy - (k - 1) / 2.0) / k,
@@ -660,9 +667,9 @@ def _hidden_part(labels, codes, depth_m, label, box, reach, intrinsics, fill_dis
     fill_depth = np.full((rows, cols), np.nan, dtype=np.float32)
     seg_a, seg_b, seg_reach2 = _ray_gate(robot_camera, fill_range)
     filled = _occlusion_fill(own, own_depth, robot_depth, other_depth, edge_depth,
-                             missing & near, coarse.fx, fill_distance, robot_thickness, 0.02,
-                             fill_depth, top, left, coarse.fy, coarse.cx, coarse.cy, seg_a,
-                             seg_b, seg_reach2)
+                             missing & near, floor, coarse.fx, fill_distance, robot_thickness,
+                             0.02, fill_depth, top, left, coarse.fy, coarse.cx, coarse.cy,
+                             seg_a, seg_b, seg_reach2)
     if not filled:
         return None, 0
     hidden = np.isfinite(fill_depth).astype(np.uint8)
