@@ -371,18 +371,20 @@ def test_a_non_finite_step_sends_the_held_position_on_every_command_topic(ros_co
             q_next, diagnostics, state = step(*args, **kwargs)
             return np.full_like(q_next, np.nan), diagnostics, state
         rig.node.supervisor.controller.step_unchecked = broken
+        start = (len(rig.deep_commands), len(rig.trajectories), len(rig.forwards))
+        # counted from when the hold began (under load it can begin a few commands late)
+        assert rig.spin_until(lambda: rig.node.holding == 'non-finite command', 10.0)
         n = (len(rig.deep_commands), len(rig.trajectories), len(rig.forwards))
-        assert rig.spin_until(lambda: rig.node.holding == 'non-finite command' and len(
-            rig.trajectories) > n[1] + 10
+        assert rig.spin_until(lambda: len(rig.trajectories) > n[1] + 10
                               and len(rig.forwards) > n[2] + 10 and len(
                                   rig.deep_commands) > n[0] + 10, 10.0)
         held = rig.q  # the measured position when the hold began (the rig's joints stand still)
-        after = (rig.deep_commands[n[0]:],
-                 [np.array(t.points[0].positions) for t in rig.trajectories[n[1]:]],
-                 rig.forwards[n[2]:])
+        after = (rig.deep_commands[start[0]:],
+                 [np.array(t.points[0].positions) for t in rig.trajectories[start[1]:]],
+                 rig.forwards[start[2]:])
         for stream in after:
             assert all(np.all(np.isfinite(c)) for c in stream)
-            assert np.array_equal(stream[-1], held) and np.array_equal(stream[-10], held)
+            assert all(np.array_equal(c, held) for c in stream[-10:])
     finally:
         rig.close()
 
